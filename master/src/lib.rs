@@ -1,0 +1,2 @@
+//! The master side of the teleoperation system.
+#![warn(missing_docs)]

@@ -1,0 +1,2 @@
+//! `teleop-master` command line.
+fn main() {}

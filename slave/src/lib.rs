@@ -1,0 +1,2 @@
+//! The slave side of the teleoperation system.
+#![warn(missing_docs)]

@@ -1,0 +1,2 @@
+//! `teleop-slave` command line.
+fn main() {}

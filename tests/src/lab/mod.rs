@@ -1,0 +1,33 @@
+//! `teleop-lab` subcommands, one module each. The binary in `src/bin/teleop-lab.rs` only
+//! parses arguments and dispatches here, so tests can call the same code.
+
+pub mod bench;
+pub mod kin;
+
+use clap::{Parser, Subcommand};
+
+/// Lab tooling of the teleoperation system: kinematics inspection, experiments, benchmarks.
+#[derive(Debug, Parser)]
+#[command(name = "teleop-lab", version, about)]
+pub struct Cli {
+    /// What to do.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// The subcommands of `teleop-lab`.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Look inside the kinematics: FK, IK, workspaces, mapping fit, IK benchmark.
+    Kin(kin::KinArgs),
+    /// Benchmarks of the link (`bench link`).
+    Bench(bench::BenchArgs),
+}
+
+/// Runs one parsed command line.
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Kin(args) => kin::run(args),
+        Command::Bench(args) => bench::run(args),
+    }
+}

@@ -1,0 +1,4 @@
+//! Test harness and lab tooling of the teleoperation system.
+#![warn(missing_docs)]
+
+pub mod lab;
