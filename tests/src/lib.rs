@@ -2,3 +2,4 @@
 #![warn(missing_docs)]
 
 pub mod lab;
+pub mod link_model;
