@@ -1,5 +1,6 @@
 //! Test harness and lab tooling of the teleoperation system.
 #![warn(missing_docs)]
 
+pub mod figures;
 pub mod lab;
 pub mod link_model;

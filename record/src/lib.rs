@@ -1,0 +1,60 @@
+//! Session recording to MCAP, for replay, figures and Foxglove.
+//!
+//! Why a crate of its own: both programs record (the master its device samples, forces,
+//! commands and link statistics; the slave its commands, states and arm targets), the lab reads
+//! recordings back, and none of them should carry the MCAP and JSON machinery in their
+//! real-time code. The real-time side only pushes `Copy` values into a bounded lock-free queue
+//! per channel ([`ChannelWriter::record`]: no allocation, no lock, never blocks; a full queue
+//! drops and counts). A writer thread serialises them to JSON and writes MCAP chunks.
+//!
+//! Crash safety: the writer closes a chunk and flushes the file every
+//! [`RecorderConfig::flush_interval`], so a recorder killed without warning leaves a file
+//! whose every complete chunk is readable ([`read_recording`] tolerates the missing end).
+//!
+//! Messages are JSON with a JSON Schema per channel (MCAP's `json` message encoding and
+//! `jsonschema` schema encoding), which Foxglove opens as they are.
+#![warn(missing_docs)]
+
+mod reader;
+pub mod schema;
+mod writer;
+
+pub use reader::{read_recording, RecordedMessage, Recording};
+pub use writer::{ChannelWriter, Recorder, RecorderBuilder, RecorderConfig, RecordingSummary};
+
+/// Errors of recording and reading recordings.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum RecordError {
+    /// The file could not be created, written or read.
+    #[error("recording {path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// What the OS said.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The MCAP library refused an operation or the file is not MCAP.
+    #[error("recording {path}: MCAP: {message}")]
+    Mcap {
+        /// The file.
+        path: String,
+        /// What went wrong.
+        message: String,
+    },
+    /// Two channels were declared with the same topic.
+    #[error("recording: topic `{topic}` declared twice")]
+    DuplicateTopic {
+        /// The topic.
+        topic: String,
+    },
+    /// A message on a topic is not the JSON its reader expects.
+    #[error("recording: message on `{topic}` does not decode: {message}")]
+    Decode {
+        /// The topic.
+        topic: String,
+        /// What serde said.
+        message: String,
+    },
+}

@@ -1,0 +1,518 @@
+//! The paper's figures, drawn from a recorded trace: Fig. 6 (workspace clouds after mapping),
+//! Fig. 8 (master and slave trajectories), Fig. 9 (trajectories with force arrows), plus
+//! position error and force over time and the RTT histogram.
+//!
+//! SVG, so that no font or image library is needed to build or run them; every axis names its
+//! quantity and unit, and every series is in the legend.
+
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use std::path::{Path, PathBuf};
+
+/// One sample of a teleoperation trace, in the slave's base frame.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TraceSample {
+    /// Time since the start of the trace, s.
+    pub t_s: f64,
+    /// Where the master asks the arm's end effector to be (after mapping), m.
+    pub desired_m: [f64; 3],
+    /// Where the arm's end effector is, m.
+    pub slave_m: [f64; 3],
+    /// The feedback force of eq. 10 in the slave frame, N (before mapping to the device).
+    pub force_n: [f64; 3],
+    /// The norm of the force actually written to the device, N.
+    pub device_force_n: f64,
+}
+
+impl TraceSample {
+    /// Distance between desired and actual end-effector positions, m.
+    pub fn error_m(&self) -> f64 {
+        let d: f64 = (0..3)
+            .map(|i| (self.slave_m[i] - self.desired_m[i]).powi(2))
+            .sum();
+        d.sqrt()
+    }
+}
+
+/// A figure could not be drawn.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum FigureError {
+    /// Nothing to draw.
+    #[error("figure {figure}: no data")]
+    Empty {
+        /// Which figure.
+        figure: &'static str,
+    },
+    /// The drawing backend failed (usually: the file cannot be written).
+    #[error("figure {figure}: {message}")]
+    Draw {
+        /// Which figure.
+        figure: &'static str,
+        /// The backend's message.
+        message: String,
+    },
+}
+
+fn draw_err<E: std::fmt::Display>(figure: &'static str) -> impl Fn(E) -> FigureError {
+    move |e| FigureError::Draw {
+        figure,
+        message: e.to_string(),
+    }
+}
+
+const AXES: [&str; 3] = ["x", "y", "z"];
+const PLANES: [(usize, usize); 3] = [(0, 1), (0, 2), (1, 2)];
+const MASTER_COLOR: RGBColor = RGBColor(31, 119, 180);
+const SLAVE_COLOR: RGBColor = RGBColor(44, 160, 44);
+const FORCE_COLOR: RGBColor = RGBColor(214, 39, 40);
+
+fn bounds(points: impl Iterator<Item = (f64, f64)>) -> Option<((f64, f64), (f64, f64))> {
+    let mut b: Option<((f64, f64), (f64, f64))> = None;
+    for (x, y) in points {
+        let ((x0, x1), (y0, y1)) = b.unwrap_or(((x, x), (y, y)));
+        b = Some(((x0.min(x), x1.max(x)), (y0.min(y), y1.max(y))));
+    }
+    b.map(|((x0, x1), (y0, y1))| {
+        // Equal padding; never a zero-width range.
+        let pad = 0.08 * (x1 - x0).max(y1 - y0).max(1e-3);
+        ((x0 - pad, x1 + pad), (y0 - pad, y1 + pad))
+    })
+}
+
+/// Draws 2-D projections (x–y, x–z, y–z) of several point sets side by side.
+fn projections<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    figure: &'static str,
+    sets: &[(&str, RGBColor, &[[f64; 3]], bool)],
+) -> Result<(), FigureError>
+where
+    DB::ErrorType: 'static,
+{
+    let panels = root.split_evenly((1, 3));
+    for (panel, &(a, b)) in panels.iter().zip(PLANES.iter()) {
+        let all = sets
+            .iter()
+            .flat_map(|(_, _, pts, _)| pts.iter().map(move |p| (p[a], p[b])));
+        let ((x0, x1), (y0, y1)) = bounds(all).ok_or(FigureError::Empty { figure })?;
+        let mut chart = ChartBuilder::on(panel)
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(55)
+            .caption(
+                format!("{}–{} projection", AXES[a], AXES[b]),
+                ("sans-serif", 18),
+            )
+            .build_cartesian_2d(x0..x1, y0..y1)
+            .map_err(draw_err(figure))?;
+        chart
+            .configure_mesh()
+            .x_desc(format!("{} (m)", AXES[a]))
+            .y_desc(format!("{} (m)", AXES[b]))
+            .draw()
+            .map_err(draw_err(figure))?;
+        for &(label, color, pts, as_line) in sets {
+            let series = pts.iter().map(|p| (p[a], p[b]));
+            let anno = if as_line {
+                chart
+                    .draw_series(LineSeries::new(series, color.stroke_width(2)))
+                    .map_err(draw_err(figure))?
+            } else {
+                chart
+                    .draw_series(series.map(|(x, y)| Circle::new((x, y), 1, color.filled())))
+                    .map_err(draw_err(figure))?
+            };
+            anno.label(label).legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(3))
+            });
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .background_style(WHITE.mix(0.7))
+            .border_style(BLACK)
+            .draw()
+            .map_err(draw_err(figure))?;
+    }
+    Ok(())
+}
+
+fn svg_root(path: &Path, size: (u32, u32)) -> DrawingArea<SVGBackend<'_>, Shift> {
+    let root = SVGBackend::new(path, size).into_drawing_area();
+    let _ = root.fill(&WHITE);
+    root
+}
+
+fn titled<'a, DB: DrawingBackend>(
+    root: &'a DrawingArea<DB, Shift>,
+    title: &str,
+    figure: &'static str,
+) -> Result<DrawingArea<DB, Shift>, FigureError>
+where
+    DB::ErrorType: 'static,
+{
+    root.titled(title, ("sans-serif", 22))
+        .map_err(draw_err(figure))
+}
+
+/// Fig. 6: the master's workspace after mapping and the slave's workspace.
+pub fn workspace_clouds(
+    path: &Path,
+    master_mapped_m: &[[f64; 3]],
+    slave_m: &[[f64; 3]],
+) -> Result<(), FigureError> {
+    const FIG: &str = "workspace clouds";
+    let root = svg_root(path, (1500, 520));
+    let area = titled(
+        &root,
+        "Fig. 6 — workspaces in the Baxter base frame: slave (red) and mapped master (blue)",
+        FIG,
+    )?;
+    projections(
+        &area,
+        FIG,
+        &[
+            ("slave workspace", FORCE_COLOR, slave_m, false),
+            (
+                "master workspace, mapped",
+                MASTER_COLOR,
+                master_mapped_m,
+                false,
+            ),
+        ],
+    )?;
+    root.present().map_err(draw_err(FIG))
+}
+
+fn split_trace(trace: &[TraceSample]) -> (Vec<[f64; 3]>, Vec<[f64; 3]>) {
+    (
+        trace.iter().map(|s| s.desired_m).collect(),
+        trace.iter().map(|s| s.slave_m).collect(),
+    )
+}
+
+/// Fig. 8: the master's (mapped) and the slave's end-effector trajectories.
+pub fn trajectories(path: &Path, trace: &[TraceSample]) -> Result<(), FigureError> {
+    const FIG: &str = "trajectories";
+    let (desired, slave) = split_trace(trace);
+    let root = svg_root(path, (1500, 520));
+    let area = titled(
+        &root,
+        "Fig. 8 — master (mapped) and slave end-effector trajectories",
+        FIG,
+    )?;
+    projections(
+        &area,
+        FIG,
+        &[
+            ("master (desired)", MASTER_COLOR, &desired, true),
+            ("slave (actual)", SLAVE_COLOR, &slave, true),
+        ],
+    )?;
+    root.present().map_err(draw_err(FIG))
+}
+
+/// Fig. 9: trajectories with the feedback force drawn as arrows from the desired position,
+/// `arrows` of them evenly spaced in time, scaled so the largest is a tenth of the plot.
+pub fn force_arrows(path: &Path, trace: &[TraceSample], arrows: usize) -> Result<(), FigureError> {
+    const FIG: &str = "force arrows";
+    let (desired, slave) = split_trace(trace);
+    let root = svg_root(path, (1500, 520));
+    let area = titled(
+        &root,
+        "Fig. 9 — feedback force (arrows, eq. 10) along the master (dashed) and slave (solid) paths",
+        FIG,
+    )?;
+    let panels = area.split_evenly((1, 3));
+    let max_force = trace
+        .iter()
+        .map(|s| s.force_n.iter().map(|f| f * f).sum::<f64>().sqrt())
+        .fold(0.0, f64::max);
+    let step = (trace.len() / arrows.max(1)).max(1);
+    for (panel, &(a, b)) in panels.iter().zip(PLANES.iter()) {
+        let all = desired.iter().chain(slave.iter()).map(|p| (p[a], p[b]));
+        let ((x0, x1), (y0, y1)) = bounds(all).ok_or(FigureError::Empty { figure: FIG })?;
+        let scale = if max_force > 0.0 {
+            0.1 * (x1 - x0).max(y1 - y0) / max_force
+        } else {
+            0.0
+        };
+        let mut chart = ChartBuilder::on(panel)
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(55)
+            .caption(
+                format!("{}–{} projection", AXES[a], AXES[b]),
+                ("sans-serif", 18),
+            )
+            .build_cartesian_2d(x0..x1, y0..y1)
+            .map_err(draw_err(FIG))?;
+        chart
+            .configure_mesh()
+            .x_desc(format!("{} (m)", AXES[a]))
+            .y_desc(format!("{} (m)", AXES[b]))
+            .draw()
+            .map_err(draw_err(FIG))?;
+        // Dashed master path: every other short segment.
+        chart
+            .draw_series(
+                desired
+                    .windows(2)
+                    .enumerate()
+                    .filter(|(i, _)| (i / 8) % 2 == 0)
+                    .map(|(_, w)| {
+                        PathElement::new(
+                            vec![(w[0][a], w[0][b]), (w[1][a], w[1][b])],
+                            MASTER_COLOR.stroke_width(2),
+                        )
+                    }),
+            )
+            .map_err(draw_err(FIG))?
+            .label("master (desired)")
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], MASTER_COLOR));
+        chart
+            .draw_series(LineSeries::new(
+                slave.iter().map(|p| (p[a], p[b])),
+                SLAVE_COLOR.stroke_width(2),
+            ))
+            .map_err(draw_err(FIG))?
+            .label("slave (actual)")
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], SLAVE_COLOR));
+        let arrows_iter = trace.iter().step_by(step).flat_map(|s| {
+            let from = (s.desired_m[a], s.desired_m[b]);
+            let to = (from.0 + scale * s.force_n[a], from.1 + scale * s.force_n[b]);
+            arrow(from, to, (x1 - x0).max(y1 - y0) * 0.012)
+        });
+        chart
+            .draw_series(arrows_iter)
+            .map_err(draw_err(FIG))?
+            .label(format!("force (longest = {max_force:.2} N)"))
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], FORCE_COLOR));
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .background_style(WHITE.mix(0.7))
+            .border_style(BLACK)
+            .draw()
+            .map_err(draw_err(FIG))?;
+    }
+    root.present().map_err(draw_err(FIG))
+}
+
+/// An arrow as three segments: the shaft and two barbs of length `head`.
+fn arrow(from: (f64, f64), to: (f64, f64), head: f64) -> Vec<PathElement<(f64, f64)>> {
+    let style = FORCE_COLOR.mix(0.8).stroke_width(1);
+    let (dx, dy) = (to.0 - from.0, to.1 - from.1);
+    let len = (dx * dx + dy * dy).sqrt();
+    let mut out = vec![PathElement::new(vec![from, to], style)];
+    if len > 0.0 {
+        let (ux, uy) = (dx / len, dy / len);
+        let h = head.min(0.5 * len);
+        for sign in [-1.0, 1.0] {
+            let (c, s) = (0.866, 0.5 * sign);
+            let bx = -(ux * c - uy * s) * h;
+            let by = -(ux * s + uy * c) * h;
+            out.push(PathElement::new(vec![to, (to.0 + bx, to.1 + by)], style));
+        }
+    }
+    out
+}
+
+/// Position error (mm) and device force (N) over time, one above the other.
+pub fn error_and_force(path: &Path, trace: &[TraceSample]) -> Result<(), FigureError> {
+    const FIG: &str = "error and force";
+    let last = trace.last().ok_or(FigureError::Empty { figure: FIG })?;
+    let t1 = last.t_s.max(trace[0].t_s + 1e-3);
+    let root = svg_root(path, (1100, 700));
+    let area = titled(&root, "Tracking error and feedback force over time", FIG)?;
+    let (top, bottom) = area.split_vertically(330);
+    let series: [(
+        &DrawingArea<_, _>,
+        &str,
+        Box<dyn Fn(&TraceSample) -> f64>,
+        RGBColor,
+    ); 2] = [
+        (
+            &top,
+            "position error (mm)",
+            Box::new(|s: &TraceSample| s.error_m() * 1e3),
+            SLAVE_COLOR,
+        ),
+        (
+            &bottom,
+            "force on the stylus (N)",
+            Box::new(|s: &TraceSample| s.device_force_n),
+            FORCE_COLOR,
+        ),
+    ];
+    for (panel, label, value, color) in series {
+        let y1 = trace.iter().map(&value).fold(0.0, f64::max).max(1e-6) * 1.1;
+        let mut chart = ChartBuilder::on(panel)
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(60)
+            .build_cartesian_2d(trace[0].t_s..t1, 0.0..y1)
+            .map_err(draw_err(FIG))?;
+        chart
+            .configure_mesh()
+            .x_desc("time (s)")
+            .y_desc(label)
+            .draw()
+            .map_err(draw_err(FIG))?;
+        chart
+            .draw_series(LineSeries::new(
+                trace.iter().map(|s| (s.t_s, value(s))),
+                color.stroke_width(2),
+            ))
+            .map_err(draw_err(FIG))?
+            .label(label)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color));
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .background_style(WHITE.mix(0.7))
+            .border_style(BLACK)
+            .draw()
+            .map_err(draw_err(FIG))?;
+    }
+    root.present().map_err(draw_err(FIG))
+}
+
+/// Histogram of round-trip times, µs, with p50 and p99 in the title.
+pub fn rtt_histogram(path: &Path, rtt_us: &[f64]) -> Result<(), FigureError> {
+    const FIG: &str = "rtt histogram";
+    if rtt_us.is_empty() {
+        return Err(FigureError::Empty { figure: FIG });
+    }
+    let mut sorted = rtt_us.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    let q = |p: f64| sorted[((sorted.len() - 1) as f64 * p).round() as usize];
+    // Clip the axis at p99.9 so one outlier does not flatten the plot.
+    let hi = q(0.999).max(sorted[0] + 1.0);
+    let lo = sorted[0].min(hi - 1.0);
+    let bins = 60usize;
+    let width = (hi - lo) / bins as f64;
+    let mut counts = vec![0u32; bins];
+    for &v in &sorted {
+        let i = (((v - lo) / width) as usize).min(bins - 1);
+        counts[i] += 1;
+    }
+    let top = *counts.iter().max().unwrap_or(&1) as f64 * 1.1;
+    let root = svg_root(path, (1000, 600));
+    let title = format!(
+        "Round-trip time: p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs ({} samples)",
+        q(0.5),
+        q(0.99),
+        sorted[sorted.len() - 1],
+        sorted.len()
+    );
+    let area = titled(&root, &title, FIG)?;
+    let mut chart = ChartBuilder::on(&area)
+        .margin(15)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d(lo..hi, 0.0..top)
+        .map_err(draw_err(FIG))?;
+    chart
+        .configure_mesh()
+        .x_desc("round-trip time (µs)")
+        .y_desc("samples")
+        .draw()
+        .map_err(draw_err(FIG))?;
+    chart
+        .draw_series(counts.iter().enumerate().map(|(i, &c)| {
+            let x0 = lo + i as f64 * width;
+            Rectangle::new([(x0, 0.0), (x0 + width, c as f64)], MASTER_COLOR.filled())
+        }))
+        .map_err(draw_err(FIG))?
+        .label("RTT samples")
+        .legend(|(x, y)| Rectangle::new([(x, y - 5), (x + 15, y + 5)], MASTER_COLOR.filled()));
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+        .map_err(draw_err(FIG))?;
+    root.present().map_err(draw_err(FIG))
+}
+
+/// Writes Fig. 8, Fig. 9 and the error/force plot of `trace` into `dir`; returns the paths.
+pub fn trace_figures(dir: &Path, trace: &[TraceSample]) -> Result<Vec<PathBuf>, FigureError> {
+    let fig8 = dir.join("fig8-trajectories.svg");
+    let fig9 = dir.join("fig9-force-arrows.svg");
+    let err = dir.join("error-and-force.svg");
+    trajectories(&fig8, trace)?;
+    force_arrows(&fig9, trace, 25)?;
+    error_and_force(&err, trace)?;
+    Ok(vec![fig8, fig9, err])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn circle_trace() -> Vec<TraceSample> {
+        (0..500)
+            .map(|i| {
+                let t = i as f64 * 0.01;
+                let d = [0.7 + 0.1 * t.cos(), 0.2 + 0.1 * t.sin(), 0.1];
+                let s = [
+                    0.7 + 0.1 * (t - 0.1).cos(),
+                    0.2 + 0.1 * (t - 0.1).sin(),
+                    0.1,
+                ];
+                let f = [50.0 * (s[0] - d[0]), 50.0 * (s[1] - d[1]), 0.0];
+                TraceSample {
+                    t_s: t,
+                    desired_m: d,
+                    slave_m: s,
+                    force_n: f,
+                    device_force_n: (f[0] * f[0] + f[1] * f[1]).sqrt(),
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn figures_are_written_with_labels() {
+        let dir = tempfile::tempdir().unwrap();
+        let paths = trace_figures(dir.path(), &circle_trace()).unwrap();
+        for p in &paths {
+            let svg = std::fs::read_to_string(p).unwrap();
+            assert!(
+                svg.contains("(m)") || svg.contains("(mm)"),
+                "{}",
+                p.display()
+            );
+            assert!(svg.len() > 5_000, "{} is nearly empty", p.display());
+        }
+        let fig9 = std::fs::read_to_string(&paths[1]).unwrap();
+        assert!(fig9.contains("force (longest"));
+        let rtt: Vec<f64> = (0..1000).map(|i| 300.0 + (i % 50) as f64).collect();
+        let h = dir.path().join("rtt.svg");
+        rtt_histogram(&h, &rtt).unwrap();
+        assert!(std::fs::read_to_string(&h).unwrap().contains("p99"));
+        let clouds = dir.path().join("fig6.svg");
+        workspace_clouds(&clouds, &[[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]], &[[0.5; 3]]).unwrap();
+    }
+
+    #[test]
+    fn empty_traces_are_an_error_not_a_blank_figure() {
+        let dir = tempfile::tempdir().unwrap();
+        let err = trajectories(&dir.path().join("x.svg"), &[]).unwrap_err();
+        assert!(err.to_string().contains("no data"));
+        assert!(rtt_histogram(&dir.path().join("r.svg"), &[]).is_err());
+    }
+
+    #[test]
+    fn error_is_the_distance() {
+        let s = TraceSample {
+            t_s: 0.0,
+            desired_m: [0.0, 0.0, 0.0],
+            slave_m: [0.003, 0.004, 0.0],
+            force_n: [0.0; 3],
+            device_force_n: 0.0,
+        };
+        assert!((s.error_m() - 0.005).abs() < 1e-12);
+    }
+}
