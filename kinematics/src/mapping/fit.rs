@@ -1,0 +1,1 @@
+//! The fit of equation (5).
