@@ -20,6 +20,9 @@ pub mod dh;
 mod error;
 pub mod force;
 pub mod frames;
+pub mod ik;
+#[cfg(feature = "std")]
+pub mod ik_bench;
 pub mod joint_map;
 pub mod mapping;
 mod math;
