@@ -1,2 +1,7 @@
-//! The master side of the teleoperation system.
+//! The master side of the teleoperation system: the operator's haptic device, the pure
+//! controller that turns stylus motion into commands and slave state into force, the 1 kHz
+//! haptic loop around it, and the network side.
 #![warn(missing_docs)]
+
+pub mod control;
+pub mod device;

@@ -1,0 +1,272 @@
+//! The controller's typed, validated configuration.
+
+use teleop_kinematics::mapping::WorkspaceMapping;
+use teleop_kinematics::omni::OmniCalibration;
+use teleop_protocol::common::ControlMode;
+
+/// Which "desired position" equation (10) compares the slave with.
+///
+/// The paper renders `K_f (x_s − x_d)` on one computer, where the slave position and the
+/// desired one belong to the same instant. Over a link with round-trip delay τ they do not:
+/// the state that arrives now tells where the slave was when it answered the command sent τ
+/// ago.
+///
+/// * [`DesiredVariant::Echoed`]: `x_d` is the target the slave was answering (the command it
+///   echoes). The force is the slave's own tracking error, `K_f · position_error_m` as
+///   reported: it measures how well the slave follows, independent of the delay. In free
+///   space it is small; against an obstacle it grows. Delay does not create force by itself.
+/// * [`DesiredVariant::Current`]: `x_d` is the target being sent now,
+///   `K_f (x_d(echo) + error − x_d(now))`. It also includes the motion made during the
+///   round trip, so in free space a fast motion feels like dragging the slave through a
+///   spring — the delay becomes perceptible (a drag proportional to speed × τ), which tells
+///   the operator the slave is behind, but is more prone to delay-induced oscillation and
+///   relies on the scheduled damping.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum DesiredVariant {
+    /// The target the slave answered (its reported error). The default.
+    #[default]
+    Echoed,
+    /// The target being sent now.
+    Current,
+}
+
+impl DesiredVariant {
+    /// The config name.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            DesiredVariant::Echoed => "echoed",
+            DesiredVariant::Current => "current",
+        }
+    }
+}
+
+/// Damping scheduled from the measured round trip: `B = factor · K_dev · (τ + lag)`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DampingConfig {
+    /// Passivity factor (≥ 0.2172 for a passive master port; default 0.22).
+    pub passivity_factor: f64,
+    /// Servo lag of the slave added to the measured round trip, s.
+    pub servo_lag_s: f64,
+    /// Damping never below this, N·s/m (default 0).
+    pub min_n_s_per_m: f64,
+    /// Damping never above this, N·s/m (what the device renders stably; default 3). When the
+    /// passivity condition asks for more, the stiffness is lowered instead.
+    pub max_n_s_per_m: f64,
+    /// How fast the round-trip estimate decays toward lower measurements, s (it rises at once).
+    pub rtt_decay_s: f64,
+    /// Cut-off of the stylus velocity filter, Hz.
+    pub velocity_cutoff_hz: f64,
+}
+
+impl Default for DampingConfig {
+    fn default() -> Self {
+        DampingConfig {
+            passivity_factor: 0.22,
+            servo_lag_s: 0.01,
+            min_n_s_per_m: 0.0,
+            max_n_s_per_m: 3.0,
+            rtt_decay_s: 1.0,
+            velocity_cutoff_hz: 30.0,
+        }
+    }
+}
+
+/// Force rendering.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ForceConfig {
+    /// `K_f`, N per metre of slave error (default 50: 10 mm of error → 0.5 N).
+    pub k_f_n_per_m: f64,
+    /// Peak force, N (default 3.3, the Omni's nominal peak; the device's own limit wins when lower).
+    pub max_force_n: f64,
+    /// Which desired position equation (10) uses.
+    pub desired: DesiredVariant,
+    /// Ramp-in time after engaging, s (default 0.5).
+    pub ramp_s: f64,
+    /// Fade-out time on stale or non-engaged slave state, s (default 0.05, at most 0.05).
+    pub fade_s: f64,
+    /// Slave state older than this is stale, s (default 0.1).
+    pub state_timeout_s: f64,
+    /// Damping scheduling.
+    pub damping: DampingConfig,
+}
+
+impl Default for ForceConfig {
+    fn default() -> Self {
+        ForceConfig {
+            k_f_n_per_m: 50.0,
+            max_force_n: 3.3,
+            desired: DesiredVariant::Echoed,
+            ramp_s: 0.5,
+            fade_s: 0.05,
+            state_timeout_s: 0.1,
+            damping: DampingConfig::default(),
+        }
+    }
+}
+
+/// Everything the pure controller needs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControlConfig {
+    /// Task space (pose through CLIK) or joint space (direct angles).
+    pub mode: ControlMode,
+    /// Device calibration (raw angles → DH angles).
+    pub calibration: OmniCalibration,
+    /// Workspace mapping of equation (5).
+    pub mapping: WorkspaceMapping,
+    /// Motion scale applied to stylus displacements after the mapping (default 1).
+    pub motion_scale: f64,
+    /// Force rendering.
+    pub force: ForceConfig,
+}
+
+impl Default for ControlConfig {
+    fn default() -> Self {
+        ControlConfig {
+            mode: ControlMode::TaskSpace,
+            calibration: OmniCalibration::default(),
+            mapping: WorkspaceMapping::paper_left(),
+            motion_scale: 1.0,
+            force: ForceConfig::default(),
+        }
+    }
+}
+
+/// A configuration value out of range.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum ControlConfigError {
+    /// A number outside its range.
+    #[error("`{field}` = {value} is invalid: {reason}")]
+    OutOfRange {
+        /// Dotted field name.
+        field: &'static str,
+        /// Value given.
+        value: f64,
+        /// The rule.
+        reason: &'static str,
+    },
+    /// The calibration or mapping was refused by the kinematics crate.
+    #[error("`{field}` is invalid: {reason}")]
+    Kinematics {
+        /// Field.
+        field: &'static str,
+        /// Why.
+        reason: String,
+    },
+}
+
+fn check(
+    field: &'static str,
+    value: f64,
+    ok: bool,
+    reason: &'static str,
+) -> Result<(), ControlConfigError> {
+    if value.is_finite() && ok {
+        Ok(())
+    } else {
+        Err(ControlConfigError::OutOfRange {
+            field,
+            value,
+            reason,
+        })
+    }
+}
+
+/// Largest allowed fade time, s: the force must be gone within 50 ms of losing the slave.
+pub const MAX_FADE_S: f64 = 0.05;
+
+/// Smallest passivity factor accepted (the bound of the delayed-spring analysis).
+pub const MIN_PASSIVITY_FACTOR: f64 = 0.2172;
+
+impl ControlConfig {
+    /// Checks every value; the error names the field.
+    pub fn validate(&self) -> Result<(), ControlConfigError> {
+        let f = &self.force;
+        let d = &f.damping;
+        check(
+            "motion_scale",
+            self.motion_scale,
+            self.motion_scale > 0.0,
+            "must be positive",
+        )?;
+        check(
+            "force.k_f_n_per_m",
+            f.k_f_n_per_m,
+            f.k_f_n_per_m >= 0.0,
+            "must not be negative",
+        )?;
+        check(
+            "force.max_force_n",
+            f.max_force_n,
+            f.max_force_n > 0.0,
+            "must be positive",
+        )?;
+        check(
+            "force.ramp_s",
+            f.ramp_s,
+            f.ramp_s >= 0.0,
+            "must not be negative",
+        )?;
+        check(
+            "force.fade_s",
+            f.fade_s,
+            f.fade_s > 0.0 && f.fade_s <= MAX_FADE_S,
+            "must be in (0, 0.05] s",
+        )?;
+        check(
+            "force.state_timeout_s",
+            f.state_timeout_s,
+            f.state_timeout_s > 0.0,
+            "must be positive",
+        )?;
+        check(
+            "force.damping.passivity_factor",
+            d.passivity_factor,
+            d.passivity_factor >= MIN_PASSIVITY_FACTOR,
+            "must be at least 0.2172 (passivity of the delayed spring)",
+        )?;
+        check(
+            "force.damping.servo_lag_s",
+            d.servo_lag_s,
+            d.servo_lag_s >= 0.0,
+            "must not be negative",
+        )?;
+        check(
+            "force.damping.min_n_s_per_m",
+            d.min_n_s_per_m,
+            d.min_n_s_per_m >= 0.0,
+            "must not be negative",
+        )?;
+        check(
+            "force.damping.max_n_s_per_m",
+            d.max_n_s_per_m,
+            d.max_n_s_per_m >= d.min_n_s_per_m,
+            "must be at least min_n_s_per_m",
+        )?;
+        check(
+            "force.damping.rtt_decay_s",
+            d.rtt_decay_s,
+            d.rtt_decay_s > 0.0,
+            "must be positive",
+        )?;
+        check(
+            "force.damping.velocity_cutoff_hz",
+            d.velocity_cutoff_hz,
+            d.velocity_cutoff_hz > 0.0,
+            "must be positive",
+        )?;
+        self.calibration
+            .validate()
+            .map_err(|e| ControlConfigError::Kinematics {
+                field: "calibration",
+                reason: e.to_string(),
+            })?;
+        self.mapping
+            .validate()
+            .map_err(|e| ControlConfigError::Kinematics {
+                field: "mapping",
+                reason: e.to_string(),
+            })?;
+        Ok(())
+    }
+}

@@ -1,0 +1,48 @@
+//! The targets sent recently, by sequence number, so that the "current" force rendering can
+//! find the target a (delayed) slave state was answering. A fixed ring: no allocation.
+
+use nalgebra::Point3;
+
+/// Number of targets kept: 1 s of commands at 1 kHz, far beyond the state timeout.
+pub const HISTORY_LEN: usize = 1024;
+
+#[derive(Debug, Clone)]
+pub(crate) struct TargetHistory {
+    entries: Box<[(u64, Point3<f64>); HISTORY_LEN]>,
+}
+
+impl TargetHistory {
+    pub(crate) fn new() -> TargetHistory {
+        TargetHistory {
+            // Sequence 0 is never used by a command, so zeroed entries never match.
+            entries: Box::new([(0, Point3::origin()); HISTORY_LEN]),
+        }
+    }
+
+    pub(crate) fn record(&mut self, seq: u64, target_m: Point3<f64>) {
+        self.entries[(seq % HISTORY_LEN as u64) as usize] = (seq, target_m);
+    }
+
+    pub(crate) fn get(&self, seq: u64) -> Option<Point3<f64>> {
+        let (s, p) = self.entries[(seq % HISTORY_LEN as u64) as usize];
+        (s == seq && seq != 0).then_some(p)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn finds_recent_and_forgets_overwritten() {
+        let mut h = TargetHistory::new();
+        assert_eq!(h.get(0), None);
+        for seq in 1..=2000u64 {
+            h.record(seq, Point3::new(seq as f64, 0.0, 0.0));
+        }
+        assert_eq!(h.get(2000).unwrap().x, 2000.0);
+        assert_eq!(h.get(2000 - HISTORY_LEN as u64 + 1).unwrap().x, 977.0);
+        assert_eq!(h.get(100), None);
+        assert_eq!(h.get(3000), None);
+    }
+}

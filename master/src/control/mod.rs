@@ -1,0 +1,523 @@
+//! The master's pure controller: one `step` per servo tick, time passed in.
+//!
+//! ```text
+//! raw angles ─calibration─▶ DH q ─FK (Table I)─▶ stylus pose (device axes)
+//!   ─eq. 3─▶ Baxter axes, mm ─eq. 5─▶ mapped pose (slave base frame)
+//!   ─clutch offset, motion scale─▶ Command.pose
+//! slave State.position_error_m ─eq. 10 (echoed or current x_d)─▶ slave-frame force
+//!   ─(−δ, eq. 3⁻¹)─▶ device axes ─+ damping −B·v─▶ × gain (ramp/fade) ─clamp─▶ force
+//! ```
+//!
+//! The controller holds no clock, thread or socket: the shell (the haptic loop, a device's
+//! own scheduler, or a deterministic test harness on a virtual clock) calls
+//! [`Controller::step`] with the sample, the latest slave state from the mailbox and `now`.
+//! It allocates nothing per tick.
+//!
+//! Engagement: button 1 is the deadman — pressing it (after a release, with the link ready
+//! and the device calibrated) engages with a new engage epoch; releasing it disengages at
+//! once and the force drops to zero. Button 2 is the clutch — while held the command is
+//! frozen (the slave holds) and the force fades; on release the offset between stylus and
+//! target is re-captured, so the target continues from where it stopped, and a new epoch
+//! tells the slave to re-capture too. The command pose is therefore continuous across
+//! clutching and re-engaging.
+
+mod config;
+mod events;
+mod history;
+mod render;
+
+pub use config::{
+    ControlConfig, ControlConfigError, DampingConfig, DesiredVariant, ForceConfig, MAX_FADE_S,
+    MIN_PASSIVITY_FACTOR,
+};
+pub use events::{ControlEvent, ControlEvents};
+pub use history::HISTORY_LEN;
+pub use render::DampingSchedule;
+
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use teleop_kinematics::dh::DhChain;
+use teleop_kinematics::frames::align_omni_pose;
+use teleop_kinematics::mapping::WorkspaceMapping;
+use teleop_kinematics::omni::{omni_chain, raw_to_dh};
+use teleop_protocol::common::{Buttons, ControlMode, Pose, SlaveMode};
+use teleop_protocol::master_to_slave::Command;
+use teleop_protocol::slave_to_master::State;
+
+use crate::device::{DeviceSample, ForceCommand};
+use history::TargetHistory;
+use render::{ForceRenderer, RenderInput};
+
+/// Where the master is in its engagement cycle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Engagement {
+    /// Not driving the slave: zero force, commands say "operator absent".
+    #[default]
+    Disengaged,
+    /// Driving the slave and rendering force.
+    Engaged,
+    /// Deadman held, clutch held: slave holds, force fades, target frozen.
+    Clutched,
+}
+
+impl Engagement {
+    /// Short name for status lines.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Engagement::Disengaged => "disengaged",
+            Engagement::Engaged => "engaged",
+            Engagement::Clutched => "clutched",
+        }
+    }
+}
+
+/// One tick's input.
+#[derive(Debug, Clone, Copy)]
+pub struct ControlInput {
+    /// The device sample of this frame.
+    pub sample: DeviceSample,
+    /// The latest slave state and its mailbox version (the version tells a new state from
+    /// the one seen last tick), or `None` if none has arrived yet.
+    pub state: Option<(u64, State)>,
+    /// Handshake with the slave completed and the link is up.
+    pub peer_ready: bool,
+    /// Time of this tick, ns (monotonic, master clock).
+    pub now_ns: u64,
+}
+
+/// The stylus and its mapping, as computed this tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Mapped {
+    /// DH angles of Table I, rad.
+    pub q_dh_rad: [f64; 6],
+    /// Stylus pose in the device axes, m (FK of Table I).
+    pub stylus_device: Isometry3<f64>,
+    /// Stylus pose after equations (3) and (5): slave base frame, m.
+    pub mapped_slave: Isometry3<f64>,
+}
+
+/// What the controller reports each tick besides force and command (for status lines,
+/// recordings and tests).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Telemetry {
+    /// Engagement after this tick.
+    pub engagement: Engagement,
+    /// Current engage epoch.
+    pub engage_epoch: u32,
+    /// Force gain (ramp/fade), 0..1.
+    pub gain: f64,
+    /// Eq. 10 force before gain and damping, device axes, N.
+    pub spring_force_n: Vector3<f64>,
+    /// Damping force before gain, device axes, N.
+    pub damping_force_n: Vector3<f64>,
+    /// Scheduled damping, N·s/m.
+    pub damping_n_s_per_m: f64,
+    /// Stiffness scale applied when the damping saturates (1 = none).
+    pub stiffness_scale: f64,
+    /// Round-trip estimate used for scheduling, s (0 before any state).
+    pub rtt_estimate_s: f64,
+    /// Age of the latest slave state, s (infinite before any state).
+    pub state_age_s: f64,
+    /// Whether the slave state is usable for rendering this tick.
+    pub state_usable: bool,
+    /// Filtered stylus velocity, device axes, m/s.
+    pub stylus_velocity_m_s: Vector3<f64>,
+    /// The mapping chain of this tick (when the sample was valid).
+    pub mapped: Option<Mapped>,
+    /// Desired position sent this tick, slave base frame, m.
+    pub target_m: Option<Point3<f64>>,
+}
+
+/// One tick's output.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControlOutput {
+    /// Force to render, device axes.
+    pub force: ForceCommand,
+    /// Command to send (none when the sample was unusable).
+    pub command: Option<Command>,
+    /// What happened.
+    pub events: ControlEvents,
+    /// Details.
+    pub telemetry: Telemetry,
+}
+
+/// Motion scale changes are only accepted while the target is frozen.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum ScaleError {
+    /// Scale must be a positive number.
+    #[error("motion scale {scale} is invalid: must be a positive number")]
+    Invalid {
+        /// The value.
+        scale: f64,
+    },
+    /// Changing the scale while driving the slave would move it.
+    #[error("motion scale can change only while clutched or disengaged (now {engagement})")]
+    WhileEngaged {
+        /// Current engagement.
+        engagement: &'static str,
+    },
+}
+
+/// The master controller.
+#[derive(Debug, Clone)]
+pub struct Controller {
+    config: ControlConfig,
+    chain: DhChain<6>,
+    max_force_n: f64,
+    engagement: Engagement,
+    /// Deadman seen released since the last disengagement (a new press is needed).
+    armed: bool,
+    epoch: u32,
+    seq: u64,
+    /// First command sequence of the current epoch: older echoes belong to a previous
+    /// engagement and are not rendered.
+    epoch_first_seq: u64,
+    /// Target pose frozen at the last re-index, and the mapped pose at that moment.
+    anchor_target: Isometry3<f64>,
+    anchor_mapped: Isometry3<f64>,
+    /// Target sent last tick (frozen while clutched or disengaged).
+    target: Option<Isometry3<f64>>,
+    motion_scale: f64,
+    pending_scale: Option<f64>,
+    history: TargetHistory,
+    renderer: ForceRenderer,
+    last_state_version: Option<u64>,
+    last_state_arrival_ns: Option<u64>,
+    state_was_fresh: bool,
+    slave_was_engaged: bool,
+    last_buttons: crate::device::DeviceButtons,
+}
+
+impl Controller {
+    /// A controller for a device whose own peak force is `device_max_force_n` (the lower of
+    /// it and the configured one is used).
+    pub fn new(
+        config: ControlConfig,
+        device_max_force_n: Option<f64>,
+    ) -> Result<Controller, ControlConfigError> {
+        config.validate()?;
+        let max_force_n = match device_max_force_n {
+            Some(d) if d.is_finite() && d > 0.0 => config.force.max_force_n.min(d),
+            _ => config.force.max_force_n,
+        };
+        Ok(Controller {
+            chain: omni_chain(),
+            max_force_n,
+            engagement: Engagement::Disengaged,
+            armed: false,
+            epoch: 0,
+            seq: 0,
+            epoch_first_seq: 1,
+            anchor_target: Isometry3::identity(),
+            anchor_mapped: Isometry3::identity(),
+            target: None,
+            motion_scale: config.motion_scale,
+            pending_scale: None,
+            history: TargetHistory::new(),
+            renderer: ForceRenderer::new(&config.force),
+            last_state_version: None,
+            last_state_arrival_ns: None,
+            state_was_fresh: false,
+            slave_was_engaged: false,
+            last_buttons: Default::default(),
+            config,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &ControlConfig {
+        &self.config
+    }
+
+    /// Peak force actually used, N.
+    pub fn max_force_n(&self) -> f64 {
+        self.max_force_n
+    }
+
+    /// Current engagement.
+    pub fn engagement(&self) -> Engagement {
+        self.engagement
+    }
+
+    /// Current engage epoch (0 before the first engagement).
+    pub fn engage_epoch(&self) -> u32 {
+        self.epoch
+    }
+
+    /// Motion scale in use.
+    pub fn motion_scale(&self) -> f64 {
+        self.motion_scale
+    }
+
+    /// Changes the motion scale; allowed while clutched or disengaged, applied at the next
+    /// re-index (clutch release or engage), so nothing jumps.
+    pub fn set_motion_scale(&mut self, scale: f64) -> Result<(), ScaleError> {
+        if !(scale.is_finite() && scale > 0.0) {
+            return Err(ScaleError::Invalid { scale });
+        }
+        if self.engagement == Engagement::Engaged {
+            return Err(ScaleError::WhileEngaged {
+                engagement: self.engagement.as_str(),
+            });
+        }
+        self.pending_scale = Some(scale);
+        Ok(())
+    }
+
+    /// The mapping chain for a sample: DH angles, FK, eq. 3, eq. 5.
+    pub fn map_sample(&self, sample: &DeviceSample) -> Mapped {
+        map_dh(
+            &self.chain,
+            &self.config.mapping,
+            raw_to_dh(&sample.raw_angles(), &self.config.calibration),
+        )
+    }
+
+    /// One servo tick.
+    pub fn step(&mut self, input: &ControlInput) -> ControlOutput {
+        let mut events = ControlEvents::NONE;
+        let now_ns = input.now_ns;
+        let sample = &input.sample;
+
+        // Slave state: arrival time (stamped here when the mailbox version changes), round trip.
+        if let Some((version, state)) = &input.state {
+            if self.last_state_version != Some(*version) {
+                self.last_state_version = Some(*version);
+                self.last_state_arrival_ns = Some(now_ns);
+                events.insert(ControlEvent::StateReceived);
+                if state.echo_seq >= self.epoch_first_seq
+                    && state.echo_sent_ns > 0
+                    && state.echo_sent_ns <= now_ns
+                {
+                    self.renderer
+                        .observe_rtt((now_ns - state.echo_sent_ns) as f64 * 1e-9);
+                }
+            }
+        }
+        let state_age_s = self
+            .last_state_arrival_ns
+            .map_or(f64::INFINITY, |t| now_ns.saturating_sub(t) as f64 * 1e-9);
+        let fresh = state_age_s <= self.config.force.state_timeout_s;
+        if fresh != self.state_was_fresh && self.last_state_arrival_ns.is_some() {
+            events.insert(if fresh {
+                ControlEvent::StateFresh
+            } else {
+                ControlEvent::StateStale
+            });
+        }
+        self.state_was_fresh = fresh;
+
+        // A sample we cannot trust: no command, zero force, disengage.
+        let valid = sample.is_finite();
+        if !valid {
+            events.insert(ControlEvent::InvalidSample);
+        }
+        if !sample.calibrated {
+            events.insert(ControlEvent::NotCalibrated);
+        }
+        let mapped = valid.then(|| self.map_sample(sample));
+
+        self.update_engagement(input, mapped.as_ref(), &mut events);
+
+        // Target: follows the stylus while engaged, frozen otherwise.
+        if let (Some(m), Engagement::Engaged) = (&mapped, self.engagement) {
+            self.target = Some(self.indexed_target(&m.mapped_slave));
+        } else if self.target.is_none() {
+            self.target = mapped.map(|m| m.mapped_slave);
+        }
+
+        let command = match (&mapped, &self.target) {
+            (Some(m), Some(target)) => {
+                self.seq += 1;
+                self.history
+                    .record(self.seq, Point3::from(target.translation.vector));
+                Some(Command {
+                    seq: self.seq,
+                    sent_ns: now_ns,
+                    mode: self.config.mode,
+                    pose: to_pose(target),
+                    omni_angles_rad: m.q_dh_rad,
+                    buttons: Buttons {
+                        operator_present: self.engagement != Engagement::Disengaged,
+                        clutch: self.engagement == Engagement::Clutched,
+                    },
+                    engage_epoch: self.epoch,
+                })
+            }
+            _ => None,
+        };
+
+        // Force.
+        let slave_state = input.state.as_ref().map(|(_, s)| s);
+        let slave_engaged = slave_state.is_some_and(|s| s.mode == SlaveMode::Engaged);
+        if self.engagement == Engagement::Engaged {
+            if slave_state.is_some_and(|s| s.mode == SlaveMode::Fault) {
+                events.insert(ControlEvent::SlaveFault);
+            }
+            if !slave_engaged && self.slave_was_engaged {
+                events.insert(ControlEvent::SlaveNotEngaged);
+            }
+        }
+        self.slave_was_engaged = slave_engaged;
+        let answering_this_epoch = slave_state.is_some_and(|s| s.echo_seq >= self.epoch_first_seq);
+        let usable = self.engagement == Engagement::Engaged
+            && fresh
+            && slave_engaged
+            && answering_this_epoch;
+        let current_target = self
+            .target
+            .map(|t| Point3::from(t.translation.vector))
+            .unwrap_or_else(Point3::origin);
+        let out = self.renderer.render(
+            &RenderInput {
+                engaged: self.engagement == Engagement::Engaged,
+                usable,
+                state: slave_state,
+                current_target_m: current_target,
+                stylus_device_m: mapped.map(|m| Point3::from(m.stylus_device.translation.vector)),
+                now_ns,
+                device_stiffness_per_k_f: device_stiffness_per_k_f(
+                    &self.config.mapping,
+                    self.motion_scale,
+                ),
+                mapping: &self.config.mapping,
+                max_force_n: self.max_force_n,
+            },
+            &self.history,
+            &mut events,
+        );
+
+        ControlOutput {
+            force: ForceCommand {
+                force_n: out.force_n,
+            },
+            command,
+            events,
+            telemetry: Telemetry {
+                engagement: self.engagement,
+                engage_epoch: self.epoch,
+                gain: out.gain,
+                spring_force_n: out.spring_force_n,
+                damping_force_n: out.damping_force_n,
+                damping_n_s_per_m: out.damping.damping_n_s_per_m,
+                stiffness_scale: out.damping.stiffness_scale,
+                rtt_estimate_s: self.renderer.rtt_estimate_s(),
+                state_age_s,
+                state_usable: usable,
+                stylus_velocity_m_s: out.velocity_m_s,
+                mapped,
+                target_m: command.map(|c| Point3::from(c.pose.position_m)),
+            },
+        }
+    }
+
+    fn update_engagement(
+        &mut self,
+        input: &ControlInput,
+        mapped: Option<&Mapped>,
+        events: &mut ControlEvents,
+    ) {
+        let b = input.sample.buttons;
+        let can_drive = mapped.is_some() && input.sample.calibrated && input.peer_ready;
+        if !b.button1 {
+            self.armed = true;
+        }
+        let pressed_now = b.button1 && !self.last_buttons.button1;
+        self.last_buttons = b;
+        match self.engagement {
+            Engagement::Disengaged => {
+                if b.button1 && can_drive && self.armed {
+                    if let Some(m) = mapped {
+                        self.engage(m, events);
+                        events.insert(ControlEvent::Engaged);
+                    }
+                } else if pressed_now {
+                    if !input.peer_ready {
+                        events.insert(ControlEvent::PeerNotReady);
+                    } else if !self.armed {
+                        events.insert(ControlEvent::PressAgain);
+                    }
+                } else if b.button1 && !self.armed && can_drive {
+                    // Held since before the master could engage: ask for a fresh press.
+                    events.insert(ControlEvent::PressAgain);
+                }
+            }
+            Engagement::Engaged | Engagement::Clutched => {
+                if !b.button1 || !can_drive {
+                    self.engagement = Engagement::Disengaged;
+                    // Losing the link or the device needs a new press to re-engage.
+                    self.armed = !b.button1;
+                    events.insert(ControlEvent::Disengaged);
+                } else if self.engagement == Engagement::Engaged && b.button2 {
+                    self.engagement = Engagement::Clutched;
+                    events.insert(ControlEvent::ClutchPressed);
+                } else if self.engagement == Engagement::Clutched && !b.button2 {
+                    if let Some(m) = mapped {
+                        self.engage(m, events);
+                    }
+                    events.insert(ControlEvent::ClutchReleased);
+                }
+            }
+        }
+    }
+
+    /// Re-captures the offset (target continues from where it is) and starts a new epoch.
+    fn engage(&mut self, m: &Mapped, _events: &mut ControlEvents) {
+        if let Some(scale) = self.pending_scale.take() {
+            self.motion_scale = scale;
+        }
+        self.anchor_target = self.target.unwrap_or(m.mapped_slave);
+        self.anchor_mapped = m.mapped_slave;
+        self.epoch = self.epoch.wrapping_add(1);
+        self.epoch_first_seq = self.seq + 1;
+        self.engagement = Engagement::Engaged;
+        self.renderer.reset_gain();
+    }
+
+    /// Target = anchor + scale · (mapped − mapped at anchor); rotation composed the same way
+    /// the slave composes it (`anchor ∘ mapped_anchor⁻¹ ∘ mapped`).
+    fn indexed_target(&self, mapped: &Isometry3<f64>) -> Isometry3<f64> {
+        let dp = mapped.translation.vector - self.anchor_mapped.translation.vector;
+        let p = self.anchor_target.translation.vector + dp * self.motion_scale;
+        let r =
+            self.anchor_target.rotation * self.anchor_mapped.rotation.inverse() * mapped.rotation;
+        Isometry3::from_parts(Translation3::from(p), r)
+    }
+}
+
+/// The mapping chain from DH angles: FK of Table I (device axes), eq. 3, eq. 5.
+pub fn map_dh(chain: &DhChain<6>, mapping: &WorkspaceMapping, q_dh_rad: [f64; 6]) -> Mapped {
+    let stylus_device = chain.fk(&q_dh_rad);
+    let aligned = align_omni_pose(&stylus_device);
+    let p_mm = Point3::from(aligned.translation.vector * 1000.0);
+    let p_slave = mapping.master_to_slave(&p_mm);
+    let r_slave = UnitQuaternion::from_rotation_matrix(&mapping.rotation()) * aligned.rotation;
+    Mapped {
+        q_dh_rad,
+        stylus_device,
+        mapped_slave: Isometry3::from_parts(Translation3::from(p_slave.coords), r_slave),
+    }
+}
+
+/// Stiffness felt at the stylus per unit of `K_f`: a stylus displacement of 1 m moves the
+/// target by `1000 · S · scale` m (S in m/mm), so the spring the operator feels is
+/// `K_f · 1000 · max(S) · scale` N/m.
+pub fn device_stiffness_per_k_f(mapping: &WorkspaceMapping, motion_scale: f64) -> f64 {
+    1000.0 * mapping.scale_m_per_mm.max() * motion_scale
+}
+
+fn to_pose(iso: &Isometry3<f64>) -> Pose {
+    let q = iso.rotation.quaternion();
+    Pose {
+        position_m: [iso.translation.x, iso.translation.y, iso.translation.z],
+        orientation_wxyz: [q.w, q.i, q.j, q.k],
+    }
+}
+
+/// The mode the master commands.
+pub fn mode_name(mode: ControlMode) -> &'static str {
+    match mode {
+        ControlMode::TaskSpace => "task-space",
+        ControlMode::JointSpace => "joint-space",
+    }
+}

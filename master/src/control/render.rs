@@ -1,0 +1,215 @@
+//! Force rendering: equation (10), gain shaping (ramp in, fade out), delay-scheduled
+//! damping, clamping.
+
+use nalgebra::{Point3, Vector3};
+use teleop_kinematics::frames::baxter_to_omni_vector;
+use teleop_kinematics::mapping::WorkspaceMapping;
+use teleop_protocol::slave_to_master::State;
+
+use super::config::{DampingConfig, DesiredVariant, ForceConfig};
+use super::events::{ControlEvent, ControlEvents};
+use super::history::TargetHistory;
+
+/// Damping chosen for a round trip.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DampingSchedule {
+    /// Viscous damping at the stylus, N·s/m.
+    pub damping_n_s_per_m: f64,
+    /// Factor applied to the spring (1 unless the damping hit its maximum).
+    pub stiffness_scale: f64,
+    /// True when the damping needed exceeded the maximum.
+    pub saturated: bool,
+}
+
+impl DampingSchedule {
+    /// `B = max(min, factor · K_dev · (τ + lag))`. When that exceeds `max`, `B = max` and the
+    /// spring is scaled down by `max / B_needed`, so that `B ≥ factor · K_effective · (τ + lag)`
+    /// holds in every case (the delayed spring stays passive).
+    pub fn schedule(cfg: &DampingConfig, k_dev_n_per_m: f64, rtt_s: f64) -> DampingSchedule {
+        let tau = rtt_s.max(0.0) + cfg.servo_lag_s;
+        let needed = cfg.passivity_factor * k_dev_n_per_m * tau;
+        if needed > cfg.max_n_s_per_m {
+            DampingSchedule {
+                damping_n_s_per_m: cfg.max_n_s_per_m,
+                stiffness_scale: cfg.max_n_s_per_m / needed,
+                saturated: true,
+            }
+        } else {
+            DampingSchedule {
+                damping_n_s_per_m: needed.max(cfg.min_n_s_per_m),
+                stiffness_scale: 1.0,
+                saturated: false,
+            }
+        }
+    }
+}
+
+pub(crate) struct RenderInput<'a> {
+    pub(crate) engaged: bool,
+    pub(crate) usable: bool,
+    pub(crate) state: Option<&'a State>,
+    pub(crate) current_target_m: Point3<f64>,
+    pub(crate) stylus_device_m: Option<Point3<f64>>,
+    pub(crate) now_ns: u64,
+    pub(crate) device_stiffness_per_k_f: f64,
+    pub(crate) mapping: &'a WorkspaceMapping,
+    pub(crate) max_force_n: f64,
+}
+
+pub(crate) struct RenderOutput {
+    pub(crate) force_n: Vector3<f64>,
+    pub(crate) gain: f64,
+    pub(crate) spring_force_n: Vector3<f64>,
+    pub(crate) damping_force_n: Vector3<f64>,
+    pub(crate) damping: DampingSchedule,
+    pub(crate) velocity_m_s: Vector3<f64>,
+}
+
+#[derive(Debug, Clone)]
+pub(crate) struct ForceRenderer {
+    cfg: ForceConfig,
+    gain: f64,
+    last_now_ns: Option<u64>,
+    last_stylus_m: Option<Point3<f64>>,
+    velocity_m_s: Vector3<f64>,
+    rtt_estimate_s: f64,
+    rtt_seen: bool,
+    spring_n: Vector3<f64>,
+}
+
+impl ForceRenderer {
+    pub(crate) fn new(cfg: &ForceConfig) -> ForceRenderer {
+        ForceRenderer {
+            cfg: *cfg,
+            gain: 0.0,
+            last_now_ns: None,
+            last_stylus_m: None,
+            velocity_m_s: Vector3::zeros(),
+            rtt_estimate_s: 0.0,
+            rtt_seen: false,
+            spring_n: Vector3::zeros(),
+        }
+    }
+
+    pub(crate) fn reset_gain(&mut self) {
+        self.gain = 0.0;
+        self.spring_n = Vector3::zeros();
+    }
+
+    pub(crate) fn rtt_estimate_s(&self) -> f64 {
+        self.rtt_estimate_s
+    }
+
+    /// Peak-hold estimate: a longer round trip is taken at once, a shorter one only slowly
+    /// (time constant `rtt_decay_s`, per measurement of 1 ms), so one lucky echo never
+    /// removes damping that a jittery link needs.
+    pub(crate) fn observe_rtt(&mut self, rtt_s: f64) {
+        if !rtt_s.is_finite() || rtt_s < 0.0 {
+            return;
+        }
+        if !self.rtt_seen || rtt_s >= self.rtt_estimate_s {
+            self.rtt_estimate_s = rtt_s;
+            self.rtt_seen = true;
+        } else {
+            let w = (1e-3 / self.cfg.damping.rtt_decay_s).min(1.0);
+            self.rtt_estimate_s += (rtt_s - self.rtt_estimate_s) * w;
+        }
+    }
+
+    pub(crate) fn render(
+        &mut self,
+        input: &RenderInput<'_>,
+        history: &TargetHistory,
+        events: &mut ControlEvents,
+    ) -> RenderOutput {
+        let dt_s = self
+            .last_now_ns
+            .map_or(0.0, |t| input.now_ns.saturating_sub(t) as f64 * 1e-9)
+            .min(0.05);
+        self.last_now_ns = Some(input.now_ns);
+
+        // Stylus velocity: finite difference, first-order low-pass.
+        match (input.stylus_device_m, self.last_stylus_m) {
+            (Some(p), Some(prev)) if dt_s > 0.0 => {
+                let raw = (p - prev) / dt_s;
+                let tc = 1.0 / (core::f64::consts::TAU * self.cfg.damping.velocity_cutoff_hz);
+                let a = dt_s / (dt_s + tc);
+                self.velocity_m_s += (raw - self.velocity_m_s) * a;
+            }
+            (None, _) => self.velocity_m_s = Vector3::zeros(),
+            _ => {}
+        }
+        self.last_stylus_m = input.stylus_device_m;
+
+        let k_dev = self.cfg.k_f_n_per_m * input.device_stiffness_per_k_f;
+        let damping = DampingSchedule::schedule(&self.cfg.damping, k_dev, self.rtt_estimate_s);
+        if damping.saturated && input.engaged {
+            events.insert(ControlEvent::DampingSaturated);
+        }
+
+        if !input.engaged {
+            // Disengaged (or clutched, handled by `usable` below): no force at once when the
+            // deadman is released.
+            self.gain = 0.0;
+            self.spring_n = Vector3::zeros();
+            return RenderOutput {
+                force_n: Vector3::zeros(),
+                gain: 0.0,
+                spring_force_n: Vector3::zeros(),
+                damping_force_n: Vector3::zeros(),
+                damping,
+                velocity_m_s: self.velocity_m_s,
+            };
+        }
+
+        if let (true, Some(state)) = (input.usable, input.state) {
+            let error = Vector3::from(state.position_error_m_f64());
+            let slave_force = match self.cfg.desired {
+                DesiredVariant::Echoed => error * self.cfg.k_f_n_per_m,
+                DesiredVariant::Current => match history.get(state.echo_seq) {
+                    Some(echoed_target) => {
+                        (echoed_target.coords + error - input.current_target_m.coords)
+                            * self.cfg.k_f_n_per_m
+                    }
+                    None => {
+                        events.insert(ControlEvent::HistoryMiss);
+                        error * self.cfg.k_f_n_per_m
+                    }
+                },
+            };
+            let master = input.mapping.rotate_slave_to_master(&slave_force);
+            self.spring_n = baxter_to_omni_vector(&master) * damping.stiffness_scale;
+        }
+        // When not usable, the last spring force is kept and faded with the gain.
+
+        let target_gain = if input.usable { 1.0 } else { 0.0 };
+        let rate = if target_gain > self.gain {
+            if self.cfg.ramp_s > 0.0 {
+                dt_s / self.cfg.ramp_s
+            } else {
+                1.0
+            }
+        } else {
+            dt_s / self.cfg.fade_s
+        };
+        self.gain += (target_gain - self.gain).clamp(-rate, rate);
+
+        let damping_n = -self.velocity_m_s * damping.damping_n_s_per_m;
+        let mut force = (self.spring_n + damping_n) * self.gain;
+        let norm = force.norm();
+        if !norm.is_finite() {
+            force = Vector3::zeros();
+        } else if norm > input.max_force_n {
+            force *= input.max_force_n / norm;
+            events.insert(ControlEvent::ForceClamped);
+        }
+        RenderOutput {
+            force_n: force,
+            gain: self.gain,
+            spring_force_n: self.spring_n,
+            damping_force_n: damping_n,
+            damping,
+            velocity_m_s: self.velocity_m_s,
+        }
+    }
+}

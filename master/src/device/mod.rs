@@ -1,0 +1,138 @@
+//! Haptic devices: the trait, the samples they produce and the backends.
+//!
+//! A sample is what OpenHaptics reports for one servo frame: the three actuator ("joint")
+//! angles and the three gimbal angles as the vendor defines them (not DH angles: converting
+//! them is the controller's job, with the device's calibration), the two stylus buttons, and
+//! whether the encoders are calibrated. Backends: [`sim`] (a scripted operator with a hand
+//! model) and [`replay`] (a recording played back verbatim).
+
+mod haptic_device;
+pub mod omni_geometry;
+pub mod recording;
+pub mod replay;
+pub mod sim;
+
+pub use haptic_device::{HapticDevice, ServoCallback, ServoTiming};
+
+use nalgebra::Vector3;
+
+/// The two stylus buttons.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct DeviceButtons {
+    /// Button 1 (dark grey, nearer the tip): operator present, the deadman.
+    pub button1: bool,
+    /// Button 2 (light grey): clutch.
+    pub button2: bool,
+}
+
+/// One servo frame of a device, in the vendor's terms.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DeviceSample {
+    /// Actuator angles as OpenHaptics reports them (`HD_CURRENT_JOINT_ANGLES`), rad.
+    pub joints_rad: [f64; 3],
+    /// Gimbal angles (`HD_CURRENT_GIMBAL_ANGLES`), rad.
+    pub gimbal_rad: [f64; 3],
+    /// Button state.
+    pub buttons: DeviceButtons,
+    /// Encoders calibrated (`hdCheckCalibration() == HD_CALIBRATION_OK`). Positions of an
+    /// uncalibrated device are meaningless; the controller refuses to engage on them.
+    pub calibrated: bool,
+}
+
+impl DeviceSample {
+    /// The raw angles in the kinematics crate's type.
+    pub fn raw_angles(&self) -> teleop_kinematics::omni::OmniRawAngles {
+        teleop_kinematics::omni::OmniRawAngles {
+            joints_rad: self.joints_rad,
+            gimbal_rad: self.gimbal_rad,
+        }
+    }
+
+    /// True when every angle is a finite number.
+    pub fn is_finite(&self) -> bool {
+        self.joints_rad
+            .iter()
+            .chain(&self.gimbal_rad)
+            .all(|v| v.is_finite())
+    }
+}
+
+/// A force to render, in the OpenHaptics device axes (x right, y up, z toward the operator), N.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ForceCommand {
+    /// Force on the stylus, N.
+    pub force_n: Vector3<f64>,
+}
+
+impl ForceCommand {
+    /// No force.
+    pub const ZERO: ForceCommand = ForceCommand {
+        force_n: Vector3::new(0.0, 0.0, 0.0),
+    };
+}
+
+/// Static facts about a device.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DeviceInfo {
+    /// Backend name, for logs and errors.
+    pub name: &'static str,
+    /// Peak force the device can render, N, when it reports one (`HD_NOMINAL_MAX_FORCE`).
+    pub max_force_n: Option<f64>,
+    /// Servo rate the device runs at (self-clocked) or expects (polled), Hz.
+    pub servo_rate_hz: f64,
+}
+
+/// Errors of device backends.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum DeviceError {
+    /// `run_scheduler` on a device that is polled.
+    #[error("device `{device}` is polled: it has no scheduler of its own")]
+    NotSelfClocked {
+        /// Backend name.
+        device: &'static str,
+    },
+    /// A force with a non-finite component was written.
+    #[error("non-finite force [{x}, {y}, {z}] N written to `{device}`")]
+    NonFiniteForce {
+        /// Backend name.
+        device: &'static str,
+        /// Components.
+        x: f64,
+        /// Components.
+        y: f64,
+        /// Components.
+        z: f64,
+    },
+    /// A recording has ended (replay).
+    #[error("recording of `{device}` ended at {end_s} s")]
+    RecordingEnded {
+        /// Backend name.
+        device: &'static str,
+        /// Last time in the recording, s.
+        end_s: f64,
+    },
+    /// The vendor driver reported an error.
+    #[error("device `{device}` failed: {reason}")]
+    Driver {
+        /// Backend name.
+        device: &'static str,
+        /// What the driver said.
+        reason: String,
+    },
+}
+
+/// Checks a force before it reaches a device.
+pub(crate) fn check_force(device: &'static str, force: &ForceCommand) -> Result<(), DeviceError> {
+    let f = force.force_n;
+    if f.iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(DeviceError::NonFiniteForce {
+            device,
+            x: f.x,
+            y: f.y,
+            z: f.z,
+        })
+    }
+}

@@ -1,0 +1,106 @@
+//! Closed-form position kinematics of the Omni's first three joints (Table I), and the
+//! inverse of the raw-angle conversion.
+//!
+//! The simulated operator moves the stylus in Cartesian space and must report what a real
+//! device would: raw actuator and gimbal angles. Joints 4–6 form a spherical wrist, so the
+//! wrist centre depends on `q1..q3` only and has a closed-form inverse:
+//!
+//! ```text
+//! r = L1 cos q2 + L2 sin(q2 + q3)      p = (r cos q1, r sin q1, h)
+//! h = L1 sin q2 − L2 cos(q2 + q3)
+//! ```
+//!
+//! (standard DH with the rows of Table I: α1 = π/2, a2 = L1, α3 = −π/2, d4 = −L2), in the
+//! DH frame 0. The `_device` variants work in the OpenHaptics device axes (x right, y up,
+//! z toward the operator), the frame of the kinematics crate's `omni_chain()` FK and of the
+//! forces written to a device. The elbow branch is the one inside the Omni's limits
+//! (`q3 − π/2 ≤ 0`).
+
+use nalgebra::Point3;
+use teleop_kinematics::omni::{dh_to_device, OmniCalibration, OmniRawAngles};
+
+/// Omni link lengths L1 = L2, m (Table I).
+pub const OMNI_LINK_M: f64 = 0.13335;
+
+/// DH joint limits of the Omni's position joints, rad (Table I: ±60°, 0–105°, ±100°).
+pub const POSITION_LIMITS_RAD: [(f64, f64); 3] = [
+    (-60.0 * DEG, 60.0 * DEG),
+    (0.0, 105.0 * DEG),
+    (-100.0 * DEG, 100.0 * DEG),
+];
+
+/// DH limits of the gimbal joints, rad (Table I: ±145°, ±70°, ±145°).
+pub const GIMBAL_LIMITS_RAD: [(f64, f64); 3] = [
+    (-145.0 * DEG, 145.0 * DEG),
+    (-70.0 * DEG, 70.0 * DEG),
+    (-145.0 * DEG, 145.0 * DEG),
+];
+
+const DEG: f64 = core::f64::consts::PI / 180.0;
+
+/// Wrist-centre position for DH angles `q1..q3`, m, in the DH base frame.
+pub fn wrist_position_m(q_rad: &[f64; 3]) -> Point3<f64> {
+    let [q1, q2, q3] = *q_rad;
+    let r = OMNI_LINK_M * q2.cos() + OMNI_LINK_M * (q2 + q3).sin();
+    let h = OMNI_LINK_M * q2.sin() - OMNI_LINK_M * (q2 + q3).cos();
+    Point3::new(r * q1.cos(), r * q1.sin(), h)
+}
+
+/// Result of the position inverse kinematics.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PositionIk {
+    /// DH angles `q1..q3`, rad, clamped into [`POSITION_LIMITS_RAD`].
+    pub q_rad: [f64; 3],
+    /// True when the target was out of reach or outside the limits and the answer is the
+    /// nearest pose the mechanism allows (a mechanical stop).
+    pub clamped: bool,
+}
+
+/// DH angles `q1..q3` that put the wrist centre at `p_m` (DH base frame, m).
+///
+/// Targets beyond reach are pulled onto the reachable shell; angles are clamped into the
+/// limits. Never returns non-finite angles for finite input.
+pub fn wrist_ik(p_m: &Point3<f64>) -> PositionIk {
+    let (l1, l2) = (OMNI_LINK_M, OMNI_LINK_M);
+    let r = (p_m.x * p_m.x + p_m.y * p_m.y).sqrt();
+    let q1 = if r > 1e-12 { p_m.y.atan2(p_m.x) } else { 0.0 };
+    let h = p_m.z;
+    let d2 = r * r + h * h;
+    let reach_min = 1e-6;
+    let mut clamped = false;
+    let cos_beta_raw = (d2 - l1 * l1 - l2 * l2) / (2.0 * l1 * l2);
+    let cos_beta = if !(-1.0..=1.0).contains(&cos_beta_raw) || d2.sqrt() < reach_min {
+        clamped = true;
+        cos_beta_raw.clamp(-1.0, 1.0)
+    } else {
+        cos_beta_raw
+    };
+    // Elbow branch with sin(beta) <= 0, beta = q3 - pi/2.
+    let beta = -cos_beta.acos();
+    let q3 = core::f64::consts::FRAC_PI_2 + beta;
+    let q2 = h.atan2(r) - (l2 * beta.sin()).atan2(l1 + l2 * beta.cos());
+    let mut q = [q1, q2, q3];
+    for (v, (lo, hi)) in q.iter_mut().zip(POSITION_LIMITS_RAD) {
+        if *v < lo || *v > hi {
+            clamped = true;
+            *v = v.clamp(lo, hi);
+        }
+    }
+    PositionIk { q_rad: q, clamped }
+}
+
+/// Wrist-centre position in the device axes, m.
+pub fn wrist_position_device_m(q_rad: &[f64; 3]) -> Point3<f64> {
+    dh_to_device() * wrist_position_m(q_rad)
+}
+
+/// [`wrist_ik`] for a position in the device axes, m.
+pub fn wrist_ik_device(p_device_m: &Point3<f64>) -> PositionIk {
+    wrist_ik(&(dh_to_device().inverse() * p_device_m))
+}
+
+/// Inverse of [`teleop_kinematics::omni::raw_to_dh`]: the raw angles a device with
+/// calibration `cal` reports when its DH angles are `q_dh_rad`.
+pub fn dh_to_raw(q_dh_rad: &[f64; 6], cal: &OmniCalibration) -> OmniRawAngles {
+    teleop_kinematics::omni::dh_to_raw(q_dh_rad, cal)
+}
