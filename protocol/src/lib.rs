@@ -1,2 +1,39 @@
 //! The teleoperation protocol: what master and slave say to each other and how it travels.
+//!
+//! The crate is split so that the parts a peer in another language must agree on (the
+//! messages and their bytes) stay separate from how they travel (the Zenoh [`link`]) and from
+//! how the link is measured ([`stats`]):
+//!
+//! - [`master_to_slave`] and [`slave_to_master`]: one file per direction, every message a
+//!   plain `Copy` struct except the handshake pair, which owns strings.
+//! - [`codec`]: the one [`codec::encode`] and the one [`codec::decode`]; a version header is
+//!   read before anything else so that a peer of another version is rejected by name.
+//! - [`keys`]: every key expression, built in one place from robot and arm names.
+//! - [`mailbox`]: the lock-free latest-value slot between the network and a 1 kHz loop.
+//! - [`time`]: the monotonic clock every `_ns` field is stamped with.
+//! - [`stats`]: RTT, clock offset, jitter, loss and state age in HDR histograms.
+//! - [`link`]: the Zenoh session, typed publishers and subscribers, handshake, liveliness.
+//!
+//! The wire format is specified byte by byte in `PROTOCOL.md` next to this crate.
 #![warn(missing_docs)]
+
+pub mod codec;
+pub mod common;
+pub mod keys;
+// LINK
+pub mod mailbox;
+pub mod master_to_slave;
+pub mod slave_to_master;
+// STATS
+pub mod time;
+
+pub use codec::{decode, encode, encode_to_vec, DecodeError, EncodeError, WireMessage};
+pub use common::{
+    Buttons, CommandCounters, ControlMode, FaultCode, JointInfo, Pose, Role, SlaveMode, Verdict,
+};
+pub use master_to_slave::{Command, Hello, Probe};
+pub use slave_to_master::{ProbeReply, State, Welcome};
+
+/// The protocol version this build speaks. It is the first field of every payload and the
+/// `v<major>` segment of every key expression; peers of another version are rejected.
+pub const PROTOCOL_VERSION: u16 = 1;

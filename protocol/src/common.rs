@@ -1,0 +1,170 @@
+//! Types both directions share: poses, modes, buttons, fault codes, counters, roles.
+//!
+//! They are plain `Copy` values (no heap) so that the messages built from them fit in a
+//! [`crate::mailbox::Mailbox`]. Every enum has explicit wire tags; the tags are part of the
+//! protocol and never change within a protocol version.
+
+use serde::{Deserialize, Serialize};
+
+/// A rigid pose: position in metres and orientation as a unit quaternion `[w, x, y, z]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Pose {
+    /// Position in metres.
+    pub position_m: [f64; 3],
+    /// Orientation as a unit quaternion, scalar first: `[w, x, y, z]`.
+    pub orientation_wxyz: [f64; 4],
+}
+
+impl Pose {
+    /// The identity pose: origin, no rotation.
+    pub const IDENTITY: Pose = Pose {
+        position_m: [0.0; 3],
+        orientation_wxyz: [1.0, 0.0, 0.0, 0.0],
+    };
+}
+
+impl Default for Pose {
+    fn default() -> Self {
+        Pose::IDENTITY
+    }
+}
+
+/// How the slave should interpret a [`crate::Command`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[repr(u8)]
+pub enum ControlMode {
+    /// Track `Command.pose` with the slave's own inverse kinematics (wire tag 0).
+    #[default]
+    TaskSpace = 0,
+    /// Map `Command.omni_angles_rad` joint by joint (wire tag 1).
+    JointSpace = 1,
+}
+
+/// The stylus buttons as the master interprets them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+pub struct Buttons {
+    /// The operator holds the dead-man button: motion is allowed.
+    pub operator_present: bool,
+    /// The clutch is pressed: the slave holds while the operator repositions the stylus.
+    pub clutch: bool,
+}
+
+/// The slave's safety state machine, `Disabled → Holding → Engaged`, and `Fault`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[repr(u8)]
+pub enum SlaveMode {
+    /// Motors off or not commanded (wire tag 0).
+    #[default]
+    Disabled = 0,
+    /// Enabled and holding position; waiting for an operator action (wire tag 1).
+    Holding = 1,
+    /// Tracking the master's commands (wire tag 2).
+    Engaged = 2,
+    /// Stopped by a fault; see [`FaultCode`] (wire tag 3).
+    Fault = 3,
+}
+
+/// Why the slave is in [`SlaveMode::Fault`] (or why it last left `Engaged`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[repr(u8)]
+#[non_exhaustive]
+pub enum FaultCode {
+    /// No fault (wire tag 0).
+    #[default]
+    None = 0,
+    /// The arm backend reported an error (wire tag 1).
+    ArmFault = 1,
+    /// An emergency stop is pressed (wire tag 2).
+    EmergencyStop = 2,
+    /// The tracking error exceeded its limit (wire tag 3).
+    TrackingErrorLimit = 3,
+    /// A command carried a value the slave cannot execute (wire tag 4).
+    InvalidCommand = 4,
+    /// Inverse kinematics failed to converge (wire tag 5).
+    IkFailure = 5,
+    /// The master's liveliness token disappeared (wire tag 6).
+    PeerLost = 6,
+    /// The handshake failed (wire tag 7).
+    HandshakeRejected = 7,
+    /// No valid command within the command timeout (wire tag 8).
+    CommandTimeout = 8,
+    /// An internal error of the slave program (wire tag 9).
+    Internal = 9,
+}
+
+/// What the slave counted about the commands it received (since it started).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+pub struct CommandCounters {
+    /// Commands dropped because they were too old when read.
+    pub stale: u32,
+    /// Commands dropped because their sequence number was not newer than the last applied.
+    pub reordered: u32,
+    /// Payloads on the command key that failed to decode or validate.
+    pub invalid: u32,
+}
+
+/// Which program a peer is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[repr(u8)]
+pub enum Role {
+    /// The operator side, next to the haptic device (wire tag 0).
+    Master = 0,
+    /// The robot side, next to the arm (wire tag 1).
+    Slave = 1,
+}
+
+impl Role {
+    /// The lower-case name used in key expressions (`master`, `slave`).
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            Role::Master => "master",
+            Role::Slave => "slave",
+        }
+    }
+
+    /// The other side.
+    pub const fn peer(self) -> Role {
+        match self {
+            Role::Master => Role::Slave,
+            Role::Slave => Role::Master,
+        }
+    }
+}
+
+impl core::fmt::Display for Role {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// The slave's answer to a [`crate::Hello`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[repr(u8)]
+#[non_exhaustive]
+pub enum Verdict {
+    /// The hello matched: the master may start sending commands (wire tag 0).
+    Accepted = 0,
+    /// The hello carried another protocol version (wire tag 1).
+    VersionMismatch = 1,
+    /// The hello did not come from a master (wire tag 2).
+    WrongRole = 2,
+    /// The hello named another robot (wire tag 3).
+    WrongRobot = 3,
+    /// The hello named another arm (wire tag 4).
+    WrongArm = 4,
+    /// The hello did not decode (wire tag 5).
+    Malformed = 5,
+}
+
+/// One joint of the slave's arm as announced in [`crate::Welcome`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct JointInfo {
+    /// The joint's name on the robot (`left_s0`, ...).
+    pub name: String,
+    /// Lower position limit, radians.
+    pub lower_rad: f64,
+    /// Upper position limit, radians.
+    pub upper_rad: f64,
+    /// Velocity limit, radians per second.
+    pub max_velocity_rad_s: f64,
+}

@@ -1,0 +1,134 @@
+//! Every key expression of the protocol, built in one place.
+//!
+//! Layout: `teleop/v<major>/<robot>/<arm>/{cmd,state,hello,probe,probe_reply,alive/<role>}`.
+//! The version segment keeps peers of different major versions from ever seeing each other's
+//! control traffic; robot and arm come from configuration (`baxter`, `left`).
+
+use crate::common::Role;
+use crate::PROTOCOL_VERSION;
+
+/// Why a robot or arm name cannot be part of a key expression.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum KeyError {
+    /// The name is empty, too long, or contains characters other than `[A-Za-z0-9_-]`.
+    #[error("{what} name {name:?} must be 1 to 64 characters of [A-Za-z0-9_-]")]
+    BadName {
+        /// `robot` or `arm`.
+        what: &'static str,
+        /// The rejected name.
+        name: String,
+    },
+}
+
+/// The key expressions of one robot arm.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct KeySpace {
+    prefix: String,
+    robot: String,
+    arm: String,
+}
+
+fn check_name(what: &'static str, name: &str) -> Result<(), KeyError> {
+    let ok = !name.is_empty()
+        && name.len() <= crate::codec::MAX_NAME_LEN
+        && name
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
+    if ok {
+        Ok(())
+    } else {
+        Err(KeyError::BadName {
+            what,
+            name: name.to_owned(),
+        })
+    }
+}
+
+impl KeySpace {
+    /// The key space of `robot`/`arm` (e.g. `baxter`, `left`), checked so that the names
+    /// cannot inject key-expression syntax (`*`, `/`, `$`).
+    pub fn new(robot: &str, arm: &str) -> Result<KeySpace, KeyError> {
+        check_name("robot", robot)?;
+        check_name("arm", arm)?;
+        Ok(KeySpace {
+            prefix: format!("teleop/v{PROTOCOL_VERSION}/{robot}/{arm}"),
+            robot: robot.to_owned(),
+            arm: arm.to_owned(),
+        })
+    }
+
+    /// The robot name.
+    pub fn robot(&self) -> &str {
+        &self.robot
+    }
+
+    /// The arm name.
+    pub fn arm(&self) -> &str {
+        &self.arm
+    }
+
+    /// `teleop/v1/<robot>/<arm>`.
+    pub fn prefix(&self) -> &str {
+        &self.prefix
+    }
+
+    /// Commands, master → slave.
+    pub fn cmd(&self) -> String {
+        format!("{}/cmd", self.prefix)
+    }
+
+    /// States, slave → master.
+    pub fn state(&self) -> String {
+        format!("{}/state", self.prefix)
+    }
+
+    /// The handshake queryable (the slave declares it, the master queries it).
+    pub fn hello(&self) -> String {
+        format!("{}/hello", self.prefix)
+    }
+
+    /// Probes, master → slave.
+    pub fn probe(&self) -> String {
+        format!("{}/probe", self.prefix)
+    }
+
+    /// Probe replies, slave → master.
+    pub fn probe_reply(&self) -> String {
+        format!("{}/probe_reply", self.prefix)
+    }
+
+    /// The liveliness token of `role`.
+    pub fn alive(&self, role: Role) -> String {
+        format!("{}/alive/{}", self.prefix, role.as_str())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn keys_follow_the_layout() {
+        let k = KeySpace::new("baxter", "left").unwrap();
+        assert_eq!(k.cmd(), "teleop/v1/baxter/left/cmd");
+        assert_eq!(k.state(), "teleop/v1/baxter/left/state");
+        assert_eq!(k.hello(), "teleop/v1/baxter/left/hello");
+        assert_eq!(k.probe(), "teleop/v1/baxter/left/probe");
+        assert_eq!(k.probe_reply(), "teleop/v1/baxter/left/probe_reply");
+        assert_eq!(k.alive(Role::Master), "teleop/v1/baxter/left/alive/master");
+        assert_eq!(k.alive(Role::Slave), "teleop/v1/baxter/left/alive/slave");
+    }
+
+    #[test]
+    fn names_with_key_syntax_are_rejected() {
+        for bad in ["", "a/b", "*", "**", "a$b", "left arm", &"x".repeat(65)] {
+            let err = KeySpace::new("baxter", bad).unwrap_err();
+            assert!(
+                matches!(err, KeyError::BadName { what: "arm", .. }),
+                "{bad:?}"
+            );
+            assert!(KeySpace::new(bad, "left").is_err());
+        }
+    }
+}

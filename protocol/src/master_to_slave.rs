@@ -1,0 +1,227 @@
+//! Messages from the master (operator side) to the slave (robot side).
+//!
+//! Wire layouts (after the header, see [`crate::codec`]) are listed on each type, in field
+//! order; `PROTOCOL.md` has the byte-level details.
+
+use crate::codec::{
+    check_position, check_quaternion, check_symmetric, DecodeError, EncodeError, MessageKind,
+    Reader, WireMessage, Writer, HEADER_MAX_LEN, MAX_ANGLE_RAD, MAX_NAME_LEN,
+};
+use crate::common::{Buttons, ControlMode, Pose, Role};
+use serde::{Deserialize, Serialize};
+
+/// The master's command, sent at the haptic rate (1 kHz) while the link is up.
+///
+/// Wire body: `seq` varint, `sent_ns` varint, `mode` tag, `pose.position_m` 3×f64,
+/// `pose.orientation_wxyz` 4×f64, `omni_angles_rad` 6×f64, `buttons.operator_present` bool,
+/// `buttons.clutch` bool, `engage_epoch` varint. At most 134 bytes with this build's 2-byte header.
+///
+/// Timing rules: `seq` grows by one per command sent; `sent_ns` is the master's
+/// [`crate::time::monotonic_ns`] when it was encoded. The slave drops a command whose `seq`
+/// is not above the last one it applied, and holds when none arrived within its timeout.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Command {
+    /// Sequence number, one more than the previous command.
+    pub seq: u64,
+    /// The master's monotonic clock when sent, nanoseconds.
+    pub sent_ns: u64,
+    /// Which part of the command the slave tracks.
+    pub mode: ControlMode,
+    /// Absolute desired pose in the slave's base frame (metres, unit quaternion).
+    pub pose: Pose,
+    /// The Omni's six DH joint angles, radians (for joint-space mode and recording).
+    pub omni_angles_rad: [f64; 6],
+    /// The stylus buttons.
+    pub buttons: Buttons,
+    /// Changes at every new engagement; the slave re-captures its offsets when it changes.
+    pub engage_epoch: u32,
+}
+
+impl Default for Command {
+    fn default() -> Self {
+        Command {
+            seq: 0,
+            sent_ns: 0,
+            mode: ControlMode::TaskSpace,
+            pose: Pose::IDENTITY,
+            omni_angles_rad: [0.0; 6],
+            buttons: Buttons::default(),
+            engage_epoch: 0,
+        }
+    }
+}
+
+pub(crate) fn write_pose(
+    w: &mut Writer<'_>,
+    pose: &Pose,
+    position_field: &'static str,
+    orientation_field: &'static str,
+) -> Result<(), EncodeError> {
+    check_position(position_field, &pose.position_m)?;
+    check_quaternion(orientation_field, &pose.orientation_wxyz)?;
+    w.f64s(position_field, &pose.position_m)?;
+    w.f64s(orientation_field, &pose.orientation_wxyz)
+}
+
+pub(crate) fn read_pose(
+    r: &mut Reader<'_>,
+    position_field: &'static str,
+    orientation_field: &'static str,
+) -> Result<Pose, DecodeError> {
+    let position_m = r.f64s::<3>(position_field)?;
+    check_position(position_field, &position_m)?;
+    let orientation_wxyz = r.f64s::<4>(orientation_field)?;
+    check_quaternion(orientation_field, &orientation_wxyz)?;
+    Ok(Pose {
+        position_m,
+        orientation_wxyz,
+    })
+}
+
+pub(crate) fn read_role(r: &mut Reader<'_>, field: &'static str) -> Result<Role, DecodeError> {
+    match r.tag(field)? {
+        0 => Ok(Role::Master),
+        1 => Ok(Role::Slave),
+        tag => Err(DecodeError::UnknownTag { field, tag }),
+    }
+}
+
+impl WireMessage for Command {
+    const KIND: MessageKind = MessageKind::Command;
+    const MAX_ENCODED_LEN: usize = HEADER_MAX_LEN + 10 + 10 + 1 + 7 * 8 + 6 * 8 + 2 + 5;
+
+    fn encode_body(&self, w: &mut Writer<'_>) -> Result<(), EncodeError> {
+        check_symmetric(
+            "Command.omni_angles_rad",
+            &self.omni_angles_rad,
+            MAX_ANGLE_RAD,
+        )?;
+        w.varint("Command.seq", self.seq)?;
+        w.varint("Command.sent_ns", self.sent_ns)?;
+        w.varint("Command.mode", self.mode as u64)?;
+        write_pose(
+            w,
+            &self.pose,
+            "Command.pose.position_m",
+            "Command.pose.orientation_wxyz",
+        )?;
+        w.f64s("Command.omni_angles_rad", &self.omni_angles_rad)?;
+        w.bool(
+            "Command.buttons.operator_present",
+            self.buttons.operator_present,
+        )?;
+        w.bool("Command.buttons.clutch", self.buttons.clutch)?;
+        w.varint("Command.engage_epoch", u64::from(self.engage_epoch))
+    }
+
+    fn decode_body(r: &mut Reader<'_>) -> Result<Self, DecodeError> {
+        let seq = r.varint("Command.seq")?;
+        let sent_ns = r.varint("Command.sent_ns")?;
+        let mode = match r.tag("Command.mode")? {
+            0 => ControlMode::TaskSpace,
+            1 => ControlMode::JointSpace,
+            tag => {
+                return Err(DecodeError::UnknownTag {
+                    field: "Command.mode",
+                    tag,
+                })
+            }
+        };
+        let pose = read_pose(
+            r,
+            "Command.pose.position_m",
+            "Command.pose.orientation_wxyz",
+        )?;
+        let omni_angles_rad = r.f64s::<6>("Command.omni_angles_rad")?;
+        check_symmetric("Command.omni_angles_rad", &omni_angles_rad, MAX_ANGLE_RAD)?;
+        let operator_present = r.bool("Command.buttons.operator_present")?;
+        let clutch = r.bool("Command.buttons.clutch")?;
+        let engage_epoch = r.u32("Command.engage_epoch")?;
+        Ok(Command {
+            seq,
+            sent_ns,
+            mode,
+            pose,
+            omni_angles_rad,
+            buttons: Buttons {
+                operator_present,
+                clutch,
+            },
+            engage_epoch,
+        })
+    }
+}
+
+/// The master's handshake request, sent as a query on the `hello` key before any command.
+///
+/// Wire body: `role` tag, `robot` string, `arm` string, `software_version` string (each at
+/// most [`MAX_NAME_LEN`] bytes). The protocol version is the header's.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Hello {
+    /// The sender's role (a master says [`Role::Master`]).
+    pub role: Role,
+    /// The robot the master wants to drive (`baxter`).
+    pub robot: String,
+    /// The arm the master wants to drive (`left`).
+    pub arm: String,
+    /// The sender's software version (informative, e.g. the crate version).
+    pub software_version: String,
+}
+
+impl WireMessage for Hello {
+    const KIND: MessageKind = MessageKind::Hello;
+    const MAX_ENCODED_LEN: usize = HEADER_MAX_LEN + 5 + 3 * (2 + MAX_NAME_LEN);
+
+    fn encode_body(&self, w: &mut Writer<'_>) -> Result<(), EncodeError> {
+        w.varint("Hello.role", self.role as u64)?;
+        w.str("Hello.robot", &self.robot, MAX_NAME_LEN)?;
+        w.str("Hello.arm", &self.arm, MAX_NAME_LEN)?;
+        w.str(
+            "Hello.software_version",
+            &self.software_version,
+            MAX_NAME_LEN,
+        )
+    }
+
+    fn decode_body(r: &mut Reader<'_>) -> Result<Self, DecodeError> {
+        let role = read_role(r, "Hello.role")?;
+        let robot = r.str("Hello.robot", MAX_NAME_LEN)?.to_owned();
+        let arm = r.str("Hello.arm", MAX_NAME_LEN)?.to_owned();
+        let software_version = r.str("Hello.software_version", MAX_NAME_LEN)?.to_owned();
+        Ok(Hello {
+            role,
+            robot,
+            arm,
+            software_version,
+        })
+    }
+}
+
+/// A link probe: measures the raw round trip without the control loop. The slave answers
+/// each one at once with a [`crate::ProbeReply`].
+///
+/// Wire body: `seq` varint, `sent_ns` varint.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct Probe {
+    /// Sequence number of the probe.
+    pub seq: u64,
+    /// The master's monotonic clock when sent, nanoseconds.
+    pub sent_ns: u64,
+}
+
+impl WireMessage for Probe {
+    const KIND: MessageKind = MessageKind::Probe;
+    const MAX_ENCODED_LEN: usize = HEADER_MAX_LEN + 2 * 10;
+
+    fn encode_body(&self, w: &mut Writer<'_>) -> Result<(), EncodeError> {
+        w.varint("Probe.seq", self.seq)?;
+        w.varint("Probe.sent_ns", self.sent_ns)
+    }
+
+    fn decode_body(r: &mut Reader<'_>) -> Result<Self, DecodeError> {
+        Ok(Probe {
+            seq: r.varint("Probe.seq")?,
+            sent_ns: r.varint("Probe.sent_ns")?,
+        })
+    }
+}
