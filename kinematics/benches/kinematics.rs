@@ -3,13 +3,17 @@
 //! `cargo bench -p teleop-kinematics --bench kinematics`
 
 use std::hint::black_box;
+use std::time::Duration;
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use nalgebra::{Point3, Translation3};
 use teleop_kinematics::baxter::{baxter_arm, BaxterLengths, Side, NEUTRAL_POSE_RAD};
 use teleop_kinematics::clik::{Clik, ClikConfig, ClikMethod, ClikTask};
 use teleop_kinematics::force::ForceLaw;
+use teleop_kinematics::ik::{IkConfig, IkSolver};
 use teleop_kinematics::mapping::WorkspaceMapping;
+use teleop_kinematics::omni::omni_chain;
+use teleop_kinematics::workspace::{monte_carlo, sample_joints, DEFAULT_SAMPLES};
 
 fn fk(c: &mut Criterion) {
     let arm = baxter_arm(Side::Left, BaxterLengths::Paper);
@@ -68,6 +72,35 @@ fn clik(c: &mut Criterion) {
     }
 }
 
+fn ik(c: &mut Criterion) {
+    let arm = baxter_arm(Side::Left, BaxterLengths::Paper);
+    let solver = IkSolver::new(arm.clone(), IkConfig::default());
+    let seed = arm.mid_limits();
+    // A fixed set of reachable poses, solved in turn from the mid-range seed.
+    let targets: Vec<_> = sample_joints(&arm, 64, 99)
+        .iter()
+        .map(|q| arm.fk(q))
+        .collect();
+    let mut i = 0;
+    c.bench_function("ik solve full pose 1e-5 (mean over 64 random poses)", |b| {
+        b.iter(|| {
+            i = (i + 1) % targets.len();
+            solver.solve(black_box(&targets[i]), &seed, Duration::from_millis(5))
+        })
+    });
+}
+
+fn workspace(c: &mut Criterion) {
+    let arm = baxter_arm(Side::Left, BaxterLengths::Paper);
+    let omni = omni_chain();
+    c.bench_function("monte carlo workspace baxter 8000", |b| {
+        b.iter(|| monte_carlo(&arm, DEFAULT_SAMPLES, black_box(1)))
+    });
+    c.bench_function("monte carlo workspace omni 8000", |b| {
+        b.iter(|| monte_carlo(&omni, DEFAULT_SAMPLES, black_box(1)))
+    });
+}
+
 fn force(c: &mut Criterion) {
     let law = ForceLaw {
         k_f_n_per_m: 50.0,
@@ -84,5 +117,5 @@ fn force(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, fk, clik, force);
+criterion_group!(benches, fk, clik, ik, workspace, force);
 criterion_main!(benches);

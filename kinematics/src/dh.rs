@@ -294,6 +294,16 @@ impl<const N: usize> DhChain<N> {
         Ok(out)
     }
 
+    /// An upper bound of the distance between frame 0's origin and the tool, metres (the sum
+    /// of every link's offset): a point farther from `base` than this is out of reach.
+    pub fn reach_bound_m(&self) -> f64 {
+        self.joints
+            .iter()
+            .map(|j| math::sqrt(j.a_m * j.a_m + j.d_m * j.d_m))
+            .sum::<f64>()
+            + self.tool.translation.vector.norm()
+    }
+
     /// Lower joint limits, radians.
     pub fn lower_limits(&self) -> [f64; N] {
         core::array::from_fn(|i| self.joints[i].lower_rad)

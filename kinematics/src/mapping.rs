@@ -8,6 +8,7 @@
 //! position after equation (3) ([`crate::frames::aligned_position_mm`]).
 
 pub mod fit;
+pub mod grid;
 
 use core::f64::consts::FRAC_PI_4;
 
