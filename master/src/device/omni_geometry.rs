@@ -13,8 +13,7 @@
 //! (standard DH with the rows of Table I: α1 = π/2, a2 = L1, α3 = −π/2, d4 = −L2), in the
 //! DH frame 0. The `_device` variants work in the OpenHaptics device axes (x right, y up,
 //! z toward the operator), the frame of the kinematics crate's `omni_chain()` FK and of the
-//! forces written to a device. The elbow branch is the one inside the Omni's limits
-//! (`q3 − π/2 ≤ 0`).
+//! forces written to a device.
 
 use nalgebra::Point3;
 use teleop_kinematics::omni::{dh_to_device, OmniCalibration, OmniRawAngles};
@@ -58,35 +57,61 @@ pub struct PositionIk {
 
 /// DH angles `q1..q3` that put the wrist centre at `p_m` (DH base frame, m).
 ///
-/// Targets beyond reach are pulled onto the reachable shell; angles are clamped into the
-/// limits. Never returns non-finite angles for finite input.
+/// Of the up to four solutions (waist in front or folded back, two elbow branches) the first
+/// inside the limits is returned, the usual one (wrist in front, elbow below) first. Targets
+/// beyond reach or outside the limits give the usual branch clamped into the limits, flagged.
+/// Never returns non-finite angles for finite input.
 pub fn wrist_ik(p_m: &Point3<f64>) -> PositionIk {
+    use core::f64::consts::{FRAC_PI_2, PI};
     let (l1, l2) = (OMNI_LINK_M, OMNI_LINK_M);
-    let r = (p_m.x * p_m.x + p_m.y * p_m.y).sqrt();
-    let q1 = if r > 1e-12 { p_m.y.atan2(p_m.x) } else { 0.0 };
+    let rho = (p_m.x * p_m.x + p_m.y * p_m.y).sqrt();
     let h = p_m.z;
-    let d2 = r * r + h * h;
-    let reach_min = 1e-6;
-    let mut clamped = false;
+    let d2 = rho * rho + h * h;
     let cos_beta_raw = (d2 - l1 * l1 - l2 * l2) / (2.0 * l1 * l2);
-    let cos_beta = if !(-1.0..=1.0).contains(&cos_beta_raw) || d2.sqrt() < reach_min {
-        clamped = true;
-        cos_beta_raw.clamp(-1.0, 1.0)
-    } else {
-        cos_beta_raw
+    let out_of_reach = !(-1.0..=1.0).contains(&cos_beta_raw);
+    let acos_beta = cos_beta_raw.clamp(-1.0, 1.0).acos();
+    let q1_front = if rho > 1e-12 { p_m.y.atan2(p_m.x) } else { 0.0 };
+    let wrap = |a: f64| {
+        let mut a = a % (2.0 * PI);
+        if a > PI {
+            a -= 2.0 * PI;
+        } else if a <= -PI {
+            a += 2.0 * PI;
+        }
+        a
     };
-    // Elbow branch with sin(beta) <= 0, beta = q3 - pi/2.
-    let beta = -cos_beta.acos();
-    let q3 = core::f64::consts::FRAC_PI_2 + beta;
-    let q2 = h.atan2(r) - (l2 * beta.sin()).atan2(l1 + l2 * beta.cos());
-    let mut q = [q1, q2, q3];
-    for (v, (lo, hi)) in q.iter_mut().zip(POSITION_LIMITS_RAD) {
-        if *v < lo || *v > hi {
-            clamped = true;
-            *v = v.clamp(lo, hi);
+    // Candidates, most usual first: wrist in front of the waist axis (r > 0) or folded back
+    // (waist turned by π, r < 0); elbow with beta = q3 − π/2 below or above the forearm line.
+    let mut first = None;
+    for (q1, r) in [(q1_front, rho), (wrap(q1_front + PI), -rho)] {
+        for beta in [-acos_beta, acos_beta] {
+            let q3 = wrap(FRAC_PI_2 + beta);
+            let q2 = wrap(h.atan2(r) - (l2 * beta.sin()).atan2(l1 + l2 * beta.cos()));
+            let q = [q1, q2, q3];
+            let inside = q
+                .iter()
+                .zip(POSITION_LIMITS_RAD)
+                .all(|(v, (lo, hi))| *v >= lo - 1e-12 && *v <= hi + 1e-12);
+            if inside && !out_of_reach {
+                return PositionIk {
+                    q_rad: core::array::from_fn(|i| {
+                        q[i].clamp(POSITION_LIMITS_RAD[i].0, POSITION_LIMITS_RAD[i].1)
+                    }),
+                    clamped: false,
+                };
+            }
+            first.get_or_insert(q);
         }
     }
-    PositionIk { q_rad: q, clamped }
+    // Nothing inside the limits (or out of reach): the usual branch, clamped — a
+    // mechanical stop.
+    let q = first.unwrap_or([0.0; 3]);
+    PositionIk {
+        q_rad: core::array::from_fn(|i| {
+            q[i].clamp(POSITION_LIMITS_RAD[i].0, POSITION_LIMITS_RAD[i].1)
+        }),
+        clamped: true,
+    }
 }
 
 /// Wrist-centre position in the device axes, m.

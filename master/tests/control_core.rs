@@ -1,0 +1,523 @@
+//! Pure-core tests of the master controller: the mapping chain, engagement and clutch,
+//! and every stage of the force rendering, on an explicit clock.
+
+mod common;
+
+use approx::assert_relative_eq;
+use common::{sample, state, HOME_Q, MS};
+use nalgebra::{Point3, Vector3};
+use teleop_kinematics::frames::baxter_to_omni_vector;
+use teleop_kinematics::mapping::WorkspaceMapping;
+use teleop_master::control::{
+    device_stiffness_per_k_f, ControlConfig, ControlEvent, ControlInput, ControlOutput, Controller,
+    DampingSchedule, DesiredVariant, Engagement,
+};
+use teleop_master::device::omni_geometry::wrist_position_device_m;
+use teleop_master::device::DeviceSample;
+use teleop_protocol::common::SlaveMode;
+use teleop_protocol::slave_to_master::State;
+
+/// Drives a controller tick by tick at 1 kHz and answers each command with a slave state.
+struct Rig {
+    ctl: Controller,
+    now_ns: u64,
+    version: u64,
+    last: Option<(u64, State)>,
+}
+
+impl Rig {
+    fn new(config: ControlConfig) -> Rig {
+        Rig {
+            ctl: Controller::new(config, None).unwrap(),
+            now_ns: 1_000 * MS,
+            version: 0,
+            last: None,
+        }
+    }
+
+    fn tick(&mut self, sample: DeviceSample) -> ControlOutput {
+        self.now_ns += MS;
+        self.ctl.step(&ControlInput {
+            sample,
+            state: self.last,
+            peer_ready: true,
+            now_ns: self.now_ns,
+        })
+    }
+
+    /// A state arrives before the next tick.
+    fn deliver(&mut self, s: State) {
+        self.version += 1;
+        self.last = Some((self.version, s));
+    }
+
+    /// Ticks with the deadman released, then pressed: engaged.
+    fn engage(&mut self) -> ControlOutput {
+        self.tick(sample(HOME_Q, false, false));
+        let out = self.tick(sample(HOME_Q, true, false));
+        assert!(out.events.contains(ControlEvent::Engaged));
+        out
+    }
+
+    /// Ticks `n` times holding `q`, each command answered at once with error `e`.
+    fn run_answered(&mut self, n: usize, q: [f64; 6], e: [f64; 3]) -> ControlOutput {
+        let mut out = None;
+        for _ in 0..n {
+            let o = self.tick(sample(q, true, false));
+            let cmd = o.command.unwrap();
+            self.deliver(state(cmd.seq, cmd.sent_ns, e));
+            out = Some(o);
+        }
+        out.unwrap()
+    }
+}
+
+/// The force the controller should render for a slave-frame error, before gain and clamp.
+fn expected_spring(cfg: &ControlConfig, e: [f64; 3]) -> Vector3<f64> {
+    let f_slave = Vector3::from(e) * cfg.force.k_f_n_per_m;
+    baxter_to_omni_vector(&cfg.mapping.rotate_slave_to_master(&f_slave))
+}
+
+#[test]
+fn mapping_chain_matches_hand_computed_values() {
+    let ctl = Controller::new(ControlConfig::default(), None).unwrap();
+    // All DH angles zero: wrist centre at (L, 0, -L) in DH frame 0 = (0, -L, L) in device
+    // axes; eq. 3 gives (L, 0, -L) in Baxter axes, 133.35 mm each.
+    let m = ctl.map_sample(&sample([0.0; 6], false, false));
+    let l = 0.13335;
+    assert_relative_eq!(
+        m.stylus_device.translation.vector,
+        Vector3::new(0.0, -l, l),
+        epsilon = 1e-12
+    );
+    // Eq. 5 with the paper's left-arm values: S ⊙ p + T, then 45° about z.
+    let x = 0.0041 * 133.35 + 0.701;
+    let y = 0.210;
+    let z = 0.0041 * -133.35 + 0.129;
+    let c = std::f64::consts::FRAC_1_SQRT_2;
+    let expected = Vector3::new(c * (x - y), c * (x + y), z);
+    assert_relative_eq!(m.mapped_slave.translation.vector, expected, epsilon = 1e-12);
+    assert_relative_eq!(
+        expected,
+        Vector3::new(0.733789, 1.030774, -0.417735),
+        epsilon = 1e-6
+    );
+
+    // Raw angles: the waist sign is flipped and the elbow is relative to ground.
+    let s = sample([0.3, 0.5, 0.2, 0.0, 0.0, 0.0], false, false);
+    assert_relative_eq!(s.joints_rad[0], -0.3);
+    assert_relative_eq!(s.joints_rad[2], 0.7);
+    let m = ctl.map_sample(&s);
+    assert_relative_eq!(m.q_dh_rad[..3], [0.3, 0.5, 0.2][..], epsilon = 1e-12);
+    // FK of the kinematics crate agrees with the closed form used by the simulator.
+    let closed = wrist_position_device_m(&[0.3, 0.5, 0.2]);
+    assert_relative_eq!(
+        m.stylus_device.translation.vector,
+        closed.coords,
+        epsilon = 1e-12
+    );
+}
+
+#[test]
+fn commands_carry_the_mapped_pose_mode_and_angles() {
+    let mut rig = Rig::new(ControlConfig::default());
+    let out = rig.engage();
+    let cmd = out.command.unwrap();
+    let mapped = out.telemetry.mapped.unwrap();
+    assert_eq!(cmd.engage_epoch, 1);
+    assert!(cmd.buttons.operator_present && !cmd.buttons.clutch);
+    assert_relative_eq!(
+        Vector3::from(cmd.pose.position_m),
+        mapped.mapped_slave.translation.vector,
+        epsilon = 1e-12
+    );
+    assert_relative_eq!(cmd.omni_angles_rad[..], HOME_Q[..], epsilon = 1e-12);
+    let q = nalgebra::Quaternion::from(nalgebra::Vector4::new(
+        cmd.pose.orientation_wxyz[1],
+        cmd.pose.orientation_wxyz[2],
+        cmd.pose.orientation_wxyz[3],
+        cmd.pose.orientation_wxyz[0],
+    ));
+    assert_relative_eq!(q.norm(), 1.0, epsilon = 1e-12);
+    assert_eq!(cmd.sent_ns, rig.now_ns);
+    // Sequence numbers increase by one per tick.
+    let next = rig.tick(sample(HOME_Q, true, false)).command.unwrap();
+    assert_eq!(next.seq, cmd.seq + 1);
+}
+
+#[test]
+fn engagement_needs_the_link_a_calibrated_device_and_a_fresh_press() {
+    let mut ctl = Controller::new(ControlConfig::default(), None).unwrap();
+    let mut now = 0;
+    let mut step = |ctl: &mut Controller, s: DeviceSample, ready: bool| {
+        now += MS;
+        ctl.step(&ControlInput {
+            sample: s,
+            state: None,
+            peer_ready: ready,
+            now_ns: now,
+        })
+    };
+    // Deadman held from the start, link not ready: refused.
+    let out = step(&mut ctl, sample(HOME_Q, true, false), false);
+    assert!(out.events.contains(ControlEvent::PeerNotReady));
+    assert_eq!(ctl.engagement(), Engagement::Disengaged);
+    // Link ready, but the deadman was held before: press again.
+    let out = step(&mut ctl, sample(HOME_Q, true, false), true);
+    assert!(out.events.contains(ControlEvent::PressAgain));
+    assert_eq!(ctl.engagement(), Engagement::Disengaged);
+    assert!(!out.command.unwrap().buttons.operator_present);
+    // Uncalibrated device: no engagement.
+    step(&mut ctl, sample(HOME_Q, false, false), true);
+    let mut uncal = sample(HOME_Q, true, false);
+    uncal.calibrated = false;
+    let out = step(&mut ctl, uncal, true);
+    assert!(out.events.contains(ControlEvent::NotCalibrated));
+    assert_eq!(ctl.engagement(), Engagement::Disengaged);
+    // Calibrated, released once, pressed: engaged.
+    step(&mut ctl, sample(HOME_Q, false, false), true);
+    let out = step(&mut ctl, sample(HOME_Q, true, false), true);
+    assert!(out.events.contains(ControlEvent::Engaged));
+    // Losing the link disengages; it does not re-engage while the deadman stays held.
+    let out = step(&mut ctl, sample(HOME_Q, true, false), false);
+    assert!(out.events.contains(ControlEvent::Disengaged));
+    let out = step(&mut ctl, sample(HOME_Q, true, false), true);
+    assert_eq!(ctl.engagement(), Engagement::Disengaged, "{:?}", out.events);
+    // Non-finite sample: no command at all.
+    let mut bad = sample(HOME_Q, false, false);
+    bad.joints_rad[1] = f64::NAN;
+    let out = step(&mut ctl, bad, true);
+    assert!(out.command.is_none() && out.events.contains(ControlEvent::InvalidSample));
+    assert_eq!(out.force.force_n, Vector3::zeros());
+}
+
+#[test]
+fn force_is_zero_while_disengaged_and_drops_at_once_on_release() {
+    let cfg = ControlConfig::default();
+    let mut rig = Rig::new(cfg);
+    let e = [0.02, -0.01, 0.005];
+    // Disengaged, slave reporting a large error: no force.
+    for _ in 0..50 {
+        let out = rig.tick(sample(HOME_Q, false, false));
+        let cmd = out.command.unwrap();
+        rig.deliver(state(cmd.seq, cmd.sent_ns, e));
+        assert_eq!(out.force.force_n, Vector3::zeros());
+    }
+    rig.engage();
+    let out = rig.run_answered(1000, HOME_Q, e);
+    assert!(out.force.force_n.norm() > 0.5);
+    // Release: zero in the same tick.
+    let out = rig.tick(sample(HOME_Q, false, false));
+    assert!(out.events.contains(ControlEvent::Disengaged));
+    assert_eq!(out.force.force_n, Vector3::zeros());
+}
+
+#[test]
+fn force_ramps_in_after_engaging_and_points_toward_the_slave() {
+    let mut cfg = ControlConfig::default();
+    cfg.force.damping.min_n_s_per_m = 0.0;
+    let mut rig = Rig::new(cfg);
+    let e = [0.01, 0.0, 0.0];
+    rig.engage();
+    // Every state answered within the tick: rtt 1 ms. Half way through the 0.5 s ramp the
+    // gain is about one half.
+    let out = rig.run_answered(250, HOME_Q, e);
+    assert!(
+        (out.telemetry.gain - 0.5).abs() < 0.01,
+        "{}",
+        out.telemetry.gain
+    );
+    let out = rig.run_answered(300, HOME_Q, e);
+    assert_eq!(out.telemetry.gain, 1.0);
+    let expected = expected_spring(&cfg, e);
+    // Stylus at rest: no damping force.
+    assert_relative_eq!(out.force.force_n, expected, epsilon = 1e-6);
+    assert_relative_eq!(out.force.force_n.norm(), 50.0 * 0.01, epsilon = 1e-6);
+    // Toward the slave: the slave is ahead along +x of the slave frame, so the stylus is
+    // pulled along the direction that moves the target along +x.
+    let ctl = &rig.ctl;
+    let m0 = ctl.map_sample(&sample(HOME_Q, false, false));
+    let dir = out.force.force_n.normalize() * 1e-4;
+    let p_moved = m0.stylus_device.translation.vector + dir;
+    let aligned = teleop_kinematics::frames::omni_to_baxter() * p_moved * 1000.0;
+    let target_moved = cfg.mapping.master_to_slave(&Point3::from(aligned));
+    let delta = target_moved.coords - m0.mapped_slave.translation.vector;
+    assert!(delta.normalize().dot(&Vector3::x()) > 0.999, "{delta}");
+}
+
+#[test]
+fn force_is_clamped_to_the_lower_of_config_and_device_limits() {
+    let mut rig = Rig::new(ControlConfig::default());
+    rig.engage();
+    let out = rig.run_answered(600, HOME_Q, [0.5, 0.0, 0.0]);
+    assert!(out.events.contains(ControlEvent::ForceClamped));
+    assert_relative_eq!(out.force.force_n.norm(), 3.3, epsilon = 1e-9);
+
+    let mut rig = Rig::new(ControlConfig::default());
+    rig.ctl = Controller::new(ControlConfig::default(), Some(2.0)).unwrap();
+    assert_eq!(rig.ctl.max_force_n(), 2.0);
+    rig.engage();
+    let out = rig.run_answered(600, HOME_Q, [0.5, 0.0, 0.0]);
+    assert_relative_eq!(out.force.force_n.norm(), 2.0, epsilon = 1e-9);
+}
+
+#[test]
+fn force_fades_within_50_ms_when_the_state_goes_stale() {
+    let cfg = ControlConfig::default();
+    let mut rig = Rig::new(cfg);
+    rig.engage();
+    let e = [0.02, 0.01, 0.0];
+    let full = rig.run_answered(700, HOME_Q, e).force.force_n.norm();
+    assert!(full > 1.0);
+    // No state for 100 ms: still full force (the timeout is 100 ms).
+    let mut stale_at = None;
+    for k in 1..=200u64 {
+        let out = rig.tick(sample(HOME_Q, true, false));
+        if out.events.contains(ControlEvent::StateStale) {
+            stale_at = Some(k);
+        }
+        match stale_at {
+            None => assert_relative_eq!(out.force.force_n.norm(), full, epsilon = 1e-9),
+            Some(s) if k == s + 25 => {
+                let ratio = out.force.force_n.norm() / full;
+                assert!((ratio - 0.5).abs() < 0.05, "half way: {ratio}");
+            }
+            Some(s) if k >= s + 50 => assert_eq!(out.force.force_n.norm(), 0.0, "tick {k}"),
+            _ => {}
+        }
+    }
+    // The last state was taken in at the first tick above: stale once older than 100 ms.
+    assert_eq!(stale_at, Some(102));
+    // A fresh state again: the force ramps back in, it does not jump.
+    let out = rig.run_answered(1, HOME_Q, e);
+    let out2 = rig.run_answered(1, HOME_Q, e);
+    assert!(
+        out.events.contains(ControlEvent::StateFresh) || out2.force.force_n.norm() < 0.1 * full
+    );
+    assert!(out2.force.force_n.norm() < 0.1 * full);
+}
+
+#[test]
+fn force_fades_when_the_slave_is_not_engaged_and_ignores_echoes_of_an_old_epoch() {
+    let mut rig = Rig::new(ControlConfig::default());
+    rig.engage();
+    let e = [0.02, 0.0, 0.0];
+    let full = rig.run_answered(700, HOME_Q, e).force.force_n.norm();
+    // The slave drops to Holding.
+    let mut faded_by = None;
+    for k in 1..=100 {
+        let out = rig.tick(sample(HOME_Q, true, false));
+        let cmd = out.command.unwrap();
+        let mut s = state(cmd.seq, cmd.sent_ns, e);
+        s.mode = SlaveMode::Holding;
+        rig.deliver(s);
+        if k == 1 {
+            assert!(out.force.force_n.norm() > 0.9 * full);
+        }
+        if faded_by.is_none() && out.force.force_n.norm() == 0.0 {
+            faded_by = Some(k);
+        }
+    }
+    assert!(faded_by.unwrap() <= 52, "{faded_by:?}");
+    // Re-engage (release, press): a state that still answers the old epoch gives no force.
+    rig.tick(sample(HOME_Q, false, false));
+    let out = rig.tick(sample(HOME_Q, true, false));
+    assert_eq!(out.telemetry.engage_epoch, 2);
+    let old = state(5, rig.now_ns - 10 * MS, [0.05, 0.0, 0.0]);
+    for _ in 0..300 {
+        rig.deliver(old);
+        let out = rig.tick(sample(HOME_Q, true, false));
+        assert!(!out.telemetry.state_usable);
+        assert_eq!(out.force.force_n, Vector3::zeros());
+    }
+}
+
+#[test]
+fn clutch_re_indexes_without_a_jump() {
+    let mut rig = Rig::new(ControlConfig::default());
+    rig.engage();
+    let e = [0.0; 3];
+    let before = rig.run_answered(10, HOME_Q, e).command.unwrap();
+    // Clutch pressed: the target freezes while the stylus moves away.
+    let out = rig.tick(sample(HOME_Q, true, true));
+    assert!(out.events.contains(ControlEvent::ClutchPressed));
+    assert_eq!(rig.ctl.engagement(), Engagement::Clutched);
+    let moved = [0.4, 0.9, -0.2, 0.5, 0.1, 0.0];
+    for _ in 0..200 {
+        let out = rig.tick(sample(moved, true, true));
+        let cmd = out.command.unwrap();
+        assert!(cmd.buttons.clutch && cmd.buttons.operator_present);
+        assert_eq!(cmd.pose, before.pose, "target frozen while clutched");
+    }
+    // Motion scale may change now.
+    rig.ctl.set_motion_scale(0.5).unwrap();
+    // Release: the target continues from where it stopped.
+    let out = rig.tick(sample(moved, true, false));
+    assert!(out.events.contains(ControlEvent::ClutchReleased));
+    let cmd = out.command.unwrap();
+    assert_eq!(cmd.engage_epoch, before.engage_epoch + 1);
+    for i in 0..3 {
+        assert!((cmd.pose.position_m[i] - before.pose.position_m[i]).abs() < 1e-12);
+    }
+    for i in 0..4 {
+        assert!((cmd.pose.orientation_wxyz[i] - before.pose.orientation_wxyz[i]).abs() < 1e-9);
+    }
+    // Further motion moves the target relatively, at the new scale.
+    let moved2 = [0.45, 0.9, -0.2, 0.5, 0.1, 0.0];
+    let out = rig.tick(sample(moved2, true, false));
+    let cmd2 = out.command.unwrap();
+    let m1 = rig
+        .ctl
+        .map_sample(&sample(moved, false, false))
+        .mapped_slave
+        .translation
+        .vector;
+    let m2 = rig
+        .ctl
+        .map_sample(&sample(moved2, false, false))
+        .mapped_slave
+        .translation
+        .vector;
+    let d_cmd = Vector3::from(cmd2.pose.position_m) - Vector3::from(cmd.pose.position_m);
+    assert_relative_eq!(d_cmd, (m2 - m1) * 0.5, epsilon = 1e-12);
+    // Scale changes are refused while engaged.
+    assert!(rig.ctl.set_motion_scale(2.0).is_err());
+}
+
+#[test]
+fn damping_is_scheduled_from_the_measured_round_trip() {
+    let cfg = ControlConfig::default();
+    let mut rig = Rig::new(cfg);
+    rig.engage();
+    // States answer the command sent 40 ms earlier.
+    let mut sent: Vec<(u64, u64)> = Vec::new();
+    let mut out = None;
+    for _ in 0..600 {
+        let o = rig.tick(sample(HOME_Q, true, false));
+        let c = o.command.unwrap();
+        sent.push((c.seq, c.sent_ns));
+        if sent.len() > 40 {
+            let (seq, t) = sent[sent.len() - 41];
+            rig.deliver(state(seq, t, [0.0; 3]));
+        }
+        out = Some(o);
+    }
+    let t = out.unwrap().telemetry;
+    assert_relative_eq!(t.rtt_estimate_s, 0.041, epsilon = 1e-9);
+    let k_dev = cfg.force.k_f_n_per_m * device_stiffness_per_k_f(&cfg.mapping, 1.0);
+    let tau = t.rtt_estimate_s + cfg.force.damping.servo_lag_s;
+    assert!(t.damping_n_s_per_m >= 0.22 * k_dev * tau * t.stiffness_scale - 1e-12);
+    assert_relative_eq!(t.damping_n_s_per_m, 0.22 * k_dev * tau, epsilon = 1e-9);
+    assert_eq!(t.stiffness_scale, 1.0);
+
+    // Long delays saturate the damping: the stiffness is lowered so passivity still holds.
+    let d = cfg.force.damping;
+    for rtt in [0.0, 0.01, 0.05, 0.1, 0.3, 1.0] {
+        let s = DampingSchedule::schedule(&d, k_dev, rtt);
+        assert!(s.damping_n_s_per_m <= d.max_n_s_per_m + 1e-12);
+        let needed = 0.22 * k_dev * s.stiffness_scale * (rtt + d.servo_lag_s);
+        assert!(s.damping_n_s_per_m >= needed - 1e-12, "rtt {rtt}: {s:?}");
+        assert_eq!(s.saturated, s.stiffness_scale < 1.0);
+    }
+    assert!(DampingSchedule::schedule(&d, k_dev, 0.3).saturated);
+}
+
+#[test]
+fn damping_opposes_stylus_motion() {
+    let mut cfg = ControlConfig::default();
+    cfg.force.k_f_n_per_m = 0.0; // only damping
+    cfg.force.damping.min_n_s_per_m = 2.0;
+    let mut rig = Rig::new(cfg);
+    rig.engage();
+    rig.run_answered(600, HOME_Q, [0.0; 3]);
+    let mut q = HOME_Q;
+    let mut out = None;
+    for _ in 0..100 {
+        q[0] += 1e-4; // waist turning: the stylus moves sideways
+        let o = rig.tick(sample(q, true, false));
+        let c = o.command.unwrap();
+        rig.deliver(state(c.seq, c.sent_ns, [0.0; 3]));
+        out = Some(o);
+    }
+    let o = out.unwrap();
+    let v = o.telemetry.stylus_velocity_m_s;
+    assert!(v.norm() > 0.01);
+    assert!(o.force.force_n.dot(&v) < 0.0);
+    assert_relative_eq!(o.force.force_n, -v * 2.0, epsilon = 1e-9);
+}
+
+#[test]
+fn echoed_and_current_desired_variants_differ_by_the_motion_during_the_round_trip() {
+    for variant in [DesiredVariant::Echoed, DesiredVariant::Current] {
+        let mut cfg = ControlConfig::default();
+        cfg.force.desired = variant;
+        let mut rig = Rig::new(cfg);
+        rig.engage();
+        let e = [0.001, 0.0, 0.0];
+        rig.run_answered(600, HOME_Q, e);
+        // Echo the command of this tick, then move and render with that (older) echo.
+        let o = rig.tick(sample(HOME_Q, true, false));
+        let c = o.command.unwrap();
+        rig.deliver(state(c.seq, c.sent_ns, e));
+        let moved = [
+            HOME_Q[0] + 0.01,
+            HOME_Q[1],
+            HOME_Q[2],
+            HOME_Q[3],
+            HOME_Q[4],
+            HOME_Q[5],
+        ];
+        let o2 = rig.tick(sample(moved, true, false));
+        let x_then = Vector3::from(c.pose.position_m);
+        let x_now = Vector3::from(o2.command.unwrap().pose.position_m);
+        let slave_err = match variant {
+            DesiredVariant::Echoed => Vector3::from(e),
+            DesiredVariant::Current => x_then + Vector3::from(e) - x_now,
+        };
+        let expected = baxter_to_omni_vector(
+            &cfg.mapping
+                .rotate_slave_to_master(&(slave_err * cfg.force.k_f_n_per_m)),
+        );
+        // The error travels as f32.
+        assert_relative_eq!(o2.telemetry.spring_force_n, expected, epsilon = 1e-7);
+    }
+}
+
+#[test]
+fn the_controller_is_deterministic() {
+    let run = || {
+        let mut rig = Rig::new(ControlConfig::default());
+        rig.engage();
+        let mut log = Vec::new();
+        for k in 0..500 {
+            let mut q = HOME_Q;
+            q[0] += 1e-3 * (k as f64 * 0.01).sin();
+            let o = rig.tick(sample(q, true, k % 200 > 150));
+            if let Some(c) = o.command {
+                rig.deliver(state(c.seq, c.sent_ns, [0.003, -0.002, 0.001]));
+            }
+            log.push((o.force.force_n, o.command.map(|c| c.pose)));
+        }
+        log
+    };
+    assert_eq!(run(), run());
+}
+
+#[test]
+fn configs_out_of_range_name_the_field() {
+    let mut cfg = ControlConfig::default();
+    cfg.force.fade_s = 0.2;
+    let err = Controller::new(cfg, None).unwrap_err();
+    assert!(err.to_string().contains("force.fade_s"), "{err}");
+    let mut cfg = ControlConfig::default();
+    cfg.force.damping.passivity_factor = 0.1;
+    let err = Controller::new(cfg, None).unwrap_err();
+    assert!(err.to_string().contains("passivity_factor"), "{err}");
+    let mut cfg = ControlConfig::default();
+    cfg.mapping = WorkspaceMapping {
+        scale_m_per_mm: Vector3::new(0.0, 1.0, 1.0),
+        ..WorkspaceMapping::paper_left()
+    };
+    let err = Controller::new(cfg, None).unwrap_err();
+    assert!(err.to_string().contains("mapping"), "{err}");
+}
