@@ -143,8 +143,8 @@ fn svg_root(path: &Path, size: (u32, u32)) -> DrawingArea<SVGBackend<'_>, Shift>
     root
 }
 
-fn titled<'a, DB: DrawingBackend>(
-    root: &'a DrawingArea<DB, Shift>,
+fn titled<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
     title: &str,
     figure: &'static str,
 ) -> Result<DrawingArea<DB, Shift>, FigureError>
@@ -326,27 +326,15 @@ pub fn error_and_force(path: &Path, trace: &[TraceSample]) -> Result<(), FigureE
     let root = svg_root(path, (1100, 700));
     let area = titled(&root, "Tracking error and feedback force over time", FIG)?;
     let (top, bottom) = area.split_vertically(330);
-    let series: [(
-        &DrawingArea<_, _>,
-        &str,
-        Box<dyn Fn(&TraceSample) -> f64>,
-        RGBColor,
-    ); 2] = [
-        (
-            &top,
-            "position error (mm)",
-            Box::new(|s: &TraceSample| s.error_m() * 1e3),
-            SLAVE_COLOR,
-        ),
-        (
-            &bottom,
-            "force on the stylus (N)",
-            Box::new(|s: &TraceSample| s.device_force_n),
-            FORCE_COLOR,
-        ),
+    let error_mm = |s: &TraceSample| s.error_m() * 1e3;
+    let force_n = |s: &TraceSample| s.device_force_n;
+    type Value<'a> = &'a dyn Fn(&TraceSample) -> f64;
+    let series: [(&_, &str, Value<'_>, RGBColor); 2] = [
+        (&top, "position error (mm)", &error_mm, SLAVE_COLOR),
+        (&bottom, "force on the stylus (N)", &force_n, FORCE_COLOR),
     ];
     for (panel, label, value, color) in series {
-        let y1 = trace.iter().map(&value).fold(0.0, f64::max).max(1e-6) * 1.1;
+        let y1 = trace.iter().map(value).fold(0.0, f64::max).max(1e-6) * 1.1;
         let mut chart = ChartBuilder::on(panel)
             .margin(12)
             .x_label_area_size(40)

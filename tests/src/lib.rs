@@ -4,3 +4,5 @@
 pub mod figures;
 pub mod lab;
 pub mod link_model;
+pub mod netem;
+pub mod procs;

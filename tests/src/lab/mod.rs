@@ -3,6 +3,7 @@
 
 pub mod bench;
 pub mod kin;
+pub mod netem;
 
 use clap::{Parser, Subcommand};
 
@@ -22,6 +23,8 @@ pub enum Command {
     Kin(kin::KinArgs),
     /// Benchmarks of the link (`bench link`).
     Bench(bench::BenchArgs),
+    /// User-space link emulator (delay, jitter, loss, blackouts) for zenoh over UDP or TCP.
+    Netem(netem::NetemArgs),
 }
 
 /// Runs one parsed command line.
@@ -29,5 +32,6 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Kin(args) => kin::run(args),
         Command::Bench(args) => bench::run(args),
+        Command::Netem(args) => netem::run(args),
     }
 }

@@ -269,7 +269,8 @@ impl Impairer {
         &self.config
     }
 
-    fn in_blackout(&self, now_ns: u64) -> bool {
+    /// Whether `now_ns` falls in a blackout window.
+    pub fn in_blackout(&self, now_ns: u64) -> bool {
         let t_s = now_ns.saturating_sub(self.origin_ns) as f64 * 1e-9;
         self.config
             .blackouts

@@ -39,7 +39,7 @@ fn jitter_without_reorder_keeps_order_and_bounds() {
     for (t, i) in &got {
         let d = t - i * MS;
         assert!(
-            d >= 5 * MS - MS / 10 && d <= 15 * MS + MS / 10 + 5 * MS,
+            (5 * MS - MS / 10..=15 * MS + MS / 10 + 5 * MS).contains(&d),
             "delay {d}"
         );
     }

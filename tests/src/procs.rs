@@ -1,0 +1,167 @@
+//! Running the real programs as child processes: finding their executables, choosing free
+//! loopback ports, and making sure no child outlives the test or the demo that started it.
+
+use anyhow::{bail, Context};
+use std::net::{TcpListener, UdpSocket};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus};
+use std::time::{Duration, Instant};
+
+/// Where the workspace's executables are: next to the running one (a binary in
+/// `target/<profile>/`, a test in `target/<profile>/deps/`).
+pub fn target_dir() -> anyhow::Result<PathBuf> {
+    let exe = std::env::current_exe().context("cannot locate the running executable")?;
+    let mut dir = exe
+        .parent()
+        .context("the running executable has no folder")?
+        .to_path_buf();
+    if dir.file_name().is_some_and(|n| n == "deps") {
+        dir.pop();
+    }
+    Ok(dir)
+}
+
+/// The path of the workspace executable `name` (e.g. `teleop-slave`), which must exist.
+pub fn program(name: &str) -> anyhow::Result<PathBuf> {
+    let path = target_dir()?.join(name);
+    if !path.is_file() {
+        bail!(
+            "{} not found; build it first (cargo build -p {name}, or --release for the demo)",
+            path.display()
+        );
+    }
+    Ok(path)
+}
+
+/// When run through `cargo run`, builds `packages` in the same profile so that their binaries
+/// sit next to this one and are up to date; outside cargo, does nothing.
+pub fn build_siblings(packages: &[&str], release: bool) -> anyhow::Result<()> {
+    let Some(cargo) = std::env::var_os("CARGO") else {
+        return Ok(());
+    };
+    let mut cmd = Command::new(cargo);
+    cmd.arg("build").arg("--quiet");
+    if release {
+        cmd.arg("--release");
+    }
+    for p in packages {
+        cmd.args(["-p", p]);
+    }
+    let status = cmd.status().context("cannot run cargo build")?;
+    if !status.success() {
+        bail!("cargo build of {packages:?} failed ({status})");
+    }
+    Ok(())
+}
+
+/// A free TCP port on 127.0.0.1 (the OS picks it; it is released before returning, so a
+/// program started right after can bind it).
+pub fn free_tcp_port() -> anyhow::Result<u16> {
+    let l = TcpListener::bind("127.0.0.1:0").context("cannot bind a loopback TCP port")?;
+    Ok(l.local_addr()?.port())
+}
+
+/// A free UDP port on 127.0.0.1.
+pub fn free_udp_port() -> anyhow::Result<u16> {
+    let s = UdpSocket::bind("127.0.0.1:0").context("cannot bind a loopback UDP port")?;
+    Ok(s.local_addr()?.port())
+}
+
+/// A child process that is killed (SIGKILL) if still running when dropped.
+#[derive(Debug)]
+pub struct ChildGuard {
+    name: String,
+    child: Option<Child>,
+}
+
+impl ChildGuard {
+    /// Spawns `cmd`, naming it `name` in errors.
+    pub fn spawn(name: &str, cmd: &mut Command) -> anyhow::Result<Self> {
+        let child = cmd
+            .spawn()
+            .with_context(|| format!("cannot start {name} ({cmd:?})"))?;
+        Ok(Self {
+            name: name.to_owned(),
+            child: Some(child),
+        })
+    }
+
+    /// The process id.
+    pub fn id(&self) -> u32 {
+        self.child.as_ref().map_or(0, |c| c.id())
+    }
+
+    /// The child, for its pipes.
+    pub fn child_mut(&mut self) -> &mut Child {
+        self.child.as_mut().expect("child present until waited")
+    }
+
+    /// Sends a signal (e.g. `libc::SIGINT`, `libc::SIGKILL`).
+    pub fn signal(&self, signal: i32) -> anyhow::Result<()> {
+        let pid = i32::try_from(self.id()).context("pid out of range")?;
+        // SAFETY: kill(2) has no memory effects; the pid is our own child's.
+        let rc = unsafe { libc::kill(pid, signal) };
+        if rc != 0 {
+            bail!(
+                "cannot signal {} (pid {pid}): {}",
+                self.name,
+                std::io::Error::last_os_error()
+            );
+        }
+        Ok(())
+    }
+
+    /// Whether it is still running.
+    pub fn running(&mut self) -> bool {
+        matches!(self.child.as_mut().map(|c| c.try_wait()), Some(Ok(None)))
+    }
+
+    /// Waits up to `timeout` for it to exit by itself.
+    pub fn wait_timeout(&mut self, timeout: Duration) -> anyhow::Result<Option<ExitStatus>> {
+        let deadline = Instant::now() + timeout;
+        let child = self.child.as_mut().context("already waited")?;
+        loop {
+            if let Some(status) = child.try_wait()? {
+                return Ok(Some(status));
+            }
+            if Instant::now() >= deadline {
+                return Ok(None);
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    /// SIGINT, then waits up to `grace` for a clean exit, then SIGKILL. Returns the status of
+    /// the clean exit, or an error naming the process if it had to be killed.
+    pub fn stop(&mut self, grace: Duration) -> anyhow::Result<ExitStatus> {
+        if let Some(status) = self.wait_timeout(Duration::ZERO)? {
+            return Ok(status);
+        }
+        self.signal(libc::SIGINT)?;
+        match self.wait_timeout(grace)? {
+            Some(status) => Ok(status),
+            None => {
+                let _ = self.signal(libc::SIGKILL);
+                let _ = self.child.as_mut().map(|c| c.wait());
+                bail!("{} did not exit within {grace:?} of SIGINT", self.name)
+            }
+        }
+    }
+}
+
+impl Drop for ChildGuard {
+    fn drop(&mut self) {
+        if let Some(child) = self.child.as_mut() {
+            if matches!(child.try_wait(), Ok(None)) {
+                let _ = child.kill();
+                let _ = child.wait();
+            }
+        }
+    }
+}
+
+/// Makes `dir` (and parents) and returns it.
+pub fn ensure_dir(dir: &Path) -> anyhow::Result<PathBuf> {
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    Ok(dir.to_path_buf())
+}
