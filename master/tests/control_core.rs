@@ -513,10 +513,12 @@ fn configs_out_of_range_name_the_field() {
     cfg.force.damping.passivity_factor = 0.1;
     let err = Controller::new(cfg, None).unwrap_err();
     assert!(err.to_string().contains("passivity_factor"), "{err}");
-    let mut cfg = ControlConfig::default();
-    cfg.mapping = WorkspaceMapping {
-        scale_m_per_mm: Vector3::new(0.0, 1.0, 1.0),
-        ..WorkspaceMapping::paper_left()
+    let cfg = ControlConfig {
+        mapping: WorkspaceMapping {
+            scale_m_per_mm: Vector3::new(0.0, 1.0, 1.0),
+            ..WorkspaceMapping::paper_left()
+        },
+        ..ControlConfig::default()
     };
     let err = Controller::new(cfg, None).unwrap_err();
     assert!(err.to_string().contains("mapping"), "{err}");
