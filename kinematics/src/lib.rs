@@ -31,3 +31,5 @@ pub mod rng;
 pub mod workspace;
 
 pub use error::KinematicsError;
+/// The linear-algebra crate every signature here uses, so callers need no version of their own.
+pub use nalgebra;
