@@ -3,5 +3,10 @@
 //! haptic loop around it, and the network side.
 #![warn(missing_docs)]
 
+pub mod config;
 pub mod control;
 pub mod device;
+pub mod haptic_loop;
+pub mod net;
+pub mod servo;
+pub mod stats;

@@ -66,6 +66,11 @@ pub trait HapticDevice: Send {
         })
     }
 
+    /// True when the device has nothing more to give (a script or a recording ended).
+    fn finished(&self) -> bool {
+        false
+    }
+
     /// Stops rendering force (called on shutdown and on errors); best effort.
     fn release(&mut self) {
         let _ = self.write_force(&ForceCommand::ZERO, 0);

@@ -97,6 +97,10 @@ impl HapticDevice for ReplayDevice {
         }
     }
 
+    fn finished(&self) -> bool {
+        Self::finished(self)
+    }
+
     fn read(&mut self, now_ns: u64) -> Result<DeviceSample, DeviceError> {
         Ok(self.sample_at(now_ns))
     }

@@ -328,6 +328,10 @@ impl HapticDevice for SimDevice {
         }
     }
 
+    fn finished(&self) -> bool {
+        Self::finished(self)
+    }
+
     fn read(&mut self, now_ns: u64) -> Result<DeviceSample, DeviceError> {
         self.advance_to(now_ns);
         Ok(self.sample())

@@ -1,0 +1,294 @@
+//! The network side: zenoh through the protocol crate's link, on tokio.
+//!
+//! It never touches the haptic loop's timing: the loop writes the newest `Command` into a
+//! mailbox and reads the newest `State` from another; this side publishes the former at the
+//! configured rate (default 1 kHz; lower for thin links — always the newest command, never a
+//! queue) and the subscriber callback stores the latter. Before any command goes out, the
+//! handshake must succeed: same protocol version, the expected robot and arm, and the
+//! slave's joint list must be the arm the master was configured for. A version or arm
+//! mismatch ends the program with a message naming both sides; a slave that does not answer
+//! yet is retried. When the slave's liveliness token is lost, commands stop, the loop is told
+//! the peer is not ready (it disengages), and the handshake starts again.
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use teleop_kinematics::baxter::{joint_names, Side};
+use teleop_protocol::common::Role;
+use teleop_protocol::keys::KeySpace;
+use teleop_protocol::link::{HandshakeError, Link, LinkConfig, LinkError, Received};
+use teleop_protocol::master_to_slave::{Command, Hello};
+use teleop_protocol::slave_to_master::{State, Welcome};
+use teleop_protocol::time::monotonic_ns;
+
+use crate::servo::ServoShared;
+use crate::stats::AtomicHistogram;
+
+/// Configuration of the network side.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NetConfig {
+    /// How to open the zenoh session.
+    pub link: LinkConfig,
+    /// Robot name in the key space (`baxter`).
+    pub robot: String,
+    /// Arm (`left` or `right`).
+    pub arm: Side,
+    /// Commands per second.
+    pub command_rate_hz: f64,
+    /// Wait for a welcome this long per attempt.
+    pub handshake_timeout: Duration,
+}
+
+/// The arm name used in keys and handshakes.
+pub fn side_name(side: Side) -> &'static str {
+    match side {
+        Side::Left => "left",
+        Side::Right => "right",
+    }
+}
+
+/// Counters of the network side, readable from any thread.
+#[derive(Debug)]
+pub struct NetStats {
+    /// Commands published.
+    pub commands_sent: AtomicU64,
+    /// States decoded.
+    pub states_received: AtomicU64,
+    /// States missing by sequence number (gaps).
+    pub states_lost: AtomicU64,
+    /// States older than one already seen.
+    pub states_reordered: AtomicU64,
+    /// Round trip of the command echoed by each state (master clock), 10 µs buckets to 1 s.
+    pub rtt: AtomicHistogram,
+    /// Round trip minus the slave's hold time (network only).
+    pub network_rtt: AtomicHistogram,
+    /// Accepted handshakes.
+    pub handshakes: AtomicU64,
+    /// Handshake done and peer alive.
+    pub ready: AtomicBool,
+    last_state_seq: AtomicU64,
+}
+
+impl Default for NetStats {
+    fn default() -> Self {
+        NetStats {
+            commands_sent: AtomicU64::new(0),
+            states_received: AtomicU64::new(0),
+            states_lost: AtomicU64::new(0),
+            states_reordered: AtomicU64::new(0),
+            rtt: AtomicHistogram::new(10_000, 100_000),
+            network_rtt: AtomicHistogram::new(10_000, 100_000),
+            handshakes: AtomicU64::new(0),
+            ready: AtomicBool::new(false),
+            last_state_seq: AtomicU64::new(0),
+        }
+    }
+}
+
+impl NetStats {
+    /// Counts a received state (called from zenoh's callback: atomics only).
+    pub fn on_state(&self, r: &Received<State>) {
+        self.states_received.fetch_add(1, Ordering::Relaxed);
+        let seq = r.msg.seq;
+        let last = self.last_state_seq.fetch_max(seq, Ordering::Relaxed);
+        if last != 0 && seq > last + 1 {
+            self.states_lost
+                .fetch_add(seq - last - 1, Ordering::Relaxed);
+        } else if seq < last {
+            // Counted as lost when the gap was seen; it arrived after all, out of order.
+            self.states_reordered.fetch_add(1, Ordering::Relaxed);
+            let _ = self
+                .states_lost
+                .fetch_update(Ordering::Relaxed, Ordering::Relaxed, |v| v.checked_sub(1));
+        }
+        let echo = r.msg.echo_sent_ns;
+        if echo > 0 && echo <= r.recv_ns {
+            let rtt = r.recv_ns - echo;
+            self.rtt.record(rtt);
+            let hold = r.msg.slave_sent_ns.saturating_sub(r.msg.slave_recv_ns);
+            self.network_rtt.record(rtt.saturating_sub(hold));
+        }
+    }
+
+    /// Share of states lost, 0..1.
+    pub fn loss_ratio(&self) -> f64 {
+        let lost = self.states_lost.load(Ordering::Relaxed) as f64;
+        let got = self.states_received.load(Ordering::Relaxed) as f64;
+        if lost + got == 0.0 {
+            0.0
+        } else {
+            lost / (lost + got)
+        }
+    }
+}
+
+/// Why the network side stopped.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum NetError {
+    /// The link failed.
+    #[error(transparent)]
+    Link(#[from] LinkError),
+    /// The key space could not be built.
+    #[error("invalid key space: {0}")]
+    Keys(String),
+    /// The handshake failed for a reason that retrying will not fix.
+    #[error("handshake refused: {0}")]
+    Handshake(#[from] HandshakeError),
+    /// The slave drives another arm than configured.
+    #[error("the slave drives joints [{theirs}], the master is configured for [{ours}]")]
+    ArmMismatch {
+        /// Joint names expected.
+        ours: String,
+        /// Joint names the slave reported.
+        theirs: String,
+    },
+}
+
+/// Checks the slave's welcome against the arm the master is configured for.
+pub fn check_welcome(welcome: &Welcome, side: Side) -> Result<(), NetError> {
+    let ours = joint_names(side);
+    let theirs: Vec<&str> = welcome.joints.iter().map(|j| j.name.as_str()).collect();
+    if theirs != ours {
+        return Err(NetError::ArmMismatch {
+            ours: ours.join(", "),
+            theirs: theirs.join(", "),
+        });
+    }
+    for j in &welcome.joints {
+        let sane = j.lower_rad.is_finite()
+            && j.upper_rad.is_finite()
+            && j.lower_rad < j.upper_rad
+            && j.max_velocity_rad_s > 0.0;
+        if !sane {
+            return Err(NetError::ArmMismatch {
+                ours: ours.join(", "),
+                theirs: format!(
+                    "{} with limits [{}, {}] rad, {} rad/s",
+                    j.name, j.lower_rad, j.upper_rad, j.max_velocity_rad_s
+                ),
+            });
+        }
+    }
+    Ok(())
+}
+
+/// The master's hello.
+pub fn hello(keys: &KeySpace) -> Hello {
+    Hello {
+        role: Role::Master,
+        robot: keys.robot().to_owned(),
+        arm: keys.arm().to_owned(),
+        software_version: env!("CARGO_PKG_VERSION").to_owned(),
+    }
+}
+
+/// Handshakes until accepted (retrying while the slave does not answer) or `stop`.
+async fn handshake_until_accepted(
+    link: &Link,
+    keys: &KeySpace,
+    cfg: &NetConfig,
+    stop: &AtomicBool,
+) -> Result<Option<Welcome>, NetError> {
+    let hello = hello(keys);
+    let mut logged = false;
+    while !stop.load(Ordering::Relaxed) {
+        match link.handshake(keys, &hello, cfg.handshake_timeout).await {
+            Ok(w) => {
+                check_welcome(&w, cfg.arm)?;
+                tracing::info!(
+                    robot = %w.robot,
+                    arm = %w.arm,
+                    slave_version = %w.software_version,
+                    "handshake accepted"
+                );
+                return Ok(Some(w));
+            }
+            Err(HandshakeError::NoAnswer { .. }) | Err(HandshakeError::Query { .. }) => {
+                if !logged {
+                    tracing::info!(key = %keys.hello(), "waiting for the slave to answer the handshake");
+                    logged = true;
+                }
+                tokio::time::sleep(Duration::from_millis(200)).await;
+            }
+            Err(e) => return Err(e.into()),
+        }
+    }
+    Ok(None)
+}
+
+/// Runs the network side until `stop`: opens the link, handshakes, then publishes commands
+/// and receives states.
+pub async fn run(
+    cfg: NetConfig,
+    shared: ServoShared,
+    stats: Arc<NetStats>,
+    stop: Arc<AtomicBool>,
+) -> Result<(), NetError> {
+    let keys =
+        KeySpace::new(&cfg.robot, side_name(cfg.arm)).map_err(|e| NetError::Keys(e.to_string()))?;
+    let link = Link::open(&cfg.link).await?;
+    let _token = link.declare_alive(&keys, Role::Master).await?;
+    let watcher = link.watch_peer(&keys, Role::Slave).await?;
+    let cb_stats = Arc::clone(&stats);
+    let _states = link
+        .subscribe_with::<State, _>(&keys.state(), Arc::clone(&shared.state), move |r| {
+            cb_stats.on_state(r)
+        })
+        .await?;
+    let commands = link.publisher::<Command>(&keys.cmd()).await?;
+    let period = Duration::from_secs_f64(1.0 / cfg.command_rate_hz);
+
+    let result = async {
+        'session: while !stop.load(Ordering::Relaxed) {
+            if handshake_until_accepted(&link, &keys, &cfg, &stop)
+                .await?
+                .is_none()
+            {
+                break;
+            }
+            stats.handshakes.fetch_add(1, Ordering::Relaxed);
+            let losses_at_start = watcher.losses();
+            shared.peer_ready.store(true, Ordering::Release);
+            stats.ready.store(true, Ordering::Release);
+            let mut interval = tokio::time::interval(period);
+            interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+            let mut sent_version = 0;
+            loop {
+                interval.tick().await;
+                if stop.load(Ordering::Relaxed) {
+                    break 'session;
+                }
+                if watcher.losses() != losses_at_start {
+                    tracing::warn!(
+                        "slave lost; commands stop until it is back and answers the handshake"
+                    );
+                    shared.peer_ready.store(false, Ordering::Release);
+                    stats.ready.store(false, Ordering::Release);
+                    continue 'session;
+                }
+                if let Some((version, cmd)) = shared.command.load_newer(sent_version) {
+                    sent_version = version;
+                    match commands.put(&cmd) {
+                        Ok(()) => {
+                            stats.commands_sent.fetch_add(1, Ordering::Relaxed);
+                        }
+                        Err(e) => tracing::warn!(error = %e, "command not sent"),
+                    }
+                }
+            }
+        }
+        Ok::<(), NetError>(())
+    }
+    .await;
+    shared.peer_ready.store(false, Ordering::Release);
+    stats.ready.store(false, Ordering::Release);
+    let _ = link.close().await;
+    result
+}
+
+/// The process's monotonic clock (the one every `_ns` field is stamped with).
+pub fn clock() -> u64 {
+    monotonic_ns()
+}

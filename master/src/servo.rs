@@ -1,0 +1,142 @@
+//! The haptic servo: the controller wired to the mailboxes, as one [`ServoCallback`].
+//!
+//! Whichever thread runs the servo — our polled loop or a device's own scheduler — each tick
+//! reads the newest slave state from its mailbox, steps the pure controller, publishes the
+//! command into the outgoing mailbox, stores a telemetry snapshot for the status line, and
+//! records period and compute time. Nothing here allocates, locks or logs: events are OR-ed
+//! into an atomic word that the status thread drains and logs.
+
+use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
+use std::sync::Arc;
+
+use teleop_protocol::link::Received;
+use teleop_protocol::mailbox::Mailbox;
+use teleop_protocol::master_to_slave::Command;
+use teleop_protocol::slave_to_master::State;
+
+use crate::control::{ControlInput, Controller, Telemetry};
+use crate::device::{DeviceSample, ForceCommand, ServoCallback};
+use crate::stats::LoopStats;
+
+/// What the servo shares with the network side and the status line.
+#[derive(Debug)]
+pub struct ServoShared {
+    /// Newest slave state, written by the network side.
+    pub state: Arc<Mailbox<Received<State>>>,
+    /// Newest command, read by the network side.
+    pub command: Arc<Mailbox<Command>>,
+    /// Handshake done and the slave alive (set by the network side).
+    pub peer_ready: Arc<AtomicBool>,
+    /// Timing of the servo ticks.
+    pub loop_stats: Arc<LoopStats>,
+    /// Telemetry of the latest tick, for status lines and recordings.
+    pub telemetry: Arc<Mailbox<TickReport>>,
+    /// Events since the status thread last drained them (bits of `ControlEvents`).
+    pub pending_events: Arc<AtomicU32>,
+}
+
+impl ServoShared {
+    /// Fresh shared state for a loop of `nominal_period_ns`.
+    pub fn new(nominal_period_ns: u64) -> ServoShared {
+        ServoShared {
+            state: Arc::new(Mailbox::new()),
+            command: Arc::new(Mailbox::new()),
+            peer_ready: Arc::new(AtomicBool::new(false)),
+            loop_stats: Arc::new(LoopStats::new(nominal_period_ns)),
+            telemetry: Arc::new(Mailbox::new()),
+            pending_events: Arc::new(AtomicU32::new(0)),
+        }
+    }
+
+    /// Handles for a second user (same mailboxes).
+    pub fn handles(&self) -> ServoShared {
+        ServoShared {
+            state: Arc::clone(&self.state),
+            command: Arc::clone(&self.command),
+            peer_ready: Arc::clone(&self.peer_ready),
+            loop_stats: Arc::clone(&self.loop_stats),
+            telemetry: Arc::clone(&self.telemetry),
+            pending_events: Arc::clone(&self.pending_events),
+        }
+    }
+}
+
+/// One tick's report.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TickReport {
+    /// Tick time, ns.
+    pub now_ns: u64,
+    /// Force written, N.
+    pub force_n: [f64; 3],
+    /// Controller telemetry.
+    pub telemetry: Telemetry,
+    /// The device sample.
+    pub sample: DeviceSample,
+}
+
+/// The controller as a servo callback.
+#[derive(Debug)]
+pub struct HapticServo {
+    controller: Controller,
+    shared: ServoShared,
+    last_now_ns: Option<u64>,
+    clock: fn() -> u64,
+}
+
+impl HapticServo {
+    /// A servo around `controller`. `clock` measures compute time only (the tick's own time
+    /// is the `now_ns` it is called with).
+    pub fn new(controller: Controller, shared: ServoShared, clock: fn() -> u64) -> HapticServo {
+        HapticServo {
+            controller,
+            shared,
+            last_now_ns: None,
+            clock,
+        }
+    }
+
+    /// The controller.
+    pub fn controller(&self) -> &Controller {
+        &self.controller
+    }
+}
+
+impl ServoCallback for HapticServo {
+    fn servo(&mut self, sample: &DeviceSample, now_ns: u64) -> ForceCommand {
+        let t0 = (self.clock)();
+        let state = self
+            .shared
+            .state
+            .load_versioned()
+            .map(|(version, r)| (version, r.msg));
+        let out = self.controller.step(&ControlInput {
+            sample: *sample,
+            state,
+            peer_ready: self.shared.peer_ready.load(Ordering::Acquire),
+            now_ns,
+        });
+        if let Some(cmd) = out.command {
+            self.shared.command.store(cmd);
+        }
+        if !out.events.is_empty() {
+            self.shared
+                .pending_events
+                .fetch_or(out.events.bits(), Ordering::Relaxed);
+        }
+        self.shared.telemetry.store(TickReport {
+            now_ns,
+            force_n: [
+                out.force.force_n.x,
+                out.force.force_n.y,
+                out.force.force_n.z,
+            ],
+            telemetry: out.telemetry,
+            sample: *sample,
+        });
+        let period = self.last_now_ns.map(|t| now_ns.saturating_sub(t));
+        self.last_now_ns = Some(now_ns);
+        let t1 = (self.clock)();
+        self.shared.loop_stats.record(period, t1.saturating_sub(t0));
+        out.force
+    }
+}

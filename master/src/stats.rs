@@ -1,0 +1,217 @@
+//! Lock-free histograms for the real-time paths: the haptic tick records into fixed arrays
+//! of atomic counters (no allocation, no lock), and any other thread reads percentiles.
+
+use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
+
+/// A fixed-resolution histogram of durations, written by one thread, read by any.
+#[derive(Debug)]
+pub struct AtomicHistogram {
+    resolution_ns: u64,
+    buckets: Box<[AtomicU32]>,
+    overflow: AtomicU64,
+    count: AtomicU64,
+    max_ns: AtomicU64,
+    sum_ns: AtomicU64,
+}
+
+/// Percentiles of a histogram, µs.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
+pub struct HistogramSummary {
+    /// Values recorded.
+    pub count: u64,
+    /// Mean, µs.
+    pub mean_us: f64,
+    /// Median, µs.
+    pub p50_us: f64,
+    /// 90th percentile, µs.
+    pub p90_us: f64,
+    /// 99th percentile, µs.
+    pub p99_us: f64,
+    /// 99.9th percentile, µs.
+    pub p999_us: f64,
+    /// Largest value, µs (exact).
+    pub max_us: f64,
+}
+
+impl AtomicHistogram {
+    /// `buckets` buckets of `resolution_ns` each; larger values count as overflow (their
+    /// percentile reads as the range's end, the max stays exact).
+    pub fn new(resolution_ns: u64, buckets: usize) -> AtomicHistogram {
+        AtomicHistogram {
+            resolution_ns: resolution_ns.max(1),
+            buckets: (0..buckets.max(1)).map(|_| AtomicU32::new(0)).collect(),
+            overflow: AtomicU64::new(0),
+            count: AtomicU64::new(0),
+            max_ns: AtomicU64::new(0),
+            sum_ns: AtomicU64::new(0),
+        }
+    }
+
+    /// Records one value. Wait-free: a few relaxed atomic adds.
+    pub fn record(&self, value_ns: u64) {
+        let i = (value_ns / self.resolution_ns) as usize;
+        match self.buckets.get(i) {
+            Some(b) => {
+                b.fetch_add(1, Ordering::Relaxed);
+            }
+            None => {
+                self.overflow.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+        self.count.fetch_add(1, Ordering::Relaxed);
+        self.sum_ns.fetch_add(value_ns, Ordering::Relaxed);
+        self.max_ns.fetch_max(value_ns, Ordering::Relaxed);
+    }
+
+    /// Clears everything (readers may see a partly cleared histogram for a moment).
+    pub fn reset(&self) {
+        for b in self.buckets.iter() {
+            b.store(0, Ordering::Relaxed);
+        }
+        self.overflow.store(0, Ordering::Relaxed);
+        self.count.store(0, Ordering::Relaxed);
+        self.sum_ns.store(0, Ordering::Relaxed);
+        self.max_ns.store(0, Ordering::Relaxed);
+    }
+
+    /// Percentiles now.
+    pub fn summary(&self) -> HistogramSummary {
+        let counts: Vec<u64> = self
+            .buckets
+            .iter()
+            .map(|b| u64::from(b.load(Ordering::Relaxed)))
+            .collect();
+        let overflow = self.overflow.load(Ordering::Relaxed);
+        let total: u64 = counts.iter().sum::<u64>() + overflow;
+        if total == 0 {
+            return HistogramSummary::default();
+        }
+        let max_us = self.max_ns.load(Ordering::Relaxed) as f64 * 1e-3;
+        let quantile = |q: f64| {
+            let rank = ((q * total as f64).ceil() as u64).max(1);
+            let mut seen = 0;
+            for (i, c) in counts.iter().enumerate() {
+                seen += c;
+                if seen >= rank {
+                    // Upper edge of the bucket, never above the exact max.
+                    let edge = ((i as u64 + 1) * self.resolution_ns) as f64 * 1e-3;
+                    return edge.min(max_us);
+                }
+            }
+            max_us
+        };
+        HistogramSummary {
+            count: total,
+            mean_us: self.sum_ns.load(Ordering::Relaxed) as f64 * 1e-3 / total as f64,
+            p50_us: quantile(0.5),
+            p90_us: quantile(0.9),
+            p99_us: quantile(0.99),
+            p999_us: quantile(0.999),
+            max_us,
+        }
+    }
+}
+
+/// Timing of the haptic loop: how far each period was from nominal, and how long each tick
+/// computed.
+#[derive(Debug)]
+pub struct LoopStats {
+    nominal_period_ns: u64,
+    /// |period − nominal|, 1 µs buckets up to 20 ms.
+    pub period_deviation: AtomicHistogram,
+    /// Tick compute time, 50 ns buckets up to 1 ms.
+    pub compute: AtomicHistogram,
+    /// Periods longer than twice the nominal one.
+    pub overruns: AtomicU64,
+    /// Ticks run.
+    pub ticks: AtomicU64,
+}
+
+/// A snapshot of [`LoopStats`].
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
+pub struct LoopSummary {
+    /// Nominal period, µs.
+    pub nominal_period_us: f64,
+    /// Ticks run.
+    pub ticks: u64,
+    /// Periods longer than twice the nominal one.
+    pub overruns: u64,
+    /// Deviation of the period from nominal.
+    pub period_deviation: HistogramSummary,
+    /// Compute time per tick.
+    pub compute: HistogramSummary,
+}
+
+impl LoopStats {
+    /// Stats for a loop of `nominal_period_ns`.
+    pub fn new(nominal_period_ns: u64) -> LoopStats {
+        LoopStats {
+            nominal_period_ns,
+            period_deviation: AtomicHistogram::new(1_000, 20_000),
+            compute: AtomicHistogram::new(50, 20_000),
+            overruns: AtomicU64::new(0),
+            ticks: AtomicU64::new(0),
+        }
+    }
+
+    /// Records one tick: the period since the previous one (if any) and the compute time.
+    pub fn record(&self, period_ns: Option<u64>, compute_ns: u64) {
+        self.ticks.fetch_add(1, Ordering::Relaxed);
+        if let Some(p) = period_ns {
+            self.period_deviation
+                .record(p.abs_diff(self.nominal_period_ns));
+            if p > 2 * self.nominal_period_ns {
+                self.overruns.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+        self.compute.record(compute_ns);
+    }
+
+    /// Snapshot.
+    pub fn summary(&self) -> LoopSummary {
+        LoopSummary {
+            nominal_period_us: self.nominal_period_ns as f64 * 1e-3,
+            ticks: self.ticks.load(Ordering::Relaxed),
+            overruns: self.overruns.load(Ordering::Relaxed),
+            period_deviation: self.period_deviation.summary(),
+            compute: self.compute.summary(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn percentiles_of_a_known_distribution() {
+        let h = AtomicHistogram::new(1_000, 100);
+        for v in 1..=1000u64 {
+            h.record(v * 50); // 0.05 .. 50 µs
+        }
+        let s = h.summary();
+        assert_eq!(s.count, 1000);
+        assert!((s.p50_us - 25.0).abs() <= 1.0, "{s:?}");
+        assert!((s.p99_us - 49.5).abs() <= 1.0, "{s:?}");
+        assert_eq!(s.max_us, 50.0);
+        h.record(10_000_000);
+        assert_eq!(h.summary().max_us, 10_000.0);
+        h.reset();
+        assert_eq!(h.summary().count, 0);
+    }
+
+    #[test]
+    fn loop_stats_measure_deviation_from_nominal() {
+        let s = LoopStats::new(1_000_000);
+        s.record(None, 2_000);
+        s.record(Some(1_010_000), 3_000);
+        s.record(Some(990_000), 3_000);
+        s.record(Some(2_500_000), 3_000);
+        let sum = s.summary();
+        assert_eq!(sum.ticks, 4);
+        assert_eq!(sum.overruns, 1);
+        assert_eq!(sum.period_deviation.count, 3);
+        assert_eq!(sum.period_deviation.max_us, 1500.0);
+        assert!((sum.period_deviation.p50_us - 10.0).abs() <= 1.0);
+    }
+}
