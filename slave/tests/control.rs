@@ -1,0 +1,660 @@
+//! The pure control core on a virtual clock, driving the kinematic arm: every mode
+//! transition, every safety stage, the watchdog, bumpless engagement.
+#![allow(clippy::needless_range_loop)]
+
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use teleop_protocol::{Buttons, Command, ControlMode, FaultCode, SlaveMode};
+use teleop_slave::arm::kinematic::{KinematicArm, KinematicConfig};
+use teleop_slave::arm::sim::{ArmModel, NEUTRAL_Q_RAD};
+use teleop_slave::arm::{Arm, ArmFault, ArmState, ArmStatus, JOINTS};
+use teleop_slave::control::{
+    isometry_to_pose, ControlConfig, Controller, Event, LinkStatus, Reason, ReceivedCommand,
+    RejectReason, StepInput, StepOutput,
+};
+
+const TICK_NS: u64 = 2_000_000;
+
+struct Rig {
+    ctl: Controller,
+    arm: KinematicArm,
+    now_ns: u64,
+    seq: u64,
+    link: LinkStatus,
+    /// Overrides the arm's state (a stuck arm) when set.
+    frozen: Option<ArmState>,
+    fault: Option<ArmFault>,
+    reset: bool,
+    stop: bool,
+}
+
+impl Rig {
+    fn new(config: ControlConfig) -> Self {
+        Self {
+            ctl: Controller::new(config),
+            arm: KinematicArm::new(ArmModel::baxter(), KinematicConfig::default()).unwrap(),
+            now_ns: 0,
+            seq: 0,
+            link: LinkStatus {
+                handshake_ok: true,
+                peer_alive: true,
+            },
+            frozen: None,
+            fault: None,
+            reset: false,
+            stop: false,
+        }
+    }
+
+    fn neutral_pose(&self) -> Isometry3<f64> {
+        Isometry3::from_parts(
+            Translation3::new(0.1, 0.2, 0.3),
+            UnitQuaternion::from_euler_angles(0.1, 0.2, 0.3),
+        )
+    }
+
+    fn command(
+        &mut self,
+        pose: Isometry3<f64>,
+        present: bool,
+        clutch: bool,
+        epoch: u32,
+    ) -> Command {
+        self.seq += 1;
+        Command {
+            seq: self.seq,
+            sent_ns: self.now_ns + 123,
+            mode: ControlMode::TaskSpace,
+            pose: isometry_to_pose(&pose),
+            omni_angles_rad: [0.0; 6],
+            buttons: Buttons {
+                operator_present: present,
+                clutch,
+            },
+            engage_epoch: epoch,
+        }
+    }
+
+    /// One tick: advance the arm to now, step the controller, apply targets.
+    fn tick(&mut self, cmd: Option<Command>) -> StepOutput {
+        self.now_ns += TICK_NS;
+        self.arm.advance(self.now_ns);
+        let arm = self.frozen.or(self.arm.state());
+        let out = self.ctl.step(&StepInput {
+            now_ns: self.now_ns,
+            command: cmd.map(|command| ReceivedCommand {
+                command,
+                recv_ns: self.now_ns,
+            }),
+            arm,
+            arm_status: ArmStatus {
+                enabled: self.arm.status().enabled,
+                fault: self.fault,
+            },
+            link: self.link,
+            reset_fault: self.reset,
+            stop_requested: self.stop,
+        });
+        if let Some(t) = out.targets_rad {
+            assert!(t.iter().all(|v| v.is_finite()));
+            self.arm.command_positions(&t).unwrap();
+        }
+        out
+    }
+
+    fn run(
+        &mut self,
+        ticks: usize,
+        mut f: impl FnMut(&mut Rig) -> Option<Command>,
+    ) -> Vec<StepOutput> {
+        (0..ticks)
+            .map(|_| {
+                let c = f(self);
+                self.tick(c)
+            })
+            .collect()
+    }
+
+    /// Engaged at epoch 1 with the command at `neutral_pose`.
+    fn engaged() -> Self {
+        let mut r = Rig::new(ControlConfig::default());
+        r.tick(None);
+        let p = r.neutral_pose();
+        let c = r.command(p, true, false, 1);
+        r.tick(Some(c));
+        assert_eq!(r.ctl.mode(), SlaveMode::Engaged);
+        r
+    }
+}
+
+fn changed_to(out: &StepOutput, to: SlaveMode, reason: Reason) -> bool {
+    out.events.any(
+        |e| matches!(e, Event::ModeChanged { to: t, reason: r, .. } if *t == to && *r == reason),
+    )
+}
+
+fn shifted(p: Isometry3<f64>, dx: f64) -> Isometry3<f64> {
+    Isometry3::from_parts(
+        Translation3::from(p.translation.vector + Vector3::new(dx, 0.0, 0.0)),
+        p.rotation,
+    )
+}
+
+#[test]
+fn disabled_until_the_arm_is_enabled_then_holding() {
+    let mut r = Rig::new(ControlConfig::default());
+    r.arm.disable().unwrap();
+    let out = r.tick(None);
+    assert_eq!(out.state.mode, SlaveMode::Disabled);
+    assert_eq!(out.targets_rad, None);
+    r.arm.enable().unwrap();
+    let out = r.tick(None);
+    assert!(changed_to(&out, SlaveMode::Holding, Reason::ArmEnabled));
+    // Holding at rest holds exactly where the arm is.
+    let t = out.targets_rad.unwrap();
+    for i in 0..JOINTS {
+        assert!((t[i] - NEUTRAL_Q_RAD[i]).abs() < 1e-12);
+    }
+    // Disabling again while holding goes back to Disabled.
+    r.arm.disable().unwrap();
+    let out = r.tick(None);
+    assert!(changed_to(&out, SlaveMode::Disabled, Reason::ArmDisabled));
+}
+
+#[test]
+fn engage_needs_handshake_fresh_command_operator_and_no_clutch() {
+    let mut r = Rig::new(ControlConfig::default());
+    r.tick(None);
+    let p = r.neutral_pose();
+    // No handshake.
+    r.link.handshake_ok = false;
+    let c = r.command(p, true, false, 1);
+    r.tick(Some(c));
+    assert_eq!(r.ctl.mode(), SlaveMode::Holding);
+    r.link.handshake_ok = true;
+    // Peer not alive.
+    r.link.peer_alive = false;
+    let c = r.command(p, true, false, 1);
+    r.tick(Some(c));
+    assert_eq!(r.ctl.mode(), SlaveMode::Holding);
+    r.link.peer_alive = true;
+    // Operator absent.
+    let c = r.command(p, false, false, 1);
+    r.tick(Some(c));
+    assert_eq!(r.ctl.mode(), SlaveMode::Holding);
+    // Clutch pressed.
+    let c = r.command(p, true, true, 1);
+    r.tick(Some(c));
+    assert_eq!(r.ctl.mode(), SlaveMode::Holding);
+    // No fresh command: the last one is older than the timeout.
+    r.run(60, |_| None);
+    let out = r.tick(None);
+    assert_eq!(out.state.mode, SlaveMode::Holding);
+    // Everything holds: engage.
+    let c = r.command(p, true, false, 1);
+    let out = r.tick(Some(c));
+    assert!(changed_to(
+        &out,
+        SlaveMode::Engaged,
+        Reason::OperatorEngaged
+    ));
+    assert!(out
+        .events
+        .any(|e| matches!(e, Event::Captured { epoch: 1 })));
+}
+
+#[test]
+fn bumpless_engage_far_from_the_command_pose() {
+    let mut r = Rig::new(ControlConfig::default());
+    r.tick(None);
+    let before = r.ctl.target_rad();
+    // The command pose is nowhere near the slave's pose: nothing may jump.
+    let far = Isometry3::translation(-0.5, 0.9, 1.1);
+    let c = r.command(far, true, false, 7);
+    let out = r.tick(Some(c));
+    assert_eq!(out.state.mode, SlaveMode::Engaged);
+    let after = out.targets_rad.unwrap();
+    let step = r.ctl.config().max_step_rad;
+    for i in 0..JOINTS {
+        assert!((after[i] - before[i]).abs() <= step, "joint {i} jumped");
+    }
+    // Holding the same command: the end effector stays put (the error is measured from the
+    // anchor; the joints may drift in the null space toward mid-range, the hand does not).
+    let x0 = r.ctl.fk_position(&before);
+    let outs = r.run(100, |r| Some(r.command(far, true, false, 7)));
+    let last = outs.last().unwrap();
+    assert!(
+        last.state.tracking_error_m < 1e-3,
+        "{}",
+        last.state.tracking_error_m
+    );
+    let x1 = r.ctl.fk_position(&last.targets_rad.unwrap());
+    assert!((x1 - x0).norm() < 1e-3, "{x0} → {x1}");
+}
+
+#[test]
+fn task_space_follows_relative_motion() {
+    let mut r = Rig::engaged();
+    let p0 = r.neutral_pose();
+    let x0 = r.ctl.fk_position(&r.arm.state().unwrap().q_rad);
+    let target = shifted(p0, 0.05);
+    r.run(1000, |r| Some(r.command(target, true, false, 1)));
+    let x1 = r.ctl.fk_position(&r.arm.state().unwrap().q_rad);
+    let d = x1 - x0;
+    assert!(
+        (d - Vector3::new(0.05, 0.0, 0.0)).norm() < 3e-3,
+        "moved {d:?}"
+    );
+    let c = r.command(target, true, false, 1);
+    let out = r.tick(Some(c));
+    assert!(out.state.tracking_error_m < 3e-3);
+    assert_eq!(out.state.echo_seq, r.seq);
+}
+
+#[test]
+fn watchdog_holds_within_timeout_plus_one_tick_and_needs_a_new_engage() {
+    let mut r = Rig::engaged();
+    let p0 = r.neutral_pose();
+    // Move so that the targets are in motion when the commands stop.
+    let mut k = 0.0;
+    r.run(100, |r| {
+        k += 1.0;
+        Some(r.command(shifted(p0, 0.0005 * k), true, false, 1))
+    });
+    let last_cmd_ns = r.now_ns;
+    let timeout = r.ctl.config().cmd_timeout_ns;
+    let mut fired_at = None;
+    let mut prev = r.ctl.target_rad();
+    let mut prev_v = [0.0; JOINTS];
+    let mut first = true;
+    for _ in 0..200 {
+        let out = r.tick(None);
+        let t = out.targets_rad.unwrap();
+        if let Some(gap) = out.events.iter().find_map(|e| match e {
+            Event::WatchdogTimeout { gap_ns } => Some(*gap_ns),
+            _ => None,
+        }) {
+            assert!(gap > timeout && gap <= timeout + TICK_NS, "gap {gap}");
+            fired_at = Some(r.now_ns);
+            assert_eq!(out.state.mode, SlaveMode::Holding);
+        }
+        // Controlled stop: deceleration within the configured limit.
+        let v: [f64; JOINTS] = std::array::from_fn(|i| (t[i] - prev[i]) / (TICK_NS as f64 * 1e-9));
+        if fired_at.is_some() && !first {
+            for i in 0..JOINTS {
+                let a = (v[i] - prev_v[i]).abs() / (TICK_NS as f64 * 1e-9);
+                assert!(
+                    a <= r.ctl.config().stop_decel_rad_s2[i] * 1.01 + 1e-6,
+                    "joint {i} decel {a}"
+                );
+            }
+        }
+        if fired_at.is_some() {
+            first = false;
+        }
+        prev = t;
+        prev_v = v;
+    }
+    let fired_at = fired_at.expect("the watchdog fired");
+    assert!(fired_at - last_cmd_ns <= timeout + TICK_NS);
+    // The arm comes to rest.
+    let s = r.arm.state().unwrap();
+    assert!(
+        s.qd_rad_s.iter().all(|v| v.abs() < 1e-3),
+        "{:?}",
+        s.qd_rad_s
+    );
+    // Commands resume with the same epoch and the button still held: no motion.
+    r.run(20, |r| Some(r.command(p0, true, false, 1)));
+    assert_eq!(r.ctl.mode(), SlaveMode::Holding);
+    // A new engage epoch (a new operator action) engages again.
+    let c = r.command(p0, true, false, 2);
+    r.tick(Some(c));
+    assert_eq!(r.ctl.mode(), SlaveMode::Engaged);
+}
+
+#[test]
+fn operator_release_holds_and_a_re_press_engages() {
+    let mut r = Rig::engaged();
+    let p = r.neutral_pose();
+    let c = r.command(p, false, false, 1);
+    let out = r.tick(Some(c));
+    assert!(changed_to(
+        &out,
+        SlaveMode::Holding,
+        Reason::OperatorReleased
+    ));
+    // The release itself re-arms; pressing again (same epoch) engages.
+    let c = r.command(p, true, false, 1);
+    let out = r.tick(Some(c));
+    assert!(changed_to(
+        &out,
+        SlaveMode::Engaged,
+        Reason::OperatorEngaged
+    ));
+}
+
+#[test]
+fn clutch_holds_and_release_re_captures() {
+    let mut r = Rig::engaged();
+    let p = r.neutral_pose();
+    let c = r.command(p, true, true, 1);
+    let out = r.tick(Some(c));
+    assert!(changed_to(&out, SlaveMode::Holding, Reason::Clutch));
+    let held = r.ctl.target_rad();
+    // While clutched the operator moves the stylus 10 cm: the slave holds.
+    let moved = shifted(p, 0.10);
+    r.run(50, |r| Some(r.command(moved, true, true, 1)));
+    assert_eq!(r.ctl.mode(), SlaveMode::Holding);
+    // Released at the new place: engage, re-captured there, so nothing jumps.
+    let c = r.command(moved, true, false, 1);
+    let out = r.tick(Some(c));
+    assert_eq!(out.state.mode, SlaveMode::Engaged);
+    assert!(out.events.any(|e| matches!(e, Event::Captured { .. })));
+    let t = out.targets_rad.unwrap();
+    for i in 0..JOINTS {
+        assert!((t[i] - held[i]).abs() <= r.ctl.config().max_step_rad);
+    }
+    assert!(out.state.tracking_error_m < 1e-3);
+}
+
+#[test]
+fn new_epoch_while_engaged_re_captures_without_leaving() {
+    let mut r = Rig::engaged();
+    let far = shifted(r.neutral_pose(), 0.3);
+    let c = r.command(far, true, false, 2);
+    let out = r.tick(Some(c));
+    assert_eq!(out.state.mode, SlaveMode::Engaged);
+    assert!(out
+        .events
+        .any(|e| matches!(e, Event::Captured { epoch: 2 })));
+    // The 30 cm jump of the command was absorbed by the new anchor.
+    assert!(out.state.tracking_error_m < 1e-3);
+}
+
+#[test]
+fn link_loss_and_mode_switch_hold() {
+    let mut r = Rig::engaged();
+    let p = r.neutral_pose();
+    r.link.peer_alive = false;
+    let c = r.command(p, true, false, 1);
+    let out = r.tick(Some(c));
+    assert!(changed_to(&out, SlaveMode::Holding, Reason::LinkLost));
+
+    let mut r = Rig::engaged();
+    let mut c = r.command(p, true, false, 1);
+    c.mode = ControlMode::JointSpace;
+    let out = r.tick(Some(c));
+    assert!(changed_to(&out, SlaveMode::Holding, Reason::ModeSwitch));
+}
+
+#[test]
+fn invalid_reordered_and_stale_commands_are_dropped_and_counted() {
+    let mut r = Rig::engaged();
+    let p = r.neutral_pose();
+    let before = r.ctl.target_rad();
+    // Non-finite.
+    let mut c = r.command(p, true, false, 1);
+    c.pose.position_m[0] = f64::NAN;
+    let out = r.tick(Some(c));
+    assert!(out.events.any(|e| matches!(
+        e,
+        Event::CommandRejected {
+            reason: RejectReason::NonFinite,
+            ..
+        }
+    )));
+    assert_eq!(out.state.counters.invalid, 1);
+    // Out of range.
+    let mut c = r.command(p, true, false, 1);
+    c.pose.position_m = [5.0, 0.0, 0.0];
+    let out = r.tick(Some(c));
+    assert_eq!(out.state.counters.invalid, 2);
+    // Duplicate and older sequence numbers.
+    let c = r.command(shifted(p, 0.01), true, false, 1);
+    r.tick(Some(c));
+    let out = r.tick(Some(c));
+    assert_eq!(out.state.counters.reordered, 1);
+    let mut old = c;
+    old.seq -= 2;
+    old.pose.position_m[0] += 0.5;
+    let out = r.tick(Some(old));
+    assert_eq!(out.state.counters.reordered, 2);
+    assert_eq!(out.state.echo_seq, c.seq);
+    // Stale: it arrived 150 ms before it was read.
+    let s = r.command(p, true, false, 1);
+    r.now_ns += 200_000_000;
+    let out = r.ctl.step(&StepInput {
+        now_ns: r.now_ns,
+        command: Some(ReceivedCommand {
+            command: s,
+            recv_ns: r.now_ns - 150_000_000,
+        }),
+        arm: r.arm.state(),
+        arm_status: r.arm.status(),
+        link: r.link,
+        reset_fault: false,
+        stop_requested: false,
+    });
+    assert_eq!(out.state.counters.stale, 1);
+    // None of them moved the target beyond the small valid move.
+    for i in 0..JOINTS {
+        assert!((r.ctl.target_rad()[i] - before[i]).abs() < 0.05);
+    }
+}
+
+#[test]
+fn velocity_and_step_limits_bound_every_tick() {
+    let mut config = ControlConfig {
+        speed_ratio: 0.3,
+        ..ControlConfig::default()
+    };
+    // Only the velocity stage is under test: no tracking fault for the far move.
+    config.tracking.max_position_error_m = 10.0;
+    let mut r = Rig::new(config);
+    r.tick(None);
+    let p = r.neutral_pose();
+    let c = r.command(p, true, false, 1);
+    r.tick(Some(c));
+    let vmax = [1.5, 1.5, 1.5, 1.5, 4.0, 4.0, 4.0];
+    let far = shifted(p, 0.4);
+    let mut prev = r.ctl.target_rad();
+    let mut limited = false;
+    for _ in 0..300 {
+        let c = r.command(far, true, false, 1);
+        let t = r.tick(Some(c)).targets_rad.unwrap();
+        for i in 0..JOINTS {
+            let step = (t[i] - prev[i]).abs();
+            assert!(
+                step <= vmax[i] * 0.3 * TICK_NS as f64 * 1e-9 + 1e-12,
+                "joint {i} step {step}"
+            );
+            limited |= step > vmax[i] * 0.3 * TICK_NS as f64 * 1e-9 * 0.999;
+        }
+        prev = t;
+    }
+    assert!(limited, "the big move must have hit the velocity limit");
+    assert!(r.ctl.limit_counters().velocity > 0);
+}
+
+#[test]
+fn step_limit_caps_a_late_tick() {
+    // Full speed and a long max_dt, so that only the per-tick step cap can bound a late tick.
+    let mut config = ControlConfig {
+        speed_ratio: 1.0,
+        max_dt_s: 0.5,
+        ..ControlConfig::default()
+    };
+    config.tracking.max_position_error_m = 10.0;
+    let mut r = Rig::new(config);
+    r.tick(None);
+    let p = r.neutral_pose();
+    let c = r.command(p, true, false, 1);
+    r.tick(Some(c));
+    let before = r.ctl.target_rad();
+    r.now_ns += 200_000_000;
+    let c = r.command(shifted(p, -0.4), true, false, 1);
+    let out = r.tick(Some(c));
+    assert_eq!(out.state.mode, SlaveMode::Engaged);
+    let t = out.targets_rad.unwrap();
+    let cap = r.ctl.config().max_step_rad;
+    assert!(
+        (0..JOINTS).any(|i| (t[i] - before[i]).abs() > cap * 0.999),
+        "the cap must bind"
+    );
+    for i in 0..JOINTS {
+        assert!((t[i] - before[i]).abs() <= cap + 1e-12);
+    }
+    assert!(r.ctl.limit_counters().step > 0);
+}
+
+#[test]
+fn joint_limit_margin_is_never_crossed() {
+    let mut r = Rig::engaged();
+    let p = r.neutral_pose();
+    let model = ArmModel::baxter();
+    let margin = r.ctl.config().joint_limit_margin_rad;
+    // Push far out of reach: the CLIK drives joints toward their limits.
+    let far = Isometry3::from_parts(
+        Translation3::from(p.translation.vector + Vector3::new(0.8, 0.8, -0.8)),
+        p.rotation,
+    );
+    for _ in 0..2500 {
+        let c = r.command(far, true, false, 1);
+        let out = r.tick(Some(c));
+        if out.state.mode != SlaveMode::Engaged {
+            break;
+        }
+        let t = out.targets_rad.unwrap();
+        for i in 0..JOINTS {
+            assert!(t[i] >= model.joints[i].lower_rad + margin - 1e-12);
+            assert!(t[i] <= model.joints[i].upper_rad - margin + 1e-12);
+        }
+    }
+}
+
+#[test]
+fn sustained_tracking_error_faults_and_needs_reset() {
+    let mut r = Rig::engaged();
+    let p = r.neutral_pose();
+    // The arm is stuck (as against an obstacle): its state never changes.
+    r.frozen = r.arm.state();
+    let far = shifted(p, 0.3);
+    let mut faulted_at = None;
+    for k in 0..400 {
+        let c = r.command(far, true, false, 1);
+        let out = r.tick(Some(c));
+        if out.state.mode == SlaveMode::Fault {
+            assert_eq!(out.state.fault, FaultCode::TrackingErrorLimit);
+            faulted_at = Some(k);
+            // Holds where the arm is.
+            let t = out.targets_rad.unwrap();
+            let q = r.frozen.unwrap().q_rad;
+            for i in 0..JOINTS {
+                assert!((t[i] - q[i]).abs() < 1e-9);
+            }
+            break;
+        }
+    }
+    let k = faulted_at.expect("fault raised");
+    // Not at the first excursion: it had to be sustained for 200 ms (100 ticks).
+    assert!(k >= 100, "faulted after {k} ticks");
+    r.frozen = None;
+    // Stays in Fault, whatever the master sends, until reset.
+    r.run(20, |r| Some(r.command(p, true, false, 2)));
+    assert_eq!(r.ctl.mode(), SlaveMode::Fault);
+    r.reset = true;
+    let out = r.tick(None);
+    r.reset = false;
+    assert!(changed_to(&out, SlaveMode::Holding, Reason::Reset));
+    assert_eq!(out.state.fault, FaultCode::None);
+    // Engaging again needs a new operator action.
+    let c = r.command(p, true, false, 2);
+    r.tick(Some(c));
+    assert_eq!(r.ctl.mode(), SlaveMode::Holding);
+    let c = r.command(p, true, false, 3);
+    r.tick(Some(c));
+    assert_eq!(r.ctl.mode(), SlaveMode::Engaged);
+}
+
+#[test]
+fn arm_fault_and_estop_fault_the_controller() {
+    let mut r = Rig::engaged();
+    r.fault = Some(ArmFault::EStop);
+    let p = r.neutral_pose();
+    let c = r.command(p, true, false, 1);
+    let out = r.tick(Some(c));
+    assert_eq!(out.state.mode, SlaveMode::Fault);
+    assert_eq!(out.state.fault, FaultCode::EmergencyStop);
+    // Reset is refused while the arm still reports the fault.
+    r.reset = true;
+    r.tick(None);
+    assert_eq!(r.ctl.mode(), SlaveMode::Fault);
+    r.fault = None;
+    r.tick(None);
+    assert_eq!(r.ctl.mode(), SlaveMode::Holding);
+}
+
+#[test]
+fn shutdown_request_holds_and_never_engages() {
+    let mut r = Rig::engaged();
+    r.stop = true;
+    let p = r.neutral_pose();
+    let c = r.command(p, true, false, 1);
+    let out = r.tick(Some(c));
+    assert!(changed_to(&out, SlaveMode::Holding, Reason::Shutdown));
+    let c = r.command(p, true, false, 9);
+    r.tick(Some(c));
+    assert_eq!(r.ctl.mode(), SlaveMode::Holding);
+}
+
+fn omni_for(q: &[f64; JOINTS]) -> [f64; 6] {
+    // Inverse of the default joint mapping: s0 = q1, s1 = −q2, e1 = π/2 − q3, w0..w2 = q4..q6.
+    [
+        q[0],
+        -q[1],
+        std::f64::consts::FRAC_PI_2 - q[3],
+        q[4],
+        q[5],
+        q[6],
+    ]
+}
+
+#[test]
+fn joint_space_refuses_far_engage_and_tracks_when_aligned() {
+    let mut r = Rig::new(ControlConfig::default());
+    r.tick(None);
+    let p = r.neutral_pose();
+    let mut far = NEUTRAL_Q_RAD;
+    far[0] += 0.5;
+    let mut c = r.command(p, true, false, 1);
+    c.mode = ControlMode::JointSpace;
+    c.omni_angles_rad = omni_for(&far);
+    let out = r.tick(Some(c));
+    assert_eq!(out.state.mode, SlaveMode::Holding);
+    assert!(out
+        .events
+        .any(|e| matches!(e, Event::EngageRefused { joint: 0, .. })));
+    // The operator brings the master within 0.3 rad: it engages.
+    let mut near = NEUTRAL_Q_RAD;
+    near[0] += 0.1;
+    let mut c = r.command(p, true, false, 1);
+    c.mode = ControlMode::JointSpace;
+    c.omni_angles_rad = omni_for(&near);
+    r.tick(Some(c));
+    assert_eq!(r.ctl.mode(), SlaveMode::Engaged);
+    for _ in 0..500 {
+        let mut c = r.command(p, true, false, 1);
+        c.mode = ControlMode::JointSpace;
+        c.omni_angles_rad = omni_for(&near);
+        r.tick(Some(c));
+    }
+    let q = r.arm.state().unwrap().q_rad;
+    for i in 0..JOINTS {
+        let expected = if i == 2 { 0.0 } else { near[i] };
+        assert!(
+            (q[i] - expected).abs() < 1e-3,
+            "joint {i}: {} vs {expected}",
+            q[i]
+        );
+    }
+}
