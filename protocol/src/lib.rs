@@ -20,11 +20,11 @@
 pub mod codec;
 pub mod common;
 pub mod keys;
-// LINK
+pub mod link;
 pub mod mailbox;
 pub mod master_to_slave;
 pub mod slave_to_master;
-// STATS
+pub mod stats;
 pub mod time;
 
 pub use codec::{decode, encode, encode_to_vec, DecodeError, EncodeError, WireMessage};

@@ -1,0 +1,384 @@
+//! The `Hello → Welcome` handshake, as a zenoh query on the `hello` key.
+//!
+//! The slave declares a queryable ([`Link::serve_handshake`]); the master queries it
+//! ([`Link::handshake`]). The slave answers every hello with a `Welcome` in its own protocol
+//! version carrying a [`Verdict`], so a master of another version fails with
+//! [`HandshakeError::VersionMismatch`] naming both versions, and the slave records the
+//! rejection (with the same two versions) as a [`HandshakeEvent`]. No motion before an
+//! accepted handshake: the slave's control reads [`HandshakeServer::accepted`].
+
+use super::{Link, LinkError};
+use crate::codec::{decode, encode_to_vec, DecodeError};
+use crate::common::{Role, Verdict};
+use crate::keys::KeySpace;
+use crate::{Hello, Welcome, PROTOCOL_VERSION};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+/// Why the master's handshake failed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum HandshakeError {
+    /// The slave speaks another protocol version.
+    #[error("protocol version mismatch: ours is {ours}, the peer's is {theirs}")]
+    VersionMismatch {
+        /// [`PROTOCOL_VERSION`] of this build.
+        ours: u16,
+        /// The slave's version.
+        theirs: u16,
+    },
+    /// No slave answered in time.
+    #[error("no answer to the hello on `{key}` within {timeout_ms} ms")]
+    NoAnswer {
+        /// The hello key.
+        key: String,
+        /// The timeout.
+        timeout_ms: u64,
+    },
+    /// The slave refused the hello.
+    #[error("the slave ({robot}/{arm}) rejected the hello: {verdict:?}")]
+    Rejected {
+        /// The slave's verdict.
+        verdict: Verdict,
+        /// The slave's robot.
+        robot: String,
+        /// The slave's arm.
+        arm: String,
+    },
+    /// The answer came from something else than the expected slave.
+    #[error("the answer is from a {role} for {robot}/{arm}, expected the slave of {expected}")]
+    WrongPeer {
+        /// The answering role.
+        role: Role,
+        /// Its robot.
+        robot: String,
+        /// Its arm.
+        arm: String,
+        /// `robot/arm` expected.
+        expected: String,
+    },
+    /// The answer does not decode.
+    #[error("the answer to the hello does not decode: {0}")]
+    Malformed(DecodeError),
+    /// The slave's queryable answered with an error.
+    #[error("the hello query failed: {reason}")]
+    Query {
+        /// What zenoh or the peer said.
+        reason: String,
+    },
+    /// The link failed.
+    #[error(transparent)]
+    Link(#[from] LinkError),
+}
+
+/// What the slave's handshake server saw.
+#[derive(Debug, Clone, PartialEq)]
+pub enum HandshakeEvent {
+    /// A hello was accepted.
+    Accepted(Hello),
+    /// A hello was rejected.
+    Rejected {
+        /// The verdict sent back.
+        verdict: Verdict,
+        /// The decoded hello, when it decoded.
+        hello: Option<Hello>,
+        /// The decode error, when it did not (a version mismatch names both versions).
+        error: Option<DecodeError>,
+    },
+}
+
+/// How long one hello query waits before it is repeated.
+pub const HELLO_ATTEMPT: Duration = Duration::from_millis(500);
+
+#[derive(Debug, Default)]
+struct ServerState {
+    accepted: AtomicU64,
+    rejected: AtomicU64,
+    last: Mutex<Option<HandshakeEvent>>,
+}
+
+/// The slave's side of the handshake; dropping it stops answering.
+#[derive(Debug)]
+pub struct HandshakeServer {
+    state: Arc<ServerState>,
+    task: tokio::task::JoinHandle<()>,
+}
+
+impl Drop for HandshakeServer {
+    fn drop(&mut self) {
+        self.task.abort();
+    }
+}
+
+impl HandshakeServer {
+    /// How many hellos were accepted.
+    pub fn accepted(&self) -> u64 {
+        self.state.accepted.load(Ordering::Acquire)
+    }
+
+    /// How many hellos were rejected.
+    pub fn rejected(&self) -> u64 {
+        self.state.rejected.load(Ordering::Acquire)
+    }
+
+    /// The most recent event.
+    pub fn last_event(&self) -> Option<HandshakeEvent> {
+        self.state
+            .last
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner())
+            .clone()
+    }
+}
+
+/// The slave's verdict on a hello payload.
+fn judge(keys: &KeySpace, payload: &[u8]) -> HandshakeEvent {
+    match decode::<Hello>(payload) {
+        Err(error) => HandshakeEvent::Rejected {
+            verdict: if matches!(error, DecodeError::VersionMismatch { .. }) {
+                Verdict::VersionMismatch
+            } else {
+                Verdict::Malformed
+            },
+            hello: None,
+            error: Some(error),
+        },
+        Ok(hello) => {
+            let verdict = if hello.role != Role::Master {
+                Verdict::WrongRole
+            } else if hello.robot != keys.robot() {
+                Verdict::WrongRobot
+            } else if hello.arm != keys.arm() {
+                Verdict::WrongArm
+            } else {
+                return HandshakeEvent::Accepted(hello);
+            };
+            HandshakeEvent::Rejected {
+                verdict,
+                hello: Some(hello),
+                error: None,
+            }
+        }
+    }
+}
+
+impl Link {
+    /// Starts answering hellos on `keys.hello()` with `welcome` (its `verdict` is filled in
+    /// for each hello). Needs a tokio runtime: answers are sent from a task, never from
+    /// zenoh's callback.
+    pub async fn serve_handshake(
+        &self,
+        keys: &KeySpace,
+        welcome: Welcome,
+    ) -> Result<HandshakeServer, LinkError> {
+        let key = keys.hello();
+        let queryable = self
+            .session()
+            .declare_queryable(key.clone())
+            .await
+            .map_err(|e| LinkError::Declare {
+                what: "queryable",
+                key: key.clone(),
+                reason: e.to_string(),
+            })?;
+        let state = Arc::new(ServerState::default());
+        let task_state = Arc::clone(&state);
+        let keys = keys.clone();
+        let task = tokio::spawn(async move {
+            while let Ok(query) = queryable.recv_async().await {
+                let payload = query
+                    .payload()
+                    .map(|p| p.to_bytes().into_owned())
+                    .unwrap_or_default();
+                let event = judge(&keys, &payload);
+                let verdict = match &event {
+                    HandshakeEvent::Accepted(hello) => {
+                        tracing::info!(
+                            robot = %hello.robot,
+                            arm = %hello.arm,
+                            software = %hello.software_version,
+                            "handshake accepted"
+                        );
+                        task_state.accepted.fetch_add(1, Ordering::AcqRel);
+                        Verdict::Accepted
+                    }
+                    HandshakeEvent::Rejected { verdict, error, .. } => {
+                        match error {
+                            Some(e) => tracing::warn!(error = %e, "handshake rejected"),
+                            None => tracing::warn!(?verdict, "handshake rejected"),
+                        }
+                        task_state.rejected.fetch_add(1, Ordering::AcqRel);
+                        *verdict
+                    }
+                };
+                *task_state
+                    .last
+                    .lock()
+                    .unwrap_or_else(|poisoned| poisoned.into_inner()) = Some(event);
+                let answer = Welcome {
+                    verdict,
+                    ..welcome.clone()
+                };
+                match encode_to_vec(&answer) {
+                    Ok(bytes) => {
+                        if let Err(e) = query.reply(query.key_expr().clone(), bytes).await {
+                            tracing::warn!(error = %e, "cannot answer a hello");
+                        }
+                    }
+                    Err(e) => tracing::error!(error = %e, "cannot encode the welcome"),
+                }
+            }
+        });
+        Ok(HandshakeServer { state, task })
+    }
+
+    /// Sends `hello` to the slave of `keys` and waits up to `timeout` for its welcome.
+    pub async fn handshake(
+        &self,
+        keys: &KeySpace,
+        hello: &Hello,
+        timeout: Duration,
+    ) -> Result<Welcome, HandshakeError> {
+        let payload = encode_to_vec(hello).map_err(LinkError::from)?;
+        self.handshake_raw(keys, payload, timeout).await
+    }
+
+    /// [`Link::handshake`] with an already encoded hello (tests of misbehaving peers).
+    ///
+    /// Queries are repeated (each waiting at most [`HELLO_ATTEMPT`]) until an answer comes
+    /// or `timeout` passes, so a master may start before its slave.
+    pub async fn handshake_raw(
+        &self,
+        keys: &KeySpace,
+        payload: Vec<u8>,
+        timeout: Duration,
+    ) -> Result<Welcome, HandshakeError> {
+        let key = keys.hello();
+        let deadline = tokio::time::Instant::now() + timeout;
+        let reply = loop {
+            let now = tokio::time::Instant::now();
+            if now >= deadline {
+                return Err(HandshakeError::NoAnswer {
+                    key,
+                    timeout_ms: timeout.as_millis() as u64,
+                });
+            }
+            let attempt = (deadline - now).min(HELLO_ATTEMPT);
+            let replies = self
+                .session()
+                .get(key.clone())
+                .payload(payload.clone())
+                .timeout(attempt)
+                .await
+                .map_err(|e| HandshakeError::Query {
+                    reason: e.to_string(),
+                })?;
+            match tokio::time::timeout(attempt, replies.recv_async()).await {
+                Ok(Ok(reply)) => break reply,
+                // The query ended without a reply, or the attempt timed out: retry after a
+                // short pause so that an absent slave is not flooded.
+                _ => tokio::time::sleep(Duration::from_millis(20).min(attempt)).await,
+            }
+        };
+        let sample = reply.result().map_err(|e| HandshakeError::Query {
+            reason: String::from_utf8_lossy(&e.payload().to_bytes()).into_owned(),
+        })?;
+        let welcome = match decode::<Welcome>(&sample.payload().to_bytes()) {
+            Ok(w) => w,
+            Err(DecodeError::VersionMismatch { ours, theirs }) => {
+                tracing::error!(ours, theirs, "slave speaks another protocol version");
+                return Err(HandshakeError::VersionMismatch { ours, theirs });
+            }
+            Err(e) => return Err(HandshakeError::Malformed(e)),
+        };
+        if welcome.role != Role::Slave || welcome.robot != keys.robot() || welcome.arm != keys.arm()
+        {
+            return Err(HandshakeError::WrongPeer {
+                role: welcome.role,
+                robot: welcome.robot,
+                arm: welcome.arm,
+                expected: format!("{}/{}", keys.robot(), keys.arm()),
+            });
+        }
+        if welcome.verdict != Verdict::Accepted {
+            if welcome.verdict == Verdict::VersionMismatch {
+                // Same version in the welcome's header, so the hello must have been altered.
+                tracing::error!(ours = PROTOCOL_VERSION, "slave reports a version mismatch");
+            }
+            return Err(HandshakeError::Rejected {
+                verdict: welcome.verdict,
+                robot: welcome.robot,
+                arm: welcome.arm,
+            });
+        }
+        Ok(welcome)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::codec::encode_to_vec;
+
+    fn hello() -> Hello {
+        Hello {
+            role: Role::Master,
+            robot: "baxter".into(),
+            arm: "left".into(),
+            software_version: "t".into(),
+        }
+    }
+
+    #[test]
+    fn the_slave_judges_hellos() {
+        let keys = KeySpace::new("baxter", "left").unwrap();
+        let ok = encode_to_vec(&hello()).unwrap();
+        assert!(matches!(judge(&keys, &ok), HandshakeEvent::Accepted(_)));
+        let mut v2 = ok.clone();
+        v2[0] = 2;
+        match judge(&keys, &v2) {
+            HandshakeEvent::Rejected {
+                verdict: Verdict::VersionMismatch,
+                error: Some(DecodeError::VersionMismatch { ours: 1, theirs: 2 }),
+                ..
+            } => {}
+            other => panic!("{other:?}"),
+        }
+        assert!(matches!(
+            judge(&keys, &[1, 2, 0xff]),
+            HandshakeEvent::Rejected {
+                verdict: Verdict::Malformed,
+                ..
+            }
+        ));
+        for (h, expected) in [
+            (
+                Hello {
+                    role: Role::Slave,
+                    ..hello()
+                },
+                Verdict::WrongRole,
+            ),
+            (
+                Hello {
+                    robot: "other".into(),
+                    ..hello()
+                },
+                Verdict::WrongRobot,
+            ),
+            (
+                Hello {
+                    arm: "right".into(),
+                    ..hello()
+                },
+                Verdict::WrongArm,
+            ),
+        ] {
+            match judge(&keys, &encode_to_vec(&h).unwrap()) {
+                HandshakeEvent::Rejected { verdict, .. } => assert_eq!(verdict, expected),
+                other => panic!("{other:?}"),
+            }
+        }
+    }
+}

@@ -1,0 +1,163 @@
+//! Liveliness: each side declares a token under `alive/<role>`, and watches the other's.
+//!
+//! A token vanishes at once when its session closes cleanly and after the link lease when
+//! the peer crashes or the network breaks ([`super::LinkConfig::lease_ms`]). Losing the
+//! peer's token is an event both sides act on (the slave holds, the master fades force).
+
+use super::{Link, LinkError};
+use crate::common::Role;
+use crate::keys::KeySpace;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+use zenoh::sample::SampleKind;
+
+/// This side's liveliness token; dropping it withdraws the token.
+#[derive(Debug)]
+pub struct AliveToken {
+    _token: zenoh::liveliness::LivelinessToken,
+    key: String,
+}
+
+impl AliveToken {
+    /// The token's key expression.
+    pub fn key(&self) -> &str {
+        &self.key
+    }
+}
+
+/// What is known of the peer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize)]
+pub enum PeerPresence {
+    /// The peer's token was never seen.
+    NeverSeen,
+    /// The peer's token is present.
+    Alive,
+    /// The peer's token was present and has vanished.
+    Lost,
+}
+
+#[derive(Debug, Default)]
+struct Presence {
+    appeared: AtomicU64,
+    lost: AtomicU64,
+}
+
+impl Presence {
+    fn get(&self) -> PeerPresence {
+        let lost = self.lost.load(Ordering::Acquire);
+        let appeared = self.appeared.load(Ordering::Acquire);
+        if appeared == 0 {
+            PeerPresence::NeverSeen
+        } else if appeared > lost {
+            PeerPresence::Alive
+        } else {
+            PeerPresence::Lost
+        }
+    }
+}
+
+/// Watches the peer's liveliness token. Reads are lock-free; a tokio `watch` channel
+/// ([`PeerWatcher::subscribe`]) wakes async code on every change.
+#[derive(Debug)]
+pub struct PeerWatcher {
+    _subscriber: zenoh::pubsub::Subscriber<()>,
+    presence: Arc<Presence>,
+    changes: tokio::sync::watch::Receiver<PeerPresence>,
+}
+
+impl PeerWatcher {
+    /// The peer's presence now.
+    pub fn presence(&self) -> PeerPresence {
+        self.presence.get()
+    }
+
+    /// Whether the peer's token is present.
+    pub fn is_alive(&self) -> bool {
+        self.presence() == PeerPresence::Alive
+    }
+
+    /// How many times the token appeared.
+    pub fn appearances(&self) -> u64 {
+        self.presence.appeared.load(Ordering::Acquire)
+    }
+
+    /// How many times it vanished.
+    pub fn losses(&self) -> u64 {
+        self.presence.lost.load(Ordering::Acquire)
+    }
+
+    /// A receiver that is notified at every change.
+    pub fn subscribe(&self) -> tokio::sync::watch::Receiver<PeerPresence> {
+        self.changes.clone()
+    }
+
+    /// Waits until the presence is `wanted`; false if `timeout` passed first.
+    pub async fn wait_for(&self, wanted: PeerPresence, timeout: Duration) -> bool {
+        let mut rx = self.changes.clone();
+        tokio::time::timeout(timeout, rx.wait_for(|p| *p == wanted))
+            .await
+            .is_ok_and(|r| r.is_ok())
+    }
+}
+
+impl Link {
+    /// Declares this side's liveliness token, `alive/<role>`.
+    pub async fn declare_alive(
+        &self,
+        keys: &KeySpace,
+        role: Role,
+    ) -> Result<AliveToken, LinkError> {
+        let key = keys.alive(role);
+        let token = self
+            .session()
+            .liveliness()
+            .declare_token(key.clone())
+            .await
+            .map_err(|e| LinkError::Declare {
+                what: "liveliness token",
+                key: key.clone(),
+                reason: e.to_string(),
+            })?;
+        Ok(AliveToken { _token: token, key })
+    }
+
+    /// Watches the liveliness token of `peer` (history on: a token already present counts as
+    /// an appearance).
+    pub async fn watch_peer(&self, keys: &KeySpace, peer: Role) -> Result<PeerWatcher, LinkError> {
+        let key = keys.alive(peer);
+        let presence = Arc::new(Presence::default());
+        let (tx, rx) = tokio::sync::watch::channel(PeerPresence::NeverSeen);
+        let cb_presence = Arc::clone(&presence);
+        let cb_key = key.clone();
+        let subscriber = self
+            .session()
+            .liveliness()
+            .declare_subscriber(key.clone())
+            .history(true)
+            .callback(move |sample| {
+                match sample.kind() {
+                    SampleKind::Put => {
+                        cb_presence.appeared.fetch_add(1, Ordering::AcqRel);
+                        tracing::info!(key = %cb_key, "peer appeared");
+                    }
+                    SampleKind::Delete => {
+                        cb_presence.lost.fetch_add(1, Ordering::AcqRel);
+                        tracing::warn!(key = %cb_key, "peer lost");
+                    }
+                }
+                tx.send_replace(cb_presence.get());
+            })
+            .await
+            .map_err(|e| LinkError::Declare {
+                what: "liveliness subscriber",
+                key: key.clone(),
+                reason: e.to_string(),
+            })?;
+        Ok(PeerWatcher {
+            _subscriber: subscriber,
+            presence,
+            changes: rx,
+        })
+    }
+}

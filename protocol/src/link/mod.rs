@@ -1,0 +1,249 @@
+//! The Zenoh binding: sessions, typed publishers and subscribers, handshake, liveliness.
+//!
+//! Why it looks like this:
+//! - Control messages go out **express, `RealTime` priority, `Drop` congestion control**: a
+//!   late control message is worthless and a queued one is dangerous.
+//! - Incoming messages are decoded in zenoh's callback and **only stored** into a lock-free
+//!   [`Mailbox`](crate::mailbox::Mailbox); a 1 kHz loop reads the newest one without waiting.
+//!   Undecodable payloads are counted and logged at most once a second, never a panic.
+//! - The **handshake** is a zenoh query on the `hello` key: the master sends a
+//!   [`Hello`](crate::Hello), the slave answers with a [`Welcome`](crate::Welcome) in its own
+//!   protocol version, so a version mismatch is a typed error naming both versions.
+//! - **Liveliness tokens** announce each side; the watcher reports the peer's appearance and
+//!   loss (a clean close is seen at once, a crash after the link lease).
+//!
+//! ```no_run
+//! # async fn demo() -> Result<(), Box<dyn std::error::Error>> {
+//! use teleop_protocol::link::{Link, LinkConfig};
+//! use teleop_protocol::{keys::KeySpace, Command, Role};
+//! let keys = KeySpace::new("baxter", "left")?;
+//! let link = Link::open(&LinkConfig::for_role(Role::Master)).await?;
+//! let _token = link.declare_alive(&keys, Role::Master).await?;
+//! let slave = link.watch_peer(&keys, Role::Slave).await?;
+//! let states = link.subscribe::<teleop_protocol::State>(&keys.state()).await?;
+//! let commands = link.publisher::<Command>(&keys.cmd()).await?;
+//! commands.put(&Command::default())?;
+//! if let Some(latest) = states.latest() { println!("{:?} at {}", latest.msg.mode, latest.recv_ns); }
+//! # let _ = slave; Ok(()) }
+//! ```
+
+mod handshake;
+mod liveliness;
+mod pubsub;
+
+pub use handshake::{HandshakeError, HandshakeEvent, HandshakeServer, HELLO_ATTEMPT};
+pub use liveliness::{AliveToken, PeerPresence, PeerWatcher};
+pub use pubsub::{Received, SubscriberCounts, TypedPublisher, TypedSubscriber};
+
+use crate::common::Role;
+use crate::keys::KeyError;
+use std::path::PathBuf;
+
+/// The TCP port a slave listens on by default (and a master connects to).
+pub const DEFAULT_PORT: u16 = 7447;
+
+/// Zenoh's node mode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SessionMode {
+    /// Peer-to-peer (the default: master and slave connect directly).
+    Peer,
+    /// Client of a router (WAN deployments).
+    Client,
+    /// A router.
+    Router,
+}
+
+impl SessionMode {
+    fn as_str(self) -> &'static str {
+        match self {
+            SessionMode::Peer => "peer",
+            SessionMode::Client => "client",
+            SessionMode::Router => "router",
+        }
+    }
+}
+
+/// How to open a session: from a zenoh JSON5 file, from flags, or both (flags win).
+///
+/// Without a file the embedded default is a peer with multicast scouting off and only the
+/// endpoints given here. [`LinkConfig::for_role`] gives the loopback defaults: the slave
+/// listens on `tcp/127.0.0.1:7447`, the master connects there.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct LinkConfig {
+    /// A zenoh JSON5 configuration file used as the base, if any.
+    pub config_file: Option<PathBuf>,
+    /// The mode; `None` keeps the file's (or peer without a file).
+    pub mode: Option<SessionMode>,
+    /// Endpoints to connect to (`tcp/host:port`, `quic/...`); empty keeps the file's.
+    pub connect: Vec<String>,
+    /// Endpoints to listen on; empty keeps the file's.
+    pub listen: Vec<String>,
+    /// Multicast scouting; `None` keeps the file's (off without a file).
+    pub multicast_scouting: Option<bool>,
+    /// Link lease in milliseconds (how fast a crashed peer is declared lost); `None` keeps
+    /// the file's (zenoh's default is 10 s).
+    pub lease_ms: Option<u64>,
+}
+
+impl LinkConfig {
+    /// The loopback default of a role: a slave listens on `tcp/127.0.0.1:7447`, a master
+    /// connects to it.
+    pub fn for_role(role: Role) -> LinkConfig {
+        let endpoint = format!("tcp/127.0.0.1:{DEFAULT_PORT}");
+        match role {
+            Role::Slave => LinkConfig {
+                listen: vec![endpoint],
+                ..LinkConfig::default()
+            },
+            Role::Master => LinkConfig {
+                connect: vec![endpoint],
+                ..LinkConfig::default()
+            },
+        }
+    }
+
+    /// The zenoh configuration this describes.
+    pub fn to_zenoh(&self) -> Result<zenoh::Config, LinkError> {
+        let mut config = match &self.config_file {
+            Some(path) => zenoh::Config::from_file(path).map_err(|e| LinkError::ConfigFile {
+                path: path.clone(),
+                reason: e.to_string(),
+            })?,
+            None => {
+                let mut c = zenoh::Config::default();
+                set(&mut c, "mode", "\"peer\"".to_owned())?;
+                set(&mut c, "scouting/multicast/enabled", "false".to_owned())?;
+                set(&mut c, "listen/endpoints", "[]".to_owned())?;
+                c
+            }
+        };
+        if let Some(mode) = self.mode {
+            set(&mut config, "mode", format!("\"{}\"", mode.as_str()))?;
+        }
+        if let Some(on) = self.multicast_scouting {
+            set(&mut config, "scouting/multicast/enabled", on.to_string())?;
+        }
+        if !self.connect.is_empty() {
+            set(&mut config, "connect/endpoints", json_list(&self.connect))?;
+        }
+        if !self.listen.is_empty() {
+            set(&mut config, "listen/endpoints", json_list(&self.listen))?;
+        }
+        if let Some(ms) = self.lease_ms {
+            set(&mut config, "transport/link/tx/lease", ms.to_string())?;
+        }
+        Ok(config)
+    }
+}
+
+fn json_list(items: &[String]) -> String {
+    serde_json::to_string(items).unwrap_or_else(|_| "[]".to_owned())
+}
+
+fn set(config: &mut zenoh::Config, key: &'static str, value: String) -> Result<(), LinkError> {
+    config
+        .insert_json5(key, &value)
+        .map_err(|e| LinkError::ConfigValue {
+            key,
+            value,
+            reason: e.to_string(),
+        })
+}
+
+/// Why the link could not do what was asked.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum LinkError {
+    /// The zenoh configuration file could not be read or parsed.
+    #[error("cannot load zenoh config file {}: {reason}", .path.display())]
+    ConfigFile {
+        /// The file.
+        path: PathBuf,
+        /// Zenoh's message.
+        reason: String,
+    },
+    /// A setting was refused by zenoh.
+    #[error("invalid zenoh setting `{key}` = {value}: {reason}")]
+    ConfigValue {
+        /// The configuration key.
+        key: &'static str,
+        /// The JSON5 value.
+        value: String,
+        /// Zenoh's message.
+        reason: String,
+    },
+    /// The session could not be opened (e.g. a listen port in use).
+    #[error("cannot open the zenoh session: {reason}")]
+    Open {
+        /// Zenoh's message.
+        reason: String,
+    },
+    /// A publisher, subscriber, queryable or token could not be declared.
+    #[error("cannot declare a {what} on `{key}`: {reason}")]
+    Declare {
+        /// What was declared.
+        what: &'static str,
+        /// The key expression.
+        key: String,
+        /// Zenoh's message.
+        reason: String,
+    },
+    /// A message could not be sent.
+    #[error("cannot publish on `{key}`: {reason}")]
+    Publish {
+        /// The key expression.
+        key: String,
+        /// Zenoh's message.
+        reason: String,
+    },
+    /// The session did not close cleanly.
+    #[error("cannot close the zenoh session: {reason}")]
+    Close {
+        /// Zenoh's message.
+        reason: String,
+    },
+    /// A message could not be encoded.
+    #[error(transparent)]
+    Encode(#[from] crate::codec::EncodeError),
+    /// A robot or arm name is not usable in a key.
+    #[error(transparent)]
+    Key(#[from] KeyError),
+}
+
+/// An open zenoh session with the protocol's typed operations.
+#[derive(Debug, Clone)]
+pub struct Link {
+    session: zenoh::Session,
+}
+
+impl Link {
+    /// Opens a session (needs a tokio multi-thread runtime).
+    pub async fn open(config: &LinkConfig) -> Result<Link, LinkError> {
+        let zconfig = config.to_zenoh()?;
+        let session = zenoh::open(zconfig).await.map_err(|e| LinkError::Open {
+            reason: e.to_string(),
+        })?;
+        tracing::debug!(zid = %session.zid(), "zenoh session open");
+        Ok(Link { session })
+    }
+
+    /// The underlying session, for what this module does not wrap.
+    pub fn session(&self) -> &zenoh::Session {
+        &self.session
+    }
+
+    /// How many peers or routers this session is connected to.
+    pub async fn connected_peers(&self) -> usize {
+        let peers = self.session.info().peers_zid().await.count();
+        let routers = self.session.info().routers_zid().await.count();
+        peers + routers
+    }
+
+    /// Closes the session: the peer sees this side's liveliness token vanish at once.
+    pub async fn close(&self) -> Result<(), LinkError> {
+        self.session.close().await.map_err(|e| LinkError::Close {
+            reason: e.to_string(),
+        })
+    }
+}
