@@ -55,7 +55,7 @@ pub enum ConfigError {
         source: std::io::Error,
     },
     /// Not valid TOML, or an unknown field, or a wrong type.
-    #[error("config is not valid: {0}")]
+    #[error("not valid TOML, or a field unknown or of the wrong type")]
     Parse(#[from] toml::de::Error),
     /// A value out of range.
     #[error("config field `{field}` = {value} is invalid: {reason}")]
@@ -68,7 +68,7 @@ pub enum ConfigError {
         reason: String,
     },
     /// The controller refused a value.
-    #[error("config: {0}")]
+    #[error(transparent)]
     Control(#[from] ControlConfigError),
 }
 

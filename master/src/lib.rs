@@ -3,6 +3,7 @@
 //! haptic loop around it, and the network side.
 #![warn(missing_docs)]
 
+pub mod bench;
 pub mod config;
 pub mod control;
 pub mod device;
@@ -10,3 +11,4 @@ pub mod haptic_loop;
 pub mod net;
 pub mod servo;
 pub mod stats;
+pub mod status;

@@ -1,2 +1,28 @@
-//! `teleop-master` command line.
-fn main() {}
+//! `teleop-master`: the program on the operator's laptop.
+//!
+//! Exit codes: 0 success; 1 runtime failure; 2 usage error; 3 invalid configuration;
+//! 4 handshake refused (protocol version or arm mismatch); 5 no slave answered in time.
+
+mod cli;
+
+use std::process::ExitCode;
+
+use clap::Parser;
+
+fn main() -> ExitCode {
+    let args = cli::Cli::parse();
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    match cli::dispatch(args) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(failure) => {
+            eprintln!("teleop-master: {:#}", failure.error);
+            ExitCode::from(failure.code)
+        }
+    }
+}

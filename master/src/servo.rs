@@ -6,7 +6,7 @@
 //! records period and compute time. Nothing here allocates, locks or logs: events are OR-ed
 //! into an atomic word that the status thread drains and logs.
 
-use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::sync::Arc;
 
 use teleop_protocol::link::Received;
@@ -33,6 +33,63 @@ pub struct ServoShared {
     pub telemetry: Arc<Mailbox<TickReport>>,
     /// Events since the status thread last drained them (bits of `ControlEvents`).
     pub pending_events: Arc<AtomicU32>,
+    /// Session totals (maxima and RMS), for the end-of-run summary.
+    pub totals: Arc<SessionTotals>,
+}
+
+/// Totals over a session, written by the servo (one writer), read by anyone.
+#[derive(Debug, Default)]
+pub struct SessionTotals {
+    max_force_bits: AtomicU64,
+    max_error_bits: AtomicU64,
+    sum_sq_error_bits: AtomicU64,
+    engaged_ticks: AtomicU64,
+}
+
+/// A snapshot of [`SessionTotals`].
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
+pub struct TotalsSummary {
+    /// Largest force rendered, N.
+    pub max_force_n: f64,
+    /// Largest slave tracking error seen while engaged, m.
+    pub max_tracking_error_m: f64,
+    /// RMS of the slave tracking error over engaged ticks with a usable state, m.
+    pub rms_tracking_error_m: f64,
+    /// Those ticks.
+    pub engaged_ticks: u64,
+}
+
+impl SessionTotals {
+    fn record(&self, force_n: f64, tracking_error_m: Option<f64>) {
+        let r = Ordering::Relaxed;
+        if force_n > f64::from_bits(self.max_force_bits.load(r)) {
+            self.max_force_bits.store(force_n.to_bits(), r);
+        }
+        if let Some(e) = tracking_error_m {
+            if e > f64::from_bits(self.max_error_bits.load(r)) {
+                self.max_error_bits.store(e.to_bits(), r);
+            }
+            let sum = f64::from_bits(self.sum_sq_error_bits.load(r)) + e * e;
+            self.sum_sq_error_bits.store(sum.to_bits(), r);
+            self.engaged_ticks.fetch_add(1, r);
+        }
+    }
+
+    /// Snapshot.
+    pub fn summary(&self) -> TotalsSummary {
+        let r = Ordering::Relaxed;
+        let n = self.engaged_ticks.load(r);
+        TotalsSummary {
+            max_force_n: f64::from_bits(self.max_force_bits.load(r)),
+            max_tracking_error_m: f64::from_bits(self.max_error_bits.load(r)),
+            rms_tracking_error_m: if n == 0 {
+                0.0
+            } else {
+                (f64::from_bits(self.sum_sq_error_bits.load(r)) / n as f64).sqrt()
+            },
+            engaged_ticks: n,
+        }
+    }
 }
 
 impl ServoShared {
@@ -45,6 +102,7 @@ impl ServoShared {
             loop_stats: Arc::new(LoopStats::new(nominal_period_ns)),
             telemetry: Arc::new(Mailbox::new()),
             pending_events: Arc::new(AtomicU32::new(0)),
+            totals: Arc::new(SessionTotals::default()),
         }
     }
 
@@ -57,6 +115,7 @@ impl ServoShared {
             loop_stats: Arc::clone(&self.loop_stats),
             telemetry: Arc::clone(&self.telemetry),
             pending_events: Arc::clone(&self.pending_events),
+            totals: Arc::clone(&self.totals),
         }
     }
 }
@@ -133,6 +192,12 @@ impl ServoCallback for HapticServo {
             telemetry: out.telemetry,
             sample: *sample,
         });
+        let tracking = state
+            .filter(|_| out.telemetry.state_usable)
+            .map(|(_, s)| f64::from(s.tracking_error_m));
+        self.shared
+            .totals
+            .record(out.force.force_n.norm(), tracking);
         let period = self.last_now_ns.map(|t| now_ns.saturating_sub(t));
         self.last_now_ns = Some(now_ns);
         let t1 = (self.clock)();

@@ -1,0 +1,325 @@
+//! `run`: the master program proper.
+//!
+//! Threads: the network side (tokio + zenoh) on its own thread; the haptic thread (our 1 kHz
+//! loop for polled devices, or the device's scheduler); the main thread draws the status
+//! line, logs events and decides when to stop (Ctrl-C, `--seconds`, end of the script).
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::{anyhow, Context};
+use clap::Args;
+use teleop_master::control::Controller;
+use teleop_master::device::recording::Recording;
+use teleop_master::device::replay::ReplayDevice;
+use teleop_master::device::sim::script::Script;
+use teleop_master::device::sim::SimDevice;
+use teleop_master::device::HapticDevice;
+use teleop_master::haptic_loop;
+use teleop_master::net::{self, NetConfig, NetError, NetStats};
+use teleop_master::servo::{HapticServo, ServoShared};
+use teleop_master::stats::LoopSummary;
+use teleop_master::status::StatusReporter;
+use teleop_protocol::common::ControlMode;
+use teleop_protocol::link::HandshakeError;
+use teleop_protocol::time::monotonic_ns;
+
+use super::{load_config, Failure, LinkArgs};
+
+/// Arguments of `run`.
+#[derive(Debug, Args)]
+pub(crate) struct RunArgs {
+    #[command(flatten)]
+    link: LinkArgs,
+    /// Configuration file (TOML; see --show-default-config).
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Device backend.
+    #[arg(long, default_value = "sim", value_parser = ["sim", "replay"])]
+    device: String,
+    /// Script of the simulated operator: experiment-a, circle, figure-eight, push-down, hold.
+    #[arg(long, default_value = "experiment-a")]
+    script: String,
+    /// Recording (CSV): followed by the simulated hand (--device sim) or played back
+    /// verbatim (--device replay). With --device sim it replaces --script.
+    #[arg(long, value_name = "FILE")]
+    recording: Option<PathBuf>,
+    /// Clutch held between two script times, `FROM:TO` in seconds (sim; repeatable).
+    #[arg(long, value_name = "FROM:TO")]
+    clutch: Vec<String>,
+    /// Control mode (overrides the config).
+    #[arg(long, value_parser = ["task-space", "joint-space"])]
+    mode: Option<String>,
+    /// Stop after this many seconds (default: at the end of the script or recording).
+    #[arg(long)]
+    seconds: Option<f64>,
+    /// Give up if the slave has not answered the handshake within this many seconds.
+    #[arg(long, default_value_t = 30.0)]
+    connect_timeout: f64,
+    /// Write an end-of-run summary as JSON.
+    #[arg(long, value_name = "FILE")]
+    summary_json: Option<PathBuf>,
+    /// No status line, even on a terminal.
+    #[arg(long)]
+    quiet: bool,
+}
+
+#[derive(Debug, serde::Serialize)]
+struct RunSummary {
+    seconds: f64,
+    loop_timing: LoopSummary,
+    commands_sent: u64,
+    states_received: u64,
+    states_lost: u64,
+    rtt: teleop_master::stats::HistogramSummary,
+    network_rtt: teleop_master::stats::HistogramSummary,
+    totals: teleop_master::servo::TotalsSummary,
+    final_engage_epoch: u32,
+}
+
+fn parse_clutch(s: &str) -> Result<(f64, f64), Failure> {
+    let bad = || {
+        Failure::new(
+            2,
+            anyhow!("--clutch `{s}`: expected FROM:TO in seconds, FROM < TO"),
+        )
+    };
+    let (a, b) = s.split_once(':').ok_or_else(bad)?;
+    let (a, b): (f64, f64) = (
+        a.trim().parse().map_err(|_| bad())?,
+        b.trim().parse().map_err(|_| bad())?,
+    );
+    if a.is_finite() && b.is_finite() && a >= 0.0 && a < b {
+        Ok((a, b))
+    } else {
+        Err(bad())
+    }
+}
+
+fn build_device(
+    args: &RunArgs,
+    cfg: &teleop_master::config::MasterConfig,
+) -> Result<Box<dyn HapticDevice>, Failure> {
+    let recording = match &args.recording {
+        Some(p) => Some(Recording::load(p).map_err(|e| Failure::new(2, anyhow!(e)))?),
+        None => None,
+    };
+    match args.device.as_str() {
+        "replay" => {
+            let rec = recording.ok_or_else(|| {
+                Failure::new(2, anyhow!("--device replay needs --recording FILE"))
+            })?;
+            Ok(Box::new(ReplayDevice::new(rec, cfg.control.calibration)))
+        }
+        _ => {
+            let mut script = match recording {
+                Some(rec) => Script::replay(rec, &cfg.control.calibration),
+                None => Script::named(&args.script).map_err(|e| Failure::new(2, e))?,
+            };
+            for c in &args.clutch {
+                let (a, b) = parse_clutch(c)?;
+                script.buttons = script.buttons.clone().with_clutch(a, b);
+            }
+            let dev = SimDevice::new(script, cfg.sim).map_err(|e| Failure::new(3, e))?;
+            Ok(Box::new(dev))
+        }
+    }
+}
+
+fn net_failure(e: NetError) -> Failure {
+    let code = match &e {
+        NetError::ArmMismatch { .. } => 4,
+        NetError::Handshake(
+            HandshakeError::VersionMismatch { .. }
+            | HandshakeError::Rejected { .. }
+            | HandshakeError::WrongPeer { .. },
+        ) => 4,
+        _ => 1,
+    };
+    Failure::new(code, anyhow!(e).context("network side"))
+}
+
+pub(crate) fn run(args: RunArgs) -> Result<(), Failure> {
+    let mut cfg = load_config(args.config.as_ref())?;
+    if let Some(m) = &args.mode {
+        cfg.control.mode = if m == "joint-space" {
+            ControlMode::JointSpace
+        } else {
+            ControlMode::TaskSpace
+        };
+    }
+    if let Some(s) = args.seconds {
+        if !(s.is_finite() && s > 0.0) {
+            return Err(Failure::new(2, anyhow!("--seconds {s} must be positive")));
+        }
+    }
+    let device = build_device(&args, &cfg)?;
+    let controller =
+        Controller::new(cfg.control, device.info().max_force_n).map_err(|e| Failure::new(3, e))?;
+    tracing::info!(
+        device = device.info().name,
+        script = %args.script,
+        mode = teleop_master::control::mode_name(cfg.control.mode),
+        max_force_n = controller.max_force_n(),
+        "starting"
+    );
+
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop))
+            .context("cannot install the signal handler")?;
+    }
+    let shared = ServoShared::new(cfg.haptic_loop.period_ns);
+    let net_stats = Arc::new(NetStats::default());
+    let net_stop = Arc::new(AtomicBool::new(false));
+    let net_cfg = NetConfig {
+        link: args.link.link_config(),
+        robot: cfg.robot.clone(),
+        arm: cfg.arm,
+        command_rate_hz: cfg.command_rate_hz,
+        handshake_timeout: cfg.handshake_timeout,
+    };
+    let net_thread = {
+        let (shared, stats, stop) = (
+            shared.handles(),
+            Arc::clone(&net_stats),
+            Arc::clone(&net_stop),
+        );
+        std::thread::Builder::new()
+            .name("network".into())
+            .spawn(move || -> Result<(), NetError> {
+                let rt = tokio::runtime::Builder::new_multi_thread()
+                    .worker_threads(2)
+                    .enable_all()
+                    .build()
+                    .map_err(|e| NetError::Keys(format!("cannot start tokio: {e}")))?;
+                rt.block_on(net::run(net_cfg, shared, stats, stop))
+            })
+            .context("cannot start the network thread")?
+    };
+
+    // Wait for the handshake: a simulated operator's script starts when the slave is there.
+    let deadline = monotonic_ns() + (args.connect_timeout * 1e9) as u64;
+    while !shared.peer_ready.load(Ordering::Acquire) {
+        if net_thread.is_finished() {
+            let r = net_thread
+                .join()
+                .map_err(|_| Failure::new(1, anyhow!("network thread panicked")))?;
+            return Err(match r {
+                Err(e) => net_failure(e),
+                Ok(()) => Failure::new(1, anyhow!("network side ended before the handshake")),
+            });
+        }
+        if stop.load(Ordering::Relaxed) {
+            net_stop.store(true, Ordering::Relaxed);
+            let _ = net_thread.join();
+            return Ok(());
+        }
+        if monotonic_ns() > deadline {
+            net_stop.store(true, Ordering::Relaxed);
+            let _ = net_thread.join();
+            return Err(Failure::new(
+                5,
+                anyhow!(
+                    "no slave answered the handshake within {} s",
+                    args.connect_timeout
+                ),
+            ));
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+
+    let haptic_stop = Arc::new(AtomicBool::new(false));
+    let servo = HapticServo::new(controller, shared.handles(), monotonic_ns);
+    let haptic = haptic_loop::spawn(
+        device,
+        servo,
+        cfg.haptic_loop,
+        Arc::clone(&haptic_stop),
+        monotonic_ns,
+    )
+    .context("cannot start the haptic thread")?;
+    let start = monotonic_ns();
+    let mut status = StatusReporter::new(shared.handles(), Arc::clone(&net_stats), args.quiet);
+    loop {
+        std::thread::sleep(Duration::from_millis(250));
+        status.poll(monotonic_ns());
+        let elapsed_s = (monotonic_ns() - start) as f64 * 1e-9;
+        if stop.load(Ordering::Relaxed)
+            || args.seconds.is_some_and(|s| elapsed_s >= s)
+            || haptic.is_finished()
+        {
+            break;
+        }
+        if net_thread.is_finished() {
+            break;
+        }
+    }
+    status.finish();
+    haptic_stop.store(true, Ordering::Relaxed);
+    let haptic_result = haptic
+        .join()
+        .map_err(|_| Failure::new(1, anyhow!("haptic thread panicked")))?;
+    let final_epoch = match &haptic_result {
+        Ok((_, servo)) => servo.controller().engage_epoch(),
+        Err(_) => 0,
+    };
+
+    // Tell the slave the operator has gone (instead of letting its watchdog find out).
+    if let Some(mut last) = shared.command.load() {
+        last.seq += 1;
+        last.sent_ns = monotonic_ns();
+        last.buttons.operator_present = false;
+        last.buttons.clutch = false;
+        shared.command.store(last);
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    net_stop.store(true, Ordering::Relaxed);
+    let net_result = net_thread.join();
+
+    let summary = RunSummary {
+        seconds: (monotonic_ns() - start) as f64 * 1e-9,
+        loop_timing: shared.loop_stats.summary(),
+        commands_sent: net_stats.commands_sent.load(Ordering::Relaxed),
+        states_received: net_stats.states_received.load(Ordering::Relaxed),
+        states_lost: net_stats.states_lost.load(Ordering::Relaxed),
+        rtt: net_stats.rtt.summary(),
+        network_rtt: net_stats.network_rtt.summary(),
+        totals: shared.totals.summary(),
+        final_engage_epoch: final_epoch,
+    };
+    let l = &summary.loop_timing;
+    println!(
+        "ran {:.1} s: {} ticks, period deviation p50 {:.0} us p99 {:.0} us max {:.0} us, tick compute p50 {:.1} us p99 {:.1} us\n\
+         link: {} commands sent, {} states received ({} lost), rtt p50 {:.3} ms p99 {:.3} ms\n\
+         slave tracking error max {:.1} mm rms {:.1} mm, max force {:.2} N, engage epochs {}",
+        summary.seconds,
+        l.ticks,
+        l.period_deviation.p50_us,
+        l.period_deviation.p99_us,
+        l.period_deviation.max_us,
+        l.compute.p50_us,
+        l.compute.p99_us,
+        summary.commands_sent,
+        summary.states_received,
+        summary.states_lost,
+        summary.rtt.p50_us / 1e3,
+        summary.rtt.p99_us / 1e3,
+        summary.totals.max_tracking_error_m * 1e3,
+        summary.totals.rms_tracking_error_m * 1e3,
+        summary.totals.max_force_n,
+        summary.final_engage_epoch,
+    );
+    if let Some(path) = &args.summary_json {
+        let json = serde_json::to_string_pretty(&summary).context("cannot encode the summary")?;
+        std::fs::write(path, json).with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    haptic_result.map_err(|e| Failure::new(1, anyhow!(e).context("haptic device")))?;
+    match net_result {
+        Ok(Ok(())) => Ok(()),
+        Ok(Err(e)) => Err(net_failure(e)),
+        Err(_) => Err(Failure::new(1, anyhow!("network thread panicked"))),
+    }
+}

@@ -1,0 +1,126 @@
+//! The one-line live status and the event log, outside the real-time path.
+//!
+//! A thread (or the main thread) calls [`StatusReporter::poll`] a few times per second: it
+//! drains the events the servo OR-ed into an atomic word and logs them, and, when stderr is
+//! a terminal, redraws one status line (mode, engagement, loop rate and period deviation,
+//! RTT p50/p99, loss, force, tracking error). When stderr is not a terminal it stays quiet.
+
+use std::io::{IsTerminal, Write};
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+
+use crate::control::{ControlEvent, ControlEvents};
+use crate::net::NetStats;
+use crate::servo::ServoShared;
+
+/// Draws the status line and logs events.
+#[derive(Debug)]
+pub struct StatusReporter {
+    shared: ServoShared,
+    net: Arc<NetStats>,
+    tty: bool,
+    last_ticks: u64,
+    last_poll_ns: Option<u64>,
+    drew: bool,
+}
+
+impl StatusReporter {
+    /// A reporter; `force_quiet` suppresses the line even on a terminal.
+    pub fn new(shared: ServoShared, net: Arc<NetStats>, force_quiet: bool) -> StatusReporter {
+        StatusReporter {
+            shared,
+            net,
+            tty: !force_quiet && std::io::stderr().is_terminal(),
+            last_ticks: 0,
+            last_poll_ns: None,
+            drew: false,
+        }
+    }
+
+    /// Logs pending events and redraws the line (call every ~250 ms).
+    pub fn poll(&mut self, now_ns: u64) {
+        let bits = self.shared.pending_events.swap(0, Ordering::Relaxed);
+        let events = ControlEvents::from_bits(bits);
+        for e in events.iter() {
+            log_event(e);
+        }
+        if self.tty {
+            let line = self.line(now_ns);
+            let mut err = std::io::stderr().lock();
+            let _ = write!(err, "\r\x1b[2K{line}");
+            let _ = err.flush();
+            self.drew = true;
+        }
+    }
+
+    /// The status line now.
+    pub fn line(&mut self, now_ns: u64) -> String {
+        let loop_summary = self.shared.loop_stats.summary();
+        let rate = match self.last_poll_ns {
+            Some(t) if now_ns > t => {
+                (loop_summary.ticks - self.last_ticks) as f64 / ((now_ns - t) as f64 * 1e-9)
+            }
+            _ => 0.0,
+        };
+        self.last_ticks = loop_summary.ticks;
+        self.last_poll_ns = Some(now_ns);
+        let rtt = self.net.rtt.summary();
+        let (engagement, force, err_mm, epoch) = match self.shared.telemetry.load() {
+            Some(r) => (
+                r.telemetry.engagement.as_str(),
+                nalgebra::Vector3::from(r.force_n).norm(),
+                self.shared
+                    .state
+                    .load()
+                    .map_or(f64::NAN, |s| f64::from(s.msg.tracking_error_m) * 1e3),
+                r.telemetry.engage_epoch,
+            ),
+            None => ("starting", 0.0, f64::NAN, 0),
+        };
+        let slave = self.shared.state.load().map_or("none".to_string(), |s| {
+            format!("{:?}", s.msg.mode).to_lowercase()
+        });
+        format!(
+            "{engagement} (epoch {epoch}) | slave {slave} | loop {rate:.0} Hz, dev p99 {:.0} us | rtt p50 {:.2} ms p99 {:.2} ms | loss {:.2} % | force {force:.2} N | err {err_mm:.1} mm",
+            loop_summary.period_deviation.p99_us,
+            rtt.p50_us / 1e3,
+            rtt.p99_us / 1e3,
+            self.net.loss_ratio() * 100.0,
+        )
+    }
+
+    /// Ends the line (call before printing anything else).
+    pub fn finish(&mut self) {
+        if self.drew {
+            eprintln!();
+            self.drew = false;
+        }
+    }
+}
+
+fn log_event(e: ControlEvent) {
+    match e {
+        ControlEvent::Engaged => tracing::info!("engaged"),
+        ControlEvent::Disengaged => tracing::info!("disengaged"),
+        ControlEvent::ClutchPressed => tracing::info!("clutch pressed: slave holds"),
+        ControlEvent::ClutchReleased => tracing::info!("clutch released: re-indexed"),
+        ControlEvent::StateStale => tracing::warn!("slave state stale: force fading"),
+        ControlEvent::StateFresh => tracing::info!("slave state fresh"),
+        ControlEvent::SlaveNotEngaged => tracing::warn!("slave left Engaged: force fading"),
+        ControlEvent::SlaveFault => tracing::error!("slave reports a fault"),
+        ControlEvent::ForceClamped => tracing::debug!("force clamped to the device maximum"),
+        ControlEvent::DampingSaturated => {
+            tracing::warn!("damping at its maximum: stiffness lowered for the measured delay")
+        }
+        ControlEvent::InvalidSample => tracing::error!("device sample not finite: no command"),
+        ControlEvent::NotCalibrated => {
+            tracing::warn!("device not calibrated: put the stylus in the inkwell")
+        }
+        ControlEvent::HistoryMiss => tracing::debug!("echoed target not in history"),
+        ControlEvent::PeerNotReady => {
+            tracing::warn!("deadman pressed but the slave is not connected")
+        }
+        ControlEvent::PressAgain => tracing::info!("release and press the deadman again to engage"),
+        ControlEvent::StateReceived => {}
+    }
+}
