@@ -188,11 +188,19 @@ impl<const N: usize> DhChain<N> {
 
     /// Pose of the tool as a rotation matrix and a position.
     pub fn fk_frame(&self, q_rad: &[f64; N]) -> FramePose {
+        let trig = self.joint_trig(q_rad);
         let mut f = self.base_frame();
-        for (joint, &q) in self.joints.iter().zip(q_rad.iter()) {
-            advance(&mut f, joint, q);
+        for (joint, t) in self.joints.iter().zip(trig.iter()) {
+            advance(&mut f, joint, *t);
         }
         self.apply_tool(&f)
+    }
+
+    /// `(sin θᵢ, cos θᵢ)` of every joint, computed before the recursion so the independent
+    /// evaluations overlap in the CPU's pipeline.
+    #[inline(always)]
+    fn joint_trig(&self, q_rad: &[f64; N]) -> [(f64, f64); N] {
+        core::array::from_fn(|i| math::sin_cos(q_rad[i] + self.joints[i].offset_rad))
     }
 
     /// Position of the tool only, metres.
@@ -203,10 +211,11 @@ impl<const N: usize> DhChain<N> {
     /// Frames 1…N (after each joint, before the tool) in the chain's reference frame. Frame 0
     /// is `self.base`; the tool is `fk`.
     pub fn frames(&self, q_rad: &[f64; N]) -> [Isometry3<f64>; N] {
+        let trig = self.joint_trig(q_rad);
         let mut f = self.base_frame();
         let mut out = [Isometry3::identity(); N];
-        for (i, (joint, &q)) in self.joints.iter().zip(q_rad.iter()).enumerate() {
-            advance(&mut f, joint, q);
+        for (i, (joint, t)) in self.joints.iter().zip(trig.iter()).enumerate() {
+            advance(&mut f, joint, *t);
             out[i] = f.to_isometry();
         }
         out
@@ -226,13 +235,14 @@ impl<const N: usize> DhChain<N> {
 
     /// FK as a [`FramePose`] and the Jacobian in one pass.
     pub fn fk_frame_and_jacobian(&self, q_rad: &[f64; N]) -> (FramePose, SMatrix<f64, 6, N>) {
+        let trig = self.joint_trig(q_rad);
         let mut f = self.base_frame();
         let mut axes = [Vector3::zeros(); N];
         let mut origins = [Vector3::zeros(); N];
-        for (i, (joint, &q)) in self.joints.iter().zip(q_rad.iter()).enumerate() {
+        for (i, (joint, t)) in self.joints.iter().zip(trig.iter()).enumerate() {
             axes[i] = f.rotation.column(2).into_owned();
             origins[i] = f.position_m;
-            advance(&mut f, joint, q);
+            advance(&mut f, joint, *t);
         }
         let end = self.apply_tool(&f);
         let mut jac = SMatrix::<f64, 6, N>::zeros();
@@ -340,8 +350,7 @@ impl<const N: usize> DhChain<N> {
 
 /// Moves `f` from frame i−1 to frame i: `f ← f · Rz(θ)·Tz(d)·Tx(a)·Rx(α)`, column by column.
 #[inline(always)]
-fn advance(f: &mut FramePose, joint: &DhJoint, q: f64) {
-    let (s, c) = math::sin_cos(q + joint.offset_rad);
+fn advance(f: &mut FramePose, joint: &DhJoint, (s, c): (f64, f64)) {
     let (sa, ca) = alpha_sin_cos(joint.alpha_rad);
     let x = f.rotation.column(0).into_owned();
     let y = f.rotation.column(1).into_owned();

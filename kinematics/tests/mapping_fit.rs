@@ -5,7 +5,7 @@ use teleop_kinematics::baxter::{baxter_arm, BaxterLengths, Side};
 use teleop_kinematics::mapping::fit::{fit, quality, FitConfig, Workspaces};
 use teleop_kinematics::mapping::WorkspaceMapping;
 
-/// Smaller clouds than the defaults so the test stays quick in a debug build.
+/// Smaller clouds than the defaults, for the second arm.
 fn small() -> FitConfig {
     FitConfig {
         master_samples: 1200,
@@ -21,7 +21,8 @@ fn small() -> FitConfig {
 #[test]
 fn fitted_mapping_is_reachable_and_larger_than_the_paper_preset() {
     let arm = baxter_arm(Side::Left, BaxterLengths::Paper);
-    let cfg = small();
+    // The full-size clouds (the crate is optimised in the test profile).
+    let cfg = FitConfig::default();
     let t = std::time::Instant::now();
     let ws = Workspaces::new(&arm, &cfg);
     println!("clouds {:?}", t.elapsed());
