@@ -2,6 +2,7 @@
 #![warn(missing_docs)]
 
 pub mod figures;
+pub mod harness;
 pub mod lab;
 pub mod link_model;
 pub mod netem;

@@ -1,0 +1,285 @@
+//! The deterministic harness: the master's and the slave's pure controllers, the simulated
+//! operator, the simulated arm and a virtual link, on one virtual clock with no sleeping.
+//!
+//! Ten seconds of teleoperation run in a fraction of that, and the same scenario gives
+//! bit-identical results on every run (tested), so experiments, delay-stability checks and
+//! most end-to-end tests run here; the real-time path over real zenoh sockets is tested
+//! separately.
+//!
+//! What is modelled: both controllers exactly as the programs run them; each side's
+//! latest-value mailbox (a newer arrival overwrites an unread older one, as on the real
+//! network side); the link per direction with the shared impairment model; the arm as the
+//! rapier3d physics simulation or the kinematic follower. What is not: thread scheduling
+//! jitter and the network stack's own latency (the real-process tests cover those).
+
+mod scenario;
+
+pub use scenario::{ArmBackend, DesiredName, LinkScenario, ModeName, Scenario, ScenarioError};
+
+use crate::figures::TraceSample;
+use crate::link_model::VirtualLink;
+use anyhow::Context;
+use nalgebra::Vector3;
+use teleop_master::control::{ControlInput, Controller as MasterController, Engagement};
+use teleop_master::device::sim::SimDevice;
+use teleop_protocol::{Command, SlaveMode, State};
+use teleop_slave::arm::kinematic::KinematicArm;
+use teleop_slave::arm::sim::{ArmModel, SimArm};
+use teleop_slave::arm::Arm;
+use teleop_slave::control::{
+    Controller as SlaveController, LinkStatus, ReceivedCommand, StepInput,
+};
+
+const NS_PER_S: f64 = 1e9;
+
+/// Metrics of one run.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct RunMetrics {
+    /// Simulated seconds.
+    pub duration_s: f64,
+    /// Seconds the slave spent Engaged.
+    pub engaged_s: f64,
+    /// Largest master–slave position error while engaged (target vs actual), m.
+    pub max_error_m: f64,
+    /// RMS of the same, m.
+    pub rms_error_m: f64,
+    /// Largest force written to the device, N.
+    pub max_force_n: f64,
+    /// Mean of the same while engaged, N.
+    pub mean_force_n: f64,
+    /// Commands sent by the master / received by the slave.
+    pub commands_sent: u64,
+    /// Commands the link delivered.
+    pub commands_delivered: u64,
+    /// States sent by the slave.
+    pub states_sent: u64,
+    /// States the link delivered.
+    pub states_delivered: u64,
+    /// Commands the slave dropped as stale, reordered or invalid.
+    pub commands_dropped: u64,
+    /// Round-trip estimate the master ended with, s.
+    pub final_rtt_estimate_s: f64,
+    /// Times the slave entered Holding from Engaged.
+    pub disengagements: u64,
+}
+
+/// Everything one run produced.
+#[derive(Debug, Clone)]
+pub struct RunResult {
+    /// Metrics.
+    pub metrics: RunMetrics,
+    /// One sample per slave tick while engaged.
+    pub trace: Vec<TraceSample>,
+    /// Stylus positions (device axes, m) and velocities (m/s) per master tick, for stability
+    /// analysis.
+    pub stylus: Vec<StylusSample>,
+}
+
+/// The operator's side of one master tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StylusSample {
+    /// Time, s.
+    pub t_s: f64,
+    /// Stylus position, device axes, m.
+    pub position_m: [f64; 3],
+    /// Stylus speed, m/s.
+    pub speed_m_s: f64,
+    /// Force written, N (norm).
+    pub force_n: f64,
+    /// Master engaged.
+    pub engaged: bool,
+}
+
+enum SimulatedArm {
+    Physics(Box<SimArm>),
+    Kinematic(Box<KinematicArm>),
+}
+
+impl SimulatedArm {
+    fn arm(&mut self) -> &mut dyn Arm {
+        match self {
+            SimulatedArm::Physics(a) => a.as_mut(),
+            SimulatedArm::Kinematic(a) => a.as_mut(),
+        }
+    }
+}
+
+/// Runs a scenario to completion.
+pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
+    scenario.validate()?;
+    let mut device = SimDevice::new(scenario.script()?, scenario.device_config())
+        .context("building the simulated operator")?;
+    let master_cfg = scenario.master_config();
+    let mut master = MasterController::new(master_cfg, Some(device.config().max_force_n))
+        .context("building the master controller")?;
+    let mut slave = SlaveController::new(scenario.slave_config());
+    let model = ArmModel::baxter();
+    let mut arm = match scenario.arm {
+        ArmBackend::Physics => SimulatedArm::Physics(Box::new(
+            SimArm::new(&model, scenario.sim_config()?).context("building the arm simulator")?,
+        )),
+        ArmBackend::Kinematic => SimulatedArm::Kinematic(Box::new(
+            KinematicArm::new(model, Default::default()).context("building the kinematic arm")?,
+        )),
+    };
+
+    let mut m2s: VirtualLink<Command> =
+        VirtualLink::new(scenario.link.forward.clone(), scenario.seed, 0)?;
+    let mut s2m: VirtualLink<State> = VirtualLink::new(
+        scenario.link.backward.clone(),
+        scenario.seed.wrapping_add(1),
+        0,
+    )?;
+
+    let master_period_ns = (NS_PER_S / scenario.master_rate_hz).round() as u64;
+    let slave_period_ns = (NS_PER_S / scenario.slave_rate_hz).round() as u64;
+    let command_every = (scenario.master_rate_hz / scenario.command_rate_hz).round() as u64;
+    let end_ns = (scenario.duration_s * NS_PER_S).round() as u64;
+    let slave_offset_ns = scenario.slave_clock_offset_ns;
+
+    // Mailboxes: the latest arrival wins, with a version that counts stores.
+    let mut master_mailbox: Option<(u64, State)> = None;
+    let mut slave_mailbox: Option<ReceivedCommand> = None;
+    let mut master_ticks = 0u64;
+    let mut next_slave_ns = 0u64;
+    let mut buf = [0u8; 512];
+    let mut metrics = RunMetrics::default();
+    let mut trace = Vec::new();
+    let mut stylus = Vec::new();
+    let mut last_force_n = 0.0f64;
+    let mut force_sum = 0.0f64;
+    let mut force_ticks = 0u64;
+    let mut err_sq_sum = 0.0f64;
+    let mut prev_mode = SlaveMode::Disabled;
+    let k_f = master_cfg.force.k_f_n_per_m;
+
+    let mut t = 0u64;
+    while t <= end_ns {
+        // The slave side runs first at its instants, so a state it sends at t can reach a
+        // zero-delay master in the same tick, as on a fast real link.
+        while next_slave_ns <= t {
+            let ts = next_slave_ns;
+            while let Some(cmd) = m2s.recv(ts) {
+                slave_mailbox = Some(ReceivedCommand {
+                    command: cmd,
+                    recv_ns: ts + slave_offset_ns,
+                });
+            }
+            let a = arm.arm();
+            a.advance(ts + slave_offset_ns);
+            let out = slave.step(&StepInput {
+                now_ns: ts + slave_offset_ns,
+                command: slave_mailbox.take(),
+                arm: a.state(),
+                arm_status: a.status(),
+                link: LinkStatus {
+                    handshake_ok: true,
+                    peer_alive: true,
+                },
+                reset_fault: false,
+                stop_requested: false,
+            });
+            if let Some(targets) = out.targets_rad {
+                a.command_positions(&targets)
+                    .context("the simulated arm refused a target")?;
+            }
+            let state = out.state;
+            let size = teleop_protocol::encode(&state, &mut buf)
+                .context("encoding a state")?
+                .len();
+            s2m.send(ts, state, size);
+            metrics.states_sent += 1;
+            if state.mode == SlaveMode::Engaged {
+                let e = Vector3::from(state.position_error_m.map(f64::from));
+                let x_s = Vector3::from(state.ee_pose.position_m);
+                let x_d = x_s - e;
+                let f = e * k_f;
+                let f = if f.norm() > master.max_force_n() {
+                    f * (master.max_force_n() / f.norm())
+                } else {
+                    f
+                };
+                trace.push(TraceSample {
+                    t_s: ts as f64 / NS_PER_S,
+                    desired_m: x_d.into(),
+                    slave_m: x_s.into(),
+                    force_n: f.into(),
+                    device_force_n: last_force_n,
+                });
+                metrics.max_error_m = metrics.max_error_m.max(e.norm());
+                err_sq_sum += e.norm_squared();
+                metrics.engaged_s += slave_period_ns as f64 / NS_PER_S;
+            }
+            if prev_mode == SlaveMode::Engaged && state.mode == SlaveMode::Holding {
+                metrics.disengagements += 1;
+            }
+            prev_mode = state.mode;
+            next_slave_ns += slave_period_ns;
+        }
+
+        // Master tick.
+        while let Some(state) = s2m.recv(t) {
+            let version = master_mailbox.map_or(1, |(v, _)| v + 1);
+            master_mailbox = Some((version, state));
+        }
+        device.advance_to(t);
+        let out = master.step(&ControlInput {
+            sample: device.sample(),
+            state: master_mailbox,
+            peer_ready: true,
+            now_ns: t,
+        });
+        device.apply_force(&out.force.force_n);
+        let force_norm = device.applied_force_n().norm();
+        last_force_n = force_norm;
+        metrics.max_force_n = metrics.max_force_n.max(force_norm);
+        let engaged = out.telemetry.engagement == Engagement::Engaged;
+        if engaged {
+            force_sum += force_norm;
+            force_ticks += 1;
+        }
+        stylus.push(StylusSample {
+            t_s: t as f64 / NS_PER_S,
+            position_m: device.stylus_position_m().coords.into(),
+            speed_m_s: device.stylus_velocity_m_s().norm(),
+            force_n: force_norm,
+            engaged,
+        });
+        if let Some(cmd) = out.command {
+            if master_ticks.is_multiple_of(command_every) {
+                let size = teleop_protocol::encode(&cmd, &mut buf)
+                    .context("encoding a command")?
+                    .len();
+                m2s.send(t, cmd, size);
+                metrics.commands_sent += 1;
+            }
+        }
+        metrics.final_rtt_estimate_s = out.telemetry.rtt_estimate_s;
+        master_ticks += 1;
+        t += master_period_ns;
+    }
+
+    let c = slave.counters();
+    metrics.commands_dropped = u64::from(c.stale) + u64::from(c.reordered) + u64::from(c.invalid);
+    metrics.commands_delivered = m2s.counters().delivered;
+    metrics.states_delivered = s2m.counters().delivered;
+    metrics.duration_s = scenario.duration_s;
+    metrics.mean_force_n = if force_ticks > 0 {
+        force_sum / force_ticks as f64
+    } else {
+        0.0
+    };
+    metrics.rms_error_m = if trace.is_empty() {
+        0.0
+    } else {
+        (err_sq_sum / trace.len() as f64).sqrt()
+    };
+    Ok(RunResult {
+        metrics,
+        trace,
+        stylus,
+    })
+}
+
+#[cfg(test)]
+mod tests;
