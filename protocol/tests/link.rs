@@ -437,3 +437,23 @@ async fn a_garbage_sending_peer_leaves_the_receiver_working() {
     .await
     .expect("test took too long");
 }
+
+#[test]
+fn side_by_side_ping_pong_measures_both_arms() {
+    use teleop_protocol::link::bench::{run_ping_pong, PingPongConfig};
+    let report = run_ping_pong(&PingPongConfig {
+        samples: 200,
+        warmup: 20,
+        rounds: 2,
+        reply_timeout: Duration::from_millis(200),
+        ..PingPongConfig::default()
+    })
+    .unwrap();
+    for arm in [&report.raw, &report.probe] {
+        assert_eq!(arm.rtt.count + arm.lost, 200, "{arm:?}");
+        assert!(arm.rtt.count >= 190, "{arm:?}");
+        assert!(arm.rtt.p50_ns > 0 && arm.rtt.p50_ns <= arm.rtt.p99_ns);
+    }
+    assert_eq!(report.raw.ping_bytes, report.probe.ping_bytes);
+    assert!(report.p50_ratio.is_finite() && report.p50_ratio > 0.0);
+}

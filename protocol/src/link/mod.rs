@@ -27,12 +27,15 @@
 //! # let _ = slave; Ok(()) }
 //! ```
 
+pub mod bench;
 mod handshake;
 mod liveliness;
+mod probe;
 mod pubsub;
 
 pub use handshake::{HandshakeError, HandshakeEvent, HandshakeServer, HELLO_ATTEMPT};
 pub use liveliness::{AliveToken, PeerPresence, PeerWatcher};
+pub use probe::ProbeResponder;
 pub use pubsub::{Received, SubscriberCounts, TypedPublisher, TypedSubscriber};
 
 use crate::common::Role;
@@ -195,6 +198,12 @@ pub enum LinkError {
         /// The key expression.
         key: String,
         /// Zenoh's message.
+        reason: String,
+    },
+    /// The async runtime could not be started.
+    #[error("cannot start the async runtime: {reason}")]
+    Runtime {
+        /// The OS error.
         reason: String,
     },
     /// The session did not close cleanly.
