@@ -421,8 +421,15 @@ mod tests {
             ("[unknown]\n", "unknown"),
         ];
         for (text, field) in cases {
-            let err = MasterConfig::from_toml(text).unwrap_err().to_string();
-            assert!(err.contains(field), "{text:?}: {err}");
+            let err = MasterConfig::from_toml(text).unwrap_err();
+            // The message with its causes, as the program prints it.
+            let mut msg = err.to_string();
+            let mut source = std::error::Error::source(&err);
+            while let Some(s) = source {
+                msg.push_str(&format!(": {s}"));
+                source = s.source();
+            }
+            assert!(msg.contains(field), "{text:?}: {msg}");
         }
     }
 
