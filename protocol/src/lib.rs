@@ -20,6 +20,7 @@
 pub mod codec;
 pub mod common;
 pub mod keys;
+#[cfg(feature = "link")]
 pub mod link;
 pub mod mailbox;
 pub mod master_to_slave;
