@@ -9,7 +9,9 @@
 //! `ⁱ⁻¹Aᵢ = Rz(θᵢ)·Tz(dᵢ)·Tx(aᵢ)·Rx(αᵢ)` with `θᵢ = qᵢ + offsetᵢ`. The paper's equation (1)
 //! prints `cos θ` in row 2, column 1; the correct entry (used here) is `sin θ`.
 
-use nalgebra::{Isometry3, Matrix3, Rotation3, SMatrix, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{
+    Isometry3, Matrix3, Quaternion, Rotation3, SMatrix, Translation3, UnitQuaternion, Vector3,
+};
 
 use crate::error::{check_finite, KinematicsError};
 use crate::math;
@@ -83,9 +85,10 @@ pub struct FramePose {
 impl FramePose {
     /// As an `Isometry3`.
     pub fn to_isometry(&self) -> Isometry3<f64> {
-        let rotation =
-            UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(self.rotation));
-        Isometry3::from_parts(Translation3::from(self.position_m), rotation)
+        Isometry3::from_parts(
+            Translation3::from(self.position_m),
+            quaternion_from_matrix(&self.rotation),
+        )
     }
 
     /// From an `Isometry3`.
@@ -95,6 +98,52 @@ impl FramePose {
             position_m: iso.translation.vector,
         }
     }
+}
+
+/// The unit quaternion of a rotation matrix (Shepperd's method: the largest of w, x, y, z is
+/// taken from the diagonal, the others from sums and differences, with one square root and one
+/// division), normalised so that rounding in the matrix never leaks into the quaternion's norm.
+fn quaternion_from_matrix(m: &Matrix3<f64>) -> UnitQuaternion<f64> {
+    let (m00, m11, m22) = (m[(0, 0)], m[(1, 1)], m[(2, 2)]);
+    let tr = m00 + m11 + m22;
+    let q = if tr > 0.0 {
+        let r = math::sqrt(1.0 + tr);
+        let s = 0.5 / r;
+        Quaternion::new(
+            0.5 * r,
+            (m[(2, 1)] - m[(1, 2)]) * s,
+            (m[(0, 2)] - m[(2, 0)]) * s,
+            (m[(1, 0)] - m[(0, 1)]) * s,
+        )
+    } else if m00 > m11 && m00 > m22 {
+        let r = math::sqrt(1.0 + m00 - m11 - m22);
+        let s = 0.5 / r;
+        Quaternion::new(
+            (m[(2, 1)] - m[(1, 2)]) * s,
+            0.5 * r,
+            (m[(0, 1)] + m[(1, 0)]) * s,
+            (m[(0, 2)] + m[(2, 0)]) * s,
+        )
+    } else if m11 > m22 {
+        let r = math::sqrt(1.0 + m11 - m00 - m22);
+        let s = 0.5 / r;
+        Quaternion::new(
+            (m[(0, 2)] - m[(2, 0)]) * s,
+            (m[(0, 1)] + m[(1, 0)]) * s,
+            0.5 * r,
+            (m[(1, 2)] + m[(2, 1)]) * s,
+        )
+    } else {
+        let r = math::sqrt(1.0 + m22 - m00 - m11);
+        let s = 0.5 / r;
+        Quaternion::new(
+            (m[(1, 0)] - m[(0, 1)]) * s,
+            (m[(0, 2)] + m[(2, 0)]) * s,
+            (m[(1, 2)] + m[(2, 1)]) * s,
+            0.5 * r,
+        )
+    };
+    UnitQuaternion::new_normalize(q)
 }
 
 /// A serial chain of `N` revolute joints in standard DH form, with a base transform (where

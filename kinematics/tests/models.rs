@@ -261,3 +261,30 @@ fn clamp_to_limits_clamps_and_replaces_nan() {
     assert_eq!(q[2], 0.0);
     assert!(chain.within_limits(&q));
 }
+
+#[test]
+fn frame_pose_round_trips_every_quaternion_branch() {
+    use nalgebra::UnitQuaternion;
+    use teleop_kinematics::dh::FramePose;
+    let pi = core::f64::consts::PI;
+    let rotations = [
+        UnitQuaternion::identity(),
+        UnitQuaternion::from_euler_angles(pi, 0.0, 0.0),
+        UnitQuaternion::from_euler_angles(0.0, pi, 0.0),
+        UnitQuaternion::from_euler_angles(0.0, 0.0, pi),
+        UnitQuaternion::from_euler_angles(3.0, 0.1, -0.2),
+        UnitQuaternion::from_euler_angles(0.2, 3.0, 0.1),
+        UnitQuaternion::from_euler_angles(0.1, -0.3, 3.1),
+        UnitQuaternion::from_euler_angles(0.3, 0.4, 0.5),
+    ];
+    for r in rotations {
+        let iso = Isometry3::from_parts(nalgebra::Translation3::new(1.0, 2.0, 3.0), r);
+        let back = FramePose::from_isometry(&iso).to_isometry();
+        assert!(
+            back.rotation.angle_to(&r) < 1e-12,
+            "{r:?} -> {:?}",
+            back.rotation
+        );
+        assert_relative_eq!(back.translation.vector, iso.translation.vector);
+    }
+}
