@@ -5,4 +5,7 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod arm;
+pub mod config;
 pub mod control;
+pub mod net;
+pub mod runtime;

@@ -40,3 +40,31 @@ pub trait Arm: Send {
     /// Clears a fault the arm reported, if the arm allows it.
     fn reset(&mut self) -> Result<(), ArmError>;
 }
+
+/// A boxed arm is an arm (the program picks the backend at run time).
+impl<A: Arm + ?Sized> Arm for Box<A> {
+    fn joint_names(&self) -> [&'static str; JOINTS] {
+        (**self).joint_names()
+    }
+    fn advance(&mut self, now_ns: u64) {
+        (**self).advance(now_ns)
+    }
+    fn state(&self) -> Option<ArmState> {
+        (**self).state()
+    }
+    fn status(&self) -> ArmStatus {
+        (**self).status()
+    }
+    fn command_positions(&mut self, q_target_rad: &[f64; JOINTS]) -> Result<(), ArmError> {
+        (**self).command_positions(q_target_rad)
+    }
+    fn enable(&mut self) -> Result<(), ArmError> {
+        (**self).enable()
+    }
+    fn disable(&mut self) -> Result<(), ArmError> {
+        (**self).disable()
+    }
+    fn reset(&mut self) -> Result<(), ArmError> {
+        (**self).reset()
+    }
+}

@@ -70,6 +70,10 @@ pub struct SimConfig {
     pub start_enabled: bool,
     /// Constraint solver iterations per step.
     pub solver_iterations: usize,
+    /// Most steps one [`Arm::advance`] runs; when the simulation is further behind (a slow
+    /// machine, a debug build) it drops the rest of the interval and falls behind the caller's
+    /// clock instead of stalling it. [`SimArm::dropped_ns`] counts what was dropped.
+    pub max_catch_up_steps: u32,
     /// The world around the arm.
     pub scene: Scene,
 }
@@ -88,6 +92,7 @@ impl Default for SimConfig {
             initial_q_rad: NEUTRAL_Q_RAD,
             start_enabled: true,
             solver_iterations: 4,
+            max_catch_up_steps: 50,
             scene: Scene::default(),
         }
     }
@@ -166,6 +171,7 @@ pub struct SimArm {
     enabled: bool,
     steps: u64,
     dt_ns: u64,
+    dropped_ns: u64,
     state: ArmState,
 }
 
@@ -343,6 +349,7 @@ impl SimArm {
             enabled: false,
             steps: 0,
             dt_ns: (config.dt_s * 1e9).round() as u64,
+            dropped_ns: 0,
             state: ArmState {
                 stamp_ns: 0,
                 q_rad: config.initial_q_rad,
@@ -361,9 +368,19 @@ impl SimArm {
         Ok(arm)
     }
 
-    /// Simulated time, nanoseconds since the start.
+    /// Simulated time, nanoseconds since the start (dropped intervals included).
     pub fn time_ns(&self) -> u64 {
-        self.steps * self.dt_ns
+        self.steps * self.dt_ns + self.dropped_ns
+    }
+
+    /// Time [`Arm::advance`] skipped because the simulation could not keep up, nanoseconds.
+    pub fn dropped_ns(&self) -> u64 {
+        self.dropped_ns
+    }
+
+    /// Physics steps run so far.
+    pub fn steps(&self) -> u64 {
+        self.steps
     }
 
     /// The fixed physics step, nanoseconds.
@@ -586,8 +603,15 @@ impl Arm for SimArm {
     }
 
     fn advance(&mut self, now_ns: u64) {
+        let mut n = 0;
         while self.time_ns() + self.dt_ns <= now_ns {
+            if n == self.config.max_catch_up_steps {
+                let behind = now_ns - self.time_ns();
+                self.dropped_ns += behind - behind % self.dt_ns;
+                break;
+            }
             self.step();
+            n += 1;
         }
     }
 

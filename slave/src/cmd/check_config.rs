@@ -1,0 +1,26 @@
+//! `teleop-slave check-config FILE`.
+
+use std::path::Path;
+use std::process::ExitCode;
+
+use teleop_slave::arm::sim::ArmSide;
+use teleop_slave::config::RawConfig;
+
+pub(crate) fn check(file: &Path, side: ArmSide) -> ExitCode {
+    match RawConfig::from_file(file).and_then(|raw| raw.validate(side)) {
+        Ok(cfg) => {
+            println!(
+                "{}: valid ({} Hz, cmd_timeout {} ms, {:?} task)",
+                file.display(),
+                cfg.rate_hz,
+                cfg.control.cmd_timeout_ns as f64 * 1e-6,
+                cfg.control.clik.task
+            );
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("{}: {e}", file.display());
+            ExitCode::from(2)
+        }
+    }
+}

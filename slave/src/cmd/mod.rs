@@ -1,0 +1,80 @@
+//! Command-line interface: one module per subcommand.
+
+mod check_config;
+mod run;
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand, ValueEnum};
+use teleop_slave::arm::sim::ArmSide;
+use teleop_slave::config::RawConfig;
+
+/// The slave side of the haptic teleoperation system: CLIK or joint-space control of a
+/// Baxter arm (or its physics simulation) from a remote master over Zenoh.
+#[derive(Debug, Parser)]
+#[command(name = "teleop-slave", version, about, arg_required_else_help = true)]
+pub(crate) struct Cli {
+    /// Print the default configuration file (every field with its default) and exit.
+    #[arg(long)]
+    show_default_config: bool,
+
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Run the slave: control loop, arm backend and network.
+    Run(run::RunArgs),
+    /// Validate a configuration file and exit (0 when valid, 2 with the error otherwise).
+    CheckConfig {
+        /// The TOML file.
+        file: PathBuf,
+        /// Validate for this arm.
+        #[arg(long, value_enum, default_value_t = SideArg::Left)]
+        side: SideArg,
+    },
+}
+
+/// Which arm backend drives the motors.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub(crate) enum ArmKind {
+    /// The rapier3d physics simulation (masses, PD motors, gravity, contacts).
+    Sim,
+    /// The kinematic follower (rate-limited, no physics).
+    Kinematic,
+}
+
+/// Which arm of the robot.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub(crate) enum SideArg {
+    /// The left arm.
+    Left,
+    /// The right arm.
+    Right,
+}
+
+impl From<SideArg> for ArmSide {
+    fn from(s: SideArg) -> Self {
+        match s {
+            SideArg::Left => ArmSide::Left,
+            SideArg::Right => ArmSide::Right,
+        }
+    }
+}
+
+pub(crate) fn dispatch(cli: Cli) -> ExitCode {
+    if cli.show_default_config {
+        print!("{}", RawConfig::default_toml());
+        return ExitCode::SUCCESS;
+    }
+    match cli.command {
+        Some(Command::Run(args)) => run::run(args),
+        Some(Command::CheckConfig { file, side }) => check_config::check(&file, side.into()),
+        None => {
+            eprintln!("teleop-slave: nothing to do (try --help)");
+            ExitCode::from(2)
+        }
+    }
+}

@@ -1,0 +1,258 @@
+//! `teleop-slave run`: the control thread, the arm backend, the network side, the status
+//! line, and the graceful stop on SIGINT/SIGTERM (hold, disable, exit 0).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use clap::Args;
+use teleop_protocol::keys::KeySpace;
+use teleop_protocol::link::LinkConfig;
+use teleop_protocol::JointInfo;
+use teleop_slave::arm::guard::{GuardLimits, TargetGuard};
+use teleop_slave::arm::kinematic::KinematicArm;
+use teleop_slave::arm::sim::{joint_names, ArmModel, ArmSide, SimArm};
+use teleop_slave::arm::{Arm, JOINTS};
+use teleop_slave::config::{RawConfig, SlaveConfig};
+use teleop_slave::control::Controller;
+use teleop_slave::net::{NetConfig, Network};
+use teleop_slave::runtime::{run_control_loop, LoopConfig, Shared};
+
+use super::{ArmKind, SideArg};
+
+/// Arguments of `run`.
+#[derive(Debug, Args)]
+pub(crate) struct RunArgs {
+    /// The arm backend.
+    #[arg(long, value_enum, default_value_t = ArmKind::Sim)]
+    arm: ArmKind,
+    /// Which arm of the robot.
+    #[arg(long, value_enum, default_value_t = SideArg::Left)]
+    side: SideArg,
+    /// Slave configuration (TOML); defaults when absent.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Zenoh configuration (JSON5) used as the base of the session.
+    #[arg(long)]
+    zenoh_config: Option<PathBuf>,
+    /// Endpoint to listen on (repeatable), e.g. `tcp/0.0.0.0:7447`.
+    #[arg(long)]
+    listen: Vec<String>,
+    /// Endpoint to connect to (repeatable), e.g. `tcp/10.0.0.2:7447`.
+    #[arg(long)]
+    connect: Vec<String>,
+    /// Override the control rate, Hz.
+    #[arg(long)]
+    rate_hz: Option<f64>,
+    /// Stop by itself after this many seconds (as on SIGTERM).
+    #[arg(long)]
+    duration_s: Option<f64>,
+    /// Zenoh link lease, milliseconds (how fast a crashed master is noticed).
+    #[arg(long)]
+    lease_ms: Option<u64>,
+}
+
+pub(crate) fn run(args: RunArgs) -> ExitCode {
+    let side: ArmSide = args.side.into();
+    let config = match load_config(&args, side) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("teleop-slave: {e:#}");
+            return ExitCode::from(2);
+        }
+    };
+    match run_with(args, side, config) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            tracing::error!("{e:#}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+fn load_config(args: &RunArgs, side: ArmSide) -> Result<SlaveConfig> {
+    let raw = match &args.config {
+        Some(path) => {
+            RawConfig::from_file(path).with_context(|| format!("config {}", path.display()))?
+        }
+        None => RawConfig::default(),
+    };
+    let mut cfg = raw.validate(side).context("invalid configuration")?;
+    if let Some(r) = args.rate_hz {
+        anyhow::ensure!(
+            r.is_finite() && r > 0.0 && r <= 2000.0,
+            "--rate-hz must be in (0, 2000], got {r}"
+        );
+        cfg.rate_hz = r;
+        cfg.control.max_dt_s = 5.0 / r;
+    }
+    Ok(cfg)
+}
+
+fn build_arm(kind: ArmKind, cfg: &SlaveConfig) -> Result<Box<dyn Arm>> {
+    let model = ArmModel::baxter();
+    let limits = GuardLimits {
+        lower_rad: std::array::from_fn(|i| model.joints[i].lower_rad),
+        upper_rad: std::array::from_fn(|i| model.joints[i].upper_rad),
+        margin_rad: cfg.control.joint_limit_margin_rad * 0.5,
+        max_velocity_rad_s: std::array::from_fn(|i| {
+            // The guard is the last boundary: it allows what the controller may send plus
+            // headroom, so it only acts when an upstream stage misbehaves.
+            model.joints[i].max_velocity_rad_s * cfg.control.speed_ratio * 1.2
+        }),
+    };
+    Ok(match kind {
+        ArmKind::Sim => Box::new(TargetGuard::new(
+            SimArm::new(&model, cfg.sim.clone()).context("cannot build the physics simulation")?,
+            limits,
+        )),
+        ArmKind::Kinematic => Box::new(TargetGuard::new(
+            KinematicArm::new(model, cfg.kinematic.clone())
+                .context("cannot build the kinematic arm")?,
+            limits,
+        )),
+    })
+}
+
+fn joint_infos(side: ArmSide) -> Vec<JointInfo> {
+    let model = ArmModel::baxter();
+    let names = joint_names(side);
+    (0..JOINTS)
+        .map(|i| JointInfo {
+            name: names[i].to_owned(),
+            lower_rad: model.joints[i].lower_rad,
+            upper_rad: model.joints[i].upper_rad,
+            max_velocity_rad_s: model.joints[i].max_velocity_rad_s,
+        })
+        .collect()
+}
+
+fn run_with(args: RunArgs, side: ArmSide, cfg: SlaveConfig) -> Result<()> {
+    let shared = Arc::new(Shared::new());
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(signal, Arc::clone(&shared.stop))
+            .context("cannot install the signal handlers")?;
+    }
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("cannot start the async runtime")?;
+
+    let arm_name = match side {
+        ArmSide::Left => "left",
+        ArmSide::Right => "right",
+    };
+    let keys =
+        KeySpace::new(&cfg.robot, arm_name).context("robot or arm name not usable in a key")?;
+    let mut link = LinkConfig {
+        config_file: args.zenoh_config.clone(),
+        connect: args.connect.clone(),
+        listen: args.listen.clone(),
+        lease_ms: args.lease_ms,
+        ..LinkConfig::default()
+    };
+    if link.config_file.is_none() && link.connect.is_empty() && link.listen.is_empty() {
+        link = LinkConfig {
+            lease_ms: args.lease_ms,
+            ..LinkConfig::for_role(teleop_protocol::Role::Slave)
+        };
+    }
+    let net_config = NetConfig {
+        link,
+        keys: keys.clone(),
+        joints: joint_infos(side),
+    };
+    let network = runtime
+        .block_on(Network::start(net_config, Arc::clone(&shared)))
+        .context("cannot start the network side")?;
+    tracing::info!(
+        key_prefix = keys.prefix(),
+        arm = ?args.arm,
+        rate_hz = cfg.rate_hz,
+        "slave running"
+    );
+
+    let arm = build_arm(args.arm, &cfg)?;
+    let controller = Controller::new(cfg.control);
+    let loop_config = LoopConfig {
+        rate_hz: cfg.rate_hz,
+        ..LoopConfig::default()
+    };
+    let publisher = network.publisher();
+    let thread_shared = Arc::clone(&shared);
+    let control = std::thread::Builder::new()
+        .name("control".into())
+        .spawn(move || run_control_loop(arm, controller, &thread_shared, loop_config, publisher))
+        .context("cannot start the control thread")?;
+
+    let started = Instant::now();
+    let mut last_status = Instant::now();
+    let status_every = Duration::from_secs_f64(cfg.status_interval_s.max(0.0));
+    while !shared.finished.load(Ordering::Acquire) {
+        std::thread::sleep(Duration::from_millis(10));
+        shared
+            .decode_errors
+            .store(network.decode_errors(), Ordering::Relaxed);
+        if let Some(d) = args.duration_s {
+            if started.elapsed().as_secs_f64() >= d {
+                shared.stop.store(true, Ordering::Release);
+            }
+        }
+        if !status_every.is_zero() && last_status.elapsed() >= status_every {
+            last_status = Instant::now();
+            status_line(&shared, &network);
+        }
+    }
+    let report = control
+        .join()
+        .map_err(|_| anyhow::anyhow!("the control thread panicked"))?;
+    status_line(&shared, &network);
+    let periods = shared.periods.summary();
+    tracing::info!(
+        ticks = report.ticks,
+        mode_at_stop = ?report.mode_at_stop,
+        came_to_rest = report.came_to_rest,
+        period_p50_us = periods.p50_us,
+        period_p99_us = periods.p99_us,
+        period_max_us = periods.max_us,
+        "stopped: arm held, then disabled"
+    );
+    runtime
+        .block_on(network.close())
+        .context("the zenoh session did not close cleanly")?;
+    Ok(())
+}
+
+fn status_line(shared: &Shared, network: &Network) {
+    let p = shared.periods.summary();
+    let s = shared.states.load();
+    let (mode, fault, err_mm, c) = match s {
+        Some(s) => (
+            s.mode,
+            s.fault,
+            f64::from(s.tracking_error_m) * 1e3,
+            s.counters,
+        ),
+        None => Default::default(),
+    };
+    tracing::info!(
+        ?mode,
+        ?fault,
+        ticks = shared.ticks.load(Ordering::Relaxed),
+        period_p50_us = p.p50_us,
+        period_p99_us = p.p99_us,
+        period_max_us = p.max_us,
+        master = network.master_alive(),
+        handshakes = network.handshakes(),
+        commands = network.commands_received(),
+        invalid = c.invalid,
+        reordered = c.reordered,
+        stale = c.stale,
+        tracking_error_mm = err_mm,
+        "status"
+    );
+}

@@ -1,0 +1,521 @@
+//! The slave's configuration file, in two stages: a raw serde form that refuses unknown
+//! fields, then a validated typed form whose errors name the field.
+//!
+//! Every field has a default, so an empty file is a valid configuration and
+//! `teleop-slave --show-default-config` prints the complete file with its defaults.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+use teleop_kinematics::baxter::{BaxterLengths, Side};
+use teleop_kinematics::clik::{ClikConfig, ClikTask};
+use teleop_kinematics::joint_map::JointMapping;
+
+use crate::arm::kinematic::KinematicConfig;
+use crate::arm::sim::{ArmSide, PdGains, Scene, SimConfig, NEUTRAL_Q_RAD};
+use crate::arm::JOINTS;
+use crate::control::safety::{CommandBounds, TrackingLimits};
+use crate::control::ControlConfig;
+
+/// Errors of the configuration.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("cannot read config file {path}: {source}")]
+    Read {
+        /// The file.
+        path: String,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// The TOML did not parse (the message names the field and the line).
+    #[error("config does not parse: {source}")]
+    Parse {
+        /// The parser's error.
+        #[from]
+        source: toml::de::Error,
+    },
+    /// A value is out of range.
+    #[error("config field `{field}` is invalid ({value}): {reason}")]
+    Invalid {
+        /// The dotted field name.
+        field: &'static str,
+        /// The offending value, printed.
+        value: String,
+        /// What is expected.
+        reason: &'static str,
+    },
+}
+
+/// Task-space tracking: position only, or the full pose.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TaskKind {
+    /// Position only (3-D); the orientation follows the null space.
+    Position,
+    /// Position and orientation (6-D).
+    Pose,
+}
+
+/// Which DH lengths the controller's model uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LengthsKind {
+    /// The lengths of the robot's URDF (matches the simulator).
+    Urdf,
+    /// The paper's rounded lengths (Table II).
+    Paper,
+}
+
+/// `[control]`: rates, timeouts and safety limits.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RawControl {
+    /// Control loop rate, Hz.
+    pub rate_hz: f64,
+    /// Watchdog: no valid command for this long → Holding, milliseconds.
+    pub cmd_timeout_ms: f64,
+    /// Task-space tracking: `position` or `pose`.
+    pub task: TaskKind,
+    /// DH lengths of the controller's model: `urdf` or `paper`.
+    pub lengths: LengthsKind,
+    /// Fraction of the joint velocity limits the targets may use, (0, 1].
+    pub speed_ratio: f64,
+    /// Distance kept from every joint limit, radians.
+    pub joint_limit_margin_rad: f64,
+    /// Largest target change of one joint in one tick, radians.
+    pub max_step_rad: f64,
+    /// Deceleration of the controlled stop, per joint, rad/s².
+    pub stop_decel_rad_s2: [f64; JOINTS],
+    /// Joint-space mode: largest joint difference at which engaging is allowed, radians.
+    pub engage_max_joint_error_rad: f64,
+    /// Tracking-error fault: position limit, metres.
+    pub max_position_error_m: f64,
+    /// Tracking-error fault: orientation limit (pose task), radians.
+    pub max_orientation_error_rad: f64,
+    /// Tracking-error fault: how long the error must stay above a limit, milliseconds.
+    pub tracking_sustain_ms: f64,
+    /// Commands farther than this from the base origin are rejected, metres.
+    pub max_command_position_m: f64,
+}
+
+impl Default for RawControl {
+    fn default() -> Self {
+        let c = ControlConfig::default();
+        Self {
+            rate_hz: 500.0,
+            cmd_timeout_ms: c.cmd_timeout_ns as f64 * 1e-6,
+            task: TaskKind::Position,
+            lengths: LengthsKind::Urdf,
+            speed_ratio: c.speed_ratio,
+            joint_limit_margin_rad: c.joint_limit_margin_rad,
+            max_step_rad: c.max_step_rad,
+            stop_decel_rad_s2: c.stop_decel_rad_s2,
+            engage_max_joint_error_rad: c.engage_max_joint_error_rad,
+            max_position_error_m: c.tracking.max_position_error_m,
+            max_orientation_error_rad: c.tracking.max_orientation_error_rad,
+            tracking_sustain_ms: c.tracking.sustain_ns as f64 * 1e-6,
+            max_command_position_m: c.bounds.max_position_norm_m,
+        }
+    }
+}
+
+/// `[network]`: naming and reporting.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RawNetwork {
+    /// Robot name in the key space.
+    pub robot: String,
+    /// Period of the one-line status log, seconds (0 = off).
+    pub status_interval_s: f64,
+}
+
+impl Default for RawNetwork {
+    fn default() -> Self {
+        Self {
+            robot: "baxter".into(),
+            status_interval_s: 2.0,
+        }
+    }
+}
+
+/// `[sim]`: the physics simulator.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RawSim {
+    /// Fixed physics step, seconds.
+    pub dt_s: f64,
+    /// Motor stiffness per joint, N·m/rad.
+    pub kp_nm_per_rad: [f64; JOINTS],
+    /// Motor damping per joint, N·m·s/rad.
+    pub kd_nms_per_rad: [f64; JOINTS],
+    /// Model-based gravity compensation in the motors.
+    pub gravity_compensation: bool,
+    /// Joint positions at start, radians.
+    pub initial_q_rad: [f64; JOINTS],
+    /// Constraint solver iterations per step.
+    pub solver_iterations: usize,
+    /// Most physics steps one control tick may run to catch up (the simulation falls behind
+    /// real time rather than stall the loop).
+    pub max_catch_up_steps: u32,
+    /// The scene: floor and boxes.
+    pub scene: Scene,
+}
+
+impl Default for RawSim {
+    fn default() -> Self {
+        let c = SimConfig::default();
+        Self {
+            dt_s: c.dt_s,
+            kp_nm_per_rad: c.gains.kp_nm_per_rad,
+            kd_nms_per_rad: c.gains.kd_nms_per_rad,
+            gravity_compensation: c.gravity_compensation,
+            initial_q_rad: NEUTRAL_Q_RAD,
+            solver_iterations: c.solver_iterations,
+            max_catch_up_steps: c.max_catch_up_steps,
+            scene: c.scene,
+        }
+    }
+}
+
+/// `[kinematic]`: the kinematic arm.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RawKinematic {
+    /// Integration step, seconds.
+    pub dt_s: f64,
+    /// First-order lag, seconds.
+    pub lag_s: f64,
+    /// Acceleration limit per joint, rad/s².
+    pub max_accel_rad_s2: [f64; JOINTS],
+    /// Joint positions at start, radians.
+    pub initial_q_rad: [f64; JOINTS],
+}
+
+impl Default for RawKinematic {
+    fn default() -> Self {
+        let c = KinematicConfig::default();
+        Self {
+            dt_s: c.dt_s,
+            lag_s: c.lag_s,
+            max_accel_rad_s2: c.max_accel_rad_s2,
+            initial_q_rad: c.initial_q_rad,
+        }
+    }
+}
+
+/// The whole file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct RawConfig {
+    /// Rates, timeouts, safety limits.
+    pub control: RawControl,
+    /// CLIK law and gains (the task is `control.task`).
+    pub clik: ClikConfig,
+    /// Joint-space mapping (Omni → Baxter).
+    pub joint_mapping: JointMapping,
+    /// Naming and reporting.
+    pub network: RawNetwork,
+    /// The physics simulator.
+    pub sim: RawSim,
+    /// The kinematic arm.
+    pub kinematic: RawKinematic,
+}
+
+/// The validated configuration (for one arm side, chosen on the command line).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SlaveConfig {
+    /// Control loop rate, Hz.
+    pub rate_hz: f64,
+    /// The controller's settings.
+    pub control: ControlConfig,
+    /// The physics simulator's settings.
+    pub sim: SimConfig,
+    /// The kinematic arm's settings.
+    pub kinematic: KinematicConfig,
+    /// Robot name in the key space.
+    pub robot: String,
+    /// Status log period, seconds (0 = off).
+    pub status_interval_s: f64,
+}
+
+fn invalid(
+    field: &'static str,
+    value: impl std::fmt::Display,
+    reason: &'static str,
+) -> ConfigError {
+    ConfigError::Invalid {
+        field,
+        value: value.to_string(),
+        reason,
+    }
+}
+
+fn positive(field: &'static str, v: f64) -> Result<f64, ConfigError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(v)
+    } else {
+        Err(invalid(field, v, "must be a positive number"))
+    }
+}
+
+fn all_positive(field: &'static str, v: &[f64]) -> Result<(), ConfigError> {
+    for x in v {
+        positive(field, *x)?;
+    }
+    Ok(())
+}
+
+fn non_negative(field: &'static str, v: f64) -> Result<f64, ConfigError> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(v)
+    } else {
+        Err(invalid(field, v, "must be zero or a positive number"))
+    }
+}
+
+impl RawConfig {
+    /// Parses a TOML text.
+    pub fn from_toml(text: &str) -> Result<Self, ConfigError> {
+        Ok(toml::from_str(text)?)
+    }
+
+    /// Reads and parses a file.
+    pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::from_toml(&text)
+    }
+
+    /// The defaults as TOML.
+    pub fn default_toml() -> String {
+        toml::to_string_pretty(&RawConfig::default()).unwrap_or_default()
+    }
+
+    /// Validates into the typed configuration for `side`.
+    pub fn validate(&self, side: ArmSide) -> Result<SlaveConfig, ConfigError> {
+        let c = &self.control;
+        let rate_hz = positive("control.rate_hz", c.rate_hz)?;
+        if rate_hz > 2000.0 {
+            return Err(invalid(
+                "control.rate_hz",
+                rate_hz,
+                "must be at most 2000 Hz",
+            ));
+        }
+        let timeout_ms = positive("control.cmd_timeout_ms", c.cmd_timeout_ms)?;
+        if timeout_ms * 1e-3 < 2.0 / rate_hz {
+            return Err(invalid(
+                "control.cmd_timeout_ms",
+                timeout_ms,
+                "must cover at least two control ticks",
+            ));
+        }
+        let speed_ratio = positive("control.speed_ratio", c.speed_ratio)?;
+        if speed_ratio > 1.0 {
+            return Err(invalid(
+                "control.speed_ratio",
+                speed_ratio,
+                "must lie in (0, 1]",
+            ));
+        }
+        non_negative("control.joint_limit_margin_rad", c.joint_limit_margin_rad)?;
+        if c.joint_limit_margin_rad > 0.5 {
+            return Err(invalid(
+                "control.joint_limit_margin_rad",
+                c.joint_limit_margin_rad,
+                "must be at most 0.5 rad",
+            ));
+        }
+        positive("control.max_step_rad", c.max_step_rad)?;
+        all_positive("control.stop_decel_rad_s2", &c.stop_decel_rad_s2)?;
+        positive(
+            "control.engage_max_joint_error_rad",
+            c.engage_max_joint_error_rad,
+        )?;
+        positive("control.max_position_error_m", c.max_position_error_m)?;
+        positive(
+            "control.max_orientation_error_rad",
+            c.max_orientation_error_rad,
+        )?;
+        non_negative("control.tracking_sustain_ms", c.tracking_sustain_ms)?;
+        positive("control.max_command_position_m", c.max_command_position_m)?;
+
+        let mut clik = self.clik;
+        let task = match c.task {
+            TaskKind::Position => ClikTask::Position,
+            TaskKind::Pose => ClikTask::Pose,
+        };
+        if clik.task != task {
+            return Err(invalid(
+                "clik.task",
+                format!("{:?}", clik.task),
+                "must equal control.task (set the task there)",
+            ));
+        }
+        clik.task = task;
+        clik.validate()
+            .map_err(|e| invalid("clik", e, "see the CLIK settings"))?;
+        self.joint_mapping
+            .validate()
+            .map_err(|e| invalid("joint_mapping", e, "see the joint mapping settings"))?;
+
+        let kinematics_side = match side {
+            ArmSide::Left => Side::Left,
+            ArmSide::Right => Side::Right,
+        };
+        let control = ControlConfig {
+            side: kinematics_side,
+            lengths: match c.lengths {
+                LengthsKind::Urdf => BaxterLengths::Urdf,
+                LengthsKind::Paper => BaxterLengths::Paper,
+            },
+            clik,
+            joint_mapping: self.joint_mapping,
+            cmd_timeout_ns: (timeout_ms * 1e6).round() as u64,
+            speed_ratio,
+            joint_limit_margin_rad: c.joint_limit_margin_rad,
+            max_step_rad: c.max_step_rad,
+            stop_decel_rad_s2: c.stop_decel_rad_s2,
+            engage_max_joint_error_rad: c.engage_max_joint_error_rad,
+            tracking: TrackingLimits {
+                max_position_error_m: c.max_position_error_m,
+                max_orientation_error_rad: c.max_orientation_error_rad,
+                sustain_ns: (c.tracking_sustain_ms * 1e6).round() as u64,
+            },
+            bounds: CommandBounds {
+                max_position_norm_m: c.max_command_position_m,
+                ..CommandBounds::default()
+            },
+            // A late tick integrates at most five nominal periods.
+            max_dt_s: 5.0 / rate_hz,
+        };
+
+        let s = &self.sim;
+        let dt = positive("sim.dt_s", s.dt_s)?;
+        if dt > 0.001 {
+            return Err(invalid(
+                "sim.dt_s",
+                dt,
+                "must be at most 0.001 s (≥ 1 kHz physics)",
+            ));
+        }
+        for v in s.kp_nm_per_rad.iter().chain(&s.kd_nms_per_rad) {
+            non_negative("sim.kp_nm_per_rad/kd_nms_per_rad", *v)?;
+        }
+        if s.solver_iterations == 0 {
+            return Err(invalid("sim.solver_iterations", 0, "must be at least 1"));
+        }
+        if s.max_catch_up_steps == 0 {
+            return Err(invalid("sim.max_catch_up_steps", 0, "must be at least 1"));
+        }
+        s.scene
+            .validate()
+            .map_err(|e| invalid("sim.scene", e, "see the scene settings"))?;
+        let sim = SimConfig {
+            side,
+            dt_s: dt,
+            gains: PdGains {
+                kp_nm_per_rad: s.kp_nm_per_rad,
+                kd_nms_per_rad: s.kd_nms_per_rad,
+            },
+            gravity_compensation: s.gravity_compensation,
+            initial_q_rad: s.initial_q_rad,
+            solver_iterations: s.solver_iterations,
+            max_catch_up_steps: s.max_catch_up_steps,
+            scene: s.scene.clone(),
+            ..SimConfig::default()
+        };
+
+        let k = &self.kinematic;
+        positive("kinematic.dt_s", k.dt_s)?;
+        positive("kinematic.lag_s", k.lag_s)?;
+        all_positive("kinematic.max_accel_rad_s2", &k.max_accel_rad_s2)?;
+        let kinematic = KinematicConfig {
+            side,
+            dt_s: k.dt_s,
+            lag_s: k.lag_s,
+            max_accel_rad_s2: k.max_accel_rad_s2,
+            initial_q_rad: k.initial_q_rad,
+            ..KinematicConfig::default()
+        };
+
+        if self.network.robot.is_empty() {
+            return Err(invalid("network.robot", "\"\"", "must not be empty"));
+        }
+        let status_interval_s =
+            non_negative("network.status_interval_s", self.network.status_interval_s)?;
+
+        Ok(SlaveConfig {
+            rate_hz,
+            control,
+            sim,
+            kinematic,
+            robot: self.network.robot.clone(),
+            status_interval_s,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn empty_file_is_the_default_and_validates() {
+        let raw = RawConfig::from_toml("").unwrap();
+        assert_eq!(raw, RawConfig::default());
+        let cfg = raw.validate(ArmSide::Left).unwrap();
+        assert_eq!(cfg.rate_hz, 500.0);
+        assert_eq!(cfg.control.cmd_timeout_ns, 100_000_000);
+    }
+
+    #[test]
+    fn default_toml_round_trips() {
+        let text = RawConfig::default_toml();
+        assert_eq!(RawConfig::from_toml(&text).unwrap(), RawConfig::default());
+    }
+
+    #[test]
+    fn unknown_field_is_named() {
+        let err = RawConfig::from_toml("[control]\nrate_hx = 100\n")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("rate_hx"), "{err}");
+    }
+
+    #[test]
+    fn out_of_range_values_name_their_field() {
+        for (text, field) in [
+            ("[control]\nspeed_ratio = 1.5\n", "control.speed_ratio"),
+            ("[control]\nrate_hz = 0\n", "control.rate_hz"),
+            ("[control]\ncmd_timeout_ms = 1\n", "control.cmd_timeout_ms"),
+            ("[sim]\ndt_s = 0.005\n", "sim.dt_s"),
+            ("[network]\nrobot = \"\"\n", "network.robot"),
+            ("[clik]\nspeed_ratio = 0\n", "clik"),
+        ] {
+            let err = RawConfig::from_toml(text)
+                .unwrap()
+                .validate(ArmSide::Left)
+                .unwrap_err();
+            assert!(
+                matches!(&err, ConfigError::Invalid { field: f, .. } if *f == field),
+                "{text}: {err}"
+            );
+        }
+    }
+
+    #[test]
+    fn task_and_side_reach_the_typed_config() {
+        let cfg = RawConfig::from_toml("[control]\ntask = \"pose\"\n[clik]\ntask = \"pose\"\n")
+            .unwrap()
+            .validate(ArmSide::Right)
+            .unwrap();
+        assert_eq!(cfg.control.clik.task, ClikTask::Pose);
+        assert_eq!(cfg.control.side, Side::Right);
+        assert_eq!(cfg.sim.side, ArmSide::Right);
+    }
+}

@@ -1,0 +1,245 @@
+//! The network shell: the Zenoh session and everything that talks over it.
+//!
+//! It answers the master's `Hello` with a `Welcome` (protocol version, joint names and
+//! limits), declares the slave's liveliness token and watches the master's, stores every
+//! decoded command into the control thread's mailbox (in zenoh's callback, nothing else),
+//! publishes each new `State` from a dedicated thread woken by the control thread, answers
+//! link probes, and drains the control thread's event queue into the log.
+
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::time::Duration;
+
+use teleop_protocol::keys::KeySpace;
+use teleop_protocol::link::{
+    HandshakeServer, Link, LinkConfig, LinkError, PeerWatcher, TypedSubscriber,
+};
+use teleop_protocol::mailbox::Mailbox;
+use teleop_protocol::time::monotonic_ns;
+use teleop_protocol::{Command, JointInfo, Probe, ProbeReply, Role, State, Verdict, Welcome};
+
+use crate::control::Event;
+use crate::runtime::Shared;
+
+/// What the network side needs to know about the arm.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NetConfig {
+    /// How to open the session.
+    pub link: LinkConfig,
+    /// Robot and arm names (the key space).
+    pub keys: KeySpace,
+    /// The arm's joints, announced in the `Welcome`.
+    pub joints: Vec<JointInfo>,
+}
+
+/// The running network side. Dropping it stops its tasks; call [`Network::close`] to end the
+/// session cleanly.
+#[derive(Debug)]
+pub struct Network {
+    link: Link,
+    _token: teleop_protocol::link::AliveToken,
+    server: Arc<HandshakeServer>,
+    watcher: Arc<PeerWatcher>,
+    commands: TypedSubscriber<Command>,
+    _probes: TypedSubscriber<Probe>,
+    tasks: Vec<tokio::task::JoinHandle<()>>,
+    publisher_thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Network {
+    /// Opens the session and starts everything. Must run inside a tokio runtime.
+    pub async fn start(config: NetConfig, shared: Arc<Shared>) -> Result<Network, LinkError> {
+        let link = Link::open(&config.link).await?;
+        let keys = &config.keys;
+        let commands = link
+            .subscribe_with::<Command, _>(&keys.cmd(), Arc::clone(&shared.commands), |_| {})
+            .await?;
+        let welcome = Welcome {
+            role: Role::Slave,
+            robot: keys.robot().to_owned(),
+            arm: keys.arm().to_owned(),
+            software_version: env!("CARGO_PKG_VERSION").to_owned(),
+            verdict: Verdict::Accepted,
+            joints: config.joints.clone(),
+        };
+        let server = Arc::new(link.serve_handshake(keys, welcome).await?);
+        let token = link.declare_alive(keys, Role::Slave).await?;
+        let watcher = Arc::new(link.watch_peer(keys, Role::Master).await?);
+        let state_pub = link.publisher::<State>(&keys.state()).await?;
+        let reply_pub = link.publisher::<ProbeReply>(&keys.probe_reply()).await?;
+
+        // Probes: stored in zenoh's callback, answered from a task.
+        let probe_box = Arc::new(Mailbox::new());
+        let notify = Arc::new(tokio::sync::Notify::new());
+        let cb_notify = Arc::clone(&notify);
+        let probes = link
+            .subscribe_with::<Probe, _>(&keys.probe(), Arc::clone(&probe_box), move |_| {
+                cb_notify.notify_one()
+            })
+            .await?;
+        let mut tasks = Vec::new();
+        tasks.push(tokio::spawn(async move {
+            let mut seen = 0;
+            loop {
+                notify.notified().await;
+                if let Some((v, p)) = probe_box.load_newer(seen) {
+                    seen = v;
+                    let reply = ProbeReply {
+                        seq: p.msg.seq,
+                        echo_sent_ns: p.msg.sent_ns,
+                        recv_ns: p.recv_ns,
+                        sent_ns: monotonic_ns(),
+                    };
+                    if let Err(e) = reply_pub.put(&reply) {
+                        tracing::debug!(error = %e, "probe reply not sent");
+                    }
+                }
+            }
+        }));
+
+        // Link status into the shared flags; events into the log.
+        let (m_server, m_watcher, m_shared) = (
+            Arc::clone(&server),
+            Arc::clone(&watcher),
+            Arc::clone(&shared),
+        );
+        tasks.push(tokio::spawn(async move {
+            let mut accepted = 0;
+            let mut alive = false;
+            let mut tick = tokio::time::interval(Duration::from_millis(5));
+            loop {
+                tick.tick().await;
+                let now_accepted = m_server.accepted();
+                if now_accepted != accepted {
+                    accepted = now_accepted;
+                    m_shared.new_session.store(true, Ordering::Release);
+                    m_shared.handshake_ok.store(true, Ordering::Release);
+                }
+                let now_alive = m_watcher.is_alive();
+                if now_alive != alive {
+                    alive = now_alive;
+                    if alive {
+                        tracing::info!("master present");
+                    } else {
+                        tracing::warn!("master lost");
+                        // A new session must handshake again.
+                        m_shared.handshake_ok.store(false, Ordering::Release);
+                    }
+                }
+                m_shared.peer_alive.store(now_alive, Ordering::Release);
+                while let Some((t, e)) = m_shared.events.pop() {
+                    log_event(t, &e);
+                }
+            }
+        }));
+
+        // The state publisher: woken by the control thread after each store.
+        let p_shared = Arc::clone(&shared);
+        let publisher_thread = std::thread::Builder::new()
+            .name("state-publisher".into())
+            .spawn(move || {
+                let mut seen = 0;
+                loop {
+                    let finished = p_shared.finished.load(Ordering::Acquire);
+                    if let Some((v, s)) = p_shared.states.load_newer(seen) {
+                        seen = v;
+                        if let Err(e) = state_pub.put(&s) {
+                            tracing::debug!(error = %e, "state not sent");
+                        }
+                    }
+                    if finished {
+                        break;
+                    }
+                    std::thread::park_timeout(Duration::from_millis(50));
+                }
+            })
+            .map_err(|e| LinkError::Open {
+                reason: format!("cannot start the state publisher thread: {e}"),
+            })?;
+
+        Ok(Network {
+            link,
+            _token: token,
+            server,
+            watcher,
+            commands,
+            _probes: probes,
+            tasks,
+            publisher_thread: Some(publisher_thread),
+        })
+    }
+
+    /// The thread to wake after each stored state.
+    pub fn publisher(&self) -> Option<std::thread::Thread> {
+        self.publisher_thread.as_ref().map(|h| h.thread().clone())
+    }
+
+    /// Command payloads that failed to decode so far.
+    pub fn decode_errors(&self) -> u64 {
+        self.commands.counts().decode_errors
+    }
+
+    /// Commands received so far.
+    pub fn commands_received(&self) -> u64 {
+        self.commands.counts().decoded
+    }
+
+    /// Handshakes accepted so far.
+    pub fn handshakes(&self) -> u64 {
+        self.server.accepted()
+    }
+
+    /// Whether the master's token is present.
+    pub fn master_alive(&self) -> bool {
+        self.watcher.is_alive()
+    }
+
+    /// Waits for the publisher thread (after the control loop finished), stops the tasks and
+    /// closes the session.
+    pub async fn close(mut self) -> Result<(), LinkError> {
+        if let Some(t) = self.publisher_thread.take() {
+            t.thread().unpark();
+            let _ = tokio::task::spawn_blocking(move || t.join()).await;
+        }
+        for t in &self.tasks {
+            t.abort();
+        }
+        self.link.close().await
+    }
+}
+
+/// Logs one control event (from the network side, never from the control thread).
+pub fn log_event(t_ns: u64, e: &Event) {
+    match e {
+        Event::ModeChanged { from, to, reason } => {
+            tracing::info!(t_ns, ?from, ?to, ?reason, "mode changed")
+        }
+        Event::WatchdogTimeout { gap_ns } => tracing::warn!(
+            t_ns,
+            gap_ms = *gap_ns as f64 * 1e-6,
+            "watchdog: no valid command, holding"
+        ),
+        Event::FaultRaised { code } => tracing::error!(t_ns, ?code, "fault raised"),
+        Event::CommandRejected { seq, reason } => {
+            tracing::warn!(t_ns, seq, ?reason, "command rejected")
+        }
+        Event::CommandReordered { seq, last_seq } => {
+            tracing::debug!(t_ns, seq, last_seq, "command out of order, dropped")
+        }
+        Event::CommandStale { seq, age_ns } => {
+            tracing::debug!(
+                t_ns,
+                seq,
+                age_ms = *age_ns as f64 * 1e-6,
+                "stale command dropped"
+            )
+        }
+        Event::EngageRefused { joint, error_rad } => tracing::warn!(
+            t_ns,
+            joint,
+            error_rad,
+            "engage refused: master joint too far from the arm"
+        ),
+        Event::Captured { epoch } => tracing::info!(t_ns, epoch, "engage offsets captured"),
+    }
+}

@@ -1,0 +1,270 @@
+//! The real-time shell: a dedicated thread that runs the pure controller at a fixed rate
+//! against an [`Arm`], and the lock-free state it shares with the network side.
+//!
+//! Per tick the thread reads the newest command from a [`Mailbox`], steps the controller,
+//! sends the targets to the arm, stores the `State` into another mailbox and wakes the
+//! publisher thread (`unpark`, a futex: no lock, no allocation). Events go into a bounded
+//! lock-free queue that the network side drains and logs. The achieved period goes into a
+//! histogram of atomic buckets. Nothing in the tick allocates, locks, logs or touches the
+//! network.
+
+mod period;
+
+pub use period::{PeriodHistogram, PeriodSummary};
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::thread::Thread;
+use std::time::Duration;
+
+use crossbeam_queue::ArrayQueue;
+use teleop_protocol::link::Received;
+use teleop_protocol::mailbox::Mailbox;
+use teleop_protocol::time::monotonic_ns;
+use teleop_protocol::{Command, SlaveMode, State};
+
+use crate::arm::Arm;
+use crate::control::{Controller, Event, LinkStatus, ReceivedCommand, StepInput};
+
+/// Capacity of the event queue (events beyond it are counted and dropped).
+pub const EVENT_QUEUE_LEN: usize = 256;
+
+/// What the control thread and the network side share. Every field is lock-free.
+#[derive(Debug)]
+pub struct Shared {
+    /// Newest command, written by the command subscriber.
+    pub commands: Arc<Mailbox<Received<Command>>>,
+    /// Newest state, written by the control thread every tick.
+    pub states: Mailbox<State>,
+    /// A master completed the handshake.
+    pub handshake_ok: AtomicBool,
+    /// The master's liveliness token is present.
+    pub peer_alive: AtomicBool,
+    /// A new master session was accepted: forget the old command sequence.
+    pub new_session: AtomicBool,
+    /// Stop: hold, then disable and end the loop (set by signals or `--duration-s`).
+    pub stop: Arc<AtomicBool>,
+    /// Clear a fault.
+    pub reset: AtomicBool,
+    /// Command payloads that failed to decode (added to `State.counters.invalid`).
+    pub decode_errors: AtomicU64,
+    /// Events of the control step, with the tick time.
+    pub events: ArrayQueue<(u64, Event)>,
+    /// Events dropped because the queue was full.
+    pub events_dropped: AtomicU64,
+    /// Achieved tick periods.
+    pub periods: PeriodHistogram,
+    /// Ticks run.
+    pub ticks: AtomicU64,
+    /// Arm commands the backend refused.
+    pub arm_errors: AtomicU64,
+    /// The control loop has ended (the arm is disabled).
+    pub finished: AtomicBool,
+}
+
+impl Default for Shared {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Shared {
+    /// Everything empty, nothing connected.
+    pub fn new() -> Self {
+        Self {
+            commands: Arc::new(Mailbox::new()),
+            states: Mailbox::new(),
+            handshake_ok: AtomicBool::new(false),
+            peer_alive: AtomicBool::new(false),
+            new_session: AtomicBool::new(false),
+            stop: Arc::new(AtomicBool::new(false)),
+            reset: AtomicBool::new(false),
+            decode_errors: AtomicU64::new(0),
+            events: ArrayQueue::new(EVENT_QUEUE_LEN),
+            events_dropped: AtomicU64::new(0),
+            periods: PeriodHistogram::new(),
+            ticks: AtomicU64::new(0),
+            arm_errors: AtomicU64::new(0),
+            finished: AtomicBool::new(false),
+        }
+    }
+}
+
+/// Settings of the control thread.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LoopConfig {
+    /// Tick rate, Hz.
+    pub rate_hz: f64,
+    /// On stop: longest wait for the arm to come to rest before disabling, seconds.
+    pub stop_timeout_s: f64,
+    /// Joint speed below which the arm counts as at rest, rad/s.
+    pub rest_speed_rad_s: f64,
+    /// The final part of each wait is spent spinning for precision, microseconds.
+    pub spin_us: u64,
+}
+
+impl Default for LoopConfig {
+    fn default() -> Self {
+        Self {
+            rate_hz: 500.0,
+            stop_timeout_s: 2.0,
+            rest_speed_rad_s: 0.02,
+            spin_us: 150,
+        }
+    }
+}
+
+/// Sleeps until `deadline_ns` (monotonic): an OS sleep for most of it, then a short spin.
+fn sleep_until(deadline_ns: u64, spin_ns: u64) {
+    loop {
+        let now = monotonic_ns();
+        if now >= deadline_ns {
+            return;
+        }
+        let left = deadline_ns - now;
+        if left > spin_ns {
+            std::thread::sleep(Duration::from_nanos(left - spin_ns));
+        } else {
+            std::hint::spin_loop();
+        }
+    }
+}
+
+/// How the loop ended.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LoopReport {
+    /// Ticks run.
+    pub ticks: u64,
+    /// The mode when the stop began.
+    pub mode_at_stop: SlaveMode,
+    /// Whether the arm was at rest when it was disabled (false: the stop timeout hit).
+    pub came_to_rest: bool,
+}
+
+/// Runs the control loop until `shared.stop` is set and the arm has come to rest (or the
+/// stop timeout passed), then disables the arm and publishes a last state.
+///
+/// `publisher` is woken after every state is stored.
+pub fn run_control_loop<A: Arm>(
+    mut arm: A,
+    mut controller: Controller,
+    shared: &Shared,
+    config: LoopConfig,
+    publisher: Option<Thread>,
+) -> LoopReport {
+    let period_ns = (1e9 / config.rate_hz).round() as u64;
+    let spin_ns = config.spin_us * 1000;
+    if arm.enable().is_err() {
+        shared.arm_errors.fetch_add(1, Ordering::Relaxed);
+    }
+    let t0 = monotonic_ns();
+    let mut next = t0 + period_ns;
+    let mut last_wake = t0;
+    let mut seen_version = 0;
+    let mut stop_since: Option<u64> = None;
+    let mut mode_at_stop = SlaveMode::Disabled;
+    let mut ticks = 0u64;
+    let stop_timeout_ns = (config.stop_timeout_s * 1e9) as u64;
+    let came_to_rest = loop {
+        sleep_until(next, spin_ns);
+        let now = monotonic_ns();
+        shared.periods.record(now - last_wake);
+        last_wake = now;
+        next += period_ns;
+        if now > next {
+            // Missed ticks are skipped, not run in a burst.
+            next = now + period_ns;
+        }
+        if shared.new_session.swap(false, Ordering::AcqRel) {
+            controller.new_session();
+        }
+        arm.advance(now - t0);
+        let command = shared.commands.load_newer(seen_version).map(|(v, r)| {
+            seen_version = v;
+            ReceivedCommand {
+                command: r.msg,
+                recv_ns: r.recv_ns,
+            }
+        });
+        let stop = shared.stop.load(Ordering::Acquire);
+        let out = controller.step(&StepInput {
+            now_ns: now,
+            command,
+            arm: arm.state(),
+            arm_status: arm.status(),
+            link: LinkStatus {
+                handshake_ok: shared.handshake_ok.load(Ordering::Acquire),
+                peer_alive: shared.peer_alive.load(Ordering::Acquire),
+            },
+            reset_fault: shared.reset.swap(false, Ordering::AcqRel),
+            stop_requested: stop,
+        });
+        if let Some(t) = out.targets_rad {
+            if arm.command_positions(&t).is_err() {
+                shared.arm_errors.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+        let mut state = out.state;
+        let decode_errors = shared.decode_errors.load(Ordering::Relaxed);
+        state.counters.invalid = state
+            .counters
+            .invalid
+            .saturating_add(u32::try_from(decode_errors).unwrap_or(u32::MAX));
+        state.slave_sent_ns = monotonic_ns();
+        shared.states.store(state);
+        if let Some(p) = &publisher {
+            p.unpark();
+        }
+        for e in out.events.iter() {
+            if shared.events.push((now, *e)).is_err() {
+                shared.events_dropped.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+        ticks += 1;
+        shared.ticks.store(ticks, Ordering::Relaxed);
+
+        if stop {
+            let since = *stop_since.get_or_insert_with(|| {
+                mode_at_stop = out.state.mode;
+                now
+            });
+            let at_rest = arm
+                .state()
+                .is_none_or(|s| s.qd_rad_s.iter().all(|v| v.abs() < config.rest_speed_rad_s));
+            let held = out.state.mode != SlaveMode::Engaged;
+            if (held && at_rest && now - since > 5 * period_ns) || now - since > stop_timeout_ns {
+                break held && at_rest;
+            }
+        }
+    };
+    if arm.disable().is_err() {
+        shared.arm_errors.fetch_add(1, Ordering::Relaxed);
+    }
+    // One more step so that the last state says Disabled.
+    let now = monotonic_ns();
+    arm.advance(now - t0);
+    let out = controller.step(&StepInput {
+        now_ns: now,
+        command: None,
+        arm: arm.state(),
+        arm_status: arm.status(),
+        link: LinkStatus::default(),
+        reset_fault: false,
+        stop_requested: true,
+    });
+    let mut state = out.state;
+    state.slave_sent_ns = monotonic_ns();
+    shared.states.store(state);
+    for e in out.events.iter() {
+        let _ = shared.events.push((now, *e));
+    }
+    shared.finished.store(true, Ordering::Release);
+    if let Some(p) = &publisher {
+        p.unpark();
+    }
+    LoopReport {
+        ticks,
+        mode_at_stop,
+        came_to_rest,
+    }
+}
