@@ -256,3 +256,82 @@ impl Link {
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn get(config: &zenoh::Config, key: &str) -> String {
+        config.get_json(key).unwrap()
+    }
+
+    #[test]
+    fn the_embedded_default_is_a_peer_without_multicast() {
+        let c = LinkConfig::default().to_zenoh().unwrap();
+        assert_eq!(get(&c, "mode"), "\"peer\"");
+        assert_eq!(get(&c, "scouting/multicast/enabled"), "false");
+        let slave = LinkConfig::for_role(Role::Slave).to_zenoh().unwrap();
+        assert!(get(&slave, "listen/endpoints").contains("tcp/127.0.0.1:7447"));
+        let master = LinkConfig::for_role(Role::Master).to_zenoh().unwrap();
+        assert!(get(&master, "connect/endpoints").contains("tcp/127.0.0.1:7447"));
+    }
+
+    #[test]
+    fn a_file_is_the_base_and_flags_win() {
+        let path = std::env::temp_dir().join(format!("teleop-link-{}.json5", std::process::id()));
+        std::fs::write(
+            &path,
+            r#"{ mode: "client", connect: { endpoints: ["tcp/10.0.0.1:7447"] },
+                 scouting: { multicast: { enabled: false } } }"#,
+        )
+        .unwrap();
+        let from_file = LinkConfig {
+            config_file: Some(path.clone()),
+            ..LinkConfig::default()
+        }
+        .to_zenoh()
+        .unwrap();
+        assert_eq!(get(&from_file, "mode"), "\"client\"");
+        assert!(get(&from_file, "connect/endpoints").contains("10.0.0.1"));
+        let overridden = LinkConfig {
+            config_file: Some(path.clone()),
+            mode: Some(SessionMode::Peer),
+            connect: vec!["tcp/127.0.0.1:9000".into()],
+            lease_ms: Some(1_000),
+            ..LinkConfig::default()
+        }
+        .to_zenoh()
+        .unwrap();
+        assert_eq!(get(&overridden, "mode"), "\"peer\"");
+        assert!(get(&overridden, "connect/endpoints").contains("127.0.0.1:9000"));
+        assert_eq!(get(&overridden, "transport/link/tx/lease"), "1000");
+        std::fs::remove_file(&path).unwrap();
+    }
+
+    #[test]
+    fn bad_files_and_values_are_named() {
+        let missing = LinkConfig {
+            config_file: Some("/nonexistent/teleop.json5".into()),
+            ..LinkConfig::default()
+        };
+        assert!(matches!(
+            missing.to_zenoh(),
+            Err(LinkError::ConfigFile { .. })
+        ));
+        let bad_endpoint = LinkConfig {
+            listen: vec!["not an endpoint".into()],
+            ..LinkConfig::default()
+        };
+        let err = bad_endpoint.to_zenoh().unwrap_err();
+        assert!(
+            matches!(
+                err,
+                LinkError::ConfigValue {
+                    key: "listen/endpoints",
+                    ..
+                }
+            ),
+            "{err:?}"
+        );
+    }
+}
