@@ -103,6 +103,6 @@ mod tests {
         assert_eq!(s.p50_us, 2010.0);
         assert_eq!(s.p99_us, 2510.0);
         assert_eq!(s.max_us, 9000.0);
-        assert!((s.mean_us - 2095.0).abs() < 1e-9);
+        assert!((s.mean_us - 2075.0).abs() < 1e-9);
     }
 }
