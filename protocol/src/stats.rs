@@ -538,9 +538,48 @@ impl LinkStats {
     }
 }
 
+/// Says when the next periodic status line is due (time passed in, no clock inside).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct StatusTimer {
+    period_ns: u64,
+    next_ns: Option<u64>,
+}
+
+impl StatusTimer {
+    /// A timer firing every `period_ns`, first at the first call of [`StatusTimer::due`].
+    pub fn new(period_ns: u64) -> StatusTimer {
+        StatusTimer {
+            period_ns: period_ns.max(1),
+            next_ns: None,
+        }
+    }
+
+    /// True once per period; call it with the current time.
+    pub fn due(&mut self, now_ns: u64) -> bool {
+        match self.next_ns {
+            Some(next) if now_ns < next => false,
+            _ => {
+                self.next_ns = Some(now_ns.saturating_add(self.period_ns));
+                true
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn status_timer_fires_once_per_period() {
+        let mut t = StatusTimer::new(1_000);
+        assert!(t.due(5));
+        assert!(!t.due(500));
+        assert!(!t.due(1_004));
+        assert!(t.due(1_005));
+        assert!(!t.due(1_006));
+        assert!(t.due(10_000));
+    }
 
     #[test]
     fn sequence_gaps_give_loss_and_reordering() {
