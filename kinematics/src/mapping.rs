@@ -40,6 +40,43 @@ impl WorkspaceMapping {
         }
     }
 
+    /// The fitted mapping for the left arm with Table II's lengths: what
+    /// [`fit::fit`] returns on the default clouds ([`fit::FitConfig::default`]). Reachable
+    /// share 99.56 %, usable volume 1.61 m³ (paper preset: 54.05 %, 0.69 m³).
+    pub fn fitted_left() -> Self {
+        Self {
+            delta_rad: 1.0329,
+            scale_m_per_mm: Vector3::new(
+                0.004_437_037_925_005_068,
+                0.004_350_037_181_377_517,
+                0.004_437_037_925_005_068,
+            ),
+            translation_m: Vector3::new(
+                0.039_661_977_126_989_156,
+                0.091_323_744_053_118_02,
+                0.127_664_711_340_064_9,
+            ),
+        }
+    }
+
+    /// The fitted mapping for the right arm (Table II lengths, default clouds). Reachable
+    /// share 99.0 %, usable volume 1.70 m³.
+    pub fn fitted_right() -> Self {
+        Self {
+            delta_rad: -1.0179,
+            scale_m_per_mm: Vector3::new(
+                0.004_527_589_719_392_927,
+                0.004_527_589_719_392_927,
+                0.004_438_813_450_385_222,
+            ),
+            translation_m: Vector3::new(
+                -0.035_377_819_757_518_09,
+                -0.073_119_467_976_888_08,
+                0.112_570_963_317_126_45,
+            ),
+        }
+    }
+
     /// Checks that every number is finite and every scale positive.
     pub fn validate(&self) -> Result<(), KinematicsError> {
         check_finite("delta_rad", self.delta_rad)?;

@@ -46,6 +46,11 @@ fn fitted_mapping_is_reachable_and_larger_than_the_paper_preset() {
     assert!(fitted.quality.reachable_fraction >= 0.99, "{fitted:?}");
     assert!(fitted.quality.usable_volume_m3 > paper.usable_volume_m3);
     assert!(fitted.mapping.validate().is_ok());
+    // The preset is this fit's result.
+    let preset = WorkspaceMapping::fitted_left();
+    assert!((fitted.mapping.delta_rad - preset.delta_rad).abs() < 1e-9);
+    assert!((fitted.mapping.scale_m_per_mm - preset.scale_m_per_mm).norm() < 1e-12);
+    assert!((fitted.mapping.translation_m - preset.translation_m).norm() < 1e-9);
     // The fit lands near the paper's scale (≈4 mm of slave per mm of master), turned about the
     // mount's yaw.
     for s in fitted.mapping.scale_m_per_mm.iter() {
@@ -70,4 +75,16 @@ fn fit_works_for_the_right_arm_too() {
         .mapping
         .master_to_slave(&nalgebra::Point3::new(130.0, 0.0, -100.0));
     assert!(centre.y < 0.0, "{centre}");
+}
+
+#[test]
+fn right_arm_preset_is_the_fit_on_the_default_clouds() {
+    let arm = baxter_arm(Side::Right, BaxterLengths::Paper);
+    let cfg = FitConfig::default();
+    let fitted = fit(&Workspaces::new(&arm, &cfg), &arm, &cfg);
+    let preset = WorkspaceMapping::fitted_right();
+    assert!(fitted.quality.reachable_fraction >= 0.99, "{fitted:?}");
+    assert!((fitted.mapping.delta_rad - preset.delta_rad).abs() < 1e-9);
+    assert!((fitted.mapping.scale_m_per_mm - preset.scale_m_per_mm).norm() < 1e-12);
+    assert!((fitted.mapping.translation_m - preset.translation_m).norm() < 1e-9);
 }
