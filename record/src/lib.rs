@@ -15,6 +15,7 @@
 //! `jsonschema` schema encoding), which Foxglove opens as they are.
 #![warn(missing_docs)]
 
+pub mod messages;
 mod reader;
 pub mod schema;
 mod writer;

@@ -6,4 +6,5 @@ pub mod harness;
 pub mod lab;
 pub mod link_model;
 pub mod netem;
+pub mod observer;
 pub mod procs;

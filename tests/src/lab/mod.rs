@@ -2,6 +2,7 @@
 //! parses arguments and dispatches here, so tests can call the same code.
 
 pub mod bench;
+pub mod demo;
 pub mod kin;
 pub mod netem;
 
@@ -19,6 +20,8 @@ pub struct Cli {
 /// The subcommands of `teleop-lab`.
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// The main job: simulated operator and Baxter as two processes over loopback zenoh.
+    Demo(demo::DemoArgs),
     /// Look inside the kinematics: FK, IK, workspaces, mapping fit, IK benchmark.
     Kin(kin::KinArgs),
     /// Benchmarks of the link (`bench link`).
@@ -30,6 +33,7 @@ pub enum Command {
 /// Runs one parsed command line.
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
+        Command::Demo(args) => demo::run(args),
         Command::Kin(args) => kin::run(args),
         Command::Bench(args) => bench::run(args),
         Command::Netem(args) => netem::run(args),
