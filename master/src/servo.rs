@@ -44,6 +44,8 @@ pub struct SessionTotals {
     max_error_bits: AtomicU64,
     sum_sq_error_bits: AtomicU64,
     engaged_ticks: AtomicU64,
+    worst_angle_bits: AtomicU64,
+    aligned_ticks: AtomicU64,
 }
 
 /// A snapshot of [`SessionTotals`].
@@ -57,6 +59,12 @@ pub struct TotalsSummary {
     pub rms_tracking_error_m: f64,
     /// Those ticks.
     pub engaged_ticks: u64,
+    /// Worst angle between the rendered spring force and the slave's error seen in the
+    /// device axes, over ticks with more than 0.05 N, degrees (equation 10 says 0 for the
+    /// echoed variant: the force points toward the slave).
+    pub worst_force_error_angle_deg: f64,
+    /// Ticks that angle was measured on.
+    pub aligned_ticks: u64,
 }
 
 impl SessionTotals {
@@ -75,6 +83,14 @@ impl SessionTotals {
         }
     }
 
+    fn record_angle(&self, angle_deg: f64) {
+        let r = Ordering::Relaxed;
+        if angle_deg > f64::from_bits(self.worst_angle_bits.load(r)) {
+            self.worst_angle_bits.store(angle_deg.to_bits(), r);
+        }
+        self.aligned_ticks.fetch_add(1, r);
+    }
+
     /// Snapshot.
     pub fn summary(&self) -> TotalsSummary {
         let r = Ordering::Relaxed;
@@ -88,6 +104,8 @@ impl SessionTotals {
                 (f64::from_bits(self.sum_sq_error_bits.load(r)) / n as f64).sqrt()
             },
             engaged_ticks: n,
+            worst_force_error_angle_deg: f64::from_bits(self.worst_angle_bits.load(r)),
+            aligned_ticks: self.aligned_ticks.load(r),
         }
     }
 }
@@ -198,6 +216,17 @@ impl ServoCallback for HapticServo {
         self.shared
             .totals
             .record(out.force.force_n.norm(), tracking);
+        if let (Some((_, st)), true) = (&state, out.telemetry.state_usable) {
+            let spring = out.telemetry.spring_force_n;
+            let e = nalgebra::Vector3::from(st.position_error_m_f64());
+            let e_dev = teleop_kinematics::frames::baxter_to_omni_vector(
+                &self.controller.config().mapping.rotate_slave_to_master(&e),
+            );
+            if spring.norm() > 0.05 && e_dev.norm() > 0.0 {
+                let cos = (spring.dot(&e_dev) / (spring.norm() * e_dev.norm())).clamp(-1.0, 1.0);
+                self.shared.totals.record_angle(cos.acos().to_degrees());
+            }
+        }
         let period = self.last_now_ns.map(|t| now_ns.saturating_sub(t));
         self.last_now_ns = Some(now_ns);
         let t1 = (self.clock)();

@@ -1,6 +1,8 @@
 //! Helpers shared by the master's integration tests.
 #![allow(dead_code, unreachable_pub)]
 
+pub mod peer;
+
 use teleop_kinematics::omni::{dh_to_raw, OmniCalibration};
 use teleop_master::device::{DeviceButtons, DeviceSample};
 use teleop_protocol::common::SlaveMode;
