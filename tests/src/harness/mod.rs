@@ -14,17 +14,20 @@
 
 mod scenario;
 
+pub use self::FeedbackSample as Feedback;
 pub use scenario::{ArmBackend, DesiredName, LinkScenario, ModeName, Scenario, ScenarioError};
 
 use crate::figures::TraceSample;
 use crate::link_model::VirtualLink;
 use anyhow::Context;
 use nalgebra::Vector3;
+use teleop_kinematics::baxter::baxter_arm;
+use teleop_kinematics::frames::omni_to_baxter;
 use teleop_master::control::{ControlInput, Controller as MasterController, Engagement};
 use teleop_master::device::sim::SimDevice;
 use teleop_protocol::{Command, SlaveMode, State};
-use teleop_slave::arm::kinematic::KinematicArm;
-use teleop_slave::arm::sim::{ArmModel, SimArm};
+use teleop_slave::arm::kinematic::{KinematicArm, KinematicConfig};
+use teleop_slave::arm::sim::{ArmModel, SimArm, SimConfig, NEUTRAL_Q_RAD};
 use teleop_slave::arm::Arm;
 use teleop_slave::control::{
     Controller as SlaveController, LinkStatus, ReceivedCommand, StepInput,
@@ -73,6 +76,26 @@ pub struct RunResult {
     /// Stylus positions (device axes, m) and velocities (m/s) per master tick, for stability
     /// analysis.
     pub stylus: Vec<StylusSample>,
+    /// Per master tick while the master renders from a usable state: the error it renders
+    /// from and the force it wrote, both in the slave frame (experiment B).
+    pub feedback: Vec<FeedbackSample>,
+    /// Every state the slave sent, with its send time (ns, virtual clock).
+    pub states: Vec<(u64, State)>,
+    /// Every command the master sent, with its send time.
+    pub commands: Vec<(u64, Command)>,
+}
+
+/// What the operator felt against what the slave reported, one master tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FeedbackSample {
+    /// Time, s.
+    pub t_s: f64,
+    /// The slave's error (actual − target) in the state rendered from, slave frame, m.
+    pub error_m: [f64; 3],
+    /// The force written to the device, turned into the slave frame, N.
+    pub force_slave_n: [f64; 3],
+    /// Ramp/fade gain of the tick (1 when fully engaged).
+    pub gain: f64,
 }
 
 /// The operator's side of one master tick.
@@ -112,14 +135,40 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
     let master_cfg = scenario.master_config();
     let mut master = MasterController::new(master_cfg, Some(device.config().max_force_n))
         .context("building the master controller")?;
-    let mut slave = SlaveController::new(scenario.slave_config());
+    let slave_cfg = scenario.slave_config();
+    let mut slave = SlaveController::new(slave_cfg);
+    // Joint-space mode engages only when the arm matches the mapped master angles (the slave
+    // refuses to jump there); a lab operator would first align the arm, so the run starts
+    // with the arm at the mapped angles of the operator's first pose.
+    let initial_q_rad = match master_cfg.mode {
+        teleop_protocol::ControlMode::JointSpace => {
+            device.advance_to(0);
+            let chain = baxter_arm(slave_cfg.side, slave_cfg.lengths);
+            slave_cfg.joint_mapping.map(&device.dh_angles_rad(), &chain)
+        }
+        teleop_protocol::ControlMode::TaskSpace => NEUTRAL_Q_RAD,
+    };
     let model = ArmModel::baxter();
     let mut arm = match scenario.arm {
         ArmBackend::Physics => SimulatedArm::Physics(Box::new(
-            SimArm::new(&model, scenario.sim_config()?).context("building the arm simulator")?,
+            SimArm::new(
+                &model,
+                SimConfig {
+                    initial_q_rad,
+                    ..scenario.sim_config()?
+                },
+            )
+            .context("building the arm simulator")?,
         )),
         ArmBackend::Kinematic => SimulatedArm::Kinematic(Box::new(
-            KinematicArm::new(model, Default::default()).context("building the kinematic arm")?,
+            KinematicArm::new(
+                model,
+                KinematicConfig {
+                    initial_q_rad,
+                    ..KinematicConfig::default()
+                },
+            )
+            .context("building the kinematic arm")?,
         )),
     };
 
@@ -146,6 +195,10 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
     let mut metrics = RunMetrics::default();
     let mut trace = Vec::new();
     let mut stylus = Vec::new();
+    let mut feedback = Vec::new();
+    let mut states = Vec::new();
+    let mut commands = Vec::new();
+    let device_to_slave = master_cfg.mapping.rotation() * omni_to_baxter();
     let mut last_force_n = 0.0f64;
     let mut force_sum = 0.0f64;
     let mut force_ticks = 0u64;
@@ -188,6 +241,7 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
                 .context("encoding a state")?
                 .len();
             s2m.send(ts, state, size);
+            states.push((ts, state));
             metrics.states_sent += 1;
             if state.mode == SlaveMode::Engaged {
                 let e = Vector3::from(state.position_error_m.map(f64::from));
@@ -234,6 +288,14 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
         last_force_n = force_norm;
         metrics.max_force_n = metrics.max_force_n.max(force_norm);
         let engaged = out.telemetry.engagement == Engagement::Engaged;
+        if let (true, Some((_, st))) = (out.telemetry.state_usable, master_mailbox) {
+            feedback.push(FeedbackSample {
+                t_s: t as f64 / NS_PER_S,
+                error_m: st.position_error_m.map(f64::from),
+                force_slave_n: (device_to_slave * device.applied_force_n()).into(),
+                gain: out.telemetry.gain,
+            });
+        }
         if engaged {
             force_sum += force_norm;
             force_ticks += 1;
@@ -251,6 +313,7 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
                     .context("encoding a command")?
                     .len();
                 m2s.send(t, cmd, size);
+                commands.push((t, cmd));
                 metrics.commands_sent += 1;
             }
         }
@@ -278,6 +341,9 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
         metrics,
         trace,
         stylus,
+        feedback,
+        states,
+        commands,
     })
 }
 

@@ -3,6 +3,7 @@
 
 pub mod bench;
 pub mod demo;
+pub mod experiment;
 pub mod kin;
 pub mod netem;
 
@@ -22,6 +23,10 @@ pub struct Cli {
 pub enum Command {
     /// The main job: simulated operator and Baxter as two processes over loopback zenoh.
     Demo(demo::DemoArgs),
+    /// Run one of the paper's experiments (a, a-joint, b) and write recording, metrics, figures.
+    Experiment(experiment::ExperimentArgs),
+    /// Draw the figures of a session recording (MCAP).
+    Figures(experiment::FiguresArgs),
     /// Look inside the kinematics: FK, IK, workspaces, mapping fit, IK benchmark.
     Kin(kin::KinArgs),
     /// Benchmarks of the link (`bench link`).
@@ -34,6 +39,8 @@ pub enum Command {
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Demo(args) => demo::run(args),
+        Command::Experiment(args) => experiment::run(args),
+        Command::Figures(args) => experiment::figures(args),
         Command::Kin(args) => kin::run(args),
         Command::Bench(args) => bench::run(args),
         Command::Netem(args) => netem::run(args),

@@ -1,0 +1,105 @@
+//! `teleop-lab experiment NAME`: run one of the paper's experiments and write its recording,
+//! metrics JSON and figures; `teleop-lab figures FILE`: the figures of a recording.
+
+use crate::experiments::{describe, run_on_harness, EXPERIMENTS};
+use crate::figures::trace_figures;
+use crate::observer::trace_from_file;
+use std::path::PathBuf;
+
+/// Arguments of `teleop-lab experiment`.
+#[derive(Debug, clap::Args)]
+pub struct ExperimentArgs {
+    /// `a` (free space, CLIK), `a-joint` (free space, direct angles) or `b` (haptic feedback).
+    pub name: String,
+    /// Output folder (default `out/experiment-NAME`).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Run as real processes over loopback zenoh instead of on the deterministic harness.
+    #[arg(long)]
+    pub real: bool,
+    /// With --real: seconds of operation.
+    #[arg(long, default_value_t = 20.0)]
+    pub seconds: f64,
+    /// Print the report as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Runs `teleop-lab experiment`.
+pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(format!("out/experiment-{}", args.name)));
+    if args.real {
+        let (script, mode) = match args.name.as_str() {
+            "a" => ("experiment-a", "task-space"),
+            "a-joint" => ("experiment-a", "joint-space"),
+            "b" => ("push-down", "task-space"),
+            other => anyhow::bail!(
+                "unknown experiment `{other}`; known: {}",
+                EXPERIMENTS.join(", ")
+            ),
+        };
+        return super::demo::run(super::demo::DemoArgs {
+            seconds: args.seconds,
+            script: script.into(),
+            mode: mode.into(),
+            out,
+            port: None,
+        });
+    }
+    let report = run_on_harness(&args.name, &out)?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print!("{}", describe(&report));
+        for f in &report.files {
+            println!("  wrote {}", f.display());
+        }
+    }
+    Ok(())
+}
+
+/// Arguments of `teleop-lab figures`.
+#[derive(Debug, clap::Args)]
+pub struct FiguresArgs {
+    /// A session recording (MCAP) from the demo, an experiment or a program.
+    pub recording: PathBuf,
+    /// Output folder (default: next to the recording).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// `K_f` used to draw the force arrows, N/m.
+    #[arg(long, default_value_t = 50.0)]
+    pub k_f: f64,
+    /// Force clamp used to draw them, N.
+    #[arg(long, default_value_t = 3.3)]
+    pub max_force: f64,
+}
+
+/// Runs `teleop-lab figures`.
+pub fn figures(args: FiguresArgs) -> anyhow::Result<()> {
+    let (rec, trace) = trace_from_file(&args.recording, args.k_f, args.max_force)?;
+    if rec.truncated {
+        eprintln!(
+            "figures: {} ends early (its recorder stopped abruptly); drawing what it holds",
+            args.recording.display()
+        );
+    }
+    anyhow::ensure!(
+        !trace.is_empty(),
+        "{} holds no engaged slave state to draw",
+        args.recording.display()
+    );
+    let out = args.out.clone().unwrap_or_else(|| {
+        args.recording
+            .parent()
+            .map(|p| p.to_path_buf())
+            .unwrap_or_default()
+    });
+    std::fs::create_dir_all(&out)?;
+    for f in trace_figures(&out, &trace)? {
+        println!("wrote {}", f.display());
+    }
+    Ok(())
+}
