@@ -1,0 +1,153 @@
+//! Safety over a bad link, with real processes through the user-space emulator: the master
+//! reaches the slave over zenoh/UDP through a proxy that adds WAN delay and then blacks the
+//! link out for 2 s. The slave must leave Engaged within `cmd_timeout` (plus a tick and the
+//! link's delay) of the blackout's start, hold still through it, and not jump back to the
+//! master's target when the link returns: engaging again takes a new operator action.
+
+use std::process::{Command, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+use teleop_protocol::keys::KeySpace;
+use teleop_protocol::{decode, SlaveMode, State};
+use teleop_tests::link_model::{Blackout, Impairment};
+use teleop_tests::netem::{ProxyConfig, UdpProxy};
+use teleop_tests::procs::{free_tcp_port, free_udp_port, program, ChildGuard};
+
+fn quiet(cmd: &mut Command) -> &mut Command {
+    cmd.stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+}
+
+#[test]
+fn a_blackout_brings_the_slave_to_hold_and_it_does_not_jump_after() {
+    let udp_port = free_udp_port().unwrap();
+    let tcp_port = free_tcp_port().unwrap();
+    let slave_udp = format!("udp/127.0.0.1:{udp_port}");
+    let slave_tcp = format!("tcp/127.0.0.1:{tcp_port}");
+    let mut slave = ChildGuard::spawn(
+        "teleop-slave",
+        quiet(Command::new(program("teleop-slave").unwrap()).args([
+            "run", "--arm", "sim", "--listen", &slave_udp, "--listen", &slave_tcp,
+        ])),
+    )
+    .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while std::net::TcpStream::connect(("127.0.0.1", tcp_port)).is_err() {
+        assert!(Instant::now() < deadline, "the slave never listened");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+
+    // The blackout starts 6 s after the proxy does, which is after the simulated operator
+    // has engaged; 10 ms each way otherwise.
+    let blackout_start_s = 6.0;
+    let wan = Impairment {
+        blackouts: vec![Blackout {
+            start_s: blackout_start_s,
+            duration_s: 2.0,
+        }],
+        ..Impairment::delay(0.010, 0.001)
+    };
+    let proxy = UdpProxy::start(ProxyConfig {
+        listen: "127.0.0.1:0".parse().unwrap(),
+        upstream: format!("127.0.0.1:{udp_port}").parse().unwrap(),
+        forward: wan.clone(),
+        backward: wan,
+        seed: 7,
+        max_duration: Duration::from_secs(40),
+        tcp_retransmit_s: 0.2,
+    })
+    .unwrap();
+    let proxy_started = Instant::now();
+    let via_proxy = format!("udp/{}", proxy.local_addr());
+
+    // A watcher on the slave's TCP listener, outside the emulated link.
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    let seen: Arc<Mutex<Vec<(Instant, State)>>> = Arc::default();
+    let seen2 = seen.clone();
+    let (session, _sub) = runtime.block_on(async {
+        let config = zenoh::Config::from_json5(&format!(
+            r#"{{ mode: "peer", connect: {{ endpoints: ["{slave_tcp}"] }},
+                 scouting: {{ multicast: {{ enabled: false }}, gossip: {{ enabled: false }} }} }}"#
+        ))
+        .unwrap();
+        let session = zenoh::open(config).await.unwrap();
+        let keys = KeySpace::new("baxter", "left").unwrap();
+        let sub = session
+            .declare_subscriber(keys.state())
+            .callback(move |s| {
+                if let Ok(st) = decode::<State>(&s.payload().to_bytes()) {
+                    seen2.lock().unwrap().push((Instant::now(), st));
+                }
+            })
+            .await
+            .unwrap();
+        (session, sub)
+    });
+
+    let _master = ChildGuard::spawn(
+        "teleop-master",
+        quiet(
+            Command::new(program("teleop-master").unwrap())
+                .args(["run", "--device", "sim", "--script", "circle", "--quiet"])
+                .args(["--connect", &via_proxy, "--seconds", "14"]),
+        ),
+    )
+    .unwrap();
+
+    let blackout_at = proxy_started + Duration::from_secs_f64(blackout_start_s);
+    let end_at = blackout_at + Duration::from_secs(5);
+    while Instant::now() < end_at {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let states = seen.lock().unwrap().clone();
+    let engaged_before = states
+        .iter()
+        .filter(|(t, s)| *t < blackout_at && s.mode == SlaveMode::Engaged)
+        .count();
+    assert!(
+        engaged_before > 100,
+        "the slave was not engaged before the blackout ({engaged_before} engaged states)"
+    );
+    let left = states
+        .iter()
+        .find(|(t, s)| *t >= blackout_at && s.mode != SlaveMode::Engaged)
+        .map(|(t, _)| *t)
+        .expect("the slave never left Engaged during the blackout");
+    let gap = left - blackout_at;
+    eprintln!("slave left Engaged {gap:?} into the blackout");
+    // cmd_timeout 100 ms after the last command (sent up to 10 ms + jitter before the
+    // blackout took it), one 2 ms tick, and scheduling slack.
+    assert!(
+        gap <= Duration::from_millis(100 + 11 + 2 + 40),
+        "slave held only {gap:?} after the link went dark"
+    );
+    // From then on it holds: no Engaged state again (the operator never released the button,
+    // so there is no new operator action), and the arm comes to rest without jumping.
+    let after: Vec<&(Instant, State)> = states.iter().filter(|(t, _)| *t >= left).collect();
+    assert!(after.len() > 500, "too few states after the blackout");
+    for (_, s) in &after {
+        assert_ne!(
+            s.mode,
+            SlaveMode::Engaged,
+            "the slave re-engaged without a new operator action"
+        );
+    }
+    let last = after.last().unwrap().1;
+    let at_hold = after[after.len() / 2].1;
+    let moved = last
+        .q_rad
+        .iter()
+        .zip(at_hold.q_rad.iter())
+        .fold(0.0f32, |m, (a, b)| m.max((a - b).abs()));
+    assert!(
+        moved < 1e-3,
+        "the arm moved {moved} rad after the link came back"
+    );
+    let _ = runtime.block_on(async { session.close().await });
+    let _ = slave.stop(Duration::from_secs(5));
+}
