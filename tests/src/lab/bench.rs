@@ -25,6 +25,9 @@ pub enum BenchCommand {
     /// Raw zenoh ping-pong vs the Probe path through our codec and link, side by side on
     /// loopback.
     Link(LinkBenchArgs),
+    /// The link over emulated long-distance paths (delay, jitter, loss, blackout) on UDP and
+    /// TCP: RTT against the emulated RTT, loss, and experiment A's error per scenario.
+    Wan(super::bench_wan::WanArgs),
 }
 
 /// Arguments of `teleop-lab bench link`.
@@ -61,6 +64,7 @@ pub struct LinkBenchArgs {
 pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     match args.command {
         BenchCommand::Link(link) => run_link(link),
+        BenchCommand::Wan(wan) => super::bench_wan::run(wan),
     }
 }
 

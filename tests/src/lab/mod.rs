@@ -2,6 +2,7 @@
 //! parses arguments and dispatches here, so tests can call the same code.
 
 pub mod bench;
+pub mod bench_wan;
 pub mod demo;
 pub mod experiment;
 pub mod kin;
