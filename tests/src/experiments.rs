@@ -172,6 +172,11 @@ pub fn run_scenario(
     );
     let mut files = write_recording(&result, &out.join("session.mcap"))?;
     files.extend(figures::trace_figures(out, &result.trace)?);
+    if !result.rtt_us.is_empty() {
+        let rtt = out.join("rtt-histogram.svg");
+        figures::rtt_histogram(&rtt, &result.rtt_us)?;
+        files.push(rtt);
+    }
     let clouds = out.join("fig6-workspaces.svg");
     write_workspace_figure(&clouds, &master.mapping, 4000)?;
     files.push(clouds);

@@ -69,7 +69,7 @@ impl SessionMode {
 
 /// How to open a session: from a zenoh JSON5 file, from flags, or both (flags win).
 ///
-/// Without a file the embedded default is a peer with multicast scouting off and only the
+/// Without a file the embedded default is a peer with multicast scouting and gossip off and only the
 /// endpoints given here. [`LinkConfig::for_role`] gives the loopback defaults: the slave
 /// listens on `tcp/127.0.0.1:7447`, the master connects there.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
@@ -117,6 +117,10 @@ impl LinkConfig {
                 let mut c = zenoh::Config::default();
                 set(&mut c, "mode", "\"peer\"".to_owned())?;
                 set(&mut c, "scouting/multicast/enabled", "false".to_owned())?;
+                // Gossip would tell each peer the others' locators and let it connect to them
+                // directly: around a link emulator, a firewall or a router path chosen on
+                // purpose. Peers connect only where they are told to.
+                set(&mut c, "scouting/gossip/enabled", "false".to_owned())?;
                 set(&mut c, "listen/endpoints", "[]".to_owned())?;
                 c
             }

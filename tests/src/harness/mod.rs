@@ -83,6 +83,9 @@ pub struct RunResult {
     pub states: Vec<(u64, State)>,
     /// Every command the master sent, with its send time.
     pub commands: Vec<(u64, Command)>,
+    /// Round trips the master observed (a state's arrival minus the send time of the command
+    /// it echoes), µs.
+    pub rtt_us: Vec<f64>,
 }
 
 /// What the operator felt against what the slave reported, one master tick.
@@ -198,6 +201,7 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
     let mut feedback = Vec::new();
     let mut states = Vec::new();
     let mut commands = Vec::new();
+    let mut rtt_us = Vec::new();
     let device_to_slave = master_cfg.mapping.rotation() * omni_to_baxter();
     let mut last_force_n = 0.0f64;
     let mut force_sum = 0.0f64;
@@ -273,6 +277,9 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
 
         // Master tick.
         while let Some(state) = s2m.recv(t) {
+            if state.echo_sent_ns > 0 && state.echo_sent_ns <= t {
+                rtt_us.push((t - state.echo_sent_ns) as f64 * 1e-3);
+            }
             let version = master_mailbox.map_or(1, |(v, _)| v + 1);
             master_mailbox = Some((version, state));
         }
@@ -344,6 +351,7 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
         feedback,
         states,
         commands,
+        rtt_us,
     })
 }
 

@@ -44,6 +44,10 @@ pub struct WanArgs {
     pub no_tracking: bool,
 }
 
+/// When the blackout scenario goes dark, s after its proxy starts (session set-up and the
+/// probe warm-up come first).
+const BLACKOUT_START_S: f64 = 3.0;
+
 /// One emulated path.
 #[derive(Debug, Clone)]
 pub struct WanScenario {
@@ -82,8 +86,9 @@ pub fn scenarios() -> Vec<WanScenario> {
         WanScenario {
             name: "2 s blackout",
             impairment: Impairment {
+                // 3 s after the proxy starts, once the session is up and probing.
                 blackouts: vec![Blackout {
-                    start_s: 1.5,
+                    start_s: BLACKOUT_START_S,
                     duration_s: 2.0,
                 }],
                 ..Impairment::delay(0.010, 0.001)
@@ -221,7 +226,12 @@ pub fn run(args: WanArgs) -> anyhow::Result<()> {
                 robot: "baxter".into(),
                 arm: Side::Left,
                 rate_hz: args.rate,
-                duration: Duration::from_secs_f64(args.seconds),
+                // The blackout must fall inside the measured window.
+                duration: Duration::from_secs_f64(if sc.impairment.blackouts.is_empty() {
+                    args.seconds
+                } else {
+                    args.seconds.max(BLACKOUT_START_S + 4.0)
+                }),
                 answer_timeout: Duration::from_secs(10),
             };
             let report = runtime
