@@ -1,0 +1,82 @@
+//! Achieved period of the polled 1 kHz haptic loop (target: p99 deviation from 1 ms
+//! ≤ 50 µs on an idle machine).
+//!
+//! Criterion's custom timing reports the mean deviation of one period from 1 ms (each
+//! "iteration" is one period; the returned time is |period − 1 ms|). The percentiles
+//! (p50/p99/max of the deviation, and the tick compute time) come from the loop's own
+//! statistics after a run of the real loop — simulated operator, controller and servo —
+//! and are printed at the end.
+
+use std::sync::atomic::AtomicBool;
+use std::time::Duration;
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use teleop_master::control::{ControlConfig, Controller};
+use teleop_master::device::sim::SimDevice;
+use teleop_master::device::HapticDevice;
+use teleop_master::haptic_loop::{run_polled, sleep_until, tighten_timer_slack, LoopConfig};
+use teleop_master::servo::{HapticServo, ServoShared};
+use teleop_protocol::time::monotonic_ns;
+
+const PERIOD_NS: u64 = 1_000_000;
+
+fn bench(c: &mut Criterion) {
+    tighten_timer_slack();
+    let cfg = LoopConfig::default();
+    let mut group = c.benchmark_group("loop_period");
+    group
+        .sample_size(20)
+        .measurement_time(Duration::from_secs(4));
+    group.bench_function("precise_sleep_deviation_from_1ms", |b| {
+        b.iter_custom(|iters| {
+            let mut deviation = Duration::ZERO;
+            let mut deadline = monotonic_ns();
+            let mut last = deadline;
+            for _ in 0..iters {
+                deadline += PERIOD_NS;
+                sleep_until(deadline, cfg.spin_ns, monotonic_ns);
+                let now = monotonic_ns();
+                deviation += Duration::from_nanos((now - last).abs_diff(PERIOD_NS));
+                last = now;
+            }
+            deviation
+        })
+    });
+    group.finish();
+
+    // The real loop for 5 s: simulated operator, controller, servo, statistics.
+    let mut device = SimDevice::named("circle").unwrap();
+    let controller = Controller::new(ControlConfig::default(), device.info().max_force_n).unwrap();
+    let shared = ServoShared::new(PERIOD_NS);
+    let stats = shared.handles();
+    let mut servo = HapticServo::new(controller, shared, monotonic_ns);
+    let stop = AtomicBool::new(false);
+    let loop_cfg = LoopConfig {
+        stop_at_end: false,
+        ..cfg
+    };
+    std::thread::scope(|s| {
+        s.spawn(|| {
+            std::thread::sleep(Duration::from_secs(5));
+            stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        });
+        run_polled(&mut device, &mut servo, &loop_cfg, &stop, monotonic_ns).unwrap();
+    });
+    let sum = stats.loop_stats.summary();
+    println!(
+        "haptic loop, 5 s at 1 kHz (spin {} us): {} ticks, period deviation p50 {:.1} us p99 {:.1} us p99.9 {:.1} us max {:.1} us, overruns {}; tick compute p50 {:.2} us p99 {:.2} us max {:.1} us",
+        loop_cfg.spin_ns / 1000,
+        sum.ticks,
+        sum.period_deviation.p50_us,
+        sum.period_deviation.p99_us,
+        sum.period_deviation.p999_us,
+        sum.period_deviation.max_us,
+        sum.overruns,
+        sum.compute.p50_us,
+        sum.compute.p99_us,
+        sum.compute.max_us,
+    );
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

@@ -1,0 +1,72 @@
+//! The master binary against the real slave binary (physics simulation) over loopback
+//! zenoh. The slave is another crate's binary, which this crate must not depend on, so the
+//! test takes its path from `TELEOP_SLAVE_BIN` and is ignored by default:
+//!
+//! ```text
+//! cargo build -p teleop-slave
+//! TELEOP_SLAVE_BIN=target/debug/teleop-slave cargo test -p teleop-master --test with_slave -- --ignored
+//! ```
+
+mod common;
+
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::peer::free_port;
+
+const MASTER: &str = env!("CARGO_BIN_EXE_teleop-master");
+
+#[test]
+#[ignore = "needs TELEOP_SLAVE_BIN (see the module docs)"]
+fn master_and_slave_processes_engage_and_the_force_points_toward_the_slave() {
+    let slave_bin = std::env::var("TELEOP_SLAVE_BIN").expect("TELEOP_SLAVE_BIN is not set");
+    let port = free_port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let mut slave = Command::new(&slave_bin)
+        .args([
+            "run",
+            "--arm",
+            "sim",
+            "--listen",
+            &endpoint,
+            "--duration-s",
+            "40",
+        ])
+        .env("RUST_LOG", "warn")
+        .stdout(Stdio::null())
+        .spawn()
+        .expect("cannot start the slave");
+    let dir = tempfile::tempdir().unwrap();
+    let summary_path = dir.path().join("summary.json");
+    let start = Instant::now();
+    let status = Command::new(MASTER)
+        .args([
+            "run",
+            "--script",
+            "experiment-a",
+            "--seconds",
+            "8",
+            "--quiet",
+        ])
+        .args(["--connect", &endpoint, "--connect-timeout", "20"])
+        .arg("--summary-json")
+        .arg(&summary_path)
+        .env("RUST_LOG", "warn")
+        .status()
+        .unwrap();
+    let _ = slave.kill();
+    let _ = slave.wait();
+    assert!(status.success(), "master exit {status:?}");
+    assert!(start.elapsed() < Duration::from_secs(35));
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&summary_path).unwrap()).unwrap();
+    assert!(s["final_engage_epoch"].as_f64().unwrap() >= 1.0, "{s}");
+    assert!(s["states_received"].as_f64().unwrap() > 1000.0, "{s}");
+    let t = &s["totals"];
+    assert!(t["max_force_n"].as_f64().unwrap() > 0.0, "{s}");
+    assert!(t["aligned_ticks"].as_f64().unwrap() > 100.0, "{s}");
+    assert!(
+        t["worst_force_error_angle_deg"].as_f64().unwrap() < 1.0,
+        "{s}"
+    );
+}
