@@ -60,8 +60,9 @@ pub struct IkBenchReport {
     pub timeout_s: f64,
 }
 
-/// Runs the protocol on `chain` (single-threaded).
-pub fn run<const N: usize>(chain: &DhChain<N>, config: &IkBenchConfig) -> IkBenchReport {
+/// Runs the protocol on a 7-joint arm (single-threaded). Not generic on purpose: it is
+/// compiled (optimised) in this crate, so the figures do not depend on the caller's profile.
+pub fn run(chain: &DhChain<7>, config: &IkBenchConfig) -> IkBenchReport {
     let solver = IkSolver::new(
         chain.clone(),
         IkConfig {

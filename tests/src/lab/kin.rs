@@ -696,7 +696,7 @@ pub fn text_ik_bench(r: &IkBenchOut) -> String {
          median       {:.4} ms\n\
          p99          {:.4} ms\n\
          iterations   {:.1} mean\n\
-         reference    TRAC-IK 99.83 % / 0.37 ms, KDL 61.43 % / 2.15 ms (published, their hardware)\n",
+         reference    TRAC-IK 99.83 % / 0.37 ms, KDL 61.43 % / 2.15 ms (published, their hardware)\n{}",
         r.side,
         r.lengths,
         r.samples,
@@ -708,7 +708,12 @@ pub fn text_ik_bench(r: &IkBenchOut) -> String {
         r.mean_ms,
         r.median_ms,
         r.p99_ms,
-        r.mean_iterations
+        r.mean_iterations,
+        if cfg!(debug_assertions) {
+            "note         a debug build of teleop-lab: time figures need `cargo run --release`\n"
+        } else {
+            ""
+        }
     )
 }
 
