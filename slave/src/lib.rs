@@ -1,5 +1,4 @@
-//! The slave side of the teleoperation system: it runs next to the Baxter arm, turns the
-//! master's commands into safe joint targets, and reports the arm's state back.
+#![doc = include_str!("../README.md")]
 #![warn(missing_docs)]
 // Joint-indexed loops over several parallel `[f64; 7]` arrays read clearer with an index.
 #![allow(clippy::needless_range_loop)]

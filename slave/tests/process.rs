@@ -75,7 +75,7 @@ fn silent_master_makes_the_slave_hold_and_sigterm_stops_it_cleanly() {
         .enable_all()
         .build()
         .unwrap();
-    let result = rt.block_on(async {
+    rt.block_on(async {
         let keys = KeySpace::new("baxter", "left").unwrap();
         let link = Link::open(&LinkConfig {
             connect: vec![endpoint.clone()],
@@ -223,7 +223,6 @@ fn silent_master_makes_the_slave_hold_and_sigterm_stops_it_cleanly() {
         log.contains("watchdog"),
         "the watchdog event was not logged:\n{log}"
     );
-    result
 }
 
 #[test]

@@ -18,9 +18,13 @@ fn sim(scene: Scene) -> SimArm {
 #[test]
 fn holds_the_neutral_pose_against_gravity() {
     let mut arm = sim(Scene::empty());
-    arm.advance(300_000_000);
+    // Advanced tick by tick (one call may run at most `max_catch_up_steps` steps).
+    for k in 1..=150 {
+        arm.advance(k * 2_000_000);
+    }
     let s = arm.state().unwrap();
     assert_eq!(s.stamp_ns, 300_000_000);
+    assert_eq!(arm.dropped_ns(), 0);
     for i in 0..JOINTS {
         assert!(
             (s.q_rad[i] - NEUTRAL_Q_RAD[i]).abs() < 1e-4,
@@ -125,4 +129,59 @@ fn same_inputs_give_bit_identical_trajectories() {
         arm.state().unwrap()
     };
     assert_eq!(run(), run());
+}
+
+#[test]
+fn shipped_scene_files_load_and_table_matches_the_default() {
+    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/scenes");
+    let mut n = 0;
+    for entry in std::fs::read_dir(dir).unwrap() {
+        let path = entry.unwrap().path();
+        let scene = Scene::from_toml(&std::fs::read_to_string(&path).unwrap())
+            .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        SimArm::new(
+            &ArmModel::baxter(),
+            SimConfig {
+                scene: scene.clone(),
+                ..SimConfig::default()
+            },
+        )
+        .unwrap();
+        if path.ends_with("table.toml") {
+            assert_eq!(scene, Scene::default());
+        }
+        n += 1;
+    }
+    assert!(n >= 2);
+}
+
+#[test]
+fn example_config_validates() {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/slave.example.toml");
+    let raw = teleop_slave::config::RawConfig::from_file(std::path::Path::new(path)).unwrap();
+    raw.validate(ArmSide::Left).unwrap();
+    raw.validate(ArmSide::Right).unwrap();
+}
+
+#[test]
+fn model_forward_kinematics_matches_the_dh_chain() {
+    use teleop_kinematics::baxter::{baxter_arm, BaxterLengths, Side};
+    let model = ArmModel::baxter();
+    for (side, kside) in [(ArmSide::Left, Side::Left), (ArmSide::Right, Side::Right)] {
+        let chain = baxter_arm(kside, BaxterLengths::Urdf);
+        for k in 0..50 {
+            let q: [f64; JOINTS] = std::array::from_fn(|i| {
+                let j = &model.joints[i];
+                let t = ((k * 7 + i * 13) % 17) as f64 / 16.0;
+                j.lower_rad + t * (j.upper_rad - j.lower_rad)
+            });
+            let a = model.link_poses(side, &q).1;
+            let b = chain.fk(&q);
+            assert!(
+                (a.translation.vector - b.translation.vector).norm() < 1e-6,
+                "{side:?} {q:?}"
+            );
+            assert!(a.rotation.angle_to(&b.rotation) < 1e-6);
+        }
+    }
 }
