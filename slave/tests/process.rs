@@ -31,7 +31,7 @@ impl Drop for Slave {
     }
 }
 
-/// Debug builds of the physics engine run slower than real time, so the test runs the loop at
+/// An unoptimised build of the physics engine runs slower than real time, so the test runs the loop at
 /// 100 Hz with one physics step per tick: the control timing under test stays real.
 const CONFIG: &str = "\
 [control]
