@@ -12,11 +12,9 @@ use std::time::Duration;
 
 use teleop_protocol::keys::KeySpace;
 use teleop_protocol::link::{
-    HandshakeServer, Link, LinkConfig, LinkError, PeerWatcher, TypedSubscriber,
+    HandshakeServer, Link, LinkConfig, LinkError, PeerWatcher, ProbeResponder, TypedSubscriber,
 };
-use teleop_protocol::mailbox::Mailbox;
-use teleop_protocol::time::monotonic_ns;
-use teleop_protocol::{Command, JointInfo, Probe, ProbeReply, Role, State, Verdict, Welcome};
+use teleop_protocol::{Command, JointInfo, Role, State, Verdict, Welcome};
 
 use crate::control::Event;
 use crate::runtime::Shared;
@@ -41,7 +39,7 @@ pub struct Network {
     server: Arc<HandshakeServer>,
     watcher: Arc<PeerWatcher>,
     commands: TypedSubscriber<Command>,
-    _probes: TypedSubscriber<Probe>,
+    _probes: ProbeResponder,
     tasks: Vec<tokio::task::JoinHandle<()>>,
     publisher_thread: Option<std::thread::JoinHandle<()>>,
 }
@@ -66,36 +64,11 @@ impl Network {
         let token = link.declare_alive(keys, Role::Slave).await?;
         let watcher = Arc::new(link.watch_peer(keys, Role::Master).await?);
         let state_pub = link.publisher::<State>(&keys.state()).await?;
-        let reply_pub = link.publisher::<ProbeReply>(&keys.probe_reply()).await?;
 
-        // Probes: stored in zenoh's callback, answered from a task.
-        let probe_box = Arc::new(Mailbox::new());
-        let notify = Arc::new(tokio::sync::Notify::new());
-        let cb_notify = Arc::clone(&notify);
-        let probes = link
-            .subscribe_with::<Probe, _>(&keys.probe(), Arc::clone(&probe_box), move |_| {
-                cb_notify.notify_one()
-            })
-            .await?;
+        // Probes: answered from zenoh's callback (a Drop put never blocks), so a burst of
+        // probes is answered probe by probe rather than collapsed into the latest one.
+        let probes = link.serve_probes(keys).await?;
         let mut tasks = Vec::new();
-        tasks.push(tokio::spawn(async move {
-            let mut seen = 0;
-            loop {
-                notify.notified().await;
-                if let Some((v, p)) = probe_box.load_newer(seen) {
-                    seen = v;
-                    let reply = ProbeReply {
-                        seq: p.msg.seq,
-                        echo_sent_ns: p.msg.sent_ns,
-                        recv_ns: p.recv_ns,
-                        sent_ns: monotonic_ns(),
-                    };
-                    if let Err(e) = reply_pub.put(&reply) {
-                        tracing::debug!(error = %e, "probe reply not sent");
-                    }
-                }
-            }
-        }));
 
         // Link status into the shared flags; events into the log.
         let (m_server, m_watcher, m_shared) = (
