@@ -15,7 +15,7 @@ use crate::arm::kinematic::KinematicConfig;
 use crate::arm::sim::{ArmSide, PdGains, Scene, SimConfig, NEUTRAL_Q_RAD};
 use crate::arm::JOINTS;
 use crate::control::safety::{CommandBounds, TrackingLimits};
-use crate::control::ControlConfig;
+use crate::control::{ControlConfig, FeedforwardConfig};
 
 /// Errors of the configuration.
 #[derive(Debug, thiserror::Error)]
@@ -98,6 +98,11 @@ pub struct RawControl {
     pub tracking_sustain_ms: f64,
     /// Commands farther than this from the base origin are rejected, metres.
     pub max_command_position_m: f64,
+    /// Task space: aim CLIK ahead of the target by its commanded velocity (removes the
+    /// `v / K` lag of the paper's CLIK law).
+    pub velocity_feedforward: bool,
+    /// With feedforward: extra lead for the arm's own position servo, milliseconds.
+    pub feedforward_servo_lag_ms: f64,
 }
 
 impl Default for RawControl {
@@ -117,6 +122,8 @@ impl Default for RawControl {
             max_orientation_error_rad: c.tracking.max_orientation_error_rad,
             tracking_sustain_ms: c.tracking.sustain_ns as f64 * 1e-6,
             max_command_position_m: c.bounds.max_position_norm_m,
+            velocity_feedforward: c.feedforward.is_some(),
+            feedforward_servo_lag_ms: c.feedforward.unwrap_or_default().servo_lag_s * 1e3,
         }
     }
 }
@@ -343,6 +350,17 @@ impl RawConfig {
         )?;
         non_negative("control.tracking_sustain_ms", c.tracking_sustain_ms)?;
         positive("control.max_command_position_m", c.max_command_position_m)?;
+        non_negative(
+            "control.feedforward_servo_lag_ms",
+            c.feedforward_servo_lag_ms,
+        )?;
+        if c.feedforward_servo_lag_ms > 500.0 {
+            return Err(invalid(
+                "control.feedforward_servo_lag_ms",
+                c.feedforward_servo_lag_ms,
+                "must be at most 500 ms",
+            ));
+        }
 
         let mut clik = self.clik;
         let task = match c.task {
@@ -392,6 +410,10 @@ impl RawConfig {
             },
             // A late tick integrates at most five nominal periods.
             max_dt_s: 5.0 / rate_hz,
+            feedforward: c.velocity_feedforward.then(|| FeedforwardConfig {
+                servo_lag_s: c.feedforward_servo_lag_ms * 1e-3,
+                ..FeedforwardConfig::default()
+            }),
         };
 
         let s = &self.sim;

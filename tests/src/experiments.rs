@@ -276,6 +276,12 @@ mod tests {
         eprintln!("{}", describe(&r));
         assert!(r.metrics.engaged_s > 15.0);
         assert!(r.metrics.max_error_m < 0.1, "paper's bound");
+        // Ours: CLIK with velocity feedforward on the physics arm.
+        assert!(
+            r.metrics.max_error_m <= 0.010,
+            "max error {:.2} mm above the 10 mm target",
+            r.metrics.max_error_m * 1e3
+        );
         for f in &r.files {
             assert!(f.exists(), "{} missing", f.display());
         }

@@ -122,6 +122,86 @@ pub struct ControlConfig {
     pub bounds: CommandBounds,
     /// Longest `dt` one step integrates (a late tick does not make a big step), seconds.
     pub max_dt_s: f64,
+    /// Task-space velocity feedforward: how far ahead of the commanded position, in seconds
+    /// of the commanded velocity, CLIK aims (see [`Feedforward`]). `None` turns it off.
+    pub feedforward: Option<FeedforwardConfig>,
+}
+
+/// Velocity feedforward of the task-space target.
+///
+/// CLIK as the paper writes it (`q̇ = K J⁺ e`) is a first-order loop: following a target that
+/// moves at `v`, it lags by `v / K`. The classic remedy (Sciavicco & Siciliano) adds the
+/// target's velocity, `q̇ = J⁺ (ẋ_d + K e)`, which is the same as aiming at `x_d + ẋ_d / K`.
+/// The commanded velocity is estimated from consecutive commands on the master's clock (their
+/// `sent_ns`), low-pass filtered; the arm's own position servo adds a lag of its own, which
+/// `servo_lag_s` compensates the same way. The reported tracking error is always against
+/// `x_d` itself.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FeedforwardConfig {
+    /// Extra lead for the arm's position servo, seconds (0 for an ideal servo).
+    pub servo_lag_s: f64,
+    /// Cut-off of the velocity estimate's low-pass filter, Hz.
+    pub cutoff_hz: f64,
+    /// Largest lead, metres (a bad estimate never aims far off).
+    pub max_lead_m: f64,
+}
+
+impl Default for FeedforwardConfig {
+    fn default() -> Self {
+        Self {
+            servo_lag_s: 0.03,
+            cutoff_hz: 8.0,
+            max_lead_m: 0.03,
+        }
+    }
+}
+
+/// The commanded velocity, estimated from consecutive commands.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+struct Feedforward {
+    last: Option<(u64, Vector3<f64>)>,
+    velocity_m_s: Vector3<f64>,
+}
+
+impl Feedforward {
+    /// Forgets the history (at every capture: a new anchor starts at rest).
+    fn reset(&mut self, sent_ns: u64, position_m: Vector3<f64>) {
+        self.last = Some((sent_ns, position_m));
+        self.velocity_m_s = Vector3::zeros();
+    }
+
+    fn observe(&mut self, cfg: &FeedforwardConfig, sent_ns: u64, position_m: Vector3<f64>) {
+        if let Some((t0, p0)) = self.last {
+            let dt_s = sent_ns.saturating_sub(t0) as f64 * 1e-9;
+            if dt_s <= 0.0 {
+                return;
+            }
+            if dt_s < 0.1 {
+                let raw = (position_m - p0) / dt_s;
+                let alpha = 1.0 - (-dt_s * core::f64::consts::TAU * cfg.cutoff_hz).exp();
+                self.velocity_m_s += (raw - self.velocity_m_s) * alpha;
+            } else {
+                // A gap: the old velocity says nothing about now.
+                self.velocity_m_s = Vector3::zeros();
+            }
+        }
+        self.last = Some((sent_ns, position_m));
+    }
+
+    fn lead_m(&self, cfg: &FeedforwardConfig, gain_per_s: f64) -> Vector3<f64> {
+        let lead_s = if gain_per_s > 0.0 {
+            1.0 / gain_per_s
+        } else {
+            0.0
+        } + cfg.servo_lag_s;
+        let lead = self.velocity_m_s * lead_s;
+        let n = lead.norm();
+        if n > cfg.max_lead_m && n > 0.0 {
+            lead * (cfg.max_lead_m / n)
+        } else {
+            lead
+        }
+    }
 }
 
 impl Default for ControlConfig {
@@ -144,6 +224,7 @@ impl Default for ControlConfig {
             },
             bounds: CommandBounds::default(),
             max_dt_s: 0.02,
+            feedforward: Some(FeedforwardConfig::default()),
         }
     }
 }
@@ -211,6 +292,7 @@ pub struct Controller {
     refused_reported: bool,
     tracking: TrackingMonitor,
     state_seq: u64,
+    feedforward: Feedforward,
 }
 
 impl Controller {
@@ -244,6 +326,7 @@ impl Controller {
             refused_reported: false,
             tracking: TrackingMonitor::default(),
             state_seq: 0,
+            feedforward: Feedforward::default(),
         }
     }
 
@@ -366,6 +449,10 @@ impl Controller {
         if !cmd.buttons.operator_present {
             self.refused_reported = false;
         }
+        if let Some(ff) = &self.config.feedforward {
+            self.feedforward
+                .observe(ff, cmd.sent_ns, Vector3::from(cmd.pose.position_m));
+        }
         self.last_cmd = Some(ReceivedCommand {
             command: *cmd,
             recv_ns: rc.recv_ns.min(now_ns),
@@ -390,6 +477,8 @@ impl Controller {
         });
         self.consumed_epoch = Some(cmd.engage_epoch);
         self.tracking.reset();
+        self.feedforward
+            .reset(cmd.sent_ns, Vector3::from(cmd.pose.position_m));
         events.push(Event::Captured {
             epoch: cmd.engage_epoch,
         });
@@ -599,8 +688,20 @@ impl Controller {
                             let r_meas = self.fk(&arm.q_rad).rotation;
                             orientation_error_rad = r_meas.angle_to(&target.rotation);
                         }
+                        let aim = match &self.config.feedforward {
+                            Some(ff) => {
+                                let lead = self
+                                    .feedforward
+                                    .lead_m(ff, self.config.clik.gain_position_per_s);
+                                Isometry3::from_parts(
+                                    Translation3::from(target.translation.vector + lead),
+                                    target.rotation,
+                                )
+                            }
+                            None => target,
+                        };
                         if dt_s > 0.0 {
-                            self.clik.step(&self.q_target, &target, dt_s).q_rad
+                            self.clik.step(&self.q_target, &aim, dt_s).q_rad
                         } else {
                             self.q_target
                         }
@@ -713,5 +814,39 @@ impl Controller {
     /// The end-effector position the controller's model gives for `q`.
     pub fn fk_position(&self, q_rad: &[f64; JOINTS]) -> Point3<f64> {
         Point3::from(self.fk(q_rad).translation.vector)
+    }
+}
+
+#[cfg(test)]
+mod feedforward_tests {
+    use super::*;
+
+    #[test]
+    fn a_steady_command_velocity_gives_the_lead_that_cancels_the_clik_lag() {
+        let cfg = FeedforwardConfig::default();
+        let mut ff = Feedforward::default();
+        let v = Vector3::new(0.1, -0.05, 0.02);
+        ff.reset(0, Vector3::zeros());
+        for i in 1..=2000u64 {
+            ff.observe(&cfg, i * 1_000_000, v * (i as f64 * 1e-3));
+        }
+        assert!((ff.velocity_m_s - v).norm() < 1e-9, "{:?}", ff.velocity_m_s);
+        let lead = ff.lead_m(&cfg, 20.0);
+        let expected = v * (1.0 / 20.0 + cfg.servo_lag_s);
+        assert!((lead - expected).norm() < 1e-9);
+    }
+
+    #[test]
+    fn the_lead_is_bounded_and_a_gap_forgets_the_velocity() {
+        let cfg = FeedforwardConfig::default();
+        let mut ff = Feedforward::default();
+        ff.reset(0, Vector3::zeros());
+        for i in 1..=500u64 {
+            ff.observe(&cfg, i * 1_000_000, Vector3::new(i as f64 * 0.01, 0.0, 0.0));
+        }
+        assert!((ff.lead_m(&cfg, 20.0).norm() - cfg.max_lead_m).abs() < 1e-12);
+        // Half a second without commands, then one: the old velocity is dropped.
+        ff.observe(&cfg, 1_000_000_000, Vector3::new(5.0, 0.0, 0.0));
+        assert_eq!(ff.velocity_m_s, Vector3::zeros());
     }
 }
