@@ -358,6 +358,23 @@ fn a_peer_of_another_protocol_version_is_refused() {
     drop(rig);
 }
 
+#[test]
+fn sigusr1_is_the_fault_reset_and_leaves_the_slave_running() {
+    let mut rig = Rig::start();
+    rig.wait_for("a first state", Duration::from_secs(10), |_| true);
+    // Without the handler, SIGUSR1's default action would end the process.
+    rig.slave.signal(libc::SIGUSR1).unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    assert!(rig.slave.running(), "SIGUSR1 killed the slave");
+    let before = rig.seen.lock().unwrap().len();
+    std::thread::sleep(Duration::from_millis(200));
+    assert!(
+        rig.seen.lock().unwrap().len() > before + 20,
+        "the slave stopped publishing after SIGUSR1"
+    );
+    assert_ne!(rig.latest().mode, SlaveMode::Engaged);
+}
+
 impl Drop for Rig {
     fn drop(&mut self) {
         let _ = self.slave.stop(Duration::from_secs(5));

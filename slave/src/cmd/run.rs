@@ -1,5 +1,6 @@
 //! `teleop-slave run`: the control thread, the arm backend, the network side, the status
-//! line, and the graceful stop on SIGINT/SIGTERM (hold, disable, exit 0).
+//! line, the graceful stop on SIGINT/SIGTERM (hold, disable, exit 0), and the explicit fault
+//! reset on SIGUSR1.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -132,6 +133,11 @@ fn joint_infos(side: ArmSide) -> Vec<JointInfo> {
 
 fn run_with(args: RunArgs, side: ArmSide, cfg: SlaveConfig) -> Result<()> {
     let shared = Arc::new(Shared::new());
+    // SIGUSR1 is the operator's explicit fault reset (`kill -USR1 <pid>`, or
+    // `systemctl kill -s USR1 teleop-slave`): a Fault (e.g. a sustained tracking error) only
+    // ever leaves to Holding through it, and engaging again still needs a new operator action.
+    signal_hook::flag::register(signal_hook::consts::SIGUSR1, Arc::clone(&shared.reset))
+        .context("cannot install the fault-reset signal handler")?;
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(signal, Arc::clone(&shared.stop))
             .context("cannot install the signal handlers")?;

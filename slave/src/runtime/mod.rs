@@ -44,8 +44,8 @@ pub struct Shared {
     pub new_session: AtomicBool,
     /// Stop: hold, then disable and end the loop (set by signals or `--duration-s`).
     pub stop: Arc<AtomicBool>,
-    /// Clear a fault.
-    pub reset: AtomicBool,
+    /// Clear a fault (set by SIGUSR1 in the program).
+    pub reset: Arc<AtomicBool>,
     /// Command payloads that failed to decode (added to `State.counters.invalid`).
     pub decode_errors: AtomicU64,
     /// Events of the control step, with the tick time.
@@ -78,7 +78,7 @@ impl Shared {
             peer_alive: AtomicBool::new(false),
             new_session: AtomicBool::new(false),
             stop: Arc::new(AtomicBool::new(false)),
-            reset: AtomicBool::new(false),
+            reset: Arc::new(AtomicBool::new(false)),
             decode_errors: AtomicU64::new(0),
             events: ArrayQueue::new(EVENT_QUEUE_LEN),
             events_dropped: AtomicU64::new(0),
