@@ -40,13 +40,22 @@ pub fn build_siblings(packages: &[&str], release: bool) -> anyhow::Result<()> {
         return Ok(());
     };
     let mut cmd = Command::new(cargo);
-    cmd.arg("build").arg("--quiet");
+    cmd.arg("build");
     if release {
         cmd.arg("--release");
     }
+    // Always with this package: cargo resolves features over the packages it is asked to
+    // build, so building the siblings alone would pick other feature sets, rebuild half the
+    // dependency tree, and make the next `cargo run` of this binary rebuild it back.
+    cmd.args(["-p", env!("CARGO_PKG_NAME")]);
     for p in packages {
         cmd.args(["-p", p]);
     }
+    eprintln!(
+        "building {} ({})",
+        packages.join(", "),
+        if release { "release" } else { "debug" }
+    );
     let status = cmd.status().context("cannot run cargo build")?;
     if !status.success() {
         bail!("cargo build of {packages:?} failed ({status})");
