@@ -141,6 +141,25 @@ impl Rig {
     }
 }
 
+/// A task-space command with the operator button held, as a master would send it.
+fn operator_command(seq: u64, position_m: [f64; 3]) -> teleop_protocol::Command {
+    teleop_protocol::Command {
+        seq,
+        sent_ns: seq,
+        mode: teleop_protocol::ControlMode::TaskSpace,
+        pose: teleop_protocol::Pose {
+            position_m,
+            orientation_wxyz: [1.0, 0.0, 0.0, 0.0],
+        },
+        omni_angles_rad: [0.0; 6],
+        buttons: teleop_protocol::Buttons {
+            operator_present: true,
+            clutch: false,
+        },
+        engage_epoch: 1,
+    }
+}
+
 fn max_speed(s: &State) -> f32 {
     s.qd_rad_s.iter().fold(0.0f32, |m, v| m.max(v.abs()))
 }
@@ -228,21 +247,7 @@ fn a_flood_of_stale_commands_and_garbage_does_not_take_control() {
     let flood_until = Instant::now() + Duration::from_secs(2);
     // A valid but stale command (sequence 1 of an old session) and garbage, as fast as the
     // publisher takes them.
-    let stale = teleop_protocol::Command {
-        seq: 1,
-        sent_ns: 1,
-        mode: teleop_protocol::ControlMode::TaskSpace,
-        pose: teleop_protocol::Pose {
-            position_m: [0.5, 0.5, 0.5],
-            orientation_wxyz: [1.0, 0.0, 0.0, 0.0],
-        },
-        omni_angles_rad: [0.0; 6],
-        buttons: teleop_protocol::Buttons {
-            operator_present: true,
-            clutch: false,
-        },
-        engage_epoch: 1,
-    };
+    let stale = operator_command(1, [0.5, 0.5, 0.5]);
     let stale_bytes = teleop_protocol::encode_to_vec(&stale).unwrap();
     let sent = rig.runtime.block_on(async {
         let publisher = rig
@@ -314,22 +319,7 @@ fn a_peer_of_another_protocol_version_is_refused() {
     let keys = KeySpace::new("baxter", "left").unwrap();
     // A command whose version header says 2: the slave must count it invalid and never
     // leave Holding for it.
-    let mut bytes = teleop_protocol::encode_to_vec(&teleop_protocol::Command {
-        seq: 10,
-        sent_ns: 10,
-        mode: teleop_protocol::ControlMode::TaskSpace,
-        pose: teleop_protocol::Pose {
-            position_m: [0.6, 0.6, 0.2],
-            orientation_wxyz: [1.0, 0.0, 0.0, 0.0],
-        },
-        omni_angles_rad: [0.0; 6],
-        buttons: teleop_protocol::Buttons {
-            operator_present: true,
-            clutch: false,
-        },
-        engage_epoch: 1,
-    })
-    .unwrap();
+    let mut bytes = teleop_protocol::encode_to_vec(&operator_command(10, [0.6, 0.6, 0.2])).unwrap();
     let v1 =
         teleop_protocol::encode_to_vec(&teleop_protocol::Probe { seq: 0, sent_ns: 0 }).unwrap();
     // The version is the leading field; bump it (postcard varint: 1 → 2).

@@ -151,6 +151,12 @@ pub struct ProxyCounters {
     pub backward: Arc<DirectionCounters>,
 }
 
+/// Maps an OS error of `what` into [`NetemError::Io`].
+pub(crate) fn io(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> NetemError {
+    let what = what.into();
+    move |source| NetemError::Io { what, source }
+}
+
 /// Nanoseconds since `origin`, the proxy's clock for the impairment model.
 pub(crate) fn ns_since(origin: Instant) -> u64 {
     origin.elapsed().as_nanos() as u64

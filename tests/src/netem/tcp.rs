@@ -5,7 +5,7 @@
 //! stream is in order, every later segment waits behind it. That is TCP's head-of-line
 //! blocking, which is what a control link over TCP suffers on a lossy path.
 
-use super::{ns_since, DirectionCounters, NetemError, ProxyConfig, ProxyCounters, Scheduler};
+use super::{io, ns_since, DirectionCounters, NetemError, ProxyConfig, ProxyCounters, Scheduler};
 use crate::link_model::{Fate, Impairer, Impairment};
 use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpListener, TcpStream};
@@ -23,11 +23,6 @@ pub struct TcpProxy {
     counters: ProxyCounters,
     stop: Arc<AtomicBool>,
     threads: Vec<JoinHandle<()>>,
-}
-
-fn io(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> NetemError {
-    let what = what.into();
-    move |source| NetemError::Io { what, source }
 }
 
 struct Pump {

@@ -1,7 +1,7 @@
 //! The datagram proxy: one listening socket facing the connecting side, one socket per client
 //! facing upstream, so that each client keeps its own flow as it would on a real path.
 
-use super::{ns_since, NetemError, ProxyConfig, ProxyCounters, Scheduler};
+use super::{io, ns_since, NetemError, ProxyConfig, ProxyCounters, Scheduler};
 use crate::link_model::{Fate, Impairer};
 use std::collections::HashMap;
 use std::net::{SocketAddr, UdpSocket};
@@ -20,11 +20,6 @@ pub struct UdpProxy {
     counters: ProxyCounters,
     stop: Arc<AtomicBool>,
     threads: Vec<JoinHandle<()>>,
-}
-
-fn io(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> NetemError {
-    let what = what.into();
-    move |source| NetemError::Io { what, source }
 }
 
 impl UdpProxy {
