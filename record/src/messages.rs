@@ -210,8 +210,9 @@ impl Recordable for StateRecord {
     }
 }
 
-/// A force the master rendered.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+/// A force the master rendered. Fields missing from an older recording read as zero.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default)]
 pub struct ForceRecord {
     /// Force written to the device, device axes, N.
     pub force_n: [f64; 3],
@@ -225,6 +226,12 @@ pub struct ForceRecord {
     pub rtt_s: f64,
     /// Age of the slave state rendered from, s.
     pub state_age_s: f64,
+    /// Energy the device port absorbed since the engagement began (passivity observer), J.
+    pub observed_energy_j: f64,
+    /// Damping the passivity controller injected, N·s/m.
+    pub injected_damping_n_s_per_m: f64,
+    /// Whether the passivity controller injected damping this tick.
+    pub passivity_active: bool,
 }
 
 impl Recordable for ForceRecord {
@@ -240,7 +247,294 @@ impl Recordable for ForceRecord {
                 ("damping_n_s_per_m", Number, "scheduled damping, N s/m"),
                 ("rtt_s", Number, "round-trip estimate, s"),
                 ("state_age_s", Number, "age of the slave state used, s"),
+                ("observed_energy_j", Number, "energy absorbed by the port, J"),
+                (
+                    "injected_damping_n_s_per_m",
+                    Number,
+                    "passivity damping injected, N s/m",
+                ),
+                ("passivity_active", Boolean, "passivity damping injected"),
             ],
         )
+    }
+}
+
+/// Topic of the master's device samples (every servo tick).
+pub const TOPIC_DEVICE: &str = "/teleop/device";
+/// Topic of the master's engagement, recorded when it changes.
+pub const TOPIC_ENGAGEMENT: &str = "/teleop/master/engagement";
+/// Topic of the master's link statistics (periodic).
+pub const TOPIC_LINK: &str = "/teleop/link";
+/// Topic of the commands the slave's controller applied.
+pub const TOPIC_COMMAND_APPLIED: &str = "/teleop/slave/applied";
+/// Topic of the slave's control ticks (period, targets).
+pub const TOPIC_SLAVE_TICK: &str = "/teleop/slave/tick";
+/// Topic of the slave's counters (periodic).
+pub const TOPIC_SLAVE_STATS: &str = "/teleop/slave/stats";
+
+/// One servo frame of the master's haptic device, in the vendor's terms (the columns of the
+/// replay device's raw-angle CSV).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct DeviceRecord {
+    /// Actuator angles as the device reports them, rad.
+    pub joints_rad: [f64; 3],
+    /// Gimbal angles, rad.
+    pub gimbal_rad: [f64; 3],
+    /// Button 1 (operator present).
+    pub button1: bool,
+    /// Button 2 (clutch).
+    pub button2: bool,
+    /// Encoders calibrated.
+    pub calibrated: bool,
+}
+
+impl Recordable for DeviceRecord {
+    const SCHEMA_NAME: &'static str = "teleop.Device";
+    fn json_schema() -> serde_json::Value {
+        use FieldType::*;
+        object(
+            "Device",
+            &[
+                ("joints_rad", Numbers(3), "actuator angles, rad"),
+                ("gimbal_rad", Numbers(3), "gimbal angles, rad"),
+                ("button1", Boolean, "operator-present button held"),
+                ("button2", Boolean, "clutch button held"),
+                ("calibrated", Boolean, "encoders calibrated"),
+            ],
+        )
+    }
+}
+
+/// The master's engagement cycle, as recorded.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum EngagementName {
+    /// Not driving the slave.
+    Disengaged,
+    /// Driving the slave and rendering force.
+    Engaged,
+    /// Clutch held: the slave holds, the force fades.
+    Clutched,
+}
+
+/// The master's engagement, recorded at every change (of engagement, epoch or link).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct EngagementRecord {
+    /// Engagement after the tick.
+    pub engagement: EngagementName,
+    /// Engage epoch.
+    pub engage_epoch: u32,
+    /// Handshake done and the slave's liveliness token present.
+    pub peer_ready: bool,
+}
+
+impl Recordable for EngagementRecord {
+    const SCHEMA_NAME: &'static str = "teleop.Engagement";
+    fn json_schema() -> serde_json::Value {
+        use FieldType::*;
+        object(
+            "Engagement",
+            &[
+                ("engagement", String, "disengaged, engaged or clutched"),
+                ("engage_epoch", Integer, "changes at every engagement"),
+                ("peer_ready", Boolean, "handshake done and slave alive"),
+            ],
+        )
+    }
+}
+
+/// The master's link statistics, sampled periodically (counters since the start).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LinkRecord {
+    /// Handshake done and the slave alive.
+    pub ready: bool,
+    /// Accepted handshakes.
+    pub handshakes: u64,
+    /// Commands published.
+    pub commands_sent: u64,
+    /// States decoded.
+    pub states_received: u64,
+    /// States missing by sequence number.
+    pub states_lost: u64,
+    /// States older than one already seen.
+    pub states_reordered: u64,
+    /// Round trip p50 (command echoed by a state), ms.
+    pub rtt_p50_ms: f64,
+    /// Round trip p99, ms.
+    pub rtt_p99_ms: f64,
+    /// Round trip minus the slave's hold time, p50, ms.
+    pub network_rtt_p50_ms: f64,
+    /// Same, p99, ms.
+    pub network_rtt_p99_ms: f64,
+}
+
+impl Recordable for LinkRecord {
+    const SCHEMA_NAME: &'static str = "teleop.Link";
+    fn json_schema() -> serde_json::Value {
+        use FieldType::*;
+        object(
+            "Link",
+            &[
+                ("ready", Boolean, "handshake done and slave alive"),
+                ("handshakes", Integer, "accepted handshakes"),
+                ("commands_sent", Integer, "commands published"),
+                ("states_received", Integer, "states decoded"),
+                ("states_lost", Integer, "states missing by sequence"),
+                ("states_reordered", Integer, "states arriving late"),
+                ("rtt_p50_ms", Number, "round trip p50, ms"),
+                ("rtt_p99_ms", Number, "round trip p99, ms"),
+                ("network_rtt_p50_ms", Number, "network round trip p50, ms"),
+                ("network_rtt_p99_ms", Number, "network round trip p99, ms"),
+            ],
+        )
+    }
+}
+
+/// One tick of the slave's control loop.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SlaveTickRecord {
+    /// Time since the previous tick, ns.
+    pub period_ns: u64,
+    /// A new command was taken from the mailbox this tick.
+    pub new_command: bool,
+    /// Sequence of the last command applied (0 before the first).
+    pub echo_seq: u64,
+    /// Joint targets were sent to the arm this tick.
+    pub has_target: bool,
+    /// Those targets, rad (the last ones when none were sent).
+    pub target_rad: [f64; 7],
+}
+
+impl Recordable for SlaveTickRecord {
+    const SCHEMA_NAME: &'static str = "teleop.SlaveTick";
+    fn json_schema() -> serde_json::Value {
+        use FieldType::*;
+        object(
+            "SlaveTick",
+            &[
+                ("period_ns", Integer, "time since the previous tick, ns"),
+                ("new_command", Boolean, "a new command was read"),
+                ("echo_seq", Integer, "last command applied"),
+                ("has_target", Boolean, "targets sent this tick"),
+                ("target_rad", Numbers(7), "joint targets s0..w2, rad"),
+            ],
+        )
+    }
+}
+
+/// The slave's counters, sampled periodically (since the start).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SlaveStatsRecord {
+    /// Control ticks run.
+    pub ticks: u64,
+    /// Tick period p50 since the start, µs.
+    pub period_p50_us: f64,
+    /// Tick period p99 since the start, µs.
+    pub period_p99_us: f64,
+    /// Longest tick period, µs.
+    pub period_max_us: f64,
+    /// Commands decoded and passed to the controller.
+    pub commands_accepted: u64,
+    /// Commands decoded but dropped before the controller (older sequence in this session).
+    pub commands_filtered: u64,
+    /// Payloads that did not decode.
+    pub decode_errors: u64,
+    /// The master's liveliness token is present.
+    pub master_alive: bool,
+}
+
+impl Recordable for SlaveStatsRecord {
+    const SCHEMA_NAME: &'static str = "teleop.SlaveStats";
+    fn json_schema() -> serde_json::Value {
+        use FieldType::*;
+        object(
+            "SlaveStats",
+            &[
+                ("ticks", Integer, "control ticks run"),
+                ("period_p50_us", Number, "tick period p50, us"),
+                ("period_p99_us", Number, "tick period p99, us"),
+                ("period_max_us", Number, "longest tick period, us"),
+                ("commands_accepted", Integer, "commands passed on"),
+                (
+                    "commands_filtered",
+                    Integer,
+                    "stale-sequence commands dropped",
+                ),
+                ("decode_errors", Integer, "undecodable payloads"),
+                ("master_alive", Boolean, "master liveliness token present"),
+            ],
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The schema names exactly the fields the value serialises to, so Foxglove shows them all.
+    fn schema_matches<T: Recordable>(value: T) {
+        let json = serde_json::to_value(value).unwrap();
+        let mut fields: Vec<&String> = json.as_object().unwrap().keys().collect();
+        fields.sort();
+        let schema = T::json_schema();
+        let mut props: Vec<&String> = schema["properties"].as_object().unwrap().keys().collect();
+        props.sort();
+        assert_eq!(fields, props, "{}", T::SCHEMA_NAME);
+    }
+
+    #[test]
+    fn every_schema_lists_its_fields() {
+        schema_matches(CommandRecord::from(&Command::default()));
+        schema_matches(StateRecord::from(&State::default()));
+        schema_matches(ForceRecord::default());
+        schema_matches(DeviceRecord {
+            joints_rad: [0.0; 3],
+            gimbal_rad: [0.0; 3],
+            button1: true,
+            button2: false,
+            calibrated: true,
+        });
+        schema_matches(EngagementRecord {
+            engagement: EngagementName::Clutched,
+            engage_epoch: 2,
+            peer_ready: true,
+        });
+        schema_matches(LinkRecord {
+            ready: true,
+            handshakes: 1,
+            commands_sent: 2,
+            states_received: 3,
+            states_lost: 0,
+            states_reordered: 0,
+            rtt_p50_ms: 0.3,
+            rtt_p99_ms: 1.0,
+            network_rtt_p50_ms: 0.2,
+            network_rtt_p99_ms: 0.9,
+        });
+        schema_matches(SlaveTickRecord {
+            period_ns: 2_000_000,
+            new_command: true,
+            echo_seq: 4,
+            has_target: true,
+            target_rad: [0.0; 7],
+        });
+        schema_matches(SlaveStatsRecord {
+            ticks: 1,
+            period_p50_us: 2000.0,
+            period_p99_us: 2100.0,
+            period_max_us: 2500.0,
+            commands_accepted: 1,
+            commands_filtered: 0,
+            decode_errors: 0,
+            master_alive: true,
+        });
+    }
+
+    #[test]
+    fn engagement_reads_back_from_its_name() {
+        let r: EngagementRecord =
+            serde_json::from_str(r#"{"engagement":"engaged","engage_epoch":3,"peer_ready":false}"#)
+                .unwrap();
+        assert_eq!(r.engagement, EngagementName::Engaged);
     }
 }

@@ -2,6 +2,7 @@
 
 use crate::RecordError;
 use serde::de::DeserializeOwned;
+use std::collections::BTreeMap;
 use std::path::Path;
 
 /// One recorded message.
@@ -23,6 +24,10 @@ pub struct Recording {
     /// True when the file ended before its footer (the recorder was killed); everything up to
     /// the last complete chunk is in `messages`.
     pub truncated: bool,
+    /// Schema name of each topic that has messages (e.g. `teleop.State`).
+    pub schemas: BTreeMap<String, String>,
+    /// The `session` metadata record (recorder, program version, options), if written.
+    pub metadata: BTreeMap<String, String>,
 }
 
 impl Recording {
@@ -76,11 +81,17 @@ pub fn read_recording(path: &Path) -> Result<Recording, RecordError> {
     })?;
     let mut out = Recording {
         truncated: !complete,
+        metadata: session_metadata(&bytes),
         ..Recording::default()
     };
     for item in stream {
         match item {
             Ok(msg) => {
+                if !out.schemas.contains_key(&msg.channel.topic) {
+                    let name = msg.channel.schema.as_ref().map_or("", |s| s.name.as_str());
+                    out.schemas
+                        .insert(msg.channel.topic.clone(), name.to_owned());
+                }
                 let value = serde_json::from_slice(&msg.data).map_err(|e| RecordError::Decode {
                     topic: msg.channel.topic.clone(),
                     message: e.to_string(),
@@ -105,4 +116,23 @@ pub fn read_recording(path: &Path) -> Result<Recording, RecordError> {
     }
     out.messages.sort_by_key(|m| m.log_time_ns);
     Ok(out)
+}
+
+/// The `session` metadata record, read by a linear scan that stops at the first damaged
+/// record (the writer puts it before any chunk, so a truncated file still has it).
+fn session_metadata(bytes: &[u8]) -> BTreeMap<String, String> {
+    let Ok(reader) = mcap::read::LinearReader::new_with_options(
+        bytes,
+        enumset::EnumSet::only(mcap::read::Options::IgnoreEndMagic),
+    ) else {
+        return BTreeMap::new();
+    };
+    for record in reader {
+        match record {
+            Ok(mcap::records::Record::Metadata(m)) if m.name == "session" => return m.metadata,
+            Ok(_) => {}
+            Err(_) => break,
+        }
+    }
+    BTreeMap::new()
 }

@@ -58,6 +58,8 @@ fn a_finished_recording_reads_back_in_order() {
     let r = read_recording(&path).unwrap();
     assert!(!r.truncated);
     assert_eq!(r.topics(), vec!["/master/force", "/slave/state"]);
+    assert_eq!(r.schemas["/master/force"], "test.Sample");
+    assert_eq!(r.metadata["program"], "test");
     let got: Vec<(u64, Sample)> = r.topic("/master/force").unwrap();
     assert_eq!(got.len(), 1000);
     for (i, (t, s)) in got.iter().enumerate() {
