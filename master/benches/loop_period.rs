@@ -44,7 +44,15 @@ fn bench(c: &mut Criterion) {
     });
     group.finish();
 
-    // The real loop for 5 s: simulated operator, controller, servo, statistics.
+    // The real loop for 5 s, once at normal priority and once with `SCHED_FIFO` (what
+    // `realtime = true` in the master's config asks for; it needs CAP_SYS_NICE or root).
+    real_loop(&cfg, false);
+    real_loop(&cfg, true);
+}
+
+/// Runs the real polled loop — simulated operator, controller, servo, statistics — for 5 s
+/// and prints its period and compute percentiles.
+fn real_loop(cfg: &LoopConfig, realtime: bool) {
     let mut device = SimDevice::named("circle").unwrap();
     let controller = Controller::new(ControlConfig::default(), device.info().max_force_n).unwrap();
     let shared = ServoShared::new(PERIOD_NS);
@@ -53,18 +61,23 @@ fn bench(c: &mut Criterion) {
     let stop = AtomicBool::new(false);
     let loop_cfg = LoopConfig {
         stop_at_end: false,
-        ..cfg
+        realtime,
+        ..*cfg
     };
     std::thread::scope(|s| {
         s.spawn(|| {
             std::thread::sleep(Duration::from_secs(5));
             stop.store(true, std::sync::atomic::Ordering::Relaxed);
         });
-        run_polled(&mut device, &mut servo, &loop_cfg, &stop, monotonic_ns).unwrap();
+        // The loop runs on its own thread so that SCHED_FIFO stays with it.
+        s.spawn(|| run_polled(&mut device, &mut servo, &loop_cfg, &stop, monotonic_ns).unwrap())
+            .join()
+            .unwrap();
     });
     let sum = stats.loop_stats.summary();
     println!(
-        "haptic loop, 5 s at 1 kHz (spin {} us): {} ticks, period deviation p50 {:.1} us p99 {:.1} us p99.9 {:.1} us max {:.1} us, overruns {}; tick compute p50 {:.2} us p99 {:.2} us max {:.1} us",
+        "haptic loop, 5 s at 1 kHz ({}, spin {} us): {} ticks, period deviation p50 {:.1} us p99 {:.1} us p99.9 {:.1} us max {:.1} us, overruns {}; tick compute p50 {:.2} us p99 {:.2} us max {:.1} us",
+        if realtime { "SCHED_FIFO" } else { "normal priority" },
         loop_cfg.spin_ns / 1000,
         sum.ticks,
         sum.period_deviation.p50_us,

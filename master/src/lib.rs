@@ -4,6 +4,7 @@
 #![warn(missing_docs)]
 
 pub mod bench;
+pub mod clock_sync;
 pub mod config;
 pub mod control;
 pub mod device;

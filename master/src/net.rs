@@ -22,6 +22,7 @@ use teleop_protocol::master_to_slave::{Command, Hello};
 use teleop_protocol::slave_to_master::{State, Welcome};
 use teleop_protocol::time::monotonic_ns;
 
+use crate::clock_sync::{ClockOffset, Exchange};
 use crate::servo::ServoShared;
 use crate::stats::AtomicHistogram;
 
@@ -63,6 +64,9 @@ pub struct NetStats {
     pub rtt: AtomicHistogram,
     /// Round trip minus the slave's hold time (network only).
     pub network_rtt: AtomicHistogram,
+    /// Age of the command the slave acted on when it sent each state (one-way delay plus its
+    /// hold), on the master's clock through the clock-offset estimate, 10 µs buckets to 1 s.
+    pub command_age: AtomicHistogram,
     /// Accepted handshakes.
     pub handshakes: AtomicU64,
     /// Handshake done and peer alive.
@@ -79,6 +83,7 @@ impl Default for NetStats {
             states_reordered: AtomicU64::new(0),
             rtt: AtomicHistogram::new(10_000, 100_000),
             network_rtt: AtomicHistogram::new(10_000, 100_000),
+            command_age: AtomicHistogram::new(10_000, 100_000),
             handshakes: AtomicU64::new(0),
             ready: AtomicBool::new(false),
             last_state_seq: AtomicU64::new(0),
@@ -87,8 +92,9 @@ impl Default for NetStats {
 }
 
 impl NetStats {
-    /// Counts a received state (called from zenoh's callback: atomics only).
-    pub fn on_state(&self, r: &Received<State>) {
+    /// Counts a received state and feeds the clock-offset estimate (called from zenoh's
+    /// callback: atomics only).
+    pub fn on_state(&self, r: &Received<State>, clock: &ClockOffset) {
         self.states_received.fetch_add(1, Ordering::Relaxed);
         let seq = r.msg.seq;
         let last = self.last_state_seq.fetch_max(seq, Ordering::Relaxed);
@@ -108,6 +114,16 @@ impl NetStats {
             self.rtt.record(rtt);
             let hold = r.msg.slave_sent_ns.saturating_sub(r.msg.slave_recv_ns);
             self.network_rtt.record(rtt.saturating_sub(hold));
+            let exchange = Exchange {
+                t1_master_sent_ns: echo,
+                t2_slave_recv_ns: r.msg.slave_recv_ns,
+                t3_slave_sent_ns: r.msg.slave_sent_ns,
+                t4_master_recv_ns: r.recv_ns,
+            };
+            if clock.observe(&exchange) {
+                let acted_ns = clock.to_master_ns(r.msg.slave_sent_ns);
+                self.command_age.record(acted_ns.saturating_sub(echo));
+            }
         }
     }
 
@@ -232,9 +248,10 @@ pub async fn run(
     let _token = link.declare_alive(&keys, Role::Master).await?;
     let watcher = link.watch_peer(&keys, Role::Slave).await?;
     let cb_stats = Arc::clone(&stats);
+    let cb_clock = Arc::clone(&shared.clock_offset);
     let _states = link
         .subscribe_with::<State, _>(&keys.state(), Arc::clone(&shared.state), move |r| {
-            cb_stats.on_state(r)
+            cb_stats.on_state(r, &cb_clock)
         })
         .await?;
     let commands = link.publisher::<Command>(&keys.cmd()).await?;

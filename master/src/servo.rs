@@ -16,7 +16,8 @@ use teleop_protocol::slave_to_master::State;
 
 use crate::control::{ControlInput, Controller, Telemetry};
 use crate::device::{DeviceSample, ForceCommand, ServoCallback};
-use crate::stats::LoopStats;
+use crate::clock_sync::ClockOffset;
+use crate::stats::{AtomicHistogram, LoopStats};
 
 /// What the servo shares with the network side and the status line.
 #[derive(Debug)]
@@ -35,6 +36,11 @@ pub struct ServoShared {
     pub pending_events: Arc<AtomicU32>,
     /// Session totals (maxima and RMS), for the end-of-run summary.
     pub totals: Arc<SessionTotals>,
+    /// The slave's clock offset, estimated by the network side from each state.
+    pub clock_offset: Arc<ClockOffset>,
+    /// Age of the slave state each force was rendered from (from the slave's send time,
+    /// through the clock offset), per tick with a usable state; 10 µs buckets to 1 s.
+    pub state_age: Arc<AtomicHistogram>,
 }
 
 /// Totals over a session, written by the servo (one writer), read by anyone.
@@ -121,6 +127,8 @@ impl ServoShared {
             telemetry: Arc::new(Mailbox::new()),
             pending_events: Arc::new(AtomicU32::new(0)),
             totals: Arc::new(SessionTotals::default()),
+            clock_offset: Arc::new(ClockOffset::default()),
+            state_age: Arc::new(AtomicHistogram::new(10_000, 100_000)),
         }
     }
 
@@ -134,6 +142,8 @@ impl ServoShared {
             telemetry: Arc::clone(&self.telemetry),
             pending_events: Arc::clone(&self.pending_events),
             totals: Arc::clone(&self.totals),
+            clock_offset: Arc::clone(&self.clock_offset),
+            state_age: Arc::clone(&self.state_age),
         }
     }
 }
@@ -181,11 +191,8 @@ impl HapticServo {
 impl ServoCallback for HapticServo {
     fn servo(&mut self, sample: &DeviceSample, now_ns: u64) -> ForceCommand {
         let t0 = (self.clock)();
-        let state = self
-            .shared
-            .state
-            .load_versioned()
-            .map(|(version, r)| (version, r.msg));
+        let received = self.shared.state.load_versioned();
+        let state = received.map(|(version, r)| (version, r.msg));
         let out = self.controller.step(&ControlInput {
             sample: *sample,
             state,
@@ -210,6 +217,10 @@ impl ServoCallback for HapticServo {
             telemetry: out.telemetry,
             sample: *sample,
         });
+        if let (Some((_, r)), true) = (&received, out.telemetry.state_usable) {
+            let sent_ns = self.shared.clock_offset.to_master_ns(r.msg.slave_sent_ns);
+            self.shared.state_age.record(now_ns.saturating_sub(sent_ns));
+        }
         let tracking = state
             .filter(|_| out.telemetry.state_usable)
             .map(|(_, s)| f64::from(s.tracking_error_m));
