@@ -14,9 +14,9 @@ use teleop_protocol::mailbox::Mailbox;
 use teleop_protocol::master_to_slave::Command;
 use teleop_protocol::slave_to_master::State;
 
+use crate::clock_sync::ClockOffset;
 use crate::control::{ControlInput, Controller, Telemetry};
 use crate::device::{DeviceSample, ForceCommand, ServoCallback};
-use crate::clock_sync::ClockOffset;
 use crate::stats::{AtomicHistogram, LoopStats};
 
 /// What the servo shares with the network side and the status line.
