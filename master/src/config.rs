@@ -16,6 +16,7 @@ use teleop_protocol::common::ControlMode;
 use crate::control::{
     ControlConfig, ControlConfigError, DampingConfig, DesiredVariant, ForceConfig,
 };
+use crate::device::openhaptics::{OpenHapticsConfig, RawDeviceSection};
 use crate::device::sim::hand::HandParams;
 use crate::device::sim::SimConfig;
 use crate::haptic_loop::LoopConfig;
@@ -40,6 +41,8 @@ pub struct MasterConfig {
     pub haptic_loop: LoopConfig,
     /// Simulated device (when `--device sim`).
     pub sim: SimConfig,
+    /// The Omni through OpenHaptics (when `--device openhaptics`).
+    pub openhaptics: OpenHapticsConfig,
 }
 
 /// Errors loading a configuration.
@@ -81,6 +84,7 @@ struct RawConfig {
     #[serde(rename = "loop")]
     haptic_loop: RawLoop,
     sim: RawSim,
+    device: RawDeviceSection,
 }
 
 #[derive(Debug, Deserialize, Default)]
@@ -370,6 +374,8 @@ impl MasterConfig {
             ));
         }
 
+        let openhaptics = raw.device.validate()?;
+
         Ok(MasterConfig {
             control,
             robot,
@@ -378,6 +384,7 @@ impl MasterConfig {
             handshake_timeout: Duration::from_secs_f64(handshake_timeout_s),
             haptic_loop,
             sim,
+            openhaptics,
         })
     }
 }

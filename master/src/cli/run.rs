@@ -12,6 +12,7 @@ use std::time::Duration;
 use anyhow::{anyhow, Context};
 use clap::Args;
 use teleop_master::control::Controller;
+use teleop_master::device::openhaptics::OpenHapticsDevice;
 use teleop_master::device::recording::Recording;
 use teleop_master::device::replay::ReplayDevice;
 use teleop_master::device::sim::script::Script;
@@ -36,9 +37,13 @@ pub(crate) struct RunArgs {
     /// Configuration file (TOML; see --show-default-config).
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
-    /// Device backend.
-    #[arg(long, default_value = "sim", value_parser = ["sim", "replay"])]
+    /// Device backend: sim (simulated operator), replay (a recording), openhaptics (a real
+    /// Omni through libHD.so).
+    #[arg(long, default_value = "sim", value_parser = ["sim", "replay", "openhaptics"])]
     device: String,
+    /// Path of libHD.so for --device openhaptics (overrides `[device.openhaptics] library`).
+    #[arg(long, value_name = "PATH")]
+    hd_library: Option<PathBuf>,
     /// Script of the simulated operator: experiment-a, circle, figure-eight, push-down, hold.
     #[arg(long, default_value = "experiment-a")]
     script: String,
@@ -106,7 +111,22 @@ fn build_device(
         Some(p) => Some(Recording::load(p).map_err(|e| Failure::new(2, anyhow!(e)))?),
         None => None,
     };
+    if args.hd_library.is_some() && args.device != "openhaptics" {
+        return Err(Failure::new(
+            2,
+            anyhow!("--hd-library is for --device openhaptics"),
+        ));
+    }
     match args.device.as_str() {
+        "openhaptics" => {
+            let mut oh = cfg.openhaptics.clone();
+            if let Some(p) = &args.hd_library {
+                oh.library = Some(p.clone());
+            }
+            let dev = OpenHapticsDevice::open(&oh, monotonic_ns)
+                .map_err(|e| Failure::new(3, anyhow!(e).context("--device openhaptics")))?;
+            Ok(Box::new(dev))
+        }
         "replay" => {
             let rec = recording.ok_or_else(|| {
                 Failure::new(2, anyhow!("--device replay needs --recording FILE"))

@@ -4,10 +4,11 @@
 //! angles and the three gimbal angles as the vendor defines them (not DH angles: converting
 //! them is the controller's job, with the device's calibration), the two stylus buttons, and
 //! whether the encoders are calibrated. Backends: [`sim`] (a scripted operator with a hand
-//! model) and [`replay`] (a recording played back verbatim).
+//! model), [`replay`] (a recording played back verbatim) and [`openhaptics`] (a real Omni).
 
 mod haptic_device;
 pub mod omni_geometry;
+pub mod openhaptics;
 pub mod recording;
 pub mod replay;
 pub mod sim;
@@ -112,6 +113,9 @@ pub enum DeviceError {
         /// Last time in the recording, s.
         end_s: f64,
     },
+    /// The OpenHaptics backend failed.
+    #[error(transparent)]
+    OpenHaptics(#[from] openhaptics::HdError),
     /// The vendor driver reported an error.
     #[error("device `{device}` failed: {reason}")]
     Driver {
