@@ -7,8 +7,8 @@
 //! we keep the estimate of the exchange with the smallest network round trip `(t4 − t1) −
 //! (t3 − t2)` seen recently: a quick exchange had little room for asymmetry. "Recently" is
 //! the current and the previous window of [`WINDOW`] exchanges, so the estimate follows a
-//! drifting clock within two windows. On one host both processes read the same monotonic
-//! clock and θ comes out as (close to) zero, which the tests check.
+//! drifting clock within two windows. Each process counts its clock from its own start
+//! (`teleop_protocol::time`), so even on one host θ is the difference of the start times.
 //!
 //! With θ, the master measures what the slave cannot: the age of the command the slave acted
 //! on (`t3 − θ − t1`, one-way delay plus the slave's hold) and the age of the state each force

@@ -1,12 +1,22 @@
 //! `teleop-lab bench wan`: the link over emulated long-distance paths.
 //!
-//! One real `teleop-slave` listens on UDP and TCP; for each transport and each scenario a
-//! user-space proxy (`crate::netem`) adds the scenario's impairment in both directions, and the
-//! master's probe benchmark (`teleop_master::bench`, the same code as `teleop-master bench`)
-//! measures round trips through it. The emulated RTT distribution comes from the same
-//! impairment model, sampled, so "our overhead" is measured minus emulated at each quantile.
-//! Experiment A's tracking error under each scenario comes from the deterministic harness
-//! with the same impairment.
+//! One real `teleop-slave` listens on UDP, TCP and QUIC (datagrams, `?rel=0`, with TLS
+//! certificates made for the run by `deploy/certs/make-certs.sh`); for each transport and each
+//! scenario a user-space proxy (`crate::netem`) adds the scenario's impairment in both
+//! directions, and
+//! - the master's probe benchmark (`teleop_master::bench`, the same code as `teleop-master
+//!   bench`) measures round trips through it. The emulated RTT distribution comes from the
+//!   same impairment model, sampled, so "our overhead" is measured minus emulated at each
+//!   quantile;
+//! - then a real `teleop-master` runs experiment A's simulated operator through the same
+//!   proxy, and its summary gives the command age at the slave (when the slave acted on it)
+//!   and the state age at each force render, both through its clock-offset estimate, and the
+//!   slave's tracking error. "No queue build-up" is checked against one-way delay + jitter +
+//!   2 command periods.
+//!
+//! Experiment A's error on the deterministic harness with the same impairment is reported too
+//! (the physics arm, a virtual link, no scheduling noise): it separates what the link does to
+//! tracking from what the machine does.
 
 use crate::harness::{self, ArmBackend, LinkScenario, Scenario};
 use crate::link_model::{Blackout, Fate, Impairer, Impairment, LossModel};
@@ -14,7 +24,7 @@ use crate::netem::{ProxyConfig, TcpProxy, UdpProxy};
 use crate::procs::{build_siblings, free_tcp_port, free_udp_port, program, ChildGuard};
 use anyhow::Context;
 use std::net::SocketAddr;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 use teleop_kinematics::baxter::Side;
@@ -30,8 +40,8 @@ pub struct WanArgs {
     /// Probes per second.
     #[arg(long, default_value_t = 1000.0)]
     pub rate: f64,
-    /// Transports to measure (udp, tcp).
-    #[arg(long, value_delimiter = ',', default_value = "udp,tcp")]
+    /// Transports to measure (udp, quic, tcp).
+    #[arg(long, value_delimiter = ',', default_value = "udp,quic,tcp")]
     pub transports: Vec<String>,
     /// Write the results as JSON here.
     #[arg(long)]
@@ -42,7 +52,16 @@ pub struct WanArgs {
     /// Skip experiment A on the harness per scenario.
     #[arg(long)]
     pub no_tracking: bool,
+    /// Skip the real master session per row (no ages, no real tracking error).
+    #[arg(long)]
+    pub no_session: bool,
+    /// Only the scenarios whose name contains one of these (e.g. `50`, `blackout`).
+    #[arg(long, value_delimiter = ',')]
+    pub only: Vec<String>,
 }
+
+/// Commands per second of the master session (its default).
+const COMMAND_RATE_HZ: f64 = 1000.0;
 
 /// When the blackout scenario goes dark, s after its proxy starts (session set-up and the
 /// probe warm-up come first).
@@ -118,6 +137,25 @@ pub struct WanRow {
     pub overhead_ms: [f64; 2],
     /// Experiment A on the harness with this impairment: max and RMS error, mm.
     pub tracking_mm: Option<[f64; 2]>,
+    /// The real master session through the proxy, if run.
+    pub session: Option<SessionRow>,
+}
+
+/// What a real master session through the emulated path measured.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct SessionRow {
+    /// Age of the command the slave acted on: p50 / p99 / max, ms.
+    pub command_age_ms: [f64; 3],
+    /// The bound it must stay under: one-way delay + jitter + 2 command periods, ms.
+    pub command_age_bound_ms: f64,
+    /// Age of the state each force was rendered from: p50 / p99 / max, ms.
+    pub state_age_ms: [f64; 3],
+    /// The master's clock-offset estimate (each process counts from its own start), ms.
+    pub clock_offset_ms: Option<f64>,
+    /// The slave's tracking error (its target vs its arm) over engaged ticks: max and RMS, mm.
+    pub tracking_mm: [f64; 2],
+    /// States lost, fraction.
+    pub state_loss: f64,
 }
 
 fn emulated_rtt_ms(imp: &Impairment) -> anyhow::Result<[f64; 3]> {
@@ -154,21 +192,113 @@ fn tracking(imp: &Impairment) -> anyhow::Result<[f64; 2]> {
     Ok([r.metrics.max_error_m * 1e3, r.metrics.rms_error_m * 1e3])
 }
 
+/// The TLS material QUIC needs, made for this run and removed after it.
+struct QuicFiles {
+    dir: PathBuf,
+    slave_config: PathBuf,
+    master_config: PathBuf,
+}
+
+impl QuicFiles {
+    fn make() -> anyhow::Result<QuicFiles> {
+        let dir = std::env::temp_dir().join(format!("teleop-bench-wan-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/certs/make-certs.sh");
+        let out = Command::new("bash")
+            .arg(&script)
+            .arg("127.0.0.1")
+            .arg(&dir)
+            .output()
+            .with_context(|| format!("cannot run {}", script.display()))?;
+        anyhow::ensure!(
+            out.status.success(),
+            "make-certs.sh failed (is openssl installed?): {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let d = dir.display();
+        let slave_config = dir.join("slave.json5");
+        std::fs::write(
+            &slave_config,
+            format!(
+                r#"{{ transport: {{ link: {{ tls: {{
+                     listen_private_key: "{d}/router-key.pem",
+                     listen_certificate: "{d}/router.pem" }} }} }} }}"#
+            ),
+        )?;
+        let master_config = dir.join("master.json5");
+        std::fs::write(
+            &master_config,
+            format!(
+                r#"{{ transport: {{ link: {{ tls: {{ root_ca_certificate: "{d}/ca.pem" }} }} }} }}"#
+            ),
+        )?;
+        Ok(QuicFiles {
+            dir,
+            slave_config,
+            master_config,
+        })
+    }
+}
+
+impl Drop for QuicFiles {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+/// A transport of the benchmark: where the slave listens, and how a master reaches it
+/// through a proxy at `proxy`.
+struct Transport {
+    name: String,
+    upstream: SocketAddr,
+    datagrams: bool,
+}
+
+impl Transport {
+    fn endpoint(&self, proxy: SocketAddr) -> String {
+        match self.name.as_str() {
+            "udp" => format!("udp/{proxy}"),
+            "quic" => format!("quic/{proxy}?rel=0"),
+            _ => format!("tcp/{proxy}"),
+        }
+    }
+}
+
 /// Runs `teleop-lab bench wan`.
 pub fn run(args: WanArgs) -> anyhow::Result<()> {
     anyhow::ensure!(
         args.seconds.is_finite() && args.seconds >= 1.0,
         "--seconds must be ≥ 1"
     );
-    build_siblings(&["teleop-slave"], !cfg!(debug_assertions))?;
+    for t in &args.transports {
+        anyhow::ensure!(
+            matches!(t.as_str(), "udp" | "quic" | "tcp"),
+            "unknown transport `{t}` (udp, quic, tcp)"
+        );
+    }
+    build_siblings(&["teleop-slave", "teleop-master"], !cfg!(debug_assertions))?;
     let udp_port = free_udp_port()?;
+    let quic_port = free_udp_port()?;
     let tcp_port = free_tcp_port()?;
+    let quic = if args.transports.iter().any(|t| t == "quic") {
+        Some(QuicFiles::make()?)
+    } else {
+        None
+    };
+    let mut slave_cmd = Command::new(program("teleop-slave")?);
+    slave_cmd
+        .args(["run", "--arm", "kinematic", "--rate-hz", "1000"])
+        .args(["--listen", &format!("udp/127.0.0.1:{udp_port}")])
+        .args(["--listen", &format!("tcp/127.0.0.1:{tcp_port}")]);
+    if let Some(q) = &quic {
+        slave_cmd
+            .arg("--zenoh-config")
+            .arg(&q.slave_config)
+            .args(["--listen", &format!("quic/127.0.0.1:{quic_port}?rel=0")]);
+    }
     let mut slave = ChildGuard::spawn(
         "teleop-slave",
-        Command::new(program("teleop-slave")?)
-            .args(["run", "--arm", "kinematic", "--rate-hz", "1000"])
-            .args(["--listen", &format!("udp/127.0.0.1:{udp_port}")])
-            .args(["--listen", &format!("tcp/127.0.0.1:{tcp_port}")])
+        slave_cmd
             .stdin(Stdio::null())
             .stdout(Stdio::null())
             .stderr(Stdio::null()),
@@ -182,8 +312,38 @@ pub fn run(args: WanArgs) -> anyhow::Result<()> {
         .worker_threads(2)
         .enable_all()
         .build()?;
+    let transports: Vec<Transport> = args
+        .transports
+        .iter()
+        .map(|name| {
+            let port = match name.as_str() {
+                "udp" => udp_port,
+                "quic" => quic_port,
+                _ => tcp_port,
+            };
+            Transport {
+                name: name.clone(),
+                upstream: SocketAddr::from(([127, 0, 0, 1], port)),
+                datagrams: name != "tcp",
+            }
+        })
+        .collect();
+    let chosen: Vec<WanScenario> = scenarios()
+        .into_iter()
+        .filter(|sc| args.only.is_empty() || args.only.iter().any(|o| sc.name.contains(o.as_str())))
+        .collect();
+    anyhow::ensure!(
+        !chosen.is_empty(),
+        "--only {:?} matches no scenario ({})",
+        args.only,
+        scenarios()
+            .iter()
+            .map(|s| s.name)
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
     let mut rows = Vec::new();
-    for sc in scenarios() {
+    for sc in chosen {
         let tracking_mm = if args.no_tracking {
             None
         } else {
@@ -191,52 +351,50 @@ pub fn run(args: WanArgs) -> anyhow::Result<()> {
         };
         let emulated = emulated_rtt_ms(&sc.impairment)?;
         let one_way_loss = sc.impairment.loss.mean_loss();
-        for transport in &args.transports {
-            let upstream: SocketAddr = match transport.as_str() {
-                "udp" => format!("127.0.0.1:{udp_port}"),
-                "tcp" => format!("127.0.0.1:{tcp_port}"),
-                other => anyhow::bail!("unknown transport `{other}` (udp, tcp)"),
-            }
-            .parse()?;
-            let cfg = ProxyConfig {
-                listen: "127.0.0.1:0".parse()?,
-                upstream,
-                forward: sc.impairment.clone(),
-                backward: sc.impairment.clone(),
-                seed: 3,
-                max_duration: Duration::from_secs_f64(args.seconds + 30.0),
-                tcp_retransmit_s: 0.2,
+        for transport in &transports {
+            let zenoh_config = match transport.name.as_str() {
+                "quic" => quic.as_ref().map(|q| q.master_config.clone()),
+                _ => None,
             };
-            // Keep the proxy alive for the measurement.
-            let (endpoint, _udp, _tcp) = match transport.as_str() {
-                "udp" => {
-                    let p = UdpProxy::start(cfg)?;
-                    (format!("udp/{}", p.local_addr()), Some(p), None)
-                }
-                _ => {
-                    let p = TcpProxy::start(cfg)?;
-                    (format!("tcp/{}", p.local_addr()), None, Some(p))
-                }
+            let measure_s = if sc.impairment.blackouts.is_empty() {
+                args.seconds
+            } else {
+                // The blackout must fall inside the measured window.
+                args.seconds.max(BLACKOUT_START_S + 4.0)
             };
+            let proxy = start_proxy(transport, &sc.impairment, measure_s + 30.0)?;
             let bench = BenchConfig {
                 link: LinkConfig {
-                    connect: vec![endpoint],
+                    config_file: zenoh_config.clone(),
+                    connect: vec![transport.endpoint(proxy.addr)],
                     ..LinkConfig::default()
                 },
                 robot: "baxter".into(),
                 arm: Side::Left,
                 rate_hz: args.rate,
-                // The blackout must fall inside the measured window.
-                duration: Duration::from_secs_f64(if sc.impairment.blackouts.is_empty() {
-                    args.seconds
-                } else {
-                    args.seconds.max(BLACKOUT_START_S + 4.0)
-                }),
+                duration: Duration::from_secs_f64(measure_s),
                 answer_timeout: Duration::from_secs(10),
             };
             let report = runtime
                 .block_on(run_bench(&bench))
-                .with_context(|| format!("{} over {transport}", sc.name))?;
+                .with_context(|| format!("{} over {}", sc.name, transport.name))?;
+            drop(proxy);
+            let session = if args.no_session {
+                None
+            } else {
+                // A fresh proxy, so the blackout falls inside the session too.
+                let proxy = start_proxy(transport, &sc.impairment, 60.0)?;
+                Some(
+                    master_session(
+                        &transport.endpoint(proxy.addr),
+                        zenoh_config.as_deref(),
+                        &sc,
+                    )
+                    .with_context(|| {
+                        format!("master session, {} over {}", sc.name, transport.name)
+                    })?,
+                )
+            };
             let l = &report.link;
             let ms = |ns: i64| ns as f64 * 1e-6;
             let rtt = [
@@ -247,7 +405,7 @@ pub fn run(args: WanArgs) -> anyhow::Result<()> {
             ];
             let row = WanRow {
                 scenario: sc.name.into(),
-                transport: transport.clone(),
+                transport: transport.name.clone(),
                 answers: l.answers,
                 loss_seen: l.loss_ratio,
                 loss_configured: 1.0 - (1.0 - one_way_loss).powi(2),
@@ -255,6 +413,7 @@ pub fn run(args: WanArgs) -> anyhow::Result<()> {
                 emulated_rtt_ms: emulated,
                 overhead_ms: [rtt[0] - emulated[0], rtt[1] - emulated[1]],
                 tracking_mm,
+                session,
             };
             eprintln!("{}", row_line(&row));
             rows.push(row);
@@ -272,9 +431,147 @@ pub fn run(args: WanArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// A running proxy of either kind.
+struct RunningProxy {
+    addr: SocketAddr,
+    _udp: Option<UdpProxy>,
+    _tcp: Option<TcpProxy>,
+}
+
+fn start_proxy(
+    transport: &Transport,
+    impairment: &Impairment,
+    max_s: f64,
+) -> anyhow::Result<RunningProxy> {
+    let cfg = ProxyConfig {
+        listen: "127.0.0.1:0".parse()?,
+        upstream: transport.upstream,
+        forward: impairment.clone(),
+        backward: impairment.clone(),
+        seed: 3,
+        max_duration: Duration::from_secs_f64(max_s),
+        tcp_retransmit_s: 0.2,
+    };
+    Ok(if transport.datagrams {
+        let p = UdpProxy::start(cfg)?;
+        RunningProxy {
+            addr: p.local_addr(),
+            _udp: Some(p),
+            _tcp: None,
+        }
+    } else {
+        let p = TcpProxy::start(cfg)?;
+        RunningProxy {
+            addr: p.local_addr(),
+            _udp: None,
+            _tcp: Some(p),
+        }
+    })
+}
+
+/// Runs a real `teleop-master` with experiment A's operator through `endpoint` and reads its
+/// summary.
+fn master_session(
+    endpoint: &str,
+    zenoh_config: Option<&Path>,
+    sc: &WanScenario,
+) -> anyhow::Result<SessionRow> {
+    let summary_path = std::env::temp_dir().join(format!(
+        "teleop-bench-wan-summary-{}.json",
+        std::process::id()
+    ));
+    let _ = std::fs::remove_file(&summary_path);
+    let mut cmd = Command::new(program("teleop-master")?);
+    cmd.args([
+        "run",
+        "--device",
+        "sim",
+        "--script",
+        "experiment-a",
+        "--quiet",
+    ])
+    .args(["--connect", endpoint])
+    .arg("--summary-json")
+    .arg(&summary_path);
+    if let Some(c) = zenoh_config {
+        cmd.arg("--zenoh-config").arg(c);
+    }
+    let mut master = ChildGuard::spawn(
+        "teleop-master",
+        cmd.stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped()),
+    )?;
+    let status = master
+        .wait_timeout(Duration::from_secs(90))?
+        .context("the master did not finish experiment A within 90 s")?;
+    let mut stderr = String::new();
+    if let Some(mut e) = master.child_mut().stderr.take() {
+        use std::io::Read;
+        let _ = e.read_to_string(&mut stderr);
+    }
+    // A blackout may end the session with an error (the slave was lost); the summary is still
+    // written and is what we report.
+    let text = std::fs::read_to_string(&summary_path).with_context(|| {
+        format!("the master wrote no summary (exit {status}); its stderr:\n{stderr}")
+    })?;
+    let _ = std::fs::remove_file(&summary_path);
+    let v: serde_json::Value = serde_json::from_str(&text)?;
+    let hist = |key: &str| -> anyhow::Result<[f64; 3]> {
+        let h = &v[key];
+        let f = |k: &str| {
+            h[k].as_f64()
+                .with_context(|| format!("summary field {key}.{k} missing"))
+        };
+        Ok([
+            f("p50_us")? * 1e-3,
+            f("p99_us")? * 1e-3,
+            f("max_us")? * 1e-3,
+        ])
+    };
+    let sent = v["states_received"].as_f64().unwrap_or(0.0);
+    let lost = v["states_lost"].as_f64().unwrap_or(0.0);
+    let imp = &sc.impairment;
+    Ok(SessionRow {
+        command_age_ms: hist("command_age")?,
+        command_age_bound_ms: (imp.delay_s + imp.jitter_s) * 1e3 + 2e3 / COMMAND_RATE_HZ,
+        state_age_ms: hist("state_age")?,
+        clock_offset_ms: v["clock_offset_ns"].as_f64().map(|ns| ns * 1e-6),
+        tracking_mm: [
+            v["totals"]["max_tracking_error_m"]
+                .as_f64()
+                .unwrap_or(f64::NAN)
+                * 1e3,
+            v["totals"]["rms_tracking_error_m"]
+                .as_f64()
+                .unwrap_or(f64::NAN)
+                * 1e3,
+        ],
+        state_loss: if sent + lost > 0.0 {
+            lost / (sent + lost)
+        } else {
+            0.0
+        },
+    })
+}
+
 fn row_line(r: &WanRow) -> String {
+    let session = r.session.as_ref().map_or("— | — | — | —".into(), |x| {
+        format!(
+            "{:.1} / {:.1} / {:.1} (≤ {:.1}) | {:.1} / {:.1} | {} | {:.1} / {:.1}",
+            x.command_age_ms[0],
+            x.command_age_ms[1],
+            x.command_age_ms[2],
+            x.command_age_bound_ms,
+            x.state_age_ms[0],
+            x.state_age_ms[1],
+            x.clock_offset_ms.map_or("—".into(), |o| format!("{o:+.2}")),
+            x.tracking_mm[0],
+            x.tracking_mm[1],
+        )
+    });
     format!(
-        "| {} | {} | {:.2} / {:.2} / {:.2} / {:.1} | {:.2} / {:.2} | {:+.2} / {:+.2} | {:.2} % / {:.2} % | {} |",
+        "| {} | {} | {:.2} / {:.2} / {:.2} / {:.1} | {:.2} / {:.2} | {:+.2} / {:+.2} | {:.2} % / {:.2} % | {} | {} |",
         r.scenario,
         r.transport,
         r.rtt_ms[0],
@@ -289,14 +586,17 @@ fn row_line(r: &WanRow) -> String {
         r.loss_configured * 100.0,
         r.tracking_mm
             .map_or("—".into(), |t| format!("{:.1} / {:.1}", t[0], t[1])),
+        session,
     )
 }
 
 fn markdown(rows: &[WanRow], args: &WanArgs) -> String {
     let mut s = format!(
-        "Probes at {} Hz for {} s per row, through the user-space emulator (both directions impaired).\n\n\
-         | scenario | transport | RTT p50 / p99 / p99.9 / max (ms) | emulated p50 / p99 (ms) | overhead p50 / p99 (ms) | loss seen / configured | exp. A max / RMS (mm) |\n\
-         |---|---|---|---|---|---|---|\n",
+        "Probes at {} Hz for {} s per row, through the user-space emulator (both directions impaired); \
+         then a real master runs experiment A through the same path (ages through its clock-offset \
+         estimate; the bound is one-way delay + jitter + 2 command periods).\n\n\
+         | scenario | transport | RTT p50 / p99 / p99.9 / max (ms) | emulated p50 / p99 (ms) | overhead p50 / p99 (ms) | loss seen / configured | harness exp. A max / RMS (mm) | command age at slave p50 / p99 / max (bound) (ms) | state age at render p50 / p99 (ms) | clock offset (ms) | real exp. A slave tracking max / RMS (mm) |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|\n",
         args.rate, args.seconds
     );
     for r in rows {
