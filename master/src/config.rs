@@ -39,6 +39,8 @@ pub struct MasterConfig {
     pub handshake_timeout: Duration,
     /// Haptic loop timing.
     pub haptic_loop: LoopConfig,
+    /// Session recording (`[record]`).
+    pub record: crate::recording::RecordSettings,
     /// Simulated device (when `--device sim`).
     pub sim: SimConfig,
     /// The Omni through OpenHaptics (when `--device openhaptics`).
@@ -83,6 +85,7 @@ struct RawConfig {
     link: RawLink,
     #[serde(rename = "loop")]
     haptic_loop: RawLoop,
+    record: crate::recording::RawRecord,
     sim: RawSim,
     device: RawDeviceSection,
 }
@@ -374,9 +377,11 @@ impl MasterConfig {
             ));
         }
 
+        let record = crate::recording::RecordSettings::from_raw(&raw.record)?;
         let openhaptics = raw.device.validate()?;
 
         Ok(MasterConfig {
+            record,
             control,
             robot,
             arm,

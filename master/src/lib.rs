@@ -10,6 +10,7 @@ pub mod control;
 pub mod device;
 pub mod haptic_loop;
 pub mod net;
+pub mod recording;
 pub mod servo;
 pub mod stats;
 pub mod status;

@@ -228,6 +228,8 @@ pub struct RawConfig {
     pub sim: RawSim,
     /// The kinematic arm.
     pub kinematic: RawKinematic,
+    /// Session recording.
+    pub record: crate::runtime::recording::RawRecord,
 }
 
 /// The validated configuration (for one arm side, chosen on the command line).
@@ -241,6 +243,8 @@ pub struct SlaveConfig {
     pub sim: SimConfig,
     /// The kinematic arm's settings.
     pub kinematic: KinematicConfig,
+    /// Session recording (`[record]`).
+    pub record: crate::runtime::recording::RecordSettings,
     /// Robot name in the key space.
     pub robot: String,
     /// Status log period, seconds (0 = off).
@@ -471,7 +475,9 @@ impl RawConfig {
         let status_interval_s =
             non_negative("network.status_interval_s", self.network.status_interval_s)?;
 
+        let record = self.record.validate()?;
         Ok(SlaveConfig {
+            record,
             rate_hz,
             control,
             sim,

@@ -1,12 +1,20 @@
 //! The network shell: the Zenoh session and everything that talks over it.
 //!
 //! It answers the master's `Hello` with a `Welcome` (protocol version, joint names and
-//! limits), declares the slave's liveliness token and watches the master's, stores every
-//! decoded command into the control thread's mailbox (in zenoh's callback, nothing else),
-//! publishes each new `State` from a dedicated thread woken by the control thread, answers
-//! link probes, and drains the control thread's event queue into the log.
+//! limits), declares the slave's liveliness token and watches the master's, filters every
+//! decoded command and stores those that pass into the control thread's mailbox (in zenoh's
+//! callback, nothing else), publishes each new `State` from a dedicated thread woken by the
+//! control thread, answers link probes, and drains the control thread's event queue into the
+//! log.
+//!
+//! Why filter before the mailbox: the mailbox keeps only the newest value, so a peer flooding
+//! the command key with old commands would overwrite the real master's between two ticks,
+//! and the controller would count one rejection per tick instead of one per message. The
+//! [`CommandFilter`] passes a command only when its sequence number is above every one seen in
+//! the current handshake session (a new accepted handshake starts the sequence again) and
+//! counts the others; the controller's own sequence check stays as the second line.
 
-use std::sync::atomic::Ordering;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -14,7 +22,9 @@ use teleop_protocol::keys::KeySpace;
 use teleop_protocol::link::{
     HandshakeServer, Link, LinkConfig, LinkError, PeerWatcher, ProbeResponder, TypedSubscriber,
 };
+use teleop_protocol::mailbox::Mailbox;
 use teleop_protocol::{Command, JointInfo, Role, State, Verdict, Welcome};
+use teleop_record::messages::CommandRecord;
 
 use crate::control::Event;
 use crate::runtime::Shared;
@@ -49,9 +59,6 @@ impl Network {
     pub async fn start(config: NetConfig, shared: Arc<Shared>) -> Result<Network, LinkError> {
         let link = Link::open(&config.link).await?;
         let keys = &config.keys;
-        let commands = link
-            .subscribe_with::<Command, _>(&keys.cmd(), Arc::clone(&shared.commands), |_| {})
-            .await?;
         let welcome = Welcome {
             role: Role::Slave,
             robot: keys.robot().to_owned(),
@@ -61,6 +68,23 @@ impl Network {
             joints: config.joints.clone(),
         };
         let server = Arc::new(link.serve_handshake(keys, welcome).await?);
+        // Every decoded command lands in a private mailbox first (the subscriber's own); only
+        // those the filter passes reach the control thread's.
+        let (c_shared, c_server) = (Arc::clone(&shared), Arc::clone(&server));
+        let commands = link
+            .subscribe_with::<Command, _>(&keys.cmd(), Arc::new(Mailbox::new()), move |r| {
+                if let Some(taps) = c_shared.taps.get() {
+                    taps.commands_received
+                        .record(r.recv_ns, CommandRecord::from(&r.msg));
+                }
+                if c_shared
+                    .command_filter
+                    .admit(c_server.accepted(), r.msg.seq)
+                {
+                    c_shared.commands.store(*r);
+                }
+            })
+            .await?;
         let token = link.declare_alive(keys, Role::Slave).await?;
         let watcher = Arc::new(link.watch_peer(keys, Role::Master).await?);
         let state_pub = link.publisher::<State>(&keys.state()).await?;
@@ -181,6 +205,52 @@ impl Network {
     }
 }
 
+/// The sequence filter in front of the control thread's command mailbox. Lock-free: zenoh
+/// may call it from several threads at once (one per peer link).
+#[derive(Debug, Default)]
+pub struct CommandFilter {
+    /// Highest sequence number passed in the current session (0: none yet).
+    last_seq: AtomicU64,
+    /// The session it belongs to (the number of accepted handshakes when it started).
+    session: AtomicU64,
+    accepted: AtomicU64,
+    filtered: AtomicU64,
+}
+
+impl CommandFilter {
+    /// Whether the command numbered `seq`, received while `session` handshakes had been
+    /// accepted, goes on to the controller. A change of `session` forgets the sequence.
+    pub fn admit(&self, session: u64, seq: u64) -> bool {
+        let known = self.session.load(Ordering::Acquire);
+        if known != session
+            && self
+                .session
+                .compare_exchange(known, session, Ordering::AcqRel, Ordering::Acquire)
+                .is_ok()
+        {
+            self.last_seq.store(0, Ordering::Release);
+        }
+        let before = self.last_seq.fetch_max(seq, Ordering::AcqRel);
+        if seq > before {
+            self.accepted.fetch_add(1, Ordering::Relaxed);
+            true
+        } else {
+            self.filtered.fetch_add(1, Ordering::Relaxed);
+            false
+        }
+    }
+
+    /// Commands passed on so far.
+    pub fn accepted(&self) -> u64 {
+        self.accepted.load(Ordering::Relaxed)
+    }
+
+    /// Commands dropped so far (a sequence number not above the session's highest).
+    pub fn filtered(&self) -> u64 {
+        self.filtered.load(Ordering::Relaxed)
+    }
+}
+
 /// Logs one control event (from the network side, never from the control thread).
 pub fn log_event(t_ns: u64, e: &Event) {
     match e {
@@ -214,5 +284,41 @@ pub fn log_event(t_ns: u64, e: &Event) {
             "engage refused: master joint too far from the arm"
         ),
         Event::Captured { epoch } => tracing::info!(t_ns, epoch, "engage offsets captured"),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_filter_passes_rising_sequences_per_session_and_counts_the_rest() {
+        let f = CommandFilter::default();
+        assert!(f.admit(1, 1));
+        assert!(f.admit(1, 2));
+        assert!(!f.admit(1, 2), "a duplicate");
+        assert!(!f.admit(1, 1), "an old one");
+        assert!(f.admit(1, 10), "gaps are fine");
+        assert!(!f.admit(1, 9));
+        // A new handshake: the sequence starts again.
+        assert!(f.admit(2, 1));
+        assert!(!f.admit(2, 1));
+        assert_eq!((f.accepted(), f.filtered()), (4, 4));
+    }
+
+    #[test]
+    fn concurrent_floods_are_counted_exactly() {
+        let f = Arc::new(CommandFilter::default());
+        assert!(f.admit(1, 1_000_000));
+        let threads: Vec<_> = (0..4)
+            .map(|_| {
+                let f = Arc::clone(&f);
+                std::thread::spawn(move || (0..10_000).filter(|i| f.admit(1, i % 7)).count())
+            })
+            .collect();
+        let passed: usize = threads.into_iter().map(|t| t.join().unwrap()).sum();
+        assert_eq!(passed, 0);
+        assert_eq!(f.filtered(), 40_000);
+        assert_eq!(f.accepted(), 1);
     }
 }

@@ -66,6 +66,10 @@ pub(crate) struct RunArgs {
     /// Write an end-of-run summary as JSON.
     #[arg(long, value_name = "FILE")]
     summary_json: Option<PathBuf>,
+    /// Record the session to this MCAP file: commands, states, forces, device samples,
+    /// engagement and link statistics (overrides `[record] path`).
+    #[arg(long, value_name = "FILE")]
+    record: Option<PathBuf>,
     /// No status line, even on a terminal.
     #[arg(long)]
     quiet: bool,
@@ -82,6 +86,7 @@ struct RunSummary {
     network_rtt: teleop_master::stats::HistogramSummary,
     totals: teleop_master::servo::TotalsSummary,
     final_engage_epoch: u32,
+    recording: Option<teleop_master::recording::RecordingReport>,
 }
 
 fn parse_clutch(s: &str) -> Result<(f64, f64), Failure> {
@@ -252,7 +257,33 @@ pub(crate) fn run(args: RunArgs) -> Result<(), Failure> {
     }
 
     let haptic_stop = Arc::new(AtomicBool::new(false));
-    let servo = HapticServo::new(controller, shared.handles(), monotonic_ns);
+    let recording = match args.record.as_ref().or(cfg.record.path.as_ref()) {
+        Some(path) => {
+            let info = teleop_master::recording::SessionInfo::for_run(
+                &args.device,
+                &args.script,
+                &cfg,
+                controller.max_force_n(),
+            );
+            let started = teleop_master::recording::MasterRecording::start(
+                path,
+                &info,
+                Arc::clone(&net_stats),
+            )
+            .map_err(|e| Failure::new(2, anyhow!(e).context("--record")))?;
+            Some(started)
+        }
+        None => None,
+    };
+    let (recording, channels) = match recording {
+        Some((r, c)) => (Some(r), Some(c)),
+        None => (None, None),
+    };
+    let servo = teleop_master::recording::RecordingServo::new(
+        HapticServo::new(controller, shared.handles(), monotonic_ns),
+        shared.handles(),
+        channels,
+    );
     let haptic = haptic_loop::spawn(
         device,
         servo,
@@ -283,7 +314,7 @@ pub(crate) fn run(args: RunArgs) -> Result<(), Failure> {
         .join()
         .map_err(|_| Failure::new(1, anyhow!("haptic thread panicked")))?;
     let final_epoch = match &haptic_result {
-        Ok((_, servo)) => servo.controller().engage_epoch(),
+        Ok((_, servo)) => servo.inner().controller().engage_epoch(),
         Err(_) => 0,
     };
 
@@ -298,6 +329,10 @@ pub(crate) fn run(args: RunArgs) -> Result<(), Failure> {
     }
     net_stop.store(true, Ordering::Relaxed);
     let net_result = net_thread.join();
+    let recording = recording.map(|r| r.finish_report());
+    if let Some(r) = &recording {
+        println!("{r}");
+    }
 
     let summary = RunSummary {
         seconds: (monotonic_ns() - start) as f64 * 1e-9,
@@ -309,6 +344,7 @@ pub(crate) fn run(args: RunArgs) -> Result<(), Failure> {
         network_rtt: net_stats.network_rtt.summary(),
         totals: shared.totals.summary(),
         final_engage_epoch: final_epoch,
+        recording,
     };
     let l = &summary.loop_timing;
     println!(

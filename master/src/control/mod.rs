@@ -185,6 +185,9 @@ pub struct Controller {
     last_state_arrival_ns: Option<u64>,
     state_was_fresh: bool,
     slave_was_engaged: bool,
+    /// The link was lost while engaged with the deadman held: the force fades out over
+    /// `fade_s` instead of stopping at once (releasing the deadman still stops it at once).
+    link_fade: bool,
     last_buttons: crate::device::DeviceButtons,
 }
 
@@ -219,6 +222,7 @@ impl Controller {
             last_state_arrival_ns: None,
             state_was_fresh: false,
             slave_was_engaged: false,
+            link_fade: false,
             last_buttons: Default::default(),
             config,
         })
@@ -368,9 +372,10 @@ impl Controller {
             .target
             .map(|t| Point3::from(t.translation.vector))
             .unwrap_or_else(Point3::origin);
+        self.link_fade &= self.engagement == Engagement::Disengaged && sample.buttons.button1;
         let out = self.renderer.render(
             &RenderInput {
-                engaged: self.engagement == Engagement::Engaged,
+                engaged: self.engagement == Engagement::Engaged || self.link_fade,
                 usable,
                 state: slave_state,
                 current_target_m: current_target,
@@ -386,6 +391,7 @@ impl Controller {
             &self.history,
             &mut events,
         );
+        self.link_fade &= out.gain > 0.0;
 
         ControlOutput {
             force: ForceCommand {
@@ -444,6 +450,7 @@ impl Controller {
             }
             Engagement::Engaged | Engagement::Clutched => {
                 if !b.button1 || !can_drive {
+                    self.link_fade = b.button1 && !input.peer_ready;
                     self.engagement = Engagement::Disengaged;
                     // Losing the link or the device needs a new press to re-engage.
                     self.armed = !b.button1;

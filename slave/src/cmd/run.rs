@@ -54,6 +54,10 @@ pub(crate) struct RunArgs {
     /// Zenoh link lease, milliseconds (how fast a crashed master is noticed).
     #[arg(long)]
     lease_ms: Option<u64>,
+    /// Record the session to this MCAP file: commands received and applied, states sent,
+    /// control ticks and targets, counters (overrides `[record] path`).
+    #[arg(long, value_name = "FILE")]
+    record: Option<PathBuf>,
 }
 
 pub(crate) fn run(args: RunArgs) -> ExitCode {
@@ -142,6 +146,22 @@ fn run_with(args: RunArgs, side: ArmSide, cfg: SlaveConfig) -> Result<()> {
         signal_hook::flag::register(signal, Arc::clone(&shared.stop))
             .context("cannot install the signal handlers")?;
     }
+    let recording = match args.record.as_ref().or(cfg.record.path.as_ref()) {
+        Some(path) => Some(
+            teleop_slave::runtime::recording::SlaveRecording::start(
+                path,
+                &[
+                    ("arm".into(), format!("{:?}", args.arm).to_lowercase()),
+                    ("side".into(), format!("{side:?}").to_lowercase()),
+                    ("rate_hz".into(), cfg.rate_hz.to_string()),
+                ],
+                &shared,
+                cfg.record.stats_interval,
+            )
+            .context("--record")?,
+        ),
+        None => None,
+    };
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -217,6 +237,18 @@ fn run_with(args: RunArgs, side: ArmSide, cfg: SlaveConfig) -> Result<()> {
         .join()
         .map_err(|_| anyhow::anyhow!("the control thread panicked"))?;
     status_line(&shared, &network);
+    if let Some(r) = recording {
+        let path = r.path().display().to_string();
+        match r.finish() {
+            Ok(s) => tracing::info!(
+                path,
+                messages = s.messages.values().sum::<u64>(),
+                dropped = s.dropped.values().sum::<u64>(),
+                "recording finished"
+            ),
+            Err(e) => tracing::error!(path, error = %e, "recording did not finish"),
+        }
+    }
     let periods = shared.periods.summary();
     tracing::info!(
         ticks = report.ticks,

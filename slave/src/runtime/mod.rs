@@ -6,14 +6,16 @@
 //! publisher thread (`unpark`, a futex: no lock, no allocation). Events go into a bounded
 //! lock-free queue that the network side drains and logs. The achieved period goes into a
 //! histogram of atomic buckets. Nothing in the tick allocates, locks, logs or touches the
-//! network.
+//! network. When a recording runs ([`recording`]), the tick also pushes its state, period,
+//! targets and the command it applied into the recorder's bounded lock-free queues.
 
 mod period;
+pub mod recording;
 
 pub use period::{PeriodHistogram, PeriodSummary};
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 use std::thread::Thread;
 use std::time::Duration;
 
@@ -22,9 +24,11 @@ use teleop_protocol::link::Received;
 use teleop_protocol::mailbox::Mailbox;
 use teleop_protocol::time::monotonic_ns;
 use teleop_protocol::{Command, SlaveMode, State};
+use teleop_record::messages::{CommandRecord, SlaveTickRecord, StateRecord};
 
 use crate::arm::Arm;
 use crate::control::{Controller, Event, LinkStatus, ReceivedCommand, StepInput};
+use crate::net::CommandFilter;
 
 /// Capacity of the event queue (events beyond it are counted and dropped).
 pub const EVENT_QUEUE_LEN: usize = 256;
@@ -60,6 +64,11 @@ pub struct Shared {
     pub arm_errors: AtomicU64,
     /// The control loop has ended (the arm is disabled).
     pub finished: AtomicBool,
+    /// The sequence filter in front of `commands` (its drops are added to
+    /// `State.counters.reordered`).
+    pub command_filter: CommandFilter,
+    /// The recording's producer handles, when one runs.
+    pub taps: OnceLock<recording::SlaveTaps>,
 }
 
 impl Default for Shared {
@@ -86,6 +95,8 @@ impl Shared {
             ticks: AtomicU64::new(0),
             arm_errors: AtomicU64::new(0),
             finished: AtomicBool::new(false),
+            command_filter: CommandFilter::default(),
+            taps: OnceLock::new(),
         }
     }
 }
@@ -130,6 +141,34 @@ fn sleep_until(deadline_ns: u64, spin_ns: u64) {
     }
 }
 
+/// Pushes one tick into the recording's queues (never blocks; a full queue counts a drop).
+fn record_tick(
+    taps: &recording::SlaveTaps,
+    state: &State,
+    command: Option<&ReceivedCommand>,
+    targets_rad: &Option<[f64; crate::arm::JOINTS]>,
+    controller: &Controller,
+    now_ns: u64,
+    period_ns: u64,
+) {
+    taps.states
+        .record(state.slave_sent_ns, StateRecord::from(state));
+    if let Some(c) = command.filter(|c| c.command.seq == state.echo_seq) {
+        taps.commands_applied
+            .record(now_ns, CommandRecord::from(&c.command));
+    }
+    taps.ticks.record(
+        now_ns,
+        SlaveTickRecord {
+            period_ns,
+            new_command: command.is_some(),
+            echo_seq: state.echo_seq,
+            has_target: targets_rad.is_some(),
+            target_rad: targets_rad.unwrap_or_else(|| controller.target_rad()),
+        },
+    );
+}
+
 /// How the loop ended.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LoopReport {
@@ -168,7 +207,8 @@ pub fn run_control_loop<A: Arm>(
     let came_to_rest = loop {
         sleep_until(next, spin_ns);
         let now = monotonic_ns();
-        shared.periods.record(now - last_wake);
+        let period_ns = now - last_wake;
+        shared.periods.record(period_ns);
         last_wake = now;
         next += period_ns;
         if now > next {
@@ -210,8 +250,24 @@ pub fn run_control_loop<A: Arm>(
             .counters
             .invalid
             .saturating_add(u32::try_from(decode_errors).unwrap_or(u32::MAX));
+        let filtered = shared.command_filter.filtered();
+        state.counters.reordered = state
+            .counters
+            .reordered
+            .saturating_add(u32::try_from(filtered).unwrap_or(u32::MAX));
         state.slave_sent_ns = monotonic_ns();
         shared.states.store(state);
+        if let Some(taps) = shared.taps.get() {
+            record_tick(
+                taps,
+                &state,
+                command.as_ref(),
+                &out.targets_rad,
+                &controller,
+                now,
+                period_ns,
+            );
+        }
         if let Some(p) = &publisher {
             p.unpark();
         }

@@ -1,0 +1,208 @@
+//! Recording a slave session to MCAP (`teleop-slave run --record FILE`).
+//!
+//! The control thread and the command callback only push `Copy` records into the
+//! recorder's bounded lock-free queues ([`SlaveTaps`], reached through a `OnceLock` in
+//! [`Shared`]: one atomic load per tick when no recording runs). A full queue drops the value
+//! and counts it; the counts are reported when the recording finishes. A sampler thread
+//! records the slave's counters periodically, off the control thread.
+//!
+//! Channels: commands received ([`TOPIC_COMMAND`], every decoded one, stamped with its arrival
+//! time, before the sequence filter), commands the controller applied
+//! ([`TOPIC_COMMAND_APPLIED`]), states sent ([`TOPIC_STATE`]), control ticks with their period
+//! and joint targets ([`TOPIC_SLAVE_TICK`]) and counters ([`TOPIC_SLAVE_STATS`]).
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use teleop_protocol::time::monotonic_ns;
+use teleop_record::messages::{
+    CommandRecord, SlaveStatsRecord, SlaveTickRecord, StateRecord, TOPIC_COMMAND,
+    TOPIC_COMMAND_APPLIED, TOPIC_SLAVE_STATS, TOPIC_SLAVE_TICK, TOPIC_STATE,
+};
+use teleop_record::{
+    ChannelWriter, RecordError, Recorder, RecorderBuilder, RecorderConfig, RecordingSummary,
+};
+
+use super::Shared;
+use crate::config::ConfigError;
+
+/// `[record]` of the configuration file.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RawRecord {
+    /// Record the session to this MCAP file (`--record FILE` overrides it); none when absent.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub path: Option<PathBuf>,
+    /// Period of the counter samples, seconds.
+    pub stats_interval_s: f64,
+}
+
+impl Default for RawRecord {
+    fn default() -> Self {
+        Self {
+            path: None,
+            stats_interval_s: 0.5,
+        }
+    }
+}
+
+/// `[record]`, validated.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RecordSettings {
+    /// Record to this file.
+    pub path: Option<PathBuf>,
+    /// Period of the counter samples.
+    pub stats_interval: Duration,
+}
+
+impl RawRecord {
+    /// Validates: a non-empty path, an interval in [0.01, 60] s.
+    pub fn validate(&self) -> Result<RecordSettings, ConfigError> {
+        if self.path.as_ref().is_some_and(|p| p.as_os_str().is_empty()) {
+            return Err(ConfigError::Invalid {
+                field: "record.path",
+                value: "\"\"".into(),
+                reason: "must name a file (leave it out to record nothing)",
+            });
+        }
+        let s = self.stats_interval_s;
+        if !(s.is_finite() && (0.01..=60.0).contains(&s)) {
+            return Err(ConfigError::Invalid {
+                field: "record.stats_interval_s",
+                value: s.to_string(),
+                reason: "must be in [0.01, 60] seconds",
+            });
+        }
+        Ok(RecordSettings {
+            path: self.path.clone(),
+            stats_interval: Duration::from_secs_f64(s),
+        })
+    }
+}
+
+/// The producer handles of a slave recording.
+#[derive(Debug)]
+pub struct SlaveTaps {
+    /// Every decoded command, at its arrival.
+    pub commands_received: ChannelWriter<CommandRecord>,
+    /// Commands the controller applied (the state's echo moved to them).
+    pub commands_applied: ChannelWriter<CommandRecord>,
+    /// States as sent.
+    pub states: ChannelWriter<StateRecord>,
+    /// Control ticks.
+    pub ticks: ChannelWriter<SlaveTickRecord>,
+}
+
+/// A slave recording in progress.
+#[derive(Debug)]
+pub struct SlaveRecording {
+    recorder: Option<Recorder>,
+    path: PathBuf,
+    stop: Arc<AtomicBool>,
+    sampler: Option<JoinHandle<()>>,
+}
+
+/// One sample of the slave's counters.
+pub fn stats_record(shared: &Shared) -> SlaveStatsRecord {
+    let p = shared.periods.summary();
+    SlaveStatsRecord {
+        ticks: shared.ticks.load(Ordering::Relaxed),
+        period_p50_us: p.p50_us,
+        period_p99_us: p.p99_us,
+        period_max_us: p.max_us,
+        commands_accepted: shared.command_filter.accepted(),
+        commands_filtered: shared.command_filter.filtered(),
+        decode_errors: shared.decode_errors.load(Ordering::Relaxed),
+        master_alive: shared.peer_alive.load(Ordering::Acquire),
+    }
+}
+
+impl SlaveRecording {
+    /// Creates `path`, declares the channels, hands the taps to `shared` (before the control
+    /// thread and the network start, or while they run: they pick them up on their next
+    /// tick) and starts the writer and the counter sampler (every `stats_interval`).
+    ///
+    /// A second recording on the same `shared` is refused.
+    pub fn start(
+        path: &Path,
+        metadata: &[(String, String)],
+        shared: &Arc<Shared>,
+        stats_interval: Duration,
+    ) -> Result<SlaveRecording, RecordError> {
+        let mut b = RecorderBuilder::new(RecorderConfig::default())
+            .metadata("recorder", "teleop-slave")
+            .metadata("version", env!("CARGO_PKG_VERSION"));
+        for (k, v) in metadata {
+            b = b.metadata(k, v);
+        }
+        let taps = SlaveTaps {
+            commands_received: b.channel(TOPIC_COMMAND)?,
+            commands_applied: b.channel(TOPIC_COMMAND_APPLIED)?,
+            states: b.channel(TOPIC_STATE)?,
+            ticks: b.channel(TOPIC_SLAVE_TICK)?,
+        };
+        let stats: ChannelWriter<SlaveStatsRecord> = b.channel(TOPIC_SLAVE_STATS)?;
+        let io_err = |source| RecordError::Io {
+            path: path.display().to_string(),
+            source,
+        };
+        if shared.taps.get().is_some() {
+            return Err(io_err(std::io::Error::other(
+                "this slave is already recording",
+            )));
+        }
+        let recorder = b.start(path)?;
+        let _ = shared.taps.set(taps);
+        let stop = Arc::new(AtomicBool::new(false));
+        let (t_stop, t_shared) = (Arc::clone(&stop), Arc::clone(shared));
+        let sampler = std::thread::Builder::new()
+            .name("stats-sampler".into())
+            .spawn(move || {
+                while !t_stop.load(Ordering::Relaxed) {
+                    stats.record(monotonic_ns(), stats_record(&t_shared));
+                    std::thread::park_timeout(stats_interval);
+                }
+                stats.record(monotonic_ns(), stats_record(&t_shared));
+            })
+            .map_err(io_err)?;
+        Ok(SlaveRecording {
+            recorder: Some(recorder),
+            path: path.to_owned(),
+            stop,
+            sampler: Some(sampler),
+        })
+    }
+
+    /// Where the recording goes.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Takes a last counter sample, drains every queue and closes the file.
+    pub fn finish(mut self) -> Result<RecordingSummary, RecordError> {
+        self.stop_sampler(true);
+        match self.recorder.take() {
+            Some(r) => r.finish(),
+            None => Ok(RecordingSummary::default()),
+        }
+    }
+
+    fn stop_sampler(&mut self, wait: bool) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(s) = self.sampler.take() {
+            s.thread().unpark();
+            if wait {
+                let _ = s.join();
+            }
+        }
+    }
+}
+
+impl Drop for SlaveRecording {
+    fn drop(&mut self) {
+        self.stop_sampler(false);
+    }
+}
