@@ -12,6 +12,7 @@ use teleop_kinematics::clik::{ClikConfig, ClikTask};
 use teleop_kinematics::joint_map::JointMapping;
 
 use crate::arm::kinematic::KinematicConfig;
+use crate::arm::ros1::{RawRos1, Ros1Config};
 use crate::arm::sim::{ArmSide, PdGains, Scene, SimConfig, NEUTRAL_Q_RAD};
 use crate::arm::JOINTS;
 use crate::control::safety::{CommandBounds, TrackingLimits};
@@ -230,6 +231,8 @@ pub struct RawConfig {
     pub kinematic: RawKinematic,
     /// Session recording.
     pub record: crate::runtime::recording::RawRecord,
+    /// The real robot over ROS 1 (`--arm ros1`).
+    pub ros1: RawRos1,
 }
 
 /// The validated configuration (for one arm side, chosen on the command line).
@@ -245,6 +248,8 @@ pub struct SlaveConfig {
     pub kinematic: KinematicConfig,
     /// Session recording (`[record]`).
     pub record: crate::runtime::recording::RecordSettings,
+    /// The ROS 1 backend's settings.
+    pub ros1: Ros1Config,
     /// Robot name in the key space.
     pub robot: String,
     /// Status log period, seconds (0 = off).
@@ -475,6 +480,8 @@ impl RawConfig {
         let status_interval_s =
             non_negative("network.status_interval_s", self.network.status_interval_s)?;
 
+        let ros1 = self.ros1.validate(side, speed_ratio)?;
+
         let record = self.record.validate()?;
         Ok(SlaveConfig {
             record,
@@ -482,6 +489,7 @@ impl RawConfig {
             control,
             sim,
             kinematic,
+            ros1,
             robot: self.network.robot.clone(),
             status_interval_s,
         })

@@ -9,6 +9,7 @@
 
 pub mod guard;
 pub mod kinematic;
+pub mod ros1;
 pub mod sim;
 mod traits;
 

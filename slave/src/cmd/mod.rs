@@ -44,6 +44,9 @@ pub(crate) enum ArmKind {
     Sim,
     /// The kinematic follower (rate-limited, no physics).
     Kinematic,
+    /// A real Baxter (or `teleop-lab baxter-emulator`) through its ROS 1 SDK topics, at
+    /// `ROS_MASTER_URI` or `[ros1].master_uri`.
+    Ros1,
 }
 
 /// Which arm of the robot.

@@ -15,6 +15,7 @@ use teleop_protocol::link::LinkConfig;
 use teleop_protocol::JointInfo;
 use teleop_slave::arm::guard::{GuardLimits, TargetGuard};
 use teleop_slave::arm::kinematic::KinematicArm;
+use teleop_slave::arm::ros1::{CommandMode, Ros1Node};
 use teleop_slave::arm::sim::{joint_names, ArmModel, ArmSide, SimArm};
 use teleop_slave::arm::{Arm, JOINTS};
 use teleop_slave::config::{RawConfig, SlaveConfig};
@@ -58,6 +59,17 @@ pub(crate) struct RunArgs {
     /// control ticks and targets, counters (overrides `[record] path`).
     #[arg(long, value_name = "FILE")]
     record: Option<PathBuf>,
+    /// `--arm ros1`: enable the robot's motors (`/robot/set_super_enable`) if they are off, and
+    /// allow resetting it. Without it the slave refuses to start on a disabled robot.
+    #[arg(long)]
+    enable_robot: bool,
+    /// `--arm ros1`: send RAW_POSITION_MODE commands, bypassing the robot's safety filters
+    /// (collision avoidance, speed ratio). Position mode otherwise.
+    #[arg(long)]
+    raw_position_mode: bool,
+    /// `--arm ros1`: disable the motors on exit (after holding), whatever the config says.
+    #[arg(long)]
+    disable_robot_on_exit: bool,
 }
 
 pub(crate) fn run(args: RunArgs) -> ExitCode {
@@ -97,7 +109,11 @@ fn load_config(args: &RunArgs, side: ArmSide) -> Result<SlaveConfig> {
     Ok(cfg)
 }
 
-fn build_arm(kind: ArmKind, cfg: &SlaveConfig) -> Result<Box<dyn Arm>> {
+fn build_arm(
+    args: &RunArgs,
+    cfg: &SlaveConfig,
+    runtime: &tokio::runtime::Handle,
+) -> Result<(Box<dyn Arm>, Option<Ros1Node>)> {
     let model = ArmModel::baxter();
     let limits = GuardLimits {
         lower_rad: std::array::from_fn(|i| model.joints[i].lower_rad),
@@ -109,16 +125,34 @@ fn build_arm(kind: ArmKind, cfg: &SlaveConfig) -> Result<Box<dyn Arm>> {
             model.joints[i].max_velocity_rad_s * cfg.control.speed_ratio * 1.2
         }),
     };
-    Ok(match kind {
-        ArmKind::Sim => Box::new(TargetGuard::new(
-            SimArm::new(&model, cfg.sim.clone()).context("cannot build the physics simulation")?,
-            limits,
-        )),
-        ArmKind::Kinematic => Box::new(TargetGuard::new(
-            KinematicArm::new(model, cfg.kinematic.clone())
-                .context("cannot build the kinematic arm")?,
-            limits,
-        )),
+    Ok(match args.arm {
+        ArmKind::Sim => (
+            Box::new(TargetGuard::new(
+                SimArm::new(&model, cfg.sim.clone())
+                    .context("cannot build the physics simulation")?,
+                limits,
+            )),
+            None,
+        ),
+        ArmKind::Kinematic => (
+            Box::new(TargetGuard::new(
+                KinematicArm::new(model, cfg.kinematic.clone())
+                    .context("cannot build the kinematic arm")?,
+                limits,
+            )),
+            None,
+        ),
+        ArmKind::Ros1 => {
+            let mut ros = cfg.ros1.clone();
+            ros.enable_robot = args.enable_robot;
+            ros.disable_on_exit |= args.disable_robot_on_exit;
+            if args.raw_position_mode {
+                ros.mode = CommandMode::RawPosition;
+            }
+            let (arm, node) =
+                Ros1Node::connect(&ros, runtime).context("cannot start the ROS 1 arm")?;
+            (Box::new(TargetGuard::new(arm, limits)), Some(node))
+        }
     })
 }
 
@@ -202,7 +236,7 @@ fn run_with(args: RunArgs, side: ArmSide, cfg: SlaveConfig) -> Result<()> {
         "slave running"
     );
 
-    let arm = build_arm(args.arm, &cfg)?;
+    let (arm, ros1) = build_arm(&args, &cfg, runtime.handle())?;
     let controller = Controller::new(cfg.control);
     let loop_config = LoopConfig {
         rate_hz: cfg.rate_hz,
@@ -248,6 +282,16 @@ fn run_with(args: RunArgs, side: ArmSide, cfg: SlaveConfig) -> Result<()> {
             ),
             Err(e) => tracing::error!(path, error = %e, "recording did not finish"),
         }
+    }
+    if let Some(node) = ros1 {
+        let s = node.close();
+        tracing::info!(
+            commands_sent = s.commands_sent,
+            joint_state_rejects = s.joint_state_rejects,
+            decode_errors = s.decode_errors,
+            robot_enabled = s.robot.enabled,
+            "left the ROS graph"
+        );
     }
     let periods = shared.periods.summary();
     tracing::info!(

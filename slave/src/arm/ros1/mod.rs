@@ -1,0 +1,167 @@
+//! Baxter through its ROS 1 SDK: the [`Arm`] the controller drives on the real robot.
+//!
+//! [`Ros1Node::connect`] joins the ROS graph at `ROS_MASTER_URI` (roslibrust's native ROS 1
+//! client, messages generated from the project's own `.msg` files, see [`msgs`]), sets the
+//! limb's `joint_command_timeout` and speed ratio (latched), waits for the robot's first
+//! `/robot/state` and joint state, and checks that the robot is enabled and free of faults —
+//! enabling it through `/robot/set_super_enable` only when the operator passed the explicit
+//! flag. It returns the [`Ros1Arm`] for the control thread and the [`Ros1Node`] that owns
+//! the ROS side.
+//!
+//! The control loop never waits for ROS: [`Ros1Arm`] only reads and writes lock-free
+//! mailboxes ([`bridge`]). Subscriber tasks on the tokio runtime fill the joint state
+//! (`/robot/joint_states`, the arm's joints picked by name), the end-point pose and the robot
+//! state; a command thread, woken by each new target, publishes one
+//! `baxter_core_msgs/JointCommand` (POSITION_MODE unless raw mode was asked for, all seven
+//! joint names) — so the commands go out at the control rate.
+//!
+//! Safety: a robot error, stop or e-stop is an [`ArmFault`] (the controller faults). Joint
+//! states older than `state_timeout_ms` (100 ms) or a rosmaster that stopped answering make
+//! the arm report "not following": no command is sent, the robot holds its joints after its
+//! own `joint_command_timeout`, and the ROS side logs a clear error until the link is back.
+//! On exit the commands stop (the robot holds); the motors are disabled only when configured.
+
+pub mod bridge;
+pub mod config;
+pub mod joints;
+pub mod msgs;
+mod node;
+pub mod robot;
+
+pub use config::{CommandMode, RawRos1, Ros1Config};
+pub use node::{Ros1Error, Ros1Node, Ros1Stats};
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::thread::Thread;
+
+use teleop_protocol::time::monotonic_ns;
+
+use self::bridge::Bridge;
+use crate::arm::sim::joint_names;
+use crate::arm::{Arm, ArmError, ArmFault, ArmState, ArmStatus, JOINTS};
+
+/// The control thread's side of the ROS 1 backend. Every method is lock-free and returns at
+/// once.
+#[derive(Debug)]
+pub struct Ros1Arm {
+    bridge: Arc<Bridge>,
+    names: [&'static str; JOINTS],
+    enable_allowed: bool,
+    disable_on_exit: bool,
+    sender: Thread,
+    /// `monotonic_ns() − now_ns` of the latest [`Arm::advance`], so state stamps are on the
+    /// caller's clock.
+    clock_offset_ns: AtomicU64,
+}
+
+impl Ros1Arm {
+    fn new(bridge: Arc<Bridge>, config: &Ros1Config, sender: Thread) -> Self {
+        Self {
+            bridge,
+            names: joint_names(config.side),
+            enable_allowed: config.enable_robot,
+            disable_on_exit: config.disable_on_exit,
+            sender,
+            clock_offset_ns: AtomicU64::new(0),
+        }
+    }
+
+    fn fault(&self) -> Option<ArmFault> {
+        self.bridge.robot_state().fault()
+    }
+}
+
+impl Arm for Ros1Arm {
+    fn joint_names(&self) -> [&'static str; JOINTS] {
+        self.names
+    }
+
+    fn advance(&mut self, now_ns: u64) {
+        // The robot's time passes by itself; only remember how the caller's clock relates to
+        // the monotonic clock the samples are stamped with.
+        self.clock_offset_ns
+            .store(monotonic_ns().saturating_sub(now_ns), Ordering::Relaxed);
+    }
+
+    fn state(&self) -> Option<ArmState> {
+        let s = self.bridge.joints.load()?;
+        let offset = self.clock_offset_ns.load(Ordering::Relaxed);
+        Some(ArmState {
+            stamp_ns: s.recv_ns.saturating_sub(offset),
+            q_rad: s.q_rad,
+            qd_rad_s: s.qd_rad_s,
+            ee_pose: self.bridge.endpoint.load(),
+        })
+    }
+
+    fn status(&self) -> ArmStatus {
+        let robot = self.bridge.robot_state();
+        ArmStatus {
+            enabled: self.bridge.may_command(monotonic_ns()),
+            fault: robot.fault(),
+        }
+    }
+
+    fn command_positions(&mut self, q_target_rad: &[f64; JOINTS]) -> Result<(), ArmError> {
+        for (joint, value) in q_target_rad.iter().enumerate() {
+            if !value.is_finite() {
+                return Err(ArmError::NonFinite {
+                    joint,
+                    value: *value,
+                });
+            }
+        }
+        if let Some(fault) = self.fault() {
+            return Err(ArmError::Faulted { fault });
+        }
+        if !self.bridge.may_command(monotonic_ns()) {
+            return Err(ArmError::Disabled);
+        }
+        self.bridge.targets.store(*q_target_rad);
+        self.sender.unpark();
+        Ok(())
+    }
+
+    fn enable(&mut self) -> Result<(), ArmError> {
+        let robot = self.bridge.robot_state();
+        if let Some(fault) = robot.fault() {
+            return Err(ArmError::Faulted { fault });
+        }
+        if !robot.enabled {
+            if !self.enable_allowed {
+                return Err(ArmError::Backend {
+                    reason: "the robot's motors are disabled and enabling was not allowed \
+                             (--enable-robot)"
+                        .into(),
+                });
+            }
+            self.bridge.enable_requested.store(true, Ordering::Release);
+            self.sender.unpark();
+        }
+        self.bridge.commanding.store(true, Ordering::Release);
+        Ok(())
+    }
+
+    fn disable(&mut self) -> Result<(), ArmError> {
+        // Stopping the commands is the hold: the robot keeps its joints where they are once
+        // its command timeout passes.
+        self.bridge.commanding.store(false, Ordering::Release);
+        if self.disable_on_exit {
+            self.bridge.disable_requested.store(true, Ordering::Release);
+            self.sender.unpark();
+        }
+        Ok(())
+    }
+
+    fn reset(&mut self) -> Result<(), ArmError> {
+        if !self.enable_allowed {
+            return Err(ArmError::Backend {
+                reason: "resetting the robot was not allowed (--enable-robot)".into(),
+            });
+        }
+        self.bridge.reset_requested.store(true, Ordering::Release);
+        self.sender.unpark();
+        Ok(())
+    }
+}
