@@ -525,6 +525,7 @@ fn monitor(
     let mut last_progress = Instant::now();
     let mut told_to_calibrate = false;
     let mut told_calibrated = false;
+    let mut last_debug = Instant::now();
     loop {
         let kind = shared.fault_kind.load(Ordering::Acquire);
         if kind != FAULT_NONE {
@@ -571,6 +572,22 @@ fn monitor(
                 );
             }
             told_calibrated = true;
+        }
+        if last_debug.elapsed() >= Duration::from_secs(1) {
+            last_debug = Instant::now();
+            // For calibrating the gimbal offsets: the raw angles and the device's own
+            // stylus position, once a second (RUST_LOG=teleop_master=debug).
+            if let Some(r) = report.load() {
+                tracing::debug!(
+                    joints_rad = ?r.sample.joints_rad,
+                    gimbal_rad = ?r.sample.gimbal_rad,
+                    stylus_mm = ?[r.transform[12], r.transform[13], r.transform[14]],
+                    buttons = ?r.sample.buttons,
+                    force_n = ?r.force_n,
+                    calibration = ffi::calibration_name(r.calibration_state),
+                    "device frame"
+                );
+            }
         }
         let frames = shared.frames.load(Ordering::Relaxed);
         if frames != last_frames {
