@@ -84,6 +84,12 @@ struct RunSummary {
     states_lost: u64,
     rtt: teleop_master::stats::HistogramSummary,
     network_rtt: teleop_master::stats::HistogramSummary,
+    /// Age of the command the slave acted on, per state (through the clock offset).
+    command_age: teleop_master::stats::HistogramSummary,
+    /// Age of the state each force was rendered from (through the clock offset).
+    state_age: teleop_master::stats::HistogramSummary,
+    /// Slave clock minus master clock, ns (NTP minimum-delay estimate).
+    clock_offset_ns: Option<i64>,
     totals: teleop_master::servo::TotalsSummary,
     final_engage_epoch: u32,
     recording: Option<teleop_master::recording::RecordingReport>,
@@ -342,6 +348,9 @@ pub(crate) fn run(args: RunArgs) -> Result<(), Failure> {
         states_lost: net_stats.states_lost.load(Ordering::Relaxed),
         rtt: net_stats.rtt.summary(),
         network_rtt: net_stats.network_rtt.summary(),
+        command_age: net_stats.command_age.summary(),
+        state_age: shared.state_age.summary(),
+        clock_offset_ns: shared.clock_offset.offset_ns(),
         totals: shared.totals.summary(),
         final_engage_epoch: final_epoch,
         recording,
@@ -350,6 +359,7 @@ pub(crate) fn run(args: RunArgs) -> Result<(), Failure> {
     println!(
         "ran {:.1} s: {} ticks, period deviation p50 {:.0} us p99 {:.0} us max {:.0} us, tick compute p50 {:.1} us p99 {:.1} us\n\
          link: {} commands sent, {} states received ({} lost), rtt p50 {:.3} ms p99 {:.3} ms\n\
+         ages: command at the slave p50 {:.3} ms p99 {:.3} ms, state at render p50 {:.3} ms p99 {:.3} ms\n\
          slave tracking error max {:.1} mm rms {:.1} mm, max force {:.2} N, engage epochs {}",
         summary.seconds,
         l.ticks,
@@ -363,6 +373,10 @@ pub(crate) fn run(args: RunArgs) -> Result<(), Failure> {
         summary.states_lost,
         summary.rtt.p50_us / 1e3,
         summary.rtt.p99_us / 1e3,
+        summary.command_age.p50_us / 1e3,
+        summary.command_age.p99_us / 1e3,
+        summary.state_age.p50_us / 1e3,
+        summary.state_age.p99_us / 1e3,
         summary.totals.max_tracking_error_m * 1e3,
         summary.totals.rms_tracking_error_m * 1e3,
         summary.totals.max_force_n,
