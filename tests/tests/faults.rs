@@ -4,8 +4,14 @@
 //! - a master killed with SIGKILL mid-motion: the slave holds within `cmd_timeout` plus one
 //!   tick and comes to rest; a restarted master handshakes again and nothing moves until its
 //!   operator engages anew;
-//! - a peer flooding the command key with stale commands and then garbage: the slave counts
-//!   them, its loop keeps its period, and the real master keeps control;
+//! - a slave killed with SIGKILL and restarted while the master runs: the master notices
+//!   through liveliness within a second, its force is zero from then on, and it engages
+//!   again only on a fresh press of the operator button after the slave is back (read from
+//!   the master's own recording);
+//! - a peer flooding the command key at 50,000 messages per second, first with valid but
+//!   stale commands, then with garbage: the slave counts every one of them exactly, its
+//!   loop period p99 stays within twice its idle value, its memory stays flat, and the real
+//!   master keeps control;
 //! - a peer of another protocol version: refused.
 //!
 //! Each test bounds itself in time.
@@ -38,24 +44,57 @@ fn quiet(cmd: &mut Command) -> &mut Command {
         .stderr(Stdio::null())
 }
 
+/// A slave listening on `endpoint`, once it accepts connections.
+fn spawn_slave(endpoint: &str) -> ChildGuard {
+    let slave = ChildGuard::spawn(
+        "teleop-slave",
+        quiet(
+            Command::new(program("teleop-slave").unwrap())
+                .args(["run", "--arm", "sim", "--listen", endpoint]),
+        ),
+    )
+    .unwrap();
+    let port: u16 = endpoint.rsplit(':').next().unwrap().parse().unwrap();
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(Instant::now() < deadline, "the slave never listened");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    slave
+}
+
+/// Resident memory of a process, KiB (`VmRSS` in `/proc/PID/status`).
+fn rss_kib(pid: u32) -> u64 {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap();
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+        .expect("VmRSS in /proc/PID/status")
+}
+
+/// Tick periods of the slave's own loop, from consecutive states (the slave stamps each
+/// state with its clock when the tick ends): immune to delays between the slave and here.
+fn slave_periods_us(states: &[(Instant, State)]) -> Vec<f64> {
+    let mut p: Vec<f64> = states
+        .windows(2)
+        .filter(|w| w[1].1.seq == w[0].1.seq + 1)
+        .map(|w| (w[1].1.slave_sent_ns - w[0].1.slave_sent_ns) as f64 * 1e-3)
+        .collect();
+    p.sort_by(f64::total_cmp);
+    p
+}
+
+fn p99(sorted: &[f64]) -> f64 {
+    sorted[(sorted.len() - 1) * 99 / 100]
+}
+
 impl Rig {
     fn start() -> Rig {
         let port = free_tcp_port().unwrap();
         let endpoint = format!("tcp/127.0.0.1:{port}");
         let watch_endpoint = format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap());
-        let slave = ChildGuard::spawn(
-            "teleop-slave",
-            quiet(
-                Command::new(program("teleop-slave").unwrap())
-                    .args(["run", "--arm", "sim", "--listen", &endpoint]),
-            ),
-        )
-        .unwrap();
-        let deadline = Instant::now() + Duration::from_secs(20);
-        while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
-            assert!(Instant::now() < deadline, "the slave never listened");
-            std::thread::sleep(Duration::from_millis(20));
-        }
+        let slave = spawn_slave(&endpoint);
         let runtime = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(2)
             .enable_all()
@@ -95,11 +134,16 @@ impl Rig {
     }
 
     fn master(&self, script: &str, seconds: f64) -> ChildGuard {
+        self.master_with(&["--script", script], seconds)
+    }
+
+    fn master_with(&self, args: &[&str], seconds: f64) -> ChildGuard {
         ChildGuard::spawn(
             "teleop-master",
             quiet(
                 Command::new(program("teleop-master").unwrap())
-                    .args(["run", "--device", "sim", "--script", script, "--quiet"])
+                    .args(["run", "--device", "sim", "--quiet"])
+                    .args(args)
                     .args([
                         "--connect",
                         &self.endpoint,
@@ -234,81 +278,300 @@ fn killed_master_the_slave_holds_and_a_new_master_must_engage_anew() {
     drop(rig);
 }
 
+/// Script time at which the simulated operator releases the button, and presses it again.
+const RELEASE_S: f64 = 18.0;
+const PRESS_AGAIN_S: f64 = 19.0;
+
+/// A stylus trajectory (pose CSV with buttons, as the sim device follows it): a slow circle
+/// around the default centre, the operator button held from 0.5 s, released at `RELEASE_S`
+/// and pressed again at `PRESS_AGAIN_S`.
+fn operator_csv(path: &std::path::Path, seconds: f64) {
+    use std::fmt::Write as _;
+    let c = teleop_master::device::omni_geometry::wrist_position_device_m(
+        &teleop_master::device::sim::script::DEFAULT_CENTER_Q_RAD,
+    );
+    let mut out = String::from("t_s,x_m,y_m,z_m,button1,button2\n");
+    let mut t = 0.0;
+    while t <= seconds {
+        let a = std::f64::consts::TAU * t / 8.0;
+        let held = (0.5..RELEASE_S).contains(&t) || t >= PRESS_AGAIN_S;
+        let _ = writeln!(
+            out,
+            "{t:.3},{},{},{},{},0",
+            c.x + 0.015 * a.sin(),
+            c.y + 0.015 * (1.0 - a.cos()),
+            c.z,
+            u8::from(held)
+        );
+        t += 0.01;
+    }
+    std::fs::write(path, out).unwrap();
+}
+
 #[test]
-fn a_flood_of_stale_commands_and_garbage_does_not_take_control() {
-    let rig = Rig::start();
-    let _master = rig.master("circle", 25.0);
+fn killed_slave_the_master_notices_fades_and_engages_only_on_a_fresh_press() {
+    use teleop_record::messages::{
+        DeviceRecord, EngagementName, EngagementRecord, ForceRecord, StateRecordOwned,
+        TOPIC_DEVICE, TOPIC_ENGAGEMENT, TOPIC_FORCE, TOPIC_STATE,
+    };
+    let mut rig = Rig::start();
+    let dir = tempfile::tempdir().unwrap();
+    let (csv, rec_path) = (
+        dir.path().join("operator.csv"),
+        dir.path().join("master.mcap"),
+    );
+    operator_csv(&csv, 40.0);
+    let (csv_s, rec_s) = (csv.display().to_string(), rec_path.display().to_string());
+    let mut master = rig.master_with(&["--recording", &csv_s, "--record", &rec_s], 23.0);
     rig.wait_for("engaged", Duration::from_secs(30), |s| {
         s.mode == SlaveMode::Engaged
     });
-    std::thread::sleep(Duration::from_millis(500));
+    std::thread::sleep(Duration::from_millis(2000));
+    rig.slave.signal(libc::SIGKILL).unwrap();
+    let _ = rig.slave.wait_timeout(Duration::from_secs(5));
+    let restarted = Instant::now();
+    rig.slave = spawn_slave(&rig.endpoint);
+    // The new slave: it holds until the operator presses again.
+    let deadline = Instant::now() + Duration::from_secs(40);
+    let engaged_again = loop {
+        let since = rig.states_since(restarted);
+        if let Some((t, _)) = since.iter().find(|(_, s)| s.mode == SlaveMode::Engaged) {
+            break *t;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "the new slave never engaged ({} states seen from it)",
+            since.len()
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    let before: Vec<_> = rig
+        .states_since(restarted)
+        .into_iter()
+        .filter(|(t, _)| *t < engaged_again)
+        .collect();
+    assert!(
+        !before.is_empty(),
+        "no state of the new slave before it engaged"
+    );
+    assert!(before.iter().all(|(_, s)| s.mode != SlaveMode::Engaged));
+    let status = master
+        .wait_timeout(Duration::from_secs(40))
+        .unwrap()
+        .expect("the master ends by itself");
+    assert!(status.success(), "master: {status}");
+
+    // The master's own recording tells what it did, on its clock.
+    let rec = teleop_record::read_recording(&rec_path).unwrap();
+    let states: Vec<(u64, StateRecordOwned)> = rec.topic(TOPIC_STATE).unwrap();
+    let engagement: Vec<(u64, EngagementRecord)> = rec.topic(TOPIC_ENGAGEMENT).unwrap();
+    let forces: Vec<(u64, ForceRecord)> = rec.topic(TOPIC_FORCE).unwrap();
+    let device: Vec<(u64, DeviceRecord)> = rec.topic(TOPIC_DEVICE).unwrap();
+    // The kill: the last state before the longest silence.
+    let gap = states
+        .windows(2)
+        .max_by_key(|w| w[1].0 - w[0].0)
+        .expect("states");
+    let last_state = gap[0].0;
+    assert!(gap[1].0 - last_state > 500_000_000, "no gap in the states");
+    let noticed = engagement
+        .iter()
+        .find(|(t, e)| *t >= last_state && !e.peer_ready)
+        .expect("the master never noticed the slave's loss");
+    let notice_s = (noticed.0 - last_state) as f64 * 1e-9;
+    eprintln!(
+        "the master noticed the slave's loss {:.0} ms after its last state",
+        notice_s * 1e3
+    );
+    assert!(notice_s <= 1.0, "noticed after {notice_s:.2} s");
+    assert_eq!(noticed.1.engagement, EngagementName::Disengaged);
+    let back = engagement
+        .iter()
+        .find(|(t, e)| *t > noticed.0 && e.peer_ready)
+        .expect("the master never handshook with the new slave");
+    let reengaged = engagement
+        .iter()
+        .find(|(t, e)| *t > noticed.0 && e.engagement == EngagementName::Engaged)
+        .expect("the master never engaged again");
+    // Link back while the operator still held the button: no engagement until a new press.
+    let t0 = device[0].0;
+    let script_s = |t: u64| (t - t0) as f64 * 1e-9;
+    assert!(
+        script_s(back.0) < RELEASE_S - 0.5,
+        "the slave came back only at {:.1} s into the script; the fresh press is at {PRESS_AGAIN_S} s",
+        script_s(back.0)
+    );
+    assert_eq!(back.1.engagement, EngagementName::Disengaged);
+    let at = device.partition_point(|(t, _)| *t < reengaged.0);
+    assert_eq!(device[at].0, reengaged.0, "engaged on a device tick");
+    assert!(
+        device[at].1.button1 && !device[at - 1].1.button1,
+        "engaged on a fresh press"
+    );
+    assert!(
+        (script_s(reengaged.0) - PRESS_AGAIN_S).abs() < 0.05,
+        "engaged at {:.2} s, the press is at {PRESS_AGAIN_S} s",
+        script_s(reengaged.0)
+    );
+    // The force: no rise after the loss, faded out within `fade_s` (50 ms) of the notice,
+    // zero from then on until the fresh press.
+    let max_in = |from: u64, to: u64| {
+        forces
+            .iter()
+            .filter(|(t, _)| *t >= from && *t < to)
+            .fold(0.0f64, |m, (_, f)| m.max(f.norm_n))
+    };
+    let at_kill = forces
+        .iter()
+        .rev()
+        .find(|(t, _)| *t <= last_state)
+        .map_or(0.0, |(_, f)| f.norm_n);
+    let faded_by = noticed.0 + 52_000_000;
+    eprintln!(
+        "force {at_kill:.3} N at the last state, at most {:.3} N after the notice",
+        max_in(noticed.0, faded_by)
+    );
+    assert!(
+        max_in(last_state, faded_by) <= at_kill + 0.05,
+        "the force rose after the loss"
+    );
+    assert_eq!(
+        max_in(faded_by, reengaged.0),
+        0.0,
+        "force while the slave was gone"
+    );
+    drop(rig);
+}
+
+/// Publishes `payload(n)` for message `n` at `rate_hz` for `seconds`; returns how many.
+/// Congestion control `Block`: every message reaches the slave, so it can be counted exactly.
+fn flood(rig: &Rig, rate_hz: f64, seconds: f64, payload: impl Fn(u64) -> Vec<u8>) -> u64 {
     let keys = KeySpace::new("baxter", "left").unwrap();
-    let before = rig.latest().counters;
-    let flood_until = Instant::now() + Duration::from_secs(2);
-    // A valid but stale command (sequence 1 of an old session) and garbage, as fast as the
-    // publisher takes them.
-    let stale = operator_command(1, [0.5, 0.5, 0.5]);
-    let stale_bytes = teleop_protocol::encode_to_vec(&stale).unwrap();
-    let sent = rig.runtime.block_on(async {
+    rig.runtime.block_on(async {
         let publisher = rig
             .session
             .declare_publisher(keys.cmd())
-            .congestion_control(zenoh::qos::CongestionControl::Drop)
+            .congestion_control(zenoh::qos::CongestionControl::Block)
             .await
             .unwrap();
+        let start = Instant::now();
+        let total = (rate_hz * seconds) as u64;
         let mut n = 0u64;
-        while Instant::now() < flood_until {
-            let garbage = n % 2 == 1;
-            let payload: Vec<u8> = if garbage {
-                vec![0xFF, 0x13, 0x37, (n & 0xFF) as u8]
-            } else {
-                stale_bytes.clone()
-            };
-            publisher.put(payload).await.unwrap();
-            n += 1;
-            if n.is_multiple_of(64) {
-                tokio::task::yield_now().await;
+        while n < total {
+            // Paced per millisecond: as many as the rate allows by now.
+            let due = ((start.elapsed().as_secs_f64() * rate_hz) as u64).min(total);
+            while n < due {
+                publisher.put(payload(n)).await.unwrap();
+                n += 1;
             }
+            tokio::time::sleep(Duration::from_millis(1)).await;
         }
         n
+    })
+}
+
+#[test]
+fn a_flood_of_stale_commands_and_garbage_does_not_take_control() {
+    const RATE_HZ: f64 = 50_000.0;
+    let rig = Rig::start();
+    let _master = rig.master("circle", 30.0);
+    rig.wait_for("engaged", Duration::from_secs(30), |s| {
+        s.mode == SlaveMode::Engaged
     });
-    std::thread::sleep(Duration::from_millis(300));
-    let after = rig.latest();
+    // The idle reference: 1.5 s of the engaged session before the flood.
+    let idle_from = Instant::now();
+    std::thread::sleep(Duration::from_millis(1500));
+    let idle = slave_periods_us(&rig.states_since(idle_from));
+    let before = rig.latest();
+    let rss_before = rss_kib(rig.slave.id());
+
+    // A valid but stale command (sequence 1 of an old session), then garbage.
+    let flood_from = Instant::now();
+    let stale_bytes =
+        teleop_protocol::encode_to_vec(&operator_command(1, [0.5, 0.5, 0.5])).unwrap();
+    let stale = flood(&rig, RATE_HZ, 2.0, |_| stale_bytes.clone());
+    let stale_s = flood_from.elapsed().as_secs_f64();
+    let garbage_from = Instant::now();
+    let garbage = flood(&rig, RATE_HZ, 1.0, |n| {
+        vec![0xFF, 0x13, 0x37, (n & 0xFF) as u8]
+    });
+    let garbage_s = garbage_from.elapsed().as_secs_f64();
+    let flood_until = Instant::now();
+    let rss_after = rss_kib(rig.slave.id());
     eprintln!(
-        "flood: {sent} messages in 2 s; counters {:?}",
-        after.counters
+        "flood: {stale} stale commands in {stale_s:.2} s, {garbage} garbage in {garbage_s:.2} s; \
+         slave RSS {rss_before} -> {rss_after} KiB"
     );
-    assert!(sent > 5_000, "the flood sent only {sent} messages");
-    assert_eq!(
-        after.mode,
-        SlaveMode::Engaged,
-        "the real master lost control during the flood"
-    );
-    let rejected = (after.counters.invalid - before.invalid) as u64
-        + (after.counters.reordered - before.reordered) as u64
-        + (after.counters.stale - before.stale) as u64;
     assert!(
-        rejected > 0,
-        "the slave counted none of {sent} flood messages: {:?}",
-        after.counters
+        stale as f64 / stale_s > 0.8 * RATE_HZ && garbage as f64 / garbage_s > 0.8 * RATE_HZ,
+        "the flood fell short of {RATE_HZ} msg/s"
     );
-    // The control loop kept its period: states kept coming at ~500 Hz during the flood.
+
+    // Every flood message is counted, each once, under its reason.
+    let deadline = Instant::now() + Duration::from_secs(5);
+    let after = loop {
+        let s = rig.latest();
+        let reordered = u64::from(s.counters.reordered - before.counters.reordered);
+        let invalid = u64::from(s.counters.invalid - before.counters.invalid);
+        if (reordered >= stale && invalid >= garbage) || Instant::now() > deadline {
+            break s;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    eprintln!(
+        "counters before {:?}, after {:?}",
+        before.counters, after.counters
+    );
+    assert_eq!(
+        u64::from(after.counters.reordered - before.counters.reordered),
+        stale,
+        "stale commands counted"
+    );
+    assert_eq!(
+        u64::from(after.counters.invalid - before.counters.invalid),
+        garbage,
+        "garbage counted"
+    );
+
+    // The real master kept control: engaged throughout, its commands applied all along.
     let during: Vec<_> = rig
-        .states_since(flood_until - Duration::from_secs(2))
+        .states_since(flood_from)
         .into_iter()
         .filter(|(t, _)| *t <= flood_until)
         .collect();
+    let flood_s = (flood_until - flood_from).as_secs_f64();
     assert!(
-        during.len() > 600,
-        "only {} states in the 2 s flood (500 Hz expected)",
+        during.len() as f64 > 300.0 * flood_s,
+        "only {} states in the {flood_s:.1} s flood (500 Hz expected)",
         during.len()
     );
-    let mut gaps: Vec<Duration> = during.windows(2).map(|w| w[1].0 - w[0].0).collect();
-    gaps.sort();
-    let p99 = gaps[(gaps.len() - 1) * 99 / 100];
+    for (_, s) in &during {
+        assert_eq!(s.mode, SlaveMode::Engaged, "the master lost control");
+        assert_ne!(s.echo_seq, 1, "the slave applied the stale command");
+    }
+    let advanced = during.last().unwrap().1.echo_seq - during[0].1.echo_seq;
     assert!(
-        p99 < Duration::from_millis(20),
-        "state gap p99 {p99:?} during the flood"
+        advanced as f64 > 500.0 * flood_s,
+        "the master's commands advanced by only {advanced} during the flood"
+    );
+    assert_eq!(rig.latest().mode, SlaveMode::Engaged);
+
+    // The control loop kept its period.
+    let flooded = slave_periods_us(&during);
+    let (idle_p99, flood_p99) = (p99(&idle), p99(&flooded));
+    eprintln!(
+        "slave tick period p99: idle {idle_p99:.0} us, flooded {flood_p99:.0} us ({} / {} ticks)",
+        idle.len(),
+        flooded.len()
+    );
+    assert!(
+        flood_p99 <= 2.0 * idle_p99,
+        "slave loop p99 {flood_p99:.0} us under the flood, idle {idle_p99:.0} us"
+    );
+    // Memory stayed flat: nothing queued per message.
+    assert!(
+        rss_after <= rss_before + 16 * 1024,
+        "slave RSS grew from {rss_before} to {rss_after} KiB during the flood"
     );
     drop(rig);
 }

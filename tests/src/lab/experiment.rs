@@ -1,9 +1,7 @@
 //! `teleop-lab experiment NAME`: run one of the paper's experiments and write its recording,
-//! metrics JSON and figures; `teleop-lab figures FILE`: the figures of a recording.
+//! metrics JSON and figures (`teleop-lab figures FILE` draws them again from the recording).
 
 use crate::experiments::{describe, run_on_harness, EXPERIMENTS};
-use crate::figures::trace_figures;
-use crate::observer::trace_from_file;
 use std::path::PathBuf;
 
 /// Arguments of `teleop-lab experiment`.
@@ -57,49 +55,6 @@ pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
         for f in &report.files {
             println!("  wrote {}", f.display());
         }
-    }
-    Ok(())
-}
-
-/// Arguments of `teleop-lab figures`.
-#[derive(Debug, clap::Args)]
-pub struct FiguresArgs {
-    /// A session recording (MCAP) from the demo, an experiment or a program.
-    pub recording: PathBuf,
-    /// Output folder (default: next to the recording).
-    #[arg(long)]
-    pub out: Option<PathBuf>,
-    /// `K_f` used to draw the force arrows, N/m.
-    #[arg(long, default_value_t = 50.0)]
-    pub k_f: f64,
-    /// Force clamp used to draw them, N.
-    #[arg(long, default_value_t = 3.3)]
-    pub max_force: f64,
-}
-
-/// Runs `teleop-lab figures`.
-pub fn figures(args: FiguresArgs) -> anyhow::Result<()> {
-    let (rec, trace) = trace_from_file(&args.recording, args.k_f, args.max_force)?;
-    if rec.truncated {
-        eprintln!(
-            "figures: {} ends early (its recorder stopped abruptly); drawing what it holds",
-            args.recording.display()
-        );
-    }
-    anyhow::ensure!(
-        !trace.is_empty(),
-        "{} holds no engaged slave state to draw",
-        args.recording.display()
-    );
-    let out = args.out.clone().unwrap_or_else(|| {
-        args.recording
-            .parent()
-            .map(|p| p.to_path_buf())
-            .unwrap_or_default()
-    });
-    std::fs::create_dir_all(&out)?;
-    for f in trace_figures(&out, &trace)? {
-        println!("wrote {}", f.display());
     }
     Ok(())
 }

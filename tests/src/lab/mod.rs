@@ -5,8 +5,10 @@ pub mod bench;
 pub mod bench_wan;
 pub mod demo;
 pub mod experiment;
+pub mod figures;
 pub mod kin;
 pub mod netem;
+pub mod replay;
 
 use clap::{Parser, Subcommand};
 
@@ -26,8 +28,10 @@ pub enum Command {
     Demo(demo::DemoArgs),
     /// Run one of the paper's experiments (a, a-joint, b) and write recording, metrics, figures.
     Experiment(experiment::ExperimentArgs),
-    /// Draw the figures of a session recording (MCAP).
-    Figures(experiment::FiguresArgs),
+    /// Draw the figures of a session recording (MCAP): the observer's, a program's, the harness's.
+    Figures(figures::FiguresArgs),
+    /// Summarise a session recording; re-render its figures; export its stylus trajectory.
+    Replay(replay::ReplayArgs),
     /// Look inside the kinematics: FK, IK, workspaces, mapping fit, IK benchmark.
     Kin(kin::KinArgs),
     /// Benchmarks of the link (`bench link`).
@@ -41,7 +45,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Demo(args) => demo::run(args),
         Command::Experiment(args) => experiment::run(args),
-        Command::Figures(args) => experiment::figures(args),
+        Command::Figures(args) => figures::run(args),
+        Command::Replay(args) => replay::run(args),
         Command::Kin(args) => kin::run(args),
         Command::Bench(args) => bench::run(args),
         Command::Netem(args) => netem::run(args),

@@ -1,0 +1,295 @@
+//! The programs' own recordings (`--record FILE`), with the real binaries over loopback zenoh:
+//!
+//! - a master and a slave killed with SIGKILL mid-session leave recordings that read back up
+//!   to their last flushed chunk: every channel has messages, and the file holds what it held
+//!   before the kill plus at most the last unflushed fraction of a second;
+//! - a clean run records every channel without dropping, `teleop-lab replay` summarises it,
+//!   re-renders its figures and exports the stylus trajectory as the replay device's CSV, and
+//!   a master fed that CSV (`--device replay`) reproduces the recorded device samples.
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use teleop_record::messages::{
+    CommandRecord, DeviceRecord, EngagementName, EngagementRecord, ForceRecord, LinkRecord,
+    SlaveStatsRecord, SlaveTickRecord, StateRecordOwned, TOPIC_COMMAND, TOPIC_COMMAND_APPLIED,
+    TOPIC_DEVICE, TOPIC_ENGAGEMENT, TOPIC_FORCE, TOPIC_LINK, TOPIC_SLAVE_STATS, TOPIC_SLAVE_TICK,
+    TOPIC_STATE,
+};
+use teleop_record::{read_recording, Recording};
+use teleop_tests::procs::{free_tcp_port, program, ChildGuard};
+
+fn quiet(cmd: &mut Command) -> &mut Command {
+    cmd.stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+}
+
+/// A slave listening on a fresh loopback port, recording to `record`; returns it and its
+/// endpoint once it accepts connections.
+fn slave(record: &Path) -> (ChildGuard, String) {
+    let port = free_tcp_port().unwrap();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let child = ChildGuard::spawn(
+        "teleop-slave",
+        quiet(
+            Command::new(program("teleop-slave").unwrap())
+                .args(["run", "--arm", "sim", "--listen", &endpoint])
+                .arg("--record")
+                .arg(record),
+        ),
+    )
+    .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(Instant::now() < deadline, "the slave never listened");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    (child, endpoint)
+}
+
+fn master(endpoint: &str, args: &[&str], record: &Path) -> ChildGuard {
+    ChildGuard::spawn(
+        "teleop-master",
+        quiet(
+            Command::new(program("teleop-master").unwrap())
+                .args(["run", "--quiet", "--connect", endpoint])
+                .args(args)
+                .arg("--record")
+                .arg(record),
+        ),
+    )
+    .unwrap()
+}
+
+fn count(rec: &Recording, topic: &str) -> usize {
+    rec.messages.iter().filter(|m| m.topic == topic).count()
+}
+
+fn last_time(rec: &Recording, topic: &str) -> u64 {
+    rec.messages
+        .iter()
+        .filter(|m| m.topic == topic)
+        .map(|m| m.log_time_ns)
+        .max()
+        .unwrap_or(0)
+}
+
+fn engaged(rec: &Recording) -> bool {
+    rec.topic::<EngagementRecord>(TOPIC_ENGAGEMENT)
+        .unwrap()
+        .iter()
+        .any(|(_, e)| e.engagement == EngagementName::Engaged)
+}
+
+#[test]
+fn recordings_of_killed_programs_read_back_to_their_last_flushed_chunk() {
+    let dir = tempfile::tempdir().unwrap();
+    let (m_path, s_path) = (
+        dir.path().join("master.mcap"),
+        dir.path().join("slave.mcap"),
+    );
+    let (slave, endpoint) = slave(&s_path);
+    let master = master(
+        &endpoint,
+        &["--script", "circle", "--seconds", "60"],
+        &m_path,
+    );
+
+    // Read the master's file while it is being written, until it shows an engaged session.
+    let deadline = Instant::now() + Duration::from_secs(40);
+    let (seen_at, seen) = loop {
+        assert!(Instant::now() < deadline, "the master never engaged");
+        std::thread::sleep(Duration::from_millis(300));
+        let Ok(rec) = read_recording(&m_path) else {
+            continue;
+        };
+        if engaged(&rec) && count(&rec, TOPIC_DEVICE) > 2000 {
+            break (Instant::now(), rec);
+        }
+    };
+    assert!(seen.truncated, "a file being written has no footer yet");
+    std::thread::sleep(Duration::from_millis(1500));
+    let killed_after = seen_at.elapsed();
+    master.signal(libc::SIGKILL).unwrap();
+    slave.signal(libc::SIGKILL).unwrap();
+    std::thread::sleep(Duration::from_millis(200));
+    drop((master, slave));
+
+    let m = read_recording(&m_path).unwrap();
+    assert!(m.truncated, "a killed master writes no footer");
+    assert_eq!(m.metadata["recorder"], "teleop-master");
+    for topic in [
+        TOPIC_DEVICE,
+        TOPIC_FORCE,
+        TOPIC_COMMAND,
+        TOPIC_STATE,
+        TOPIC_LINK,
+        TOPIC_ENGAGEMENT,
+    ] {
+        assert!(count(&m, topic) > 0, "the master's {topic} is empty");
+    }
+    assert!(count(&m, TOPIC_DEVICE) >= count(&seen, TOPIC_DEVICE));
+    // Everything up to the last flush (every 200 ms) survived: the device samples go on for
+    // the time the master ran after the file was first read, less what was not yet flushed.
+    let extra_s = (last_time(&m, TOPIC_DEVICE) - last_time(&seen, TOPIC_DEVICE)) as f64 * 1e-9;
+    let ran_s = killed_after.as_secs_f64();
+    eprintln!(
+        "master ran {ran_s:.2} s more after the first read; the file holds {extra_s:.2} s more"
+    );
+    assert!(
+        extra_s > ran_s - 0.6,
+        "only {extra_s:.2} s of the last {ran_s:.2} s survived the kill"
+    );
+    // Records decode with their types.
+    assert!(m.topic::<DeviceRecord>(TOPIC_DEVICE).is_ok());
+    assert!(m.topic::<ForceRecord>(TOPIC_FORCE).is_ok());
+    assert!(m.topic::<LinkRecord>(TOPIC_LINK).is_ok());
+    assert!(m.topic::<CommandRecord>(TOPIC_COMMAND).is_ok());
+
+    let s = read_recording(&s_path).unwrap();
+    assert!(s.truncated, "a killed slave writes no footer");
+    assert_eq!(s.metadata["recorder"], "teleop-slave");
+    for topic in [
+        TOPIC_STATE,
+        TOPIC_SLAVE_TICK,
+        TOPIC_COMMAND,
+        TOPIC_COMMAND_APPLIED,
+        TOPIC_SLAVE_STATS,
+    ] {
+        assert!(count(&s, topic) > 0, "the slave's {topic} is empty");
+    }
+    let states: Vec<(u64, StateRecordOwned)> = s.topic(TOPIC_STATE).unwrap();
+    assert!(states.iter().any(|(_, st)| st.mode == "engaged"));
+    let ticks: Vec<(u64, SlaveTickRecord)> = s.topic(TOPIC_SLAVE_TICK).unwrap();
+    assert!(ticks.iter().any(|(_, t)| t.has_target));
+    assert!(s.topic::<SlaveStatsRecord>(TOPIC_SLAVE_STATS).is_ok());
+}
+
+#[test]
+fn a_clean_recording_is_complete_replays_and_redraws() {
+    let dir = tempfile::tempdir().unwrap();
+    let (m_path, s_path) = (
+        dir.path().join("master.mcap"),
+        dir.path().join("slave.mcap"),
+    );
+    let summary = dir.path().join("summary.json");
+    let (mut slave, endpoint) = slave(&s_path);
+    let mut master = ChildGuard::spawn(
+        "teleop-master",
+        quiet(
+            Command::new(program("teleop-master").unwrap())
+                .args(["run", "--quiet", "--connect", &endpoint])
+                .args(["--script", "circle", "--seconds", "5"])
+                .arg("--record")
+                .arg(&m_path)
+                .arg("--summary-json")
+                .arg(&summary),
+        ),
+    )
+    .unwrap();
+    let status = master
+        .wait_timeout(Duration::from_secs(60))
+        .unwrap()
+        .expect("the master ends by itself");
+    assert!(status.success(), "master: {status}");
+
+    let m = read_recording(&m_path).unwrap();
+    assert!(!m.truncated);
+    assert!(engaged(&m));
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&summary).unwrap()).unwrap();
+    let rec = &json["recording"];
+    let dropped: u64 = rec["dropped"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|v| v.as_u64().unwrap())
+        .sum();
+    assert_eq!(dropped, 0, "{rec}");
+    assert_eq!(
+        rec["messages"][TOPIC_DEVICE].as_u64().unwrap() as usize,
+        count(&m, TOPIC_DEVICE)
+    );
+    // About 1 kHz of device samples for 5 s.
+    assert!(
+        count(&m, TOPIC_DEVICE) > 4000,
+        "{}",
+        count(&m, TOPIC_DEVICE)
+    );
+
+    // teleop-lab replay: the summary, the figures, the CSV.
+    let summary = teleop_tests::lab::replay::summarize(&m_path, &m);
+    let device = summary
+        .channels
+        .iter()
+        .find(|c| c.topic == TOPIC_DEVICE)
+        .unwrap();
+    assert_eq!(device.schema, "teleop.Device");
+    assert!((800.0..1200.0).contains(&device.rate_hz), "{device:?}");
+    let figs = teleop_tests::lab::figures::draw(&m, &dir.path().join("fig-m"), None, None).unwrap();
+    assert!(figs.iter().any(|f| f.ends_with("rtt-histogram.svg")));
+    let csv = dir.path().join("stylus.csv");
+    std::fs::write(&csv, teleop_tests::lab::replay::device_csv(&m).unwrap()).unwrap();
+    let parsed = teleop_master::device::recording::Recording::load(&csv).unwrap();
+    assert_eq!(parsed.samples.len(), count(&m, TOPIC_DEVICE));
+
+    // The CSV played back by the replay device: the new master reads the same samples.
+    let m2_path = dir.path().join("replayed.mcap");
+    let mut replayed = ChildGuard::spawn(
+        "teleop-master",
+        quiet(
+            Command::new(program("teleop-master").unwrap())
+                .args(["run", "--quiet", "--connect", &endpoint])
+                .args(["--device", "replay", "--seconds", "2"])
+                .arg("--recording")
+                .arg(&csv)
+                .arg("--record")
+                .arg(&m2_path),
+        ),
+    )
+    .unwrap();
+    let status = replayed
+        .wait_timeout(Duration::from_secs(60))
+        .unwrap()
+        .expect("the replaying master ends by itself");
+    assert!(status.success(), "replaying master: {status}");
+    let original: Vec<(u64, DeviceRecord)> = m.topic(TOPIC_DEVICE).unwrap();
+    let m2 = read_recording(&m2_path).unwrap();
+    let again: Vec<(u64, DeviceRecord)> = m2.topic(TOPIC_DEVICE).unwrap();
+    assert!(again.len() > 1000);
+    // A second session on the same slave: its sequence numbers start again, and the slave
+    // follows it (the command filter forgot the first session's sequence).
+    let states2: Vec<(u64, StateRecordOwned)> = m2.topic(TOPIC_STATE).unwrap();
+    assert!(
+        states2.iter().any(|(_, s)| s.mode == "engaged"),
+        "the slave never followed the second master"
+    );
+    let (t0, t0_again) = (original[0].0, again[0].0);
+    let mut compared = 0;
+    for (t, d) in again.iter().step_by(50) {
+        // The original sample at the same time into the recording (the replay device holds
+        // each row until the next).
+        let rel = t - t0_again;
+        let i = original.partition_point(|(to, _)| to - t0 <= rel);
+        let o = &original[i.max(1) - 1].1;
+        for k in 0..3 {
+            assert!(
+                (o.joints_rad[k] - d.joints_rad[k]).abs() < 0.02,
+                "replayed joint {k} at {rel} ns: {} vs recorded {}",
+                d.joints_rad[k],
+                o.joints_rad[k]
+            );
+        }
+        compared += 1;
+    }
+    assert!(compared > 20);
+
+    // The slave's recording, after a clean stop, is complete and draws too.
+    slave.stop(Duration::from_secs(10)).unwrap();
+    let s = read_recording(&s_path).unwrap();
+    assert!(!s.truncated);
+    let figs = teleop_tests::lab::figures::draw(&s, &dir.path().join("fig-s"), None, None).unwrap();
+    assert!(figs.iter().all(|f| f.is_file()));
+}
