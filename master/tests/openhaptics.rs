@@ -547,11 +547,12 @@ fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
-/// Stylus at A, calibrated at 0.3 s, deadman pressed at 0.6 s, moves to B over 1.8–3.0 s.
+/// Stylus at A, in the inkwell at 0.3 s (the device then needs the master to update its
+/// calibration), deadman pressed at 0.6 s, moves to B over 1.8–3.0 s.
 fn session_script(extra: &str) -> String {
     format!(
-        "max_force 1.5\nmax_continuous_force 0.6\ncalibration 0 needs_update\n\
-         calibration 0.3 ok\nbuttons 0 0\nbuttons 0.6 1\n{}{}{}{extra}",
+        "max_force 1.5\nmax_continuous_force 0.6\ncalibration 0 needs_manual\n\
+         calibration 0.3 needs_update\nbuttons 0 0\nbuttons 0.6 1\n{}{}{}{extra}",
         pose_line(0.0, &POSE_A),
         pose_line(1.8, &POSE_A),
         pose_line(3.0, &POSE_B),
@@ -576,11 +577,29 @@ fn the_master_engages_follows_the_stylus_and_renders_within_the_device_limits() 
     rec.assert_calls_in_order(&STARTUP);
     rec.assert_calls_in_order(&[
         "hdStartScheduler",
+        "hdUpdateCalibration 0x4",
         "hdStopScheduler",
         "hdUnschedule",
         "hdDisable 0x4000",
         "hdDisableDevice",
     ]);
+
+    let updates = rec
+        .calls
+        .iter()
+        .filter(|c| c.starts_with("hdUpdateCalibration"))
+        .count();
+    assert_eq!(updates, 1, "{:?}", rec.calls);
+    let calibrated_t = rec
+        .frames
+        .iter()
+        .find(|f| f.calibration == 0x5000)
+        .unwrap()
+        .t_s;
+    assert!(
+        (0.3..0.35).contains(&calibrated_t),
+        "calibrated at {calibrated_t} s"
+    );
 
     // Commands: none before calibration; one engagement; they follow the scripted stylus.
     let engaged: Vec<_> = s
@@ -724,34 +743,48 @@ fn an_injected_comm_error_stops_the_forces_disengages_and_ends_the_run() {
 
 #[test]
 fn an_uncalibrated_device_gets_no_force_and_no_command_and_the_run_is_refused() {
-    let script = format!(
-        "calibration 0 needs_update\nbuttons 0 1\n{}",
-        pose_line(0.0, &POSE_A)
-    );
-    let s = run_session(&script, &[], "calibration_timeout_s = 1.0\n");
-    let err = stderr(&s.output);
-    assert_eq!(s.output.status.code(), Some(1), "{err}");
-    assert!(
-        err.contains("not calibrated") && err.contains("inkwell"),
-        "{err}"
-    );
-    let rec = &s.record;
-    assert!(
-        rec.ended && rec.violations.is_empty(),
-        "{:?}",
-        rec.violations
-    );
-    assert!(rec.frames.len() > 500);
-    assert!(rec.frames.iter().all(|f| f.force_n == Vector3::zeros()));
-    // The servo never ran: not even a command with the operator absent.
-    assert!(s.commands.is_empty(), "{} commands", s.commands.len());
-    rec.assert_calls_in_order(&[
-        "hdStartScheduler",
-        "hdStopScheduler",
-        "hdUnschedule",
-        "hdDisable 0x4000",
-        "hdDisableDevice",
-    ]);
+    // Stylus never put in the inkwell; and a device that needs an encoder reset (the
+    // operator's job: the master must not update its calibration).
+    for (script, state) in [
+        (
+            "calibration 0 needs_manual\n",
+            "HD_CALIBRATION_NEEDS_MANUAL_INPUT",
+        ),
+        (
+            "calibration_style 1\ncalibration 0 needs_update\n",
+            "HD_CALIBRATION_NEEDS_UPDATE",
+        ),
+    ] {
+        let script = format!("{script}buttons 0 1\n{}", pose_line(0.0, &POSE_A));
+        let s = run_session(&script, &[], "calibration_timeout_s = 1.0\n");
+        let err = stderr(&s.output);
+        assert_eq!(s.output.status.code(), Some(1), "{err}");
+        assert!(
+            err.contains("not calibrated") && err.contains("inkwell") && err.contains(state),
+            "{err}"
+        );
+        let rec = &s.record;
+        assert!(
+            rec.ended && rec.violations.is_empty(),
+            "{:?}",
+            rec.violations
+        );
+        assert!(rec.frames.len() > 500);
+        assert!(rec.frames.iter().all(|f| f.force_n == Vector3::zeros()));
+        assert!(!rec
+            .calls
+            .iter()
+            .any(|c| c.starts_with("hdUpdateCalibration")));
+        // The servo never ran: not even a command with the operator absent.
+        assert!(s.commands.is_empty(), "{} commands", s.commands.len());
+        rec.assert_calls_in_order(&[
+            "hdStartScheduler",
+            "hdStopScheduler",
+            "hdUnschedule",
+            "hdDisable 0x4000",
+            "hdDisableDevice",
+        ]);
+    }
 }
 
 /// Runs the master where it must fail before the network starts.

@@ -19,6 +19,7 @@
  *   max_continuous_force N       HD_NOMINAL_MAX_CONTINUOUS_FORCE (default 0.88)
  *   init_error CODE              hdInitDevice fails with CODE (e.g. 0x0302)
  *   calibration T STATE          from T on: ok | needs_update | needs_manual | 0xNNNN
+ *   calibration_style MASK       HD_CALIBRATION_STYLE (default 4, HD_CALIBRATION_INKWELL)
  *   buttons T MASK               from T on: bit 0 button 1, bit 1 button 2
  *   pose T J1 J2 J3 G1 G2 G3     keyframe of joint and gimbal angles, rad
  *   comm_error T                 from T on every frame ends with HD_COMM_ERROR
@@ -31,6 +32,9 @@
  *
  * The stylus transform is a pure translation: the wrist centre of the Omni's geometry
  * (L1 = L2 = 133.35 mm) for the scripted joint angles, in mm, device axes.
+ *
+ * hdUpdateCalibration(style) with a supported style turns a needs_update state into ok for the
+ * rest of the run (a needs_manual state stays: only the operator can change it).
  *
  * The one device is "stub": hdInitDevice accepts HD_DEFAULT_DEVICE (null), "Default Device"
  * or "stub" and fails on any other name.
@@ -77,6 +81,8 @@ typedef struct {
 #define HD_CALIBRATION_OK 0x5000
 #define HD_CALIBRATION_NEEDS_UPDATE 0x5001
 #define HD_CALIBRATION_NEEDS_MANUAL_INPUT 0x5002
+#define HD_CALIBRATION_STYLE 0x2555
+#define HD_CALIBRATION_INKWELL (1 << 2)
 #define HD_CALLBACK_DONE 0
 #define HD_CALLBACK_CONTINUE 1
 
@@ -101,6 +107,8 @@ static double max_force_n = 3.3;
 static double max_continuous_force_n = 0.88;
 static unsigned init_error;
 static double comm_error_t = -1.0;
+static unsigned calibration_style = HD_CALIBRATION_INKWELL;
+static int calibration_updated;
 
 /* ---------------------------------------------------------------- state */
 
@@ -240,6 +248,8 @@ static void load_script(void) {
             ok = sscanf(line, "%*s %lf", &max_continuous_force_n) == 1;
         } else if (!strcmp(key, "init_error")) {
             ok = sscanf(line, "%*s %63s", a) == 1 && parse_uint(a, &init_error);
+        } else if (!strcmp(key, "calibration_style")) {
+            ok = sscanf(line, "%*s %63s", a) == 1 && parse_uint(a, &calibration_style);
         } else if (!strcmp(key, "comm_error")) {
             ok = sscanf(line, "%*s %lf", &comm_error_t) == 1;
         } else if (!strcmp(key, "calibration") && n_cals < MAX_KEYS) {
@@ -317,6 +327,13 @@ static void pose_at(double t, double out[6]) {
 
 static double now_t(void) { return (double)frame_index / (double)rate_hz; }
 
+static unsigned calibration_at(double t) {
+    unsigned c = step_at(cals, n_cals, t, HD_CALIBRATION_OK);
+    if (c == HD_CALIBRATION_NEEDS_UPDATE && __atomic_load_n(&calibration_updated, __ATOMIC_ACQUIRE))
+        c = HD_CALIBRATION_OK;
+    return c;
+}
+
 /* ---------------------------------------------------------------- device */
 
 HHD hdInitDevice(const char *name) {
@@ -375,9 +392,22 @@ void hdDisable(HDenum cap) {
 #ifndef STUB_HD_OMIT_CHECK_CALIBRATION
 HDenum hdCheckCalibration(void) {
     if (in_frame) return frame_cal;
-    return step_at(cals, n_cals, now_t(), HD_CALIBRATION_OK);
+    return calibration_at(now_t());
 }
 #endif
+
+void hdUpdateCalibration(HDenum style) {
+    note_call("hdUpdateCalibration", style, 1);
+    if (in_frame && pthread_equal(pthread_self(), frame_thread))
+        violation("hdUpdateCalibration inside a frame");
+    if (!(style & calibration_style)) {
+        violation("hdUpdateCalibration with a style the device does not support");
+        push_error(0x0101);
+        return;
+    }
+    if (calibration_at(now_t()) == HD_CALIBRATION_NEEDS_UPDATE)
+        __atomic_store_n(&calibration_updated, 1, __ATOMIC_RELEASE);
+}
 
 /* ---------------------------------------------------------------- frames */
 
@@ -389,7 +419,7 @@ void hdBeginFrame(HHD h) {
     in_frame = 1;
     frame_thread = pthread_self();
     frame_t = now_t();
-    frame_cal = step_at(cals, n_cals, frame_t, HD_CALIBRATION_OK);
+    frame_cal = calibration_at(frame_t);
     frame_buttons = step_at(buttons, n_buttons, frame_t, 0);
     pose_at(frame_t, frame_pose);
     if (frame_cal != HD_CALIBRATION_OK) {
@@ -480,6 +510,10 @@ void hdGetDoublev(HDenum p, double *v) {
 }
 
 void hdGetIntegerv(HDenum p, int *v) {
+    if (p == HD_CALIBRATION_STYLE) {
+        v[0] = (int)calibration_style;
+        return;
+    }
     if (p == HD_CURRENT_BUTTONS) {
         require_frame("HD_CURRENT_BUTTONS");
         v[0] = (int)frame_buttons;

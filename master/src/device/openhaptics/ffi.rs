@@ -46,6 +46,31 @@ pub const HD_SUCCESS: HdErrorCode = 0;
 /// `HD_COMM_ERROR`: the link to the device failed.
 pub const HD_COMM_ERROR: HdErrorCode = 0x0302;
 
+/// Every error code of `hdDefines.h`, with its name.
+pub const ERROR_NAMES: [(HdErrorCode, &str); 21] = [
+    (HD_SUCCESS, "HD_SUCCESS"),
+    (0x0100, "HD_INVALID_ENUM"),
+    (0x0101, "HD_INVALID_VALUE"),
+    (0x0102, "HD_INVALID_OPERATION"),
+    (0x0103, "HD_INVALID_INPUT_TYPE"),
+    (0x0104, "HD_BAD_HANDLE"),
+    (0x0200, "HD_WARM_MOTORS"),
+    (0x0201, "HD_EXCEEDED_MAX_FORCE"),
+    (0x0202, "HD_EXCEEDED_MAX_FORCE_IMPULSE"),
+    (0x0203, "HD_EXCEEDED_MAX_VELOCITY"),
+    (0x0204, "HD_FORCE_ERROR"),
+    (0x0300, "HD_DEVICE_FAULT"),
+    (0x0301, "HD_DEVICE_ALREADY_INITIATED"),
+    (HD_COMM_ERROR, "HD_COMM_ERROR"),
+    (0x0303, "HD_COMM_CONFIG_ERROR"),
+    (0x0304, "HD_TIMER_ERROR"),
+    (0x0400, "HD_ILLEGAL_BEGIN"),
+    (0x0401, "HD_ILLEGAL_END"),
+    (0x0402, "HD_FRAME_ERROR"),
+    (0x0500, "HD_INVALID_PRIORITY"),
+    (0x0501, "HD_SCHEDULER_FULL"),
+];
+
 /// `HD_CURRENT_BUTTONS` (integer bit mask).
 pub const HD_CURRENT_BUTTONS: HdEnum = 0x2000;
 /// `HD_CURRENT_TRANSFORM` (16 doubles, column-major, mm).
@@ -54,6 +79,8 @@ pub const HD_CURRENT_TRANSFORM: HdEnum = 0x2052;
 pub const HD_CURRENT_JOINT_ANGLES: HdEnum = 0x2100;
 /// `HD_CURRENT_GIMBAL_ANGLES` (3 doubles, rad).
 pub const HD_CURRENT_GIMBAL_ANGLES: HdEnum = 0x2150;
+/// `HD_CALIBRATION_STYLE` (integer bit mask of the styles the device supports).
+pub const HD_CALIBRATION_STYLE: HdEnum = 0x2555;
 /// `HD_NOMINAL_MAX_FORCE` (double, N).
 pub const HD_NOMINAL_MAX_FORCE: HdEnum = 0x2603;
 /// `HD_NOMINAL_MAX_CONTINUOUS_FORCE` (double, N).
@@ -66,8 +93,16 @@ pub const HD_FORCE_OUTPUT: HdEnum = 0x4000;
 pub const HD_MAX_FORCE_CLAMPING: HdEnum = 0x4001;
 /// `HD_CALIBRATION_OK`.
 pub const HD_CALIBRATION_OK: HdEnum = 0x5000;
-/// `HD_CALIBRATION_NEEDS_UPDATE`.
+/// `HD_CALIBRATION_NEEDS_UPDATE`: the device can calibrate itself (`hdUpdateCalibration`).
 pub const HD_CALIBRATION_NEEDS_UPDATE: HdEnum = 0x5001;
+/// `HD_CALIBRATION_NEEDS_MANUAL_INPUT`: the operator must act (the stylus in the inkwell).
+pub const HD_CALIBRATION_NEEDS_MANUAL_INPUT: HdEnum = 0x5002;
+/// Calibration style: hold the device in its reset pose (the operator's job, not ours).
+pub const HD_CALIBRATION_ENCODER_RESET: c_int = 1 << 0;
+/// Calibration style: the device calibrates as it moves.
+pub const HD_CALIBRATION_AUTO: c_int = 1 << 1;
+/// Calibration style: the stylus in the inkwell (the Omni's).
+pub const HD_CALIBRATION_INKWELL: c_int = 1 << 2;
 /// `HD_DEVICE_BUTTON_1`.
 pub const HD_DEVICE_BUTTON_1: c_int = 1;
 /// `HD_DEVICE_BUTTON_2`.
@@ -79,13 +114,12 @@ pub const HD_CALLBACK_CONTINUE: HdCallbackCode = 1;
 /// `HD_MAX_SCHEDULER_PRIORITY`.
 pub const HD_MAX_SCHEDULER_PRIORITY: c_ushort = 65535;
 
-/// A readable name for an error code (the ones the backend acts on by name; others in hex).
+/// A readable name for an error code.
 pub fn error_name(code: HdErrorCode) -> &'static str {
-    match code {
-        HD_SUCCESS => "HD_SUCCESS",
-        HD_COMM_ERROR => "HD_COMM_ERROR",
-        _ => "HD error",
-    }
+    ERROR_NAMES
+        .iter()
+        .find(|(c, _)| *c == code)
+        .map_or("an HD error not in hdDefines.h", |(_, n)| n)
 }
 
 /// A readable name for a calibration state.
@@ -93,7 +127,8 @@ pub fn calibration_name(state: HdEnum) -> &'static str {
     match state {
         HD_CALIBRATION_OK => "HD_CALIBRATION_OK",
         HD_CALIBRATION_NEEDS_UPDATE => "HD_CALIBRATION_NEEDS_UPDATE",
-        _ => "a calibration state that needs the operator (e.g. the stylus in the inkwell)",
+        HD_CALIBRATION_NEEDS_MANUAL_INPUT => "HD_CALIBRATION_NEEDS_MANUAL_INPUT",
+        _ => "an unknown calibration state",
     }
 }
 
@@ -113,6 +148,7 @@ pub struct HdApi {
     pub(crate) get_integerv: unsafe extern "C" fn(HdEnum, *mut c_int),
     pub(crate) set_doublev: unsafe extern "C" fn(HdEnum, *const c_double),
     pub(crate) check_calibration: unsafe extern "C" fn() -> HdEnum,
+    pub(crate) update_calibration: unsafe extern "C" fn(HdEnum),
     pub(crate) schedule_asynchronous:
         unsafe extern "C" fn(HdSchedulerCallback, *mut c_void, c_ushort) -> HdSchedulerHandle,
     pub(crate) unschedule: unsafe extern "C" fn(HdSchedulerHandle),
@@ -122,7 +158,7 @@ pub struct HdApi {
 }
 
 /// Every symbol the backend needs, in the order they are resolved.
-pub const SYMBOLS: [&str; 17] = [
+pub const SYMBOLS: [&str; 18] = [
     "hdInitDevice",
     "hdDisableDevice",
     "hdGetCurrentDevice",
@@ -135,6 +171,7 @@ pub const SYMBOLS: [&str; 17] = [
     "hdGetIntegerv",
     "hdSetDoublev",
     "hdCheckCalibration",
+    "hdUpdateCalibration",
     "hdScheduleAsynchronous",
     "hdUnschedule",
     "hdSetSchedulerRate",
@@ -193,6 +230,7 @@ impl LoadedHd {
             get_integerv: sym!("hdGetIntegerv"),
             set_doublev: sym!("hdSetDoublev"),
             check_calibration: sym!("hdCheckCalibration"),
+            update_calibration: sym!("hdUpdateCalibration"),
             schedule_asynchronous: sym!("hdScheduleAsynchronous"),
             unschedule: sym!("hdUnschedule"),
             set_scheduler_rate: sym!("hdSetSchedulerRate"),

@@ -19,9 +19,10 @@ use nalgebra::Vector3;
 use teleop_protocol::mailbox::Mailbox;
 
 use super::ffi::{
-    HdApi, HdCallbackCode, HdErrorInfo, Hhd, HD_CALIBRATION_OK, HD_CALLBACK_CONTINUE,
-    HD_CALLBACK_DONE, HD_CURRENT_BUTTONS, HD_CURRENT_FORCE, HD_CURRENT_GIMBAL_ANGLES,
-    HD_CURRENT_JOINT_ANGLES, HD_CURRENT_TRANSFORM, HD_DEVICE_BUTTON_1, HD_DEVICE_BUTTON_2,
+    HdApi, HdCallbackCode, HdEnum, HdErrorInfo, Hhd, HD_CALIBRATION_NEEDS_UPDATE,
+    HD_CALIBRATION_OK, HD_CALLBACK_CONTINUE, HD_CALLBACK_DONE, HD_CURRENT_BUTTONS,
+    HD_CURRENT_FORCE, HD_CURRENT_GIMBAL_ANGLES, HD_CURRENT_JOINT_ANGLES, HD_CURRENT_TRANSFORM,
+    HD_DEVICE_BUTTON_1, HD_DEVICE_BUTTON_2,
 };
 use super::limit::ForceLimiter;
 use crate::device::{DeviceButtons, DeviceSample, ServoCallback};
@@ -32,6 +33,9 @@ pub(crate) const FAULT_NONE: u32 = 0;
 pub(crate) const FAULT_DRIVER: u32 = 1;
 /// The servo panicked.
 pub(crate) const FAULT_PANIC: u32 = 2;
+
+/// Frames between two `hdUpdateCalibration` calls while the device still needs one.
+const UPDATE_EVERY_FRAMES: u32 = 100;
 
 /// What the callback tells the thread that runs the scheduler. Atomics only.
 #[derive(Debug, Default)]
@@ -57,6 +61,8 @@ pub(crate) struct FrameShared {
     pub(crate) clamped_frames: AtomicU64,
     /// Largest force norm written, N (f64 bits).
     pub(crate) max_written_bits: AtomicU64,
+    /// `hdUpdateCalibration` calls made.
+    pub(crate) calibration_updates: AtomicU64,
 }
 
 impl FrameShared {
@@ -88,6 +94,11 @@ pub(crate) struct FrameContext<'a> {
     pub(crate) report: &'a Mailbox<FrameReport>,
     pub(crate) limiter: ForceLimiter,
     pub(crate) clock: fn() -> u64,
+    /// Style passed to `hdUpdateCalibration` when the device says it needs an update
+    /// (`None`: the device's styles need the operator).
+    pub(crate) update_style: Option<HdEnum>,
+    /// Frames to wait before the next `hdUpdateCalibration`.
+    pub(crate) update_cooldown: u32,
     pub(crate) gate_open: bool,
     pub(crate) in_frame: Option<Hhd>,
     pub(crate) last_sample: Option<DeviceSample>,
@@ -197,6 +208,26 @@ impl FrameContext<'_> {
         if let Some(err) = api.error() {
             self.fail(FAULT_DRIVER, Some(err));
             return HD_CALLBACK_DONE;
+        }
+        if calibration == HD_CALIBRATION_NEEDS_UPDATE {
+            if let Some(style) = self.update_style {
+                if self.update_cooldown == 0 {
+                    // The device can bring its calibration up to date itself (after the
+                    // inkwell, or as it moves); as the vendor's examples do, outside a frame.
+                    // SAFETY: an HD call on the scheduler thread, outside a frame.
+                    unsafe { (api.update_calibration)(style) };
+                    self.shared
+                        .calibration_updates
+                        .fetch_add(1, Ordering::Relaxed);
+                    self.update_cooldown = UPDATE_EVERY_FRAMES;
+                    if let Some(err) = api.error() {
+                        self.fail(FAULT_DRIVER, Some(err));
+                        return HD_CALLBACK_DONE;
+                    }
+                } else {
+                    self.update_cooldown -= 1;
+                }
+            }
         }
         if stopping {
             self.shared.released.store(true, Ordering::Release);

@@ -13,7 +13,9 @@
 //! `hdUnschedule`, `hdDisable(HD_FORCE_OUTPUT)`, `hdDisableDevice`.
 //!
 //! Safety gates: no force and no command before `hdCheckCalibration` has said
-//! `HD_CALIBRATION_OK` (the program gives up after a configured wait); forces clamped to the
+//! `HD_CALIBRATION_OK` (a device that reports `HD_CALIBRATION_NEEDS_UPDATE` and supports inkwell
+//! or automatic calibration is brought up to date with `hdUpdateCalibration`; the program gives
+//! up after a configured wait); forces clamped to the
 //! device's nominal peak and, over time, its continuous rating ([`limit`]); a driver error in
 //! any frame, a panic, or a scheduler that stops calling back zero the force, disengage, and
 //! end the run with an error naming the cause.
@@ -291,6 +293,8 @@ pub struct SchedulerSummary {
     pub clamped_frames: u64,
     /// Largest force written, N.
     pub max_written_n: f64,
+    /// `hdUpdateCalibration` calls made.
+    pub calibration_updates: u64,
 }
 
 /// An Omni opened through OpenHaptics.
@@ -299,6 +303,7 @@ pub struct OpenHapticsDevice {
     force_enabled: bool,
     config: OpenHapticsConfig,
     limits: ForceLimits,
+    update_style: Option<ffi::HdEnum>,
     report: Arc<Mailbox<FrameReport>>,
     last_summary: Option<SchedulerSummary>,
     clock: fn() -> u64,
@@ -364,6 +369,7 @@ impl OpenHapticsDevice {
                 peak_n: 0.0,
                 continuous_n: 0.0,
             },
+            update_style: None,
             report: Arc::new(Mailbox::new()),
             last_summary: None,
             clock,
@@ -397,6 +403,18 @@ impl OpenHapticsDevice {
             peak_n,
             continuous_n,
         };
+        let mut styles: std::ffi::c_int = 0;
+        // SAFETY: a static device parameter of one int, read after hdInitDevice.
+        unsafe { (api.get_integerv)(ffi::HD_CALIBRATION_STYLE, &mut styles) };
+        if let Some(e) = api.drain_errors() {
+            return Err(call_failed("hdGetIntegerv(HD_CALIBRATION_STYLE)", e));
+        }
+        // Inkwell or automatic calibration can be brought up to date by the program; an
+        // encoder reset needs the device held in its reset pose, which is the operator's job.
+        dev.update_style = [ffi::HD_CALIBRATION_INKWELL, ffi::HD_CALIBRATION_AUTO]
+            .into_iter()
+            .find(|s| styles & s != 0)
+            .map(|s| s as ffi::HdEnum);
         // SAFETY: capability switches on the current device.
         unsafe { (api.enable)(ffi::HD_FORCE_OUTPUT) };
         if let Some(e) = api.drain_errors() {
@@ -415,6 +433,7 @@ impl OpenHapticsDevice {
             device = %shown,
             peak_n,
             continuous_n,
+            calibration_styles = styles,
             "OpenHaptics device open"
         );
         Ok(dev)
@@ -555,10 +574,14 @@ fn monitor(
                 });
             }
             if !told_to_calibrate && last_frames > 0 && waited_s > 0.1 {
+                let hint = if state == ffi::HD_CALIBRATION_NEEDS_MANUAL_INPUT {
+                    "put the stylus in the inkwell"
+                } else {
+                    "calibrate it with the vendor's Touch Diagnostic tool"
+                };
                 tracing::warn!(
                     state = ffi::calibration_name(state),
-                    "the device is not calibrated: put the stylus in the inkwell; no force and \
-                     no command until it is"
+                    "the device is not calibrated ({hint}); no force and no command until it is"
                 );
                 told_to_calibrate = true;
             }
@@ -656,6 +679,8 @@ impl HapticDevice for OpenHapticsDevice {
                 self.config.continuous_window_s,
             ),
             clock: self.clock,
+            update_style: self.update_style,
+            update_cooldown: 0,
             gate_open: false,
             in_frame: None,
             last_sample: None,
@@ -702,6 +727,7 @@ impl HapticDevice for OpenHapticsDevice {
             frames: shared.frames.load(Ordering::Relaxed),
             clamped_frames: shared.clamped_frames.load(Ordering::Relaxed),
             max_written_n: shared.max_written_n(),
+            calibration_updates: shared.calibration_updates.load(Ordering::Relaxed),
         };
         self.last_summary = Some(summary);
         self.close();
