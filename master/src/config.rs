@@ -14,7 +14,7 @@ use teleop_kinematics::omni::OmniCalibration;
 use teleop_protocol::common::ControlMode;
 
 use crate::control::{
-    ControlConfig, ControlConfigError, DampingConfig, DesiredVariant, ForceConfig,
+    ControlConfig, ControlConfigError, DampingConfig, DesiredVariant, ForceConfig, PassivityConfig,
 };
 use crate::device::openhaptics::{OpenHapticsConfig, RawDeviceSection};
 use crate::device::sim::hand::HandParams;
@@ -125,11 +125,22 @@ struct RawForce {
     fade_s: Option<f64>,
     state_timeout_s: Option<f64>,
     damping: RawDamping,
+    passivity: RawPassivity,
+}
+
+#[derive(Debug, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+struct RawPassivity {
+    enabled: Option<bool>,
+    max_damping_n_s_per_m: Option<f64>,
+    max_stored_energy_j: Option<f64>,
+    initial_energy_j: Option<f64>,
 }
 
 #[derive(Debug, Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]
 struct RawDamping {
+    enabled: Option<bool>,
     passivity_factor: Option<f64>,
     servo_lag_s: Option<f64>,
     min_n_s_per_m: Option<f64>,
@@ -260,6 +271,7 @@ impl MasterConfig {
         let f = raw.force;
         let df = ForceConfig::default();
         let dd = DampingConfig::default();
+        let dp = PassivityConfig::default();
         let desired = match f.desired.as_deref() {
             None | Some("echoed") => DesiredVariant::Echoed,
             Some("current") => DesiredVariant::Current,
@@ -284,7 +296,20 @@ impl MasterConfig {
                 ramp_s: f.ramp_s.unwrap_or(df.ramp_s),
                 fade_s: f.fade_s.unwrap_or(df.fade_s),
                 state_timeout_s: f.state_timeout_s.unwrap_or(df.state_timeout_s),
+                passivity: PassivityConfig {
+                    enabled: f.passivity.enabled.unwrap_or(dp.enabled),
+                    max_damping_n_s_per_m: f
+                        .passivity
+                        .max_damping_n_s_per_m
+                        .unwrap_or(dp.max_damping_n_s_per_m),
+                    max_stored_energy_j: f
+                        .passivity
+                        .max_stored_energy_j
+                        .unwrap_or(dp.max_stored_energy_j),
+                    initial_energy_j: f.passivity.initial_energy_j.unwrap_or(dp.initial_energy_j),
+                },
                 damping: DampingConfig {
+                    enabled: d.enabled.unwrap_or(dd.enabled),
                     passivity_factor: d.passivity_factor.unwrap_or(dd.passivity_factor),
                     servo_lag_s: d.servo_lag_s.unwrap_or(dd.servo_lag_s),
                     min_n_s_per_m: d.min_n_s_per_m.unwrap_or(dd.min_n_s_per_m),
@@ -377,9 +402,9 @@ impl MasterConfig {
             ));
         }
 
-        let record = crate::recording::RecordSettings::from_raw(&raw.record)?;
         let openhaptics = raw.device.validate()?;
 
+        let record = crate::recording::RecordSettings::from_raw(&raw.record)?;
         Ok(MasterConfig {
             record,
             control,

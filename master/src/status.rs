@@ -80,8 +80,18 @@ impl StatusReporter {
         let slave = self.shared.state.load().map_or("none".to_string(), |s| {
             format!("{:?}", s.msg.mode).to_lowercase()
         });
+        // Passivity observer: energy the port absorbed, and the damping injected when active.
+        let passivity = self.shared.telemetry.load().map_or(String::new(), |r| {
+            let t = r.telemetry;
+            let active = if t.passivity_active { "ACTIVE" } else { "idle" };
+            format!(
+                " | passivity {active} E {:.1} mJ inj {:.2} N s/m",
+                t.observed_energy_j * 1e3,
+                t.injected_damping_n_s_per_m
+            )
+        });
         format!(
-            "{engagement} (epoch {epoch}) | slave {slave} | loop {rate:.0} Hz, dev p99 {:.0} us | rtt p50 {:.2} ms p99 {:.2} ms | loss {:.2} % | force {force:.2} N | err {err_mm:.1} mm",
+            "{engagement} (epoch {epoch}) | slave {slave} | loop {rate:.0} Hz, dev p99 {:.0} us | rtt p50 {:.2} ms p99 {:.2} ms | loss {:.2} % | force {force:.2} N | err {err_mm:.1} mm{passivity}",
             loop_summary.period_deviation.p99_us,
             rtt.p50_us / 1e3,
             rtt.p99_us / 1e3,

@@ -523,3 +523,228 @@ fn configs_out_of_range_name_the_field() {
     let err = Controller::new(cfg, None).unwrap_err();
     assert!(err.to_string().contains("mapping"), "{err}");
 }
+
+/// A waist motion of the stylus and a slave error whose eq. 10 force points along (`+1`) or
+/// against (`−1`) it: the master is then an energy source (or sink) for the operator.
+struct PortRig {
+    rig: Rig,
+    q: [f64; 6],
+    error_m: [f64; 3],
+}
+
+const WAIST_STEP_RAD: f64 = 1e-4;
+
+impl PortRig {
+    fn new(cfg: ControlConfig, sign: f64) -> PortRig {
+        let ctl = Controller::new(cfg, None).unwrap();
+        let mut q1 = HOME_Q;
+        q1[0] += WAIST_STEP_RAD;
+        let p0 = ctl.map_sample(&sample(HOME_Q, true, false)).stylus_device;
+        let p1 = ctl.map_sample(&sample(q1, true, false)).stylus_device;
+        let dir_device = (p1.translation.vector - p0.translation.vector).normalize();
+        // 10 mm of slave error, in the slave frame, whose force in the device axes is along
+        // the motion.
+        let device_to_slave = cfg.mapping.rotation() * teleop_kinematics::frames::omni_to_baxter();
+        let e: Vector3<f64> = device_to_slave * dir_device * (0.01 * sign);
+        let spring = expected_spring(&cfg, e.into());
+        assert_relative_eq!(
+            spring.normalize(),
+            dir_device * sign.signum(),
+            epsilon = 1e-9
+        );
+        let mut rig = Rig::new(cfg);
+        rig.engage();
+        rig.run_answered(600, HOME_Q, e.into());
+        PortRig {
+            rig,
+            q: HOME_Q,
+            error_m: e.into(),
+        }
+    }
+
+    /// One tick with the waist turning, answered at once.
+    fn step(&mut self) -> ControlOutput {
+        self.q[0] += WAIST_STEP_RAD;
+        let o = self.rig.tick(sample(self.q, true, false));
+        let c = o.command.unwrap();
+        self.rig.deliver(state(c.seq, c.sent_ns, self.error_m));
+        o
+    }
+}
+
+/// Eq. 10 alone, the passivity controller on or off, and its ceiling.
+fn port_config(observer: bool, max_damping_n_s_per_m: f64) -> ControlConfig {
+    let mut cfg = ControlConfig::default();
+    cfg.force.damping.enabled = false;
+    cfg.force.passivity.enabled = observer;
+    cfg.force.passivity.max_damping_n_s_per_m = max_damping_n_s_per_m;
+    cfg
+}
+
+#[test]
+fn the_observer_counts_the_energy_the_master_gives_out() {
+    let mut pr = PortRig::new(port_config(false, 3.0), 1.0);
+    let first = pr.step();
+    let mut prev = pr
+        .rig
+        .ctl
+        .map_sample(&sample(pr.q, true, false))
+        .stylus_device;
+    let mut expected_j = first.telemetry.observed_energy_j;
+    let mut last = first;
+    for _ in 0..300 {
+        let o = pr.step();
+        let now = pr
+            .rig
+            .ctl
+            .map_sample(&sample(pr.q, true, false))
+            .stylus_device;
+        // The force of this tick times the displacement that led to it.
+        expected_j -= o
+            .force
+            .force_n
+            .dot(&(now.translation.vector - prev.translation.vector));
+        prev = now;
+        assert!(!o.telemetry.passivity_active);
+        assert_eq!(o.telemetry.injected_damping_n_s_per_m, 0.0);
+        last = o;
+    }
+    let t = last.telemetry;
+    assert_relative_eq!(t.observed_energy_j, expected_j, epsilon = 1e-12);
+    // 0.5 N along the motion for 0.3 s: the master gave the operator energy.
+    assert!(t.observed_energy_j < -1e-3, "{}", t.observed_energy_j);
+    // The force was not touched.
+    assert_relative_eq!(last.force.force_n.norm(), 0.5, epsilon = 1e-6);
+}
+
+#[test]
+fn the_controller_damps_just_enough_when_the_energy_goes_negative() {
+    // With a ceiling high enough, the energy never goes below zero and the force along the
+    // motion is removed once the credit is spent.
+    let mut pr = PortRig::new(port_config(true, 1000.0), 1.0);
+    let mut injected = 0;
+    let mut last = None;
+    for _ in 0..300 {
+        let o = pr.step();
+        assert!(
+            o.telemetry.observed_energy_j >= -1e-12,
+            "{}",
+            o.telemetry.observed_energy_j
+        );
+        if o.telemetry.passivity_active {
+            injected += 1;
+            assert!(o.telemetry.injected_damping_n_s_per_m > 0.0);
+            assert!(o.telemetry.injected_damping_n_s_per_m <= 1000.0);
+        }
+        last = Some(o);
+    }
+    assert!(injected > 250, "active in {injected} ticks of 300");
+    let o = last.unwrap();
+    let v = o.telemetry.stylus_velocity_m_s;
+    assert!(
+        o.force.force_n.dot(&v.normalize()).abs() < 0.05,
+        "force along the motion {} N",
+        o.force.force_n.dot(&v.normalize())
+    );
+
+    // With the default ceiling the damping saturates at it: the energy stays negative.
+    let mut pr = PortRig::new(port_config(true, 3.0), 1.0);
+    let mut max_injected: f64 = 0.0;
+    for _ in 0..300 {
+        let o = pr.step();
+        max_injected = max_injected.max(o.telemetry.injected_damping_n_s_per_m);
+    }
+    assert_eq!(max_injected, 3.0);
+    // A device that reports a lower ceiling lowers it.
+    pr.rig.ctl.limit_max_damping(1.5);
+    assert_eq!(pr.rig.ctl.max_injected_damping_n_s_per_m(), 1.5);
+    assert_eq!(pr.step().telemetry.injected_damping_n_s_per_m, 1.5);
+}
+
+#[test]
+fn a_master_that_absorbs_energy_is_left_alone() {
+    let cfg = port_config(true, 3.0);
+    let mut pr = PortRig::new(cfg, -1.0);
+    // 0.5 N against about 20 mm/s for 2 s: some 20 mJ, twice the cap.
+    for _ in 0..2000 {
+        let o = pr.step();
+        assert!(!o.telemetry.passivity_active);
+        assert_eq!(o.telemetry.injected_damping_n_s_per_m, 0.0);
+        assert!(o.telemetry.observed_energy_j > 0.0);
+    }
+    let o = pr.step();
+    // Credited up to the cap, and the force is eq. 10 untouched.
+    assert_relative_eq!(
+        o.telemetry.observed_energy_j,
+        cfg.force.passivity.max_stored_energy_j
+    );
+    assert_relative_eq!(o.force.force_n.norm(), 0.5, epsilon = 1e-6);
+}
+
+#[test]
+fn the_observer_is_idle_while_disengaged_and_restarts_at_each_engagement() {
+    let cfg = port_config(true, 3.0);
+    let mut pr = PortRig::new(cfg, 1.0);
+    for _ in 0..100 {
+        pr.step();
+    }
+    // Released: no force, nothing observed, nothing injected.
+    let o = pr.rig.tick(sample(pr.q, false, false));
+    assert!(o.events.contains(ControlEvent::Disengaged));
+    assert_eq!(o.force.force_n, Vector3::zeros());
+    assert_eq!(o.telemetry.observed_energy_j, 0.0);
+    assert_eq!(o.telemetry.injected_damping_n_s_per_m, 0.0);
+    assert!(!o.telemetry.passivity_active);
+    // Moving while disengaged changes nothing.
+    for k in 0..50 {
+        let mut q = pr.q;
+        q[0] += k as f64 * 1e-3;
+        let o = pr.rig.tick(sample(q, false, false));
+        assert_eq!(o.telemetry.observed_energy_j, 0.0);
+        assert!(!o.telemetry.passivity_active);
+    }
+    // Engaged again: the gain starts at zero and the energy at the initial credit.
+    let o = pr.rig.tick(sample(pr.q, true, false));
+    assert!(o.events.contains(ControlEvent::Engaged));
+    assert_eq!(
+        o.telemetry.observed_energy_j,
+        cfg.force.passivity.initial_energy_j
+    );
+}
+
+#[test]
+fn plain_eq10_is_selectable() {
+    let mut cfg = ControlConfig::default();
+    cfg.force.damping.enabled = false;
+    cfg.force.passivity.enabled = false;
+    let mut rig = Rig::new(cfg);
+    rig.engage();
+    // A 200 ms round trip that the scheduled damping would answer with its maximum.
+    let mut sent: Vec<(u64, u64)> = Vec::new();
+    let mut out = None;
+    for _ in 0..800 {
+        let o = rig.tick(sample(HOME_Q, true, false));
+        assert!(!o.events.contains(ControlEvent::DampingSaturated));
+        let c = o.command.unwrap();
+        sent.push((c.seq, c.sent_ns));
+        if sent.len() > 200 {
+            let (seq, t) = sent[sent.len() - 201];
+            rig.deliver(state(seq, t, [0.002, 0.0, 0.0]));
+        }
+        out = Some(o);
+    }
+    let t = out.unwrap().telemetry;
+    assert!(t.rtt_estimate_s > 0.2);
+    assert_eq!(t.damping_n_s_per_m, 0.0);
+    assert_eq!(t.stiffness_scale, 1.0);
+    assert_eq!(t.injected_damping_n_s_per_m, 0.0);
+    let k_dev = cfg.force.k_f_n_per_m * device_stiffness_per_k_f(&cfg.mapping, 1.0);
+    let s = DampingSchedule::schedule(&cfg.force.damping, k_dev, 0.2);
+    assert_eq!(
+        (s.damping_n_s_per_m, s.stiffness_scale, s.saturated),
+        (0.0, 1.0, false)
+    );
+    // The same link with the schedule on saturates it.
+    cfg.force.damping.enabled = true;
+    assert!(DampingSchedule::schedule(&cfg.force.damping, k_dev, 0.2).saturated);
+}

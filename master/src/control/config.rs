@@ -4,6 +4,8 @@ use teleop_kinematics::mapping::WorkspaceMapping;
 use teleop_kinematics::omni::OmniCalibration;
 use teleop_protocol::common::ControlMode;
 
+use super::passivity::PassivityConfig;
+
 /// Which "desired position" equation (10) compares the slave with.
 ///
 /// The paper renders `K_f (x_s − x_d)` on one computer, where the slave position and the
@@ -43,6 +45,10 @@ impl DesiredVariant {
 /// Damping scheduled from the measured round trip: `B = factor · K_dev · (τ + lag)`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DampingConfig {
+    /// Schedule the damping from the round trip (default true). When false the damping is
+    /// `min_n_s_per_m` and the stiffness is never lowered: with the passivity observer also
+    /// off, this is plain eq. 10, for comparisons.
+    pub enabled: bool,
     /// Passivity factor (≥ 0.2172 for a passive master port; default 0.22).
     pub passivity_factor: f64,
     /// Servo lag of the slave added to the measured round trip, s.
@@ -61,6 +67,7 @@ pub struct DampingConfig {
 impl Default for DampingConfig {
     fn default() -> Self {
         DampingConfig {
+            enabled: true,
             passivity_factor: 0.22,
             servo_lag_s: 0.01,
             min_n_s_per_m: 0.0,
@@ -88,6 +95,8 @@ pub struct ForceConfig {
     pub state_timeout_s: f64,
     /// Damping scheduling.
     pub damping: DampingConfig,
+    /// Time-domain passivity observer/controller at the device port.
+    pub passivity: PassivityConfig,
 }
 
 impl Default for ForceConfig {
@@ -100,6 +109,7 @@ impl Default for ForceConfig {
             fade_s: 0.05,
             state_timeout_s: 0.1,
             damping: DampingConfig::default(),
+            passivity: PassivityConfig::default(),
         }
     }
 }
@@ -248,6 +258,25 @@ impl ControlConfig {
             d.rtt_decay_s,
             d.rtt_decay_s > 0.0,
             "must be positive",
+        )?;
+        check(
+            "force.passivity.max_damping_n_s_per_m",
+            f.passivity.max_damping_n_s_per_m,
+            f.passivity.max_damping_n_s_per_m >= 0.0,
+            "must not be negative",
+        )?;
+        check(
+            "force.passivity.max_stored_energy_j",
+            f.passivity.max_stored_energy_j,
+            f.passivity.max_stored_energy_j > 0.0,
+            "must be positive",
+        )?;
+        check(
+            "force.passivity.initial_energy_j",
+            f.passivity.initial_energy_j,
+            f.passivity.initial_energy_j >= 0.0
+                && f.passivity.initial_energy_j <= f.passivity.max_stored_energy_j,
+            "must be in [0, max_stored_energy_j]",
         )?;
         check(
             "force.damping.velocity_cutoff_hz",

@@ -5,7 +5,8 @@
 //!   ─eq. 3─▶ Baxter axes, mm ─eq. 5─▶ mapped pose (slave base frame)
 //!   ─clutch offset, motion scale─▶ Command.pose
 //! slave State.position_error_m ─eq. 10 (echoed or current x_d)─▶ slave-frame force
-//!   ─(−δ, eq. 3⁻¹)─▶ device axes ─+ damping −B·v─▶ × gain (ramp/fade) ─clamp─▶ force
+//!   ─(−δ, eq. 3⁻¹)─▶ device axes ─+ damping −B·v─▶ × gain (ramp/fade) ─clamp─▶
+//!   ─passivity observer (+ −α·v when the port's energy goes negative)─▶ force
 //! ```
 //!
 //! The controller holds no clock, thread or socket: the shell (the haptic loop, a device's
@@ -24,6 +25,7 @@
 mod config;
 mod events;
 mod history;
+pub mod passivity;
 mod render;
 
 pub use config::{
@@ -32,6 +34,7 @@ pub use config::{
 };
 pub use events::{ControlEvent, ControlEvents};
 pub use history::HISTORY_LEN;
+pub use passivity::{PassivityConfig, PassivityObserver, PassivityStep};
 pub use render::DampingSchedule;
 
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
@@ -121,6 +124,13 @@ pub struct Telemetry {
     pub state_usable: bool,
     /// Filtered stylus velocity, device axes, m/s.
     pub stylus_velocity_m_s: Vector3<f64>,
+    /// Energy the device port absorbed from the operator since the engagement began, J
+    /// (the passivity observer's; negative means the master gave out energy).
+    pub observed_energy_j: f64,
+    /// Damping the passivity controller injected this tick, N·s/m.
+    pub injected_damping_n_s_per_m: f64,
+    /// Whether the passivity controller injected damping this tick.
+    pub passivity_active: bool,
     /// The mapping chain of this tick (when the sample was valid).
     pub mapped: Option<Mapped>,
     /// Desired position sent this tick, slave base frame, m.
@@ -236,6 +246,20 @@ impl Controller {
     /// Peak force actually used, N.
     pub fn max_force_n(&self) -> f64 {
         self.max_force_n
+    }
+
+    /// Lowers the passivity controller's damping ceiling to what the device reports it can
+    /// render (`HD_NOMINAL_MAX_DAMPING`, converted to N·s/m); a higher or invalid value is
+    /// ignored.
+    pub fn limit_max_damping(&mut self, device_max_damping_n_s_per_m: f64) {
+        self.renderer
+            .observer_mut()
+            .limit_max_damping(device_max_damping_n_s_per_m);
+    }
+
+    /// The passivity controller's damping ceiling in use, N·s/m.
+    pub fn max_injected_damping_n_s_per_m(&self) -> f64 {
+        self.renderer.observer().config().max_damping_n_s_per_m
     }
 
     /// Current engagement.
@@ -411,6 +435,9 @@ impl Controller {
                 state_age_s,
                 state_usable: usable,
                 stylus_velocity_m_s: out.velocity_m_s,
+                observed_energy_j: out.passivity.energy_j,
+                injected_damping_n_s_per_m: out.passivity.damping_n_s_per_m,
+                passivity_active: out.passivity.active,
                 mapped,
                 target_m: command.map(|c| Point3::from(c.pose.position_m)),
             },

@@ -1,5 +1,5 @@
 //! Force rendering: equation (10), gain shaping (ramp in, fade out), delay-scheduled
-//! damping, clamping.
+//! damping, clamping, then the passivity observer/controller ([`super::passivity`]).
 
 use nalgebra::{Point3, Vector3};
 use teleop_kinematics::frames::baxter_to_omni_vector;
@@ -9,6 +9,7 @@ use teleop_protocol::slave_to_master::State;
 use super::config::{DampingConfig, DesiredVariant, ForceConfig};
 use super::events::{ControlEvent, ControlEvents};
 use super::history::TargetHistory;
+use super::passivity::{PassivityObserver, PassivityStep};
 
 /// Damping chosen for a round trip.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -25,7 +26,15 @@ impl DampingSchedule {
     /// `B = max(min, factor · K_dev · (τ + lag))`. When that exceeds `max`, `B = max` and the
     /// spring is scaled down by `max / B_needed`, so that `B ≥ factor · K_effective · (τ + lag)`
     /// holds in every case (the delayed spring stays passive).
+    /// With scheduling disabled, `B = min` and the spring is left alone.
     pub fn schedule(cfg: &DampingConfig, k_dev_n_per_m: f64, rtt_s: f64) -> DampingSchedule {
+        if !cfg.enabled {
+            return DampingSchedule {
+                damping_n_s_per_m: cfg.min_n_s_per_m,
+                stiffness_scale: 1.0,
+                saturated: false,
+            };
+        }
         let tau = rtt_s.max(0.0) + cfg.servo_lag_s;
         let needed = cfg.passivity_factor * k_dev_n_per_m * tau;
         if needed > cfg.max_n_s_per_m {
@@ -63,6 +72,7 @@ pub(crate) struct RenderOutput {
     pub(crate) damping_force_n: Vector3<f64>,
     pub(crate) damping: DampingSchedule,
     pub(crate) velocity_m_s: Vector3<f64>,
+    pub(crate) passivity: PassivityStep,
 }
 
 #[derive(Debug, Clone)]
@@ -75,6 +85,7 @@ pub(crate) struct ForceRenderer {
     rtt_estimate_s: f64,
     rtt_seen: bool,
     spring_n: Vector3<f64>,
+    observer: PassivityObserver,
 }
 
 impl ForceRenderer {
@@ -88,12 +99,24 @@ impl ForceRenderer {
             rtt_estimate_s: 0.0,
             rtt_seen: false,
             spring_n: Vector3::zeros(),
+            observer: PassivityObserver::new(cfg.passivity),
         }
     }
 
+    /// A new engagement: the gain ramps in from zero and the observer starts from zero
+    /// stored energy.
     pub(crate) fn reset_gain(&mut self) {
         self.gain = 0.0;
         self.spring_n = Vector3::zeros();
+        self.observer.reset();
+    }
+
+    pub(crate) fn observer(&self) -> &PassivityObserver {
+        &self.observer
+    }
+
+    pub(crate) fn observer_mut(&mut self) -> &mut PassivityObserver {
+        &mut self.observer
     }
 
     pub(crate) fn rtt_estimate_s(&self) -> f64 {
@@ -128,13 +151,15 @@ impl ForceRenderer {
             .min(0.05);
         self.last_now_ns = Some(input.now_ns);
 
-        // Stylus velocity: finite difference, first-order low-pass.
+        // Stylus velocity: finite difference (for the port energy), and its first-order
+        // low-pass (for the scheduled damping).
+        let mut raw_velocity_m_s = Vector3::zeros();
         match (input.stylus_device_m, self.last_stylus_m) {
             (Some(p), Some(prev)) if dt_s > 0.0 => {
-                let raw = (p - prev) / dt_s;
+                raw_velocity_m_s = (p - prev) / dt_s;
                 let tc = 1.0 / (core::f64::consts::TAU * self.cfg.damping.velocity_cutoff_hz);
                 let a = dt_s / (dt_s + tc);
-                self.velocity_m_s += (raw - self.velocity_m_s) * a;
+                self.velocity_m_s += (raw_velocity_m_s - self.velocity_m_s) * a;
             }
             (None, _) => self.velocity_m_s = Vector3::zeros(),
             _ => {}
@@ -159,6 +184,7 @@ impl ForceRenderer {
                 damping_force_n: Vector3::zeros(),
                 damping,
                 velocity_m_s: self.velocity_m_s,
+                passivity: self.observer.idle(),
             };
         }
 
@@ -203,8 +229,12 @@ impl ForceRenderer {
             force *= input.max_force_n / norm;
             events.insert(ControlEvent::ForceClamped);
         }
+        let passivity = self
+            .observer
+            .step(&force, &raw_velocity_m_s, dt_s, input.max_force_n);
         RenderOutput {
-            force_n: force,
+            force_n: passivity.force_n,
+            passivity,
             gain: self.gain,
             spring_force_n: self.spring_n,
             damping_force_n: damping_n,
