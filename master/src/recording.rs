@@ -9,8 +9,9 @@
 //! the link statistics periodically, off the haptic thread.
 //!
 //! Channels: commands the controller issued ([`TOPIC_COMMAND`], stamped with their send time;
-//! the network side publishes the newest at `command_rate_hz`), states received
-//! ([`TOPIC_STATE`], stamped with their arrival time), forces rendered ([`TOPIC_FORCE`]),
+//! the network side publishes the newest at `command_rate_hz`), the states the servo took
+//! from its mailbox ([`TOPIC_STATE`], stamped with their arrival time; a state replaced
+//! before the next tick read it is not recorded), forces rendered ([`TOPIC_FORCE`]),
 //! device samples ([`TOPIC_DEVICE`]), engagement changes ([`TOPIC_ENGAGEMENT`]) and link
 //! statistics ([`TOPIC_LINK`]).
 
