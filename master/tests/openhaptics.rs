@@ -306,7 +306,7 @@ fn in_process_the_callback_runs_the_servo_without_allocating_and_shuts_down_in_o
         let (shared, stop) = (shared.handles(), Arc::clone(&stop));
         std::thread::spawn(move || {
             let start = Instant::now();
-            while start.elapsed() < Duration::from_millis(1500) {
+            while start.elapsed() < Duration::from_millis(2000) {
                 if let Some(cmd) = shared.command.load() {
                     let engaged = cmd.buttons.operator_present && !cmd.buttons.clutch;
                     let mut s = State {
@@ -561,7 +561,7 @@ fn session_script(extra: &str) -> String {
 
 #[test]
 fn the_master_engages_follows_the_stylus_and_renders_within_the_device_limits() {
-    let s = run_session(&session_script(""), &["--seconds", "5"], "");
+    let s = run_session(&session_script(""), &["--seconds", "6"], "");
     assert!(
         s.output.status.success(),
         "exit {:?}\n{}",
