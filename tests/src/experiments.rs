@@ -7,9 +7,19 @@
 //! - **B, haptic feedback**: the force must be proportional to the position error and point
 //!   toward the manipulator. We report the fitted gain against `K_f`, the correlation of force
 //!   and error magnitudes, and the worst angle between force and error directions.
+//! - **stability** (ours, not in the paper): after a quick move the operator's hand holds
+//!   still, at 0, 50, 100 and 200 ms of round trip; plain eq. 10 against our rendering
+//!   (RTT-scheduled damping and the passivity controller): settling time, residual motion,
+//!   the observer's energy, and the drag felt in free motion (the price of passivity).
 
 use crate::figures::{self, TraceSample};
-use crate::harness::{self, ArmBackend, FeedbackSample, ModeName, RunMetrics, RunResult, Scenario};
+use crate::harness::stability::{
+    drag_report, hold_report, hold_scenario, DragReport, HoldCriteria, HoldReport, Rendering,
+};
+use crate::harness::{
+    self, ArmBackend, DesiredName, FeedbackSample, HandScenario, ModeName, RunMetrics, RunResult,
+    Scenario,
+};
 use anyhow::Context;
 use nalgebra::{Point3, Vector3};
 use std::path::{Path, PathBuf};
@@ -22,7 +32,7 @@ use teleop_record::messages::{CommandRecord, StateRecord, TOPIC_COMMAND, TOPIC_S
 use teleop_record::{RecorderBuilder, RecorderConfig};
 
 /// The experiments by name.
-pub const EXPERIMENTS: [&str; 3] = ["a", "a-joint", "b"];
+pub const EXPERIMENTS: [&str; 4] = ["a", "a-joint", "b", "stability"];
 
 /// The scenario of a named experiment.
 pub fn scenario(name: &str) -> anyhow::Result<Scenario> {
@@ -42,6 +52,9 @@ pub fn scenario(name: &str) -> anyhow::Result<Scenario> {
             arm: ArmBackend::Physics,
             ..Scenario::default()
         },
+        "stability" => anyhow::bail!(
+            "experiment `stability` is a set of runs: use `run_stability` (teleop-lab experiment stability)"
+        ),
         other => anyhow::bail!(
             "unknown experiment `{other}`; known: {}",
             EXPERIMENTS.join(", ")
@@ -336,4 +349,233 @@ mod tests {
         assert!(r.worst_angle_deg < 1e-3);
         assert!(r.clamped > 0, "large errors hit the 3.3 N clamp");
     }
+}
+
+/// Round trips of the stability experiment, s.
+pub const STABILITY_RTTS_S: [f64; 4] = [0.0, 0.05, 0.1, 0.2];
+
+/// One run of the stability experiment.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct StabilityRow {
+    /// Eq. 10 variant: `current` (the delayed spring) or `echoed` (the default).
+    pub desired: &'static str,
+    /// Emulated round trip, ms.
+    pub rtt_ms: f64,
+    /// How the master rendered.
+    pub rendering: Rendering,
+    /// Round trip the master measured at the end, ms.
+    pub measured_rtt_ms: f64,
+    /// Damping the schedule chose for it, N·s/m.
+    pub scheduled_damping_n_s_per_m: f64,
+    /// Stiffness scale the schedule chose (1 unless the damping saturated).
+    pub stiffness_scale: f64,
+    /// After the hand stopped.
+    pub hold: HoldReport,
+    /// During the move.
+    pub drag: DragReport,
+}
+
+/// The stability experiment's results.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct StabilityReport {
+    /// The operator's grip.
+    pub hand: HandScenario,
+    /// The stylus is at rest below this speed, m/s.
+    pub rest_speed_m_s: f64,
+    /// Every run.
+    pub rows: Vec<StabilityRow>,
+    /// Files written.
+    pub files: Vec<PathBuf>,
+}
+
+impl StabilityReport {
+    /// The row of a variant, delay and rendering.
+    pub fn row(&self, desired: &str, rtt_s: f64, rendering: Rendering) -> Option<&StabilityRow> {
+        self.rows.iter().find(|r| {
+            r.desired == desired
+                && (r.rtt_ms - rtt_s * 1e3).abs() < 1e-6
+                && r.rendering == rendering
+        })
+    }
+}
+
+fn desired_name(d: DesiredName) -> &'static str {
+    match d {
+        DesiredName::Echoed => "echoed",
+        DesiredName::Current => "current",
+    }
+}
+
+/// Runs the stability experiment (both eq. 10 variants, every delay, every rendering) and
+/// writes its metrics JSON and figures into `out`.
+pub fn run_stability(out: &Path) -> anyhow::Result<StabilityReport> {
+    use teleop_master::control::{device_stiffness_per_k_f, DampingSchedule};
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let criteria = HoldCriteria::default();
+    let mut rows = Vec::new();
+    let mut speed_panels = Vec::new();
+    for desired in [DesiredName::Current, DesiredName::Echoed] {
+        for rtt_s in STABILITY_RTTS_S {
+            let mut series = Vec::new();
+            for rendering in Rendering::ALL {
+                let scenario = Scenario {
+                    desired,
+                    ..hold_scenario(rtt_s, rendering)
+                };
+                let result = harness::run(&scenario)
+                    .with_context(|| format!("running `{}`", scenario.name))?;
+                let master = scenario.master_config();
+                let k_dev = master.force.k_f_n_per_m
+                    * device_stiffness_per_k_f(&master.mapping, master.motion_scale);
+                let schedule = DampingSchedule::schedule(
+                    &master.force.damping,
+                    k_dev,
+                    result.metrics.final_rtt_estimate_s,
+                );
+                if desired == DesiredName::Current
+                    && matches!(rendering, Rendering::Plain | Rendering::Passive)
+                {
+                    series.push(figures::Series {
+                        label: rendering.as_str().into(),
+                        points: result
+                            .stylus
+                            .iter()
+                            .filter(|s| s.t_s >= scenario.move_hold.start_s - 0.5)
+                            .step_by(2)
+                            .map(|s| (s.t_s, s.speed_m_s))
+                            .collect(),
+                        markers: false,
+                    });
+                }
+                rows.push(StabilityRow {
+                    desired: desired_name(desired),
+                    rtt_ms: rtt_s * 1e3,
+                    rendering,
+                    measured_rtt_ms: result.metrics.final_rtt_estimate_s * 1e3,
+                    scheduled_damping_n_s_per_m: schedule.damping_n_s_per_m,
+                    stiffness_scale: schedule.stiffness_scale,
+                    hold: hold_report(&result, &scenario.move_hold, &criteria),
+                    drag: drag_report(&result, &scenario.move_hold, &criteria),
+                });
+            }
+            if desired == DesiredName::Current {
+                speed_panels.push(figures::Panel {
+                    caption: format!("{:.0} ms round trip", rtt_s * 1e3),
+                    x_desc: "time (s); the hand stops at 2.4 s".into(),
+                    y_desc: "stylus speed (m/s)".into(),
+                    series,
+                });
+            }
+        }
+    }
+    let mut report = StabilityReport {
+        hand: hold_scenario(0.0, Rendering::Plain).hand,
+        rest_speed_m_s: criteria.rest_speed_m_s,
+        rows,
+        files: Vec::new(),
+    };
+    let speed = out.join("stability-speed.svg");
+    figures::panels(
+        &speed,
+        "Move 40 mm, then hold still: stylus speed, plain eq. 10 against ours (current variant)",
+        2,
+        &speed_panels,
+    )?;
+    type Value<'a> = &'a dyn Fn(&StabilityRow) -> f64;
+    let per_delay = |desired: &str, rendering: Rendering, f: Value<'_>| figures::Series {
+        label: format!("{desired}, {}", rendering.as_str()),
+        points: STABILITY_RTTS_S
+            .iter()
+            .filter_map(|&rtt| report.row(desired, rtt, rendering))
+            .map(|r| (r.rtt_ms, f(r)))
+            .collect(),
+        markers: true,
+    };
+    let drag = |r: &StabilityRow| r.drag.mean_drag_n;
+    let residual = |r: &StabilityRow| r.hold.final_peak_speed_m_s * 1e3;
+    let drag_panels = [
+        figures::Panel {
+            caption: "drag felt in free motion, ours".into(),
+            x_desc: "round trip (ms)".into(),
+            y_desc: "mean force against the motion (N)".into(),
+            series: vec![
+                per_delay("current", Rendering::Passive, &drag),
+                per_delay("echoed", Rendering::Passive, &drag),
+            ],
+        },
+        figures::Panel {
+            caption: "residual motion in the last second of the hold".into(),
+            x_desc: "round trip (ms)".into(),
+            y_desc: "peak stylus speed (mm/s)".into(),
+            series: vec![
+                per_delay("current", Rendering::Plain, &residual),
+                per_delay("current", Rendering::Passive, &residual),
+                per_delay("echoed", Rendering::Plain, &residual),
+                per_delay("echoed", Rendering::Passive, &residual),
+            ],
+        },
+    ];
+    let drag_path = out.join("stability-drag.svg");
+    figures::panels(
+        &drag_path,
+        "The price of passivity: drag against delay, and what it buys",
+        2,
+        &drag_panels,
+    )?;
+    let metrics = out.join("experiment-stability.json");
+    report.files = vec![speed, drag_path, metrics.clone()];
+    std::fs::write(&metrics, serde_json::to_vec_pretty(&report)?)?;
+    Ok(report)
+}
+
+/// Markdown tables of the stability experiment, one per eq. 10 variant.
+pub fn describe_stability(r: &StabilityReport) -> String {
+    let mut s = format!(
+        "Move 40 mm in 0.4 s, then hold still 6 s; hand {:.2} kg, {:.0} N/m, {:.1} N s/m; at rest below {:.0} mm/s\n",
+        r.hand.mass_kg,
+        r.hand.stiffness_n_per_m,
+        r.hand.damping_n_s_per_m,
+        r.rest_speed_m_s * 1e3
+    );
+    let settle = |row: Option<&StabilityRow>| {
+        row.map_or("-".to_string(), |x| {
+            x.hold.settling_time_s.map_or_else(
+                || format!("never ({:.0} mm/s)", x.hold.final_peak_speed_m_s * 1e3),
+                |t| format!("{t:.2} s"),
+            )
+        })
+    };
+    let drag = |row: Option<&StabilityRow>| {
+        row.map_or("-".to_string(), |x| {
+            format!("{:.2} ({:.1})", x.drag.mean_drag_n, x.drag.drag_n_s_per_m)
+        })
+    };
+    for desired in ["current", "echoed"] {
+        s.push_str(&format!(
+            "\n`{desired}` variant of eq. 10\n\n| RTT | plain eq. 10: at rest after | ours: at rest after | ours: observer energy at end | ours: B (N s/m), K scale | drag, ours: N (N s/m) | drag, plain: N (N s/m) | RTT damping only | observer only |\n|---|---|---|---|---|---|---|---|---|\n"
+        ));
+        for rtt in STABILITY_RTTS_S {
+            let plain = r.row(desired, rtt, Rendering::Plain);
+            let ours = r.row(desired, rtt, Rendering::Passive);
+            s.push_str(&format!(
+                "| {:.0} ms | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+                rtt * 1e3,
+                settle(plain),
+                settle(ours),
+                ours.map_or("-".into(), |x| format!(
+                    "{:.1} mJ",
+                    x.hold.final_observed_energy_j * 1e3
+                )),
+                ours.map_or("-".into(), |x| format!(
+                    "{:.2}, {:.2}",
+                    x.scheduled_damping_n_s_per_m, x.stiffness_scale
+                )),
+                drag(ours),
+                drag(plain),
+                settle(r.row(desired, rtt, Rendering::ScheduleOnly)),
+                settle(r.row(desired, rtt, Rendering::ObserverOnly)),
+            ));
+        }
+    }
+    s
 }

@@ -424,6 +424,110 @@ pub fn rtt_histogram(path: &Path, rtt_us: &[f64]) -> Result<(), FigureError> {
     root.present().map_err(draw_err(FIG))
 }
 
+/// One line of a [`panels`] figure.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Series {
+    /// Legend label.
+    pub label: String,
+    /// Points, in the panel's units.
+    pub points: Vec<(f64, f64)>,
+    /// Draw markers at the points (for a few points, e.g. one per delay).
+    pub markers: bool,
+}
+
+/// One panel of a [`panels`] figure.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Panel {
+    /// Caption.
+    pub caption: String,
+    /// X axis quantity and unit.
+    pub x_desc: String,
+    /// Y axis quantity and unit.
+    pub y_desc: String,
+    /// The lines.
+    pub series: Vec<Series>,
+}
+
+const SERIES_COLORS: [RGBColor; 4] = [
+    FORCE_COLOR,
+    MASTER_COLOR,
+    SLAVE_COLOR,
+    RGBColor(148, 103, 189),
+];
+
+/// Panels side by side (`columns` per row), each with its own axes and legend: the
+/// stability experiment's stylus speed over time per delay, and drag against delay.
+pub fn panels(
+    path: &Path,
+    title: &str,
+    columns: usize,
+    panels: &[Panel],
+) -> Result<(), FigureError> {
+    const FIG: &str = "panels";
+    if panels.is_empty()
+        || panels
+            .iter()
+            .all(|p| p.series.iter().all(|s| s.points.is_empty()))
+    {
+        return Err(FigureError::Empty { figure: FIG });
+    }
+    let columns = columns.clamp(1, panels.len());
+    let rows = panels.len().div_ceil(columns);
+    let root = svg_root(path, (560 * columns as u32, 420 * rows as u32 + 40));
+    let area = titled(&root, title, FIG)?;
+    let cells = area.split_evenly((rows, columns));
+    for (cell, panel) in cells.iter().zip(panels) {
+        let all = panel.series.iter().flat_map(|s| s.points.iter().copied());
+        let Some(((x0, x1), (y0, y1))) = bounds(all) else {
+            continue;
+        };
+        let mut chart = ChartBuilder::on(cell)
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(60)
+            .caption(&panel.caption, ("sans-serif", 18))
+            .build_cartesian_2d(x0..x1, y0..y1)
+            .map_err(draw_err(FIG))?;
+        chart
+            .configure_mesh()
+            .x_desc(&panel.x_desc)
+            .y_desc(&panel.y_desc)
+            .draw()
+            .map_err(draw_err(FIG))?;
+        for (k, series) in panel.series.iter().enumerate() {
+            let color = SERIES_COLORS[k % SERIES_COLORS.len()];
+            chart
+                .draw_series(LineSeries::new(
+                    series.points.iter().copied(),
+                    color.stroke_width(2),
+                ))
+                .map_err(draw_err(FIG))?
+                .label(series.label.as_str())
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(3))
+                });
+            if series.markers {
+                chart
+                    .draw_series(
+                        series
+                            .points
+                            .iter()
+                            .map(|&p| Circle::new(p, 4, color.filled())),
+                    )
+                    .map_err(draw_err(FIG))?;
+            }
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .background_style(WHITE.mix(0.7))
+            .border_style(BLACK)
+            .draw()
+            .map_err(draw_err(FIG))?;
+    }
+    root.present().map_err(draw_err(FIG))
+}
+
 /// Writes Fig. 8, Fig. 9 and the error/force plot of `trace` into `dir`; returns the paths.
 pub fn trace_figures(dir: &Path, trace: &[TraceSample]) -> Result<Vec<PathBuf>, FigureError> {
     let fig8 = dir.join("fig8-trajectories.svg");
@@ -482,6 +586,45 @@ mod tests {
         assert!(std::fs::read_to_string(&h).unwrap().contains("p99"));
         let clouds = dir.path().join("fig6.svg");
         workspace_clouds(&clouds, &[[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]], &[[0.5; 3]]).unwrap();
+    }
+
+    #[test]
+    fn panels_are_drawn_with_their_axes_and_refuse_no_data() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("p.svg");
+        let panel = |caption: &str| Panel {
+            caption: caption.into(),
+            x_desc: "time (s)".into(),
+            y_desc: "stylus speed (m/s)".into(),
+            series: vec![
+                Series {
+                    label: "plain".into(),
+                    points: (0..100)
+                        .map(|i| (i as f64 * 0.01, (i as f64).sin()))
+                        .collect(),
+                    markers: false,
+                },
+                Series {
+                    label: "ours".into(),
+                    points: vec![(0.0, 0.0), (1.0, 0.5)],
+                    markers: true,
+                },
+            ],
+        };
+        panels(
+            &path,
+            "speed",
+            2,
+            &[panel("0 ms"), panel("50 ms"), panel("100 ms")],
+        )
+        .unwrap();
+        let svg = std::fs::read_to_string(&path).unwrap();
+        assert!(svg.contains("stylus speed (m/s)") && svg.contains("100 ms"));
+        let empty = Panel {
+            series: vec![],
+            ..panel("none")
+        };
+        assert!(panels(&path, "none", 1, &[empty]).is_err());
     }
 
     #[test]

@@ -13,9 +13,13 @@
 //! jitter and the network stack's own latency (the real-process tests cover those).
 
 mod scenario;
+pub mod stability;
 
 pub use self::FeedbackSample as Feedback;
-pub use scenario::{ArmBackend, DesiredName, LinkScenario, ModeName, Scenario, ScenarioError};
+pub use scenario::{
+    ArmBackend, DesiredName, HandScenario, LinkScenario, ModeName, MoveHold, Scenario,
+    ScenarioError,
+};
 
 use crate::figures::TraceSample;
 use crate::link_model::VirtualLink;
@@ -102,18 +106,32 @@ pub struct FeedbackSample {
 }
 
 /// The operator's side of one master tick.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct StylusSample {
     /// Time, s.
     pub t_s: f64,
     /// Stylus position, device axes, m.
     pub position_m: [f64; 3],
+    /// Stylus velocity (the hand model's, exact), device axes, m/s.
+    pub velocity_m_s: [f64; 3],
     /// Stylus speed, m/s.
     pub speed_m_s: f64,
+    /// Force acting on the stylus after this tick (as the device clamps it), device axes, N.
+    pub force_vec_n: [f64; 3],
     /// Force written, N (norm).
     pub force_n: f64,
     /// Master engaged.
     pub engaged: bool,
+    /// The master's passivity observer: energy its port absorbed since engaging, J.
+    pub observed_energy_j: f64,
+    /// Damping the master's passivity controller injected this tick, N·s/m.
+    pub injected_damping_n_s_per_m: f64,
+    /// Whether it injected any.
+    pub passivity_active: bool,
+    /// The exact energy the operator put into the device since the master engaged, J:
+    /// `Σ −f · Δx` with the force held between ticks and the hand model's own motion, an
+    /// independent check of the observer's bookkeeping.
+    pub port_energy_j: f64,
 }
 
 enum SimulatedArm {
@@ -209,6 +227,7 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
     let mut err_sq_sum = 0.0f64;
     let mut prev_mode = SlaveMode::Disabled;
     let k_f = master_cfg.force.k_f_n_per_m;
+    let mut port_energy_j = 0.0f64;
 
     let mut t = 0u64;
     while t <= end_ns {
@@ -283,7 +302,12 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
             let version = master_mailbox.map_or(1, |(v, _)| v + 1);
             master_mailbox = Some((version, state));
         }
+        let before_m = device.stylus_position_m();
         device.advance_to(t);
+        // The force written last tick acted, unchanged, during the motion just integrated.
+        port_energy_j -= device
+            .applied_force_n()
+            .dot(&(device.stylus_position_m() - before_m));
         let out = master.step(&ControlInput {
             sample: device.sample(),
             state: master_mailbox,
@@ -307,12 +331,22 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
             force_sum += force_norm;
             force_ticks += 1;
         }
+        if !engaged {
+            // Same reset rule as the master's observer: energy counts from the engagement.
+            port_energy_j = 0.0;
+        }
         stylus.push(StylusSample {
             t_s: t as f64 / NS_PER_S,
             position_m: device.stylus_position_m().coords.into(),
+            velocity_m_s: device.stylus_velocity_m_s().into(),
             speed_m_s: device.stylus_velocity_m_s().norm(),
+            force_vec_n: device.applied_force_n().into(),
             force_n: force_norm,
             engaged,
+            observed_energy_j: out.telemetry.observed_energy_j,
+            injected_damping_n_s_per_m: out.telemetry.injected_damping_n_s_per_m,
+            passivity_active: out.telemetry.passivity_active,
+            port_energy_j,
         });
         if let Some(cmd) = out.command {
             if master_ticks.is_multiple_of(command_every) {

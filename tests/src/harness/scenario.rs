@@ -3,9 +3,11 @@
 //! rerun bit for bit.
 
 use crate::link_model::Impairment;
+use nalgebra::Vector3;
 use serde::Deserialize;
 use teleop_master::control::{ControlConfig as MasterConfig, DesiredVariant};
-use teleop_master::device::sim::script::Script;
+use teleop_master::device::sim::hand::HandParams;
+use teleop_master::device::sim::script::{ExperimentA, Motion, Script};
 use teleop_master::device::sim::SimConfig as DeviceConfig;
 use teleop_protocol::ControlMode;
 use teleop_slave::arm::sim::{Scene, SimConfig as ArmSimConfig};
@@ -52,7 +54,8 @@ pub struct Scenario {
     pub duration_s: f64,
     /// Seed of the link and the operator's tremor.
     pub seed: u64,
-    /// Operator script (`experiment-a`, `circle`, `figure-eight`, `push-down`, …).
+    /// Operator script (`experiment-a`, `circle`, `figure-eight`, `push-down`, `hold`,
+    /// `move-hold`).
     pub script: String,
     /// `task-space` (CLIK) or `joint-space` (direct angle mapping).
     pub mode: ModeName,
@@ -70,14 +73,127 @@ pub struct Scenario {
     pub k_f_n_per_m: f64,
     /// Which desired position eq. 10 uses: `echoed` or `current`.
     pub desired: DesiredName,
-    /// Damping scheduled from the RTT (`B ≥ factor·K_f·τ`); 0 renders plain eq. 10.
+    /// Factor of the damping scheduled from the RTT (`B ≥ factor·K_dev·τ`, at least 0.2172).
     pub passivity_factor: f64,
+    /// Schedule the master's damping from the round trip (false: no damping, full stiffness).
+    /// With `passivity_observer = false` too, the master renders plain eq. 10.
+    pub damping_schedule: bool,
+    /// The master's time-domain passivity controller injects damping when the observed port
+    /// energy goes negative (false: it only observes).
+    pub passivity_observer: bool,
+    /// Largest energy the passivity observer credits the port with, J.
+    pub passivity_max_stored_energy_j: f64,
+    /// The operator's hand holding the stylus.
+    pub hand: HandScenario,
+    /// Parameters of the `move-hold` script.
+    pub move_hold: MoveHold,
     /// Amplitude of the operator's tremor, N.
     pub tremor_force_n: f64,
     /// The link.
     pub link: LinkScenario,
     /// The scene around the arm (physics backend).
     pub scene: Option<Scene>,
+}
+
+/// The operator's hand: a mass pulled toward the scripted position by a spring and a damper
+/// ([`HandParams`]); a light grip has little of either.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, serde::Serialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct HandScenario {
+    /// Effective mass of hand and stylus, kg.
+    pub mass_kg: f64,
+    /// Grip stiffness, N/m.
+    pub stiffness_n_per_m: f64,
+    /// Grip damping, N·s/m.
+    pub damping_n_s_per_m: f64,
+}
+
+impl Default for HandScenario {
+    fn default() -> Self {
+        let h = HandParams::default();
+        Self {
+            mass_kg: h.mass_kg,
+            stiffness_n_per_m: h.stiffness_n_per_m,
+            damping_n_s_per_m: h.damping_n_s_per_m,
+        }
+    }
+}
+
+impl HandScenario {
+    /// A light fingertip grip (0.1 kg, 100 N/m, 1 N·s/m; damping ratio 0.16).
+    pub fn light() -> Self {
+        Self {
+            mass_kg: 0.1,
+            stiffness_n_per_m: 100.0,
+            damping_n_s_per_m: 1.0,
+        }
+    }
+
+    /// Fingertips barely holding the stylus (0.1 kg, 100 N/m, 0.2 N·s/m; damping ratio
+    /// 0.03): the hand adds almost no damping of its own, so whatever energy the master
+    /// gives out shows as motion. The worst case a renderer must stay stable with.
+    pub fn barely_holding() -> Self {
+        Self {
+            damping_n_s_per_m: 0.2,
+            ..Self::light()
+        }
+    }
+}
+
+/// The `move-hold` script: the hand moves the stylus by `displacement_m` (minimum jerk, in
+/// `move_s`), then holds still for `hold_s`.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MoveHold {
+    /// Displacement, device axes (x right, y up, z toward the operator), m.
+    pub displacement_m: [f64; 3],
+    /// Script time at which the move starts, s (after the force has ramped in).
+    pub start_s: f64,
+    /// Duration of the move, s.
+    pub move_s: f64,
+    /// Time held still after the move, s.
+    pub hold_s: f64,
+}
+
+impl Default for MoveHold {
+    /// 40 mm to the right in 0.4 s (peak 0.19 m/s), from 2 s on, then 6 s still.
+    fn default() -> Self {
+        Self {
+            displacement_m: [0.04, 0.0, 0.0],
+            start_s: 2.0,
+            move_s: 0.4,
+            hold_s: 6.0,
+        }
+    }
+}
+
+impl MoveHold {
+    /// Script time at which the hand stops and holds, s.
+    pub fn hold_start_s(&self) -> f64 {
+        self.start_s + self.move_s
+    }
+
+    /// Script time at which the hold ends, s.
+    pub fn end_s(&self) -> f64 {
+        self.hold_start_s() + self.hold_s
+    }
+
+    /// The script: experiment A's translation with no turn, the hold as its pause.
+    pub fn script(&self) -> Script {
+        let mut s = Script::new(
+            "move-hold",
+            Motion::ExperimentA(ExperimentA {
+                translation_m: Vector3::from(self.displacement_m),
+                translate_s: self.move_s,
+                pause_s: self.hold_s,
+                turn_rad: [0.0; 3],
+                turn_s: 1e-3,
+            }),
+        );
+        s.motion_start_s = self.start_s;
+        s.tail_s = 0.0;
+        s
+    }
 }
 
 /// Control mode names in scenario files.
@@ -119,6 +235,11 @@ impl Default for Scenario {
             k_f_n_per_m: master.force.k_f_n_per_m,
             desired: DesiredName::Echoed,
             passivity_factor: master.force.damping.passivity_factor,
+            damping_schedule: master.force.damping.enabled,
+            passivity_observer: master.force.passivity.enabled,
+            passivity_max_stored_energy_j: master.force.passivity.max_stored_energy_j,
+            hand: HandScenario::default(),
+            move_hold: MoveHold::default(),
             tremor_force_n: 0.0,
             link: LinkScenario::default(),
             scene: None,
@@ -203,9 +324,38 @@ impl Scenario {
         check(
             "passivity_factor",
             self.passivity_factor,
-            self.passivity_factor >= 0.0,
+            self.passivity_factor >= 0.2172,
+            "≥ 0.2172 (use damping_schedule = false for none)",
+        )?;
+        check(
+            "hand.mass_kg",
+            self.hand.mass_kg,
+            self.hand.mass_kg > 0.0,
+            "> 0",
+        )?;
+        check(
+            "hand.stiffness_n_per_m",
+            self.hand.stiffness_n_per_m,
+            self.hand.stiffness_n_per_m > 0.0,
+            "> 0",
+        )?;
+        check(
+            "hand.damping_n_s_per_m",
+            self.hand.damping_n_s_per_m,
+            self.hand.damping_n_s_per_m >= 0.0,
             "≥ 0",
         )?;
+        let mh = &self.move_hold;
+        for (field, value) in [
+            ("move_hold.displacement_m[0]", mh.displacement_m[0]),
+            ("move_hold.displacement_m[1]", mh.displacement_m[1]),
+            ("move_hold.displacement_m[2]", mh.displacement_m[2]),
+        ] {
+            check(field, value, value.abs() <= 0.1, "|d| ≤ 0.1 m")?;
+        }
+        check("move_hold.start_s", mh.start_s, mh.start_s >= 0.0, "≥ 0")?;
+        check("move_hold.move_s", mh.move_s, mh.move_s > 0.0, "> 0")?;
+        check("move_hold.hold_s", mh.hold_s, mh.hold_s >= 0.0, "≥ 0")?;
         check(
             "tremor_force_n",
             self.tremor_force_n,
@@ -217,14 +367,24 @@ impl Scenario {
         Ok(())
     }
 
-    /// The operator's script.
+    /// The operator's script: a built-in one by name, or `move-hold` ([`MoveHold`]).
     pub fn script(&self) -> anyhow::Result<Script> {
+        if self.script == "move-hold" {
+            let s = self.move_hold.script();
+            s.validate()?;
+            return Ok(s);
+        }
         Ok(Script::named(&self.script)?)
     }
 
     /// The simulated device's settings.
     pub fn device_config(&self) -> DeviceConfig {
         DeviceConfig {
+            hand: HandParams {
+                mass_kg: self.hand.mass_kg,
+                stiffness_n_per_m: self.hand.stiffness_n_per_m,
+                damping_n_s_per_m: self.hand.damping_n_s_per_m,
+            },
             tremor_force_n: self.tremor_force_n,
             seed: self.seed,
             ..DeviceConfig::default()
@@ -243,6 +403,9 @@ impl Scenario {
             DesiredName::Current => DesiredVariant::Current,
         };
         c.force.damping.passivity_factor = self.passivity_factor;
+        c.force.damping.enabled = self.damping_schedule;
+        c.force.passivity.enabled = self.passivity_observer;
+        c.force.passivity.max_stored_energy_j = self.passivity_max_stored_energy_j;
         c
     }
 

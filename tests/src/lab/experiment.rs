@@ -1,13 +1,16 @@
 //! `teleop-lab experiment NAME`: run one of the paper's experiments and write its recording,
 //! metrics JSON and figures (`teleop-lab figures FILE` draws them again from the recording).
 
-use crate::experiments::{describe, run_on_harness, EXPERIMENTS};
+use crate::experiments::{
+    describe, describe_stability, run_on_harness, run_stability, EXPERIMENTS,
+};
 use std::path::PathBuf;
 
 /// Arguments of `teleop-lab experiment`.
 #[derive(Debug, clap::Args)]
 pub struct ExperimentArgs {
-    /// `a` (free space, CLIK), `a-joint` (free space, direct angles) or `b` (haptic feedback).
+    /// `a` (free space, CLIK), `a-joint` (free space, direct angles), `b` (haptic feedback)
+    /// or `stability` (hold still after a move at 0–200 ms RTT: plain eq. 10 against ours).
     pub name: String,
     /// Output folder (default `out/experiment-NAME`).
     #[arg(long)]
@@ -29,6 +32,22 @@ pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from(format!("out/experiment-{}", args.name)));
+    if args.name == "stability" {
+        anyhow::ensure!(
+            !args.real,
+            "experiment `stability` runs on the deterministic harness only"
+        );
+        let report = run_stability(&out)?;
+        if args.json {
+            println!("{}", serde_json::to_string_pretty(&report)?);
+        } else {
+            print!("{}", describe_stability(&report));
+            for f in &report.files {
+                println!("  wrote {}", f.display());
+            }
+        }
+        return Ok(());
+    }
     if args.real {
         let (script, mode) = match args.name.as_str() {
             "a" => ("experiment-a", "task-space"),

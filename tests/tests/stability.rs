@@ -1,0 +1,88 @@
+//! Delay stability of the force feedback, on the deterministic harness with the hand model.
+//!
+//! The operator moves the stylus 40 mm in 0.4 s and then holds still with a barely holding
+//! grip, at 0, 50, 100 and 200 ms of round trip. Plain eq. 10 (the `current` variant: a
+//! spring to where the slave is, which the delay turns into an energy source) keeps the
+//! stylus moving; the master's rendering (damping scheduled from the measured round trip,
+//! and the time-domain passivity controller) lets it come to rest in bounded time, with the
+//! observer's energy never negative at the end.
+
+use teleop_tests::harness::run;
+use teleop_tests::harness::stability::{
+    drag_report, hold_report, hold_scenario, HoldCriteria, HoldReport, Rendering,
+};
+
+const RTTS_S: [f64; 4] = [0.0, 0.05, 0.1, 0.2];
+
+/// Ours must be at rest within this time of the hand stopping, s.
+const SETTLE_BOUND_S: f64 = 2.0;
+
+/// Plain eq. 10 "still moving": the stylus exceeds this speed in the last second of a 6 s
+/// hold, four times the rest speed, s.
+const STILL_MOVING_M_S: f64 = 0.02;
+
+fn hold(rtt_s: f64, rendering: Rendering) -> HoldReport {
+    let s = hold_scenario(rtt_s, rendering);
+    let r = run(&s).expect("harness run");
+    let c = HoldCriteria::default();
+    let h = hold_report(&r, &s.move_hold, &c);
+    let d = drag_report(&r, &s.move_hold, &c);
+    eprintln!(
+        "{:>4.0} ms RTT, {}: settling {}, last second peak {:.1} mm/s, excursion {:.2} mm, \
+         observer energy end {:.2} mJ (min {:.2}), exact port energy end {:.2} mJ, \
+         drag {:.2} N ({:.1} N s/m)",
+        rtt_s * 1e3,
+        rendering.as_str(),
+        h.settling_time_s
+            .map_or("never".to_string(), |t| format!("{t:.3} s")),
+        h.final_peak_speed_m_s * 1e3,
+        h.final_excursion_m * 1e3,
+        h.final_observed_energy_j * 1e3,
+        h.min_observed_energy_j * 1e3,
+        h.final_port_energy_j * 1e3,
+        d.mean_drag_n,
+        d.drag_n_s_per_m,
+    );
+    h
+}
+
+#[test]
+fn plain_eq10_keeps_the_stylus_moving_after_the_hand_stops() {
+    for rtt in RTTS_S {
+        let h = hold(rtt, Rendering::Plain);
+        assert_eq!(
+            h.settling_time_s, None,
+            "{rtt} s RTT: plain eq. 10 came to rest ({h:?})"
+        );
+        assert!(
+            h.final_peak_speed_m_s > STILL_MOVING_M_S,
+            "{rtt} s RTT: plain eq. 10 moves at only {} m/s in the last second",
+            h.final_peak_speed_m_s
+        );
+    }
+}
+
+#[test]
+fn our_rendering_comes_to_rest_and_stays_passive() {
+    let mut table = String::new();
+    for rtt in RTTS_S {
+        let h = hold(rtt, Rendering::Passive);
+        let settle = h
+            .settling_time_s
+            .unwrap_or_else(|| panic!("{rtt} s RTT: still moving at the end ({h:?})"));
+        assert!(
+            settle <= SETTLE_BOUND_S,
+            "{rtt} s RTT: settled only after {settle} s"
+        );
+        assert!(h.final_peak_speed_m_s < h.rest_speed_m_s);
+        // The observer's energy never ends negative, nor does the exact port energy.
+        assert!(
+            h.final_observed_energy_j >= 0.0,
+            "{rtt} s RTT: observer ends at {} J",
+            h.final_observed_energy_j
+        );
+        assert!(h.final_port_energy_j >= 0.0, "{h:?}");
+        table.push_str(&format!("| {:.0} ms | {:.3} s |\n", rtt * 1e3, settle));
+    }
+    eprintln!("| RTT | settling time (ours) |\n|---|---|\n{table}");
+}
