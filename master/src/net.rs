@@ -15,7 +15,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use teleop_kinematics::baxter::{joint_names, Side};
-use teleop_protocol::common::Role;
+use teleop_protocol::common::{Role, SlaveMode};
 use teleop_protocol::keys::KeySpace;
 use teleop_protocol::link::{HandshakeError, Link, LinkConfig, LinkError, Received};
 use teleop_protocol::master_to_slave::{Command, Hello};
@@ -64,8 +64,9 @@ pub struct NetStats {
     pub rtt: AtomicHistogram,
     /// Round trip minus the slave's hold time (network only).
     pub network_rtt: AtomicHistogram,
-    /// Age of the command the slave acted on when it sent each state (one-way delay plus its
-    /// hold), on the master's clock through the clock-offset estimate, 10 µs buckets to 1 s.
+    /// Age of the command an engaged slave acted on when it sent each state (one-way delay
+    /// plus its hold), on the master's clock through the clock-offset estimate, 10 µs buckets
+    /// to 1 s.
     pub command_age: AtomicHistogram,
     /// Accepted handshakes.
     pub handshakes: AtomicU64,
@@ -120,7 +121,9 @@ impl NetStats {
                 t3_slave_sent_ns: r.msg.slave_sent_ns,
                 t4_master_recv_ns: r.recv_ns,
             };
-            if clock.observe(&exchange) {
+            // Only an engaged slave acts on the command it echoes; a holding one keeps
+            // echoing the last command it saw, whose age then says nothing about queues.
+            if clock.observe(&exchange) && r.msg.mode == SlaveMode::Engaged {
                 let acted_ns = clock.to_master_ns(r.msg.slave_sent_ns);
                 self.command_age.record(acted_ns.saturating_sub(echo));
             }
@@ -308,4 +311,77 @@ pub async fn run(
 /// The process's monotonic clock (the one every `_ns` field is stamped with).
 pub fn clock() -> u64 {
     monotonic_ns()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A state answering a command sent at `t1` (master clock): `forward` ns to the slave,
+    /// `hold` ns there, `backward` ns back; the slave's clock is `offset` ns ahead.
+    fn answer(
+        seq: u64,
+        t1: u64,
+        timing: [u64; 3],
+        offset: u64,
+        mode: SlaveMode,
+    ) -> Received<State> {
+        let [forward, hold, backward] = timing;
+        Received {
+            msg: State {
+                seq,
+                echo_seq: seq,
+                echo_sent_ns: t1,
+                slave_recv_ns: t1 + forward + offset,
+                slave_sent_ns: t1 + forward + hold + offset,
+                mode,
+                ..State::default()
+            },
+            recv_ns: t1 + forward + hold + backward,
+        }
+    }
+
+    #[test]
+    fn command_age_is_one_way_delay_plus_hold_whatever_the_clock_offset() {
+        let stats = NetStats::default();
+        let clock = ClockOffset::default();
+        let offset = 3_600_000_000_000; // the slave started an hour earlier
+        for i in 1..=100 {
+            let t1 = i * 1_000_000;
+            stats.on_state(
+                &answer(
+                    i,
+                    t1,
+                    [20_000_000, 500_000, 20_000_000],
+                    offset,
+                    SlaveMode::Engaged,
+                ),
+                &clock,
+            );
+        }
+        assert_eq!(clock.offset_ns(), Some(offset as i64));
+        let age = stats.command_age.summary();
+        assert_eq!(age.count, 100);
+        // 20.5 ms, read at the upper edge of its 10 µs bucket.
+        assert!((age.p50_us - 20_500.0).abs() <= 10.0, "{age:?}");
+        assert!((stats.rtt.summary().p50_us - 40_500.0).abs() <= 10.0);
+    }
+
+    #[test]
+    fn a_holding_slave_adds_no_command_age() {
+        let stats = NetStats::default();
+        let clock = ClockOffset::default();
+        stats.on_state(
+            &answer(
+                1,
+                1_000_000,
+                [1_000, 2_000_000_000, 1_000],
+                0,
+                SlaveMode::Holding,
+            ),
+            &clock,
+        );
+        assert_eq!(stats.command_age.summary().count, 0);
+        assert_eq!(stats.states_received.load(Ordering::Relaxed), 1);
+    }
 }
