@@ -28,7 +28,7 @@ use nalgebra::{Isometry3, Point3, Quaternion, UnitQuaternion, Vector3};
 use teleop_kinematics::frames::baxter_to_omni_vector;
 use teleop_kinematics::mapping::WorkspaceMapping;
 use teleop_kinematics::omni::{omni_chain, raw_to_dh, OmniCalibration, OmniRawAngles};
-use teleop_master::control::{map_dh, ControlConfig, Controller};
+use teleop_master::control::{map_dh, ControlConfig, Controller, Engagement};
 use teleop_master::device::openhaptics::{OpenHapticsConfig, OpenHapticsDevice};
 use teleop_master::device::{DeviceSample, ForceCommand, HapticDevice, ServoCallback};
 use teleop_master::servo::{HapticServo, ServoShared};
@@ -273,7 +273,7 @@ fn in_process_the_callback_runs_the_servo_without_allocating_and_shuts_down_in_o
         &script,
         format!(
             "max_force 2.0\nmax_continuous_force 0.8\ncalibration 0 needs_update\n\
-             calibration 0.1 ok\nbuttons 0 0\nbuttons 0.3 1\n{}",
+             calibration 0.1 ok\ncalibration 1.6 needs_manual\nbuttons 0 0\nbuttons 0.3 1\n{}",
             pose_line(0.0, &POSE_A)
         ),
     )
@@ -346,6 +346,9 @@ fn in_process_the_callback_runs_the_servo_without_allocating_and_shuts_down_in_o
         "the scheduler thread allocated"
     );
     assert_eq!(servo.controller().engage_epoch(), 1);
+    // Calibration lost at 1.6 s: the controller disengaged (and the frames below have no
+    // force).
+    assert_eq!(servo.controller().engagement(), Engagement::Disengaged);
     let summary = dev.last_summary().unwrap();
     assert!(summary.frames > 1000, "{summary:?}");
 
@@ -365,6 +368,7 @@ fn in_process_the_callback_runs_the_servo_without_allocating_and_shuts_down_in_o
     for f in rec.frames.iter().filter(|f| f.calibration != 0x5000) {
         assert_eq!(f.force_n, Vector3::zeros(), "uncalibrated frame {f:?}");
     }
+    assert!(rec.frames.iter().filter(|f| f.t_s > 1.6).count() > 100);
     let expected = device_direction(error_m);
     let k_e = 20.0 * Vector3::from(error_m).norm();
     let steady: Vec<&FrameRec> = rec
