@@ -367,7 +367,9 @@ impl<S: ServoCallback> RecordingServo<S> {
                 } else {
                     -1.0
                 },
-                ..ForceRecord::default()
+                observed_energy_j: t.observed_energy_j,
+                injected_damping_n_s_per_m: t.injected_damping_n_s_per_m,
+                passivity_active: t.passivity_active,
             },
         );
         let engagement = EngagementRecord {

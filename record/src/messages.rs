@@ -224,7 +224,7 @@ pub struct ForceRecord {
     pub damping_n_s_per_m: f64,
     /// Round-trip estimate, s.
     pub rtt_s: f64,
-    /// Age of the slave state rendered from, s.
+    /// Age of the slave state rendered from, s (−1 before any state arrived).
     pub state_age_s: f64,
     /// Energy the device port absorbed since the engagement began (passivity observer), J.
     pub observed_energy_j: f64,
@@ -247,7 +247,11 @@ impl Recordable for ForceRecord {
                 ("damping_n_s_per_m", Number, "scheduled damping, N s/m"),
                 ("rtt_s", Number, "round-trip estimate, s"),
                 ("state_age_s", Number, "age of the slave state used, s"),
-                ("observed_energy_j", Number, "energy absorbed by the port, J"),
+                (
+                    "observed_energy_j",
+                    Number,
+                    "energy absorbed by the port, J",
+                ),
                 (
                     "injected_damping_n_s_per_m",
                     Number,

@@ -274,12 +274,10 @@ fn a_clean_recording_is_complete_replays_and_redraws() {
         let rel = t - t0_again;
         let i = original.partition_point(|(to, _)| to - t0 <= rel);
         let o = &original[i.max(1) - 1].1;
-        for k in 0..3 {
+        for (k, (a, b)) in d.joints_rad.iter().zip(&o.joints_rad).enumerate() {
             assert!(
-                (o.joints_rad[k] - d.joints_rad[k]).abs() < 0.02,
-                "replayed joint {k} at {rel} ns: {} vs recorded {}",
-                d.joints_rad[k],
-                o.joints_rad[k]
+                (a - b).abs() < 0.02,
+                "replayed joint {k} at {rel} ns: {a} vs recorded {b}"
             );
         }
         compared += 1;
