@@ -92,7 +92,7 @@ impl ClockOffset {
         let r = Ordering::Relaxed;
         let offset = ex.offset_ns();
         let n = self.exchanges.fetch_add(1, r);
-        if n > 0 && n % WINDOW == 0 {
+        if n > 0 && n.is_multiple_of(WINDOW) {
             self.previous_delay_ns
                 .store(self.current_delay_ns.load(r), r);
             self.previous_offset_ns

@@ -68,6 +68,10 @@ pub struct NetStats {
     /// plus its hold), on the master's clock through the clock-offset estimate, 10 µs buckets
     /// to 1 s.
     pub command_age: AtomicHistogram,
+    /// When the network side last published a command (master clock), ns.
+    pub last_publish_ns: AtomicU64,
+    /// The command period, ns (set by [`run`]; 1 ms until then).
+    pub command_period_ns: AtomicU64,
     /// Accepted handshakes.
     pub handshakes: AtomicU64,
     /// Handshake done and peer alive.
@@ -85,6 +89,8 @@ impl Default for NetStats {
             rtt: AtomicHistogram::new(10_000, 100_000),
             network_rtt: AtomicHistogram::new(10_000, 100_000),
             command_age: AtomicHistogram::new(10_000, 100_000),
+            last_publish_ns: AtomicU64::new(0),
+            command_period_ns: AtomicU64::new(1_000_000),
             handshakes: AtomicU64::new(0),
             ready: AtomicBool::new(false),
             last_state_seq: AtomicU64::new(0),
@@ -121,11 +127,17 @@ impl NetStats {
                 t3_slave_sent_ns: r.msg.slave_sent_ns,
                 t4_master_recv_ns: r.recv_ns,
             };
-            // Only an engaged slave acts on the command it echoes; a holding one keeps
-            // echoing the last command it saw, whose age then says nothing about queues.
+            // The age says something about the link only while the slave is engaged (a
+            // holding one echoes the last command it saw on purpose) and the master is still
+            // publishing (when its loop has ended, the last command ages at the slave until
+            // the slave's watchdog holds: that is the master stopping, not a queue).
             if clock.observe(&exchange) && r.msg.mode == SlaveMode::Engaged {
                 let acted_ns = clock.to_master_ns(r.msg.slave_sent_ns);
-                self.command_age.record(acted_ns.saturating_sub(echo));
+                let flowing_until = self.last_publish_ns.load(Ordering::Relaxed)
+                    + 2 * self.command_period_ns.load(Ordering::Relaxed);
+                if acted_ns <= flowing_until {
+                    self.command_age.record(acted_ns.saturating_sub(echo));
+                }
             }
         }
     }
@@ -259,6 +271,9 @@ pub async fn run(
         .await?;
     let commands = link.publisher::<Command>(&keys.cmd()).await?;
     let period = Duration::from_secs_f64(1.0 / cfg.command_rate_hz);
+    stats
+        .command_period_ns
+        .store(period.as_nanos() as u64, Ordering::Relaxed);
 
     let result = async {
         'session: while !stop.load(Ordering::Relaxed) {
@@ -293,6 +308,9 @@ pub async fn run(
                     match commands.put(&cmd) {
                         Ok(()) => {
                             stats.commands_sent.fetch_add(1, Ordering::Relaxed);
+                            stats
+                                .last_publish_ns
+                                .store(monotonic_ns(), Ordering::Relaxed);
                         }
                         Err(e) => tracing::warn!(error = %e, "command not sent"),
                     }
@@ -348,6 +366,10 @@ mod tests {
         let offset = 3_600_000_000_000; // the slave started an hour earlier
         for i in 1..=100 {
             let t1 = i * 1_000_000;
+            // Commands keep flowing: one was published just before this state arrived.
+            stats
+                .last_publish_ns
+                .store(t1 + 40_000_000, Ordering::Relaxed);
             stats.on_state(
                 &answer(
                     i,
@@ -365,6 +387,27 @@ mod tests {
         // 20.5 ms, read at the upper edge of its 10 µs bucket.
         assert!((age.p50_us - 20_500.0).abs() <= 10.0, "{age:?}");
         assert!((stats.rtt.summary().p50_us - 40_500.0).abs() <= 10.0);
+    }
+
+    #[test]
+    fn a_command_that_ages_because_the_master_stopped_is_not_counted() {
+        let stats = NetStats::default();
+        let clock = ClockOffset::default();
+        stats.last_publish_ns.store(1_000_000, Ordering::Relaxed);
+        // Acted on 1 ms after the last publish: counted; 30 ms after: the master had stopped.
+        for (seq, hold) in [(1, 500_000), (2, 30_000_000)] {
+            stats.on_state(
+                &answer(
+                    seq,
+                    1_000_000,
+                    [500_000, hold, 500_000],
+                    0,
+                    SlaveMode::Engaged,
+                ),
+                &clock,
+            );
+        }
+        assert_eq!(stats.command_age.summary().count, 1);
     }
 
     #[test]

@@ -192,6 +192,12 @@ fn tracking(imp: &Impairment) -> anyhow::Result<[f64; 2]> {
     Ok([r.metrics.max_error_m * 1e3, r.metrics.rms_error_m * 1e3])
 }
 
+/// A zenoh configuration file keeps its own scouting settings, and zenoh's default scouts
+/// by multicast: the files below must switch it off, or the peers find each other directly
+/// and the traffic bypasses the emulator.
+const NO_SCOUTING: &str =
+    "scouting: { multicast: { enabled: false }, gossip: { enabled: false } },";
+
 /// The TLS material QUIC needs, made for this run and removed after it.
 struct QuicFiles {
     dir: PathBuf,
@@ -220,7 +226,7 @@ impl QuicFiles {
         std::fs::write(
             &slave_config,
             format!(
-                r#"{{ transport: {{ link: {{ tls: {{
+                r#"{{ {NO_SCOUTING} transport: {{ link: {{ tls: {{
                      listen_private_key: "{d}/router-key.pem",
                      listen_certificate: "{d}/router.pem" }} }} }} }}"#
             ),
@@ -229,7 +235,8 @@ impl QuicFiles {
         std::fs::write(
             &master_config,
             format!(
-                r#"{{ transport: {{ link: {{ tls: {{ root_ca_certificate: "{d}/ca.pem" }} }} }} }}"#
+                r#"{{ {NO_SCOUTING} transport: {{ link: {{ tls: {{
+                     root_ca_certificate: "{d}/ca.pem" }} }} }} }}"#
             ),
         )?;
         Ok(QuicFiles {
