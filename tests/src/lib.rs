@@ -1,6 +1,7 @@
 //! Test harness and lab tooling of the teleoperation system.
 #![warn(missing_docs)]
 
+pub mod baxter_emulator;
 pub mod experiments;
 pub mod figures;
 pub mod harness;

@@ -1,6 +1,7 @@
 //! `teleop-lab` subcommands, one module each. The binary in `src/bin/teleop-lab.rs` only
 //! parses arguments and dispatches here, so tests can call the same code.
 
+pub mod baxter_emulator;
 pub mod bench;
 pub mod bench_wan;
 pub mod demo;
@@ -36,6 +37,9 @@ pub enum Command {
     Kin(kin::KinArgs),
     /// Benchmarks of the link (`bench link`).
     Bench(bench::BenchArgs),
+    /// A Baxter on a real rosmaster (the robot's ROS 1 SDK topics), backed by the physics
+    /// simulator: for `teleop-slave run --arm ros1` without a robot.
+    BaxterEmulator(baxter_emulator::BaxterEmulatorArgs),
     /// User-space link emulator (delay, jitter, loss, blackouts) for zenoh over UDP or TCP.
     Netem(netem::NetemArgs),
 }
@@ -50,5 +54,6 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Kin(args) => kin::run(args),
         Command::Bench(args) => bench::run(args),
         Command::Netem(args) => netem::run(args),
+        Command::BaxterEmulator(args) => baxter_emulator::run(args),
     }
 }
