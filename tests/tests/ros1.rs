@@ -154,6 +154,10 @@ struct Slave {
 
 impl Slave {
     fn start(ros: &Ros, dir: &Path) -> Slave {
+        Self::start_with(ros, dir, &[])
+    }
+
+    fn start_with(ros: &Ros, dir: &Path, extra: &[&str]) -> Slave {
         let config = dir.join("slave.toml");
         std::fs::write(
             &config,
@@ -177,6 +181,7 @@ impl Slave {
         ])
         .arg("--config")
         .arg(&config)
+        .args(extra)
         .stdout(Stdio::null())
         .stderr(std::fs::File::create(&log).unwrap());
         let child = ChildGuard::spawn("teleop-slave", &mut cmd).unwrap();
@@ -509,6 +514,10 @@ fn a_teleop_session_moves_the_emulated_baxter_and_it_holds_when_commands_stop() 
     let summary = read_summary(&summary_path);
     let left = left_limb(&summary);
     assert_eq!(summary["enables"], 1, "enabled once, by --enable-robot");
+    assert_eq!(
+        summary["enabled_at_end"], true,
+        "a slave that dies leaves the motors on, holding"
+    );
     assert!(
         (f(&left["command_timeout_s"]) - COMMAND_TIMEOUT_S).abs() < 1e-9,
         "the configured joint_command_timeout reached the robot: {left}"
@@ -653,4 +662,53 @@ fn stale_joint_states_stop_the_slave_an_estop_faults_it_a_lost_rosmaster_is_repo
         slave_log_tail(&slave)
     );
     drop(emu);
+}
+
+#[test]
+fn raw_position_mode_and_disable_on_exit_only_when_asked_for() {
+    require_ros!();
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let ros = Ros::start();
+    let summary_path = dir.path().join("emulator.json");
+    let mut emu = emulator(&ros, &summary_path);
+    let mut slave = Slave::start_with(
+        &ros,
+        dir.path(),
+        &["--raw-position-mode", "--disable-robot-on-exit"],
+    );
+    let watcher = Watcher::start(&slave.endpoint);
+    watcher.wait_for(
+        "the slave holding the enabled robot",
+        Duration::from_secs(60),
+        |s| s.mode == SlaveMode::Holding,
+        || slave_log_tail(&slave),
+    );
+    wait_for_log(&slave, "RAW_POSITION_MODE", Duration::from_secs(1));
+
+    // rospy sees RAW_POSITION_MODE (4) on the wire.
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("ros/check_joint_command.py");
+    let out = ros
+        .cmd(PYTHON)
+        .arg(&script)
+        .args(["--count", "100", "--timeout", "20", "--mode", "4"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "rospy check in raw mode: {}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+
+    // A clean stop holds, then disables the motors.
+    let status = slave.child.stop(Duration::from_secs(10)).unwrap();
+    assert!(status.success(), "{}", slave_log_tail(&slave));
+    std::thread::sleep(Duration::from_millis(300));
+    emu.stop(Duration::from_secs(10)).unwrap();
+    let summary = read_summary(&summary_path);
+    let stats = &left_limb(&summary)["stats"];
+    assert!(f(&stats["raw_position_mode_commands"]) > 100.0, "{stats}");
+    assert_eq!(stats["position_mode_commands"], 0, "{stats}");
+    assert_eq!(summary["disables"], 1, "{summary}");
+    assert_eq!(summary["enabled_at_end"], false, "{summary}");
 }
