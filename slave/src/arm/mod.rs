@@ -3,9 +3,9 @@
 //! The controller only ever talks to an [`Arm`]: it reads the latest joint state, sends joint
 //! position targets, and enables or disables the motors. The backends are a rapier3d physics
 //! simulation ([`sim`]), a rate-limited kinematic follower for fast tests ([`kinematic`]), and
-//! (later) the real robot. Safety wrappers ([`guard`]) implement the same trait around any of
-//! them, so that a bad target is stopped at the last boundary before the motors even if an
-//! upstream stage has a bug.
+//! the real robot through its ROS 1 SDK ([`ros1`]). Safety wrappers ([`guard`]) implement the
+//! same trait around any of them, so that a bad target is stopped at the last boundary before
+//! the motors even if an upstream stage has a bug.
 
 pub mod guard;
 pub mod kinematic;
