@@ -165,3 +165,159 @@ impl Arm for Ros1Arm {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::bridge::JointSample;
+    use super::robot::{estop_button, RobotState};
+    use super::*;
+    use crate::arm::sim::ArmSide;
+
+    fn config(enable_robot: bool, disable_on_exit: bool) -> Ros1Config {
+        let mut c = RawRos1::default().validate(ArmSide::Left, 0.5).unwrap();
+        c.enable_robot = enable_robot;
+        c.disable_on_exit = disable_on_exit;
+        c
+    }
+
+    fn make_arm(enable_robot: bool, disable_on_exit: bool) -> (Ros1Arm, Arc<Bridge>) {
+        let c = config(enable_robot, disable_on_exit);
+        let bridge = Arc::new(Bridge::new(c.state_timeout_ns));
+        let arm = Ros1Arm::new(Arc::clone(&bridge), &c, std::thread::current());
+        (arm, bridge)
+    }
+
+    fn fresh(bridge: &Bridge, q0: f64) {
+        bridge.joints.store(JointSample {
+            recv_ns: monotonic_ns(),
+            q_rad: [q0; JOINTS],
+            qd_rad_s: [0.0; JOINTS],
+        });
+    }
+
+    const ENABLED: RobotState = RobotState {
+        ready: true,
+        enabled: true,
+        stopped: false,
+        error: false,
+        estop_button: 0,
+        estop_source: 0,
+    };
+
+    #[test]
+    fn follows_only_an_enabled_healthy_robot_after_enable() {
+        let (mut arm, bridge) = make_arm(false, false);
+        assert_eq!(arm.joint_names()[0], "left_s0");
+        assert!(arm.state().is_none());
+        bridge.robot.store(ENABLED);
+        fresh(&bridge, 0.1);
+        assert!(!arm.status().enabled, "not before enable()");
+        arm.enable().unwrap();
+        assert!(arm.status().enabled);
+        arm.command_positions(&[0.2; JOINTS]).unwrap();
+        assert_eq!(bridge.targets.load(), Some([0.2; JOINTS]));
+
+        // Stale joint states (older than the 100 ms limit): not following, commands refused.
+        fresh(&bridge, 0.1);
+        std::thread::sleep(std::time::Duration::from_millis(150));
+        assert!(!arm.status().enabled);
+        assert_eq!(
+            arm.command_positions(&[0.3; JOINTS]),
+            Err(ArmError::Disabled)
+        );
+        fresh(&bridge, 0.1);
+        bridge.master_ok.store(false, Ordering::Release);
+        assert!(!arm.status().enabled, "rosmaster lost");
+        bridge.master_ok.store(true, Ordering::Release);
+        assert!(arm.status().enabled);
+
+        // Holding on exit: the commands stop, the motors stay on (not configured to disable).
+        arm.disable().unwrap();
+        assert!(!arm.status().enabled);
+        assert!(!bridge.disable_requested.load(Ordering::Acquire));
+        assert_eq!(
+            arm.command_positions(&[0.3; JOINTS]),
+            Err(ArmError::Disabled)
+        );
+    }
+
+    #[test]
+    fn never_enables_or_resets_without_the_flag() {
+        let (mut arm, bridge) = make_arm(false, false);
+        bridge.robot.store(RobotState::default());
+        fresh(&bridge, 0.0);
+        assert!(matches!(arm.enable(), Err(ArmError::Backend { .. })));
+        assert!(!bridge.enable_requested.load(Ordering::Acquire));
+        assert!(matches!(arm.reset(), Err(ArmError::Backend { .. })));
+        assert!(!bridge.reset_requested.load(Ordering::Acquire));
+
+        let (mut arm, bridge) = make_arm(true, true);
+        bridge.robot.store(RobotState::default());
+        fresh(&bridge, 0.0);
+        arm.enable().unwrap();
+        assert!(bridge.enable_requested.load(Ordering::Acquire));
+        assert!(!arm.status().enabled, "enabled only once the robot says so");
+        arm.reset().unwrap();
+        assert!(bridge.reset_requested.load(Ordering::Acquire));
+        arm.disable().unwrap();
+        assert!(bridge.disable_requested.load(Ordering::Acquire));
+    }
+
+    #[test]
+    fn robot_faults_reach_the_controller() {
+        let (mut arm, bridge) = make_arm(true, false);
+        fresh(&bridge, 0.0);
+        bridge.robot.store(RobotState {
+            stopped: true,
+            estop_button: estop_button::PRESSED,
+            ..ENABLED
+        });
+        let s = arm.status();
+        assert_eq!(s.fault, Some(ArmFault::EStop));
+        assert!(!s.enabled);
+        assert_eq!(
+            arm.enable(),
+            Err(ArmError::Faulted {
+                fault: ArmFault::EStop
+            })
+        );
+        assert_eq!(
+            arm.command_positions(&[0.0; JOINTS]),
+            Err(ArmError::Faulted {
+                fault: ArmFault::EStop
+            })
+        );
+        bridge.robot.store(RobotState {
+            error: true,
+            ..ENABLED
+        });
+        assert_eq!(arm.status().fault, Some(ArmFault::Hardware));
+        let mut bad = [0.0; JOINTS];
+        bad[2] = f64::NAN;
+        assert!(matches!(
+            arm.command_positions(&bad),
+            Err(ArmError::NonFinite { joint: 2, .. })
+        ));
+    }
+
+    #[test]
+    fn state_stamps_are_on_the_callers_clock() {
+        let (mut arm, bridge) = make_arm(false, false);
+        let t = monotonic_ns();
+        bridge.joints.store(JointSample {
+            recv_ns: t,
+            q_rad: [0.5; JOINTS],
+            qd_rad_s: [0.0; JOINTS],
+        });
+        // The caller's clock reads 1 µs now (its loop just started).
+        arm.advance(1_000);
+        let s = arm.state().unwrap();
+        assert_eq!(s.q_rad, [0.5; JOINTS]);
+        assert!(
+            s.stamp_ns <= 1_000 + 10_000_000,
+            "stamp {} near now",
+            s.stamp_ns
+        );
+        assert!(s.ee_pose.is_none());
+    }
+}
