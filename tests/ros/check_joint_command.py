@@ -109,6 +109,7 @@ def main():
             errors.append("modes %s, expected only %d" % (sorted(seen["modes"]), args.mode))
         times = seen["times"]
         rate = (len(times) - 1) / (times[-1] - times[0]) if len(times) > 1 and times[-1] > times[0] else 0.0
+        gaps = [b - a for a, b in zip(times, times[1:])]
         report = {
             "topic": topic,
             "messages": seen["messages"],
@@ -116,6 +117,8 @@ def main():
             "modes": sorted(seen["modes"]),
             "names": seen["names"],
             "rate_hz": rate,
+            "max_gap_ms": max(gaps) * 1e3 if gaps else 0.0,
+            "p99_gap_ms": sorted(gaps)[(len(gaps) - 1) * 99 // 100] * 1e3 if gaps else 0.0,
             "errors": errors[:20],
         }
     print(json.dumps(report))

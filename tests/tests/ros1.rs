@@ -425,6 +425,11 @@ fn a_teleop_session_moves_the_emulated_baxter_and_it_holds_when_commands_stop() 
         rate > 250.0,
         "commands at {rate:.0} Hz, the control rate is 500 Hz"
     );
+    let p99_gap_ms = f(&report["p99_gap_ms"]);
+    assert!(
+        p99_gap_ms < 20.0,
+        "commands arrive in bursts (p99 gap {p99_gap_ms:.1} ms, one tick is 2 ms)"
+    );
     let (names, positions) = echo_joint_states(&ros);
     assert_eq!(names.len(), 17, "head, torso and both arms: {names:?}");
     assert_eq!(positions.len(), names.len());
@@ -545,7 +550,7 @@ fn a_teleop_session_moves_the_emulated_baxter_and_it_holds_when_commands_stop() 
         "left the mode {gap_ms:.1} ms after the last command, the timeout is {COMMAND_TIMEOUT_S} s"
     );
     eprintln!(
-        "ros1 session: rospy saw commands at {rate:.0} Hz; the emulator got {:.0} commands/s; \
+        "ros1 session: rospy saw commands at {rate:.0} Hz (p99 gap {p99_gap_ms:.1} ms); the emulator got {:.0} commands/s; \
          hand moved {:.1} mm with tracking error up to {:.1} mm; hold {gap_ms:.1} ms after \
          the last command",
         commands / commanding_s,
