@@ -568,9 +568,10 @@ fn a_flood_of_stale_commands_and_garbage_does_not_take_control() {
         flood_p99 <= 2.0 * idle_p99,
         "slave loop p99 {flood_p99:.0} us under the flood, idle {idle_p99:.0} us"
     );
-    // Memory stayed flat: nothing queued per message.
+    // Memory stayed flat: nothing queued or kept per message (4 MiB over 150,000 messages
+    // would be 28 bytes each).
     assert!(
-        rss_after <= rss_before + 16 * 1024,
+        rss_after <= rss_before + 4 * 1024,
         "slave RSS grew from {rss_before} to {rss_after} KiB during the flood"
     );
     drop(rig);

@@ -206,3 +206,64 @@ impl Drop for SlaveRecording {
         self.stop_sampler(false);
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::arm::kinematic::KinematicArm;
+    use crate::arm::sim::{ArmModel, ArmSide};
+    use crate::config::RawConfig;
+    use crate::control::Controller;
+    use crate::runtime::{run_control_loop, LoopConfig};
+    use teleop_record::messages::StateRecordOwned;
+
+    #[test]
+    fn the_control_loop_records_its_ticks_and_states() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("s.mcap");
+        let cfg = RawConfig::default().validate(ArmSide::Left).unwrap();
+        let shared = Arc::new(Shared::new());
+        let rec = SlaveRecording::start(
+            &path,
+            &[("arm".into(), "kinematic".into())],
+            &shared,
+            Duration::from_millis(20),
+        )
+        .unwrap();
+        assert!(
+            SlaveRecording::start(
+                &dir.path().join("b.mcap"),
+                &[],
+                &shared,
+                Duration::from_secs(1)
+            )
+            .is_err(),
+            "a second recording on the same slave"
+        );
+        let arm = KinematicArm::new(ArmModel::baxter(), cfg.kinematic.clone()).unwrap();
+        let controller = Controller::new(cfg.control);
+        let stop = Arc::clone(&shared.stop);
+        let stopper = std::thread::spawn(move || {
+            std::thread::sleep(Duration::from_millis(300));
+            stop.store(true, Ordering::Release);
+        });
+        let report = run_control_loop(arm, controller, &shared, LoopConfig::default(), None);
+        stopper.join().unwrap();
+        let summary = rec.finish().unwrap();
+        assert_eq!(summary.dropped.values().sum::<u64>(), 0);
+        let r = teleop_record::read_recording(&path).unwrap();
+        assert!(!r.truncated);
+        assert_eq!(r.metadata["recorder"], "teleop-slave");
+        let ticks: Vec<(u64, SlaveTickRecord)> = r.topic(TOPIC_SLAVE_TICK).unwrap();
+        assert_eq!(ticks.len() as u64, report.ticks);
+        assert!(ticks.iter().skip(1).all(|(_, t)| t.period_ns > 0));
+        let states: Vec<(u64, StateRecordOwned)> = r.topic(TOPIC_STATE).unwrap();
+        assert_eq!(states.len() as u64, report.ticks);
+        assert!(
+            r.topic::<SlaveStatsRecord>(TOPIC_SLAVE_STATS)
+                .unwrap()
+                .len()
+                >= 2
+        );
+    }
+}
