@@ -163,7 +163,7 @@ impl Slave {
             &config,
             format!(
                 "[ros1]\njoint_command_timeout_s = {COMMAND_TIMEOUT_S}\nspeed_ratio = \
-                 {SPEED_RATIO}\nstartup_timeout_s = 20.0\n[network]\nstatus_interval_s = 0\n"
+                 {SPEED_RATIO}\njoint_state_rate_hz = 250\nstartup_timeout_s = 20.0\n[network]\nstatus_interval_s = 0\n"
             ),
         )
         .unwrap();
@@ -519,6 +519,10 @@ fn a_teleop_session_moves_the_emulated_baxter_and_it_holds_when_commands_stop() 
     let summary = read_summary(&summary_path);
     let left = left_limb(&summary);
     assert_eq!(summary["enables"], 1, "enabled once, by --enable-robot");
+    assert_eq!(
+        summary["joint_state_rate_hz"], 250,
+        "the configured joint state rate reached the robot"
+    );
     assert_eq!(
         summary["enabled_at_end"], true,
         "a slave that dies leaves the motors on, holding"

@@ -97,6 +97,8 @@ pub struct EmulatorSummary {
     pub duration_s: f64,
     /// `/robot/joint_states` messages published.
     pub joint_states_published: u64,
+    /// The joint state rate in force at the end, Hz.
+    pub joint_state_rate_hz: u32,
     /// Enable requests carried out.
     pub enables: u64,
     /// Disable requests carried out.
@@ -541,6 +543,7 @@ fn physics_loop(
     let mut summary = EmulatorSummary {
         duration_s: 0.0,
         joint_states_published: 0,
+        joint_state_rate_hz: 0,
         enables: 0,
         disables: 0,
         refused_enables: 0,
@@ -591,6 +594,7 @@ fn physics_loop(
     summary.duration_s = t0.elapsed().as_secs_f64();
     summary.joint_states_published = outputs.joint_states_published.load(Ordering::Relaxed);
     summary.rejected_settings = outputs.rejected_settings.load(Ordering::Relaxed);
+    summary.joint_state_rate_hz = outputs.joint_state_rate_hz.load(Ordering::Relaxed);
     summary.enabled_at_end = robot.enabled;
     summary.limbs = limbs
         .iter()
