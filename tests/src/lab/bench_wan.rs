@@ -303,12 +303,17 @@ pub fn run(args: WanArgs) -> anyhow::Result<()> {
             .arg(&q.slave_config)
             .args(["--listen", &format!("quic/127.0.0.1:{quic_port}?rel=0")]);
     }
+    let slave_log_path =
+        std::env::temp_dir().join(format!("teleop-bench-wan-slave-{}.log", std::process::id()));
+    let slave_log = std::fs::File::create(&slave_log_path)
+        .with_context(|| format!("cannot create {}", slave_log_path.display()))?;
+    eprintln!("slave log: {}", slave_log_path.display());
     let mut slave = ChildGuard::spawn(
         "teleop-slave",
         slave_cmd
             .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::null()),
+            .stdout(slave_log.try_clone()?)
+            .stderr(slave_log),
     )?;
     let deadline = Instant::now() + Duration::from_secs(20);
     while std::net::TcpStream::connect(("127.0.0.1", tcp_port)).is_err() {
