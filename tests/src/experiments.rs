@@ -331,6 +331,36 @@ mod tests {
     }
 
     #[test]
+    fn stability_experiment_writes_its_tables_and_figures() {
+        let dir = tempfile::tempdir().unwrap();
+        let r = run_stability(dir.path()).unwrap();
+        assert_eq!(
+            r.rows.len(),
+            2 * STABILITY_RTTS_S.len() * Rendering::ALL.len()
+        );
+        for f in &r.files {
+            assert!(f.exists(), "{} missing", f.display());
+        }
+        let json: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(&r.files[2]).unwrap()).unwrap();
+        assert_eq!(json["rows"].as_array().unwrap().len(), r.rows.len());
+        let text = describe_stability(&r);
+        eprintln!("{text}");
+        assert!(text.contains("| 200 ms |"));
+        // The scheduled damping grows with the delay until it saturates, then the stiffness
+        // is lowered.
+        let ours = |rtt| r.row("current", rtt, Rendering::Passive).unwrap();
+        assert!(ours(0.05).scheduled_damping_n_s_per_m > ours(0.0).scheduled_damping_n_s_per_m);
+        assert!(ours(0.2).stiffness_scale < 1.0);
+        assert_eq!(
+            r.row("current", 0.2, Rendering::Plain)
+                .unwrap()
+                .stiffness_scale,
+            1.0
+        );
+    }
+
+    #[test]
     fn feedback_report_of_an_exact_eq10_is_exact() {
         let s: Vec<FeedbackSample> = (1..100)
             .map(|i| {
@@ -373,6 +403,14 @@ pub struct StabilityRow {
     pub hold: HoldReport,
     /// During the move.
     pub drag: DragReport,
+    /// Seconds the slave was engaged (it leaves Engaged on a fault, e.g. a tracking-error
+    /// limit, and then no force is rendered: a stylus at rest then proves nothing).
+    pub slave_engaged_s: f64,
+    /// Times the slave left Engaged for Holding.
+    pub slave_disengagements: u64,
+    /// The slave was not engaged from the start of the move to the end (a fault, e.g. its
+    /// tracking-error limit): its force stopped, so the stylus at rest proves nothing.
+    pub slave_dropped_out: bool,
 }
 
 /// The stability experiment's results.
@@ -456,6 +494,10 @@ pub fn run_stability(out: &Path) -> anyhow::Result<StabilityReport> {
                     stiffness_scale: schedule.stiffness_scale,
                     hold: hold_report(&result, &scenario.move_hold, &criteria),
                     drag: drag_report(&result, &scenario.move_hold, &criteria),
+                    slave_engaged_s: result.metrics.engaged_s,
+                    slave_disengagements: result.metrics.disengagements,
+                    slave_dropped_out: result.metrics.engaged_s
+                        < scenario.duration_s - scenario.move_hold.start_s,
                 });
             }
             if desired == DesiredName::Current {
@@ -539,10 +581,15 @@ pub fn describe_stability(r: &StabilityReport) -> String {
     );
     let settle = |row: Option<&StabilityRow>| {
         row.map_or("-".to_string(), |x| {
-            x.hold.settling_time_s.map_or_else(
+            let s = x.hold.settling_time_s.map_or_else(
                 || format!("never ({:.0} mm/s)", x.hold.final_peak_speed_m_s * 1e3),
                 |t| format!("{t:.2} s"),
-            )
+            );
+            if x.slave_dropped_out {
+                format!("{s}, slave dropped out")
+            } else {
+                s
+            }
         })
     };
     let drag = |row: Option<&StabilityRow>| {

@@ -455,6 +455,20 @@ const SERIES_COLORS: [RGBColor; 4] = [
     RGBColor(148, 103, 189),
 ];
 
+/// Bounds with each axis padded by its own span (the panels' axes have different units).
+fn axis_bounds(points: impl Iterator<Item = (f64, f64)>) -> Option<((f64, f64), (f64, f64))> {
+    let mut b: Option<((f64, f64), (f64, f64))> = None;
+    for (x, y) in points.filter(|(x, y)| x.is_finite() && y.is_finite()) {
+        let ((x0, x1), (y0, y1)) = b.unwrap_or(((x, x), (y, y)));
+        b = Some(((x0.min(x), x1.max(x)), (y0.min(y), y1.max(y))));
+    }
+    b.map(|((x0, x1), (y0, y1))| {
+        let px = 0.05 * (x1 - x0).max(1e-3);
+        let py = 0.08 * (y1 - y0).max(1e-3);
+        ((x0 - px, x1 + px), (y0 - py, y1 + py))
+    })
+}
+
 /// Panels side by side (`columns` per row), each with its own axes and legend: the
 /// stability experiment's stylus speed over time per delay, and drag against delay.
 pub fn panels(
@@ -478,7 +492,7 @@ pub fn panels(
     let cells = area.split_evenly((rows, columns));
     for (cell, panel) in cells.iter().zip(panels) {
         let all = panel.series.iter().flat_map(|s| s.points.iter().copied());
-        let Some(((x0, x1), (y0, y1))) = bounds(all) else {
+        let Some(((x0, x1), (y0, y1))) = axis_bounds(all) else {
             continue;
         };
         let mut chart = ChartBuilder::on(cell)

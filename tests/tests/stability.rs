@@ -24,6 +24,14 @@ const STILL_MOVING_M_S: f64 = 0.02;
 fn hold(rtt_s: f64, rendering: Rendering) -> HoldReport {
     let s = hold_scenario(rtt_s, rendering);
     let r = run(&s).expect("harness run");
+    // The slave stays engaged throughout (a faulted slave renders no force, and a stylus at
+    // rest would prove nothing).
+    assert!(
+        r.metrics.engaged_s >= s.duration_s - s.move_hold.start_s,
+        "{}: the slave was engaged only {} s",
+        s.name,
+        r.metrics.engaged_s
+    );
     let c = HoldCriteria::default();
     let h = hold_report(&r, &s.move_hold, &c);
     let d = drag_report(&r, &s.move_hold, &c);
