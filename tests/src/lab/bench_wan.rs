@@ -63,6 +63,9 @@ pub struct WanArgs {
 /// Commands per second of the master session (its default).
 const COMMAND_RATE_HZ: f64 = 1000.0;
 
+/// The slave's control (and state) rate in the benchmark.
+const SLAVE_RATE_HZ: f64 = 1000.0;
+
 /// When the blackout scenario goes dark, s after its proxy starts (session set-up and the
 /// probe warm-up come first).
 const BLACKOUT_START_S: f64 = 3.0;
@@ -158,7 +161,13 @@ pub struct SessionRow {
     pub state_loss: f64,
 }
 
-fn emulated_rtt_ms(imp: &Impairment) -> anyhow::Result<[f64; 3]> {
+/// The round trip the emulator alone should give the probes: the same impairment model,
+/// sampled without loss, with the traffic the real run carries. Jitter without reordering
+/// makes a packet wait for the one ahead of it, so the extra packets on a path delay the
+/// probes too: forward, the probes (1 ms apart); backward, each reply leaves when its probe
+/// arrives, interleaved with the slave's states (`slave_rate_hz`, about 150 bytes).
+fn emulated_rtt_ms(imp: &Impairment, slave_rate_hz: f64) -> anyhow::Result<[f64; 3]> {
+    const PROBES: u64 = 20_000;
     let no_loss = Impairment {
         loss: LossModel::None,
         blackouts: Vec::new(),
@@ -166,18 +175,29 @@ fn emulated_rtt_ms(imp: &Impairment) -> anyhow::Result<[f64; 3]> {
     };
     let mut fwd = Impairer::new(no_loss.clone(), 11, 0)?;
     let mut back = Impairer::new(no_loss, 12, 0)?;
-    let mut rtts: Vec<f64> = (0..20_000u64)
+    // Forward arrivals, in order (FIFO, or sorted when jitter may reorder).
+    let mut arrivals: Vec<(u64, u64)> = (0..PROBES)
         .filter_map(|i| {
-            // Probes 1 ms apart, as the benchmark sends them.
             let t = i * 1_000_000;
-            match (fwd.decide(t, 30), back.decide(t, 30)) {
-                (Fate::Deliver { at_ns: a, .. }, Fate::Deliver { at_ns: b, .. }) => {
-                    Some(((a - t) + (b - t)) as f64 * 1e-6)
-                }
+            match fwd.decide(t, 30) {
+                Fate::Deliver { at_ns, .. } => Some((at_ns, t)),
                 _ => None,
             }
         })
         .collect();
+    arrivals.sort_unstable();
+    let state_period_ns = (1e9 / slave_rate_hz.max(1.0)) as u64;
+    let mut next_state_ns = 0u64;
+    let mut rtts = Vec::with_capacity(arrivals.len());
+    for (arrive_ns, sent_ns) in arrivals {
+        while next_state_ns < arrive_ns {
+            let _ = back.decide(next_state_ns, 150);
+            next_state_ns += state_period_ns;
+        }
+        if let Fate::Deliver { at_ns, .. } = back.decide(arrive_ns, 30) {
+            rtts.push((at_ns - sent_ns) as f64 * 1e-6);
+        }
+    }
     rtts.sort_by(f64::total_cmp);
     let q = |p: f64| rtts[((rtts.len() - 1) as f64 * p).round() as usize];
     Ok([q(0.5), q(0.99), q(0.999)])
@@ -294,7 +314,8 @@ pub fn run(args: WanArgs) -> anyhow::Result<()> {
     };
     let mut slave_cmd = Command::new(program("teleop-slave")?);
     slave_cmd
-        .args(["run", "--arm", "kinematic", "--rate-hz", "1000"])
+        .args(["run", "--arm", "kinematic", "--rate-hz"])
+        .arg(SLAVE_RATE_HZ.to_string())
         .args(["--listen", &format!("udp/127.0.0.1:{udp_port}")])
         .args(["--listen", &format!("tcp/127.0.0.1:{tcp_port}")]);
     if let Some(q) = &quic {
@@ -361,7 +382,7 @@ pub fn run(args: WanArgs) -> anyhow::Result<()> {
         } else {
             Some(tracking(&sc.impairment)?)
         };
-        let emulated = emulated_rtt_ms(&sc.impairment)?;
+        let emulated = emulated_rtt_ms(&sc.impairment, SLAVE_RATE_HZ)?;
         let one_way_loss = sc.impairment.loss.mean_loss();
         for transport in &transports {
             let zenoh_config = match transport.name.as_str() {
