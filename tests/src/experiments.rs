@@ -28,7 +28,9 @@ use teleop_kinematics::frames::omni_to_baxter;
 use teleop_kinematics::mapping::WorkspaceMapping;
 use teleop_kinematics::omni::omni_chain;
 use teleop_kinematics::workspace::monte_carlo;
-use teleop_record::messages::{CommandRecord, StateRecord, TOPIC_COMMAND, TOPIC_STATE};
+use teleop_record::messages::{
+    CommandRecord, ForceRecord, StateRecord, TOPIC_COMMAND, TOPIC_FORCE, TOPIC_STATE,
+};
 use teleop_record::{RecorderBuilder, RecorderConfig};
 
 /// The experiments by name.
@@ -209,18 +211,45 @@ pub fn run_scenario(
 
 fn write_recording(result: &RunResult, path: &Path) -> anyhow::Result<Vec<PathBuf>> {
     let mut b = RecorderBuilder::new(RecorderConfig {
-        queue_capacity: result.states.len().max(result.commands.len()).max(1),
+        queue_capacity: result
+            .states
+            .len()
+            .max(result.commands.len())
+            .max(result.stylus.len())
+            .max(1),
         ..RecorderConfig::default()
     })
     .metadata("recorder", "teleop-lab experiment (deterministic harness)");
     let states = b.channel::<StateRecord>(TOPIC_STATE)?;
     let commands = b.channel::<CommandRecord>(TOPIC_COMMAND)?;
+    let forces = b.channel::<ForceRecord>(TOPIC_FORCE)?;
     let rec = b.start(path)?;
     for (t, s) in &result.states {
         states.record(*t, StateRecord::from(s));
     }
     for (t, c) in &result.commands {
         commands.record(*t, CommandRecord::from(c));
+    }
+    // The master's force while engaged, with its passivity observer's activity.
+    for s in result.stylus.iter().filter(|s| s.engaged) {
+        forces.record(
+            (s.t_s * 1e9).round() as u64,
+            ForceRecord {
+                force_n: s.force_vec_n,
+                norm_n: s.force_n,
+                gain: s.gain,
+                damping_n_s_per_m: s.damping_n_s_per_m,
+                rtt_s: s.rtt_estimate_s,
+                state_age_s: if s.state_age_s.is_finite() {
+                    s.state_age_s
+                } else {
+                    -1.0
+                },
+                observed_energy_j: s.observed_energy_j,
+                injected_damping_n_s_per_m: s.injected_damping_n_s_per_m,
+                passivity_active: s.passivity_active,
+            },
+        );
     }
     rec.finish()?;
     Ok(vec![path.to_owned()])
@@ -298,6 +327,11 @@ mod tests {
         for f in &r.files {
             assert!(f.exists(), "{} missing", f.display());
         }
+        // The recording carries the master's forces with the passivity observer's fields.
+        let rec = teleop_record::read_recording(&dir.path().join("session.mcap")).unwrap();
+        let forces: Vec<(u64, ForceRecord)> = rec.topic(TOPIC_FORCE).unwrap();
+        assert!(forces.len() > 15_000, "{} force records", forces.len());
+        assert!(forces.iter().any(|(_, f)| f.observed_energy_j > 0.0));
     }
 
     #[test]

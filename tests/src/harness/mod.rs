@@ -122,6 +122,14 @@ pub struct StylusSample {
     pub force_n: f64,
     /// Master engaged.
     pub engaged: bool,
+    /// The master's ramp/fade gain.
+    pub gain: f64,
+    /// The master's scheduled damping, N·s/m.
+    pub damping_n_s_per_m: f64,
+    /// The master's round-trip estimate, s.
+    pub rtt_estimate_s: f64,
+    /// Age of the slave state the master rendered from, s (infinite before any).
+    pub state_age_s: f64,
     /// The master's passivity observer: energy its port absorbed since engaging, J.
     pub observed_energy_j: f64,
     /// Damping the master's passivity controller injected this tick, N·s/m.
@@ -343,6 +351,10 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
             force_vec_n: device.applied_force_n().into(),
             force_n: force_norm,
             engaged,
+            gain: out.telemetry.gain,
+            damping_n_s_per_m: out.telemetry.damping_n_s_per_m,
+            rtt_estimate_s: out.telemetry.rtt_estimate_s,
+            state_age_s: out.telemetry.state_age_s,
             observed_energy_j: out.telemetry.observed_energy_j,
             injected_damping_n_s_per_m: out.telemetry.injected_damping_n_s_per_m,
             passivity_active: out.telemetry.passivity_active,
