@@ -207,8 +207,9 @@ pub fn run_control_loop<A: Arm>(
     let came_to_rest = loop {
         sleep_until(next, spin_ns);
         let now = monotonic_ns();
-        let period_ns = now - last_wake;
-        shared.periods.record(period_ns);
+        // Deadlines stay on the nominal grid; the measured period only feeds the histogram.
+        let measured_ns = now - last_wake;
+        shared.periods.record(measured_ns);
         last_wake = now;
         next += period_ns;
         if now > next {
@@ -265,7 +266,7 @@ pub fn run_control_loop<A: Arm>(
                 &out.targets_rad,
                 &controller,
                 now,
-                period_ns,
+                measured_ns,
             );
         }
         if let Some(p) = &publisher {
