@@ -14,7 +14,7 @@
 //!   master keeps control;
 //! - a peer of another protocol version: refused.
 //!
-//! Each test bounds itself in time.
+//! Each test bounds itself in time; they run one at a time, since each measures timing.
 
 use std::process::{Command, Stdio};
 use std::sync::{Arc, Mutex};
@@ -27,6 +27,16 @@ const CMD_TIMEOUT: Duration = Duration::from_millis(100);
 const SLAVE_TICK: Duration = Duration::from_millis(2);
 
 type Seen = Arc<Mutex<Vec<(Instant, State)>>>;
+
+/// The tests of this suite run one at a time: each starts real programs whose timing it
+/// measures, and two of them sharing a small machine would measure each other.
+static SERIAL: Mutex<()> = Mutex::new(());
+
+fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner())
+}
 
 struct Rig {
     endpoint: String,
@@ -44,13 +54,14 @@ fn quiet(cmd: &mut Command) -> &mut Command {
         .stderr(Stdio::null())
 }
 
-/// A slave listening on `endpoint`, once it accepts connections.
-fn spawn_slave(endpoint: &str) -> ChildGuard {
+/// A slave with the `arm` backend (`sim`: the physics model; `kinematic`: the light model)
+/// listening on `endpoint`, once it accepts connections.
+fn spawn_slave(endpoint: &str, arm: &str) -> ChildGuard {
     let slave = ChildGuard::spawn(
         "teleop-slave",
         quiet(
             Command::new(program("teleop-slave").unwrap())
-                .args(["run", "--arm", "sim", "--listen", endpoint]),
+                .args(["run", "--arm", arm, "--listen", endpoint]),
         ),
     )
     .unwrap();
@@ -91,10 +102,14 @@ fn p99(sorted: &[f64]) -> f64 {
 
 impl Rig {
     fn start() -> Rig {
+        Rig::start_with("sim")
+    }
+
+    fn start_with(arm: &str) -> Rig {
         let port = free_tcp_port().unwrap();
         let endpoint = format!("tcp/127.0.0.1:{port}");
         let watch_endpoint = format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap());
-        let slave = spawn_slave(&endpoint);
+        let slave = spawn_slave(&endpoint, arm);
         let runtime = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(2)
             .enable_all()
@@ -170,6 +185,25 @@ impl Rig {
         }
     }
 
+    /// Waits until a state seen after `since` satisfies `pred` and returns when the first
+    /// such state arrived (not when this poll noticed it), or panics after `timeout`.
+    fn first_since(
+        &self,
+        since: Instant,
+        what: &str,
+        timeout: Duration,
+        pred: impl Fn(&State) -> bool,
+    ) -> Instant {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some((t, _)) = self.states_since(since).iter().find(|(_, s)| pred(s)) {
+                return *t;
+            }
+            assert!(Instant::now() < deadline, "timed out waiting for {what}");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
     fn states_since(&self, t: Instant) -> Vec<(Instant, State)> {
         self.seen
             .lock()
@@ -217,6 +251,7 @@ fn max_joint_change(a: &State, b: &State) -> f32 {
 
 #[test]
 fn killed_master_the_slave_holds_and_a_new_master_must_engage_anew() {
+    let _serial = one_at_a_time();
     let rig = Rig::start();
     let master = rig.master("experiment-a", 30.0);
     rig.wait_for("engaged", Duration::from_secs(30), |s| {
@@ -251,7 +286,7 @@ fn killed_master_the_slave_holds_and_a_new_master_must_engage_anew() {
     // simulated operator presses the button a little after start).
     let restarted = Instant::now();
     let _master2 = rig.master("experiment-a", 20.0);
-    let engaged_again = rig.wait_for("engaged again", Duration::from_secs(30), |s| {
+    let engaged_again = rig.first_since(restarted, "engaged again", Duration::from_secs(30), |s| {
         s.mode == SlaveMode::Engaged
     });
     let before: Vec<_> = rig
@@ -310,6 +345,7 @@ fn operator_csv(path: &std::path::Path, seconds: f64) {
 
 #[test]
 fn killed_slave_the_master_notices_fades_and_engages_only_on_a_fresh_press() {
+    let _serial = one_at_a_time();
     use teleop_record::messages::{
         DeviceRecord, EngagementName, EngagementRecord, ForceRecord, StateRecordOwned,
         TOPIC_DEVICE, TOPIC_ENGAGEMENT, TOPIC_FORCE, TOPIC_STATE,
@@ -330,21 +366,14 @@ fn killed_slave_the_master_notices_fades_and_engages_only_on_a_fresh_press() {
     rig.slave.signal(libc::SIGKILL).unwrap();
     let _ = rig.slave.wait_timeout(Duration::from_secs(5));
     let restarted = Instant::now();
-    rig.slave = spawn_slave(&rig.endpoint);
+    rig.slave = spawn_slave(&rig.endpoint, "sim");
     // The new slave: it holds until the operator presses again.
-    let deadline = Instant::now() + Duration::from_secs(40);
-    let engaged_again = loop {
-        let since = rig.states_since(restarted);
-        if let Some((t, _)) = since.iter().find(|(_, s)| s.mode == SlaveMode::Engaged) {
-            break *t;
-        }
-        assert!(
-            Instant::now() < deadline,
-            "the new slave never engaged ({} states seen from it)",
-            since.len()
-        );
-        std::thread::sleep(Duration::from_millis(5));
-    };
+    let engaged_again = rig.first_since(
+        restarted,
+        "the new slave engaged",
+        Duration::from_secs(40),
+        |s| s.mode == SlaveMode::Engaged,
+    );
     let before: Vec<_> = rig
         .states_since(restarted)
         .into_iter()
@@ -472,15 +501,18 @@ fn flood(rig: &Rig, rate_hz: f64, seconds: f64, payload: impl Fn(u64) -> Vec<u8>
 
 #[test]
 fn a_flood_of_stale_commands_and_garbage_does_not_take_control() {
+    let _serial = one_at_a_time();
     const RATE_HZ: f64 = 50_000.0;
-    let rig = Rig::start();
+    // The light arm model: in a debug build the physics model's own compute fills most of a
+    // 2 ms tick, and what is measured here is what the flood does to the loop.
+    let rig = Rig::start_with("kinematic");
     let _master = rig.master("circle", 30.0);
     rig.wait_for("engaged", Duration::from_secs(30), |s| {
         s.mode == SlaveMode::Engaged
     });
-    // The idle reference: 1.5 s of the engaged session before the flood.
+    // The idle reference: 2.5 s of the engaged session before the flood.
     let idle_from = Instant::now();
-    std::thread::sleep(Duration::from_millis(1500));
+    std::thread::sleep(Duration::from_millis(2500));
     let idle = slave_periods_us(&rig.states_since(idle_from));
     let before = rig.latest();
     let rss_before = rss_kib(rig.slave.id());
@@ -579,6 +611,7 @@ fn a_flood_of_stale_commands_and_garbage_does_not_take_control() {
 
 #[test]
 fn a_peer_of_another_protocol_version_is_refused() {
+    let _serial = one_at_a_time();
     let rig = Rig::start();
     let keys = KeySpace::new("baxter", "left").unwrap();
     // A command whose version header says 2: the slave must count it invalid and never
@@ -614,6 +647,7 @@ fn a_peer_of_another_protocol_version_is_refused() {
 
 #[test]
 fn sigusr1_is_the_fault_reset_and_leaves_the_slave_running() {
+    let _serial = one_at_a_time();
     let mut rig = Rig::start();
     rig.wait_for("a first state", Duration::from_secs(10), |_| true);
     // Without the handler, SIGUSR1's default action would end the process.
