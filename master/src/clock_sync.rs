@@ -10,6 +10,12 @@
 //! drifting clock within two windows. Each process counts its clock from its own start
 //! (`teleop_protocol::time`), so even on one host θ is the difference of the start times.
 //!
+//! `t1` is the command's stamp, taken when the haptic tick made it; the network side
+//! publishes it up to one command period later, so that wait counts as forward delay: on a
+//! LAN, where round trips are a fraction of a millisecond, θ is biased by up to half a
+//! command period, and the command age includes the master's own publishing wait (which is
+//! part of how old the command is when the slave acts on it).
+//!
 //! With θ, the master measures what the slave cannot: the age of the command the slave acted
 //! on (`t3 − θ − t1`, one-way delay plus the slave's hold) and the age of the state each force
 //! is rendered from (`now − (t3 − θ)`). One writer (the zenoh subscriber callback), any number
@@ -17,7 +23,8 @@
 
 use std::sync::atomic::{AtomicI64, AtomicU64, Ordering};
 
-/// Exchanges per window of the minimum-delay filter (at 1 kHz: a quarter of a second).
+/// Exchanges per window of the minimum-delay filter (one per state: at the slave's default
+/// 500 Hz, half a second).
 pub const WINDOW: u64 = 256;
 
 /// No estimate yet.

@@ -217,8 +217,14 @@ impl ServoCallback for HapticServo {
             telemetry: out.telemetry,
             sample: *sample,
         });
-        if let (Some((_, r)), true) = (&received, out.telemetry.state_usable) {
-            let sent_ns = self.shared.clock_offset.to_master_ns(r.msg.slave_sent_ns);
+        // Aged only once the clock offset is known (before that the slave's stamp means
+        // nothing on our clock).
+        if let (Some((_, r)), true, Some(offset_ns)) = (
+            &received,
+            out.telemetry.state_usable,
+            self.shared.clock_offset.offset_ns(),
+        ) {
+            let sent_ns = (r.msg.slave_sent_ns as i128 - offset_ns as i128).max(0) as u64;
             self.shared.state_age.record(now_ns.saturating_sub(sent_ns));
         }
         let tracking = state
