@@ -56,6 +56,7 @@ fn input(now_ns: u64, command: Option<Command>, arm: ArmState) -> StepInput {
         arm_status: ArmStatus {
             enabled: true,
             fault: None,
+            stale: false,
         },
         link: LinkStatus {
             handshake_ok: true,

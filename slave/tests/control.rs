@@ -23,6 +23,8 @@ struct Rig {
     /// Overrides the arm's state (a stuck arm) when set.
     frozen: Option<ArmState>,
     fault: Option<ArmFault>,
+    /// The arm reports its state stale (a robot behind a network).
+    stale: bool,
     reset: bool,
     stop: bool,
 }
@@ -40,6 +42,7 @@ impl Rig {
             },
             frozen: None,
             fault: None,
+            stale: false,
             reset: false,
             stop: false,
         }
@@ -89,6 +92,7 @@ impl Rig {
             arm_status: ArmStatus {
                 enabled: self.arm.status().enabled,
                 fault: self.fault,
+                stale: self.stale,
             },
             link: self.link,
             reset_fault: self.reset,
@@ -657,4 +661,29 @@ fn joint_space_refuses_far_engage_and_tracks_when_aligned() {
             q[i]
         );
     }
+}
+
+#[test]
+fn a_stale_arm_holds_without_targets_and_needs_a_new_engage() {
+    let mut r = Rig::engaged();
+    let p0 = r.neutral_pose();
+    r.stale = true;
+    let cmd = r.command(p0, true, false, 1);
+    let out = r.tick(Some(cmd));
+    assert!(changed_to(&out, SlaveMode::Holding, Reason::ArmStale));
+    assert!(out.targets_rad.is_none(), "a stale arm gets no targets");
+    let outs = r.run(50, |r| Some(r.command(p0, true, false, 1)));
+    assert!(outs
+        .iter()
+        .all(|o| o.targets_rad.is_none() && o.state.mode == SlaveMode::Holding));
+    // Back: holding with targets again, but the same operator action does not re-engage.
+    r.stale = false;
+    let outs = r.run(50, |r| Some(r.command(p0, true, false, 1)));
+    assert!(outs
+        .iter()
+        .all(|o| o.targets_rad.is_some() && o.state.mode == SlaveMode::Holding));
+    // Release and press again: engaged.
+    r.run(5, |r| Some(r.command(p0, false, false, 1)));
+    let outs = r.run(5, |r| Some(r.command(p0, true, false, 1)));
+    assert_eq!(outs.last().unwrap().state.mode, SlaveMode::Engaged);
 }

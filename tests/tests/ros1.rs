@@ -618,30 +618,30 @@ fn stale_joint_states_stop_the_slave_an_estop_faults_it_a_lost_rosmaster_is_repo
     );
 
     // The robot's state feed freezes (the emulator paused): within the 100 ms stale limit
-    // the slave stops following (the arm reports not enabled) and says why; when the feed
-    // comes back it holds again, and nothing moves until an operator engages.
+    // the slave stops commanding, holds (the robot holds by itself) and says why; when the
+    // feed comes back it still holds, and nothing moves until an operator engages.
     emu.signal(libc::SIGSTOP).unwrap();
     let t_pause = Instant::now();
-    let t_off = watcher.wait_for(
-        "the slave no longer following a stale robot",
-        Duration::from_secs(5),
-        |s| s.mode == SlaveMode::Disabled,
-        log,
-    );
-    let reaction = t_off.saturating_duration_since(t_pause);
+    wait_for_log(&slave, "are stale", Duration::from_secs(5));
+    let reaction = t_pause.elapsed();
     assert!(
         reaction < Duration::from_millis(400),
-        "stopped following {reaction:?} after the joint states stopped"
+        "noticed the stale joint states {reaction:?} after they stopped"
     );
-    wait_for_log(&slave, "are stale", Duration::from_secs(5));
+    watcher.wait_for(
+        "the slave holding a stale robot",
+        Duration::from_secs(1),
+        |s| s.mode == SlaveMode::Holding,
+        log,
+    );
     emu.signal(libc::SIGCONT).unwrap();
+    wait_for_log(&slave, "healthy again", Duration::from_secs(5));
     watcher.wait_for(
         "the slave holding again",
         Duration::from_secs(10),
         |s| s.mode == SlaveMode::Holding,
         log,
     );
-    wait_for_log(&slave, "healthy again", Duration::from_secs(5));
 
     // A stop asserted on the robot, with the ROS tools: the slave faults with an e-stop.
     let status = ros

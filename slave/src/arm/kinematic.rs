@@ -163,6 +163,7 @@ impl Arm for KinematicArm {
         ArmStatus {
             enabled: self.enabled,
             fault: None,
+            stale: false,
         }
     }
 

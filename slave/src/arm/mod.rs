@@ -44,6 +44,10 @@ pub struct ArmStatus {
     pub enabled: bool,
     /// A fault the arm itself reports (an e-stop, a hardware error). `None` when healthy.
     pub fault: Option<ArmFault>,
+    /// Enabled, but its state is stale or the link to it is down (a robot behind a network):
+    /// it holds by itself and must not be commanded. The controller holds, and a new operator
+    /// action is needed once the arm is back.
+    pub stale: bool,
 }
 
 /// A fault raised by the arm or by a safety wrapper around it.

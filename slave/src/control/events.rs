@@ -34,6 +34,8 @@ pub enum Reason {
     ModeSwitch,
     /// The shell asked for a stop (shutdown).
     Shutdown,
+    /// The arm's state went stale or its link went down (it holds by itself).
+    ArmStale,
 }
 
 /// Why a command was rejected before it could be used.

@@ -629,6 +629,26 @@ impl Controller {
             self.rearmed = false;
         }
 
+        // An arm behind a network whose state is stale (or whose link is down) holds by
+        // itself: no targets, Holding, and a new operator action once it is back.
+        if input.arm_status.stale {
+            if self.mode == SlaveMode::Engaged {
+                self.enter_holding(Reason::ArmStale, &mut events);
+            }
+            if self.mode != SlaveMode::Fault {
+                self.rearmed = false;
+                self.q_target = arm.q_rad;
+                self.target_v = [0.0; JOINTS];
+                self.stopper = Stopper::new(arm.q_rad, [0.0; JOINTS]);
+            }
+            let state = self.state_message(now, Some(&arm), [0.0; 3]);
+            return StepOutput {
+                targets_rad: None,
+                state,
+                events,
+            };
+        }
+
         // Leaving Engaged.
         if self.mode == SlaveMode::Engaged {
             let cmd = self.last_cmd.map(|c| c.command);

@@ -98,8 +98,9 @@ impl Arm for Ros1Arm {
     fn status(&self) -> ArmStatus {
         let robot = self.bridge.robot_state();
         ArmStatus {
-            enabled: self.bridge.may_command(monotonic_ns()),
+            enabled: self.bridge.commanding.load(Ordering::Acquire) && robot.operational(),
             fault: robot.fault(),
+            stale: !self.bridge.health(monotonic_ns()).is_ok(),
         }
     }
 
@@ -220,16 +221,20 @@ mod tests {
         // Stale joint states (older than the 100 ms limit): not following, commands refused.
         fresh(&bridge, 0.1);
         std::thread::sleep(std::time::Duration::from_millis(150));
-        assert!(!arm.status().enabled);
+        assert!(
+            arm.status().stale,
+            "stale joint states: the controller holds"
+        );
+        assert!(arm.status().enabled, "the robot itself is still enabled");
         assert_eq!(
             arm.command_positions(&[0.3; JOINTS]),
             Err(ArmError::Disabled)
         );
         fresh(&bridge, 0.1);
         bridge.master_ok.store(false, Ordering::Release);
-        assert!(!arm.status().enabled, "rosmaster lost");
+        assert!(arm.status().stale, "rosmaster lost");
         bridge.master_ok.store(true, Ordering::Release);
-        assert!(arm.status().enabled);
+        assert!(arm.status().enabled && !arm.status().stale);
 
         // Holding on exit: the commands stop, the motors stay on (not configured to disable).
         arm.disable().unwrap();

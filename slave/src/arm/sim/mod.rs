@@ -623,6 +623,7 @@ impl Arm for SimArm {
         ArmStatus {
             enabled: self.enabled,
             fault: None,
+            stale: false,
         }
     }
 
