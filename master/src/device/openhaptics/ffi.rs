@@ -179,15 +179,19 @@ pub const SYMBOLS: [&str; 18] = [
     "hdStopScheduler",
 ];
 
-/// The opened library and its entry points. The pointers stay valid while `library` lives.
+/// The opened library and its entry points.
+///
+/// The library is never unloaded: the pointers in `api` are plain `Copy` values that may
+/// outlive this struct, and the vendor's driver threads may still run its code after the
+/// device is closed, so a `dlclose` could leave either calling into unmapped memory. Opening
+/// it again later finds the same loaded copy.
 #[derive(Debug)]
 pub struct LoadedHd {
-    /// Entry points.
+    /// Entry points, valid for the rest of the process.
     pub api: HdApi,
     /// What was asked to be opened (a path or a bare name for the default search).
     pub library_name: String,
-    // Kept open for as long as the pointers in `api` are used; dropped last.
-    _library: Library,
+    _library: &'static Library,
 }
 
 impl LoadedHd {
@@ -205,8 +209,8 @@ impl LoadedHd {
         macro_rules! sym {
             ($name:literal) => {{
                 // SAFETY: the type is the C prototype of the HD function of that name
-                // (OpenHaptics `hd.h`); the pointer is copied out and used only while the
-                // library stays loaded (it lives in the same `LoadedHd`).
+                // (OpenHaptics `hd.h`); the pointer is copied out, and the library is never
+                // unloaded (see `LoadedHd`).
                 let s = unsafe { lib.get(concat!($name, "\0").as_bytes()) }.map_err(|e| {
                     HdError::SymbolMissing {
                         library: library_name.clone(),
@@ -240,7 +244,8 @@ impl LoadedHd {
         Ok(LoadedHd {
             api,
             library_name,
-            _library: lib,
+            // Kept loaded for the life of the process (see the type's docs).
+            _library: Box::leak(Box::new(lib)),
         })
     }
 }

@@ -686,6 +686,8 @@ impl HapticDevice for OpenHapticsDevice {
             last_sample: None,
         };
         let user = (&mut ctx as *mut FrameContext<'_>).cast::<c_void>();
+        // Errors left over from set-up must not be read as the scheduling's own.
+        let _ = api.drain_errors();
         let result = (|| {
             // SAFETY: `user` points to `ctx`, which outlives the scheduling: `sched` below
             // stops and unschedules before `ctx` goes out of scope, on every path.
@@ -704,7 +706,9 @@ impl HapticDevice for OpenHapticsDevice {
                 finished: false,
             };
             if let Some(e) = api.drain_errors() {
-                sched.finished = true; // nothing was scheduled
+                // Whether or not something was scheduled, `sched`'s drop unschedules the
+                // handle: unscheduling a handle that was never valid is only an HD error,
+                // while a callback left registered would point at `ctx` after it is gone.
                 return Err(call_failed("hdScheduleAsynchronous", e));
             }
             // SAFETY: plain scheduler calls, before the scheduler runs.
