@@ -59,8 +59,9 @@ pub(crate) struct RunArgs {
     /// control ticks and targets, counters (overrides `[record] path`).
     #[arg(long, value_name = "FILE")]
     record: Option<PathBuf>,
-    /// `--arm ros1`: enable the robot's motors (`/robot/set_super_enable`) if they are off, and
-    /// allow resetting it. Without it the slave refuses to start on a disabled robot.
+    /// `--arm ros1`: enable the robot's motors (`/robot/set_super_enable`) if they are off.
+    /// Without it the slave refuses to start on a disabled robot. A stopped robot (e-stop) is
+    /// never reset from here: reset it with the SDK's tools first.
     #[arg(long)]
     enable_robot: bool,
     /// `--arm ros1`: send RAW_POSITION_MODE commands, bypassing the robot's safety filters

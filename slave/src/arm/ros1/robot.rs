@@ -100,7 +100,7 @@ impl RobotState {
         if self.estop_button == estop_button::PRESSED {
             return Some(
                 "the robot's e-stop button is pressed: release it, then reset the robot \
-                 (`rosrun baxter_tools enable_robot.py -r`, or `--enable-robot` here)"
+                 (`rosrun baxter_tools enable_robot.py -r`), then start the slave again"
                     .into(),
             );
         }
@@ -114,7 +114,7 @@ impl RobotState {
             };
             return Some(format!(
                 "the robot is stopped (e-stop asserted by {source}): reset it \
-                 (`rosrun baxter_tools enable_robot.py -r`, or `--enable-robot` here)"
+                 (`rosrun baxter_tools enable_robot.py -r`), then start the slave again"
             ));
         }
         if self.error {
