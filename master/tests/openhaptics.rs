@@ -290,6 +290,8 @@ fn in_process_the_callback_runs_the_servo_without_allocating_and_shuts_down_in_o
     assert_eq!(dev.limits().peak_n, 2.0);
     assert_eq!(dev.limits().continuous_n, 0.8);
     assert_eq!(dev.info().max_force_n, Some(2.0));
+    // 0.002 N s/mm, the stub's default, is 2 N s/m.
+    assert!((dev.info().max_damping_n_s_per_m.unwrap() - 2.0).abs() < 1e-12);
 
     let mut control = ControlConfig::default();
     control.force.k_f_n_per_m = 20.0;

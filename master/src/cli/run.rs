@@ -187,8 +187,12 @@ pub(crate) fn run(args: RunArgs) -> Result<(), Failure> {
         }
     }
     let device = build_device(&args, &cfg)?;
-    let controller =
+    let mut controller =
         Controller::new(cfg.control, device.info().max_force_n).map_err(|e| Failure::new(3, e))?;
+    if let Some(b) = device.info().max_damping_n_s_per_m {
+        // The passivity controller never injects more than the device renders stably.
+        controller.limit_max_damping(b);
+    }
     tracing::info!(
         device = device.info().name,
         script = %args.script,

@@ -79,6 +79,9 @@ pub struct DeviceInfo {
     pub name: &'static str,
     /// Peak force the device can render, N, when it reports one (`HD_NOMINAL_MAX_FORCE`).
     pub max_force_n: Option<f64>,
+    /// Most damping the device renders stably, N·s/m, when it reports it
+    /// (`HD_NOMINAL_MAX_DAMPING`): the ceiling of the passivity controller's injection.
+    pub max_damping_n_s_per_m: Option<f64>,
     /// Servo rate the device runs at (self-clocked) or expects (polled), Hz.
     pub servo_rate_hz: f64,
 }

@@ -93,6 +93,7 @@ impl HapticDevice for ReplayDevice {
         DeviceInfo {
             name: NAME,
             max_force_n: None,
+            max_damping_n_s_per_m: None,
             servo_rate_hz: 1000.0,
         }
     }

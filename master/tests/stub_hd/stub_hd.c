@@ -75,6 +75,7 @@ typedef struct {
 #define HD_CURRENT_GIMBAL_ANGLES 0x2150
 #define HD_NOMINAL_MAX_FORCE 0x2603
 #define HD_NOMINAL_MAX_CONTINUOUS_FORCE 0x2604
+#define HD_NOMINAL_MAX_DAMPING 0x2609
 #define HD_CURRENT_FORCE 0x2700
 #define HD_FORCE_OUTPUT 0x4000
 #define HD_MAX_FORCE_CLAMPING 0x4001
@@ -105,6 +106,8 @@ static StepKey buttons[MAX_KEYS];
 static int n_buttons;
 static double max_force_n = 3.3;
 static double max_continuous_force_n = 0.88;
+/* N s/mm, as OpenHaptics reports it; 0 or less: the parameter is unsupported. */
+static double max_damping_n_s_per_mm = 0.002;
 static unsigned init_error;
 static double comm_error_t = -1.0;
 static unsigned calibration_style = HD_CALIBRATION_INKWELL;
@@ -246,6 +249,8 @@ static void load_script(void) {
             ok = sscanf(line, "%*s %lf", &max_force_n) == 1;
         } else if (!strcmp(key, "max_continuous_force")) {
             ok = sscanf(line, "%*s %lf", &max_continuous_force_n) == 1;
+        } else if (!strcmp(key, "max_damping")) {
+            ok = sscanf(line, "%*s %lf", &max_damping_n_s_per_mm) == 1;
         } else if (!strcmp(key, "init_error")) {
             ok = sscanf(line, "%*s %63s", a) == 1 && parse_uint(a, &init_error);
         } else if (!strcmp(key, "calibration_style")) {
@@ -471,6 +476,13 @@ void hdGetDoublev(HDenum p, double *v) {
         return;
     case HD_NOMINAL_MAX_CONTINUOUS_FORCE:
         v[0] = max_continuous_force_n;
+        return;
+    case HD_NOMINAL_MAX_DAMPING:
+        if (max_damping_n_s_per_mm > 0) {
+            v[0] = max_damping_n_s_per_mm;
+        } else {
+            push_error(0x0100); /* HD_INVALID_ENUM: an older device without it */
+        }
         return;
     case HD_CURRENT_JOINT_ANGLES:
         require_frame("HD_CURRENT_JOINT_ANGLES");

@@ -85,6 +85,8 @@ pub const HD_CALIBRATION_STYLE: HdEnum = 0x2555;
 pub const HD_NOMINAL_MAX_FORCE: HdEnum = 0x2603;
 /// `HD_NOMINAL_MAX_CONTINUOUS_FORCE` (double, N).
 pub const HD_NOMINAL_MAX_CONTINUOUS_FORCE: HdEnum = 0x2604;
+/// `HD_NOMINAL_MAX_DAMPING` (double, N·s/mm).
+pub const HD_NOMINAL_MAX_DAMPING: HdEnum = 0x2609;
 /// `HD_CURRENT_FORCE` (3 doubles, N, device axes).
 pub const HD_CURRENT_FORCE: HdEnum = 0x2700;
 /// `HD_FORCE_OUTPUT` capability.

@@ -303,6 +303,8 @@ pub struct OpenHapticsDevice {
     force_enabled: bool,
     config: OpenHapticsConfig,
     limits: ForceLimits,
+    /// `HD_NOMINAL_MAX_DAMPING` in N·s/m, when the device reports it.
+    max_damping_n_s_per_m: Option<f64>,
     update_style: Option<ffi::HdEnum>,
     report: Arc<Mailbox<FrameReport>>,
     last_summary: Option<SchedulerSummary>,
@@ -369,6 +371,7 @@ impl OpenHapticsDevice {
                 peak_n: 0.0,
                 continuous_n: 0.0,
             },
+            max_damping_n_s_per_m: None,
             update_style: None,
             report: Arc::new(Mailbox::new()),
             last_summary: None,
@@ -402,6 +405,16 @@ impl OpenHapticsDevice {
         dev.limits = ForceLimits {
             peak_n,
             continuous_n,
+        };
+        // Optional: older devices and drivers do not report it (an HD error, cleared here).
+        let mut damping_n_s_per_mm = f64::NAN;
+        // SAFETY: a static device parameter of one double, read after hdInitDevice.
+        unsafe { (api.get_doublev)(ffi::HD_NOMINAL_MAX_DAMPING, &mut damping_n_s_per_mm) };
+        dev.max_damping_n_s_per_m = match api.drain_errors() {
+            None if damping_n_s_per_mm.is_finite() && damping_n_s_per_mm > 0.0 => {
+                Some(damping_n_s_per_mm * 1000.0)
+            }
+            _ => None,
         };
         let mut styles: std::ffi::c_int = 0;
         // SAFETY: a static device parameter of one int, read after hdInitDevice.
@@ -630,6 +643,7 @@ impl HapticDevice for OpenHapticsDevice {
         DeviceInfo {
             name: NAME,
             max_force_n: Some(self.limits.peak_n),
+            max_damping_n_s_per_m: self.max_damping_n_s_per_m,
             servo_rate_hz: f64::from(SCHEDULER_RATE_HZ),
         }
     }

@@ -324,6 +324,7 @@ impl HapticDevice for SimDevice {
         DeviceInfo {
             name: NAME,
             max_force_n: Some(self.config.max_force_n),
+            max_damping_n_s_per_m: None,
             servo_rate_hz: 1000.0,
         }
     }
