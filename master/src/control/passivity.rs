@@ -108,6 +108,9 @@ pub struct PassivityStep {
 pub struct PassivityObserver {
     cfg: PassivityConfig,
     energy_j: f64,
+    /// Damping the renderer already applies this tick, N·s/m (the injection's ceiling is
+    /// what is left of the maximum).
+    scheduled_n_s_per_m: f64,
 }
 
 impl PassivityObserver {
@@ -116,12 +119,23 @@ impl PassivityObserver {
         PassivityObserver {
             cfg,
             energy_j: cfg.initial_energy_j,
+            scheduled_n_s_per_m: 0.0,
         }
     }
 
     /// The settings.
     pub fn config(&self) -> &PassivityConfig {
         &self.cfg
+    }
+
+    /// The damping the renderer itself applies this tick (the RTT schedule), N·s/m: the
+    /// injection is bounded by what is left of the maximum.
+    pub fn set_scheduled_damping(&mut self, n_s_per_m: f64) {
+        self.scheduled_n_s_per_m = if n_s_per_m.is_finite() {
+            n_s_per_m.max(0.0)
+        } else {
+            0.0
+        };
     }
 
     /// Lowers the injected-damping ceiling to `max_n_s_per_m` (a value the device reports);
@@ -184,7 +198,9 @@ impl PassivityObserver {
         let mut force = *force_n;
         let mut alpha = 0.0;
         if self.cfg.enabled && predicted_j < 0.0 && v_sq > 0.0 {
-            alpha = (-predicted_j / (v_sq * dt_s)).min(self.cfg.max_damping_n_s_per_m);
+            // Scheduled plus injected damping never exceeds what the device renders stably.
+            let ceiling = (self.cfg.max_damping_n_s_per_m - self.scheduled_n_s_per_m).max(0.0);
+            alpha = (-predicted_j / (v_sq * dt_s)).min(ceiling);
             force -= velocity_m_s * alpha;
             let norm = force.norm();
             if norm > max_force_n {
@@ -353,5 +369,22 @@ mod tests {
         assert_eq!((s.energy_j, s.force_n), (0.0, Vector3::zeros()));
         let s = o.step(&x(1.0), &x(f64::INFINITY), DT, MAX_F);
         assert_eq!(s.energy_j, 0.0);
+    }
+
+    #[test]
+    fn scheduled_damping_leaves_only_the_rest_of_the_ceiling() {
+        let cfg = PassivityConfig {
+            initial_energy_j: 0.0,
+            ..PassivityConfig::default()
+        };
+        let mut o = PassivityObserver::new(cfg);
+        o.set_scheduled_damping(cfg.max_damping_n_s_per_m - 0.5);
+        // A force pushing along the motion with no stored energy: as much as allowed.
+        let v = Vector3::new(0.1, 0.0, 0.0);
+        let step = o.step(&Vector3::new(1.0, 0.0, 0.0), &v, 0.001, 10.0);
+        assert!((step.damping_n_s_per_m - 0.5).abs() < 1e-12, "{step:?}");
+        o.set_scheduled_damping(cfg.max_damping_n_s_per_m + 1.0);
+        let step = o.step(&Vector3::new(1.0, 0.0, 0.0), &v, 0.001, 10.0);
+        assert_eq!(step.damping_n_s_per_m, 0.0);
     }
 }

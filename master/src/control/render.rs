@@ -229,6 +229,8 @@ impl ForceRenderer {
             force *= input.max_force_n / norm;
             events.insert(ControlEvent::ForceClamped);
         }
+        self.observer
+            .set_scheduled_damping(damping.damping_n_s_per_m * self.gain);
         let passivity = self
             .observer
             .step(&force, &raw_velocity_m_s, dt_s, input.max_force_n);
