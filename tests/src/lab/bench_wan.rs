@@ -159,6 +159,21 @@ pub struct SessionRow {
     pub tracking_mm: [f64; 2],
     /// States lost, fraction.
     pub state_loss: f64,
+    /// The fault the slave raised during the session, if any (then reset for the next row).
+    pub slave_fault: Option<String>,
+}
+
+/// The code of the first fault the slave logged after byte `from` of its log.
+fn fault_in_log(path: &Path, from: u64) -> Option<String> {
+    let text = std::fs::read(path).ok()?;
+    let new = String::from_utf8_lossy(text.get(from as usize..)?).into_owned();
+    let line = new.lines().find(|l| l.contains("fault raised"))?;
+    Some(
+        line.split_whitespace()
+            .find_map(|w| w.strip_prefix("code="))
+            .unwrap_or("unknown")
+            .to_owned(),
+    )
 }
 
 /// The round trip the emulator alone should give the probes: the same impairment model,
@@ -417,16 +432,20 @@ pub fn run(args: WanArgs) -> anyhow::Result<()> {
             } else {
                 // A fresh proxy, so the blackout falls inside the session too.
                 let proxy = start_proxy(transport, &sc.impairment, 60.0)?;
-                Some(
-                    master_session(
-                        &transport.endpoint(proxy.addr),
-                        zenoh_config.as_deref(),
-                        &sc,
-                    )
-                    .with_context(|| {
-                        format!("master session, {} over {}", sc.name, transport.name)
-                    })?,
+                let log_start = std::fs::metadata(&slave_log_path).map_or(0, |m| m.len());
+                let mut row = master_session(
+                    &transport.endpoint(proxy.addr),
+                    zenoh_config.as_deref(),
+                    &sc,
                 )
+                .with_context(|| format!("master session, {} over {}", sc.name, transport.name))?;
+                row.slave_fault = fault_in_log(&slave_log_path, log_start);
+                if row.slave_fault.is_some() {
+                    // The operator's explicit reset, so the next row starts from Holding.
+                    slave.signal(libc::SIGUSR1)?;
+                    std::thread::sleep(Duration::from_millis(200));
+                }
+                Some(row)
             };
             let l = &report.link;
             let ms = |ns: i64| ns as f64 * 1e-6;
@@ -585,6 +604,7 @@ fn master_session(
         } else {
             0.0
         },
+        slave_fault: None,
     })
 }
 
@@ -601,7 +621,10 @@ fn row_line(r: &WanRow) -> String {
             x.clock_offset_ms.map_or("—".into(), |o| format!("{o:+.2}")),
             x.tracking_mm[0],
             x.tracking_mm[1],
-        )
+        ) + &x
+            .slave_fault
+            .as_ref()
+            .map_or(String::new(), |f| format!(", slave fault {f}"))
     });
     format!(
         "| {} | {} | {:.2} / {:.2} / {:.2} / {:.1} | {:.2} / {:.2} | {:+.2} / {:+.2} | {:.2} % / {:.2} % | {} | {} |",
