@@ -433,19 +433,27 @@ pub fn run(args: WanArgs) -> anyhow::Result<()> {
                 // A fresh proxy, so the blackout falls inside the session too.
                 let proxy = start_proxy(transport, &sc.impairment, 60.0)?;
                 let log_start = std::fs::metadata(&slave_log_path).map_or(0, |m| m.len());
-                let mut row = master_session(
+                match master_session(
                     &transport.endpoint(proxy.addr),
                     zenoh_config.as_deref(),
                     &sc,
-                )
-                .with_context(|| format!("master session, {} over {}", sc.name, transport.name))?;
-                row.slave_fault = fault_in_log(&slave_log_path, log_start);
-                if row.slave_fault.is_some() {
-                    // The operator's explicit reset, so the next row starts from Holding.
-                    slave.signal(libc::SIGUSR1)?;
-                    std::thread::sleep(Duration::from_millis(200));
+                ) {
+                    Ok(mut row) => {
+                        row.slave_fault = fault_in_log(&slave_log_path, log_start);
+                        if row.slave_fault.is_some() {
+                            // The operator's explicit reset, so the next row starts from
+                            // Holding.
+                            slave.signal(libc::SIGUSR1)?;
+                            std::thread::sleep(Duration::from_millis(200));
+                        }
+                        Some(row)
+                    }
+                    // A path too bad for a session is a result, not the end of the run.
+                    Err(e) => {
+                        eprintln!("master session, {} over {}: {e:#}", sc.name, transport.name);
+                        None
+                    }
                 }
-                Some(row)
             };
             let l = &report.link;
             let ms = |ns: i64| ns as f64 * 1e-6;
@@ -609,23 +617,26 @@ fn master_session(
 }
 
 fn row_line(r: &WanRow) -> String {
-    let session = r.session.as_ref().map_or("— | — | — | —".into(), |x| {
-        format!(
-            "{:.1} / {:.1} / {:.1} (≤ {:.1}) | {:.1} / {:.1} | {} | {:.1} / {:.1}",
-            x.command_age_ms[0],
-            x.command_age_ms[1],
-            x.command_age_ms[2],
-            x.command_age_bound_ms,
-            x.state_age_ms[0],
-            x.state_age_ms[1],
-            x.clock_offset_ms.map_or("—".into(), |o| format!("{o:+.2}")),
-            x.tracking_mm[0],
-            x.tracking_mm[1],
-        ) + &x
-            .slave_fault
-            .as_ref()
-            .map_or(String::new(), |f| format!(", slave fault {f}"))
-    });
+    let session = r
+        .session
+        .as_ref()
+        .map_or("no session | — | — | —".into(), |x| {
+            format!(
+                "{:.1} / {:.1} / {:.1} (≤ {:.1}) | {:.1} / {:.1} | {} | {:.1} / {:.1}",
+                x.command_age_ms[0],
+                x.command_age_ms[1],
+                x.command_age_ms[2],
+                x.command_age_bound_ms,
+                x.state_age_ms[0],
+                x.state_age_ms[1],
+                x.clock_offset_ms.map_or("—".into(), |o| format!("{o:+.2}")),
+                x.tracking_mm[0],
+                x.tracking_mm[1],
+            ) + &x
+                .slave_fault
+                .as_ref()
+                .map_or(String::new(), |f| format!(", slave fault {f}"))
+        });
     format!(
         "| {} | {} | {:.2} / {:.2} / {:.2} / {:.1} | {:.2} / {:.2} | {:+.2} / {:+.2} | {:.2} % / {:.2} % | {} | {} |",
         r.scenario,
