@@ -3,6 +3,7 @@
 #![allow(clippy::needless_range_loop)]
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use teleop_kinematics::clik::ClikTask;
 use teleop_protocol::{Buttons, Command, ControlMode, FaultCode, SlaveMode};
 use teleop_slave::arm::kinematic::{KinematicArm, KinematicConfig};
 use teleop_slave::arm::sim::{ArmModel, NEUTRAL_Q_RAD};
@@ -533,6 +534,53 @@ fn joint_limit_margin_is_never_crossed() {
             assert!(t[i] >= model.joints[i].lower_rad + margin - 1e-12);
             assert!(t[i] <= model.joints[i].upper_rad - margin + 1e-12);
         }
+    }
+}
+
+#[test]
+fn an_unreachable_pose_is_felt_as_a_wall_not_faulted() {
+    // Both the position task and the full pose (the orientation limit is checked too).
+    for task in [ClikTask::Position, ClikTask::Pose] {
+        let mut config = ControlConfig::default();
+        config.clik.task = task;
+        let mut r = Rig::new(config);
+        r.tick(None);
+        let p = r.neutral_pose();
+        let c = r.command(p, true, false, 1);
+        r.tick(Some(c));
+        assert_eq!(r.ctl.mode(), SlaveMode::Engaged);
+        // Far beyond the reach (1.4 m away), for 5 s: the targets stop at the limits, the arm
+        // follows them, and the reported error (what the operator feels) grows.
+        let far = Isometry3::from_parts(
+            Translation3::from(p.translation.vector + Vector3::new(0.8, 0.8, -0.8)),
+            UnitQuaternion::from_euler_angles(1.2, -0.8, 0.5) * p.rotation,
+        );
+        let mut worst_servo_m: f64 = 0.0;
+        let mut reported_m = 0.0;
+        for _ in 0..2500 {
+            let c = r.command(far, true, false, 1);
+            let out = r.tick(Some(c));
+            assert_eq!(out.state.mode, SlaveMode::Engaged, "{task:?}");
+            worst_servo_m = worst_servo_m.max(r.ctl.servo_error_m());
+            reported_m = Vector3::from(out.state.position_error_m_f64()).norm();
+        }
+        assert!(reported_m > 0.5, "{task:?}: reported {reported_m} m");
+        // The arm's own lag behind its targets (a 50 ms servo at full speed), well below the
+        // fault's limit.
+        let limit_m = r.ctl.config().tracking.max_position_error_m;
+        assert!(
+            worst_servo_m > 0.0 && worst_servo_m < 0.75 * limit_m,
+            "{task:?}: servo error {worst_servo_m} m"
+        );
+        // Back within reach: it tracks again, without a new engage.
+        let outs = r.run(1500, |r| Some(r.command(p, true, false, 1)));
+        let last = outs.last().unwrap();
+        assert_eq!(last.state.mode, SlaveMode::Engaged);
+        let back_m = Vector3::from(last.state.position_error_m_f64()).norm();
+        assert!(
+            back_m < 0.005,
+            "{task:?}: {back_m} m from the command after coming back"
+        );
     }
 }
 

@@ -12,7 +12,8 @@
 //! 3. **Target**: task space runs one CLIK step toward the engage-relative pose; joint space
 //!    maps the Omni angles (e0 held at 0); Holding and Fault run the controlled stop.
 //! 4. **Limits** on every target: joint-limit margin, velocity × speed ratio, per-tick step.
-//! 5. **Tracking monitor**: a sustained error beyond its limit faults.
+//! 5. **Tracking monitor**: a sustained error of the arm from its own targets faults (the
+//!    error from the *commanded* pose is what the operator feels, and never faults).
 //! 6. **State** message for the master.
 //!
 //! Joint-space engage policy: the slave *refuses* to engage while any mapped joint is more
@@ -116,7 +117,8 @@ pub struct ControlConfig {
     pub stop_decel_rad_s2: [f64; JOINTS],
     /// Joint-space engage threshold, radians.
     pub engage_max_joint_error_rad: f64,
-    /// Tracking-error fault limits.
+    /// Tracking-error fault limits: how far, and how long, the arm may be from the joint
+    /// targets it was sent.
     pub tracking: TrackingLimits,
     /// Command validation bounds.
     pub bounds: CommandBounds,
@@ -291,6 +293,8 @@ pub struct Controller {
     clutch_pending: bool,
     refused_reported: bool,
     tracking: TrackingMonitor,
+    /// The arm's distance from its previous targets, last engaged tick (0 otherwise), m.
+    last_servo_error_m: f64,
     state_seq: u64,
     feedforward: Feedforward,
 }
@@ -325,6 +329,7 @@ impl Controller {
             clutch_pending: false,
             refused_reported: false,
             tracking: TrackingMonitor::default(),
+            last_servo_error_m: 0.0,
             state_seq: 0,
             feedforward: Feedforward::default(),
         }
@@ -338,6 +343,12 @@ impl Controller {
     /// The current mode.
     pub fn mode(&self) -> SlaveMode {
         self.mode
+    }
+
+    /// How far the arm was from the targets it was sent, at the last engaged tick, metres:
+    /// the error the `TrackingErrorLimit` fault watches (see [`Controller::step`]).
+    pub fn servo_error_m(&self) -> f64 {
+        self.last_servo_error_m
     }
 
     /// The current fault code.
@@ -559,7 +570,8 @@ impl Controller {
     /// Holding` (controlled stop) on the watchdog, the operator button released, the clutch,
     /// a link loss, a switch of control mode, or shutdown; a new epoch while engaged
     /// re-captures the offsets. Any mode → `Fault` on an arm fault, a non-finite target or a
-    /// sustained tracking error; only `reset_fault` leaves it, to `Holding`.
+    /// sustained error of the arm from its targets (see `finish`); only `reset_fault` leaves
+    /// it, to `Holding`.
     pub fn step(&mut self, input: &StepInput) -> StepOutput {
         let now = input.now_ns;
         let mut events = Events::new();
@@ -692,22 +704,17 @@ impl Controller {
         // Targets.
         let previous = self.q_target;
         let mut desired_position = None;
-        let mut orientation_error_rad = 0.0;
         match self.mode {
             SlaveMode::Engaged => {
                 let (Some(rc), Some(anchor)) = (self.last_cmd, self.anchor) else {
                     // Unreachable by construction; hold rather than guess.
                     self.enter_holding(Reason::Fault, &mut events);
-                    return self.finish(now, &arm, previous, None, 0.0, dt_s, events);
+                    return self.finish(now, &arm, previous, None, dt_s, events);
                 };
                 let raw = match anchor.mode {
                     ControlMode::TaskSpace => {
                         let target = Self::task_target(&anchor, &rc.command);
                         desired_position = Some(target.translation.vector);
-                        if self.config.clik.task == ClikTask::Pose {
-                            let r_meas = self.fk(&arm.q_rad).rotation;
-                            orientation_error_rad = r_meas.angle_to(&target.rotation);
-                        }
                         let aim = match &self.config.feedforward {
                             Some(ff) => {
                                 let lead = self
@@ -755,45 +762,55 @@ impl Controller {
             }
             SlaveMode::Disabled => {}
         }
-        self.finish(
-            now,
-            &arm,
-            previous,
-            desired_position,
-            orientation_error_rad,
-            dt_s,
-            events,
-        )
+        self.finish(now, &arm, previous, desired_position, dt_s, events)
     }
 
-    #[allow(clippy::too_many_arguments)]
+    /// Velocities, the tracking monitor and the state message, after the targets.
+    ///
+    /// Two errors, for two purposes. The *reported* error (`State.position_error_m`, what the
+    /// operator feels) is the arm against the commanded pose: at the edge of the workspace or
+    /// of a joint range it grows, and the operator feels the wall. The *monitored* error (the
+    /// `TrackingErrorLimit` fault) is the arm against the joint targets it was sent last tick:
+    /// it grows only when the arm does not follow its own targets (an obstacle, a failing
+    /// servo, a robot that ignores us), which is what needs the arm stopped. Reaching for an
+    /// unreachable pose is not a fault; the targets stop at the limits.
     fn finish(
         &mut self,
         now: u64,
         arm: &ArmState,
         previous: [f64; JOINTS],
         desired_position: Option<Vector3<f64>>,
-        orientation_error_rad: f64,
         dt_s: f64,
         mut events: Events,
     ) -> StepOutput {
         if dt_s > 0.0 {
             self.target_v = core::array::from_fn(|i| (self.q_target[i] - previous[i]) / dt_s);
         }
-        let measured = self.fk(&arm.q_rad).translation.vector;
+        let measured_pose = self.fk(&arm.q_rad);
+        let measured = measured_pose.translation.vector;
         let desired =
             desired_position.unwrap_or_else(|| self.fk(&self.q_target).translation.vector);
         let error = measured - desired;
-        if self.mode == SlaveMode::Engaged
-            && self.tracking.update(
+        if self.mode == SlaveMode::Engaged {
+            let servo_target = self.fk(&previous);
+            let servo_error_m = (measured - servo_target.translation.vector).norm();
+            let servo_orientation_error_rad = if self.config.clik.task == ClikTask::Pose {
+                measured_pose.rotation.angle_to(&servo_target.rotation)
+            } else {
+                0.0
+            };
+            self.last_servo_error_m = servo_error_m;
+            if self.tracking.update(
                 now,
-                error.norm(),
-                orientation_error_rad,
+                servo_error_m,
+                servo_orientation_error_rad,
                 &self.config.tracking,
-            )
-        {
-            self.raise_fault(FaultCode::TrackingErrorLimit, arm, &mut events);
-            self.target_v = [0.0; JOINTS];
+            ) {
+                self.raise_fault(FaultCode::TrackingErrorLimit, arm, &mut events);
+                self.target_v = [0.0; JOINTS];
+            }
+        } else {
+            self.last_servo_error_m = 0.0;
         }
         let targets_rad = match self.mode {
             SlaveMode::Disabled => None,

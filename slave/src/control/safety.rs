@@ -163,8 +163,8 @@ pub fn limit_step(
     changed
 }
 
-/// Stage 6: raises a fault when the tracking error stays above its limit for a sustained
-/// time. A single spike (a contact, a noisy sample) does not fault.
+/// Stage 6: raises a fault when the arm's error from its own joint targets stays above its
+/// limit for a sustained time. A single spike (a contact, a noisy sample) does not fault.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct TrackingMonitor {
     above_since_ns: Option<u64>,

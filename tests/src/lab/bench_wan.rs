@@ -1,9 +1,9 @@
 //! `teleop-lab bench wan`: the link over emulated long-distance paths.
 //!
-//! One real `teleop-slave` listens on UDP, TCP and QUIC (datagrams, `?rel=0`, with TLS
-//! certificates made for the run by `deploy/certs/make-certs.sh`); for each transport and each
-//! scenario a user-space proxy (`crate::netem`) adds the scenario's impairment in both
-//! directions, and
+//! For each transport and each scenario a fresh real `teleop-slave` (kinematic arm, 1 kHz)
+//! listens on UDP, TCP or QUIC (datagrams, `?rel=0`, with TLS certificates made for the run by
+//! `deploy/certs/make-certs.sh`), so every row starts from the same arm pose; a user-space
+//! proxy (`crate::netem`) adds the scenario's impairment in both directions, and
 //! - the master's probe benchmark (`teleop_master::bench`, the same code as `teleop-master
 //!   bench`) measures round trips through it. The emulated RTT distribution comes from the
 //!   same impairment model, sampled, so "our overhead" is measured minus emulated at each
@@ -319,63 +319,20 @@ pub fn run(args: WanArgs) -> anyhow::Result<()> {
         );
     }
     build_siblings(&["teleop-slave", "teleop-master"], !cfg!(debug_assertions))?;
-    let udp_port = free_udp_port()?;
-    let quic_port = free_udp_port()?;
-    let tcp_port = free_tcp_port()?;
     let quic = if args.transports.iter().any(|t| t == "quic") {
         Some(QuicFiles::make()?)
     } else {
         None
     };
-    let mut slave_cmd = Command::new(program("teleop-slave")?);
-    slave_cmd
-        .args(["run", "--arm", "kinematic", "--rate-hz"])
-        .arg(SLAVE_RATE_HZ.to_string())
-        .args(["--listen", &format!("udp/127.0.0.1:{udp_port}")])
-        .args(["--listen", &format!("tcp/127.0.0.1:{tcp_port}")]);
-    if let Some(q) = &quic {
-        slave_cmd
-            .arg("--zenoh-config")
-            .arg(&q.slave_config)
-            .args(["--listen", &format!("quic/127.0.0.1:{quic_port}?rel=0")]);
-    }
     let slave_log_path =
         std::env::temp_dir().join(format!("teleop-bench-wan-slave-{}.log", std::process::id()));
-    let slave_log = std::fs::File::create(&slave_log_path)
+    std::fs::File::create(&slave_log_path)
         .with_context(|| format!("cannot create {}", slave_log_path.display()))?;
     eprintln!("slave log: {}", slave_log_path.display());
-    let mut slave = ChildGuard::spawn(
-        "teleop-slave",
-        slave_cmd
-            .stdin(Stdio::null())
-            .stdout(slave_log.try_clone()?)
-            .stderr(slave_log),
-    )?;
-    let deadline = Instant::now() + Duration::from_secs(20);
-    while std::net::TcpStream::connect(("127.0.0.1", tcp_port)).is_err() {
-        anyhow::ensure!(Instant::now() < deadline, "the slave never listened");
-        std::thread::sleep(Duration::from_millis(20));
-    }
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
         .build()?;
-    let transports: Vec<Transport> = args
-        .transports
-        .iter()
-        .map(|name| {
-            let port = match name.as_str() {
-                "udp" => udp_port,
-                "quic" => quic_port,
-                _ => tcp_port,
-            };
-            Transport {
-                name: name.clone(),
-                upstream: SocketAddr::from(([127, 0, 0, 1], port)),
-                datagrams: name != "tcp",
-            }
-        })
-        .collect();
     let chosen: Vec<WanScenario> = scenarios()
         .into_iter()
         .filter(|sc| args.only.is_empty() || args.only.iter().any(|o| sc.name.contains(o.as_str())))
@@ -399,7 +356,12 @@ pub fn run(args: WanArgs) -> anyhow::Result<()> {
         };
         let emulated = emulated_rtt_ms(&sc.impairment, SLAVE_RATE_HZ)?;
         let one_way_loss = sc.impairment.loss.mean_loss();
-        for transport in &transports {
+        for transport_name in &args.transports {
+            // A fresh slave per row: the arm starts from the same pose in every row (experiment
+            // A does not return to its start, so sessions in a row would walk the arm toward
+            // the edge of its workspace), and a fault in one row cannot leak into the next.
+            let slave = BenchSlave::start(transport_name, quic.as_ref(), &slave_log_path)?;
+            let transport = &slave.transport;
             let zenoh_config = match transport.name.as_str() {
                 "quic" => quic.as_ref().map(|q| q.master_config.clone()),
                 _ => None,
@@ -440,12 +402,6 @@ pub fn run(args: WanArgs) -> anyhow::Result<()> {
                 ) {
                     Ok(mut row) => {
                         row.slave_fault = fault_in_log(&slave_log_path, log_start);
-                        if row.slave_fault.is_some() {
-                            // The operator's explicit reset, so the next row starts from
-                            // Holding.
-                            slave.signal(libc::SIGUSR1)?;
-                            std::thread::sleep(Duration::from_millis(200));
-                        }
                         Some(row)
                     }
                     // A path too bad for a session is a result, not the end of the run.
@@ -477,9 +433,9 @@ pub fn run(args: WanArgs) -> anyhow::Result<()> {
             };
             eprintln!("{}", row_line(&row));
             rows.push(row);
+            slave.stop();
         }
     }
-    let _ = slave.stop(Duration::from_secs(5));
     let md = markdown(&rows, &args);
     println!("{md}");
     if let Some(p) = &args.json {
@@ -489,6 +445,72 @@ pub fn run(args: WanArgs) -> anyhow::Result<()> {
         std::fs::write(p, &md)?;
     }
     Ok(())
+}
+
+/// One `teleop-slave` (kinematic arm, 1 kHz) listening on one transport at a fresh port, its
+/// output appended to the run's slave log.
+struct BenchSlave {
+    transport: Transport,
+    child: ChildGuard,
+}
+
+impl BenchSlave {
+    fn start(name: &str, quic: Option<&QuicFiles>, log_path: &Path) -> anyhow::Result<Self> {
+        let (port, listen, datagrams) = match name {
+            "udp" => {
+                let port = free_udp_port()?;
+                (port, format!("udp/127.0.0.1:{port}"), true)
+            }
+            "quic" => {
+                let port = free_udp_port()?;
+                (port, format!("quic/127.0.0.1:{port}?rel=0"), true)
+            }
+            _ => {
+                let port = free_tcp_port()?;
+                (port, format!("tcp/127.0.0.1:{port}"), false)
+            }
+        };
+        // Every slave also listens on a TCP port of its own: that it accepts a connection
+        // tells when it is up, whatever the transport under test.
+        let ready_port = free_tcp_port()?;
+        let mut cmd = Command::new(program("teleop-slave")?);
+        cmd.args(["run", "--arm", "kinematic", "--rate-hz"])
+            .arg(SLAVE_RATE_HZ.to_string())
+            .args(["--listen", &listen])
+            .args(["--listen", &format!("tcp/127.0.0.1:{ready_port}")]);
+        if name == "quic" {
+            let q = quic.context("QUIC certificates were not made")?;
+            cmd.arg("--zenoh-config").arg(&q.slave_config);
+        }
+        let log = std::fs::OpenOptions::new()
+            .append(true)
+            .open(log_path)
+            .with_context(|| format!("cannot open {}", log_path.display()))?;
+        let child = ChildGuard::spawn(
+            "teleop-slave",
+            cmd.stdin(Stdio::null())
+                .stdout(log.try_clone()?)
+                .stderr(log),
+        )?;
+        let deadline = Instant::now() + Duration::from_secs(20);
+        while std::net::TcpStream::connect(("127.0.0.1", ready_port)).is_err() {
+            anyhow::ensure!(Instant::now() < deadline, "the slave never listened");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        Ok(BenchSlave {
+            transport: Transport {
+                name: name.to_owned(),
+                upstream: SocketAddr::from(([127, 0, 0, 1], port)),
+                datagrams,
+            },
+            child,
+        })
+    }
+
+    /// Stops the slave (SIGTERM: it holds, then exits).
+    fn stop(mut self) {
+        let _ = self.child.stop(Duration::from_secs(5));
+    }
 }
 
 /// A running proxy of either kind.
