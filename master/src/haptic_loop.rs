@@ -48,33 +48,7 @@ pub fn sleep_until(deadline_ns: u64, spin_ns: u64, clock: fn() -> u64) {
     }
 }
 
-/// Asks the kernel for the finest timer slack for this thread (Linux), so that OS sleeps
-/// end close to when they were asked to.
-pub fn tighten_timer_slack() -> bool {
-    #[cfg(target_os = "linux")]
-    {
-        // SAFETY: prctl(PR_SET_TIMERSLACK, 1) only changes this thread's timer slack.
-        unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1, 0, 0, 0) == 0 }
-    }
-    #[cfg(not(target_os = "linux"))]
-    {
-        false
-    }
-}
-
-/// Tries `SCHED_FIFO` at a middle priority for this thread; returns whether it worked.
-pub fn try_realtime_priority() -> bool {
-    #[cfg(target_os = "linux")]
-    {
-        let param = libc::sched_param { sched_priority: 80 };
-        // SAFETY: sets the scheduling policy of the calling thread only.
-        unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) == 0 }
-    }
-    #[cfg(not(target_os = "linux"))]
-    {
-        false
-    }
-}
+pub use teleop_protocol::rt::{tighten_timer_slack, try_realtime_priority};
 
 /// Why the loop ended.
 #[derive(Debug)]

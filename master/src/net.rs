@@ -1,9 +1,10 @@
 //! The network side: zenoh through the protocol crate's link, on tokio.
 //!
 //! It never touches the haptic loop's timing: the loop writes the newest `Command` into a
-//! mailbox and reads the newest `State` from another; this side publishes the former at the
-//! configured rate (default 1 kHz; lower for thin links — always the newest command, never a
-//! queue) and the subscriber callback stores the latter. Before any command goes out, the
+//! mailbox and reads the newest `State` from another; this side publishes the former from a
+//! thread the servo wakes after each tick, at most at the configured rate (default 1 kHz;
+//! lower for thin links — always the newest command, never a queue), and the subscriber
+//! callback stores the latter. Before any command goes out, the
 //! handshake must succeed: same protocol version, the expected robot and arm, and the
 //! slave's joint list must be the arm the master was configured for. A version or arm
 //! mismatch ends the program with a message naming both sides; a slave that does not answer
@@ -17,7 +18,9 @@ use std::time::Duration;
 use teleop_kinematics::baxter::{joint_names, Side};
 use teleop_protocol::common::{Role, SlaveMode};
 use teleop_protocol::keys::KeySpace;
-use teleop_protocol::link::{HandshakeError, Link, LinkConfig, LinkError, Received};
+use teleop_protocol::link::{
+    HandshakeError, Link, LinkConfig, LinkError, Received, TypedPublisher,
+};
 use teleop_protocol::master_to_slave::{Command, Hello};
 use teleop_protocol::slave_to_master::{State, Welcome};
 use teleop_protocol::time::monotonic_ns;
@@ -164,6 +167,9 @@ pub enum NetError {
     /// The key space could not be built.
     #[error("invalid key space: {0}")]
     Keys(String),
+    /// The command publisher thread could not be started.
+    #[error("cannot start the command publisher thread: {0}")]
+    Thread(String),
     /// The handshake failed for a reason that retrying will not fix.
     #[error("handshake refused: {0}")]
     Handshake(#[from] HandshakeError),
@@ -249,6 +255,100 @@ async fn handshake_until_accepted(
     Ok(None)
 }
 
+/// How often the session task checks for a stop and for the slave's liveliness.
+const SESSION_POLL: Duration = Duration::from_millis(5);
+
+/// The thread that publishes commands: woken by the servo after each command it stores
+/// ([`ServoShared::command_waker`]), it sends the newest one at once, at most once per
+/// command period (a lower command rate skips ticks, it never delays a command). A tokio
+/// interval would add its own phase to the servo's (half a period on average) and the timer
+/// wheel's millisecond granularity on top. It publishes only while a session is up; when the
+/// servo is not running (or runs on a device whose thread cannot wake it) it still sends
+/// the newest command every two periods.
+struct CommandPublisher {
+    enabled: Arc<AtomicBool>,
+    stop: Arc<AtomicBool>,
+    thread: std::thread::JoinHandle<()>,
+}
+
+impl CommandPublisher {
+    fn start(
+        commands: TypedPublisher<Command>,
+        shared: &ServoShared,
+        stats: Arc<NetStats>,
+        period: Duration,
+    ) -> Result<CommandPublisher, NetError> {
+        let enabled = Arc::new(AtomicBool::new(false));
+        let stop = Arc::new(AtomicBool::new(false));
+        let mailbox = Arc::clone(&shared.command);
+        let (t_enabled, t_stop) = (Arc::clone(&enabled), Arc::clone(&stop));
+        let period_ns = period.as_nanos() as u64;
+        let thread = std::thread::Builder::new()
+            .name("command-publisher".into())
+            .spawn(move || {
+                let mut sent_version = 0;
+                // A tenth of a period of tolerance, so that a servo tick a little early is
+                // not skipped when the command rate equals the servo rate.
+                let spacing_ns = period_ns - period_ns / 10;
+                let mut last_put_ns: Option<u64> = None;
+                let mut failing = false;
+                while !t_stop.load(Ordering::Acquire) {
+                    std::thread::park_timeout(2 * period);
+                    if !t_enabled.load(Ordering::Acquire) {
+                        continue;
+                    }
+                    let now = monotonic_ns();
+                    if last_put_ns.is_some_and(|t| now.saturating_sub(t) < spacing_ns) {
+                        continue;
+                    }
+                    let Some((version, cmd)) = mailbox.load_newer(sent_version) else {
+                        continue;
+                    };
+                    sent_version = version;
+                    match commands.put(&cmd) {
+                        Ok(()) => {
+                            let t = monotonic_ns();
+                            last_put_ns = Some(t);
+                            stats.commands_sent.fetch_add(1, Ordering::Relaxed);
+                            stats.last_publish_ns.store(t, Ordering::Relaxed);
+                            failing = false;
+                        }
+                        Err(e) => {
+                            if !failing {
+                                tracing::warn!(error = %e, "command not sent");
+                            }
+                            failing = true;
+                        }
+                    }
+                }
+            })
+            .map_err(|e| NetError::Thread(e.to_string()))?;
+        if shared.command_waker.set(thread.thread().clone()).is_err() {
+            tracing::debug!(
+                "the servo already wakes an earlier publisher; this one polls every two periods"
+            );
+        }
+        Ok(CommandPublisher {
+            enabled,
+            stop,
+            thread,
+        })
+    }
+
+    /// Starts or stops publishing (while a session is up).
+    fn enable(&self, on: bool) {
+        self.enabled.store(on, Ordering::Release);
+    }
+
+    /// Stops the thread and waits for it (within two command periods).
+    fn stop(self) {
+        self.enabled.store(false, Ordering::Release);
+        self.stop.store(true, Ordering::Release);
+        self.thread.thread().unpark();
+        let _ = self.thread.join();
+    }
+}
+
 /// Runs the network side until `stop`: opens the link, handshakes, then publishes commands
 /// and receives states.
 pub async fn run(
@@ -274,6 +374,7 @@ pub async fn run(
     stats
         .command_period_ns
         .store(period.as_nanos() as u64, Ordering::Relaxed);
+    let publisher = CommandPublisher::start(commands, &shared, Arc::clone(&stats), period)?;
 
     let result = async {
         'session: while !stop.load(Ordering::Relaxed) {
@@ -287,11 +388,9 @@ pub async fn run(
             let losses_at_start = watcher.losses();
             shared.peer_ready.store(true, Ordering::Release);
             stats.ready.store(true, Ordering::Release);
-            let mut interval = tokio::time::interval(period);
-            interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-            let mut sent_version = 0;
+            publisher.enable(true);
             loop {
-                interval.tick().await;
+                tokio::time::sleep(SESSION_POLL).await;
                 if stop.load(Ordering::Relaxed) {
                     break 'session;
                 }
@@ -299,27 +398,17 @@ pub async fn run(
                     tracing::warn!(
                         "slave lost; commands stop until it is back and answers the handshake"
                     );
+                    publisher.enable(false);
                     shared.peer_ready.store(false, Ordering::Release);
                     stats.ready.store(false, Ordering::Release);
                     continue 'session;
-                }
-                if let Some((version, cmd)) = shared.command.load_newer(sent_version) {
-                    sent_version = version;
-                    match commands.put(&cmd) {
-                        Ok(()) => {
-                            stats.commands_sent.fetch_add(1, Ordering::Relaxed);
-                            stats
-                                .last_publish_ns
-                                .store(monotonic_ns(), Ordering::Relaxed);
-                        }
-                        Err(e) => tracing::warn!(error = %e, "command not sent"),
-                    }
                 }
             }
         }
         Ok::<(), NetError>(())
     }
     .await;
+    publisher.stop();
     shared.peer_ready.store(false, Ordering::Release);
     stats.ready.store(false, Ordering::Release);
     let _ = link.close().await;

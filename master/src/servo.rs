@@ -7,7 +7,8 @@
 //! into an atomic word that the status thread drains and logs.
 
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
+use std::thread::Thread;
 
 use teleop_protocol::link::Received;
 use teleop_protocol::mailbox::Mailbox;
@@ -26,6 +27,10 @@ pub struct ServoShared {
     pub state: Arc<Mailbox<Received<State>>>,
     /// Newest command, read by the network side.
     pub command: Arc<Mailbox<Command>>,
+    /// The network side's command publisher thread, woken (`unpark`, a futex: no lock, no
+    /// allocation) after each command is stored, so that the command leaves within
+    /// microseconds of the tick that made it.
+    pub command_waker: Arc<OnceLock<Thread>>,
     /// Handshake done and the slave alive (set by the network side).
     pub peer_ready: Arc<AtomicBool>,
     /// Timing of the servo ticks.
@@ -122,6 +127,7 @@ impl ServoShared {
         ServoShared {
             state: Arc::new(Mailbox::new()),
             command: Arc::new(Mailbox::new()),
+            command_waker: Arc::new(OnceLock::new()),
             peer_ready: Arc::new(AtomicBool::new(false)),
             loop_stats: Arc::new(LoopStats::new(nominal_period_ns)),
             telemetry: Arc::new(Mailbox::new()),
@@ -137,6 +143,7 @@ impl ServoShared {
         ServoShared {
             state: Arc::clone(&self.state),
             command: Arc::clone(&self.command),
+            command_waker: Arc::clone(&self.command_waker),
             peer_ready: Arc::clone(&self.peer_ready),
             loop_stats: Arc::clone(&self.loop_stats),
             telemetry: Arc::clone(&self.telemetry),
@@ -201,6 +208,9 @@ impl ServoCallback for HapticServo {
         });
         if let Some(cmd) = out.command {
             self.shared.command.store(cmd);
+            if let Some(publisher) = self.shared.command_waker.get() {
+                publisher.unpark();
+            }
         }
         if !out.events.is_empty() {
             self.shared

@@ -119,10 +119,49 @@ fn master_engages_the_slave_follows_and_the_force_points_toward_it() {
         num(&["totals", "max_tracking_error_m"]) > 0.005,
         "{summary}"
     );
+    // The servo wakes the publisher every tick: at 1 kHz for 6 s, minus the handshake.
+    assert!(num(&["commands_sent"]) > 4000.0, "{summary}");
     // Timing and link figures are there.
     assert!(num(&["states_received"]) > 1000.0);
     assert!(num(&["loop_timing", "ticks"]) > 5000.0);
     assert!(num(&["rtt", "p50_us"]) > 0.0);
+}
+
+#[test]
+fn a_lower_command_rate_is_kept_by_skipping_servo_ticks() {
+    let rt = runtime();
+    let port = free_port();
+    let (stop, peer) = start_peer(&rt, port, Side::Left);
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("master.toml");
+    std::fs::write(&config, "[link]\ncommand_rate_hz = 200.0\n").unwrap();
+    let summary_path = dir.path().join("summary.json");
+    let mut child = Command::new(MASTER)
+        .args(["run", "--script", "hold", "--seconds", "3", "--quiet"])
+        .arg("--config")
+        .arg(&config)
+        .args(["--connect", &format!("tcp/127.0.0.1:{port}")])
+        .arg("--summary-json")
+        .arg(&summary_path)
+        .env("RUST_LOG", "warn")
+        .stdout(Stdio::null())
+        .spawn()
+        .unwrap();
+    let status = wait_with_timeout(&mut child, Duration::from_secs(60));
+    stop.store(true, Ordering::Relaxed);
+    let report = rt.block_on(peer).unwrap();
+    assert!(status.success(), "exit {status:?}");
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&summary_path).unwrap()).unwrap();
+    let sent = summary["commands_sent"].as_f64().unwrap();
+    // 200 Hz from a 1 kHz servo: never more than the rate allows over the 3 s, and the rate
+    // is kept once the handshake is done.
+    assert!(
+        sent <= 3.0 * 200.0 * 1.05,
+        "{sent} commands in 3 s at 200 Hz"
+    );
+    assert!(sent >= 200.0, "{sent} commands in 3 s at 200 Hz");
+    assert!(report.commands_seen > 100, "{report:?}");
 }
 
 #[test]

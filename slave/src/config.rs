@@ -104,6 +104,9 @@ pub struct RawControl {
     pub velocity_feedforward: bool,
     /// With feedforward: extra lead for the arm's own position servo, milliseconds.
     pub feedforward_servo_lag_ms: f64,
+    /// Run the control thread under `SCHED_FIFO` (needs the privilege; without it the loop
+    /// runs at normal priority and says so).
+    pub realtime: bool,
 }
 
 impl Default for RawControl {
@@ -125,6 +128,7 @@ impl Default for RawControl {
             max_command_position_m: c.bounds.max_position_norm_m,
             velocity_feedforward: c.feedforward.is_some(),
             feedforward_servo_lag_ms: c.feedforward.unwrap_or_default().servo_lag_s * 1e3,
+            realtime: false,
         }
     }
 }
@@ -240,6 +244,8 @@ pub struct RawConfig {
 pub struct SlaveConfig {
     /// Control loop rate, Hz.
     pub rate_hz: f64,
+    /// Control thread under `SCHED_FIFO` when permitted.
+    pub realtime: bool,
     /// The controller's settings.
     pub control: ControlConfig,
     /// The physics simulator's settings.
@@ -486,6 +492,7 @@ impl RawConfig {
         Ok(SlaveConfig {
             record,
             rate_hz,
+            realtime: self.control.realtime,
             control,
             sim,
             kinematic,

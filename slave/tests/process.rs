@@ -262,4 +262,22 @@ fn config_subcommands_exit_codes() {
         .output()
         .unwrap();
     assert_eq!(out.status.code(), Some(2));
+
+    // A real robot's flags on a simulated arm are refused, naming the flag.
+    for flag in [
+        "--enable-robot",
+        "--raw-position-mode",
+        "--disable-robot-on-exit",
+    ] {
+        let out = Process::new(BIN)
+            .args(["run", "--arm", "kinematic", flag])
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{flag}: {stderr}");
+        assert!(
+            stderr.contains(flag) && stderr.contains("--arm ros1"),
+            "{flag}: {stderr}"
+        );
+    }
 }

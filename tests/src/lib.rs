@@ -10,3 +10,4 @@ pub mod link_model;
 pub mod netem;
 pub mod observer;
 pub mod procs;
+pub mod watch;

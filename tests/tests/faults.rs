@@ -17,16 +17,15 @@
 //! Each test bounds itself in time; they run one at a time, since each measures timing.
 
 use std::process::{Command, Stdio};
-use std::sync::{Arc, Mutex};
+use std::sync::Mutex;
 use std::time::{Duration, Instant};
 use teleop_protocol::keys::KeySpace;
-use teleop_protocol::{decode, SlaveMode, State};
+use teleop_protocol::{SlaveMode, State};
 use teleop_tests::procs::{free_tcp_port, program, ChildGuard};
+use teleop_tests::watch::StateWatcher;
 
 const CMD_TIMEOUT: Duration = Duration::from_millis(100);
 const SLAVE_TICK: Duration = Duration::from_millis(2);
-
-type Seen = Arc<Mutex<Vec<(Instant, State)>>>;
 
 /// The tests of this suite run one at a time: each starts real programs whose timing it
 /// measures, and two of them sharing a small machine would measure each other.
@@ -40,12 +39,8 @@ fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
 
 struct Rig {
     endpoint: String,
-    watch_endpoint: String,
-    runtime: tokio::runtime::Runtime,
-    session: zenoh::Session,
-    seen: Seen,
+    watch: StateWatcher,
     slave: ChildGuard,
-    _sub: zenoh::pubsub::Subscriber<()>,
 }
 
 fn quiet(cmd: &mut Command) -> &mut Command {
@@ -108,43 +103,12 @@ impl Rig {
     fn start_with(arm: &str) -> Rig {
         let port = free_tcp_port().unwrap();
         let endpoint = format!("tcp/127.0.0.1:{port}");
-        let watch_endpoint = format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap());
         let slave = spawn_slave(&endpoint, arm);
-        let runtime = tokio::runtime::Builder::new_multi_thread()
-            .worker_threads(2)
-            .enable_all()
-            .build()
-            .unwrap();
-        let seen: Seen = Arc::default();
-        let (session, sub) = runtime.block_on(async {
-            let config = zenoh::Config::from_json5(&format!(
-                r#"{{ mode: "peer", connect: {{ endpoints: ["{endpoint}"] }},
-                     listen: {{ endpoints: ["{watch_endpoint}"] }},
-                     scouting: {{ multicast: {{ enabled: false }}, gossip: {{ enabled: false }} }} }}"#
-            ))
-            .unwrap();
-            let session = zenoh::open(config).await.unwrap();
-            let keys = KeySpace::new("baxter", "left").unwrap();
-            let seen2 = seen.clone();
-            let sub = session
-                .declare_subscriber(keys.state())
-                .callback(move |s| {
-                    if let Ok(st) = decode::<State>(&s.payload().to_bytes()) {
-                        seen2.lock().unwrap().push((Instant::now(), st));
-                    }
-                })
-                .await
-                .unwrap();
-            (session, sub)
-        });
+        let watch = StateWatcher::start(&endpoint).unwrap();
         Rig {
             endpoint,
-            watch_endpoint,
-            runtime,
-            session,
-            seen,
+            watch,
             slave,
-            _sub: sub,
         }
     }
 
@@ -163,7 +127,7 @@ impl Rig {
                         "--connect",
                         &self.endpoint,
                         "--connect",
-                        &self.watch_endpoint,
+                        &self.watch.endpoint,
                     ])
                     .args(["--seconds", &seconds.to_string()]),
             ),
@@ -173,20 +137,9 @@ impl Rig {
 
     /// Waits until `pred` holds for the latest state, or panics after `timeout`.
     fn wait_for(&self, what: &str, timeout: Duration, pred: impl Fn(&State) -> bool) -> Instant {
-        let deadline = Instant::now() + timeout;
-        loop {
-            if let Some((t, s)) = self.seen.lock().unwrap().last() {
-                if pred(s) {
-                    return *t;
-                }
-            }
-            assert!(Instant::now() < deadline, "timed out waiting for {what}");
-            std::thread::sleep(Duration::from_millis(2));
-        }
+        self.watch.wait_for(what, timeout, pred, String::new)
     }
 
-    /// Waits until a state seen after `since` satisfies `pred` and returns when the first
-    /// such state arrived (not when this poll noticed it), or panics after `timeout`.
     fn first_since(
         &self,
         since: Instant,
@@ -194,28 +147,15 @@ impl Rig {
         timeout: Duration,
         pred: impl Fn(&State) -> bool,
     ) -> Instant {
-        let deadline = Instant::now() + timeout;
-        loop {
-            if let Some((t, _)) = self.states_since(since).iter().find(|(_, s)| pred(s)) {
-                return *t;
-            }
-            assert!(Instant::now() < deadline, "timed out waiting for {what}");
-            std::thread::sleep(Duration::from_millis(5));
-        }
+        self.watch.first_since(since, what, timeout, pred)
     }
 
     fn states_since(&self, t: Instant) -> Vec<(Instant, State)> {
-        self.seen
-            .lock()
-            .unwrap()
-            .iter()
-            .filter(|(ts, _)| *ts >= t)
-            .copied()
-            .collect()
+        self.watch.states_since(t)
     }
 
     fn latest(&self) -> State {
-        self.seen.lock().unwrap().last().expect("a state").1
+        self.watch.latest()
     }
 }
 
@@ -476,9 +416,10 @@ fn killed_slave_the_master_notices_fades_and_engages_only_on_a_fresh_press() {
 /// Congestion control `Block`: every message reaches the slave, so it can be counted exactly.
 fn flood(rig: &Rig, rate_hz: f64, seconds: f64, payload: impl Fn(u64) -> Vec<u8>) -> u64 {
     let keys = KeySpace::new("baxter", "left").unwrap();
-    rig.runtime.block_on(async {
+    rig.watch.runtime().block_on(async {
         let publisher = rig
-            .session
+            .watch
+            .session()
             .declare_publisher(keys.cmd())
             .congestion_control(zenoh::qos::CongestionControl::Block)
             .await
@@ -628,9 +569,13 @@ fn a_peer_of_another_protocol_version_is_refused() {
     ));
     rig.wait_for("a first state", Duration::from_secs(10), |_| true);
     let before = rig.latest().counters.invalid;
-    rig.runtime.block_on(async {
+    rig.watch.runtime().block_on(async {
         for _ in 0..50 {
-            rig.session.put(keys.cmd(), bytes.clone()).await.unwrap();
+            rig.watch
+                .session()
+                .put(keys.cmd(), bytes.clone())
+                .await
+                .unwrap();
             tokio::time::sleep(Duration::from_millis(2)).await;
         }
     });
@@ -654,10 +599,10 @@ fn sigusr1_is_the_fault_reset_and_leaves_the_slave_running() {
     rig.slave.signal(libc::SIGUSR1).unwrap();
     std::thread::sleep(Duration::from_millis(300));
     assert!(rig.slave.running(), "SIGUSR1 killed the slave");
-    let before = rig.seen.lock().unwrap().len();
+    let before = rig.watch.states().len();
     std::thread::sleep(Duration::from_millis(200));
     assert!(
-        rig.seen.lock().unwrap().len() > before + 20,
+        rig.watch.states().len() > before + 20,
         "the slave stopped publishing after SIGUSR1"
     );
     assert_ne!(rig.latest().mode, SlaveMode::Engaged);

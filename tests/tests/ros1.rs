@@ -22,12 +22,12 @@
 use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
-use std::sync::{Arc, Mutex};
+use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use teleop_protocol::keys::KeySpace;
-use teleop_protocol::{decode, FaultCode, SlaveMode, State};
+use teleop_protocol::{FaultCode, SlaveMode, State};
 use teleop_tests::procs::{free_tcp_port, program, ChildGuard};
+use teleop_tests::watch::StateWatcher;
 
 /// The tests start several processes each: one at a time on a small machine.
 static SERIAL: Mutex<()> = Mutex::new(());
@@ -201,92 +201,7 @@ impl Slave {
     }
 }
 
-type Seen = Arc<Mutex<Vec<(Instant, State)>>>;
-
-/// A passive zenoh peer that records the slave's states.
-struct Watcher {
-    endpoint: String,
-    seen: Seen,
-    _session: zenoh::Session,
-    _sub: zenoh::pubsub::Subscriber<()>,
-    _runtime: tokio::runtime::Runtime,
-}
-
-impl Watcher {
-    fn start(slave_endpoint: &str) -> Watcher {
-        let endpoint = format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap());
-        let runtime = tokio::runtime::Builder::new_multi_thread()
-            .worker_threads(1)
-            .enable_all()
-            .build()
-            .unwrap();
-        let seen: Seen = Arc::default();
-        let (session, sub) = runtime.block_on(async {
-            let config = zenoh::Config::from_json5(&format!(
-                r#"{{ mode: "peer", connect: {{ endpoints: ["{slave_endpoint}"] }},
-                     listen: {{ endpoints: ["{endpoint}"] }},
-                     scouting: {{ multicast: {{ enabled: false }}, gossip: {{ enabled: false }} }} }}"#
-            ))
-            .unwrap();
-            let session = zenoh::open(config).await.unwrap();
-            let keys = KeySpace::new("baxter", "left").unwrap();
-            let seen2 = seen.clone();
-            let sub = session
-                .declare_subscriber(keys.state())
-                .callback(move |s| {
-                    if let Ok(st) = decode::<State>(&s.payload().to_bytes()) {
-                        seen2.lock().unwrap().push((Instant::now(), st));
-                    }
-                })
-                .await
-                .unwrap();
-            (session, sub)
-        });
-        Watcher {
-            endpoint,
-            seen,
-            _session: session,
-            _sub: sub,
-            _runtime: runtime,
-        }
-    }
-
-    /// Waits until `pred` holds for the latest state; panics with `what` and `context()`
-    /// after `timeout`.
-    fn wait_for(
-        &self,
-        what: &str,
-        timeout: Duration,
-        pred: impl Fn(&State) -> bool,
-        context: impl Fn() -> String,
-    ) -> Instant {
-        let deadline = Instant::now() + timeout;
-        loop {
-            if let Some((t, s)) = self.seen.lock().unwrap().last() {
-                if pred(s) {
-                    return *t;
-                }
-            }
-            assert!(
-                Instant::now() < deadline,
-                "timed out waiting for {what}; last state {:?}\n{}",
-                self.seen
-                    .lock()
-                    .unwrap()
-                    .last()
-                    .map(|(_, s)| (s.mode, s.fault)),
-                context()
-            );
-            std::thread::sleep(Duration::from_millis(5));
-        }
-    }
-
-    fn states(&self) -> Vec<(Instant, State)> {
-        self.seen.lock().unwrap().clone()
-    }
-}
-
-fn master(slave: &Slave, watcher: &Watcher, seconds: f64) -> ChildGuard {
+fn master(slave: &Slave, watcher: &StateWatcher, seconds: f64) -> ChildGuard {
     let mut cmd = Command::new(program("teleop-master").unwrap());
     cmd.args(["run", "--device", "sim", "--quiet", "--script", "circle"])
         .args(["--mode", "task-space", "--connect", &slave.endpoint])
@@ -399,7 +314,7 @@ fn a_teleop_session_moves_the_emulated_baxter_and_it_holds_when_commands_stop() 
     let summary_path = dir.path().join("emulator.json");
     let mut emu = emulator(&ros, &summary_path);
     let mut slave = Slave::start(&ros, dir.path());
-    let watcher = Watcher::start(&slave.endpoint);
+    let watcher = StateWatcher::start(&slave.endpoint).unwrap();
     let log = || slave_log_tail(&slave);
     let t_holding = watcher.wait_for(
         "the slave holding the enabled robot",
@@ -608,7 +523,7 @@ fn stale_joint_states_stop_the_slave_an_estop_faults_it_a_lost_rosmaster_is_repo
     let summary_path = dir.path().join("emulator.json");
     let emu = emulator(&ros, &summary_path);
     let mut slave = Slave::start(&ros, dir.path());
-    let watcher = Watcher::start(&slave.endpoint);
+    let watcher = StateWatcher::start(&slave.endpoint).unwrap();
     let log = || slave_log_tail(&slave);
     watcher.wait_for(
         "the slave holding the enabled robot",
@@ -686,7 +601,7 @@ fn raw_position_mode_and_disable_on_exit_only_when_asked_for() {
         dir.path(),
         &["--raw-position-mode", "--disable-robot-on-exit"],
     );
-    let watcher = Watcher::start(&slave.endpoint);
+    let watcher = StateWatcher::start(&slave.endpoint).unwrap();
     watcher.wait_for(
         "the slave holding the enabled robot",
         Duration::from_secs(60),

@@ -73,6 +73,10 @@ pub(crate) struct RunArgs {
     /// No status line, even on a terminal.
     #[arg(long)]
     quiet: bool,
+    /// Run the haptic loop under SCHED_FIFO (overrides `[haptic_loop] realtime`; needs
+    /// CAP_SYS_NICE or an rtprio limit, and says so when refused).
+    #[arg(long)]
+    realtime: bool,
 }
 
 #[derive(Debug, serde::Serialize)]
@@ -174,6 +178,7 @@ fn net_failure(e: NetError) -> Failure {
 
 pub(crate) fn run(args: RunArgs) -> Result<(), Failure> {
     let mut cfg = load_config(args.config.as_ref())?;
+    cfg.haptic_loop.realtime |= args.realtime;
     if let Some(m) = &args.mode {
         cfg.control.mode = if m == "joint-space" {
             ControlMode::JointSpace

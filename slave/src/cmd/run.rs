@@ -49,6 +49,10 @@ pub(crate) struct RunArgs {
     /// Override the control rate, Hz.
     #[arg(long)]
     rate_hz: Option<f64>,
+    /// Run the control thread under SCHED_FIFO (overrides `[control] realtime`; needs
+    /// CAP_SYS_NICE or an rtprio limit, and says so when refused).
+    #[arg(long)]
+    realtime: bool,
     /// Stop by itself after this many seconds (as on SIGTERM).
     #[arg(long)]
     duration_s: Option<f64>,
@@ -92,6 +96,17 @@ pub(crate) fn run(args: RunArgs) -> ExitCode {
 }
 
 fn load_config(args: &RunArgs, side: ArmSide) -> Result<SlaveConfig> {
+    // Robot-only flags on another backend are a mistake the user should hear about, not a
+    // setting silently dropped.
+    if args.arm != ArmKind::Ros1 {
+        for (set, flag) in [
+            (args.enable_robot, "--enable-robot"),
+            (args.raw_position_mode, "--raw-position-mode"),
+            (args.disable_robot_on_exit, "--disable-robot-on-exit"),
+        ] {
+            anyhow::ensure!(!set, "{flag} is for --arm ros1 (a real robot)");
+        }
+    }
     let raw = match &args.config {
         Some(path) => {
             RawConfig::from_file(path).with_context(|| format!("config {}", path.display()))?
@@ -107,6 +122,7 @@ fn load_config(args: &RunArgs, side: ArmSide) -> Result<SlaveConfig> {
         cfg.rate_hz = r;
         cfg.control.max_dt_s = 5.0 / r;
     }
+    cfg.realtime |= args.realtime;
     Ok(cfg)
 }
 
@@ -241,6 +257,7 @@ fn run_with(args: RunArgs, side: ArmSide, cfg: SlaveConfig) -> Result<()> {
     let controller = Controller::new(cfg.control);
     let loop_config = LoopConfig {
         rate_hz: cfg.rate_hz,
+        realtime: cfg.realtime,
         ..LoopConfig::default()
     };
     let publisher = network.publisher();

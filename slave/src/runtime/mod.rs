@@ -112,6 +112,8 @@ pub struct LoopConfig {
     pub rest_speed_rad_s: f64,
     /// The final part of each wait is spent spinning for precision, microseconds.
     pub spin_us: u64,
+    /// Ask for `SCHED_FIFO` ([`teleop_protocol::rt`]).
+    pub realtime: bool,
 }
 
 impl Default for LoopConfig {
@@ -121,6 +123,7 @@ impl Default for LoopConfig {
             stop_timeout_s: 2.0,
             rest_speed_rad_s: 0.02,
             spin_us: 150,
+            realtime: false,
         }
     }
 }
@@ -193,6 +196,19 @@ pub fn run_control_loop<A: Arm>(
 ) -> LoopReport {
     let period_ns = (1e9 / config.rate_hz).round() as u64;
     let spin_ns = config.spin_us * 1000;
+    if !teleop_protocol::rt::tighten_timer_slack() {
+        tracing::debug!("timer slack unchanged");
+    }
+    if config.realtime {
+        if teleop_protocol::rt::try_realtime_priority() {
+            tracing::info!(
+                priority = teleop_protocol::rt::LOOP_PRIORITY,
+                "control loop under SCHED_FIFO"
+            );
+        } else {
+            tracing::warn!("SCHED_FIFO not permitted; the control loop runs at normal priority");
+        }
+    }
     if arm.enable().is_err() {
         shared.arm_errors.fetch_add(1, Ordering::Relaxed);
     }

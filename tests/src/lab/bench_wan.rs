@@ -58,6 +58,10 @@ pub struct WanArgs {
     /// Only the scenarios whose name contains one of these (e.g. `50`, `blackout`).
     #[arg(long, value_delimiter = ',')]
     pub only: Vec<String>,
+    /// Run the slave's control loop and the master's haptic loop under SCHED_FIFO (both fall
+    /// back to normal priority, with a warning, where it is not permitted).
+    #[arg(long)]
+    pub realtime: bool,
 }
 
 /// Commands per second of the master session (its default).
@@ -159,8 +163,23 @@ pub struct SessionRow {
     pub tracking_mm: [f64; 2],
     /// States lost, fraction.
     pub state_loss: f64,
-    /// The fault the slave raised during the session, if any (then reset for the next row).
+    /// The fault the slave raised during the session, if any.
     pub slave_fault: Option<String>,
+    /// The slave's longest control period in the row (probes and session), ms.
+    pub slave_tick_max_ms: Option<f64>,
+}
+
+/// The slave's longest control period over its life, ms, from the summary it logs on exit
+/// (after byte `from` of its log): a command applied late by a stalled tick shows there.
+fn slave_tick_max_ms(path: &Path, from: u64) -> Option<f64> {
+    let text = std::fs::read(path).ok()?;
+    let new = String::from_utf8_lossy(text.get(from as usize..)?).into_owned();
+    let line = new.lines().rev().find(|l| l.contains("period_max_us="))?;
+    line.split_whitespace()
+        .find_map(|w| w.strip_prefix("period_max_us="))?
+        .parse::<f64>()
+        .ok()
+        .map(|us| us * 1e-3)
 }
 
 /// The code of the first fault the slave logged after byte `from` of its log.
@@ -360,7 +379,12 @@ pub fn run(args: WanArgs) -> anyhow::Result<()> {
             // A fresh slave per row: the arm starts from the same pose in every row (experiment
             // A does not return to its start, so sessions in a row would walk the arm toward
             // the edge of its workspace), and a fault in one row cannot leak into the next.
-            let slave = BenchSlave::start(transport_name, quic.as_ref(), &slave_log_path)?;
+            let slave = BenchSlave::start(
+                transport_name,
+                quic.as_ref(),
+                &slave_log_path,
+                args.realtime,
+            )?;
             let transport = &slave.transport;
             let zenoh_config = match transport.name.as_str() {
                 "quic" => quic.as_ref().map(|q| q.master_config.clone()),
@@ -399,6 +423,7 @@ pub fn run(args: WanArgs) -> anyhow::Result<()> {
                     &transport.endpoint(proxy.addr),
                     zenoh_config.as_deref(),
                     &sc,
+                    args.realtime,
                 ) {
                     Ok(mut row) => {
                         row.slave_fault = fault_in_log(&slave_log_path, log_start);
@@ -419,7 +444,7 @@ pub fn run(args: WanArgs) -> anyhow::Result<()> {
                 ms(l.rtt.p999_ns),
                 ms(l.rtt.max_ns),
             ];
-            let row = WanRow {
+            let mut row = WanRow {
                 scenario: sc.name.into(),
                 transport: transport.name.clone(),
                 answers: l.answers,
@@ -431,9 +456,13 @@ pub fn run(args: WanArgs) -> anyhow::Result<()> {
                 tracking_mm,
                 session,
             };
+            let log_start = slave.log_start;
+            slave.stop();
+            if let Some(x) = row.session.as_mut() {
+                x.slave_tick_max_ms = slave_tick_max_ms(&slave_log_path, log_start);
+            }
             eprintln!("{}", row_line(&row));
             rows.push(row);
-            slave.stop();
         }
     }
     let md = markdown(&rows, &args);
@@ -452,10 +481,17 @@ pub fn run(args: WanArgs) -> anyhow::Result<()> {
 struct BenchSlave {
     transport: Transport,
     child: ChildGuard,
+    /// Where its output starts in the log.
+    log_start: u64,
 }
 
 impl BenchSlave {
-    fn start(name: &str, quic: Option<&QuicFiles>, log_path: &Path) -> anyhow::Result<Self> {
+    fn start(
+        name: &str,
+        quic: Option<&QuicFiles>,
+        log_path: &Path,
+        realtime: bool,
+    ) -> anyhow::Result<Self> {
         let (port, listen, datagrams) = match name {
             "udp" => {
                 let port = free_udp_port()?;
@@ -482,6 +518,10 @@ impl BenchSlave {
             let q = quic.context("QUIC certificates were not made")?;
             cmd.arg("--zenoh-config").arg(&q.slave_config);
         }
+        if realtime {
+            cmd.arg("--realtime");
+        }
+        let log_start = std::fs::metadata(log_path).map_or(0, |m| m.len());
         let log = std::fs::OpenOptions::new()
             .append(true)
             .open(log_path)
@@ -504,6 +544,7 @@ impl BenchSlave {
                 datagrams,
             },
             child,
+            log_start,
         })
     }
 
@@ -557,6 +598,7 @@ fn master_session(
     endpoint: &str,
     zenoh_config: Option<&Path>,
     sc: &WanScenario,
+    realtime: bool,
 ) -> anyhow::Result<SessionRow> {
     let summary_path = std::env::temp_dir().join(format!(
         "teleop-bench-wan-summary-{}.json",
@@ -577,6 +619,9 @@ fn master_session(
     .arg(&summary_path);
     if let Some(c) = zenoh_config {
         cmd.arg("--zenoh-config").arg(c);
+    }
+    if realtime {
+        cmd.arg("--realtime");
     }
     let mut master = ChildGuard::spawn(
         "teleop-master",
@@ -635,6 +680,7 @@ fn master_session(
             0.0
         },
         slave_fault: None,
+        slave_tick_max_ms: None,
     })
 }
 
@@ -644,14 +690,15 @@ fn row_line(r: &WanRow) -> String {
         .as_ref()
         .map_or("no session | — | — | —".into(), |x| {
             format!(
-                "{:.1} / {:.1} / {:.1} (≤ {:.1}) | {:.1} / {:.1} | {} | {:.1} / {:.1}",
+                "{:.1} / {:.1} / {:.1} (≤ {:.1}) | {} | {:.1} / {:.1} | {:.1} / {:.1}",
                 x.command_age_ms[0],
                 x.command_age_ms[1],
                 x.command_age_ms[2],
                 x.command_age_bound_ms,
+                x.slave_tick_max_ms
+                    .map_or("—".into(), |t| format!("{t:.1}")),
                 x.state_age_ms[0],
                 x.state_age_ms[1],
-                x.clock_offset_ms.map_or("—".into(), |o| format!("{o:+.2}")),
                 x.tracking_mm[0],
                 x.tracking_mm[1],
             ) + &x
@@ -684,7 +731,7 @@ fn markdown(rows: &[WanRow], args: &WanArgs) -> String {
         "Probes at {} Hz for {} s per row, through the user-space emulator (both directions impaired); \
          then a real master runs experiment A through the same path (ages through its clock-offset \
          estimate; the bound is one-way delay + jitter + 2 command periods).\n\n\
-         | scenario | transport | RTT p50 / p99 / p99.9 / max (ms) | emulated p50 / p99 (ms) | overhead p50 / p99 (ms) | loss seen / configured | harness exp. A max / RMS (mm) | command age at slave p50 / p99 / max (bound) (ms) | state age at render p50 / p99 (ms) | clock offset (ms) | real exp. A slave tracking max / RMS (mm) |\n\
+         | scenario | transport | RTT p50 / p99 / p99.9 / max (ms) | emulated p50 / p99 (ms) | overhead p50 / p99 (ms) | loss seen / configured | harness exp. A max / RMS (mm) | command age at slave p50 / p99 / max (bound) (ms) | slave's longest tick (ms) | state age at render p50 / p99 (ms) | real exp. A slave tracking max / RMS (mm) |\n\
          |---|---|---|---|---|---|---|---|---|---|---|\n",
         args.rate, args.seconds
     );
