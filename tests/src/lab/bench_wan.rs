@@ -155,6 +155,9 @@ pub struct SessionRow {
     pub command_age_ms: [f64; 3],
     /// The bound it must stay under: one-way delay + jitter + 2 command periods, ms.
     pub command_age_bound_ms: f64,
+    /// The command age the emulator alone gives (loss and bunching, no queue): p50 / p99 /
+    /// max, ms.
+    pub command_age_emulated_ms: [f64; 3],
     /// Age of the state each force was rendered from: p50 / p99 / max, ms.
     pub state_age_ms: [f64; 3],
     /// The master's clock-offset estimate (each process counts from its own start), ms.
@@ -235,6 +238,57 @@ fn emulated_rtt_ms(imp: &Impairment, slave_rate_hz: f64) -> anyhow::Result<[f64;
     rtts.sort_by(f64::total_cmp);
     let q = |p: f64| rtts[((rtts.len() - 1) as f64 * p).round() as usize];
     Ok([q(0.5), q(0.99), q(0.999)])
+}
+
+/// The command age the emulator alone gives: commands at `command_rate_hz` through the
+/// forward impairment (loss included, blackouts not: the slave holds through those and the
+/// age is not counted), read by a slave ticking at `slave_rate_hz`, which acts on the newest
+/// command that has arrived. p50 / p99 / max, ms. A lost command leaves the previous one in
+/// force a period longer, and jitter without reordering bunches arrivals behind a late one;
+/// both age commands without any queue, which is why the measured age is compared with this
+/// as well as with the simple bound.
+fn emulated_command_age_ms(
+    imp: &Impairment,
+    command_rate_hz: f64,
+    slave_rate_hz: f64,
+) -> anyhow::Result<[f64; 3]> {
+    const SECONDS: u64 = 20;
+    let no_blackout = Impairment {
+        blackouts: Vec::new(),
+        ..imp.clone()
+    };
+    let mut fwd = Impairer::new(no_blackout, 21, 0)?;
+    let cmd_period_ns = (1e9 / command_rate_hz.max(1.0)) as u64;
+    let tick_ns = (1e9 / slave_rate_hz.max(1.0)) as u64;
+    let mut arrivals: Vec<(u64, u64)> = (0..SECONDS * 1_000_000_000 / cmd_period_ns)
+        .filter_map(|i| {
+            let t = i * cmd_period_ns;
+            match fwd.decide(t, 120) {
+                Fate::Deliver { at_ns, .. } => Some((at_ns, t)),
+                _ => None,
+            }
+        })
+        .collect();
+    arrivals.sort_unstable();
+    // The slave's ticks, at a phase unrelated to the master's.
+    let mut ages = Vec::new();
+    let mut next = 0;
+    let mut newest_sent: Option<u64> = None;
+    let mut tick = tick_ns * 37 / 100 + 1_000_000_000;
+    while tick < SECONDS * 1_000_000_000 {
+        while next < arrivals.len() && arrivals[next].0 <= tick {
+            newest_sent = newest_sent.max(Some(arrivals[next].1));
+            next += 1;
+        }
+        if let Some(sent) = newest_sent {
+            ages.push((tick - sent) as f64 * 1e-6);
+        }
+        tick += tick_ns;
+    }
+    anyhow::ensure!(!ages.is_empty(), "no command arrived in the emulated run");
+    ages.sort_by(f64::total_cmp);
+    let q = |p: f64| ages[((ages.len() - 1) as f64 * p).round() as usize];
+    Ok([q(0.5), q(0.99), q(1.0)])
 }
 
 fn tracking(imp: &Impairment) -> anyhow::Result<[f64; 2]> {
@@ -662,6 +716,7 @@ fn master_session(
     Ok(SessionRow {
         command_age_ms: hist("command_age")?,
         command_age_bound_ms: (imp.delay_s + imp.jitter_s) * 1e3 + 2e3 / COMMAND_RATE_HZ,
+        command_age_emulated_ms: emulated_command_age_ms(imp, COMMAND_RATE_HZ, SLAVE_RATE_HZ)?,
         state_age_ms: hist("state_age")?,
         clock_offset_ms: v["clock_offset_ns"].as_f64().map(|ns| ns * 1e-6),
         tracking_mm: [
@@ -688,12 +743,15 @@ fn row_line(r: &WanRow) -> String {
     let session = r
         .session
         .as_ref()
-        .map_or("no session | — | — | —".into(), |x| {
+        .map_or("no session | — | — | — | —".into(), |x| {
             format!(
-                "{:.1} / {:.1} / {:.1} (≤ {:.1}) | {} | {:.1} / {:.1} | {:.1} / {:.1}",
+                "{:.1} / {:.1} / {:.1} | {:.1} / {:.1} / {:.1} (≤ {:.1}) | {} | {:.1} / {:.1} | {:.1} / {:.1}",
                 x.command_age_ms[0],
                 x.command_age_ms[1],
                 x.command_age_ms[2],
+                x.command_age_emulated_ms[0],
+                x.command_age_emulated_ms[1],
+                x.command_age_emulated_ms[2],
                 x.command_age_bound_ms,
                 x.slave_tick_max_ms
                     .map_or("—".into(), |t| format!("{t:.1}")),
@@ -730,9 +788,10 @@ fn markdown(rows: &[WanRow], args: &WanArgs) -> String {
     let mut s = format!(
         "Probes at {} Hz for {} s per row, through the user-space emulator (both directions impaired); \
          then a real master runs experiment A through the same path (ages through its clock-offset \
-         estimate; the bound is one-way delay + jitter + 2 command periods).\n\n\
-         | scenario | transport | RTT p50 / p99 / p99.9 / max (ms) | emulated p50 / p99 (ms) | overhead p50 / p99 (ms) | loss seen / configured | harness exp. A max / RMS (mm) | command age at slave p50 / p99 / max (bound) (ms) | slave's longest tick (ms) | state age at render p50 / p99 (ms) | real exp. A slave tracking max / RMS (mm) |\n\
-         |---|---|---|---|---|---|---|---|---|---|---|\n",
+         estimate; the emulated command age is the impairment model's own, with loss and bunching \
+         and no queue; the bound is one-way delay + jitter + 2 command periods).\n\n\
+         | scenario | transport | RTT p50 / p99 / p99.9 / max (ms) | emulated p50 / p99 (ms) | overhead p50 / p99 (ms) | loss seen / configured | harness exp. A max / RMS (mm) | command age at slave p50 / p99 / max (ms) | emulated p50 / p99 / max (bound) (ms) | slave's longest tick (ms) | state age at render p50 / p99 (ms) | real exp. A slave tracking max / RMS (mm) |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|---|\n",
         args.rate, args.seconds
     );
     for r in rows {
@@ -740,4 +799,37 @@ fn markdown(rows: &[WanRow], args: &WanArgs) -> String {
         s.push('\n');
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_emulated_command_age_is_the_delay_plus_the_tick_wait_and_loss_adds_periods() {
+        // A plain 10 ms delay: every age is within one tick above it.
+        let plain =
+            emulated_command_age_ms(&Impairment::delay(0.010, 0.0), 1000.0, 1000.0).unwrap();
+        assert!(plain[0] >= 10.0 && plain[2] < 11.0 + 1e-9, "{plain:?}");
+        // Jitter without reordering bunches arrivals: the age reaches delay + jitter + a
+        // period or so, never more than the bound plus a period.
+        let jitter =
+            emulated_command_age_ms(&Impairment::delay(0.010, 0.001), 1000.0, 1000.0).unwrap();
+        assert!(
+            jitter[2] > plain[2] && jitter[2] <= 13.0 + 1e-9,
+            "{jitter:?}"
+        );
+        // 10 % loss: runs of lost commands push the tail past the bound, with no queue.
+        let lossy = emulated_command_age_ms(
+            &Impairment {
+                loss: LossModel::Random { probability: 0.1 },
+                ..Impairment::delay(0.010, 0.0)
+            },
+            1000.0,
+            1000.0,
+        )
+        .unwrap();
+        assert!(lossy[2] > 12.0, "{lossy:?}");
+        assert!((lossy[0] - plain[0]).abs() < 1.0, "{lossy:?} vs {plain:?}");
+    }
 }
