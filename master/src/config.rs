@@ -273,8 +273,8 @@ impl MasterConfig {
         let dd = DampingConfig::default();
         let dp = PassivityConfig::default();
         let desired = match f.desired.as_deref() {
-            None | Some("echoed") => DesiredVariant::Echoed,
-            Some("current") => DesiredVariant::Current,
+            Some("echoed") => DesiredVariant::Echoed,
+            None | Some("current") => DesiredVariant::Current,
             Some(other) => {
                 return Err(invalid(
                     "force.desired",

@@ -572,9 +572,12 @@ impl PortRig {
     }
 }
 
-/// Eq. 10 alone, the passivity controller on or off, and its ceiling.
+/// Eq. 10 alone, the passivity controller on or off, and its ceiling. The force is the
+/// reported error itself (the echoed variant), so a constant error gives a constant force
+/// while the stylus moves.
 fn port_config(observer: bool, max_damping_n_s_per_m: f64) -> ControlConfig {
     let mut cfg = ControlConfig::default();
+    cfg.force.desired = DesiredVariant::Echoed;
     cfg.force.damping.enabled = false;
     cfg.force.passivity.enabled = observer;
     cfg.force.passivity.max_damping_n_s_per_m = max_damping_n_s_per_m;

@@ -15,20 +15,25 @@ use super::passivity::PassivityConfig;
 ///
 /// * [`DesiredVariant::Echoed`]: `x_d` is the target the slave was answering (the command it
 ///   echoes). The force is the slave's own tracking error, `K_f · position_error_m` as
-///   reported: it measures how well the slave follows, independent of the delay. In free
-///   space it is small; against an obstacle it grows. Delay does not create force by itself.
-/// * [`DesiredVariant::Current`]: `x_d` is the target being sent now,
+///   reported: it measures how well the slave follows. In free space it is the slave's lag
+///   times the operator's speed, a damper; over a link that damper acts a round trip late,
+///   and a delayed damper of `K_dev` × lag (about 10 N·s/m here) drives a lightly held
+///   stylus into oscillation from 50 ms of RTT on, which no damping within the device's
+///   ceiling cures without lowering the stiffness far more than `Current` needs. For LANs.
+/// * [`DesiredVariant::Current`] (the default): `x_d` is the target being sent now,
 ///   `K_f (x_d(echo) + error − x_d(now))`. It also includes the motion made during the
 ///   round trip, so in free space a fast motion feels like dragging the slave through a
 ///   spring — the delay becomes perceptible (a drag proportional to speed × τ), which tells
-///   the operator the slave is behind, but is more prone to delay-induced oscillation and
-///   relies on the scheduled damping.
+///   the operator the slave is behind. It is a delayed spring, the case the passivity bound
+///   `B ≥ 0.2172·K·τ` is derived for, so the RTT-scheduled damping keeps it passive at any
+///   delay (`cargo lab experiment stability`). At zero delay both feel the same: the slave's
+///   own lag dominates.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum DesiredVariant {
-    /// The target the slave answered (its reported error). The default.
-    #[default]
+    /// The target the slave answered (its reported error).
     Echoed,
-    /// The target being sent now.
+    /// The target being sent now. The default.
+    #[default]
     Current,
 }
 
@@ -104,7 +109,7 @@ impl Default for ForceConfig {
         ForceConfig {
             k_f_n_per_m: 50.0,
             max_force_n: 3.3,
-            desired: DesiredVariant::Echoed,
+            desired: DesiredVariant::Current,
             ramp_s: 0.5,
             fade_s: 0.05,
             state_timeout_s: 0.1,

@@ -212,9 +212,9 @@ pub enum ModeName {
 #[serde(rename_all = "kebab-case")]
 pub enum DesiredName {
     /// The target the slave was answering.
-    #[default]
     Echoed,
-    /// The master's current target.
+    /// The master's current target (the programs' default).
+    #[default]
     Current,
 }
 
@@ -233,7 +233,7 @@ impl Default for Scenario {
             slave_rate_hz: 500.0,
             slave_clock_offset_ns: 0,
             k_f_n_per_m: master.force.k_f_n_per_m,
-            desired: DesiredName::Echoed,
+            desired: DesiredName::default(),
             passivity_factor: master.force.damping.passivity_factor,
             damping_schedule: master.force.damping.enabled,
             passivity_observer: master.force.passivity.enabled,

@@ -259,7 +259,10 @@ fn emulated_command_age_ms(
     };
     let mut fwd = Impairer::new(no_blackout, 21, 0)?;
     let cmd_period_ns = (1e9 / command_rate_hz.max(1.0)) as u64;
-    let tick_ns = (1e9 / slave_rate_hz.max(1.0)) as u64;
+    // The two programs' clocks are independent: the slave's ticks drift through every phase
+    // of the master's (here by 1e-4 of a period per tick, twice over the run).
+    let nominal_tick_ns = (1e9 / slave_rate_hz.max(1.0)) as u64;
+    let tick_ns = nominal_tick_ns + nominal_tick_ns / 10_000;
     let mut arrivals: Vec<(u64, u64)> = (0..SECONDS * 1_000_000_000 / cmd_period_ns)
         .filter_map(|i| {
             let t = i * cmd_period_ns;
@@ -270,7 +273,6 @@ fn emulated_command_age_ms(
         })
         .collect();
     arrivals.sort_unstable();
-    // The slave's ticks, at a phase unrelated to the master's.
     let mut ages = Vec::new();
     let mut next = 0;
     let mut newest_sent: Option<u64> = None;
@@ -807,10 +809,12 @@ mod tests {
 
     #[test]
     fn the_emulated_command_age_is_the_delay_plus_the_tick_wait_and_loss_adds_periods() {
-        // A plain 10 ms delay: every age is within one tick above it.
+        // A plain 10 ms delay: every age is within one tick above it, the wait for the tick
+        // spread over the whole period.
         let plain =
             emulated_command_age_ms(&Impairment::delay(0.010, 0.0), 1000.0, 1000.0).unwrap();
-        assert!(plain[0] >= 10.0 && plain[2] < 11.0 + 1e-9, "{plain:?}");
+        assert!((plain[0] - 10.5).abs() < 0.1, "{plain:?}");
+        assert!(plain[1] > 10.95 && plain[2] < 11.0 + 1e-9, "{plain:?}");
         // Jitter without reordering bunches arrivals: the age reaches delay + jitter + a
         // period or so, never more than the bound plus a period.
         let jitter =
