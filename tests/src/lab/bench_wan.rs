@@ -164,6 +164,9 @@ pub struct SessionRow {
     pub clock_offset_ms: Option<f64>,
     /// The slave's tracking error (its target vs its arm) over engaged ticks: max and RMS, mm.
     pub tracking_mm: [f64; 2],
+    /// How long the master saw the slave engaged, s: a slave that holds because commands
+    /// arrive later than `cmd_timeout` apart tracks nothing, and this says so.
+    pub engaged_s: f64,
     /// States lost, fraction.
     pub state_loss: f64,
     /// The fault the slave raised during the session, if any.
@@ -731,6 +734,13 @@ fn master_session(
                 .unwrap_or(f64::NAN)
                 * 1e3,
         ],
+        engaged_s: v["totals"]["engaged_ticks"]
+            .as_f64()
+            .context("summary field totals.engaged_ticks missing")?
+            * v["loop_timing"]["nominal_period_us"]
+                .as_f64()
+                .context("summary field loop_timing.nominal_period_us missing")?
+            * 1e-6,
         state_loss: if sent + lost > 0.0 {
             lost / (sent + lost)
         } else {
@@ -745,9 +755,9 @@ fn row_line(r: &WanRow) -> String {
     let session = r
         .session
         .as_ref()
-        .map_or("no session | — | — | — | —".into(), |x| {
+        .map_or("no session | — | — | — | — | —".into(), |x| {
             format!(
-                "{:.1} / {:.1} / {:.1} | {:.1} / {:.1} / {:.1} (≤ {:.1}) | {} | {:.1} / {:.1} | {:.1} / {:.1}",
+                "{:.1} / {:.1} / {:.1} | {:.1} / {:.1} / {:.1} (≤ {:.1}) | {} | {:.1} / {:.1} | {:.1} | {:.1} / {:.1}",
                 x.command_age_ms[0],
                 x.command_age_ms[1],
                 x.command_age_ms[2],
@@ -759,6 +769,7 @@ fn row_line(r: &WanRow) -> String {
                     .map_or("—".into(), |t| format!("{t:.1}")),
                 x.state_age_ms[0],
                 x.state_age_ms[1],
+                x.engaged_s,
                 x.tracking_mm[0],
                 x.tracking_mm[1],
             ) + &x
@@ -792,8 +803,8 @@ fn markdown(rows: &[WanRow], args: &WanArgs) -> String {
          then a real master runs experiment A through the same path (ages through its clock-offset \
          estimate; the emulated command age is the impairment model's own, with loss and bunching \
          and no queue; the bound is one-way delay + jitter + 2 command periods).\n\n\
-         | scenario | transport | RTT p50 / p99 / p99.9 / max (ms) | emulated p50 / p99 (ms) | overhead p50 / p99 (ms) | loss seen / configured | harness exp. A max / RMS (mm) | command age at slave p50 / p99 / max (ms) | emulated p50 / p99 / max (bound) (ms) | slave's longest tick (ms) | state age at render p50 / p99 (ms) | real exp. A slave tracking max / RMS (mm) |\n\
-         |---|---|---|---|---|---|---|---|---|---|---|---|\n",
+         | scenario | transport | RTT p50 / p99 / p99.9 / max (ms) | emulated p50 / p99 (ms) | overhead p50 / p99 (ms) | loss seen / configured | harness exp. A max / RMS (mm) | command age at slave p50 / p99 / max (ms) | emulated p50 / p99 / max (bound) (ms) | slave's longest tick (ms) | state age at render p50 / p99 (ms) | real exp. A engaged (s) | real exp. A slave tracking max / RMS (mm) |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
         args.rate, args.seconds
     );
     for r in rows {
