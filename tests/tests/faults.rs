@@ -51,12 +51,13 @@ fn quiet(cmd: &mut Command) -> &mut Command {
 
 /// A slave with the `arm` backend (`sim`: the physics model; `kinematic`: the light model)
 /// listening on `endpoint`, once it accepts connections.
-fn spawn_slave(endpoint: &str, arm: &str) -> ChildGuard {
+fn spawn_slave(endpoint: &str, arm: &str, extra: &[&str]) -> ChildGuard {
     let slave = ChildGuard::spawn(
         "teleop-slave",
         quiet(
             Command::new(program("teleop-slave").unwrap())
-                .args(["run", "--arm", arm, "--listen", endpoint]),
+                .args(["run", "--arm", arm, "--listen", endpoint])
+                .args(extra),
         ),
     )
     .unwrap();
@@ -97,13 +98,13 @@ fn p99(sorted: &[f64]) -> f64 {
 
 impl Rig {
     fn start() -> Rig {
-        Rig::start_with("sim")
+        Rig::start_with("sim", &[])
     }
 
-    fn start_with(arm: &str) -> Rig {
+    fn start_with(arm: &str, slave_args: &[&str]) -> Rig {
         let port = free_tcp_port().unwrap();
         let endpoint = format!("tcp/127.0.0.1:{port}");
-        let slave = spawn_slave(&endpoint, arm);
+        let slave = spawn_slave(&endpoint, arm, slave_args);
         let watch = StateWatcher::start(&endpoint).unwrap();
         Rig {
             endpoint,
@@ -306,7 +307,7 @@ fn killed_slave_the_master_notices_fades_and_engages_only_on_a_fresh_press() {
     rig.slave.signal(libc::SIGKILL).unwrap();
     let _ = rig.slave.wait_timeout(Duration::from_secs(5));
     let restarted = Instant::now();
-    rig.slave = spawn_slave(&rig.endpoint, "sim");
+    rig.slave = spawn_slave(&rig.endpoint, "sim", &[]);
     // The new slave: it holds until the operator presses again.
     let engaged_again = rig.first_since(
         restarted,
@@ -444,9 +445,17 @@ fn flood(rig: &Rig, rate_hz: f64, seconds: f64, payload: impl Fn(u64) -> Vec<u8>
 fn a_flood_of_stale_commands_and_garbage_does_not_take_control() {
     let _serial = one_at_a_time();
     const RATE_HZ: f64 = 50_000.0;
+    // What makes it a flood: 20 times the master's own command rate. Publishing with
+    // `Block` paces the flood to what the slave takes in, and a debug build on 2 shared cores
+    // reaches 30-45 k msg/s of the 50 k asked for.
+    const FLOOD_FLOOR_HZ: f64 = 20_000.0;
     // The light arm model: in a debug build the physics model's own compute fills most of a
-    // 2 ms tick, and what is measured here is what the flood does to the loop.
-    let rig = Rig::start_with("kinematic");
+    // 2 ms tick, and what is measured here is what the flood does to the loop. The control
+    // loop runs under SCHED_FIFO, as deployed (`--realtime`; at normal priority, with a
+    // warning, where that is not permitted): on 2 cores shared with the flooding process the
+    // flood's decoding would otherwise take the loop's CPU, which is a scheduling question,
+    // not what the slave does with the messages.
+    let rig = Rig::start_with("kinematic", &["--realtime"]);
     let _master = rig.master("circle", 30.0);
     rig.wait_for("engaged", Duration::from_secs(30), |s| {
         s.mode == SlaveMode::Engaged
@@ -476,8 +485,8 @@ fn a_flood_of_stale_commands_and_garbage_does_not_take_control() {
          slave RSS {rss_before} -> {rss_after} KiB"
     );
     assert!(
-        stale as f64 / stale_s > 0.8 * RATE_HZ && garbage as f64 / garbage_s > 0.8 * RATE_HZ,
-        "the flood fell short of {RATE_HZ} msg/s"
+        stale as f64 / stale_s > FLOOD_FLOOR_HZ && garbage as f64 / garbage_s > FLOOD_FLOOR_HZ,
+        "the flood fell short of {FLOOD_FLOOR_HZ} msg/s"
     );
 
     // Every flood message is counted, each once, under its reason.
