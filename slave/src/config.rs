@@ -77,6 +77,10 @@ pub struct RawControl {
     pub rate_hz: f64,
     /// Watchdog: no valid command for this long → Holding, milliseconds.
     pub cmd_timeout_ms: f64,
+    /// A command that waited on the way (its one-way delay this much above the link's
+    /// recent minimum: a queue in the transport) is dropped as stale, milliseconds; 0 turns
+    /// the check off.
+    pub max_command_queue_ms: f64,
     /// Task-space tracking: `position` or `pose`.
     pub task: TaskKind,
     /// DH lengths of the controller's model: `urdf` or `paper`.
@@ -115,6 +119,7 @@ impl Default for RawControl {
         Self {
             rate_hz: 500.0,
             cmd_timeout_ms: c.cmd_timeout_ns as f64 * 1e-6,
+            max_command_queue_ms: c.max_command_queue_ns.map_or(0.0, |n| n as f64 * 1e-6),
             task: TaskKind::Position,
             lengths: LengthsKind::Urdf,
             speed_ratio: c.speed_ratio,
@@ -336,6 +341,14 @@ impl RawConfig {
                 "must cover at least two control ticks",
             ));
         }
+        let queue_ms = non_negative("control.max_command_queue_ms", c.max_command_queue_ms)?;
+        if queue_ms > 0.0 && queue_ms * 1e-3 < 2.0 / rate_hz {
+            return Err(invalid(
+                "control.max_command_queue_ms",
+                queue_ms,
+                "must be 0 (off) or cover at least two control ticks",
+            ));
+        }
         let speed_ratio = positive("control.speed_ratio", c.speed_ratio)?;
         if speed_ratio > 1.0 {
             return Err(invalid(
@@ -409,6 +422,7 @@ impl RawConfig {
             clik,
             joint_mapping: self.joint_mapping,
             cmd_timeout_ns: (timeout_ms * 1e6).round() as u64,
+            max_command_queue_ns: (queue_ms > 0.0).then(|| (queue_ms * 1e6).round() as u64),
             speed_ratio,
             joint_limit_margin_rad: c.joint_limit_margin_rad,
             max_step_rad: c.max_step_rad,
@@ -514,6 +528,7 @@ mod tests {
         let cfg = raw.validate(ArmSide::Left).unwrap();
         assert_eq!(cfg.rate_hz, 500.0);
         assert_eq!(cfg.control.cmd_timeout_ns, 100_000_000);
+        assert_eq!(cfg.control.max_command_queue_ns, Some(100_000_000));
     }
 
     #[test]
@@ -536,6 +551,14 @@ mod tests {
             ("[control]\nspeed_ratio = 1.5\n", "control.speed_ratio"),
             ("[control]\nrate_hz = 0\n", "control.rate_hz"),
             ("[control]\ncmd_timeout_ms = 1\n", "control.cmd_timeout_ms"),
+            (
+                "[control]\nmax_command_queue_ms = 1\n",
+                "control.max_command_queue_ms",
+            ),
+            (
+                "[control]\nmax_command_queue_ms = -5\n",
+                "control.max_command_queue_ms",
+            ),
             ("[sim]\ndt_s = 0.005\n", "sim.dt_s"),
             ("[network]\nrobot = \"\"\n", "network.robot"),
             ("[clik]\nspeed_ratio = 0\n", "clik"),

@@ -277,6 +277,14 @@ pub fn log_event(t_ns: u64, e: &Event) {
                 "stale command dropped"
             )
         }
+        Event::CommandQueued { seq, queued_ns } => {
+            tracing::debug!(
+                t_ns,
+                seq,
+                queued_ms = *queued_ns as f64 * 1e-6,
+                "queued command dropped: it waited on the way"
+            )
+        }
         Event::EngageRefused { joint, error_rad } => tracing::warn!(
             t_ns,
             joint,

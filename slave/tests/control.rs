@@ -15,6 +15,9 @@ use teleop_slave::control::{
 
 const TICK_NS: u64 = 2_000_000;
 
+/// The master's clock counts from its own start: here 5 s ahead of the slave's.
+const MASTER_CLOCK_AHEAD_NS: u64 = 5_000_000_000;
+
 struct Rig {
     ctl: Controller,
     arm: KinematicArm,
@@ -28,6 +31,8 @@ struct Rig {
     stale: bool,
     reset: bool,
     stop: bool,
+    /// One-way delay of the commands being made now, ns.
+    delay_ns: u64,
 }
 
 impl Rig {
@@ -46,6 +51,7 @@ impl Rig {
             stale: false,
             reset: false,
             stop: false,
+            delay_ns: 0,
         }
     }
 
@@ -66,7 +72,7 @@ impl Rig {
         self.seq += 1;
         Command {
             seq: self.seq,
-            sent_ns: self.now_ns + 123,
+            sent_ns: self.now_ns + MASTER_CLOCK_AHEAD_NS - self.delay_ns,
             mode: ControlMode::TaskSpace,
             pose: isometry_to_pose(&pose),
             omni_angles_rad: [0.0; 6],
@@ -734,4 +740,84 @@ fn a_stale_arm_holds_without_targets_and_needs_a_new_engage() {
     r.run(5, |r| Some(r.command(p0, false, false, 1)));
     let outs = r.run(5, |r| Some(r.command(p0, true, false, 1)));
     assert_eq!(outs.last().unwrap().state.mode, SlaveMode::Engaged);
+}
+
+#[test]
+fn a_steady_long_delay_is_followed_and_a_queue_building_up_is_stale() {
+    let mut r = Rig::new(ControlConfig::default());
+    let max_queue_ns = r.ctl.config().max_command_queue_ns.unwrap();
+    // A satellite-like path: every command 800 ms old on arrival, steadily. It is followed.
+    r.delay_ns = 800_000_000;
+    r.tick(None);
+    let p0 = r.neutral_pose();
+    let mut k = 0.0;
+    let outs = r.run(500, |r| {
+        k += 1.0;
+        Some(r.command(shifted(p0, 0.0001 * k), true, false, 1))
+    });
+    assert!(outs
+        .iter()
+        .skip(1)
+        .all(|o| o.state.mode == SlaveMode::Engaged));
+    assert_eq!(r.ctl.counters().stale, 0);
+
+    // A queue builds up on the way (each command waits 1 ms longer than the one before),
+    // while commands keep arriving every tick: the first to have waited more than the limit
+    // is dropped as stale, and the watchdog holds the arm as for a lost link.
+    let mut first_queued = None;
+    let mut held_at = None;
+    for i in 0..400u64 {
+        r.delay_ns = 800_000_000 + i * 1_000_000;
+        k += 1.0;
+        let c = r.command(shifted(p0, 0.0001 * k), true, false, 1);
+        let out = r.tick(Some(c));
+        for e in out.events.iter() {
+            if let Event::CommandQueued { queued_ns, .. } = e {
+                first_queued.get_or_insert((r.now_ns, *queued_ns));
+            }
+        }
+        if out.state.mode == SlaveMode::Holding && held_at.is_none() {
+            assert!(changed_to(&out, SlaveMode::Holding, Reason::Watchdog));
+            held_at = Some(r.now_ns);
+        }
+    }
+    let (queued_at, queued_ns) = first_queued.expect("a queued command was dropped");
+    assert!(
+        queued_ns > max_queue_ns && queued_ns <= max_queue_ns + 1_000_000,
+        "first dropped after {queued_ns} ns of queueing"
+    );
+    let held_at = held_at.expect("the slave held");
+    assert!(held_at - queued_at <= r.ctl.config().cmd_timeout_ns + 2 * TICK_NS);
+    assert!(r.ctl.counters().stale > 200);
+
+    // The queue drains: commands are fresh again, but the slave stays in Holding until the
+    // operator engages anew.
+    r.delay_ns = 800_000_000;
+    r.run(50, |r| Some(r.command(p0, true, false, 1)));
+    assert_eq!(r.ctl.mode(), SlaveMode::Holding);
+    let c = r.command(p0, true, false, 2);
+    r.tick(Some(c));
+    assert_eq!(r.ctl.mode(), SlaveMode::Engaged);
+}
+
+#[test]
+fn a_new_master_session_brings_a_new_clock_origin() {
+    let mut r = Rig::engaged();
+    let p0 = r.neutral_pose();
+    r.run(100, |r| Some(r.command(p0, true, false, 1)));
+    // The master restarts: its clock counts from 0 again, so its commands' `recv − sent` is
+    // 5 s larger. Without a new session they look queued; after the handshake they do not.
+    let restarted = |r: &mut Rig, epoch| {
+        let mut c = r.command(p0, true, false, epoch);
+        c.sent_ns -= MASTER_CLOCK_AHEAD_NS;
+        c
+    };
+    let c = restarted(&mut r, 1);
+    let out = r.tick(Some(c));
+    assert!(out.events.any(|e| matches!(e, Event::CommandQueued { .. })));
+    r.ctl.new_session();
+    r.seq = 0;
+    let stale_before = r.ctl.counters().stale;
+    r.run(100, |r| Some(restarted(r, 1)));
+    assert_eq!(r.ctl.counters().stale, stale_before);
 }

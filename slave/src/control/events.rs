@@ -86,6 +86,14 @@ pub enum Event {
         /// How old it was, nanoseconds of the slave clock.
         age_ns: u64,
     },
+    /// A command arrived in time after the one before it but had waited on the way: its
+    /// one-way delay lay more than `max_command_queue` above the link's recent minimum.
+    CommandQueued {
+        /// Its sequence number.
+        seq: u64,
+        /// How far its delay lay above the minimum, ns.
+        queued_ns: u64,
+    },
     /// The watchdog fired: no valid command for `gap_ns` (≥ the command timeout).
     WatchdogTimeout {
         /// Time since the last valid command arrived.

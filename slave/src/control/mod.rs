@@ -7,7 +7,8 @@
 //!
 //! 1. **Intake**: a new command is validated ([`safety::validate_command`]; rejected ones are
 //!    counted as invalid), sequenced ([`safety::SeqFilter`]; duplicates and older ones are
-//!    counted as reordered) and aged (older than `cmd_timeout` when read: stale).
+//!    counted as reordered) and aged (older than `cmd_timeout` when read, or queued on the
+//!    way for longer than `max_command_queue`, [`queueing::DelayFloor`]: stale).
 //! 2. **Mode machine** `Disabled → Holding → Engaged`, and `Fault` (see [`Controller::step`]).
 //! 3. **Target**: task space runs one CLIK step toward the engage-relative pose; joint space
 //!    maps the Omni angles (e0 held at 0); Holding and Fault run the controlled stop.
@@ -23,6 +24,7 @@
 //! refusing keeps every slave motion a consequence of a master motion.
 
 pub mod events;
+pub mod queueing;
 pub mod safety;
 
 use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion, Vector3};
@@ -38,6 +40,11 @@ use safety::{
 };
 
 use crate::arm::{ArmFault, ArmState, ArmStatus, JOINTS};
+use queueing::DelayFloor;
+
+/// How long the delay floor remembers the link's fastest command (see [`queueing`]): long
+/// enough to span a loss burst or a stall, short enough to learn a slower route in seconds.
+const DELAY_FLOOR_WINDOW_NS: u64 = 10_000_000_000;
 
 /// A command as the network side stored it: the message and when it arrived (slave clock).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -107,6 +114,10 @@ pub struct ControlConfig {
     pub joint_mapping: JointMapping,
     /// Watchdog: no valid command for this long → Holding.
     pub cmd_timeout_ns: u64,
+    /// A command whose one-way delay lies more than this above the link's recent minimum
+    /// waited in a queue on the way and is stale (see [`queueing`]); `None` turns the check
+    /// off.
+    pub max_command_queue_ns: Option<u64>,
     /// Fraction of the velocity limits the targets may use, (0, 1].
     pub speed_ratio: f64,
     /// Distance kept from every joint limit, radians.
@@ -214,6 +225,7 @@ impl Default for ControlConfig {
             clik: ClikConfig::default(),
             joint_mapping: JointMapping::default(),
             cmd_timeout_ns: 100_000_000,
+            max_command_queue_ns: Some(100_000_000),
             speed_ratio: 0.5,
             joint_limit_margin_rad: 0.05,
             max_step_rad: 0.02,
@@ -297,6 +309,7 @@ pub struct Controller {
     last_servo_error_m: f64,
     state_seq: u64,
     feedforward: Feedforward,
+    delay_floor: DelayFloor,
 }
 
 impl Controller {
@@ -332,6 +345,7 @@ impl Controller {
             last_servo_error_m: 0.0,
             state_seq: 0,
             feedforward: Feedforward::default(),
+            delay_floor: DelayFloor::new(DELAY_FLOOR_WINDOW_NS),
         }
     }
 
@@ -374,6 +388,7 @@ impl Controller {
     /// Forgets the command sequence (a new master session begins at seq 0).
     pub fn new_session(&mut self) {
         self.seq.reset();
+        self.delay_floor.reset();
         self.last_cmd = None;
     }
 
@@ -444,6 +459,21 @@ impl Controller {
             events.push(Event::CommandReordered {
                 seq: cmd.seq,
                 last_seq,
+            });
+            return;
+        }
+        // Only commands in sequence shape the delay floor: an old session's command replayed
+        // cannot move it.
+        let queued_ns = self.delay_floor.excess_ns(rc.recv_ns, cmd.sent_ns);
+        if self
+            .config
+            .max_command_queue_ns
+            .is_some_and(|max| queued_ns > max)
+        {
+            self.counters.stale = self.counters.stale.saturating_add(1);
+            events.push(Event::CommandQueued {
+                seq: cmd.seq,
+                queued_ns,
             });
             return;
         }
