@@ -111,7 +111,7 @@ mod tests {
     fn a_slower_path_is_learnt_within_a_window_and_a_faster_one_at_once() {
         let mut f = DelayFloor::new(2_000 * MS);
         let mut t = 0;
-        let mut send = |f: &mut DelayFloor, delay_ms: u64, t: &mut u64| {
+        let send = |f: &mut DelayFloor, delay_ms: u64, t: &mut u64| {
             *t += MS;
             f.excess_ns(*t + delay_ms * MS, *t)
         };
