@@ -107,8 +107,9 @@ fn master_engages_the_slave_follows_and_the_force_points_toward_it() {
     assert!(report.commands_seen > 2000, "{report:?}");
     // The operator's departure was sent, not left to the watchdog.
     assert_eq!(report.last_operator_present, Some(false));
-    // The lagging slave produced a force, and it points toward the slave (the echoed
-    // variant renders the reported error itself: the angle is zero up to f32 rounding).
+    // The lagging slave produced a force, and it points toward the slave: the angle is
+    // measured against the reported error, which the default (current) variant adds only the
+    // motion made during the round trip to, here about a millisecond of it.
     assert!(num(&["totals", "max_force_n"]) > 0.2, "{summary}");
     assert!(num(&["totals", "aligned_ticks"]) > 500.0, "{summary}");
     assert!(
@@ -119,8 +120,11 @@ fn master_engages_the_slave_follows_and_the_force_points_toward_it() {
         num(&["totals", "max_tracking_error_m"]) > 0.005,
         "{summary}"
     );
-    // The servo wakes the publisher every tick: at 1 kHz for 6 s, minus the handshake.
-    assert!(num(&["commands_sent"]) > 4000.0, "{summary}");
+    // The servo wakes the publisher every tick: at 1 kHz for 6 s, minus the handshake, about
+    // 5500 on an idle machine. A publisher late for its CPU sends the newest command once for
+    // several ticks (no queue), so a loaded machine sends fewer; the session's 5 ms poll would
+    // send 1200.
+    assert!(num(&["commands_sent"]) > 3000.0, "{summary}");
     // Timing and link figures are there.
     assert!(num(&["states_received"]) > 1000.0);
     assert!(num(&["loop_timing", "ticks"]) > 5000.0);
