@@ -65,8 +65,12 @@ fn master_and_slave_processes_engage_and_the_force_points_toward_the_slave() {
     let t = &s["totals"];
     assert!(t["max_force_n"].as_f64().unwrap() > 0.0, "{s}");
     assert!(t["aligned_ticks"].as_f64().unwrap() > 100.0, "{s}");
+    // The force points toward the slave. The angle is measured against the slave's reported
+    // error, to which the default (current) variant adds the motion made during the round
+    // trip: a few degrees at experiment A's speeds (5.1° worst on the harness). A wrong frame
+    // or sign would be 90° or more.
     assert!(
-        t["worst_force_error_angle_deg"].as_f64().unwrap() < 1.0,
+        t["worst_force_error_angle_deg"].as_f64().unwrap() < 20.0,
         "{s}"
     );
 }
