@@ -121,6 +121,7 @@ struct RawForce {
     k_f_n_per_m: Option<f64>,
     max_force_n: Option<f64>,
     desired: Option<String>,
+    echoed_max_rtt_ms: Option<f64>,
     ramp_s: Option<f64>,
     fade_s: Option<f64>,
     state_timeout_s: Option<f64>,
@@ -283,6 +284,18 @@ impl MasterConfig {
                 ))
             }
         };
+        let echoed_max_rtt_s = match f.echoed_max_rtt_ms {
+            None => df.echoed_max_rtt_s,
+            Some(0.0) => None,
+            Some(ms) if ms.is_finite() && ms > 0.0 => Some(ms * 1e-3),
+            Some(ms) => {
+                return Err(invalid(
+                    "force.echoed_max_rtt_ms",
+                    ms,
+                    "must be a positive number of ms, or 0 (never suspended)",
+                ))
+            }
+        };
         let d = f.damping;
         let control = ControlConfig {
             mode,
@@ -293,6 +306,7 @@ impl MasterConfig {
                 k_f_n_per_m: f.k_f_n_per_m.unwrap_or(df.k_f_n_per_m),
                 max_force_n: f.max_force_n.unwrap_or(df.max_force_n),
                 desired,
+                echoed_max_rtt_s,
                 ramp_s: f.ramp_s.unwrap_or(df.ramp_s),
                 fade_s: f.fade_s.unwrap_or(df.fade_s),
                 state_timeout_s: f.state_timeout_s.unwrap_or(df.state_timeout_s),
@@ -439,6 +453,10 @@ mod tests {
             ("[force]\nk_f = 3.0\n", "k_f"),
             ("[force]\nfade_s = 0.5\n", "force.fade_s"),
             ("[force]\ndesired = \"later\"\n", "force.desired"),
+            (
+                "[force]\nechoed_max_rtt_ms = -1\n",
+                "force.echoed_max_rtt_ms",
+            ),
             ("[control]\nmode = \"cartesian\"\n", "control.mode"),
             (
                 "[control.mapping]\ndelta_rad = 0.1\n",
@@ -487,5 +505,15 @@ mod tests {
         assert_eq!(c.arm, Side::Right);
         assert_eq!(c.command_rate_hz, 250.0);
         assert_eq!(c.haptic_loop.period_ns, 2_000_000);
+    }
+
+    #[test]
+    fn the_echoed_variants_rtt_limit_is_in_ms_and_zero_turns_it_off() {
+        let c = MasterConfig::from_toml("[force]\necho_max_rtt_ms = 5\n");
+        assert!(c.is_err(), "a misspelt key is refused");
+        let c = MasterConfig::from_toml("[force]\nechoed_max_rtt_ms = 5\n").unwrap();
+        assert_eq!(c.control.force.echoed_max_rtt_s, Some(0.005));
+        let c = MasterConfig::from_toml("[force]\nechoed_max_rtt_ms = 0\n").unwrap();
+        assert_eq!(c.control.force.echoed_max_rtt_s, None);
     }
 }

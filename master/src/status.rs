@@ -131,6 +131,12 @@ fn log_event(e: ControlEvent) {
             tracing::warn!("deadman pressed but the slave is not connected")
         }
         ControlEvent::PressAgain => tracing::info!("release and press the deadman again to engage"),
+        ControlEvent::EchoedSuspended => tracing::warn!(
+            "round trip above force.echoed_max_rtt_ms: the echoed variant is suspended, the force renders with the current one"
+        ),
+        ControlEvent::EchoedResumed => {
+            tracing::info!("round trip back below the limit: the echoed variant renders again")
+        }
         ControlEvent::StateReceived => {}
     }
 }

@@ -483,6 +483,84 @@ fn echoed_and_current_desired_variants_differ_by_the_motion_during_the_round_tri
     }
 }
 
+/// The echoed variant is a damper delayed by the round trip: above `echoed_max_rtt_s` the
+/// controller renders the current variant instead, says so once, and goes back to echoed when
+/// the round trip has fallen below 80 % of the limit.
+#[test]
+fn the_echoed_variant_is_suspended_over_a_long_round_trip() {
+    let mut cfg = ControlConfig::default();
+    cfg.force.desired = DesiredVariant::Echoed;
+    assert_eq!(cfg.force.echoed_max_rtt_s, Some(0.005));
+    let mut rig = Rig::new(cfg);
+    rig.engage();
+    let e = [0.001, 0.0, 0.0];
+    // Each state answers the command of `lag` ticks ago; the stylus moves all along, so the
+    // two variants differ by the motion made during the round trip.
+    let mut sent = std::collections::VecDeque::new();
+    let mut run = |rig: &mut Rig, n: usize, lag: usize, k0: usize| {
+        let mut suspended = 0;
+        let mut resumed = 0;
+        let mut last = None;
+        for k in k0..k0 + n {
+            let mut q = HOME_Q;
+            q[0] += 0.05 * (k as f64 * 0.004).sin();
+            // The state this tick renders answers the command delivered after the last tick.
+            let rendered_answer = sent.front().copied();
+            let o = rig.tick(sample(q, true, false));
+            suspended += usize::from(o.events.contains(ControlEvent::EchoedSuspended));
+            resumed += usize::from(o.events.contains(ControlEvent::EchoedResumed));
+            sent.push_back(o.command.unwrap());
+            while sent.len() > lag + 1 {
+                sent.pop_front();
+            }
+            let answered = sent.front().unwrap();
+            rig.deliver(state(answered.seq, answered.sent_ns, e));
+            last = rendered_answer.map(|a| (o, a));
+        }
+        (suspended, resumed, last.unwrap())
+    };
+    // The spring before the gain, with the stiffness the damping schedule left.
+    let echoed_spring = |o: &ControlOutput| expected_spring(&cfg, e) * o.telemetry.stiffness_scale;
+    // 2 ms: echoed.
+    let (s, r, (o, _)) = run(&mut rig, 800, 2, 0);
+    assert_eq!((s, r), (0, 0));
+    assert_relative_eq!(
+        o.telemetry.spring_force_n,
+        echoed_spring(&o),
+        epsilon = 1e-7
+    );
+    // 40 ms: suspended once, then the current variant.
+    let (s, r, (o, answered)) = run(&mut rig, 800, 40, 800);
+    assert_eq!((s, r), (1, 0));
+    let x_now = Vector3::from(o.command.unwrap().pose.position_m);
+    let current = x_then_plus_error(&answered, e) - x_now;
+    let expected = baxter_to_omni_vector(
+        &cfg.mapping
+            .rotate_slave_to_master(&(current * cfg.force.k_f_n_per_m)),
+    ) * o.telemetry.stiffness_scale;
+    assert_relative_eq!(o.telemetry.spring_force_n, expected, epsilon = 1e-7);
+    assert!(
+        (o.telemetry.spring_force_n - echoed_spring(&o)).norm() > 1e-3,
+        "the stylus moved during the round trip, so the variants differ"
+    );
+    // 2 ms again: the estimate decays (1 s time constant), and echoed resumes once.
+    let (s, r, (o, _)) = run(&mut rig, 6000, 2, 1600);
+    assert_eq!((s, r), (0, 1));
+    assert_relative_eq!(
+        o.telemetry.spring_force_n,
+        echoed_spring(&o),
+        epsilon = 1e-7
+    );
+}
+
+/// The answered command's target plus the slave's reported error, slave frame.
+fn x_then_plus_error(
+    answered: &teleop_protocol::master_to_slave::Command,
+    e: [f64; 3],
+) -> Vector3<f64> {
+    Vector3::from(answered.pose.position_m) + Vector3::from(e)
+}
+
 #[test]
 fn the_controller_is_deterministic() {
     let run = || {

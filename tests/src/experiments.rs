@@ -370,7 +370,7 @@ mod tests {
         let r = run_stability(dir.path()).unwrap();
         assert_eq!(
             r.rows.len(),
-            2 * STABILITY_RTTS_S.len() * Rendering::ALL.len()
+            (2 * Rendering::ALL.len() + 1) * STABILITY_RTTS_S.len()
         );
         for f in &r.files {
             assert!(f.exists(), "{} missing", f.display());
@@ -421,7 +421,9 @@ pub const STABILITY_RTTS_S: [f64; 4] = [0.0, 0.05, 0.1, 0.2];
 /// One run of the stability experiment.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct StabilityRow {
-    /// Eq. 10 variant: `current` (the delayed spring) or `echoed` (the default).
+    /// Eq. 10 variant: `current` (the delayed spring, the default), `echoed`, or
+    /// [`ECHOED_SUSPENDED`] (`echoed` with the master's default suspension over long round
+    /// trips; the two others are never suspended).
     pub desired: &'static str,
     /// Emulated round trip, ms.
     pub rtt_ms: f64,
@@ -478,20 +480,36 @@ fn desired_name(d: DesiredName) -> &'static str {
     }
 }
 
-/// Runs the stability experiment (both eq. 10 variants, every delay, every rendering) and
-/// writes its metrics JSON and figures into `out`.
+/// The `desired` of the stability rows that run `echoed` as the master does by default: it is
+/// suspended (rendered as `current`) above `force.echoed_max_rtt_ms` of measured round trip.
+pub const ECHOED_SUSPENDED: &str = "echoed, suspended over long round trips";
+
+/// Runs the stability experiment (both eq. 10 variants, every delay, every rendering; and
+/// `echoed` with our rendering and the default suspension) and writes its metrics JSON and
+/// figures into `out`.
 pub fn run_stability(out: &Path) -> anyhow::Result<StabilityReport> {
     use teleop_master::control::{device_stiffness_per_k_f, DampingSchedule};
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let criteria = HoldCriteria::default();
     let mut rows = Vec::new();
     let mut speed_panels = Vec::new();
-    for desired in [DesiredName::Current, DesiredName::Echoed] {
+    let runs = [
+        (DesiredName::Current, false, &Rendering::ALL[..]),
+        (DesiredName::Echoed, false, &Rendering::ALL[..]),
+        (DesiredName::Echoed, true, &[Rendering::Passive][..]),
+    ];
+    for (desired, suspended, renderings) in runs {
         for rtt_s in STABILITY_RTTS_S {
             let mut series = Vec::new();
-            for rendering in Rendering::ALL {
+            for &rendering in renderings {
+                let echoed_max_rtt_ms = if suspended {
+                    Scenario::default().echoed_max_rtt_ms
+                } else {
+                    0.0
+                };
                 let scenario = Scenario {
                     desired,
+                    echoed_max_rtt_ms,
                     ..hold_scenario(rtt_s, rendering)
                 };
                 let result = harness::run(&scenario)
@@ -520,7 +538,11 @@ pub fn run_stability(out: &Path) -> anyhow::Result<StabilityReport> {
                     });
                 }
                 rows.push(StabilityRow {
-                    desired: desired_name(desired),
+                    desired: if suspended {
+                        ECHOED_SUSPENDED
+                    } else {
+                        desired_name(desired)
+                    },
                     rtt_ms: rtt_s * 1e3,
                     rendering,
                     measured_rtt_ms: result.metrics.final_rtt_estimate_s * 1e3,
@@ -534,7 +556,7 @@ pub fn run_stability(out: &Path) -> anyhow::Result<StabilityReport> {
                         < scenario.duration_s - scenario.move_hold.start_s,
                 });
             }
-            if desired == DesiredName::Current {
+            if desired == DesiredName::Current && !suspended {
                 speed_panels.push(figures::Panel {
                     caption: format!("{:.0} ms round trip", rtt_s * 1e3),
                     x_desc: "time (s); the hand stops at 2.4 s".into(),
@@ -577,6 +599,7 @@ pub fn run_stability(out: &Path) -> anyhow::Result<StabilityReport> {
             series: vec![
                 per_delay("current", Rendering::Passive, &drag),
                 per_delay("echoed", Rendering::Passive, &drag),
+                per_delay(ECHOED_SUSPENDED, Rendering::Passive, &drag),
             ],
         },
         figures::Panel {
@@ -588,6 +611,7 @@ pub fn run_stability(out: &Path) -> anyhow::Result<StabilityReport> {
                 per_delay("current", Rendering::Passive, &residual),
                 per_delay("echoed", Rendering::Plain, &residual),
                 per_delay("echoed", Rendering::Passive, &residual),
+                per_delay(ECHOED_SUSPENDED, Rendering::Passive, &residual),
             ],
         },
     ];
@@ -657,6 +681,23 @@ pub fn describe_stability(r: &StabilityReport) -> String {
                 settle(r.row(desired, rtt, Rendering::ObserverOnly)),
             ));
         }
+    }
+    s.push_str(&format!(
+        "\n`echoed` as the master runs it by default: suspended (rendered as `current`) above {:.0} ms of measured round trip\n\n| RTT | ours: at rest after | ours: observer energy at end | drag, ours: N (N s/m) |\n|---|---|---|---|\n",
+        Scenario::default().echoed_max_rtt_ms
+    ));
+    for rtt in STABILITY_RTTS_S {
+        let ours = r.row(ECHOED_SUSPENDED, rtt, Rendering::Passive);
+        s.push_str(&format!(
+            "| {:.0} ms | {} | {} | {} |\n",
+            rtt * 1e3,
+            settle(ours),
+            ours.map_or("-".into(), |x| format!(
+                "{:.1} mJ",
+                x.hold.final_observed_energy_j * 1e3
+            )),
+            drag(ours),
+        ));
     }
     s
 }

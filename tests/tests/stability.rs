@@ -94,3 +94,52 @@ fn our_rendering_comes_to_rest_and_stays_passive() {
     }
     eprintln!("| RTT | settling time (ours) |\n|---|---|\n{table}");
 }
+
+/// The `echoed` variant, as the master runs it by default: on a LAN it renders echoed, and a
+/// light grip comes to rest; over a long round trip, where echoed alone keeps a barely held
+/// stylus moving, the master suspends it (renders `current`) and the stylus comes to rest.
+#[test]
+fn the_echoed_variant_settles_on_a_lan_and_is_suspended_over_long_links() {
+    use teleop_tests::harness::{DesiredName, HandScenario, Scenario};
+    let echoed = |rtt_s: f64, hand: HandScenario, echoed_max_rtt_ms: f64| {
+        let s = Scenario {
+            desired: DesiredName::Echoed,
+            echoed_max_rtt_ms,
+            hand,
+            ..hold_scenario(rtt_s, Rendering::Passive)
+        };
+        let r = run(&s).expect("harness run");
+        assert!(r.metrics.engaged_s >= s.duration_s - s.move_hold.start_s);
+        let h = hold_report(&r, &s.move_hold, &HoldCriteria::default());
+        eprintln!(
+            "echoed, {:.0} ms RTT, limit {echoed_max_rtt_ms} ms: settling {:?}, last second \
+             peak {:.1} mm/s, observer energy end {:.2} mJ",
+            rtt_s * 1e3,
+            h.settling_time_s,
+            h.final_peak_speed_m_s * 1e3,
+            h.final_observed_energy_j * 1e3
+        );
+        h
+    };
+    let limit_ms = Scenario::default().echoed_max_rtt_ms;
+    assert_eq!(limit_ms, 5.0, "the master's default");
+    // A LAN (2 ms, below the limit): echoed renders, and a light grip comes to rest.
+    let lan = echoed(0.002, HandScenario::light(), limit_ms);
+    assert!(
+        lan.settling_time_s.is_some_and(|t| t <= SETTLE_BOUND_S),
+        "{lan:?}"
+    );
+    assert!(lan.final_observed_energy_j >= 0.0, "{lan:?}");
+    // 100 ms with a barely holding grip: echoed alone keeps moving; suspended, the stylus
+    // comes to rest and the observer's energy ends positive.
+    let alone = echoed(0.1, HandScenario::barely_holding(), 0.0);
+    assert!(alone.final_peak_speed_m_s > STILL_MOVING_M_S, "{alone:?}");
+    let suspended = echoed(0.1, HandScenario::barely_holding(), limit_ms);
+    assert!(
+        suspended
+            .settling_time_s
+            .is_some_and(|t| t <= SETTLE_BOUND_S),
+        "{suspended:?}"
+    );
+    assert!(suspended.final_observed_energy_j >= 0.0, "{suspended:?}");
+}

@@ -92,6 +92,13 @@ pub struct ForceConfig {
     pub max_force_n: f64,
     /// Which desired position equation (10) uses.
     pub desired: DesiredVariant,
+    /// Round trip above which [`DesiredVariant::Echoed`] is suspended and the force rendered
+    /// as [`DesiredVariant::Current`] until the round trip falls back below
+    /// [`ECHOED_RESUME_FRACTION`] of it, s (default 0.005; `None`: never suspended). The
+    /// echoed force is a damper delayed by the round trip and drives a lightly held stylus
+    /// into oscillation over any but the shortest links; a LAN that degrades must not turn a
+    /// choice that was stable on it into that.
+    pub echoed_max_rtt_s: Option<f64>,
     /// Ramp-in time after engaging, s (default 0.5).
     pub ramp_s: f64,
     /// Fade-out time on stale or non-engaged slave state, s (default 0.05, at most 0.05).
@@ -110,6 +117,7 @@ impl Default for ForceConfig {
             k_f_n_per_m: 50.0,
             max_force_n: 3.3,
             desired: DesiredVariant::Current,
+            echoed_max_rtt_s: Some(DEFAULT_ECHOED_MAX_RTT_S),
             ramp_s: 0.5,
             fade_s: 0.05,
             state_timeout_s: 0.1,
@@ -187,6 +195,17 @@ fn check(
     }
 }
 
+/// Default round trip above which the echoed variant is suspended, s. On the harness, with our
+/// rendering, a light grip (0.1 kg, 100 N/m, 1 N·s/m) comes to rest with the observer's energy
+/// positive up to 5 ms and not from 10–20 ms on; a firm grip is stable to 50 ms; a barely
+/// holding one only below 2 ms (README, "Force feedback under delay").
+pub const DEFAULT_ECHOED_MAX_RTT_S: f64 = 0.005;
+
+/// A suspended echoed variant resumes when the round trip falls below this fraction of
+/// [`ForceConfig::echoed_max_rtt_s`] (hysteresis: a jittery round trip near the limit must not
+/// switch the rendering back and forth).
+pub const ECHOED_RESUME_FRACTION: f64 = 0.8;
+
 /// Largest allowed fade time, s: the force must be gone within 50 ms of losing the slave.
 pub const MAX_FADE_S: f64 = 0.05;
 
@@ -228,6 +247,14 @@ impl ControlConfig {
             f.fade_s > 0.0 && f.fade_s <= MAX_FADE_S,
             "must be in (0, 0.05] s",
         )?;
+        if let Some(rtt_s) = f.echoed_max_rtt_s {
+            check(
+                "force.echoed_max_rtt_s",
+                rtt_s,
+                rtt_s > 0.0,
+                "must be positive (or absent: never suspended)",
+            )?;
+        }
         check(
             "force.state_timeout_s",
             f.state_timeout_s,

@@ -40,9 +40,14 @@ pub enum ControlEvent {
     /// Engagement refused: the deadman was held before the master was ready; release it
     /// and press again.
     PressAgain = 15,
+    /// The round trip exceeds `force.echoed_max_rtt_s`: the echoed variant is suspended and
+    /// the force is rendered with the current one.
+    EchoedSuspended = 16,
+    /// The round trip is back below the limit: the echoed variant renders again.
+    EchoedResumed = 17,
 }
 
-const ALL: [ControlEvent; 16] = [
+const ALL: [ControlEvent; 18] = [
     ControlEvent::Engaged,
     ControlEvent::Disengaged,
     ControlEvent::ClutchPressed,
@@ -59,6 +64,8 @@ const ALL: [ControlEvent; 16] = [
     ControlEvent::HistoryMiss,
     ControlEvent::PeerNotReady,
     ControlEvent::PressAgain,
+    ControlEvent::EchoedSuspended,
+    ControlEvent::EchoedResumed,
 ];
 
 /// The events of one tick.

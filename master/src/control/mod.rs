@@ -29,8 +29,8 @@ pub mod passivity;
 mod render;
 
 pub use config::{
-    ControlConfig, ControlConfigError, DampingConfig, DesiredVariant, ForceConfig, MAX_FADE_S,
-    MIN_PASSIVITY_FACTOR,
+    ControlConfig, ControlConfigError, DampingConfig, DesiredVariant, ForceConfig,
+    DEFAULT_ECHOED_MAX_RTT_S, ECHOED_RESUME_FRACTION, MAX_FADE_S, MIN_PASSIVITY_FACTOR,
 };
 pub use events::{ControlEvent, ControlEvents};
 pub use history::HISTORY_LEN;

@@ -6,7 +6,7 @@ use teleop_kinematics::frames::baxter_to_omni_vector;
 use teleop_kinematics::mapping::WorkspaceMapping;
 use teleop_protocol::slave_to_master::State;
 
-use super::config::{DampingConfig, DesiredVariant, ForceConfig};
+use super::config::{DampingConfig, DesiredVariant, ForceConfig, ECHOED_RESUME_FRACTION};
 use super::events::{ControlEvent, ControlEvents};
 use super::history::TargetHistory;
 use super::passivity::{PassivityObserver, PassivityStep};
@@ -86,6 +86,7 @@ pub(crate) struct ForceRenderer {
     rtt_seen: bool,
     spring_n: Vector3<f64>,
     observer: PassivityObserver,
+    echoed_suspended: bool,
 }
 
 impl ForceRenderer {
@@ -100,6 +101,7 @@ impl ForceRenderer {
             rtt_seen: false,
             spring_n: Vector3::zeros(),
             observer: PassivityObserver::new(cfg.passivity),
+            echoed_suspended: false,
         }
     }
 
@@ -121,6 +123,30 @@ impl ForceRenderer {
 
     pub(crate) fn rtt_estimate_s(&self) -> f64 {
         self.rtt_estimate_s
+    }
+
+    /// The variant this tick renders: the configured one, except that an echoed variant is
+    /// suspended above `echoed_max_rtt_s` of round trip (with hysteresis), and the events of
+    /// a change.
+    fn variant_now(&mut self, events: &mut ControlEvents) -> DesiredVariant {
+        let DesiredVariant::Echoed = self.cfg.desired else {
+            return self.cfg.desired;
+        };
+        let Some(limit_s) = self.cfg.echoed_max_rtt_s else {
+            return DesiredVariant::Echoed;
+        };
+        if !self.echoed_suspended && self.rtt_estimate_s > limit_s {
+            self.echoed_suspended = true;
+            events.insert(ControlEvent::EchoedSuspended);
+        } else if self.echoed_suspended && self.rtt_estimate_s < limit_s * ECHOED_RESUME_FRACTION {
+            self.echoed_suspended = false;
+            events.insert(ControlEvent::EchoedResumed);
+        }
+        if self.echoed_suspended {
+            DesiredVariant::Current
+        } else {
+            DesiredVariant::Echoed
+        }
     }
 
     /// Peak-hold estimate: a longer round trip is taken at once, a shorter one only slowly
@@ -190,7 +216,7 @@ impl ForceRenderer {
 
         if let (true, Some(state)) = (input.usable, input.state) {
             let error = Vector3::from(state.position_error_m_f64());
-            let slave_force = match self.cfg.desired {
+            let slave_force = match self.variant_now(events) {
                 DesiredVariant::Echoed => error * self.cfg.k_f_n_per_m,
                 DesiredVariant::Current => match history.get(state.echo_seq) {
                     Some(echoed_target) => {

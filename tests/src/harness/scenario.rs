@@ -73,6 +73,9 @@ pub struct Scenario {
     pub k_f_n_per_m: f64,
     /// Which desired position eq. 10 uses: `echoed` or `current`.
     pub desired: DesiredName,
+    /// Measured round trip above which the master suspends the `echoed` variant and renders
+    /// `current`, ms (0: never suspended; default the master's, 5 ms).
+    pub echoed_max_rtt_ms: f64,
     /// Factor of the damping scheduled from the RTT (`B ≥ factor·K_dev·τ`, at least 0.2172).
     pub passivity_factor: f64,
     /// Schedule the master's damping from the round trip (false: no damping, full stiffness).
@@ -234,6 +237,7 @@ impl Default for Scenario {
             slave_clock_offset_ns: 0,
             k_f_n_per_m: master.force.k_f_n_per_m,
             desired: DesiredName::default(),
+            echoed_max_rtt_ms: master.force.echoed_max_rtt_s.map_or(0.0, |s| s * 1e3),
             passivity_factor: master.force.damping.passivity_factor,
             damping_schedule: master.force.damping.enabled,
             passivity_observer: master.force.passivity.enabled,
@@ -322,6 +326,12 @@ impl Scenario {
             "≥ 0",
         )?;
         check(
+            "echoed_max_rtt_ms",
+            self.echoed_max_rtt_ms,
+            self.echoed_max_rtt_ms >= 0.0,
+            "≥ 0 ms (0: never suspended)",
+        )?;
+        check(
             "passivity_factor",
             self.passivity_factor,
             self.passivity_factor >= 0.2172,
@@ -402,6 +412,8 @@ impl Scenario {
             DesiredName::Echoed => DesiredVariant::Echoed,
             DesiredName::Current => DesiredVariant::Current,
         };
+        c.force.echoed_max_rtt_s =
+            (self.echoed_max_rtt_ms > 0.0).then_some(self.echoed_max_rtt_ms * 1e-3);
         c.force.damping.passivity_factor = self.passivity_factor;
         c.force.damping.enabled = self.damping_schedule;
         c.force.passivity.enabled = self.passivity_observer;

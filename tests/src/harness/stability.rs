@@ -238,7 +238,8 @@ impl Rendering {
 /// The stability scenario: the `move-hold` script with a barely holding hand, the
 /// delay-sensitive `current` variant of eq. 10 (the spring to the slave, whose delay the
 /// passivity bound `B ≥ 0.2172·K·τ` is about), the physics arm, and `rtt_s` split evenly
-/// over both directions.
+/// over both directions. The master never suspends the `echoed` variant here
+/// (`echoed_max_rtt_ms = 0`), so that a run with it shows the variant itself.
 pub fn hold_scenario(rtt_s: f64, rendering: Rendering) -> Scenario {
     let (damping_schedule, passivity_observer) = rendering.switches();
     let move_hold = MoveHold::default();
@@ -251,6 +252,7 @@ pub fn hold_scenario(rtt_s: f64, rendering: Rendering) -> Scenario {
         duration_s: move_hold.end_s(),
         script: "move-hold".into(),
         desired: DesiredName::Current,
+        echoed_max_rtt_ms: 0.0,
         damping_schedule,
         passivity_observer,
         hand: HandScenario::barely_holding(),
