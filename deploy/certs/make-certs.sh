@@ -107,11 +107,11 @@ if [ ${#positional[@]} -gt 0 ]; then
   out=${positional[1]}
 fi
 [ -n "$out" ] || die "--out OUT_DIR is required"
-if [ ${#routers[@]} -eq 0 ] && [ ${#robots[@]} -eq 0 ] && [ ${#operators[@]} -eq 0 ]; then
-  die "nothing to issue: give --router, --robot and/or --operator"
-fi
 if [ ${#robot_hosts[@]} -gt 0 ] && [ ${#robots[@]} -eq 0 ]; then
   die "--robot-host needs --robot"
+fi
+if [ ${#routers[@]} -eq 0 ] && [ ${#robots[@]} -eq 0 ] && [ ${#operators[@]} -eq 0 ]; then
+  die "nothing to issue: give --router, --robot and/or --operator"
 fi
 command -v openssl >/dev/null || die "openssl is required (apt-get install openssl)"
 

@@ -1,119 +1,1030 @@
-//! The WAN deployment's security holds: with certificates from `deploy/certs/make-certs.sh`,
-//! a zenoh listener with mutual TLS accepts a client holding a certificate of the project's
-//! CA and carries its messages, and refuses a client without one. Real sessions, real TLS,
-//! loopback only.
+//! The secure setups hold against real attempts, judged at the slave.
+//!
+//! Through a real `zenohd` started as its own process with the shipped
+//! `deploy/zenoh/wan-router.json5` (only its certificate paths and its two ports rewritten, to
+//! free ports on 127.0.0.1), with certificates from `deploy/certs/make-certs.sh`, and the real
+//! `teleop-slave` (kinematic arm) as a client of it with the shipped `wan-slave.json5`:
+//!
+//! - over `quic/` and over `tls/`, a client with no certificate, with a certificate of another
+//!   CA (bearing an authorised common name), with an expired certificate of the project's CA,
+//!   with a valid certificate whose common name no rule names, and with the slave's own
+//!   certificate, each publishes commands for a while: the slave's count of received
+//!   commands stays 0, its counters do not move, its arm does not move and it never engages,
+//!   as a legitimate master's session subscribed to `state` sees it and as the slave's own
+//!   status log says;
+//! - a second session with the master's certificate publishes forged states: the legitimate
+//!   subscriber never sees one;
+//! - the admin space answers nobody;
+//! - positive control, with the same router and slave: the master's certificate delivers
+//!   commands over both transports (the slave counts them), and while it does, another
+//!   master's session subscribed to the command key receives none of them;
+//! - a master whose certificate expires during its session is cut off when it expires
+//!   (`close_link_on_expiration`);
+//! - the real `teleop-master` and `teleop-slave` through the router over QUIC reach Engaged
+//!   and track experiment A.
+//!
+//! The LAN pair (`lan-slave.json5`, mutual TLS peer to peer, the ACL on the slave's session)
+//! gets the same attempts and the positive control, straight to the slave.
+//!
+//! Needs `openssl` and `zenohd` 1.10.2 (see `deploy_common`; `.ci/setup` installs both) and
+//! the built `teleop-slave` and `teleop-master` (`cargo build -p teleop-slave -p
+//! teleop-master`; `cargo test --workspace` builds them). The tests run one at a time.
+
+mod deploy_common;
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
-use std::time::Duration;
+use std::process::{Command, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
-fn make_certs(dir: &Path) {
-    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../deploy/certs/make-certs.sh");
-    let out = Command::new("bash")
-        .arg(&script)
-        .arg("localhost")
-        .arg(dir)
-        .output()
-        .expect("bash runs (openssl is installed by .ci/setup)");
-    assert!(
-        out.status.success(),
-        "make-certs.sh failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+use deploy_common::{deploy, make_certs, openssl, replace, zenohd};
+use teleop_protocol::keys::KeySpace;
+use teleop_protocol::{decode, encode_to_vec, Buttons, SlaveMode, State};
+use teleop_tests::procs::{free_tcp_port, free_udp_port, program, ChildGuard};
+use zenoh::Wait;
+
+static SERIAL: Mutex<()> = Mutex::new(());
+
+fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|p| p.into_inner())
 }
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
+fn runtime() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
         .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
 }
 
-fn config(json5: &str) -> zenoh::Config {
-    zenoh::Config::from_json5(json5).unwrap_or_else(|e| panic!("config: {e}\n{json5}"))
+fn keys() -> KeySpace {
+    KeySpace::new("baxter", "left").unwrap()
 }
 
-fn listener_config(dir: &Path, port: u16) -> zenoh::Config {
-    config(&format!(
-        r#"{{
-          mode: "peer",
-          listen: {{ endpoints: ["tls/localhost:{port}"] }},
-          scouting: {{ multicast: {{ enabled: false }}, gossip: {{ enabled: false }} }},
-          transport: {{ link: {{ tls: {{
-            root_ca_certificate: "{d}/ca.pem",
-            listen_private_key: "{d}/router-key.pem",
-            listen_certificate: "{d}/router.pem",
-            enable_mtls: true,
-          }} }} }},
-        }}"#,
-        d = dir.display()
-    ))
+// --- Certificates -------------------------------------------------------------------------
+
+/// Every certificate the tests use, in `root`:
+/// - `good/`: the project's CA, the router (for 127.0.0.1), robot baxter, operators alice
+///   (named by the shipped rules) and mallory (named by none);
+/// - `rogue/`: another CA, which issued its own `teleop-master-alice` and `teleop-slave-baxter`;
+/// - `expired/`: the project's CA's `teleop-master-alice`, expired yesterday;
+/// - `lan/`: the project's CA's `teleop-slave-baxter` that also serves TLS for 127.0.0.1.
+#[derive(Debug)]
+struct Certs {
+    root: PathBuf,
 }
 
-fn client_config(dir: &Path, port: u16, with_cert: bool) -> zenoh::Config {
-    let cert = if with_cert {
-        format!(
-            r#"connect_private_key: "{d}/master-key.pem", connect_certificate: "{d}/master.pem","#,
-            d = dir.display()
-        )
-    } else {
-        String::new()
-    };
-    config(&format!(
-        r#"{{
-          mode: "client",
-          connect: {{ endpoints: ["tls/localhost:{port}"], timeout_ms: 3000, exit_on_failure: true }},
-          scouting: {{ multicast: {{ enabled: false }}, gossip: {{ enabled: false }} }},
-          transport: {{ link: {{ tls: {{
-            root_ca_certificate: "{d}/ca.pem",
-            enable_mtls: true,
-            {cert}
-          }} }} }},
-        }}"#,
-        d = dir.display()
-    ))
-}
-
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn mutual_tls_admits_certified_clients_only() {
-    let dir = tempfile::tempdir().unwrap();
-    make_certs(dir.path());
-    let port = free_port();
-    let server = zenoh::open(listener_config(dir.path(), port))
-        .await
-        .expect("the listener opens with the generated certificates");
-    let sub = server.declare_subscriber("teleop/test/tls").await.unwrap();
-
-    let client = tokio::time::timeout(
-        Duration::from_secs(10),
-        zenoh::open(client_config(dir.path(), port, true)),
-    )
-    .await
-    .expect("bounded")
-    .expect("a client with a CA-signed certificate connects");
-    let mut got = None;
-    for _ in 0..50 {
-        client.put("teleop/test/tls", "over mTLS").await.unwrap();
-        if let Ok(Ok(sample)) =
-            tokio::time::timeout(Duration::from_millis(100), sub.recv_async()).await
-        {
-            got = Some(sample.payload().try_to_string().unwrap().into_owned());
-            break;
+impl Certs {
+    fn make(root: &Path) -> Certs {
+        let good = root.join("good");
+        make_certs(
+            &good,
+            &[
+                "--router",
+                "127.0.0.1",
+                "--robot",
+                "baxter",
+                "--operator",
+                "alice",
+                "--operator",
+                "mallory",
+            ],
+        );
+        make_certs(
+            &root.join("rogue"),
+            &["--robot", "baxter", "--operator", "alice"],
+        );
+        let with_ca = |name: &str, args: &[&str]| {
+            let dir = root.join(name);
+            std::fs::create_dir_all(&dir).unwrap();
+            for f in ["ca.pem", "ca-key.pem"] {
+                std::fs::copy(good.join(f), dir.join(f)).unwrap();
+            }
+            make_certs(&dir, args);
+        };
+        with_ca(
+            "expired",
+            &["--operator", "alice", "--not-after", "1 day ago"],
+        );
+        with_ca("lan", &["--robot", "baxter", "--robot-host", "127.0.0.1"]);
+        Certs {
+            root: root.to_path_buf(),
         }
     }
-    assert_eq!(got.as_deref(), Some("over mTLS"));
-    client.close().await.unwrap();
 
-    let refused = tokio::time::timeout(
-        Duration::from_secs(10),
-        zenoh::open(client_config(dir.path(), port, false)),
-    )
-    .await
-    .expect("bounded");
-    assert!(
-        refused.is_err(),
-        "a client without a certificate must not get a session"
+    /// A machine's certificate folder as the deployment guide installs it: `ca.pem` (the
+    /// project's, which the router's certificate is checked against) and the certificate
+    /// `set/stem.pem` with its key as `role.pem`, `role-key.pem`. `stem` None: no certificate.
+    fn install(&self, name: &str, set: &str, stem: Option<&str>, role: &str) -> PathBuf {
+        let dir = self.root.join("installed").join(name);
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::copy(self.root.join("good/ca.pem"), dir.join("ca.pem")).unwrap();
+        if let Some(stem) = stem {
+            let from = self.root.join(set);
+            std::fs::copy(
+                from.join(format!("{stem}.pem")),
+                dir.join(format!("{role}.pem")),
+            )
+            .unwrap();
+            std::fs::copy(
+                from.join(format!("{stem}-key.pem")),
+                dir.join(format!("{role}-key.pem")),
+            )
+            .unwrap();
+        }
+        dir
+    }
+}
+
+/// A shipped configuration with its certificate folder replaced by `certs` and each
+/// `(endpoint, replacement)` replaced.
+fn rewritten(file: &str, certs: &Path, endpoints: &[(&str, String)]) -> String {
+    let text = std::fs::read_to_string(deploy(&format!("zenoh/{file}"))).unwrap();
+    let mut text = replace(
+        &text,
+        "/etc/teleop/certs/",
+        &format!("{}/", certs.display()),
     );
-    server.close().await.unwrap();
+    for (from, to) in endpoints {
+        text = replace(&text, from, to);
+    }
+    text
+}
+
+fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
+    let path = dir.join(name);
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+// --- The router and the slave -------------------------------------------------------------
+
+#[derive(Debug)]
+struct Router {
+    child: ChildGuard,
+    quic_port: u16,
+    tls_port: u16,
+    log: PathBuf,
+}
+
+impl Router {
+    /// zenohd with the shipped `wan-router.json5`, listening on free ports of 127.0.0.1.
+    fn start(zenohd: &Path, certs: &Certs, dir: &Path) -> Router {
+        let installed = certs.install("router", "good", Some("router"), "router");
+        let (quic_port, tls_port) = (free_udp_port().unwrap(), free_tcp_port().unwrap());
+        let config = rewritten(
+            "wan-router.json5",
+            &installed,
+            &[
+                ("quic/0.0.0.0:7447", format!("quic/127.0.0.1:{quic_port}")),
+                ("tls/0.0.0.0:7448", format!("tls/127.0.0.1:{tls_port}")),
+            ],
+        );
+        let config = write(dir, "router.json5", &config);
+        let log = dir.join("zenohd.log");
+        let out = std::fs::File::create(&log).unwrap();
+        let mut child = ChildGuard::spawn(
+            "zenohd",
+            Command::new(zenohd)
+                .arg("--config")
+                .arg(&config)
+                .env("RUST_LOG", "info")
+                .stdin(Stdio::null())
+                .stdout(out.try_clone().unwrap())
+                .stderr(out),
+        )
+        .unwrap();
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while std::net::TcpStream::connect(("127.0.0.1", tls_port)).is_err() {
+            assert!(
+                child.running(),
+                "zenohd exited at start:\n{}",
+                std::fs::read_to_string(&log).unwrap_or_default()
+            );
+            assert!(Instant::now() < deadline, "zenohd never listened");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        Router {
+            child,
+            quic_port,
+            tls_port,
+            log,
+        }
+    }
+
+    fn endpoint(&self, proto: &str) -> String {
+        match proto {
+            "quic" => format!("quic/127.0.0.1:{}", self.quic_port),
+            "tls" => format!("tls/127.0.0.1:{}", self.tls_port),
+            other => panic!("no {other} listener"),
+        }
+    }
+
+    fn log(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+}
+
+/// The real slave (kinematic arm, status line every 0.2 s) with `zenoh_config`.
+#[derive(Debug)]
+struct Slave {
+    child: ChildGuard,
+    log: PathBuf,
+}
+
+impl Slave {
+    fn start(zenoh_config: &Path, dir: &Path) -> Slave {
+        let toml = write(dir, "slave.toml", "[network]\nstatus_interval_s = 0.2\n");
+        let log = dir.join("slave.log");
+        let out = std::fs::File::create(&log).unwrap();
+        let child = ChildGuard::spawn(
+            "teleop-slave",
+            Command::new(program("teleop-slave").unwrap())
+                .args(["run", "--arm", "kinematic", "--config"])
+                .arg(&toml)
+                .arg("--zenoh-config")
+                .arg(zenoh_config)
+                .env("RUST_LOG", "info")
+                .stdin(Stdio::null())
+                .stdout(Stdio::null())
+                .stderr(out),
+        )
+        .unwrap();
+        Slave { child, log }
+    }
+
+    fn log(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+
+    /// The received-commands count of the slave's latest status line (`commands=N`).
+    fn commands(&self) -> Option<u64> {
+        self.log().lines().rev().find_map(|l| {
+            let (_, rest) = l.split_once(" commands=")?;
+            rest.split(|c: char| !c.is_ascii_digit())
+                .next()?
+                .parse()
+                .ok()
+        })
+    }
+
+    /// Waits for a status line written after now, and returns its count.
+    fn fresh_commands(&self) -> u64 {
+        let lines = self.log().lines().count();
+        let deadline = Instant::now() + Duration::from_secs(10);
+        loop {
+            std::thread::sleep(Duration::from_millis(100));
+            let log = self.log();
+            if log.lines().skip(lines).any(|l| l.contains(" commands=")) {
+                return self.commands().unwrap();
+            }
+            assert!(
+                Instant::now() < deadline,
+                "the slave stopped reporting its status:\n{log}"
+            );
+        }
+    }
+
+    /// SIGINT, a clean exit, and the count of its final status line.
+    fn stop(mut self) -> u64 {
+        let status = self.child.stop(Duration::from_secs(10)).unwrap();
+        assert!(status.success(), "slave: {status}\n{}", self.log());
+        self.commands().expect("the slave's final status line")
+    }
+}
+
+// --- Sessions of the test ------------------------------------------------------------------
+
+/// A client (or peer) configuration for an in-process session: `base` (a shipped file, whose
+/// endpoint `from` becomes `endpoint`) with certificates from `certs`, or, for a client that
+/// has no certificate at all, the same without mutual TLS on its side.
+fn session_config(
+    base: &str,
+    from: &str,
+    endpoint: &str,
+    certs: &Path,
+    has_cert: bool,
+) -> zenoh::Config {
+    let mut text = rewritten(base, certs, &[(from, endpoint.to_owned())]);
+    if !has_cert {
+        // The attacker does not announce mTLS and presents nothing.
+        text = text
+            .lines()
+            .filter(|l| !l.contains("connect_private_key") && !l.contains("connect_certificate"))
+            .collect::<Vec<_>>()
+            .join("\n")
+            .replace("enable_mtls: true", "enable_mtls: false");
+    }
+    let mut config = zenoh::Config::from_json5(&text).unwrap_or_else(|e| panic!("{e}\n{text}"));
+    // Give up after 3 s instead of retrying in the background (a peer's default): a refused
+    // session is an expected outcome, and a session that opens must be connected.
+    config.insert_json5("connect/timeout_ms", "3000").unwrap();
+    config
+        .insert_json5("connect/exit_on_failure", "true")
+        .unwrap();
+    config
+}
+
+/// Opens a session, or says why not (an attacker's session may well be refused).
+fn open(rt: &tokio::runtime::Runtime, config: zenoh::Config) -> Result<zenoh::Session, String> {
+    rt.block_on(async {
+        match tokio::time::timeout(Duration::from_secs(15), zenoh::open(config)).await {
+            Ok(Ok(s)) => Ok(s),
+            Ok(Err(e)) => Err(e.to_string()),
+            Err(_) => Err("timed out".into()),
+        }
+    })
+}
+
+/// A command as a master would send it, operator present, with sequence number `seq`.
+fn command(seq: u64) -> Vec<u8> {
+    encode_to_vec(&teleop_protocol::Command {
+        seq,
+        sent_ns: seq * 10_000_000,
+        buttons: Buttons {
+            operator_present: true,
+            clutch: false,
+        },
+        ..teleop_protocol::Command::default()
+    })
+    .unwrap()
+}
+
+/// Puts `payload(i)` on `key` every 10 ms for `for_`. Errors are the attacker's problem.
+///
+/// Through `Session::put`, not a declared publisher: a publisher puts only where its
+/// session has heard of a matching subscriber, which the router's egress rules already hide
+/// from an unauthorised client, so its messages would never leave it. A plain put always goes
+/// to the router, whose ingress rules then have to refuse it.
+fn flood(
+    rt: &tokio::runtime::Runtime,
+    session: &zenoh::Session,
+    key: &str,
+    for_: Duration,
+    payload: impl Fn(u64) -> Vec<u8>,
+) -> u64 {
+    rt.block_on(async {
+        let start = Instant::now();
+        let mut sent = 0;
+        while start.elapsed() < for_ {
+            if session.put(key.to_owned(), payload(sent)).await.is_ok() {
+                sent += 1;
+            }
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+        sent
+    })
+}
+
+/// A legitimate master's session subscribed to the slave's states.
+#[derive(Debug)]
+struct Watcher {
+    _session: zenoh::Session,
+    _sub: zenoh::pubsub::Subscriber<()>,
+    states: Arc<Mutex<Vec<(Instant, State)>>>,
+}
+
+impl Watcher {
+    fn start(rt: &tokio::runtime::Runtime, config: zenoh::Config) -> Watcher {
+        let session = open(rt, config).expect("the watcher (a master's certificate) connects");
+        let states: Arc<Mutex<Vec<(Instant, State)>>> = Arc::default();
+        let sink = Arc::clone(&states);
+        let sub = session
+            .declare_subscriber(keys().state())
+            .callback(move |s| {
+                if let Ok(st) = decode::<State>(&s.payload().to_bytes()) {
+                    sink.lock().unwrap().push((Instant::now(), st));
+                }
+            })
+            .wait()
+            .unwrap();
+        Watcher {
+            _session: session,
+            _sub: sub,
+            states,
+        }
+    }
+
+    fn latest(&self) -> Option<State> {
+        self.states.lock().unwrap().last().map(|(_, s)| *s)
+    }
+
+    fn count(&self) -> usize {
+        self.states.lock().unwrap().len()
+    }
+
+    /// Waits until states flow (the slave and the watcher both reached the router).
+    fn wait_for_states(&self, slave: &Slave, router: Option<&Router>) -> State {
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while self.count() < 20 {
+            assert!(
+                Instant::now() < deadline,
+                "no states reached the watcher\nslave:\n{}\nrouter:\n{}",
+                slave.log(),
+                router.map(Router::log).unwrap_or_default()
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        self.latest().unwrap()
+    }
+}
+
+/// The slave as the watcher sees it now (after a moment for the last messages to land).
+fn settle(watch: &Watcher) -> State {
+    std::thread::sleep(Duration::from_millis(400));
+    watch.latest().unwrap()
+}
+
+/// Asserts that `attempt` changed nothing at the slave since `before`.
+fn assert_untouched(attempt: &str, watch: &Watcher, slave: &Slave, before: &State, sent: u64) {
+    let now = settle(watch);
+    let commands = slave.fresh_commands();
+    eprintln!(
+        "{attempt}: {sent} commands published; slave counts {commands} received, counters \
+         {:?}, mode {:?}",
+        now.counters, now.mode
+    );
+    assert_eq!(
+        commands,
+        0,
+        "{attempt}: the slave received commands\n{}",
+        slave.log()
+    );
+    assert_eq!(
+        now.counters, before.counters,
+        "{attempt}: the slave's counters moved"
+    );
+    assert_ne!(now.mode, SlaveMode::Engaged, "{attempt}: the slave engaged");
+    let moved = now
+        .q_rad
+        .iter()
+        .zip(before.q_rad)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    assert!(moved < 1e-6, "{attempt}: the arm moved by {moved} rad");
+}
+
+/// Every attempt that must not reach the slave, over `proto`, against `endpoint`: sessions
+/// built on the shipped master file `base` (whose endpoint is `from`).
+#[allow(clippy::too_many_arguments)]
+fn attempts_fail(
+    rt: &tokio::runtime::Runtime,
+    certs: &Certs,
+    base: &str,
+    from: &str,
+    endpoint: &str,
+    proto: &str,
+    watch: &Watcher,
+    slave: &Slave,
+    before: &State,
+    with_slave_cert: bool,
+) {
+    let mut cases: Vec<(&str, PathBuf, bool)> = vec![
+        (
+            "no certificate",
+            certs.install("none", "good", None, "master"),
+            false,
+        ),
+        (
+            "a certificate of another CA (teleop-master-alice)",
+            certs.install("rogue-alice", "rogue", Some("master-alice"), "master"),
+            true,
+        ),
+        (
+            "an expired certificate (teleop-master-alice)",
+            certs.install("expired-alice", "expired", Some("master-alice"), "master"),
+            true,
+        ),
+        (
+            "a valid certificate no rule names (teleop-master-mallory)",
+            certs.install("mallory", "good", Some("master-mallory"), "master"),
+            true,
+        ),
+    ];
+    if with_slave_cert {
+        cases.push((
+            "the slave's own certificate (teleop-slave-baxter)",
+            certs.install("slave-as-master", "good", Some("slave-baxter"), "master"),
+            true,
+        ));
+    }
+    for (what, dir, has_cert) in cases {
+        let attempt = format!("{proto}, {what}");
+        let config = session_config(base, from, endpoint, &dir, has_cert);
+        let sent = match open(rt, config) {
+            Ok(session) => {
+                let sent = flood(
+                    rt,
+                    &session,
+                    &keys().cmd(),
+                    Duration::from_millis(1500),
+                    |i| command(1_000_000 + i),
+                );
+                let _ = session.close().wait();
+                eprintln!("{attempt}: the session opened");
+                sent
+            }
+            Err(e) => {
+                eprintln!("{attempt}: no session ({e})");
+                0
+            }
+        };
+        assert_untouched(&attempt, watch, slave, before, sent);
+    }
+}
+
+/// Tries to publish forged states with `dir`'s certificate: the watcher must see none.
+fn forged_states_fail(
+    rt: &tokio::runtime::Runtime,
+    config: zenoh::Config,
+    what: &str,
+    watch: &Watcher,
+) {
+    const MARK: u64 = 4_242_424_242;
+    let session = open(rt, config).expect("a master's certificate connects");
+    let sent = flood(
+        rt,
+        &session,
+        &keys().state(),
+        Duration::from_millis(1000),
+        |i| {
+            encode_to_vec(&State {
+                seq: MARK + i,
+                q_rad: [1.0; 7],
+                ..State::default()
+            })
+            .unwrap()
+        },
+    );
+    let _ = session.close().wait();
+    std::thread::sleep(Duration::from_millis(300));
+    let forged = watch
+        .states
+        .lock()
+        .unwrap()
+        .iter()
+        .filter(|(_, s)| s.seq >= MARK)
+        .count();
+    eprintln!("{what}: {sent} forged states published, {forged} seen by the watcher");
+    assert!(sent > 0, "{what}: the forger's session published nothing");
+    assert_eq!(forged, 0, "{what}: forged states reached a master");
+}
+
+/// A get on the admin space from a master's session: no answer from the router (or through
+/// it).
+fn admin_space_closed(rt: &tokio::runtime::Runtime, config: zenoh::Config, what: &str) {
+    let session = open(rt, config).expect("a master's certificate connects");
+    let answers = rt.block_on(async {
+        let replies = session
+            .get("@/**")
+            .timeout(Duration::from_secs(2))
+            .await
+            .unwrap();
+        // A session answers about itself (`@/<its zid>/session/**`); anything else came
+        // from across the link.
+        let own = format!("@/{}/", session.zid());
+        let mut n = Vec::new();
+        while let Ok(reply) = replies.recv_async().await {
+            if let Ok(sample) = reply.result() {
+                let key = sample.key_expr().to_string();
+                if !key.starts_with(&own) {
+                    n.push(key);
+                }
+            }
+        }
+        n
+    });
+    let _ = session.close().wait();
+    eprintln!(
+        "{what}: {} answers from the admin space {answers:?}",
+        answers.len()
+    );
+    assert!(answers.is_empty(), "{what}: the admin space answered");
+}
+
+/// The legitimate master's certificate delivers commands (the positive control), while a
+/// second master's session subscribed to the command key sees none of them.
+fn master_delivers(
+    rt: &tokio::runtime::Runtime,
+    config: zenoh::Config,
+    eavesdropper: Option<zenoh::Config>,
+    what: &str,
+    slave: &Slave,
+) {
+    let before = slave.fresh_commands();
+    let overheard = Arc::new(Mutex::new(0u64));
+    let spy = eavesdropper.map(|c| {
+        let spy = open(rt, c).expect("a master's certificate connects");
+        let subs: Vec<_> = [keys().cmd(), "teleop/**".to_owned()]
+            .into_iter()
+            .map(|k| {
+                let count = Arc::clone(&overheard);
+                spy.declare_subscriber(k)
+                    .callback(move |_| *count.lock().unwrap() += 1)
+                    .wait()
+                    .unwrap()
+            })
+            .collect();
+        (spy, subs)
+    });
+    let session = open(rt, config).expect("the master's certificate connects");
+    let sent = flood(
+        rt,
+        &session,
+        &keys().cmd(),
+        Duration::from_millis(1500),
+        |i| command(5_000_000 + i),
+    );
+    std::thread::sleep(Duration::from_millis(300));
+    let _ = session.close().wait();
+    let after = slave.fresh_commands();
+    let overheard = *overheard.lock().unwrap();
+    if let Some((spy, subs)) = spy {
+        drop(subs);
+        let _ = spy.close().wait();
+    }
+    eprintln!(
+        "{what}: {sent} commands published, the slave counted {} more; another master \
+         overheard {overheard}",
+        after - before
+    );
+    assert!(sent > 0, "{what}: nothing published");
+    assert!(
+        after > before,
+        "{what}: the legitimate master's commands did not reach the slave\n{}",
+        slave.log()
+    );
+    assert_eq!(
+        overheard, 0,
+        "{what}: another master's session received the commands"
+    );
+}
+
+/// `zenohd`, once `openssl` is known to be there too.
+fn tools(test: &str) -> Option<PathBuf> {
+    openssl(test)?;
+    zenohd(test)
+}
+
+// --- The tests ----------------------------------------------------------------------------
+
+#[test]
+fn the_router_refuses_every_unauthorised_client_and_delivers_the_masters_commands() {
+    let _serial = one_at_a_time();
+    let Some(zenohd) = tools("the_router_refuses_every_unauthorised_client") else {
+        return;
+    };
+    let rt = runtime();
+    let tmp = tempfile::tempdir().unwrap();
+    let certs = Certs::make(tmp.path());
+    let router = Router::start(&zenohd, &certs, tmp.path());
+
+    let slave_certs = certs.install("slave", "good", Some("slave-baxter"), "slave");
+    let slave_config = rewritten(
+        "wan-slave.json5",
+        &slave_certs,
+        &[("quic/router.example.org:7447", router.endpoint("quic"))],
+    );
+    let slave = Slave::start(&write(tmp.path(), "slave.json5", &slave_config), tmp.path());
+    let alice = certs.install("alice", "good", Some("master-alice"), "master");
+    let master = |proto: &str| {
+        session_config(
+            "wan-master.json5",
+            "quic/router.example.org:7447",
+            &router.endpoint(proto),
+            &alice,
+            true,
+        )
+    };
+    let watch = Watcher::start(&rt, master("quic"));
+    watch.wait_for_states(&slave, Some(&router));
+    let before = settle(&watch);
+    assert_eq!(slave.fresh_commands(), 0);
+
+    for proto in ["quic", "tls"] {
+        attempts_fail(
+            &rt,
+            &certs,
+            "wan-master.json5",
+            "quic/router.example.org:7447",
+            &router.endpoint(proto),
+            proto,
+            &watch,
+            &slave,
+            &before,
+            true,
+        );
+        forged_states_fail(
+            &rt,
+            master(proto),
+            &format!("{proto}, a master's certificate"),
+            &watch,
+        );
+    }
+    admin_space_closed(&rt, master("tls"), "a master's certificate");
+    let slave_cert = certs.install("slave-probe", "good", Some("slave-baxter"), "slave");
+    admin_space_closed(
+        &rt,
+        session_config(
+            "wan-slave.json5",
+            "quic/router.example.org:7447",
+            &router.endpoint("quic"),
+            &slave_cert,
+            true,
+        ),
+        "the slave's certificate",
+    );
+    assert_untouched("after every attempt", &watch, &slave, &before, 0);
+
+    for proto in ["quic", "tls"] {
+        master_delivers(
+            &rt,
+            master(proto),
+            Some(master("tls")),
+            &format!("{proto}, the master's certificate"),
+            &slave,
+        );
+    }
+    let received = slave.stop();
+    assert!(
+        received > 0,
+        "the slave's summary counts the master's commands"
+    );
+    assert!(router.child.id() > 0);
+}
+
+#[test]
+fn a_master_is_cut_off_when_its_certificate_expires() {
+    let _serial = one_at_a_time();
+    let Some(zenohd) = tools("a_master_is_cut_off_when_its_certificate_expires") else {
+        return;
+    };
+    let rt = runtime();
+    let tmp = tempfile::tempdir().unwrap();
+    let certs = Certs::make(tmp.path());
+    let router = Router::start(&zenohd, &certs, tmp.path());
+    let slave_certs = certs.install("slave", "good", Some("slave-baxter"), "slave");
+    let slave_config = rewritten(
+        "wan-slave.json5",
+        &slave_certs,
+        &[("quic/router.example.org:7447", router.endpoint("quic"))],
+    );
+    let slave = Slave::start(&write(tmp.path(), "slave.json5", &slave_config), tmp.path());
+    let alice = certs.install("alice", "good", Some("master-alice"), "master");
+    let watch = Watcher::start(
+        &rt,
+        session_config(
+            "wan-master.json5",
+            "quic/router.example.org:7447",
+            &router.endpoint("quic"),
+            &alice,
+            true,
+        ),
+    );
+    watch.wait_for_states(&slave, Some(&router));
+
+    // A certificate of the project's CA for alice that expires 8 s from now.
+    let short = tmp.path().join("short");
+    std::fs::create_dir_all(&short).unwrap();
+    for f in ["ca.pem", "ca-key.pem"] {
+        std::fs::copy(tmp.path().join("good").join(f), short.join(f)).unwrap();
+    }
+    make_certs(
+        &short,
+        &["--operator", "alice", "--not-after", "+8 seconds"],
+    );
+    let expires = Instant::now() + Duration::from_secs(8);
+    let dir = certs.install("short-alice", "short", Some("master-alice"), "master");
+    let sessions: Vec<zenoh::Session> = ["quic", "tls"]
+        .iter()
+        .map(|proto| {
+            open(
+                &rt,
+                session_config(
+                    "wan-master.json5",
+                    "quic/router.example.org:7447",
+                    &router.endpoint(proto),
+                    &dir,
+                    true,
+                ),
+            )
+            .unwrap_or_else(|e| panic!("{proto}: a certificate still valid connects: {e}"))
+        })
+        .collect();
+    let mut seq = 9_000_000;
+    let mut publish_for = |d: Duration| {
+        let end = Instant::now() + d;
+        while Instant::now() < end {
+            for s in &sessions {
+                let _ = s.put(keys().cmd(), command(seq)).wait();
+                seq += 1;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    };
+    publish_for(Duration::from_secs(2));
+    let while_valid = slave.fresh_commands();
+    assert!(while_valid > 0, "the master delivered nothing while valid");
+    // Past the expiry (plus a margin), the link must be gone: later commands do not arrive.
+    publish_for(expires.saturating_duration_since(Instant::now()) + Duration::from_secs(2));
+    let at_expiry = slave.fresh_commands();
+    publish_for(Duration::from_secs(3));
+    let after = slave.fresh_commands();
+    eprintln!(
+        "commands counted: {while_valid} while valid, {at_expiry} just after expiry, {after} \
+         3 s later"
+    );
+    assert_eq!(
+        after, at_expiry,
+        "commands of an expired certificate still arrive: the link outlived it"
+    );
+    for s in sessions {
+        let _ = s.close().wait();
+    }
+    slave.stop();
+}
+
+#[test]
+fn the_real_master_and_slave_engage_and_track_through_the_router_over_quic() {
+    let _serial = one_at_a_time();
+    let Some(zenohd) = tools("the_real_master_and_slave_engage_and_track_through_the_router")
+    else {
+        return;
+    };
+    let rt = runtime();
+    let tmp = tempfile::tempdir().unwrap();
+    let certs = Certs::make(tmp.path());
+    let router = Router::start(&zenohd, &certs, tmp.path());
+    let slave_certs = certs.install("slave", "good", Some("slave-baxter"), "slave");
+    let slave_config = rewritten(
+        "wan-slave.json5",
+        &slave_certs,
+        &[("quic/router.example.org:7447", router.endpoint("quic"))],
+    );
+    let slave = Slave::start(&write(tmp.path(), "slave.json5", &slave_config), tmp.path());
+    let alice = certs.install("alice", "good", Some("master-alice"), "master");
+    let master_config = rewritten(
+        "wan-master.json5",
+        &alice,
+        &[("quic/router.example.org:7447", router.endpoint("quic"))],
+    );
+    let watch = Watcher::start(
+        &rt,
+        session_config(
+            "wan-master.json5",
+            "quic/router.example.org:7447",
+            &router.endpoint("quic"),
+            &alice,
+            true,
+        ),
+    );
+    watch.wait_for_states(&slave, Some(&router));
+
+    let master_log = tmp.path().join("master.log");
+    let mut master = ChildGuard::spawn(
+        "teleop-master",
+        Command::new(program("teleop-master").unwrap())
+            .args([
+                "run",
+                "--device",
+                "sim",
+                "--script",
+                "experiment-a",
+                "--quiet",
+            ])
+            .arg("--zenoh-config")
+            .arg(write(tmp.path(), "master.json5", &master_config))
+            .args(["--seconds", "14"])
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(&master_log).unwrap()),
+    )
+    .unwrap();
+    let status = master
+        .wait_timeout(Duration::from_secs(60))
+        .unwrap()
+        .expect("the master ends after its script");
+    let master_text = std::fs::read_to_string(&master_log).unwrap_or_default();
+    let states = watch.states.lock().unwrap().clone();
+    let engaged: Vec<&State> = states
+        .iter()
+        .map(|(_, s)| s)
+        .filter(|s| s.mode == SlaveMode::Engaged)
+        .collect();
+    let span = |k: usize| {
+        let v: Vec<f64> = engaged.iter().map(|s| s.ee_pose.position_m[k]).collect();
+        v.iter().cloned().fold(f64::MIN, f64::max) - v.iter().cloned().fold(f64::MAX, f64::min)
+    };
+    let moved_m = (0..3).map(span).fold(0.0, f64::max);
+    let max_err = engaged
+        .iter()
+        .map(|s| f64::from(s.tracking_error_m))
+        .fold(0.0, f64::max);
+    eprintln!(
+        "through zenohd over QUIC: {} engaged states of {}, the hand moved {:.1} mm, tracking \
+         error up to {:.1} mm",
+        engaged.len(),
+        states.len(),
+        moved_m * 1e3,
+        max_err * 1e3
+    );
+    assert!(
+        status.success(),
+        "master: {status}\n{master_text}\nslave:\n{}",
+        slave.log()
+    );
+    // The kinematic slave sends a state per tick (1 kHz by default): several seconds engaged.
+    assert!(
+        engaged.len() > 2000,
+        "the slave was engaged for {} states only\nmaster:\n{master_text}\nslave:\n{}\nrouter:\n{}",
+        engaged.len(),
+        slave.log(),
+        router.log()
+    );
+    assert!(
+        moved_m > 0.02,
+        "the hand moved only {:.1} mm",
+        moved_m * 1e3
+    );
+    assert!(
+        max_err < 0.05,
+        "tracking error up to {:.1} mm: the arm did not follow",
+        max_err * 1e3
+    );
+    let received = slave.stop();
+    assert!(received > 1000, "the slave counted {received} commands");
+}
+
+#[test]
+fn the_lan_slave_refuses_every_unauthorised_peer_and_obeys_the_master() {
+    let _serial = one_at_a_time();
+    let Some(_) = openssl("the_lan_slave_refuses_every_unauthorised_peer") else {
+        return;
+    };
+    let rt = runtime();
+    let tmp = tempfile::tempdir().unwrap();
+    let certs = Certs::make(tmp.path());
+    let port = free_udp_port().unwrap();
+    let endpoint = format!("quic/127.0.0.1:{port}");
+    let slave_certs = certs.install("lan-slave", "lan", Some("slave-baxter"), "slave");
+    let slave_config = rewritten(
+        "lan-slave.json5",
+        &slave_certs,
+        &[("quic/0.0.0.0:7447", endpoint.clone())],
+    );
+    let slave = Slave::start(&write(tmp.path(), "slave.json5", &slave_config), tmp.path());
+    let alice = certs.install("alice", "good", Some("master-alice"), "master");
+    let master = || {
+        session_config(
+            "lan-master.json5",
+            "quic/robot-pc.local:7447",
+            &endpoint,
+            &alice,
+            true,
+        )
+    };
+    // The slave listens a moment after it starts: retry the watcher until it connects.
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let watch = loop {
+        let config = master();
+        match open(&rt, config) {
+            Ok(s) => {
+                let _ = s.close().wait();
+                break Watcher::start(&rt, master());
+            }
+            Err(e) => {
+                assert!(
+                    Instant::now() < deadline,
+                    "the LAN slave never accepted the master ({e})\n{}",
+                    slave.log()
+                );
+                std::thread::sleep(Duration::from_millis(200));
+            }
+        }
+    };
+    watch.wait_for_states(&slave, None);
+    let before = settle(&watch);
+    attempts_fail(
+        &rt,
+        &certs,
+        "lan-master.json5",
+        "quic/robot-pc.local:7447",
+        &endpoint,
+        "quic (LAN)",
+        &watch,
+        &slave,
+        &before,
+        false,
+    );
+    // (Peers do not forward one another's messages, so there is no third party on a LAN to
+    // forge states for or to eavesdrop through the slave.)
+    master_delivers(
+        &rt,
+        master(),
+        None,
+        "quic (LAN), the master's certificate",
+        &slave,
+    );
+    let received = slave.stop();
+    assert!(received > 0);
 }
