@@ -5,6 +5,11 @@
 //! exchange recorded into the protocol's `LinkStats` (RTT, network RTT, clock offset,
 //! one-way estimates, jitter, loss). Replies are handed from zenoh's callback to a recorder
 //! task through a channel, so the callback only stores.
+//!
+//! The slave answers only the probes of its current session, so the benchmark handshakes
+//! first (a slave held by another master answers `Busy`, and the benchmark says so), stamps
+//! its session into every probe, keeps only replies with its session's tag, and releases the
+//! session at the end.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
@@ -15,11 +20,13 @@ use teleop_protocol::keys::KeySpace;
 use teleop_protocol::link::{Link, LinkConfig, Received};
 use teleop_protocol::mailbox::Mailbox;
 use teleop_protocol::master_to_slave::Probe;
+use teleop_protocol::master_to_slave::Release;
 use teleop_protocol::slave_to_master::ProbeReply;
 use teleop_protocol::stats::{LinkStats, LinkSummary};
 use teleop_protocol::time::monotonic_ns;
+use teleop_protocol::Role;
 
-use crate::net::{side_name, NetError};
+use crate::net::{check_welcome, hello, side_name, NetError};
 
 /// What to measure.
 #[derive(Debug, Clone, PartialEq)]
@@ -109,13 +116,25 @@ pub async fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
     let keys =
         KeySpace::new(&cfg.robot, side_name(cfg.arm)).map_err(|e| NetError::Keys(e.to_string()))?;
     let link = Link::open(&cfg.link).await.map_err(NetError::from)?;
+    let _token = link
+        .declare_alive(&keys, Role::Master)
+        .await
+        .map_err(NetError::from)?;
+    let welcome = link
+        .handshake(&keys, &hello(&keys, &link.zid()), cfg.answer_timeout)
+        .await
+        .map_err(NetError::from)?;
+    check_welcome(&welcome, cfg.arm)?;
+    let (session, tag) = (welcome.session, welcome.session_tag);
     let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<Received<ProbeReply>>();
     let replies = Arc::new(AtomicU64::new(0));
     let cb_replies = Arc::clone(&replies);
     let _sub = link
         .subscribe_with::<ProbeReply, _>(&keys.probe_reply(), Arc::new(Mailbox::new()), move |r| {
-            cb_replies.fetch_add(1, Ordering::Relaxed);
-            let _ = tx.send(*r);
+            if r.msg.session_tag == tag {
+                cb_replies.fetch_add(1, Ordering::Relaxed);
+                let _ = tx.send(*r);
+            }
         })
         .await
         .map_err(NetError::from)?;
@@ -129,6 +148,7 @@ pub async fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
     let give_up = monotonic_ns() + cfg.answer_timeout.as_nanos() as u64;
     while replies.load(Ordering::Relaxed) == 0 {
         if monotonic_ns() > give_up {
+            release(&link, &keys, session).await;
             let _ = link.close().await;
             return Err(BenchError::NoAnswer {
                 key: keys.probe(),
@@ -137,6 +157,7 @@ pub async fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
         }
         seq += 1;
         let _ = probes.put(&Probe {
+            session,
             seq,
             sent_ns: monotonic_ns(),
         });
@@ -176,6 +197,7 @@ pub async fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
         seq += 1;
         if probes
             .put(&Probe {
+                session,
                 seq,
                 sent_ns: monotonic_ns(),
             })
@@ -190,6 +212,7 @@ pub async fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
     done.store(true, Ordering::Relaxed);
     let stats = recorder.await.unwrap_or_default();
     drop(_sub);
+    release(&link, &keys, session).await;
     let _ = link.close().await;
     Ok(BenchReport {
         key: keys.probe(),
@@ -198,4 +221,12 @@ pub async fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
         sent,
         link: stats.summary(),
     })
+}
+
+/// Gives the session back (best effort: the slave's command timeout frees it anyway).
+async fn release(link: &Link, keys: &KeySpace, session: teleop_protocol::SessionId) {
+    if let Ok(p) = link.publisher::<Release>(&keys.release()).await {
+        let _ = p.put(&Release { session });
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
 }

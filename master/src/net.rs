@@ -8,8 +8,14 @@
 //! handshake must succeed: same protocol version, the expected robot and arm, and the
 //! slave's joint list must be the arm the master was configured for. A version or arm
 //! mismatch ends the program with a message naming both sides; a slave that does not answer
-//! yet is retried. When the slave's liveliness token is lost, commands stop, the loop is told
-//! the peer is not ready (it disengages), and the handshake starts again.
+//! yet, or that another master holds (`Busy`), is retried. When the slave's liveliness token
+//! is lost, commands stop, the loop is told the peer is not ready (it disengages), and the
+//! handshake starts again.
+//!
+//! Sessions: the accepted `Welcome` carries the session the slave granted. The publisher
+//! stamps it into every command; states are rendered from only when they carry its public
+//! tag (others are counted in [`NetStats::states_foreign`] and never reach the loop). At exit
+//! the master sends a `Release`, so another master can take over at once.
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
@@ -21,9 +27,11 @@ use teleop_protocol::keys::KeySpace;
 use teleop_protocol::link::{
     HandshakeError, Link, LinkConfig, LinkError, Received, TypedPublisher,
 };
-use teleop_protocol::master_to_slave::{Command, Hello};
+use teleop_protocol::mailbox::Mailbox;
+use teleop_protocol::master_to_slave::{Command, Hello, Release};
 use teleop_protocol::slave_to_master::{State, Welcome};
 use teleop_protocol::time::monotonic_ns;
+use teleop_protocol::{SessionId, SessionTag};
 
 use crate::clock_sync::{ClockOffset, Exchange};
 use crate::servo::ServoShared;
@@ -77,6 +85,10 @@ pub struct NetStats {
     pub command_period_ns: AtomicU64,
     /// Accepted handshakes.
     pub handshakes: AtomicU64,
+    /// States of another session than ours (or of none): counted, never rendered from.
+    pub states_foreign: AtomicU64,
+    /// Answers to our hellos beyond the first (another peer on `hello`): ignored.
+    pub welcomes_ignored: AtomicU64,
     /// Handshake done and peer alive.
     pub ready: AtomicBool,
     last_state_seq: AtomicU64,
@@ -95,6 +107,8 @@ impl Default for NetStats {
             last_publish_ns: AtomicU64::new(0),
             command_period_ns: AtomicU64::new(1_000_000),
             handshakes: AtomicU64::new(0),
+            states_foreign: AtomicU64::new(0),
+            welcomes_ignored: AtomicU64::new(0),
             ready: AtomicBool::new(false),
             last_state_seq: AtomicU64::new(0),
         }
@@ -211,25 +225,41 @@ pub fn check_welcome(welcome: &Welcome, side: Side) -> Result<(), NetError> {
     Ok(())
 }
 
-/// The master's hello.
-pub fn hello(keys: &KeySpace) -> Hello {
+/// The program name a master's hello carries (named to other masters told `Busy`).
+pub const SOFTWARE_NAME: &str = "teleop-master";
+
+/// The master's hello, from the session whose zenoh id it carries.
+pub fn hello(keys: &KeySpace, zid: &str) -> Hello {
     Hello {
         role: Role::Master,
         robot: keys.robot().to_owned(),
         arm: keys.arm().to_owned(),
         software_version: env!("CARGO_PKG_VERSION").to_owned(),
+        software_name: SOFTWARE_NAME.to_owned(),
+        zid: zid.to_owned(),
     }
 }
 
-/// Handshakes until accepted (retrying while the slave does not answer) or `stop`.
-async fn handshake_until_accepted(
+/// The session the slave granted, as the publisher and the state callback read it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Grant {
+    /// Stamped into every command.
+    pub session: SessionId,
+    /// The tag our session's states carry.
+    pub tag: SessionTag,
+}
+
+/// Handshakes until accepted (retrying while the slave does not answer or is busy with
+/// another master) or `stop`.
+pub async fn handshake_until_accepted(
     link: &Link,
     keys: &KeySpace,
     cfg: &NetConfig,
     stop: &AtomicBool,
 ) -> Result<Option<Welcome>, NetError> {
-    let hello = hello(keys);
+    let hello = hello(keys, &link.zid());
     let mut logged = false;
+    let mut busy_logged = false;
     while !stop.load(Ordering::Relaxed) {
         match link.handshake(keys, &hello, cfg.handshake_timeout).await {
             Ok(w) => {
@@ -241,6 +271,17 @@ async fn handshake_until_accepted(
                     "handshake accepted"
                 );
                 return Ok(Some(w));
+            }
+            Err(HandshakeError::Busy { software, zid }) => {
+                if !busy_logged {
+                    tracing::warn!(
+                        holder = %software,
+                        holder_zid = %zid,
+                        "the slave is held by another master; waiting until it releases or leaves"
+                    );
+                    busy_logged = true;
+                }
+                tokio::time::sleep(Duration::from_millis(200)).await;
             }
             Err(HandshakeError::NoAnswer { .. }) | Err(HandshakeError::Query { .. }) => {
                 if !logged {
@@ -277,6 +318,7 @@ impl CommandPublisher {
         shared: &ServoShared,
         stats: Arc<NetStats>,
         period: Duration,
+        grant: Arc<Mailbox<Grant>>,
     ) -> Result<CommandPublisher, NetError> {
         let enabled = Arc::new(AtomicBool::new(false));
         let stop = Arc::new(AtomicBool::new(false));
@@ -301,10 +343,12 @@ impl CommandPublisher {
                     if last_put_ns.is_some_and(|t| now.saturating_sub(t) < spacing_ns) {
                         continue;
                     }
-                    let Some((version, cmd)) = mailbox.load_newer(sent_version) else {
+                    let Some((version, mut cmd)) = mailbox.load_newer(sent_version) else {
                         continue;
                     };
                     sent_version = version;
+                    let Some(g) = grant.load() else { continue };
+                    cmd.session = g.session;
                     match commands.put(&cmd) {
                         Ok(()) => {
                             let t = monotonic_ns();
@@ -362,28 +406,47 @@ pub async fn run(
     let link = Link::open(&cfg.link).await?;
     let _token = link.declare_alive(&keys, Role::Master).await?;
     let watcher = link.watch_peer(&keys, Role::Slave).await?;
+    let grant: Arc<Mailbox<Grant>> = Arc::new(Mailbox::new());
     let cb_stats = Arc::clone(&stats);
     let cb_clock = Arc::clone(&shared.clock_offset);
+    let (cb_grant, cb_state) = (Arc::clone(&grant), Arc::clone(&shared.state));
     let _states = link
-        .subscribe_with::<State, _>(&keys.state(), Arc::clone(&shared.state), move |r| {
-            cb_stats.on_state(r, &cb_clock)
+        .subscribe_with::<State, _>(&keys.state(), Arc::new(Mailbox::new()), move |r| {
+            // Only our session's states reach the loop (and the link statistics).
+            let ours = cb_grant
+                .load()
+                .is_some_and(|g| g.tag != SessionTag::NONE && r.msg.session_tag == g.tag);
+            if ours {
+                cb_state.store(*r);
+                cb_stats.on_state(r, &cb_clock);
+            } else {
+                cb_stats.states_foreign.fetch_add(1, Ordering::Relaxed);
+            }
         })
         .await?;
     let commands = link.publisher::<Command>(&keys.cmd()).await?;
+    let releases = link.publisher::<Release>(&keys.release()).await?;
     let period = Duration::from_secs_f64(1.0 / cfg.command_rate_hz);
     stats
         .command_period_ns
         .store(period.as_nanos() as u64, Ordering::Relaxed);
-    let publisher = CommandPublisher::start(commands, &shared, Arc::clone(&stats), period)?;
+    let publisher = CommandPublisher::start(
+        commands,
+        &shared,
+        Arc::clone(&stats),
+        period,
+        Arc::clone(&grant),
+    )?;
 
     let result = async {
         'session: while !stop.load(Ordering::Relaxed) {
-            if handshake_until_accepted(&link, &keys, &cfg, &stop)
-                .await?
-                .is_none()
-            {
+            let Some(welcome) = handshake_until_accepted(&link, &keys, &cfg, &stop).await? else {
                 break;
-            }
+            };
+            grant.store(Grant {
+                session: welcome.session,
+                tag: welcome.session_tag,
+            });
             stats.handshakes.fetch_add(1, Ordering::Relaxed);
             let losses_at_start = watcher.losses();
             shared.peer_ready.store(true, Ordering::Release);
@@ -391,6 +454,9 @@ pub async fn run(
             publisher.enable(true);
             loop {
                 tokio::time::sleep(SESSION_POLL).await;
+                stats
+                    .welcomes_ignored
+                    .store(link.extra_welcomes(), Ordering::Relaxed);
                 if stop.load(Ordering::Relaxed) {
                     break 'session;
                 }
@@ -411,6 +477,15 @@ pub async fn run(
     publisher.stop();
     shared.peer_ready.store(false, Ordering::Release);
     stats.ready.store(false, Ordering::Release);
+    // Give the session back, so that another master need not wait for the command timeout.
+    if let Some(g) = grant.load().filter(|g| !g.session.is_none()) {
+        match releases.put(&Release { session: g.session }) {
+            Ok(()) => tracing::info!("session released"),
+            Err(e) => tracing::warn!(error = %e, "the release was not sent"),
+        }
+        // Let the express put leave before the session closes.
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
     let _ = link.close().await;
     result
 }

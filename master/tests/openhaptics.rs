@@ -39,7 +39,7 @@ use teleop_protocol::master_to_slave;
 use teleop_protocol::slave_to_master::State;
 use teleop_protocol::time::monotonic_ns;
 
-use common::peer::{free_port, welcome};
+use common::peer::{free_port, welcome, FixedGrant, TAG};
 
 const MASTER: &str = env!("CARGO_BIN_EXE_teleop-master");
 
@@ -415,7 +415,11 @@ async fn error_slave(
     .await
     .unwrap();
     let _hs = link
-        .serve_handshake(&keys, welcome(teleop_kinematics::baxter::Side::Left))
+        .serve_handshake(
+            &keys,
+            welcome(teleop_kinematics::baxter::Side::Left),
+            FixedGrant,
+        )
         .await
         .unwrap();
     let _alive = link.declare_alive(&keys, Role::Slave).await.unwrap();
@@ -455,6 +459,7 @@ async fn error_slave(
         };
         seq += 1;
         let mut s = State {
+            session_tag: TAG,
             seq,
             echo_seq: cmd.seq,
             echo_sent_ns: cmd.sent_ns,

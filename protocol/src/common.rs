@@ -92,6 +92,49 @@ pub enum FaultCode {
     Internal = 9,
 }
 
+/// The session a slave grants one master at an accepted handshake: 128 random bits from the
+/// operating system's RNG, new for every accepted handshake.
+///
+/// It is the master's capability: every `Command`, `Probe` and `Release` carries it, and the
+/// slave acts only on those of its current session. It travels only from the slave to the
+/// master that asked (in the `Welcome`, a query reply) and from that master to the slave;
+/// states and probe replies carry the public [`SessionTag`] instead, so that a peer allowed
+/// to read states cannot learn it. All zero ([`SessionId::NONE`]) means "no session".
+#[derive(Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+pub struct SessionId(pub [u8; 16]);
+
+impl SessionId {
+    /// No session (a rejected `Welcome`, a slave nobody holds).
+    pub const NONE: SessionId = SessionId([0; 16]);
+
+    /// Whether this is [`SessionId::NONE`].
+    pub fn is_none(&self) -> bool {
+        *self == SessionId::NONE
+    }
+}
+
+impl core::fmt::Debug for SessionId {
+    // Never printed whole: logs are read by more people than should hold the capability.
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        if self.is_none() {
+            f.write_str("SessionId(none)")
+        } else {
+            write!(f, "SessionId({:02x}{:02x}…)", self.0[0], self.0[1])
+        }
+    }
+}
+
+/// The public name of a session: 64 random bits drawn with its [`SessionId`], sent in the
+/// `Welcome` and carried by every `State` and `ProbeReply` so that a master can tell its own
+/// session's messages from any other's. 0 means "no session".
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+pub struct SessionTag(pub u64);
+
+impl SessionTag {
+    /// No session.
+    pub const NONE: SessionTag = SessionTag(0);
+}
+
 /// What the slave counted about the commands it received (since it started).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
 pub struct CommandCounters {
@@ -101,6 +144,9 @@ pub struct CommandCounters {
     pub reordered: u32,
     /// Payloads on the command key that failed to decode or validate.
     pub invalid: u32,
+    /// Commands and probes of another session than the current one (or of none): dropped
+    /// before they reach the controller, so they change nothing.
+    pub foreign: u32,
 }
 
 /// Which program a peer is.
@@ -152,8 +198,12 @@ pub enum Verdict {
     WrongRobot = 3,
     /// The hello named another arm (wire tag 4).
     WrongArm = 4,
-    /// The hello did not decode (wire tag 5).
+    /// The hello did not decode (wire tag 5). A hello whose version varint is itself
+    /// invalid is `Malformed`, not a version mismatch.
     Malformed = 5,
+    /// Another master holds the session and is still there (wire tag 6); the `Welcome`
+    /// names it.
+    Busy = 6,
 }
 
 /// One joint of the slave's arm as announced in [`crate::Welcome`].

@@ -1,6 +1,9 @@
 //! Every key expression of the protocol, built in one place.
 //!
-//! Layout: `teleop/v<major>/<robot>/<arm>/{cmd,state,hello,probe,probe_reply,alive/<role>}`.
+//! Layout: `teleop/v<major>/<robot>/<arm>/{cmd,state,hello,probe,probe_reply,release,
+//! alive/slave,alive/master/<zid>}`. Each master's token carries its zenoh id, so that the
+//! slave can tell whether the master that holds the session is still there while another
+//! one is asking for it.
 //! The version segment keeps peers of different major versions from ever seeing each other's
 //! control traffic; robot and arm come from configuration (`baxter`, `left`).
 
@@ -68,7 +71,7 @@ impl KeySpace {
         &self.arm
     }
 
-    /// `teleop/v1/<robot>/<arm>`.
+    /// `teleop/v2/<robot>/<arm>`.
     pub fn prefix(&self) -> &str {
         &self.prefix
     }
@@ -98,9 +101,28 @@ impl KeySpace {
         format!("{}/probe_reply", self.prefix)
     }
 
-    /// The liveliness token of `role`.
+    /// A master's release of its session, master → slave.
+    pub fn release(&self) -> String {
+        format!("{}/release", self.prefix)
+    }
+
+    /// The base of the liveliness tokens of `role`: the slave's token is exactly this key,
+    /// a master's is [`KeySpace::alive_master`] below it.
     pub fn alive(&self, role: Role) -> String {
         format!("{}/alive/{}", self.prefix, role.as_str())
+    }
+
+    /// The liveliness token of the master whose zenoh id is `zid` (as zenoh prints it: hex).
+    /// A `zid` that is not 1–64 characters of `[A-Za-z0-9_-]` is refused, since it becomes a
+    /// key segment.
+    pub fn alive_master(&self, zid: &str) -> Result<String, KeyError> {
+        check_name("zid", zid)?;
+        Ok(format!("{}/alive/master/{zid}", self.prefix))
+    }
+
+    /// The pattern that matches every master's token (the slave watches it).
+    pub fn alive_masters(&self) -> String {
+        format!("{}/alive/master/*", self.prefix)
     }
 }
 
@@ -111,13 +133,20 @@ mod tests {
     #[test]
     fn keys_follow_the_layout() {
         let k = KeySpace::new("baxter", "left").unwrap();
-        assert_eq!(k.cmd(), "teleop/v1/baxter/left/cmd");
-        assert_eq!(k.state(), "teleop/v1/baxter/left/state");
-        assert_eq!(k.hello(), "teleop/v1/baxter/left/hello");
-        assert_eq!(k.probe(), "teleop/v1/baxter/left/probe");
-        assert_eq!(k.probe_reply(), "teleop/v1/baxter/left/probe_reply");
-        assert_eq!(k.alive(Role::Master), "teleop/v1/baxter/left/alive/master");
-        assert_eq!(k.alive(Role::Slave), "teleop/v1/baxter/left/alive/slave");
+        assert_eq!(k.cmd(), "teleop/v2/baxter/left/cmd");
+        assert_eq!(k.state(), "teleop/v2/baxter/left/state");
+        assert_eq!(k.hello(), "teleop/v2/baxter/left/hello");
+        assert_eq!(k.probe(), "teleop/v2/baxter/left/probe");
+        assert_eq!(k.probe_reply(), "teleop/v2/baxter/left/probe_reply");
+        assert_eq!(k.release(), "teleop/v2/baxter/left/release");
+        assert_eq!(k.alive(Role::Slave), "teleop/v2/baxter/left/alive/slave");
+        assert_eq!(
+            k.alive_master("a1b2").unwrap(),
+            "teleop/v2/baxter/left/alive/master/a1b2"
+        );
+        assert_eq!(k.alive_masters(), "teleop/v2/baxter/left/alive/master/*");
+        assert!(k.alive_master("a/b").is_err());
+        assert!(k.alive_master("*").is_err());
     }
 
     #[test]

@@ -31,11 +31,12 @@ pub mod time;
 
 pub use codec::{decode, encode, encode_to_vec, DecodeError, EncodeError, WireMessage};
 pub use common::{
-    Buttons, CommandCounters, ControlMode, FaultCode, JointInfo, Pose, Role, SlaveMode, Verdict,
+    Buttons, CommandCounters, ControlMode, FaultCode, JointInfo, Pose, Role, SessionId, SessionTag,
+    SlaveMode, Verdict,
 };
-pub use master_to_slave::{Command, Hello, Probe};
+pub use master_to_slave::{Command, Hello, Probe, Release};
 pub use slave_to_master::{ProbeReply, State, Welcome};
 
 /// The protocol version this build speaks. It is the first field of every payload and the
 /// `v<major>` segment of every key expression; peers of another version are rejected.
-pub const PROTOCOL_VERSION: u16 = 1;
+pub const PROTOCOL_VERSION: u16 = 2;

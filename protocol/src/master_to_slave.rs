@@ -7,20 +7,25 @@ use crate::codec::{
     check_position, check_quaternion, check_symmetric, DecodeError, EncodeError, MessageKind,
     Reader, WireMessage, Writer, HEADER_MAX_LEN, MAX_ANGLE_RAD, MAX_NAME_LEN,
 };
-use crate::common::{Buttons, ControlMode, Pose, Role};
+use crate::common::{Buttons, ControlMode, Pose, Role, SessionId};
 use serde::{Deserialize, Serialize};
 
 /// The master's command, sent at the haptic rate (1 kHz) while the link is up.
 ///
-/// Wire body: `seq` varint, `sent_ns` varint, `mode` tag, `pose.position_m` 3×f64,
-/// `pose.orientation_wxyz` 4×f64, `omni_angles_rad` 6×f64, `buttons.operator_present` bool,
-/// `buttons.clutch` bool, `engage_epoch` varint. At most 134 bytes with this build's 2-byte header.
+/// Wire body: `session` 16 bytes, `seq` varint, `sent_ns` varint, `mode` tag,
+/// `pose.position_m` 3×f64, `pose.orientation_wxyz` 4×f64, `omni_angles_rad` 6×f64,
+/// `buttons.operator_present` bool, `buttons.clutch` bool, `engage_epoch` varint. At most 150
+/// bytes with this build's 2-byte header.
 ///
 /// Timing rules: `seq` grows by one per command sent; `sent_ns` is the master's
-/// [`crate::time::monotonic_ns`] when it was encoded. The slave drops a command whose `seq`
-/// is not above the last one it applied, and holds when none arrived within its timeout.
+/// [`crate::time::monotonic_ns`] when it was encoded. The slave drops a command of another
+/// session than its current one (counted as foreign) or whose `seq` is not above the last one
+/// it applied, and holds when none arrived within its timeout.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Command {
+    /// The session the slave granted this master (see [`SessionId`]); the command is acted
+    /// on only in that session.
+    pub session: SessionId,
     /// Sequence number, one more than the previous command.
     pub seq: u64,
     /// The master's monotonic clock when sent, nanoseconds.
@@ -40,6 +45,7 @@ pub struct Command {
 impl Default for Command {
     fn default() -> Self {
         Command {
+            session: SessionId::NONE,
             seq: 0,
             sent_ns: 0,
             mode: ControlMode::TaskSpace,
@@ -88,7 +94,7 @@ pub(crate) fn read_role(r: &mut Reader<'_>, field: &'static str) -> Result<Role,
 
 impl WireMessage for Command {
     const KIND: MessageKind = MessageKind::Command;
-    const MAX_ENCODED_LEN: usize = HEADER_MAX_LEN + 10 + 10 + 1 + 7 * 8 + 6 * 8 + 2 + 5;
+    const MAX_ENCODED_LEN: usize = HEADER_MAX_LEN + 16 + 10 + 10 + 1 + 7 * 8 + 6 * 8 + 2 + 5;
 
     fn encode_body(&self, w: &mut Writer<'_>) -> Result<(), EncodeError> {
         check_symmetric(
@@ -96,6 +102,7 @@ impl WireMessage for Command {
             &self.omni_angles_rad,
             MAX_ANGLE_RAD,
         )?;
+        w.bytes("Command.session", &self.session.0)?;
         w.varint("Command.seq", self.seq)?;
         w.varint("Command.sent_ns", self.sent_ns)?;
         w.varint("Command.mode", self.mode as u64)?;
@@ -115,6 +122,7 @@ impl WireMessage for Command {
     }
 
     fn decode_body(r: &mut Reader<'_>) -> Result<Self, DecodeError> {
+        let session = SessionId(r.bytes::<16>("Command.session")?);
         let seq = r.varint("Command.seq")?;
         let sent_ns = r.varint("Command.sent_ns")?;
         let mode = match r.tag("Command.mode")? {
@@ -138,6 +146,7 @@ impl WireMessage for Command {
         let clutch = r.bool("Command.buttons.clutch")?;
         let engage_epoch = r.u32("Command.engage_epoch")?;
         Ok(Command {
+            session,
             seq,
             sent_ns,
             mode,
@@ -154,8 +163,9 @@ impl WireMessage for Command {
 
 /// The master's handshake request, sent as a query on the `hello` key before any command.
 ///
-/// Wire body: `role` tag, `robot` string, `arm` string, `software_version` string (each at
-/// most [`MAX_NAME_LEN`] bytes). The protocol version is the header's.
+/// Wire body: `role` tag, `robot` string, `arm` string, `software_version` string,
+/// `software_name` string, `zid` string (each at most [`MAX_NAME_LEN`] bytes). The protocol
+/// version is the header's.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Hello {
     /// The sender's role (a master says [`Role::Master`]).
@@ -166,11 +176,17 @@ pub struct Hello {
     pub arm: String,
     /// The sender's software version (informative, e.g. the crate version).
     pub software_version: String,
+    /// The sender's program (`teleop-master`): named to another master that is told `Busy`.
+    pub software_name: String,
+    /// The sender's zenoh id, as zenoh prints it (lower-case hex). The master declares its
+    /// liveliness token under it ([`crate::keys::KeySpace::alive_master`]); the slave watches
+    /// that token to know whether the master holding its session is still there.
+    pub zid: String,
 }
 
 impl WireMessage for Hello {
     const KIND: MessageKind = MessageKind::Hello;
-    const MAX_ENCODED_LEN: usize = HEADER_MAX_LEN + 5 + 3 * (2 + MAX_NAME_LEN);
+    const MAX_ENCODED_LEN: usize = HEADER_MAX_LEN + 5 + 5 * (2 + MAX_NAME_LEN);
 
     fn encode_body(&self, w: &mut Writer<'_>) -> Result<(), EncodeError> {
         w.varint("Hello.role", self.role as u64)?;
@@ -180,7 +196,9 @@ impl WireMessage for Hello {
             "Hello.software_version",
             &self.software_version,
             MAX_NAME_LEN,
-        )
+        )?;
+        w.str("Hello.software_name", &self.software_name, MAX_NAME_LEN)?;
+        w.str("Hello.zid", &self.zid, MAX_NAME_LEN)
     }
 
     fn decode_body(r: &mut Reader<'_>) -> Result<Self, DecodeError> {
@@ -188,11 +206,15 @@ impl WireMessage for Hello {
         let robot = r.str("Hello.robot", MAX_NAME_LEN)?.to_owned();
         let arm = r.str("Hello.arm", MAX_NAME_LEN)?.to_owned();
         let software_version = r.str("Hello.software_version", MAX_NAME_LEN)?.to_owned();
+        let software_name = r.str("Hello.software_name", MAX_NAME_LEN)?.to_owned();
+        let zid = r.str("Hello.zid", MAX_NAME_LEN)?.to_owned();
         Ok(Hello {
             role,
             robot,
             arm,
             software_version,
+            software_name,
+            zid,
         })
     }
 }
@@ -200,9 +222,12 @@ impl WireMessage for Hello {
 /// A link probe: measures the raw round trip without the control loop. The slave answers
 /// each one at once with a [`crate::ProbeReply`].
 ///
-/// Wire body: `seq` varint, `sent_ns` varint.
+/// Wire body: `session` 16 bytes, `seq` varint, `sent_ns` varint. The slave answers only
+/// probes of its current session.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub struct Probe {
+    /// The session the slave granted this master.
+    pub session: SessionId,
     /// Sequence number of the probe.
     pub seq: u64,
     /// The master's monotonic clock when sent, nanoseconds.
@@ -211,17 +236,45 @@ pub struct Probe {
 
 impl WireMessage for Probe {
     const KIND: MessageKind = MessageKind::Probe;
-    const MAX_ENCODED_LEN: usize = HEADER_MAX_LEN + 2 * 10;
+    const MAX_ENCODED_LEN: usize = HEADER_MAX_LEN + 16 + 2 * 10;
 
     fn encode_body(&self, w: &mut Writer<'_>) -> Result<(), EncodeError> {
+        w.bytes("Probe.session", &self.session.0)?;
         w.varint("Probe.seq", self.seq)?;
         w.varint("Probe.sent_ns", self.sent_ns)
     }
 
     fn decode_body(r: &mut Reader<'_>) -> Result<Self, DecodeError> {
         Ok(Probe {
+            session: SessionId(r.bytes::<16>("Probe.session")?),
             seq: r.varint("Probe.seq")?,
             sent_ns: r.varint("Probe.sent_ns")?,
+        })
+    }
+}
+
+/// The master gives its session back: when it exits, or when the operator hands over to
+/// another master. The slave holds, forgets the session, and answers the next hello.
+///
+/// Wire body: `session` 16 bytes. A release of another session than the current one is
+/// counted as foreign and changes nothing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct Release {
+    /// The session released.
+    pub session: SessionId,
+}
+
+impl WireMessage for Release {
+    const KIND: MessageKind = MessageKind::Release;
+    const MAX_ENCODED_LEN: usize = HEADER_MAX_LEN + 16;
+
+    fn encode_body(&self, w: &mut Writer<'_>) -> Result<(), EncodeError> {
+        w.bytes("Release.session", &self.session.0)
+    }
+
+    fn decode_body(r: &mut Reader<'_>) -> Result<Self, DecodeError> {
+        Ok(Release {
+            session: SessionId(r.bytes::<16>("Release.session")?),
         })
     }
 }

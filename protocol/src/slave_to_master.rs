@@ -8,17 +8,20 @@ use crate::codec::{
     ValueError, WireMessage, Writer, HEADER_MAX_LEN, MAX_ANGLE_RAD, MAX_JOINTS, MAX_NAME_LEN,
     MAX_POSITION_M, MAX_VELOCITY_RAD_S,
 };
-use crate::common::{CommandCounters, FaultCode, JointInfo, Pose, Role, SlaveMode, Verdict};
+use crate::common::{
+    CommandCounters, FaultCode, JointInfo, Pose, Role, SessionId, SessionTag, SlaveMode, Verdict,
+};
 use crate::master_to_slave::{read_pose, read_role, write_pose};
 use serde::{Deserialize, Serialize};
 
 /// The slave's state, sent at the slave's control rate.
 ///
-/// Wire body: `seq`, `echo_seq`, `echo_sent_ns`, `slave_recv_ns`, `slave_sent_ns` (varints),
-/// `q_rad` 7×f32, `qd_rad_s` 7×f32, `ee_pose.position_m` 3×f64, `ee_pose.orientation_wxyz`
-/// 4×f64, `position_error_m` 3×f32, `tracking_error_m` f32, `mode` tag, `fault` tag,
-/// `counters.stale`, `counters.reordered`, `counters.invalid` (varints). At most 197 bytes
-/// with this build's 2-byte header; joint values are `f32` to stay under 200 bytes.
+/// Wire body: `session_tag` varint, `seq`, `echo_seq`, `echo_sent_ns`, `slave_recv_ns`,
+/// `slave_sent_ns` (varints), `q_rad` 7×f32, `qd_rad_s` 7×f32, `ee_pose.position_m` 3×f64,
+/// `ee_pose.orientation_wxyz` 4×f64, `position_error_m` 3×f32, `tracking_error_m` f32,
+/// `mode` tag, `fault` tag, `counters.stale`, `counters.reordered`, `counters.invalid`,
+/// `counters.foreign` (varints). At most 212 bytes with this build's 2-byte header; joint
+/// values are `f32` to keep it small.
 ///
 /// Timing rules: `echo_seq`/`echo_sent_ns` copy `seq`/`sent_ns` of the last command the slave
 /// applied (0/0 before the first); `slave_recv_ns` is the slave's monotonic clock when that
@@ -26,6 +29,9 @@ use serde::{Deserialize, Serialize};
 /// time these are the four timestamps of an NTP exchange (see [`crate::stats`]).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct State {
+    /// The public tag of the session whose commands the slave follows (see [`SessionTag`]);
+    /// [`SessionTag::NONE`] while no master holds it. Echoes are of that session only.
+    pub session_tag: SessionTag,
     /// Sequence number, one more than the previous state.
     pub seq: u64,
     /// `seq` of the last command applied.
@@ -58,6 +64,7 @@ pub struct State {
 impl Default for State {
     fn default() -> Self {
         State {
+            session_tag: SessionTag::NONE,
             seq: 0,
             echo_seq: 0,
             echo_sent_ns: 0,
@@ -157,7 +164,8 @@ fn check_state_values(
 
 impl WireMessage for State {
     const KIND: MessageKind = MessageKind::State;
-    const MAX_ENCODED_LEN: usize = HEADER_MAX_LEN + 5 * 10 + 14 * 4 + 7 * 8 + 4 * 4 + 2 + 3 * 5;
+    const MAX_ENCODED_LEN: usize =
+        HEADER_MAX_LEN + 10 + 5 * 10 + 14 * 4 + 7 * 8 + 4 * 4 + 2 + 4 * 5;
 
     fn encode_body(&self, w: &mut Writer<'_>) -> Result<(), EncodeError> {
         check_state_values(
@@ -166,6 +174,7 @@ impl WireMessage for State {
             &self.position_error_m,
             self.tracking_error_m,
         )?;
+        w.varint("State.session_tag", self.session_tag.0)?;
         w.varint("State.seq", self.seq)?;
         w.varint("State.echo_seq", self.echo_seq)?;
         w.varint("State.echo_sent_ns", self.echo_sent_ns)?;
@@ -188,10 +197,12 @@ impl WireMessage for State {
             "State.counters.reordered",
             u64::from(self.counters.reordered),
         )?;
-        w.varint("State.counters.invalid", u64::from(self.counters.invalid))
+        w.varint("State.counters.invalid", u64::from(self.counters.invalid))?;
+        w.varint("State.counters.foreign", u64::from(self.counters.foreign))
     }
 
     fn decode_body(r: &mut Reader<'_>) -> Result<Self, DecodeError> {
+        let session_tag = SessionTag(r.varint("State.session_tag")?);
         let seq = r.varint("State.seq")?;
         let echo_seq = r.varint("State.echo_seq")?;
         let echo_sent_ns = r.varint("State.echo_sent_ns")?;
@@ -213,8 +224,10 @@ impl WireMessage for State {
             stale: r.u32("State.counters.stale")?,
             reordered: r.u32("State.counters.reordered")?,
             invalid: r.u32("State.counters.invalid")?,
+            foreign: r.u32("State.counters.foreign")?,
         };
         Ok(State {
+            session_tag,
             seq,
             echo_seq,
             echo_sent_ns,
@@ -237,8 +250,10 @@ impl WireMessage for State {
 ///
 /// Wire body: `role` tag, `robot`, `arm`, `software_version` strings, `verdict` tag,
 /// `joints` as a varint count then for each joint `name` string, `lower_rad`, `upper_rad`,
-/// `max_velocity_rad_s` f64. A slave of another version still answers with a `Welcome` in
-/// its own version, so the master's decode names both versions.
+/// `max_velocity_rad_s` f64; then `session` 16 bytes, `session_tag` varint (both zero
+/// unless `Accepted`), `holder_software`, `holder_zid` strings (empty unless `Busy`). A slave
+/// of another version still answers with a `Welcome` in its own version, so the master's
+/// decode names both versions.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Welcome {
     /// The sender's role (a slave says [`Role::Slave`]).
@@ -253,6 +268,16 @@ pub struct Welcome {
     pub verdict: Verdict,
     /// The arm's joints, base to tip.
     pub joints: Vec<JointInfo>,
+    /// The session granted ([`SessionId::NONE`] unless `Accepted`): the master's capability.
+    pub session: SessionId,
+    /// The session's public tag, which its states carry ([`SessionTag::NONE`] unless
+    /// `Accepted`).
+    pub session_tag: SessionTag,
+    /// When `Busy`: the program of the master holding the session (its hello's
+    /// `software_name`); empty otherwise.
+    pub holder_software: String,
+    /// When `Busy`: that master's zenoh id; empty otherwise.
+    pub holder_zid: String,
 }
 
 fn verdict(tag: u32) -> Result<Verdict, DecodeError> {
@@ -263,6 +288,7 @@ fn verdict(tag: u32) -> Result<Verdict, DecodeError> {
         3 => Verdict::WrongRobot,
         4 => Verdict::WrongArm,
         5 => Verdict::Malformed,
+        6 => Verdict::Busy,
         tag => {
             return Err(DecodeError::UnknownTag {
                 field: "Welcome.verdict",
@@ -299,8 +325,15 @@ fn check_joint(j: &JointInfo, index: usize) -> Result<(), ValueError> {
 
 impl WireMessage for Welcome {
     const KIND: MessageKind = MessageKind::Welcome;
-    const MAX_ENCODED_LEN: usize =
-        HEADER_MAX_LEN + 5 + 3 * (2 + MAX_NAME_LEN) + 5 + 1 + MAX_JOINTS * (2 + MAX_NAME_LEN + 24);
+    const MAX_ENCODED_LEN: usize = HEADER_MAX_LEN
+        + 5
+        + 3 * (2 + MAX_NAME_LEN)
+        + 5
+        + 1
+        + MAX_JOINTS * (2 + MAX_NAME_LEN + 24)
+        + 16
+        + 10
+        + 2 * (2 + MAX_NAME_LEN);
 
     fn encode_body(&self, w: &mut Writer<'_>) -> Result<(), EncodeError> {
         w.varint("Welcome.role", self.role as u64)?;
@@ -320,7 +353,14 @@ impl WireMessage for Welcome {
             w.f64("Welcome.joints.upper_rad", j.upper_rad)?;
             w.f64("Welcome.joints.max_velocity_rad_s", j.max_velocity_rad_s)?;
         }
-        Ok(())
+        w.bytes("Welcome.session", &self.session.0)?;
+        w.varint("Welcome.session_tag", self.session_tag.0)?;
+        w.str(
+            "Welcome.holder_software",
+            &self.holder_software,
+            MAX_NAME_LEN,
+        )?;
+        w.str("Welcome.holder_zid", &self.holder_zid, MAX_NAME_LEN)
     }
 
     fn decode_body(r: &mut Reader<'_>) -> Result<Self, DecodeError> {
@@ -345,6 +385,10 @@ impl WireMessage for Welcome {
             check_joint(&joint, i)?;
             joints.push(joint);
         }
+        let session = SessionId(r.bytes::<16>("Welcome.session")?);
+        let session_tag = SessionTag(r.varint("Welcome.session_tag")?);
+        let holder_software = r.str("Welcome.holder_software", MAX_NAME_LEN)?.to_owned();
+        let holder_zid = r.str("Welcome.holder_zid", MAX_NAME_LEN)?.to_owned();
         Ok(Welcome {
             role,
             robot,
@@ -352,15 +396,21 @@ impl WireMessage for Welcome {
             software_version,
             verdict,
             joints,
+            session,
+            session_tag,
+            holder_software,
+            holder_zid,
         })
     }
 }
 
 /// The slave's immediate answer to a [`crate::Probe`].
 ///
-/// Wire body: `seq`, `echo_sent_ns`, `recv_ns`, `sent_ns` (varints).
+/// Wire body: `session_tag`, `seq`, `echo_sent_ns`, `recv_ns`, `sent_ns` (varints).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub struct ProbeReply {
+    /// The public tag of the session the probe belonged to.
+    pub session_tag: SessionTag,
     /// `seq` of the probe answered.
     pub seq: u64,
     /// `sent_ns` of the probe answered (master clock).
@@ -373,9 +423,10 @@ pub struct ProbeReply {
 
 impl WireMessage for ProbeReply {
     const KIND: MessageKind = MessageKind::ProbeReply;
-    const MAX_ENCODED_LEN: usize = HEADER_MAX_LEN + 4 * 10;
+    const MAX_ENCODED_LEN: usize = HEADER_MAX_LEN + 5 * 10;
 
     fn encode_body(&self, w: &mut Writer<'_>) -> Result<(), EncodeError> {
+        w.varint("ProbeReply.session_tag", self.session_tag.0)?;
         w.varint("ProbeReply.seq", self.seq)?;
         w.varint("ProbeReply.echo_sent_ns", self.echo_sent_ns)?;
         w.varint("ProbeReply.recv_ns", self.recv_ns)?;
@@ -384,6 +435,7 @@ impl WireMessage for ProbeReply {
 
     fn decode_body(r: &mut Reader<'_>) -> Result<Self, DecodeError> {
         Ok(ProbeReply {
+            session_tag: SessionTag(r.varint("ProbeReply.session_tag")?),
             seq: r.varint("ProbeReply.seq")?,
             echo_sent_ns: r.varint("ProbeReply.echo_sent_ns")?,
             recv_ns: r.varint("ProbeReply.recv_ns")?,

@@ -31,20 +31,23 @@ fn command() -> impl Strategy<Value = Command> {
         pose(),
         prop::array::uniform6(-6.0f64..6.0),
         any::<(bool, bool)>(),
-        any::<u32>(),
+        (any::<u32>(), any::<[u8; 16]>()),
     )
-        .prop_map(|(seq, sent_ns, mode, pose, q, (op, cl), epoch)| Command {
-            seq,
-            sent_ns,
-            mode,
-            pose,
-            omni_angles_rad: q,
-            buttons: Buttons {
-                operator_present: op,
-                clutch: cl,
+        .prop_map(
+            |(seq, sent_ns, mode, pose, q, (op, cl), (epoch, session))| Command {
+                session: SessionId(session),
+                seq,
+                sent_ns,
+                mode,
+                pose,
+                omni_angles_rad: q,
+                buttons: Buttons {
+                    operator_present: op,
+                    clutch: cl,
+                },
+                engage_epoch: epoch,
             },
-            engage_epoch: epoch,
-        })
+        )
 }
 
 fn slave_mode() -> impl Strategy<Value = SlaveMode> {
@@ -81,9 +84,10 @@ fn state() -> impl Strategy<Value = State> {
         0.0f32..2.0,
         slave_mode(),
         fault(),
-        prop::array::uniform3(any::<u32>()),
+        (prop::array::uniform4(any::<u32>()), any::<u64>()),
     )
-        .prop_map(|(t, q, qd, ee, err, track, mode, fault, c)| State {
+        .prop_map(|(t, q, qd, ee, err, track, mode, fault, (c, tag))| State {
+            session_tag: SessionTag(tag),
             seq: t[0],
             echo_seq: t[1],
             echo_sent_ns: t[2],
@@ -100,6 +104,7 @@ fn state() -> impl Strategy<Value = State> {
                 stale: c[0],
                 reordered: c[1],
                 invalid: c[2],
+                foreign: c[3],
             },
         })
 }
@@ -115,12 +120,16 @@ fn role() -> impl Strategy<Value = Role> {
 }
 
 fn hello() -> impl Strategy<Value = Hello> {
-    (role(), name(), name(), name()).prop_map(|(role, robot, arm, software_version)| Hello {
-        role,
-        robot,
-        arm,
-        software_version,
-    })
+    (role(), name(), name(), name(), name(), name()).prop_map(
+        |(role, robot, arm, software_version, software_name, zid)| Hello {
+            role,
+            robot,
+            arm,
+            software_version,
+            software_name,
+            zid,
+        },
+    )
 }
 
 fn welcome() -> impl Strategy<Value = Welcome> {
@@ -143,17 +152,23 @@ fn welcome() -> impl Strategy<Value = Welcome> {
             Verdict::WrongRobot,
             Verdict::WrongArm,
             Verdict::Malformed,
+            Verdict::Busy,
         ]),
         prop::collection::vec(joint, 0..=MAX_JOINTS),
+        (any::<[u8; 16]>(), any::<u64>(), name(), name()),
     )
         .prop_map(
-            |(role, robot, arm, software_version, verdict, joints)| Welcome {
+            |(role, robot, arm, software_version, verdict, joints, (id, tag, hs, hz))| Welcome {
                 role,
                 robot,
                 arm,
                 software_version,
                 verdict,
                 joints,
+                session: SessionId(id),
+                session_tag: SessionTag(tag),
+                holder_software: hs,
+                holder_zid: hz,
             },
         )
 }
@@ -193,7 +208,8 @@ fn check_all(bytes: &[u8]) -> Result<(), TestCaseError> {
     check_bytes::<Hello>(bytes)?;
     check_bytes::<Welcome>(bytes)?;
     check_bytes::<Probe>(bytes)?;
-    check_bytes::<ProbeReply>(bytes)
+    check_bytes::<ProbeReply>(bytes)?;
+    check_bytes::<Release>(bytes)
 }
 
 proptest! {
@@ -212,9 +228,21 @@ proptest! {
     fn welcome_round_trips(w in welcome()) { check_round_trip(&w)?; }
 
     #[test]
-    fn probes_round_trip(seq in any::<u64>(), t in prop::array::uniform3(any::<u64>())) {
-        check_round_trip(&Probe { seq, sent_ns: t[0] })?;
-        check_round_trip(&ProbeReply { seq, echo_sent_ns: t[0], recv_ns: t[1], sent_ns: t[2] })?;
+    fn probes_round_trip(
+        seq in any::<u64>(),
+        t in prop::array::uniform4(any::<u64>()),
+        id in any::<[u8; 16]>(),
+    ) {
+        let session = SessionId(id);
+        check_round_trip(&Probe { session, seq, sent_ns: t[0] })?;
+        check_round_trip(&ProbeReply {
+            session_tag: SessionTag(t[3]),
+            seq,
+            echo_sent_ns: t[0],
+            recv_ns: t[1],
+            sent_ns: t[2],
+        })?;
+        check_round_trip(&Release { session })?;
     }
 
     #[test]
@@ -272,11 +300,12 @@ fn message_kinds_have_distinct_tags() {
         Welcome::KIND,
         Probe::KIND,
         ProbeReply::KIND,
+        Release::KIND,
     ]
     .map(|k| k as u32);
     for (i, t) in tags.iter().enumerate() {
         assert_eq!(MessageKind::from_tag(*t).map(|k| k as u32), Some(*t));
         assert!(!tags[..i].contains(t));
     }
-    assert_eq!(MessageKind::from_tag(6), None);
+    assert_eq!(MessageKind::from_tag(7), None);
 }

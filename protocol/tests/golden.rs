@@ -3,7 +3,7 @@
 //! `encode(sample)` must equal the committed bytes and `decode(bytes)` must equal the sample.
 //! Changing the bytes of an existing protocol version fails this test; a new protocol version
 //! adds new files and keeps the old ones decoding or rejected with the version error (see
-//! `old_versions_are_rejected_by_name`).
+//! `v1_vectors_are_rejected_by_name`: every `v1_*.hex` stays and is refused).
 //!
 //! The files are hex, 16 bytes a line. `TELEOP_BLESS=1 cargo test -p teleop-protocol --test
 //! golden` writes missing files; it never overwrites an existing one.
@@ -55,8 +55,14 @@ where
     assert_eq!(&decode::<M>(&golden).unwrap(), sample, "decode of {file}");
 }
 
+const SESSION: SessionId = SessionId([
+    0x5e, 0x55, 0x10, 0x4e, 0x01, 0x23, 0x45, 0x67, 0x89, 0xab, 0xcd, 0xef, 0xfe, 0xdc, 0xba, 0x98,
+]);
+const TAG: SessionTag = SessionTag(0x7a6);
+
 fn command() -> Command {
     Command {
+        session: SESSION,
         seq: 1_000,
         sent_ns: 123_456_789,
         mode: ControlMode::TaskSpace,
@@ -75,6 +81,7 @@ fn command() -> Command {
 
 fn state() -> State {
     State {
+        session_tag: TAG,
         seq: 900,
         echo_seq: 1_000,
         echo_sent_ns: 123_456_789,
@@ -94,6 +101,7 @@ fn state() -> State {
             stale: 3,
             reordered: 1,
             invalid: 200,
+            foreign: 5,
         },
     }
 }
@@ -104,6 +112,8 @@ fn hello() -> Hello {
         robot: "baxter".into(),
         arm: "left".into(),
         software_version: "0.1.0".into(),
+        software_name: "teleop-master".into(),
+        zid: "a1b2c3".into(),
     }
 }
 
@@ -128,34 +138,55 @@ fn welcome() -> Welcome {
                 max_velocity_rad_s: 4.0,
             },
         ],
+        session: SESSION,
+        session_tag: TAG,
+        holder_software: String::new(),
+        holder_zid: String::new(),
+    }
+}
+
+fn busy_welcome() -> Welcome {
+    Welcome {
+        verdict: Verdict::Busy,
+        session: SessionId::NONE,
+        session_tag: SessionTag::NONE,
+        holder_software: "teleop-master".into(),
+        holder_zid: "a1b2c3".into(),
+        ..welcome()
     }
 }
 
 #[test]
-fn v1_command() {
-    check("v1_command.hex", &command());
+fn v2_command() {
+    check("v2_command.hex", &command());
 }
 
 #[test]
-fn v1_state() {
-    check("v1_state.hex", &state());
+fn v2_state() {
+    check("v2_state.hex", &state());
 }
 
 #[test]
-fn v1_hello() {
-    check("v1_hello.hex", &hello());
+fn v2_hello() {
+    check("v2_hello.hex", &hello());
 }
 
 #[test]
-fn v1_welcome() {
-    check("v1_welcome.hex", &welcome());
+fn v2_welcome() {
+    check("v2_welcome.hex", &welcome());
 }
 
 #[test]
-fn v1_probe() {
+fn v2_welcome_busy() {
+    check("v2_welcome_busy.hex", &busy_welcome());
+}
+
+#[test]
+fn v2_probe() {
     check(
-        "v1_probe.hex",
+        "v2_probe.hex",
         &Probe {
+            session: SESSION,
             seq: 7,
             sent_ns: 1_000_000,
         },
@@ -163,10 +194,11 @@ fn v1_probe() {
 }
 
 #[test]
-fn v1_probe_reply() {
+fn v2_probe_reply() {
     check(
-        "v1_probe_reply.hex",
+        "v2_probe_reply.hex",
         &ProbeReply {
+            session_tag: TAG,
             seq: 7,
             echo_sent_ns: 1_000_000,
             recv_ns: 2_000_000,
@@ -176,16 +208,50 @@ fn v1_probe_reply() {
 }
 
 #[test]
-fn v1_command_bytes_by_hand() {
+fn v2_release() {
+    check("v2_release.hex", &Release { session: SESSION });
+}
+
+#[test]
+fn v2_command_bytes_by_hand() {
     // The first bytes spelled out, as PROTOCOL.md documents them.
     let bytes = encode_to_vec(&command()).unwrap();
-    assert_eq!(bytes[0], 0x01, "version 1");
+    assert_eq!(bytes[0], 0x02, "version 2");
     assert_eq!(bytes[1], 0x00, "kind Command");
-    assert_eq!(&bytes[2..4], &[0xe8, 0x07], "seq 1000 as LEB128");
-    assert_eq!(&bytes[4..8], &[0x95, 0x9a, 0xef, 0x3a], "sent_ns 123456789");
-    assert_eq!(bytes[8], 0x00, "mode TaskSpace");
-    assert_eq!(&bytes[9..17], &0.6f64.to_le_bytes(), "position_m[0]");
-    assert_eq!(bytes.len(), 2 + 2 + 4 + 1 + 56 + 48 + 2 + 1);
+    assert_eq!(&bytes[2..18], &SESSION.0, "session, 16 bytes as is");
+    assert_eq!(&bytes[18..20], &[0xe8, 0x07], "seq 1000 as LEB128");
+    assert_eq!(
+        &bytes[20..24],
+        &[0x95, 0x9a, 0xef, 0x3a],
+        "sent_ns 123456789"
+    );
+    assert_eq!(bytes[24], 0x00, "mode TaskSpace");
+    assert_eq!(&bytes[25..33], &0.6f64.to_le_bytes(), "position_m[0]");
+    assert_eq!(bytes.len(), 2 + 16 + 2 + 4 + 1 + 56 + 48 + 2 + 1);
+}
+
+/// Every message of version 1, as committed: a v2 peer refuses each by name, whatever the
+/// kind, before reading the body.
+#[test]
+fn v1_vectors_are_rejected_by_name() {
+    let files = [
+        "v1_command.hex",
+        "v1_state.hex",
+        "v1_hello.hex",
+        "v1_welcome.hex",
+        "v1_probe.hex",
+        "v1_probe_reply.hex",
+    ];
+    for file in files {
+        let bytes = from_hex(&std::fs::read_to_string(vectors_dir().join(file)).unwrap());
+        let expected = Err(DecodeError::VersionMismatch { ours: 2, theirs: 1 });
+        assert_eq!(decode::<Command>(&bytes).map(|_| ()), expected, "{file}");
+        assert_eq!(decode::<State>(&bytes).map(|_| ()), expected, "{file}");
+        assert_eq!(decode::<Hello>(&bytes).map(|_| ()), expected, "{file}");
+        assert_eq!(decode::<Welcome>(&bytes).map(|_| ()), expected, "{file}");
+        assert_eq!(decode::<Probe>(&bytes).map(|_| ()), expected, "{file}");
+        assert_eq!(decode::<Release>(&bytes).map(|_| ()), expected, "{file}");
+    }
 }
 
 #[test]

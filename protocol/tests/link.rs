@@ -5,7 +5,7 @@
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use teleop_protocol::link::{
-    HandshakeError, HandshakeEvent, Link, LinkConfig, PeerPresence, Received, SessionMode,
+    GrantAll, HandshakeError, HandshakeEvent, Link, LinkConfig, PeerPresence, Received, SessionMode,
 };
 use teleop_protocol::mailbox::Mailbox;
 use teleop_protocol::stats::LinkStats;
@@ -212,6 +212,10 @@ fn welcome() -> Welcome {
             upper_rad: 1.70168,
             max_velocity_rad_s: 1.5,
         }],
+        session: SessionId::NONE,
+        session_tag: SessionTag::NONE,
+        holder_software: String::new(),
+        holder_zid: String::new(),
     }
 }
 
@@ -221,6 +225,8 @@ fn hello() -> Hello {
         robot: "baxter".into(),
         arm: "left".into(),
         software_version: "test".into(),
+        software_name: "test-master".into(),
+        zid: "a1".into(),
     }
 }
 
@@ -229,23 +235,40 @@ async fn handshake_and_liveliness() {
     tokio::time::timeout(TEST_BOUND, async {
         let (slave, master) = pair().await;
         let k = keys();
-        let server = slave.serve_handshake(&k, welcome()).await.unwrap();
+        let server = slave
+            .serve_handshake(&k, welcome(), GrantAll)
+            .await
+            .unwrap();
         let slave_watch = master.watch_peer(&k, Role::Slave).await.unwrap();
-        let master_watch = slave.watch_peer(&k, Role::Master).await.unwrap();
+        let master_watch = slave.watch_masters(&k).await.unwrap();
+        let master_zid = master.zid();
+        let master_alive = |want: bool| {
+            let w = &master_watch;
+            let zid = master_zid.clone();
+            async move {
+                for _ in 0..500 {
+                    if w.is_alive(&zid) == want {
+                        return true;
+                    }
+                    tokio::time::sleep(Duration::from_millis(10)).await;
+                }
+                false
+            }
+        };
         assert_eq!(slave_watch.presence(), PeerPresence::NeverSeen);
 
         let token = slave.declare_alive(&k, Role::Slave).await.unwrap();
-        let _master_token = master.declare_alive(&k, Role::Master).await.unwrap();
+        let master_token = master.declare_alive(&k, Role::Master).await.unwrap();
+        assert_eq!(
+            master_token.key(),
+            format!("{}/alive/master/{}", k.prefix(), master.zid())
+        );
         assert!(
             slave_watch
                 .wait_for(PeerPresence::Alive, Duration::from_secs(5))
                 .await
         );
-        assert!(
-            master_watch
-                .wait_for(PeerPresence::Alive, Duration::from_secs(5))
-                .await
-        );
+        assert!(master_alive(true).await, "the master's own token is seen");
 
         let w = master
             .handshake(&k, &hello(), Duration::from_secs(5))
@@ -291,11 +314,8 @@ async fn handshake_and_liveliness() {
 
         // The master's session closes: the slave sees the loss at once.
         master.close().await.unwrap();
-        assert!(
-            master_watch
-                .wait_for(PeerPresence::Lost, Duration::from_secs(5))
-                .await
-        );
+        assert!(master_alive(false).await);
+        assert!(master_watch.was_seen(&master_zid));
         slave.close().await.unwrap();
     })
     .await
@@ -322,10 +342,13 @@ async fn wrong_version_peers_are_rejected_by_name() {
         let (slave, master) = pair().await;
         let k = keys();
 
-        // A master of version 2 talks to our slave: the slave rejects and records both versions.
-        let server = slave.serve_handshake(&k, welcome()).await.unwrap();
+        // A master of version 3 talks to our slave: the slave rejects and records both versions.
+        let server = slave
+            .serve_handshake(&k, welcome(), GrantAll)
+            .await
+            .unwrap();
         let mut v2_hello = encode_to_vec(&hello()).unwrap();
-        v2_hello[0] = 2;
+        v2_hello[0] = 3;
         let err = master
             .handshake_raw(&k, v2_hello, Duration::from_secs(5))
             .await
@@ -344,14 +367,14 @@ async fn wrong_version_peers_are_rejected_by_name() {
         assert_eq!(server.accepted(), 0);
         match server.last_event() {
             Some(HandshakeEvent::Rejected {
-                error: Some(DecodeError::VersionMismatch { ours: 1, theirs: 2 }),
+                error: Some(DecodeError::VersionMismatch { ours: 2, theirs: 3 }),
                 ..
             }) => {}
             other => panic!("{other:?}"),
         }
         drop(server);
 
-        // A slave of version 2 answers our master: the error names both versions.
+        // A slave of version 3 answers our master: the error names both versions.
         let other_keys = keys::KeySpace::new("baxter", "right").unwrap();
         let queryable = slave
             .session()
@@ -365,7 +388,7 @@ async fn wrong_version_peers_are_rejected_by_name() {
                 ..welcome()
             })
             .unwrap();
-            w[0] = 2;
+            w[0] = 3;
             query.reply(query.key_expr().clone(), w).await.unwrap();
         });
         let err = master
@@ -383,10 +406,10 @@ async fn wrong_version_peers_are_rejected_by_name() {
             err,
             HandshakeError::VersionMismatch {
                 ours: PROTOCOL_VERSION,
-                theirs: 2
+                theirs: 3
             }
         );
-        assert!(err.to_string().contains("ours is 1, the peer's is 2"));
+        assert!(err.to_string().contains("ours is 2, the peer's is 3"));
         fake_slave.await.unwrap();
     })
     .await
@@ -420,14 +443,14 @@ async fn a_garbage_sending_peer_leaves_the_receiver_working() {
                 .await
             );
         }
-        let mut v2 = encode_to_vec(&command(0)).unwrap();
-        v2[0] = 2;
+        let mut v3 = encode_to_vec(&command(0)).unwrap();
+        v3[0] = 3;
         let mut trailing = encode_to_vec(&command(0)).unwrap();
         trailing.push(0);
         let payloads: Vec<Vec<u8>> = vec![
             vec![],
             vec![0xff; 3],
-            v2,
+            v3,
             trailing,
             encode_to_vec(&State::default()).unwrap(),
             (0..=255u8).collect(),
@@ -453,7 +476,7 @@ async fn a_garbage_sending_peer_leaves_the_receiver_working() {
         let counts = commands.counts();
         assert_eq!(counts.decoded, 60);
         assert_eq!(counts.decode_errors, 60);
-        // The v2 command and the 0..=255 ramp (version 0) are version mismatches.
+        // The v3 command and the 0..=255 ramp (version 0) are version mismatches.
         assert_eq!(counts.version_mismatches, 20);
         assert_eq!(commands.latest().unwrap().msg.seq, 60);
         assert_eq!(commands.mailbox().stores(), 60);

@@ -6,5 +6,7 @@
 pub mod arm;
 pub mod config;
 pub mod control;
+pub mod fault_store;
 pub mod net;
 pub mod runtime;
+pub mod session;

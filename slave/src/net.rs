@@ -1,18 +1,23 @@
 //! The network shell: the Zenoh session and everything that talks over it.
 //!
 //! It answers the master's `Hello` with a `Welcome` (protocol version, joint names and
-//! limits), declares the slave's liveliness token and watches the master's, filters every
-//! decoded command and stores those that pass into the control thread's mailbox (in zenoh's
-//! callback, nothing else), publishes each new `State` from a dedicated thread woken by the
-//! control thread, answers link probes, and drains the control thread's event queue into the
-//! log.
+//! limits, and the session the [`Sessions`] authority granted, or `Busy`), declares the
+//! slave's liveliness token and watches every master's, filters every decoded command and
+//! stores those that pass into the control thread's mailbox (in zenoh's callback, nothing
+//! else), takes releases, publishes each new `State` from a dedicated thread woken by the
+//! control thread, answers the current session's link probes, and drains the control
+//! thread's event queue into the log.
 //!
 //! Why filter before the mailbox: the mailbox keeps only the newest value, so a peer flooding
 //! the command key with old commands would overwrite the real master's between two ticks,
 //! and the controller would count one rejection per tick instead of one per message. The
-//! [`CommandFilter`] passes a command only when its sequence number is above every one seen in
-//! the current handshake session (a new accepted handshake starts the sequence again) and
-//! counts the others; the controller's own sequence check stays as the second line.
+//! first gate is the session: a command that does not carry the current [`SessionId`] is
+//! foreign, counted, and dropped. The [`CommandFilter`] then passes a command only when its
+//! sequence number is above every one seen in the current session (a new session starts the
+//! sequence again) and counts the others; the controller's own sequence check stays as the
+//! second line.
+//!
+//! [`SessionId`]: teleop_protocol::SessionId
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
@@ -20,14 +25,18 @@ use std::time::Duration;
 
 use teleop_protocol::keys::KeySpace;
 use teleop_protocol::link::{
-    HandshakeServer, Link, LinkConfig, LinkError, PeerWatcher, ProbeResponder, TypedSubscriber,
+    HandshakeServer, Link, LinkConfig, LinkError, ProbeResponder, TypedSubscriber,
 };
 use teleop_protocol::mailbox::Mailbox;
-use teleop_protocol::{Command, JointInfo, Role, State, Verdict, Welcome};
+use teleop_protocol::time::monotonic_ns;
+use teleop_protocol::{
+    Command, JointInfo, Release, Role, SessionId, SessionTag, State, Verdict, Welcome,
+};
 use teleop_record::messages::CommandRecord;
 
 use crate::control::Event;
 use crate::runtime::Shared;
+use crate::session::Sessions;
 
 /// What the network side needs to know about the arm.
 #[derive(Debug, Clone, PartialEq)]
@@ -47,9 +56,10 @@ pub struct Network {
     link: Link,
     _token: teleop_protocol::link::AliveToken,
     server: Arc<HandshakeServer>,
-    watcher: Arc<PeerWatcher>,
+    sessions: Arc<Sessions>,
     commands: TypedSubscriber<Command>,
-    _probes: ProbeResponder,
+    _releases: TypedSubscriber<Release>,
+    probes: ProbeResponder,
     tasks: Vec<tokio::task::JoinHandle<()>>,
     publisher_thread: Option<std::thread::JoinHandle<()>>,
 }
@@ -66,61 +76,79 @@ impl Network {
             software_version: env!("CARGO_PKG_VERSION").to_owned(),
             verdict: Verdict::Accepted,
             joints: config.joints.clone(),
+            session: SessionId::NONE,
+            session_tag: SessionTag::NONE,
+            holder_software: String::new(),
+            holder_zid: String::new(),
         };
-        let server = Arc::new(link.serve_handshake(keys, welcome).await?);
+        let sessions = Arc::clone(&shared.sessions);
+        // The masters' tokens first, so that the authority knows who is there before it
+        // answers any hello.
+        let watcher = link.watch_masters(keys).await?;
+        sessions.set_presence(Box::new(watcher));
+        let server = Arc::new(
+            link.serve_handshake(keys, welcome, Arc::clone(&sessions))
+                .await?,
+        );
         // Every decoded command lands in a private mailbox first (the subscriber's own); only
-        // those the filter passes reach the control thread's.
-        let (c_shared, c_server) = (Arc::clone(&shared), Arc::clone(&server));
+        // those of the current session that the filter passes reach the control thread's.
+        let c_shared = Arc::clone(&shared);
         let commands = link
             .subscribe_with::<Command, _>(&keys.cmd(), Arc::new(Mailbox::new()), move |r| {
                 if let Some(taps) = c_shared.taps.get() {
                     taps.commands_received
                         .record(r.recv_ns, CommandRecord::from(&r.msg));
                 }
-                if c_shared
-                    .command_filter
-                    .admit(c_server.accepted(), r.msg.seq)
-                {
+                let Some(generation) = c_shared.sessions.admit_command(&r.msg.session, r.recv_ns)
+                else {
+                    return;
+                };
+                if c_shared.command_filter.admit(generation, r.msg.seq) {
                     c_shared.commands.store(*r);
                 }
             })
             .await?;
+        let r_sessions = Arc::clone(&sessions);
+        let releases = link
+            .subscribe_with::<Release, _>(&keys.release(), Arc::new(Mailbox::new()), move |r| {
+                if r_sessions.release(&r.msg.session) {
+                    tracing::info!("the master released the session; holding");
+                }
+            })
+            .await?;
         let token = link.declare_alive(keys, Role::Slave).await?;
-        let watcher = Arc::new(link.watch_peer(keys, Role::Master).await?);
         let state_pub = link.publisher::<State>(&keys.state()).await?;
 
         // Probes: answered from zenoh's callback (a Drop put never blocks), so a burst of
-        // probes is answered probe by probe rather than collapsed into the latest one.
-        let probes = link.serve_probes(keys).await?;
+        // probes is answered probe by probe rather than collapsed into the latest one; only
+        // the current session's.
+        let p_sessions = Arc::clone(&sessions);
+        let probes = link
+            .serve_probes(keys, move |p| p_sessions.probe_tag(&p.session))
+            .await?;
         let mut tasks = Vec::new();
 
-        // Link status into the shared flags; events into the log.
-        let (m_server, m_watcher, m_shared) = (
-            Arc::clone(&server),
-            Arc::clone(&watcher),
-            Arc::clone(&shared),
-        );
+        // The holder's presence into the shared flag; session ends and events into the log.
+        let m_shared = Arc::clone(&shared);
         tasks.push(tokio::spawn(async move {
-            let mut accepted = 0;
             let mut alive = false;
             let mut tick = tokio::time::interval(Duration::from_millis(5));
             loop {
                 tick.tick().await;
-                let now_accepted = m_server.accepted();
-                if now_accepted != accepted {
-                    accepted = now_accepted;
-                    m_shared.new_session.store(true, Ordering::Release);
-                    m_shared.handshake_ok.store(true, Ordering::Release);
+                let sessions = &m_shared.sessions;
+                if let Some(lost) = sessions.check_holder() {
+                    tracing::warn!(zid = %lost.zid, "the master holding the session is lost; holding");
                 }
-                let now_alive = m_watcher.is_alive();
+                if let Some(reason) = sessions.take_end_reason() {
+                    tracing::info!(?reason, "session ended");
+                }
+                let now_alive = sessions.holder_alive(monotonic_ns());
                 if now_alive != alive {
                     alive = now_alive;
                     if alive {
                         tracing::info!("master present");
                     } else {
-                        tracing::warn!("master lost");
-                        // A new session must handshake again.
-                        m_shared.handshake_ok.store(false, Ordering::Release);
+                        tracing::warn!("no master present");
                     }
                 }
                 m_shared.peer_alive.store(now_alive, Ordering::Release);
@@ -158,9 +186,10 @@ impl Network {
             link,
             _token: token,
             server,
-            watcher,
+            sessions,
             commands,
-            _probes: probes,
+            _releases: releases,
+            probes,
             tasks,
             publisher_thread: Some(publisher_thread),
         })
@@ -186,9 +215,19 @@ impl Network {
         self.server.accepted()
     }
 
-    /// Whether the master's token is present.
+    /// Whether the token of the master holding the session is present.
     pub fn master_alive(&self) -> bool {
-        self.watcher.is_alive()
+        self.sessions.holder_alive(monotonic_ns())
+    }
+
+    /// Hellos answered `Busy` so far.
+    pub fn busy_hellos(&self) -> u64 {
+        self.server.busy()
+    }
+
+    /// Probe payloads that did not decode so far.
+    pub fn malformed_probes(&self) -> u64 {
+        self.probes.invalid()
     }
 
     /// Waits for the publisher thread (after the control loop finished), stops the tasks and
@@ -211,15 +250,15 @@ impl Network {
 pub struct CommandFilter {
     /// Highest sequence number passed in the current session (0: none yet).
     last_seq: AtomicU64,
-    /// The session it belongs to (the number of accepted handshakes when it started).
+    /// The session it belongs to (its generation, [`crate::session::CurrentSession`]).
     session: AtomicU64,
     accepted: AtomicU64,
     filtered: AtomicU64,
 }
 
 impl CommandFilter {
-    /// Whether the command numbered `seq`, received while `session` handshakes had been
-    /// accepted, goes on to the controller. A change of `session` forgets the sequence.
+    /// Whether the command numbered `seq` of session generation `session` goes on to the
+    /// controller. A change of `session` forgets the sequence.
     pub fn admit(&self, session: u64, seq: u64) -> bool {
         let known = self.session.load(Ordering::Acquire);
         if known != session

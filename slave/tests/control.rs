@@ -71,6 +71,7 @@ impl Rig {
     ) -> Command {
         self.seq += 1;
         Command {
+            session: teleop_protocol::SessionId::NONE,
             seq: self.seq,
             sent_ns: self.now_ns + MASTER_CLOCK_AHEAD_NS - self.delay_ns,
             mode: ControlMode::TaskSpace,

@@ -93,6 +93,8 @@ fn silent_master_makes_the_slave_hold_and_sigterm_stops_it_cleanly() {
             robot: "baxter".into(),
             arm: "left".into(),
             software_version: "test".into(),
+            software_name: "process-test".into(),
+            zid: link.zid(),
         };
         let deadline = Instant::now() + Duration::from_secs(60);
         let welcome = loop {
@@ -136,13 +138,16 @@ fn silent_master_makes_the_slave_hold_and_sigterm_stops_it_cleanly() {
             pose.position_m[0] += 0.02 * (t * 3.0).sin();
             commands
                 .put(&Command {
+                    session: welcome.session,
                     seq,
                     sent_ns: monotonic_ns(),
                     mode: ControlMode::TaskSpace,
                     pose,
                     omni_angles_rad: [0.0; 6],
                     buttons: Buttons {
-                        operator_present: true,
+                        // Released first, then pressed: a slave engages only on a press
+                        // it saw after a release in the session.
+                        operator_present: seq > 5,
                         clutch: false,
                     },
                     engage_epoch: 1,

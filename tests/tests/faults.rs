@@ -160,9 +160,11 @@ impl Rig {
     }
 }
 
-/// A task-space command with the operator button held, as a master would send it.
+/// A task-space command with the operator button held, as a master would send it, but of
+/// no session (a peer that never handshook, or replays another session's traffic).
 fn operator_command(seq: u64, position_m: [f64; 3]) -> teleop_protocol::Command {
     teleop_protocol::Command {
+        session: teleop_protocol::SessionId::NONE,
         seq,
         sent_ns: seq,
         mode: teleop_protocol::ControlMode::TaskSpace,
@@ -467,7 +469,7 @@ fn a_flood_of_stale_commands_and_garbage_does_not_take_control() {
     let before = rig.latest();
     let rss_before = rss_kib(rig.slave.id());
 
-    // A valid but stale command (sequence 1 of an old session), then garbage.
+    // A valid command of no session (sequence 1, as an old session's), then garbage.
     let flood_from = Instant::now();
     let stale_bytes =
         teleop_protocol::encode_to_vec(&operator_command(1, [0.5, 0.5, 0.5])).unwrap();
@@ -493,9 +495,9 @@ fn a_flood_of_stale_commands_and_garbage_does_not_take_control() {
     let deadline = Instant::now() + Duration::from_secs(5);
     let after = loop {
         let s = rig.latest();
-        let reordered = u64::from(s.counters.reordered - before.counters.reordered);
+        let foreign = u64::from(s.counters.foreign - before.counters.foreign);
         let invalid = u64::from(s.counters.invalid - before.counters.invalid);
-        if (reordered >= stale && invalid >= garbage) || Instant::now() > deadline {
+        if (foreign >= stale && invalid >= garbage) || Instant::now() > deadline {
             break s;
         }
         std::thread::sleep(Duration::from_millis(20));
@@ -505,9 +507,13 @@ fn a_flood_of_stale_commands_and_garbage_does_not_take_control() {
         before.counters, after.counters
     );
     assert_eq!(
-        u64::from(after.counters.reordered - before.counters.reordered),
+        u64::from(after.counters.foreign - before.counters.foreign),
         stale,
-        "stale commands counted"
+        "commands of no session counted as foreign"
+    );
+    assert_eq!(
+        after.counters.reordered, before.counters.reordered,
+        "foreign commands never reach the sequence filter"
     );
     assert_eq!(
         u64::from(after.counters.invalid - before.counters.invalid),
@@ -564,12 +570,11 @@ fn a_peer_of_another_protocol_version_is_refused() {
     let _serial = one_at_a_time();
     let rig = Rig::start();
     let keys = KeySpace::new("baxter", "left").unwrap();
-    // A command whose version header says 2: the slave must count it invalid and never
+    // A command whose version header says 3: the slave must count it invalid and never
     // leave Holding for it.
     let mut bytes = teleop_protocol::encode_to_vec(&operator_command(10, [0.6, 0.6, 0.2])).unwrap();
-    let v1 =
-        teleop_protocol::encode_to_vec(&teleop_protocol::Probe { seq: 0, sent_ns: 0 }).unwrap();
-    // The version is the leading field; bump it (postcard varint: 1 → 2).
+    let v1 = teleop_protocol::encode_to_vec(&teleop_protocol::Probe::default()).unwrap();
+    // The version is the leading field; bump it (postcard varint: 2 → 3).
     assert_eq!(bytes[0], v1[0]);
     bytes[0] += 1;
     assert!(matches!(

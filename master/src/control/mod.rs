@@ -360,6 +360,8 @@ impl Controller {
                 self.history
                     .record(self.seq, Point3::from(target.translation.vector));
                 Some(Command {
+                    // Stamped by the network side's publisher: the session is the link's.
+                    session: teleop_protocol::SessionId::NONE,
                     seq: self.seq,
                     sent_ns: now_ns,
                     mode: self.config.mode,

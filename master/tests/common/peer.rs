@@ -10,11 +10,12 @@ use nalgebra::Vector3;
 use teleop_kinematics::baxter::{baxter_arm, joint_names, BaxterLengths, Side};
 use teleop_protocol::common::{JointInfo, Role, SlaveMode, Verdict};
 use teleop_protocol::keys::KeySpace;
-use teleop_protocol::link::{Link, LinkConfig, Received};
+use teleop_protocol::link::{Admission, Link, LinkConfig, Received, SessionGate};
 use teleop_protocol::mailbox::Mailbox;
 use teleop_protocol::master_to_slave::{Command, Probe};
 use teleop_protocol::slave_to_master::{ProbeReply, State, Welcome};
 use teleop_protocol::time::monotonic_ns;
+use teleop_protocol::{Hello, SessionId, SessionTag};
 
 #[derive(Debug, Clone)]
 pub struct PeerOptions {
@@ -34,6 +35,23 @@ pub struct PeerReport {
     pub max_error_m: f64,
     pub last_operator_present: Option<bool>,
     pub probes_answered: u64,
+}
+
+/// The session this stand-in grants every master (a real slave draws a new one per grant).
+pub const SESSION: SessionId = SessionId([0x42; 16]);
+/// Its public tag, carried by the stand-in's states and probe replies.
+pub const TAG: SessionTag = SessionTag(0x42);
+
+/// Grants every hello [`SESSION`] with [`TAG`].
+pub struct FixedGrant;
+
+impl SessionGate for FixedGrant {
+    fn admit(&self, _hello: &Hello) -> Admission {
+        Admission::Granted {
+            session: SESSION,
+            tag: TAG,
+        }
+    }
 }
 
 pub fn welcome(side: Side) -> Welcome {
@@ -59,6 +77,10 @@ pub fn welcome(side: Side) -> Welcome {
                 max_velocity_rad_s: v[i],
             })
             .collect(),
+        session: SessionId::NONE,
+        session_tag: SessionTag::NONE,
+        holder_software: String::new(),
+        holder_zid: String::new(),
     }
 }
 
@@ -71,7 +93,7 @@ pub async fn run_peer(opts: PeerOptions, stop: Arc<AtomicBool>) -> PeerReport {
     .await
     .unwrap();
     let _hs = link
-        .serve_handshake(&keys, welcome(opts.welcome_side))
+        .serve_handshake(&keys, welcome(opts.welcome_side), FixedGrant)
         .await
         .unwrap();
     let _alive = link.declare_alive(&keys, Role::Slave).await.unwrap();
@@ -101,7 +123,11 @@ pub async fn run_peer(opts: PeerOptions, stop: Arc<AtomicBool>) -> PeerReport {
     while !stop.load(Ordering::Relaxed) {
         interval.tick().await;
         while let Ok(p) = prx.try_recv() {
+            if p.msg.session != SESSION {
+                continue;
+            }
             let _ = replies.put(&ProbeReply {
+                session_tag: TAG,
                 seq: p.msg.seq,
                 echo_sent_ns: p.msg.sent_ns,
                 recv_ns: p.recv_ns,
@@ -112,6 +138,9 @@ pub async fn run_peer(opts: PeerOptions, stop: Arc<AtomicBool>) -> PeerReport {
         let Some(Received { msg: cmd, recv_ns }) = commands.latest() else {
             continue;
         };
+        if cmd.session != SESSION {
+            continue;
+        }
         if cmd.seq != last_cmd_seq {
             report.commands_seen += 1;
             last_cmd_seq = cmd.seq;
@@ -139,6 +168,7 @@ pub async fn run_peer(opts: PeerOptions, stop: Arc<AtomicBool>) -> PeerReport {
         }
         seq += 1;
         let mut s = State {
+            session_tag: TAG,
             seq,
             echo_seq: cmd.seq,
             echo_sent_ns: cmd.sent_ns,

@@ -38,6 +38,8 @@ pub enum MessageKind {
     Probe = 4,
     /// [`crate::ProbeReply`], slave → master (tag 5).
     ProbeReply = 5,
+    /// [`crate::Release`], master → slave (tag 6).
+    Release = 6,
 }
 
 impl MessageKind {
@@ -50,6 +52,7 @@ impl MessageKind {
             3 => MessageKind::Welcome,
             4 => MessageKind::Probe,
             5 => MessageKind::ProbeReply,
+            6 => MessageKind::Release,
             _ => return None,
         })
     }
@@ -70,7 +73,7 @@ pub struct Header {
     pub kind_tag: u32,
 }
 
-/// A message with a wire form. Implemented by the six protocol messages.
+/// A message with a wire form. Implemented by the seven protocol messages.
 pub trait WireMessage: Sized {
     /// The header tag of this message.
     const KIND: MessageKind;

@@ -2,10 +2,11 @@
 
 use super::*;
 use crate::common::*;
-use crate::{Command, Hello, Probe, ProbeReply, State, Welcome};
+use crate::{Command, Hello, Probe, ProbeReply, Release, State, Welcome};
 
 fn command() -> Command {
     Command {
+        session: SessionId([9; 16]),
         seq: 42,
         sent_ns: 1_000_000,
         mode: ControlMode::TaskSpace,
@@ -24,6 +25,7 @@ fn command() -> Command {
 
 fn state() -> State {
     State {
+        session_tag: SessionTag(11),
         seq: 7,
         echo_seq: 42,
         echo_sent_ns: 1_000_000,
@@ -40,6 +42,7 @@ fn state() -> State {
             stale: 1,
             reordered: 2,
             invalid: 3,
+            foreign: 4,
         },
     }
 }
@@ -50,6 +53,8 @@ fn enc<M: WireMessage>(m: &M) -> Vec<u8> {
 
 /// Offset of the body: this build's header is 2 bytes.
 const BODY: usize = 2;
+/// Where a command's fields after its 16-byte session start.
+const CMD: usize = BODY + 16;
 
 #[test]
 fn header_is_version_then_kind() {
@@ -79,18 +84,18 @@ fn empty_input_is_truncated_version() {
 
 #[test]
 fn other_version_is_rejected_before_the_body() {
-    // Version 2 followed by garbage: the body is never read.
-    let err = decode::<Command>(&[2, 0xff, 0xff]).unwrap_err();
+    // Version 3 followed by garbage: the body is never read.
+    let err = decode::<Command>(&[3, 0xff, 0xff]).unwrap_err();
     assert_eq!(
         err,
         DecodeError::VersionMismatch {
             ours: PROTOCOL_VERSION,
-            theirs: 2
+            theirs: 3
         }
     );
     let text = err.to_string();
     assert!(
-        text.contains("ours is 1") && text.contains("peer's is 2"),
+        text.contains("ours is 2") && text.contains("peer's is 3"),
         "{text}"
     );
     // A multi-byte version varint (300 = 0xac 0x02).
@@ -122,7 +127,7 @@ fn wrong_message_kind_is_named() {
         })
     );
     assert_eq!(
-        decode::<Command>(&[1, 77]),
+        decode::<Command>(&[PROTOCOL_VERSION as u8, 77]),
         Err(DecodeError::WrongMessage {
             expected: MessageKind::Command,
             found: 77
@@ -157,10 +162,15 @@ fn every_truncation_is_an_error_naming_a_field() {
     check::<Command>(&enc(&command()));
     check::<State>(&enc(&state()));
     check::<Probe>(&enc(&Probe {
+        session: SessionId([1; 16]),
         seq: 300,
         sent_ns: 1 << 40,
     }));
+    check::<Release>(&enc(&Release {
+        session: SessionId([1; 16]),
+    }));
     check::<ProbeReply>(&enc(&ProbeReply {
+        session_tag: SessionTag(300),
         seq: 1,
         echo_sent_ns: 2,
         recv_ns: 3,
@@ -173,9 +183,10 @@ fn every_truncation_is_an_error_naming_a_field() {
 #[test]
 fn truncation_names_the_field() {
     let bytes = enc(&command());
-    // seq=42 (1 byte), sent_ns=1e6 (3 bytes), mode (1 byte): the pose starts at BODY + 5.
+    // session (16 bytes), seq=42 (1 byte), sent_ns=1e6 (3 bytes), mode (1 byte): the pose
+    // starts at CMD + 5.
     assert_eq!(
-        decode::<Command>(&bytes[..BODY + 5 + 3]),
+        decode::<Command>(&bytes[..CMD + 5 + 3]),
         Err(DecodeError::Truncated {
             field: "Command.pose.position_m"
         })
@@ -186,7 +197,7 @@ fn truncation_names_the_field() {
 fn unknown_enum_tags_are_named() {
     let mut bytes = enc(&command());
     // Command.mode is after seq (1 byte) and sent_ns (3 bytes).
-    bytes[BODY + 4] = 2;
+    bytes[CMD + 4] = 2;
     assert_eq!(
         decode::<Command>(&bytes),
         Err(DecodeError::UnknownTag {
@@ -197,9 +208,9 @@ fn unknown_enum_tags_are_named() {
 
     let bytes = enc(&state());
     let n = bytes.len();
-    // The tail is mode, fault, then three one-byte counters.
+    // The tail is mode, fault, then four one-byte counters.
     let mut b = bytes.clone();
-    b[n - 5] = 4;
+    b[n - 6] = 4;
     assert_eq!(
         decode::<State>(&b),
         Err(DecodeError::UnknownTag {
@@ -208,7 +219,7 @@ fn unknown_enum_tags_are_named() {
         })
     );
     let mut b = bytes.clone();
-    b[n - 4] = 10;
+    b[n - 5] = 10;
     assert_eq!(
         decode::<State>(&b),
         Err(DecodeError::UnknownTag {
@@ -255,14 +266,19 @@ fn bad_bool_is_named() {
 #[test]
 fn non_canonical_and_overlong_varints_are_rejected() {
     // seq = 0 written as two bytes 0x80 0x00.
-    let mut bytes = enc(&Probe { seq: 0, sent_ns: 5 });
-    bytes.splice(BODY..BODY + 1, [0x80, 0x00]);
+    let mut bytes = enc(&Probe {
+        seq: 0,
+        sent_ns: 5,
+        ..Probe::default()
+    });
+    bytes.splice(BODY + 16..BODY + 17, [0x80, 0x00]);
     assert_eq!(
         decode::<Probe>(&bytes),
         Err(DecodeError::BadVarint { field: "Probe.seq" })
     );
     // Eleven continuation bytes.
-    let mut bytes = vec![1, MessageKind::Probe as u8];
+    let mut bytes = vec![PROTOCOL_VERSION as u8, MessageKind::Probe as u8];
+    bytes.extend_from_slice(&[0; 16]);
     bytes.extend_from_slice(&[0xff; 10]);
     bytes.push(0x01);
     assert_eq!(
@@ -270,7 +286,8 @@ fn non_canonical_and_overlong_varints_are_rejected() {
         Err(DecodeError::BadVarint { field: "Probe.seq" })
     );
     // The 10th byte may only carry the top bit of a u64.
-    let mut bytes = vec![1, MessageKind::Probe as u8];
+    let mut bytes = vec![PROTOCOL_VERSION as u8, MessageKind::Probe as u8];
+    bytes.extend_from_slice(&[0; 16]);
     bytes.extend_from_slice(&[0xff; 9]);
     bytes.push(0x02);
     assert_eq!(
@@ -279,6 +296,7 @@ fn non_canonical_and_overlong_varints_are_rejected() {
     );
     // u64::MAX itself round-trips.
     let p = Probe {
+        session: SessionId([0xff; 16]),
         seq: u64::MAX,
         sent_ns: u64::MAX,
     };
@@ -317,7 +335,7 @@ fn non_finite_floats_are_rejected_both_ways() {
 
     // Put +inf into position_m[1] of valid bytes.
     let mut bytes = enc(&command());
-    let at = BODY + 5 + 8;
+    let at = CMD + 5 + 8;
     bytes[at..at + 8].copy_from_slice(&f64::INFINITY.to_le_bytes());
     assert_eq!(
         decode::<Command>(&bytes),
@@ -371,7 +389,7 @@ fn out_of_range_values_are_rejected_both_ways() {
     ));
     // A non-unit quaternion in otherwise valid bytes.
     let mut bytes = enc(&command());
-    let at = BODY + 5 + 24;
+    let at = CMD + 5 + 24;
     bytes[at..at + 8].copy_from_slice(&2.0f64.to_le_bytes());
     let err = decode::<Command>(&bytes).unwrap_err();
     assert!(
@@ -421,6 +439,8 @@ fn hello() -> Hello {
         robot: "baxter".into(),
         arm: "left".into(),
         software_version: "0.1.0".into(),
+        software_name: "teleop-master".into(),
+        zid: "a1b2".into(),
     }
 }
 
@@ -445,6 +465,10 @@ fn welcome() -> Welcome {
                 max_velocity_rad_s: 1.5,
             },
         ],
+        session: SessionId([3; 16]),
+        session_tag: SessionTag(77),
+        holder_software: String::new(),
+        holder_zid: String::new(),
     }
 }
 
@@ -470,7 +494,16 @@ fn strings_and_lists_have_limits_and_must_be_utf8() {
         }))
     ));
     // A huge length prefix is rejected before anything is allocated.
-    let bytes = [1, MessageKind::Hello as u8, 0, 0xff, 0xff, 0xff, 0xff, 0x0f];
+    let bytes = [
+        PROTOCOL_VERSION as u8,
+        MessageKind::Hello as u8,
+        0,
+        0xff,
+        0xff,
+        0xff,
+        0xff,
+        0x0f,
+    ];
     assert!(matches!(
         decode::<Hello>(&bytes),
         Err(DecodeError::Invalid(ValueError::TooLong {
@@ -504,8 +537,9 @@ fn small_buffers_are_an_error_not_a_panic() {
     assert_eq!(encode(&c, &mut buf).unwrap(), &full[..]);
 }
 
-// The buffer bounds themselves fit the 200-byte budget (checked at compile time).
-const _: () = assert!(Command::MAX_ENCODED_LEN <= 200 && State::MAX_ENCODED_LEN <= 200);
+// The buffer bounds themselves fit the 224-byte budget (checked at compile time): one small
+// datagram each, whatever the values.
+const _: () = assert!(Command::MAX_ENCODED_LEN <= 224 && State::MAX_ENCODED_LEN <= 224);
 
 #[test]
 fn worst_case_sizes_fit_the_budget() {
@@ -514,7 +548,7 @@ fn worst_case_sizes_fit_the_budget() {
     c.sent_ns = u64::MAX;
     c.engage_epoch = u32::MAX;
     let n = enc(&c).len();
-    assert!(n <= 200, "Command worst case {n} bytes");
+    assert!(n <= 150, "Command worst case {n} bytes");
     assert!(n <= Command::MAX_ENCODED_LEN);
     let mut s = state();
     s.seq = u64::MAX;
@@ -527,9 +561,11 @@ fn worst_case_sizes_fit_the_budget() {
         stale: u32::MAX,
         reordered: u32::MAX,
         invalid: u32::MAX,
+        foreign: u32::MAX,
     };
+    s.session_tag = SessionTag(u64::MAX);
     let n = enc(&s).len();
-    assert!(n <= 200, "State worst case {n} bytes");
+    assert!(n <= 212, "State worst case {n} bytes");
     assert!(n <= State::MAX_ENCODED_LEN);
     let mut w = welcome();
     w.robot = "r".repeat(MAX_NAME_LEN);

@@ -57,6 +57,11 @@ impl<'a> Writer<'a> {
         self.put(field, &tmp[..n])
     }
 
+    /// A fixed-size byte array, as is (postcard's `[u8; N]`: no length prefix).
+    pub fn bytes(&mut self, field: &'static str, bytes: &[u8]) -> Result<(), EncodeError> {
+        self.put(field, bytes)
+    }
+
     /// A bool as one byte, 0 or 1.
     #[inline]
     pub fn bool(&mut self, field: &'static str, value: bool) -> Result<(), EncodeError> {
@@ -266,6 +271,11 @@ impl<'a> Reader<'a> {
             *slot = self.f32(field, Some(i))?;
         }
         Ok(out)
+    }
+
+    /// A fixed-size byte array (no length prefix).
+    pub fn bytes<const N: usize>(&mut self, field: &'static str) -> Result<[u8; N], DecodeError> {
+        self.take::<N>(field)
     }
 
     /// A list length of at most `max`.

@@ -148,9 +148,11 @@ async fn set_up(pinger: &Link, ponger: &Link) -> Result<Arms, LinkError> {
     let typical_probe = Probe {
         seq: 1_000,
         sent_ns: 10_000_000_000,
+        ..Probe::default()
     };
     let ping_bytes = encode_to_vec(&typical_probe)?.len();
     let pong_bytes = encode_to_vec(&ProbeReply {
+        session_tag: crate::SessionTag(u64::MAX / 3),
         seq: 1_000,
         echo_sent_ns: 10_000_000_000,
         recv_ns: 10_000_000_000,
@@ -193,7 +195,10 @@ async fn set_up(pinger: &Link, ponger: &Link) -> Result<Arms, LinkError> {
     let raw_ping = control_publisher(pinger, raw_ping_key).await?;
 
     // Probe arm: the protocol's own path.
-    let responder = ponger.serve_probes(&keys).await?;
+    // A bare link benchmark: every probe is answered, outside any session.
+    let responder = ponger
+        .serve_probes(&keys, |_| Some(crate::SessionTag::NONE))
+        .await?;
     let probe_sub = pinger.subscribe::<ProbeReply>(&keys.probe_reply()).await?;
     let probe_pongs = Arc::clone(probe_sub.mailbox());
     let probe_ping = pinger.publisher::<Probe>(&keys.probe()).await?;
@@ -300,7 +305,15 @@ fn ping_probe(arms: &Arms, arm: &mut Arm, n: usize, cfg: &PingPongConfig, record
         arm.seq += 1;
         let seq = arm.seq;
         let sent_ns = monotonic_ns();
-        if arms.probe_ping.put(&Probe { seq, sent_ns }).is_err() {
+        if arms
+            .probe_ping
+            .put(&Probe {
+                seq,
+                sent_ns,
+                ..Probe::default()
+            })
+            .is_err()
+        {
             arm.lost += u64::from(record);
             continue;
         }

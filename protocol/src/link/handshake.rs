@@ -6,10 +6,16 @@
 //! [`HandshakeError::VersionMismatch`] naming both versions, and the slave records the
 //! rejection (with the same two versions) as a [`HandshakeEvent`]. No motion before an
 //! accepted handshake: the slave's control reads [`HandshakeServer::accepted`].
+//!
+//! Who gets the arm is not this module's decision: a hello that passes the protocol's checks
+//! (version, role, robot, arm) goes to the slave's [`SessionGate`], which grants a new
+//! session ([`Admission::Granted`], a fresh [`SessionId`] in the `Welcome`) or names the
+//! master that holds it ([`Admission::Busy`]). A master takes the first answer to its hello
+//! and counts any further one ([`Link::extra_welcomes`]) without acting on it.
 
 use super::{Link, LinkError};
 use crate::codec::{decode, encode_to_vec, DecodeError};
-use crate::common::{Role, Verdict};
+use crate::common::{Role, SessionId, SessionTag, Verdict};
 use crate::keys::KeySpace;
 use crate::{Hello, Welcome, PROTOCOL_VERSION};
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -35,6 +41,14 @@ pub enum HandshakeError {
         key: String,
         /// The timeout.
         timeout_ms: u64,
+    },
+    /// Another master holds the slave's session and is still there.
+    #[error("the slave is busy: {software} (zenoh id {zid}) holds the session")]
+    Busy {
+        /// The holder's program.
+        software: String,
+        /// The holder's zenoh id.
+        zid: String,
     },
     /// The slave refused the hello.
     #[error("the slave ({robot}/{arm}) rejected the hello: {verdict:?}")]
@@ -72,11 +86,63 @@ pub enum HandshakeError {
     Link(#[from] LinkError),
 }
 
+/// The slave's decision on a hello that passed the protocol's checks.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Admission {
+    /// A new session for this master.
+    Granted {
+        /// The capability its commands must carry.
+        session: SessionId,
+        /// The public tag its states will carry.
+        tag: SessionTag,
+    },
+    /// Another master holds the session.
+    Busy {
+        /// The holder's program.
+        software: String,
+        /// The holder's zenoh id.
+        zid: String,
+    },
+}
+
+/// Decides who holds the slave (implemented by the slave; called from a tokio task, one
+/// hello at a time).
+pub trait SessionGate: Send + Sync + 'static {
+    /// The decision on `hello`, which already passed version, role, robot and arm.
+    fn admit(&self, hello: &Hello) -> Admission;
+}
+
+impl<T: SessionGate + ?Sized> SessionGate for Arc<T> {
+    fn admit(&self, hello: &Hello) -> Admission {
+        (**self).admit(hello)
+    }
+}
+
+/// A gate that grants every hello a new session (tests and tools that stand in for a slave).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct GrantAll;
+
+impl SessionGate for GrantAll {
+    fn admit(&self, _hello: &Hello) -> Admission {
+        Admission::Granted {
+            session: SessionId::NONE,
+            tag: SessionTag::NONE,
+        }
+    }
+}
+
 /// What the slave's handshake server saw.
 #[derive(Debug, Clone, PartialEq)]
 pub enum HandshakeEvent {
     /// A hello was accepted.
     Accepted(Hello),
+    /// A valid hello was answered `Busy`: another master holds the session.
+    Busy {
+        /// The hello.
+        hello: Hello,
+        /// The holder's zenoh id.
+        holder_zid: String,
+    },
     /// A hello was rejected.
     Rejected {
         /// The verdict sent back.
@@ -95,6 +161,7 @@ pub const HELLO_ATTEMPT: Duration = Duration::from_millis(500);
 struct ServerState {
     accepted: AtomicU64,
     rejected: AtomicU64,
+    busy: AtomicU64,
     last: Mutex<Option<HandshakeEvent>>,
 }
 
@@ -117,9 +184,14 @@ impl HandshakeServer {
         self.state.accepted.load(Ordering::Acquire)
     }
 
-    /// How many hellos were rejected.
+    /// How many hellos were rejected (busy ones not included).
     pub fn rejected(&self) -> u64 {
         self.state.rejected.load(Ordering::Acquire)
+    }
+
+    /// How many valid hellos were answered `Busy`.
+    pub fn busy(&self) -> u64 {
+        self.state.busy.load(Ordering::Acquire)
     }
 
     /// The most recent event.
@@ -164,13 +236,14 @@ fn judge(keys: &KeySpace, payload: &[u8]) -> HandshakeEvent {
 }
 
 impl Link {
-    /// Starts answering hellos on `keys.hello()` with `welcome` (its `verdict` is filled in
-    /// for each hello). Needs a tokio runtime: answers are sent from a task, never from
-    /// zenoh's callback.
-    pub async fn serve_handshake(
+    /// Starts answering hellos on `keys.hello()` with `welcome` (its `verdict`, session and
+    /// holder fields are filled in for each hello; `gate` decides on the valid ones). Needs
+    /// a tokio runtime: answers are sent from a task, never from zenoh's callback.
+    pub async fn serve_handshake<G: SessionGate>(
         &self,
         keys: &KeySpace,
         welcome: Welcome,
+        gate: G,
     ) -> Result<HandshakeServer, LinkError> {
         let key = keys.hello();
         let queryable = self
@@ -191,17 +264,52 @@ impl Link {
                     .payload()
                     .map(|p| p.to_bytes().into_owned())
                     .unwrap_or_default();
-                let event = judge(&keys, &payload);
+                let mut event = judge(&keys, &payload);
+                let mut answer = Welcome {
+                    session: SessionId::NONE,
+                    session_tag: SessionTag::NONE,
+                    holder_software: String::new(),
+                    holder_zid: String::new(),
+                    ..welcome.clone()
+                };
+                if let HandshakeEvent::Accepted(hello) = &event {
+                    match gate.admit(hello) {
+                        Admission::Granted { session, tag } => {
+                            answer.session = session;
+                            answer.session_tag = tag;
+                        }
+                        Admission::Busy { software, zid } => {
+                            event = HandshakeEvent::Busy {
+                                hello: hello.clone(),
+                                holder_zid: zid.clone(),
+                            };
+                            answer.holder_software = software;
+                            answer.holder_zid = zid;
+                        }
+                    }
+                }
                 let verdict = match &event {
                     HandshakeEvent::Accepted(hello) => {
                         tracing::info!(
                             robot = %hello.robot,
                             arm = %hello.arm,
-                            software = %hello.software_version,
-                            "handshake accepted"
+                            software = %hello.software_name,
+                            version = %hello.software_version,
+                            zid = %hello.zid,
+                            "handshake accepted: a new session"
                         );
                         task_state.accepted.fetch_add(1, Ordering::AcqRel);
                         Verdict::Accepted
+                    }
+                    HandshakeEvent::Busy { hello, holder_zid } => {
+                        tracing::warn!(
+                            software = %hello.software_name,
+                            zid = %hello.zid,
+                            holder = %holder_zid,
+                            "hello answered busy: another master holds the session"
+                        );
+                        task_state.busy.fetch_add(1, Ordering::AcqRel);
+                        Verdict::Busy
                     }
                     HandshakeEvent::Rejected { verdict, error, .. } => {
                         match error {
@@ -216,10 +324,7 @@ impl Link {
                     .last
                     .lock()
                     .unwrap_or_else(|poisoned| poisoned.into_inner()) = Some(event);
-                let answer = Welcome {
-                    verdict,
-                    ..welcome.clone()
-                };
+                answer.verdict = verdict;
                 match encode_to_vec(&answer) {
                     Ok(bytes) => {
                         if let Err(e) = query.reply(query.key_expr().clone(), bytes).await {
@@ -275,7 +380,18 @@ impl Link {
                     reason: e.to_string(),
                 })?;
             match tokio::time::timeout(attempt, replies.recv_async()).await {
-                Ok(Ok(reply)) => break reply,
+                Ok(Ok(reply)) => {
+                    // Any further answer to this hello is another peer on `hello`: counted
+                    // and ignored (only the slave may answer there where the ACL is on).
+                    let extra = std::sync::Arc::clone(&self.extra_welcomes);
+                    tokio::spawn(async move {
+                        while replies.recv_async().await.is_ok() {
+                            extra.fetch_add(1, Ordering::AcqRel);
+                            tracing::warn!("a second answer to the hello was ignored");
+                        }
+                    });
+                    break reply;
+                }
                 // The query ended without a reply, or the attempt timed out: retry after a
                 // short pause so that an absent slave is not flooded.
                 _ => tokio::time::sleep(Duration::from_millis(20).min(attempt)).await,
@@ -299,6 +415,12 @@ impl Link {
                 robot: welcome.robot,
                 arm: welcome.arm,
                 expected: format!("{}/{}", keys.robot(), keys.arm()),
+            });
+        }
+        if welcome.verdict == Verdict::Busy {
+            return Err(HandshakeError::Busy {
+                software: welcome.holder_software,
+                zid: welcome.holder_zid,
             });
         }
         if welcome.verdict != Verdict::Accepted {
@@ -327,6 +449,8 @@ mod tests {
             robot: "baxter".into(),
             arm: "left".into(),
             software_version: "t".into(),
+            software_name: "teleop-master".into(),
+            zid: "a1".into(),
         }
     }
 
@@ -335,18 +459,18 @@ mod tests {
         let keys = KeySpace::new("baxter", "left").unwrap();
         let ok = encode_to_vec(&hello()).unwrap();
         assert!(matches!(judge(&keys, &ok), HandshakeEvent::Accepted(_)));
-        let mut v2 = ok.clone();
-        v2[0] = 2;
-        match judge(&keys, &v2) {
+        let mut v1 = ok.clone();
+        v1[0] = 1;
+        match judge(&keys, &v1) {
             HandshakeEvent::Rejected {
                 verdict: Verdict::VersionMismatch,
-                error: Some(DecodeError::VersionMismatch { ours: 1, theirs: 2 }),
+                error: Some(DecodeError::VersionMismatch { ours: 2, theirs: 1 }),
                 ..
             } => {}
             other => panic!("{other:?}"),
         }
         assert!(matches!(
-            judge(&keys, &[1, 2, 0xff]),
+            judge(&keys, &[PROTOCOL_VERSION as u8, 2, 0xff]),
             HandshakeEvent::Rejected {
                 verdict: Verdict::Malformed,
                 ..

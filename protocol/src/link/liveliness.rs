@@ -1,4 +1,6 @@
-//! Liveliness: each side declares a token under `alive/<role>`, and watches the other's.
+//! Liveliness: the slave declares `alive/slave`, each master `alive/master/<its zenoh id>`;
+//! the master watches the slave's token ([`PeerWatcher`]), the slave every master's
+//! ([`MasterWatcher`]), so that it knows whether the one holding its session is still there.
 //!
 //! A token vanishes at once when its session closes cleanly and after the link lease when
 //! the peer crashes or the network breaks ([`super::LinkConfig::lease_ms`]). Losing the
@@ -102,13 +104,17 @@ impl PeerWatcher {
 }
 
 impl Link {
-    /// Declares this side's liveliness token, `alive/<role>`.
+    /// Declares this side's liveliness token: `alive/slave`, or `alive/master/<zid>` with
+    /// this session's zenoh id.
     pub async fn declare_alive(
         &self,
         keys: &KeySpace,
         role: Role,
     ) -> Result<AliveToken, LinkError> {
-        let key = keys.alive(role);
+        let key = match role {
+            Role::Slave => keys.alive(role),
+            Role::Master => keys.alive_master(&self.zid())?,
+        };
         let token = self
             .session()
             .liveliness()
@@ -158,6 +164,84 @@ impl Link {
             _subscriber: subscriber,
             presence,
             changes: rx,
+        })
+    }
+}
+
+/// Every master token seen: zenoh id → present now. Updated from zenoh's callback; read by
+/// the slave's network task (never by its control thread).
+#[derive(Debug)]
+pub struct MasterWatcher {
+    _subscriber: zenoh::pubsub::Subscriber<()>,
+    masters: Arc<std::sync::Mutex<std::collections::HashMap<String, bool>>>,
+}
+
+impl MasterWatcher {
+    /// Whether the token of the master `zid` is present.
+    pub fn is_alive(&self, zid: &str) -> bool {
+        self.masters
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .get(zid)
+            .copied()
+            .unwrap_or(false)
+    }
+
+    /// Whether the token of `zid` was ever seen (present or gone).
+    pub fn was_seen(&self, zid: &str) -> bool {
+        self.masters
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .contains_key(zid)
+    }
+
+    /// How many master tokens are present.
+    pub fn alive_count(&self) -> usize {
+        self.masters
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .values()
+            .filter(|a| **a)
+            .count()
+    }
+}
+
+impl Link {
+    /// Watches every master's token under `alive/master/*` (history on).
+    pub async fn watch_masters(&self, keys: &KeySpace) -> Result<MasterWatcher, LinkError> {
+        let key = keys.alive_masters();
+        let masters: Arc<std::sync::Mutex<std::collections::HashMap<String, bool>>> =
+            Arc::default();
+        let cb_masters = Arc::clone(&masters);
+        let subscriber = self
+            .session()
+            .liveliness()
+            .declare_subscriber(key.clone())
+            .history(true)
+            .callback(move |sample| {
+                let Some(zid) = sample.key_expr().as_str().rsplit('/').next() else {
+                    return;
+                };
+                let alive = sample.kind() == SampleKind::Put;
+                if alive {
+                    tracing::info!(zid, "master token appeared");
+                } else {
+                    tracing::warn!(zid, "master token lost");
+                }
+                cb_masters
+                    .lock()
+                    .unwrap_or_else(|p| p.into_inner())
+                    .insert(zid.to_owned(), alive);
+            })
+            .await
+            .map_err(|e| LinkError::Declare {
+                what: "liveliness subscriber",
+                key: key.clone(),
+                reason: e.to_string(),
+            })?;
+        Ok(MasterWatcher {
+            _subscriber: subscriber,
+            masters,
         })
     }
 }

@@ -33,8 +33,11 @@ mod liveliness;
 mod probe;
 mod pubsub;
 
-pub use handshake::{HandshakeError, HandshakeEvent, HandshakeServer, HELLO_ATTEMPT};
-pub use liveliness::{AliveToken, PeerPresence, PeerWatcher};
+pub use handshake::{
+    Admission, GrantAll, HandshakeError, HandshakeEvent, HandshakeServer, SessionGate,
+    HELLO_ATTEMPT,
+};
+pub use liveliness::{AliveToken, MasterWatcher, PeerPresence, PeerWatcher};
 pub use probe::ProbeResponder;
 pub use pubsub::{Received, SubscriberCounts, TypedPublisher, TypedSubscriber};
 
@@ -228,6 +231,7 @@ pub enum LinkError {
 #[derive(Debug, Clone)]
 pub struct Link {
     session: zenoh::Session,
+    extra_welcomes: std::sync::Arc<std::sync::atomic::AtomicU64>,
 }
 
 impl Link {
@@ -238,7 +242,22 @@ impl Link {
             reason: e.to_string(),
         })?;
         tracing::debug!(zid = %session.zid(), "zenoh session open");
-        Ok(Link { session })
+        Ok(Link {
+            session,
+            extra_welcomes: Default::default(),
+        })
+    }
+
+    /// This session's zenoh id, as zenoh prints it (the master's hello carries it).
+    pub fn zid(&self) -> String {
+        self.session.zid().to_string()
+    }
+
+    /// Answers to this side's hellos beyond the first of each (another peer answering on
+    /// `hello`), ignored.
+    pub fn extra_welcomes(&self) -> u64 {
+        self.extra_welcomes
+            .load(std::sync::atomic::Ordering::Acquire)
     }
 
     /// The underlying session, for what this module does not wrap.

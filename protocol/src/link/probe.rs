@@ -8,7 +8,7 @@ use super::{Link, LinkError, TypedPublisher};
 use crate::codec::decode;
 use crate::keys::KeySpace;
 use crate::time::monotonic_ns;
-use crate::{Probe, ProbeReply};
+use crate::{Probe, ProbeReply, SessionTag};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
@@ -16,10 +16,13 @@ use std::sync::Arc;
 struct ProbeCounts {
     answered: AtomicU64,
     invalid: AtomicU64,
+    refused: AtomicU64,
+    last_invalid_log_ns: AtomicU64,
 }
 
-/// Answers every [`Probe`] on `probe` with a [`ProbeReply`] on `probe_reply`; dropping it
-/// stops answering.
+/// Answers each [`Probe`] on `probe` that its gate admits with a [`ProbeReply`] on
+/// `probe_reply`; dropping it stops answering. Malformed probes are dropped, counted and
+/// logged (at most once a second); probes the gate refuses are counted and not answered.
 #[derive(Debug)]
 pub struct ProbeResponder {
     _subscriber: zenoh::pubsub::Subscriber<()>,
@@ -36,11 +39,25 @@ impl ProbeResponder {
     pub fn invalid(&self) -> u64 {
         self.counts.invalid.load(Ordering::Relaxed)
     }
+
+    /// Probes the gate refused (another session's), not answered.
+    pub fn refused(&self) -> u64 {
+        self.counts.refused.load(Ordering::Relaxed)
+    }
 }
 
 impl Link {
-    /// Starts answering probes of `keys`.
-    pub async fn serve_probes(&self, keys: &KeySpace) -> Result<ProbeResponder, LinkError> {
+    /// Starts answering probes of `keys`. `gate` decides from zenoh's callback (so it must
+    /// not block) whether a probe is answered, and with which session tag: the slave answers
+    /// only its current session's probes; a bare link benchmark answers all.
+    pub async fn serve_probes<G>(
+        &self,
+        keys: &KeySpace,
+        gate: G,
+    ) -> Result<ProbeResponder, LinkError>
+    where
+        G: Fn(&Probe) -> Option<SessionTag> + Send + Sync + 'static,
+    {
         let replies: Arc<TypedPublisher<ProbeReply>> =
             Arc::new(self.publisher(&keys.probe_reply()).await?);
         let counts = Arc::new(ProbeCounts::default());
@@ -51,17 +68,38 @@ impl Link {
             .declare_subscriber(key.clone())
             .callback(move |sample| {
                 let recv_ns = monotonic_ns();
-                let answered = decode::<Probe>(&sample.payload().to_bytes()).map(|probe| {
-                    replies.put(&ProbeReply {
-                        seq: probe.seq,
-                        echo_sent_ns: probe.sent_ns,
-                        recv_ns,
-                        sent_ns: monotonic_ns(),
-                    })
+                let probe = match decode::<Probe>(&sample.payload().to_bytes()) {
+                    Ok(p) => p,
+                    Err(e) => {
+                        cb_counts.invalid.fetch_add(1, Ordering::Relaxed);
+                        let last = cb_counts.last_invalid_log_ns.load(Ordering::Relaxed);
+                        if last == 0 || recv_ns.saturating_sub(last) >= 1_000_000_000 {
+                            cb_counts
+                                .last_invalid_log_ns
+                                .store(recv_ns.max(1), Ordering::Relaxed);
+                            tracing::warn!(
+                                error = %e,
+                                total = cb_counts.invalid.load(Ordering::Relaxed),
+                                "malformed probe dropped"
+                            );
+                        }
+                        return;
+                    }
+                };
+                let Some(session_tag) = gate(&probe) else {
+                    cb_counts.refused.fetch_add(1, Ordering::Relaxed);
+                    return;
+                };
+                let sent = replies.put(&ProbeReply {
+                    session_tag,
+                    seq: probe.seq,
+                    echo_sent_ns: probe.sent_ns,
+                    recv_ns,
+                    sent_ns: monotonic_ns(),
                 });
-                match answered {
-                    Ok(Ok(())) => cb_counts.answered.fetch_add(1, Ordering::Relaxed),
-                    _ => cb_counts.invalid.fetch_add(1, Ordering::Relaxed),
+                match sent {
+                    Ok(()) => cb_counts.answered.fetch_add(1, Ordering::Relaxed),
+                    Err(_) => cb_counts.invalid.fetch_add(1, Ordering::Relaxed),
                 };
             })
             .await

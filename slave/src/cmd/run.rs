@@ -12,7 +12,7 @@ use anyhow::{Context, Result};
 use clap::Args;
 use teleop_protocol::keys::KeySpace;
 use teleop_protocol::link::LinkConfig;
-use teleop_protocol::JointInfo;
+use teleop_protocol::{JointInfo, SlaveMode, State};
 use teleop_slave::arm::guard::{GuardLimits, TargetGuard};
 use teleop_slave::arm::kinematic::KinematicArm;
 use teleop_slave::arm::ros1::{CommandMode, Ros1Node};
@@ -20,6 +20,7 @@ use teleop_slave::arm::sim::{joint_names, ArmModel, ArmSide, SimArm};
 use teleop_slave::arm::{Arm, JOINTS};
 use teleop_slave::config::{RawConfig, SlaveConfig};
 use teleop_slave::control::Controller;
+use teleop_slave::fault_store::{FaultStore, Persisted};
 use teleop_slave::net::{NetConfig, Network};
 use teleop_slave::runtime::{run_control_loop, LoopConfig, Shared};
 
@@ -63,6 +64,12 @@ pub(crate) struct RunArgs {
     /// control ticks and targets, counters (overrides `[record] path`).
     #[arg(long, value_name = "FILE")]
     record: Option<PathBuf>,
+    /// State directory (created when missing): a fault the slave stopped in is kept here,
+    /// and a slave started on it starts in Fault until reset (SIGUSR1). Defaults to
+    /// `$STATE_DIRECTORY` (systemd's `StateDirectory=`); without either, faults are not kept
+    /// across restarts.
+    #[arg(long, value_name = "DIR")]
+    state_dir: Option<PathBuf>,
     /// `--arm ros1`: enable the robot's motors (`/robot/set_super_enable`) if they are off.
     /// Without it the slave refuses to start on a disabled robot. A stopped robot (e-stop) is
     /// never reset from here: reset it with the SDK's tools first.
@@ -186,8 +193,48 @@ fn joint_infos(side: ArmSide) -> Vec<JointInfo> {
         .collect()
 }
 
+fn open_state_dir(args: &RunArgs) -> Result<Option<FaultStore>> {
+    let dir = args
+        .state_dir
+        .clone()
+        .or_else(|| std::env::var_os("STATE_DIRECTORY").map(PathBuf::from));
+    let Some(dir) = dir else {
+        tracing::info!("no --state-dir: a fault is not kept across restarts");
+        return Ok(None);
+    };
+    let store = FaultStore::open(&dir)
+        .with_context(|| format!("state directory {} is not usable", dir.display()))?;
+    Ok(Some(store))
+}
+
+/// Keeps the fault file in step with the controller's mode: written when the slave is in
+/// Fault, removed once it has left it (a reset).
+fn persist_fault(store: &FaultStore, kept: &mut Option<teleop_protocol::FaultCode>, s: &State) {
+    let now = (s.mode == SlaveMode::Fault).then_some(s.fault);
+    if now == *kept {
+        return;
+    }
+    let result = match now {
+        Some(code) => store.save(code),
+        None => store.clear(),
+    };
+    match result {
+        Ok(()) => *kept = now,
+        Err(e) => {
+            tracing::error!(path = %store.path().display(), error = %e, "cannot update the fault file")
+        }
+    }
+}
+
 fn run_with(args: RunArgs, side: ArmSide, cfg: SlaveConfig) -> Result<()> {
     let shared = Arc::new(Shared::new());
+    shared
+        .sessions
+        .set_cmd_timeout_ns(cfg.control.cmd_timeout_ns);
+    let fault_store = open_state_dir(&args)?;
+    let persisted = fault_store
+        .as_ref()
+        .map_or(Persisted::Clear, FaultStore::load);
     // SIGUSR1 is the operator's explicit fault reset (`kill -USR1 <pid>`, or
     // `systemctl kill -s USR1 teleop-slave`): a Fault (e.g. a sustained tracking error) only
     // ever leaves to Holding through it, and engaging again still needs a new operator action.
@@ -254,7 +301,18 @@ fn run_with(args: RunArgs, side: ArmSide, cfg: SlaveConfig) -> Result<()> {
     );
 
     let (arm, ros1) = build_arm(&args, &cfg, runtime.handle())?;
-    let controller = Controller::new(cfg.control);
+    let mut kept_fault = None;
+    let controller = match persisted {
+        Persisted::Clear => Controller::new(cfg.control),
+        Persisted::Fault(code) => {
+            tracing::error!(
+                ?code,
+                "the slave stopped in a fault last time: starting in Fault until reset (SIGUSR1)"
+            );
+            kept_fault = Some(code);
+            Controller::new_in_fault(cfg.control, code)
+        }
+    };
     let loop_config = LoopConfig {
         rate_hz: cfg.rate_hz,
         realtime: cfg.realtime,
@@ -275,6 +333,12 @@ fn run_with(args: RunArgs, side: ArmSide, cfg: SlaveConfig) -> Result<()> {
         shared
             .decode_errors
             .store(network.decode_errors(), Ordering::Relaxed);
+        if let (Some(store), Some(s)) = (&fault_store, shared.states.load()) {
+            // The last state says Disabled after the stop; a fault before it stays recorded.
+            if s.mode != SlaveMode::Disabled || kept_fault.is_none() {
+                persist_fault(store, &mut kept_fault, &s);
+            }
+        }
         if let Some(d) = args.duration_s {
             if started.elapsed().as_secs_f64() >= d {
                 shared.stop.store(true, Ordering::Release);
@@ -349,7 +413,9 @@ fn status_line(shared: &Shared, network: &Network) {
         master = network.master_alive(),
         handshakes = network.handshakes(),
         commands = network.commands_received(),
+        busy_hellos = network.busy_hellos(),
         invalid = c.invalid,
+        foreign = c.foreign,
         reordered = c.reordered,
         stale = c.stale,
         tracking_error_mm = err_mm,

@@ -310,6 +310,9 @@ pub struct Controller {
     state_seq: u64,
     feedforward: Feedforward,
     delay_floor: DelayFloor,
+    /// Started in `Fault`: hold where the arm is at the first state read (there is no
+    /// earlier target).
+    hold_from_arm: bool,
 }
 
 impl Controller {
@@ -338,7 +341,9 @@ impl Controller {
             anchor: None,
             consumed_epoch: None,
             last_seen_epoch: None,
-            rearmed: true,
+            // A freshly started slave never engages on the first command: it needs an
+            // operator action it observed (release → press) in the current session.
+            rearmed: false,
             clutch_pending: false,
             refused_reported: false,
             tracking: TrackingMonitor::default(),
@@ -346,7 +351,18 @@ impl Controller {
             state_seq: 0,
             feedforward: Feedforward::default(),
             delay_floor: DelayFloor::new(DELAY_FLOOR_WINDOW_NS),
+            hold_from_arm: false,
         }
+    }
+
+    /// A controller that starts in `Fault` with `code`: a slave stopped in a fault starts in
+    /// it again until reset (the program persists the fault in its state directory).
+    pub fn new_in_fault(config: ControlConfig, code: FaultCode) -> Self {
+        let mut c = Self::new(config);
+        c.mode = SlaveMode::Fault;
+        c.fault = code;
+        c.hold_from_arm = true;
+        c
     }
 
     /// The settings.
@@ -385,11 +401,16 @@ impl Controller {
         self.q_target
     }
 
-    /// Forgets the command sequence (a new master session begins at seq 0).
+    /// A new master session began (or the last one ended): forget the command sequence, the
+    /// last command and every operator action seen, so that engaging needs a release → press
+    /// observed in the new session. An engaged arm holds at its next step (no fresh command).
     pub fn new_session(&mut self) {
         self.seq.reset();
         self.delay_floor.reset();
         self.last_cmd = None;
+        self.last_seen_epoch = None;
+        self.rearmed = false;
+        self.clutch_pending = false;
     }
 
     fn set_mode(&mut self, to: SlaveMode, reason: Reason, events: &mut Events) {
@@ -477,9 +498,15 @@ impl Controller {
             });
             return;
         }
-        // Operator actions that re-arm engagement after a disengage: a change of engage epoch
-        // (the master engaged anew) or the operator button seen released.
-        if !cmd.buttons.operator_present || Some(cmd.engage_epoch) != self.last_seen_epoch {
+        // Operator actions that re-arm engagement after a disengage: the operator button seen
+        // released, or a change of engage epoch after the session's first command (the master
+        // changes it only at a new press). The first command of a session sets the epoch and
+        // re-arms nothing.
+        if !cmd.buttons.operator_present
+            || self
+                .last_seen_epoch
+                .is_some_and(|seen| seen != cmd.engage_epoch)
+        {
             self.rearmed = true;
         }
         self.last_seen_epoch = Some(cmd.engage_epoch);
@@ -626,6 +653,13 @@ impl Controller {
                 events,
             };
         };
+
+        if self.hold_from_arm {
+            self.hold_from_arm = false;
+            self.q_target = arm.q_rad;
+            self.target_v = [0.0; JOINTS];
+            self.stopper = Stopper::new(arm.q_rad, [0.0; JOINTS]);
+        }
 
         // Faults the arm reports.
         if let Some(f) = input.arm_status.fault {

@@ -257,6 +257,7 @@ mod tests {
 
     fn cmd() -> Command {
         Command {
+            session: teleop_protocol::SessionId::NONE,
             seq: 1,
             sent_ns: 0,
             mode: ControlMode::TaskSpace,

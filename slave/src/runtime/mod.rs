@@ -29,6 +29,7 @@ use teleop_record::messages::{CommandRecord, SlaveTickRecord, StateRecord};
 use crate::arm::Arm;
 use crate::control::{Controller, Event, LinkStatus, ReceivedCommand, StepInput};
 use crate::net::CommandFilter;
+use crate::session::Sessions;
 
 /// Capacity of the event queue (events beyond it are counted and dropped).
 pub const EVENT_QUEUE_LEN: usize = 256;
@@ -40,12 +41,11 @@ pub struct Shared {
     pub commands: Arc<Mailbox<Received<Command>>>,
     /// Newest state, written by the control thread every tick.
     pub states: Mailbox<State>,
-    /// A master completed the handshake.
-    pub handshake_ok: AtomicBool,
-    /// The master's liveliness token is present.
+    /// Who holds the slave: the current session, read lock-free every tick.
+    pub sessions: Arc<Sessions>,
+    /// The liveliness token of the master holding the session is present (set by the
+    /// network side).
     pub peer_alive: AtomicBool,
-    /// A new master session was accepted: forget the old command sequence.
-    pub new_session: AtomicBool,
     /// Stop: hold, then disable and end the loop (set by signals or `--duration-s`).
     pub stop: Arc<AtomicBool>,
     /// Clear a fault (set by SIGUSR1 in the program).
@@ -83,9 +83,8 @@ impl Shared {
         Self {
             commands: Arc::new(Mailbox::new()),
             states: Mailbox::new(),
-            handshake_ok: AtomicBool::new(false),
+            sessions: Arc::new(Sessions::new(100_000_000)),
             peer_alive: AtomicBool::new(false),
-            new_session: AtomicBool::new(false),
             stop: Arc::new(AtomicBool::new(false)),
             reset: Arc::new(AtomicBool::new(false)),
             decode_errors: AtomicU64::new(0),
@@ -216,6 +215,7 @@ pub fn run_control_loop<A: Arm>(
     let mut next = t0 + period_ns;
     let mut last_wake = t0;
     let mut seen_version = 0;
+    let mut seen_generation = 0;
     let mut stop_since: Option<u64> = None;
     let mut mode_at_stop = SlaveMode::Disabled;
     let mut ticks = 0u64;
@@ -232,16 +232,20 @@ pub fn run_control_loop<A: Arm>(
             // Missed ticks are skipped, not run in a burst.
             next = now + period_ns;
         }
-        if shared.new_session.swap(false, Ordering::AcqRel) {
+        // A new or ended session: the controller forgets the sequence and needs a fresh
+        // release → press; only the current session's commands reach it.
+        let session = shared.sessions.current();
+        if session.generation != seen_generation {
+            seen_generation = session.generation;
             controller.new_session();
         }
         arm.advance(now - t0);
-        let command = shared.commands.load_newer(seen_version).map(|(v, r)| {
+        let command = shared.commands.load_newer(seen_version).and_then(|(v, r)| {
             seen_version = v;
-            ReceivedCommand {
+            (session.is_held() && r.msg.session == session.id).then_some(ReceivedCommand {
                 command: r.msg,
                 recv_ns: r.recv_ns,
-            }
+            })
         });
         let stop = shared.stop.load(Ordering::Acquire);
         let out = controller.step(&StepInput {
@@ -250,7 +254,7 @@ pub fn run_control_loop<A: Arm>(
             arm: arm.state(),
             arm_status: arm.status(),
             link: LinkStatus {
-                handshake_ok: shared.handshake_ok.load(Ordering::Acquire),
+                handshake_ok: session.is_held(),
                 peer_alive: shared.peer_alive.load(Ordering::Acquire),
             },
             reset_fault: shared.reset.swap(false, Ordering::AcqRel),
@@ -267,6 +271,8 @@ pub fn run_control_loop<A: Arm>(
             .counters
             .invalid
             .saturating_add(u32::try_from(decode_errors).unwrap_or(u32::MAX));
+        state.session_tag = session.tag;
+        state.counters.foreign = u32::try_from(shared.sessions.foreign()).unwrap_or(u32::MAX);
         let filtered = shared.command_filter.filtered();
         state.counters.reordered = state
             .counters

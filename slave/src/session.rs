@@ -1,0 +1,488 @@
+//! Who may move the arm: one master at a time, by the session the slave granted it.
+//!
+//! Why it looks like this: a sequence number says nothing about who sent a command, so any
+//! peer that could reach the slave and read `echo_seq` from its states could out-number the
+//! real master and take the arm. Authority is instead a capability: at an accepted handshake
+//! the slave draws a [`SessionId`] (128 bits from the operating system's RNG) and a public
+//! [`SessionTag`], and acts only on commands, probes and releases that carry the current id.
+//! Everything else is *foreign*: counted, and changing nothing (no reset, no re-arm, no
+//! echo).
+//!
+//! The rules (PROTOCOL.md, "Sessions and authority"):
+//! - A valid hello while a master holds the session is answered `Busy` (naming it) as long
+//!   as that master is *present*: its liveliness token lives and its commands are fresh (one
+//!   within the command timeout; before its first command, [`FIRST_COMMAND_GRACE_NS`] from
+//!   the grant). Otherwise the hello takes over with a new session.
+//! - A `Release` of the current session, or the loss of its master's token (seen, then
+//!   gone), ends the session: the slave holds and the next hello is granted.
+//! - Every new or ended session bumps a generation the control thread watches; the
+//!   controller then forgets the sequence and needs a fresh release → press to engage.
+//!
+//! [`Sessions::admit_command`] and [`Sessions::probe_tag`] run in zenoh's callbacks: one
+//! lock-free mailbox read and a few atomics. The handshake, releases and token changes take
+//! a mutex, off every real-time thread.
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Mutex;
+
+use teleop_protocol::link::{Admission, SessionGate};
+use teleop_protocol::mailbox::Mailbox;
+use teleop_protocol::time::monotonic_ns;
+use teleop_protocol::{Hello, SessionId, SessionTag};
+
+/// How long a granted session counts as present before its first command arrives: the
+/// welcome and the first command each cross the link once, so this covers a round trip of
+/// well over a second.
+pub const FIRST_COMMAND_GRACE_NS: u64 = 2_000_000_000;
+
+/// The current session as the callbacks and the control thread read it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct CurrentSession {
+    /// The capability commands must carry ([`SessionId::NONE`]: nobody holds the slave).
+    pub id: SessionId,
+    /// Its public tag, carried by states and probe replies.
+    pub tag: SessionTag,
+    /// Bumped at every grant and every end.
+    pub generation: u64,
+}
+
+impl CurrentSession {
+    /// Whether a master holds the slave.
+    pub fn is_held(&self) -> bool {
+        !self.id.is_none()
+    }
+}
+
+/// The master holding the session.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Holder {
+    /// Its program, from its hello.
+    pub software: String,
+    /// Its zenoh id, from its hello.
+    pub zid: String,
+    /// When the session was granted (slave clock), ns.
+    pub granted_ns: u64,
+}
+
+/// Why a session ended or was replaced.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EndReason {
+    /// The master released it.
+    Released,
+    /// The master's liveliness token vanished.
+    HolderLost,
+    /// Another master's hello took over from a holder that was gone or stale.
+    TakenOver,
+}
+
+/// Where the holder's liveliness comes from (the zenoh watcher in the program; a fake in
+/// tests).
+pub trait Presence: Send + Sync {
+    /// Whether the token of master `zid` is present.
+    fn is_alive(&self, zid: &str) -> bool;
+    /// Whether the token of `zid` was ever seen.
+    fn was_seen(&self, zid: &str) -> bool;
+}
+
+impl Presence for teleop_protocol::link::MasterWatcher {
+    fn is_alive(&self, zid: &str) -> bool {
+        teleop_protocol::link::MasterWatcher::is_alive(self, zid)
+    }
+    fn was_seen(&self, zid: &str) -> bool {
+        teleop_protocol::link::MasterWatcher::was_seen(self, zid)
+    }
+}
+
+/// The slave's session authority.
+pub struct Sessions {
+    current: Mailbox<CurrentSession>,
+    holder: Mutex<Option<Holder>>,
+    /// Receive time of the newest command of the current session (0: none yet).
+    last_command_ns: AtomicU64,
+    foreign: AtomicU64,
+    generation: AtomicU64,
+    cmd_timeout_ns: AtomicU64,
+    presence: std::sync::OnceLock<Box<dyn Presence>>,
+    ended: Mutex<Option<EndReason>>,
+    granted: AtomicU64,
+    busy: AtomicU64,
+    held: AtomicBool,
+}
+
+impl std::fmt::Debug for Sessions {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Sessions")
+            .field("current", &self.current())
+            .field("foreign", &self.foreign())
+            .finish_non_exhaustive()
+    }
+}
+
+fn random_session() -> (SessionId, SessionTag) {
+    let mut bytes = [0u8; 24];
+    // The OS RNG failing is not something to run a robot through.
+    getrandom::fill(&mut bytes).expect("the operating system's random number generator works");
+    let mut id = [0u8; 16];
+    id.copy_from_slice(&bytes[..16]);
+    let mut tag = [0u8; 8];
+    tag.copy_from_slice(&bytes[16..]);
+    // All-zero values mean "none"; 2^-128 and 2^-64 chances, but never grant them.
+    id[0] |= (id.iter().all(|b| *b == 0)) as u8;
+    let tag = u64::from_le_bytes(tag).max(1);
+    (SessionId(id), SessionTag(tag))
+}
+
+impl Sessions {
+    /// Nobody holds the slave; `cmd_timeout_ns` is the slave's command timeout (freshness of
+    /// the holder).
+    pub fn new(cmd_timeout_ns: u64) -> Self {
+        Sessions {
+            current: Mailbox::new(),
+            holder: Mutex::new(None),
+            last_command_ns: AtomicU64::new(0),
+            foreign: AtomicU64::new(0),
+            generation: AtomicU64::new(0),
+            cmd_timeout_ns: AtomicU64::new(cmd_timeout_ns),
+            presence: std::sync::OnceLock::new(),
+            ended: Mutex::new(None),
+            granted: AtomicU64::new(0),
+            busy: AtomicU64::new(0),
+            held: AtomicBool::new(false),
+        }
+    }
+
+    /// Sets the command timeout (the holder's freshness).
+    pub fn set_cmd_timeout_ns(&self, ns: u64) {
+        self.cmd_timeout_ns.store(ns, Ordering::Relaxed);
+    }
+
+    /// Connects the holder's liveliness (once; later calls are ignored). Until then every
+    /// holder counts as present only through its commands.
+    pub fn set_presence(&self, presence: Box<dyn Presence>) {
+        let _ = self.presence.set(presence);
+    }
+
+    /// The current session (lock-free).
+    pub fn current(&self) -> CurrentSession {
+        self.current.load().unwrap_or_default()
+    }
+
+    /// The master holding the slave, if any.
+    pub fn holder(&self) -> Option<Holder> {
+        self.lock_holder().clone()
+    }
+
+    /// Commands, probes and releases of another session (or none) so far.
+    pub fn foreign(&self) -> u64 {
+        self.foreign.load(Ordering::Relaxed)
+    }
+
+    /// Sessions granted so far.
+    pub fn granted(&self) -> u64 {
+        self.granted.load(Ordering::Relaxed)
+    }
+
+    /// Hellos answered `Busy` so far.
+    pub fn busy(&self) -> u64 {
+        self.busy.load(Ordering::Relaxed)
+    }
+
+    /// Counts a foreign message.
+    pub fn count_foreign(&self) {
+        self.foreign.fetch_add(1, Ordering::Relaxed);
+    }
+
+    fn lock_holder(&self) -> std::sync::MutexGuard<'_, Option<Holder>> {
+        self.holder.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// From zenoh's command callback: the session generation if `session` is the current
+    /// one (and the holder's freshness is renewed), `None` (counted as foreign) otherwise.
+    pub fn admit_command(&self, session: &SessionId, recv_ns: u64) -> Option<u64> {
+        let current = self.current();
+        if current.is_held() && current.id == *session {
+            self.last_command_ns
+                .fetch_max(recv_ns.max(1), Ordering::AcqRel);
+            Some(current.generation)
+        } else {
+            self.count_foreign();
+            None
+        }
+    }
+
+    /// From zenoh's probe callback: the tag to answer with, if the probe is of the current
+    /// session; a foreign probe is counted and not answered.
+    pub fn probe_tag(&self, session: &SessionId) -> Option<SessionTag> {
+        let current = self.current();
+        if current.is_held() && current.id == *session {
+            Some(current.tag)
+        } else {
+            self.count_foreign();
+            None
+        }
+    }
+
+    /// Whether the holder is present at `now_ns`: its token alive (or, before it was ever
+    /// seen, within the grace of the grant) and its commands fresh.
+    fn present(&self, holder: &Holder, now_ns: u64) -> bool {
+        let token = match self.presence.get() {
+            Some(p) if p.was_seen(&holder.zid) => p.is_alive(&holder.zid),
+            // Not seen yet (the token may still be on its way): the grace decides.
+            _ => now_ns.saturating_sub(holder.granted_ns) <= FIRST_COMMAND_GRACE_NS,
+        };
+        let last = self.last_command_ns.load(Ordering::Acquire);
+        let fresh = if last == 0 {
+            now_ns.saturating_sub(holder.granted_ns) <= FIRST_COMMAND_GRACE_NS
+        } else {
+            now_ns.saturating_sub(last) <= self.cmd_timeout_ns.load(Ordering::Relaxed)
+        };
+        token && fresh
+    }
+
+    fn install(&self, next: CurrentSession) {
+        self.last_command_ns.store(0, Ordering::Release);
+        self.held.store(next.is_held(), Ordering::Release);
+        self.current.store(next);
+    }
+
+    fn next_generation(&self) -> u64 {
+        self.generation.fetch_add(1, Ordering::AcqRel) + 1
+    }
+
+    /// Decides on a valid hello at `now_ns` (see the module's rules).
+    pub fn admit_hello(&self, hello: &Hello, now_ns: u64) -> Admission {
+        let mut holder = self.lock_holder();
+        if let Some(h) = holder.as_ref() {
+            if self.present(h, now_ns) {
+                self.busy.fetch_add(1, Ordering::Relaxed);
+                return Admission::Busy {
+                    software: h.software.clone(),
+                    zid: h.zid.clone(),
+                };
+            }
+            tracing::warn!(
+                old = %h.zid,
+                new = %hello.zid,
+                "the master holding the session is gone or silent: a new master takes over"
+            );
+            *self.ended.lock().unwrap_or_else(|p| p.into_inner()) = Some(EndReason::TakenOver);
+        }
+        let (id, tag) = random_session();
+        *holder = Some(Holder {
+            software: hello.software_name.clone(),
+            zid: hello.zid.clone(),
+            granted_ns: now_ns,
+        });
+        self.install(CurrentSession {
+            id,
+            tag,
+            generation: self.next_generation(),
+        });
+        self.granted.fetch_add(1, Ordering::Relaxed);
+        Admission::Granted { session: id, tag }
+    }
+
+    /// A `Release` for `session`: ends the current session if it is that one (true), counts
+    /// a foreign release otherwise.
+    pub fn release(&self, session: &SessionId) -> bool {
+        let mut holder = self.lock_holder();
+        let current = self.current();
+        if !(current.is_held() && current.id == *session) {
+            self.count_foreign();
+            return false;
+        }
+        self.end_locked(&mut holder, EndReason::Released);
+        true
+    }
+
+    fn end_locked(&self, holder: &mut Option<Holder>, reason: EndReason) {
+        *holder = None;
+        *self.ended.lock().unwrap_or_else(|p| p.into_inner()) = Some(reason);
+        self.install(CurrentSession {
+            id: SessionId::NONE,
+            tag: SessionTag::NONE,
+            generation: self.next_generation(),
+        });
+    }
+
+    /// Ends the session when its master's token, once seen, is gone (called by the network
+    /// task every few milliseconds). Returns the holder that was lost.
+    pub fn check_holder(&self) -> Option<Holder> {
+        let presence = self.presence.get()?;
+        let mut holder = self.lock_holder();
+        let h = holder.as_ref()?;
+        if presence.was_seen(&h.zid) && !presence.is_alive(&h.zid) {
+            let lost = h.clone();
+            self.end_locked(&mut holder, EndReason::HolderLost);
+            return Some(lost);
+        }
+        None
+    }
+
+    /// Whether the holder's token is present (for the controller's link status): false
+    /// with no holder.
+    pub fn holder_alive(&self, now_ns: u64) -> bool {
+        let holder = self.lock_holder();
+        let Some(h) = holder.as_ref() else {
+            return false;
+        };
+        match self.presence.get() {
+            Some(p) if p.was_seen(&h.zid) => p.is_alive(&h.zid),
+            Some(_) => now_ns.saturating_sub(h.granted_ns) <= FIRST_COMMAND_GRACE_NS,
+            None => true,
+        }
+    }
+
+    /// Whether a master holds the slave (lock-free).
+    pub fn is_held(&self) -> bool {
+        self.held.load(Ordering::Acquire)
+    }
+
+    /// The reason the last session ended, taken (for the log).
+    pub fn take_end_reason(&self) -> Option<EndReason> {
+        self.ended.lock().unwrap_or_else(|p| p.into_inner()).take()
+    }
+}
+
+/// The handshake server's gate: [`Sessions::admit_hello`] on the slave's clock.
+impl SessionGate for Sessions {
+    fn admit(&self, hello: &Hello) -> Admission {
+        self.admit_hello(hello, monotonic_ns())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::collections::HashMap;
+    use std::sync::Arc;
+
+    #[derive(Default)]
+    struct FakePresence(Mutex<HashMap<String, bool>>);
+
+    impl FakePresence {
+        fn set(&self, zid: &str, alive: bool) {
+            self.0.lock().unwrap().insert(zid.into(), alive);
+        }
+    }
+
+    impl Presence for Arc<FakePresence> {
+        fn is_alive(&self, zid: &str) -> bool {
+            self.0.lock().unwrap().get(zid).copied().unwrap_or(false)
+        }
+        fn was_seen(&self, zid: &str) -> bool {
+            self.0.lock().unwrap().contains_key(zid)
+        }
+    }
+
+    fn hello(zid: &str) -> Hello {
+        Hello {
+            role: teleop_protocol::Role::Master,
+            robot: "baxter".into(),
+            arm: "left".into(),
+            software_version: "t".into(),
+            software_name: "teleop-master".into(),
+            zid: zid.into(),
+        }
+    }
+
+    const MS: u64 = 1_000_000;
+
+    fn setup() -> (Sessions, Arc<FakePresence>) {
+        let s = Sessions::new(100 * MS);
+        let p = Arc::new(FakePresence::default());
+        s.set_presence(Box::new(Arc::clone(&p)));
+        (s, p)
+    }
+
+    fn granted(a: Admission) -> SessionId {
+        match a {
+            Admission::Granted { session, .. } => session,
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn only_the_current_session_is_admitted() {
+        let (s, p) = setup();
+        assert!(
+            s.admit_command(&SessionId::NONE, 1).is_none(),
+            "nobody holds it"
+        );
+        p.set("a", true);
+        let id = granted(s.admit_hello(&hello("a"), 10 * MS));
+        assert!(!id.is_none());
+        assert_eq!(s.admit_command(&id, 11 * MS), Some(s.current().generation));
+        assert!(s.admit_command(&SessionId([7; 16]), 11 * MS).is_none());
+        assert!(s.admit_command(&SessionId::NONE, 11 * MS).is_none());
+        assert!(s.probe_tag(&id).is_some());
+        assert!(s.probe_tag(&SessionId([7; 16])).is_none());
+        assert_eq!(s.foreign(), 4);
+    }
+
+    #[test]
+    fn a_present_holder_makes_others_busy_and_a_silent_or_lost_one_is_replaced() {
+        let (s, p) = setup();
+        p.set("a", true);
+        p.set("b", true);
+        let a = granted(s.admit_hello(&hello("a"), 0));
+        s.admit_command(&a, 50 * MS);
+        match s.admit_hello(&hello("b"), 100 * MS) {
+            Admission::Busy { zid, software } => {
+                assert_eq!(zid, "a");
+                assert_eq!(software, "teleop-master");
+            }
+            other => panic!("{other:?}"),
+        }
+        assert_eq!(s.admit_command(&a, 120 * MS).is_some(), true, "a keeps it");
+        // a's commands stop: 100 ms later it is stale and b takes over.
+        let b = granted(s.admit_hello(&hello("b"), 221 * MS));
+        assert_ne!(a, b);
+        assert!(
+            s.admit_command(&a, 222 * MS).is_none(),
+            "a's session is gone"
+        );
+        assert_eq!(s.take_end_reason(), Some(EndReason::TakenOver));
+        // b's token vanishes: the session ends at once.
+        s.admit_command(&b, 230 * MS);
+        p.set("b", false);
+        assert_eq!(s.check_holder().map(|h| h.zid), Some("b".into()));
+        assert!(!s.is_held());
+        assert!(s.admit_command(&b, 231 * MS).is_none());
+    }
+
+    #[test]
+    fn a_fresh_grant_is_held_through_the_grace_then_needs_commands() {
+        let (s, p) = setup();
+        p.set("a", true);
+        let a = granted(s.admit_hello(&hello("a"), 0));
+        assert!(matches!(
+            s.admit_hello(&hello("b"), FIRST_COMMAND_GRACE_NS),
+            Admission::Busy { .. }
+        ));
+        let b = granted(s.admit_hello(&hello("b"), FIRST_COMMAND_GRACE_NS + 1));
+        assert_ne!(a, b);
+    }
+
+    #[test]
+    fn release_ends_only_its_own_session() {
+        let (s, p) = setup();
+        p.set("a", true);
+        let a = granted(s.admit_hello(&hello("a"), 0));
+        let g = s.current().generation;
+        assert!(!s.release(&SessionId([1; 16])));
+        assert!(s.is_held());
+        assert!(s.release(&a));
+        assert!(!s.is_held());
+        assert!(s.current().generation > g);
+        assert!(!s.release(&a), "twice is foreign");
+        assert_eq!(s.foreign(), 2);
+    }
+
+    #[test]
+    fn sessions_are_random_and_never_none() {
+        let ids: std::collections::HashSet<_> = (0..1000).map(|_| random_session()).collect();
+        assert_eq!(ids.len(), 1000);
+        assert!(ids.iter().all(|(id, tag)| !id.is_none() && tag.0 != 0));
+    }
+}
