@@ -126,16 +126,83 @@ impl Rig {
             .collect()
     }
 
+    /// A released command at the neutral pose: the operator action a press needs before it.
+    fn release(&mut self) {
+        let p = self.neutral_pose();
+        let c = self.command(p, false, false, 1);
+        self.tick(Some(c));
+    }
+
     /// Engaged at epoch 1 with the command at `neutral_pose`.
     fn engaged() -> Self {
         let mut r = Rig::new(ControlConfig::default());
         r.tick(None);
         let p = r.neutral_pose();
+        // Released, then pressed: the press the slave saw after a release engages.
+        let c = r.command(p, false, false, 1);
+        r.tick(Some(c));
         let c = r.command(p, true, false, 1);
         r.tick(Some(c));
         assert_eq!(r.ctl.mode(), SlaveMode::Engaged);
         r
     }
+}
+
+#[test]
+fn a_fresh_controller_or_session_engages_only_on_a_press_it_saw_after_a_release() {
+    let mut r = Rig::new(ControlConfig::default());
+    r.tick(None);
+    let p = r.neutral_pose();
+    // The button held from the first command on: no engagement, however long.
+    for _ in 0..50 {
+        let c = r.command(p, true, false, 1);
+        r.tick(Some(c));
+        assert_eq!(
+            r.ctl.mode(),
+            SlaveMode::Holding,
+            "engaged on a press held over"
+        );
+    }
+    // Release, press: engaged.
+    let c = r.command(p, false, false, 1);
+    r.tick(Some(c));
+    let c = r.command(p, true, false, 1);
+    r.tick(Some(c));
+    assert_eq!(r.ctl.mode(), SlaveMode::Engaged);
+    // A new session: holds, and the press held into it does nothing.
+    r.ctl.new_session();
+    r.seq = 0;
+    for _ in 0..5 {
+        let c = r.command(p, true, false, 1);
+        r.tick(Some(c));
+    }
+    assert_eq!(r.ctl.mode(), SlaveMode::Holding);
+    // The first command of a session sets the epoch; a later change of epoch is a new press.
+    let c = r.command(p, true, false, 2);
+    r.tick(Some(c));
+    assert_eq!(r.ctl.mode(), SlaveMode::Engaged);
+}
+
+#[test]
+fn a_controller_started_in_fault_holds_where_the_arm_is_until_reset() {
+    let mut r = Rig::new(ControlConfig::default());
+    r.ctl = Controller::new_in_fault(ControlConfig::default(), FaultCode::TrackingErrorLimit);
+    let out = r.tick(None);
+    assert_eq!(out.state.mode, SlaveMode::Fault);
+    assert_eq!(out.state.fault, FaultCode::TrackingErrorLimit);
+    let t = out.targets_rad.expect("a faulted slave holds the arm");
+    for i in 0..JOINTS {
+        assert!(
+            (t[i] - NEUTRAL_Q_RAD[i]).abs() < 1e-9,
+            "held away from the arm"
+        );
+    }
+    let p = r.neutral_pose();
+    for present in [false, true] {
+        let c = r.command(p, present, false, 1);
+        r.tick(Some(c));
+    }
+    assert_eq!(r.ctl.mode(), SlaveMode::Fault);
 }
 
 fn changed_to(out: &StepOutput, to: SlaveMode, reason: Reason) -> bool {
@@ -218,6 +285,7 @@ fn engage_needs_handshake_fresh_command_operator_and_no_clutch() {
 fn bumpless_engage_far_from_the_command_pose() {
     let mut r = Rig::new(ControlConfig::default());
     r.tick(None);
+    r.release();
     let before = r.ctl.target_rad();
     // The command pose is nowhere near the slave's pose: nothing may jump.
     let far = Isometry3::translation(-0.5, 0.9, 1.1);
@@ -464,6 +532,7 @@ fn velocity_and_step_limits_bound_every_tick() {
     config.tracking.max_position_error_m = 10.0;
     let mut r = Rig::new(config);
     r.tick(None);
+    r.release();
     let p = r.neutral_pose();
     let c = r.command(p, true, false, 1);
     r.tick(Some(c));
@@ -499,6 +568,7 @@ fn step_limit_caps_a_late_tick() {
     config.tracking.max_position_error_m = 10.0;
     let mut r = Rig::new(config);
     r.tick(None);
+    r.release();
     let p = r.neutral_pose();
     let c = r.command(p, true, false, 1);
     r.tick(Some(c));
@@ -552,6 +622,7 @@ fn an_unreachable_pose_is_felt_as_a_wall_not_faulted() {
         config.clik.task = task;
         let mut r = Rig::new(config);
         r.tick(None);
+        r.release();
         let p = r.neutral_pose();
         let c = r.command(p, true, false, 1);
         r.tick(Some(c));
@@ -682,6 +753,7 @@ fn omni_for(q: &[f64; JOINTS]) -> [f64; 6] {
 fn joint_space_refuses_far_engage_and_tracks_when_aligned() {
     let mut r = Rig::new(ControlConfig::default());
     r.tick(None);
+    r.release();
     let p = r.neutral_pose();
     let mut far = NEUTRAL_Q_RAD;
     far[0] += 0.5;
@@ -750,6 +822,7 @@ fn a_steady_long_delay_is_followed_and_a_queue_building_up_is_stale() {
     // A satellite-like path: every command 800 ms old on arrival, steadily. It is followed.
     r.delay_ns = 800_000_000;
     r.tick(None);
+    r.release();
     let p0 = r.neutral_pose();
     let mut k = 0.0;
     let outs = r.run(500, |r| {

@@ -7,8 +7,8 @@
 use libfuzzer_sys::fuzz_target;
 use teleop_protocol::codec::{decode_header, WireMessage};
 use teleop_protocol::{
-    decode, encode_to_vec, Command, DecodeError, Hello, Probe, ProbeReply, State, Welcome,
-    PROTOCOL_VERSION,
+    decode, encode_to_vec, Command, DecodeError, Hello, Probe, ProbeReply, Release, State,
+    Welcome, PROTOCOL_VERSION,
 };
 
 fn check<M: WireMessage + PartialEq + core::fmt::Debug>(bytes: &[u8]) -> bool {
@@ -37,6 +37,7 @@ fuzz_target!(|bytes: &[u8]| {
         check::<Welcome>(bytes),
         check::<Probe>(bytes),
         check::<ProbeReply>(bytes),
+        check::<Release>(bytes),
     ];
     let n = accepted.iter().filter(|a| **a).count();
     assert!(n <= 1, "one payload decoded as {n} message types");

@@ -36,6 +36,8 @@ pub enum Reason {
     Shutdown,
     /// The arm's state went stale or its link went down (it holds by itself).
     ArmStale,
+    /// The master session ended or another master's began.
+    SessionChanged,
 }
 
 /// Why a command was rejected before it could be used.

@@ -313,6 +313,8 @@ pub struct Controller {
     /// Started in `Fault`: hold where the arm is at the first state read (there is no
     /// earlier target).
     hold_from_arm: bool,
+    /// A session change not yet acted on: an engaged arm holds at the next step.
+    session_changed: bool,
 }
 
 impl Controller {
@@ -352,6 +354,7 @@ impl Controller {
             feedforward: Feedforward::default(),
             delay_floor: DelayFloor::new(DELAY_FLOOR_WINDOW_NS),
             hold_from_arm: false,
+            session_changed: false,
         }
     }
 
@@ -411,6 +414,7 @@ impl Controller {
         self.last_seen_epoch = None;
         self.rearmed = false;
         self.clutch_pending = false;
+        self.session_changed = true;
     }
 
     fn set_mode(&mut self, to: SlaveMode, reason: Reason, events: &mut Events) {
@@ -694,6 +698,11 @@ impl Controller {
             self.stopper = Stopper::new(arm.q_rad, [0.0; JOINTS]);
             self.rearmed = false;
             self.set_mode(SlaveMode::Holding, Reason::ArmEnabled, &mut events);
+        }
+
+        if std::mem::take(&mut self.session_changed) && self.mode == SlaveMode::Engaged {
+            self.enter_holding(Reason::SessionChanged, &mut events);
+            self.rearmed = false;
         }
 
         if input.reset_fault && self.mode == SlaveMode::Fault && input.arm_status.fault.is_none() {

@@ -1,0 +1,614 @@
+//! Control authority on the open loopback setup: only the master the slave granted a session
+//! moves the arm. Real `teleop-slave` processes, real zenoh sockets; the masters are the real
+//! `teleop-master` or protocol-level peers that do exactly what a misbehaving or competing
+//! master would. Every assertion is made at the slave: its states (mode, echo, counters,
+//! joint angles), as a passive peer sees them.
+//!
+//! - a rogue that out-numbers the engaged master's sequence by a million, with a new engage
+//!   epoch and the operator button held, for 2 s: never applied, counted as foreign, the arm
+//!   stays on the master's script;
+//! - a second master is told `Busy`, its hello resets nothing (the first master's replayed
+//!   commands are still refused), and after the first master's release it engages only on a
+//!   fresh press; the first session's commands are then foreign;
+//! - a master holding the operator button across a slave restart gets no motion until it
+//!   releases and presses again;
+//! - a slave killed in Fault restarts in Fault, until the explicit reset.
+
+use std::process::{Command as Process, Stdio};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use teleop_protocol::keys::KeySpace;
+use teleop_protocol::link::{AliveToken, HandshakeError, Link, LinkConfig, TypedPublisher};
+use teleop_protocol::master_to_slave::Hello;
+use teleop_protocol::{
+    Buttons, Command, ControlMode, FaultCode, Pose, Release, Role, SessionId, SlaveMode, State,
+};
+use teleop_tests::procs::{free_tcp_port, program, ChildGuard};
+use teleop_tests::watch::StateWatcher;
+
+/// The tests start real programs and measure what the slave does; one at a time.
+static SERIAL: Mutex<()> = Mutex::new(());
+
+fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+fn spawn_slave(endpoint: &str, arm: &str, extra: &[&str]) -> ChildGuard {
+    let slave = ChildGuard::spawn(
+        "teleop-slave",
+        Process::new(program("teleop-slave").unwrap())
+            .args(["run", "--arm", arm, "--listen", endpoint])
+            .args(extra)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null()),
+    )
+    .unwrap();
+    let port: u16 = endpoint.rsplit(':').next().unwrap().parse().unwrap();
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(Instant::now() < deadline, "the slave never listened");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    slave
+}
+
+fn keys() -> KeySpace {
+    KeySpace::new("baxter", "left").unwrap()
+}
+
+fn runtime() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap()
+}
+
+/// A master at the protocol level: its own zenoh session connected to the slave, its own
+/// liveliness token, and commands it sends from a thread at 500 Hz.
+struct RawMaster {
+    rt: tokio::runtime::Runtime,
+    link: Link,
+    _token: AliveToken,
+    commands: Arc<TypedPublisher<Command>>,
+    session: Arc<Mutex<SessionId>>,
+    pose: Arc<Mutex<(Pose, bool, u32)>>,
+    sending: Arc<AtomicBool>,
+    stop: Arc<AtomicBool>,
+    sent: Arc<Mutex<Vec<Command>>>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl RawMaster {
+    fn connect(endpoint: &str) -> RawMaster {
+        let rt = runtime();
+        let (link, token, commands) = rt.block_on(async {
+            let link = Link::open(&LinkConfig {
+                connect: vec![endpoint.to_owned()],
+                ..LinkConfig::default()
+            })
+            .await
+            .unwrap();
+            let token = link.declare_alive(&keys(), Role::Master).await.unwrap();
+            let commands = link.publisher::<Command>(&keys().cmd()).await.unwrap();
+            (link, token, commands)
+        });
+        let commands = Arc::new(commands);
+        let session = Arc::new(Mutex::new(SessionId::NONE));
+        let seq = Arc::new(AtomicU64::new(0));
+        let pose = Arc::new(Mutex::new((Pose::IDENTITY, false, 1)));
+        let sending = Arc::new(AtomicBool::new(false));
+        let stop = Arc::new(AtomicBool::new(false));
+        let sent = Arc::new(Mutex::new(Vec::new()));
+        let thread = {
+            let (commands, session, seq, pose, sending, stop, sent) = (
+                Arc::clone(&commands),
+                Arc::clone(&session),
+                Arc::clone(&seq),
+                Arc::clone(&pose),
+                Arc::clone(&sending),
+                Arc::clone(&stop),
+                Arc::clone(&sent),
+            );
+            std::thread::spawn(move || {
+                while !stop.load(Ordering::Acquire) {
+                    std::thread::sleep(Duration::from_millis(2));
+                    if !sending.load(Ordering::Acquire) {
+                        continue;
+                    }
+                    let (p, present, epoch) = *pose.lock().unwrap();
+                    let cmd = Command {
+                        session: *session.lock().unwrap(),
+                        seq: seq.fetch_add(1, Ordering::AcqRel) + 1,
+                        sent_ns: teleop_protocol::time::monotonic_ns(),
+                        mode: ControlMode::TaskSpace,
+                        pose: p,
+                        omni_angles_rad: [0.0; 6],
+                        buttons: Buttons {
+                            operator_present: present,
+                            clutch: false,
+                        },
+                        engage_epoch: epoch,
+                    };
+                    if commands.put(&cmd).is_ok() {
+                        sent.lock().unwrap().push(cmd);
+                    }
+                }
+            })
+        };
+        RawMaster {
+            rt,
+            link,
+            _token: token,
+            commands,
+            session,
+            pose,
+            sending,
+            stop,
+            sent,
+            thread: Some(thread),
+        }
+    }
+
+    fn zid(&self) -> String {
+        self.link.zid()
+    }
+
+    fn hello(&self) -> Result<teleop_protocol::Welcome, HandshakeError> {
+        let hello = Hello {
+            role: Role::Master,
+            robot: "baxter".into(),
+            arm: "left".into(),
+            software_version: "test".into(),
+            software_name: "raw-master".into(),
+            zid: self.zid(),
+        };
+        self.rt
+            .block_on(self.link.handshake(&keys(), &hello, Duration::from_secs(5)))
+    }
+
+    /// Handshakes (retrying while the slave starts) and adopts the granted session.
+    fn take_session(&self) -> SessionId {
+        let deadline = Instant::now() + Duration::from_secs(20);
+        loop {
+            match self.hello() {
+                Ok(w) => {
+                    *self.session.lock().unwrap() = w.session;
+                    return w.session;
+                }
+                Err(e) => {
+                    assert!(Instant::now() < deadline, "no session: {e}");
+                    std::thread::sleep(Duration::from_millis(100));
+                }
+            }
+        }
+    }
+
+    /// What the sending thread sends from now on.
+    fn set(&self, pose: Pose, present: bool) {
+        let mut p = self.pose.lock().unwrap();
+        p.0 = pose;
+        p.1 = present;
+    }
+
+    fn sending(&self, on: bool) {
+        self.sending.store(on, Ordering::Release);
+    }
+
+    fn release(&self) {
+        self.sending(false);
+        std::thread::sleep(Duration::from_millis(10));
+        let session = *self.session.lock().unwrap();
+        self.rt.block_on(async {
+            let p = self
+                .link
+                .publisher::<Release>(&keys().release())
+                .await
+                .unwrap();
+            p.put(&Release { session }).unwrap();
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        });
+    }
+
+    /// Sends `cmds` again, as they were.
+    fn replay(&self, cmds: &[Command]) {
+        for c in cmds {
+            self.commands.put(c).unwrap();
+            std::thread::sleep(Duration::from_micros(200));
+        }
+    }
+
+    fn sent(&self) -> Vec<Command> {
+        self.sent.lock().unwrap().clone()
+    }
+}
+
+impl Drop for RawMaster {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Release);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+        let _ = self.rt.block_on(self.link.close());
+    }
+}
+
+fn max_joint_change(a: &State, b: &State) -> f32 {
+    a.q_rad
+        .iter()
+        .zip(b.q_rad.iter())
+        .fold(0.0f32, |m, (x, y)| m.max((x - y).abs()))
+}
+
+/// Engages `m` the way an operator does: released for a while, then pressed, at the arm's
+/// own pose (so the engage is bumpless and the arm stays put).
+fn engage(m: &RawMaster, watch: &StateWatcher, at: Pose) {
+    m.set(at, false);
+    m.sending(true);
+    std::thread::sleep(Duration::from_millis(100));
+    m.set(at, true);
+    watch.wait_for(
+        "engaged",
+        Duration::from_secs(10),
+        |s| s.mode == SlaveMode::Engaged,
+        String::new,
+    );
+}
+
+fn holding_state(watch: &StateWatcher) -> State {
+    let at = Instant::now();
+    watch.wait_for(
+        "holding",
+        Duration::from_secs(20),
+        |s| s.mode == SlaveMode::Holding,
+        String::new,
+    );
+    watch
+        .states_since(at)
+        .into_iter()
+        .rev()
+        .find(|(_, s)| s.mode == SlaveMode::Holding)
+        .unwrap()
+        .1
+}
+
+#[test]
+fn a_rogue_that_outnumbers_the_master_never_becomes_the_commanding_peer() {
+    let _serial = one_at_a_time();
+    let endpoint = format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap());
+    let _slave = spawn_slave(&endpoint, "kinematic", &[]);
+    let watch = StateWatcher::start(&endpoint).unwrap();
+    let _master = ChildGuard::spawn(
+        "teleop-master",
+        Process::new(program("teleop-master").unwrap())
+            .args(["run", "--device", "sim", "--quiet", "--script", "circle"])
+            .args(["--connect", &endpoint, "--connect", &watch.endpoint])
+            .args(["--seconds", "30"])
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null()),
+    )
+    .unwrap();
+    watch.wait_for(
+        "engaged",
+        Duration::from_secs(30),
+        |s| s.mode == SlaveMode::Engaged,
+        String::new,
+    );
+    // The reference: a second of the master's script before the rogue.
+    let reference_from = Instant::now();
+    std::thread::sleep(Duration::from_millis(1000));
+    let reference = watch.states_since(reference_from);
+    let ref_max_error_m = reference
+        .iter()
+        .map(|(_, s)| s.tracking_error_m)
+        .fold(0.0f32, f32::max);
+    let before = watch.latest();
+
+    // The rogue: reads the echo from the states (as anyone can on this setup) and publishes
+    // a sequence a million above it, a new epoch, the button held, and a pose 0.3 m away,
+    // under a session it made up and under none, for 2 s at 1 kHz.
+    let rogue_from = Instant::now();
+    let rt = runtime();
+    let rogue_sent = rt.block_on(async {
+        let publisher = watch
+            .session()
+            .declare_publisher(keys().cmd())
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .await
+            .unwrap();
+        let mut far = before.ee_pose;
+        far.position_m[2] += 0.3;
+        let mut n = 0u64;
+        let start = Instant::now();
+        while start.elapsed() < Duration::from_secs(2) {
+            n += 1;
+            let session = if n % 2 == 0 {
+                SessionId::NONE
+            } else {
+                SessionId([n as u8; 16])
+            };
+            let cmd = Command {
+                session,
+                seq: before.echo_seq + 1_000_000 + n,
+                sent_ns: teleop_protocol::time::monotonic_ns(),
+                mode: ControlMode::TaskSpace,
+                pose: far,
+                omni_angles_rad: [0.0; 6],
+                buttons: Buttons {
+                    operator_present: n % 50 != 0,
+                    clutch: false,
+                },
+                engage_epoch: 1_000 + (n / 100) as u32,
+            };
+            publisher
+                .put(teleop_protocol::encode_to_vec(&cmd).unwrap())
+                .await
+                .unwrap();
+            tokio::time::sleep(Duration::from_millis(1)).await;
+        }
+        n
+    });
+    let rogue_until = Instant::now();
+    // And two seconds of the master alone after it: the script's own tracking error on both
+    // sides of the rogue is the reference.
+    std::thread::sleep(Duration::from_millis(2000));
+    let ref_max_error_m = watch
+        .states_since(rogue_until + Duration::from_millis(100))
+        .iter()
+        .map(|(_, s)| s.tracking_error_m)
+        .fold(ref_max_error_m, f32::max);
+
+    let during: Vec<_> = watch
+        .states_since(rogue_from)
+        .into_iter()
+        .filter(|(t, _)| *t <= rogue_until)
+        .collect();
+    assert!(during.len() > 500, "only {} states", during.len());
+    let mut max_error_m = 0.0f32;
+    for (_, s) in &during {
+        assert_eq!(s.mode, SlaveMode::Engaged, "the master lost the arm");
+        assert!(
+            s.echo_seq < before.echo_seq + 1_000_000,
+            "the slave applied the rogue's command {}",
+            s.echo_seq
+        );
+        assert_eq!(s.session_tag, before.session_tag, "the session changed");
+        max_error_m = max_error_m.max(s.tracking_error_m);
+    }
+    // The arm stays on the master's script: its error to the master's commands is what it
+    // is without the rogue, within 1 mm (a rogue in control would put it 0.3 m away).
+    eprintln!(
+        "tracking error: before {:.2} mm, during the rogue {:.2} mm",
+        ref_max_error_m * 1e3,
+        max_error_m * 1e3
+    );
+    assert!(
+        max_error_m <= ref_max_error_m + 1e-3,
+        "the arm left the master's script: {:.2} mm against {:.2} mm",
+        max_error_m * 1e3,
+        ref_max_error_m * 1e3
+    );
+    let advanced = during.last().unwrap().1.echo_seq - during[0].1.echo_seq;
+    assert!(
+        advanced > 1_000,
+        "the master's commands stalled: {advanced}"
+    );
+    // Every rogue command counted as foreign, and nothing else.
+    let after = watch.latest();
+    assert_eq!(
+        u64::from(after.counters.foreign - before.counters.foreign),
+        rogue_sent,
+        "foreign count"
+    );
+    assert_eq!(after.counters.reordered, before.counters.reordered);
+    assert_eq!(after.mode, SlaveMode::Engaged);
+}
+
+#[test]
+fn a_second_master_is_busy_until_the_first_releases_then_needs_a_fresh_press() {
+    let _serial = one_at_a_time();
+    let endpoint = format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap());
+    let _slave = spawn_slave(&endpoint, "kinematic", &[]);
+    let watch = StateWatcher::start(&endpoint).unwrap();
+    let rest = holding_state(&watch);
+
+    let a = RawMaster::connect(&endpoint);
+    let session_a = a.take_session();
+    engage(&a, &watch, rest.ee_pose);
+    std::thread::sleep(Duration::from_millis(300));
+    let a_early: Vec<Command> = a.sent().into_iter().take(50).collect();
+
+    // B asks while A holds the slave: Busy, naming A.
+    let b = RawMaster::connect(&endpoint);
+    match b.hello() {
+        Err(HandshakeError::Busy { software, zid }) => {
+            assert_eq!(software, "raw-master");
+            assert_eq!(zid, a.zid(), "Busy names the holder");
+        }
+        other => panic!("the second master was not told Busy: {other:?}"),
+    }
+    // B's hello reset nothing: A's old commands replayed are refused by sequence, and A keeps
+    // the arm.
+    let before = watch.latest();
+    a.replay(&a_early);
+    std::thread::sleep(Duration::from_millis(300));
+    let after = watch.latest();
+    assert_eq!(after.mode, SlaveMode::Engaged);
+    assert_eq!(after.session_tag, before.session_tag);
+    assert!(after.echo_seq > before.echo_seq, "A's commands stopped");
+    assert_eq!(
+        u64::from(after.counters.reordered - before.counters.reordered),
+        a_early.len() as u64,
+        "replayed commands refused by sequence (the sequence was not reset)"
+    );
+
+    // A releases: the slave holds and forgets the session.
+    a.release();
+    let released = watch.wait_for(
+        "held after the release",
+        Duration::from_secs(2),
+        |s| s.mode == SlaveMode::Holding && s.session_tag.0 == 0,
+        String::new,
+    );
+    std::thread::sleep(Duration::from_millis(300));
+    let held = watch.latest();
+
+    // B takes over, holding the button from its first command: no motion.
+    let session_b = b.take_session();
+    assert_ne!(session_a, session_b);
+    let mut away = held.ee_pose;
+    away.position_m[0] -= 0.05;
+    b.set(away, true);
+    b.sending(true);
+    let pressed_from = Instant::now();
+    std::thread::sleep(Duration::from_millis(1000));
+    for (_, s) in watch.states_since(pressed_from) {
+        assert_eq!(s.mode, SlaveMode::Holding, "engaged without a fresh press");
+        assert!(max_joint_change(&s, &held) < 1e-3, "the arm moved");
+    }
+    assert!(watch.latest().echo_seq > 0, "B's commands are applied");
+    // A's session is over: its commands are foreign now.
+    let before = watch.latest();
+    let a_all = a.sent();
+    a.replay(&a_all[a_all.len() - 50..]);
+    std::thread::sleep(Duration::from_millis(200));
+    let after = watch.latest();
+    assert_eq!(
+        u64::from(after.counters.foreign - before.counters.foreign),
+        50,
+        "the released session's commands are foreign"
+    );
+    assert_eq!(after.mode, SlaveMode::Holding);
+    // A fresh press engages B.
+    b.set(away, false);
+    std::thread::sleep(Duration::from_millis(100));
+    b.set(away, true);
+    let engaged = watch.first_since(
+        released,
+        "B engaged on a fresh press",
+        Duration::from_secs(5),
+        |s| s.mode == SlaveMode::Engaged,
+    );
+    assert!(engaged > pressed_from + Duration::from_millis(1000));
+}
+
+#[test]
+fn a_press_held_across_a_slave_restart_moves_nothing_until_release_and_press() {
+    let _serial = one_at_a_time();
+    let endpoint = format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap());
+    let slave = spawn_slave(&endpoint, "kinematic", &[]);
+    let watch = StateWatcher::start(&endpoint).unwrap();
+    let rest = holding_state(&watch);
+    let m = RawMaster::connect(&endpoint);
+    m.take_session();
+    engage(&m, &watch, rest.ee_pose);
+
+    // The slave dies and comes back; the master keeps the button held throughout.
+    slave.signal(libc::SIGKILL).unwrap();
+    drop(slave);
+    let _slave = spawn_slave(&endpoint, "kinematic", &[]);
+    let restarted = Instant::now();
+    let held = holding_state(&watch);
+    m.take_session();
+    let mut away = held.ee_pose;
+    away.position_m[1] += 0.05;
+    m.set(away, true);
+    std::thread::sleep(Duration::from_millis(1000));
+    let states = watch.states_since(restarted);
+    assert!(states.len() > 300, "only {} states", states.len());
+    for (_, s) in &states {
+        assert_ne!(s.mode, SlaveMode::Engaged, "engaged on a press held over");
+        assert!(max_joint_change(s, &held) < 1e-3, "the arm moved");
+    }
+    // Release, then press: it engages.
+    m.set(away, false);
+    std::thread::sleep(Duration::from_millis(100));
+    m.set(away, true);
+    watch.wait_for(
+        "engaged after release and press",
+        Duration::from_secs(5),
+        |s| s.mode == SlaveMode::Engaged,
+        String::new,
+    );
+}
+
+#[test]
+fn a_slave_killed_in_fault_restarts_in_fault_until_reset() {
+    let _serial = one_at_a_time();
+    let state_dir = tempfile::tempdir().unwrap();
+    let dir = state_dir.path().to_str().unwrap().to_owned();
+    let endpoint = format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap());
+    // The physics arm: pushed 0.35 m into the table in front of it, it stops at the surface
+    // while its targets go on, and the sustained error faults it (TrackingErrorLimit).
+    let slave = spawn_slave(&endpoint, "sim", &["--state-dir", &dir]);
+    let watch = StateWatcher::start(&endpoint).unwrap();
+    let rest = holding_state(&watch);
+    let m = RawMaster::connect(&endpoint);
+    m.take_session();
+    engage(&m, &watch, rest.ee_pose);
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_secs(3) {
+        let mut p = rest.ee_pose;
+        p.position_m[2] -= (start.elapsed().as_secs_f64() * 0.2).min(0.35);
+        m.set(p, true);
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    watch.wait_for(
+        "a fault",
+        Duration::from_secs(10),
+        |s| s.mode == SlaveMode::Fault,
+        String::new,
+    );
+    let code = watch.latest().fault;
+    assert_eq!(code, FaultCode::TrackingErrorLimit);
+    m.sending(false);
+    std::thread::sleep(Duration::from_millis(100));
+    slave.signal(libc::SIGKILL).unwrap();
+    drop(slave);
+
+    // Restarted on the same state directory: in Fault from its first state.
+    let restarted = Instant::now();
+    let slave = spawn_slave(&endpoint, "sim", &["--state-dir", &dir]);
+    watch.first_since(restarted, "a state", Duration::from_secs(20), |_| true);
+    std::thread::sleep(Duration::from_millis(500));
+    let states = watch.states_since(restarted);
+    assert!(!states.is_empty());
+    for (_, s) in &states {
+        assert_eq!(s.mode, SlaveMode::Fault, "the restart cleared the fault");
+        assert_eq!(s.fault, code);
+    }
+    // A master cannot engage it.
+    m.take_session();
+    m.set(watch.latest().ee_pose, false);
+    m.sending(true);
+    std::thread::sleep(Duration::from_millis(100));
+    m.set(watch.latest().ee_pose, true);
+    std::thread::sleep(Duration::from_millis(500));
+    assert_eq!(watch.latest().mode, SlaveMode::Fault);
+    m.sending(false);
+
+    // The explicit reset clears it, on the wire and on disk.
+    slave.signal(libc::SIGUSR1).unwrap();
+    watch.first_since(
+        Instant::now(),
+        "holding after the reset",
+        Duration::from_secs(5),
+        |s| s.mode == SlaveMode::Holding,
+    );
+    std::thread::sleep(Duration::from_millis(200));
+    slave.signal(libc::SIGKILL).unwrap();
+    drop(slave);
+    let restarted = Instant::now();
+    let _slave = spawn_slave(&endpoint, "sim", &["--state-dir", &dir]);
+    watch.first_since(restarted, "a state", Duration::from_secs(20), |_| true);
+    std::thread::sleep(Duration::from_millis(300));
+    assert_eq!(
+        watch.latest().mode,
+        SlaveMode::Holding,
+        "a reset fault came back"
+    );
+}
