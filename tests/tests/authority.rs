@@ -310,7 +310,16 @@ fn a_rogue_that_outnumbers_the_master_never_becomes_the_commanding_peer() {
 
     // The rogue: reads the echo from the states (as anyone can on this setup) and publishes
     // a sequence a million above it, a new epoch, the button held, and a pose 0.3 m away,
-    // under a session it made up and under none, for 2 s at 1 kHz.
+    // under a session it made up and under none, for 2 s at 1 kHz. Its `sent_ns` follows the
+    // master's clock (the echoed `echo_sent_ns` plus the time since), so that only the
+    // session stops it, not the slave's queue check.
+    let before_at = watch
+        .states()
+        .into_iter()
+        .rev()
+        .find(|(_, s)| s.echo_seq == before.echo_seq)
+        .map(|(t, _)| t)
+        .unwrap();
     let rogue_from = Instant::now();
     let rt = runtime();
     let rogue_sent = rt.block_on(async {
@@ -334,7 +343,7 @@ fn a_rogue_that_outnumbers_the_master_never_becomes_the_commanding_peer() {
             let cmd = Command {
                 session,
                 seq: before.echo_seq + 1_000_000 + n,
-                sent_ns: teleop_protocol::time::monotonic_ns(),
+                sent_ns: before.echo_sent_ns + before_at.elapsed().as_nanos() as u64,
                 mode: ControlMode::TaskSpace,
                 pose: far,
                 omni_angles_rad: [0.0; 6],
