@@ -26,6 +26,10 @@
 //! The LAN pair (`lan-slave.json5`, mutual TLS peer to peer, the ACL on the slave's session)
 //! gets the same attempts and the positive control, straight to the slave.
 //!
+//! The attackers publish with plain puts, which always leave the client (a declared
+//! publisher would keep quiet where it knows of no subscriber): what stops them is the other
+//! side's TLS handshake or its access control, not their own session.
+//!
 //! Needs `openssl` and `zenohd` 1.10.2 (see `deploy_common`; `.ci/setup` installs both) and
 //! the built `teleop-slave` and `teleop-master` (`cargo build -p teleop-slave -p
 //! teleop-master`; `cargo test --workspace` builds them). The tests run one at a time.
@@ -477,9 +481,8 @@ fn attempts_fail(
     watch: &Watcher,
     slave: &Slave,
     before: &State,
-    with_slave_cert: bool,
 ) {
-    let mut cases: Vec<(&str, PathBuf, bool)> = vec![
+    let cases: Vec<(&str, PathBuf, bool)> = vec![
         (
             "no certificate",
             certs.install("none", "good", None, "master"),
@@ -500,14 +503,12 @@ fn attempts_fail(
             certs.install("mallory", "good", Some("master-mallory"), "master"),
             true,
         ),
-    ];
-    if with_slave_cert {
-        cases.push((
+        (
             "the slave's own certificate (teleop-slave-baxter)",
             certs.install("slave-as-master", "good", Some("slave-baxter"), "master"),
             true,
-        ));
-    }
+        ),
+    ];
     for (what, dir, has_cert) in cases {
         let attempt = format!("{proto}, {what}");
         let config = session_config(base, from, endpoint, &dir, has_cert);
@@ -712,7 +713,6 @@ fn the_router_refuses_every_unauthorised_client_and_delivers_the_masters_command
             &watch,
             &slave,
             &before,
-            true,
         );
         forged_states_fail(
             &rt,
@@ -1014,7 +1014,6 @@ fn the_lan_slave_refuses_every_unauthorised_peer_and_obeys_the_master() {
         &watch,
         &slave,
         &before,
-        false,
     );
     // (Peers do not forward one another's messages, so there is no third party on a LAN to
     // forge states for or to eavesdrop through the slave.)
