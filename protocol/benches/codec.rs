@@ -3,12 +3,13 @@
 use core::f64::consts::FRAC_1_SQRT_2;
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use teleop_protocol::{
-    decode, encode, Buttons, Command, CommandCounters, ControlMode, FaultCode, Pose, SlaveMode,
-    State, WireMessage,
+    decode, encode, Buttons, Command, CommandCounters, ControlMode, FaultCode, Pose, SessionId,
+    SessionTag, SlaveMode, State, WireMessage,
 };
 
 fn command() -> Command {
     Command {
+        session: SessionId([0xa5; 16]),
         seq: 1_234_567,
         sent_ns: 98_765_432_100,
         mode: ControlMode::TaskSpace,
@@ -27,6 +28,7 @@ fn command() -> Command {
 
 fn state() -> State {
     State {
+        session_tag: SessionTag(0x1234_5678_9abc),
         seq: 1_234_000,
         echo_seq: 1_234_567,
         echo_sent_ns: 98_765_432_100,
@@ -46,6 +48,7 @@ fn state() -> State {
             stale: 3,
             reordered: 1,
             invalid: 0,
+            foreign: 0,
         },
     }
 }

@@ -25,6 +25,7 @@ fn engaged(task: ClikTask) -> (Controller, Command, ArmState, u64) {
     };
     let pose = nalgebra::Isometry3::translation(0.6, 0.8, 0.2);
     let cmd = Command {
+        session: teleop_protocol::SessionId::NONE,
         seq: 1,
         sent_ns: 0,
         mode: ControlMode::TaskSpace,
@@ -36,10 +37,17 @@ fn engaged(task: ClikTask) -> (Controller, Command, ArmState, u64) {
         },
         engage_epoch: 1,
     };
-    // First tick: the arm is enabled (Disabled → Holding); then the operator engages.
+    // First tick: the arm is enabled (Disabled → Holding); then the operator releases and
+    // presses (a slave engages only on a press it saw after a release).
     let mut now = TICK_NS;
     ctl.step(&input(now, None, arm));
     now += TICK_NS;
+    let mut released = cmd;
+    released.buttons.operator_present = false;
+    ctl.step(&input(now, Some(released), arm));
+    now += TICK_NS;
+    let mut cmd = cmd;
+    cmd.seq = 2;
     ctl.step(&input(now, Some(cmd), arm));
     assert_eq!(ctl.mode(), SlaveMode::Engaged);
     (ctl, cmd, arm, now)

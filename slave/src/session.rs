@@ -434,7 +434,7 @@ mod tests {
             }
             other => panic!("{other:?}"),
         }
-        assert_eq!(s.admit_command(&a, 120 * MS).is_some(), true, "a keeps it");
+        assert!(s.admit_command(&a, 120 * MS).is_some(), "a keeps it");
         // a's commands stop: 100 ms later it is stale and b takes over.
         let b = granted(s.admit_hello(&hello("b"), 221 * MS));
         assert_ne!(a, b);

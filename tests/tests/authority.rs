@@ -335,7 +335,7 @@ fn a_rogue_that_outnumbers_the_master_never_becomes_the_commanding_peer() {
         let start = Instant::now();
         while start.elapsed() < Duration::from_secs(2) {
             n += 1;
-            let session = if n % 2 == 0 {
+            let session = if n.is_multiple_of(2) {
                 SessionId::NONE
             } else {
                 SessionId([n as u8; 16])
@@ -348,7 +348,7 @@ fn a_rogue_that_outnumbers_the_master_never_becomes_the_commanding_peer() {
                 pose: far,
                 omni_angles_rad: [0.0; 6],
                 buttons: Buttons {
-                    operator_present: n % 50 != 0,
+                    operator_present: !n.is_multiple_of(50),
                     clutch: false,
                 },
                 engage_epoch: 1_000 + (n / 100) as u32,
