@@ -66,9 +66,15 @@ fn ros_missing() -> Option<String> {
 macro_rules! require_ros {
     () => {
         if let Some(reason) = ros_missing() {
+            // CI names ROS 1 in TELEOP_REQUIRE: there a missing rosmaster is a failure.
+            if std::env::var("TELEOP_REQUIRE")
+                .is_ok_and(|list| list.split(',').any(|t| t.trim() == "ros1"))
+            {
+                panic!("ROS 1 is required (TELEOP_REQUIRE) but {reason}; .ci/setup installs it");
+            }
             eprintln!(
                 "SKIPPED: the ROS 1 packages are not installed ({reason}); run .ci/setup to \
-                 install them"
+                 install them, or set TELEOP_REQUIRE=ros1 to make this a failure"
             );
             return;
         }
