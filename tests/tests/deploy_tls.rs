@@ -24,7 +24,9 @@
 //!   and track experiment A.
 //!
 //! The LAN pair (`lan-slave.json5`, mutual TLS peer to peer, the ACL on the slave's session)
-//! gets the same attempts and the positive control, straight to the slave.
+//! gets the same attempts and the positive control, straight to the slave. The real master
+//! and slave also engage and track experiment A with the LAN pair and with the plain UDP pair
+//! (whose access control must let the protocol through).
 //!
 //! The attackers publish with plain puts, which always leave the client (a declared
 //! publisher would keep quiet where it knows of no subscriber): what stops them is the other
@@ -144,11 +146,16 @@ impl Certs {
 /// `(endpoint, replacement)` replaced.
 fn rewritten(file: &str, certs: &Path, endpoints: &[(&str, String)]) -> String {
     let text = std::fs::read_to_string(deploy(&format!("zenoh/{file}"))).unwrap();
-    let mut text = replace(
+    let text = replace(
         &text,
         "/etc/teleop/certs/",
         &format!("{}/", certs.display()),
     );
+    with_endpoints(text, endpoints)
+}
+
+/// `text` with each `(endpoint, replacement)` replaced.
+fn with_endpoints(mut text: String, endpoints: &[(&str, String)]) -> String {
     for (from, to) in endpoints {
         text = replace(&text, from, to);
     }
@@ -406,6 +413,32 @@ impl Watcher {
             _session: session,
             _sub: sub,
             states,
+        }
+    }
+
+    /// A watcher on a peer-to-peer setup: the slave listens a moment after it starts, so
+    /// `config()` is tried until a session connects.
+    fn start_when_listening(
+        rt: &tokio::runtime::Runtime,
+        config: impl Fn() -> zenoh::Config,
+        slave: &Slave,
+    ) -> Watcher {
+        let deadline = Instant::now() + Duration::from_secs(30);
+        loop {
+            match open(rt, config()) {
+                Ok(s) => {
+                    let _ = s.close().wait();
+                    return Watcher::start(rt, config());
+                }
+                Err(e) => {
+                    assert!(
+                        Instant::now() < deadline,
+                        "the slave never accepted the watcher ({e})\n{}",
+                        slave.log()
+                    );
+                    std::thread::sleep(Duration::from_millis(200));
+                }
+            }
         }
     }
 
@@ -667,6 +700,92 @@ fn tools(test: &str) -> Option<PathBuf> {
     zenohd(test)
 }
 
+/// Runs the real `teleop-master` (simulated operator, experiment A) with `master_config`
+/// and asserts, from the watcher's states, that the slave engaged for seconds, the hand moved
+/// and the arm followed; then stops the slave, which must have counted the commands.
+fn experiment_a(
+    dir: &Path,
+    master_config: &str,
+    slave: Slave,
+    watch: &Watcher,
+    router: Option<&Router>,
+    what: &str,
+) {
+    let master_log = dir.join("master.log");
+    let mut master = ChildGuard::spawn(
+        "teleop-master",
+        Command::new(program("teleop-master").unwrap())
+            .args([
+                "run",
+                "--device",
+                "sim",
+                "--script",
+                "experiment-a",
+                "--quiet",
+            ])
+            .arg("--zenoh-config")
+            .arg(write(dir, "master.json5", &master_config))
+            .args(["--seconds", "14"])
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(&master_log).unwrap()),
+    )
+    .unwrap();
+    let status = master
+        .wait_timeout(Duration::from_secs(60))
+        .unwrap()
+        .expect("the master ends after its script");
+    let master_text = std::fs::read_to_string(&master_log).unwrap_or_default();
+    let states = watch.states.lock().unwrap().clone();
+    let engaged: Vec<&State> = states
+        .iter()
+        .map(|(_, s)| s)
+        .filter(|s| s.mode == SlaveMode::Engaged)
+        .collect();
+    let span = |k: usize| {
+        let v: Vec<f64> = engaged.iter().map(|s| s.ee_pose.position_m[k]).collect();
+        v.iter().cloned().fold(f64::MIN, f64::max) - v.iter().cloned().fold(f64::MAX, f64::min)
+    };
+    let moved_m = (0..3).map(span).fold(0.0, f64::max);
+    let max_err = engaged
+        .iter()
+        .map(|s| f64::from(s.tracking_error_m))
+        .fold(0.0, f64::max);
+    eprintln!(
+        "{what}: {} engaged states of {}, the hand moved {:.1} mm, tracking \
+         error up to {:.1} mm",
+        engaged.len(),
+        states.len(),
+        moved_m * 1e3,
+        max_err * 1e3
+    );
+    assert!(
+        status.success(),
+        "master: {status}\n{master_text}\nslave:\n{}",
+        slave.log()
+    );
+    // The kinematic slave sends a state per tick (1 kHz by default): several seconds engaged.
+    assert!(
+        engaged.len() > 2000,
+        "the slave was engaged for {} states only\nmaster:\n{master_text}\nslave:\n{}\nrouter:\n{}",
+        engaged.len(),
+        slave.log(),
+        router.map(Router::log).unwrap_or_default()
+    );
+    assert!(
+        moved_m > 0.02,
+        "the hand moved only {:.1} mm",
+        moved_m * 1e3
+    );
+    assert!(
+        max_err < 0.05,
+        "tracking error up to {:.1} mm: the arm did not follow",
+        max_err * 1e3
+    );
+    let received = slave.stop();
+    assert!(received > 1000, "the slave counted {received} commands");
+}
+
 // --- The tests ----------------------------------------------------------------------------
 
 #[test]
@@ -880,79 +999,14 @@ fn the_real_master_and_slave_engage_and_track_through_the_router_over_quic() {
     );
     watch.wait_for_states(&slave, Some(&router));
 
-    let master_log = tmp.path().join("master.log");
-    let mut master = ChildGuard::spawn(
-        "teleop-master",
-        Command::new(program("teleop-master").unwrap())
-            .args([
-                "run",
-                "--device",
-                "sim",
-                "--script",
-                "experiment-a",
-                "--quiet",
-            ])
-            .arg("--zenoh-config")
-            .arg(write(tmp.path(), "master.json5", &master_config))
-            .args(["--seconds", "14"])
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(std::fs::File::create(&master_log).unwrap()),
-    )
-    .unwrap();
-    let status = master
-        .wait_timeout(Duration::from_secs(60))
-        .unwrap()
-        .expect("the master ends after its script");
-    let master_text = std::fs::read_to_string(&master_log).unwrap_or_default();
-    let states = watch.states.lock().unwrap().clone();
-    let engaged: Vec<&State> = states
-        .iter()
-        .map(|(_, s)| s)
-        .filter(|s| s.mode == SlaveMode::Engaged)
-        .collect();
-    let span = |k: usize| {
-        let v: Vec<f64> = engaged.iter().map(|s| s.ee_pose.position_m[k]).collect();
-        v.iter().cloned().fold(f64::MIN, f64::max) - v.iter().cloned().fold(f64::MAX, f64::min)
-    };
-    let moved_m = (0..3).map(span).fold(0.0, f64::max);
-    let max_err = engaged
-        .iter()
-        .map(|s| f64::from(s.tracking_error_m))
-        .fold(0.0, f64::max);
-    eprintln!(
-        "through zenohd over QUIC: {} engaged states of {}, the hand moved {:.1} mm, tracking \
-         error up to {:.1} mm",
-        engaged.len(),
-        states.len(),
-        moved_m * 1e3,
-        max_err * 1e3
+    experiment_a(
+        tmp.path(),
+        &master_config,
+        slave,
+        &watch,
+        Some(&router),
+        "through zenohd over QUIC",
     );
-    assert!(
-        status.success(),
-        "master: {status}\n{master_text}\nslave:\n{}",
-        slave.log()
-    );
-    // The kinematic slave sends a state per tick (1 kHz by default): several seconds engaged.
-    assert!(
-        engaged.len() > 2000,
-        "the slave was engaged for {} states only\nmaster:\n{master_text}\nslave:\n{}\nrouter:\n{}",
-        engaged.len(),
-        slave.log(),
-        router.log()
-    );
-    assert!(
-        moved_m > 0.02,
-        "the hand moved only {:.1} mm",
-        moved_m * 1e3
-    );
-    assert!(
-        max_err < 0.05,
-        "tracking error up to {:.1} mm: the arm did not follow",
-        max_err * 1e3
-    );
-    let received = slave.stop();
-    assert!(received > 1000, "the slave counted {received} commands");
 }
 
 #[test]
@@ -983,25 +1037,7 @@ fn the_lan_slave_refuses_every_unauthorised_peer_and_obeys_the_master() {
             true,
         )
     };
-    // The slave listens a moment after it starts: retry the watcher until it connects.
-    let deadline = Instant::now() + Duration::from_secs(30);
-    let watch = loop {
-        let config = master();
-        match open(&rt, config) {
-            Ok(s) => {
-                let _ = s.close().wait();
-                break Watcher::start(&rt, master());
-            }
-            Err(e) => {
-                assert!(
-                    Instant::now() < deadline,
-                    "the LAN slave never accepted the master ({e})\n{}",
-                    slave.log()
-                );
-                std::thread::sleep(Duration::from_millis(200));
-            }
-        }
-    };
+    let watch = Watcher::start_when_listening(&rt, master, &slave);
     watch.wait_for_states(&slave, None);
     let before = settle(&watch);
     attempts_fail(
@@ -1026,4 +1062,94 @@ fn the_lan_slave_refuses_every_unauthorised_peer_and_obeys_the_master() {
     );
     let received = slave.stop();
     assert!(received > 0);
+}
+
+#[test]
+fn the_real_master_and_slave_engage_and_track_over_the_lan_pair() {
+    let _serial = one_at_a_time();
+    let Some(_) = openssl("the_real_master_and_slave_engage_and_track_over_the_lan_pair") else {
+        return;
+    };
+    let rt = runtime();
+    let tmp = tempfile::tempdir().unwrap();
+    let certs = Certs::make(tmp.path());
+    let endpoint = format!("quic/127.0.0.1:{}", free_udp_port().unwrap());
+    let slave_certs = certs.install("lan-slave", "lan", Some("slave-baxter"), "slave");
+    let slave_config = rewritten(
+        "lan-slave.json5",
+        &slave_certs,
+        &[("quic/0.0.0.0:7447", endpoint.clone())],
+    );
+    let slave = Slave::start(&write(tmp.path(), "slave.json5", &slave_config), tmp.path());
+    let alice = certs.install("alice", "good", Some("master-alice"), "master");
+    let master_config = rewritten(
+        "lan-master.json5",
+        &alice,
+        &[("quic/robot-pc.local:7447", endpoint.clone())],
+    );
+    let watch = Watcher::start_when_listening(
+        &rt,
+        || {
+            session_config(
+                "lan-master.json5",
+                "quic/robot-pc.local:7447",
+                &endpoint,
+                &alice,
+                true,
+            )
+        },
+        &slave,
+    );
+    watch.wait_for_states(&slave, None);
+    experiment_a(
+        tmp.path(),
+        &master_config,
+        slave,
+        &watch,
+        None,
+        "LAN, mutual TLS",
+    );
+}
+
+#[test]
+fn the_real_master_and_slave_engage_and_track_over_plain_udp_under_its_access_control() {
+    let _serial = one_at_a_time();
+    let rt = runtime();
+    let tmp = tempfile::tempdir().unwrap();
+    let (udp, tcp) = (free_udp_port().unwrap(), free_tcp_port().unwrap());
+    let read = |f: &str| std::fs::read_to_string(deploy(&format!("zenoh/{f}"))).unwrap();
+    let slave_config = with_endpoints(
+        read("lan-udp-plaintext-slave.json5"),
+        &[
+            ("udp/0.0.0.0:7447", format!("udp/127.0.0.1:{udp}")),
+            ("tcp/0.0.0.0:7447", format!("tcp/127.0.0.1:{tcp}")),
+        ],
+    );
+    let slave = Slave::start(&write(tmp.path(), "slave.json5", &slave_config), tmp.path());
+    let master_file = read("lan-udp-plaintext-master.json5");
+    let master_config = with_endpoints(
+        master_file.clone(),
+        &[("udp/robot-pc.local:7447", format!("udp/127.0.0.1:{udp}"))],
+    );
+    // The watcher is any peer, through the slave's TCP listener.
+    let watcher_config = || {
+        let text = with_endpoints(
+            master_file.clone(),
+            &[("udp/robot-pc.local:7447", format!("tcp/127.0.0.1:{tcp}"))],
+        );
+        let mut c = zenoh::Config::from_json5(&text).unwrap();
+        c.insert_json5("connect/timeout_ms", "3000").unwrap();
+        c.insert_json5("connect/exit_on_failure", "true").unwrap();
+        c
+    };
+    let watch = Watcher::start_when_listening(&rt, watcher_config, &slave);
+    watch.wait_for_states(&slave, None);
+    experiment_a(
+        tmp.path(),
+        &master_config,
+        slave,
+        &watch,
+        None,
+        "LAN, plain UDP",
+    );
 }
