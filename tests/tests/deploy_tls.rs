@@ -724,7 +724,7 @@ fn experiment_a(
                 "--quiet",
             ])
             .arg("--zenoh-config")
-            .arg(write(dir, "master.json5", &master_config))
+            .arg(write(dir, "master.json5", master_config))
             .args(["--seconds", "14"])
             .stdin(Stdio::null())
             .stdout(Stdio::null())
