@@ -259,20 +259,15 @@ fn engage(m: &RawMaster, watch: &StateWatcher, at: Pose) {
 }
 
 fn holding_state(watch: &StateWatcher) -> State {
-    let at = Instant::now();
     watch.wait_for(
         "holding",
         Duration::from_secs(20),
         |s| s.mode == SlaveMode::Holding,
         String::new,
     );
-    watch
-        .states_since(at)
-        .into_iter()
-        .rev()
-        .find(|(_, s)| s.mode == SlaveMode::Holding)
-        .unwrap()
-        .1
+    let s = watch.latest();
+    assert_eq!(s.mode, SlaveMode::Holding);
+    s
 }
 
 #[test]

@@ -414,6 +414,7 @@ fn status_line(shared: &Shared, network: &Network) {
         handshakes = network.handshakes(),
         commands = network.commands_received(),
         busy_hellos = network.busy_hellos(),
+        malformed_probes = network.malformed_probes(),
         invalid = c.invalid,
         foreign = c.foreign,
         reordered = c.reordered,
