@@ -895,3 +895,36 @@ fn a_new_master_session_brings_a_new_clock_origin() {
     r.run(100, |r| Some(restarted(r, 1)));
     assert_eq!(r.ctl.counters().stale, stale_before);
 }
+
+/// Link loss while the master moves at 0.1 m/s: between the last command and Holding (and
+/// after it) the arm never passes the last commanded position by more than 1 mm. Without the
+/// decay of the velocity feedforward, CLIK keeps aiming `v · (1/K + servo lag)` (8 mm here)
+/// past it until the watchdog holds.
+#[test]
+fn after_the_last_command_the_arm_never_passes_it() {
+    let mut r = Rig::engaged();
+    let p0 = r.neutral_pose();
+    let per_tick_m = 0.1 * TICK_NS as f64 * 1e-9;
+    let mut k = 0.0;
+    r.run(500, |r| {
+        k += 1.0;
+        Some(r.command(shifted(p0, per_tick_m * k), true, false, 1))
+    });
+    assert_eq!(r.ctl.mode(), SlaveMode::Engaged);
+    let mut worst_m = f64::MIN;
+    let mut held = false;
+    for _ in 0..300 {
+        let out = r.tick(None);
+        // position_error_m is x_arm − x_last_command in the commands' frame; the motion was
+        // along +x, so a positive x error is the arm past the last command.
+        worst_m = worst_m.max(f64::from(out.state.position_error_m[0]));
+        held |= out.state.mode == SlaveMode::Holding;
+    }
+    assert!(held, "the watchdog never held");
+    eprintln!("furthest past the last command: {:.3} mm", worst_m * 1e3);
+    assert!(
+        worst_m <= 1e-3,
+        "the arm went {:.2} mm past the last command",
+        worst_m * 1e3
+    );
+}

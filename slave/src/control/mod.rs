@@ -174,6 +174,8 @@ impl Default for FeedforwardConfig {
 struct Feedforward {
     last: Option<(u64, Vector3<f64>)>,
     velocity_m_s: Vector3<f64>,
+    /// The interval between the last two commands (master clock), ns; 0 before two.
+    period_ns: u64,
 }
 
 impl Feedforward {
@@ -190,6 +192,7 @@ impl Feedforward {
                 return;
             }
             if dt_s < 0.1 {
+                self.period_ns = sent_ns - t0;
                 let raw = (position_m - p0) / dt_s;
                 let alpha = 1.0 - (-dt_s * core::f64::consts::TAU * cfg.cutoff_hz).exp();
                 self.velocity_m_s += (raw - self.velocity_m_s) * alpha;
@@ -199,6 +202,21 @@ impl Feedforward {
             }
         }
         self.last = Some((sent_ns, position_m));
+    }
+
+    /// The lead while commands keep coming; none once no new command arrived for two command
+    /// periods (`silent_ns` since the last one): the velocity it extrapolates is the master's,
+    /// and a master that fell silent is not moving the target any more.
+    fn lead_while_fresh_m(
+        &self,
+        cfg: &FeedforwardConfig,
+        gain_per_s: f64,
+        silent_ns: u64,
+    ) -> Vector3<f64> {
+        if self.period_ns == 0 || silent_ns > 2 * self.period_ns {
+            return Vector3::zeros();
+        }
+        self.lead_m(cfg, gain_per_s)
     }
 
     fn lead_m(&self, cfg: &FeedforwardConfig, gain_per_s: f64) -> Vector3<f64> {
@@ -790,9 +808,11 @@ impl Controller {
                         desired_position = Some(target.translation.vector);
                         let aim = match &self.config.feedforward {
                             Some(ff) => {
-                                let lead = self
-                                    .feedforward
-                                    .lead_m(ff, self.config.clik.gain_position_per_s);
+                                let lead = self.feedforward.lead_while_fresh_m(
+                                    ff,
+                                    self.config.clik.gain_position_per_s,
+                                    now.saturating_sub(rc.recv_ns),
+                                );
                                 Isometry3::from_parts(
                                     Translation3::from(target.translation.vector + lead),
                                     target.rotation,
