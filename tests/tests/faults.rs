@@ -264,6 +264,11 @@ const PRESS_AGAIN_S: f64 = 19.0;
 /// around the default centre, the operator button held from 0.5 s, released at `RELEASE_S`
 /// and pressed again at `PRESS_AGAIN_S`.
 fn operator_csv(path: &std::path::Path, seconds: f64) {
+    operator_csv_with(path, seconds, RELEASE_S, PRESS_AGAIN_S);
+}
+
+/// [`operator_csv`] with its own release and press times.
+fn operator_csv_with(path: &std::path::Path, seconds: f64, release_s: f64, press_s: f64) {
     use std::fmt::Write as _;
     let c = teleop_master::device::omni_geometry::wrist_position_device_m(
         &teleop_master::device::sim::script::DEFAULT_CENTER_Q_RAD,
@@ -272,7 +277,7 @@ fn operator_csv(path: &std::path::Path, seconds: f64) {
     let mut t = 0.0;
     while t <= seconds {
         let a = std::f64::consts::TAU * t / 8.0;
-        let held = (0.5..RELEASE_S).contains(&t) || t >= PRESS_AGAIN_S;
+        let held = (0.5..release_s).contains(&t) || t >= press_s;
         let _ = writeln!(
             out,
             "{t:.3},{},{},{},{},0",
@@ -284,6 +289,76 @@ fn operator_csv(path: &std::path::Path, seconds: f64) {
         t += 0.01;
     }
     std::fs::write(path, out).unwrap();
+}
+
+/// The watchdog path: the link stays up (the master's socket and token live) but its commands
+/// stop, as from a master frozen with SIGSTOP. The slave holds within the command timeout plus
+/// one tick of the last command (on its own clock), and after SIGCONT, when the same master's
+/// commands come back with the button still held, nothing moves until a fresh press.
+#[test]
+fn a_frozen_master_is_held_by_the_watchdog_and_needs_a_fresh_press() {
+    let _serial = one_at_a_time();
+    let rig = Rig::start();
+    let dir = tempfile::tempdir().unwrap();
+    let csv = dir.path().join("operator.csv");
+    const RELEASE: f64 = 9.0;
+    const PRESS: f64 = 10.0;
+    operator_csv_with(&csv, 20.0, RELEASE, PRESS);
+    let started = Instant::now();
+    let master = rig.master_with(&["--recording", &csv.display().to_string()], 16.0);
+    rig.wait_for("engaged", Duration::from_secs(30), |s| {
+        s.mode == SlaveMode::Engaged
+    });
+    std::thread::sleep(Duration::from_millis(1500));
+    let frozen = Instant::now();
+    master.signal(libc::SIGSTOP).unwrap();
+    let held_at = rig.first_since(frozen, "held", Duration::from_secs(2), |s| {
+        s.mode != SlaveMode::Engaged
+    });
+    let held = rig.states_since(held_at).first().map(|(_, s)| *s).unwrap();
+    assert_eq!(held.mode, SlaveMode::Holding, "{:?}", held.fault);
+    // On the slave's clock: from the last command's arrival to the first Holding state.
+    let gap_ns = held.slave_sent_ns - held.slave_recv_ns;
+    eprintln!("held {:.1} ms after the last command", gap_ns as f64 * 1e-6);
+    // The rule is the timeout plus one tick (measured here: 101.4 ms); one more tick of
+    // slack for the loop's own wake-up jitter on 2 shared cores, as the slave's process test.
+    assert!(
+        gap_ns <= (CMD_TIMEOUT + 2 * SLAVE_TICK).as_nanos() as u64,
+        "held {:.1} ms after the last command",
+        gap_ns as f64 * 1e-6
+    );
+    std::thread::sleep(Duration::from_millis(1000));
+    let rest = rig.latest();
+    master.signal(libc::SIGCONT).unwrap();
+    let resumed = Instant::now();
+    // The same master's commands come back (the button held): still holding, not moving,
+    // until the script's release and press.
+    let engaged = rig.first_since(
+        resumed,
+        "engaged on the fresh press",
+        Duration::from_secs(20),
+        |s| s.mode == SlaveMode::Engaged,
+    );
+    let script_s = (engaged - started).as_secs_f64();
+    let between: Vec<_> = rig
+        .states_since(resumed)
+        .into_iter()
+        .filter(|(t, _)| *t < engaged)
+        .collect();
+    assert!(between.len() > 100, "only {} states", between.len());
+    assert!(
+        between.last().unwrap().1.echo_seq > rest.echo_seq,
+        "the master's commands did not come back"
+    );
+    for (_, s) in &between {
+        assert_eq!(s.mode, SlaveMode::Holding);
+        assert!(max_joint_change(s, &rest) < 1e-3, "moved before the press");
+    }
+    assert!(
+        script_s > PRESS - 0.5,
+        "engaged {script_s:.1} s after the master started, before its press at {PRESS} s"
+    );
+    drop(rig);
 }
 
 #[test]
