@@ -3,8 +3,15 @@
 //! random joint vectors uniform within the limits, FK of each as the target, the seed midway
 //! between the limits, the full 6-D pose within a tolerance (1e-5), a timeout per solve
 //! (5 ms), and the mean time counting each failure at the timeout.
+//!
+//! A solve counts as a success only when it ended within the timeout and its answer passes
+//! a check outside the solver: FK of the returned joints against the target (position and
+//! rotation angle within the tolerance) and every joint within its limits. The solver's own
+//! `converged` flag is not trusted.
 
 use std::time::{Duration, Instant};
+
+use nalgebra::Isometry3;
 
 use crate::dh::DhChain;
 use crate::ik::{IkConfig, IkSolver};
@@ -42,8 +49,12 @@ impl Default for IkBenchConfig {
 pub struct IkBenchReport {
     /// Samples solved.
     pub samples: usize,
-    /// Samples solved within tolerance before the timeout.
+    /// Samples solved within tolerance before the timeout, checked by FK and the limits.
     pub successes: usize,
+    /// Solves that reached the tolerance only after the timeout (counted as failures).
+    pub late: usize,
+    /// Solves whose answer the independent check refused (counted as failures).
+    pub refused: usize,
     /// `successes / samples`.
     pub success_rate: f64,
     /// Mean time per solve, failures counted at the timeout, seconds.
@@ -74,17 +85,29 @@ pub fn run(chain: &DhChain<7>, config: &IkBenchConfig) -> IkBenchReport {
     let seed = chain.mid_limits();
     let mut times = Vec::with_capacity(config.samples);
     let mut successes = 0;
+    let (mut late, mut refused) = (0, 0);
     let mut iterations = 0u64;
+    let (lower, upper) = (chain.lower_limits(), chain.upper_limits());
     for q in sample_joints(chain, config.samples, config.seed) {
         let target = chain.fk(&q);
         let start = Instant::now();
         let result = solver.solve_best(&target, &seed, || start.elapsed() >= config.timeout);
         let elapsed = start.elapsed();
         match result {
-            Ok(s) if s.converged => {
-                successes += 1;
+            Ok(s) if s.converged && elapsed > config.timeout => {
+                late += 1;
                 iterations += u64::from(s.iterations);
-                times.push(elapsed.as_secs_f64());
+                times.push(config.timeout.as_secs_f64());
+            }
+            Ok(s) if s.converged => {
+                iterations += u64::from(s.iterations);
+                if verified(chain, &s.q_rad, &target, config.tolerance, &lower, &upper) {
+                    successes += 1;
+                    times.push(elapsed.as_secs_f64());
+                } else {
+                    refused += 1;
+                    times.push(config.timeout.as_secs_f64());
+                }
             }
             Ok(s) => {
                 iterations += u64::from(s.iterations);
@@ -105,6 +128,8 @@ pub fn run(chain: &DhChain<7>, config: &IkBenchConfig) -> IkBenchReport {
     IkBenchReport {
         samples: config.samples,
         successes,
+        late,
+        refused,
         success_rate: successes as f64 / n as f64,
         mean_s,
         median_s: pick(0.5),
@@ -112,5 +137,51 @@ pub fn run(chain: &DhChain<7>, config: &IkBenchConfig) -> IkBenchReport {
         mean_iterations: iterations as f64 / n as f64,
         tolerance: config.tolerance,
         timeout_s: config.timeout.as_secs_f64(),
+    }
+}
+
+/// The check a success must pass, outside the solver: FK of `q` reaches `target` within
+/// `tolerance` (metres for the position, radians for the rotation angle) and every joint is
+/// within its limits.
+fn verified(
+    chain: &DhChain<7>,
+    q: &[f64; 7],
+    target: &Isometry3<f64>,
+    tolerance: f64,
+    lower: &[f64; 7],
+    upper: &[f64; 7],
+) -> bool {
+    let reached = chain.fk(q);
+    let position_m = (reached.translation.vector - target.translation.vector).norm();
+    let angle_rad = (reached.rotation.inverse() * target.rotation).angle();
+    let within = (0..7).all(|i| q[i] >= lower[i] && q[i] <= upper[i]);
+    position_m <= tolerance && angle_rad <= tolerance && within
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::baxter::{baxter_arm, BaxterLengths, Side};
+
+    #[test]
+    fn the_check_refuses_a_wrong_answer_and_a_joint_past_its_limit() {
+        let chain = baxter_arm(Side::Left, BaxterLengths::Urdf);
+        let (lo, hi) = (chain.lower_limits(), chain.upper_limits());
+        let q = chain.mid_limits();
+        let target = chain.fk(&q);
+        assert!(verified(&chain, &q, &target, 1e-5, &lo, &hi));
+        let mut off = q;
+        off[3] += 1e-3;
+        assert!(
+            !verified(&chain, &off, &target, 1e-5, &lo, &hi),
+            "wrong pose"
+        );
+        let mut past = q;
+        past[0] = hi[0] + 0.1;
+        let target = chain.fk(&past);
+        assert!(
+            !verified(&chain, &past, &target, 1e-5, &lo, &hi),
+            "past the limit"
+        );
     }
 }

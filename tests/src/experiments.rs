@@ -317,7 +317,13 @@ mod tests {
         let r = run_on_harness("a", dir.path()).unwrap();
         eprintln!("{}", describe(&r));
         assert!(r.metrics.engaged_s > 15.0);
-        assert!(r.metrics.max_error_m < 0.1, "paper's bound");
+        // The paper's bound is 100 mm; ours is about twice the measured 9.6 mm (the harness is
+        // deterministic: the margin is for changes of the controller, not for noise).
+        assert!(
+            r.metrics.max_error_m < 0.02,
+            "joint-space max error {:.1} mm",
+            r.metrics.max_error_m * 1e3
+        );
         // Ours: CLIK with velocity feedforward on the physics arm.
         assert!(
             r.metrics.max_error_m <= 0.010,
@@ -344,7 +350,13 @@ mod tests {
             "joint-space engaged {} s",
             r.metrics.engaged_s
         );
-        assert!(r.metrics.max_error_m < 0.1, "paper's bound");
+        // The paper's bound is 100 mm; ours is about twice the measured 9.6 mm (the harness is
+        // deterministic: the margin is for changes of the controller, not for noise).
+        assert!(
+            r.metrics.max_error_m < 0.02,
+            "joint-space max error {:.1} mm",
+            r.metrics.max_error_m * 1e3
+        );
     }
 
     #[test]
@@ -355,13 +367,15 @@ mod tests {
         let f = &r.feedback;
         assert!(f.samples > 500, "only {} samples", f.samples);
         assert!(f.correlation > 0.95, "correlation {}", f.correlation);
+        // About twice the measured figures (gain 5.6 % above K_f, p99 angle 3.6°): the harness
+        // is deterministic, so the margin is for changes of the controller, not for noise.
         assert!(
-            (f.fitted_gain_n_per_m / f.k_f_n_per_m - 1.0).abs() < 0.2,
+            (f.fitted_gain_n_per_m / f.k_f_n_per_m - 1.0).abs() < 0.11,
             "fitted gain {} vs K_f {}",
             f.fitted_gain_n_per_m,
             f.k_f_n_per_m
         );
-        assert!(f.p99_angle_deg < 30.0, "p99 angle {}°", f.p99_angle_deg);
+        assert!(f.p99_angle_deg < 7.5, "p99 angle {}°", f.p99_angle_deg);
     }
 
     #[test]

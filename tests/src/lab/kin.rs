@@ -348,6 +348,10 @@ pub struct IkBenchOut {
     pub samples: usize,
     /// Successes.
     pub successes: usize,
+    /// Solves that reached the tolerance after the timeout (failures).
+    pub late: usize,
+    /// Solves whose answer failed the FK and limits check (failures).
+    pub refused: usize,
     /// Success rate, 0–1.
     pub success_rate: f64,
     /// Mean time, failures at the timeout, milliseconds.
@@ -596,6 +600,8 @@ pub fn ik_bench(args: &IkBenchArgs) -> anyhow::Result<IkBenchOut> {
         lengths: args.lengths,
         samples: r.samples,
         successes: r.successes,
+        late: r.late,
+        refused: r.refused,
         success_rate: r.success_rate,
         mean_ms: r.mean_s * 1e3,
         median_ms: r.median_s * 1e3,
@@ -691,7 +697,8 @@ pub fn text_ik_bench(r: &IkBenchOut) -> String {
          samples      {}\n\
          tolerance    {:e} (m and rad, full pose)\n\
          timeout      {} ms\n\
-         success      {:.2} % ({} of {})\n\
+         success      {:.2} % ({} of {}; checked by FK and the joint limits, within the timeout)\n\
+         failures     {} converged only after the timeout, {} refused by the check\n\
          mean         {:.4} ms (failures counted at the timeout)\n\
          median       {:.4} ms\n\
          p99          {:.4} ms\n\
@@ -705,6 +712,8 @@ pub fn text_ik_bench(r: &IkBenchOut) -> String {
         100.0 * r.success_rate,
         r.successes,
         r.samples,
+        r.late,
+        r.refused,
         r.mean_ms,
         r.median_ms,
         r.p99_ms,
