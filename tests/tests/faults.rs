@@ -12,7 +12,10 @@
 //!   stale commands, then with garbage: the slave counts every one of them exactly, its
 //!   loop period p99 stays within twice its idle value, its memory stays flat, and the real
 //!   master keeps control;
-//! - a peer of another protocol version: refused.
+//! - a master frozen with SIGSTOP (its link up, its commands stopped): the watchdog holds
+//!   within the timeout plus a tick, and after SIGCONT nothing moves until a fresh press;
+//! - a peer of another protocol version, while a handshaken master is engaged: every one of
+//!   its commands counted invalid, and the master keeps the arm.
 //!
 //! Each test bounds itself in time; they run one at a time, since each measures timing.
 
@@ -68,6 +71,24 @@ fn spawn_slave(endpoint: &str, arm: &str, extra: &[&str]) -> ChildGuard {
         std::thread::sleep(Duration::from_millis(20));
     }
     slave
+}
+
+/// Whether the slave's thread named `control` runs under SCHED_FIFO (policy 1 in
+/// `/proc/PID/task/TID/sched`).
+fn control_thread_is_fifo(pid: u32) -> bool {
+    let Ok(tasks) = std::fs::read_dir(format!("/proc/{pid}/task")) else {
+        return false;
+    };
+    tasks.flatten().any(|t| {
+        let comm = std::fs::read_to_string(t.path().join("comm")).unwrap_or_default();
+        let sched = std::fs::read_to_string(t.path().join("sched")).unwrap_or_default();
+        comm.trim() == "control"
+            && sched.lines().any(|l| {
+                let mut kv = l.split(':');
+                kv.next().is_some_and(|k| k.trim() == "policy")
+                    && kv.next().is_some_and(|v| v.trim() == "1")
+            })
+    })
 }
 
 /// Resident memory of a process, KiB (`VmRSS` in `/proc/PID/status`).
@@ -537,6 +558,23 @@ fn a_flood_of_stale_commands_and_garbage_does_not_take_control() {
     rig.wait_for("engaged", Duration::from_secs(30), |s| {
         s.mode == SlaveMode::Engaged
     });
+    // The bounds below are the figures of a loop under SCHED_FIFO: without it they do not
+    // hold on 2 shared cores. CI runs as root and names `rt` in TELEOP_REQUIRE, so there the
+    // policy is asserted; elsewhere a refused SCHED_FIFO skips the test, loudly.
+    if !control_thread_is_fifo(rig.slave.id()) {
+        let required =
+            std::env::var("TELEOP_REQUIRE").is_ok_and(|l| l.split(',').any(|t| t.trim() == "rt"));
+        assert!(
+            !required,
+            "the slave's control loop did not get SCHED_FIFO (TELEOP_REQUIRE names rt)"
+        );
+        eprintln!(
+            "SKIPPED a_flood_of_stale_commands_and_garbage_does_not_take_control: SCHED_FIFO \
+             was refused (run as root or with an rtprio limit; TELEOP_REQUIRE=rt makes this \
+             a failure)"
+        );
+        return;
+    }
     // The idle reference: 2.5 s of the engaged session before the flood.
     let idle_from = Instant::now();
     std::thread::sleep(Duration::from_millis(2500));
@@ -645,21 +683,27 @@ fn a_peer_of_another_protocol_version_is_refused() {
     let _serial = one_at_a_time();
     let rig = Rig::start();
     let keys = KeySpace::new("baxter", "left").unwrap();
-    // A command whose version header says 3: the slave must count it invalid and never
-    // leave Holding for it.
-    let mut bytes = teleop_protocol::encode_to_vec(&operator_command(10, [0.6, 0.6, 0.2])).unwrap();
-    let v1 = teleop_protocol::encode_to_vec(&teleop_protocol::Probe::default()).unwrap();
+    // A command whose version header says 3: the slave must count it invalid, and it must
+    // change nothing for the real, handshaken master that is engaged meanwhile.
+    let mut bytes =
+        teleop_protocol::encode_to_vec(&operator_command(1 << 40, [0.6, 0.6, 0.2])).unwrap();
+    let ours = teleop_protocol::encode_to_vec(&teleop_protocol::Probe::default()).unwrap();
     // The version is the leading field; bump it (postcard varint: 2 → 3).
-    assert_eq!(bytes[0], v1[0]);
+    assert_eq!(bytes[0], ours[0]);
     bytes[0] += 1;
     assert!(matches!(
         teleop_protocol::decode::<teleop_protocol::Command>(&bytes),
         Err(teleop_protocol::DecodeError::VersionMismatch { .. })
     ));
-    rig.wait_for("a first state", Duration::from_secs(10), |_| true);
-    let before = rig.latest().counters.invalid;
+    let _master = rig.master("circle", 30.0);
+    rig.wait_for("engaged", Duration::from_secs(30), |s| {
+        s.mode == SlaveMode::Engaged
+    });
+    std::thread::sleep(Duration::from_millis(500));
+    let before = rig.latest();
+    let from = Instant::now();
     rig.watch.runtime().block_on(async {
-        for _ in 0..50 {
+        for _ in 0..200 {
             rig.watch
                 .session()
                 .put(keys.cmd(), bytes.clone())
@@ -668,13 +712,32 @@ fn a_peer_of_another_protocol_version_is_refused() {
             tokio::time::sleep(Duration::from_millis(2)).await;
         }
     });
+    let until = Instant::now();
     std::thread::sleep(Duration::from_millis(200));
-    let s = rig.latest();
-    assert_ne!(s.mode, SlaveMode::Engaged);
+    let after = rig.latest();
+    assert_eq!(
+        after.counters.invalid - before.counters.invalid,
+        200,
+        "wrong-version commands counted: {:?}",
+        after.counters
+    );
+    let during: Vec<_> = rig
+        .states_since(from)
+        .into_iter()
+        .filter(|(t, _)| *t <= until)
+        .collect();
+    assert!(during.len() > 100);
+    for (_, s) in &during {
+        assert_eq!(s.mode, SlaveMode::Engaged, "the real master lost the arm");
+        assert!(
+            s.echo_seq < 1 << 40,
+            "the foreign-version command was applied"
+        );
+        assert_eq!(s.session_tag, before.session_tag);
+    }
     assert!(
-        s.counters.invalid >= before + 40,
-        "wrong-version commands not counted: {:?}",
-        s.counters
+        during.last().unwrap().1.echo_seq > before.echo_seq,
+        "the real master's commands stopped"
     );
     drop(rig);
 }
