@@ -21,7 +21,10 @@ pub fn target_dir() -> anyhow::Result<PathBuf> {
     Ok(dir)
 }
 
-/// The path of the workspace executable `name` (e.g. `teleop-slave`), which must exist.
+/// The path of the workspace executable `name` (e.g. `teleop-slave`), which must exist and
+/// be newer than every source file it is built from (see [`check_fresh`]): a test run on its
+/// own (`cargo test -p teleop-tests --test faults`) does not rebuild the programs it starts,
+/// and must not test old ones.
 pub fn program(name: &str) -> anyhow::Result<PathBuf> {
     let path = target_dir()?.join(name);
     if !path.is_file() {
@@ -30,7 +33,68 @@ pub fn program(name: &str) -> anyhow::Result<PathBuf> {
             path.display()
         );
     }
+    check_fresh(name, &path)?;
     Ok(path)
+}
+
+/// The workspace folders a program is built from.
+fn sources_of(name: &str) -> &'static [&'static str] {
+    match name {
+        "teleop-slave" => &["slave", "protocol", "kinematics", "record"],
+        "teleop-master" => &["master", "protocol", "kinematics", "record"],
+        _ => &[],
+    }
+}
+
+fn newest_source(dir: &Path, newest: &mut Option<(std::time::SystemTime, PathBuf)>) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let p = e.path();
+        if p.is_dir() {
+            newest_source(&p, newest);
+        } else if p.extension().is_some_and(|x| x == "rs")
+            || p.file_name().is_some_and(|n| n == "Cargo.toml")
+        {
+            if let Ok(t) = e.metadata().and_then(|m| m.modified()) {
+                if newest.as_ref().is_none_or(|(n, _)| t > *n) {
+                    *newest = Some((t, p));
+                }
+            }
+        }
+    }
+}
+
+/// Fails when a source file of `name` (in this workspace, when it is there) is newer than
+/// the executable at `path`, naming the file and the command that rebuilds it.
+pub fn check_fresh(name: &str, path: &Path) -> anyhow::Result<()> {
+    let workspace = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let mut newest = None;
+    for crate_dir in sources_of(name) {
+        let dir = workspace.join(crate_dir);
+        newest_source(&dir.join("src"), &mut newest);
+        newest_source(&dir.join("Cargo.toml"), &mut newest);
+        if let Ok(t) = std::fs::metadata(dir.join("Cargo.toml")).and_then(|m| m.modified()) {
+            if newest.as_ref().is_none_or(|(n, _)| t > *n) {
+                newest = Some((t, dir.join("Cargo.toml")));
+            }
+        }
+    }
+    let built = std::fs::metadata(path)
+        .and_then(|m| m.modified())
+        .with_context(|| format!("cannot read the time of {}", path.display()))?;
+    if let Some((t, source)) = newest {
+        if t > built {
+            bail!(
+                "{} is older than {} (changed since it was built): rebuild it first \
+                 (cargo build -p {name}; `cargo test --workspace` builds every program)",
+                path.display(),
+                source.display()
+            );
+        }
+    }
+    Ok(())
 }
 
 /// When run through `cargo run`, builds `packages` in the same profile so that their binaries
@@ -173,4 +237,26 @@ impl Drop for ChildGuard {
 pub fn ensure_dir(dir: &Path) -> anyhow::Result<PathBuf> {
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     Ok(dir.to_path_buf())
+}
+
+#[cfg(test)]
+mod freshness_tests {
+    use super::*;
+
+    #[test]
+    fn a_program_older_than_its_sources_is_refused_by_name() {
+        let dir = tempfile::tempdir().unwrap();
+        let fake = dir.path().join("teleop-slave");
+        let f = std::fs::File::create(&fake).unwrap();
+        // Built "in 1970": every source file of the slave is newer.
+        f.set_modified(std::time::UNIX_EPOCH + Duration::from_secs(1))
+            .unwrap();
+        let err = check_fresh("teleop-slave", &fake).unwrap_err().to_string();
+        assert!(err.contains("is older than"), "{err}");
+        assert!(err.contains("cargo build -p teleop-slave"), "{err}");
+        // Built just now: fresh.
+        f.set_modified(std::time::SystemTime::now() + Duration::from_secs(60))
+            .unwrap();
+        check_fresh("teleop-slave", &fake).unwrap();
+    }
 }
