@@ -52,6 +52,13 @@ fn newest_source(dir: &Path, newest: &mut Option<(std::time::SystemTime, PathBuf
     };
     for e in entries.flatten() {
         let p = e.path();
+        // Unit-test modules in their own files are not part of the program: a change there
+        // does not rebuild it, so it must not count either.
+        if p.file_name()
+            .is_some_and(|n| n == "tests" || n == "tests.rs")
+        {
+            continue;
+        }
         if p.is_dir() {
             newest_source(&p, newest);
         } else if p.extension().is_some_and(|x| x == "rs")

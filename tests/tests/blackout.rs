@@ -137,16 +137,52 @@ fn a_blackout_brings_the_slave_to_hold_and_it_does_not_jump_after() {
             "the slave re-engaged without a new operator action"
         );
     }
-    let last = after.last().unwrap().1;
-    let at_hold = after[after.len() / 2].1;
-    let moved = last
-        .q_rad
-        .iter()
-        .zip(at_hold.q_rad.iter())
-        .fold(0.0f32, |m, (a, b)| m.max((a - b).abs()));
+    // No step between consecutive states above the slave's step limit (0.02 rad a tick),
+    // from the hold on, across the moment the link returns.
+    let max_step_rad = 0.02f32;
+    for w in after.windows(2) {
+        let step = w[1]
+            .1
+            .q_rad
+            .iter()
+            .zip(w[0].1.q_rad.iter())
+            .fold(0.0f32, |m, (a, b)| m.max((a - b).abs()));
+        assert!(
+            step <= max_step_rad,
+            "a step of {step} rad between two states"
+        );
+    }
+    // At rest well before the link returns (the hold decelerates within milliseconds), and
+    // not moving from there on: through the return at 2 s and the 3 s after it, with no
+    // fresh press, nothing moves.
+    let rest_from = blackout_at + Duration::from_millis(1500);
+    let return_at = blackout_at + Duration::from_secs(2);
+    let across: Vec<&(Instant, State)> = states.iter().filter(|(t, _)| *t >= rest_from).collect();
     assert!(
-        moved < 1e-3,
-        "the arm moved {moved} rad after the link came back"
+        across
+            .iter()
+            .any(|(t, _)| *t > return_at + Duration::from_secs(2)),
+        "no states long after the link returned"
+    );
+    let rest = across[0].1;
+    for (t, s) in &across {
+        let moved = s
+            .q_rad
+            .iter()
+            .zip(rest.q_rad.iter())
+            .fold(0.0f32, |m, (a, b)| m.max((a - b).abs()));
+        assert!(
+            moved < 1e-3,
+            "the arm moved {moved} rad, {:?} after the link returned",
+            t.saturating_duration_since(return_at)
+        );
+        assert_ne!(s.mode, SlaveMode::Engaged);
+    }
+    // The link did come back: the master's commands are echoed again after the return.
+    let echo_at_rest = rest.echo_seq;
+    assert!(
+        across.last().unwrap().1.echo_seq > echo_at_rest,
+        "the master's commands never came back after the blackout"
     );
     let _ = runtime.block_on(async { session.close().await });
     let _ = slave.stop(Duration::from_secs(5));
