@@ -83,13 +83,17 @@ fn our_rendering_comes_to_rest_and_stays_passive() {
             "{rtt} s RTT: settled only after {settle} s"
         );
         assert!(h.final_peak_speed_m_s < h.rest_speed_m_s);
-        // The observer's energy never ends negative, nor does the exact port energy.
+        // The observer ends with its initial credit (10 mJ) untouched: measured 10.00 mJ at
+        // every delay, min 9.78 mJ; plain eq. 10 ends at -0.3 to -550 mJ with delay. The
+        // bound is half the credit. The exact port energy ends at 37.6-51.2 mJ (the push puts
+        // energy in); the bound is half the lowest of these, where plain eq. 10 ends at
+        // -79 mJ (200 ms) and -1629 mJ (50 ms).
         assert!(
-            h.final_observed_energy_j >= 0.0,
+            h.final_observed_energy_j >= 0.005,
             "{rtt} s RTT: observer ends at {} J",
             h.final_observed_energy_j
         );
-        assert!(h.final_port_energy_j >= 0.0, "{h:?}");
+        assert!(h.final_port_energy_j >= 0.018, "{h:?}");
         table.push_str(&format!("| {:.0} ms | {:.3} s |\n", rtt * 1e3, settle));
     }
     eprintln!("| RTT | settling time (ours) |\n|---|---|\n{table}");
