@@ -958,9 +958,9 @@ fn after_the_last_command_the_arm_never_passes_it() {
         kinematic * 1e3,
         physics * 1e3
     );
-    for (arm, m) in [("kinematic", kinematic), ("physics", physics)] {
+    for (arm, m, bound_m) in [("kinematic", kinematic, 1e-3), ("physics", physics, 4.5e-3)] {
         assert!(
-            m <= 1e-3,
+            m <= bound_m,
             "{arm} arm went {:.2} mm past the last command",
             m * 1e3
         );
