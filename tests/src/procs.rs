@@ -37,6 +37,33 @@ pub fn program(name: &str) -> anyhow::Result<PathBuf> {
     Ok(path)
 }
 
+/// A `teleop-slave run --arm ARM --listen ENDPOINT EXTRA…` with its output discarded, once it
+/// accepts connections (within 20 s) on the TCP `endpoint` (`tcp/127.0.0.1:PORT`).
+pub fn spawn_slave(endpoint: &str, arm: &str, extra: &[&str]) -> anyhow::Result<ChildGuard> {
+    let slave = ChildGuard::spawn(
+        "teleop-slave",
+        Command::new(program("teleop-slave")?)
+            .args(["run", "--arm", arm, "--listen", endpoint])
+            .args(extra)
+            .stdin(std::process::Stdio::null())
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null()),
+    )?;
+    let port: u16 = endpoint
+        .rsplit(':')
+        .next()
+        .and_then(|p| p.parse().ok())
+        .with_context(|| format!("no port in the endpoint {endpoint:?}"))?;
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        if Instant::now() > deadline {
+            bail!("the slave never listened on {endpoint}");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    Ok(slave)
+}
+
 /// The workspace folders a program is built from.
 fn sources_of(name: &str) -> &'static [&'static str] {
     match name {

@@ -36,23 +36,7 @@ fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
 }
 
 fn spawn_slave(endpoint: &str, arm: &str, extra: &[&str]) -> ChildGuard {
-    let slave = ChildGuard::spawn(
-        "teleop-slave",
-        Process::new(program("teleop-slave").unwrap())
-            .args(["run", "--arm", arm, "--listen", endpoint])
-            .args(extra)
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::null()),
-    )
-    .unwrap();
-    let port: u16 = endpoint.rsplit(':').next().unwrap().parse().unwrap();
-    let deadline = Instant::now() + Duration::from_secs(20);
-    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
-        assert!(Instant::now() < deadline, "the slave never listened");
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    slave
+    teleop_tests::procs::spawn_slave(endpoint, arm, extra).unwrap()
 }
 
 fn keys() -> KeySpace {
@@ -213,12 +197,24 @@ impl RawMaster {
         });
     }
 
-    /// Sends `cmds` again, as they were.
+    /// Sends `cmds` again, as they were, with `Block` congestion control (every one reaches
+    /// the slave, so that its counters can be checked exactly).
     fn replay(&self, cmds: &[Command]) {
-        for c in cmds {
-            self.commands.put(c).unwrap();
-            std::thread::sleep(Duration::from_micros(200));
-        }
+        self.rt.block_on(async {
+            let p = self
+                .link
+                .session()
+                .declare_publisher(keys().cmd())
+                .congestion_control(zenoh::qos::CongestionControl::Block)
+                .await
+                .unwrap();
+            for c in cmds {
+                p.put(teleop_protocol::encode_to_vec(c).unwrap())
+                    .await
+                    .unwrap();
+                tokio::time::sleep(Duration::from_micros(200)).await;
+            }
+        });
     }
 
     fn sent(&self) -> Vec<Command> {
@@ -256,6 +252,17 @@ fn engage(m: &RawMaster, watch: &StateWatcher, at: Pose) {
         |s| s.mode == SlaveMode::Engaged,
         String::new,
     );
+}
+
+/// The latest state once `done` holds for it (or after 2 s), then 100 ms more: counters
+/// arrive with the states, a few milliseconds after the messages they count.
+fn settle(watch: &StateWatcher, done: impl Fn(&State) -> bool) -> State {
+    let deadline = Instant::now() + Duration::from_secs(2);
+    while !done(&watch.latest()) && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    std::thread::sleep(Duration::from_millis(100));
+    watch.latest()
 }
 
 fn holding_state(watch: &StateWatcher) -> State {
@@ -439,8 +446,9 @@ fn a_second_master_is_busy_until_the_first_releases_then_needs_a_fresh_press() {
     // the arm.
     let before = watch.latest();
     a.replay(&a_early);
-    std::thread::sleep(Duration::from_millis(300));
-    let after = watch.latest();
+    let after = settle(&watch, |s| {
+        s.counters.reordered - before.counters.reordered >= a_early.len() as u32
+    });
     assert_eq!(after.mode, SlaveMode::Engaged);
     assert_eq!(after.session_tag, before.session_tag);
     assert!(after.echo_seq > before.echo_seq, "A's commands stopped");
@@ -479,8 +487,9 @@ fn a_second_master_is_busy_until_the_first_releases_then_needs_a_fresh_press() {
     let before = watch.latest();
     let a_all = a.sent();
     a.replay(&a_all[a_all.len() - 50..]);
-    std::thread::sleep(Duration::from_millis(200));
-    let after = watch.latest();
+    let after = settle(&watch, |s| {
+        s.counters.foreign - before.counters.foreign >= 50
+    });
     assert_eq!(
         u64::from(after.counters.foreign - before.counters.foreign),
         50,

@@ -52,25 +52,8 @@ fn quiet(cmd: &mut Command) -> &mut Command {
         .stderr(Stdio::null())
 }
 
-/// A slave with the `arm` backend (`sim`: the physics model; `kinematic`: the light model)
-/// listening on `endpoint`, once it accepts connections.
 fn spawn_slave(endpoint: &str, arm: &str, extra: &[&str]) -> ChildGuard {
-    let slave = ChildGuard::spawn(
-        "teleop-slave",
-        quiet(
-            Command::new(program("teleop-slave").unwrap())
-                .args(["run", "--arm", arm, "--listen", endpoint])
-                .args(extra),
-        ),
-    )
-    .unwrap();
-    let port: u16 = endpoint.rsplit(':').next().unwrap().parse().unwrap();
-    let deadline = Instant::now() + Duration::from_secs(20);
-    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
-        assert!(Instant::now() < deadline, "the slave never listened");
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    slave
+    teleop_tests::procs::spawn_slave(endpoint, arm, extra).unwrap()
 }
 
 /// Whether the slave's thread named `control` runs under SCHED_FIFO (policy 1 in
