@@ -20,7 +20,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use teleop_protocol::keys::KeySpace;
-use teleop_protocol::link::{AliveToken, HandshakeError, Link, LinkConfig, TypedPublisher};
+use teleop_protocol::link::{AliveToken, HandshakeError, Link, LinkConfig};
 use teleop_protocol::master_to_slave::Hello;
 use teleop_protocol::{
     Buttons, Command, ControlMode, FaultCode, Pose, Release, Role, SessionId, SlaveMode, State,
