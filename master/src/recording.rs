@@ -375,7 +375,9 @@ impl<S: ServoCallback> RecordingServo<S> {
         let engagement = EngagementRecord {
             engagement: engagement_name(t.engagement),
             engage_epoch: t.engage_epoch,
-            peer_ready: self.shared.peer_ready.load(Ordering::Acquire),
+            // The link as the tick saw it: read again here, it may have changed since, and
+            // a record would pair a new link state with the old engagement.
+            peer_ready: t.peer_ready,
         };
         if self.last_engagement != Some(engagement) {
             self.last_engagement = Some(engagement);

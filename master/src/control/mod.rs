@@ -104,6 +104,8 @@ pub struct Mapped {
 pub struct Telemetry {
     /// Engagement after this tick.
     pub engagement: Engagement,
+    /// Whether the link was ready (handshake done, slave alive) as this tick saw it.
+    pub peer_ready: bool,
     /// Current engage epoch.
     pub engage_epoch: u32,
     /// Force gain (ramp/fade), 0..1.
@@ -427,6 +429,7 @@ impl Controller {
             events,
             telemetry: Telemetry {
                 engagement: self.engagement,
+                peer_ready: input.peer_ready,
                 engage_epoch: self.epoch,
                 gain: out.gain,
                 spring_force_n: out.spring_force_n,
