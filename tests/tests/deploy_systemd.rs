@@ -253,13 +253,10 @@ fn the_units_are_hardened_and_use_absolute_paths_and_a_state_directory() {
 
 /// Every `--option` of the slave's ExecStart is one `teleop-slave run --help` lists.
 fn check_options_exist(file: &str, exec: &str) {
-    let Some(bin) = built("teleop-slave") else {
-        eprintln!(
-            "SKIPPED part of the unit check: teleop-slave is not built (cargo build -p \
-             teleop-slave), so its options in {file} were not compared with `run --help`"
-        );
-        return;
-    };
+    // The real program, built and fresh (`cargo test --workspace` builds it): a unit whose
+    // options were never compared with the program is not checked.
+    let bin = teleop_tests::procs::program("teleop-slave")
+        .unwrap_or_else(|e| panic!("cannot compare the options in {file}: {e}"));
     let out = Command::new(&bin).args(["run", "--help"]).output().unwrap();
     let help = String::from_utf8_lossy(&out.stdout);
     for opt in exec.split_whitespace().filter(|a| a.starts_with("--")) {
