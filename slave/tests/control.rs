@@ -934,12 +934,15 @@ fn furthest_past_the_last_command_m(mut r: Rig) -> f64 {
 }
 
 /// Link loss while the master moves at 0.1 m/s: between the last command and Holding (and
-/// after it) the arm passes the last commanded position by at most 1 mm on the kinematic arm
-/// (measured 0.90 mm). Without the decay of the velocity feedforward, CLIK keeps aiming
-/// `v · (1/K + servo lag)` (8 mm here) past it until the watchdog holds: measured 5.4 mm on
-/// the kinematic arm, 6.5 mm on the physics arm. The physics arm's PD servo coasts on its
-/// own momentum: 2.25 mm past with the decay; its bound is twice that, which the arm without
-/// the decay still breaks.
+/// after it) the arm passes the last commanded position by little. Once commands stop the
+/// slave drops the velocity feedforward and takes the lead out of the target in one step.
+/// Measured: kinematic arm 0.35 mm, physics arm 1.73 mm; each bound is twice that. Without
+/// the decay of the feedforward CLIK keeps aiming `v · (1/K + servo lag)` (8 mm here) past
+/// the last command until the watchdog holds (5.4 mm kinematic, 6.5 mm physics); with the
+/// decay but without the one-step correction the target drifts back at CLIK's rate (0.90 mm
+/// kinematic, 2.25 mm physics), which breaks the kinematic bound. The physics arm's PD servo
+/// (about 20 rad/s) coasts on its own momentum: stopping the master abruptly with the link up
+/// takes it 3.0 mm past, so its bound is about the arm, not the link.
 #[test]
 fn after_the_last_command_the_arm_never_passes_it() {
     let kinematic = furthest_past_the_last_command_m(Rig::new(ControlConfig::default()));
@@ -958,7 +961,10 @@ fn after_the_last_command_the_arm_never_passes_it() {
         kinematic * 1e3,
         physics * 1e3
     );
-    for (arm, m, bound_m) in [("kinematic", kinematic, 1e-3), ("physics", physics, 4.5e-3)] {
+    for (arm, m, bound_m) in [
+        ("kinematic", kinematic, 0.7e-3),
+        ("physics", physics, 3.5e-3),
+    ] {
         assert!(
             m <= bound_m,
             "{arm} arm went {:.2} mm past the last command",

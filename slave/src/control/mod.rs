@@ -176,16 +176,51 @@ struct Feedforward {
     velocity_m_s: Vector3<f64>,
     /// The interval between the last two commands (master clock), ns; 0 before two.
     period_ns: u64,
+    /// When the last command arrived (slave clock), ns.
+    last_recv_ns: Option<u64>,
+    /// The longest recent gap between arrivals, ns, forgotten with a 1 s time constant: a
+    /// jittery link bunches commands, and a gap it usually shows is not the master stopping.
+    recent_gap_ns: f64,
+    /// Whether the last target had a lead in it.
+    leading: bool,
 }
+
+/// The lead of one tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Lead {
+    lead_m: Vector3<f64>,
+    /// The commands fell silent since the last tick: the lead the target still carries is
+    /// to be taken out at once.
+    fell_silent: bool,
+}
+
+/// Arrival gaps this long or longer are outages, not jitter; they do not widen the silence
+/// threshold.
+const OUTAGE_GAP_NS: u64 = 100_000_000;
 
 impl Feedforward {
     /// Forgets the history (at every capture: a new anchor starts at rest).
     fn reset(&mut self, sent_ns: u64, position_m: Vector3<f64>) {
         self.last = Some((sent_ns, position_m));
         self.velocity_m_s = Vector3::zeros();
+        self.leading = false;
     }
 
-    fn observe(&mut self, cfg: &FeedforwardConfig, sent_ns: u64, position_m: Vector3<f64>) {
+    fn observe(
+        &mut self,
+        cfg: &FeedforwardConfig,
+        sent_ns: u64,
+        recv_ns: u64,
+        position_m: Vector3<f64>,
+    ) {
+        if let Some(r0) = self.last_recv_ns {
+            let gap_ns = recv_ns.saturating_sub(r0);
+            if gap_ns < OUTAGE_GAP_NS {
+                let forget = (-(gap_ns as f64) * 1e-9).exp();
+                self.recent_gap_ns = (self.recent_gap_ns * forget).max(gap_ns as f64);
+            }
+        }
+        self.last_recv_ns = Some(recv_ns);
         if let Some((t0, p0)) = self.last {
             let dt_s = sent_ns.saturating_sub(t0) as f64 * 1e-9;
             if dt_s <= 0.0 {
@@ -205,26 +240,40 @@ impl Feedforward {
     }
 
     /// The lead while commands keep coming; none once no new command arrived for two command
-    /// periods (`silent_ns` since the last one): the velocity it extrapolates is the master's,
-    /// and a master that fell silent is not moving the target any more.
-    fn lead_while_fresh_m(
-        &self,
+    /// periods, or twice the longest recent arrival gap if the link bunches them (`silent_ns`
+    /// since the last one): the velocity it extrapolates is the master's, and a master that
+    /// fell silent is not moving the target any more.
+    fn lead_while_fresh(
+        &mut self,
         cfg: &FeedforwardConfig,
         gain_per_s: f64,
         silent_ns: u64,
-    ) -> Vector3<f64> {
-        if self.period_ns == 0 || silent_ns > 2 * self.period_ns {
-            return Vector3::zeros();
+    ) -> Lead {
+        let threshold_ns = (2 * self.period_ns).max((2.0 * self.recent_gap_ns) as u64);
+        let lead_m = if self.period_ns == 0 || silent_ns > threshold_ns {
+            Vector3::zeros()
+        } else {
+            self.lead_m(cfg, gain_per_s)
+        };
+        let leading = lead_m != Vector3::zeros();
+        let fell_silent = self.leading && !leading;
+        self.leading = leading;
+        Lead {
+            lead_m,
+            fell_silent,
         }
-        self.lead_m(cfg, gain_per_s)
     }
 
-    fn lead_m(&self, cfg: &FeedforwardConfig, gain_per_s: f64) -> Vector3<f64> {
-        let lead_s = if gain_per_s > 0.0 {
+    fn lead_s(&self, cfg: &FeedforwardConfig, gain_per_s: f64) -> f64 {
+        (if gain_per_s > 0.0 {
             1.0 / gain_per_s
         } else {
             0.0
-        } + cfg.servo_lag_s;
+        }) + cfg.servo_lag_s
+    }
+
+    fn lead_m(&self, cfg: &FeedforwardConfig, gain_per_s: f64) -> Vector3<f64> {
+        let lead_s = self.lead_s(cfg, gain_per_s);
         let lead = self.velocity_m_s * lead_s;
         let n = lead.norm();
         if n > cfg.max_lead_m && n > 0.0 {
@@ -540,8 +589,12 @@ impl Controller {
             self.refused_reported = false;
         }
         if let Some(ff) = &self.config.feedforward {
-            self.feedforward
-                .observe(ff, cmd.sent_ns, Vector3::from(cmd.pose.position_m));
+            self.feedforward.observe(
+                ff,
+                cmd.sent_ns,
+                rc.recv_ns,
+                Vector3::from(cmd.pose.position_m),
+            );
         }
         self.last_cmd = Some(ReceivedCommand {
             command: *cmd,
@@ -806,21 +859,34 @@ impl Controller {
                     ControlMode::TaskSpace => {
                         let target = Self::task_target(&anchor, &rc.command);
                         desired_position = Some(target.translation.vector);
-                        let aim = match &self.config.feedforward {
-                            Some(ff) => {
-                                let lead = self.feedforward.lead_while_fresh_m(
-                                    ff,
-                                    self.config.clik.gain_position_per_s,
-                                    now.saturating_sub(rc.recv_ns),
-                                );
-                                Isometry3::from_parts(
-                                    Translation3::from(target.translation.vector + lead),
-                                    target.rotation,
-                                )
-                            }
-                            None => target,
+                        let gain_per_s = self.config.clik.gain_position_per_s;
+                        let lead = match &self.config.feedforward {
+                            Some(ff) => self.feedforward.lead_while_fresh(
+                                ff,
+                                gain_per_s,
+                                now.saturating_sub(rc.recv_ns),
+                            ),
+                            None => Lead {
+                                lead_m: Vector3::zeros(),
+                                fell_silent: false,
+                            },
                         };
-                        if dt_s > 0.0 {
+                        let aim = Isometry3::from_parts(
+                            Translation3::from(target.translation.vector + lead.lead_m),
+                            target.rotation,
+                        );
+                        if lead.fell_silent && gain_per_s > 0.0 {
+                            // The target ran ahead of the last command by the lead, and the
+                            // arm's servo follows it there. One full Gauss–Newton step
+                            // (`K·Δt = 1`) takes the target back to the last command at once,
+                            // not at CLIK's rate; the joint limits below spread it over a few
+                            // ticks. (Aiming behind the command to brake the arm bought the
+                            // physics arm 0.3 mm: its servo's momentum, not the target, is what
+                            // is left.)
+                            self.clik
+                                .step(&self.q_target, &target, 1.0 / gain_per_s)
+                                .q_rad
+                        } else if dt_s > 0.0 {
                             self.clik.step(&self.q_target, &aim, dt_s).q_rad
                         } else {
                             self.q_target
@@ -958,12 +1024,64 @@ mod feedforward_tests {
         let v = Vector3::new(0.1, -0.05, 0.02);
         ff.reset(0, Vector3::zeros());
         for i in 1..=2000u64 {
-            ff.observe(&cfg, i * 1_000_000, v * (i as f64 * 1e-3));
+            ff.observe(&cfg, i * 1_000_000, i * 1_000_000, v * (i as f64 * 1e-3));
         }
         assert!((ff.velocity_m_s - v).norm() < 1e-9, "{:?}", ff.velocity_m_s);
         let lead = ff.lead_m(&cfg, 20.0);
         let expected = v * (1.0 / 20.0 + cfg.servo_lag_s);
         assert!((lead - expected).norm() < 1e-9);
+    }
+
+    /// Commands every 1 ms: the lead holds through 2 ms of silence and is gone after 3 ms,
+    /// once (the step that takes it out of the target happens at one tick only). A link that
+    /// bunches commands into 8 ms gaps widens the threshold to 16 ms, and a second of
+    /// regular arrivals narrows it again.
+    #[test]
+    fn silence_drops_the_lead_once_after_the_usual_gap() {
+        let cfg = FeedforwardConfig::default();
+        let mut ff = Feedforward::default();
+        ff.reset(0, Vector3::zeros());
+        let ms = 1_000_000u64;
+        let mut t_ns = 0;
+        let mut arrive = |ff: &mut Feedforward, t_ns: u64| {
+            ff.observe(
+                &cfg,
+                t_ns,
+                t_ns,
+                Vector3::new(t_ns as f64 * 1e-10, 0.0, 0.0),
+            );
+        };
+        for _ in 0..200 {
+            t_ns += ms;
+            arrive(&mut ff, t_ns);
+        }
+        let held = ff.lead_while_fresh(&cfg, 20.0, 2 * ms);
+        assert!(held.lead_m.norm() > 0.0 && !held.fell_silent);
+        let dropped = ff.lead_while_fresh(&cfg, 20.0, 3 * ms);
+        assert_eq!(dropped.lead_m, Vector3::zeros());
+        assert!(dropped.fell_silent);
+        assert!(!ff.lead_while_fresh(&cfg, 20.0, 4 * ms).fell_silent);
+
+        // Bunched: every 8th millisecond eight commands at once.
+        for _ in 0..20 {
+            t_ns += 8 * ms;
+            for _ in 0..8 {
+                arrive(&mut ff, t_ns);
+            }
+        }
+        assert!(ff.lead_while_fresh(&cfg, 20.0, 12 * ms).lead_m.norm() > 0.0);
+        assert_eq!(
+            ff.lead_while_fresh(&cfg, 20.0, 17 * ms).lead_m,
+            Vector3::zeros()
+        );
+        for _ in 0..3000 {
+            t_ns += ms;
+            arrive(&mut ff, t_ns);
+        }
+        assert_eq!(
+            ff.lead_while_fresh(&cfg, 20.0, 3 * ms).lead_m,
+            Vector3::zeros()
+        );
     }
 
     #[test]
@@ -972,11 +1090,17 @@ mod feedforward_tests {
         let mut ff = Feedforward::default();
         ff.reset(0, Vector3::zeros());
         for i in 1..=500u64 {
-            ff.observe(&cfg, i * 1_000_000, Vector3::new(i as f64 * 0.01, 0.0, 0.0));
+            let t_ns = i * 1_000_000;
+            ff.observe(&cfg, t_ns, t_ns, Vector3::new(i as f64 * 0.01, 0.0, 0.0));
         }
         assert!((ff.lead_m(&cfg, 20.0).norm() - cfg.max_lead_m).abs() < 1e-12);
         // Half a second without commands, then one: the old velocity is dropped.
-        ff.observe(&cfg, 1_000_000_000, Vector3::new(5.0, 0.0, 0.0));
+        ff.observe(
+            &cfg,
+            1_000_000_000,
+            1_000_000_000,
+            Vector3::new(5.0, 0.0, 0.0),
+        );
         assert_eq!(ff.velocity_m_s, Vector3::zeros());
     }
 }
