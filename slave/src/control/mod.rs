@@ -1043,7 +1043,7 @@ mod feedforward_tests {
         ff.reset(0, Vector3::zeros());
         let ms = 1_000_000u64;
         let mut t_ns = 0;
-        let mut arrive = |ff: &mut Feedforward, t_ns: u64| {
+        let arrive = |ff: &mut Feedforward, t_ns: u64| {
             ff.observe(
                 &cfg,
                 t_ns,
