@@ -92,6 +92,22 @@ pub enum FaultCode {
     Internal = 9,
 }
 
+impl FaultCode {
+    /// Every code, in wire-tag order (tag = index).
+    pub const ALL: [FaultCode; 10] = [
+        FaultCode::None,
+        FaultCode::ArmFault,
+        FaultCode::EmergencyStop,
+        FaultCode::TrackingErrorLimit,
+        FaultCode::InvalidCommand,
+        FaultCode::IkFailure,
+        FaultCode::PeerLost,
+        FaultCode::HandshakeRejected,
+        FaultCode::CommandTimeout,
+        FaultCode::Internal,
+    ];
+}
+
 /// The session a slave grants one master at an accepted handshake: 128 random bits from the
 /// operating system's RNG, new for every accepted handshake.
 ///

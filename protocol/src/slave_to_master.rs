@@ -123,24 +123,13 @@ fn slave_mode(tag: u32) -> Result<SlaveMode, DecodeError> {
 }
 
 fn fault_code(tag: u32) -> Result<FaultCode, DecodeError> {
-    Ok(match tag {
-        0 => FaultCode::None,
-        1 => FaultCode::ArmFault,
-        2 => FaultCode::EmergencyStop,
-        3 => FaultCode::TrackingErrorLimit,
-        4 => FaultCode::InvalidCommand,
-        5 => FaultCode::IkFailure,
-        6 => FaultCode::PeerLost,
-        7 => FaultCode::HandshakeRejected,
-        8 => FaultCode::CommandTimeout,
-        9 => FaultCode::Internal,
-        tag => {
-            return Err(DecodeError::UnknownTag {
-                field: "State.fault",
-                tag,
-            })
-        }
-    })
+    usize::try_from(tag)
+        .ok()
+        .and_then(|i| FaultCode::ALL.get(i).copied())
+        .ok_or(DecodeError::UnknownTag {
+            field: "State.fault",
+            tag,
+        })
 }
 
 fn check_state_values(

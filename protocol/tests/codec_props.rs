@@ -60,18 +60,7 @@ fn slave_mode() -> impl Strategy<Value = SlaveMode> {
 }
 
 fn fault() -> impl Strategy<Value = FaultCode> {
-    prop::sample::select(vec![
-        FaultCode::None,
-        FaultCode::ArmFault,
-        FaultCode::EmergencyStop,
-        FaultCode::TrackingErrorLimit,
-        FaultCode::InvalidCommand,
-        FaultCode::IkFailure,
-        FaultCode::PeerLost,
-        FaultCode::HandshakeRejected,
-        FaultCode::CommandTimeout,
-        FaultCode::Internal,
-    ])
+    prop::sample::select(FaultCode::ALL.to_vec())
 }
 
 fn state() -> impl Strategy<Value = State> {

@@ -34,20 +34,10 @@ fn code_name(code: FaultCode) -> String {
 }
 
 fn parse_code(name: &str) -> Option<FaultCode> {
-    use FaultCode::*;
-    [
-        ArmFault,
-        EmergencyStop,
-        TrackingErrorLimit,
-        InvalidCommand,
-        IkFailure,
-        PeerLost,
-        HandshakeRejected,
-        CommandTimeout,
-        Internal,
-    ]
-    .into_iter()
-    .find(|c| code_name(*c) == name)
+    FaultCode::ALL
+        .into_iter()
+        .filter(|c| *c != FaultCode::None)
+        .find(|c| code_name(*c) == name)
 }
 
 impl FaultStore {
@@ -151,17 +141,7 @@ mod tests {
 
     #[test]
     fn every_code_round_trips() {
-        for c in [
-            FaultCode::ArmFault,
-            FaultCode::EmergencyStop,
-            FaultCode::TrackingErrorLimit,
-            FaultCode::InvalidCommand,
-            FaultCode::IkFailure,
-            FaultCode::PeerLost,
-            FaultCode::HandshakeRejected,
-            FaultCode::CommandTimeout,
-            FaultCode::Internal,
-        ] {
+        for c in FaultCode::ALL.into_iter().skip(1) {
             assert_eq!(parse_code(&code_name(c)), Some(c));
         }
     }

@@ -588,3 +588,10 @@ fn round_trips_of_fixed_samples() {
     assert_eq!(decode::<Hello>(&enc(&hello())).unwrap(), hello());
     assert_eq!(decode::<Welcome>(&enc(&welcome())).unwrap(), welcome());
 }
+
+#[test]
+fn every_fault_code_sits_at_its_wire_tag() {
+    for (i, c) in FaultCode::ALL.into_iter().enumerate() {
+        assert_eq!(c as usize, i, "{c:?}");
+    }
+}

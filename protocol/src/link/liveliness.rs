@@ -137,11 +137,7 @@ impl Link {
         let cb_presence = Arc::clone(&presence);
         let cb_key = key.clone();
         let subscriber = self
-            .session()
-            .liveliness()
-            .declare_subscriber(key.clone())
-            .history(true)
-            .callback(move |sample| {
+            .watch_tokens(key, move |sample| {
                 match sample.kind() {
                     SampleKind::Put => {
                         cb_presence.appeared.fetch_add(1, Ordering::AcqRel);
@@ -154,12 +150,7 @@ impl Link {
                 }
                 tx.send_replace(cb_presence.get());
             })
-            .await
-            .map_err(|e| LinkError::Declare {
-                what: "liveliness subscriber",
-                key: key.clone(),
-                reason: e.to_string(),
-            })?;
+            .await?;
         Ok(PeerWatcher {
             _subscriber: subscriber,
             presence,
@@ -214,11 +205,7 @@ impl Link {
             Arc::default();
         let cb_masters = Arc::clone(&masters);
         let subscriber = self
-            .session()
-            .liveliness()
-            .declare_subscriber(key.clone())
-            .history(true)
-            .callback(move |sample| {
+            .watch_tokens(key, move |sample| {
                 let Some(zid) = sample.key_expr().as_str().rsplit('/').next() else {
                     return;
                 };
@@ -233,15 +220,30 @@ impl Link {
                     .unwrap_or_else(|p| p.into_inner())
                     .insert(zid.to_owned(), alive);
             })
-            .await
-            .map_err(|e| LinkError::Declare {
-                what: "liveliness subscriber",
-                key: key.clone(),
-                reason: e.to_string(),
-            })?;
+            .await?;
         Ok(MasterWatcher {
             _subscriber: subscriber,
             masters,
         })
+    }
+
+    /// A liveliness subscriber on `key` with history (a token already present is reported as
+    /// it appears), calling `on_sample` from zenoh's callback.
+    async fn watch_tokens(
+        &self,
+        key: String,
+        on_sample: impl Fn(zenoh::sample::Sample) + Send + Sync + 'static,
+    ) -> Result<zenoh::pubsub::Subscriber<()>, LinkError> {
+        self.session()
+            .liveliness()
+            .declare_subscriber(key.clone())
+            .history(true)
+            .callback(on_sample)
+            .await
+            .map_err(|e| LinkError::Declare {
+                what: "liveliness subscriber",
+                key,
+                reason: e.to_string(),
+            })
     }
 }
