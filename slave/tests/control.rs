@@ -904,9 +904,11 @@ fn a_new_master_session_brings_a_new_clock_origin() {
     assert_eq!(r.ctl.counters().stale, stale_before);
 }
 
-/// How far past the last command the arm goes when the link is cut while the master moves
-/// at 0.1 m/s (along +x), from the last command through Holding and 0.5 s after, metres.
-fn furthest_past_the_last_command_m(mut r: Rig) -> f64 {
+/// How far past the last command the arm goes when the master, moving at 0.1 m/s (along
+/// +x), stops: with `cut` the link is cut there (from the last command through Holding and
+/// 0.5 s after), without it the master stops dead and keeps sending that pose for 0.6 s,
+/// metres.
+fn furthest_past_the_last_command_m(mut r: Rig, cut: bool) -> f64 {
     r.tick(None);
     r.release();
     let p0 = r.neutral_pose();
@@ -920,16 +922,18 @@ fn furthest_past_the_last_command_m(mut r: Rig) -> f64 {
         Some(r.command(shifted(p0, per_tick_m * k), true, false, 1))
     });
     assert_eq!(r.ctl.mode(), SlaveMode::Engaged);
+    let last = shifted(p0, per_tick_m * k);
     let mut worst_m = f64::MIN;
     let mut held = false;
     for _ in 0..300 {
-        let out = r.tick(None);
+        let c = (!cut).then(|| r.command(last, true, false, 1));
+        let out = r.tick(c);
         // position_error_m is x_arm − x_last_command in the commands' frame; the motion was
         // along +x, so a positive x error is the arm past the last command.
         worst_m = worst_m.max(f64::from(out.state.position_error_m[0]));
         held |= out.state.mode == SlaveMode::Holding;
     }
-    assert!(held, "the watchdog never held");
+    assert_eq!(held, cut, "the watchdog held: {held}");
     worst_m
 }
 
@@ -945,22 +949,29 @@ fn furthest_past_the_last_command_m(mut r: Rig) -> f64 {
 /// takes it 3.0 mm past, so its bound is about the arm, not the link.
 #[test]
 fn after_the_last_command_the_arm_never_passes_it() {
-    let kinematic = furthest_past_the_last_command_m(Rig::new(ControlConfig::default()));
-    let sim = SimArm::new(
-        &ArmModel::baxter(),
-        SimConfig {
-            scene: Scene::empty(),
-            ..SimConfig::default()
-        },
-    )
-    .unwrap();
-    let physics =
-        furthest_past_the_last_command_m(Rig::with_arm(ControlConfig::default(), Box::new(sim)));
+    let physics_rig = || {
+        let sim = SimArm::new(
+            &ArmModel::baxter(),
+            SimConfig {
+                scene: Scene::empty(),
+                ..SimConfig::default()
+            },
+        )
+        .unwrap();
+        Rig::with_arm(ControlConfig::default(), Box::new(sim))
+    };
+    let kinematic = furthest_past_the_last_command_m(Rig::new(ControlConfig::default()), true);
+    let physics = furthest_past_the_last_command_m(physics_rig(), true);
+    let physics_stop = furthest_past_the_last_command_m(physics_rig(), false);
     eprintln!(
-        "furthest past the last command: kinematic {:.3} mm, physics {:.3} mm",
+        "furthest past the last command: link cut: kinematic {:.3} mm, physics {:.3} mm; \
+         physics, master stopping with the link up: {:.3} mm",
         kinematic * 1e3,
-        physics * 1e3
+        physics * 1e3,
+        physics_stop * 1e3
     );
+    // Losing the link never takes the arm further than the master stopping would.
+    assert!(physics <= physics_stop);
     for (arm, m, bound_m) in [
         ("kinematic", kinematic, 0.7e-3),
         ("physics", physics, 3.5e-3),

@@ -34,7 +34,7 @@ use teleop_record::messages::{
 use teleop_record::{RecorderBuilder, RecorderConfig};
 
 /// The experiments by name.
-pub const EXPERIMENTS: [&str; 4] = ["a", "a-joint", "b", "stability"];
+pub const EXPERIMENTS: [&str; 5] = ["a", "a-joint", "a-no-feedforward", "b", "stability"];
 
 /// The scenario of a named experiment.
 pub fn scenario(name: &str) -> anyhow::Result<Scenario> {
@@ -46,6 +46,11 @@ pub fn scenario(name: &str) -> anyhow::Result<Scenario> {
         "a-joint" => Scenario {
             name: "experiment A, free space, direct angle mapping".into(),
             mode: ModeName::JointSpace,
+            ..Scenario::default()
+        },
+        "a-no-feedforward" => Scenario {
+            name: "experiment A, free space, CLIK without the slave's velocity feedforward".into(),
+            slave_feedforward: false,
             ..Scenario::default()
         },
         "b" => Scenario {
@@ -317,18 +322,18 @@ mod tests {
         let r = run_on_harness("a", dir.path()).unwrap();
         eprintln!("{}", describe(&r));
         assert!(r.metrics.engaged_s > 15.0);
-        // The paper's bound is 100 mm; ours is about twice the measured 9.6 mm (the harness is
-        // deterministic: the margin is for changes of the controller, not for noise).
-        assert!(
-            r.metrics.max_error_m < 0.02,
-            "joint-space max error {:.1} mm",
-            r.metrics.max_error_m * 1e3
-        );
-        // Ours: CLIK with velocity feedforward on the physics arm.
+        // CLIK with velocity feedforward on the physics arm: about twice the measured 5.1 mm
+        // max and 1.5 mm RMS (the paper's bound is 100 mm). The harness is deterministic:
+        // the margin is for changes of the controller, not for noise.
         assert!(
             r.metrics.max_error_m <= 0.010,
-            "max error {:.2} mm above the 10 mm target",
+            "max error {:.2} mm",
             r.metrics.max_error_m * 1e3
+        );
+        assert!(
+            r.metrics.rms_error_m <= 0.003,
+            "RMS error {:.2} mm",
+            r.metrics.rms_error_m * 1e3
         );
         for f in &r.files {
             assert!(f.exists(), "{} missing", f.display());
@@ -338,6 +343,28 @@ mod tests {
         let forces: Vec<(u64, ForceRecord)> = rec.topic(TOPIC_FORCE).unwrap();
         assert!(forces.len() > 15_000, "{} force records", forces.len());
         assert!(forces.iter().any(|(_, f)| f.observed_energy_j > 0.0));
+    }
+
+    /// The paper's CLIK law alone lags a moving target by `v / K`: the slave's feedforward
+    /// is what takes experiment A from 13.6 mm to 5.1 mm (measured). The bounds are half and
+    /// twice the measured 13.6 mm, and the feedforward must at least halve it (2.7×).
+    #[test]
+    fn without_the_feedforward_experiment_a_lags_more_than_twice_as_far() {
+        let dir = tempfile::tempdir().unwrap();
+        let with = run_on_harness("a", &dir.path().join("a")).unwrap();
+        let without = run_on_harness("a-no-feedforward", &dir.path().join("b")).unwrap();
+        let (with_m, without_m) = (with.metrics.max_error_m, without.metrics.max_error_m);
+        eprintln!(
+            "max error: {:.2} mm with the feedforward, {:.2} mm without",
+            with_m * 1e3,
+            without_m * 1e3
+        );
+        assert!(
+            (0.0068..=0.0272).contains(&without_m),
+            "{:.2} mm",
+            without_m * 1e3
+        );
+        assert!(without_m >= 2.0 * with_m);
     }
 
     #[test]
@@ -350,12 +377,18 @@ mod tests {
             "joint-space engaged {} s",
             r.metrics.engaged_s
         );
-        // The paper's bound is 100 mm; ours is about twice the measured 9.6 mm (the harness is
-        // deterministic: the margin is for changes of the controller, not for noise).
+        // The paper's bound is 100 mm; ours are about twice the measured 9.6 mm max and 2.8 mm
+        // RMS (the harness is deterministic: the margin is for changes of the controller, not
+        // for noise).
         assert!(
             r.metrics.max_error_m < 0.02,
             "joint-space max error {:.1} mm",
             r.metrics.max_error_m * 1e3
+        );
+        assert!(
+            r.metrics.rms_error_m < 0.0056,
+            "joint-space RMS error {:.2} mm",
+            r.metrics.rms_error_m * 1e3
         );
     }
 
@@ -366,9 +399,10 @@ mod tests {
         eprintln!("{}", describe(&r));
         let f = &r.feedback;
         assert!(f.samples > 500, "only {} samples", f.samples);
-        assert!(f.correlation > 0.95, "correlation {}", f.correlation);
-        // About twice the measured figures (gain 5.6 % above K_f, p99 angle 3.6°): the harness
-        // is deterministic, so the margin is for changes of the controller, not for noise.
+        // About twice the measured figures (1 − correlation 0.0002, gain 5.6 % above K_f, p99
+        // angle 3.6°): the harness is deterministic, so the margin is for changes of the
+        // controller, not for noise.
+        assert!(f.correlation > 0.9995, "correlation {}", f.correlation);
         assert!(
             (f.fitted_gain_n_per_m / f.k_f_n_per_m - 1.0).abs() < 0.11,
             "fitted gain {} vs K_f {}",

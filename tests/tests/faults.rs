@@ -5,12 +5,12 @@
 //!   tick and comes to rest; a restarted master handshakes again and nothing moves until its
 //!   operator engages anew;
 //! - a slave killed with SIGKILL and restarted while the master runs: the master notices
-//!   through liveliness within a second, its force is zero from then on, and it engages
+//!   through liveliness within 50 ms, its force is zero from then on, and it engages
 //!   again only on a fresh press of the operator button after the slave is back (read from
 //!   the master's own recording);
 //! - a peer flooding the command key at 50,000 messages per second, first with valid but
 //!   stale commands, then with garbage: the slave counts every one of them exactly, its
-//!   loop period p99 stays within twice its idle value, its memory stays flat, and the real
+//!   loop's p99 lateness stays within twice its idle value, its memory stays flat, and the real
 //!   master keeps control;
 //! - a master frozen with SIGSTOP (its link up, its commands stopped): the watchdog holds
 //!   within the timeout plus a tick, and after SIGCONT nothing moves until a fresh press;
@@ -214,10 +214,12 @@ fn killed_master_the_slave_holds_and_a_new_master_must_engage_anew() {
     });
     let gap = held - killed;
     eprintln!("slave left Engaged {gap:?} after SIGKILL of the master");
-    // The watchdog fires at cmd_timeout after the last command; allow one tick plus what
-    // the state takes to reach this peer on a loaded machine.
+    // The kernel closes the dead master's socket at once, so its liveliness token goes and
+    // the slave holds before the watchdog (cmd_timeout + 1 tick) would: measured 19 ms in a
+    // debug build. The bound is 50 ms, about twice that with room for a loaded machine; the
+    // watchdog path itself is the SIGSTOP test's.
     assert!(
-        gap <= CMD_TIMEOUT + SLAVE_TICK + Duration::from_millis(40),
+        gap <= Duration::from_millis(50),
         "slave left Engaged {gap:?} after the master died"
     );
     assert_eq!(rig.latest().mode, SlaveMode::Holding);
@@ -434,7 +436,10 @@ fn killed_slave_the_master_notices_fades_and_engages_only_on_a_fresh_press() {
         "the master noticed the slave's loss {:.0} ms after its last state",
         notice_s * 1e3
     );
-    assert!(notice_s <= 1.0, "noticed after {notice_s:.2} s");
+    // The closed socket drops the slave's token at once: measured 8 ms. The README's
+    // requirement is 1 s; the bound is 50 ms, what a loaded debug build may add to the
+    // measured figure.
+    assert!(notice_s <= 0.05, "noticed after {notice_s:.3} s");
     assert_eq!(noticed.1.engagement, EngagementName::Disengaged);
     let back = engagement
         .iter()
@@ -648,14 +653,22 @@ fn a_flood_of_stale_commands_and_garbage_does_not_take_control() {
         idle.len(),
         flooded.len()
     );
+    // Under SCHED_FIFO the flood only adds the network thread's wake-ups to the loop's own
+    // jitter: measured p99 2.004 ms idle, 2.009 ms flooded. The bound on the flooded lateness
+    // (p99 above the 2 ms period) is twice the idle lateness, or 25 µs (about 2× the measured
+    // 9 µs) where the idle one is smaller.
+    let period_us = SLAVE_TICK.as_secs_f64() * 1e6;
+    let bound_us = period_us + (2.0 * (idle_p99 - period_us)).max(25.0);
     assert!(
-        flood_p99 <= 2.0 * idle_p99,
-        "slave loop p99 {flood_p99:.0} us under the flood, idle {idle_p99:.0} us"
+        flood_p99 <= bound_us,
+        "slave loop p99 {flood_p99:.0} us under the flood (bound {bound_us:.0} us), idle \
+         {idle_p99:.0} us"
     );
-    // Memory stayed flat: nothing queued or kept per message (4 MiB over 150,000 messages
-    // would be 28 bytes each).
+    // Memory stayed flat: nothing queued or kept per message. Measured +4 KiB (one page);
+    // the bound is 256 KiB, two of glibc's 128 KiB heap growth steps, where keeping even 2
+    // bytes of each of the 150,000 messages would take 300 KiB.
     assert!(
-        rss_after <= rss_before + 4 * 1024,
+        rss_after <= rss_before + 256,
         "slave RSS grew from {rss_before} to {rss_after} KiB during the flood"
     );
     drop(rig);

@@ -14,8 +14,10 @@ use teleop_tests::harness::stability::{
 
 const RTTS_S: [f64; 4] = [0.0, 0.05, 0.1, 0.2];
 
-/// Ours must be at rest within this time of the hand stopping, s.
-const SETTLE_BOUND_S: f64 = 2.0;
+/// Ours must be at rest within this time of the hand stopping, per round trip of `RTTS_S`, s:
+/// twice the measured 0.69, 0.58, 0.60 and 0.86 s (the harness is deterministic; the margin
+/// is for changes of the controller, not for noise).
+const SETTLE_BOUNDS_S: [f64; 4] = [1.4, 1.2, 1.2, 1.75];
 
 /// Plain eq. 10 "still moving": the stylus exceeds this speed in the last second of a 6 s
 /// hold, four times the rest speed, s.
@@ -73,13 +75,13 @@ fn plain_eq10_keeps_the_stylus_moving_after_the_hand_stops() {
 #[test]
 fn our_rendering_comes_to_rest_and_stays_passive() {
     let mut table = String::new();
-    for rtt in RTTS_S {
+    for (rtt, bound_s) in RTTS_S.into_iter().zip(SETTLE_BOUNDS_S) {
         let h = hold(rtt, Rendering::Passive);
         let settle = h
             .settling_time_s
             .unwrap_or_else(|| panic!("{rtt} s RTT: still moving at the end ({h:?})"));
         assert!(
-            settle <= SETTLE_BOUND_S,
+            settle <= bound_s,
             "{rtt} s RTT: settled only after {settle} s"
         );
         assert!(h.final_peak_speed_m_s < h.rest_speed_m_s);
@@ -127,23 +129,21 @@ fn the_echoed_variant_settles_on_a_lan_and_is_suspended_over_long_links() {
     };
     let limit_ms = Scenario::default().echoed_max_rtt_ms;
     assert_eq!(limit_ms, 5.0, "the master's default");
-    // A LAN (2 ms, below the limit): echoed renders, and a light grip comes to rest.
+    // A LAN (2 ms, below the limit): echoed renders, and a light grip comes to rest (measured
+    // 0.69 s; the bound is twice that).
     let lan = echoed(0.002, HandScenario::light(), limit_ms);
-    assert!(
-        lan.settling_time_s.is_some_and(|t| t <= SETTLE_BOUND_S),
-        "{lan:?}"
-    );
-    assert!(lan.final_observed_energy_j >= 0.0, "{lan:?}");
+    assert!(lan.settling_time_s.is_some_and(|t| t <= 1.4), "{lan:?}");
+    // Its observer ends at the 10 mJ credit (measured 10.00 mJ), as `current`'s does.
+    assert!(lan.final_observed_energy_j >= 0.005, "{lan:?}");
     // 100 ms with a barely holding grip: echoed alone keeps moving; suspended, the stylus
-    // comes to rest and the observer's energy ends positive.
+    // comes to rest (measured 0.60 s, as with `current`; the bound is twice that) and the
+    // observer's energy ends positive.
     let alone = echoed(0.1, HandScenario::barely_holding(), 0.0);
     assert!(alone.final_peak_speed_m_s > STILL_MOVING_M_S, "{alone:?}");
     let suspended = echoed(0.1, HandScenario::barely_holding(), limit_ms);
     assert!(
-        suspended
-            .settling_time_s
-            .is_some_and(|t| t <= SETTLE_BOUND_S),
+        suspended.settling_time_s.is_some_and(|t| t <= 1.2),
         "{suspended:?}"
     );
-    assert!(suspended.final_observed_energy_j >= 0.0, "{suspended:?}");
+    assert!(suspended.final_observed_energy_j >= 0.005, "{suspended:?}");
 }

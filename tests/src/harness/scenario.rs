@@ -86,6 +86,8 @@ pub struct Scenario {
     pub passivity_observer: bool,
     /// Largest energy the passivity observer credits the port with, J.
     pub passivity_max_stored_energy_j: f64,
+    /// The slave's velocity feedforward and servo lead (off: the paper's CLIK law alone).
+    pub slave_feedforward: bool,
     /// The operator's hand holding the stylus.
     pub hand: HandScenario,
     /// Parameters of the `move-hold` script.
@@ -242,6 +244,7 @@ impl Default for Scenario {
             damping_schedule: master.force.damping.enabled,
             passivity_observer: master.force.passivity.enabled,
             passivity_max_stored_energy_j: master.force.passivity.max_stored_energy_j,
+            slave_feedforward: SlaveConfig::default().feedforward.is_some(),
             hand: HandScenario::default(),
             move_hold: MoveHold::default(),
             tremor_force_n: 0.0,
@@ -423,7 +426,11 @@ impl Scenario {
 
     /// The slave controller's settings.
     pub fn slave_config(&self) -> SlaveConfig {
-        SlaveConfig::default()
+        let mut c = SlaveConfig::default();
+        if !self.slave_feedforward {
+            c.feedforward = None;
+        }
+        c
     }
 
     /// The physics simulator's settings.

@@ -9,8 +9,8 @@ use std::path::PathBuf;
 /// Arguments of `teleop-lab experiment`.
 #[derive(Debug, clap::Args)]
 pub struct ExperimentArgs {
-    /// `a` (free space, CLIK), `a-joint` (free space, direct angles), `b` (haptic feedback)
-    /// or `stability` (hold still after a move at 0–200 ms RTT: plain eq. 10 against ours).
+    /// `a` (free space, CLIK), `a-joint` (free space, direct angles), `a-no-feedforward`
+    /// (the paper's CLIK law alone), `b` (haptic feedback) or `stability` (hold still after a move at 0–200 ms RTT: plain eq. 10 against ours).
     pub name: String,
     /// Output folder (default `out/experiment-NAME`).
     #[arg(long)]
@@ -53,6 +53,9 @@ pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
             "a" => ("experiment-a", "task-space"),
             "a-joint" => ("experiment-a", "joint-space"),
             "b" => ("push-down", "task-space"),
+            "a-no-feedforward" => anyhow::bail!(
+                "experiment `a-no-feedforward` runs on the deterministic harness only"
+            ),
             other => anyhow::bail!(
                 "unknown experiment `{other}`; known: {}",
                 EXPERIMENTS.join(", ")
