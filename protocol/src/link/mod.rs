@@ -30,6 +30,7 @@
 pub mod bench;
 mod handshake;
 mod liveliness;
+pub mod logging;
 mod probe;
 mod pubsub;
 
