@@ -10,3 +10,4 @@ pub mod fault_store;
 pub mod net;
 pub mod runtime;
 pub mod session;
+pub mod shared;

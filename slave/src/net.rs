@@ -18,8 +18,9 @@
 //! second line.
 //!
 //! [`SessionId`]: teleop_protocol::SessionId
+//! [`CommandFilter`]: crate::shared::CommandFilter
 
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -35,8 +36,8 @@ use teleop_protocol::{
 use teleop_record::messages::CommandRecord;
 
 use crate::control::Event;
-use crate::runtime::Shared;
 use crate::session::Sessions;
+use crate::shared::Shared;
 
 /// What the network side needs to know about the arm.
 #[derive(Debug, Clone, PartialEq)]
@@ -244,52 +245,6 @@ impl Network {
     }
 }
 
-/// The sequence filter in front of the control thread's command mailbox. Lock-free: zenoh
-/// may call it from several threads at once (one per peer link).
-#[derive(Debug, Default)]
-pub struct CommandFilter {
-    /// Highest sequence number passed in the current session (0: none yet).
-    last_seq: AtomicU64,
-    /// The session it belongs to (its generation, [`crate::session::CurrentSession`]).
-    session: AtomicU64,
-    accepted: AtomicU64,
-    filtered: AtomicU64,
-}
-
-impl CommandFilter {
-    /// Whether the command numbered `seq` of session generation `session` goes on to the
-    /// controller. A change of `session` forgets the sequence.
-    pub fn admit(&self, session: u64, seq: u64) -> bool {
-        let known = self.session.load(Ordering::Acquire);
-        if known != session
-            && self
-                .session
-                .compare_exchange(known, session, Ordering::AcqRel, Ordering::Acquire)
-                .is_ok()
-        {
-            self.last_seq.store(0, Ordering::Release);
-        }
-        let before = self.last_seq.fetch_max(seq, Ordering::AcqRel);
-        if seq > before {
-            self.accepted.fetch_add(1, Ordering::Relaxed);
-            true
-        } else {
-            self.filtered.fetch_add(1, Ordering::Relaxed);
-            false
-        }
-    }
-
-    /// Commands passed on so far.
-    pub fn accepted(&self) -> u64 {
-        self.accepted.load(Ordering::Relaxed)
-    }
-
-    /// Commands dropped so far (a sequence number not above the session's highest).
-    pub fn filtered(&self) -> u64 {
-        self.filtered.load(Ordering::Relaxed)
-    }
-}
-
 /// Logs one control event (from the network side, never from the control thread).
 pub fn log_event(t_ns: u64, e: &Event) {
     match e {
@@ -331,41 +286,5 @@ pub fn log_event(t_ns: u64, e: &Event) {
             "engage refused: master joint too far from the arm"
         ),
         Event::Captured { epoch } => tracing::info!(t_ns, epoch, "engage offsets captured"),
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn the_filter_passes_rising_sequences_per_session_and_counts_the_rest() {
-        let f = CommandFilter::default();
-        assert!(f.admit(1, 1));
-        assert!(f.admit(1, 2));
-        assert!(!f.admit(1, 2), "a duplicate");
-        assert!(!f.admit(1, 1), "an old one");
-        assert!(f.admit(1, 10), "gaps are fine");
-        assert!(!f.admit(1, 9));
-        // A new handshake: the sequence starts again.
-        assert!(f.admit(2, 1));
-        assert!(!f.admit(2, 1));
-        assert_eq!((f.accepted(), f.filtered()), (4, 4));
-    }
-
-    #[test]
-    fn concurrent_floods_are_counted_exactly() {
-        let f = Arc::new(CommandFilter::default());
-        assert!(f.admit(1, 1_000_000));
-        let threads: Vec<_> = (0..4)
-            .map(|_| {
-                let f = Arc::clone(&f);
-                std::thread::spawn(move || (0..10_000).filter(|i| f.admit(1, i % 7)).count())
-            })
-            .collect();
-        let passed: usize = threads.into_iter().map(|t| t.join().unwrap()).sum();
-        assert_eq!(passed, 0);
-        assert_eq!(f.filtered(), 40_000);
-        assert_eq!(f.accepted(), 1);
     }
 }

@@ -1,5 +1,6 @@
 //! The real-time shell: a dedicated thread that runs the pure controller at a fixed rate
-//! against an [`Arm`], and the lock-free state it shares with the network side.
+//! against an [`Arm`], through the lock-free block it shares with the network side
+//! ([`crate::shared`]).
 //!
 //! Per tick the thread reads the newest command from a [`Mailbox`], steps the controller,
 //! sends the targets to the arm, stores the `State` into another mailbox and wakes the
@@ -12,93 +13,19 @@
 mod period;
 pub mod recording;
 
+pub use crate::shared::Shared;
 pub use period::{PeriodHistogram, PeriodSummary};
 
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, OnceLock};
+use std::sync::atomic::Ordering;
 use std::thread::Thread;
 use std::time::Duration;
 
-use crossbeam_queue::ArrayQueue;
-use teleop_protocol::link::Received;
-use teleop_protocol::mailbox::Mailbox;
 use teleop_protocol::time::monotonic_ns;
-use teleop_protocol::{Command, SlaveMode, State};
+use teleop_protocol::{SlaveMode, State};
 use teleop_record::messages::{CommandRecord, SlaveTickRecord, StateRecord};
 
 use crate::arm::Arm;
-use crate::control::{Controller, Event, LinkStatus, ReceivedCommand, StepInput};
-use crate::net::CommandFilter;
-use crate::session::Sessions;
-
-/// Capacity of the event queue (events beyond it are counted and dropped).
-pub const EVENT_QUEUE_LEN: usize = 256;
-
-/// What the control thread and the network side share. Every field is lock-free.
-#[derive(Debug)]
-pub struct Shared {
-    /// Newest command, written by the command subscriber.
-    pub commands: Arc<Mailbox<Received<Command>>>,
-    /// Newest state, written by the control thread every tick.
-    pub states: Mailbox<State>,
-    /// Who holds the slave: the current session, read lock-free every tick.
-    pub sessions: Arc<Sessions>,
-    /// The liveliness token of the master holding the session is present (set by the
-    /// network side).
-    pub peer_alive: AtomicBool,
-    /// Stop: hold, then disable and end the loop (set by signals or `--duration-s`).
-    pub stop: Arc<AtomicBool>,
-    /// Clear a fault (set by SIGUSR1 in the program).
-    pub reset: Arc<AtomicBool>,
-    /// Command payloads that failed to decode (added to `State.counters.invalid`).
-    pub decode_errors: AtomicU64,
-    /// Events of the control step, with the tick time.
-    pub events: ArrayQueue<(u64, Event)>,
-    /// Events dropped because the queue was full.
-    pub events_dropped: AtomicU64,
-    /// Achieved tick periods.
-    pub periods: PeriodHistogram,
-    /// Ticks run.
-    pub ticks: AtomicU64,
-    /// Arm commands the backend refused.
-    pub arm_errors: AtomicU64,
-    /// The control loop has ended (the arm is disabled).
-    pub finished: AtomicBool,
-    /// The sequence filter in front of `commands` (its drops are added to
-    /// `State.counters.reordered`).
-    pub command_filter: CommandFilter,
-    /// The recording's producer handles, when one runs.
-    pub taps: OnceLock<recording::SlaveTaps>,
-}
-
-impl Default for Shared {
-    fn default() -> Self {
-        Self::new()
-    }
-}
-
-impl Shared {
-    /// Everything empty, nothing connected.
-    pub fn new() -> Self {
-        Self {
-            commands: Arc::new(Mailbox::new()),
-            states: Mailbox::new(),
-            sessions: Arc::new(Sessions::new(100_000_000)),
-            peer_alive: AtomicBool::new(false),
-            stop: Arc::new(AtomicBool::new(false)),
-            reset: Arc::new(AtomicBool::new(false)),
-            decode_errors: AtomicU64::new(0),
-            events: ArrayQueue::new(EVENT_QUEUE_LEN),
-            events_dropped: AtomicU64::new(0),
-            periods: PeriodHistogram::new(),
-            ticks: AtomicU64::new(0),
-            arm_errors: AtomicU64::new(0),
-            finished: AtomicBool::new(false),
-            command_filter: CommandFilter::default(),
-            taps: OnceLock::new(),
-        }
-    }
-}
+use crate::control::{Controller, LinkStatus, ReceivedCommand, StepInput};
 
 /// Settings of the control thread.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -1,0 +1,170 @@
+//! What the network side and the control thread share: the contract between them.
+//!
+//! The network side (zenoh's callbacks, the publisher thread, the event logger) and the
+//! real-time control thread meet only here, and only through lock-free fields: mailboxes
+//! that keep the newest value, atomics, a bounded event queue and the [`CommandFilter`]
+//! that stands in front of the command mailbox. Neither side imports the other.
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, OnceLock};
+
+use crossbeam_queue::ArrayQueue;
+use teleop_protocol::link::Received;
+use teleop_protocol::mailbox::Mailbox;
+use teleop_protocol::{Command, State};
+
+use crate::control::Event;
+use crate::runtime::recording;
+use crate::runtime::PeriodHistogram;
+use crate::session::Sessions;
+
+/// Capacity of the event queue (events beyond it are counted and dropped).
+pub const EVENT_QUEUE_LEN: usize = 256;
+
+/// What the control thread and the network side share. Every field is lock-free.
+#[derive(Debug)]
+pub struct Shared {
+    /// Newest command, written by the command subscriber.
+    pub commands: Arc<Mailbox<Received<Command>>>,
+    /// Newest state, written by the control thread every tick.
+    pub states: Mailbox<State>,
+    /// Who holds the slave: the current session, read lock-free every tick.
+    pub sessions: Arc<Sessions>,
+    /// The liveliness token of the master holding the session is present (set by the
+    /// network side).
+    pub peer_alive: AtomicBool,
+    /// Stop: hold, then disable and end the loop (set by signals or `--duration-s`).
+    pub stop: Arc<AtomicBool>,
+    /// Clear a fault (set by SIGUSR1 in the program).
+    pub reset: Arc<AtomicBool>,
+    /// Command payloads that failed to decode (added to `State.counters.invalid`).
+    pub decode_errors: AtomicU64,
+    /// Events of the control step, with the tick time.
+    pub events: ArrayQueue<(u64, Event)>,
+    /// Events dropped because the queue was full.
+    pub events_dropped: AtomicU64,
+    /// Achieved tick periods.
+    pub periods: PeriodHistogram,
+    /// Ticks run.
+    pub ticks: AtomicU64,
+    /// Arm commands the backend refused.
+    pub arm_errors: AtomicU64,
+    /// The control loop has ended (the arm is disabled).
+    pub finished: AtomicBool,
+    /// The sequence filter in front of `commands` (its drops are added to
+    /// `State.counters.reordered`).
+    pub command_filter: CommandFilter,
+    /// The recording's producer handles, when one runs.
+    pub taps: OnceLock<recording::SlaveTaps>,
+}
+
+impl Default for Shared {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Shared {
+    /// Everything empty, nothing connected.
+    pub fn new() -> Self {
+        Self {
+            commands: Arc::new(Mailbox::new()),
+            states: Mailbox::new(),
+            sessions: Arc::new(Sessions::new(100_000_000)),
+            peer_alive: AtomicBool::new(false),
+            stop: Arc::new(AtomicBool::new(false)),
+            reset: Arc::new(AtomicBool::new(false)),
+            decode_errors: AtomicU64::new(0),
+            events: ArrayQueue::new(EVENT_QUEUE_LEN),
+            events_dropped: AtomicU64::new(0),
+            periods: PeriodHistogram::new(),
+            ticks: AtomicU64::new(0),
+            arm_errors: AtomicU64::new(0),
+            finished: AtomicBool::new(false),
+            command_filter: CommandFilter::default(),
+            taps: OnceLock::new(),
+        }
+    }
+}
+
+/// The sequence filter in front of the control thread's command mailbox. Lock-free: zenoh
+/// may call it from several threads at once (one per peer link).
+#[derive(Debug, Default)]
+pub struct CommandFilter {
+    /// Highest sequence number passed in the current session (0: none yet).
+    last_seq: AtomicU64,
+    /// The session it belongs to (its generation, [`crate::session::CurrentSession`]).
+    session: AtomicU64,
+    accepted: AtomicU64,
+    filtered: AtomicU64,
+}
+
+impl CommandFilter {
+    /// Whether the command numbered `seq` of session generation `session` goes on to the
+    /// controller. A change of `session` forgets the sequence.
+    pub fn admit(&self, session: u64, seq: u64) -> bool {
+        let known = self.session.load(Ordering::Acquire);
+        if known != session
+            && self
+                .session
+                .compare_exchange(known, session, Ordering::AcqRel, Ordering::Acquire)
+                .is_ok()
+        {
+            self.last_seq.store(0, Ordering::Release);
+        }
+        let before = self.last_seq.fetch_max(seq, Ordering::AcqRel);
+        if seq > before {
+            self.accepted.fetch_add(1, Ordering::Relaxed);
+            true
+        } else {
+            self.filtered.fetch_add(1, Ordering::Relaxed);
+            false
+        }
+    }
+
+    /// Commands passed on so far.
+    pub fn accepted(&self) -> u64 {
+        self.accepted.load(Ordering::Relaxed)
+    }
+
+    /// Commands dropped so far (a sequence number not above the session's highest).
+    pub fn filtered(&self) -> u64 {
+        self.filtered.load(Ordering::Relaxed)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_filter_passes_rising_sequences_per_session_and_counts_the_rest() {
+        let f = CommandFilter::default();
+        assert!(f.admit(1, 1));
+        assert!(f.admit(1, 2));
+        assert!(!f.admit(1, 2), "a duplicate");
+        assert!(!f.admit(1, 1), "an old one");
+        assert!(f.admit(1, 10), "gaps are fine");
+        assert!(!f.admit(1, 9));
+        // A new handshake: the sequence starts again.
+        assert!(f.admit(2, 1));
+        assert!(!f.admit(2, 1));
+        assert_eq!((f.accepted(), f.filtered()), (4, 4));
+    }
+
+    #[test]
+    fn concurrent_floods_are_counted_exactly() {
+        let f = Arc::new(CommandFilter::default());
+        assert!(f.admit(1, 1_000_000));
+        let threads: Vec<_> = (0..4)
+            .map(|_| {
+                let f = Arc::clone(&f);
+                std::thread::spawn(move || (0..10_000).filter(|i| f.admit(1, i % 7)).count())
+            })
+            .collect();
+        let passed: usize = threads.into_iter().map(|t| t.join().unwrap()).sum();
+        assert_eq!(passed, 0);
+        assert_eq!(f.filtered(), 40_000);
+        assert_eq!(f.accepted(), 1);
+    }
+}
