@@ -16,7 +16,7 @@ use teleop_protocol::common::ControlMode;
 use crate::control::{
     ControlConfig, ControlConfigError, DampingConfig, DesiredVariant, ForceConfig, PassivityConfig,
 };
-use crate::device::openhaptics::{OpenHapticsConfig, RawDeviceSection};
+use crate::device::openhaptics::{OpenHapticsConfig, OpenHapticsConfigError, RawDeviceSection};
 use crate::device::sim::hand::HandParams;
 use crate::device::sim::SimConfig;
 use crate::haptic_loop::LoopConfig;
@@ -75,6 +75,9 @@ pub enum ConfigError {
     /// The controller refused a value.
     #[error(transparent)]
     Control(#[from] ControlConfigError),
+    /// `[device.openhaptics]` holds a value out of range.
+    #[error(transparent)]
+    Device(#[from] OpenHapticsConfigError),
 }
 
 #[derive(Debug, Deserialize, Default)]

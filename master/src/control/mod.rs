@@ -46,7 +46,7 @@ use teleop_protocol::common::{Buttons, ControlMode, Pose, SlaveMode};
 use teleop_protocol::master_to_slave::Command;
 use teleop_protocol::slave_to_master::State;
 
-use crate::device::{DeviceSample, ForceCommand};
+use crate::device::sample::{DeviceButtons, DeviceSample, ForceCommand};
 use history::TargetHistory;
 use render::{ForceRenderer, RenderInput};
 
@@ -200,7 +200,7 @@ pub struct Controller {
     /// The link was lost while engaged with the deadman held: the force fades out over
     /// `fade_s` instead of stopping at once (releasing the deadman still stops it at once).
     link_fade: bool,
-    last_buttons: crate::device::DeviceButtons,
+    last_buttons: DeviceButtons,
 }
 
 impl Controller {

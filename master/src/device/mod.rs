@@ -3,7 +3,8 @@
 //! A sample is what OpenHaptics reports for one servo frame: the three actuator ("joint")
 //! angles and the three gimbal angles as the vendor defines them (not DH angles: converting
 //! them is the controller's job, with the device's calibration), the two stylus buttons, and
-//! whether the encoders are calibrated. Backends: [`sim`] (a scripted operator with a hand
+//! whether the encoders are calibrated. The sample and the force are defined in a leaf module
+//! below the controller (`sample`, re-exported here). Backends: [`sim`] (a scripted operator with a hand
 //! model), [`replay`] (a recording played back verbatim) and [`openhaptics`] (a real Omni).
 
 mod haptic_device;
@@ -11,66 +12,11 @@ pub mod omni_geometry;
 pub mod openhaptics;
 pub mod recording;
 pub mod replay;
+pub(crate) mod sample;
 pub mod sim;
 
 pub use haptic_device::{HapticDevice, ServoCallback, ServoTiming};
-
-use nalgebra::Vector3;
-
-/// The two stylus buttons.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct DeviceButtons {
-    /// Button 1 (dark grey, nearer the tip): operator present, the deadman.
-    pub button1: bool,
-    /// Button 2 (light grey): clutch.
-    pub button2: bool,
-}
-
-/// One servo frame of a device, in the vendor's terms.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct DeviceSample {
-    /// Actuator angles as OpenHaptics reports them (`HD_CURRENT_JOINT_ANGLES`), rad.
-    pub joints_rad: [f64; 3],
-    /// Gimbal angles (`HD_CURRENT_GIMBAL_ANGLES`), rad.
-    pub gimbal_rad: [f64; 3],
-    /// Button state.
-    pub buttons: DeviceButtons,
-    /// Encoders calibrated (`hdCheckCalibration() == HD_CALIBRATION_OK`). Positions of an
-    /// uncalibrated device are meaningless; the controller refuses to engage on them.
-    pub calibrated: bool,
-}
-
-impl DeviceSample {
-    /// The raw angles in the kinematics crate's type.
-    pub fn raw_angles(&self) -> teleop_kinematics::omni::OmniRawAngles {
-        teleop_kinematics::omni::OmniRawAngles {
-            joints_rad: self.joints_rad,
-            gimbal_rad: self.gimbal_rad,
-        }
-    }
-
-    /// True when every angle is a finite number.
-    pub fn is_finite(&self) -> bool {
-        self.joints_rad
-            .iter()
-            .chain(&self.gimbal_rad)
-            .all(|v| v.is_finite())
-    }
-}
-
-/// A force to render, in the OpenHaptics device axes (x right, y up, z toward the operator), N.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ForceCommand {
-    /// Force on the stylus, N.
-    pub force_n: Vector3<f64>,
-}
-
-impl ForceCommand {
-    /// No force.
-    pub const ZERO: ForceCommand = ForceCommand {
-        force_n: Vector3::new(0.0, 0.0, 0.0),
-    };
-}
+pub use sample::{DeviceButtons, DeviceSample, ForceCommand};
 
 /// Static facts about a device.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -116,9 +62,11 @@ pub enum DeviceError {
         /// Last time in the recording, s.
         end_s: f64,
     },
-    /// The OpenHaptics backend failed.
+    /// A backend's own error (the OpenHaptics backend's `HdError`, for one), boxed: this
+    /// module is below every backend and names none of them; whoever needs the details
+    /// downcasts. Displayed as the backend wrote it.
     #[error(transparent)]
-    OpenHaptics(#[from] openhaptics::HdError),
+    Backend(Box<dyn std::error::Error + Send + Sync>),
     /// The vendor driver reported an error.
     #[error("device `{device}` failed: {reason}")]
     Driver {

@@ -39,7 +39,6 @@ use self::frame::{FrameContext, FrameShared, FAULT_DRIVER, FAULT_NONE};
 use self::limit::{ForceLimiter, ForceLimits};
 use super::ServoTiming;
 use super::{DeviceError, DeviceInfo, DeviceSample, ForceCommand, HapticDevice, ServoCallback};
-use crate::config::ConfigError;
 
 /// Backend name.
 pub const NAME: &str = "openhaptics";
@@ -104,17 +103,31 @@ struct RawOpenHaptics {
     driver_clamping: Option<bool>,
 }
 
-fn invalid(field: &str, value: impl ToString, reason: &str) -> ConfigError {
-    ConfigError::Invalid {
+/// A value of `[device.openhaptics]` out of range. Its own error rather than the program's
+/// `ConfigError`, which wraps it: the backend sits below the configuration file's module and
+/// must not import it.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("config field `{field}` = {value} is invalid: {reason}")]
+pub struct OpenHapticsConfigError {
+    /// Dotted field (`device.openhaptics.…`).
+    pub field: String,
+    /// Value as written.
+    pub value: String,
+    /// Rule.
+    pub reason: &'static str,
+}
+
+fn invalid(field: &str, value: impl ToString, reason: &'static str) -> OpenHapticsConfigError {
+    OpenHapticsConfigError {
         field: format!("device.openhaptics.{field}"),
         value: value.to_string(),
-        reason: reason.to_string(),
+        reason,
     }
 }
 
 impl RawDeviceSection {
     /// Validates the section.
-    pub(crate) fn validate(self) -> Result<OpenHapticsConfig, ConfigError> {
+    pub(crate) fn validate(self) -> Result<OpenHapticsConfig, OpenHapticsConfigError> {
         let r = self.openhaptics;
         let d = OpenHapticsConfig::default();
         if let Some(p) = &r.library {
@@ -273,6 +286,12 @@ pub enum HdError {
     /// The device was already shut down.
     #[error("the device has been shut down")]
     Closed,
+}
+
+impl From<HdError> for DeviceError {
+    fn from(e: HdError) -> DeviceError {
+        DeviceError::Backend(Box::new(e))
+    }
 }
 
 fn call_failed(call: &'static str, e: HdErrorInfo) -> HdError {
