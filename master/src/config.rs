@@ -12,6 +12,7 @@ use teleop_kinematics::baxter::Side;
 use teleop_kinematics::mapping::WorkspaceMapping;
 use teleop_kinematics::omni::OmniCalibration;
 use teleop_protocol::common::ControlMode;
+use teleop_record::{MasterLinkSampler, RawRecord, RecordConfigError, RecordSettings};
 
 use crate::control::{
     ControlConfig, ControlConfigError, DampingConfig, DesiredVariant, ForceConfig, PassivityConfig,
@@ -40,7 +41,7 @@ pub struct MasterConfig {
     /// Haptic loop timing.
     pub haptic_loop: LoopConfig,
     /// Session recording (`[record]`).
-    pub record: crate::recording::RecordSettings,
+    pub record: RecordSettings,
     /// Simulated device (when `--device sim`).
     pub sim: SimConfig,
     /// The Omni through OpenHaptics (when `--device openhaptics`).
@@ -78,6 +79,9 @@ pub enum ConfigError {
     /// `[device.openhaptics]` holds a value out of range.
     #[error(transparent)]
     Device(#[from] OpenHapticsConfigError),
+    /// `[record]` holds a value out of range.
+    #[error(transparent)]
+    Record(#[from] RecordConfigError),
 }
 
 #[derive(Debug, Deserialize, Default)]
@@ -88,7 +92,7 @@ struct RawConfig {
     link: RawLink,
     #[serde(rename = "loop")]
     haptic_loop: RawLoop,
-    record: crate::recording::RawRecord,
+    record: RawRecord<MasterLinkSampler>,
     sim: RawSim,
     device: RawDeviceSection,
 }
@@ -421,7 +425,7 @@ impl MasterConfig {
 
         let openhaptics = raw.device.validate()?;
 
-        let record = crate::recording::RecordSettings::from_raw(&raw.record)?;
+        let record = raw.record.validate()?;
         Ok(MasterConfig {
             record,
             control,

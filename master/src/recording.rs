@@ -31,58 +31,10 @@ use teleop_record::{
     ChannelWriter, RecordError, Recorder, RecorderBuilder, RecorderConfig, RecordingSummary,
 };
 
-use crate::config::ConfigError;
 use crate::control::Engagement;
 use crate::device::{DeviceSample, ForceCommand, ServoCallback};
 use crate::net::NetStats;
 use crate::servo::ServoShared;
-
-/// `[record]` of the configuration file, as written.
-#[derive(Debug, Default, serde::Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct RawRecord {
-    path: Option<PathBuf>,
-    link_interval_s: Option<f64>,
-}
-
-/// `[record]`, validated.
-#[derive(Debug, Clone, PartialEq)]
-pub struct RecordSettings {
-    /// Record to this file (`--record FILE` overrides it).
-    pub path: Option<PathBuf>,
-    /// Period of the link-statistics samples.
-    pub link_interval: Duration,
-}
-
-impl RecordSettings {
-    /// Validates the raw section: a non-empty path, an interval in [0.001, 60] s.
-    pub fn from_raw(raw: &RawRecord) -> Result<RecordSettings, ConfigError> {
-        let invalid = |field: &str, value: String, reason: &str| ConfigError::Invalid {
-            field: field.to_owned(),
-            value,
-            reason: reason.to_owned(),
-        };
-        if raw.path.as_ref().is_some_and(|p| p.as_os_str().is_empty()) {
-            return Err(invalid(
-                "record.path",
-                "\"\"".into(),
-                "must name a file (leave it out to record nothing)",
-            ));
-        }
-        let s = raw.link_interval_s.unwrap_or(0.1);
-        if !(s.is_finite() && (0.001..=60.0).contains(&s)) {
-            return Err(invalid(
-                "record.link_interval_s",
-                s.to_string(),
-                "must be in [0.001, 60] seconds",
-            ));
-        }
-        Ok(RecordSettings {
-            path: raw.path.clone(),
-            link_interval: Duration::from_secs_f64(s),
-        })
-    }
-}
 
 /// The producer handles the haptic thread records through.
 #[derive(Debug, Clone)]
@@ -126,7 +78,7 @@ impl SessionInfo {
                 ),
                 ("max_force_n".into(), max_force_n.to_string()),
             ],
-            link_interval: cfg.record.link_interval,
+            link_interval: cfg.record.stats_interval,
         }
     }
 }
@@ -411,7 +363,7 @@ mod tests {
     fn the_record_section_is_validated() {
         let c = crate::config::MasterConfig::from_toml("[record]\npath = \"s.mcap\"\n").unwrap();
         assert_eq!(c.record.path, Some(PathBuf::from("s.mcap")));
-        assert_eq!(c.record.link_interval, Duration::from_millis(100));
+        assert_eq!(c.record.stats_interval, Duration::from_millis(100));
         let e = crate::config::MasterConfig::from_toml("[record]\nlink_interval_s = 0\n")
             .unwrap_err()
             .to_string();

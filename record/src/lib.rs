@@ -13,14 +13,22 @@
 //!
 //! Messages are JSON with a JSON Schema per channel (MCAP's `json` message encoding and
 //! `jsonschema` schema encoding), which Foxglove opens as they are.
+//!
+//! The programs' `[record]` configuration section is here too ([`settings`]), so both
+//! validate it alike.
 #![warn(missing_docs)]
 
 pub mod messages;
 mod reader;
 pub mod schema;
+pub mod settings;
 mod writer;
 
 pub use reader::{read_recording, RecordedMessage, Recording};
+pub use settings::{
+    MasterLinkSampler, RawRecord, RecordConfigError, RecordSettings, SlaveStatsSampler,
+    StatsSampler,
+};
 pub use writer::{ChannelWriter, Recorder, RecorderBuilder, RecorderConfig, RecordingSummary};
 
 /// Errors of recording and reading recordings.

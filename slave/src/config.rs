@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 use teleop_kinematics::baxter::{BaxterLengths, Side};
 use teleop_kinematics::clik::{ClikConfig, ClikTask};
 use teleop_kinematics::joint_map::JointMapping;
+use teleop_record::{RawRecord, RecordConfigError, RecordSettings, SlaveStatsSampler};
 
 use crate::arm::kinematic::KinematicConfig;
 use crate::arm::ros1::{RawRos1, Ros1Config};
@@ -47,6 +48,9 @@ pub enum ConfigError {
         /// What is expected.
         reason: &'static str,
     },
+    /// `[record]` holds a value out of range (the field is named).
+    #[error(transparent)]
+    Record(#[from] RecordConfigError),
 }
 
 /// Task-space tracking: position only, or the full pose.
@@ -239,7 +243,7 @@ pub struct RawConfig {
     /// The kinematic arm.
     pub kinematic: RawKinematic,
     /// Session recording.
-    pub record: crate::runtime::recording::RawRecord,
+    pub record: RawRecord<SlaveStatsSampler>,
     /// The real robot over ROS 1 (`--arm ros1`).
     pub ros1: RawRos1,
 }
@@ -258,7 +262,7 @@ pub struct SlaveConfig {
     /// The kinematic arm's settings.
     pub kinematic: KinematicConfig,
     /// Session recording (`[record]`).
-    pub record: crate::runtime::recording::RecordSettings,
+    pub record: RecordSettings,
     /// The ROS 1 backend's settings.
     pub ros1: Ros1Config,
     /// Robot name in the key space.

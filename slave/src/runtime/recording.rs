@@ -27,61 +27,6 @@ use teleop_record::{
 };
 
 use super::Shared;
-use crate::config::ConfigError;
-
-/// `[record]` of the configuration file.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct RawRecord {
-    /// Record the session to this MCAP file (`--record FILE` overrides it); none when absent.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub path: Option<PathBuf>,
-    /// Period of the counter samples, seconds.
-    pub stats_interval_s: f64,
-}
-
-impl Default for RawRecord {
-    fn default() -> Self {
-        Self {
-            path: None,
-            stats_interval_s: 0.5,
-        }
-    }
-}
-
-/// `[record]`, validated.
-#[derive(Debug, Clone, PartialEq)]
-pub struct RecordSettings {
-    /// Record to this file.
-    pub path: Option<PathBuf>,
-    /// Period of the counter samples.
-    pub stats_interval: Duration,
-}
-
-impl RawRecord {
-    /// Validates: a non-empty path, an interval in [0.01, 60] s.
-    pub fn validate(&self) -> Result<RecordSettings, ConfigError> {
-        if self.path.as_ref().is_some_and(|p| p.as_os_str().is_empty()) {
-            return Err(ConfigError::Invalid {
-                field: "record.path",
-                value: "\"\"".into(),
-                reason: "must name a file (leave it out to record nothing)",
-            });
-        }
-        let s = self.stats_interval_s;
-        if !(s.is_finite() && (0.01..=60.0).contains(&s)) {
-            return Err(ConfigError::Invalid {
-                field: "record.stats_interval_s",
-                value: s.to_string(),
-                reason: "must be in [0.01, 60] seconds",
-            });
-        }
-        Ok(RecordSettings {
-            path: self.path.clone(),
-            stats_interval: Duration::from_secs_f64(s),
-        })
-    }
-}
 
 /// The producer handles of a slave recording.
 #[derive(Debug)]
