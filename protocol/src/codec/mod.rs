@@ -330,10 +330,7 @@ pub(crate) fn check_position<const N: usize, F: Into<f64> + Copy>(
     field: &'static str,
     v: &[F; N],
 ) -> Result<(), ValueError> {
-    for (i, x) in v.iter().enumerate() {
-        check_f64(field, Some(i), (*x).into(), -MAX_POSITION_M, MAX_POSITION_M)?;
-    }
-    Ok(())
+    check_symmetric(field, v, MAX_POSITION_M)
 }
 
 /// Checks an array of angles or velocities against `±limit`.
@@ -342,6 +339,11 @@ pub(crate) fn check_symmetric<const N: usize, F: Into<f64> + Copy>(
     v: &[F; N],
     limit: f64,
 ) -> Result<(), ValueError> {
+    // One comparison per element in the common case: `|x| ≤ limit` is false for NaN and
+    // infinities too. Only a failure looks for the element and the reason.
+    if v.iter().all(|x| (*x).into().abs() <= limit) {
+        return Ok(());
+    }
     for (i, x) in v.iter().enumerate() {
         check_f64(field, Some(i), (*x).into(), -limit, limit)?;
     }
@@ -350,9 +352,7 @@ pub(crate) fn check_symmetric<const N: usize, F: Into<f64> + Copy>(
 
 /// Checks a unit quaternion: finite elements, norm within [`QUATERNION_NORM_TOLERANCE`] of 1.
 pub(crate) fn check_quaternion(field: &'static str, q: &[f64; 4]) -> Result<(), ValueError> {
-    for (i, x) in q.iter().enumerate() {
-        check_f64(field, Some(i), *x, -2.0, 2.0)?;
-    }
+    check_symmetric(field, q, 2.0)?;
     let norm = q.iter().map(|x| x * x).sum::<f64>().sqrt();
     check_f64(
         field,

@@ -253,24 +253,39 @@ impl<'a> Reader<'a> {
         }
     }
 
-    /// A fixed-size array of finite `f64`.
+    /// A fixed-size array of finite `f64`. The bytes are read first and checked together,
+    /// so the common case (all finite) costs one pass without a branch per element.
     #[inline]
     pub fn f64s<const N: usize>(&mut self, field: &'static str) -> Result<[f64; N], DecodeError> {
         let mut out = [0.0; N];
-        for (i, slot) in out.iter_mut().enumerate() {
-            *slot = self.f64(field, Some(i))?;
+        for slot in out.iter_mut() {
+            *slot = f64::from_le_bytes(self.take::<8>(field)?);
         }
-        Ok(out)
+        match out.iter().position(|v| !v.is_finite()) {
+            None => Ok(out),
+            Some(index) => Err(ValueError::NonFinite {
+                field,
+                index: Some(index),
+            }
+            .into()),
+        }
     }
 
-    /// A fixed-size array of finite `f32`.
+    /// A fixed-size array of finite `f32`, read and checked as [`Reader::f64s`].
     #[inline]
     pub fn f32s<const N: usize>(&mut self, field: &'static str) -> Result<[f32; N], DecodeError> {
         let mut out = [0.0; N];
-        for (i, slot) in out.iter_mut().enumerate() {
-            *slot = self.f32(field, Some(i))?;
+        for slot in out.iter_mut() {
+            *slot = f32::from_le_bytes(self.take::<4>(field)?);
         }
-        Ok(out)
+        match out.iter().position(|v| !v.is_finite()) {
+            None => Ok(out),
+            Some(index) => Err(ValueError::NonFinite {
+                field,
+                index: Some(index),
+            }
+            .into()),
+        }
     }
 
     /// A fixed-size byte array (no length prefix).
