@@ -19,14 +19,14 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use teleop_lab::programs::{free_tcp_port, program, ChildGuard};
+use teleop_lab::state_watcher::StateWatcher;
 use teleop_protocol::keys::KeySpace;
 use teleop_protocol::link::{AliveToken, HandshakeError, Link, LinkConfig};
 use teleop_protocol::master_to_slave::Hello;
 use teleop_protocol::{
     Buttons, Command, ControlMode, FaultCode, Pose, Release, Role, SessionId, SlaveMode, State,
 };
-use teleop_tests::procs::{free_tcp_port, program, ChildGuard};
-use teleop_tests::watch::StateWatcher;
 
 /// The tests start real programs and measure what the slave does; one at a time.
 static SERIAL: Mutex<()> = Mutex::new(());
@@ -36,7 +36,7 @@ fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
 }
 
 fn spawn_slave(endpoint: &str, arm: &str, extra: &[&str]) -> ChildGuard {
-    teleop_tests::procs::spawn_slave(endpoint, arm, extra).unwrap()
+    teleop_lab::programs::spawn_slave(endpoint, arm, extra).unwrap()
 }
 
 fn keys() -> KeySpace {

@@ -7,11 +7,11 @@
 use std::process::{Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
+use teleop_lab::link_model::{Blackout, Impairment};
+use teleop_lab::netem::{ProxyConfig, UdpProxy};
+use teleop_lab::programs::{free_tcp_port, free_udp_port, program, ChildGuard};
 use teleop_protocol::keys::KeySpace;
 use teleop_protocol::{decode, SlaveMode, State};
-use teleop_tests::link_model::{Blackout, Impairment};
-use teleop_tests::netem::{ProxyConfig, UdpProxy};
-use teleop_tests::procs::{free_tcp_port, free_udp_port, program, ChildGuard};
 
 fn quiet(cmd: &mut Command) -> &mut Command {
     cmd.stdin(Stdio::null())

@@ -7,7 +7,8 @@ use std::process::Command;
 #[test]
 fn demo_runs_two_processes_and_reports_the_session() {
     let out = tempfile::tempdir().unwrap();
-    let status = Command::new(env!("CARGO_BIN_EXE_teleop-lab"))
+    let lab = teleop_lab::programs::program("teleop-lab").unwrap();
+    let status = Command::new(lab)
         .args(["demo", "--seconds", "6", "--out"])
         .arg(out.path())
         // The sibling binaries come from this `cargo test` build; no nested cargo build.

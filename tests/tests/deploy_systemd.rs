@@ -255,7 +255,7 @@ fn the_units_are_hardened_and_use_absolute_paths_and_a_state_directory() {
 fn check_options_exist(file: &str, exec: &str) {
     // The real program, built and fresh (`cargo test --workspace` builds it): a unit whose
     // options were never compared with the program is not checked.
-    let bin = teleop_tests::procs::program("teleop-slave")
+    let bin = teleop_lab::programs::program("teleop-slave")
         .unwrap_or_else(|e| panic!("cannot compare the options in {file}: {e}"));
     let out = Command::new(&bin).args(["run", "--help"]).output().unwrap();
     let help = String::from_utf8_lossy(&out.stdout);

@@ -44,9 +44,9 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use deploy_common::{deploy, make_certs, openssl, replace, zenohd};
+use teleop_lab::programs::{free_tcp_port, free_udp_port, program, ChildGuard};
 use teleop_protocol::keys::KeySpace;
 use teleop_protocol::{decode, encode_to_vec, Buttons, SlaveMode, State};
-use teleop_tests::procs::{free_tcp_port, free_udp_port, program, ChildGuard};
 use zenoh::Wait;
 
 static SERIAL: Mutex<()> = Mutex::new(());

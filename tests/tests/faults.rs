@@ -22,10 +22,10 @@
 use std::process::{Command, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
+use teleop_lab::programs::{free_tcp_port, program, ChildGuard};
+use teleop_lab::state_watcher::StateWatcher;
 use teleop_protocol::keys::KeySpace;
 use teleop_protocol::{SlaveMode, State};
-use teleop_tests::procs::{free_tcp_port, program, ChildGuard};
-use teleop_tests::watch::StateWatcher;
 
 const CMD_TIMEOUT: Duration = Duration::from_millis(100);
 const SLAVE_TICK: Duration = Duration::from_millis(2);
@@ -53,7 +53,7 @@ fn quiet(cmd: &mut Command) -> &mut Command {
 }
 
 fn spawn_slave(endpoint: &str, arm: &str, extra: &[&str]) -> ChildGuard {
-    teleop_tests::procs::spawn_slave(endpoint, arm, extra).unwrap()
+    teleop_lab::programs::spawn_slave(endpoint, arm, extra).unwrap()
 }
 
 /// Whether the slave's thread named `control` runs under SCHED_FIFO (policy 1 in

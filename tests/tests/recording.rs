@@ -11,6 +11,7 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+use teleop_lab::programs::{free_tcp_port, program, ChildGuard};
 use teleop_record::messages::{
     CommandRecord, DeviceRecord, EngagementName, EngagementRecord, ForceRecord, LinkRecord,
     SlaveStatsRecord, SlaveTickRecord, StateRecordOwned, TOPIC_COMMAND, TOPIC_COMMAND_APPLIED,
@@ -18,7 +19,6 @@ use teleop_record::messages::{
     TOPIC_STATE,
 };
 use teleop_record::{read_recording, Recording};
-use teleop_tests::procs::{free_tcp_port, program, ChildGuard};
 
 fn quiet(cmd: &mut Command) -> &mut Command {
     cmd.stdin(Stdio::null())
@@ -220,7 +220,7 @@ fn a_clean_recording_is_complete_replays_and_redraws() {
     );
 
     // teleop-lab replay: the summary, the figures, the CSV.
-    let summary = teleop_tests::lab::replay::summarize(&m_path, &m);
+    let summary = teleop_lab::cli::replay::summarize(&m_path, &m);
     let device = summary
         .channels
         .iter()
@@ -228,10 +228,10 @@ fn a_clean_recording_is_complete_replays_and_redraws() {
         .unwrap();
     assert_eq!(device.schema, "teleop.Device");
     assert!((800.0..1200.0).contains(&device.rate_hz), "{device:?}");
-    let figs = teleop_tests::lab::figures::draw(&m, &dir.path().join("fig-m"), None, None).unwrap();
+    let figs = teleop_lab::cli::figures::draw(&m, &dir.path().join("fig-m"), None, None).unwrap();
     assert!(figs.iter().any(|f| f.ends_with("rtt-histogram.svg")));
     let csv = dir.path().join("stylus.csv");
-    std::fs::write(&csv, teleop_tests::lab::replay::device_csv(&m).unwrap()).unwrap();
+    std::fs::write(&csv, teleop_lab::cli::replay::device_csv(&m).unwrap()).unwrap();
     let parsed = teleop_master::device::recording::Recording::load(&csv).unwrap();
     assert_eq!(parsed.samples.len(), count(&m, TOPIC_DEVICE));
 
@@ -288,6 +288,6 @@ fn a_clean_recording_is_complete_replays_and_redraws() {
     slave.stop(Duration::from_secs(10)).unwrap();
     let s = read_recording(&s_path).unwrap();
     assert!(!s.truncated);
-    let figs = teleop_tests::lab::figures::draw(&s, &dir.path().join("fig-s"), None, None).unwrap();
+    let figs = teleop_lab::cli::figures::draw(&s, &dir.path().join("fig-s"), None, None).unwrap();
     assert!(figs.iter().all(|f| f.is_file()));
 }

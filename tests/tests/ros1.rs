@@ -25,9 +25,9 @@ use std::process::{Command, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
+use teleop_lab::programs::{free_tcp_port, program, ChildGuard};
+use teleop_lab::state_watcher::StateWatcher;
 use teleop_protocol::{FaultCode, SlaveMode, State};
-use teleop_tests::procs::{free_tcp_port, program, ChildGuard};
-use teleop_tests::watch::StateWatcher;
 
 /// The tests start several processes each: one at a time on a small machine.
 static SERIAL: Mutex<()> = Mutex::new(());
@@ -138,7 +138,7 @@ fn quiet(cmd: &mut Command) -> &mut Command {
 }
 
 fn lab() -> PathBuf {
-    PathBuf::from(env!("CARGO_BIN_EXE_teleop-lab"))
+    program("teleop-lab").expect("the lab binary (cargo test --workspace builds it)")
 }
 
 fn emulator(ros: &Ros, summary: &Path) -> ChildGuard {

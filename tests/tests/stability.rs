@@ -7,8 +7,8 @@
 //! and the time-domain passivity controller) lets it come to rest in bounded time, with the
 //! observer's energy never negative at the end.
 
-use teleop_tests::harness::run;
-use teleop_tests::harness::stability::{
+use teleop_lab::harness::run;
+use teleop_lab::harness::stability::{
     drag_report, hold_report, hold_scenario, HoldCriteria, HoldReport, Rendering,
 };
 
@@ -106,7 +106,7 @@ fn our_rendering_comes_to_rest_and_stays_passive() {
 /// stylus moving, the master suspends it (renders `current`) and the stylus comes to rest.
 #[test]
 fn the_echoed_variant_settles_on_a_lan_and_is_suspended_over_long_links() {
-    use teleop_tests::harness::{DesiredName, HandScenario, Scenario};
+    use teleop_lab::harness::{DesiredName, HandScenario, Scenario};
     let echoed = |rtt_s: f64, hand: HandScenario, echoed_max_rtt_ms: f64| {
         let s = Scenario {
             desired: DesiredName::Echoed,

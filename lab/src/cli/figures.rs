@@ -12,7 +12,7 @@
 //!   `--k-f` and `--max-force`.
 
 use crate::figures::{rtt_histogram, trace_figures, TraceSample};
-use crate::observer::trace_from_recording;
+use crate::session_observer::trace_from_recording;
 use std::path::{Path, PathBuf};
 use teleop_record::messages::{ForceRecord, StateRecordOwned, TOPIC_FORCE, TOPIC_STATE};
 use teleop_record::{read_recording, Recording};

@@ -7,10 +7,10 @@
 //! random decision comes from a seeded [`SplitMix64`], so the same seed gives the same fate
 //! to the same sequence of packets.
 
-mod rng;
 mod virtual_link;
 
-pub use rng::SplitMix64;
+/// The kinematics crate's generator: one SplitMix64 for the whole system.
+pub use teleop_kinematics::rng::SplitMix64;
 pub use virtual_link::VirtualLink;
 
 use serde::{Deserialize, Serialize};

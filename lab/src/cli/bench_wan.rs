@@ -21,7 +21,7 @@
 use crate::harness::{self, ArmBackend, LinkScenario, Scenario};
 use crate::link_model::{Blackout, Fate, Impairer, Impairment, LossModel};
 use crate::netem::{ProxyConfig, TcpProxy, UdpProxy};
-use crate::procs::{build_siblings, free_tcp_port, free_udp_port, program, ChildGuard};
+use crate::programs::{build_siblings, free_tcp_port, free_udp_port, program, ChildGuard};
 use anyhow::Context;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};

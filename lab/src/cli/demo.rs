@@ -3,8 +3,8 @@
 //! over loopback zenoh, a passive observer recording the session, then a summary and figures.
 
 use crate::figures;
-use crate::observer::{trace_from_file, Observer};
-use crate::procs::{build_siblings, ensure_dir, free_tcp_port, program, ChildGuard};
+use crate::programs::{build_siblings, ensure_dir, free_tcp_port, program, ChildGuard};
+use crate::session_observer::{trace_from_file, Observer};
 use anyhow::{bail, Context};
 use std::path::PathBuf;
 use std::process::{Command, Stdio};

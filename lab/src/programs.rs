@@ -69,6 +69,7 @@ fn sources_of(name: &str) -> &'static [&'static str] {
     match name {
         "teleop-slave" => &["slave", "protocol", "kinematics", "record"],
         "teleop-master" => &["master", "protocol", "kinematics", "record"],
+        "teleop-lab" => &["lab", "master", "slave", "protocol", "kinematics", "record"],
         _ => &[],
     }
 }

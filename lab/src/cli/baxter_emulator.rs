@@ -1,5 +1,5 @@
 //! `teleop-lab baxter-emulator`: a Baxter on a real rosmaster, backed by the slave's physics
-//! simulator (see `teleop_tests::baxter_emulator`), for tests and for trying the ROS 1
+//! simulator (see `teleop_lab::baxter_emulator`), for tests and for trying the ROS 1
 //! backend (`teleop-slave run --arm ros1`) without a robot.
 
 use std::path::PathBuf;

@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 use teleop_protocol::keys::KeySpace;
 use teleop_protocol::{decode, State};
 
-use crate::procs::free_tcp_port;
+use crate::programs::free_tcp_port;
 
 /// States as they arrived, with their arrival instant.
 pub type Seen = Arc<Mutex<Vec<(Instant, State)>>>;

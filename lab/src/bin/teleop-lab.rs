@@ -1,10 +1,10 @@
-//! `teleop-lab`: see `teleop_tests::lab`.
+//! `teleop-lab`: see `teleop_lab::cli`.
 use clap::Parser;
 
 fn main() -> std::process::ExitCode {
     teleop_protocol::link::logging::init();
-    let cli = teleop_tests::lab::Cli::parse();
-    match teleop_tests::lab::run(cli) {
+    let cli = teleop_lab::cli::Cli::parse();
+    match teleop_lab::cli::run(cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(err) => {
             eprintln!("teleop-lab: error: {err:#}");
