@@ -9,7 +9,7 @@
 
 use teleop_lab::harness::run;
 use teleop_lab::harness::stability::{
-    drag_report, hold_report, hold_scenario, HoldCriteria, HoldReport, Rendering,
+    drag_report, hold_report, hold_scenario, DragReport, HoldCriteria, HoldReport, Rendering,
 };
 
 const RTTS_S: [f64; 4] = [0.0, 0.05, 0.1, 0.2];
@@ -19,11 +19,20 @@ const RTTS_S: [f64; 4] = [0.0, 0.05, 0.1, 0.2];
 /// is for changes of the controller, not for noise).
 const SETTLE_BOUNDS_S: [f64; 4] = [1.4, 1.2, 1.2, 1.75];
 
+/// The price of passivity, per round trip of `RTTS_S`: the drag felt over the fast half of
+/// the move, N. Twice the measured 1.30, 1.64, 1.44 and 1.08 N (README, "Force feedback under
+/// delay"): more drag than that is a loss of transparency.
+const DRAG_BOUNDS_N: [f64; 4] = [2.6, 3.3, 2.9, 2.2];
+
 /// Plain eq. 10 "still moving": the stylus exceeds this speed in the last second of a 6 s
 /// hold, four times the rest speed, s.
 const STILL_MOVING_M_S: f64 = 0.02;
 
 fn hold(rtt_s: f64, rendering: Rendering) -> HoldReport {
+    hold_and_drag(rtt_s, rendering).0
+}
+
+fn hold_and_drag(rtt_s: f64, rendering: Rendering) -> (HoldReport, DragReport) {
     let s = hold_scenario(rtt_s, rendering);
     let r = run(&s).expect("harness run");
     // The slave stays engaged throughout (a faulted slave renders no force, and a stylus at
@@ -40,7 +49,7 @@ fn hold(rtt_s: f64, rendering: Rendering) -> HoldReport {
     eprintln!(
         "{:>4.0} ms RTT, {}: settling {}, last second peak {:.1} mm/s, excursion {:.2} mm, \
          observer energy end {:.2} mJ (min {:.2}), exact port energy end {:.2} mJ, \
-         drag {:.2} N ({:.1} N s/m)",
+         drag {:.2} N ({:.1} N s/m) at a peak speed of {:.3} m/s",
         rtt_s * 1e3,
         rendering.as_str(),
         h.settling_time_s
@@ -52,8 +61,9 @@ fn hold(rtt_s: f64, rendering: Rendering) -> HoldReport {
         h.final_port_energy_j * 1e3,
         d.mean_drag_n,
         d.drag_n_s_per_m,
+        d.peak_speed_m_s,
     );
-    h
+    (h, d)
 }
 
 #[test]
@@ -75,8 +85,14 @@ fn plain_eq10_keeps_the_stylus_moving_after_the_hand_stops() {
 #[test]
 fn our_rendering_comes_to_rest_and_stays_passive() {
     let mut table = String::new();
-    for (rtt, bound_s) in RTTS_S.into_iter().zip(SETTLE_BOUNDS_S) {
-        let h = hold(rtt, Rendering::Passive);
+    for ((rtt, bound_s), drag_bound_n) in RTTS_S.into_iter().zip(SETTLE_BOUNDS_S).zip(DRAG_BOUNDS_N)
+    {
+        let (h, d) = hold_and_drag(rtt, Rendering::Passive);
+        assert!(
+            d.mean_drag_n <= drag_bound_n,
+            "{rtt} s RTT: drag {:.2} N",
+            d.mean_drag_n
+        );
         let settle = h
             .settling_time_s
             .unwrap_or_else(|| panic!("{rtt} s RTT: still moving at the end ({h:?})"));
