@@ -132,6 +132,15 @@ pub fn check_fresh(name: &str, path: &Path) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The variables `cargo run` sets for the program it runs, besides `CARGO_PKG_*` and `CARGO`.
+const RUN_VARIABLES: [&str; 5] = [
+    "CARGO_MANIFEST_DIR",
+    "CARGO_MANIFEST_PATH",
+    "CARGO_CRATE_NAME",
+    "CARGO_BIN_NAME",
+    "CARGO_PRIMARY_PACKAGE",
+];
+
 /// When run through `cargo run`, builds `packages` in the same profile so that their binaries
 /// sit next to this one and are up to date; outside cargo, does nothing.
 pub fn build_siblings(packages: &[&str], release: bool) -> anyhow::Result<()> {
@@ -140,6 +149,18 @@ pub fn build_siblings(packages: &[&str], release: bool) -> anyhow::Result<()> {
     };
     let mut cmd = Command::new(cargo);
     cmd.arg("build");
+    // `cargo run` gives this process its package's variables (CARGO_MANIFEST_DIR,
+    // CARGO_PKG_NAME, ...). Build scripts that read them (ring's reads CARGO_MANIFEST_DIR,
+    // and cargo tracks it) would see a change and rebuild ring, rustls, quinn and zenoh, and
+    // the next `cargo run` would rebuild them back: the nested build gets the environment
+    // the user's shell had.
+    for (key, _) in std::env::vars_os() {
+        if let Some(k) = key.to_str() {
+            if RUN_VARIABLES.contains(&k) || k.starts_with("CARGO_PKG_") {
+                cmd.env_remove(k);
+            }
+        }
+    }
     if release {
         cmd.arg("--release");
     }

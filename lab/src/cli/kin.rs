@@ -912,7 +912,10 @@ mod tests {
         };
         let r = ik_bench(&a).unwrap();
         assert_eq!((r.samples, r.tolerance, r.timeout_ms), (20, 1e-5, 300.0));
-        assert!(r.success_rate > 0.9);
+        // The benchmark solves 30,000 poses of this protocol without a failure (README,
+        // "Benchmarks"); twenty of them must all succeed, the debug build's speed with the
+        // 300 ms timeout included.
+        assert_eq!(r.success_rate, 1.0, "{r:?}");
         let json = serde_json::to_value(&r).unwrap();
         for key in [
             "success_rate",

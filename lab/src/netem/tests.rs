@@ -183,13 +183,23 @@ fn tcp_stream_arrives_whole_in_order_and_late_under_loss() {
     );
 }
 
+/// What the debug build's proxy adds one way at p99 on this machine, µs: measured 25–63 µs
+/// alone and up to 96 µs with the other emulator tests running beside it (a p99 of 300
+/// samples moves with the load).
+const DEBUG_ONE_WAY_P99_US: f64 = 100.0;
+
 #[test]
 fn the_proxy_adds_little_latency() {
     let report = selftest::run(300).unwrap();
-    // A loose bound for a shared CI machine; the lab command reports the real figure.
+    eprintln!(
+        "the proxy adds {:.0} µs per round trip at p50, {:.0} µs one way at p99",
+        report.added_rtt_p50_us, report.added_one_way_p99_us
+    );
+    // The README's figure is the release build's one-way p99 (`cargo lab netem selftest`);
+    // this is a debug build: twice what it was measured to add under the test suite's load.
     assert!(
-        report.added_rtt_p50_us < 2_000.0,
-        "proxy adds {} µs at p50",
-        report.added_rtt_p50_us
+        report.added_one_way_p99_us < 2.0 * DEBUG_ONE_WAY_P99_US,
+        "proxy adds {} µs one way at p99",
+        report.added_one_way_p99_us
     );
 }
