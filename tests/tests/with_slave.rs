@@ -1,45 +1,21 @@
 //! The master binary against the real slave binary (physics simulation) over loopback
-//! zenoh. The slave is another crate's binary, which this crate must not depend on, so the
-//! test takes its path from `TELEOP_SLAVE_BIN` and is ignored by default:
-//!
-//! ```text
-//! cargo build -p teleop-slave
-//! TELEOP_SLAVE_BIN=target/debug/teleop-slave cargo test -p teleop-master --test with_slave -- --ignored
-//! ```
+//! zenoh, as two processes: the master engages, receives the slave's states and renders a
+//! force that points toward the slave's reported position.
 
-mod common;
-
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
-use common::peer::free_port;
-
-const MASTER: &str = env!("CARGO_BIN_EXE_teleop-master");
+use teleop_lab::programs::{free_tcp_port, program, spawn_slave};
 
 #[test]
-#[ignore = "needs TELEOP_SLAVE_BIN (see the module docs)"]
 fn master_and_slave_processes_engage_and_the_force_points_toward_the_slave() {
-    let slave_bin = std::env::var("TELEOP_SLAVE_BIN").expect("TELEOP_SLAVE_BIN is not set");
-    let port = free_port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let mut slave = Command::new(&slave_bin)
-        .args([
-            "run",
-            "--arm",
-            "sim",
-            "--listen",
-            &endpoint,
-            "--duration-s",
-            "40",
-        ])
-        .env("RUST_LOG", "warn")
-        .stdout(Stdio::null())
-        .spawn()
-        .expect("cannot start the slave");
+    let endpoint = format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap());
+    // Listening before the master starts; it exits on its own after 40 s at most.
+    let mut slave = spawn_slave(&endpoint, "sim", &["--duration-s", "40"]).unwrap();
     let dir = tempfile::tempdir().unwrap();
     let summary_path = dir.path().join("summary.json");
     let start = Instant::now();
-    let status = Command::new(MASTER)
+    let status = Command::new(program("teleop-master").unwrap())
         .args([
             "run",
             "--script",
@@ -54,8 +30,7 @@ fn master_and_slave_processes_engage_and_the_force_points_toward_the_slave() {
         .env("RUST_LOG", "warn")
         .status()
         .unwrap();
-    let _ = slave.kill();
-    let _ = slave.wait();
+    slave.stop(Duration::from_secs(5)).unwrap();
     assert!(status.success(), "master exit {status:?}");
     assert!(start.elapsed() < Duration::from_secs(35));
     let s: serde_json::Value =
