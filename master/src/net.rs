@@ -410,7 +410,7 @@ pub async fn run(
     let cb_stats = Arc::clone(&stats);
     let cb_clock = Arc::clone(&shared.clock_offset);
     let (cb_grant, cb_state) = (Arc::clone(&grant), Arc::clone(&shared.state));
-    let _states = link
+    let states = link
         .subscribe_with::<State, _>(&keys.state(), Arc::new(Mailbox::new()), move |r| {
             // Only our session's states reach the loop (and the link statistics).
             let ours = cb_grant
@@ -477,15 +477,20 @@ pub async fn run(
     publisher.stop();
     shared.peer_ready.store(false, Ordering::Release);
     stats.ready.store(false, Ordering::Release);
+    // Stop the slave's states first: closing with them still arriving races zenoh's teardown.
+    if let Err(e) = states.undeclare().await {
+        tracing::debug!(error = %e, "state subscriber");
+    }
     // Give the session back, so that another master need not wait for the command timeout.
     if let Some(g) = grant.load().filter(|g| !g.session.is_none()) {
         match releases.put(&Release { session: g.session }) {
             Ok(()) => tracing::info!("session released"),
             Err(e) => tracing::warn!(error = %e, "the release was not sent"),
         }
-        // Let the express put leave before the session closes.
-        tokio::time::sleep(Duration::from_millis(20)).await;
     }
+    // Let the release leave, and the states sent before the undeclaration arrive, before the
+    // session closes.
+    tokio::time::sleep(Duration::from_millis(20)).await;
     let _ = link.close().await;
     result
 }

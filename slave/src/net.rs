@@ -59,7 +59,7 @@ pub struct Network {
     server: Arc<HandshakeServer>,
     sessions: Arc<Sessions>,
     commands: TypedSubscriber<Command>,
-    _releases: TypedSubscriber<Release>,
+    releases: TypedSubscriber<Release>,
     probes: ProbeResponder,
     tasks: Vec<tokio::task::JoinHandle<()>>,
     publisher_thread: Option<std::thread::JoinHandle<()>>,
@@ -189,7 +189,7 @@ impl Network {
             server,
             sessions,
             commands,
-            _releases: releases,
+            releases,
             probes,
             tasks,
             publisher_thread: Some(publisher_thread),
@@ -241,6 +241,10 @@ impl Network {
         for t in &self.tasks {
             t.abort();
         }
+        // Stop the inflow first: closing with commands still arriving races zenoh's teardown.
+        let _ = self.commands.undeclare().await;
+        let _ = self.releases.undeclare().await;
+        tokio::time::sleep(std::time::Duration::from_millis(10)).await;
         self.link.close().await
     }
 }

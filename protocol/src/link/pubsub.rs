@@ -187,6 +187,20 @@ impl<M: Copy> TypedSubscriber<M> {
     pub fn key(&self) -> &str {
         &self.key
     }
+
+    /// Undeclares the subscription and waits until zenoh has done it. Do this before closing
+    /// the session: the peers then stop sending, whereas a session closed with the data still
+    /// flowing can receive a sample after its tables are gone (zenoh logs an error for it).
+    pub async fn undeclare(self) -> Result<(), LinkError> {
+        self._subscriber
+            .undeclare()
+            .await
+            .map_err(|e| LinkError::Declare {
+                what: "subscriber (undeclare)",
+                key: self.key.clone(),
+                reason: e.to_string(),
+            })
+    }
 }
 
 impl Link {
