@@ -17,10 +17,12 @@ use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
 use crate::dh::{DhChain, DhJoint};
 
-/// Which arm.
+/// Which arm of the robot: the one name for it in every crate (configuration files, key
+/// expressions, command lines).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 #[cfg_attr(feature = "serde", serde(rename_all = "lowercase"))]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 pub enum Side {
     /// The left arm (the paper's).
     Left,
@@ -43,6 +45,12 @@ impl Side {
             Side::Left => 1.0,
             Side::Right => -1.0,
         }
+    }
+}
+
+impl core::fmt::Display for Side {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(self.as_str())
     }
 }
 

@@ -26,7 +26,7 @@ use teleop_protocol::stats::{LinkStats, LinkSummary};
 use teleop_protocol::time::monotonic_ns;
 use teleop_protocol::Role;
 
-use crate::net::{check_welcome, hello, side_name, NetError};
+use crate::net::{check_welcome, hello, NetError};
 
 /// What to measure.
 #[derive(Debug, Clone, PartialEq)]
@@ -114,7 +114,7 @@ pub enum BenchError {
 /// Runs the benchmark.
 pub async fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
     let keys =
-        KeySpace::new(&cfg.robot, side_name(cfg.arm)).map_err(|e| NetError::Keys(e.to_string()))?;
+        KeySpace::new(&cfg.robot, cfg.arm.as_str()).map_err(|e| NetError::Keys(e.to_string()))?;
     let link = Link::open(&cfg.link).await.map_err(NetError::from)?;
     let _token = link
         .declare_alive(&keys, Role::Master)

@@ -52,14 +52,6 @@ pub struct NetConfig {
     pub handshake_timeout: Duration,
 }
 
-/// The arm name used in keys and handshakes.
-pub fn side_name(side: Side) -> &'static str {
-    match side {
-        Side::Left => "left",
-        Side::Right => "right",
-    }
-}
-
 /// Counters of the network side, readable from any thread.
 #[derive(Debug)]
 pub struct NetStats {
@@ -402,7 +394,7 @@ pub async fn run(
     stop: Arc<AtomicBool>,
 ) -> Result<(), NetError> {
     let keys =
-        KeySpace::new(&cfg.robot, side_name(cfg.arm)).map_err(|e| NetError::Keys(e.to_string()))?;
+        KeySpace::new(&cfg.robot, cfg.arm.as_str()).map_err(|e| NetError::Keys(e.to_string()))?;
     let link = Link::open(&cfg.link).await?;
     let _token = link.declare_alive(&keys, Role::Master).await?;
     let watcher = link.watch_peer(&keys, Role::Slave).await?;

@@ -14,7 +14,7 @@ use teleop_record::{RawRecord, RecordConfigError, RecordSettings, SlaveStatsSamp
 
 use crate::arm::kinematic::KinematicConfig;
 use crate::arm::ros1::{RawRos1, Ros1Config};
-use crate::arm::sim::{ArmSide, PdGains, Scene, SimConfig, NEUTRAL_Q_RAD};
+use crate::arm::sim::{PdGains, Scene, SimConfig, NEUTRAL_Q_RAD};
 use crate::arm::JOINTS;
 use crate::control::safety::{CommandBounds, TrackingLimits};
 use crate::control::{ControlConfig, FeedforwardConfig};
@@ -327,7 +327,7 @@ impl RawConfig {
     }
 
     /// Validates into the typed configuration for `side`.
-    pub fn validate(&self, side: ArmSide) -> Result<SlaveConfig, ConfigError> {
+    pub fn validate(&self, side: Side) -> Result<SlaveConfig, ConfigError> {
         let c = &self.control;
         let rate_hz = positive("control.rate_hz", c.rate_hz)?;
         if rate_hz > 2000.0 {
@@ -413,12 +413,8 @@ impl RawConfig {
             .validate()
             .map_err(|e| invalid("joint_mapping", e, "see the joint mapping settings"))?;
 
-        let kinematics_side = match side {
-            ArmSide::Left => Side::Left,
-            ArmSide::Right => Side::Right,
-        };
         let control = ControlConfig {
-            side: kinematics_side,
+            side,
             lengths: match c.lengths {
                 LengthsKind::Urdf => BaxterLengths::Urdf,
                 LengthsKind::Paper => BaxterLengths::Paper,
@@ -529,7 +525,7 @@ mod tests {
     fn empty_file_is_the_default_and_validates() {
         let raw = RawConfig::from_toml("").unwrap();
         assert_eq!(raw, RawConfig::default());
-        let cfg = raw.validate(ArmSide::Left).unwrap();
+        let cfg = raw.validate(Side::Left).unwrap();
         assert_eq!(cfg.rate_hz, 500.0);
         assert_eq!(cfg.control.cmd_timeout_ns, 100_000_000);
         assert_eq!(cfg.control.max_command_queue_ns, Some(100_000_000));
@@ -569,7 +565,7 @@ mod tests {
         ] {
             let err = RawConfig::from_toml(text)
                 .unwrap()
-                .validate(ArmSide::Left)
+                .validate(Side::Left)
                 .unwrap_err();
             assert!(
                 matches!(&err, ConfigError::Invalid { field: f, .. } if *f == field),
@@ -582,10 +578,10 @@ mod tests {
     fn task_and_side_reach_the_typed_config() {
         let cfg = RawConfig::from_toml("[control]\ntask = \"pose\"\n[clik]\ntask = \"pose\"\n")
             .unwrap()
-            .validate(ArmSide::Right)
+            .validate(Side::Right)
             .unwrap();
         assert_eq!(cfg.control.clik.task, ClikTask::Pose);
         assert_eq!(cfg.control.side, Side::Right);
-        assert_eq!(cfg.sim.side, ArmSide::Right);
+        assert_eq!(cfg.sim.side, Side::Right);
     }
 }

@@ -3,8 +3,9 @@
 //! the table, determinism. Simulated time is kept short because debug builds of the physics
 //! engine run slower than real time.
 
+use teleop_kinematics::baxter::Side;
 use teleop_slave::arm::sim::scene::DEFAULT_TABLE_TOP_M;
-use teleop_slave::arm::sim::{ArmModel, ArmSide, Scene, SimArm, SimConfig, NEUTRAL_Q_RAD};
+use teleop_slave::arm::sim::{ArmModel, Scene, SimArm, SimConfig, NEUTRAL_Q_RAD};
 use teleop_slave::arm::{Arm, JOINTS};
 
 fn sim(scene: Scene) -> SimArm {
@@ -34,7 +35,7 @@ fn holds_the_neutral_pose_against_gravity() {
         assert!(s.qd_rad_s[i].abs() < 1e-3);
     }
     // The true end-effector pose is the model's forward kinematics.
-    let expected = ArmModel::baxter().link_poses(ArmSide::Left, &s.q_rad).1;
+    let expected = ArmModel::baxter().link_poses(Side::Left, &s.q_rad).1;
     let ee = s.ee_pose.unwrap();
     assert!((ee.translation.vector - expected.translation.vector).norm() < 1e-6);
 }
@@ -85,7 +86,7 @@ fn the_table_stops_the_end_effector_at_its_surface() {
     // Find a shoulder pitch that would put the end effector 8 cm below the table top.
     let goal_z = DEFAULT_TABLE_TOP_M - 0.08;
     let mut target = NEUTRAL_Q_RAD;
-    while model.link_poses(ArmSide::Left, &target).1.translation.z > goal_z {
+    while model.link_poses(Side::Left, &target).1.translation.z > goal_z {
         target[1] += 0.005;
     }
     let mut arm = sim(Scene::default());
@@ -159,15 +160,15 @@ fn shipped_scene_files_load_and_table_matches_the_default() {
 fn example_config_validates() {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/slave.example.toml");
     let raw = teleop_slave::config::RawConfig::from_file(std::path::Path::new(path)).unwrap();
-    raw.validate(ArmSide::Left).unwrap();
-    raw.validate(ArmSide::Right).unwrap();
+    raw.validate(Side::Left).unwrap();
+    raw.validate(Side::Right).unwrap();
 }
 
 #[test]
 fn model_forward_kinematics_matches_the_dh_chain() {
     use teleop_kinematics::baxter::{baxter_arm, BaxterLengths, Side};
     let model = ArmModel::baxter();
-    for (side, kside) in [(ArmSide::Left, Side::Left), (ArmSide::Right, Side::Right)] {
+    for (side, kside) in [(Side::Left, Side::Left), (Side::Right, Side::Right)] {
         let chain = baxter_arm(kside, BaxterLengths::Urdf);
         for k in 0..50 {
             let q: [f64; JOINTS] = std::array::from_fn(|i| {

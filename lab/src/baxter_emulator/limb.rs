@@ -12,7 +12,8 @@
 //! Time is explicit ([`EmulatedLimb::step_to`] takes `now_ns`), so the behaviour is tested
 //! on a virtual clock.
 
-use teleop_slave::arm::sim::{joint_names, ArmModel, ArmSide, SimArm, SimConfig, SimError};
+use teleop_kinematics::baxter::Side;
+use teleop_slave::arm::sim::{joint_names, ArmModel, SimArm, SimConfig, SimError};
 use teleop_slave::arm::{Arm, ArmState, JOINTS};
 
 /// `JointCommand.mode` values.
@@ -154,7 +155,7 @@ impl Default for LimbSettings {
 /// One arm of the emulated robot.
 #[derive(Debug)]
 pub struct EmulatedLimb {
-    side: ArmSide,
+    side: Side,
     arm: SimArm,
     max_velocity_rad_s: [f64; JOINTS],
     lower_rad: [f64; JOINTS],
@@ -193,7 +194,7 @@ impl EmulatedLimb {
     }
 
     /// Which arm.
-    pub fn side(&self) -> ArmSide {
+    pub fn side(&self) -> Side {
         self.side
     }
 
@@ -315,21 +316,21 @@ mod tests {
         EmulatedLimb::new(
             &ArmModel::baxter(),
             SimConfig {
-                side: ArmSide::Left,
+                side: Side::Left,
                 ..SimConfig::default()
             },
         )
         .unwrap()
     }
 
-    fn names(side: ArmSide) -> Vec<String> {
+    fn names(side: Side) -> Vec<String> {
         joint_names(side).iter().map(|s| (*s).to_owned()).collect()
     }
 
     #[test]
     fn commands_are_parsed_by_name() {
-        let limb_names = joint_names(ArmSide::Left);
-        let mut n = names(ArmSide::Left);
+        let limb_names = joint_names(Side::Left);
+        let mut n = names(Side::Left);
         n.reverse();
         let v: Vec<f64> = (0..JOINTS).map(|i| i as f64).collect();
         let c = parse_command(&limb_names, mode::POSITION, &n, &v).unwrap();
@@ -343,7 +344,7 @@ mod tests {
             Err(CommandError::Mode { mode: 2 })
         ));
         assert!(matches!(
-            parse_command(&limb_names, mode::POSITION, &names(ArmSide::Right), &v),
+            parse_command(&limb_names, mode::POSITION, &names(Side::Right), &v),
             Err(CommandError::UnknownJoint { .. })
         ));
         assert!(matches!(

@@ -23,6 +23,7 @@ use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::sync::mpsc;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
+use teleop_kinematics::baxter::Side;
 
 use anyhow::{bail, Context};
 use roslibrust::ros1::{NodeHandle, Publisher, Subscriber};
@@ -32,7 +33,7 @@ use teleop_slave::arm::ros1::msgs::geometry_msgs::{Point, Pose, Quaternion};
 use teleop_slave::arm::ros1::msgs::sensor_msgs::JointState;
 use teleop_slave::arm::ros1::msgs::std_msgs::{Bool, Empty, Float64, Header, UInt16};
 use teleop_slave::arm::ros1::robot::{estop_button, estop_source, RobotState};
-use teleop_slave::arm::sim::{joint_names, ArmModel, ArmSide, SimConfig, NEUTRAL_Q_RAD};
+use teleop_slave::arm::sim::{joint_names, ArmModel, SimConfig, NEUTRAL_Q_RAD};
 use teleop_slave::arm::{ArmState, JOINTS};
 use tokio::runtime::Handle;
 use tokio::task::JoinHandle;
@@ -47,7 +48,7 @@ pub struct EmulatorConfig {
     /// Node name.
     pub node_name: String,
     /// The arms that are simulated (the others are published at the neutral pose).
-    pub sides: Vec<ArmSide>,
+    pub sides: Vec<Side>,
     /// Initial `/robot/joint_states` rate, Hz (the robot's default is 100).
     pub joint_state_rate_hz: u16,
     /// `endpoint_state` rate, Hz.
@@ -65,7 +66,7 @@ impl Default for EmulatorConfig {
         Self {
             master_uri: "http://localhost:11311".into(),
             node_name: "baxter_emulator".into(),
-            sides: vec![ArmSide::Left, ArmSide::Right],
+            sides: vec![Side::Left, Side::Right],
             joint_state_rate_hz: 100,
             endpoint_rate_hz: 100.0,
             robot_state_rate_hz: 50.0,
@@ -157,20 +158,13 @@ impl std::fmt::Debug for NodeHandleBox {
     }
 }
 
-fn limb_name(side: ArmSide) -> &'static str {
-    match side {
-        ArmSide::Left => "left",
-        ArmSide::Right => "right",
-    }
-}
-
 /// Every joint of the robot in the order the robot publishes them (sorted by name).
 pub fn all_joint_names() -> Vec<String> {
     let mut v: Vec<String> = ["head_nod", "head_pan", "torso_t0"]
         .iter()
         .map(|s| (*s).to_owned())
-        .chain(joint_names(ArmSide::Left).iter().map(|s| (*s).to_owned()))
-        .chain(joint_names(ArmSide::Right).iter().map(|s| (*s).to_owned()))
+        .chain(joint_names(Side::Left).iter().map(|s| (*s).to_owned()))
+        .chain(joint_names(Side::Right).iter().map(|s| (*s).to_owned()))
         .collect();
     v.sort();
     v
@@ -214,7 +208,7 @@ impl Emulator {
             };
             limbs.push(
                 EmulatedLimb::new(&model, sim)
-                    .with_context(|| format!("cannot simulate the {} arm", limb_name(*side)))?,
+                    .with_context(|| format!("cannot simulate the {} arm", side.as_str()))?,
             );
         }
         let outputs = Arc::new(Outputs {
@@ -337,7 +331,7 @@ async fn start_ros(
     let mut tasks = Vec::new();
 
     for (i, side) in config.sides.iter().enumerate() {
-        let limb = limb_name(*side);
+        let limb = side.as_str();
         let names = joint_names(*side);
         let topic = format!("/robot/limb/{limb}/joint_command");
         let sub = subscribe::<JointCommand>(&nh, &topic).await?;
@@ -482,11 +476,11 @@ async fn start_ros(
         };
         // Where each arm's joints go in the message; arms that are not simulated stay at
         // the neutral pose.
-        let slots = |side: ArmSide| -> [usize; JOINTS] {
+        let slots = |side: Side| -> [usize; JOINTS] {
             let n = joint_names(side);
             std::array::from_fn(|j| names.iter().position(|x| x == n[j]).unwrap_or(0))
         };
-        for side in [ArmSide::Left, ArmSide::Right] {
+        for side in [Side::Left, Side::Right] {
             for (j, s) in slots(side).iter().enumerate() {
                 msg.position[*s] = NEUTRAL_Q_RAD[j];
             }
@@ -582,7 +576,7 @@ fn physics_loop(
             if s.timeouts != timeouts[i] {
                 timeouts[i] = s.timeouts;
                 tracing::info!(
-                    limb = limb_name(limb.side()),
+                    limb = limb.side().as_str(),
                     gap_ms = s.last_timeout_gap_ms,
                     "no joint command within the timeout: left the mode, holding"
                 );
@@ -600,7 +594,7 @@ fn physics_loop(
         .iter()
         .zip(&settings)
         .map(|(l, s)| LimbSummary {
-            side: limb_name(l.side()).into(),
+            side: l.side().as_str().into(),
             stats: l.stats(),
             command_timeout_s: s.command_timeout_ns as f64 * 1e-9,
             speed_ratio: s.speed_ratio,

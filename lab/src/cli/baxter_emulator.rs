@@ -4,9 +4,9 @@
 
 use std::path::PathBuf;
 use std::time::Duration;
+use teleop_kinematics::baxter::Side;
 
 use anyhow::Context;
-use teleop_slave::arm::sim::ArmSide;
 
 use crate::baxter_emulator::{Emulator, EmulatorConfig};
 
@@ -40,9 +40,9 @@ pub struct BaxterEmulatorArgs {
 /// Runs the emulator until a signal or `--duration-s`.
 pub fn run(args: BaxterEmulatorArgs) -> anyhow::Result<()> {
     let sides = match args.arms.as_str() {
-        "left" => vec![ArmSide::Left],
-        "right" => vec![ArmSide::Right],
-        _ => vec![ArmSide::Left, ArmSide::Right],
+        "left" => vec![Side::Left],
+        "right" => vec![Side::Right],
+        _ => vec![Side::Left, Side::Right],
     };
     if let Some(d) = args.duration_s {
         anyhow::ensure!(

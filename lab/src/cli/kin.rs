@@ -89,25 +89,6 @@ impl From<Lengths> for BaxterLengths {
     }
 }
 
-/// Which arm.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum ArmSide {
-    /// Left arm.
-    Left,
-    /// Right arm.
-    Right,
-}
-
-impl From<ArmSide> for Side {
-    fn from(s: ArmSide) -> Self {
-        match s {
-            ArmSide::Left => Side::Left,
-            ArmSide::Right => Side::Right,
-        }
-    }
-}
-
 /// `kin fk` arguments.
 #[derive(Debug, clap::Args)]
 pub struct FkArgs {
@@ -132,7 +113,7 @@ pub struct FkArgs {
 pub struct IkArgs {
     /// Baxter arm.
     #[arg(long, value_enum, default_value = "left")]
-    pub side: ArmSide,
+    pub side: Side,
     /// Baxter link lengths.
     #[arg(long, value_enum, default_value = "paper")]
     pub lengths: Lengths,
@@ -199,7 +180,7 @@ pub struct WorkspaceArgs {
 pub struct FitArgs {
     /// Baxter arm.
     #[arg(long, value_enum, default_value = "left")]
-    pub side: ArmSide,
+    pub side: Side,
     /// Baxter link lengths.
     #[arg(long, value_enum, default_value = "paper")]
     pub lengths: Lengths,
@@ -219,7 +200,7 @@ pub struct FitArgs {
 pub struct IkBenchArgs {
     /// Baxter arm.
     #[arg(long, value_enum, default_value = "left")]
-    pub side: ArmSide,
+    pub side: Side,
     /// Baxter link lengths.
     #[arg(long, value_enum, default_value = "paper")]
     pub lengths: Lengths,
@@ -324,7 +305,7 @@ impl MappingOut {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct FitOut {
     /// Arm.
-    pub side: ArmSide,
+    pub side: Side,
     /// Master points checked.
     pub points_checked: usize,
     /// Volume of the Omni workspace, mm³.
@@ -341,7 +322,7 @@ pub struct FitOut {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct IkBenchOut {
     /// Arm.
-    pub side: ArmSide,
+    pub side: Side,
     /// Lengths.
     pub lengths: Lengths,
     /// Samples.
@@ -368,8 +349,8 @@ pub struct IkBenchOut {
     pub timeout_ms: f64,
 }
 
-fn arm(side: ArmSide, lengths: Lengths) -> DhChain<7> {
-    baxter::baxter_arm(side.into(), lengths.into())
+fn arm(side: Side, lengths: Lengths) -> DhChain<7> {
+    baxter::baxter_arm(side, lengths.into())
 }
 
 fn finite_vec(what: &str, v: &[f64], n: usize) -> anyhow::Result<()> {
@@ -402,9 +383,9 @@ pub fn fk(args: &FkArgs) -> anyhow::Result<FkReport> {
         }
         Model::BaxterLeft | Model::BaxterRight => {
             let side = if args.model == Model::BaxterLeft {
-                ArmSide::Left
+                Side::Left
             } else {
-                ArmSide::Right
+                Side::Right
             };
             let chain = arm(side, args.lengths);
             let q = chain
@@ -493,11 +474,11 @@ pub fn workspace_cloud(args: &WorkspaceArgs) -> anyhow::Result<(Vec<Point3<f64>>
             }
         }
         Model::BaxterLeft => (
-            monte_carlo(&arm(ArmSide::Left, args.lengths), args.samples, args.seed),
+            monte_carlo(&arm(Side::Left, args.lengths), args.samples, args.seed),
             "m",
         ),
         Model::BaxterRight => (
-            monte_carlo(&arm(ArmSide::Right, args.lengths), args.samples, args.seed),
+            monte_carlo(&arm(Side::Right, args.lengths), args.samples, args.seed),
             "m",
         ),
     })

@@ -26,7 +26,7 @@ pub(crate) fn run(args: CheckArgs) -> Result<(), Failure> {
         1e9 / c.haptic_loop.period_ns as f64,
         c.command_rate_hz,
         c.robot,
-        teleop_master::net::side_name(c.arm),
+        c.arm.as_str(),
     );
     Ok(())
 }

@@ -7,15 +7,16 @@
 //! effector pose comes from the same arm model the physics simulator uses.
 
 use nalgebra::Isometry3;
+use teleop_kinematics::baxter::Side;
 
-use super::sim::{joint_names, ArmModel, ArmSide, NEUTRAL_Q_RAD};
+use super::sim::{joint_names, ArmModel, NEUTRAL_Q_RAD};
 use super::{Arm, ArmError, ArmState, ArmStatus, JOINTS};
 
 /// Settings of the kinematic arm.
 #[derive(Debug, Clone, PartialEq)]
 pub struct KinematicConfig {
     /// Which arm.
-    pub side: ArmSide,
+    pub side: Side,
     /// Fixed integration step, seconds.
     pub dt_s: f64,
     /// Time constant of the first-order lag, seconds.
@@ -32,7 +33,7 @@ impl Default for KinematicConfig {
     /// Baxter's velocity limits, 10 rad/s² everywhere, a 50 ms lag, 1 ms step, neutral pose.
     fn default() -> Self {
         Self {
-            side: ArmSide::Left,
+            side: Side::Left,
             dt_s: 0.001,
             lag_s: 0.05,
             max_velocity_rad_s: [1.5, 1.5, 1.5, 1.5, 4.0, 4.0, 4.0],
@@ -254,9 +255,7 @@ mod tests {
     #[test]
     fn ee_pose_matches_model_forward_kinematics() {
         let a = arm();
-        let expected = ArmModel::baxter()
-            .link_poses(ArmSide::Left, &NEUTRAL_Q_RAD)
-            .1;
+        let expected = ArmModel::baxter().link_poses(Side::Left, &NEUTRAL_Q_RAD).1;
         assert_eq!(a.state().unwrap().ee_pose, Some(expected));
     }
 }

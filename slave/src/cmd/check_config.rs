@@ -2,11 +2,10 @@
 
 use std::path::Path;
 use std::process::ExitCode;
-
-use teleop_slave::arm::sim::ArmSide;
+use teleop_kinematics::baxter::Side;
 use teleop_slave::config::RawConfig;
 
-pub(crate) fn check(file: &Path, side: ArmSide) -> ExitCode {
+pub(crate) fn check(file: &Path, side: Side) -> ExitCode {
     match RawConfig::from_file(file).and_then(|raw| raw.validate(side)) {
         Ok(cfg) => {
             println!(

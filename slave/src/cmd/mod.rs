@@ -5,9 +5,9 @@ mod run;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
+use teleop_kinematics::baxter::Side;
 
 use clap::{Parser, Subcommand, ValueEnum};
-use teleop_slave::arm::sim::ArmSide;
 use teleop_slave::config::RawConfig;
 
 /// The slave side of the haptic teleoperation system: CLIK or joint-space control of a
@@ -32,8 +32,8 @@ enum Command {
         /// The TOML file.
         file: PathBuf,
         /// Validate for this arm.
-        #[arg(long, value_enum, default_value_t = SideArg::Left)]
-        side: SideArg,
+        #[arg(long, value_enum, default_value_t = Side::Left)]
+        side: Side,
     },
 }
 
@@ -49,24 +49,6 @@ pub(crate) enum ArmKind {
     Ros1,
 }
 
-/// Which arm of the robot.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub(crate) enum SideArg {
-    /// The left arm.
-    Left,
-    /// The right arm.
-    Right,
-}
-
-impl From<SideArg> for ArmSide {
-    fn from(s: SideArg) -> Self {
-        match s {
-            SideArg::Left => ArmSide::Left,
-            SideArg::Right => ArmSide::Right,
-        }
-    }
-}
-
 pub(crate) fn dispatch(cli: Cli) -> ExitCode {
     if cli.show_default_config {
         print!("{}", RawConfig::default_toml());
@@ -74,7 +56,7 @@ pub(crate) fn dispatch(cli: Cli) -> ExitCode {
     }
     match cli.command {
         Some(Command::Run(args)) => run::run(args),
-        Some(Command::CheckConfig { file, side }) => check_config::check(&file, side.into()),
+        Some(Command::CheckConfig { file, side }) => check_config::check(&file, side),
         None => {
             eprintln!("teleop-slave: nothing to do (try --help)");
             ExitCode::from(2)

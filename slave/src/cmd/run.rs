@@ -7,6 +7,7 @@ use std::process::ExitCode;
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
+use teleop_kinematics::baxter::Side;
 
 use anyhow::{Context, Result};
 use clap::Args;
@@ -16,7 +17,7 @@ use teleop_protocol::{JointInfo, SlaveMode, State};
 use teleop_slave::arm::guard::{GuardLimits, TargetGuard};
 use teleop_slave::arm::kinematic::KinematicArm;
 use teleop_slave::arm::ros1::{CommandMode, Ros1Node};
-use teleop_slave::arm::sim::{joint_names, ArmModel, ArmSide, SimArm};
+use teleop_slave::arm::sim::{joint_names, ArmModel, SimArm};
 use teleop_slave::arm::{Arm, JOINTS};
 use teleop_slave::config::{RawConfig, SlaveConfig};
 use teleop_slave::control::Controller;
@@ -24,7 +25,7 @@ use teleop_slave::fault_store::{FaultStore, Persisted};
 use teleop_slave::net::{NetConfig, Network};
 use teleop_slave::runtime::{run_control_loop, LoopConfig, Shared};
 
-use super::{ArmKind, SideArg};
+use super::ArmKind;
 
 /// Arguments of `run`.
 #[derive(Debug, Args)]
@@ -33,8 +34,8 @@ pub(crate) struct RunArgs {
     #[arg(long, value_enum, default_value_t = ArmKind::Sim)]
     arm: ArmKind,
     /// Which arm of the robot.
-    #[arg(long, value_enum, default_value_t = SideArg::Left)]
-    side: SideArg,
+    #[arg(long, value_enum, default_value_t = Side::Left)]
+    side: Side,
     /// Slave configuration (TOML); defaults when absent.
     #[arg(long)]
     config: Option<PathBuf>,
@@ -85,7 +86,7 @@ pub(crate) struct RunArgs {
 }
 
 pub(crate) fn run(args: RunArgs) -> ExitCode {
-    let side: ArmSide = args.side.into();
+    let side = args.side;
     let config = match load_config(&args, side) {
         Ok(c) => c,
         Err(e) => {
@@ -102,7 +103,7 @@ pub(crate) fn run(args: RunArgs) -> ExitCode {
     }
 }
 
-fn load_config(args: &RunArgs, side: ArmSide) -> Result<SlaveConfig> {
+fn load_config(args: &RunArgs, side: Side) -> Result<SlaveConfig> {
     // Robot-only flags on another backend are a mistake the user should hear about, not a
     // setting silently dropped.
     if args.arm != ArmKind::Ros1 {
@@ -180,7 +181,7 @@ fn build_arm(
     })
 }
 
-fn joint_infos(side: ArmSide) -> Vec<JointInfo> {
+fn joint_infos(side: Side) -> Vec<JointInfo> {
     let model = ArmModel::baxter();
     let names = joint_names(side);
     (0..JOINTS)
@@ -226,7 +227,7 @@ fn persist_fault(store: &FaultStore, kept: &mut Option<teleop_protocol::FaultCod
     }
 }
 
-fn run_with(args: RunArgs, side: ArmSide, cfg: SlaveConfig) -> Result<()> {
+fn run_with(args: RunArgs, side: Side, cfg: SlaveConfig) -> Result<()> {
     let shared = Arc::new(Shared::new());
     shared
         .sessions
@@ -250,7 +251,7 @@ fn run_with(args: RunArgs, side: ArmSide, cfg: SlaveConfig) -> Result<()> {
                 path,
                 &[
                     ("arm".into(), format!("{:?}", args.arm).to_lowercase()),
-                    ("side".into(), format!("{side:?}").to_lowercase()),
+                    ("side".into(), side.as_str().to_owned()),
                     ("rate_hz".into(), cfg.rate_hz.to_string()),
                 ],
                 &shared,
@@ -266,10 +267,7 @@ fn run_with(args: RunArgs, side: ArmSide, cfg: SlaveConfig) -> Result<()> {
         .build()
         .context("cannot start the async runtime")?;
 
-    let arm_name = match side {
-        ArmSide::Left => "left",
-        ArmSide::Right => "right",
-    };
+    let arm_name = side.as_str();
     let keys =
         KeySpace::new(&cfg.robot, arm_name).context("robot or arm name not usable in a key")?;
     let mut link = LinkConfig {

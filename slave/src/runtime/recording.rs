@@ -156,17 +156,18 @@ impl Drop for SlaveRecording {
 mod tests {
     use super::*;
     use crate::arm::kinematic::KinematicArm;
-    use crate::arm::sim::{ArmModel, ArmSide};
+    use crate::arm::sim::ArmModel;
     use crate::config::RawConfig;
     use crate::control::Controller;
     use crate::runtime::{run_control_loop, LoopConfig};
+    use teleop_kinematics::baxter::Side;
     use teleop_record::messages::StateRecordOwned;
 
     #[test]
     fn the_control_loop_records_its_ticks_and_states() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("s.mcap");
-        let cfg = RawConfig::default().validate(ArmSide::Left).unwrap();
+        let cfg = RawConfig::default().validate(Side::Left).unwrap();
         let shared = Arc::new(Shared::new());
         let rec = SlaveRecording::start(
             &path,

@@ -6,10 +6,9 @@
 //! command-line flags that an operator types for one run (`--enable-robot`,
 //! `--raw-position-mode`), never a value left behind in a file.
 
-use serde::{Deserialize, Serialize};
-
-use crate::arm::sim::ArmSide;
 use crate::config::ConfigError;
+use serde::{Deserialize, Serialize};
+use teleop_kinematics::baxter::Side;
 
 /// The default rosmaster when neither the file nor `ROS_MASTER_URI` names one.
 pub const DEFAULT_MASTER_URI: &str = "http://localhost:11311";
@@ -85,7 +84,7 @@ impl CommandMode {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Ros1Config {
     /// Which arm.
-    pub side: ArmSide,
+    pub side: Side,
     /// The rosmaster's URI (empty: resolve from `ROS_MASTER_URI` at connect time).
     pub master_uri: String,
     /// Node name.
@@ -127,7 +126,7 @@ impl RawRos1 {
     /// Validates for `side`; `control_speed_ratio` is the default of `speed_ratio`.
     pub fn validate(
         &self,
-        side: ArmSide,
+        side: Side,
         control_speed_ratio: f64,
     ) -> Result<Ros1Config, ConfigError> {
         let uri = self.master_uri.trim();
@@ -234,10 +233,7 @@ impl Ros1Config {
 
     /// The limb's name in topic paths.
     pub fn limb(&self) -> &'static str {
-        match self.side {
-            ArmSide::Left => "left",
-            ArmSide::Right => "right",
-        }
+        self.side.as_str()
     }
 }
 
@@ -247,7 +243,7 @@ mod tests {
 
     #[test]
     fn defaults_validate_and_follow_the_controller_speed_ratio() {
-        let c = RawRos1::default().validate(ArmSide::Right, 0.4).unwrap();
+        let c = RawRos1::default().validate(Side::Right, 0.4).unwrap();
         assert_eq!(c.speed_ratio, 0.4);
         assert_eq!(c.state_timeout_ns, 100_000_000);
         assert_eq!(c.joint_command_timeout_s, 0.2);
@@ -305,7 +301,7 @@ mod tests {
             ),
         ];
         for (field, raw) in cases {
-            let err = raw.validate(ArmSide::Left, 0.5).unwrap_err();
+            let err = raw.validate(Side::Left, 0.5).unwrap_err();
             assert!(
                 matches!(&err, ConfigError::Invalid { field: f, .. } if *f == field),
                 "{field}: {err}"
@@ -319,7 +315,7 @@ mod tests {
             master_uri: "http://robot:11311".into(),
             ..RawRos1::default()
         }
-        .validate(ArmSide::Left, 0.5)
+        .validate(Side::Left, 0.5)
         .unwrap();
         assert_eq!(c.resolved_master_uri(), "http://robot:11311");
     }

@@ -130,7 +130,8 @@ impl JointPicker {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::arm::sim::{joint_names, ArmSide};
+    use crate::arm::sim::joint_names;
+    use teleop_kinematics::baxter::Side;
 
     fn strings(v: &[&str]) -> Vec<String> {
         v.iter().map(|s| (*s).to_owned()).collect()
@@ -146,7 +147,7 @@ mod tests {
         ]);
         let positions: Vec<f64> = (0..names.len()).map(|i| i as f64 * 0.1).collect();
         let velocities: Vec<f64> = (0..names.len()).map(|i| -(i as f64)).collect();
-        let mut p = JointPicker::new(joint_names(ArmSide::Left));
+        let mut p = JointPicker::new(joint_names(Side::Left));
         let got = p.pick(&names, &positions, &velocities).unwrap();
         // s0, s1, e0, e1, w0, w1, w2 sit at indices 4, 5, 2, 3, 6, 7, 8.
         let want = [4usize, 5, 2, 3, 6, 7, 8];
@@ -154,7 +155,7 @@ mod tests {
             assert!((got.q_rad[j] - want[j] as f64 * 0.1).abs() < 1e-12);
             assert_eq!(got.qd_rad_s[j], -(want[j] as f64));
         }
-        let mut p = JointPicker::new(joint_names(ArmSide::Right));
+        let mut p = JointPicker::new(joint_names(Side::Right));
         let got = p.pick(&names, &positions, &[]).unwrap();
         assert!((got.q_rad[0] - 1.1).abs() < 1e-12, "right_s0 at index 11");
         assert_eq!(got.qd_rad_s, [0.0; JOINTS], "no velocities: zero");
@@ -162,8 +163,8 @@ mod tests {
 
     #[test]
     fn a_changed_order_is_noticed_not_reused() {
-        let mut p = JointPicker::new(joint_names(ArmSide::Left));
-        let a = strings(&joint_names(ArmSide::Left));
+        let mut p = JointPicker::new(joint_names(Side::Left));
+        let a = strings(&joint_names(Side::Left));
         let q: Vec<f64> = (0..JOINTS).map(|i| i as f64).collect();
         assert_eq!(p.pick(&a, &q, &[]).unwrap().q_rad[0], 0.0);
         let mut b = a.clone();
@@ -173,14 +174,14 @@ mod tests {
 
     #[test]
     fn bad_messages_are_named() {
-        let mut p = JointPicker::new(joint_names(ArmSide::Left));
-        let names = strings(&joint_names(ArmSide::Right));
+        let mut p = JointPicker::new(joint_names(Side::Left));
+        let names = strings(&joint_names(Side::Right));
         let q = vec![0.0; JOINTS];
         assert_eq!(
             p.pick(&names, &q, &[]),
             Err(PickError::Missing { joint: "left_s0" })
         );
-        let names = strings(&joint_names(ArmSide::Left));
+        let names = strings(&joint_names(Side::Left));
         assert!(matches!(
             p.pick(&names, &q[..3], &[]),
             Err(PickError::Positions { .. })

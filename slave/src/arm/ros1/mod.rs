@@ -172,10 +172,10 @@ mod tests {
     use super::bridge::JointSample;
     use super::robot::{estop_button, RobotState};
     use super::*;
-    use crate::arm::sim::ArmSide;
+    use teleop_kinematics::baxter::Side;
 
     fn config(enable_robot: bool, disable_on_exit: bool) -> Ros1Config {
-        let mut c = RawRos1::default().validate(ArmSide::Left, 0.5).unwrap();
+        let mut c = RawRos1::default().validate(Side::Left, 0.5).unwrap();
         c.enable_robot = enable_robot;
         c.disable_on_exit = disable_on_exit;
         c

@@ -23,8 +23,9 @@ use rapier3d_f64::prelude::{
     InteractionTestMode, JointAxesMask, JointAxis, MassProperties, MotorModel,
     MultibodyJointHandle, PhysicsWorld, RigidBodyBuilder, RigidBodyHandle,
 };
+use teleop_kinematics::baxter::Side;
 
-pub use model::{ArmModel, ArmSide, ModelError};
+pub use model::{ArmModel, ModelError};
 pub use scene::{Scene, SceneError, SceneObject};
 
 use crate::arm::{Arm, ArmError, ArmState, ArmStatus, JOINTS};
@@ -55,7 +56,7 @@ impl Default for PdGains {
 #[derive(Debug, Clone, PartialEq)]
 pub struct SimConfig {
     /// Which arm (selects the mount and the joint names).
-    pub side: ArmSide,
+    pub side: Side,
     /// Fixed physics step, seconds (≤ 1 ms for a 1 kHz simulation).
     pub dt_s: f64,
     /// PD gains of the motors.
@@ -84,7 +85,7 @@ pub const NEUTRAL_Q_RAD: [f64; JOINTS] = [0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0]
 impl Default for SimConfig {
     fn default() -> Self {
         Self {
-            side: ArmSide::Left,
+            side: Side::Left,
             dt_s: 0.001,
             gains: PdGains::default(),
             gravity_compensation: true,
@@ -129,10 +130,10 @@ const RIGHT_NAMES: [&str; JOINTS] = [
 ];
 
 /// Joint names of one arm as the robot spells them.
-pub fn joint_names(side: ArmSide) -> [&'static str; JOINTS] {
+pub fn joint_names(side: Side) -> [&'static str; JOINTS] {
     match side {
-        ArmSide::Left => LEFT_NAMES,
-        ArmSide::Right => RIGHT_NAMES,
+        Side::Left => LEFT_NAMES,
+        Side::Right => RIGHT_NAMES,
     }
 }
 

@@ -6,21 +6,12 @@
 
 use nalgebra::{Isometry3, Matrix3, Point3, Translation3, UnitQuaternion, Vector3};
 use serde::Deserialize;
+use teleop_kinematics::baxter::Side;
 
 use crate::arm::JOINTS;
 
 /// The Baxter arm model shipped with the crate (`models/baxter_arm.toml`).
 pub const BAXTER_ARM_TOML: &str = include_str!("../../../models/baxter_arm.toml");
-
-/// Which arm of the robot.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, serde::Serialize)]
-#[serde(rename_all = "lowercase")]
-pub enum ArmSide {
-    /// The robot's left arm.
-    Left,
-    /// The robot's right arm.
-    Right,
-}
 
 /// Errors reading a model file.
 #[derive(Debug, thiserror::Error)]
@@ -320,10 +311,10 @@ impl ArmModel {
     }
 
     /// The mount of the given arm in the Baxter `base` frame.
-    pub fn mount(&self, side: ArmSide) -> Isometry3<f64> {
+    pub fn mount(&self, side: Side) -> Isometry3<f64> {
         match side {
-            ArmSide::Left => self.mount_left,
-            ArmSide::Right => self.mount_right,
+            Side::Left => self.mount_left,
+            Side::Right => self.mount_right,
         }
     }
 
@@ -331,7 +322,7 @@ impl ArmModel {
     /// tool in the Baxter `base` frame. Used to place the bodies and to check the DH chain.
     pub fn link_poses(
         &self,
-        side: ArmSide,
+        side: Side,
         q_rad: &[f64; JOINTS],
     ) -> ([Isometry3<f64>; JOINTS], Isometry3<f64>) {
         let mut pose = self.mount(side);
