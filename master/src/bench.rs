@@ -18,7 +18,6 @@ use std::time::Duration;
 use teleop_kinematics::baxter::Side;
 use teleop_protocol::keys::KeySpace;
 use teleop_protocol::link::{Link, LinkConfig, Received};
-use teleop_protocol::mailbox::Mailbox;
 use teleop_protocol::master_to_slave::Probe;
 use teleop_protocol::master_to_slave::Release;
 use teleop_protocol::slave_to_master::ProbeReply;
@@ -130,7 +129,7 @@ pub async fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
     let replies = Arc::new(AtomicU64::new(0));
     let cb_replies = Arc::clone(&replies);
     let _sub = link
-        .subscribe_with::<ProbeReply, _>(&keys.probe_reply(), Arc::new(Mailbox::new()), move |r| {
+        .subscribe_with::<ProbeReply, _>(&keys.probe_reply(), move |r| {
             if r.msg.session_tag == tag {
                 cb_replies.fetch_add(1, Ordering::Relaxed);
                 let _ = tx.send(*r);

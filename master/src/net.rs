@@ -403,7 +403,7 @@ pub async fn run(
     let cb_clock = Arc::clone(&shared.clock_offset);
     let (cb_grant, cb_state) = (Arc::clone(&grant), Arc::clone(&shared.state));
     let states = link
-        .subscribe_with::<State, _>(&keys.state(), Arc::new(Mailbox::new()), move |r| {
+        .subscribe_with::<State, _>(&keys.state(), move |r| {
             // Only our session's states reach the loop (and the link statistics).
             let ours = cb_grant
                 .load()

@@ -124,9 +124,12 @@ async fn commands_and_states_flow_with_statistics() {
         // Master: record every state into the statistics from the subscriber's callback.
         let stats = Arc::new(Mutex::new(LinkStats::new()));
         let tap = Arc::clone(&stats);
+        let newest = Arc::new(Mailbox::new());
+        let store = Arc::clone(&newest);
         let states = master
-            .subscribe_with::<State, _>(&k.state(), Arc::new(Mailbox::new()), move |r| {
-                tap.lock().unwrap().record_state(&r.msg, r.recv_ns)
+            .subscribe_with::<State, _>(&k.state(), move |r| {
+                tap.lock().unwrap().record_state(&r.msg, r.recv_ns);
+                store.store(*r);
             })
             .await
             .unwrap();
@@ -146,7 +149,7 @@ async fn commands_and_states_flow_with_statistics() {
         for seq in 1..=300 {
             tick.tick().await;
             commands_out.put(&command(seq)).unwrap();
-            if let Some(latest) = states.latest() {
+            if let Some(latest) = newest.load() {
                 let age = monotonic_ns() - latest.recv_ns;
                 stats.lock().unwrap().record_state_age(age);
             }
@@ -189,7 +192,7 @@ async fn commands_and_states_flow_with_statistics() {
             "{offset}"
         );
         assert!(summary.state_age.count > 0);
-        let latest = states.latest().unwrap();
+        let latest = newest.load().unwrap();
         assert_eq!(latest.msg.mode, SlaveMode::Engaged);
         assert!((latest.msg.tracking_error_m - 0.001).abs() < 1e-6);
         master.close().await.unwrap();

@@ -26,9 +26,8 @@ use std::time::Duration;
 
 use teleop_protocol::keys::KeySpace;
 use teleop_protocol::link::{
-    HandshakeServer, Link, LinkConfig, LinkError, ProbeResponder, TypedSubscriber,
+    HandshakeServer, Link, LinkConfig, LinkError, ProbeResponder, Subscription,
 };
-use teleop_protocol::mailbox::Mailbox;
 use teleop_protocol::time::monotonic_ns;
 use teleop_protocol::{
     Command, JointInfo, Release, Role, SessionId, SessionTag, State, Verdict, Welcome,
@@ -58,8 +57,8 @@ pub struct Network {
     _token: teleop_protocol::link::AliveToken,
     server: Arc<HandshakeServer>,
     sessions: Arc<Sessions>,
-    commands: TypedSubscriber<Command>,
-    releases: TypedSubscriber<Release>,
+    commands: Subscription,
+    releases: Subscription,
     probes: ProbeResponder,
     tasks: Vec<tokio::task::JoinHandle<()>>,
     publisher_thread: Option<std::thread::JoinHandle<()>>,
@@ -91,11 +90,11 @@ impl Network {
             link.serve_handshake(keys, welcome, Arc::clone(&sessions))
                 .await?,
         );
-        // Every decoded command lands in a private mailbox first (the subscriber's own); only
-        // those of the current session that the filter passes reach the control thread's.
+        // Only the commands of the current session that the sequence filter passes reach the
+        // control thread's mailbox.
         let c_shared = Arc::clone(&shared);
         let commands = link
-            .subscribe_with::<Command, _>(&keys.cmd(), Arc::new(Mailbox::new()), move |r| {
+            .subscribe_with::<Command, _>(&keys.cmd(), move |r| {
                 if let Some(taps) = c_shared.taps.get() {
                     taps.commands_received
                         .record(r.recv_ns, CommandRecord::from(&r.msg));
@@ -111,7 +110,7 @@ impl Network {
             .await?;
         let r_sessions = Arc::clone(&sessions);
         let releases = link
-            .subscribe_with::<Release, _>(&keys.release(), Arc::new(Mailbox::new()), move |r| {
+            .subscribe_with::<Release, _>(&keys.release(), move |r| {
                 if r_sessions.release(&r.msg.session) {
                     tracing::info!("the master released the session; holding");
                 }

@@ -183,10 +183,9 @@ fn tcp_stream_arrives_whole_in_order_and_late_under_loss() {
     );
 }
 
-/// What the debug build's proxy adds one way at p99 on this machine, µs: measured 25–63 µs
-/// alone and up to 96 µs with the other emulator tests running beside it (a p99 of 300
-/// samples moves with the load).
-const DEBUG_ONE_WAY_P99_US: f64 = 100.0;
+/// What the debug build's proxy adds to a round trip at p50 on this machine, µs: measured
+/// 23–36 µs alone and 50 µs with the whole test suite running beside it.
+const DEBUG_ADDED_RTT_P50_US: f64 = 50.0;
 
 #[test]
 fn the_proxy_adds_little_latency() {
@@ -195,11 +194,14 @@ fn the_proxy_adds_little_latency() {
         "the proxy adds {:.0} µs per round trip at p50, {:.0} µs one way at p99",
         report.added_rtt_p50_us, report.added_one_way_p99_us
     );
-    // The README's figure is the release build's one-way p99 (`cargo lab netem selftest`);
-    // this is a debug build: twice what it was measured to add under the test suite's load.
+    // The median, at twice what the suite's load lets it reach: a proxy that queued or
+    // polled would add its queue or its poll interval to every packet. The p99 of 300 samples
+    // on a shared two-core machine measures the machine's other load (14–205 µs alone, 3.8 ms
+    // beside a compile), so it is printed, not bounded; the README's figure is the release
+    // build's one-way p99 on a quiet machine (`cargo lab netem selftest`).
     assert!(
-        report.added_one_way_p99_us < 2.0 * DEBUG_ONE_WAY_P99_US,
-        "proxy adds {} µs one way at p99",
-        report.added_one_way_p99_us
+        report.added_rtt_p50_us < 2.0 * DEBUG_ADDED_RTT_P50_US,
+        "proxy adds {} µs per round trip at p50",
+        report.added_rtt_p50_us
     );
 }

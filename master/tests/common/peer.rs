@@ -11,7 +11,6 @@ use teleop_kinematics::baxter::{baxter_arm, joint_names, BaxterLengths, Side};
 use teleop_protocol::common::{JointInfo, Role, SlaveMode, Verdict};
 use teleop_protocol::keys::KeySpace;
 use teleop_protocol::link::{Admission, Link, LinkConfig, Received, SessionGate};
-use teleop_protocol::mailbox::Mailbox;
 use teleop_protocol::master_to_slave::{Command, Probe};
 use teleop_protocol::slave_to_master::{ProbeReply, State, Welcome};
 use teleop_protocol::time::monotonic_ns;
@@ -105,7 +104,7 @@ pub async fn run_peer(opts: PeerOptions, stop: Arc<AtomicBool>) -> PeerReport {
         .unwrap();
     let (ptx, mut prx) = tokio::sync::mpsc::unbounded_channel::<Received<Probe>>();
     let _probes = link
-        .subscribe_with::<Probe, _>(&keys.probe(), Arc::new(Mailbox::new()), move |p| {
+        .subscribe_with::<Probe, _>(&keys.probe(), move |p| {
             let _ = ptx.send(*p);
         })
         .await

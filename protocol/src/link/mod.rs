@@ -40,7 +40,7 @@ pub use handshake::{
 };
 pub use liveliness::{AliveToken, MasterWatcher, PeerPresence, PeerWatcher};
 pub use probe::ProbeResponder;
-pub use pubsub::{Received, SubscriberCounts, TypedPublisher, TypedSubscriber};
+pub use pubsub::{Received, SubscriberCounts, Subscription, TypedPublisher, TypedSubscriber};
 
 use crate::common::Role;
 use crate::keys::KeyError;

@@ -1,4 +1,5 @@
-//! Typed publishers with the control QoS and typed subscribers into a latest-value mailbox.
+//! Typed publishers with the control QoS; typed subscriptions that decode in zenoh's callback
+//! and hand each message to a closure, or store it into a latest-value mailbox.
 
 use super::{Link, LinkError};
 use crate::codec::{decode, encode, encode_to_vec, DecodeError, WireMessage};
@@ -156,15 +157,52 @@ impl Counters {
     }
 }
 
-/// A subscriber that decodes every payload in zenoh's callback and stores it into a mailbox.
+/// A subscription that decodes every payload in zenoh's callback and hands it to a closure
+/// ([`Link::subscribe_with`]); what it counted, and its undeclaration.
+///
+/// Dropping it undeclares the subscription.
+#[derive(Debug)]
+pub struct Subscription {
+    subscriber: zenoh::pubsub::Subscriber<()>,
+    counters: Arc<Counters>,
+    key: String,
+}
+
+impl Subscription {
+    /// What was counted so far.
+    pub fn counts(&self) -> SubscriberCounts {
+        self.counters.snapshot()
+    }
+
+    /// The key expression.
+    pub fn key(&self) -> &str {
+        &self.key
+    }
+
+    /// Undeclares the subscription and waits until zenoh has done it. Do this before closing
+    /// the session: the peers then stop sending, whereas a session closed with the data still
+    /// flowing can receive a sample after its tables are gone (zenoh logs an error for it).
+    pub async fn undeclare(self) -> Result<(), LinkError> {
+        let key = self.key;
+        self.subscriber
+            .undeclare()
+            .await
+            .map_err(|e| LinkError::Declare {
+                what: "subscriber (undeclare)",
+                key,
+                reason: e.to_string(),
+            })
+    }
+}
+
+/// A subscription that stores every decoded message into a latest-value mailbox
+/// ([`Link::subscribe`]).
 ///
 /// Dropping it undeclares the subscription.
 #[derive(Debug)]
 pub struct TypedSubscriber<M: Copy> {
-    _subscriber: zenoh::pubsub::Subscriber<()>,
+    subscription: Subscription,
     mailbox: Arc<Mailbox<Received<M>>>,
-    counters: Arc<Counters>,
-    key: String,
 }
 
 impl<M: Copy> TypedSubscriber<M> {
@@ -180,26 +218,17 @@ impl<M: Copy> TypedSubscriber<M> {
 
     /// What was counted so far.
     pub fn counts(&self) -> SubscriberCounts {
-        self.counters.snapshot()
+        self.subscription.counts()
     }
 
     /// The key expression.
     pub fn key(&self) -> &str {
-        &self.key
+        self.subscription.key()
     }
 
-    /// Undeclares the subscription and waits until zenoh has done it. Do this before closing
-    /// the session: the peers then stop sending, whereas a session closed with the data still
-    /// flowing can receive a sample after its tables are gone (zenoh logs an error for it).
+    /// See [`Subscription::undeclare`].
     pub async fn undeclare(self) -> Result<(), LinkError> {
-        self._subscriber
-            .undeclare()
-            .await
-            .map_err(|e| LinkError::Declare {
-                what: "subscriber (undeclare)",
-                key: self.key.clone(),
-                reason: e.to_string(),
-            })
+        self.subscription.undeclare().await
     }
 }
 
@@ -232,30 +261,36 @@ impl Link {
     /// Declares a subscriber of `M` on `key` that stores into a new mailbox.
     pub async fn subscribe<M>(&self, key: &str) -> Result<TypedSubscriber<M>, LinkError>
     where
-        M: WireMessage + Copy + Send + 'static,
+        M: WireMessage + Copy + Send + Sync + 'static,
     {
-        self.subscribe_with(key, Arc::new(Mailbox::new()), |_| {})
-            .await
+        let mailbox = Arc::new(Mailbox::new());
+        let store = Arc::clone(&mailbox);
+        let subscription = self
+            .subscribe_with(key, move |r: &Received<M>| store.store(*r))
+            .await?;
+        Ok(TypedSubscriber {
+            subscription,
+            mailbox,
+        })
     }
 
-    /// Declares a subscriber of `M` on `key` that stores into `mailbox` and then calls
-    /// `on_message` with what it stored.
+    /// Declares a subscriber of `M` on `key` that calls `on_message` with every decoded
+    /// message (the caller decides what to keep: a filter in front of its own mailbox, a
+    /// count, a reply).
     ///
     /// `on_message` runs on zenoh's thread: it must only store or count (no zenoh calls, no
     /// blocking, no waiting for a lock held by a slow thread).
     pub async fn subscribe_with<M, F>(
         &self,
         key: &str,
-        mailbox: Arc<Mailbox<Received<M>>>,
         on_message: F,
-    ) -> Result<TypedSubscriber<M>, LinkError>
+    ) -> Result<Subscription, LinkError>
     where
         M: WireMessage + Copy + Send + 'static,
         F: Fn(&Received<M>) + Send + Sync + 'static,
     {
         let counters = Arc::new(Counters::default());
-        let (cb_mailbox, cb_counters, cb_key) =
-            (Arc::clone(&mailbox), Arc::clone(&counters), key.to_owned());
+        let (cb_counters, cb_key) = (Arc::clone(&counters), key.to_owned());
         let subscriber = self
             .session()
             .declare_subscriber(key.to_owned())
@@ -265,10 +300,8 @@ impl Link {
                 let bytes = sample.payload().to_bytes();
                 match decode::<M>(&bytes) {
                     Ok(msg) => {
-                        let received = Received { msg, recv_ns };
-                        cb_mailbox.store(received);
                         cb_counters.decoded.fetch_add(1, Ordering::Relaxed);
-                        on_message(&received);
+                        on_message(&Received { msg, recv_ns });
                     }
                     Err(err) => cb_counters.decode_error(&cb_key, &err, recv_ns),
                 }
@@ -279,9 +312,8 @@ impl Link {
                 key: key.to_owned(),
                 reason: e.to_string(),
             })?;
-        Ok(TypedSubscriber {
-            _subscriber: subscriber,
-            mailbox,
+        Ok(Subscription {
+            subscriber,
             counters,
             key: key.to_owned(),
         })
