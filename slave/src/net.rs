@@ -263,9 +263,6 @@ pub fn log_event(t_ns: u64, e: &Event) {
         Event::CommandRejected { seq, reason } => {
             tracing::warn!(t_ns, seq, ?reason, "command rejected")
         }
-        Event::CommandReordered { seq, last_seq } => {
-            tracing::debug!(t_ns, seq, last_seq, "command out of order, dropped")
-        }
         Event::CommandStale { seq, age_ns } => {
             tracing::debug!(
                 t_ns,

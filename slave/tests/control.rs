@@ -13,6 +13,7 @@ use teleop_slave::control::{
     isometry_to_pose, ControlConfig, Controller, Event, LinkStatus, Reason, ReceivedCommand,
     RejectReason, StepInput, StepOutput,
 };
+use teleop_slave::shared::CommandFilter;
 
 const TICK_NS: u64 = 2_000_000;
 
@@ -34,6 +35,10 @@ struct Rig {
     stop: bool,
     /// One-way delay of the commands being made now, ns.
     delay_ns: u64,
+    /// The network side's sequence filter, in front of the controller as in the program.
+    filter: CommandFilter,
+    /// The session generation the filter is told (a new handshake raises it).
+    generation: u64,
 }
 
 impl Rig {
@@ -60,6 +65,8 @@ impl Rig {
             reset: false,
             stop: false,
             delay_ns: 0,
+            filter: CommandFilter::default(),
+            generation: 1,
         }
     }
 
@@ -93,12 +100,23 @@ impl Rig {
         }
     }
 
+    /// A new master session: the controller forgets it, the filter's sequence starts again
+    /// and so do the master's sequence numbers.
+    fn new_session(&mut self) {
+        self.ctl.new_session();
+        self.generation += 1;
+        self.seq = 0;
+    }
+
     /// One tick: advance the arm to now, step the controller, apply targets.
     fn tick(&mut self, cmd: Option<Command>) -> StepOutput {
         self.now_ns += TICK_NS;
         self.arm.advance(self.now_ns);
         let arm = self.frozen.or(self.arm.state());
-        let out = self.ctl.step(&StepInput {
+        // As the program's network side: only commands in sequence reach the controller, and
+        // the filter's drops count as reordered in the state.
+        let cmd = cmd.filter(|c| self.filter.admit(self.generation, c.seq));
+        let mut out = self.ctl.step(&StepInput {
             now_ns: self.now_ns,
             command: cmd.map(|command| ReceivedCommand {
                 command,
@@ -114,6 +132,7 @@ impl Rig {
             reset_fault: self.reset,
             stop_requested: self.stop,
         });
+        out.state.counters.reordered += self.filter.filtered() as u32;
         if let Some(t) = out.targets_rad {
             assert!(t.iter().all(|v| v.is_finite()));
             self.arm.command_positions(&t).unwrap();
@@ -178,8 +197,7 @@ fn a_fresh_controller_or_session_engages_only_on_a_press_it_saw_after_a_release(
     r.tick(Some(c));
     assert_eq!(r.ctl.mode(), SlaveMode::Engaged);
     // A new session: holds, and the press held into it does nothing.
-    r.ctl.new_session();
-    r.seq = 0;
+    r.new_session();
     for _ in 0..5 {
         let c = r.command(p, true, false, 1);
         r.tick(Some(c));
@@ -897,8 +915,7 @@ fn a_new_master_session_brings_a_new_clock_origin() {
     let c = restarted(&mut r, 1);
     let out = r.tick(Some(c));
     assert!(out.events.any(|e| matches!(e, Event::CommandQueued { .. })));
-    r.ctl.new_session();
-    r.seq = 0;
+    r.new_session();
     let stale_before = r.ctl.counters().stale;
     r.run(100, |r| Some(restarted(r, 1)));
     assert_eq!(r.ctl.counters().stale, stale_before);

@@ -36,6 +36,7 @@ use teleop_slave::arm::Arm;
 use teleop_slave::control::{
     Controller as SlaveController, LinkStatus, ReceivedCommand, StepInput,
 };
+use teleop_slave::shared::CommandFilter;
 
 const NS_PER_S: f64 = 1e9;
 
@@ -215,9 +216,12 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
     let end_ns = (scenario.duration_s * NS_PER_S).round() as u64;
     let slave_offset_ns = scenario.slave_clock_offset_ns;
 
-    // Mailboxes: the latest arrival wins, with a version that counts stores.
+    // Mailboxes: the latest arrival wins, with a version that counts stores. In front of the
+    // slave's, the program's sequence filter: a late older command never overwrites a newer
+    // unread one.
     let mut master_mailbox: Option<(u64, State)> = None;
     let mut slave_mailbox: Option<ReceivedCommand> = None;
+    let command_filter = CommandFilter::default();
     let mut master_ticks = 0u64;
     let mut next_slave_ns = 0u64;
     let mut buf = [0u8; 512];
@@ -244,6 +248,9 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
         while next_slave_ns <= t {
             let ts = next_slave_ns;
             while let Some(cmd) = m2s.recv(ts) {
+                if !command_filter.admit(1, cmd.seq) {
+                    continue;
+                }
                 slave_mailbox = Some(ReceivedCommand {
                     command: cmd,
                     recv_ns: ts + slave_offset_ns,
@@ -376,7 +383,10 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
     }
 
     let c = slave.counters();
-    metrics.commands_dropped = u64::from(c.stale) + u64::from(c.reordered) + u64::from(c.invalid);
+    metrics.commands_dropped = u64::from(c.stale)
+        + u64::from(c.reordered)
+        + u64::from(c.invalid)
+        + command_filter.filtered();
     metrics.commands_delivered = m2s.counters().delivered;
     metrics.states_delivered = s2m.counters().delivered;
     metrics.duration_s = scenario.duration_s;

@@ -74,13 +74,6 @@ pub enum Event {
         /// Why.
         reason: RejectReason,
     },
-    /// A command with a sequence number not above the last applied one was dropped.
-    CommandReordered {
-        /// Its sequence number.
-        seq: u64,
-        /// The last applied sequence number.
-        last_seq: u64,
-    },
     /// A command arrived but was already older than the command timeout when read.
     CommandStale {
         /// Its sequence number.

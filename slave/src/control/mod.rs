@@ -5,10 +5,12 @@
 //! real-time shell and in a deterministic harness on a virtual clock. The step is a fixed
 //! pipeline:
 //!
-//! 1. **Intake**: a new command is validated ([`safety::validate_command`]; rejected ones are
-//!    counted as invalid), sequenced ([`safety::SeqFilter`]; duplicates and older ones are
-//!    counted as reordered) and aged (older than `cmd_timeout` when read, or queued on the
-//!    way for longer than `max_command_queue`, [`queueing::DelayFloor`]: stale).
+//! 1. **Intake**: a new command (already in sequence: the network side's
+//!    [`crate::shared::CommandFilter`] drops duplicates and older ones before the mailbox, so
+//!    that a late old command never overwrites a newer unread one) is validated
+//!    ([`safety::validate_command`]; rejected ones are counted as invalid) and aged (older
+//!    than `cmd_timeout` when read, or queued on the way for longer than
+//!    `max_command_queue`, [`queueing::DelayFloor`]: stale).
 //! 2. **Mode machine** `Disabled → Holding → Engaged`, and `Fault` (see [`Controller::step`]).
 //! 3. **Target**: task space runs one CLIK step toward the engage-relative pose; joint space
 //!    maps the Omni angles (e0 held at 0); Holding and Fault run the controlled stop.
@@ -35,8 +37,8 @@ use teleop_protocol::{Command, CommandCounters, ControlMode, FaultCode, Pose, Sl
 
 pub use events::{Event, Events, Reason, RejectReason};
 use safety::{
-    clamp_to_margin, limit_step, limit_velocity, validate_command, CommandBounds, SeqFilter,
-    SeqVerdict, Stopper, TrackingLimits, TrackingMonitor,
+    clamp_to_margin, limit_step, limit_velocity, validate_command, CommandBounds, Stopper,
+    TrackingLimits, TrackingMonitor,
 };
 
 use crate::arm::{ArmFault, ArmState, ArmStatus, JOINTS};
@@ -357,7 +359,6 @@ pub struct Controller {
     velocity_rad_s: [f64; JOINTS],
     mode: SlaveMode,
     fault: FaultCode,
-    seq: SeqFilter,
     counters: CommandCounters,
     limits: LimitCounters,
     last_cmd: Option<ReceivedCommand>,
@@ -399,7 +400,6 @@ impl Controller {
             velocity_rad_s,
             mode: SlaveMode::Disabled,
             fault: FaultCode::None,
-            seq: SeqFilter::default(),
             counters: CommandCounters::default(),
             limits: LimitCounters::default(),
             last_cmd: None,
@@ -471,11 +471,10 @@ impl Controller {
         self.q_target
     }
 
-    /// A new master session began (or the last one ended): forget the command sequence, the
-    /// last command and every operator action seen, so that engaging needs a release → press
+    /// A new master session began (or the last one ended): forget the delay floor, the last
+    /// command and every operator action seen, so that engaging needs a release → press
     /// observed in the new session. An engaged arm holds at its next step (no fresh command).
     pub fn new_session(&mut self) {
-        self.seq.reset();
         self.delay_floor.reset();
         self.last_cmd = None;
         self.last_seen_epoch = None;
@@ -546,16 +545,8 @@ impl Controller {
             });
             return;
         }
-        if let SeqVerdict::Reordered { last_seq } = self.seq.accept(cmd.seq) {
-            self.counters.reordered = self.counters.reordered.saturating_add(1);
-            events.push(Event::CommandReordered {
-                seq: cmd.seq,
-                last_seq,
-            });
-            return;
-        }
-        // Only commands in sequence shape the delay floor: an old session's command replayed
-        // cannot move it.
+        // Only commands in sequence (the network side's filter) shape the delay floor: an old
+        // session's command replayed cannot move it.
         let queued_ns = self.delay_floor.excess_ns(rc.recv_ns, cmd.sent_ns);
         if self
             .config

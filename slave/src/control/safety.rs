@@ -1,7 +1,8 @@
 //! The safety stages of the control step, each a small pure function tested on its own.
 //!
-//! Order in [`super::Controller::step`]: command validation ([`validate_command`]) and
-//! sequencing ([`SeqFilter`]) before a command is used; then on every target, in this order:
+//! Order in [`super::Controller::step`]: command validation ([`validate_command`]) before a
+//! command is used (the network side has put it in sequence); then on every target, in this
+//! order:
 //! [`clamp_to_margin`] (joint limits minus a margin), [`limit_velocity`] (velocity limits ×
 //! speed ratio over the tick's `dt`), [`limit_step`] (an absolute per-tick step cap that also
 //! bounds a long tick). The two rate stages start from the previous target, which was inside
@@ -66,47 +67,6 @@ pub fn validate_command(cmd: &Command, bounds: &CommandBounds) -> Result<(), Rej
         }
     }
     Ok(())
-}
-
-/// Verdict of the sequence filter.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum SeqVerdict {
-    /// Newer than anything applied: use it.
-    Fresh,
-    /// Not newer than `last_seq` (a duplicate or a reordered older one): drop it.
-    Reordered {
-        /// The last applied sequence number.
-        last_seq: u64,
-    },
-}
-
-/// Stage 2: drops commands whose sequence number is not above the last applied one.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct SeqFilter {
-    last_seq: Option<u64>,
-}
-
-impl SeqFilter {
-    /// Checks `seq` and, when fresh, records it.
-    pub fn accept(&mut self, seq: u64) -> SeqVerdict {
-        match self.last_seq {
-            Some(last) if seq <= last => SeqVerdict::Reordered { last_seq: last },
-            _ => {
-                self.last_seq = Some(seq);
-                SeqVerdict::Fresh
-            }
-        }
-    }
-
-    /// Forgets the history (a new master session starts its sequence again).
-    pub fn reset(&mut self) {
-        self.last_seq = None;
-    }
-
-    /// The last applied sequence number.
-    pub fn last_seq(&self) -> Option<u64> {
-        self.last_seq
-    }
 }
 
 /// Stage 3: clamps every joint into `[lower + margin, upper − margin]`. Returns whether
@@ -293,18 +253,6 @@ mod tests {
         assert_eq!(validate_command(&c, &b), Ok(()));
         c.omni_angles_rad[2] = 3.5;
         assert_eq!(validate_command(&c, &b), Err(RejectReason::AngleOutOfRange));
-    }
-
-    #[test]
-    fn sequence_filter_drops_duplicates_and_older() {
-        let mut f = SeqFilter::default();
-        assert_eq!(f.accept(5), SeqVerdict::Fresh);
-        assert_eq!(f.accept(5), SeqVerdict::Reordered { last_seq: 5 });
-        assert_eq!(f.accept(3), SeqVerdict::Reordered { last_seq: 5 });
-        assert_eq!(f.accept(9), SeqVerdict::Fresh);
-        assert_eq!(f.last_seq(), Some(9));
-        f.reset();
-        assert_eq!(f.accept(1), SeqVerdict::Fresh);
     }
 
     #[test]
