@@ -4,6 +4,7 @@
 //! [`crate::mailbox::Mailbox`]. Every enum has explicit wire tags; the tags are part of the
 //! protocol and never change within a protocol version.
 
+use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 use serde::{Deserialize, Serialize};
 
 /// A rigid pose: position in metres and orientation as a unit quaternion `[w, x, y, z]`.
@@ -21,6 +22,26 @@ impl Pose {
         position_m: [0.0; 3],
         orientation_wxyz: [1.0, 0.0, 0.0, 0.0],
     };
+}
+
+impl Pose {
+    /// The pose as an isometry (the quaternion is normalised).
+    pub fn to_isometry(&self) -> Isometry3<f64> {
+        let [w, x, y, z] = self.orientation_wxyz;
+        Isometry3::from_parts(
+            Translation3::new(self.position_m[0], self.position_m[1], self.position_m[2]),
+            UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)),
+        )
+    }
+
+    /// An isometry as a wire pose.
+    pub fn from_isometry(iso: &Isometry3<f64>) -> Pose {
+        let q = iso.rotation.quaternion();
+        Pose {
+            position_m: [iso.translation.x, iso.translation.y, iso.translation.z],
+            orientation_wxyz: [q.w, q.i, q.j, q.k],
+        }
+    }
 }
 
 impl Default for Pose {

@@ -4,12 +4,10 @@
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use teleop_kinematics::clik::ClikTask;
-use teleop_protocol::{Buttons, Command, ControlMode, SlaveMode};
+use teleop_protocol::{Buttons, Command, ControlMode, Pose, SlaveMode};
 use teleop_slave::arm::sim::NEUTRAL_Q_RAD;
 use teleop_slave::arm::{ArmState, ArmStatus, JOINTS};
-use teleop_slave::control::{
-    isometry_to_pose, ControlConfig, Controller, LinkStatus, ReceivedCommand, StepInput,
-};
+use teleop_slave::control::{ControlConfig, Controller, LinkStatus, ReceivedCommand, StepInput};
 
 const TICK_NS: u64 = 2_000_000;
 
@@ -29,7 +27,7 @@ fn engaged(task: ClikTask) -> (Controller, Command, ArmState, u64) {
         seq: 1,
         sent_ns: 0,
         mode: ControlMode::TaskSpace,
-        pose: isometry_to_pose(&pose),
+        pose: Pose::from_isometry(&pose),
         omni_angles_rad: [0.0; 6],
         buttons: Buttons {
             operator_present: true,

@@ -5,13 +5,13 @@
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use teleop_kinematics::clik::ClikTask;
-use teleop_protocol::{Buttons, Command, ControlMode, FaultCode, SlaveMode};
+use teleop_protocol::{Buttons, Command, ControlMode, FaultCode, Pose, SlaveMode};
 use teleop_slave::arm::kinematic::{KinematicArm, KinematicConfig};
 use teleop_slave::arm::sim::{ArmModel, Scene, SimArm, SimConfig, NEUTRAL_Q_RAD};
 use teleop_slave::arm::{Arm, ArmFault, ArmState, ArmStatus, JOINTS};
 use teleop_slave::control::{
-    isometry_to_pose, ControlConfig, Controller, Event, LinkStatus, Reason, ReceivedCommand,
-    RejectReason, StepInput, StepOutput,
+    ControlConfig, Controller, Event, LinkStatus, Reason, ReceivedCommand, RejectReason, StepInput,
+    StepOutput,
 };
 use teleop_slave::shared::CommandFilter;
 
@@ -90,7 +90,7 @@ impl Rig {
             seq: self.seq,
             sent_ns: self.now_ns + MASTER_CLOCK_AHEAD_NS - self.delay_ns,
             mode: ControlMode::TaskSpace,
-            pose: isometry_to_pose(&pose),
+            pose: Pose::from_isometry(&pose),
             omni_angles_rad: [0.0; 6],
             buttons: Buttons {
                 operator_present: present,

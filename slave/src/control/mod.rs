@@ -25,23 +25,28 @@
 //! master would move the arm on its own, with no motion of the operator's hand to explain it;
 //! refusing keeps every slave motion a consequence of a master motion.
 
+mod config;
 pub mod events;
+mod feedforward;
+mod mode;
 pub mod queueing;
 pub mod safety;
 
-use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion, Vector3};
-use teleop_kinematics::baxter::{baxter_arm, BaxterLengths, Side};
-use teleop_kinematics::clik::{Clik, ClikConfig, ClikTask};
-use teleop_kinematics::joint_map::JointMapping;
+use nalgebra::{Isometry3, Point3, Translation3, Vector3};
+use teleop_kinematics::baxter::baxter_arm;
+use teleop_kinematics::clik::{Clik, ClikTask};
 use teleop_protocol::{Command, CommandCounters, ControlMode, FaultCode, Pose, SlaveMode, State};
 
+pub use config::ControlConfig;
 pub use events::{Event, Events, Reason, RejectReason};
+pub use feedforward::FeedforwardConfig;
+use feedforward::{Feedforward, Lead};
+use mode::{Next, OperatorActions};
 use safety::{
-    clamp_to_margin, limit_step, limit_velocity, validate_command, CommandBounds, Stopper,
-    TrackingLimits, TrackingMonitor,
+    clamp_to_margin, limit_step, limit_velocity, validate_command, Stopper, TrackingMonitor,
 };
 
-use crate::arm::{ArmFault, ArmState, ArmStatus, JOINTS};
+use crate::arm::{ArmState, ArmStatus, JOINTS};
 use queueing::DelayFloor;
 
 /// How long the delay floor remembers the link's fastest command (see [`queueing`]): long
@@ -103,215 +108,6 @@ pub struct StepOutput {
     pub events: Events,
 }
 
-/// Settings of the controller (validated; see `crate::config` for the file form).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ControlConfig {
-    /// Which arm.
-    pub side: Side,
-    /// DH lengths of the model the controller inverts.
-    pub lengths: BaxterLengths,
-    /// CLIK law, task (position only or full pose), gains.
-    pub clik: ClikConfig,
-    /// Direct angle mapping for joint-space mode.
-    pub joint_mapping: JointMapping,
-    /// Watchdog: no valid command for this long → Holding.
-    pub cmd_timeout_ns: u64,
-    /// A command whose one-way delay lies more than this above the link's recent minimum
-    /// waited in a queue on the way and is stale (see [`queueing`]); `None` turns the check
-    /// off.
-    pub max_command_queue_ns: Option<u64>,
-    /// Fraction of the velocity limits the targets may use, (0, 1].
-    pub speed_ratio: f64,
-    /// Distance kept from every joint limit, radians.
-    pub joint_limit_margin_rad: f64,
-    /// Largest target change of one joint in one tick, radians.
-    pub max_step_rad: f64,
-    /// Deceleration of the controlled stop, per joint, rad/s².
-    pub stop_decel_rad_s2: [f64; JOINTS],
-    /// Joint-space engage threshold, radians.
-    pub engage_max_joint_error_rad: f64,
-    /// Tracking-error fault limits: how far, and how long, the arm may be from the joint
-    /// targets it was sent.
-    pub tracking: TrackingLimits,
-    /// Command validation bounds.
-    pub bounds: CommandBounds,
-    /// Longest `dt` one step integrates (a late tick does not make a big step), seconds.
-    pub max_dt_s: f64,
-    /// Task-space velocity feedforward: how far ahead of the commanded position, in seconds
-    /// of the commanded velocity, CLIK aims (see [`Feedforward`]). `None` turns it off.
-    pub feedforward: Option<FeedforwardConfig>,
-}
-
-/// Velocity feedforward of the task-space target.
-///
-/// CLIK as the paper writes it (`q̇ = K J⁺ e`) is a first-order loop: following a target that
-/// moves at `v`, it lags by `v / K`. The classic remedy (Sciavicco & Siciliano) adds the
-/// target's velocity, `q̇ = J⁺ (ẋ_d + K e)`, which is the same as aiming at `x_d + ẋ_d / K`.
-/// The commanded velocity is estimated from consecutive commands on the master's clock (their
-/// `sent_ns`), low-pass filtered; the arm's own position servo adds a lag of its own, which
-/// `servo_lag_s` compensates the same way. The reported tracking error is always against
-/// `x_d` itself.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct FeedforwardConfig {
-    /// Extra lead for the arm's position servo, seconds (0 for an ideal servo).
-    pub servo_lag_s: f64,
-    /// Cut-off of the velocity estimate's low-pass filter, Hz.
-    pub cutoff_hz: f64,
-    /// Largest lead, metres (a bad estimate never aims far off).
-    pub max_lead_m: f64,
-}
-
-impl Default for FeedforwardConfig {
-    fn default() -> Self {
-        Self {
-            servo_lag_s: 0.03,
-            cutoff_hz: 8.0,
-            max_lead_m: 0.03,
-        }
-    }
-}
-
-/// The commanded velocity, estimated from consecutive commands.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-struct Feedforward {
-    last: Option<(u64, Vector3<f64>)>,
-    velocity_m_s: Vector3<f64>,
-    /// The interval between the last two commands (master clock), ns; 0 before two.
-    period_ns: u64,
-    /// When the last command arrived (slave clock), ns.
-    last_recv_ns: Option<u64>,
-    /// The longest recent gap between arrivals, ns, forgotten with a 1 s time constant: a
-    /// jittery link bunches commands, and a gap it usually shows is not the master stopping.
-    recent_gap_ns: f64,
-    /// Whether the last target had a lead in it.
-    leading: bool,
-}
-
-/// The lead of one tick.
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct Lead {
-    lead_m: Vector3<f64>,
-    /// The commands fell silent since the last tick: the lead the target still carries is
-    /// to be taken out at once.
-    fell_silent: bool,
-}
-
-/// Arrival gaps this long or longer are outages, not jitter; they do not widen the silence
-/// threshold.
-const OUTAGE_GAP_NS: u64 = 100_000_000;
-
-impl Feedforward {
-    /// Forgets the history (at every capture: a new anchor starts at rest).
-    fn reset(&mut self, sent_ns: u64, position_m: Vector3<f64>) {
-        self.last = Some((sent_ns, position_m));
-        self.velocity_m_s = Vector3::zeros();
-        self.leading = false;
-    }
-
-    fn observe(
-        &mut self,
-        cfg: &FeedforwardConfig,
-        sent_ns: u64,
-        recv_ns: u64,
-        position_m: Vector3<f64>,
-    ) {
-        if let Some(r0) = self.last_recv_ns {
-            let gap_ns = recv_ns.saturating_sub(r0);
-            if gap_ns < OUTAGE_GAP_NS {
-                let forget = (-(gap_ns as f64) * 1e-9).exp();
-                self.recent_gap_ns = (self.recent_gap_ns * forget).max(gap_ns as f64);
-            }
-        }
-        self.last_recv_ns = Some(recv_ns);
-        if let Some((t0, p0)) = self.last {
-            let dt_s = sent_ns.saturating_sub(t0) as f64 * 1e-9;
-            if dt_s <= 0.0 {
-                return;
-            }
-            if dt_s < 0.1 {
-                self.period_ns = sent_ns - t0;
-                let raw = (position_m - p0) / dt_s;
-                let alpha = 1.0 - (-dt_s * core::f64::consts::TAU * cfg.cutoff_hz).exp();
-                self.velocity_m_s += (raw - self.velocity_m_s) * alpha;
-            } else {
-                // A gap: the old velocity says nothing about now.
-                self.velocity_m_s = Vector3::zeros();
-            }
-        }
-        self.last = Some((sent_ns, position_m));
-    }
-
-    /// The lead while commands keep coming; none once no new command arrived for two command
-    /// periods, or twice the longest recent arrival gap if the link bunches them (`silent_ns`
-    /// since the last one): the velocity it extrapolates is the master's, and a master that
-    /// fell silent is not moving the target any more.
-    fn lead_while_fresh(
-        &mut self,
-        cfg: &FeedforwardConfig,
-        gain_per_s: f64,
-        silent_ns: u64,
-    ) -> Lead {
-        let threshold_ns = (2 * self.period_ns).max((2.0 * self.recent_gap_ns) as u64);
-        let lead_m = if self.period_ns == 0 || silent_ns > threshold_ns {
-            Vector3::zeros()
-        } else {
-            self.lead_m(cfg, gain_per_s)
-        };
-        let leading = lead_m != Vector3::zeros();
-        let fell_silent = self.leading && !leading;
-        self.leading = leading;
-        Lead {
-            lead_m,
-            fell_silent,
-        }
-    }
-
-    fn lead_s(&self, cfg: &FeedforwardConfig, gain_per_s: f64) -> f64 {
-        (if gain_per_s > 0.0 {
-            1.0 / gain_per_s
-        } else {
-            0.0
-        }) + cfg.servo_lag_s
-    }
-
-    fn lead_m(&self, cfg: &FeedforwardConfig, gain_per_s: f64) -> Vector3<f64> {
-        let lead_s = self.lead_s(cfg, gain_per_s);
-        let lead = self.velocity_m_s * lead_s;
-        let n = lead.norm();
-        if n > cfg.max_lead_m && n > 0.0 {
-            lead * (cfg.max_lead_m / n)
-        } else {
-            lead
-        }
-    }
-}
-
-impl Default for ControlConfig {
-    fn default() -> Self {
-        Self {
-            side: Side::Left,
-            lengths: BaxterLengths::Urdf,
-            clik: ClikConfig::default(),
-            joint_mapping: JointMapping::default(),
-            cmd_timeout_ns: 100_000_000,
-            max_command_queue_ns: Some(100_000_000),
-            speed_ratio: 0.5,
-            joint_limit_margin_rad: 0.05,
-            max_step_rad: 0.02,
-            stop_decel_rad_s2: [4.0, 4.0, 4.0, 4.0, 8.0, 8.0, 8.0],
-            engage_max_joint_error_rad: 0.3,
-            tracking: TrackingLimits {
-                max_position_error_m: 0.1,
-                max_orientation_error_rad: 0.5,
-                sustain_ns: 200_000_000,
-            },
-            bounds: CommandBounds::default(),
-            max_dt_s: 0.02,
-            feedforward: Some(FeedforwardConfig::default()),
-        }
-    }
-}
-
 /// How many targets each limiting stage changed (since start).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct LimitCounters {
@@ -329,24 +125,6 @@ struct Anchor {
     mode: ControlMode,
     slave0: Isometry3<f64>,
     cmd0: Isometry3<f64>,
-}
-
-/// Converts a wire pose to an isometry (the quaternion is normalised).
-pub fn pose_to_isometry(p: &Pose) -> Isometry3<f64> {
-    let [w, x, y, z] = p.orientation_wxyz;
-    Isometry3::from_parts(
-        Translation3::new(p.position_m[0], p.position_m[1], p.position_m[2]),
-        UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)),
-    )
-}
-
-/// Converts an isometry to a wire pose.
-pub fn isometry_to_pose(p: &Isometry3<f64>) -> Pose {
-    let q = p.rotation.quaternion();
-    Pose {
-        position_m: [p.translation.x, p.translation.y, p.translation.z],
-        orientation_wxyz: [q.w, q.i, q.j, q.k],
-    }
 }
 
 /// The slave controller.
@@ -367,11 +145,7 @@ pub struct Controller {
     target_v: [f64; JOINTS],
     stopper: Stopper,
     anchor: Option<Anchor>,
-    consumed_epoch: Option<u32>,
-    last_seen_epoch: Option<u32>,
-    rearmed: bool,
-    clutch_pending: bool,
-    refused_reported: bool,
+    operator: OperatorActions,
     tracking: TrackingMonitor,
     /// The arm's distance from its previous targets, last engaged tick (0 otherwise), m.
     last_servo_error_m: f64,
@@ -408,13 +182,7 @@ impl Controller {
             target_v: [0.0; JOINTS],
             stopper: Stopper::new([0.0; JOINTS], [0.0; JOINTS]),
             anchor: None,
-            consumed_epoch: None,
-            last_seen_epoch: None,
-            // A freshly started slave never engages on the first command: it needs an
-            // operator action it observed (release → press) in the current session.
-            rearmed: false,
-            clutch_pending: false,
-            refused_reported: false,
+            operator: OperatorActions::new(),
             tracking: TrackingMonitor::default(),
             last_servo_error_m: 0.0,
             state_seq: 0,
@@ -477,53 +245,8 @@ impl Controller {
     pub fn new_session(&mut self) {
         self.delay_floor.reset();
         self.last_cmd = None;
-        self.last_seen_epoch = None;
-        self.rearmed = false;
-        self.clutch_pending = false;
+        self.operator.forget();
         self.session_changed = true;
-    }
-
-    fn set_mode(&mut self, to: SlaveMode, reason: Reason, events: &mut Events) {
-        if self.mode != to {
-            events.push(Event::ModeChanged {
-                from: self.mode,
-                to,
-                reason,
-            });
-            self.mode = to;
-        }
-    }
-
-    /// Faults hold where the arm *is*, not where it was told to go (it may be pushing on an
-    /// obstacle), decelerating from its measured velocity. The target therefore moves back by
-    /// the tracking lag at the fault: toward the arm, never away from it.
-    fn raise_fault(&mut self, code: FaultCode, arm: &ArmState, events: &mut Events) {
-        if self.mode == SlaveMode::Fault {
-            return;
-        }
-        self.fault = code;
-        events.push(Event::FaultRaised { code });
-        let v = core::array::from_fn(|i| {
-            let vmax = self.velocity_rad_s[i] * self.config.speed_ratio;
-            arm.qd_rad_s[i].clamp(-vmax, vmax)
-        });
-        self.stopper = Stopper::new(arm.q_rad, v);
-        self.q_target = arm.q_rad;
-        self.anchor = None;
-        self.rearmed = false;
-        self.set_mode(SlaveMode::Fault, Reason::Fault, events);
-    }
-
-    fn enter_holding(&mut self, reason: Reason, events: &mut Events) {
-        self.stopper = Stopper::new(self.q_target, self.target_v);
-        if let Some(a) = self.anchor.take() {
-            self.consumed_epoch = Some(a.epoch);
-        }
-        // Releasing the operator button is itself the start of a new operator action: the
-        // next press engages. Every other cause needs a new action after it.
-        self.rearmed = reason == Reason::OperatorReleased;
-        self.refused_reported = false;
-        self.set_mode(SlaveMode::Holding, reason, events);
     }
 
     fn intake(&mut self, rc: ReceivedCommand, now_ns: u64, events: &mut Events) {
@@ -560,25 +283,8 @@ impl Controller {
             });
             return;
         }
-        // Operator actions that re-arm engagement after a disengage: the operator button seen
-        // released, or a change of engage epoch after the session's first command (the master
-        // changes it only at a new press). The first command of a session sets the epoch and
-        // re-arms nothing.
-        if !cmd.buttons.operator_present
-            || self
-                .last_seen_epoch
-                .is_some_and(|seen| seen != cmd.engage_epoch)
-        {
-            self.rearmed = true;
-        }
-        self.last_seen_epoch = Some(cmd.engage_epoch);
-        if self.clutch_pending && !cmd.buttons.clutch {
-            self.clutch_pending = false;
-            self.rearmed = true;
-        }
-        if !cmd.buttons.operator_present {
-            self.refused_reported = false;
-        }
+        // Operator actions that re-arm engagement after a disengage (see [`mode`]).
+        self.operator.observe(cmd);
         if let Some(ff) = &self.config.feedforward {
             self.feedforward.observe(
                 ff,
@@ -607,9 +313,8 @@ impl Controller {
             epoch: cmd.engage_epoch,
             mode: cmd.mode,
             slave0: self.fk(&self.q_target),
-            cmd0: pose_to_isometry(&cmd.pose),
+            cmd0: cmd.pose.to_isometry(),
         });
-        self.consumed_epoch = Some(cmd.engage_epoch);
         self.tracking.reset();
         self.feedforward
             .reset(cmd.sent_ns, Vector3::from(cmd.pose.position_m));
@@ -618,40 +323,10 @@ impl Controller {
         });
     }
 
-    fn try_engage(&mut self, arm: &ArmState, events: &mut Events) {
-        let Some(rc) = self.last_cmd else { return };
-        let cmd = rc.command;
-        if cmd.mode == ControlMode::JointSpace {
-            let mapped = self
-                .config
-                .joint_mapping
-                .map(&cmd.omni_angles_rad, self.clik.chain());
-            let worst = (0..JOINTS)
-                .map(|i| (i, (mapped[i] - arm.q_rad[i]).abs()))
-                .fold((0, 0.0_f64), |a, b| if b.1 > a.1 { b } else { a });
-            if worst.1 > self.config.engage_max_joint_error_rad {
-                if !self.refused_reported {
-                    self.refused_reported = true;
-                    events.push(Event::EngageRefused {
-                        joint: worst.0,
-                        error_rad: worst.1,
-                    });
-                }
-                return;
-            }
-        }
-        // Bumpless: continue from the hold target, at rest.
-        self.q_target = self.stopper.target();
-        self.target_v = [0.0; JOINTS];
-        self.capture(&cmd, events);
-        self.rearmed = false;
-        self.set_mode(SlaveMode::Engaged, Reason::OperatorEngaged, events);
-    }
-
     /// The desired pose of a task-space command relative to the engage anchor:
     /// position `p_slave0 + (p_cmd − p_cmd0)`, orientation `R_slave0 · R_cmd0⁻¹ · R_cmd`.
     fn task_target(anchor: &Anchor, cmd: &Command) -> Isometry3<f64> {
-        let c = pose_to_isometry(&cmd.pose);
+        let c = cmd.pose.to_isometry();
         let p = anchor.slave0.translation.vector
             + (c.translation.vector - anchor.cmd0.translation.vector);
         let r = anchor.slave0.rotation * (anchor.cmd0.rotation.inverse() * c.rotation);
@@ -683,7 +358,9 @@ impl Controller {
         q
     }
 
-    /// One control step.
+    /// One control step: the command's intake, the mode machine's transitions
+    /// ([`mode`]), the current mode's targets, then the limits, the tracking monitor and the
+    /// state message.
     ///
     /// Mode rules: `Disabled` while the arm's motors are off (no targets are sent); the arm
     /// enabled → `Holding`. `Holding → Engaged` needs a completed handshake with a live peer,
@@ -709,9 +386,7 @@ impl Controller {
         }
 
         let Some(arm) = input.arm else {
-            if self.mode != SlaveMode::Fault {
-                self.set_mode(SlaveMode::Disabled, Reason::ArmDisabled, &mut events);
-            }
+            self.without_arm(&mut events);
             let state = self.state_message(now, None, [0.0; 3]);
             return StepOutput {
                 targets_rad: None,
@@ -720,74 +395,7 @@ impl Controller {
             };
         };
 
-        if self.hold_from_arm {
-            self.hold_from_arm = false;
-            self.q_target = arm.q_rad;
-            self.target_v = [0.0; JOINTS];
-            self.stopper = Stopper::new(arm.q_rad, [0.0; JOINTS]);
-        }
-
-        // Faults the arm reports.
-        if let Some(f) = input.arm_status.fault {
-            let code = match f {
-                ArmFault::EStop => FaultCode::EmergencyStop,
-                _ => FaultCode::ArmFault,
-            };
-            self.raise_fault(code, &arm, &mut events);
-        }
-
-        // Enable / disable.
-        if !input.arm_status.enabled {
-            if self.mode != SlaveMode::Fault {
-                self.anchor = None;
-                self.set_mode(SlaveMode::Disabled, Reason::ArmDisabled, &mut events);
-            }
-            self.q_target = arm.q_rad;
-            self.target_v = [0.0; JOINTS];
-            self.stopper = Stopper::new(arm.q_rad, [0.0; JOINTS]);
-            let error =
-                self.fk(&arm.q_rad).translation.vector - self.fk(&self.q_target).translation.vector;
-            let state = self.state_message(now, Some(&arm), error.into());
-            return StepOutput {
-                targets_rad: None,
-                state,
-                events,
-            };
-        }
-        if self.mode == SlaveMode::Disabled {
-            self.q_target = arm.q_rad;
-            self.target_v = [0.0; JOINTS];
-            self.stopper = Stopper::new(arm.q_rad, [0.0; JOINTS]);
-            self.rearmed = false;
-            self.set_mode(SlaveMode::Holding, Reason::ArmEnabled, &mut events);
-        }
-
-        if std::mem::take(&mut self.session_changed) && self.mode == SlaveMode::Engaged {
-            self.enter_holding(Reason::SessionChanged, &mut events);
-            self.rearmed = false;
-        }
-
-        if input.reset_fault && self.mode == SlaveMode::Fault && input.arm_status.fault.is_none() {
-            self.fault = FaultCode::None;
-            self.q_target = self.stopper.target();
-            self.target_v = [0.0; JOINTS];
-            self.tracking.reset();
-            self.set_mode(SlaveMode::Holding, Reason::Reset, &mut events);
-            self.rearmed = false;
-        }
-
-        // An arm behind a network whose state is stale (or whose link is down) holds by
-        // itself: no targets, Holding, and a new operator action once it is back.
-        if input.arm_status.stale {
-            if self.mode == SlaveMode::Engaged {
-                self.enter_holding(Reason::ArmStale, &mut events);
-            }
-            if self.mode != SlaveMode::Fault {
-                self.rearmed = false;
-                self.q_target = arm.q_rad;
-                self.target_v = [0.0; JOINTS];
-                self.stopper = Stopper::new(arm.q_rad, [0.0; JOINTS]);
-            }
+        if let Next::Idle = self.transitions(input, &arm, now, &mut events) {
             let state = self.state_message(now, Some(&arm), [0.0; 3]);
             return StepOutput {
                 targets_rad: None,
@@ -796,123 +404,101 @@ impl Controller {
             };
         }
 
-        // Leaving Engaged.
-        if self.mode == SlaveMode::Engaged {
-            let cmd = self.last_cmd.map(|c| c.command);
-            let anchor = self.anchor;
-            if input.stop_requested {
-                self.enter_holding(Reason::Shutdown, &mut events);
-            } else if !input.link.ready() {
-                self.enter_holding(Reason::LinkLost, &mut events);
-            } else if !self.fresh(now) {
-                let gap_ns = self.last_cmd.map_or(0, |c| now.saturating_sub(c.recv_ns));
-                events.push(Event::WatchdogTimeout { gap_ns });
-                self.enter_holding(Reason::Watchdog, &mut events);
-            } else if let (Some(cmd), Some(anchor)) = (cmd, anchor) {
-                if !cmd.buttons.operator_present {
-                    self.enter_holding(Reason::OperatorReleased, &mut events);
-                } else if cmd.buttons.clutch {
-                    self.clutch_pending = true;
-                    self.enter_holding(Reason::Clutch, &mut events);
-                } else if cmd.mode != anchor.mode {
-                    self.enter_holding(Reason::ModeSwitch, &mut events);
-                } else if cmd.engage_epoch != anchor.epoch {
-                    self.capture(&cmd, &mut events);
-                }
-            }
-        }
-
-        // Entering Engaged.
-        if self.mode == SlaveMode::Holding
-            && !input.stop_requested
-            && input.link.ready()
-            && self.fresh(now)
-            && self.rearmed
-        {
-            if let Some(c) = self.last_cmd {
-                if c.command.buttons.operator_present && !c.command.buttons.clutch {
-                    self.try_engage(&arm, &mut events);
-                }
-            }
-        }
-
-        // Targets.
         let previous = self.q_target;
-        let mut desired_position = None;
-        match self.mode {
-            SlaveMode::Engaged => {
-                let (Some(rc), Some(anchor)) = (self.last_cmd, self.anchor) else {
-                    // Unreachable by construction; hold rather than guess.
-                    self.enter_holding(Reason::Fault, &mut events);
-                    return self.finish(now, &arm, previous, None, dt_s, events);
-                };
-                let raw = match anchor.mode {
-                    ControlMode::TaskSpace => {
-                        let target = Self::task_target(&anchor, &rc.command);
-                        desired_position = Some(target.translation.vector);
-                        let gain_per_s = self.config.clik.gain_position_per_s;
-                        let lead = match &self.config.feedforward {
-                            Some(ff) => self.feedforward.lead_while_fresh(
-                                ff,
-                                gain_per_s,
-                                now.saturating_sub(rc.recv_ns),
-                            ),
-                            None => Lead {
-                                lead_m: Vector3::zeros(),
-                                fell_silent: false,
-                            },
-                        };
-                        let aim = Isometry3::from_parts(
-                            Translation3::from(target.translation.vector + lead.lead_m),
-                            target.rotation,
-                        );
-                        if lead.fell_silent && gain_per_s > 0.0 {
-                            // The target ran ahead of the last command by the lead, and the
-                            // arm's servo follows it there. One full Gauss–Newton step
-                            // (`K·Δt = 1`) takes the target back to the last command at once,
-                            // not at CLIK's rate; the joint limits below spread it over a few
-                            // ticks. (Aiming behind the command to brake the arm bought the
-                            // physics arm 0.3 mm: its servo's momentum, not the target, is what
-                            // is left.)
-                            self.clik
-                                .step(&self.q_target, &target, 1.0 / gain_per_s)
-                                .q_rad
-                        } else if dt_s > 0.0 {
-                            self.clik.step(&self.q_target, &aim, dt_s).q_rad
-                        } else {
-                            self.q_target
-                        }
-                    }
-                    ControlMode::JointSpace => {
-                        let mapped = self
-                            .config
-                            .joint_mapping
-                            .map(&rc.command.omni_angles_rad, self.clik.chain());
-                        desired_position = Some(self.fk(&mapped).translation.vector);
-                        mapped
-                    }
-                };
-                if raw.iter().any(|v| !v.is_finite()) {
-                    self.raise_fault(FaultCode::IkFailure, &arm, &mut events);
-                } else {
-                    self.q_target = self.limit(raw, dt_s);
-                }
-            }
+        let desired_position = match self.mode {
+            SlaveMode::Engaged => self.run_engaged(&arm, now, dt_s, &mut events),
             SlaveMode::Holding | SlaveMode::Fault => {
-                let mut q = self.stopper.step(dt_s, &self.config.stop_decel_rad_s2);
-                if clamp_to_margin(
-                    &mut q,
-                    &self.lower_rad,
-                    &self.upper_rad,
-                    self.config.joint_limit_margin_rad,
-                ) {
-                    self.limits.margin += 1;
-                }
-                self.q_target = q;
+                self.run_stop(dt_s);
+                None
             }
-            SlaveMode::Disabled => {}
-        }
+            SlaveMode::Disabled => None,
+        };
         self.finish(now, &arm, previous, desired_position, dt_s, events)
+    }
+
+    /// The engaged target: one CLIK step toward the engage-relative pose (task space, with
+    /// the feedforward lead) or the mapped Omni angles (joint space), then the limits; a
+    /// non-finite result faults. Returns the desired position (what the reported error is
+    /// measured against).
+    fn run_engaged(
+        &mut self,
+        arm: &ArmState,
+        now: u64,
+        dt_s: f64,
+        events: &mut Events,
+    ) -> Option<Vector3<f64>> {
+        let (Some(rc), Some(anchor)) = (self.last_cmd, self.anchor) else {
+            // Unreachable by construction; hold rather than guess.
+            self.enter_holding(Reason::Fault, events);
+            return None;
+        };
+        let desired_position;
+        let raw = match anchor.mode {
+            ControlMode::TaskSpace => {
+                let target = Self::task_target(&anchor, &rc.command);
+                desired_position = Some(target.translation.vector);
+                let gain_per_s = self.config.clik.gain_position_per_s;
+                let lead = match &self.config.feedforward {
+                    Some(ff) => self.feedforward.lead_while_fresh(
+                        ff,
+                        gain_per_s,
+                        now.saturating_sub(rc.recv_ns),
+                    ),
+                    None => Lead {
+                        lead_m: Vector3::zeros(),
+                        fell_silent: false,
+                    },
+                };
+                let aim = Isometry3::from_parts(
+                    Translation3::from(target.translation.vector + lead.lead_m),
+                    target.rotation,
+                );
+                if lead.fell_silent && gain_per_s > 0.0 {
+                    // The target ran ahead of the last command by the lead, and the
+                    // arm's servo follows it there. One full Gauss–Newton step
+                    // (`K·Δt = 1`) takes the target back to the last command at once,
+                    // not at CLIK's rate; the joint limits below spread it over a few
+                    // ticks. (Aiming behind the command to brake the arm bought the
+                    // physics arm 0.3 mm: its servo's momentum, not the target, is what
+                    // is left.)
+                    self.clik
+                        .step(&self.q_target, &target, 1.0 / gain_per_s)
+                        .q_rad
+                } else if dt_s > 0.0 {
+                    self.clik.step(&self.q_target, &aim, dt_s).q_rad
+                } else {
+                    self.q_target
+                }
+            }
+            ControlMode::JointSpace => {
+                let mapped = self
+                    .config
+                    .joint_mapping
+                    .map(&rc.command.omni_angles_rad, self.clik.chain());
+                desired_position = Some(self.fk(&mapped).translation.vector);
+                mapped
+            }
+        };
+        if raw.iter().any(|v| !v.is_finite()) {
+            self.raise_fault(FaultCode::IkFailure, arm, events);
+        } else {
+            self.q_target = self.limit(raw, dt_s);
+        }
+        desired_position
+    }
+
+    /// Holding and Fault: the controlled stop, inside the joint-limit margin.
+    fn run_stop(&mut self, dt_s: f64) {
+        let mut q = self.stopper.step(dt_s, &self.config.stop_decel_rad_s2);
+        if clamp_to_margin(
+            &mut q,
+            &self.lower_rad,
+            &self.upper_rad,
+            self.config.joint_limit_margin_rad,
+        ) {
+            self.limits.margin += 1;
+        }
+        self.q_target = q;
     }
 
     /// Velocities, the tracking monitor and the state message, after the targets.
@@ -992,7 +578,7 @@ impl Controller {
         if let Some(a) = arm {
             s.q_rad = a.q_rad.map(|v| v as f32);
             s.qd_rad_s = a.qd_rad_s.map(|v| v as f32);
-            s.ee_pose = isometry_to_pose(&self.fk(&a.q_rad));
+            s.ee_pose = Pose::from_isometry(&self.fk(&a.q_rad));
         }
         s.set_position_error_m(error_m);
         s
@@ -1001,97 +587,5 @@ impl Controller {
     /// The end-effector position the controller's model gives for `q`.
     pub fn fk_position(&self, q_rad: &[f64; JOINTS]) -> Point3<f64> {
         Point3::from(self.fk(q_rad).translation.vector)
-    }
-}
-
-#[cfg(test)]
-mod feedforward_tests {
-    use super::*;
-
-    #[test]
-    fn a_steady_command_velocity_gives_the_lead_that_cancels_the_clik_lag() {
-        let cfg = FeedforwardConfig::default();
-        let mut ff = Feedforward::default();
-        let v = Vector3::new(0.1, -0.05, 0.02);
-        ff.reset(0, Vector3::zeros());
-        for i in 1..=2000u64 {
-            ff.observe(&cfg, i * 1_000_000, i * 1_000_000, v * (i as f64 * 1e-3));
-        }
-        assert!((ff.velocity_m_s - v).norm() < 1e-9, "{:?}", ff.velocity_m_s);
-        let lead = ff.lead_m(&cfg, 20.0);
-        let expected = v * (1.0 / 20.0 + cfg.servo_lag_s);
-        assert!((lead - expected).norm() < 1e-9);
-    }
-
-    /// Commands every 1 ms: the lead holds through 2 ms of silence and is gone after 3 ms,
-    /// once (the step that takes it out of the target happens at one tick only). A link that
-    /// bunches commands into 8 ms gaps widens the threshold to 16 ms, and a second of
-    /// regular arrivals narrows it again.
-    #[test]
-    fn silence_drops_the_lead_once_after_the_usual_gap() {
-        let cfg = FeedforwardConfig::default();
-        let mut ff = Feedforward::default();
-        ff.reset(0, Vector3::zeros());
-        let ms = 1_000_000u64;
-        let mut t_ns = 0;
-        let arrive = |ff: &mut Feedforward, t_ns: u64| {
-            ff.observe(
-                &cfg,
-                t_ns,
-                t_ns,
-                Vector3::new(t_ns as f64 * 1e-10, 0.0, 0.0),
-            );
-        };
-        for _ in 0..200 {
-            t_ns += ms;
-            arrive(&mut ff, t_ns);
-        }
-        let held = ff.lead_while_fresh(&cfg, 20.0, 2 * ms);
-        assert!(held.lead_m.norm() > 0.0 && !held.fell_silent);
-        let dropped = ff.lead_while_fresh(&cfg, 20.0, 3 * ms);
-        assert_eq!(dropped.lead_m, Vector3::zeros());
-        assert!(dropped.fell_silent);
-        assert!(!ff.lead_while_fresh(&cfg, 20.0, 4 * ms).fell_silent);
-
-        // Bunched: every 8th millisecond eight commands at once.
-        for _ in 0..20 {
-            t_ns += 8 * ms;
-            for _ in 0..8 {
-                arrive(&mut ff, t_ns);
-            }
-        }
-        assert!(ff.lead_while_fresh(&cfg, 20.0, 12 * ms).lead_m.norm() > 0.0);
-        assert_eq!(
-            ff.lead_while_fresh(&cfg, 20.0, 17 * ms).lead_m,
-            Vector3::zeros()
-        );
-        for _ in 0..3000 {
-            t_ns += ms;
-            arrive(&mut ff, t_ns);
-        }
-        assert_eq!(
-            ff.lead_while_fresh(&cfg, 20.0, 3 * ms).lead_m,
-            Vector3::zeros()
-        );
-    }
-
-    #[test]
-    fn the_lead_is_bounded_and_a_gap_forgets_the_velocity() {
-        let cfg = FeedforwardConfig::default();
-        let mut ff = Feedforward::default();
-        ff.reset(0, Vector3::zeros());
-        for i in 1..=500u64 {
-            let t_ns = i * 1_000_000;
-            ff.observe(&cfg, t_ns, t_ns, Vector3::new(i as f64 * 0.01, 0.0, 0.0));
-        }
-        assert!((ff.lead_m(&cfg, 20.0).norm() - cfg.max_lead_m).abs() < 1e-12);
-        // Half a second without commands, then one: the old velocity is dropped.
-        ff.observe(
-            &cfg,
-            1_000_000_000,
-            1_000_000_000,
-            Vector3::new(5.0, 0.0, 0.0),
-        );
-        assert_eq!(ff.velocity_m_s, Vector3::zeros());
     }
 }

@@ -1,0 +1,305 @@
+//! The mode machine of the slave controller: `Disabled → Holding ⇄ Engaged`, and `Fault`.
+//!
+//! Laid out as a teleoperation state machine reads best (dVRK's PSM teleoperation has the
+//! same shape): per mode an *enter* function (what changes on the way in: the stop, the
+//! anchor, the operator's re-arm), a *transition* function (the rules that leave it, checked
+//! every tick), and a *run* function (the targets while in it, in `super`). The rules every
+//! mode shares — an arm fault, the motors off, a stale arm, a new session, a fault reset —
+//! come first, in [`Controller::transitions`].
+//!
+//! Engaging needs a new operator action after every disengage: [`OperatorActions`] is the
+//! record of what the operator did since, fed by every command in sequence.
+
+use teleop_protocol::{Command, ControlMode, FaultCode, SlaveMode};
+
+use super::events::{Event, Events, Reason};
+use super::safety::Stopper;
+use super::{Controller, StepInput};
+use crate::arm::{ArmFault, ArmState, JOINTS};
+
+/// What the transitions leave for the rest of the step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Next {
+    /// Compute the current mode's targets.
+    Run,
+    /// Send no targets this tick (the motors are off, or the arm's state is stale).
+    Idle,
+}
+
+/// What the operator has done since the arm last left `Engaged`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub(super) struct OperatorActions {
+    /// A new operator action was seen: a fresh press with the clutch released engages.
+    rearmed: bool,
+    /// Disengaged by the clutch: releasing it counts as the new action.
+    clutch_pending: bool,
+    /// The engage epoch of the session's last command (the master changes it only at a new
+    /// press).
+    last_seen_epoch: Option<u32>,
+    /// A joint-space refusal was reported for this press (once per press, not per tick).
+    refused_reported: bool,
+}
+
+impl OperatorActions {
+    /// Takes in a command in sequence: the operator button seen released, or a change of
+    /// engage epoch after the session's first command, re-arms; so does the clutch released
+    /// after a clutch hold. The first command of a session sets the epoch and re-arms
+    /// nothing.
+    pub(super) fn observe(&mut self, cmd: &Command) {
+        let present = cmd.buttons.operator_present;
+        if !present
+            || self
+                .last_seen_epoch
+                .is_some_and(|seen| seen != cmd.engage_epoch)
+        {
+            self.rearmed = true;
+        }
+        self.last_seen_epoch = Some(cmd.engage_epoch);
+        if self.clutch_pending && !cmd.buttons.clutch {
+            self.clutch_pending = false;
+            self.rearmed = true;
+        }
+        if !present {
+            self.refused_reported = false;
+        }
+    }
+
+    /// Forgets everything (a new master session): engaging needs an action seen in it.
+    pub(super) fn forget(&mut self) {
+        self.last_seen_epoch = None;
+        self.rearmed = false;
+        self.clutch_pending = false;
+    }
+
+    /// The next engage needs a new action.
+    fn disarm(&mut self) {
+        self.rearmed = false;
+    }
+
+    /// A freshly started slave never engages on the first command: it needs an operator
+    /// action it observed (release → press) in the current session.
+    pub(super) fn new() -> Self {
+        Self::default()
+    }
+}
+
+impl Controller {
+    pub(super) fn set_mode(&mut self, to: SlaveMode, reason: Reason, events: &mut Events) {
+        if self.mode != to {
+            events.push(Event::ModeChanged {
+                from: self.mode,
+                to,
+                reason,
+            });
+            self.mode = to;
+        }
+    }
+
+    /// Targets at the arm's joints, at rest: where a stop starts when there is no earlier
+    /// target to continue from.
+    fn rest_at(&mut self, q_rad: [f64; JOINTS]) {
+        self.q_target = q_rad;
+        self.target_v = [0.0; JOINTS];
+        self.stopper = Stopper::new(q_rad, [0.0; JOINTS]);
+    }
+
+    // ---- enter ---------------------------------------------------------------------------
+
+    /// Enter `Fault`. Faults hold where the arm *is*, not where it was told to go (it may be
+    /// pushing on an obstacle), decelerating from its measured velocity. The target therefore
+    /// moves back by the tracking lag at the fault: toward the arm, never away from it.
+    pub(super) fn raise_fault(&mut self, code: FaultCode, arm: &ArmState, events: &mut Events) {
+        if self.mode == SlaveMode::Fault {
+            return;
+        }
+        self.fault = code;
+        events.push(Event::FaultRaised { code });
+        let v = core::array::from_fn(|i| {
+            let vmax = self.velocity_rad_s[i] * self.config.speed_ratio;
+            arm.qd_rad_s[i].clamp(-vmax, vmax)
+        });
+        self.stopper = Stopper::new(arm.q_rad, v);
+        self.q_target = arm.q_rad;
+        self.anchor = None;
+        self.operator.disarm();
+        self.set_mode(SlaveMode::Fault, Reason::Fault, events);
+    }
+
+    /// Enter `Holding`: the controlled stop from the current target and its velocity.
+    pub(super) fn enter_holding(&mut self, reason: Reason, events: &mut Events) {
+        self.stopper = Stopper::new(self.q_target, self.target_v);
+        self.anchor = None;
+        // Releasing the operator button is itself the start of a new operator action: the
+        // next press engages. Every other cause needs a new action after it.
+        self.operator.rearmed = reason == Reason::OperatorReleased;
+        self.operator.refused_reported = false;
+        self.set_mode(SlaveMode::Holding, reason, events);
+    }
+
+    /// Enter `Engaged` on the last command, unless joint space finds a mapped joint too far
+    /// from the arm (refused, reported once per press; see the module docs of `super`).
+    fn try_engage(&mut self, arm: &ArmState, events: &mut Events) {
+        let Some(rc) = self.last_cmd else { return };
+        let cmd = rc.command;
+        if cmd.mode == ControlMode::JointSpace {
+            let mapped = self
+                .config
+                .joint_mapping
+                .map(&cmd.omni_angles_rad, self.clik.chain());
+            let worst = (0..JOINTS)
+                .map(|i| (i, (mapped[i] - arm.q_rad[i]).abs()))
+                .fold((0, 0.0_f64), |a, b| if b.1 > a.1 { b } else { a });
+            if worst.1 > self.config.engage_max_joint_error_rad {
+                if !self.operator.refused_reported {
+                    self.operator.refused_reported = true;
+                    events.push(Event::EngageRefused {
+                        joint: worst.0,
+                        error_rad: worst.1,
+                    });
+                }
+                return;
+            }
+        }
+        // Bumpless: continue from the hold target, at rest.
+        self.q_target = self.stopper.target();
+        self.target_v = [0.0; JOINTS];
+        self.capture(&cmd, events);
+        self.operator.disarm();
+        self.set_mode(SlaveMode::Engaged, Reason::OperatorEngaged, events);
+    }
+
+    // ---- transitions ---------------------------------------------------------------------
+
+    /// No arm state yet: `Disabled` (a fault stays).
+    pub(super) fn without_arm(&mut self, events: &mut Events) {
+        if self.mode != SlaveMode::Fault {
+            self.set_mode(SlaveMode::Disabled, Reason::ArmDisabled, events);
+        }
+    }
+
+    /// Every transition of this tick: first the rules all modes share, then the current
+    /// mode's own (`Engaged`'s, then `Holding`'s, so that a disengage and the next engage's
+    /// checks see the same tick, as they always have).
+    pub(super) fn transitions(
+        &mut self,
+        input: &StepInput,
+        arm: &ArmState,
+        now: u64,
+        events: &mut Events,
+    ) -> Next {
+        if self.hold_from_arm {
+            self.hold_from_arm = false;
+            self.rest_at(arm.q_rad);
+        }
+
+        // Any mode → Fault on a fault the arm reports.
+        if let Some(f) = input.arm_status.fault {
+            let code = match f {
+                ArmFault::EStop => FaultCode::EmergencyStop,
+                _ => FaultCode::ArmFault,
+            };
+            self.raise_fault(code, arm, events);
+        }
+
+        // Motors off → Disabled (a fault stays); no targets.
+        if !input.arm_status.enabled {
+            if self.mode != SlaveMode::Fault {
+                self.anchor = None;
+                self.set_mode(SlaveMode::Disabled, Reason::ArmDisabled, events);
+            }
+            self.rest_at(arm.q_rad);
+            return Next::Idle;
+        }
+        // Disabled, motors on → Holding where the arm is.
+        if self.mode == SlaveMode::Disabled {
+            self.rest_at(arm.q_rad);
+            self.operator.disarm();
+            self.set_mode(SlaveMode::Holding, Reason::ArmEnabled, events);
+        }
+
+        if std::mem::take(&mut self.session_changed) && self.mode == SlaveMode::Engaged {
+            self.enter_holding(Reason::SessionChanged, events);
+            self.operator.disarm();
+        }
+
+        // Fault → Holding only on an explicit reset, with the arm's own fault gone.
+        if input.reset_fault && self.mode == SlaveMode::Fault && input.arm_status.fault.is_none() {
+            self.fault = FaultCode::None;
+            self.q_target = self.stopper.target();
+            self.target_v = [0.0; JOINTS];
+            self.tracking.reset();
+            self.set_mode(SlaveMode::Holding, Reason::Reset, events);
+            self.operator.disarm();
+        }
+
+        // An arm behind a network whose state is stale (or whose link is down) holds by
+        // itself: no targets, Holding, and a new operator action once it is back.
+        if input.arm_status.stale {
+            if self.mode == SlaveMode::Engaged {
+                self.enter_holding(Reason::ArmStale, events);
+            }
+            if self.mode != SlaveMode::Fault {
+                self.operator.disarm();
+                self.rest_at(arm.q_rad);
+            }
+            return Next::Idle;
+        }
+
+        if self.mode == SlaveMode::Engaged {
+            self.engaged_transitions(input, now, events);
+        }
+        if self.mode == SlaveMode::Holding {
+            self.holding_transitions(input, arm, now, events);
+        }
+        Next::Run
+    }
+
+    /// Leaving `Engaged`: shutdown, link loss, the watchdog, the operator button released,
+    /// the clutch, a switch of control mode; a new engage epoch re-captures the offsets.
+    fn engaged_transitions(&mut self, input: &StepInput, now: u64, events: &mut Events) {
+        let cmd = self.last_cmd.map(|c| c.command);
+        let anchor = self.anchor;
+        if input.stop_requested {
+            self.enter_holding(Reason::Shutdown, events);
+        } else if !input.link.ready() {
+            self.enter_holding(Reason::LinkLost, events);
+        } else if !self.fresh(now) {
+            let gap_ns = self.last_cmd.map_or(0, |c| now.saturating_sub(c.recv_ns));
+            events.push(Event::WatchdogTimeout { gap_ns });
+            self.enter_holding(Reason::Watchdog, events);
+        } else if let (Some(cmd), Some(anchor)) = (cmd, anchor) {
+            if !cmd.buttons.operator_present {
+                self.enter_holding(Reason::OperatorReleased, events);
+            } else if cmd.buttons.clutch {
+                self.operator.clutch_pending = true;
+                self.enter_holding(Reason::Clutch, events);
+            } else if cmd.mode != anchor.mode {
+                self.enter_holding(Reason::ModeSwitch, events);
+            } else if cmd.engage_epoch != anchor.epoch {
+                self.capture(&cmd, events);
+            }
+        }
+    }
+
+    /// Leaving `Holding` for `Engaged`: not shutting down, the link ready, a fresh command
+    /// with the operator present and the clutch released, and a new operator action.
+    fn holding_transitions(
+        &mut self,
+        input: &StepInput,
+        arm: &ArmState,
+        now: u64,
+        events: &mut Events,
+    ) {
+        if input.stop_requested || !input.link.ready() || !self.fresh(now) {
+            return;
+        }
+        if !self.operator.rearmed {
+            return;
+        }
+        if let Some(c) = self.last_cmd {
+            if c.command.buttons.operator_present && !c.command.buttons.clutch {
+                self.try_engage(arm, events);
+            }
+        }
+    }
+}
