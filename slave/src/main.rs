@@ -4,14 +4,20 @@
 //! Exit codes: 0 after a clean stop (SIGINT/SIGTERM or `--duration-s`), 1 on a runtime
 //! failure, 2 on a bad command line or configuration.
 
-mod cmd;
+mod cli;
 
 use std::process::ExitCode;
 
 use clap::Parser;
 
 fn main() -> ExitCode {
-    let cli = cmd::Cli::parse();
+    let args = cli::Cli::parse();
     teleop_protocol::link::logging::init();
-    cmd::dispatch(cli)
+    match cli::dispatch(args) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(failure) => {
+            eprintln!("teleop-slave: {:#}", failure.error);
+            ExitCode::from(failure.code)
+        }
+    }
 }

@@ -3,7 +3,6 @@
 //! reset on SIGUSR1.
 
 use std::path::PathBuf;
-use std::process::ExitCode;
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -25,7 +24,7 @@ use teleop_slave::fault_store::{FaultStore, Persisted};
 use teleop_slave::net::{NetConfig, Network};
 use teleop_slave::runtime::{run_control_loop, LoopConfig, Shared};
 
-use super::ArmKind;
+use super::{ArmKind, Failure, EXIT_USAGE};
 
 /// Arguments of `run`.
 #[derive(Debug, Args)]
@@ -85,22 +84,10 @@ pub(crate) struct RunArgs {
     disable_robot_on_exit: bool,
 }
 
-pub(crate) fn run(args: RunArgs) -> ExitCode {
+pub(crate) fn run(args: RunArgs) -> Result<(), Failure> {
     let side = args.side;
-    let config = match load_config(&args, side) {
-        Ok(c) => c,
-        Err(e) => {
-            eprintln!("teleop-slave: {e:#}");
-            return ExitCode::from(2);
-        }
-    };
-    match run_with(args, side, config) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            tracing::error!("{e:#}");
-            ExitCode::from(1)
-        }
-    }
+    let config = load_config(&args, side).map_err(|e| Failure::new(EXIT_USAGE, e))?;
+    Ok(run_with(args, side, config)?)
 }
 
 fn load_config(args: &RunArgs, side: Side) -> Result<SlaveConfig> {

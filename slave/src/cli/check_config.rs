@@ -1,11 +1,12 @@
 //! `teleop-slave check-config FILE`.
 
 use std::path::Path;
-use std::process::ExitCode;
 use teleop_kinematics::baxter::Side;
 use teleop_slave::config::RawConfig;
 
-pub(crate) fn check(file: &Path, side: Side) -> ExitCode {
+use super::{Failure, EXIT_USAGE};
+
+pub(crate) fn check(file: &Path, side: Side) -> Result<(), Failure> {
     match RawConfig::from_file(file).and_then(|raw| raw.validate(side)) {
         Ok(cfg) => {
             println!(
@@ -15,11 +16,11 @@ pub(crate) fn check(file: &Path, side: Side) -> ExitCode {
                 cfg.control.cmd_timeout_ns as f64 * 1e-6,
                 cfg.control.clik.task
             );
-            ExitCode::SUCCESS
+            Ok(())
         }
-        Err(e) => {
-            eprintln!("{}: {e}", file.display());
-            ExitCode::from(2)
-        }
+        Err(e) => Err(Failure::new(
+            EXIT_USAGE,
+            anyhow::anyhow!("{}: {e}", file.display()),
+        )),
     }
 }

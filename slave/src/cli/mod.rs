@@ -4,7 +4,6 @@ mod check_config;
 mod run;
 
 use std::path::PathBuf;
-use std::process::ExitCode;
 use teleop_kinematics::baxter::Side;
 
 use clap::{Parser, Subcommand, ValueEnum};
@@ -49,17 +48,43 @@ pub(crate) enum ArmKind {
     Ros1,
 }
 
-pub(crate) fn dispatch(cli: Cli) -> ExitCode {
+/// An error with its exit code (the master's convention: `main` prints it and exits).
+pub(crate) struct Failure {
+    pub(crate) code: u8,
+    pub(crate) error: anyhow::Error,
+}
+
+/// A runtime failure.
+pub(crate) const EXIT_RUNTIME: u8 = 1;
+/// A bad command line or configuration.
+pub(crate) const EXIT_USAGE: u8 = 2;
+
+impl Failure {
+    fn new(code: u8, error: impl Into<anyhow::Error>) -> Failure {
+        Failure {
+            code,
+            error: error.into(),
+        }
+    }
+}
+
+impl From<anyhow::Error> for Failure {
+    fn from(error: anyhow::Error) -> Failure {
+        Failure::new(EXIT_RUNTIME, error)
+    }
+}
+
+pub(crate) fn dispatch(cli: Cli) -> Result<(), Failure> {
     if cli.show_default_config {
         print!("{}", RawConfig::default_toml());
-        return ExitCode::SUCCESS;
+        return Ok(());
     }
     match cli.command {
         Some(Command::Run(args)) => run::run(args),
         Some(Command::CheckConfig { file, side }) => check_config::check(&file, side),
-        None => {
-            eprintln!("teleop-slave: nothing to do (try --help)");
-            ExitCode::from(2)
-        }
+        None => Err(Failure::new(
+            EXIT_USAGE,
+            anyhow::anyhow!("nothing to do (try --help)"),
+        )),
     }
 }
