@@ -12,7 +12,7 @@ use anyhow::{Context, Result};
 use clap::Args;
 use teleop_protocol::keys::KeySpace;
 use teleop_protocol::link::LinkConfig;
-use teleop_protocol::{JointInfo, SlaveMode, State};
+use teleop_protocol::{FaultCode, JointInfo, SlaveMode, State};
 use teleop_slave::arm::guard::{GuardLimits, TargetGuard};
 use teleop_slave::arm::kinematic::KinematicArm;
 use teleop_slave::arm::ros1::{CommandMode, Ros1Node};
@@ -22,6 +22,7 @@ use teleop_slave::config::{RawConfig, SlaveConfig};
 use teleop_slave::control::Controller;
 use teleop_slave::fault_store::{FaultStore, Persisted};
 use teleop_slave::net::{NetConfig, Network};
+use teleop_slave::runtime::recording::SlaveRecording;
 use teleop_slave::runtime::{run_control_loop, LoopConfig, Shared};
 
 use super::{ArmKind, Failure, EXIT_USAGE};
@@ -197,7 +198,7 @@ fn open_state_dir(args: &RunArgs) -> Result<Option<FaultStore>> {
 
 /// Keeps the fault file in step with the controller's mode: written when the slave is in
 /// Fault, removed once it has left it (a reset).
-fn persist_fault(store: &FaultStore, kept: &mut Option<teleop_protocol::FaultCode>, s: &State) {
+fn persist_fault(store: &FaultStore, kept: &mut Option<FaultCode>, s: &State) {
     let now = (s.mode == SlaveMode::Fault).then_some(s.fault);
     if now == *kept {
         return;
@@ -223,81 +224,17 @@ fn run_with(args: RunArgs, side: Side, cfg: SlaveConfig) -> Result<()> {
     let persisted = fault_store
         .as_ref()
         .map_or(Persisted::Clear, FaultStore::load);
-    // SIGUSR1 is the operator's explicit fault reset (`kill -USR1 <pid>`, or
-    // `systemctl kill -s USR1 teleop-slave`): a Fault (e.g. a sustained tracking error) only
-    // ever leaves to Holding through it, and engaging again still needs a new operator action.
-    signal_hook::flag::register(signal_hook::consts::SIGUSR1, Arc::clone(&shared.reset))
-        .context("cannot install the fault-reset signal handler")?;
-    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(signal, Arc::clone(&shared.stop))
-            .context("cannot install the signal handlers")?;
-    }
-    let recording = match args.record.as_ref().or(cfg.record.path.as_ref()) {
-        Some(path) => Some(
-            teleop_slave::runtime::recording::SlaveRecording::start(
-                path,
-                &[
-                    ("arm".into(), format!("{:?}", args.arm).to_lowercase()),
-                    ("side".into(), side.as_str().to_owned()),
-                    ("rate_hz".into(), cfg.rate_hz.to_string()),
-                ],
-                &shared,
-                cfg.record.stats_interval,
-            )
-            .context("--record")?,
-        ),
-        None => None,
-    };
+    install_signals(&shared)?;
+    let recording = start_recording(&args, side, &cfg, &shared)?;
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
         .build()
         .context("cannot start the async runtime")?;
-
-    let arm_name = side.as_str();
-    let keys =
-        KeySpace::new(&cfg.robot, arm_name).context("robot or arm name not usable in a key")?;
-    let mut link = LinkConfig {
-        config_file: args.zenoh_config.clone(),
-        connect: args.connect.clone(),
-        listen: args.listen.clone(),
-        lease_ms: args.lease_ms,
-        ..LinkConfig::default()
-    };
-    if link.config_file.is_none() && link.connect.is_empty() && link.listen.is_empty() {
-        link = LinkConfig {
-            lease_ms: args.lease_ms,
-            ..LinkConfig::for_role(teleop_protocol::Role::Slave)
-        };
-    }
-    let net_config = NetConfig {
-        link,
-        keys: keys.clone(),
-        joints: joint_infos(side),
-    };
-    let network = runtime
-        .block_on(Network::start(net_config, Arc::clone(&shared)))
-        .context("cannot start the network side")?;
-    tracing::info!(
-        key_prefix = keys.prefix(),
-        arm = ?args.arm,
-        rate_hz = cfg.rate_hz,
-        "slave running"
-    );
+    let network = start_network(&args, side, &cfg, &shared, &runtime)?;
 
     let (arm, ros1) = build_arm(&args, &cfg, runtime.handle())?;
-    let mut kept_fault = None;
-    let controller = match persisted {
-        Persisted::Clear => Controller::new(cfg.control),
-        Persisted::Fault(code) => {
-            tracing::error!(
-                ?code,
-                "the slave stopped in a fault last time: starting in Fault until reset (SIGUSR1)"
-            );
-            kept_fault = Some(code);
-            Controller::new_in_fault(cfg.control, code)
-        }
-    };
+    let (controller, mut kept_fault) = controller_for(&cfg, persisted);
     let loop_config = LoopConfig {
         rate_hz: cfg.rate_hz,
         realtime: cfg.realtime,
@@ -310,46 +247,19 @@ fn run_with(args: RunArgs, side: Side, cfg: SlaveConfig) -> Result<()> {
         .spawn(move || run_control_loop(arm, controller, &thread_shared, loop_config, publisher))
         .context("cannot start the control thread")?;
 
-    let started = Instant::now();
-    let mut last_status = Instant::now();
-    let status_every = Duration::from_secs_f64(cfg.status_interval_s.max(0.0));
-    while !shared.finished.load(Ordering::Acquire) {
-        std::thread::sleep(Duration::from_millis(10));
-        shared
-            .decode_errors
-            .store(network.decode_errors(), Ordering::Relaxed);
-        if let (Some(store), Some(s)) = (&fault_store, shared.states.load()) {
-            // The last state says Disabled after the stop; a fault before it stays recorded.
-            if s.mode != SlaveMode::Disabled || kept_fault.is_none() {
-                persist_fault(store, &mut kept_fault, &s);
-            }
-        }
-        if let Some(d) = args.duration_s {
-            if started.elapsed().as_secs_f64() >= d {
-                shared.stop.store(true, Ordering::Release);
-            }
-        }
-        if !status_every.is_zero() && last_status.elapsed() >= status_every {
-            last_status = Instant::now();
-            status_line(&shared, &network);
-        }
-    }
+    supervise(
+        &args,
+        &cfg,
+        &shared,
+        &network,
+        &fault_store,
+        &mut kept_fault,
+    );
     let report = control
         .join()
         .map_err(|_| anyhow::anyhow!("the control thread panicked"))?;
     status_line(&shared, &network);
-    if let Some(r) = recording {
-        let path = r.path().display().to_string();
-        match r.finish() {
-            Ok(s) => tracing::info!(
-                path,
-                messages = s.messages.values().sum::<u64>(),
-                dropped = s.dropped.values().sum::<u64>(),
-                "recording finished"
-            ),
-            Err(e) => tracing::error!(path, error = %e, "recording did not finish"),
-        }
-    }
+    finish_recording(recording);
     if let Some(node) = ros1 {
         let s = node.close();
         tracing::info!(
@@ -374,6 +284,149 @@ fn run_with(args: RunArgs, side: Side, cfg: SlaveConfig) -> Result<()> {
         .block_on(network.close())
         .context("the zenoh session did not close cleanly")?;
     Ok(())
+}
+
+/// SIGINT and SIGTERM stop (hold, then disable); SIGUSR1 is the operator's explicit fault
+/// reset (`kill -USR1 <pid>`, or `systemctl kill -s USR1 teleop-slave`): a Fault (e.g. a
+/// sustained tracking error) only ever leaves to Holding through it, and engaging again
+/// still needs a new operator action.
+fn install_signals(shared: &Arc<Shared>) -> Result<()> {
+    signal_hook::flag::register(signal_hook::consts::SIGUSR1, Arc::clone(&shared.reset))
+        .context("cannot install the fault-reset signal handler")?;
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(signal, Arc::clone(&shared.stop))
+            .context("cannot install the signal handlers")?;
+    }
+    Ok(())
+}
+
+/// The session recording, when `--record` or `[record] path` asks for one.
+fn start_recording(
+    args: &RunArgs,
+    side: Side,
+    cfg: &SlaveConfig,
+    shared: &Arc<Shared>,
+) -> Result<Option<SlaveRecording>> {
+    let Some(path) = args.record.as_ref().or(cfg.record.path.as_ref()) else {
+        return Ok(None);
+    };
+    let recording = SlaveRecording::start(
+        path,
+        &[
+            ("arm".into(), format!("{:?}", args.arm).to_lowercase()),
+            ("side".into(), side.as_str().to_owned()),
+            ("rate_hz".into(), cfg.rate_hz.to_string()),
+        ],
+        shared,
+        cfg.record.stats_interval,
+    )
+    .context("--record")?;
+    Ok(Some(recording))
+}
+
+fn finish_recording(recording: Option<SlaveRecording>) {
+    let Some(r) = recording else { return };
+    let path = r.path().display().to_string();
+    match r.finish() {
+        Ok(s) => tracing::info!(
+            path,
+            messages = s.messages.values().sum::<u64>(),
+            dropped = s.dropped.values().sum::<u64>(),
+            "recording finished"
+        ),
+        Err(e) => tracing::error!(path, error = %e, "recording did not finish"),
+    }
+}
+
+/// The zenoh side: the link from the flags (or the slave's default endpoint), the keys of
+/// this robot and arm, the handshake, the subscribers and the state publisher.
+fn start_network(
+    args: &RunArgs,
+    side: Side,
+    cfg: &SlaveConfig,
+    shared: &Arc<Shared>,
+    runtime: &tokio::runtime::Runtime,
+) -> Result<Network> {
+    let keys = KeySpace::new(&cfg.robot, side.as_str())
+        .context("robot or arm name not usable in a key")?;
+    let mut link = LinkConfig {
+        config_file: args.zenoh_config.clone(),
+        connect: args.connect.clone(),
+        listen: args.listen.clone(),
+        lease_ms: args.lease_ms,
+        ..LinkConfig::default()
+    };
+    if link.config_file.is_none() && link.connect.is_empty() && link.listen.is_empty() {
+        link = LinkConfig {
+            lease_ms: args.lease_ms,
+            ..LinkConfig::for_role(teleop_protocol::Role::Slave)
+        };
+    }
+    let net_config = NetConfig {
+        link,
+        keys: keys.clone(),
+        joints: joint_infos(side),
+    };
+    let network = runtime
+        .block_on(Network::start(net_config, Arc::clone(shared)))
+        .context("cannot start the network side")?;
+    tracing::info!(
+        key_prefix = keys.prefix(),
+        arm = ?args.arm,
+        rate_hz = cfg.rate_hz,
+        "slave running"
+    );
+    Ok(network)
+}
+
+/// The controller, in Fault if the slave stopped in one last time (and the fault kept).
+fn controller_for(cfg: &SlaveConfig, persisted: Persisted) -> (Controller, Option<FaultCode>) {
+    match persisted {
+        Persisted::Clear => (Controller::new(cfg.control), None),
+        Persisted::Fault(code) => {
+            tracing::error!(
+                ?code,
+                "the slave stopped in a fault last time: starting in Fault until reset (SIGUSR1)"
+            );
+            (Controller::new_in_fault(cfg.control, code), Some(code))
+        }
+    }
+}
+
+/// The main thread while the control thread runs: the decode-error count for the state,
+/// the fault kept in the state directory, `--duration-s`, the status line.
+fn supervise(
+    args: &RunArgs,
+    cfg: &SlaveConfig,
+    shared: &Shared,
+    network: &Network,
+    fault_store: &Option<FaultStore>,
+    kept_fault: &mut Option<FaultCode>,
+) {
+    let started = Instant::now();
+    let mut last_status = Instant::now();
+    let status_every = Duration::from_secs_f64(cfg.status_interval_s.max(0.0));
+    while !shared.finished.load(Ordering::Acquire) {
+        std::thread::sleep(Duration::from_millis(10));
+        shared
+            .decode_errors
+            .store(network.decode_errors(), Ordering::Relaxed);
+        if let (Some(store), Some(s)) = (fault_store, shared.states.load()) {
+            // The last state says Disabled after the stop; a fault before it stays recorded.
+            if s.mode != SlaveMode::Disabled || kept_fault.is_none() {
+                persist_fault(store, kept_fault, &s);
+            }
+        }
+        if let Some(d) = args.duration_s {
+            if started.elapsed().as_secs_f64() >= d {
+                shared.stop.store(true, Ordering::Release);
+            }
+        }
+        if !status_every.is_zero() && last_status.elapsed() >= status_every {
+            last_status = Instant::now();
+            status_line(shared, network);
+        }
+    }
 }
 
 fn status_line(shared: &Shared, network: &Network) {
