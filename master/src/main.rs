@@ -12,11 +12,5 @@ use clap::Parser;
 fn main() -> ExitCode {
     let args = cli::Cli::parse();
     teleop_protocol::link::logging::init();
-    match cli::dispatch(args) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(failure) => {
-            eprintln!("teleop-master: {:#}", failure.error);
-            ExitCode::from(failure.code)
-        }
-    }
+    teleop_protocol::program::exit_code("teleop-master", cli::dispatch(args))
 }

@@ -24,6 +24,7 @@ pub mod keys;
 pub mod link;
 pub mod mailbox;
 pub mod master_to_slave;
+pub mod program;
 pub mod rt;
 pub mod slave_to_master;
 pub mod stats;

@@ -9,6 +9,7 @@ use std::path::PathBuf;
 use clap::{Args, Parser, Subcommand};
 use teleop_master::config::{MasterConfig, DEFAULT_CONFIG_TOML};
 use teleop_protocol::link::{LinkConfig, SessionMode};
+pub(crate) use teleop_protocol::program::Failure;
 
 /// Haptic teleoperation master: reads the Omni (or a simulated operator), renders force,
 /// and commands the slave over Zenoh.
@@ -67,27 +68,6 @@ impl LinkArgs {
             multicast_scouting: None,
             lease_ms: None,
         }
-    }
-}
-
-/// An error with its exit code.
-pub(crate) struct Failure {
-    pub(crate) code: u8,
-    pub(crate) error: anyhow::Error,
-}
-
-impl Failure {
-    fn new(code: u8, error: impl Into<anyhow::Error>) -> Failure {
-        Failure {
-            code,
-            error: error.into(),
-        }
-    }
-}
-
-impl From<anyhow::Error> for Failure {
-    fn from(error: anyhow::Error) -> Failure {
-        Failure { code: 1, error }
     }
 }
 

@@ -257,28 +257,29 @@ impl<'a> Reader<'a> {
     /// so the common case (all finite) costs one pass without a branch per element.
     #[inline]
     pub fn f64s<const N: usize>(&mut self, field: &'static str) -> Result<[f64; N], DecodeError> {
-        let mut out = [0.0; N];
-        for slot in out.iter_mut() {
-            *slot = f64::from_le_bytes(self.take::<8>(field)?);
-        }
-        match out.iter().position(|v| !v.is_finite()) {
-            None => Ok(out),
-            Some(index) => Err(ValueError::NonFinite {
-                field,
-                index: Some(index),
-            }
-            .into()),
-        }
+        self.finite_floats(field, f64::from_le_bytes, f64::is_finite)
     }
 
     /// A fixed-size array of finite `f32`, read and checked as [`Reader::f64s`].
     #[inline]
     pub fn f32s<const N: usize>(&mut self, field: &'static str) -> Result<[f32; N], DecodeError> {
-        let mut out = [0.0; N];
+        self.finite_floats(field, f32::from_le_bytes, f32::is_finite)
+    }
+
+    /// `N` floats of `B` bytes each, then one check that all are finite (the element that is
+    /// not is looked for only on failure).
+    #[inline(always)]
+    fn finite_floats<T: Copy + Default, const N: usize, const B: usize>(
+        &mut self,
+        field: &'static str,
+        from_le: fn([u8; B]) -> T,
+        finite: fn(T) -> bool,
+    ) -> Result<[T; N], DecodeError> {
+        let mut out = [T::default(); N];
         for slot in out.iter_mut() {
-            *slot = f32::from_le_bytes(self.take::<4>(field)?);
+            *slot = from_le(self.take::<B>(field)?);
         }
-        match out.iter().position(|v| !v.is_finite()) {
+        match out.iter().position(|v| !finite(*v)) {
             None => Ok(out),
             Some(index) => Err(ValueError::NonFinite {
                 field,

@@ -7,6 +7,7 @@ use std::path::PathBuf;
 use teleop_kinematics::baxter::Side;
 
 use clap::{Parser, Subcommand, ValueEnum};
+pub(crate) use teleop_protocol::program::Failure;
 use teleop_slave::config::RawConfig;
 
 /// The slave side of the haptic teleoperation system: CLIK or joint-space control of a
@@ -48,31 +49,8 @@ pub(crate) enum ArmKind {
     Ros1,
 }
 
-/// An error with its exit code (the master's convention: `main` prints it and exits).
-pub(crate) struct Failure {
-    pub(crate) code: u8,
-    pub(crate) error: anyhow::Error,
-}
-
-/// A runtime failure.
-pub(crate) const EXIT_RUNTIME: u8 = 1;
 /// A bad command line or configuration.
-pub(crate) const EXIT_USAGE: u8 = 2;
-
-impl Failure {
-    fn new(code: u8, error: impl Into<anyhow::Error>) -> Failure {
-        Failure {
-            code,
-            error: error.into(),
-        }
-    }
-}
-
-impl From<anyhow::Error> for Failure {
-    fn from(error: anyhow::Error) -> Failure {
-        Failure::new(EXIT_RUNTIME, error)
-    }
-}
+pub(crate) const EXIT_USAGE: u8 = teleop_protocol::program::EXIT_USAGE;
 
 pub(crate) fn dispatch(cli: Cli) -> Result<(), Failure> {
     if cli.show_default_config {

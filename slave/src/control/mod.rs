@@ -333,16 +333,21 @@ impl Controller {
         Isometry3::from_parts(Translation3::from(p), r)
     }
 
-    fn limit(&mut self, raw: [f64; JOINTS], dt_s: f64) -> [f64; JOINTS] {
-        let mut q = raw;
+    /// The joint-limit margin, counted when it acts.
+    fn keep_in_margin(&mut self, q: &mut [f64; JOINTS]) {
         if clamp_to_margin(
-            &mut q,
+            q,
             &self.lower_rad,
             &self.upper_rad,
             self.config.joint_limit_margin_rad,
         ) {
             self.limits.margin += 1;
         }
+    }
+
+    fn limit(&mut self, raw: [f64; JOINTS], dt_s: f64) -> [f64; JOINTS] {
+        let mut q = raw;
+        self.keep_in_margin(&mut q);
         if limit_velocity(
             &mut q,
             &self.q_target,
@@ -490,14 +495,7 @@ impl Controller {
     /// Holding and Fault: the controlled stop, inside the joint-limit margin.
     fn run_stop(&mut self, dt_s: f64) {
         let mut q = self.stopper.step(dt_s, &self.config.stop_decel_rad_s2);
-        if clamp_to_margin(
-            &mut q,
-            &self.lower_rad,
-            &self.upper_rad,
-            self.config.joint_limit_margin_rad,
-        ) {
-            self.limits.margin += 1;
-        }
+        self.keep_in_margin(&mut q);
         self.q_target = q;
     }
 
