@@ -4,6 +4,10 @@
 //! again where the target leaves the process, so that a bug upstream (or a new caller that
 //! bypasses the controller) can never send a non-finite, out-of-range or too-fast target to a
 //! robot. They implement [`Arm`] themselves, so they stack: `TargetGuard::new(SimArm …)`.
+//!
+//! This is the one place a joint target is checked on its way to an arm: the backends
+//! (physics simulator, kinematic arm, ROS 1) take targets as given, and the program wraps
+//! each of them in a [`TargetGuard`].
 
 use super::{Arm, ArmError, ArmFault, ArmState, ArmStatus, JOINTS};
 
@@ -186,6 +190,25 @@ mod tests {
         ));
         g.reset().unwrap();
         g.command_positions(&NEUTRAL_Q_RAD).unwrap();
+    }
+
+    #[test]
+    fn non_finite_targets_never_reach_the_backend() {
+        // The backends take targets as given, so the guard is what refuses these (the NaN on
+        // joint 3 was the kinematic arm's own test, the one on joint 2 the ROS 1 arm's).
+        for joint in [3, 2] {
+            let mut g = guarded();
+            let mut t = NEUTRAL_Q_RAD;
+            t[joint] = f64::NAN;
+            assert!(matches!(
+                g.command_positions(&t),
+                Err(ArmError::NonFinite { joint: j, .. }) if j == joint
+            ));
+            // The backend kept its last target: a second of stepping leaves it at rest.
+            g.advance(1_000_000_000);
+            let s = g.state().unwrap();
+            assert_eq!(s.q_rad, NEUTRAL_Q_RAD);
+        }
     }
 
     #[test]

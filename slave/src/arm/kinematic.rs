@@ -5,6 +5,10 @@
 //! Each fixed step: desired velocity `(target − q) / τ`, clamped to the joint's velocity
 //! limit, then the change of velocity clamped to `max_accel · dt`, then integrated. The end
 //! effector pose comes from the same arm model the physics simulator uses.
+//!
+//! Targets are taken as given: the arm guard ([`super::guard::TargetGuard`]), which the
+//! program puts around every backend, refuses non-finite targets and keeps the others inside
+//! the joint limits before they get here. The joints themselves still stop at their limits.
 
 use nalgebra::Isometry3;
 use teleop_kinematics::baxter::Side;
@@ -172,17 +176,7 @@ impl Arm for KinematicArm {
         if !self.enabled {
             return Err(ArmError::Disabled);
         }
-        for (joint, value) in q_target_rad.iter().enumerate() {
-            if !value.is_finite() {
-                return Err(ArmError::NonFinite {
-                    joint,
-                    value: *value,
-                });
-            }
-        }
-        for i in 0..JOINTS {
-            self.targets_rad[i] = q_target_rad[i].clamp(self.lower_rad[i], self.upper_rad[i]);
-        }
+        self.targets_rad = *q_target_rad;
         Ok(())
     }
 
@@ -240,14 +234,8 @@ mod tests {
     }
 
     #[test]
-    fn refuses_non_finite_and_disabled_commands() {
+    fn refuses_disabled_commands() {
         let mut a = arm();
-        let mut t = NEUTRAL_Q_RAD;
-        t[3] = f64::NAN;
-        assert!(matches!(
-            a.command_positions(&t),
-            Err(ArmError::NonFinite { joint: 3, .. })
-        ));
         a.disable().unwrap();
         assert_eq!(a.command_positions(&NEUTRAL_Q_RAD), Err(ArmError::Disabled));
     }

@@ -26,8 +26,10 @@ pub trait Arm: Send {
     /// Enabled flag and faults as the arm reports them.
     fn status(&self) -> ArmStatus;
 
-    /// Sends joint position targets. Targets must be finite; the robot's own position loop
-    /// tracks them until the next command.
+    /// Sends joint position targets; the robot's own position loop tracks them until the next
+    /// command. Backends take the targets as given: checking them (finite, inside the joint
+    /// limits, not too fast) is the job of [`crate::arm::guard::TargetGuard`], which the
+    /// program puts around every backend.
     fn command_positions(&mut self, q_target_rad: &[f64; JOINTS]) -> Result<(), ArmError>;
 
     /// Enables the motors (they hold the current position until commanded).

@@ -20,6 +20,10 @@
 //! the arm report "not following": no command is sent, the robot holds its joints after its
 //! own `joint_command_timeout`, and the ROS side logs a clear error until the link is back.
 //! On exit the commands stop (the robot holds); the motors are disabled only when configured.
+//!
+//! Targets are published as given: the arm guard ([`crate::arm::guard::TargetGuard`]), which
+//! the program puts around this arm, has refused non-finite ones and kept the others inside
+//! the joint limits and the velocity limit.
 
 pub mod bridge;
 pub mod config;
@@ -105,14 +109,6 @@ impl Arm for Ros1Arm {
     }
 
     fn command_positions(&mut self, q_target_rad: &[f64; JOINTS]) -> Result<(), ArmError> {
-        for (joint, value) in q_target_rad.iter().enumerate() {
-            if !value.is_finite() {
-                return Err(ArmError::NonFinite {
-                    joint,
-                    value: *value,
-                });
-            }
-        }
         if let Some(fault) = self.fault() {
             return Err(ArmError::Faulted { fault });
         }
@@ -297,12 +293,6 @@ mod tests {
             ..ENABLED
         });
         assert_eq!(arm.status().fault, Some(ArmFault::Hardware));
-        let mut bad = [0.0; JOINTS];
-        bad[2] = f64::NAN;
-        assert!(matches!(
-            arm.command_positions(&bad),
-            Err(ArmError::NonFinite { joint: 2, .. })
-        ));
     }
 
     #[test]

@@ -9,6 +9,10 @@
 //! pushing the end effector into a table stops it at the surface and the tracking error
 //! grows.
 //!
+//! Targets are taken as given: the arm guard ([`crate::arm::guard::TargetGuard`]), which the
+//! program puts around every backend, refuses non-finite targets and keeps the others inside
+//! the joint limits before they get here; the joints' own limits stop the links.
+//!
 //! Time is explicit and deterministic: [`SimArm::step`] advances one fixed step `dt_s`
 //! (default 1 ms), [`Arm::advance`] steps until the simulated clock reaches `now`. No wall
 //! clock, no threads, no randomness.
@@ -165,8 +169,6 @@ pub struct SimArm {
     root_body: RigidBodyHandle,
     arm_colliders: Vec<ColliderHandle>,
     tool: Isometry3<f64>,
-    lower_rad: [f64; JOINTS],
-    upper_rad: [f64; JOINTS],
     max_effort_nm: [f64; JOINTS],
     targets_rad: [f64; JOINTS],
     enabled: bool,
@@ -343,8 +345,6 @@ impl SimArm {
             root_body,
             arm_colliders,
             tool: model.tool,
-            lower_rad: std::array::from_fn(|i| model.joints[i].lower_rad),
-            upper_rad: std::array::from_fn(|i| model.joints[i].upper_rad),
             max_effort_nm: std::array::from_fn(|i| model.joints[i].max_effort_nm),
             targets_rad: config.initial_q_rad,
             enabled: false,
@@ -632,17 +632,7 @@ impl Arm for SimArm {
         if !self.enabled {
             return Err(ArmError::Disabled);
         }
-        for (joint, value) in q_target_rad.iter().enumerate() {
-            if !value.is_finite() {
-                return Err(ArmError::NonFinite {
-                    joint,
-                    value: *value,
-                });
-            }
-        }
-        for i in 0..JOINTS {
-            self.targets_rad[i] = q_target_rad[i].clamp(self.lower_rad[i], self.upper_rad[i]);
-        }
+        self.targets_rad = *q_target_rad;
         self.apply_motors();
         Ok(())
     }
