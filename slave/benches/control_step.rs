@@ -5,7 +5,7 @@
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use teleop_kinematics::clik::ClikTask;
 use teleop_protocol::{Buttons, Command, ControlMode, Pose, SlaveMode};
-use teleop_slave::arm::sim::NEUTRAL_Q_RAD;
+use teleop_slave::arm::model::NEUTRAL_Q_RAD;
 use teleop_slave::arm::{ArmState, ArmStatus, JOINTS};
 use teleop_slave::control::{ControlConfig, Controller, LinkStatus, ReceivedCommand, StepInput};
 

@@ -6,7 +6,8 @@ use std::time::Instant;
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use teleop_slave::arm::kinematic::{KinematicArm, KinematicConfig};
-use teleop_slave::arm::sim::{ArmModel, Scene, SimArm, SimConfig, NEUTRAL_Q_RAD};
+use teleop_slave::arm::model::{ArmModel, NEUTRAL_Q_RAD};
+use teleop_slave::arm::sim::{Scene, SimArm, SimConfig};
 use teleop_slave::arm::{Arm, JOINTS};
 
 fn moving_sim(scene: Scene) -> SimArm {

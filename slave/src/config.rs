@@ -13,8 +13,9 @@ use teleop_kinematics::joint_map::JointMapping;
 use teleop_record::{RawRecord, RecordConfigError, RecordSettings, SlaveStatsSampler};
 
 use crate::arm::kinematic::KinematicConfig;
+use crate::arm::model::NEUTRAL_Q_RAD;
 use crate::arm::ros1::{RawRos1, Ros1Config};
-use crate::arm::sim::{PdGains, Scene, SimConfig, NEUTRAL_Q_RAD};
+use crate::arm::sim::{PdGains, Scene, SimConfig};
 use crate::arm::JOINTS;
 use crate::control::safety::{CommandBounds, TrackingLimits};
 use crate::control::{ControlConfig, FeedforwardConfig};

@@ -7,7 +7,8 @@ use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use teleop_kinematics::clik::ClikTask;
 use teleop_protocol::{Buttons, Command, ControlMode, FaultCode, Pose, SlaveMode};
 use teleop_slave::arm::kinematic::{KinematicArm, KinematicConfig};
-use teleop_slave::arm::sim::{ArmModel, Scene, SimArm, SimConfig, NEUTRAL_Q_RAD};
+use teleop_slave::arm::model::{ArmModel, NEUTRAL_Q_RAD};
+use teleop_slave::arm::sim::{Scene, SimArm, SimConfig};
 use teleop_slave::arm::{Arm, ArmFault, ArmState, ArmStatus, JOINTS};
 use teleop_slave::control::{
     ControlConfig, Controller, Event, LinkStatus, Reason, ReceivedCommand, RejectReason, StepInput,

@@ -4,8 +4,9 @@
 //! engine run slower than real time.
 
 use teleop_kinematics::baxter::Side;
+use teleop_slave::arm::model::{ArmModel, NEUTRAL_Q_RAD};
 use teleop_slave::arm::sim::scene::DEFAULT_TABLE_TOP_M;
-use teleop_slave::arm::sim::{ArmModel, Scene, SimArm, SimConfig, NEUTRAL_Q_RAD};
+use teleop_slave::arm::sim::{Scene, SimArm, SimConfig};
 use teleop_slave::arm::{Arm, JOINTS};
 
 fn sim(scene: Scene) -> SimArm {

@@ -13,7 +13,8 @@
 //! on a virtual clock.
 
 use teleop_kinematics::baxter::Side;
-use teleop_slave::arm::sim::{joint_names, ArmModel, SimArm, SimConfig, SimError};
+use teleop_slave::arm::model::{joint_names, ArmModel};
+use teleop_slave::arm::sim::{SimArm, SimConfig, SimError};
 use teleop_slave::arm::{Arm, ArmState, JOINTS};
 
 /// `JointCommand.mode` values.
@@ -310,7 +311,7 @@ impl EmulatedLimb {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use teleop_slave::arm::sim::NEUTRAL_Q_RAD;
+    use teleop_slave::arm::model::NEUTRAL_Q_RAD;
 
     fn limb() -> EmulatedLimb {
         EmulatedLimb::new(

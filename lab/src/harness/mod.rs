@@ -31,7 +31,8 @@ use teleop_master::control::{ControlInput, Controller as MasterController, Engag
 use teleop_master::device::sim::SimDevice;
 use teleop_protocol::{Command, SlaveMode, State};
 use teleop_slave::arm::kinematic::{KinematicArm, KinematicConfig};
-use teleop_slave::arm::sim::{ArmModel, SimArm, SimConfig, NEUTRAL_Q_RAD};
+use teleop_slave::arm::model::{ArmModel, NEUTRAL_Q_RAD};
+use teleop_slave::arm::sim::{SimArm, SimConfig};
 use teleop_slave::arm::Arm;
 use teleop_slave::control::{
     Controller as SlaveController, LinkStatus, ReceivedCommand, StepInput,

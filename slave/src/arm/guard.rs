@@ -158,7 +158,7 @@ impl<A: Arm> Arm for TargetGuard<A> {
 mod tests {
     use super::*;
     use crate::arm::kinematic::{KinematicArm, KinematicConfig};
-    use crate::arm::sim::{ArmModel, NEUTRAL_Q_RAD};
+    use crate::arm::model::{ArmModel, NEUTRAL_Q_RAD};
 
     fn guarded() -> TargetGuard<KinematicArm> {
         let model = ArmModel::baxter();

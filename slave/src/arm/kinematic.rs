@@ -4,7 +4,7 @@
 //!
 //! Each fixed step: desired velocity `(target − q) / τ`, clamped to the joint's velocity
 //! limit, then the change of velocity clamped to `max_accel · dt`, then integrated. The end
-//! effector pose comes from the same arm model the physics simulator uses.
+//! effector pose comes from the arm model ([`super::model`]) the physics simulator is built from.
 //!
 //! Targets are taken as given: the arm guard ([`super::guard::TargetGuard`]), which the
 //! program puts around every backend, refuses non-finite targets and keeps the others inside
@@ -13,7 +13,7 @@
 use nalgebra::Isometry3;
 use teleop_kinematics::baxter::Side;
 
-use super::sim::{joint_names, ArmModel, NEUTRAL_Q_RAD};
+use super::model::{joint_names, ArmModel, NEUTRAL_Q_RAD};
 use super::{Arm, ArmError, ArmState, ArmStatus, JOINTS};
 
 /// Settings of the kinematic arm.

@@ -5,10 +5,12 @@
 //! simulation ([`sim`]), a rate-limited kinematic follower for fast tests ([`kinematic`]), and
 //! the real robot through its ROS 1 SDK ([`ros1`]). Safety wrappers ([`guard`]) implement the
 //! same trait around any of them, so that a bad target is stopped at the last boundary before
-//! the motors even if an upstream stage has a bug.
+//! the motors even if an upstream stage has a bug. What they all share about the robot —
+//! joint names, limits, masses, the neutral pose — is the arm model ([`model`]).
 
 pub mod guard;
 pub mod kinematic;
+pub mod model;
 pub mod ros1;
 pub mod sim;
 mod traits;

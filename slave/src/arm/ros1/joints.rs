@@ -130,7 +130,7 @@ impl JointPicker {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::arm::sim::joint_names;
+    use crate::arm::model::joint_names;
     use teleop_kinematics::baxter::Side;
 
     fn strings(v: &[&str]) -> Vec<String> {

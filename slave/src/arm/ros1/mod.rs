@@ -42,7 +42,7 @@ use std::thread::Thread;
 use teleop_protocol::time::monotonic_ns;
 
 use self::bridge::Bridge;
-use crate::arm::sim::joint_names;
+use crate::arm::model::joint_names;
 use crate::arm::{Arm, ArmError, ArmFault, ArmState, ArmStatus, JOINTS};
 
 /// The control thread's side of the ROS 1 backend. Every method is lock-free and returns at

@@ -1,8 +1,9 @@
 //! Physics simulation of one Baxter arm with rapier3d (f64).
 //!
-//! The arm is a reduced-coordinate multibody built from [`ArmModel`]: seven links with the
-//! URDF masses and inertias, revolute joints with their limits and viscous damping, and on
-//! each joint a PD position motor (implicit spring-damper, torque clamped at the joint's
+//! The arm is a reduced-coordinate multibody built from the arm model ([`ArmModel`], in
+//! [`crate::arm::model`]: what the robot is; this module holds only the physics): seven
+//! links with the URDF masses and inertias, revolute joints with their limits and viscous
+//! damping, and on each joint a PD position motor (implicit spring-damper, torque clamped at the joint's
 //! effort limit) — the "simple PD strategy" of the paper's slave. Like Baxter's own
 //! controller, the motors add gravity compensation computed from the model, so free-space
 //! tracking has no steady sag. The scene ([`Scene`]) adds a floor and static boxes, so
@@ -17,7 +18,6 @@
 //! (default 1 ms), [`Arm::advance`] steps until the simulated clock reaches `now`. No wall
 //! clock, no threads, no randomness.
 
-pub mod model;
 pub mod scene;
 
 use nalgebra::{Isometry3, Point3, UnitQuaternion, Vector3};
@@ -29,7 +29,8 @@ use rapier3d_f64::prelude::{
 };
 use teleop_kinematics::baxter::Side;
 
-pub use model::{ArmModel, ModelError};
+// old path, kept until control/ and cmd/ import the new one
+pub use crate::arm::model::{joint_names, ArmModel, ModelError, NEUTRAL_Q_RAD};
 pub use scene::{Scene, SceneError, SceneObject};
 
 use crate::arm::{Arm, ArmError, ArmState, ArmStatus, JOINTS};
@@ -83,9 +84,6 @@ pub struct SimConfig {
     pub scene: Scene,
 }
 
-/// Baxter's neutral pose (s0 … w2).
-pub const NEUTRAL_Q_RAD: [f64; JOINTS] = [0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0];
-
 impl Default for SimConfig {
     fn default() -> Self {
         Self {
@@ -124,21 +122,6 @@ pub enum SimError {
         /// The joint's name.
         joint: String,
     },
-}
-
-const LEFT_NAMES: [&str; JOINTS] = [
-    "left_s0", "left_s1", "left_e0", "left_e1", "left_w0", "left_w1", "left_w2",
-];
-const RIGHT_NAMES: [&str; JOINTS] = [
-    "right_s0", "right_s1", "right_e0", "right_e1", "right_w0", "right_w1", "right_w2",
-];
-
-/// Joint names of one arm as the robot spells them.
-pub fn joint_names(side: Side) -> [&'static str; JOINTS] {
-    match side {
-        Side::Left => LEFT_NAMES,
-        Side::Right => RIGHT_NAMES,
-    }
 }
 
 const ARM_GROUP: Group = Group::GROUP_1;

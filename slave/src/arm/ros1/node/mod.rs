@@ -36,7 +36,7 @@ use super::msgs::sensor_msgs::JointState;
 use super::msgs::std_msgs::{Bool, Empty, Float64, UInt16};
 use super::robot::RobotState;
 use super::Ros1Arm;
-use crate::arm::sim::joint_names;
+use crate::arm::model::joint_names;
 
 /// Counters of the ROS side, for the status line.
 #[derive(Debug, Clone, Copy, PartialEq)]

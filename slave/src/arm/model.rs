@@ -1,8 +1,17 @@
-//! The arm model file: links, joints, limits and collision capsules of one Baxter arm.
+//! The Baxter arm as the slave knows it: joint names, the neutral pose, and the arm model
+//! file (`models/baxter_arm.toml`) with its links, joints, position, velocity and effort
+//! limits, URDF masses and inertias and collision capsules.
 //!
-//! The simulator builds its multibody from this file rather than from a URDF parser so that
-//! it can stay in f64 (`rapier3d-f64`) and so that the model the project simulates is a file
-//! the project owns and reviews. The default model ([`ArmModel::baxter`]) is compiled in.
+//! It describes the robot and nothing more: every backend (the physics simulator, the
+//! kinematic arm, the ROS 1 arm), the arm guard's limits, the configuration and the
+//! handshake's joint table read it. It is not a simulation (no bodies, no time: those are in
+//! [`super::sim`], which builds its multibody from this model) and not the controller's
+//! kinematics (the DH chain of `teleop_kinematics::baxter`, checked against
+//! [`ArmModel::link_poses`] by the crate's tests).
+//!
+//! The model is a file rather than a URDF read at run time so that the simulator can stay in
+//! f64 (`rapier3d-f64`) and so that the model the project uses is a file the project owns and
+//! reviews. The default model ([`ArmModel::baxter`]) is compiled in.
 
 use nalgebra::{Isometry3, Matrix3, Point3, Translation3, UnitQuaternion, Vector3};
 use serde::Deserialize;
@@ -11,7 +20,25 @@ use teleop_kinematics::baxter::Side;
 use crate::arm::JOINTS;
 
 /// The Baxter arm model shipped with the crate (`models/baxter_arm.toml`).
-pub const BAXTER_ARM_TOML: &str = include_str!("../../../models/baxter_arm.toml");
+pub const BAXTER_ARM_TOML: &str = include_str!("../../models/baxter_arm.toml");
+
+/// Baxter's neutral pose (s0 … w2).
+pub const NEUTRAL_Q_RAD: [f64; JOINTS] = [0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0];
+
+const LEFT_NAMES: [&str; JOINTS] = [
+    "left_s0", "left_s1", "left_e0", "left_e1", "left_w0", "left_w1", "left_w2",
+];
+const RIGHT_NAMES: [&str; JOINTS] = [
+    "right_s0", "right_s1", "right_e0", "right_e1", "right_w0", "right_w1", "right_w2",
+];
+
+/// Joint names of one arm as the robot spells them.
+pub fn joint_names(side: Side) -> [&'static str; JOINTS] {
+    match side {
+        Side::Left => LEFT_NAMES,
+        Side::Right => RIGHT_NAMES,
+    }
+}
 
 /// Errors reading a model file.
 #[derive(Debug, thiserror::Error)]
@@ -29,7 +56,7 @@ pub enum ModelError {
     JointCount {
         /// Joints in the file.
         found: usize,
-        /// Joints the simulator drives.
+        /// Joints of one Baxter arm.
         expected: usize,
     },
     /// A numeric field is out of its physical range.
