@@ -156,7 +156,7 @@ impl Drop for SlaveRecording {
 mod tests {
     use super::*;
     use crate::arm::kinematic::KinematicArm;
-    use crate::arm::sim::ArmModel;
+    use crate::arm::model::ArmModel;
     use crate::config::RawConfig;
     use crate::control::Controller;
     use crate::runtime::{run_control_loop, LoopConfig};

@@ -29,10 +29,9 @@ use rapier3d_f64::prelude::{
 };
 use teleop_kinematics::baxter::Side;
 
-// old path, kept until control/ and cmd/ import the new one
-pub use crate::arm::model::{joint_names, ArmModel, ModelError, NEUTRAL_Q_RAD};
 pub use scene::{Scene, SceneError, SceneObject};
 
+use crate::arm::model::{joint_names, ArmModel, NEUTRAL_Q_RAD};
 use crate::arm::{Arm, ArmError, ArmState, ArmStatus, JOINTS};
 
 /// PD gains of the joint position motors.
