@@ -8,9 +8,9 @@ pub(super) fn row_line(r: &WanRow) -> String {
     let session = r
         .session
         .as_ref()
-        .map_or("no session | — | — | — | — | —".into(), |x| {
+        .map_or("no session | — | — | — | — | — | —".into(), |x| {
             format!(
-                "{:.1} / {:.1} / {:.1} | {:.1} / {:.1} / {:.1} (≤ {:.1}) | {} | {:.1} / {:.1} | {:.1} | {:.1} / {:.1}",
+                "{:.1} / {:.1} / {:.1} | {:.1} / {:.1} / {:.1} (≤ {:.1}) | {} | {:.1} / {:.1} | {:.0} / {:.0} | {:.1} | {:.1} / {:.1}",
                 x.command_age_ms[0],
                 x.command_age_ms[1],
                 x.command_age_ms[2],
@@ -22,6 +22,8 @@ pub(super) fn row_line(r: &WanRow) -> String {
                     .map_or("—".into(), |t| format!("{t:.1}")),
                 x.state_age_ms[0],
                 x.state_age_ms[1],
+                x.packets_per_s_m2s,
+                x.packets_per_s_s2m,
                 x.engaged_s,
                 x.tracking_mm[0],
                 x.tracking_mm[1],
@@ -57,8 +59,8 @@ pub(super) fn markdown(rows: &[WanRow], rate_hz: f64, seconds: f64) -> String {
          then a real master runs experiment A through the same path (ages through its clock-offset \
          estimate; the emulated command age is the impairment model's own, with loss and bunching \
          and no queue; the bound is one-way delay + jitter + 2 command periods).\n\n\
-         | scenario | transport | RTT p50 / p99 / p99.9 / max (ms) | emulated p50 / p99 (ms) | overhead p50 / p99 (ms) | loss seen / configured | harness exp. A max / RMS (mm) | command age at slave p50 / p99 / max (ms) | emulated p50 / p99 / max (bound) (ms) | slave's longest tick (ms) | state age at render p50 / p99 (ms) | real exp. A engaged (s) | real exp. A slave tracking max / RMS (mm) |\n\
-         |---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+         | scenario | transport | RTT p50 / p99 / p99.9 / max (ms) | emulated p50 / p99 (ms) | overhead p50 / p99 (ms) | loss seen / configured | harness exp. A max / RMS (mm) | command age at slave p50 / p99 / max (ms) | emulated p50 / p99 / max (bound) (ms) | slave's longest tick (ms) | state age at render p50 / p99 (ms) | packets/s master→slave / slave→master | real exp. A engaged (s) | real exp. A slave tracking max / RMS (mm) |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
         rate_hz, seconds
     );
     for r in rows {

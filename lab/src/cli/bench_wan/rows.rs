@@ -23,8 +23,10 @@ pub struct WanScenario {
     pub impairment: Impairment,
 }
 
-/// The scenarios of the issue: loopback; 10 ± 1 ms; 50 ± 5 ms with 1 % loss; 150 ± 20 ms
-/// with 3 % bursty loss; a 2 s blackout on a 10 ms path.
+/// The scenarios: loopback; 10 ± 1 ms; 50 ± 5 ms with 1 % loss; 150 ± 20 ms with 3 % bursty
+/// loss; a 2 s blackout on a 10 ms path; 500 ± 50 ms (one second of round trip) with 1 %
+/// loss; and a trace like DLR's Analog-1 from the ISS (about 800 ms of round trip, jitter,
+/// 5 % bursty loss, a 1 s and a 3 s dropout).
 pub fn scenarios() -> Vec<WanScenario> {
     vec![
         WanScenario {
@@ -58,6 +60,30 @@ pub fn scenarios() -> Vec<WanScenario> {
                     duration_s: 2.0,
                 }],
                 ..Impairment::delay(0.010, 0.001)
+            },
+        },
+        WanScenario {
+            name: "500±50 ms, 1% loss",
+            impairment: Impairment {
+                loss: LossModel::Random { probability: 0.01 },
+                ..Impairment::delay(0.500, 0.050)
+            },
+        },
+        WanScenario {
+            name: "Analog-1-like",
+            impairment: Impairment {
+                loss: LossModel::bursty(0.05, 8.0),
+                blackouts: vec![
+                    Blackout {
+                        start_s: BLACKOUT_START_S,
+                        duration_s: 1.0,
+                    },
+                    Blackout {
+                        start_s: BLACKOUT_START_S + 4.0,
+                        duration_s: 3.0,
+                    },
+                ],
+                ..Impairment::delay(0.400, 0.060)
             },
         },
     ]
@@ -109,6 +135,10 @@ pub struct SessionRow {
     pub engaged_s: f64,
     /// States lost, fraction.
     pub state_loss: f64,
+    /// Commands the master sent per second of its run (master to slave).
+    pub packets_per_s_m2s: f64,
+    /// States the master received per second of its run (slave to master).
+    pub packets_per_s_s2m: f64,
     /// The fault the slave raised during the session, if any.
     pub slave_fault: Option<String>,
     /// The slave's longest control period in the row (probes and session), ms.

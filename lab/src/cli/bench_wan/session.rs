@@ -116,6 +116,13 @@ pub(super) fn master_session(
             f("max_us")? * 1e-3,
         ])
     };
+    let run_s = v["seconds"]
+        .as_f64()
+        .filter(|s| *s > 0.0)
+        .context("summary field seconds missing")?;
+    let commands_sent = v["commands_sent"]
+        .as_f64()
+        .context("summary field commands_sent missing")?;
     let sent = v["states_received"].as_f64().unwrap_or(0.0);
     let lost = v["states_lost"].as_f64().unwrap_or(0.0);
     let imp = &sc.impairment;
@@ -147,6 +154,8 @@ pub(super) fn master_session(
         } else {
             0.0
         },
+        packets_per_s_m2s: commands_sent / run_s,
+        packets_per_s_s2m: sent / run_s,
         slave_fault: None,
         slave_tick_max_ms: None,
     })
