@@ -154,8 +154,13 @@ pub enum HandshakeEvent {
     },
 }
 
-/// How long one hello query waits before it is repeated.
+/// How long the first hello query waits before it is repeated; each repeat waits twice as
+/// long as the one before, up to [`HELLO_ATTEMPT_MAX`], so that a path of a second's round
+/// trip or more (a satellite, the ISS) still gets its answer while a LAN handshakes at once.
 pub const HELLO_ATTEMPT: Duration = Duration::from_millis(500);
+
+/// The longest a single hello query waits.
+pub const HELLO_ATTEMPT_MAX: Duration = Duration::from_secs(4);
 
 #[derive(Debug, Default)]
 struct ServerState {
@@ -351,8 +356,10 @@ impl Link {
 
     /// [`Link::handshake`] with an already encoded hello (tests of misbehaving peers).
     ///
-    /// Queries are repeated (each waiting at most [`HELLO_ATTEMPT`]) until an answer comes
-    /// or `timeout` passes, so a master may start before its slave.
+    /// Queries are repeated (the first waiting [`HELLO_ATTEMPT`], each next one twice as long,
+    /// up to [`HELLO_ATTEMPT_MAX`]) until an answer comes or `timeout` passes, so a master may
+    /// start before its slave. The slave answers only with a welcome: an error reply is the
+    /// query's own timeout (zenoh's), and is retried like silence.
     pub async fn handshake_raw(
         &self,
         keys: &KeySpace,
@@ -361,7 +368,8 @@ impl Link {
     ) -> Result<Welcome, HandshakeError> {
         let key = keys.hello();
         let deadline = tokio::time::Instant::now() + timeout;
-        let reply = loop {
+        let mut window = HELLO_ATTEMPT;
+        let sample = loop {
             let now = tokio::time::Instant::now();
             if now >= deadline {
                 return Err(HandshakeError::NoAnswer {
@@ -369,7 +377,8 @@ impl Link {
                     timeout_ms: timeout.as_millis() as u64,
                 });
             }
-            let attempt = (deadline - now).min(HELLO_ATTEMPT);
+            let attempt = (deadline - now).min(window);
+            window = (window * 2).min(HELLO_ATTEMPT_MAX);
             let replies = self
                 .session()
                 .get(key.clone())
@@ -379,8 +388,8 @@ impl Link {
                 .map_err(|e| HandshakeError::Query {
                     reason: e.to_string(),
                 })?;
-            match tokio::time::timeout(attempt, replies.recv_async()).await {
-                Ok(Ok(reply)) => {
+            if let Ok(Ok(reply)) = tokio::time::timeout(attempt, replies.recv_async()).await {
+                if let Ok(sample) = reply.into_result() {
                     // Any further answer to this hello is another peer on `hello`: counted
                     // and ignored (only the slave may answer there where the ACL is on).
                     let extra = std::sync::Arc::clone(&self.extra_welcomes);
@@ -390,16 +399,13 @@ impl Link {
                             tracing::warn!("a second answer to the hello was ignored");
                         }
                     });
-                    break reply;
+                    break sample;
                 }
-                // The query ended without a reply, or the attempt timed out: retry after a
-                // short pause so that an absent slave is not flooded.
-                _ => tokio::time::sleep(Duration::from_millis(20).min(attempt)).await,
             }
+            // No reply, the attempt timed out or zenoh answered with its own timeout: retry
+            // after a short pause so that an absent slave is not flooded.
+            tokio::time::sleep(Duration::from_millis(20).min(attempt)).await;
         };
-        let sample = reply.result().map_err(|e| HandshakeError::Query {
-            reason: String::from_utf8_lossy(&e.payload().to_bytes()).into_owned(),
-        })?;
         let welcome = match decode::<Welcome>(&sample.payload().to_bytes()) {
             Ok(w) => w,
             Err(DecodeError::VersionMismatch { ours, theirs }) => {

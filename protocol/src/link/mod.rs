@@ -36,7 +36,7 @@ mod pubsub;
 
 pub use handshake::{
     Admission, GrantAll, HandshakeError, HandshakeEvent, HandshakeServer, SessionGate,
-    HELLO_ATTEMPT,
+    HELLO_ATTEMPT, HELLO_ATTEMPT_MAX,
 };
 pub use liveliness::{AliveToken, MasterWatcher, PeerPresence, PeerWatcher};
 pub use probe::ProbeResponder;
