@@ -3,6 +3,7 @@
 //! haptic loop around it, and the network side.
 #![warn(missing_docs)]
 
+pub mod alignment;
 pub mod bench;
 pub mod clock_sync;
 pub mod config;

@@ -1,9 +1,9 @@
 //! Recording a master session to MCAP (`teleop-master run --record FILE`).
 //!
-//! Why a wrapper around the servo rather than code inside it: the servo is the 1 kHz path and
-//! must stay as it is with or without a recording. [`RecordingServo`] runs the servo, then
-//! reads what that tick left in the shared mailboxes (the tick report, a new command, a new
-//! slave state: lock-free loads) and pushes `Copy` records into the recorder's bounded
+//! Why an observer of the servo rather than code inside it: the servo is the 1 kHz path and
+//! must stay as it is with or without a recording. [`TickRecorder`] is handed each tick's
+//! output by the servo (the force, the command it issued, the slave state it read), so it
+//! never reads the mailboxes again, and pushes `Copy` records into the recorder's bounded
 //! queues. A push never blocks or allocates; a full queue drops the value and counts it,
 //! and the counts are reported when the recording finishes. A small sampler thread records
 //! the link statistics periodically, off the haptic thread.
@@ -32,9 +32,8 @@ use teleop_record::{
 };
 
 use crate::control::Engagement;
-use crate::device::{DeviceSample, ForceCommand, ServoCallback};
 use crate::net::NetStats;
-use crate::servo::ServoShared;
+use crate::servo::{Tick, TickObserver};
 
 /// The producer handles the haptic thread records through.
 #[derive(Debug, Clone)]
@@ -247,39 +246,28 @@ fn engagement_name(e: Engagement) -> EngagementName {
     }
 }
 
-/// A servo that records each tick after running `inner`; without channels it only runs it.
+/// The servo's observer that records each tick into the recorder's queues.
 #[derive(Debug)]
-pub struct RecordingServo<S> {
-    inner: S,
-    shared: ServoShared,
-    channels: Option<MasterChannels>,
-    command_version: u64,
+pub struct TickRecorder {
+    channels: MasterChannels,
     state_version: u64,
     last_engagement: Option<EngagementRecord>,
 }
 
-impl<S: ServoCallback> RecordingServo<S> {
-    /// Wraps `inner`, whose mailboxes are `shared`; records into `channels` when given.
-    pub fn new(inner: S, shared: ServoShared, channels: Option<MasterChannels>) -> Self {
-        RecordingServo {
-            inner,
-            shared,
+impl TickRecorder {
+    /// Records into `channels`.
+    pub fn new(channels: MasterChannels) -> TickRecorder {
+        TickRecorder {
             channels,
-            command_version: 0,
             state_version: 0,
             last_engagement: None,
         }
     }
+}
 
-    /// The wrapped servo.
-    pub fn inner(&self) -> &S {
-        &self.inner
-    }
-
-    fn record(&mut self, sample: &DeviceSample, now_ns: u64) {
-        let Some(ch) = &self.channels else {
-            return;
-        };
+impl TickObserver for TickRecorder {
+    fn observe(&mut self, tick: &Tick<'_>) {
+        let (ch, now_ns, sample) = (&self.channels, tick.now_ns, tick.sample);
         ch.device.record(
             now_ns,
             DeviceRecord {
@@ -290,27 +278,20 @@ impl<S: ServoCallback> RecordingServo<S> {
                 calibrated: sample.calibrated,
             },
         );
-        if let Some((v, cmd)) = self.shared.command.load_newer(self.command_version) {
-            self.command_version = v;
-            ch.commands.record(cmd.sent_ns, CommandRecord::from(&cmd));
+        if let Some(cmd) = &tick.output.command {
+            ch.commands.record(cmd.sent_ns, CommandRecord::from(cmd));
         }
-        if let Some((v, r)) = self.shared.state.load_newer(self.state_version) {
+        if let Some((v, r)) = tick.state.filter(|(v, _)| *v > self.state_version) {
             self.state_version = v;
             ch.states.record(r.recv_ns, StateRecord::from(&r.msg));
         }
-        let Some(report) = self.shared.telemetry.load() else {
-            return;
-        };
-        if report.now_ns != now_ns {
-            return;
-        }
-        let t = &report.telemetry;
-        let f = report.force_n;
+        let t = &tick.output.telemetry;
+        let f = tick.output.force.force_n;
         ch.forces.record(
             now_ns,
             ForceRecord {
-                force_n: f,
-                norm_n: (f[0] * f[0] + f[1] * f[1] + f[2] * f[2]).sqrt(),
+                force_n: [f.x, f.y, f.z],
+                norm_n: (f.x * f.x + f.y * f.y + f.z * f.z).sqrt(),
                 gain: t.gain,
                 damping_n_s_per_m: t.damping_n_s_per_m,
                 rtt_s: t.rtt_estimate_s,
@@ -327,8 +308,8 @@ impl<S: ServoCallback> RecordingServo<S> {
         let engagement = EngagementRecord {
             engagement: engagement_name(t.engagement),
             engage_epoch: t.engage_epoch,
-            // The link as the tick saw it: read again here, it may have changed since, and
-            // a record would pair a new link state with the old engagement.
+            // The link as the tick saw it, not as it is now: a record must not pair a new
+            // link state with the old engagement.
             peer_ready: t.peer_ready,
         };
         if self.last_engagement != Some(engagement) {
@@ -338,20 +319,12 @@ impl<S: ServoCallback> RecordingServo<S> {
     }
 }
 
-impl<S: ServoCallback> ServoCallback for RecordingServo<S> {
-    fn servo(&mut self, sample: &DeviceSample, now_ns: u64) -> ForceCommand {
-        let force = self.inner.servo(sample, now_ns);
-        self.record(sample, now_ns);
-        force
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::control::{ControlConfig, Controller};
-    use crate::device::DeviceButtons;
-    use crate::servo::HapticServo;
+    use crate::device::{DeviceButtons, DeviceSample, ServoCallback};
+    use crate::servo::{HapticServo, ServoShared};
     use teleop_record::messages::StateRecordOwned;
     use teleop_record::read_recording;
 
@@ -385,8 +358,8 @@ mod tests {
         let shared = ServoShared::new(1_000_000);
         shared.peer_ready.store(true, Ordering::Release);
         let controller = Controller::new(ControlConfig::default(), None).unwrap();
-        let inner = HapticServo::new(controller, shared.handles(), clock);
-        let mut servo = RecordingServo::new(inner, shared.handles(), Some(ch));
+        let mut servo =
+            HapticServo::with_observer(controller, shared.handles(), clock, TickRecorder::new(ch));
         let sample = DeviceSample {
             joints_rad: [0.0, 0.3, 0.6],
             gimbal_rad: [0.0, 0.0, 0.0],

@@ -2,9 +2,11 @@
 //!
 //! Whichever thread runs the servo — our polled loop or a device's own scheduler — each tick
 //! reads the newest slave state from its mailbox, steps the pure controller, publishes the
-//! command into the outgoing mailbox, stores a telemetry snapshot for the status line, and
+//! command into the outgoing mailbox, stores a telemetry snapshot for the status line, hands
+//! the tick's output to its [`TickObserver`] (the recorder, the force-alignment probe), and
 //! records period and compute time. Nothing here allocates, locks or logs: events are OR-ed
-//! into an atomic word that the status thread drains and logs.
+//! into an atomic word that the status thread drains and logs, and whatever is only analysis
+//! is computed by the observer's consumers on other threads.
 
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::sync::{Arc, OnceLock};
@@ -15,8 +17,9 @@ use teleop_protocol::mailbox::Mailbox;
 use teleop_protocol::master_to_slave::Command;
 use teleop_protocol::slave_to_master::State;
 
+use crate::alignment::AlignmentSummary;
 use crate::clock_sync::ClockOffset;
-use crate::control::{ControlInput, Controller, Telemetry};
+use crate::control::{ControlInput, ControlOutput, Controller, Telemetry};
 use crate::device::{DeviceSample, ForceCommand, ServoCallback};
 use crate::stats::{AtomicHistogram, LoopStats};
 
@@ -55,8 +58,6 @@ pub struct SessionTotals {
     max_error_bits: AtomicU64,
     sum_sq_error_bits: AtomicU64,
     engaged_ticks: AtomicU64,
-    worst_angle_bits: AtomicU64,
-    aligned_ticks: AtomicU64,
 }
 
 /// A snapshot of [`SessionTotals`].
@@ -70,12 +71,10 @@ pub struct TotalsSummary {
     pub rms_tracking_error_m: f64,
     /// Those ticks.
     pub engaged_ticks: u64,
-    /// Worst angle between the rendered spring force and the slave's error seen in the
-    /// device axes, over ticks with more than 0.05 N, degrees (equation 10 says 0 for the
-    /// echoed variant: the force points toward the slave).
-    pub worst_force_error_angle_deg: f64,
-    /// Ticks that angle was measured on.
-    pub aligned_ticks: u64,
+    /// The force–error alignment, measured off the servo's thread ([`crate::alignment`]);
+    /// the default until filled in.
+    #[serde(flatten)]
+    pub alignment: AlignmentSummary,
 }
 
 impl SessionTotals {
@@ -94,16 +93,8 @@ impl SessionTotals {
         }
     }
 
-    fn record_angle(&self, angle_deg: f64) {
-        let r = Ordering::Relaxed;
-        if angle_deg > f64::from_bits(self.worst_angle_bits.load(r)) {
-            self.worst_angle_bits.store(angle_deg.to_bits(), r);
-        }
-        self.aligned_ticks.fetch_add(1, r);
-    }
-
-    /// Snapshot.
-    pub fn summary(&self) -> TotalsSummary {
+    /// Snapshot, with the alignment measured elsewhere.
+    pub fn summary(&self, alignment: AlignmentSummary) -> TotalsSummary {
         let r = Ordering::Relaxed;
         let n = self.engaged_ticks.load(r);
         TotalsSummary {
@@ -115,8 +106,7 @@ impl SessionTotals {
                 (f64::from_bits(self.sum_sq_error_bits.load(r)) / n as f64).sqrt()
             },
             engaged_ticks: n,
-            worst_force_error_angle_deg: f64::from_bits(self.worst_angle_bits.load(r)),
-            aligned_ticks: self.aligned_ticks.load(r),
+            alignment,
         }
     }
 }
@@ -168,24 +158,86 @@ pub struct TickReport {
     pub sample: DeviceSample,
 }
 
-/// The controller as a servo callback.
+/// What one tick did, as the servo hands it to its [`TickObserver`].
+#[derive(Debug, Clone, Copy)]
+pub struct Tick<'a> {
+    /// Tick time, ns.
+    pub now_ns: u64,
+    /// The device sample the tick read.
+    pub sample: &'a DeviceSample,
+    /// The controller's output: the force written, the command issued (if any), events and
+    /// telemetry.
+    pub output: &'a ControlOutput,
+    /// The slave state the tick read from its mailbox, with its mailbox version (a state
+    /// seen on several ticks keeps its version).
+    pub state: Option<(u64, &'a Received<State>)>,
+}
+
+/// Sees every tick right after the controller stepped, on the servo's own thread.
+///
+/// Why an observer rather than a second reader of the mailboxes: the servo already holds the
+/// tick's output and the state it read, so an observer (the recorder, the force-alignment
+/// probe) gets them for free and cannot see a newer state or a command of another tick. It
+/// runs inside the 1 kHz path: it must not allocate, lock, log or block; it hands values on
+/// through lock-free queues and leaves the analysis to another thread.
+pub trait TickObserver: Send {
+    /// Called once per tick, after the command was stored.
+    fn observe(&mut self, tick: &Tick<'_>);
+}
+
+/// No observer.
+impl TickObserver for () {
+    fn observe(&mut self, _: &Tick<'_>) {}
+}
+
+/// Two observers, in order.
+impl<A: TickObserver, B: TickObserver> TickObserver for (A, B) {
+    fn observe(&mut self, tick: &Tick<'_>) {
+        self.0.observe(tick);
+        self.1.observe(tick);
+    }
+}
+
+impl<O: TickObserver> TickObserver for Option<O> {
+    fn observe(&mut self, tick: &Tick<'_>) {
+        if let Some(o) = self {
+            o.observe(tick);
+        }
+    }
+}
+
+/// The controller as a servo callback, handing each tick to an observer `O`.
 #[derive(Debug)]
-pub struct HapticServo {
+pub struct HapticServo<O = ()> {
     controller: Controller,
     shared: ServoShared,
     last_now_ns: Option<u64>,
     clock: fn() -> u64,
+    observer: O,
 }
 
 impl HapticServo {
     /// A servo around `controller`. `clock` measures compute time only (the tick's own time
     /// is the `now_ns` it is called with).
     pub fn new(controller: Controller, shared: ServoShared, clock: fn() -> u64) -> HapticServo {
+        HapticServo::with_observer(controller, shared, clock, ())
+    }
+}
+
+impl<O: TickObserver> HapticServo<O> {
+    /// A servo that hands each tick to `observer`.
+    pub fn with_observer(
+        controller: Controller,
+        shared: ServoShared,
+        clock: fn() -> u64,
+        observer: O,
+    ) -> HapticServo<O> {
         HapticServo {
             controller,
             shared,
             last_now_ns: None,
             clock,
+            observer,
         }
     }
 
@@ -193,9 +245,14 @@ impl HapticServo {
     pub fn controller(&self) -> &Controller {
         &self.controller
     }
+
+    /// The observer.
+    pub fn observer(&self) -> &O {
+        &self.observer
+    }
 }
 
-impl ServoCallback for HapticServo {
+impl<O: TickObserver> ServoCallback for HapticServo<O> {
     fn servo(&mut self, sample: &DeviceSample, now_ns: u64) -> ForceCommand {
         let t0 = (self.clock)();
         let received = self.shared.state.load_versioned();
@@ -243,17 +300,12 @@ impl ServoCallback for HapticServo {
         self.shared
             .totals
             .record(out.force.force_n.norm(), tracking);
-        if let (Some((_, st)), true) = (&state, out.telemetry.state_usable) {
-            let spring = out.telemetry.spring_force_n;
-            let e = nalgebra::Vector3::from(st.position_error_m_f64());
-            let e_dev = teleop_kinematics::frames::baxter_to_omni_vector(
-                &self.controller.config().mapping.rotate_slave_to_master(&e),
-            );
-            if spring.norm() > 0.05 && e_dev.norm() > 0.0 {
-                let cos = (spring.dot(&e_dev) / (spring.norm() * e_dev.norm())).clamp(-1.0, 1.0);
-                self.shared.totals.record_angle(cos.acos().to_degrees());
-            }
-        }
+        self.observer.observe(&Tick {
+            now_ns,
+            sample,
+            output: &out,
+            state: received.as_ref().map(|(v, r)| (*v, r)),
+        });
         let period = self.last_now_ns.map(|t| now_ns.saturating_sub(t));
         self.last_now_ns = Some(now_ns);
         let t1 = (self.clock)();

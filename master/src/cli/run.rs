@@ -11,6 +11,7 @@ use std::time::Duration;
 
 use anyhow::{anyhow, Context};
 use clap::Args;
+use teleop_master::alignment::ForceAlignment;
 use teleop_master::control::Controller;
 use teleop_master::device::openhaptics::OpenHapticsDevice;
 use teleop_master::device::recording::Recording;
@@ -20,6 +21,7 @@ use teleop_master::device::sim::SimDevice;
 use teleop_master::device::HapticDevice;
 use teleop_master::haptic_loop;
 use teleop_master::net::{self, NetConfig, NetError, NetStats};
+use teleop_master::recording::TickRecorder;
 use teleop_master::servo::{HapticServo, ServoShared};
 use teleop_master::stats::LoopSummary;
 use teleop_master::status::StatusReporter;
@@ -294,11 +296,9 @@ pub(crate) fn run(args: RunArgs) -> Result<(), Failure> {
         Some((r, c)) => (Some(r), Some(c)),
         None => (None, None),
     };
-    let servo = teleop_master::recording::RecordingServo::new(
-        HapticServo::new(controller, shared.handles(), monotonic_ns),
-        shared.handles(),
-        channels,
-    );
+    let (mut alignment, probe) = ForceAlignment::new(cfg.control.mapping);
+    let observer = (probe, channels.map(TickRecorder::new));
+    let servo = HapticServo::with_observer(controller, shared.handles(), monotonic_ns, observer);
     let haptic = haptic_loop::spawn(
         device,
         servo,
@@ -312,6 +312,7 @@ pub(crate) fn run(args: RunArgs) -> Result<(), Failure> {
     loop {
         std::thread::sleep(Duration::from_millis(250));
         status.poll(monotonic_ns());
+        alignment.drain();
         let elapsed_s = (monotonic_ns() - start) as f64 * 1e-9;
         if stop.load(Ordering::Relaxed)
             || args.seconds.is_some_and(|s| elapsed_s >= s)
@@ -329,7 +330,7 @@ pub(crate) fn run(args: RunArgs) -> Result<(), Failure> {
         .join()
         .map_err(|_| Failure::new(1, anyhow!("haptic thread panicked")))?;
     let final_epoch = match &haptic_result {
-        Ok((_, servo)) => servo.inner().controller().engage_epoch(),
+        Ok((_, servo)) => servo.controller().engage_epoch(),
         Err(_) => 0,
     };
 
@@ -345,6 +346,12 @@ pub(crate) fn run(args: RunArgs) -> Result<(), Failure> {
     net_stop.store(true, Ordering::Relaxed);
     let net_result = net_thread.join();
     let recording = recording.map(|r| r.finish_report());
+    if alignment.dropped() > 0 {
+        tracing::warn!(
+            dropped = alignment.dropped(),
+            "the force-alignment queue overflowed; its angle misses those ticks"
+        );
+    }
     if let Some(r) = &recording {
         println!("{r}");
     }
@@ -360,7 +367,7 @@ pub(crate) fn run(args: RunArgs) -> Result<(), Failure> {
         command_age: net_stats.command_age.summary(),
         state_age: shared.state_age.summary(),
         clock_offset_ns: shared.clock_offset.offset_ns(),
-        totals: shared.totals.summary(),
+        totals: shared.totals.summary(alignment.summary()),
         final_engage_epoch: final_epoch,
         recording,
     };
