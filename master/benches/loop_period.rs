@@ -14,9 +14,9 @@ use criterion::{criterion_group, criterion_main, Criterion};
 use teleop_master::control::{ControlConfig, Controller};
 use teleop_master::device::sim::SimDevice;
 use teleop_master::device::HapticDevice;
-use teleop_master::haptic_loop::{run_polled, sleep_until, tighten_timer_slack, LoopConfig};
+use teleop_master::haptic_loop::{run_polled, tighten_timer_slack, LoopConfig};
 use teleop_master::servo::{HapticServo, ServoShared};
-use teleop_protocol::time::monotonic_ns;
+use teleop_protocol::time::{monotonic_ns, sleep_until};
 
 const PERIOD_NS: u64 = 1_000_000;
 
@@ -80,14 +80,14 @@ fn real_loop(cfg: &LoopConfig, realtime: bool) {
         if realtime { "SCHED_FIFO" } else { "normal priority" },
         loop_cfg.spin_ns / 1000,
         sum.ticks,
-        sum.period_deviation.p50_us,
-        sum.period_deviation.p99_us,
-        sum.period_deviation.p999_us,
-        sum.period_deviation.max_us,
+        sum.period_deviation.us().p50_us,
+        sum.period_deviation.us().p99_us,
+        sum.period_deviation.us().p999_us,
+        sum.period_deviation.us().max_us,
         sum.overruns,
-        sum.compute.p50_us,
-        sum.compute.p99_us,
-        sum.compute.max_us,
+        sum.compute.us().p50_us,
+        sum.compute.us().p99_us,
+        sum.compute.us().max_us,
     );
 }
 

@@ -8,7 +8,7 @@
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
-use std::time::Duration;
+use teleop_protocol::time::sleep_until;
 
 use crate::device::{DeviceError, ForceCommand, HapticDevice, ServoCallback, ServoTiming};
 
@@ -34,17 +34,6 @@ impl Default for LoopConfig {
             realtime: false,
             stop_at_end: true,
         }
-    }
-}
-
-/// Sleeps until `deadline_ns` of `clock`: OS sleep for all but the last `spin_ns`, then spin.
-pub fn sleep_until(deadline_ns: u64, spin_ns: u64, clock: fn() -> u64) {
-    let now = clock();
-    if deadline_ns > now + spin_ns {
-        std::thread::sleep(Duration::from_nanos(deadline_ns - now - spin_ns));
-    }
-    while clock() < deadline_ns {
-        std::hint::spin_loop();
     }
 }
 

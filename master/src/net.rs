@@ -546,8 +546,8 @@ mod tests {
         let age = stats.command_age.summary();
         assert_eq!(age.count, 100);
         // 20.5 ms, read at the upper edge of its 10 µs bucket.
-        assert!((age.p50_us - 20_500.0).abs() <= 10.0, "{age:?}");
-        assert!((stats.rtt.summary().p50_us - 40_500.0).abs() <= 10.0);
+        assert!((age.us().p50_us - 20_500.0).abs() <= 10.0, "{age:?}");
+        assert!((stats.rtt.summary().us().p50_us - 40_500.0).abs() <= 10.0);
     }
 
     #[test]

@@ -222,8 +222,8 @@ impl std::fmt::Display for RecordingReport {
 /// One link-statistics sample.
 pub fn link_record(s: &NetStats) -> LinkRecord {
     let r = Ordering::Relaxed;
-    let rtt = s.rtt.summary();
-    let net = s.network_rtt.summary();
+    let rtt = s.rtt.summary().us();
+    let net = s.network_rtt.summary().us();
     LinkRecord {
         ready: s.ready.load(Ordering::Acquire),
         handshakes: s.handshakes.load(r),

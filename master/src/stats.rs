@@ -1,7 +1,11 @@
 //! Lock-free histograms for the real-time paths: the haptic tick records into fixed arrays
-//! of atomic counters (no allocation, no lock), and any other thread reads percentiles.
+//! of atomic counters (no allocation, no lock), and any other thread reads percentiles, as
+//! the workspace's one [`HistogramSummary`].
 
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
+
+use teleop_protocol::stats::serialize_us;
+use teleop_protocol::stats::HistogramSummary;
 
 /// A fixed-resolution histogram of durations, written by one thread, read by any.
 #[derive(Debug)]
@@ -10,27 +14,9 @@ pub struct AtomicHistogram {
     buckets: Box<[AtomicU32]>,
     overflow: AtomicU64,
     count: AtomicU64,
+    min_ns: AtomicU64,
     max_ns: AtomicU64,
     sum_ns: AtomicU64,
-}
-
-/// Percentiles of a histogram, µs.
-#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
-pub struct HistogramSummary {
-    /// Values recorded.
-    pub count: u64,
-    /// Mean, µs.
-    pub mean_us: f64,
-    /// Median, µs.
-    pub p50_us: f64,
-    /// 90th percentile, µs.
-    pub p90_us: f64,
-    /// 99th percentile, µs.
-    pub p99_us: f64,
-    /// 99.9th percentile, µs.
-    pub p999_us: f64,
-    /// Largest value, µs (exact).
-    pub max_us: f64,
 }
 
 impl AtomicHistogram {
@@ -42,6 +28,7 @@ impl AtomicHistogram {
             buckets: (0..buckets.max(1)).map(|_| AtomicU32::new(0)).collect(),
             overflow: AtomicU64::new(0),
             count: AtomicU64::new(0),
+            min_ns: AtomicU64::new(u64::MAX),
             max_ns: AtomicU64::new(0),
             sum_ns: AtomicU64::new(0),
         }
@@ -60,6 +47,7 @@ impl AtomicHistogram {
         }
         self.count.fetch_add(1, Ordering::Relaxed);
         self.sum_ns.fetch_add(value_ns, Ordering::Relaxed);
+        self.min_ns.fetch_min(value_ns, Ordering::Relaxed);
         self.max_ns.fetch_max(value_ns, Ordering::Relaxed);
     }
 
@@ -71,10 +59,11 @@ impl AtomicHistogram {
         self.overflow.store(0, Ordering::Relaxed);
         self.count.store(0, Ordering::Relaxed);
         self.sum_ns.store(0, Ordering::Relaxed);
+        self.min_ns.store(u64::MAX, Ordering::Relaxed);
         self.max_ns.store(0, Ordering::Relaxed);
     }
 
-    /// Percentiles now.
+    /// Percentiles now (the upper edge of a value's bucket, never above the exact max).
     pub fn summary(&self) -> HistogramSummary {
         let counts: Vec<u64> = self
             .buckets
@@ -86,7 +75,7 @@ impl AtomicHistogram {
         if total == 0 {
             return HistogramSummary::default();
         }
-        let max_us = self.max_ns.load(Ordering::Relaxed) as f64 * 1e-3;
+        let max_ns = self.max_ns.load(Ordering::Relaxed);
         let quantile = |q: f64| {
             let rank = ((q * total as f64).ceil() as u64).max(1);
             let mut seen = 0;
@@ -94,20 +83,21 @@ impl AtomicHistogram {
                 seen += c;
                 if seen >= rank {
                     // Upper edge of the bucket, never above the exact max.
-                    let edge = ((i as u64 + 1) * self.resolution_ns) as f64 * 1e-3;
-                    return edge.min(max_us);
+                    let edge_ns = (i as u64 + 1) * self.resolution_ns;
+                    return edge_ns.min(max_ns) as i64;
                 }
             }
-            max_us
+            max_ns as i64
         };
         HistogramSummary {
             count: total,
-            mean_us: self.sum_ns.load(Ordering::Relaxed) as f64 * 1e-3 / total as f64,
-            p50_us: quantile(0.5),
-            p90_us: quantile(0.9),
-            p99_us: quantile(0.99),
-            p999_us: quantile(0.999),
-            max_us,
+            min_ns: self.min_ns.load(Ordering::Relaxed).min(max_ns) as i64,
+            p50_ns: quantile(0.5),
+            p90_ns: quantile(0.9),
+            p99_ns: quantile(0.99),
+            p999_ns: quantile(0.999),
+            max_ns: max_ns as i64,
+            mean_ns: self.sum_ns.load(Ordering::Relaxed) as f64 / total as f64,
         }
     }
 }
@@ -136,9 +126,11 @@ pub struct LoopSummary {
     pub ticks: u64,
     /// Periods longer than twice the nominal one.
     pub overruns: u64,
-    /// Deviation of the period from nominal.
+    /// Deviation of the period from nominal (in µs in the JSON).
+    #[serde(serialize_with = "serialize_us")]
     pub period_deviation: HistogramSummary,
-    /// Compute time per tick.
+    /// Compute time per tick (in µs in the JSON).
+    #[serde(serialize_with = "serialize_us")]
     pub compute: HistogramSummary,
 }
 
@@ -189,13 +181,13 @@ mod tests {
         for v in 1..=1000u64 {
             h.record(v * 50); // 0.05 .. 50 µs
         }
-        let s = h.summary();
+        let s = h.summary().us();
         assert_eq!(s.count, 1000);
         assert!((s.p50_us - 25.0).abs() <= 1.0, "{s:?}");
         assert!((s.p99_us - 49.5).abs() <= 1.0, "{s:?}");
         assert_eq!(s.max_us, 50.0);
         h.record(10_000_000);
-        assert_eq!(h.summary().max_us, 10_000.0);
+        assert_eq!(h.summary().us().max_us, 10_000.0);
         h.reset();
         assert_eq!(h.summary().count, 0);
     }
@@ -211,7 +203,7 @@ mod tests {
         assert_eq!(sum.ticks, 4);
         assert_eq!(sum.overruns, 1);
         assert_eq!(sum.period_deviation.count, 3);
-        assert_eq!(sum.period_deviation.max_us, 1500.0);
-        assert!((sum.period_deviation.p50_us - 10.0).abs() <= 1.0);
+        assert_eq!(sum.period_deviation.us().max_us, 1500.0);
+        assert!((sum.period_deviation.us().p50_us - 10.0).abs() <= 1.0);
     }
 }

@@ -54,6 +54,54 @@ pub struct HistogramSummary {
     pub mean_ns: f64,
 }
 
+impl HistogramSummary {
+    /// The same summary in microseconds, for reports and status lines that speak µs.
+    pub fn us(&self) -> SummaryUs {
+        let us = |ns: i64| ns as f64 * 1e-3;
+        SummaryUs {
+            count: self.count,
+            min_us: us(self.min_ns),
+            p50_us: us(self.p50_ns),
+            p90_us: us(self.p90_ns),
+            p99_us: us(self.p99_ns),
+            p999_us: us(self.p999_ns),
+            max_us: us(self.max_ns),
+            mean_us: self.mean_ns * 1e-3,
+        }
+    }
+}
+
+/// A [`HistogramSummary`] in microseconds: the units of the master's end-of-run summary
+/// (`rtt.p50_us`, `loop_timing.period_deviation.p99_us`, …), which the lab's reports read.
+/// A view, not a second statistic: it comes only from [`HistogramSummary::us`].
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct SummaryUs {
+    /// Number of samples.
+    pub count: u64,
+    /// Smallest sample, µs.
+    pub min_us: f64,
+    /// Median, µs.
+    pub p50_us: f64,
+    /// 90th percentile, µs.
+    pub p90_us: f64,
+    /// 99th percentile, µs.
+    pub p99_us: f64,
+    /// 99.9th percentile, µs.
+    pub p999_us: f64,
+    /// Largest sample, µs.
+    pub max_us: f64,
+    /// Mean, µs.
+    pub mean_us: f64,
+}
+
+/// Serialises a [`HistogramSummary`] as its [`SummaryUs`] (`#[serde(serialize_with = …)]`).
+pub fn serialize_us<S: serde::Serializer>(
+    h: &HistogramSummary,
+    serializer: S,
+) -> Result<S::Ok, S::Error> {
+    h.us().serialize(serializer)
+}
+
 /// Summarises an unsigned histogram.
 pub fn summarize(h: &Histogram<u64>) -> HistogramSummary {
     if h.is_empty() {
@@ -531,55 +579,11 @@ impl LinkStats {
             ms(s.state_age.p99_ns),
         )
     }
-
-    /// Logs [`LinkStats::status_line`] at info level.
-    pub fn log_status(&self) {
-        tracing::info!(target: "teleop::link", "{}", self.status_line());
-    }
-}
-
-/// Says when the next periodic status line is due (time passed in, no clock inside).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct StatusTimer {
-    period_ns: u64,
-    next_ns: Option<u64>,
-}
-
-impl StatusTimer {
-    /// A timer firing every `period_ns`, first at the first call of [`StatusTimer::due`].
-    pub fn new(period_ns: u64) -> StatusTimer {
-        StatusTimer {
-            period_ns: period_ns.max(1),
-            next_ns: None,
-        }
-    }
-
-    /// True once per period; call it with the current time.
-    pub fn due(&mut self, now_ns: u64) -> bool {
-        match self.next_ns {
-            Some(next) if now_ns < next => false,
-            _ => {
-                self.next_ns = Some(now_ns.saturating_add(self.period_ns));
-                true
-            }
-        }
-    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn status_timer_fires_once_per_period() {
-        let mut t = StatusTimer::new(1_000);
-        assert!(t.due(5));
-        assert!(!t.due(500));
-        assert!(!t.due(1_004));
-        assert!(t.due(1_005));
-        assert!(!t.due(1_006));
-        assert!(t.due(10_000));
-    }
 
     #[test]
     fn sequence_gaps_give_loss_and_reordering() {

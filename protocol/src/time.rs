@@ -6,7 +6,7 @@
 //! the time into `step`.
 
 use std::sync::OnceLock;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 fn epoch() -> Instant {
     static EPOCH: OnceLock<Instant> = OnceLock::new();
@@ -19,6 +19,28 @@ fn epoch() -> Instant {
 #[inline]
 pub fn monotonic_ns() -> u64 {
     u64::try_from(epoch().elapsed().as_nanos()).unwrap_or(u64::MAX)
+}
+
+/// Sleeps until `deadline_ns` of `clock`: an OS sleep for all but the last `spin_ns`, then a
+/// spin.
+///
+/// Why both: an OS sleep alone wakes up to a timer slack late, a spin alone burns a core for
+/// the whole period. The real-time loops of both programs (the master's haptic loop, the
+/// slave's control loop) wake this way; the clock is passed in so that a loop on a virtual
+/// clock sleeps on the same one. A sleep that returns early sleeps again.
+pub fn sleep_until(deadline_ns: u64, spin_ns: u64, clock: fn() -> u64) {
+    loop {
+        let now = clock();
+        if now >= deadline_ns {
+            return;
+        }
+        let left = deadline_ns - now;
+        if left > spin_ns {
+            std::thread::sleep(Duration::from_nanos(left - spin_ns));
+        } else {
+            std::hint::spin_loop();
+        }
+    }
 }
 
 #[cfg(test)]

@@ -27,6 +27,7 @@ use teleop_master::stats::LoopSummary;
 use teleop_master::status::StatusReporter;
 use teleop_protocol::common::ControlMode;
 use teleop_protocol::link::HandshakeError;
+use teleop_protocol::stats::{serialize_us, HistogramSummary};
 use teleop_protocol::time::monotonic_ns;
 
 use super::{load_config, Failure, LinkArgs};
@@ -88,12 +89,16 @@ struct RunSummary {
     commands_sent: u64,
     states_received: u64,
     states_lost: u64,
-    rtt: teleop_master::stats::HistogramSummary,
-    network_rtt: teleop_master::stats::HistogramSummary,
+    #[serde(serialize_with = "serialize_us")]
+    rtt: HistogramSummary,
+    #[serde(serialize_with = "serialize_us")]
+    network_rtt: HistogramSummary,
     /// Age of the command the slave acted on, per state (through the clock offset).
-    command_age: teleop_master::stats::HistogramSummary,
+    #[serde(serialize_with = "serialize_us")]
+    command_age: HistogramSummary,
     /// Age of the state each force was rendered from (through the clock offset).
-    state_age: teleop_master::stats::HistogramSummary,
+    #[serde(serialize_with = "serialize_us")]
+    state_age: HistogramSummary,
     /// Slave clock minus master clock, ns (NTP minimum-delay estimate).
     clock_offset_ns: Option<i64>,
     totals: teleop_master::servo::TotalsSummary,
@@ -379,20 +384,20 @@ pub(crate) fn run(args: RunArgs) -> Result<(), Failure> {
          slave tracking error max {:.1} mm rms {:.1} mm, max force {:.2} N, engage epochs {}",
         summary.seconds,
         l.ticks,
-        l.period_deviation.p50_us,
-        l.period_deviation.p99_us,
-        l.period_deviation.max_us,
-        l.compute.p50_us,
-        l.compute.p99_us,
+        l.period_deviation.us().p50_us,
+        l.period_deviation.us().p99_us,
+        l.period_deviation.us().max_us,
+        l.compute.us().p50_us,
+        l.compute.us().p99_us,
         summary.commands_sent,
         summary.states_received,
         summary.states_lost,
-        summary.rtt.p50_us / 1e3,
-        summary.rtt.p99_us / 1e3,
-        summary.command_age.p50_us / 1e3,
-        summary.command_age.p99_us / 1e3,
-        summary.state_age.p50_us / 1e3,
-        summary.state_age.p99_us / 1e3,
+        summary.rtt.us().p50_us / 1e3,
+        summary.rtt.us().p99_us / 1e3,
+        summary.command_age.us().p50_us / 1e3,
+        summary.command_age.us().p99_us / 1e3,
+        summary.state_age.us().p50_us / 1e3,
+        summary.state_age.us().p99_us / 1e3,
         summary.totals.max_tracking_error_m * 1e3,
         summary.totals.rms_tracking_error_m * 1e3,
         summary.totals.max_force_n,

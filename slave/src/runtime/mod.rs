@@ -18,9 +18,8 @@ pub use period::{PeriodHistogram, PeriodSummary};
 
 use std::sync::atomic::Ordering;
 use std::thread::Thread;
-use std::time::Duration;
 
-use teleop_protocol::time::monotonic_ns;
+use teleop_protocol::time::{monotonic_ns, sleep_until};
 use teleop_protocol::{SlaveMode, State};
 use teleop_record::messages::{CommandRecord, SlaveTickRecord, StateRecord};
 
@@ -50,22 +49,6 @@ impl Default for LoopConfig {
             rest_speed_rad_s: 0.02,
             spin_us: 150,
             realtime: false,
-        }
-    }
-}
-
-/// Sleeps until `deadline_ns` (monotonic): an OS sleep for most of it, then a short spin.
-fn sleep_until(deadline_ns: u64, spin_ns: u64) {
-    loop {
-        let now = monotonic_ns();
-        if now >= deadline_ns {
-            return;
-        }
-        let left = deadline_ns - now;
-        if left > spin_ns {
-            std::thread::sleep(Duration::from_nanos(left - spin_ns));
-        } else {
-            std::hint::spin_loop();
         }
     }
 }
@@ -148,7 +131,7 @@ pub fn run_control_loop<A: Arm>(
     let mut ticks = 0u64;
     let stop_timeout_ns = (config.stop_timeout_s * 1e9) as u64;
     let came_to_rest = loop {
-        sleep_until(next, spin_ns);
+        sleep_until(next, spin_ns, monotonic_ns);
         let now = monotonic_ns();
         // Deadlines stay on the nominal grid; the measured period only feeds the histogram.
         let measured_ns = now - last_wake;
