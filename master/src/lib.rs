@@ -5,7 +5,6 @@
 
 pub mod alignment;
 pub mod bench;
-pub mod clock_sync;
 pub mod config;
 pub mod control;
 pub mod device;
@@ -13,5 +12,4 @@ pub mod haptic_loop;
 pub mod net;
 pub mod recording;
 pub mod servo;
-pub mod stats;
 pub mod status;

@@ -33,9 +33,10 @@ use teleop_protocol::slave_to_master::{State, Welcome};
 use teleop_protocol::time::monotonic_ns;
 use teleop_protocol::{SessionId, SessionTag};
 
-use crate::clock_sync::{ClockOffset, Exchange};
 use crate::servo::ServoShared;
-use crate::stats::AtomicHistogram;
+use teleop_protocol::stats::atomic::AtomicHistogram;
+use teleop_protocol::stats::clock_offset::ClockOffset;
+use teleop_protocol::stats::Exchange;
 
 /// Configuration of the network side.
 #[derive(Debug, Clone, PartialEq)]
@@ -131,10 +132,10 @@ impl NetStats {
             let hold = r.msg.slave_sent_ns.saturating_sub(r.msg.slave_recv_ns);
             self.network_rtt.record(rtt.saturating_sub(hold));
             let exchange = Exchange {
-                t1_master_sent_ns: echo,
-                t2_slave_recv_ns: r.msg.slave_recv_ns,
-                t3_slave_sent_ns: r.msg.slave_sent_ns,
-                t4_master_recv_ns: r.recv_ns,
+                sent_ns: echo,
+                peer_recv_ns: r.msg.slave_recv_ns,
+                peer_sent_ns: r.msg.slave_sent_ns,
+                recv_ns: r.recv_ns,
             };
             // The age says something about the link only while the slave is engaged (a
             // holding one echoes the last command it saw on purpose) and the master is still

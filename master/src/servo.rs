@@ -16,12 +16,12 @@ use teleop_protocol::link::Received;
 use teleop_protocol::mailbox::Mailbox;
 use teleop_protocol::master_to_slave::Command;
 use teleop_protocol::slave_to_master::State;
+use teleop_protocol::stats::atomic::{AtomicHistogram, LoopStats};
+use teleop_protocol::stats::clock_offset::ClockOffset;
 
 use crate::alignment::AlignmentSummary;
-use crate::clock_sync::ClockOffset;
 use crate::control::{ControlInput, ControlOutput, Controller, Telemetry};
 use crate::device::{DeviceSample, ForceCommand, ServoCallback};
-use crate::stats::{AtomicHistogram, LoopStats};
 
 /// What the servo shares with the network side and the status line.
 #[derive(Debug)]

@@ -23,10 +23,10 @@ use teleop_master::haptic_loop;
 use teleop_master::net::{self, NetConfig, NetError, NetStats};
 use teleop_master::recording::TickRecorder;
 use teleop_master::servo::{HapticServo, ServoShared};
-use teleop_master::stats::LoopSummary;
 use teleop_master::status::StatusReporter;
 use teleop_protocol::common::ControlMode;
 use teleop_protocol::link::HandshakeError;
+use teleop_protocol::stats::atomic::LoopSummary;
 use teleop_protocol::stats::{serialize_us, HistogramSummary};
 use teleop_protocol::time::monotonic_ns;
 

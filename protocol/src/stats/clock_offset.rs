@@ -19,9 +19,12 @@
 //! With θ, the master measures what the slave cannot: the age of the command the slave acted
 //! on (`t3 − θ − t1`, one-way delay plus the slave's hold) and the age of the state each force
 //! is rendered from (`now − (t3 − θ)`). One writer (the zenoh subscriber callback), any number
-//! of readers, atomics only.
+//! of readers, atomics only: unlike [`LinkStats`](super::LinkStats)'s filter, which one
+//! owner updates, this one is read by the haptic tick while the network side writes it.
 
 use std::sync::atomic::{AtomicI64, AtomicU64, Ordering};
+
+use super::Exchange;
 
 /// Exchanges per window of the minimum-delay filter (one per state: at the slave's default
 /// 500 Hz, half a second).
@@ -58,42 +61,11 @@ impl Default for ClockOffset {
     }
 }
 
-/// One exchange's timestamps: `t1` and `t4` on the master's clock, `t2` and `t3` on the
-/// slave's.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Exchange {
-    /// The command left the master, ns.
-    pub t1_master_sent_ns: u64,
-    /// It reached the slave, ns.
-    pub t2_slave_recv_ns: u64,
-    /// The state answering it left the slave, ns.
-    pub t3_slave_sent_ns: u64,
-    /// The state reached the master, ns.
-    pub t4_master_recv_ns: u64,
-}
-
-impl Exchange {
-    /// Round trip without the slave's hold, ns; `None` when the timestamps are inconsistent
-    /// (negative hold or round trip: clocks stepped, or a corrupt state).
-    pub fn network_rtt_ns(&self) -> Option<u64> {
-        let rtt = self.t4_master_recv_ns.checked_sub(self.t1_master_sent_ns)?;
-        let hold = self.t3_slave_sent_ns.checked_sub(self.t2_slave_recv_ns)?;
-        rtt.checked_sub(hold)
-    }
-
-    /// NTP's offset estimate, slave minus master, ns.
-    pub fn offset_ns(&self) -> i64 {
-        let a = self.t2_slave_recv_ns as i128 - self.t1_master_sent_ns as i128;
-        let b = self.t3_slave_sent_ns as i128 - self.t4_master_recv_ns as i128;
-        ((a + b) / 2) as i64
-    }
-}
-
 impl ClockOffset {
     /// Feeds one exchange (single writer). Inconsistent exchanges are ignored; returns
     /// whether it was used.
     pub fn observe(&self, ex: &Exchange) -> bool {
-        let Some(delay) = ex.network_rtt_ns() else {
+        let Some(delay) = ex.checked_network_rtt_ns() else {
             return false;
         };
         let r = Ordering::Relaxed;
@@ -141,10 +113,10 @@ mod tests {
     fn ex(t1: u64, forward: u64, hold: u64, backward: u64, offset: i64) -> Exchange {
         let t2 = (t1 + forward) as i64 + offset;
         Exchange {
-            t1_master_sent_ns: t1,
-            t2_slave_recv_ns: t2 as u64,
-            t3_slave_sent_ns: (t2 + hold as i64) as u64,
-            t4_master_recv_ns: t1 + forward + hold + backward,
+            sent_ns: t1,
+            peer_recv_ns: t2 as u64,
+            peer_sent_ns: (t2 + hold as i64) as u64,
+            recv_ns: t1 + forward + hold + backward,
         }
     }
 
@@ -187,10 +159,10 @@ mod tests {
     fn inconsistent_exchanges_are_ignored() {
         let c = ClockOffset::default();
         let bad = Exchange {
-            t1_master_sent_ns: 10,
-            t2_slave_recv_ns: 100,
-            t3_slave_sent_ns: 50,
-            t4_master_recv_ns: 20,
+            sent_ns: 10,
+            peer_recv_ns: 100,
+            peer_sent_ns: 50,
+            recv_ns: 20,
         };
         assert!(!c.observe(&bad));
         assert_eq!(c.offset_ns(), None);

@@ -1,11 +1,11 @@
-//! Lock-free histograms for the real-time paths: the haptic tick records into fixed arrays
-//! of atomic counters (no allocation, no lock), and any other thread reads percentiles, as
-//! the workspace's one [`HistogramSummary`].
+//! Lock-free histograms for the real-time paths: a 1 kHz tick records into fixed arrays of
+//! atomic counters (no allocation, no lock), and any other thread reads percentiles, as the
+//! workspace's one [`HistogramSummary`]. Why not HDR histograms here: recording into one
+//! needs `&mut`, so a reader on another thread would need a lock the tick could wait on.
 
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 
-use teleop_protocol::stats::serialize_us;
-use teleop_protocol::stats::HistogramSummary;
+use super::{serialize_us, HistogramSummary};
 
 /// A fixed-resolution histogram of durations, written by one thread, read by any.
 #[derive(Debug)]
@@ -102,7 +102,7 @@ impl AtomicHistogram {
     }
 }
 
-/// Timing of the haptic loop: how far each period was from nominal, and how long each tick
+/// Timing of a real-time loop (the master's haptic loop): how far each period was from nominal, and how long each tick
 /// computed.
 #[derive(Debug)]
 pub struct LoopStats {

@@ -19,6 +19,15 @@
 //!
 //! Everything goes into HDR histograms (nanoseconds, 3 significant digits, up to 60 s) and is
 //! summarised as p50/p90/p99/p99.9/max, as JSON or as one status line.
+//!
+//! This module is the one link-statistics stack of the workspace. [`LinkStats`] is owned by
+//! one task (the probe benchmark); what a real-time thread writes while others read lives in
+//! the lock-free submodules: [`atomic`] (bucketed histograms and loop timing, written by a
+//! 1 kHz tick) and [`clock_offset`] (the offset estimate the network side writes and the
+//! haptic tick reads). All of them summarise into one [`HistogramSummary`].
+
+pub mod atomic;
+pub mod clock_offset;
 
 use crate::{ProbeReply, State};
 use hdrhistogram::Histogram;
@@ -323,6 +332,14 @@ impl Exchange {
     /// `(t4 − t1) − (t3 − t2)`.
     pub fn network_rtt_ns(&self) -> i64 {
         self.rtt_ns() - self.peer_hold_ns()
+    }
+
+    /// `(t4 − t1) − (t3 − t2)`, or `None` when the timestamps are inconsistent (a negative
+    /// hold or round trip: a clock stepped, or a corrupt message).
+    pub fn checked_network_rtt_ns(&self) -> Option<u64> {
+        let rtt = self.recv_ns.checked_sub(self.sent_ns)?;
+        let hold = self.peer_sent_ns.checked_sub(self.peer_recv_ns)?;
+        rtt.checked_sub(hold)
     }
 
     /// θ = `((t2 − t1) + (t3 − t4)) / 2`: peer clock minus our clock.
