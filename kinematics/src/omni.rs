@@ -10,6 +10,8 @@ use core::f64::consts::FRAC_PI_2;
 
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion};
 
+pub mod geometry;
+
 use crate::dh::{DhChain, DhJoint};
 use crate::error::{check_finite, KinematicsError};
 

@@ -8,11 +8,11 @@ use common::{sample, state, HOME_Q, MS};
 use nalgebra::{Point3, Vector3};
 use teleop_kinematics::frames::baxter_to_omni_vector;
 use teleop_kinematics::mapping::WorkspaceMapping;
+use teleop_kinematics::omni::geometry::wrist_position_device_m;
 use teleop_master::control::{
     device_stiffness_per_k_f, ControlConfig, ControlEvent, ControlInput, ControlOutput, Controller,
     DampingSchedule, DesiredVariant, Engagement,
 };
-use teleop_master::device::omni_geometry::wrist_position_device_m;
 use teleop_master::device::DeviceSample;
 use teleop_protocol::common::SlaveMode;
 use teleop_protocol::slave_to_master::State;

@@ -6,11 +6,11 @@ mod common;
 use approx::assert_relative_eq;
 use common::MS;
 use nalgebra::Vector3;
-use teleop_kinematics::omni::{omni_chain, raw_to_dh, OmniCalibration};
-use teleop_master::control::{ControlConfig, ControlInput, Controller};
-use teleop_master::device::omni_geometry::{
+use teleop_kinematics::omni::geometry::{
     wrist_ik_device, wrist_position_device_m, POSITION_LIMITS_RAD,
 };
+use teleop_kinematics::omni::{omni_chain, raw_to_dh, OmniCalibration};
+use teleop_master::control::{ControlConfig, ControlInput, Controller};
 use teleop_master::device::sim::buttons::ButtonScript;
 use teleop_master::device::sim::hand::HandParams;
 use teleop_master::device::sim::script::{Motion, Script, SCRIPT_NAMES};

@@ -276,7 +276,7 @@ fn operator_csv(path: &std::path::Path, seconds: f64) {
 /// [`operator_csv`] with its own release and press times.
 fn operator_csv_with(path: &std::path::Path, seconds: f64, release_s: f64, press_s: f64) {
     use std::fmt::Write as _;
-    let c = teleop_master::device::omni_geometry::wrist_position_device_m(
+    let c = teleop_kinematics::omni::geometry::wrist_position_device_m(
         &teleop_master::device::sim::script::DEFAULT_CENTER_Q_RAD,
     );
     let mut out = String::from("t_s,x_m,y_m,z_m,button1,button2\n");

@@ -8,7 +8,6 @@
 //! model), [`replay`] (a recording played back verbatim) and [`openhaptics`] (a real Omni).
 
 mod haptic_device;
-pub mod omni_geometry;
 pub mod openhaptics;
 pub mod recording;
 pub mod replay;

@@ -9,11 +9,12 @@
 use nalgebra::{Point3, Vector3};
 use teleop_kinematics::omni::OmniCalibration;
 
-use super::omni_geometry::{dh_to_raw, wrist_ik_device};
 use super::recording::{Recording, RecordingKind};
 use super::{
     check_force, DeviceButtons, DeviceError, DeviceInfo, DeviceSample, ForceCommand, HapticDevice,
 };
+use teleop_kinematics::omni::dh_to_raw;
+use teleop_kinematics::omni::geometry::wrist_ik_device;
 
 const NAME: &str = "replay";
 

@@ -16,14 +16,14 @@ pub mod script;
 
 use nalgebra::{Point3, Vector3};
 use rand_chacha::rand_core::{RngCore, SeedableRng};
-use teleop_kinematics::omni::OmniCalibration;
+use teleop_kinematics::omni::geometry::{
+    wrist_ik_device, wrist_position_device_m, GIMBAL_LIMITS_RAD,
+};
+use teleop_kinematics::omni::{dh_to_raw, OmniCalibration};
 
 use self::buttons::ButtonScript;
 use self::hand::{HandParams, HandState};
 use self::script::{Script, ScriptError, StylusTarget};
-use super::omni_geometry::{
-    dh_to_raw, wrist_ik_device, wrist_position_device_m, GIMBAL_LIMITS_RAD,
-};
 use super::{
     check_force, DeviceButtons, DeviceError, DeviceInfo, DeviceSample, ForceCommand, HapticDevice,
 };

@@ -13,8 +13,8 @@
 use nalgebra::{Point3, Vector3};
 
 use super::buttons::ButtonScript;
-use crate::device::omni_geometry::wrist_position_device_m;
 use crate::device::recording::{Recording, RecordingKind};
+use teleop_kinematics::omni::geometry::wrist_position_device_m;
 use teleop_kinematics::omni::{raw_to_dh, OmniCalibration, OmniRawAngles};
 
 /// DH angles of the default workspace centre (q1, q2, q3): upper arm raised 0.7 rad, forearm

@@ -12,11 +12,15 @@
 //!
 //! (standard DH with the rows of Table I: α1 = π/2, a2 = L1, α3 = −π/2, d4 = −L2), in the
 //! DH frame 0. The `_device` variants work in the OpenHaptics device axes (x right, y up,
-//! z toward the operator), the frame of the kinematics crate's `omni_chain()` FK and of the
-//! forces written to a device.
+//! z toward the operator), the frame of [`omni_chain`](super::omni_chain)'s FK and of the
+//! forces written to a device. It lives next to the Omni model because it is the same
+//! Table I, and pure math like the rest of it: the master's simulated operator and replay
+//! device use it, and so may any other crate without depending on the master.
 
 use nalgebra::Point3;
-use teleop_kinematics::omni::{dh_to_device, OmniCalibration, OmniRawAngles};
+
+use super::dh_to_device;
+use crate::math;
 
 /// Omni link lengths L1 = L2, m (Table I).
 pub const OMNI_LINK_M: f64 = 0.13335;
@@ -40,9 +44,9 @@ const DEG: f64 = core::f64::consts::PI / 180.0;
 /// Wrist-centre position for DH angles `q1..q3`, m, in the DH base frame.
 pub fn wrist_position_m(q_rad: &[f64; 3]) -> Point3<f64> {
     let [q1, q2, q3] = *q_rad;
-    let r = OMNI_LINK_M * q2.cos() + OMNI_LINK_M * (q2 + q3).sin();
-    let h = OMNI_LINK_M * q2.sin() - OMNI_LINK_M * (q2 + q3).cos();
-    Point3::new(r * q1.cos(), r * q1.sin(), h)
+    let r = OMNI_LINK_M * math::cos(q2) + OMNI_LINK_M * math::sin(q2 + q3);
+    let h = OMNI_LINK_M * math::sin(q2) - OMNI_LINK_M * math::cos(q2 + q3);
+    Point3::new(r * math::cos(q1), r * math::sin(q1), h)
 }
 
 /// Result of the position inverse kinematics.
@@ -64,13 +68,17 @@ pub struct PositionIk {
 pub fn wrist_ik(p_m: &Point3<f64>) -> PositionIk {
     use core::f64::consts::{FRAC_PI_2, PI};
     let (l1, l2) = (OMNI_LINK_M, OMNI_LINK_M);
-    let rho = (p_m.x * p_m.x + p_m.y * p_m.y).sqrt();
+    let rho = math::sqrt(p_m.x * p_m.x + p_m.y * p_m.y);
     let h = p_m.z;
     let d2 = rho * rho + h * h;
     let cos_beta_raw = (d2 - l1 * l1 - l2 * l2) / (2.0 * l1 * l2);
     let out_of_reach = !(-1.0..=1.0).contains(&cos_beta_raw);
-    let acos_beta = cos_beta_raw.clamp(-1.0, 1.0).acos();
-    let q1_front = if rho > 1e-12 { p_m.y.atan2(p_m.x) } else { 0.0 };
+    let acos_beta = math::acos(cos_beta_raw.clamp(-1.0, 1.0));
+    let q1_front = if rho > 1e-12 {
+        math::atan2(p_m.y, p_m.x)
+    } else {
+        0.0
+    };
     let wrap = |a: f64| {
         let mut a = a % (2.0 * PI);
         if a > PI {
@@ -86,7 +94,9 @@ pub fn wrist_ik(p_m: &Point3<f64>) -> PositionIk {
     for (q1, r) in [(q1_front, rho), (wrap(q1_front + PI), -rho)] {
         for beta in [-acos_beta, acos_beta] {
             let q3 = wrap(FRAC_PI_2 + beta);
-            let q2 = wrap(h.atan2(r) - (l2 * beta.sin()).atan2(l1 + l2 * beta.cos()));
+            let q2 = wrap(
+                math::atan2(h, r) - math::atan2(l2 * math::sin(beta), l1 + l2 * math::cos(beta)),
+            );
             let q = [q1, q2, q3];
             let inside = q
                 .iter()
@@ -122,10 +132,4 @@ pub fn wrist_position_device_m(q_rad: &[f64; 3]) -> Point3<f64> {
 /// [`wrist_ik`] for a position in the device axes, m.
 pub fn wrist_ik_device(p_device_m: &Point3<f64>) -> PositionIk {
     wrist_ik(&(dh_to_device().inverse() * p_device_m))
-}
-
-/// Inverse of [`teleop_kinematics::omni::raw_to_dh`]: the raw angles a device with
-/// calibration `cal` reports when its DH angles are `q_dh_rad`.
-pub fn dh_to_raw(q_dh_rad: &[f64; 6], cal: &OmniCalibration) -> OmniRawAngles {
-    teleop_kinematics::omni::dh_to_raw(q_dh_rad, cal)
 }
