@@ -93,7 +93,7 @@ pub struct MasterRecording {
 
 impl MasterRecording {
     /// Creates `path`, declares the channels and starts the writer and the link sampler.
-    /// Returns the recording and the channels to hand to [`RecordingServo`].
+    /// Returns the recording and the channels to hand to [`TickRecorder::new`].
     pub fn start(
         path: &Path,
         info: &SessionInfo,

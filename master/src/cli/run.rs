@@ -18,10 +18,12 @@ use teleop_master::device::recording::Recording;
 use teleop_master::device::replay::ReplayDevice;
 use teleop_master::device::sim::script::Script;
 use teleop_master::device::sim::SimDevice;
-use teleop_master::device::HapticDevice;
+use teleop_master::device::{DeviceError, HapticDevice};
 use teleop_master::haptic_loop;
 use teleop_master::net::{self, NetConfig, NetError, NetStats};
-use teleop_master::recording::TickRecorder;
+use teleop_master::recording::{
+    MasterChannels, MasterRecording, RecordingReport, SessionInfo, TickRecorder,
+};
 use teleop_master::servo::{HapticServo, ServoShared};
 use teleop_master::status::StatusReporter;
 use teleop_protocol::common::ControlMode;
@@ -103,7 +105,7 @@ struct RunSummary {
     clock_offset_ns: Option<i64>,
     totals: teleop_master::servo::TotalsSummary,
     final_engage_epoch: u32,
-    recording: Option<teleop_master::recording::RecordingReport>,
+    recording: Option<RecordingReport>,
 }
 
 fn parse_clutch(s: &str) -> Result<(f64, f64), Failure> {
@@ -184,6 +186,49 @@ fn net_failure(e: NetError) -> Failure {
 }
 
 pub(crate) fn run(args: RunArgs) -> Result<(), Failure> {
+    let cfg = configure(&args)?;
+    let device = build_device(&args, &cfg)?;
+    let controller = build_controller(&args, &cfg, device.as_ref())?;
+    let stop = stop_on_signals()?;
+    let shared = ServoShared::new(cfg.haptic_loop.period_ns);
+    // A simulated operator's script starts when the slave is there.
+    let Some(net) = Network::start(&args, &cfg, &shared)?.wait_for_handshake(
+        &shared,
+        &stop,
+        args.connect_timeout,
+    )?
+    else {
+        return Ok(());
+    };
+    let (recording, channels) = start_recording(&args, &cfg, &controller, &net.stats)?;
+    let session = run_session(
+        &args, &cfg, device, controller, &shared, channels, &net, &stop,
+    )?;
+    say_goodbye(&shared);
+    let net_stats = Arc::clone(&net.stats);
+    let net_result = net.stop();
+    let recording = recording.map(|r| r.finish_report());
+    if let Some(r) = &recording {
+        println!("{r}");
+    }
+    let summary = summarize(session.ended, &shared, &net_stats, recording);
+    print_summary(&summary);
+    if let Some(path) = &args.summary_json {
+        let json = serde_json::to_string_pretty(&summary).context("cannot encode the summary")?;
+        std::fs::write(path, json).with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    session
+        .haptic_result
+        .map_err(|e| Failure::new(1, anyhow!(e).context("haptic device")))?;
+    match net_result {
+        Ok(Ok(())) => Ok(()),
+        Ok(Err(e)) => Err(net_failure(e)),
+        Err(_) => Err(Failure::new(1, anyhow!("network thread panicked"))),
+    }
+}
+
+/// The configuration file with the command line's overrides, checked.
+fn configure(args: &RunArgs) -> Result<teleop_master::config::MasterConfig, Failure> {
     let mut cfg = load_config(args.config.as_ref())?;
     cfg.haptic_loop.realtime |= args.realtime;
     if let Some(m) = &args.mode {
@@ -198,7 +243,15 @@ pub(crate) fn run(args: RunArgs) -> Result<(), Failure> {
             return Err(Failure::new(2, anyhow!("--seconds {s} must be positive")));
         }
     }
-    let device = build_device(&args, &cfg)?;
+    Ok(cfg)
+}
+
+/// The controller, within what `device` renders.
+fn build_controller(
+    args: &RunArgs,
+    cfg: &teleop_master::config::MasterConfig,
+    device: &dyn HapticDevice,
+) -> Result<Controller, Failure> {
     let mut controller =
         Controller::new(cfg.control, device.info().max_force_n).map_err(|e| Failure::new(3, e))?;
     if let Some(b) = device.info().max_damping_n_s_per_m {
@@ -212,29 +265,43 @@ pub(crate) fn run(args: RunArgs) -> Result<(), Failure> {
         max_force_n = controller.max_force_n(),
         "starting"
     );
+    Ok(controller)
+}
 
+/// A flag SIGINT and SIGTERM set.
+fn stop_on_signals() -> Result<Arc<AtomicBool>, Failure> {
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(sig, Arc::clone(&stop))
             .context("cannot install the signal handler")?;
     }
-    let shared = ServoShared::new(cfg.haptic_loop.period_ns);
-    let net_stats = Arc::new(NetStats::default());
-    let net_stop = Arc::new(AtomicBool::new(false));
-    let net_cfg = NetConfig {
-        link: args.link.link_config(),
-        robot: cfg.robot.clone(),
-        arm: cfg.arm,
-        command_rate_hz: cfg.command_rate_hz,
-        handshake_timeout: cfg.handshake_timeout,
-    };
-    let net_thread = {
-        let (shared, stats, stop) = (
-            shared.handles(),
-            Arc::clone(&net_stats),
-            Arc::clone(&net_stop),
-        );
-        std::thread::Builder::new()
+    Ok(stop)
+}
+
+/// The network side on its own thread (tokio + zenoh), and what the main thread keeps of it.
+struct Network {
+    thread: std::thread::JoinHandle<Result<(), NetError>>,
+    stats: Arc<NetStats>,
+    stop: Arc<AtomicBool>,
+}
+
+impl Network {
+    fn start(
+        args: &RunArgs,
+        cfg: &teleop_master::config::MasterConfig,
+        shared: &ServoShared,
+    ) -> Result<Network, Failure> {
+        let stats = Arc::new(NetStats::default());
+        let stop = Arc::new(AtomicBool::new(false));
+        let net_cfg = NetConfig {
+            link: args.link.link_config(),
+            robot: cfg.robot.clone(),
+            arm: cfg.arm,
+            command_rate_hz: cfg.command_rate_hz,
+            handshake_timeout: cfg.handshake_timeout,
+        };
+        let (t_shared, t_stats, t_stop) = (shared.handles(), Arc::clone(&stats), Arc::clone(&stop));
+        let thread = std::thread::Builder::new()
             .name("network".into())
             .spawn(move || -> Result<(), NetError> {
                 let rt = tokio::runtime::Builder::new_multi_thread()
@@ -242,65 +309,106 @@ pub(crate) fn run(args: RunArgs) -> Result<(), Failure> {
                     .enable_all()
                     .build()
                     .map_err(|e| NetError::Keys(format!("cannot start tokio: {e}")))?;
-                rt.block_on(net::run(net_cfg, shared, stats, stop))
+                rt.block_on(net::run(net_cfg, t_shared, t_stats, t_stop))
             })
-            .context("cannot start the network thread")?
-    };
-
-    // Wait for the handshake: a simulated operator's script starts when the slave is there.
-    let deadline = monotonic_ns() + (args.connect_timeout * 1e9) as u64;
-    while !shared.peer_ready.load(Ordering::Acquire) {
-        if net_thread.is_finished() {
-            let r = net_thread
-                .join()
-                .map_err(|_| Failure::new(1, anyhow!("network thread panicked")))?;
-            return Err(match r {
-                Err(e) => net_failure(e),
-                Ok(()) => Failure::new(1, anyhow!("network side ended before the handshake")),
-            });
-        }
-        if stop.load(Ordering::Relaxed) {
-            net_stop.store(true, Ordering::Relaxed);
-            let _ = net_thread.join();
-            return Ok(());
-        }
-        if monotonic_ns() > deadline {
-            net_stop.store(true, Ordering::Relaxed);
-            let _ = net_thread.join();
-            return Err(Failure::new(
-                5,
-                anyhow!(
-                    "no slave answered the handshake within {} s",
-                    args.connect_timeout
-                ),
-            ));
-        }
-        std::thread::sleep(Duration::from_millis(10));
+            .context("cannot start the network thread")?;
+        Ok(Network {
+            thread,
+            stats,
+            stop,
+        })
     }
 
-    let haptic_stop = Arc::new(AtomicBool::new(false));
-    let recording = match args.record.as_ref().or(cfg.record.path.as_ref()) {
-        Some(path) => {
-            let info = teleop_master::recording::SessionInfo::for_run(
-                &args.device,
-                &args.script,
-                &cfg,
-                controller.max_force_n(),
-            );
-            let started = teleop_master::recording::MasterRecording::start(
-                path,
-                &info,
-                Arc::clone(&net_stats),
-            )
-            .map_err(|e| Failure::new(2, anyhow!(e).context("--record")))?;
-            Some(started)
+    /// Waits for the handshake: the network side when it is done, `None` when `stop` was set
+    /// first (a clean exit); an error when the network side ended or no slave answered.
+    fn wait_for_handshake(
+        self,
+        shared: &ServoShared,
+        stop: &AtomicBool,
+        connect_timeout_s: f64,
+    ) -> Result<Option<Network>, Failure> {
+        let deadline = monotonic_ns() + (connect_timeout_s * 1e9) as u64;
+        while !shared.peer_ready.load(Ordering::Acquire) {
+            if self.thread.is_finished() {
+                let r = self
+                    .thread
+                    .join()
+                    .map_err(|_| Failure::new(1, anyhow!("network thread panicked")))?;
+                return Err(match r {
+                    Err(e) => net_failure(e),
+                    Ok(()) => Failure::new(1, anyhow!("network side ended before the handshake")),
+                });
+            }
+            if stop.load(Ordering::Relaxed) {
+                let _ = self.stop();
+                return Ok(None);
+            }
+            if monotonic_ns() > deadline {
+                let _ = self.stop();
+                return Err(Failure::new(
+                    5,
+                    anyhow!("no slave answered the handshake within {connect_timeout_s} s"),
+                ));
+            }
+            std::thread::sleep(Duration::from_millis(10));
         }
-        None => None,
+        Ok(Some(self))
+    }
+
+    /// Stops the network side and returns how it ended.
+    fn stop(self) -> std::thread::Result<Result<(), NetError>> {
+        self.stop.store(true, Ordering::Relaxed);
+        self.thread.join()
+    }
+}
+
+/// The recording `--record` or `[record] path` asks for, started, and the channels the
+/// servo's recorder writes into.
+fn start_recording(
+    args: &RunArgs,
+    cfg: &teleop_master::config::MasterConfig,
+    controller: &Controller,
+    net_stats: &Arc<NetStats>,
+) -> Result<(Option<MasterRecording>, Option<MasterChannels>), Failure> {
+    let Some(path) = args.record.as_ref().or(cfg.record.path.as_ref()) else {
+        return Ok((None, None));
     };
-    let (recording, channels) = match recording {
-        Some((r, c)) => (Some(r), Some(c)),
-        None => (None, None),
-    };
+    let info = SessionInfo::for_run(&args.device, &args.script, cfg, controller.max_force_n());
+    let (recording, channels) = MasterRecording::start(path, &info, Arc::clone(net_stats))
+        .map_err(|e| Failure::new(2, anyhow!(e).context("--record")))?;
+    Ok((Some(recording), Some(channels)))
+}
+
+/// How the haptic part of a session ended.
+struct SessionEnd {
+    /// When the haptic thread started, ns.
+    start_ns: u64,
+    /// The controller's engage epoch at the end (0 when the device failed).
+    final_epoch: u32,
+    /// The force-error alignment, measured off the haptic thread.
+    alignment: ForceAlignment,
+}
+
+/// What [`run_session`] returns: how it ended, and the haptic thread's result.
+struct Session {
+    ended: SessionEnd,
+    haptic_result: Result<(), DeviceError>,
+}
+
+/// Runs the haptic thread with its observers, the status line and the stop conditions
+/// (signal, `--seconds`, end of the script, network side gone) until one of them ends it.
+#[allow(clippy::too_many_arguments)]
+fn run_session(
+    args: &RunArgs,
+    cfg: &teleop_master::config::MasterConfig,
+    device: Box<dyn HapticDevice>,
+    controller: Controller,
+    shared: &ServoShared,
+    channels: Option<MasterChannels>,
+    net: &Network,
+    stop: &AtomicBool,
+) -> Result<Session, Failure> {
+    let haptic_stop = Arc::new(AtomicBool::new(false));
     let (mut alignment, probe) = ForceAlignment::new(cfg.control.mapping);
     let observer = (probe, channels.map(TickRecorder::new));
     let servo = HapticServo::with_observer(controller, shared.handles(), monotonic_ns, observer);
@@ -312,20 +420,20 @@ pub(crate) fn run(args: RunArgs) -> Result<(), Failure> {
         monotonic_ns,
     )
     .context("cannot start the haptic thread")?;
-    let start = monotonic_ns();
-    let mut status = StatusReporter::new(shared.handles(), Arc::clone(&net_stats), args.quiet);
+    let start_ns = monotonic_ns();
+    let mut status = StatusReporter::new(shared.handles(), Arc::clone(&net.stats), args.quiet);
     loop {
         std::thread::sleep(Duration::from_millis(250));
         status.poll(monotonic_ns());
         alignment.drain();
-        let elapsed_s = (monotonic_ns() - start) as f64 * 1e-9;
+        let elapsed_s = (monotonic_ns() - start_ns) as f64 * 1e-9;
         if stop.load(Ordering::Relaxed)
             || args.seconds.is_some_and(|s| elapsed_s >= s)
             || haptic.is_finished()
         {
             break;
         }
-        if net_thread.is_finished() {
+        if net.thread.is_finished() {
             break;
         }
     }
@@ -338,8 +446,18 @@ pub(crate) fn run(args: RunArgs) -> Result<(), Failure> {
         Ok((_, servo)) => servo.controller().engage_epoch(),
         Err(_) => 0,
     };
+    Ok(Session {
+        ended: SessionEnd {
+            start_ns,
+            final_epoch,
+            alignment,
+        },
+        haptic_result: haptic_result.map(|_| ()),
+    })
+}
 
-    // Tell the slave the operator has gone (instead of letting its watchdog find out).
+/// Tells the slave the operator has gone (instead of letting its watchdog find out).
+fn say_goodbye(shared: &ServoShared) {
     if let Some(mut last) = shared.command.load() {
         last.seq += 1;
         last.sent_ns = monotonic_ns();
@@ -348,21 +466,24 @@ pub(crate) fn run(args: RunArgs) -> Result<(), Failure> {
         shared.command.store(last);
         std::thread::sleep(Duration::from_millis(50));
     }
-    net_stop.store(true, Ordering::Relaxed);
-    let net_result = net_thread.join();
-    let recording = recording.map(|r| r.finish_report());
+}
+
+/// The end-of-run summary.
+fn summarize(
+    ended: SessionEnd,
+    shared: &ServoShared,
+    net_stats: &NetStats,
+    recording: Option<RecordingReport>,
+) -> RunSummary {
+    let mut alignment = ended.alignment;
     if alignment.dropped() > 0 {
         tracing::warn!(
             dropped = alignment.dropped(),
             "the force-alignment queue overflowed; its angle misses those ticks"
         );
     }
-    if let Some(r) = &recording {
-        println!("{r}");
-    }
-
-    let summary = RunSummary {
-        seconds: (monotonic_ns() - start) as f64 * 1e-9,
+    RunSummary {
+        seconds: (monotonic_ns() - ended.start_ns) as f64 * 1e-9,
         loop_timing: shared.loop_stats.summary(),
         commands_sent: net_stats.commands_sent.load(Ordering::Relaxed),
         states_received: net_stats.states_received.load(Ordering::Relaxed),
@@ -373,9 +494,13 @@ pub(crate) fn run(args: RunArgs) -> Result<(), Failure> {
         state_age: shared.state_age.summary(),
         clock_offset_ns: shared.clock_offset.offset_ns(),
         totals: shared.totals.summary(alignment.summary()),
-        final_engage_epoch: final_epoch,
+        final_engage_epoch: ended.final_epoch,
         recording,
-    };
+    }
+}
+
+/// The summary's lines on stdout.
+fn print_summary(summary: &RunSummary) {
     let l = &summary.loop_timing;
     println!(
         "ran {:.1} s: {} ticks, period deviation p50 {:.0} us p99 {:.0} us max {:.0} us, tick compute p50 {:.1} us p99 {:.1} us\n\
@@ -403,14 +528,4 @@ pub(crate) fn run(args: RunArgs) -> Result<(), Failure> {
         summary.totals.max_force_n,
         summary.final_engage_epoch,
     );
-    if let Some(path) = &args.summary_json {
-        let json = serde_json::to_string_pretty(&summary).context("cannot encode the summary")?;
-        std::fs::write(path, json).with_context(|| format!("cannot write {}", path.display()))?;
-    }
-    haptic_result.map_err(|e| Failure::new(1, anyhow!(e).context("haptic device")))?;
-    match net_result {
-        Ok(Ok(())) => Ok(()),
-        Ok(Err(e)) => Err(net_failure(e)),
-        Err(_) => Err(Failure::new(1, anyhow!("network thread panicked"))),
-    }
 }
