@@ -201,9 +201,13 @@ pub(crate) fn run(args: RunArgs) -> Result<(), Failure> {
         return Ok(());
     };
     let (recording, channels) = start_recording(&args, &cfg, &controller, &net.stats)?;
-    let session = run_session(
-        &args, &cfg, device, controller, &shared, channels, &net, &stop,
-    )?;
+    let around = Around {
+        args: &args,
+        shared: &shared,
+        net: &net,
+        stop: &stop,
+    };
+    let session = run_session(&around, &cfg, device, controller, channels)?;
     say_goodbye(&shared);
     let net_stats = Arc::clone(&net.stats);
     let net_result = net.stop();
@@ -395,19 +399,30 @@ struct Session {
     haptic_result: Result<(), DeviceError>,
 }
 
+/// What a session runs among: the command line, the servo's shared state, the network side
+/// and the stop flag.
+struct Around<'a> {
+    args: &'a RunArgs,
+    shared: &'a ServoShared,
+    net: &'a Network,
+    stop: &'a AtomicBool,
+}
+
 /// Runs the haptic thread with its observers, the status line and the stop conditions
 /// (signal, `--seconds`, end of the script, network side gone) until one of them ends it.
-#[allow(clippy::too_many_arguments)]
 fn run_session(
-    args: &RunArgs,
+    around: &Around<'_>,
     cfg: &teleop_master::config::MasterConfig,
     device: Box<dyn HapticDevice>,
     controller: Controller,
-    shared: &ServoShared,
     channels: Option<MasterChannels>,
-    net: &Network,
-    stop: &AtomicBool,
 ) -> Result<Session, Failure> {
+    let Around {
+        args,
+        shared,
+        net,
+        stop,
+    } = *around;
     let haptic_stop = Arc::new(AtomicBool::new(false));
     let (mut alignment, probe) = ForceAlignment::new(cfg.control.mapping);
     let observer = (probe, channels.map(TickRecorder::new));
