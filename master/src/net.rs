@@ -242,8 +242,14 @@ pub struct Grant {
     pub tag: SessionTag,
 }
 
+/// The longest one handshake call may wait for its welcome (the first waits
+/// `handshake_timeout`; each unanswered one doubles it up to this).
+const HANDSHAKE_TIMEOUT_MAX: Duration = Duration::from_secs(8);
+
 /// Handshakes until accepted (retrying while the slave does not answer or is busy with
-/// another master) or `stop`.
+/// another master) or `stop`. Each unanswered call waits twice as long as the one before, up
+/// to [`HANDSHAKE_TIMEOUT_MAX`]: a LAN answers within the first, and a path of a second or
+/// more of round trip is still answered.
 pub async fn handshake_until_accepted(
     link: &Link,
     keys: &KeySpace,
@@ -253,8 +259,9 @@ pub async fn handshake_until_accepted(
     let hello = hello(keys, &link.zid());
     let mut logged = false;
     let mut busy_logged = false;
+    let mut timeout = cfg.handshake_timeout;
     while !stop.load(Ordering::Relaxed) {
-        match link.handshake(keys, &hello, cfg.handshake_timeout).await {
+        match link.handshake(keys, &hello, timeout).await {
             Ok(w) => {
                 check_welcome(&w, cfg.arm)?;
                 tracing::info!(
@@ -281,6 +288,7 @@ pub async fn handshake_until_accepted(
                     tracing::info!(key = %keys.hello(), "waiting for the slave to answer the handshake");
                     logged = true;
                 }
+                timeout = (timeout * 2).min(HANDSHAKE_TIMEOUT_MAX.max(cfg.handshake_timeout));
                 tokio::time::sleep(Duration::from_millis(200)).await;
             }
             Err(e) => return Err(e.into()),

@@ -367,7 +367,7 @@ impl Controller {
                     seq: self.seq,
                     sent_ns: now_ns,
                     mode: self.config.mode,
-                    pose: to_pose(target),
+                    pose: Pose::from_isometry(target),
                     omni_angles_rad: m.q_dh_rad,
                     buttons: Buttons {
                         operator_present: self.engagement != Engagement::Disengaged,
@@ -543,14 +543,6 @@ pub fn map_dh(chain: &DhChain<6>, mapping: &WorkspaceMapping, q_dh_rad: [f64; 6]
 /// `K_f · 1000 · max(S) · scale` N/m.
 pub fn device_stiffness_per_k_f(mapping: &WorkspaceMapping, motion_scale: f64) -> f64 {
     1000.0 * mapping.scale_m_per_mm.max() * motion_scale
-}
-
-fn to_pose(iso: &Isometry3<f64>) -> Pose {
-    let q = iso.rotation.quaternion();
-    Pose {
-        position_m: [iso.translation.x, iso.translation.y, iso.translation.z],
-        orientation_wxyz: [q.w, q.i, q.j, q.k],
-    }
 }
 
 /// The mode the master commands.
