@@ -16,6 +16,7 @@ use crossbeam_queue::ArrayQueue;
 use nalgebra::Vector3;
 use teleop_kinematics::mapping::WorkspaceMapping;
 
+pub use crate::servo::AlignmentSummary;
 use crate::servo::{Tick, TickObserver};
 
 /// Below this spring force, N, the direction of the force means nothing.
@@ -55,17 +56,6 @@ impl TickObserver for AlignmentProbe {
             self.dropped.fetch_add(1, Ordering::Relaxed);
         }
     }
-}
-
-/// The worst angle so far.
-#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
-pub struct AlignmentSummary {
-    /// Worst angle between the rendered spring force and the slave's error seen in the
-    /// device axes, over ticks with more than 0.05 N, degrees (equation 10 says 0 for the
-    /// echoed variant: the force points toward the slave).
-    pub worst_force_error_angle_deg: f64,
-    /// Ticks that angle was measured on.
-    pub aligned_ticks: u64,
 }
 
 /// The analysis side: drains the probe's queue off the real-time thread.

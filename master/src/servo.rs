@@ -19,7 +19,6 @@ use teleop_protocol::slave_to_master::State;
 use teleop_protocol::stats::atomic::{AtomicHistogram, LoopStats};
 use teleop_protocol::stats::clock_offset::ClockOffset;
 
-use crate::alignment::AlignmentSummary;
 use crate::control::{ControlInput, ControlOutput, Controller, Telemetry};
 use crate::device::{DeviceSample, ForceCommand, ServoCallback};
 
@@ -58,6 +57,18 @@ pub struct SessionTotals {
     max_error_bits: AtomicU64,
     sum_sq_error_bits: AtomicU64,
     engaged_ticks: AtomicU64,
+}
+
+/// The force–error alignment (measured off the servo by [`crate::alignment`]): the worst
+/// angle so far.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
+pub struct AlignmentSummary {
+    /// Worst angle between the rendered spring force and the slave's error seen in the
+    /// device axes, over ticks with more than 0.05 N, degrees (equation 10 says 0 for the
+    /// echoed variant: the force points toward the slave).
+    pub worst_force_error_angle_deg: f64,
+    /// Ticks that angle was measured on.
+    pub aligned_ticks: u64,
 }
 
 /// A snapshot of [`SessionTotals`].
