@@ -36,7 +36,7 @@ use teleop_protocol::{SessionId, SessionTag};
 use crate::servo::ServoShared;
 use teleop_protocol::stats::atomic::AtomicHistogram;
 use teleop_protocol::stats::clock_offset::ClockOffset;
-use teleop_protocol::stats::Exchange;
+use teleop_protocol::stats::{Exchange, SequenceCounter};
 
 /// Configuration of the network side.
 #[derive(Debug, Clone, PartialEq)]
@@ -58,12 +58,11 @@ pub struct NetConfig {
 pub struct NetStats {
     /// Commands published.
     pub commands_sent: AtomicU64,
-    /// States decoded.
-    pub states_received: AtomicU64,
-    /// States missing by sequence number (gaps).
-    pub states_lost: AtomicU64,
-    /// States older than one already seen.
-    pub states_reordered: AtomicU64,
+    /// The sequence numbers of our session's states: `arrivals` is every state decoded
+    /// (the recorded and printed `states_received`), `lost` the numbers skipped and not
+    /// arrived late since (`states_lost`), `reordered` those older than one already seen
+    /// (`states_reordered`).
+    pub states: SequenceCounter,
     /// Round trip of the command echoed by each state (master clock), 10 µs buckets to 1 s.
     pub rtt: AtomicHistogram,
     /// Round trip minus the slave's hold time (network only).
@@ -84,16 +83,13 @@ pub struct NetStats {
     pub welcomes_ignored: AtomicU64,
     /// Handshake done and peer alive.
     pub ready: AtomicBool,
-    last_state_seq: AtomicU64,
 }
 
 impl Default for NetStats {
     fn default() -> Self {
         NetStats {
             commands_sent: AtomicU64::new(0),
-            states_received: AtomicU64::new(0),
-            states_lost: AtomicU64::new(0),
-            states_reordered: AtomicU64::new(0),
+            states: SequenceCounter::default(),
             rtt: AtomicHistogram::new(10_000, 100_000),
             network_rtt: AtomicHistogram::new(10_000, 100_000),
             command_age: AtomicHistogram::new(10_000, 100_000),
@@ -103,7 +99,6 @@ impl Default for NetStats {
             states_foreign: AtomicU64::new(0),
             welcomes_ignored: AtomicU64::new(0),
             ready: AtomicBool::new(false),
-            last_state_seq: AtomicU64::new(0),
         }
     }
 }
@@ -112,19 +107,7 @@ impl NetStats {
     /// Counts a received state and feeds the clock-offset estimate (called from zenoh's
     /// callback: atomics only).
     pub fn on_state(&self, r: &Received<State>, clock: &ClockOffset) {
-        self.states_received.fetch_add(1, Ordering::Relaxed);
-        let seq = r.msg.seq;
-        let last = self.last_state_seq.fetch_max(seq, Ordering::Relaxed);
-        if last != 0 && seq > last + 1 {
-            self.states_lost
-                .fetch_add(seq - last - 1, Ordering::Relaxed);
-        } else if seq < last {
-            // Counted as lost when the gap was seen; it arrived after all, out of order.
-            self.states_reordered.fetch_add(1, Ordering::Relaxed);
-            let _ = self
-                .states_lost
-                .fetch_update(Ordering::Relaxed, Ordering::Relaxed, |v| v.checked_sub(1));
-        }
+        self.states.observe(r.msg.seq);
         let echo = r.msg.echo_sent_ns;
         if echo > 0 && echo <= r.recv_ns {
             let rtt = r.recv_ns - echo;
@@ -154,13 +137,7 @@ impl NetStats {
 
     /// Share of states lost, 0..1.
     pub fn loss_ratio(&self) -> f64 {
-        let lost = self.states_lost.load(Ordering::Relaxed) as f64;
-        let got = self.states_received.load(Ordering::Relaxed) as f64;
-        if lost + got == 0.0 {
-            0.0
-        } else {
-            lost / (lost + got)
-        }
+        self.states.loss_ratio()
     }
 }
 
@@ -595,6 +572,6 @@ mod tests {
             &clock,
         );
         assert_eq!(stats.command_age.summary().count, 0);
-        assert_eq!(stats.states_received.load(Ordering::Relaxed), 1);
+        assert_eq!(stats.states.arrivals(), 1);
     }
 }

@@ -11,6 +11,7 @@ use std::sync::{Arc, OnceLock};
 use crossbeam_queue::ArrayQueue;
 use teleop_protocol::link::Received;
 use teleop_protocol::mailbox::Mailbox;
+use teleop_protocol::stats::SequenceCounter;
 use teleop_protocol::{Command, State};
 
 use crate::control::Event;
@@ -87,16 +88,16 @@ impl Shared {
     }
 }
 
-/// The sequence filter in front of the control thread's command mailbox. Lock-free: zenoh
-/// may call it from several threads at once (one per peer link).
+/// The sequence filter in front of the control thread's command mailbox: the session's
+/// [`SequenceCounter`] (the one the master counts its states with) decides, and a command
+/// passes when its number advances the sequence. Lock-free: zenoh may call it from several
+/// threads at once (one per peer link).
 #[derive(Debug, Default)]
 pub struct CommandFilter {
-    /// Highest sequence number passed in the current session (0: none yet).
-    last_seq: AtomicU64,
+    /// The commands' sequence numbers: restarted at each new session, counted over all.
+    sequence: SequenceCounter,
     /// The session it belongs to (its generation, [`crate::session::CurrentSession`]).
     session: AtomicU64,
-    accepted: AtomicU64,
-    filtered: AtomicU64,
 }
 
 impl CommandFilter {
@@ -110,26 +111,19 @@ impl CommandFilter {
                 .compare_exchange(known, session, Ordering::AcqRel, Ordering::Acquire)
                 .is_ok()
         {
-            self.last_seq.store(0, Ordering::Release);
+            self.sequence.restart();
         }
-        let before = self.last_seq.fetch_max(seq, Ordering::AcqRel);
-        if seq > before {
-            self.accepted.fetch_add(1, Ordering::Relaxed);
-            true
-        } else {
-            self.filtered.fetch_add(1, Ordering::Relaxed);
-            false
-        }
+        self.sequence.observe(seq).advances()
     }
 
     /// Commands passed on so far.
     pub fn accepted(&self) -> u64 {
-        self.accepted.load(Ordering::Relaxed)
+        self.sequence.advanced()
     }
 
     /// Commands dropped so far (a sequence number not above the session's highest).
     pub fn filtered(&self) -> u64 {
-        self.filtered.load(Ordering::Relaxed)
+        self.sequence.not_advanced()
     }
 }
 

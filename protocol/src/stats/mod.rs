@@ -14,7 +14,7 @@
 //! - **one-way estimates** forward `t2 − t1 − θ` and backward `t4 − t3 + θ`, with the filtered θ;
 //! - **jitter**: RFC 3550's interarrival jitter of the answers (the change of `t4 − t3` from
 //!   one answer to the next, smoothed by 1/16), with every change in a histogram;
-//! - **loss, reordering, duplicates** from the answers' sequence numbers;
+//! - **loss, reordering, duplicates** from the answers' sequence numbers ([`sequence`]);
 //! - **state age** at each force render, recorded by the master's loop shell.
 //!
 //! Everything goes into HDR histograms (nanoseconds, 3 significant digits, up to 60 s) and is
@@ -23,11 +23,17 @@
 //! This module is the one link-statistics stack of the workspace. [`LinkStats`] is owned by
 //! one task (the probe benchmark); what a real-time thread writes while others read lives in
 //! the lock-free submodules: [`atomic`] (bucketed histograms and loop timing, written by a
-//! 1 kHz tick) and [`clock_offset`] (the offset estimate the network side writes and the
-//! haptic tick reads). All of them summarise into one [`HistogramSummary`].
+//! real-time tick: the master's haptic loop and the slave's control loop), [`clock_offset`]
+//! (the offset estimate the network side writes and the haptic tick reads) and [`sequence`]
+//! (the counts of a stream's sequence numbers, kept from zenoh's callbacks by the master for
+//! the states and by the slave for the commands, and by [`LinkStats`] for the answers). All
+//! the histograms summarise into one [`HistogramSummary`].
 
 pub mod atomic;
 pub mod clock_offset;
+pub mod sequence;
+
+pub use sequence::{SeqEvent, SequenceCounter};
 
 use crate::{ProbeReply, State};
 use hdrhistogram::Histogram;
@@ -218,93 +224,6 @@ impl SignedHistogram {
     }
 }
 
-/// What one sequence number says about the stream.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum SeqEvent {
-    /// The first, or exactly one more than the highest so far.
-    InOrder,
-    /// Above the highest with `missing` numbers skipped (lost, or still to come late).
-    Gap {
-        /// How many numbers were skipped.
-        missing: u64,
-    },
-    /// Below the highest: it arrived out of order.
-    Late,
-    /// Equal to the highest.
-    Duplicate,
-}
-
-/// Loss, reordering and duplicates from sequence numbers (RTP-style: expected − received).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
-pub struct SequenceTracker {
-    first: Option<u64>,
-    highest: u64,
-    received: u64,
-    reordered: u64,
-    duplicates: u64,
-}
-
-impl SequenceTracker {
-    /// Notes one sequence number.
-    pub fn observe(&mut self, seq: u64) -> SeqEvent {
-        let Some(_) = self.first else {
-            self.first = Some(seq);
-            self.highest = seq;
-            self.received = 1;
-            return SeqEvent::InOrder;
-        };
-        if seq == self.highest {
-            self.duplicates += 1;
-            return SeqEvent::Duplicate;
-        }
-        self.received += 1;
-        if seq < self.highest {
-            self.reordered += 1;
-            return SeqEvent::Late;
-        }
-        let missing = seq - self.highest - 1;
-        self.highest = seq;
-        if missing == 0 {
-            SeqEvent::InOrder
-        } else {
-            SeqEvent::Gap { missing }
-        }
-    }
-
-    /// Distinct sequence numbers expected so far (highest − first + 1).
-    pub fn expected(&self) -> u64 {
-        self.first.map_or(0, |f| self.highest - f + 1)
-    }
-
-    /// Messages received (duplicates excluded).
-    pub fn received(&self) -> u64 {
-        self.received
-    }
-
-    /// Messages never received (expected − received; late arrivals are not lost).
-    pub fn lost(&self) -> u64 {
-        self.expected().saturating_sub(self.received)
-    }
-
-    /// Messages that arrived below the highest number seen.
-    pub fn reordered(&self) -> u64 {
-        self.reordered
-    }
-
-    /// Messages that repeated the highest number seen.
-    pub fn duplicates(&self) -> u64 {
-        self.duplicates
-    }
-
-    /// `lost / expected`, 0 when nothing was expected.
-    pub fn loss_ratio(&self) -> f64 {
-        match self.expected() {
-            0 => 0.0,
-            e => self.lost() as f64 / e as f64,
-        }
-    }
-}
-
 /// The four timestamps of one exchange (see the module docs).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Exchange {
@@ -380,7 +299,7 @@ pub struct LinkStats {
     offset_samples: SignedHistogram,
     jitter: Histogram<u64>,
     state_age: Histogram<u64>,
-    sequence: SequenceTracker,
+    sequence: SequenceCounter,
     offset_filter: OffsetFilter,
     offset_ns: Option<i64>,
     jitter_ns: f64,
@@ -444,7 +363,7 @@ impl LinkStats {
             offset_samples: SignedHistogram::default(),
             jitter: histogram(),
             state_age: histogram(),
-            sequence: SequenceTracker::default(),
+            sequence: SequenceCounter::default(),
             offset_filter: OffsetFilter::default(),
             offset_ns: None,
             jitter_ns: 0.0,
@@ -491,8 +410,7 @@ impl LinkStats {
     }
 
     fn record_answer(&mut self, seq: u64, peer_sent_ns: u64, recv_ns: u64) {
-        let event = self.sequence.observe(seq);
-        if matches!(event, SeqEvent::InOrder | SeqEvent::Gap { .. }) {
+        if self.sequence.observe(seq).advances() {
             let transit = recv_ns as i64 - peer_sent_ns as i64;
             if let Some(last) = self.last_transit_ns {
                 let d = (transit - last).unsigned_abs();
@@ -535,8 +453,8 @@ impl LinkStats {
         self.offset_ns
     }
 
-    /// The sequence tracker of the answers.
-    pub fn sequence(&self) -> &SequenceTracker {
+    /// The sequence counts of the answers.
+    pub fn sequence(&self) -> &SequenceCounter {
         &self.sequence
     }
 
@@ -601,25 +519,6 @@ impl LinkStats {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn sequence_gaps_give_loss_and_reordering() {
-        let mut t = SequenceTracker::default();
-        assert_eq!(t.observe(10), SeqEvent::InOrder);
-        assert_eq!(t.observe(11), SeqEvent::InOrder);
-        assert_eq!(t.observe(14), SeqEvent::Gap { missing: 2 });
-        assert_eq!(t.lost(), 2);
-        assert_eq!(t.observe(12), SeqEvent::Late);
-        assert_eq!(t.lost(), 1);
-        assert_eq!(t.observe(14), SeqEvent::Duplicate);
-        assert_eq!(t.observe(15), SeqEvent::InOrder);
-        assert_eq!(t.expected(), 6);
-        assert_eq!(t.received(), 5);
-        assert_eq!(t.lost(), 1);
-        assert_eq!(t.reordered(), 1);
-        assert_eq!(t.duplicates(), 1);
-        assert!((t.loss_ratio() - 1.0 / 6.0).abs() < 1e-12);
-    }
 
     #[test]
     fn ntp_offset_and_one_way_delays() {
