@@ -11,7 +11,9 @@
 //! - [`keys`]: every key expression, built in one place from robot and arm names.
 //! - [`mailbox`]: the lock-free latest-value slot between the network and a 1 kHz loop.
 //! - [`time`]: the monotonic clock every `_ns` field is stamped with.
-//! - [`stats`]: RTT, clock offset, jitter, loss and state age in HDR histograms.
+//! - [`stats`]: RTT, clock offset, jitter, loss and state age in HDR histograms, and the
+//!   lock-free histograms and sequence counters that real-time loops and zenoh's callbacks
+//!   write, for both programs.
 //! - [`link`]: the Zenoh session, typed publishers and subscribers, handshake, liveliness.
 //!
 //! The wire format is specified byte by byte in `PROTOCOL.md` next to this crate.

@@ -11,12 +11,12 @@ use std::sync::{Arc, OnceLock};
 use crossbeam_queue::ArrayQueue;
 use teleop_protocol::link::Received;
 use teleop_protocol::mailbox::Mailbox;
+use teleop_protocol::stats::atomic::AtomicHistogram;
 use teleop_protocol::stats::SequenceCounter;
 use teleop_protocol::{Command, State};
 
 use crate::control::Event;
 use crate::runtime::recording;
-use crate::runtime::PeriodHistogram;
 use crate::session::Sessions;
 
 /// Capacity of the event queue (events beyond it are counted and dropped).
@@ -44,8 +44,9 @@ pub struct Shared {
     pub events: ArrayQueue<(u64, Event)>,
     /// Events dropped because the queue was full.
     pub events_dropped: AtomicU64,
-    /// Achieved tick periods.
-    pub periods: PeriodHistogram,
+    /// Achieved tick periods, ns (1 µs buckets up to 20 ms; longer ones count as overflow,
+    /// the max stays exact).
+    pub periods: AtomicHistogram,
     /// Ticks run.
     pub ticks: AtomicU64,
     /// Arm commands the backend refused.
@@ -78,7 +79,7 @@ impl Shared {
             decode_errors: AtomicU64::new(0),
             events: ArrayQueue::new(EVENT_QUEUE_LEN),
             events_dropped: AtomicU64::new(0),
-            periods: PeriodHistogram::new(),
+            periods: AtomicHistogram::for_loop_periods(),
             ticks: AtomicU64::new(0),
             arm_errors: AtomicU64::new(0),
             finished: AtomicBool::new(false),

@@ -7,6 +7,11 @@ use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 
 use super::{serialize_us, HistogramSummary};
 
+/// Bucket width of [`AtomicHistogram::for_loop_periods`], ns.
+pub const LOOP_PERIOD_RESOLUTION_NS: u64 = 1_000;
+/// Buckets of [`AtomicHistogram::for_loop_periods`] (20 ms at 1 µs).
+pub const LOOP_PERIOD_BUCKETS: usize = 20_000;
+
 /// A fixed-resolution histogram of durations, written by one thread, read by any.
 #[derive(Debug)]
 pub struct AtomicHistogram {
@@ -32,6 +37,13 @@ impl AtomicHistogram {
             max_ns: AtomicU64::new(0),
             sum_ns: AtomicU64::new(0),
         }
+    }
+
+    /// 1 µs buckets up to 20 ms: the histogram of every real-time loop's timing (the
+    /// master's period deviation, the slave's achieved period), so that the two programs'
+    /// figures read at the same resolution. Allocates its buckets (80 KB) once, here.
+    pub fn for_loop_periods() -> AtomicHistogram {
+        AtomicHistogram::new(LOOP_PERIOD_RESOLUTION_NS, LOOP_PERIOD_BUCKETS)
     }
 
     /// Records one value. Wait-free: a few relaxed atomic adds.
@@ -102,8 +114,8 @@ impl AtomicHistogram {
     }
 }
 
-/// Timing of a real-time loop (the master's haptic loop): how far each period was from nominal, and how long each tick
-/// computed.
+/// Timing of a real-time loop (the master's haptic loop): how far each period was from
+/// nominal, and how long each tick computed.
 #[derive(Debug)]
 pub struct LoopStats {
     nominal_period_ns: u64,
@@ -139,7 +151,7 @@ impl LoopStats {
     pub fn new(nominal_period_ns: u64) -> LoopStats {
         LoopStats {
             nominal_period_ns,
-            period_deviation: AtomicHistogram::new(1_000, 20_000),
+            period_deviation: AtomicHistogram::for_loop_periods(),
             compute: AtomicHistogram::new(50, 20_000),
             overruns: AtomicU64::new(0),
             ticks: AtomicU64::new(0),
@@ -190,6 +202,23 @@ mod tests {
         assert_eq!(h.summary().us().max_us, 10_000.0);
         h.reset();
         assert_eq!(h.summary().count, 0);
+    }
+
+    #[test]
+    fn loop_periods_read_at_a_microsecond_and_a_long_one_as_the_max() {
+        let h = AtomicHistogram::for_loop_periods();
+        for _ in 0..98 {
+            h.record(2_000_400);
+        }
+        h.record(2_500_000);
+        h.record(25_000_000); // beyond the 20 ms range
+        let s = h.summary().us();
+        assert_eq!(s.count, 100);
+        assert_eq!(s.p50_us, 2001.0, "the upper edge of its 1 µs bucket");
+        assert_eq!(s.p99_us, 2501.0);
+        assert_eq!(s.p999_us, 25_000.0, "an overflow reads as the exact max");
+        assert_eq!(s.max_us, 25_000.0);
+        assert!((s.mean_us - 2_235.392).abs() < 1e-6, "{}", s.mean_us);
     }
 
     #[test]

@@ -271,7 +271,7 @@ fn run_with(args: RunArgs, side: Side, cfg: SlaveConfig) -> Result<()> {
             "left the ROS graph"
         );
     }
-    let periods = shared.periods.summary();
+    let periods = shared.periods.summary().us();
     tracing::info!(
         ticks = report.ticks,
         mode_at_stop = ?report.mode_at_stop,
@@ -431,7 +431,7 @@ fn supervise(
 }
 
 fn status_line(shared: &Shared, network: &Network) {
-    let p = shared.periods.summary();
+    let p = shared.periods.summary().us();
     let s = shared.states.load();
     let (mode, fault, err_mm, c) = match s {
         Some(s) => (

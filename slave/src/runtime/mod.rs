@@ -5,16 +5,15 @@
 //! Per tick the thread reads the newest command from a [`Mailbox`], steps the controller,
 //! sends the targets to the arm, stores the `State` into another mailbox and wakes the
 //! publisher thread (`unpark`, a futex: no lock, no allocation). Events go into a bounded
-//! lock-free queue that the network side drains and logs. The achieved period goes into a
-//! histogram of atomic buckets. Nothing in the tick allocates, locks, logs or touches the
-//! network. When a recording runs ([`recording`]), the tick also pushes its state, period,
-//! targets and the command it applied into the recorder's bounded lock-free queues.
+//! lock-free queue that the network side drains and logs. The achieved period goes into the
+//! protocol's histogram of atomic buckets (`teleop_protocol::stats::atomic`, the one the
+//! master's haptic loop records into). Nothing in the tick allocates, locks, logs or touches
+//! the network. When a recording runs ([`recording`]), the tick also pushes its state,
+//! period, targets and the command it applied into the recorder's bounded lock-free queues.
 
-mod period;
 pub mod recording;
 
 pub use crate::shared::Shared;
-pub use period::{PeriodHistogram, PeriodSummary};
 
 use std::sync::atomic::Ordering;
 use std::thread::Thread;

@@ -52,7 +52,7 @@ pub struct SlaveRecording {
 
 /// One sample of the slave's counters.
 pub fn stats_record(shared: &Shared) -> SlaveStatsRecord {
-    let p = shared.periods.summary();
+    let p = shared.periods.summary().us();
     SlaveStatsRecord {
         ticks: shared.ticks.load(Ordering::Relaxed),
         period_p50_us: p.p50_us,
