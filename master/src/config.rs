@@ -16,6 +16,7 @@ use teleop_record::{MasterLinkSampler, RawRecord, RecordConfigError, RecordSetti
 
 use crate::control::{
     ControlConfig, ControlConfigError, DampingConfig, DesiredVariant, ForceConfig, PassivityConfig,
+    PassivityScheme,
 };
 use crate::device::openhaptics::{OpenHapticsConfig, OpenHapticsConfigError, RawDeviceSection};
 use crate::device::sim::hand::HandParams;
@@ -139,6 +140,7 @@ struct RawForce {
 #[derive(Debug, Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]
 struct RawPassivity {
+    scheme: Option<String>,
     enabled: Option<bool>,
     max_damping_n_s_per_m: Option<f64>,
     max_stored_energy_j: Option<f64>,
@@ -303,6 +305,18 @@ impl MasterConfig {
                 ))
             }
         };
+        let scheme = match f.passivity.scheme.as_deref() {
+            None => dp.scheme,
+            Some("one-port") => PassivityScheme::OnePort,
+            Some("two-port") => PassivityScheme::TwoPort,
+            Some(other) => {
+                return Err(invalid(
+                    "force.passivity.scheme",
+                    other,
+                    "must be \"one-port\" or \"two-port\"",
+                ))
+            }
+        };
         let d = f.damping;
         let control = ControlConfig {
             mode,
@@ -318,6 +332,7 @@ impl MasterConfig {
                 fade_s: f.fade_s.unwrap_or(df.fade_s),
                 state_timeout_s: f.state_timeout_s.unwrap_or(df.state_timeout_s),
                 passivity: PassivityConfig {
+                    scheme,
                     enabled: f.passivity.enabled.unwrap_or(dp.enabled),
                     max_damping_n_s_per_m: f
                         .passivity

@@ -3,8 +3,8 @@
 use core::f64::consts::FRAC_1_SQRT_2;
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use teleop_protocol::{
-    decode, encode, Buttons, Command, CommandCounters, ControlMode, FaultCode, Pose, SessionId,
-    SessionTag, SlaveMode, State, WireMessage,
+    decode, encode, Buttons, Command, CommandCounters, ControlMode, EnergyReport, FaultCode, Pose,
+    SessionId, SessionTag, SlaveMode, State, WireMessage,
 };
 
 fn command() -> Command {
@@ -23,6 +23,11 @@ fn command() -> Command {
             clutch: false,
         },
         engage_epoch: 4,
+        energy: EnergyReport {
+            input_j: 0.0123,
+            output_j: 0.0045,
+        },
+        coupling_n_per_m: 12.5,
     }
 }
 
@@ -49,6 +54,10 @@ fn state() -> State {
             reordered: 1,
             invalid: 0,
             foreign: 0,
+        },
+        energy: EnergyReport {
+            input_j: 0.0067,
+            output_j: 0.0012,
         },
     }
 }

@@ -9,6 +9,7 @@
 //! - [`codec`]: the one [`codec::encode`] and the one [`codec::decode`]; a version header is
 //!   read before anything else so that a peer of another version is rejected by name.
 //! - [`keys`]: every key expression, built in one place from robot and arm names.
+//! - [`energy`]: the two-port passivity bookkeeping each end reports to the other.
 //! - [`mailbox`]: the lock-free latest-value slot between the network and a 1 kHz loop.
 //! - [`time`]: the monotonic clock every `_ns` field is stamped with.
 //! - [`stats`]: RTT, clock offset, jitter, loss and state age in HDR histograms, and the
@@ -21,6 +22,7 @@
 
 pub mod codec;
 pub mod common;
+pub mod energy;
 pub mod keys;
 #[cfg(feature = "link")]
 pub mod link;
@@ -37,9 +39,10 @@ pub use common::{
     Buttons, CommandCounters, ControlMode, FaultCode, JointInfo, Pose, Role, SessionId, SessionTag,
     SlaveMode, Verdict,
 };
+pub use energy::{EnergyReport, PortEnergy};
 pub use master_to_slave::{Command, Hello, Probe, Release};
 pub use slave_to_master::{ProbeReply, State, Welcome};
 
 /// The protocol version this build speaks. It is the first field of every payload and the
 /// `v<major>` segment of every key expression; peers of another version are rejected.
-pub const PROTOCOL_VERSION: u16 = 2;
+pub const PROTOCOL_VERSION: u16 = 3;

@@ -4,18 +4,20 @@
 //! order; `PROTOCOL.md` has the byte-level details.
 
 use crate::codec::{
-    check_position, check_quaternion, check_symmetric, DecodeError, EncodeError, MessageKind,
-    Reader, WireMessage, Writer, HEADER_MAX_LEN, MAX_ANGLE_RAD, MAX_NAME_LEN,
+    check_f64, check_position, check_quaternion, check_symmetric, DecodeError, EncodeError,
+    MessageKind, Reader, WireMessage, Writer, HEADER_MAX_LEN, MAX_ANGLE_RAD, MAX_NAME_LEN,
 };
 use crate::common::{Buttons, ControlMode, Pose, Role, SessionId};
+use crate::energy::{read_energy, write_energy, EnergyReport};
 use serde::{Deserialize, Serialize};
 
 /// The master's command, sent at the haptic rate (1 kHz) while the link is up.
 ///
 /// Wire body: `session` 16 bytes, `seq` varint, `sent_ns` varint, `mode` tag,
 /// `pose.position_m` 3×f64, `pose.orientation_wxyz` 4×f64, `omni_angles_rad` 6×f64,
-/// `buttons.operator_present` bool, `buttons.clutch` bool, `engage_epoch` varint. At most 150
-/// bytes with this build's 2-byte header.
+/// `buttons.operator_present` bool, `buttons.clutch` bool, `engage_epoch` varint,
+/// `energy.input_j` f32, `energy.output_j` f32, `coupling_n_per_m` f32. At most 162 bytes
+/// with this build's 2-byte header.
 ///
 /// Timing rules: `seq` grows by one per command sent; `sent_ns` is the master's
 /// [`crate::time::monotonic_ns`] when it was encoded. The slave drops a command of another
@@ -40,6 +42,14 @@ pub struct Command {
     pub buttons: Buttons,
     /// Changes at every new engagement; the slave re-captures its offsets when it changes.
     pub engage_epoch: u32,
+    /// The energy the master's port exchanged with the channel in this engagement (see
+    /// [`crate::energy`]): the slave's passivity controller gives out at most `input_j`.
+    pub energy: EnergyReport,
+    /// The coupling stiffness the master renders this tick, expressed at the slave's side,
+    /// N/m: the force felt per metre of the arm's error divided by the master→slave motion
+    /// scale (and times the force gain of the tick). The slave's port energy is the target's
+    /// motion against `coupling_n_per_m · (target − arm)`; 0 while no force is rendered.
+    pub coupling_n_per_m: f32,
 }
 
 impl Default for Command {
@@ -53,6 +63,8 @@ impl Default for Command {
             omni_angles_rad: [0.0; 6],
             buttons: Buttons::default(),
             engage_epoch: 0,
+            energy: EnergyReport::ZERO,
+            coupling_n_per_m: 0.0,
         }
     }
 }
@@ -94,7 +106,8 @@ pub(crate) fn read_role(r: &mut Reader<'_>, field: &'static str) -> Result<Role,
 
 impl WireMessage for Command {
     const KIND: MessageKind = MessageKind::Command;
-    const MAX_ENCODED_LEN: usize = HEADER_MAX_LEN + 16 + 10 + 10 + 1 + 7 * 8 + 6 * 8 + 2 + 5;
+    const MAX_ENCODED_LEN: usize =
+        HEADER_MAX_LEN + 16 + 10 + 10 + 1 + 7 * 8 + 6 * 8 + 2 + 5 + 3 * 4;
 
     fn encode_body(&self, w: &mut Writer<'_>) -> Result<(), EncodeError> {
         check_symmetric(
@@ -118,7 +131,21 @@ impl WireMessage for Command {
             self.buttons.operator_present,
         )?;
         w.bool("Command.buttons.clutch", self.buttons.clutch)?;
-        w.varint("Command.engage_epoch", u64::from(self.engage_epoch))
+        w.varint("Command.engage_epoch", u64::from(self.engage_epoch))?;
+        write_energy(
+            w,
+            &self.energy,
+            "Command.energy.input_j",
+            "Command.energy.output_j",
+        )?;
+        check_f64(
+            "Command.coupling_n_per_m",
+            None,
+            f64::from(self.coupling_n_per_m),
+            0.0,
+            MAX_COUPLING_N_PER_M,
+        )?;
+        w.f32("Command.coupling_n_per_m", self.coupling_n_per_m)
     }
 
     fn decode_body(r: &mut Reader<'_>) -> Result<Self, DecodeError> {
@@ -145,6 +172,15 @@ impl WireMessage for Command {
         let operator_present = r.bool("Command.buttons.operator_present")?;
         let clutch = r.bool("Command.buttons.clutch")?;
         let engage_epoch = r.u32("Command.engage_epoch")?;
+        let energy = read_energy(r, "Command.energy.input_j", "Command.energy.output_j")?;
+        let coupling_n_per_m = r.f32("Command.coupling_n_per_m", None)?;
+        check_f64(
+            "Command.coupling_n_per_m",
+            None,
+            f64::from(coupling_n_per_m),
+            0.0,
+            MAX_COUPLING_N_PER_M,
+        )?;
         Ok(Command {
             session,
             seq,
@@ -157,9 +193,15 @@ impl WireMessage for Command {
                 clutch,
             },
             engage_epoch,
+            energy,
+            coupling_n_per_m,
         })
     }
 }
+
+/// Largest coupling stiffness a command may carry, N/m (a haptic device renders a few
+/// thousand at most; the slave side's value is smaller still).
+pub const MAX_COUPLING_N_PER_M: f64 = 1.0e5;
 
 /// The master's handshake request, sent as a query on the `hello` key before any command.
 ///

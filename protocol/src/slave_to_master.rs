@@ -11,6 +11,7 @@ use crate::codec::{
 use crate::common::{
     CommandCounters, FaultCode, JointInfo, Pose, Role, SessionId, SessionTag, SlaveMode, Verdict,
 };
+use crate::energy::{read_energy, write_energy, EnergyReport};
 use crate::master_to_slave::{read_pose, read_role, write_pose};
 use serde::{Deserialize, Serialize};
 
@@ -20,8 +21,9 @@ use serde::{Deserialize, Serialize};
 /// `slave_sent_ns` (varints), `q_rad` 7×f32, `qd_rad_s` 7×f32, `ee_pose.position_m` 3×f64,
 /// `ee_pose.orientation_wxyz` 4×f64, `position_error_m` 3×f32, `tracking_error_m` f32,
 /// `mode` tag, `fault` tag, `counters.stale`, `counters.reordered`, `counters.invalid`,
-/// `counters.foreign` (varints). At most 212 bytes with this build's 2-byte header; joint
-/// values are `f32` to keep it small.
+/// `counters.foreign` (varints), `energy.input_j` f32, `energy.output_j` f32. At most 220
+/// bytes with this build's 2-byte header; joint and energy values are `f32` to keep it
+/// small.
 ///
 /// Timing rules: `echo_seq`/`echo_sent_ns` copy `seq`/`sent_ns` of the last command the slave
 /// applied (0/0 before the first); `slave_recv_ns` is the slave's monotonic clock when that
@@ -59,6 +61,9 @@ pub struct State {
     pub fault: FaultCode,
     /// What the slave counted about received commands.
     pub counters: CommandCounters,
+    /// The energy the slave's port exchanged with the channel in this engagement (see
+    /// [`crate::energy`]): the master's passivity controller gives out at most `input_j`.
+    pub energy: EnergyReport,
 }
 
 impl Default for State {
@@ -78,6 +83,7 @@ impl Default for State {
             mode: SlaveMode::Disabled,
             fault: FaultCode::None,
             counters: CommandCounters::default(),
+            energy: EnergyReport::ZERO,
         }
     }
 }
@@ -154,7 +160,7 @@ fn check_state_values(
 impl WireMessage for State {
     const KIND: MessageKind = MessageKind::State;
     const MAX_ENCODED_LEN: usize =
-        HEADER_MAX_LEN + 10 + 5 * 10 + 14 * 4 + 7 * 8 + 4 * 4 + 2 + 4 * 5;
+        HEADER_MAX_LEN + 10 + 5 * 10 + 14 * 4 + 7 * 8 + 4 * 4 + 2 + 4 * 5 + 2 * 4;
 
     fn encode_body(&self, w: &mut Writer<'_>) -> Result<(), EncodeError> {
         check_state_values(
@@ -187,7 +193,13 @@ impl WireMessage for State {
             u64::from(self.counters.reordered),
         )?;
         w.varint("State.counters.invalid", u64::from(self.counters.invalid))?;
-        w.varint("State.counters.foreign", u64::from(self.counters.foreign))
+        w.varint("State.counters.foreign", u64::from(self.counters.foreign))?;
+        write_energy(
+            w,
+            &self.energy,
+            "State.energy.input_j",
+            "State.energy.output_j",
+        )
     }
 
     fn decode_body(r: &mut Reader<'_>) -> Result<Self, DecodeError> {
@@ -215,6 +227,7 @@ impl WireMessage for State {
             invalid: r.u32("State.counters.invalid")?,
             foreign: r.u32("State.counters.foreign")?,
         };
+        let energy = read_energy(r, "State.energy.input_j", "State.energy.output_j")?;
         Ok(State {
             session_tag,
             seq,
@@ -230,6 +243,7 @@ impl WireMessage for State {
             mode,
             fault,
             counters,
+            energy,
         })
     }
 }

@@ -32,9 +32,11 @@ fn command() -> impl Strategy<Value = Command> {
         prop::array::uniform6(-6.0f64..6.0),
         any::<(bool, bool)>(),
         (any::<u32>(), any::<[u8; 16]>()),
+        energy(),
+        0.0f32..5000.0,
     )
         .prop_map(
-            |(seq, sent_ns, mode, pose, q, (op, cl), (epoch, session))| Command {
+            |(seq, sent_ns, mode, pose, q, (op, cl), (epoch, session), energy, k)| Command {
                 session: SessionId(session),
                 seq,
                 sent_ns,
@@ -46,8 +48,15 @@ fn command() -> impl Strategy<Value = Command> {
                     clutch: cl,
                 },
                 engage_epoch: epoch,
+                energy,
+                coupling_n_per_m: k,
             },
         )
+}
+
+fn energy() -> impl Strategy<Value = EnergyReport> {
+    (0.0f32..1.0e3, 0.0f32..1.0e3)
+        .prop_map(|(input_j, output_j)| EnergyReport { input_j, output_j })
 }
 
 fn slave_mode() -> impl Strategy<Value = SlaveMode> {
@@ -73,29 +82,32 @@ fn state() -> impl Strategy<Value = State> {
         0.0f32..2.0,
         slave_mode(),
         fault(),
-        (prop::array::uniform4(any::<u32>()), any::<u64>()),
+        (prop::array::uniform4(any::<u32>()), any::<u64>(), energy()),
     )
-        .prop_map(|(t, q, qd, ee, err, track, mode, fault, (c, tag))| State {
-            session_tag: SessionTag(tag),
-            seq: t[0],
-            echo_seq: t[1],
-            echo_sent_ns: t[2],
-            slave_recv_ns: t[3],
-            slave_sent_ns: t[4],
-            q_rad: q,
-            qd_rad_s: qd,
-            ee_pose: ee,
-            position_error_m: err,
-            tracking_error_m: track,
-            mode,
-            fault,
-            counters: CommandCounters {
-                stale: c[0],
-                reordered: c[1],
-                invalid: c[2],
-                foreign: c[3],
+        .prop_map(
+            |(t, q, qd, ee, err, track, mode, fault, (c, tag, energy))| State {
+                session_tag: SessionTag(tag),
+                seq: t[0],
+                echo_seq: t[1],
+                echo_sent_ns: t[2],
+                slave_recv_ns: t[3],
+                slave_sent_ns: t[4],
+                q_rad: q,
+                qd_rad_s: qd,
+                ee_pose: ee,
+                position_error_m: err,
+                tracking_error_m: track,
+                mode,
+                fault,
+                counters: CommandCounters {
+                    stale: c[0],
+                    reordered: c[1],
+                    invalid: c[2],
+                    foreign: c[3],
+                },
+                energy,
             },
-        })
+        )
 }
 
 fn name() -> impl Strategy<Value = String> {

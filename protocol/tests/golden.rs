@@ -76,6 +76,11 @@ fn command() -> Command {
             clutch: false,
         },
         engage_epoch: 2,
+        energy: EnergyReport {
+            input_j: 0.015625,
+            output_j: 0.0078125,
+        },
+        coupling_n_per_m: 12.5,
     }
 }
 
@@ -102,6 +107,10 @@ fn state() -> State {
             reordered: 1,
             invalid: 200,
             foreign: 5,
+        },
+        energy: EnergyReport {
+            input_j: 0.03125,
+            output_j: 0.001953125,
         },
     }
 }
@@ -157,34 +166,34 @@ fn busy_welcome() -> Welcome {
 }
 
 #[test]
-fn v2_command() {
-    check("v2_command.hex", &command());
+fn v3_command() {
+    check("v3_command.hex", &command());
 }
 
 #[test]
-fn v2_state() {
-    check("v2_state.hex", &state());
+fn v3_state() {
+    check("v3_state.hex", &state());
 }
 
 #[test]
-fn v2_hello() {
-    check("v2_hello.hex", &hello());
+fn v3_hello() {
+    check("v3_hello.hex", &hello());
 }
 
 #[test]
-fn v2_welcome() {
-    check("v2_welcome.hex", &welcome());
+fn v3_welcome() {
+    check("v3_welcome.hex", &welcome());
 }
 
 #[test]
-fn v2_welcome_busy() {
-    check("v2_welcome_busy.hex", &busy_welcome());
+fn v3_welcome_busy() {
+    check("v3_welcome_busy.hex", &busy_welcome());
 }
 
 #[test]
-fn v2_probe() {
+fn v3_probe() {
     check(
-        "v2_probe.hex",
+        "v3_probe.hex",
         &Probe {
             session: SESSION,
             seq: 7,
@@ -194,9 +203,9 @@ fn v2_probe() {
 }
 
 #[test]
-fn v2_probe_reply() {
+fn v3_probe_reply() {
     check(
-        "v2_probe_reply.hex",
+        "v3_probe_reply.hex",
         &ProbeReply {
             session_tag: TAG,
             seq: 7,
@@ -208,15 +217,15 @@ fn v2_probe_reply() {
 }
 
 #[test]
-fn v2_release() {
-    check("v2_release.hex", &Release { session: SESSION });
+fn v3_release() {
+    check("v3_release.hex", &Release { session: SESSION });
 }
 
 #[test]
-fn v2_command_bytes_by_hand() {
+fn v3_command_bytes_by_hand() {
     // The first bytes spelled out, as PROTOCOL.md documents them.
     let bytes = encode_to_vec(&command()).unwrap();
-    assert_eq!(bytes[0], 0x02, "version 2");
+    assert_eq!(bytes[0], 0x03, "version 3");
     assert_eq!(bytes[1], 0x00, "kind Command");
     assert_eq!(&bytes[2..18], &SESSION.0, "session, 16 bytes as is");
     assert_eq!(&bytes[18..20], &[0xe8, 0x07], "seq 1000 as LEB128");
@@ -227,24 +236,60 @@ fn v2_command_bytes_by_hand() {
     );
     assert_eq!(bytes[24], 0x00, "mode TaskSpace");
     assert_eq!(&bytes[25..33], &0.6f64.to_le_bytes(), "position_m[0]");
-    assert_eq!(bytes.len(), 2 + 16 + 2 + 4 + 1 + 56 + 48 + 2 + 1);
+    assert_eq!(
+        &bytes[bytes.len() - 12..bytes.len() - 8],
+        &0.015625f32.to_le_bytes(),
+        "energy.input_j"
+    );
+    assert_eq!(
+        &bytes[bytes.len() - 4..],
+        &12.5f32.to_le_bytes(),
+        "coupling_n_per_m, last"
+    );
+    assert_eq!(bytes.len(), 2 + 16 + 2 + 4 + 1 + 56 + 48 + 2 + 1 + 12);
 }
 
-/// Every message of version 1, as committed: a v2 peer refuses each by name, whatever the
-/// kind, before reading the body.
+/// Every message of the older versions, as committed: this peer refuses each by name,
+/// whatever the kind, before reading the body.
 #[test]
 fn v1_vectors_are_rejected_by_name() {
-    let files = [
-        "v1_command.hex",
-        "v1_state.hex",
-        "v1_hello.hex",
-        "v1_welcome.hex",
-        "v1_probe.hex",
-        "v1_probe_reply.hex",
-    ];
+    older_vectors_are_rejected_by_name(
+        1,
+        &[
+            "v1_command.hex",
+            "v1_state.hex",
+            "v1_hello.hex",
+            "v1_welcome.hex",
+            "v1_probe.hex",
+            "v1_probe_reply.hex",
+        ],
+    );
+}
+
+#[test]
+fn v2_vectors_are_rejected_by_name() {
+    older_vectors_are_rejected_by_name(
+        2,
+        &[
+            "v2_command.hex",
+            "v2_state.hex",
+            "v2_hello.hex",
+            "v2_welcome.hex",
+            "v2_welcome_busy.hex",
+            "v2_probe.hex",
+            "v2_probe_reply.hex",
+            "v2_release.hex",
+        ],
+    );
+}
+
+fn older_vectors_are_rejected_by_name(version: u16, files: &[&str]) {
     for file in files {
         let bytes = from_hex(&std::fs::read_to_string(vectors_dir().join(file)).unwrap());
-        let expected = Err(DecodeError::VersionMismatch { ours: 2, theirs: 1 });
+        let expected = Err(DecodeError::VersionMismatch {
+            ours: PROTOCOL_VERSION,
+            theirs: version,
+        });
         assert_eq!(decode::<Command>(&bytes).map(|_| ()), expected, "{file}");
         assert_eq!(decode::<State>(&bytes).map(|_| ()), expected, "{file}");
         assert_eq!(decode::<Hello>(&bytes).map(|_| ()), expected, "{file}");

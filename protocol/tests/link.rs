@@ -339,21 +339,24 @@ async fn no_slave_means_no_answer() {
     .expect("test took too long");
 }
 
+/// A protocol version one above ours.
+const NEXT_VERSION: u8 = PROTOCOL_VERSION as u8 + 1;
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn wrong_version_peers_are_rejected_by_name() {
     tokio::time::timeout(TEST_BOUND, async {
         let (slave, master) = pair().await;
         let k = keys();
 
-        // A master of version 3 talks to our slave: the slave rejects and records both versions.
+        // A master of the next version talks to our slave: the slave rejects and records both versions.
         let server = slave
             .serve_handshake(&k, welcome(), GrantAll)
             .await
             .unwrap();
-        let mut v2_hello = encode_to_vec(&hello()).unwrap();
-        v2_hello[0] = 3;
+        let mut next_hello = encode_to_vec(&hello()).unwrap();
+        next_hello[0] = NEXT_VERSION;
         let err = master
-            .handshake_raw(&k, v2_hello, Duration::from_secs(5))
+            .handshake_raw(&k, next_hello, Duration::from_secs(5))
             .await
             .unwrap_err();
         assert!(
@@ -370,14 +373,18 @@ async fn wrong_version_peers_are_rejected_by_name() {
         assert_eq!(server.accepted(), 0);
         match server.last_event() {
             Some(HandshakeEvent::Rejected {
-                error: Some(DecodeError::VersionMismatch { ours: 2, theirs: 3 }),
+                error:
+                    Some(DecodeError::VersionMismatch {
+                        ours: PROTOCOL_VERSION,
+                        theirs: 4,
+                    }),
                 ..
             }) => {}
             other => panic!("{other:?}"),
         }
         drop(server);
 
-        // A slave of version 3 answers our master: the error names both versions.
+        // A slave of the next version answers our master: the error names both versions.
         let other_keys = keys::KeySpace::new("baxter", "right").unwrap();
         let queryable = slave
             .session()
@@ -391,7 +398,7 @@ async fn wrong_version_peers_are_rejected_by_name() {
                 ..welcome()
             })
             .unwrap();
-            w[0] = 3;
+            w[0] = NEXT_VERSION;
             query.reply(query.key_expr().clone(), w).await.unwrap();
         });
         let err = master
@@ -409,10 +416,12 @@ async fn wrong_version_peers_are_rejected_by_name() {
             err,
             HandshakeError::VersionMismatch {
                 ours: PROTOCOL_VERSION,
-                theirs: 3
+                theirs: u16::from(NEXT_VERSION)
             }
         );
-        assert!(err.to_string().contains("ours is 2, the peer's is 3"));
+        assert!(err.to_string().contains(&format!(
+            "ours is {PROTOCOL_VERSION}, the peer's is {NEXT_VERSION}"
+        )));
         fake_slave.await.unwrap();
     })
     .await
@@ -446,14 +455,14 @@ async fn a_garbage_sending_peer_leaves_the_receiver_working() {
                 .await
             );
         }
-        let mut v3 = encode_to_vec(&command(0)).unwrap();
-        v3[0] = 3;
+        let mut next = encode_to_vec(&command(0)).unwrap();
+        next[0] = NEXT_VERSION;
         let mut trailing = encode_to_vec(&command(0)).unwrap();
         trailing.push(0);
         let payloads: Vec<Vec<u8>> = vec![
             vec![],
             vec![0xff; 3],
-            v3,
+            next,
             trailing,
             encode_to_vec(&State::default()).unwrap(),
             (0..=255u8).collect(),
@@ -479,7 +488,7 @@ async fn a_garbage_sending_peer_leaves_the_receiver_working() {
         let counts = commands.counts();
         assert_eq!(counts.decoded, 60);
         assert_eq!(counts.decode_errors, 60);
-        // The v3 command and the 0..=255 ramp (version 0) are version mismatches.
+        // The next version's command and the 0..=255 ramp (version 0) are version mismatches.
         assert_eq!(counts.version_mismatches, 20);
         assert_eq!(commands.latest().unwrap().msg.seq, 60);
         assert_eq!(commands.mailbox().stores(), 60);

@@ -34,6 +34,8 @@ fn engaged(task: ClikTask) -> (Controller, Command, ArmState, u64) {
             clutch: false,
         },
         engage_epoch: 1,
+        energy: teleop_protocol::EnergyReport::ZERO,
+        coupling_n_per_m: 0.0,
     };
     // First tick: the arm is enabled (Disabled → Holding); then the operator releases and
     // presses (a slave engages only on a press it saw after a release).

@@ -18,7 +18,7 @@ use crate::arm::ros1::{RawRos1, Ros1Config};
 use crate::arm::sim::{PdGains, Scene, SimConfig};
 use crate::arm::JOINTS;
 use crate::control::safety::{CommandBounds, TrackingLimits};
-use crate::control::{ControlConfig, FeedforwardConfig};
+use crate::control::{ControlConfig, FeedforwardConfig, PassivityConfig};
 
 /// Errors of the configuration.
 #[derive(Debug, thiserror::Error)]
@@ -237,6 +237,8 @@ pub struct RawConfig {
     pub clik: ClikConfig,
     /// Joint-space mapping (Omni → Baxter).
     pub joint_mapping: JointMapping,
+    /// The slave's port of the two-port passivity controller.
+    pub passivity: PassivityConfig,
     /// Naming and reporting.
     pub network: RawNetwork,
     /// The physics simulator.
@@ -395,6 +397,11 @@ impl RawConfig {
             ));
         }
 
+        let p = &self.passivity;
+        non_negative("passivity.credit_j", p.credit_j)?;
+        non_negative("passivity.drift_gain_per_s", p.drift_gain_per_s)?;
+        non_negative("passivity.max_drift_speed_m_s", p.max_drift_speed_m_s)?;
+
         let mut clik = self.clik;
         let task = match c.task {
             TaskKind::Position => ClikTask::Position,
@@ -444,6 +451,7 @@ impl RawConfig {
                 servo_lag_s: c.feedforward_servo_lag_ms * 1e-3,
                 ..FeedforwardConfig::default()
             }),
+            passivity: self.passivity,
         };
 
         let s = &self.sim;

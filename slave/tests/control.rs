@@ -98,6 +98,8 @@ impl Rig {
                 clutch,
             },
             engage_epoch: epoch,
+            energy: teleop_protocol::EnergyReport::ZERO,
+            coupling_n_per_m: 0.0,
         }
     }
 

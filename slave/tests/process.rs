@@ -151,6 +151,8 @@ fn silent_master_makes_the_slave_hold_and_sigterm_stops_it_cleanly() {
                         clutch: false,
                     },
                     engage_epoch: 1,
+                    energy: teleop_protocol::EnergyReport::ZERO,
+                    coupling_n_per_m: 0.0,
                 })
                 .unwrap();
             last_sent_seq = seq;

@@ -115,6 +115,8 @@ impl RawMaster {
                             clutch: false,
                         },
                         engage_epoch: epoch,
+                        energy: teleop_protocol::EnergyReport::ZERO,
+                        coupling_n_per_m: 0.0,
                     };
                     if commands.put(&cmd).is_ok() {
                         sent.lock().unwrap().push(cmd);
@@ -352,6 +354,8 @@ fn a_rogue_that_outnumbers_the_master_never_becomes_the_commanding_peer() {
                     clutch: false,
                 },
                 engage_epoch: 1_000 + (n / 100) as u32,
+                energy: teleop_protocol::EnergyReport::ZERO,
+                coupling_n_per_m: 0.0,
             };
             publisher
                 .put(teleop_protocol::encode_to_vec(&cmd).unwrap())

@@ -182,6 +182,8 @@ fn operator_command(seq: u64, position_m: [f64; 3]) -> teleop_protocol::Command 
             clutch: false,
         },
         engage_epoch: 1,
+        energy: teleop_protocol::EnergyReport::ZERO,
+        coupling_n_per_m: 0.0,
     }
 }
 

@@ -1,6 +1,9 @@
 //! `teleop-lab experiment NAME`: run one of the paper's experiments and write its recording,
 //! metrics JSON and figures (`teleop-lab figures FILE` draws them again from the recording).
 
+use crate::experiments::delay_sweep::{
+    describe_delay_sweep, run_delay_sweep, sweep_links, CONTACT_RUN_S,
+};
 use crate::experiments::{
     describe, describe_stability, run_on_harness, run_stability, EXPERIMENTS,
 };
@@ -10,7 +13,10 @@ use std::path::PathBuf;
 #[derive(Debug, clap::Args)]
 pub struct ExperimentArgs {
     /// `a` (free space, CLIK), `a-joint` (free space, direct angles), `a-no-feedforward`
-    /// (the paper's CLIK law alone), `b` (haptic feedback) or `stability` (hold still after a move at 0–200 ms RTT: plain eq. 10 against ours).
+    /// (the paper's CLIK law alone), `b` (haptic feedback), `stability` (hold still after a
+    /// move at 0–200 ms RTT: plain eq. 10 against ours) or `delay-sweep` (free motion and
+    /// contact from 0 to 1000 ms RTT and an Analog-1-like trace: the one-port scheme against
+    /// the two-port one).
     pub name: String,
     /// Output folder (default `out/experiment-NAME`).
     #[arg(long)]
@@ -21,9 +27,26 @@ pub struct ExperimentArgs {
     /// With --real: seconds of operation.
     #[arg(long, default_value_t = 20.0)]
     pub seconds: f64,
-    /// Print the report as JSON.
-    #[arg(long)]
-    pub json: bool,
+    /// Write the report as JSON to FILE (`-`, or no FILE: print it).
+    #[arg(long, value_name = "FILE", num_args = 0..=1, default_missing_value = "-")]
+    pub json: Option<PathBuf>,
+}
+
+/// Writes `report` as JSON where `--json` says (a file, or stdout for `-`); `false` when no
+/// JSON was asked for.
+fn write_json(json: &Option<PathBuf>, report: &impl serde::Serialize) -> anyhow::Result<bool> {
+    let Some(path) = json else {
+        return Ok(false);
+    };
+    let text = serde_json::to_string_pretty(report)?;
+    if path.as_os_str() == "-" {
+        println!("{text}");
+    } else {
+        std::fs::write(path, text + "\n")
+            .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", path.display()))?;
+        println!("wrote {}", path.display());
+    }
+    Ok(path.as_os_str() == "-")
 }
 
 /// Runs `teleop-lab experiment`.
@@ -32,15 +55,24 @@ pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from(format!("out/experiment-{}", args.name)));
+    if args.name == "delay-sweep" {
+        anyhow::ensure!(
+            !args.real,
+            "experiment `delay-sweep` runs on the deterministic harness only"
+        );
+        let report = run_delay_sweep(&sweep_links(), CONTACT_RUN_S)?;
+        if !write_json(&args.json, &report)? {
+            print!("{}", describe_delay_sweep(&report));
+        }
+        return Ok(());
+    }
     if args.name == "stability" {
         anyhow::ensure!(
             !args.real,
             "experiment `stability` runs on the deterministic harness only"
         );
         let report = run_stability(&out)?;
-        if args.json {
-            println!("{}", serde_json::to_string_pretty(&report)?);
-        } else {
+        if !write_json(&args.json, &report)? {
             print!("{}", describe_stability(&report));
             for f in &report.files {
                 println!("  wrote {}", f.display());
@@ -70,9 +102,7 @@ pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
         });
     }
     let report = run_on_harness(&args.name, &out)?;
-    if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
-    } else {
+    if !write_json(&args.json, &report)? {
         print!("{}", describe(&report));
         for f in &report.files {
             println!("  wrote {}", f.display());

@@ -17,8 +17,8 @@ pub mod stability;
 
 pub use self::FeedbackSample as Feedback;
 pub use scenario::{
-    ArmBackend, DesiredName, HandScenario, LinkScenario, ModeName, MoveHold, Scenario,
-    ScenarioError,
+    ArmBackend, Contact, DesiredName, HandScenario, LinkScenario, ModeName, MoveHold, Scenario,
+    ScenarioError, SchemeName,
 };
 
 use crate::figures::TraceSample;
@@ -70,6 +70,16 @@ pub struct RunMetrics {
     pub final_rtt_estimate_s: f64,
     /// Times the slave entered Holding from Engaged.
     pub disengagements: u64,
+    /// The lowest energy stored in the channel over the ticks both ends were engaged, J:
+    /// the master port's exact net input (the hand model's motion against the force written)
+    /// plus the slave port's net input (its own sums). Below zero the channel generated
+    /// energy.
+    pub min_channel_energy_j: f64,
+    /// How far the slave's passivity controller held its target back from the command at
+    /// the end of the run, m.
+    pub final_drift_m: f64,
+    /// Slave ticks in which its passivity controller cut the target's motion.
+    pub slave_passivity_steps: u64,
 }
 
 /// Everything one run produced.
@@ -142,6 +152,11 @@ pub struct StylusSample {
     /// `Σ −f · Δx` with the force held between ticks and the hand model's own motion, an
     /// independent check of the observer's bookkeeping.
     pub port_energy_j: f64,
+    /// Energy stored in the channel, J: `port_energy_j` plus the slave port's net input
+    /// (its latest sums); meaningful while both ends are engaged (`channel_engaged`).
+    pub channel_energy_j: f64,
+    /// Both ends engaged this tick: the master, and the slave as its latest state says.
+    pub channel_engaged: bool,
 }
 
 enum SimulatedArm {
@@ -241,6 +256,9 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
     let mut prev_mode = SlaveMode::Disabled;
     let k_f = master_cfg.force.k_f_n_per_m;
     let mut port_energy_j = 0.0f64;
+    let mut slave_net_j = 0.0f64;
+    let mut slave_engaged = false;
+    metrics.min_channel_energy_j = f64::INFINITY;
 
     let mut t = 0u64;
     while t <= end_ns {
@@ -276,6 +294,8 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
                     .context("the simulated arm refused a target")?;
             }
             let state = out.state;
+            slave_net_j = slave.port_energy().net_j();
+            slave_engaged = state.mode == SlaveMode::Engaged;
             let size = teleop_protocol::encode(&state, &mut buf)
                 .context("encoding a state")?
                 .len();
@@ -351,7 +371,14 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
             // Same reset rule as the master's observer: energy counts from the engagement.
             port_energy_j = 0.0;
         }
+        let channel_engaged = engaged && slave_engaged;
+        let channel_energy_j = port_energy_j + slave_net_j;
+        if channel_engaged {
+            metrics.min_channel_energy_j = metrics.min_channel_energy_j.min(channel_energy_j);
+        }
         stylus.push(StylusSample {
+            channel_energy_j,
+            channel_engaged,
             t_s: t as f64 / NS_PER_S,
             position_m: device.stylus_position_m().coords.into(),
             velocity_m_s: device.stylus_velocity_m_s().into(),
@@ -391,6 +418,11 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
     metrics.commands_delivered = m2s.counters().delivered;
     metrics.states_delivered = s2m.counters().delivered;
     metrics.duration_s = scenario.duration_s;
+    if !metrics.min_channel_energy_j.is_finite() {
+        metrics.min_channel_energy_j = 0.0;
+    }
+    metrics.final_drift_m = slave.drift_m().norm();
+    metrics.slave_passivity_steps = slave.passivity_active_steps();
     metrics.mean_force_n = if force_ticks > 0 {
         force_sum / force_ticks as f64
     } else {

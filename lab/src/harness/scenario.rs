@@ -5,7 +5,7 @@
 use crate::link_model::Impairment;
 use nalgebra::Vector3;
 use serde::Deserialize;
-use teleop_master::control::{ControlConfig as MasterConfig, DesiredVariant};
+use teleop_master::control::{ControlConfig as MasterConfig, DesiredVariant, PassivityScheme};
 use teleop_master::device::sim::hand::HandParams;
 use teleop_master::device::sim::script::{ExperimentA, Motion, Script};
 use teleop_master::device::sim::SimConfig as DeviceConfig;
@@ -55,7 +55,7 @@ pub struct Scenario {
     /// Seed of the link and the operator's tremor.
     pub seed: u64,
     /// Operator script (`experiment-a`, `circle`, `figure-eight`, `push-down`, `hold`,
-    /// `move-hold`).
+    /// `move-hold`, `contact`).
     pub script: String,
     /// `task-space` (CLIK) or `joint-space` (direct angle mapping).
     pub mode: ModeName,
@@ -86,12 +86,18 @@ pub struct Scenario {
     pub passivity_observer: bool,
     /// Largest energy the passivity observer credits the port with, J.
     pub passivity_max_stored_energy_j: f64,
+    /// Which passivity scheme guards the channel: `one-port` (the master's observer, with
+    /// the RTT-scheduled damping; the slave's controller off) or `two-port` (the master's and
+    /// the slave's ports of the two-port controller).
+    pub passivity_scheme: SchemeName,
     /// The slave's velocity feedforward and servo lead (off: the paper's CLIK law alone).
     pub slave_feedforward: bool,
     /// The operator's hand holding the stylus.
     pub hand: HandScenario,
     /// Parameters of the `move-hold` script.
     pub move_hold: MoveHold,
+    /// Parameters of the `contact` script.
+    pub contact: Contact,
     /// Amplitude of the operator's tremor, N.
     pub tremor_force_n: f64,
     /// The link.
@@ -201,6 +207,58 @@ impl MoveHold {
     }
 }
 
+/// The `contact` script: the stylus goes down by `depth_m` (device −y) in `move_s`, which
+/// presses the arm into the table under it, holds there for `hold_s`, comes back up in
+/// `move_s`, and then rests until the run ends.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Contact {
+    /// Depth below the start, m.
+    pub depth_m: f64,
+    /// Script time at which the descent starts, s.
+    pub start_s: f64,
+    /// Time to go down (and to come back up), s.
+    pub move_s: f64,
+    /// Time held at the bottom, s.
+    pub hold_s: f64,
+}
+
+impl Default for Contact {
+    /// 40 mm down in 2 s from 2 s on (experiment B's push-down, which presses the arm into
+    /// the default table), 20 s held, 2 s up.
+    fn default() -> Self {
+        Self {
+            depth_m: 0.04,
+            start_s: 2.0,
+            move_s: 2.0,
+            hold_s: 20.0,
+        }
+    }
+}
+
+impl Contact {
+    /// Script time at which the hold at the bottom starts and ends, s.
+    pub fn hold_window_s(&self) -> (f64, f64) {
+        let t0 = self.start_s + self.move_s;
+        (t0, t0 + self.hold_s)
+    }
+
+    /// The script, running until `end_s`.
+    pub fn script(&self, end_s: f64) -> Script {
+        let mut s = Script::new(
+            "contact",
+            Motion::PushDown {
+                depth_m: self.depth_m,
+                move_s: self.move_s,
+                hold_s: self.hold_s,
+            },
+        );
+        s.motion_start_s = self.start_s;
+        s.tail_s = (end_s - (self.start_s + 2.0 * self.move_s + self.hold_s)).max(0.0);
+        s
+    }
+}
+
 /// Control mode names in scenario files.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
@@ -210,6 +268,27 @@ pub enum ModeName {
     TaskSpace,
     /// Direct joint-angle mapping.
     JointSpace,
+}
+
+/// Passivity schemes in scenario files.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SchemeName {
+    /// The master's one-port observer (the programs' default), the slave's controller off.
+    #[default]
+    OnePort,
+    /// Both ports of the two-port controller.
+    TwoPort,
+}
+
+impl SchemeName {
+    /// The name in files and reports.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            SchemeName::OnePort => "one-port",
+            SchemeName::TwoPort => "two-port",
+        }
+    }
 }
 
 /// Desired-position variants of eq. 10 in scenario files.
@@ -244,9 +323,11 @@ impl Default for Scenario {
             damping_schedule: master.force.damping.enabled,
             passivity_observer: master.force.passivity.enabled,
             passivity_max_stored_energy_j: master.force.passivity.max_stored_energy_j,
+            passivity_scheme: SchemeName::default(),
             slave_feedforward: SlaveConfig::default().feedforward.is_some(),
             hand: HandScenario::default(),
             move_hold: MoveHold::default(),
+            contact: Contact::default(),
             tremor_force_n: 0.0,
             link: LinkScenario::default(),
             scene: None,
@@ -387,6 +468,11 @@ impl Scenario {
             s.validate()?;
             return Ok(s);
         }
+        if self.script == "contact" {
+            let s = self.contact.script(self.duration_s);
+            s.validate()?;
+            return Ok(s);
+        }
         Ok(Script::named(&self.script)?)
     }
 
@@ -421,6 +507,10 @@ impl Scenario {
         c.force.damping.enabled = self.damping_schedule;
         c.force.passivity.enabled = self.passivity_observer;
         c.force.passivity.max_stored_energy_j = self.passivity_max_stored_energy_j;
+        c.force.passivity.scheme = match self.passivity_scheme {
+            SchemeName::OnePort => PassivityScheme::OnePort,
+            SchemeName::TwoPort => PassivityScheme::TwoPort,
+        };
         c
     }
 
@@ -430,6 +520,7 @@ impl Scenario {
         if !self.slave_feedforward {
             c.feedforward = None;
         }
+        c.passivity.enabled = self.passivity_scheme == SchemeName::TwoPort;
         c
     }
 

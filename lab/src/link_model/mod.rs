@@ -172,6 +172,26 @@ impl Impairment {
         }
     }
 
+    /// A trace like DLR's Analog-1 from the ISS (2019), one way: 400 ms ± 60 ms (about
+    /// 800 ms of round trip), 5 % loss in bursts of 8 packets on average, and two dropouts,
+    /// 1 s from `first_dropout_s` and 3 s from four seconds later.
+    pub fn analog_1_like(first_dropout_s: f64) -> Self {
+        Self {
+            loss: LossModel::bursty(0.05, 8.0),
+            blackouts: vec![
+                Blackout {
+                    start_s: first_dropout_s,
+                    duration_s: 1.0,
+                },
+                Blackout {
+                    start_s: first_dropout_s + 4.0,
+                    duration_s: 3.0,
+                },
+            ],
+            ..Self::delay(0.400, 0.060)
+        }
+    }
+
     /// Checks every field.
     pub fn validate(&self) -> Result<(), ImpairmentError> {
         check("delay_s", self.delay_s, self.delay_s >= 0.0, "seconds ≥ 0")?;

@@ -27,6 +27,7 @@ mod events;
 mod history;
 pub mod passivity;
 mod render;
+pub mod two_port;
 
 pub use config::{
     ControlConfig, ControlConfigError, DampingConfig, DesiredVariant, ForceConfig,
@@ -34,8 +35,9 @@ pub use config::{
 };
 pub use events::{ControlEvent, ControlEvents};
 pub use history::HISTORY_LEN;
-pub use passivity::{PassivityConfig, PassivityObserver, PassivityStep};
+pub use passivity::{PassivityConfig, PassivityObserver, PassivityScheme, PassivityStep};
 pub use render::DampingSchedule;
+pub use two_port::{MasterPort, TwoPortStep};
 
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use teleop_kinematics::dh::DhChain;
@@ -133,6 +135,12 @@ pub struct Telemetry {
     pub injected_damping_n_s_per_m: f64,
     /// Whether the passivity controller injected damping this tick.
     pub passivity_active: bool,
+    /// The master port's energy sums of this engagement (what the commands report).
+    pub port_energy: teleop_protocol::PortEnergy,
+    /// The slave's reported input the two-port controller budgets against, J.
+    pub peer_input_j: f64,
+    /// The coupling stiffness rendered, at the slave's side, N/m (`Command.coupling_n_per_m`).
+    pub coupling_n_per_m: f64,
     /// The mapping chain of this tick (when the sample was valid).
     pub mapped: Option<Mapped>,
     /// Desired position sent this tick, slave base frame, m.
@@ -374,6 +382,9 @@ impl Controller {
                         clutch: self.engagement == Engagement::Clutched,
                     },
                     engage_epoch: self.epoch,
+                    // Filled in after the force of this tick is rendered.
+                    energy: teleop_protocol::EnergyReport::ZERO,
+                    coupling_n_per_m: 0.0,
                 })
             }
             _ => None,
@@ -415,11 +426,20 @@ impl Controller {
                 ),
                 mapping: &self.config.mapping,
                 max_force_n: self.max_force_n,
+                min_motion_scale: 1000.0
+                    * self.config.mapping.scale_m_per_mm.min()
+                    * self.motion_scale,
             },
             &self.history,
             &mut events,
         );
         self.link_fade &= out.gain > 0.0;
+        let port = *self.renderer.port();
+        let command = command.map(|c| Command {
+            energy: port.energy().report(),
+            coupling_n_per_m: out.coupling_n_per_m as f32,
+            ..c
+        });
 
         ControlOutput {
             force: ForceCommand {
@@ -443,6 +463,9 @@ impl Controller {
                 observed_energy_j: out.passivity.energy_j,
                 injected_damping_n_s_per_m: out.passivity.damping_n_s_per_m,
                 passivity_active: out.passivity.active,
+                port_energy: port.energy(),
+                peer_input_j: port.peer_input_j(),
+                coupling_n_per_m: out.coupling_n_per_m,
                 mapped,
                 target_m: command.map(|c| Point3::from(c.pose.position_m)),
             },

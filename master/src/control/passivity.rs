@@ -52,9 +52,34 @@
 
 use nalgebra::Vector3;
 
+/// Which passivity controller guards the device's force.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum PassivityScheme {
+    /// This module's observer at the device port alone, with the RTT-scheduled damping of
+    /// [`super::DampingSchedule`]: passive up to the round trips the schedule covers.
+    #[default]
+    OnePort,
+    /// The two-port controller of [`super::two_port`] (the device's output bounded by the
+    /// slave's reported input), with the slave's own controller at the other end: the whole
+    /// channel passive under any delay, jitter or loss.
+    TwoPort,
+}
+
+impl PassivityScheme {
+    /// The config name.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            PassivityScheme::OnePort => "one-port",
+            PassivityScheme::TwoPort => "two-port",
+        }
+    }
+}
+
 /// Settings of the passivity observer/controller.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PassivityConfig {
+    /// Which controller (default [`PassivityScheme::OnePort`]).
+    pub scheme: PassivityScheme,
     /// Inject damping when the observed energy goes negative (default true). When false the
     /// energy is still observed and reported, nothing is injected.
     pub enabled: bool,
@@ -82,6 +107,7 @@ pub const DEFAULT_MAX_INJECTED_DAMPING_N_S_PER_M: f64 = 3.0;
 impl Default for PassivityConfig {
     fn default() -> Self {
         PassivityConfig {
+            scheme: PassivityScheme::OnePort,
             enabled: true,
             max_damping_n_s_per_m: DEFAULT_MAX_INJECTED_DAMPING_N_S_PER_M,
             max_stored_energy_j: 0.01,
@@ -232,6 +258,7 @@ mod tests {
     /// No initial credit, no cap: the bare bookkeeping.
     fn bare(enabled: bool, max_damping_n_s_per_m: f64) -> PassivityObserver {
         PassivityObserver::new(PassivityConfig {
+            scheme: PassivityScheme::OnePort,
             enabled,
             max_damping_n_s_per_m,
             max_stored_energy_j: f64::INFINITY,

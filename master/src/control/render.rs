@@ -1,5 +1,8 @@
 //! Force rendering: equation (10), gain shaping (ramp in, fade out), delay-scheduled
-//! damping, clamping, then the passivity observer/controller ([`super::passivity`]).
+//! damping, clamping, then the passivity controller of the configured scheme: the one-port
+//! observer ([`super::passivity`]) or the master's port of the two-port controller
+//! ([`super::two_port`]). The master port's energy sums are kept in both schemes: the
+//! commands report them.
 
 use nalgebra::{Point3, Vector3};
 use teleop_kinematics::frames::baxter_to_omni_vector;
@@ -9,7 +12,8 @@ use teleop_protocol::slave_to_master::State;
 use super::config::{DampingConfig, DesiredVariant, ForceConfig, ECHOED_RESUME_FRACTION};
 use super::events::{ControlEvent, ControlEvents};
 use super::history::TargetHistory;
-use super::passivity::{PassivityObserver, PassivityStep};
+use super::passivity::{PassivityObserver, PassivityScheme, PassivityStep};
+use super::two_port::MasterPort;
 
 /// Damping chosen for a round trip.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -63,6 +67,9 @@ pub(crate) struct RenderInput<'a> {
     pub(crate) device_stiffness_per_k_f: f64,
     pub(crate) mapping: &'a WorkspaceMapping,
     pub(crate) max_force_n: f64,
+    /// Master → slave motion scale, slave metres per stylus metre, along the axis that moves
+    /// the least (the coupling reported to the slave is then never below the true one).
+    pub(crate) min_motion_scale: f64,
 }
 
 pub(crate) struct RenderOutput {
@@ -73,6 +80,8 @@ pub(crate) struct RenderOutput {
     pub(crate) damping: DampingSchedule,
     pub(crate) velocity_m_s: Vector3<f64>,
     pub(crate) passivity: PassivityStep,
+    /// The coupling stiffness rendered this tick, at the slave's side, N/m.
+    pub(crate) coupling_n_per_m: f64,
 }
 
 #[derive(Debug, Clone)]
@@ -86,6 +95,7 @@ pub(crate) struct ForceRenderer {
     rtt_seen: bool,
     spring_n: Vector3<f64>,
     observer: PassivityObserver,
+    port: MasterPort,
     echoed_suspended: bool,
 }
 
@@ -101,6 +111,7 @@ impl ForceRenderer {
             rtt_seen: false,
             spring_n: Vector3::zeros(),
             observer: PassivityObserver::new(cfg.passivity),
+            port: MasterPort::default(),
             echoed_suspended: false,
         }
     }
@@ -111,6 +122,12 @@ impl ForceRenderer {
         self.gain = 0.0;
         self.spring_n = Vector3::zeros();
         self.observer.reset();
+        self.port.reset();
+    }
+
+    /// The master's port of the channel (its sums are reported in every command).
+    pub(crate) fn port(&self) -> &MasterPort {
+        &self.port
     }
 
     pub(crate) fn observer(&self) -> &PassivityObserver {
@@ -203,7 +220,9 @@ impl ForceRenderer {
             // deadman is released.
             self.gain = 0.0;
             self.spring_n = Vector3::zeros();
+            self.port.reset();
             return RenderOutput {
+                coupling_n_per_m: 0.0,
                 force_n: Vector3::zeros(),
                 gain: 0.0,
                 spring_force_n: Vector3::zeros(),
@@ -214,7 +233,10 @@ impl ForceRenderer {
             };
         }
 
+        // The force written last tick acted during the motion just measured.
+        self.port.account(&(raw_velocity_m_s * dt_s));
         if let (true, Some(state)) = (input.usable, input.state) {
+            self.port.observe_peer_input(state.energy.input_j());
             let error = Vector3::from(state.position_error_m_f64());
             let slave_force = match self.variant_now(events) {
                 DesiredVariant::Echoed => error * self.cfg.k_f_n_per_m,
@@ -257,10 +279,40 @@ impl ForceRenderer {
         }
         self.observer
             .set_scheduled_damping(damping.damping_n_s_per_m * self.gain);
-        let passivity = self
-            .observer
-            .step(&force, &raw_velocity_m_s, dt_s, input.max_force_n);
+        let passivity = match self.cfg.passivity.scheme {
+            PassivityScheme::OnePort => {
+                let step = self
+                    .observer
+                    .step(&force, &raw_velocity_m_s, dt_s, input.max_force_n);
+                self.port.record_written(&step.force_n);
+                step
+            }
+            PassivityScheme::TwoPort => {
+                let cfg = self.observer.config();
+                let ceiling =
+                    (cfg.max_damping_n_s_per_m - damping.damping_n_s_per_m * self.gain).max(0.0);
+                let step = self.port.step(
+                    &force,
+                    &raw_velocity_m_s,
+                    dt_s,
+                    cfg.initial_energy_j,
+                    ceiling,
+                );
+                PassivityStep {
+                    force_n: step.force_n,
+                    energy_j: self.port.energy().net_j(),
+                    damping_n_s_per_m: step.damping_n_s_per_m,
+                    active: step.active,
+                }
+            }
+        };
+        let coupling_n_per_m = if input.min_motion_scale > 0.0 {
+            self.cfg.k_f_n_per_m * damping.stiffness_scale * self.gain / input.min_motion_scale
+        } else {
+            0.0
+        };
         RenderOutput {
+            coupling_n_per_m,
             force_n: passivity.force_n,
             passivity,
             gain: self.gain,

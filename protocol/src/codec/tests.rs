@@ -20,6 +20,11 @@ fn command() -> Command {
             clutch: false,
         },
         engage_epoch: 3,
+        energy: crate::EnergyReport {
+            input_j: 0.5,
+            output_j: 0.25,
+        },
+        coupling_n_per_m: 20.0,
     }
 }
 
@@ -43,6 +48,10 @@ fn state() -> State {
             reordered: 2,
             invalid: 3,
             foreign: 4,
+        },
+        energy: crate::EnergyReport {
+            input_j: 0.125,
+            output_j: 0.0625,
         },
     }
 }
@@ -84,18 +93,18 @@ fn empty_input_is_truncated_version() {
 
 #[test]
 fn other_version_is_rejected_before_the_body() {
-    // Version 3 followed by garbage: the body is never read.
-    let err = decode::<Command>(&[3, 0xff, 0xff]).unwrap_err();
+    // Version 4 followed by garbage: the body is never read.
+    let err = decode::<Command>(&[4, 0xff, 0xff]).unwrap_err();
     assert_eq!(
         err,
         DecodeError::VersionMismatch {
             ours: PROTOCOL_VERSION,
-            theirs: 3
+            theirs: 4
         }
     );
     let text = err.to_string();
     assert!(
-        text.contains("ours is 2") && text.contains("peer's is 3"),
+        text.contains("ours is 3") && text.contains("peer's is 4"),
         "{text}"
     );
     // A multi-byte version varint (300 = 0xac 0x02).
@@ -208,7 +217,8 @@ fn unknown_enum_tags_are_named() {
 
     let bytes = enc(&state());
     let n = bytes.len();
-    // The tail is mode, fault, then four one-byte counters.
+    // The tail is mode, fault, four one-byte counters, then the energy (2 × f32).
+    let n = n - 8;
     let mut b = bytes.clone();
     b[n - 6] = 4;
     assert_eq!(
@@ -252,8 +262,9 @@ fn unknown_enum_tags_are_named() {
 fn bad_bool_is_named() {
     let mut bytes = enc(&command());
     let n = bytes.len();
-    // The tail is operator_present, clutch, engage_epoch (1 byte).
-    bytes[n - 3] = 2;
+    // The tail is operator_present, clutch, engage_epoch (1 byte), then energy and coupling
+    // (3 × f32).
+    bytes[n - 12 - 3] = 2;
     assert_eq!(
         decode::<Command>(&bytes),
         Err(DecodeError::BadBool {
@@ -307,8 +318,10 @@ fn non_canonical_and_overlong_varints_are_rejected() {
 fn integers_too_large_for_their_field_are_named() {
     // engage_epoch is a u32: write 2^32 in its place.
     let mut bytes = enc(&command());
+    let tail = bytes.split_off(bytes.len() - 12);
     bytes.pop();
     bytes.extend_from_slice(&[0x80, 0x80, 0x80, 0x80, 0x10]);
+    bytes.extend_from_slice(&tail);
     assert_eq!(
         decode::<Command>(&bytes),
         Err(DecodeError::Invalid(ValueError::IntegerTooLarge {
@@ -548,7 +561,7 @@ fn worst_case_sizes_fit_the_budget() {
     c.sent_ns = u64::MAX;
     c.engage_epoch = u32::MAX;
     let n = enc(&c).len();
-    assert!(n <= 150, "Command worst case {n} bytes");
+    assert!(n <= 162, "Command worst case {n} bytes");
     assert!(n <= Command::MAX_ENCODED_LEN);
     let mut s = state();
     s.seq = u64::MAX;
@@ -565,7 +578,7 @@ fn worst_case_sizes_fit_the_budget() {
     };
     s.session_tag = SessionTag(u64::MAX);
     let n = enc(&s).len();
-    assert!(n <= 212, "State worst case {n} bytes");
+    assert!(n <= 220, "State worst case {n} bytes");
     assert!(n <= State::MAX_ENCODED_LEN);
     let mut w = welcome();
     w.robot = "r".repeat(MAX_NAME_LEN);
@@ -594,4 +607,42 @@ fn every_fault_code_sits_at_its_wire_tag() {
     for (i, c) in FaultCode::ALL.into_iter().enumerate() {
         assert_eq!(c as usize, i, "{c:?}");
     }
+}
+
+#[test]
+fn energy_sums_must_be_finite_and_non_negative_on_both_sides() {
+    let mut c = command();
+    c.energy.input_j = -1e-3;
+    assert!(matches!(
+        encode_to_vec(&c),
+        Err(EncodeError::Invalid(ValueError::OutOfRange {
+            field: "Command.energy.input_j",
+            ..
+        }))
+    ));
+    c.energy.input_j = f32::NAN;
+    assert!(matches!(
+        encode_to_vec(&c),
+        Err(EncodeError::Invalid(ValueError::NonFinite {
+            field: "Command.energy.input_j",
+            ..
+        }))
+    ));
+    let mut c = command();
+    c.coupling_n_per_m = -1.0;
+    assert!(encode_to_vec(&c).is_err());
+    // A peer that writes a negative output anyway is refused by name on decode.
+    let mut s = state();
+    let mut bytes = enc(&s);
+    let at = bytes.len() - 4;
+    bytes[at..].copy_from_slice(&(-0.5f32).to_le_bytes());
+    assert!(matches!(
+        decode::<State>(&bytes),
+        Err(DecodeError::Invalid(ValueError::OutOfRange {
+            field: "State.energy.output_j",
+            ..
+        }))
+    ));
+    s.energy.output_j = 1.0e7;
+    assert!(encode_to_vec(&s).is_err(), "above MAX_ENERGY_J");
 }

@@ -6,6 +6,7 @@ use teleop_kinematics::clik::ClikConfig;
 use teleop_kinematics::joint_map::JointMapping;
 
 use super::feedforward::FeedforwardConfig;
+use super::passivity::PassivityConfig;
 use super::safety::{CommandBounds, TrackingLimits};
 use crate::arm::JOINTS;
 
@@ -46,6 +47,8 @@ pub struct ControlConfig {
     /// Task-space velocity feedforward: how far ahead of the commanded position, in seconds
     /// of the commanded velocity, CLIK aims (see [`super::feedforward`]). `None` turns it off.
     pub feedforward: Option<FeedforwardConfig>,
+    /// The slave's port of the two-port passivity controller (see [`super::passivity`]).
+    pub passivity: PassivityConfig,
 }
 
 impl Default for ControlConfig {
@@ -70,6 +73,7 @@ impl Default for ControlConfig {
             bounds: CommandBounds::default(),
             max_dt_s: 0.02,
             feedforward: Some(FeedforwardConfig::default()),
+            passivity: PassivityConfig::default(),
         }
     }
 }

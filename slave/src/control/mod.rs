@@ -12,8 +12,9 @@
 //!    than `cmd_timeout` when read, or queued on the way for longer than
 //!    `max_command_queue`, [`queueing::DelayFloor`]: stale).
 //! 2. **Mode machine** `Disabled → Holding → Engaged`, and `Fault` (see [`Controller::step`]).
-//! 3. **Target**: task space runs one CLIK step toward the engage-relative pose; joint space
-//!    maps the Omni angles (e0 held at 0); Holding and Fault run the controlled stop.
+//! 3. **Target**: task space runs one CLIK step toward the engage-relative pose, held back by
+//!    the slave's port of the two-port passivity controller ([`passivity`]); joint space maps
+//!    the Omni angles (e0 held at 0); Holding and Fault run the controlled stop.
 //! 4. **Limits** on every target: joint-limit margin, velocity × speed ratio, per-tick step.
 //! 5. **Tracking monitor**: a sustained error of the arm from its own targets faults (the
 //!    error from the *commanded* pose is what the operator feels, and never faults).
@@ -29,6 +30,7 @@ mod config;
 pub mod events;
 mod feedforward;
 mod mode;
+pub mod passivity;
 pub mod queueing;
 pub mod safety;
 
@@ -42,6 +44,8 @@ pub use events::{Event, Events, Reason, RejectReason};
 pub use feedforward::FeedforwardConfig;
 use feedforward::{Feedforward, Lead};
 use mode::{Next, OperatorActions};
+pub use passivity::PassivityConfig;
+use passivity::{PortInput, SlavePort};
 use safety::{
     clamp_to_margin, limit_step, limit_velocity, validate_command, Stopper, TrackingMonitor,
 };
@@ -157,6 +161,8 @@ pub struct Controller {
     hold_from_arm: bool,
     /// A session change not yet acted on: an engaged arm holds at the next step.
     session_changed: bool,
+    /// The slave's port of the channel: the passive target and the energy sums.
+    port: SlavePort,
 }
 
 impl Controller {
@@ -190,6 +196,7 @@ impl Controller {
             delay_floor: DelayFloor::new(DELAY_FLOOR_WINDOW_NS),
             hold_from_arm: false,
             session_changed: false,
+            port: SlavePort::default(),
         }
     }
 
@@ -232,6 +239,22 @@ impl Controller {
     /// How often each limiting stage acted.
     pub fn limit_counters(&self) -> LimitCounters {
         self.limits
+    }
+
+    /// The energy the slave's port exchanged with the channel in the current engagement.
+    pub fn port_energy(&self) -> teleop_protocol::PortEnergy {
+        self.port.energy()
+    }
+
+    /// How far the passivity controller holds the target back from the command,
+    /// `commanded − target`, slave base frame, m.
+    pub fn drift_m(&self) -> Vector3<f64> {
+        self.port.drift_m()
+    }
+
+    /// Steps in which the passivity controller cut the target's motion.
+    pub fn passivity_active_steps(&self) -> u64 {
+        self.port.active_steps()
     }
 
     /// The last target sent (meaningful outside `Disabled`).
@@ -316,6 +339,7 @@ impl Controller {
             cmd0: cmd.pose.to_isometry(),
         });
         self.tracking.reset();
+        self.port.reset();
         self.feedforward
             .reset(cmd.sent_ns, Vector3::from(cmd.pose.position_m));
         events.push(Event::Captured {
@@ -438,9 +462,24 @@ impl Controller {
             return None;
         };
         let desired_position;
+        let arm_m = self.fk(&arm.q_rad).translation.vector;
+        let cmd = &rc.command;
         let raw = match anchor.mode {
             ControlMode::TaskSpace => {
-                let target = Self::task_target(&anchor, &rc.command);
+                let commanded = Self::task_target(&anchor, cmd);
+                let passive_m = self.port.step(
+                    &self.config.passivity,
+                    &PortInput {
+                        commanded_m: commanded.translation.vector,
+                        arm_m,
+                        coupling_n_per_m: f64::from(cmd.coupling_n_per_m),
+                        master_input_j: cmd.energy.input_j(),
+                    },
+                    dt_s,
+                    true,
+                );
+                let target =
+                    Isometry3::from_parts(Translation3::from(passive_m), commanded.rotation);
                 desired_position = Some(target.translation.vector);
                 let gain_per_s = self.config.clik.gain_position_per_s;
                 let lead = match &self.config.feedforward {
@@ -480,7 +519,20 @@ impl Controller {
                     .config
                     .joint_mapping
                     .map(&rc.command.omni_angles_rad, self.clik.chain());
-                desired_position = Some(self.fk(&mapped).translation.vector);
+                // The mapped angles are the target: the port only accounts their motion.
+                let mapped_m = self.fk(&mapped).translation.vector;
+                self.port.step(
+                    &self.config.passivity,
+                    &PortInput {
+                        commanded_m: mapped_m,
+                        arm_m,
+                        coupling_n_per_m: f64::from(cmd.coupling_n_per_m),
+                        master_input_j: cmd.energy.input_j(),
+                    },
+                    dt_s,
+                    false,
+                );
+                desired_position = Some(mapped_m);
                 mapped
             }
         };
@@ -573,6 +625,7 @@ impl Controller {
             s.echo_sent_ns = c.command.sent_ns;
             s.slave_recv_ns = c.recv_ns;
         }
+        s.energy = self.port.energy().report();
         if let Some(a) = arm {
             s.q_rad = a.q_rad.map(|v| v as f32);
             s.qd_rad_s = a.qd_rad_s.map(|v| v as f32);

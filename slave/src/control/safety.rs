@@ -228,6 +228,8 @@ mod tests {
             omni_angles_rad: [0.0; 6],
             buttons: Buttons::default(),
             engage_epoch: 1,
+            energy: teleop_protocol::EnergyReport::ZERO,
+            coupling_n_per_m: 0.0,
         }
     }
 

@@ -71,20 +71,7 @@ pub fn scenarios() -> Vec<WanScenario> {
         },
         WanScenario {
             name: "Analog-1-like",
-            impairment: Impairment {
-                loss: LossModel::bursty(0.05, 8.0),
-                blackouts: vec![
-                    Blackout {
-                        start_s: BLACKOUT_START_S,
-                        duration_s: 1.0,
-                    },
-                    Blackout {
-                        start_s: BLACKOUT_START_S + 4.0,
-                        duration_s: 3.0,
-                    },
-                ],
-                ..Impairment::delay(0.400, 0.060)
-            },
+            impairment: Impairment::analog_1_like(BLACKOUT_START_S),
         },
     ]
 }

@@ -12,6 +12,8 @@
 //!   (RTT-scheduled damping and the passivity controller): settling time, residual motion,
 //!   the observer's energy, and the drag felt in free motion (the price of passivity).
 
+pub mod delay_sweep;
+
 use crate::figures::{self, TraceSample};
 use crate::harness::stability::{
     drag_report, hold_report, hold_scenario, DragReport, HoldCriteria, HoldReport, Rendering,
@@ -34,7 +36,14 @@ use teleop_record::messages::{
 use teleop_record::{RecorderBuilder, RecorderConfig};
 
 /// The experiments by name.
-pub const EXPERIMENTS: [&str; 5] = ["a", "a-joint", "a-no-feedforward", "b", "stability"];
+pub const EXPERIMENTS: [&str; 6] = [
+    "a",
+    "a-joint",
+    "a-no-feedforward",
+    "b",
+    "stability",
+    "delay-sweep",
+];
 
 /// The scenario of a named experiment.
 pub fn scenario(name: &str) -> anyhow::Result<Scenario> {
@@ -59,6 +68,9 @@ pub fn scenario(name: &str) -> anyhow::Result<Scenario> {
             arm: ArmBackend::Physics,
             ..Scenario::default()
         },
+        "delay-sweep" => anyhow::bail!(
+            "experiment `delay-sweep` is a set of runs: use `run_delay_sweep` (teleop-lab experiment delay-sweep)"
+        ),
         "stability" => anyhow::bail!(
             "experiment `stability` is a set of runs: use `run_stability` (teleop-lab experiment stability)"
         ),
