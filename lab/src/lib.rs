@@ -14,6 +14,7 @@ pub mod experiments;
 pub mod figures;
 pub mod harness;
 pub mod link_model;
+pub mod live_view;
 pub mod netem;
 pub mod programs;
 pub mod session_observer;

@@ -29,7 +29,9 @@ pub use settings::{
     MasterLinkSampler, RawRecord, RecordConfigError, RecordSettings, SlaveStatsSampler,
     StatsSampler,
 };
-pub use writer::{ChannelWriter, Recorder, RecorderBuilder, RecorderConfig, RecordingSummary};
+pub use writer::{
+    ChannelWriter, JsonChannelWriter, Recorder, RecorderBuilder, RecorderConfig, RecordingSummary,
+};
 
 /// Errors of recording and reading recordings.
 #[derive(Debug, thiserror::Error)]

@@ -153,14 +153,30 @@ pub struct StateRecordOwned {
     pub echo_seq: u64,
     /// See [`StateRecord::echo_sent_ns`].
     pub echo_sent_ns: u64,
+    /// See [`StateRecord::slave_recv_ns`] (0 when an older recording lacks it).
+    #[serde(default)]
+    pub slave_recv_ns: u64,
+    /// See [`StateRecord::slave_sent_ns`] (0 when an older recording lacks it).
+    #[serde(default)]
+    pub slave_sent_ns: u64,
+    /// See [`StateRecord::q_rad`] (zeros when an older recording lacks it).
+    #[serde(default)]
+    pub q_rad: [f64; 7],
     /// See [`StateRecord::ee_position_m`].
     pub ee_position_m: [f64; 3],
+    /// See [`StateRecord::ee_orientation_wxyz`] (identity when an older recording lacks it).
+    #[serde(default = "identity_wxyz")]
+    pub ee_orientation_wxyz: [f64; 4],
     /// See [`StateRecord::position_error_m`].
     pub position_error_m: [f64; 3],
     /// See [`StateRecord::tracking_error_m`].
     pub tracking_error_m: f64,
     /// See [`StateRecord::mode`].
     pub mode: String,
+}
+
+fn identity_wxyz() -> [f64; 4] {
+    [1.0, 0.0, 0.0, 0.0]
 }
 
 impl StateRecordOwned {

@@ -68,9 +68,37 @@ impl<T: Recordable> ChannelWriter<T> {
     }
 }
 
+/// The producer's handle on a channel of messages encoded as JSON before they are queued, for
+/// schemas defined elsewhere (Foxglove's well-known ones: nested arrays and names do not fit a
+/// `Copy` value). Cheap to clone; `record` never blocks. Each message is an allocation, so this
+/// is for observers and viewers, not for a real-time thread.
+#[derive(Debug, Clone)]
+pub struct JsonChannelWriter {
+    queue: Arc<ArrayQueue<(u64, Vec<u8>)>>,
+    dropped: Arc<AtomicU64>,
+}
+
+impl JsonChannelWriter {
+    /// Queues one JSON message stamped `log_time_ns`. Returns false (and counts it) when the
+    /// queue is full.
+    pub fn record(&self, log_time_ns: u64, json: Vec<u8>) -> bool {
+        if self.queue.push((log_time_ns, json)).is_ok() {
+            true
+        } else {
+            self.dropped.fetch_add(1, Ordering::Relaxed);
+            false
+        }
+    }
+
+    /// Messages dropped so far because the queue was full.
+    pub fn dropped(&self) -> u64 {
+        self.dropped.load(Ordering::Relaxed)
+    }
+}
+
 trait Drain: Send {
     fn topic(&self) -> &str;
-    fn schema_name(&self) -> &'static str;
+    fn schema_name(&self) -> &str;
     fn schema(&self) -> serde_json::Value;
     fn dropped(&self) -> u64;
     /// Writes what is queued; returns how many values.
@@ -93,7 +121,7 @@ impl<T: Recordable> Drain for Channel<T> {
     fn topic(&self) -> &str {
         &self.topic
     }
-    fn schema_name(&self) -> &'static str {
+    fn schema_name(&self) -> &str {
         T::SCHEMA_NAME
     }
     fn schema(&self) -> serde_json::Value {
@@ -123,6 +151,54 @@ impl<T: Recordable> Drain for Channel<T> {
                         publish_time: t_ns,
                     },
                     buf,
+                )
+                .map_err(|e| e.to_string())?;
+            n += 1;
+        }
+        Ok(n)
+    }
+}
+
+struct JsonChannel {
+    topic: String,
+    schema_name: String,
+    schema: serde_json::Value,
+    queue: Arc<ArrayQueue<(u64, Vec<u8>)>>,
+    dropped: Arc<AtomicU64>,
+}
+
+impl Drain for JsonChannel {
+    fn topic(&self) -> &str {
+        &self.topic
+    }
+    fn schema_name(&self) -> &str {
+        &self.schema_name
+    }
+    fn schema(&self) -> serde_json::Value {
+        self.schema.clone()
+    }
+    fn dropped(&self) -> u64 {
+        self.dropped.load(Ordering::Relaxed)
+    }
+    fn drain(
+        &self,
+        channel_id: u16,
+        writer: &mut mcap::Writer<BufWriter<File>>,
+        sequence: &mut u32,
+        _buf: &mut Vec<u8>,
+    ) -> Result<usize, String> {
+        let mut n = 0;
+        while let Some((t_ns, json)) = self.queue.pop() {
+            *sequence = sequence.wrapping_add(1);
+            writer
+                .write_to_known_channel(
+                    &mcap::records::MessageHeader {
+                        channel_id,
+                        sequence: *sequence,
+                        log_time: t_ns,
+                        publish_time: t_ns,
+                    },
+                    &json,
                 )
                 .map_err(|e| e.to_string())?;
             n += 1;
@@ -181,6 +257,32 @@ impl RecorderBuilder {
             dropped: dropped.clone(),
         }));
         Ok(ChannelWriter { queue, dropped })
+    }
+
+    /// Declares a channel of pre-encoded JSON messages on `topic`, with the schema `schema`
+    /// named `schema_name` (e.g. `foxglove.FrameTransforms`), and returns the producer's
+    /// handle.
+    pub fn json_channel(
+        &mut self,
+        topic: &str,
+        schema_name: &str,
+        schema: serde_json::Value,
+    ) -> Result<JsonChannelWriter, RecordError> {
+        if self.channels.iter().any(|c| c.topic() == topic) {
+            return Err(RecordError::DuplicateTopic {
+                topic: topic.to_owned(),
+            });
+        }
+        let queue = Arc::new(ArrayQueue::new(self.config.queue_capacity.max(1)));
+        let dropped = Arc::new(AtomicU64::new(0));
+        self.channels.push(Box::new(JsonChannel {
+            topic: topic.to_owned(),
+            schema_name: schema_name.to_owned(),
+            schema,
+            queue: queue.clone(),
+            dropped: dropped.clone(),
+        }));
+        Ok(JsonChannelWriter { queue, dropped })
     }
 
     /// Creates the file, writes the schemas and channels, and starts the writer thread.

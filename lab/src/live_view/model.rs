@@ -1,0 +1,459 @@
+//! The view's picture of the session, from the commands and states it overhears: pure, with
+//! time passed in, so the live view and the replay of a recording compute the same thing.
+//!
+//! What the state message does not carry is derived or left out:
+//!
+//! - **Force**: the master renders eq. 10 from the state's error; the view draws
+//!   `K_f · position_error`, clamped to the peak force, while the slave is engaged. It leaves
+//!   out what the master adds on top (ramp-in, fade, damping, the motion made during the round
+//!   trip), so it is the spring part of the force, not the force written to the stylus. The
+//!   master's own recording holds the force written (`/teleop/force`).
+//! - **Passivity energy**: the observer's energy lives in the master's haptic loop and is on
+//!   no wire; it is in the master's recording (`observed_energy_j` of `/teleop/force`), not in
+//!   the live view.
+//! - **Round trip and ages** are measured from where the view is. The round trip is the time
+//!   from the view's receipt of a command to its receipt of the state echoing it; the slave's
+//!   clock is estimated as the master does it (NTP-style, quickest recent exchange,
+//!   [`ClockOffset`]) with the view's receipt of the command as `t1`; the master's clock from
+//!   the smallest recent `receipt − sent` of commands. On the operator's machine (next to the
+//!   master) these are the master's own figures; elsewhere they lack the master-to-view delay.
+
+use std::collections::VecDeque;
+
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use teleop_kinematics::baxter::{BaxterLengths, Side};
+use teleop_protocol::stats::clock_offset::ClockOffset;
+use teleop_protocol::stats::Exchange;
+use teleop_protocol::{Command, FaultCode, SessionTag, SlaveMode, State};
+
+use super::frames::{ArmModel, FrameLink, FRAMES};
+use super::wkt::LogLevel;
+
+/// What the view needs to know about the session it shows.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ViewSettings {
+    /// Which arm.
+    pub side: Side,
+    /// The DH lengths of the slave's model (the slave's default is the URDF's).
+    pub lengths: BaxterLengths,
+    /// `K_f` of the force drawn, N/m (the master's default).
+    pub k_f_n_per_m: f64,
+    /// Peak of the force drawn, N (the master's default).
+    pub max_force_n: f64,
+}
+
+impl Default for ViewSettings {
+    fn default() -> Self {
+        let f = teleop_master::control::ForceConfig::default();
+        Self {
+            side: Side::Left,
+            lengths: BaxterLengths::Urdf,
+            k_f_n_per_m: f.k_f_n_per_m,
+            max_force_n: f.max_force_n,
+        }
+    }
+}
+
+/// A message and when the view received it (its own clock), ns.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Received<T> {
+    /// Receipt time, ns.
+    pub recv_ns: u64,
+    /// The message.
+    pub value: T,
+}
+
+/// A line for the view's log.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LogEvent {
+    /// When, view clock, ns.
+    pub t_ns: u64,
+    /// How serious.
+    pub level: LogLevel,
+    /// What happened.
+    pub message: String,
+}
+
+/// The plotted figures of one update.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Metrics {
+    /// Sequence number of the state shown.
+    pub state_seq: u64,
+    /// The slave's reported tracking error (norm), m.
+    pub tracking_error_m: f64,
+    /// Its components, slave base frame, m.
+    pub position_error_m: [f64; 3],
+    /// Round trip seen from the view, ms (`None` until a state echoes a command seen).
+    pub rtt_ms: Option<f64>,
+    /// Age of the command the slave acted on when it sent this state, ms.
+    pub command_age_ms: Option<f64>,
+    /// Age of this state when the view received it, ms.
+    pub state_age_ms: Option<f64>,
+    /// Norm of the force drawn, N.
+    pub force_n: f64,
+    /// The slave's mode: `disabled`, `holding`, `engaged` or `fault`.
+    pub mode: &'static str,
+    /// The mode as a number to plot: 0 disabled, 1 holding, 2 engaged, 3 fault.
+    pub mode_index: u8,
+    /// The fault (`None` when there is none).
+    pub fault: String,
+    /// Whether a master holds the session.
+    pub session_held: bool,
+}
+
+/// Everything one update of the view shows.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ViewUpdate {
+    /// When the state shown was received, view clock, ns.
+    pub t_ns: u64,
+    /// The state's joint angles, rad.
+    pub q_rad: [f64; 7],
+    /// The slave's reported end-effector pose, `base`.
+    pub ee_reported: Isometry3<f64>,
+    /// The arm's frames at `q_rad`, root first.
+    pub frames: [FrameLink; FRAMES],
+    /// Where the command asks the end effector to be, `base`.
+    pub target: Isometry3<f64>,
+    /// The force drawn at the end effector, `base`, N.
+    pub force_n: Vector3<f64>,
+    /// The plotted figures.
+    pub metrics: Metrics,
+}
+
+/// A windowed minimum (current and previous window), like [`ClockOffset`]'s filter.
+#[derive(Debug, Clone, Copy)]
+struct WindowMin {
+    current: i64,
+    previous: i64,
+    n: u64,
+}
+
+impl WindowMin {
+    const WINDOW: u64 = 1024;
+
+    fn new() -> Self {
+        Self {
+            current: i64::MAX,
+            previous: i64::MAX,
+            n: 0,
+        }
+    }
+
+    fn observe(&mut self, v: i64) {
+        if self.n > 0 && self.n.is_multiple_of(Self::WINDOW) {
+            self.previous = self.current;
+            self.current = i64::MAX;
+        }
+        self.n += 1;
+        self.current = self.current.min(v);
+    }
+
+    fn get(&self) -> Option<i64> {
+        let m = self.current.min(self.previous);
+        (m != i64::MAX).then_some(m)
+    }
+}
+
+/// Commands remembered to match the states' echoes: four seconds at 1 kHz.
+const COMMANDS_REMEMBERED: usize = 4096;
+
+fn mode_name(m: SlaveMode) -> (&'static str, u8) {
+    match m {
+        SlaveMode::Disabled => ("disabled", 0),
+        SlaveMode::Holding => ("holding", 1),
+        SlaveMode::Engaged => ("engaged", 2),
+        SlaveMode::Fault => ("fault", 3),
+    }
+}
+
+/// The view's model of the session.
+#[derive(Debug)]
+pub struct ViewModel {
+    settings: ViewSettings,
+    arm: ArmModel,
+    state: Option<Received<State>>,
+    command: Option<Received<Command>>,
+    command_times: VecDeque<(u64, u64)>,
+    slave_clock: ClockOffset,
+    master_clock: WindowMin,
+    rtt_ns: Option<u64>,
+    last_mode: Option<(SlaveMode, FaultCode)>,
+    last_session: Option<SessionTag>,
+    logs: Vec<LogEvent>,
+    shown_seq: Option<u64>,
+    states_seen: u64,
+    commands_seen: u64,
+}
+
+impl ViewModel {
+    /// An empty model.
+    pub fn new(settings: ViewSettings) -> Self {
+        Self {
+            settings,
+            arm: ArmModel::new(settings.side, settings.lengths),
+            state: None,
+            command: None,
+            command_times: VecDeque::with_capacity(COMMANDS_REMEMBERED),
+            slave_clock: ClockOffset::default(),
+            master_clock: WindowMin::new(),
+            rtt_ns: None,
+            last_mode: None,
+            last_session: None,
+            logs: Vec::new(),
+            shown_seq: None,
+            states_seen: 0,
+            commands_seen: 0,
+        }
+    }
+
+    /// The settings.
+    pub fn settings(&self) -> &ViewSettings {
+        &self.settings
+    }
+
+    /// The arm model drawn.
+    pub fn arm(&self) -> &ArmModel {
+        &self.arm
+    }
+
+    /// States and commands seen so far.
+    pub fn seen(&self) -> (u64, u64) {
+        (self.states_seen, self.commands_seen)
+    }
+
+    /// A command the view received at `recv_ns`.
+    pub fn on_command(&mut self, recv_ns: u64, c: &Command) {
+        self.commands_seen += 1;
+        if self.command_times.len() == COMMANDS_REMEMBERED {
+            self.command_times.pop_front();
+        }
+        self.command_times.push_back((c.seq, recv_ns));
+        self.master_clock.observe(recv_ns as i64 - c.sent_ns as i64);
+        self.command = Some(Received { recv_ns, value: *c });
+    }
+
+    /// A state the view received at `recv_ns`.
+    pub fn on_state(&mut self, recv_ns: u64, s: &State) {
+        self.states_seen += 1;
+        if let Some(&(_, cmd_recv_ns)) = self
+            .command_times
+            .iter()
+            .rev()
+            .find(|(seq, _)| *seq == s.echo_seq && s.echo_seq != 0)
+        {
+            let ex = Exchange {
+                sent_ns: cmd_recv_ns,
+                peer_recv_ns: s.slave_recv_ns,
+                peer_sent_ns: s.slave_sent_ns,
+                recv_ns,
+            };
+            if self.slave_clock.observe(&ex) {
+                self.rtt_ns = recv_ns.checked_sub(cmd_recv_ns);
+            }
+        }
+        if self.last_session != Some(s.session_tag) {
+            let message = if s.session_tag == SessionTag::NONE {
+                "no master holds the arm".to_owned()
+            } else {
+                format!(
+                    "a master holds the arm (session tag {:016x})",
+                    s.session_tag.0
+                )
+            };
+            self.logs.push(LogEvent {
+                t_ns: recv_ns,
+                level: LogLevel::Info,
+                message,
+            });
+            self.last_session = Some(s.session_tag);
+        }
+        if self.last_mode != Some((s.mode, s.fault)) {
+            let (name, _) = mode_name(s.mode);
+            let (level, message) = if s.mode == SlaveMode::Fault {
+                (LogLevel::Error, format!("slave in fault: {:?}", s.fault))
+            } else if self.last_mode.is_some_and(|(m, _)| m == SlaveMode::Fault) {
+                (LogLevel::Warning, format!("fault cleared; slave {name}"))
+            } else {
+                (LogLevel::Info, format!("slave {name}"))
+            };
+            self.logs.push(LogEvent {
+                t_ns: recv_ns,
+                level,
+                message,
+            });
+            self.last_mode = Some((s.mode, s.fault));
+        }
+        self.state = Some(Received { recv_ns, value: *s });
+    }
+
+    /// The log lines since the last call.
+    pub fn take_logs(&mut self) -> Vec<LogEvent> {
+        std::mem::take(&mut self.logs)
+    }
+
+    /// The latest state, when it was not shown yet.
+    pub fn update(&mut self) -> Option<ViewUpdate> {
+        let st = self.state?;
+        if self.shown_seq == Some(st.value.seq) && self.shown_seq.is_some() {
+            return None;
+        }
+        self.shown_seq = Some(st.value.seq);
+        Some(self.view_of(&st))
+    }
+
+    fn view_of(&self, st: &Received<State>) -> ViewUpdate {
+        let s = &st.value;
+        let q_rad = s.q_rad_f64();
+        let [w, x, y, z] = s.ee_pose.orientation_wxyz;
+        let rotation = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z));
+        let p = s.ee_pose.position_m;
+        let ee_reported = Isometry3::from_parts(Translation3::new(p[0], p[1], p[2]), rotation);
+        let error = Vector3::from(s.position_error_m_f64());
+        let target = Isometry3::from_parts(
+            Translation3::from(ee_reported.translation.vector - error),
+            rotation,
+        );
+        let engaged = s.mode == SlaveMode::Engaged;
+        let mut force_n = if engaged {
+            error * self.settings.k_f_n_per_m
+        } else {
+            Vector3::zeros()
+        };
+        if force_n.norm() > self.settings.max_force_n {
+            force_n *= self.settings.max_force_n / force_n.norm();
+        }
+        let theta = self.slave_clock.offset_ns();
+        let master = self.master_clock.get();
+        let ms = |ns: i64| ns as f64 * 1e-6;
+        let command_age_ms = match (theta, master) {
+            (Some(th), Some(m)) if s.echo_seq != 0 => Some(ms(
+                (s.slave_sent_ns as i64 - th) - (s.echo_sent_ns as i64 + m)
+            )),
+            _ => None,
+        };
+        let state_age_ms = theta.map(|th| ms(st.recv_ns as i64 - (s.slave_sent_ns as i64 - th)));
+        let (mode, mode_index) = mode_name(s.mode);
+        ViewUpdate {
+            t_ns: st.recv_ns,
+            q_rad,
+            ee_reported,
+            frames: self.arm.frames(&q_rad),
+            target,
+            force_n,
+            metrics: Metrics {
+                state_seq: s.seq,
+                tracking_error_m: f64::from(s.tracking_error_m),
+                position_error_m: error.into(),
+                rtt_ms: self.rtt_ns.map(|n| n as f64 * 1e-6),
+                command_age_ms,
+                state_age_ms,
+                force_n: force_n.norm(),
+                mode,
+                mode_index,
+                fault: format!("{:?}", s.fault),
+                session_held: s.session_tag != SessionTag::NONE,
+            },
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use teleop_protocol::Pose;
+
+    fn command(seq: u64, sent_ns: u64) -> Command {
+        Command {
+            seq,
+            sent_ns,
+            ..Command::default()
+        }
+    }
+
+    fn state(seq: u64, echo: &Command, slave_recv_ns: u64, slave_sent_ns: u64) -> State {
+        let mut s = State {
+            seq,
+            echo_seq: echo.seq,
+            echo_sent_ns: echo.sent_ns,
+            slave_recv_ns,
+            slave_sent_ns,
+            mode: SlaveMode::Engaged,
+            session_tag: SessionTag(7),
+            ee_pose: Pose {
+                position_m: [0.6, 0.2, 0.1],
+                orientation_wxyz: [1.0, 0.0, 0.0, 0.0],
+            },
+            ..State::default()
+        };
+        s.set_position_error_m([0.01, 0.0, -0.02]);
+        s
+    }
+
+    #[test]
+    fn ages_and_round_trip_come_out_of_the_echoes() {
+        // Master clock = view clock + 1 s, slave clock = view clock + 5 s; 2 ms each way,
+        // the slave holds a command 1 ms; the view receives commands 0.1 ms after they are sent.
+        let mut m = ViewModel::new(ViewSettings::default());
+        for i in 1..50u64 {
+            let sent_view = i * 10_000_000;
+            let c = command(i, sent_view + 1_000_000_000);
+            m.on_command(sent_view + 100_000, &c);
+            let slave_recv = sent_view + 2_000_000 + 5_000_000_000;
+            let s = state(i, &c, slave_recv, slave_recv + 1_000_000);
+            m.on_state(sent_view + 5_000_000, &s);
+        }
+        let u = m.update().expect("a state to show");
+        let rtt = u.metrics.rtt_ms.unwrap();
+        assert!((rtt - 4.9).abs() < 1e-6, "{rtt}");
+        // θ is off by half the asymmetry of the view's exchange (1.9 ms forward, 2 ms back).
+        let age = u.metrics.command_age_ms.unwrap();
+        assert!((age - 3.0).abs() < 0.2, "{age}");
+        let state_age = u.metrics.state_age_ms.unwrap();
+        assert!((state_age - 2.0).abs() < 0.2, "{state_age}");
+        assert!(m.update().is_none(), "a state is shown once");
+    }
+
+    #[test]
+    fn the_force_is_the_clamped_spring_of_the_error_while_engaged() {
+        let mut m = ViewModel::new(ViewSettings::default());
+        let c = command(1, 0);
+        let mut s = state(1, &c, 0, 0);
+        m.on_state(1, &s);
+        let u = m.update().unwrap();
+        let expected = Vector3::new(0.01, 0.0, -0.02) * 50.0;
+        assert!((u.force_n - expected).norm() < 1e-5);
+        assert!((u.target.translation.vector - Vector3::new(0.59, 0.2, 0.12)).norm() < 1e-6);
+        s.seq = 2;
+        s.set_position_error_m([1.0, 0.0, 0.0]);
+        m.on_state(2, &s);
+        assert!((m.update().unwrap().force_n.norm() - 3.3).abs() < 1e-9);
+        s.seq = 3;
+        s.mode = SlaveMode::Holding;
+        m.on_state(3, &s);
+        assert_eq!(m.update().unwrap().force_n, Vector3::zeros());
+    }
+
+    #[test]
+    fn mode_changes_and_faults_are_logged_once() {
+        let mut m = ViewModel::new(ViewSettings::default());
+        let c = command(1, 0);
+        let mut s = state(1, &c, 0, 0);
+        m.on_state(1, &s);
+        m.on_state(2, &s);
+        s.mode = SlaveMode::Fault;
+        s.fault = FaultCode::ALL[1];
+        m.on_state(3, &s);
+        s.mode = SlaveMode::Disabled;
+        s.fault = FaultCode::None;
+        m.on_state(4, &s);
+        let logs = m.take_logs();
+        let text: Vec<&str> = logs.iter().map(|l| l.message.as_str()).collect();
+        assert_eq!(logs.len(), 4, "{text:?}");
+        assert!(text[0].contains("holds the arm"));
+        assert_eq!(text[1], "slave engaged");
+        assert_eq!(logs[2].level, LogLevel::Error);
+        assert!(text[2].starts_with("slave in fault: "), "{text:?}");
+        assert_eq!(logs[3].level, LogLevel::Warning);
+        assert!(m.take_logs().is_empty());
+    }
+}

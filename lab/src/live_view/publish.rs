@@ -1,0 +1,351 @@
+//! From the model to messages: the view's channels, their schemas, and the one function that
+//! turns what changed into JSON messages for any number of sinks (the Foxglove server, a
+//! recording). The live view, the demo's recording and the replay all go through it, so what a
+//! viewer shows live, from a file and from a replay is the same.
+
+use serde_json::{json, Value};
+use teleop_record::schema::{object, FieldType};
+use teleop_slave::arm::sim::scene::Scene;
+
+use super::frames::BASE_FRAME;
+use super::model::{ViewModel, ViewUpdate};
+use super::scene;
+use super::wkt;
+
+/// The view's channels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Topic {
+    /// The arm's frames (`foxglove.FrameTransforms`), one per state shown.
+    Transforms,
+    /// Links, joints, table and floor (`foxglove.SceneUpdate`), fixed in their frames: sent
+    /// at the start and once a second after.
+    Scene,
+    /// The ghost of the commanded pose and the force arrow (`foxglove.SceneUpdate`).
+    Markers,
+    /// Tracking error, round trip, ages, force, mode (plottable, `teleop.ViewMetrics`).
+    Metrics,
+    /// The joint angles and the slave's reported end effector the frames were made from
+    /// (`teleop.ViewJoints`).
+    Joints,
+    /// Session, mode and fault changes (`foxglove.Log`).
+    Log,
+}
+
+impl Topic {
+    /// Every channel, in the order they are advertised.
+    pub const ALL: [Topic; 6] = [
+        Topic::Transforms,
+        Topic::Scene,
+        Topic::Markers,
+        Topic::Metrics,
+        Topic::Joints,
+        Topic::Log,
+    ];
+
+    /// The channel's topic.
+    pub fn name(self) -> &'static str {
+        match self {
+            Topic::Transforms => "/arm/transforms",
+            Topic::Scene => "/arm/scene",
+            Topic::Markers => "/arm/markers",
+            Topic::Metrics => "/teleop/view/metrics",
+            Topic::Joints => "/teleop/view/joints",
+            Topic::Log => "/teleop/view/log",
+        }
+    }
+
+    /// The schema's name.
+    pub fn schema_name(self) -> &'static str {
+        match self {
+            Topic::Transforms => wkt::FRAME_TRANSFORMS,
+            Topic::Scene | Topic::Markers => wkt::SCENE_UPDATE,
+            Topic::Metrics => "teleop.ViewMetrics",
+            Topic::Joints => "teleop.ViewJoints",
+            Topic::Log => wkt::LOG,
+        }
+    }
+
+    /// The JSON Schema.
+    pub fn schema(self) -> Value {
+        use FieldType::*;
+        match self {
+            Topic::Transforms => wkt::frame_transforms_schema(),
+            Topic::Scene | Topic::Markers => wkt::scene_update_schema(),
+            Topic::Log => wkt::log_schema(),
+            Topic::Metrics => object(
+                "ViewMetrics",
+                &[
+                    (
+                        "timestamp",
+                        Object(time_schema),
+                        "when the view received the state",
+                    ),
+                    ("state_seq", Integer, "sequence number of the state"),
+                    ("tracking_error_m", Number, "reported tracking error, m"),
+                    (
+                        "position_error_m",
+                        Numbers(3),
+                        "actual minus target, base frame, m",
+                    ),
+                    (
+                        "rtt_ms",
+                        Number,
+                        "round trip seen from the view, ms (null before the first echo)",
+                    ),
+                    (
+                        "command_age_ms",
+                        Number,
+                        "age of the command the slave acted on, ms",
+                    ),
+                    ("state_age_ms", Number, "age of the state at the view, ms"),
+                    (
+                        "force_n",
+                        Number,
+                        "norm of K_f times the error, clamped, while engaged, N",
+                    ),
+                    ("mode", String, "disabled, holding, engaged or fault"),
+                    (
+                        "mode_index",
+                        Integer,
+                        "0 disabled, 1 holding, 2 engaged, 3 fault",
+                    ),
+                    ("fault", String, "the slave's fault code"),
+                    ("session_held", Boolean, "a master holds the arm"),
+                ],
+            ),
+            Topic::Joints => object(
+                "ViewJoints",
+                &[
+                    (
+                        "timestamp",
+                        Object(time_schema),
+                        "the same as the transforms'",
+                    ),
+                    ("state_seq", Integer, "sequence number of the state"),
+                    ("q_rad", Numbers(7), "joint angles s0..w2, rad"),
+                    (
+                        "ee_position_m",
+                        Numbers(3),
+                        "the slave's reported end effector, base, m",
+                    ),
+                    ("ee_orientation_wxyz", Numbers(4), "its orientation"),
+                ],
+            ),
+        }
+    }
+}
+
+fn time_schema() -> Value {
+    object(
+        "Time",
+        &[
+            ("sec", FieldType::Integer, "seconds"),
+            ("nsec", FieldType::Integer, "nanoseconds"),
+        ],
+    )
+}
+
+/// Where messages go. A sink must not block: the Foxglove server's queue per client drops the
+/// oldest, a recording's queue drops the newest.
+pub trait ViewSink: Send {
+    /// One message on `topic`, stamped `stamp_ns` (the sink's time base).
+    fn log(&mut self, topic: Topic, stamp_ns: u64, json: &[u8]);
+}
+
+/// Turns the model's updates into messages.
+#[derive(Debug)]
+pub struct Publisher {
+    model: ViewModel,
+    world: Scene,
+    stamp_offset_ns: i64,
+    last_scene_ns: Option<u64>,
+    buf: Vec<u8>,
+}
+
+/// How often the fixed scene is sent again, for viewers that joined later, ns.
+const SCENE_EVERY_NS: u64 = 1_000_000_000;
+
+impl Publisher {
+    /// A publisher of `model`'s updates, drawing `world`; message stamps are the model's times
+    /// plus `stamp_offset_ns` (the Foxglove server wants Unix time, a recording its own clock).
+    pub fn new(model: ViewModel, world: Scene, stamp_offset_ns: i64) -> Self {
+        Self {
+            model,
+            world,
+            stamp_offset_ns,
+            last_scene_ns: None,
+            buf: Vec::with_capacity(4096),
+        }
+    }
+
+    /// The model, to feed it.
+    pub fn model_mut(&mut self) -> &mut ViewModel {
+        &mut self.model
+    }
+
+    /// The model.
+    pub fn model(&self) -> &ViewModel {
+        &self.model
+    }
+
+    fn stamp(&self, t_ns: u64) -> u64 {
+        (t_ns as i64).saturating_add(self.stamp_offset_ns).max(0) as u64
+    }
+
+    fn emit(&mut self, sinks: &mut [&mut dyn ViewSink], topic: Topic, stamp_ns: u64, v: &Value) {
+        self.buf.clear();
+        serde_json::to_writer(&mut self.buf, v).expect("a JSON value serialises");
+        for s in sinks.iter_mut() {
+            s.log(topic, stamp_ns, &self.buf);
+        }
+    }
+
+    /// Publishes what changed since the last call, `now_ns` on the model's clock: the fixed
+    /// scene when it is due, the log lines, and the latest state (older states that arrived
+    /// since are skipped: the view shows the newest). Returns whether a state was published.
+    pub fn publish(&mut self, now_ns: u64, sinks: &mut [&mut dyn ViewSink]) -> bool {
+        if self
+            .last_scene_ns
+            .is_none_or(|t| now_ns.saturating_sub(t) >= SCENE_EVERY_NS)
+        {
+            self.last_scene_ns = Some(now_ns);
+            let stamp = self.stamp(now_ns);
+            let mut entities = scene::arm_entities(self.model.arm(), stamp);
+            entities.extend(scene::world_entities(&self.world, stamp));
+            let v = wkt::scene_update(entities);
+            self.emit(sinks, Topic::Scene, stamp, &v);
+        }
+        for l in self.model.take_logs() {
+            let stamp = self.stamp(l.t_ns);
+            let v = wkt::log(stamp, l.level, "slave", &l.message);
+            self.emit(sinks, Topic::Log, stamp, &v);
+        }
+        let Some(u) = self.model.update() else {
+            return false;
+        };
+        let stamp = self.stamp(u.t_ns);
+        for (topic, v) in self.messages(&u, stamp) {
+            self.emit(sinks, topic, stamp, &v);
+        }
+        true
+    }
+
+    fn messages(&self, u: &ViewUpdate, stamp: u64) -> [(Topic, Value); 4] {
+        let transforms: Vec<Value> = u
+            .frames
+            .iter()
+            .map(|f| wkt::frame_transform(stamp, f.parent, f.child, &f.transform))
+            .collect();
+        let ee = u.ee_reported;
+        let markers = wkt::scene_update(vec![
+            scene::ghost_entity(&u.target, stamp),
+            scene::force_entity(&ee.translation.vector, &u.force_n, stamp),
+        ]);
+        let m = &u.metrics;
+        let q = ee.rotation;
+        let joints = json!({
+            "timestamp": wkt::time(stamp),
+            "state_seq": m.state_seq,
+            "q_rad": u.q_rad,
+            "ee_position_m": [ee.translation.x, ee.translation.y, ee.translation.z],
+            "ee_orientation_wxyz": [q.w, q.i, q.j, q.k],
+        });
+        let metrics = json!({
+            "timestamp": wkt::time(stamp),
+            "state_seq": m.state_seq,
+            "tracking_error_m": m.tracking_error_m,
+            "position_error_m": m.position_error_m,
+            "rtt_ms": m.rtt_ms,
+            "command_age_ms": m.command_age_ms,
+            "state_age_ms": m.state_age_ms,
+            "force_n": m.force_n,
+            "mode": m.mode,
+            "mode_index": m.mode_index,
+            "fault": m.fault,
+            "session_held": m.session_held,
+        });
+        debug_assert_eq!(u.frames[0].parent, BASE_FRAME);
+        [
+            (Topic::Transforms, json!({ "transforms": transforms })),
+            (Topic::Markers, markers),
+            (Topic::Joints, joints),
+            (Topic::Metrics, metrics),
+        ]
+    }
+}
+
+/// A sink that keeps every message, for tests.
+#[derive(Debug, Default)]
+pub struct CollectSink {
+    /// `(topic, stamp, message)` in order.
+    pub messages: Vec<(Topic, u64, Value)>,
+}
+
+impl ViewSink for CollectSink {
+    fn log(&mut self, topic: Topic, stamp_ns: u64, json: &[u8]) {
+        let v = serde_json::from_slice(json).expect("the publisher writes JSON");
+        self.messages.push((topic, stamp_ns, v));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::model::ViewSettings;
+    use super::*;
+    use teleop_protocol::{SlaveMode, State};
+
+    #[test]
+    fn a_state_becomes_frames_markers_joints_and_metrics_and_the_scene_comes_first() {
+        let mut p = Publisher::new(
+            ViewModel::new(ViewSettings::default()),
+            Scene::default(),
+            1000,
+        );
+        let s = State {
+            seq: 4,
+            mode: SlaveMode::Engaged,
+            q_rad: [0.1, -0.5, 0.0, 0.8, 0.0, 1.2, 0.0],
+            ..State::default()
+        };
+        p.model_mut().on_state(5_000, &s);
+        let mut c = CollectSink::default();
+        assert!(p.publish(6_000, &mut [&mut c]));
+        let topics: Vec<Topic> = c.messages.iter().map(|m| m.0).collect();
+        assert_eq!(
+            topics,
+            [
+                Topic::Scene,
+                Topic::Log,
+                Topic::Log,
+                Topic::Transforms,
+                Topic::Markers,
+                Topic::Joints,
+                Topic::Metrics
+            ]
+        );
+        assert_eq!(
+            c.messages[3].1, 6_000,
+            "stamped with the receipt time plus the offset"
+        );
+        assert_eq!(c.messages[3].2["transforms"].as_array().unwrap().len(), 9);
+        assert_eq!(c.messages[6].2["mode"], "engaged");
+        assert!(c.messages[6].2["rtt_ms"].is_null());
+        assert!(!p.publish(7_000, &mut [&mut c]), "nothing new");
+    }
+
+    #[test]
+    fn every_metrics_and_joints_field_is_in_the_schema() {
+        let mut p = Publisher::new(ViewModel::new(ViewSettings::default()), Scene::default(), 0);
+        p.model_mut().on_state(1, &State::default());
+        let mut c = CollectSink::default();
+        p.publish(1, &mut [&mut c]);
+        for (topic, _, v) in &c.messages {
+            if matches!(topic, Topic::Metrics | Topic::Joints) {
+                let schema = topic.schema();
+                for k in v.as_object().unwrap().keys() {
+                    assert!(schema["properties"].get(k).is_some(), "{topic:?}: {k}");
+                }
+            }
+        }
+    }
+}

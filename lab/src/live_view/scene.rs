@@ -1,0 +1,173 @@
+//! What the 3-D panel draws besides the frames: the arm's links and joints (fixed in the joint
+//! frames, so they are sent once a second for late joiners, not at the state rate), the table
+//! and the floor of the simulator's default scene, and per update the ghost of the commanded
+//! pose and the force arrow.
+//!
+//! A DH link `ⁱ⁻¹Aᵢ = Rz(θ) Tz(d) Tx(a) Rx(α)` runs from the origin of frame i−1 along its
+//! z axis by `d`, then along the new x axis by `a`. Seen from frame i, both of those points
+//! are fixed, whatever θ: the origin of frame i−1 is `(−a, −d sin α, −d cos α)` and the corner
+//! `(−a, 0, 0)`. So each link is drawn as two cylinders in frame i that never change.
+
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use serde_json::Value;
+use teleop_slave::arm::sim::scene::{ObjectKind, Scene};
+
+use super::frames::{frame_names, ArmModel, BASE_FRAME};
+use super::wkt::{self, Primitives};
+
+/// Diameter of the drawn links, m.
+const LINK_DIAMETER_M: f64 = 0.07;
+/// Diameter of the drawn joints, m.
+const JOINT_DIAMETER_M: f64 = 0.09;
+/// Arrow length per newton of force, m/N.
+pub const ARROW_M_PER_N: f64 = 0.05;
+/// Below this the force arrow is not drawn, N.
+const MIN_ARROW_FORCE_N: f64 = 0.01;
+
+const ARM_RGBA: [f64; 4] = [0.75, 0.12, 0.12, 1.0];
+const JOINT_RGBA: [f64; 4] = [0.2, 0.2, 0.22, 1.0];
+const TABLE_RGBA: [f64; 4] = [0.55, 0.42, 0.3, 1.0];
+const FLOOR_RGBA: [f64; 4] = [0.5, 0.5, 0.5, 0.3];
+const GHOST_RGBA: [f64; 4] = [0.1, 0.8, 0.3, 0.45];
+const EE_RGBA: [f64; 4] = [0.9, 0.9, 0.9, 1.0];
+const FORCE_RGBA: [f64; 4] = [1.0, 0.55, 0.0, 1.0];
+
+/// A cylinder between two points of one frame, or `None` when they coincide.
+fn segment(from: Vector3<f64>, to: Vector3<f64>, diameter_m: f64, rgba: [f64; 4]) -> Option<Value> {
+    let d = to - from;
+    let length_m = d.norm();
+    if length_m < 1e-6 {
+        return None;
+    }
+    let rotation = UnitQuaternion::rotation_between(&Vector3::z(), &d).unwrap_or_else(|| {
+        UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI)
+    });
+    let centre = Isometry3::from_parts(Translation3::from((from + to) * 0.5), rotation);
+    Some(wkt::cylinder(&centre, diameter_m, length_m, rgba))
+}
+
+/// The arm's links and joints, one entity per joint frame, and the end effector.
+pub fn arm_entities(model: &ArmModel, t_ns: u64) -> Vec<Value> {
+    let names = frame_names(model.side);
+    let mut out = Vec::with_capacity(9);
+    for (i, joint) in model.chain.joints.iter().enumerate() {
+        let (sa, ca) = joint.alpha_rad.sin_cos();
+        let previous = Vector3::new(-joint.a_m, -joint.d_m * sa, -joint.d_m * ca);
+        let corner = Vector3::new(-joint.a_m, 0.0, 0.0);
+        let mut p = Primitives::default();
+        p.cylinders
+            .extend(segment(previous, corner, LINK_DIAMETER_M, ARM_RGBA));
+        p.cylinders
+            .extend(segment(corner, Vector3::zeros(), LINK_DIAMETER_M, ARM_RGBA));
+        p.spheres.push(wkt::sphere(
+            &Isometry3::identity(),
+            JOINT_DIAMETER_M,
+            JOINT_RGBA,
+        ));
+        let frame = names[i + 1];
+        out.push(wkt::entity(t_ns, frame, &format!("link/{frame}"), p));
+    }
+    let mut p = Primitives::default();
+    p.spheres
+        .push(wkt::sphere(&Isometry3::identity(), 0.05, EE_RGBA));
+    out.push(wkt::entity(t_ns, names[8], "end_effector", p));
+    out
+}
+
+/// The floor and the boxes (the table) of a simulator scene, in `base`.
+pub fn world_entities(scene: &Scene, t_ns: u64) -> Vec<Value> {
+    let mut p = Primitives::default();
+    if let Some(floor) = scene.floor {
+        let pose = Isometry3::translation(0.5, 0.0, floor.height_m - 0.005);
+        p.cubes.push(wkt::cube(&pose, [3.0, 3.0, 0.01], FLOOR_RGBA));
+    }
+    for o in &scene.objects {
+        let pose = Isometry3::from_parts(
+            Translation3::new(o.center_m[0], o.center_m[1], o.center_m[2]),
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), o.yaw_rad),
+        );
+        let size = o.half_extents_m.map(|h| 2.0 * h);
+        let rgba = match o.kind {
+            ObjectKind::Table => TABLE_RGBA,
+            _ => JOINT_RGBA,
+        };
+        p.cubes.push(wkt::cube(&pose, size, rgba));
+    }
+    vec![wkt::entity(t_ns, BASE_FRAME, "world", p)]
+}
+
+/// The ghost: where the commanded pose asks the end effector to be (a translucent sphere
+/// with a short stub along the tool's z axis), in `base`.
+pub fn ghost_entity(target: &Isometry3<f64>, t_ns: u64) -> Value {
+    let mut p = Primitives::default();
+    p.spheres.push(wkt::sphere(target, 0.06, GHOST_RGBA));
+    let stub_axis = target.rotation * Vector3::z();
+    let from = target.translation.vector;
+    p.cylinders
+        .extend(segment(from, from + stub_axis * 0.08, 0.015, GHOST_RGBA));
+    wkt::entity(t_ns, BASE_FRAME, "command_ghost", p)
+}
+
+/// The force arrow at the end effector `at_m`, along `force_n` (`ARROW_M_PER_N` long per
+/// newton), in `base`; an empty entity when the force is negligible, so the last arrow goes.
+pub fn force_entity(at_m: &Vector3<f64>, force_n: &Vector3<f64>, t_ns: u64) -> Value {
+    let mut p = Primitives::default();
+    let n = force_n.norm();
+    if n >= MIN_ARROW_FORCE_N {
+        let rotation =
+            UnitQuaternion::rotation_between(&Vector3::x(), force_n).unwrap_or_else(|| {
+                UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI)
+            });
+        let pose = Isometry3::from_parts(Translation3::from(*at_m), rotation);
+        p.arrows
+            .push(wkt::arrow(&pose, n * ARROW_M_PER_N, 0.012, FORCE_RGBA));
+    }
+    wkt::entity(t_ns, BASE_FRAME, "force", p)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use teleop_kinematics::baxter::{BaxterLengths, Side};
+
+    #[test]
+    fn each_link_ends_where_the_previous_frame_is_whatever_the_joint_angle() {
+        let m = ArmModel::new(Side::Left, BaxterLengths::Urdf);
+        for (i, joint) in m.chain.joints.iter().enumerate() {
+            let (sa, ca) = joint.alpha_rad.sin_cos();
+            let drawn = Vector3::new(-joint.a_m, -joint.d_m * sa, -joint.d_m * ca);
+            for q in [-1.0, 0.0, 0.7] {
+                let actual = joint.transform(q).inverse().translation.vector;
+                assert!((actual - drawn).norm() < 1e-12, "joint {i} at {q}");
+            }
+        }
+        let e = arm_entities(&m, 5);
+        assert_eq!(e.len(), 8);
+        assert_eq!(e[0]["frame_id"], "left_s0");
+    }
+
+    #[test]
+    fn the_arrow_points_along_the_force() {
+        let f = Vector3::new(0.0, 2.0, 0.0);
+        let e = force_entity(&Vector3::new(0.5, 0.1, 0.2), &f, 1);
+        let a = &e["arrows"][0];
+        let q = &a["pose"]["orientation"];
+        let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+            q["w"].as_f64().unwrap(),
+            q["x"].as_f64().unwrap(),
+            q["y"].as_f64().unwrap(),
+            q["z"].as_f64().unwrap(),
+        ));
+        assert!((q * Vector3::x() - Vector3::y()).norm() < 1e-9);
+        let total = a["shaft_length"].as_f64().unwrap() + a["head_length"].as_f64().unwrap();
+        assert!((total - 2.0 * ARROW_M_PER_N).abs() < 1e-12);
+        let none = force_entity(&Vector3::zeros(), &Vector3::zeros(), 1);
+        assert_eq!(none["arrows"].as_array().unwrap().len(), 0);
+    }
+
+    #[test]
+    fn the_default_scene_has_a_table_and_a_floor() {
+        let w = world_entities(&Scene::default(), 1);
+        assert_eq!(w[0]["cubes"].as_array().unwrap().len(), 2);
+    }
+}
