@@ -4,9 +4,19 @@
 //! The demo and the real-process experiments use it to obtain the trajectories, errors and the
 //! figures of a session run by two separate programs, exactly as a lab would tap a session from
 //! a third machine.
+//!
+//! Besides the states and commands it records the live view's channels (the arm's frames,
+//! links, ghost, force arrow, plots and log, [`crate::live_view`]) at [`VIEW_RATE_HZ`], so the
+//! recording opens in Foxglove in 3-D with the layout of the live view; given a Foxglove address
+//! it serves them live as well.
 
 use crate::figures::TraceSample;
+use crate::live_view::{
+    self, FoxgloveServer, Publisher, RecordingSink, SessionTap, ViewModel, ViewSettings, ViewSink,
+    ViewThread,
+};
 use anyhow::Context;
+use std::net::SocketAddr;
 use std::path::Path;
 use teleop_protocol::keys::KeySpace;
 use teleop_protocol::link::{Link, LinkConfig};
@@ -16,25 +26,36 @@ use teleop_record::messages::{
 };
 use teleop_record::{read_recording, Recorder, RecorderBuilder, RecorderConfig, Recording};
 
+/// Updates per second of the view's channels, in the recording and live.
+pub const VIEW_RATE_HZ: f64 = 50.0;
+
 /// A running observer.
 #[derive(Debug)]
 pub struct Observer {
     link: Link,
     recorder: Recorder,
     subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
+    tap: SessionTap,
+    view: ViewThread,
+    server: Option<FoxgloveServer>,
 }
 
 impl Observer {
     /// Connects to `connect` (the slave's endpoint) and listens on `listen` (give it to the
     /// master as a second `--connect`: zenoh peers do not relay between other peers, so the
     /// observer must be a direct peer of both), subscribes to `keys`' command and state keys
-    /// and starts recording to `path`.
+    /// and starts recording to `path`; with `foxglove`, it serves the live view there too.
     pub async fn start(
         connect: &str,
         listen: &str,
         keys: &KeySpace,
         path: &Path,
+        foxglove: Option<SocketAddr>,
     ) -> anyhow::Result<Self> {
+        let server = match foxglove {
+            Some(addr) => Some(FoxgloveServer::start(addr, "teleop-lab demo").await?),
+            None => None,
+        };
         let link = Link::open(&LinkConfig {
             connect: vec![connect.to_owned()],
             listen: vec![listen.to_owned()],
@@ -48,8 +69,27 @@ impl Observer {
             .metadata("arm", keys.arm());
         let states = builder.channel::<StateRecord>(TOPIC_STATE)?;
         let commands = builder.channel::<CommandRecord>(TOPIC_COMMAND)?;
+        let mut sinks: Vec<Box<dyn ViewSink>> =
+            vec![Box::new(RecordingSink::declare(&mut builder)?)];
+        if let Some(s) = &server {
+            sinks.push(Box::new(s.sink(live_view::unix_offset_ns())));
+        }
         let recorder = builder.start(path)?;
         let session = link.session();
+        let tap = SessionTap::declare(session, keys).await?;
+        let side = match keys.arm() {
+            "right" => teleop_kinematics::baxter::Side::Right,
+            _ => teleop_kinematics::baxter::Side::Left,
+        };
+        let publisher = Publisher::new(
+            ViewModel::new(ViewSettings {
+                side,
+                ..ViewSettings::default()
+            }),
+            teleop_slave::arm::sim::scene::Scene::default(),
+        );
+        let view = ViewThread::spawn(tap.queues(), publisher, sinks, VIEW_RATE_HZ)
+            .context("observer: cannot start the view thread")?;
         let state_sub = session
             .declare_subscriber(keys.state())
             .callback(move |sample| {
@@ -77,13 +117,31 @@ impl Observer {
             link,
             recorder,
             subscribers: vec![state_sub, cmd_sub],
+            tap,
+            view,
+            server,
         })
+    }
+
+    /// Where the live view listens, when it serves one.
+    pub fn foxglove_addr(&self) -> Option<SocketAddr> {
+        self.server.as_ref().map(|s| s.local_addr())
+    }
+
+    /// Viewers connected to the live view.
+    pub fn viewers(&self) -> usize {
+        self.server.as_ref().map_or(0, |s| s.client_count())
     }
 
     /// Stops, closes the recording and returns how many messages it holds per topic.
     pub async fn finish(self) -> anyhow::Result<teleop_record::RecordingSummary> {
         for s in self.subscribers {
             let _ = s.undeclare().await;
+        }
+        self.tap.undeclare().await;
+        self.view.finish();
+        if let Some(s) = self.server {
+            s.stop().await;
         }
         let _ = self.link.close().await;
         Ok(self.recorder.finish()?)

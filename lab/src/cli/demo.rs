@@ -29,6 +29,16 @@ pub struct DemoArgs {
     /// Loopback port for the slave (default: a free one).
     #[arg(long)]
     pub port: Option<u16>,
+    /// Serve the session live to Foxglove while it runs (on --foxglove), and wait for a viewer
+    /// before the operator starts (at most --view-wait-s).
+    #[arg(long)]
+    pub view: bool,
+    /// Where --view serves the Foxglove WebSocket protocol.
+    #[arg(long, value_name = "HOST:PORT", default_value = "127.0.0.1:8765")]
+    pub foxglove: String,
+    /// With --view: longest wait for a viewer to connect before the operator starts, s.
+    #[arg(long, default_value_t = 60.0)]
+    pub view_wait_s: f64,
 }
 
 /// The demo's figures of merit.
@@ -67,6 +77,15 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         args.seconds.is_finite() && args.seconds > 0.0 && args.seconds <= 3600.0,
         "--seconds must be in (0, 3600]"
     );
+    anyhow::ensure!(
+        args.view_wait_s.is_finite() && args.view_wait_s >= 0.0,
+        "--view-wait-s must be a number of seconds"
+    );
+    let foxglove = if args.view {
+        Some(crate::live_view::server::parse_address(&args.foxglove)?)
+    } else {
+        None
+    };
     build_siblings(&["teleop-master", "teleop-slave"], !cfg!(debug_assertions))?;
     let master_exe = program("teleop-master")?;
     let slave_exe = program("teleop-slave")?;
@@ -104,7 +123,24 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         &observer_endpoint,
         &keys,
         &recording,
+        foxglove,
     ))?;
+    if let Some(addr) = observer.foxglove_addr() {
+        eprintln!(
+            "demo: live view on ws://{addr}: open Foxglove (or Lichtblick) on it with the layout \
+             deploy/foxglove/teleop-layout.json; the operator starts when a viewer connects \
+             (at most {:.0} s)",
+            args.view_wait_s
+        );
+        let deadline = Instant::now() + Duration::from_secs_f64(args.view_wait_s);
+        while observer.viewers() == 0 && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        // A viewer subscribes right after it connects; give it a moment to see the start.
+        if observer.viewers() > 0 {
+            std::thread::sleep(Duration::from_millis(500));
+        }
+    }
 
     let master_summary = out.join("master-summary.json");
     let started = Instant::now();

@@ -99,6 +99,9 @@ pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
             mode: mode.into(),
             out,
             port: None,
+            view: false,
+            foxglove: String::new(),
+            view_wait_s: 0.0,
         });
     }
     let report = run_on_harness(&args.name, &out)?;

@@ -10,6 +10,7 @@ pub mod figures;
 pub mod kin;
 pub mod netem;
 pub mod replay;
+pub mod view;
 
 use clap::{Parser, Subcommand};
 
@@ -40,6 +41,9 @@ pub enum Command {
     /// A Baxter on a real rosmaster (the robot's ROS 1 SDK topics), backed by the physics
     /// simulator: for `teleop-slave run --arm ros1` without a robot.
     BaxterEmulator(baxter_emulator::BaxterEmulatorArgs),
+    /// Serve a session live to Foxglove (WebSocket): the arm, the commanded pose, the force,
+    /// the plots and the log.
+    View(view::ViewArgs),
     /// User-space link emulator (delay, jitter, loss, blackouts) for zenoh over UDP or TCP.
     Netem(netem::NetemArgs),
 }
@@ -54,6 +58,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Kin(args) => kin::run(args),
         Command::Bench(args) => bench::run(args),
         Command::Netem(args) => netem::run(args),
+        Command::View(args) => view::run(args),
         Command::BaxterEmulator(args) => baxter_emulator::run(args),
     }
 }

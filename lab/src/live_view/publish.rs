@@ -148,6 +148,11 @@ fn time_schema() -> Value {
 /// Where messages go. A sink must not block: the Foxglove server's queue per client drops the
 /// oldest, a recording's queue drops the newest.
 pub trait ViewSink: Send {
+    /// What the sink adds to the model's clock to stamp messages, ns (the Foxglove server
+    /// wants Unix time, a recording its own clock).
+    fn stamp_offset_ns(&self) -> i64 {
+        0
+    }
     /// One message on `topic`, stamped `stamp_ns` (the sink's time base).
     fn log(&mut self, topic: Topic, stamp_ns: u64, json: &[u8]);
 }
@@ -157,7 +162,6 @@ pub trait ViewSink: Send {
 pub struct Publisher {
     model: ViewModel,
     world: Scene,
-    stamp_offset_ns: i64,
     last_scene_ns: Option<u64>,
     buf: Vec<u8>,
 }
@@ -165,14 +169,16 @@ pub struct Publisher {
 /// How often the fixed scene is sent again, for viewers that joined later, ns.
 const SCENE_EVERY_NS: u64 = 1_000_000_000;
 
+fn stamp(t_ns: u64, offset_ns: i64) -> u64 {
+    (t_ns as i64).saturating_add(offset_ns).max(0) as u64
+}
+
 impl Publisher {
-    /// A publisher of `model`'s updates, drawing `world`; message stamps are the model's times
-    /// plus `stamp_offset_ns` (the Foxglove server wants Unix time, a recording its own clock).
-    pub fn new(model: ViewModel, world: Scene, stamp_offset_ns: i64) -> Self {
+    /// A publisher of `model`'s updates, drawing `world`.
+    pub fn new(model: ViewModel, world: Scene) -> Self {
         Self {
             model,
             world,
-            stamp_offset_ns,
             last_scene_ns: None,
             buf: Vec::with_capacity(4096),
         }
@@ -188,100 +194,105 @@ impl Publisher {
         &self.model
     }
 
-    fn stamp(&self, t_ns: u64) -> u64 {
-        (t_ns as i64).saturating_add(self.stamp_offset_ns).max(0) as u64
-    }
-
-    fn emit(&mut self, sinks: &mut [&mut dyn ViewSink], topic: Topic, stamp_ns: u64, v: &Value) {
-        self.buf.clear();
-        serde_json::to_writer(&mut self.buf, v).expect("a JSON value serialises");
-        for s in sinks.iter_mut() {
-            s.log(topic, stamp_ns, &self.buf);
-        }
+    fn emit(buf: &mut Vec<u8>, sink: &mut dyn ViewSink, topic: Topic, stamp_ns: u64, v: &Value) {
+        buf.clear();
+        serde_json::to_writer(&mut *buf, v).expect("a JSON value serialises");
+        sink.log(topic, stamp_ns, buf);
     }
 
     /// Publishes what changed since the last call, `now_ns` on the model's clock: the fixed
     /// scene when it is due, the log lines, and the latest state (older states that arrived
     /// since are skipped: the view shows the newest). Returns whether a state was published.
     pub fn publish(&mut self, now_ns: u64, sinks: &mut [&mut dyn ViewSink]) -> bool {
-        if self
+        let scene_due = self
             .last_scene_ns
-            .is_none_or(|t| now_ns.saturating_sub(t) >= SCENE_EVERY_NS)
-        {
+            .is_none_or(|t| now_ns.saturating_sub(t) >= SCENE_EVERY_NS);
+        if scene_due {
             self.last_scene_ns = Some(now_ns);
-            let stamp = self.stamp(now_ns);
-            let mut entities = scene::arm_entities(self.model.arm(), stamp);
-            entities.extend(scene::world_entities(&self.world, stamp));
-            let v = wkt::scene_update(entities);
-            self.emit(sinks, Topic::Scene, stamp, &v);
         }
-        for l in self.model.take_logs() {
-            let stamp = self.stamp(l.t_ns);
-            let v = wkt::log(stamp, l.level, "slave", &l.message);
-            self.emit(sinks, Topic::Log, stamp, &v);
+        let logs = self.model.take_logs();
+        let update = self.model.update();
+        for sink in sinks.iter_mut() {
+            let offset = sink.stamp_offset_ns();
+            if scene_due {
+                let t = stamp(now_ns, offset);
+                let mut entities = scene::arm_entities(self.model.arm(), t);
+                entities.extend(scene::world_entities(&self.world, t));
+                let v = wkt::scene_update(entities);
+                Self::emit(&mut self.buf, &mut **sink, Topic::Scene, t, &v);
+            }
+            for l in &logs {
+                let t = stamp(l.t_ns, offset);
+                let v = wkt::log(t, l.level, "slave", &l.message);
+                Self::emit(&mut self.buf, &mut **sink, Topic::Log, t, &v);
+            }
+            if let Some(u) = &update {
+                let t = stamp(u.t_ns, offset);
+                for (topic, v) in messages(u, t) {
+                    Self::emit(&mut self.buf, &mut **sink, topic, t, &v);
+                }
+            }
         }
-        let Some(u) = self.model.update() else {
-            return false;
-        };
-        let stamp = self.stamp(u.t_ns);
-        for (topic, v) in self.messages(&u, stamp) {
-            self.emit(sinks, topic, stamp, &v);
-        }
-        true
+        update.is_some()
     }
+}
 
-    fn messages(&self, u: &ViewUpdate, stamp: u64) -> [(Topic, Value); 4] {
-        let transforms: Vec<Value> = u
-            .frames
-            .iter()
-            .map(|f| wkt::frame_transform(stamp, f.parent, f.child, &f.transform))
-            .collect();
-        let ee = u.ee_reported;
-        let markers = wkt::scene_update(vec![
-            scene::ghost_entity(&u.target, stamp),
-            scene::force_entity(&ee.translation.vector, &u.force_n, stamp),
-        ]);
-        let m = &u.metrics;
-        let q = ee.rotation;
-        let joints = json!({
-            "timestamp": wkt::time(stamp),
-            "state_seq": m.state_seq,
-            "q_rad": u.q_rad,
-            "ee_position_m": [ee.translation.x, ee.translation.y, ee.translation.z],
-            "ee_orientation_wxyz": [q.w, q.i, q.j, q.k],
-        });
-        let metrics = json!({
-            "timestamp": wkt::time(stamp),
-            "state_seq": m.state_seq,
-            "tracking_error_m": m.tracking_error_m,
-            "position_error_m": m.position_error_m,
-            "rtt_ms": m.rtt_ms,
-            "command_age_ms": m.command_age_ms,
-            "state_age_ms": m.state_age_ms,
-            "force_n": m.force_n,
-            "mode": m.mode,
-            "mode_index": m.mode_index,
-            "fault": m.fault,
-            "session_held": m.session_held,
-        });
-        debug_assert_eq!(u.frames[0].parent, BASE_FRAME);
-        [
-            (Topic::Transforms, json!({ "transforms": transforms })),
-            (Topic::Markers, markers),
-            (Topic::Joints, joints),
-            (Topic::Metrics, metrics),
-        ]
-    }
+fn messages(u: &ViewUpdate, stamp: u64) -> [(Topic, Value); 4] {
+    let transforms: Vec<Value> = u
+        .frames
+        .iter()
+        .map(|f| wkt::frame_transform(stamp, f.parent, f.child, &f.transform))
+        .collect();
+    let ee = u.ee_reported;
+    let markers = wkt::scene_update(vec![
+        scene::ghost_entity(&u.target, stamp),
+        scene::force_entity(&ee.translation.vector, &u.force_n, stamp),
+    ]);
+    let m = &u.metrics;
+    let q = ee.rotation;
+    let joints = json!({
+        "timestamp": wkt::time(stamp),
+        "state_seq": m.state_seq,
+        "q_rad": u.q_rad,
+        "ee_position_m": [ee.translation.x, ee.translation.y, ee.translation.z],
+        "ee_orientation_wxyz": [q.w, q.i, q.j, q.k],
+    });
+    let metrics = json!({
+        "timestamp": wkt::time(stamp),
+        "state_seq": m.state_seq,
+        "tracking_error_m": m.tracking_error_m,
+        "position_error_m": m.position_error_m,
+        "rtt_ms": m.rtt_ms,
+        "command_age_ms": m.command_age_ms,
+        "state_age_ms": m.state_age_ms,
+        "force_n": m.force_n,
+        "mode": m.mode,
+        "mode_index": m.mode_index,
+        "fault": m.fault,
+        "session_held": m.session_held,
+    });
+    debug_assert_eq!(u.frames[0].parent, BASE_FRAME);
+    [
+        (Topic::Transforms, json!({ "transforms": transforms })),
+        (Topic::Markers, markers),
+        (Topic::Joints, joints),
+        (Topic::Metrics, metrics),
+    ]
 }
 
 /// A sink that keeps every message, for tests.
 #[derive(Debug, Default)]
 pub struct CollectSink {
+    /// Added to the model's clock.
+    pub offset_ns: i64,
     /// `(topic, stamp, message)` in order.
     pub messages: Vec<(Topic, u64, Value)>,
 }
 
 impl ViewSink for CollectSink {
+    fn stamp_offset_ns(&self) -> i64 {
+        self.offset_ns
+    }
     fn log(&mut self, topic: Topic, stamp_ns: u64, json: &[u8]) {
         let v = serde_json::from_slice(json).expect("the publisher writes JSON");
         self.messages.push((topic, stamp_ns, v));
@@ -296,11 +307,7 @@ mod tests {
 
     #[test]
     fn a_state_becomes_frames_markers_joints_and_metrics_and_the_scene_comes_first() {
-        let mut p = Publisher::new(
-            ViewModel::new(ViewSettings::default()),
-            Scene::default(),
-            1000,
-        );
+        let mut p = Publisher::new(ViewModel::new(ViewSettings::default()), Scene::default());
         let s = State {
             seq: 4,
             mode: SlaveMode::Engaged,
@@ -308,7 +315,10 @@ mod tests {
             ..State::default()
         };
         p.model_mut().on_state(5_000, &s);
-        let mut c = CollectSink::default();
+        let mut c = CollectSink {
+            offset_ns: 1000,
+            ..CollectSink::default()
+        };
         assert!(p.publish(6_000, &mut [&mut c]));
         let topics: Vec<Topic> = c.messages.iter().map(|m| m.0).collect();
         assert_eq!(
@@ -335,7 +345,7 @@ mod tests {
 
     #[test]
     fn every_metrics_and_joints_field_is_in_the_schema() {
-        let mut p = Publisher::new(ViewModel::new(ViewSettings::default()), Scene::default(), 0);
+        let mut p = Publisher::new(ViewModel::new(ViewSettings::default()), Scene::default());
         p.model_mut().on_state(1, &State::default());
         let mut c = CollectSink::default();
         p.publish(1, &mut [&mut c]);

@@ -96,10 +96,12 @@ impl FoxgloveServer {
         self.handle.as_ref().map_or(0, |h| h.client_count())
     }
 
-    /// A sink that logs into the server's channels.
-    pub fn sink(&self) -> FoxgloveSink {
+    /// A sink that logs into the server's channels, stamping with the model's clock plus
+    /// `stamp_offset_ns` (to Unix time: [`super::unix_offset_ns`] for a live session).
+    pub fn sink(&self, stamp_offset_ns: i64) -> FoxgloveSink {
         FoxgloveSink {
             channels: self.channels.clone(),
+            stamp_offset_ns,
         }
     }
 
@@ -115,6 +117,7 @@ impl FoxgloveServer {
 #[derive(Clone)]
 pub struct FoxgloveSink {
     channels: Vec<(Topic, Arc<RawChannel>)>,
+    stamp_offset_ns: i64,
 }
 
 impl std::fmt::Debug for FoxgloveSink {
@@ -124,6 +127,9 @@ impl std::fmt::Debug for FoxgloveSink {
 }
 
 impl ViewSink for FoxgloveSink {
+    fn stamp_offset_ns(&self) -> i64 {
+        self.stamp_offset_ns
+    }
     fn log(&mut self, topic: Topic, stamp_ns: u64, json: &[u8]) {
         if let Some((_, c)) = self.channels.iter().find(|(t, _)| *t == topic) {
             c.log_with_meta(json, PartialMetadata::with_log_time(stamp_ns));
