@@ -31,6 +31,8 @@ pub fn parse_address(text: &str) -> anyhow::Result<SocketAddr> {
 
 /// A running server.
 pub struct FoxgloveServer {
+    /// The channels live as long as their context.
+    _context: Arc<Context>,
     handle: Option<WebSocketServerHandle>,
     channels: Vec<(Topic, Arc<RawChannel>)>,
     addr: SocketAddr,
@@ -80,6 +82,7 @@ impl FoxgloveServer {
             })?;
         let bound = SocketAddr::new(addr.ip(), handle.port());
         Ok(Self {
+            _context: context,
             handle: Some(handle),
             channels,
             addr: bound,
