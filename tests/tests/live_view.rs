@@ -25,14 +25,24 @@ type Ws =
 const SUBPROTOCOLS: &str = "foxglove.websocket.v1,foxglove.sdk.v1";
 
 /// Connects, reads `serverInfo` and `advertise`, subscribes to every channel; returns the
-/// stream and the channels by subscription id.
-async fn connect(port: u16) -> (Ws, HashMap<u32, Value>) {
+/// stream and the channels by subscription id. `recv_buffer_bytes` shrinks the socket's
+/// receive buffer, so that a client that stops reading fills it within a second instead of
+/// the megabytes loopback TCP would otherwise buffer.
+async fn connect(port: u16, recv_buffer_bytes: Option<u32>) -> (Ws, HashMap<u32, Value>) {
     let mut req = format!("ws://127.0.0.1:{port}")
         .into_client_request()
         .unwrap();
     req.headers_mut()
         .insert("sec-websocket-protocol", SUBPROTOCOLS.parse().unwrap());
-    let (mut ws, resp) = tokio_tungstenite::connect_async(req).await.unwrap();
+    let socket = tokio::net::TcpSocket::new_v4().unwrap();
+    if let Some(b) = recv_buffer_bytes {
+        socket.set_recv_buffer_size(b).unwrap();
+    }
+    let tcp = socket.connect(([127, 0, 0, 1], port).into()).await.unwrap();
+    let (mut ws, resp) =
+        tokio_tungstenite::client_async(req, tokio_tungstenite::MaybeTlsStream::Plain(tcp))
+            .await
+            .unwrap();
     let chosen = resp.headers()["sec-websocket-protocol"]
         .to_str()
         .unwrap()
@@ -154,7 +164,7 @@ fn issue_17_a_client_sees_the_arm_follow_the_slave_and_a_stalled_one_slows_nothi
         .enable_all()
         .build()
         .unwrap();
-    let (mut reader, subs) = rt.block_on(connect(ws_port));
+    let (mut reader, subs) = rt.block_on(connect(ws_port, None));
 
     // The advertised channels and their schemas.
     let schema_of: HashMap<&str, &str> = subs
@@ -216,7 +226,7 @@ fn issue_17_a_client_sees_the_arm_follow_the_slave_and_a_stalled_one_slows_nothi
         while Instant::now() < end {
             if stalled.is_none() && Instant::now() >= stall_at {
                 // Subscribes to everything, then never reads again.
-                let (ws, _) = connect(ws_port).await;
+                let (ws, _) = connect(ws_port, Some(4096)).await;
                 stalled = Some((ws, slave_started.elapsed()));
             }
             let Ok(Some(Ok(Message::Binary(b)))) =

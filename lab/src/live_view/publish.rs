@@ -358,4 +358,29 @@ mod tests {
             }
         }
     }
+
+    #[test]
+    fn the_shipped_layout_names_only_channels_that_exist() {
+        let layout: Value =
+            serde_json::from_str(include_str!("../../../deploy/foxglove/teleop-layout.json"))
+                .unwrap();
+        let names: Vec<&str> = Topic::ALL.iter().map(|t| t.name()).collect();
+        for (id, panel) in layout["configById"].as_object().unwrap() {
+            for p in panel["paths"].as_array().into_iter().flatten() {
+                let topic = p["value"].as_str().unwrap().split('.').next().unwrap();
+                // The master's force (passivity energy) is in its own recordings only.
+                assert!(
+                    names.contains(&topic) || topic == teleop_record::messages::TOPIC_FORCE,
+                    "{id}: {topic}"
+                );
+            }
+            for t in panel["topics"].as_object().into_iter().flatten() {
+                assert!(names.contains(&t.0.as_str()), "{id}: {}", t.0);
+            }
+        }
+        assert_eq!(
+            layout["configById"]["RosOut!log"]["topicToRender"],
+            Topic::Log.name()
+        );
+    }
 }
