@@ -8,9 +8,12 @@
 //!   out what the master adds on top (ramp-in, fade, damping, the motion made during the round
 //!   trip), so it is the spring part of the force, not the force written to the stylus. The
 //!   master's own recording holds the force written (`/teleop/force`).
-//! - **Passivity energy**: the observer's energy lives in the master's haptic loop and is on
-//!   no wire; it is in the master's recording (`observed_energy_j` of `/teleop/force`), not in
-//!   the live view.
+//! - **Passivity energy**: each message carries its port's energy sums (protocol version 3,
+//!   the two-port bookkeeping): the view plots the master's from the latest command, the
+//!   slave's from the latest state, and the channel's as the sum of their nets. The two
+//!   reports are of different instants (each a one-way delay old), so on a long link that
+//!   sum is an estimate; the one-port observer's own energy stays in the master's recording
+//!   (`observed_energy_j` of `/teleop/force`).
 //! - **Round trip and ages** are measured from where the view is. The round trip is the time
 //!   from the view's receipt of a command to its receipt of the state echoing it; the slave's
 //!   clock is estimated as the master does it (NTP-style, quickest recent exchange,
@@ -99,6 +102,13 @@ pub struct Metrics {
     pub fault: String,
     /// Whether a master holds the session.
     pub session_held: bool,
+    /// The master port's energy sums from the latest command, J: into the channel, out of it.
+    pub master_energy_j: [f64; 2],
+    /// The slave port's energy sums from this state, J: into the channel, out of it.
+    pub slave_energy_j: [f64; 2],
+    /// Both ports' net input, J: the energy stored in the channel as the latest reports
+    /// tell it (below zero: the channel gave out more than it took in).
+    pub channel_energy_j: f64,
 }
 
 /// Everything one update of the view shows.
@@ -333,6 +343,10 @@ impl ViewModel {
         };
         let state_age_ms = theta.map(|th| ms(st.recv_ns as i64 - (s.slave_sent_ns as i64 - th)));
         let (mode, mode_index) = mode_name(s.mode);
+        let sums = |e: &teleop_protocol::EnergyReport| [e.input_j(), e.output_j()];
+        let master_energy_j = self.command.map_or([0.0; 2], |c| sums(&c.value.energy));
+        let slave_energy_j = sums(&s.energy);
+        let net = |e: [f64; 2]| e[0] - e[1];
         ViewUpdate {
             t_ns: st.recv_ns,
             q_rad,
@@ -352,6 +366,9 @@ impl ViewModel {
                 mode_index,
                 fault: format!("{:?}", s.fault),
                 session_held: s.session_tag != SessionTag::NONE,
+                master_energy_j,
+                slave_energy_j,
+                channel_energy_j: net(master_energy_j) + net(slave_energy_j),
             },
         }
     }
@@ -455,5 +472,27 @@ mod tests {
         assert!(text[2].starts_with("slave in fault: "), "{text:?}");
         assert_eq!(logs[3].level, LogLevel::Warning);
         assert!(m.take_logs().is_empty());
+    }
+
+    #[test]
+    fn the_channel_energy_is_both_reports_nets() {
+        let mut m = ViewModel::new(ViewSettings::default());
+        let mut c = command(1, 0);
+        c.energy = teleop_protocol::EnergyReport {
+            input_j: 0.5,
+            output_j: 0.125,
+        };
+        m.on_command(10, &c);
+        let mut s = state(1, &c, 0, 0);
+        s.energy = teleop_protocol::EnergyReport {
+            input_j: 0.25,
+            output_j: 0.5,
+        };
+        m.on_state(20, &s);
+        let u = m.update().unwrap();
+        assert_eq!(u.metrics.master_energy_j, [0.5, 0.125]);
+        assert_eq!(u.metrics.slave_energy_j, [0.25, 0.5]);
+        // (0.5 − 0.125) + (0.25 − 0.5): the channel holds 0.125 J.
+        assert_eq!(u.metrics.channel_energy_j, 0.125);
     }
 }

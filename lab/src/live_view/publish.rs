@@ -111,6 +111,21 @@ impl Topic {
                     ),
                     ("fault", String, "the slave's fault code"),
                     ("session_held", Boolean, "a master holds the arm"),
+                    (
+                        "master_energy_j",
+                        Numbers(2),
+                        "master port's energy into and out of the channel (latest command), J",
+                    ),
+                    (
+                        "slave_energy_j",
+                        Numbers(2),
+                        "slave port's energy into and out of the channel (this state), J",
+                    ),
+                    (
+                        "channel_energy_j",
+                        Number,
+                        "both ports' net input from the latest reports, J",
+                    ),
                 ],
             ),
             Topic::Joints => object(
@@ -270,6 +285,9 @@ fn messages(u: &ViewUpdate, stamp: u64) -> [(Topic, Value); 4] {
         "mode_index": m.mode_index,
         "fault": m.fault,
         "session_held": m.session_held,
+        "master_energy_j": m.master_energy_j,
+        "slave_energy_j": m.slave_energy_j,
+        "channel_energy_j": m.channel_energy_j,
     });
     debug_assert_eq!(u.frames[0].parent, BASE_FRAME);
     [
