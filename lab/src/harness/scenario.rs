@@ -224,11 +224,12 @@ pub struct Contact {
 }
 
 impl Default for Contact {
-    /// 40 mm down in 2 s from 2 s on (experiment B's push-down, which presses the arm into
-    /// the default table), 20 s held, 2 s up.
+    /// 60 mm down in 2 s from 2 s on (at the paper's 4.1 mm of arm per stylus millimetre,
+    /// the arm's 0.2 m above the default table and some more: it presses into the table),
+    /// 20 s held, 2 s up.
     fn default() -> Self {
         Self {
-            depth_m: 0.04,
+            depth_m: 0.06,
             start_s: 2.0,
             move_s: 2.0,
             hold_s: 20.0,
