@@ -35,8 +35,21 @@ fn demo_runs_two_processes_and_reports_the_session() {
     }
     let rec = teleop_record::read_recording(&out.path().join("session.mcap")).unwrap();
     assert!(!rec.truncated);
+    // The messages overheard, and the live view's 3-D and plot channels (so the recording
+    // opens in Foxglove with the shipped layout).
     assert_eq!(
         rec.topics(),
-        vec!["/teleop/command".to_string(), "/teleop/state".to_string()]
+        [
+            "/arm/markers",
+            "/arm/scene",
+            "/arm/transforms",
+            "/teleop/command",
+            "/teleop/state",
+            "/teleop/view/joints",
+            "/teleop/view/log",
+            "/teleop/view/metrics",
+        ]
+        .map(String::from)
+        .to_vec()
     );
 }
