@@ -157,6 +157,10 @@ pub struct StylusSample {
     pub channel_energy_j: f64,
     /// Both ends engaged this tick: the master, and the slave as its latest state says.
     pub channel_engaged: bool,
+    /// The master port's own sums (its controller's bookkeeping), J: into the channel, out.
+    pub master_port_j: [f64; 2],
+    /// The slave's reported input the master's port uses as its budget, J.
+    pub master_peer_input_j: f64,
 }
 
 enum SimulatedArm {
@@ -379,6 +383,11 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
         stylus.push(StylusSample {
             channel_energy_j,
             channel_engaged,
+            master_port_j: [
+                out.telemetry.port_energy.input_j,
+                out.telemetry.port_energy.output_j,
+            ],
+            master_peer_input_j: out.telemetry.peer_input_j,
             t_s: t as f64 / NS_PER_S,
             position_m: device.stylus_position_m().coords.into(),
             velocity_m_s: device.stylus_velocity_m_s().into(),

@@ -17,8 +17,11 @@
 //! exceeds the budget the controller adds the damping `−α v` that removes the excess, within
 //! the device's damping ceiling, and if the ceiling bites it scales the force down until the
 //! prediction fits (scaling a force down never destabilises a device). A stylus whose motion
-//! changes within one millisecond can exceed the prediction by that tick's change; the
-//! harness measures the true channel energy to show it never goes below zero.
+//! changes within one millisecond can exceed the prediction by that tick's change (a stylus
+//! sliding across the force leaks a little every tick): the budget then goes negative and the
+//! controller repays the deficit with damping against the motion (within the ceiling), as a
+//! classic TDPA dissipates an observed deficit. The harness measures the true channel
+//! energy to show it never goes below zero.
 //!
 //! The step does a handful of floating-point operations and allocates nothing.
 
@@ -103,7 +106,9 @@ impl MasterPort {
         let mut scale = 1.0;
         let usable = velocity_m_s.iter().all(|x| x.is_finite()) && dt_s.is_finite() && dt_s > 0.0;
         if usable {
-            let allowed_j = self.budget_j(credit_j).max(0.0);
+            // A deficit (ticks whose motion gave out more than predicted) is repaid: a
+            // negative budget asks for damping against the motion until the sums balance.
+            let allowed_j = self.budget_j(credit_j);
             let out_j = force.dot(velocity_m_s) * dt_s;
             let v_sq = velocity_m_s.norm_squared();
             if out_j > allowed_j && v_sq > 0.0 {
@@ -203,5 +208,24 @@ mod tests {
         assert_eq!(p.peer_input_j(), 0.5);
         p.reset();
         assert_eq!(p.peer_input_j(), 0.0);
+    }
+
+    #[test]
+    fn a_deficit_is_repaid_with_damping_against_the_motion() {
+        let mut p = MasterPort::default();
+        // The stylus was at rest when 1 N was written (nothing to predict), then moved 1 mm
+        // along it: 1 mJ out with no budget, a deficit.
+        p.step(&x(1.0), &x(0.0), DT, 0.0, 3.0);
+        p.account(&x(1e-3));
+        assert!(p.budget_j(0.0) < 0.0);
+        // Still moving along the force at 1 m/s: the damping that repays the whole deficit
+        // over the coming tick (2 N·s/m: 1 N − 2 N = −1 N against 1 mm) is within the
+        // ceiling, and the port takes the energy back in.
+        let s = p.step(&x(1.0), &x(1.0), DT, 0.0, 3.0);
+        assert!(s.active);
+        assert!((s.damping_n_s_per_m - 2.0).abs() < 1e-12);
+        assert!((s.force_n.x + 1.0).abs() < 1e-12, "{:?}", s.force_n);
+        p.account(&x(1e-3));
+        assert!(p.energy().input_j > 0.0);
     }
 }
