@@ -6,6 +6,11 @@
 //! The summary lists every channel with its schema, message count, time span and rate, and
 //! the recording's session metadata; a recording whose writer was killed is read up to its
 //! last complete chunk and said to be truncated.
+//!
+//! `--foxglove HOST:PORT` plays the recording's commands and states into the live view at
+//! real speed (`--speed` to change it), once a viewer has connected (`--no-wait`: at once),
+//! with the same channels and layout as `teleop-lab view` (see
+//! [`crate::live_view::replay`]).
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -33,6 +38,21 @@ pub struct ReplayArgs {
     /// Print the summary as JSON.
     #[arg(long)]
     pub json: bool,
+    /// Play the recording into a live view served on HOST:PORT (Foxglove WebSocket).
+    #[arg(long, value_name = "HOST:PORT")]
+    pub foxglove: Option<String>,
+    /// With --foxglove: times real speed.
+    #[arg(long, default_value_t = 1.0)]
+    pub speed: f64,
+    /// With --foxglove: updates per second sent to the viewers, Hz.
+    #[arg(long, default_value_t = 60.0)]
+    pub rate_hz: f64,
+    /// With --foxglove: start at once instead of waiting for a viewer to connect.
+    #[arg(long)]
+    pub no_wait: bool,
+    /// With --foxglove: the arm shown.
+    #[command(flatten)]
+    pub arm: super::view::ViewArmArgs,
 }
 
 /// One channel of a recording.
@@ -191,7 +211,84 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
             println!("wrote {}", f.display());
         }
     }
+    if let Some(addr) = &args.foxglove {
+        serve(&args, &rec, addr)?;
+    }
     Ok(())
+}
+
+/// Plays `rec` into a live view on `addr` (see the module's documentation).
+fn serve(args: &ReplayArgs, rec: &Recording, addr: &str) -> anyhow::Result<()> {
+    use crate::live_view::{replay, FoxgloveServer, Publisher, ViewModel, ViewSink};
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::Arc;
+
+    super::view::check_rate_hz(args.rate_hz)?;
+    anyhow::ensure!(
+        args.speed.is_finite() && args.speed > 0.0,
+        "--speed must be positive, not {}",
+        args.speed
+    );
+    let addr = crate::live_view::server::parse_address(addr)?;
+    let events = replay::timeline(rec).with_context(|| args.recording.display().to_string())?;
+    let t0 = events.first().map_or(0, |(t, _)| *t);
+    let mut publisher = Publisher::new(ViewModel::new(args.arm.settings()), args.arm.scene()?);
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("cannot start the async runtime")?;
+    let (speed, rate_hz, no_wait) = (args.speed, args.rate_hz, args.no_wait);
+    runtime.block_on(async move {
+        let server = FoxgloveServer::start(addr, "teleop-lab replay").await?;
+        eprintln!(
+            "replay: serving on ws://{} (open it in Foxglove with deploy/foxglove/teleop-layout.json)",
+            server.local_addr()
+        );
+        let stop = Arc::new(AtomicBool::new(false));
+        if !no_wait {
+            eprintln!("replay: waiting for a viewer to connect (Ctrl-C to give up)");
+            loop {
+                tokio::select! {
+                    r = tokio::signal::ctrl_c() => {
+                        r.context("cannot watch SIGINT")?;
+                        server.stop().await;
+                        return anyhow::Ok(());
+                    }
+                    _ = tokio::time::sleep(std::time::Duration::from_millis(100)) => {}
+                }
+                if server.client_count() > 0 {
+                    break;
+                }
+            }
+        }
+        // Stamps as if the session were happening now.
+        let unix_now_ns = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos() as i64);
+        let mut sink = server.sink(unix_now_ns - t0 as i64);
+        let stop_play = Arc::clone(&stop);
+        let playing = tokio::task::spawn_blocking(move || {
+            let mut sinks: [&mut dyn ViewSink; 1] = [&mut sink];
+            replay::play(&events, &mut publisher, &mut sinks, speed, rate_hz, &stop_play)
+        });
+        tokio::pin!(playing);
+        let totals = tokio::select! {
+            r = &mut playing => r,
+            r = tokio::signal::ctrl_c() => {
+                r.context("cannot watch SIGINT")?;
+                stop.store(true, Ordering::Release);
+                playing.await
+            }
+        }
+        .context("the replay thread panicked")??;
+        server.stop().await;
+        eprintln!(
+            "replay: {} messages ({:.1} s of recording) in {} updates",
+            totals.messages, totals.recorded_s, totals.updates
+        );
+        anyhow::Ok(())
+    })
 }
 
 #[cfg(test)]

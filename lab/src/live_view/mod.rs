@@ -14,6 +14,7 @@
 pub mod frames;
 pub mod model;
 pub mod publish;
+pub mod replay;
 pub mod scene;
 pub mod server;
 pub mod tap;
