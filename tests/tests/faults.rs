@@ -569,19 +569,27 @@ fn a_flood_of_stale_commands_and_garbage_does_not_take_control() {
     let idle_from = Instant::now();
     std::thread::sleep(Duration::from_millis(2500));
     let idle = slave_periods_us(&rig.states_since(idle_from));
+
+    // A valid command of no session (sequence 1, as an old session's), then garbage.
+    let stale_bytes =
+        teleop_protocol::encode_to_vec(&operator_command(1, [0.5, 0.5, 0.5])).unwrap();
+    let garbage_bytes = |n: u64| vec![0xFF, 0x13, 0x37, (n & 0xFF) as u8];
+    // A short flood first, so that what zenoh and the allocator keep for a flood's bursts
+    // (receive batches, thread arenas) reaches its working size before the memory is read:
+    // what must stay flat is the memory per message, not the first burst's pools (measured
+    // without it: +4 KiB on most runs, +328 KiB on one).
+    flood(&rig, RATE_HZ, 0.5, |_| stale_bytes.clone());
+    flood(&rig, RATE_HZ, 0.25, garbage_bytes);
+    // Until the slave has counted the warm-up, so that the counts below are the flood's.
+    std::thread::sleep(Duration::from_millis(500));
     let before = rig.latest();
     let rss_before = rss_kib(rig.slave.id());
 
-    // A valid command of no session (sequence 1, as an old session's), then garbage.
     let flood_from = Instant::now();
-    let stale_bytes =
-        teleop_protocol::encode_to_vec(&operator_command(1, [0.5, 0.5, 0.5])).unwrap();
     let stale = flood(&rig, RATE_HZ, 2.0, |_| stale_bytes.clone());
     let stale_s = flood_from.elapsed().as_secs_f64();
     let garbage_from = Instant::now();
-    let garbage = flood(&rig, RATE_HZ, 1.0, |n| {
-        vec![0xFF, 0x13, 0x37, (n & 0xFF) as u8]
-    });
+    let garbage = flood(&rig, RATE_HZ, 1.0, garbage_bytes);
     let garbage_s = garbage_from.elapsed().as_secs_f64();
     let flood_until = Instant::now();
     let rss_after = rss_kib(rig.slave.id());
