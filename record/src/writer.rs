@@ -141,18 +141,7 @@ impl<T: Recordable> Drain for Channel<T> {
         while let Some((t_ns, value)) = self.queue.pop() {
             buf.clear();
             serde_json::to_writer(&mut *buf, &value).map_err(|e| e.to_string())?;
-            *sequence = sequence.wrapping_add(1);
-            writer
-                .write_to_known_channel(
-                    &mcap::records::MessageHeader {
-                        channel_id,
-                        sequence: *sequence,
-                        log_time: t_ns,
-                        publish_time: t_ns,
-                    },
-                    buf,
-                )
-                .map_err(|e| e.to_string())?;
+            write_message(writer, channel_id, sequence, t_ns, buf)?;
             n += 1;
         }
         Ok(n)
@@ -189,22 +178,33 @@ impl Drain for JsonChannel {
     ) -> Result<usize, String> {
         let mut n = 0;
         while let Some((t_ns, json)) = self.queue.pop() {
-            *sequence = sequence.wrapping_add(1);
-            writer
-                .write_to_known_channel(
-                    &mcap::records::MessageHeader {
-                        channel_id,
-                        sequence: *sequence,
-                        log_time: t_ns,
-                        publish_time: t_ns,
-                    },
-                    &json,
-                )
-                .map_err(|e| e.to_string())?;
+            write_message(writer, channel_id, sequence, t_ns, &json)?;
             n += 1;
         }
         Ok(n)
     }
+}
+
+/// Writes one message of `channel_id` at `t_ns` (log and publish time), numbering it.
+fn write_message(
+    writer: &mut mcap::Writer<BufWriter<File>>,
+    channel_id: u16,
+    sequence: &mut u32,
+    t_ns: u64,
+    bytes: &[u8],
+) -> Result<(), String> {
+    *sequence = sequence.wrapping_add(1);
+    writer
+        .write_to_known_channel(
+            &mcap::records::MessageHeader {
+                channel_id,
+                sequence: *sequence,
+                log_time: t_ns,
+                publish_time: t_ns,
+            },
+            bytes,
+        )
+        .map_err(|e| e.to_string())
 }
 
 /// Declares the channels of a recording, then starts it.

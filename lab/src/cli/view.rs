@@ -13,7 +13,7 @@ use std::time::Duration;
 use anyhow::{ensure, Context};
 use teleop_kinematics::baxter::{BaxterLengths, Side};
 use teleop_protocol::keys::KeySpace;
-use teleop_protocol::link::{Link, LinkConfig, SessionMode};
+use teleop_protocol::link::{Link, LinkConfig};
 use teleop_slave::arm::sim::scene::Scene;
 
 use crate::live_view::{
@@ -61,21 +61,13 @@ pub struct ViewLinkArgs {
 impl ViewLinkArgs {
     /// The link configuration.
     pub fn link_config(&self) -> LinkConfig {
-        let mut connect = self.connect.clone();
-        if connect.is_empty() && self.zenoh_config.is_none() {
-            connect = LinkConfig::for_role(teleop_protocol::Role::Master).connect;
-        }
-        LinkConfig {
-            config_file: self.zenoh_config.clone(),
-            mode: self.zenoh_mode.as_deref().map(|m| match m {
-                "client" => SessionMode::Client,
-                _ => SessionMode::Peer,
-            }),
-            connect,
-            listen: self.listen.clone(),
-            multicast_scouting: None,
-            lease_ms: None,
-        }
+        LinkConfig::from_options(
+            self.zenoh_config.clone(),
+            self.zenoh_mode.as_deref(),
+            self.connect.clone(),
+            self.listen.clone(),
+            teleop_protocol::Role::Master,
+        )
     }
 }
 

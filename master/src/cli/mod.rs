@@ -8,7 +8,7 @@ use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand};
 use teleop_master::config::{MasterConfig, DEFAULT_CONFIG_TOML};
-use teleop_protocol::link::{LinkConfig, SessionMode};
+use teleop_protocol::link::LinkConfig;
 pub(crate) use teleop_protocol::program::Failure;
 
 /// Haptic teleoperation master: reads the Omni (or a simulated operator), renders force,
@@ -53,21 +53,13 @@ struct LinkArgs {
 
 impl LinkArgs {
     fn link_config(&self) -> LinkConfig {
-        let mut connect = self.connect.clone();
-        if connect.is_empty() && self.zenoh_config.is_none() {
-            connect = LinkConfig::for_role(teleop_protocol::Role::Master).connect;
-        }
-        LinkConfig {
-            config_file: self.zenoh_config.clone(),
-            mode: self.zenoh_mode.as_deref().map(|m| match m {
-                "client" => SessionMode::Client,
-                _ => SessionMode::Peer,
-            }),
-            connect,
-            listen: self.listen.clone(),
-            multicast_scouting: None,
-            lease_ms: None,
-        }
+        LinkConfig::from_options(
+            self.zenoh_config.clone(),
+            self.zenoh_mode.as_deref(),
+            self.connect.clone(),
+            self.listen.clone(),
+            teleop_protocol::Role::Master,
+        )
     }
 }
 

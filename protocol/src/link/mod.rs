@@ -110,6 +110,38 @@ impl LinkConfig {
         }
     }
 
+    /// What a program's command-line link options say: a zenoh file, a mode (`client`, or
+    /// anything else: peer), endpoints to connect to and to listen on. Without a file, the
+    /// endpoints not given are `role`'s loopback default ([`LinkConfig::for_role`]).
+    pub fn from_options(
+        config_file: Option<PathBuf>,
+        mode: Option<&str>,
+        mut connect: Vec<String>,
+        mut listen: Vec<String>,
+        role: Role,
+    ) -> LinkConfig {
+        if config_file.is_none() {
+            let default = LinkConfig::for_role(role);
+            if connect.is_empty() {
+                connect = default.connect;
+            }
+            if listen.is_empty() {
+                listen = default.listen;
+            }
+        }
+        LinkConfig {
+            config_file,
+            mode: mode.map(|m| match m {
+                "client" => SessionMode::Client,
+                _ => SessionMode::Peer,
+            }),
+            connect,
+            listen,
+            multicast_scouting: None,
+            lease_ms: None,
+        }
+    }
+
     /// The zenoh configuration this describes.
     pub fn to_zenoh(&self) -> Result<zenoh::Config, LinkError> {
         let mut config = match &self.config_file {
@@ -298,6 +330,33 @@ mod tests {
         assert!(get(&slave, "listen/endpoints").contains("tcp/127.0.0.1:7447"));
         let master = LinkConfig::for_role(Role::Master).to_zenoh().unwrap();
         assert!(get(&master, "connect/endpoints").contains("tcp/127.0.0.1:7447"));
+    }
+
+    #[test]
+    fn command_line_options_fall_back_to_the_roles_loopback_default_only_without_a_file() {
+        let bare = LinkConfig::from_options(None, None, vec![], vec![], Role::Master);
+        assert_eq!(bare.connect, LinkConfig::for_role(Role::Master).connect);
+        assert!(bare.listen.is_empty() && bare.mode.is_none());
+        let given = LinkConfig::from_options(
+            None,
+            Some("client"),
+            vec!["tcp/10.0.0.2:7447".into()],
+            vec![],
+            Role::Master,
+        );
+        assert_eq!(given.connect, ["tcp/10.0.0.2:7447"]);
+        assert_eq!(given.mode, Some(SessionMode::Client));
+        let filed = LinkConfig::from_options(
+            Some("deploy.json5".into()),
+            Some("peer"),
+            vec![],
+            vec![],
+            Role::Master,
+        );
+        assert!(filed.connect.is_empty(), "the file's endpoints stay");
+        assert_eq!(filed.mode, Some(SessionMode::Peer));
+        let slave = LinkConfig::from_options(None, None, vec![], vec![], Role::Slave);
+        assert_eq!(slave.listen, LinkConfig::for_role(Role::Slave).listen);
     }
 
     #[test]
