@@ -357,3 +357,124 @@ fn issue_17_a_client_sees_the_arm_follow_the_slave_and_a_stalled_one_slows_nothi
     );
     assert!(ratio < 1.2, "before {before} ns, after {after} ns");
 }
+
+/// `teleop-lab replay FILE --foxglove`: a recording plays into the same channels, at real
+/// speed, once a viewer has connected; its frames are the forward kinematics of the recorded
+/// angles, and the program ends when the recording does.
+#[test]
+fn issue_17_a_recording_replays_into_the_live_view_at_real_speed() {
+    use teleop_protocol::{SlaveMode, State};
+    use teleop_record::messages::{StateRecord, TOPIC_STATE};
+    use teleop_record::{RecorderBuilder, RecorderConfig};
+
+    // Two seconds of an engaged slave at 500 Hz, the shoulder swinging 1 mrad a tick.
+    const STATES: u64 = 1000;
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("session.mcap");
+    let mut builder = RecorderBuilder::new(RecorderConfig {
+        queue_capacity: STATES as usize,
+        ..RecorderConfig::default()
+    });
+    let states = builder.channel::<StateRecord>(TOPIC_STATE).unwrap();
+    let recorder = builder.start(&path).unwrap();
+    let q1 = |k: u64| -0.5 + 0.001 * k as f64;
+    for k in 1..=STATES {
+        let mut s = State {
+            seq: k,
+            mode: SlaveMode::Engaged,
+            ..State::default()
+        };
+        s.q_rad[1] = q1(k) as f32;
+        assert!(states.record(1_000_000_000 + k * 2_000_000, StateRecord::from(&s)));
+    }
+    recorder.finish().unwrap();
+
+    let ws_port = free_tcp_port().unwrap();
+    let mut replay = ChildGuard::spawn(
+        "teleop-lab replay",
+        Command::new(program("teleop-lab").unwrap())
+            .arg("replay")
+            .arg(&path)
+            .args(["--foxglove", &format!("127.0.0.1:{ws_port}")])
+            .env("RUST_LOG", "warn")
+            .stdin(Stdio::null())
+            .stdout(Stdio::null()),
+    )
+    .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while std::net::TcpStream::connect(("127.0.0.1", ws_port)).is_err() {
+        assert!(Instant::now() < deadline, "the replay never listened");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    // (seq, q, composed end effector, wall-clock receipt) of every frame set.
+    let mut joints: HashMap<u64, Value> = HashMap::new();
+    let mut frames: Vec<(u64, Value, Instant)> = Vec::new();
+    rt.block_on(async {
+        let (mut ws, subs) = connect(ws_port, None).await;
+        // Until the server closes (the recording ended), at most 10 s.
+        let end = Instant::now() + Duration::from_secs(10);
+        while Instant::now() < end {
+            match tokio::time::timeout(Duration::from_millis(500), ws.next()).await {
+                Ok(Some(Ok(Message::Binary(b)))) => {
+                    let sub = u32::from_le_bytes(b[1..5].try_into().unwrap());
+                    let t_ns = u64::from_le_bytes(b[5..13].try_into().unwrap());
+                    let v: Value = serde_json::from_slice(&b[13..]).unwrap();
+                    match subs[&sub]["topic"].as_str().unwrap() {
+                        "/teleop/view/joints" => {
+                            joints.insert(t_ns, v);
+                        }
+                        "/arm/transforms" => frames.push((t_ns, v, Instant::now())),
+                        _ => {}
+                    }
+                }
+                Ok(Some(Ok(_))) | Err(_) => {}
+                Ok(None) | Ok(Some(Err(_))) => break,
+            }
+        }
+    });
+    let status = replay.wait_timeout(Duration::from_secs(10)).unwrap();
+    assert!(status.is_some_and(|s| s.success()), "replay: {status:?}");
+
+    let arm = baxter_arm(Side::Left, BaxterLengths::Urdf);
+    let mut worst_fk_m: f64 = 0.0;
+    let mut worst_q_rad: f64 = 0.0;
+    let mut last_seq = 0;
+    for (t_ns, tf, _) in &frames {
+        let j = &joints[t_ns];
+        let seq = j["state_seq"].as_u64().unwrap();
+        let q: [f64; 7] = std::array::from_fn(|i| j["q_rad"][i].as_f64().unwrap());
+        let composed = compose_to_ee(tf["transforms"].as_array().unwrap());
+        worst_fk_m =
+            worst_fk_m.max((composed.translation.vector - arm.fk(&q).translation.vector).norm());
+        // The recorded angle of that state (an f32 on the wire: 1e-7 rad).
+        worst_q_rad = worst_q_rad.max((q[1] - q1(seq)).abs());
+        assert!(seq > last_seq, "states in order");
+        last_seq = seq;
+    }
+    let span_s = frames
+        .last()
+        .unwrap()
+        .2
+        .duration_since(frames[0].2)
+        .as_secs_f64();
+    eprintln!(
+        "{} frame sets over {span_s:.2} s, last state {last_seq}; FK {worst_fk_m:.1e} m, \
+         angle {worst_q_rad:.1e} rad",
+        frames.len()
+    );
+    assert_eq!(last_seq, STATES, "the last state is shown");
+    assert!(worst_fk_m < 1e-6, "{worst_fk_m} m");
+    assert!(worst_q_rad < 1e-6, "{worst_q_rad} rad");
+    // Real speed: the 2 s of recording take about 2 s (a replay at full speed would take
+    // milliseconds), at about 60 updates a second.
+    assert!((1.6..2.6).contains(&span_s), "{span_s} s");
+    assert!(
+        (90..=130).contains(&frames.len()),
+        "{} frame sets",
+        frames.len()
+    );
+}
