@@ -114,6 +114,24 @@ fn compose_to_ee(transforms: &[Value]) -> Isometry3<f64> {
     pose
 }
 
+/// Waits until something listens on `port` (at most 20 s); `what` names it in the failure.
+fn wait_listening(port: u16, what: &str) {
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(Instant::now() < deadline, "{what} never listened");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// A binary message-data frame: its topic (by subscription), log time and JSON message.
+fn decode(b: &[u8], subs: &HashMap<u32, Value>) -> (String, u64, Value) {
+    assert_eq!(b[0], 0x01, "a message data frame");
+    let sub = u32::from_le_bytes(b[1..5].try_into().unwrap());
+    let t_ns = u64::from_le_bytes(b[5..13].try_into().unwrap());
+    let v: Value = serde_json::from_slice(&b[13..]).unwrap();
+    (subs[&sub]["topic"].as_str().unwrap().to_owned(), t_ns, v)
+}
+
 fn p99(mut v: Vec<u64>) -> u64 {
     assert!(v.len() > 100, "{} ticks", v.len());
     v.sort_unstable();
@@ -154,11 +172,7 @@ fn issue_17_a_client_sees_the_arm_follow_the_slave_and_a_stalled_one_slows_nothi
             .stdout(Stdio::null()),
     )
     .unwrap();
-    let deadline = Instant::now() + Duration::from_secs(20);
-    while std::net::TcpStream::connect(("127.0.0.1", ws_port)).is_err() {
-        assert!(Instant::now() < deadline, "the view never listened");
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    wait_listening(ws_port, "the view");
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -234,11 +248,7 @@ fn issue_17_a_client_sees_the_arm_follow_the_slave_and_a_stalled_one_slows_nothi
             else {
                 continue;
             };
-            assert_eq!(b[0], 0x01, "a message data frame");
-            let sub = u32::from_le_bytes(b[1..5].try_into().unwrap());
-            let t_ns = u64::from_le_bytes(b[5..13].try_into().unwrap());
-            let v: Value = serde_json::from_slice(&b[13..]).unwrap();
-            messages.push((subs[&sub]["topic"].as_str().unwrap().to_owned(), t_ns, v));
+            messages.push(decode(&b, &subs));
         }
     });
     let status = master.wait_timeout(Duration::from_secs(40)).unwrap();
@@ -401,11 +411,7 @@ fn issue_17_a_recording_replays_into_the_live_view_at_real_speed() {
             .stdout(Stdio::null()),
     )
     .unwrap();
-    let deadline = Instant::now() + Duration::from_secs(20);
-    while std::net::TcpStream::connect(("127.0.0.1", ws_port)).is_err() {
-        assert!(Instant::now() < deadline, "the replay never listened");
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    wait_listening(ws_port, "the replay");
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
@@ -420,10 +426,8 @@ fn issue_17_a_recording_replays_into_the_live_view_at_real_speed() {
         while Instant::now() < end {
             match tokio::time::timeout(Duration::from_millis(500), ws.next()).await {
                 Ok(Some(Ok(Message::Binary(b)))) => {
-                    let sub = u32::from_le_bytes(b[1..5].try_into().unwrap());
-                    let t_ns = u64::from_le_bytes(b[5..13].try_into().unwrap());
-                    let v: Value = serde_json::from_slice(&b[13..]).unwrap();
-                    match subs[&sub]["topic"].as_str().unwrap() {
+                    let (topic, t_ns, v) = decode(&b, &subs);
+                    match topic.as_str() {
                         "/teleop/view/joints" => {
                             joints.insert(t_ns, v);
                         }

@@ -65,19 +65,7 @@ pub fn run(args: BaxterEmulatorArgs) -> anyhow::Result<()> {
         .context("cannot start the async runtime")?;
     let emulator = Emulator::start(&config, runtime.handle())?;
     runtime.block_on(async {
-        let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
-            .context("cannot watch SIGTERM")?;
-        let limit = args.duration_s.map(Duration::from_secs_f64);
-        tokio::select! {
-            r = tokio::signal::ctrl_c() => r.context("cannot watch SIGINT")?,
-            _ = term.recv() => {}
-            _ = async {
-                match limit {
-                    Some(d) => tokio::time::sleep(d).await,
-                    None => std::future::pending().await,
-                }
-            } => {}
-        }
+        super::until_stopped(args.duration_s.map(Duration::from_secs_f64)).await?;
         anyhow::Ok(())
     })?;
     let summary = emulator.stop()?;

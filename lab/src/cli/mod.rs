@@ -62,3 +62,22 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::BaxterEmulator(args) => baxter_emulator::run(args),
     }
 }
+
+/// Waits for Ctrl-C, SIGTERM or, when given, `limit` to pass: how the lab's long-running
+/// commands (the view, the Baxter emulator) end.
+pub(crate) async fn until_stopped(limit: Option<std::time::Duration>) -> anyhow::Result<()> {
+    use anyhow::Context as _;
+    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+        .context("cannot watch SIGTERM")?;
+    tokio::select! {
+        r = tokio::signal::ctrl_c() => r.context("cannot watch SIGINT")?,
+        _ = term.recv() => {}
+        _ = async {
+            match limit {
+                Some(d) => tokio::time::sleep(d).await,
+                None => std::future::pending().await,
+            }
+        } => {}
+    }
+    Ok(())
+}

@@ -162,19 +162,7 @@ pub fn run(args: ViewArgs) -> anyhow::Result<()> {
             keys.prefix(),
             server.local_addr()
         );
-        let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
-            .context("cannot watch SIGTERM")?;
-        let limit = args.seconds.map(Duration::from_secs_f64);
-        tokio::select! {
-            r = tokio::signal::ctrl_c() => r.context("cannot watch SIGINT")?,
-            _ = term.recv() => {}
-            _ = async {
-                match limit {
-                    Some(d) => tokio::time::sleep(d).await,
-                    None => std::future::pending().await,
-                }
-            } => {}
-        }
+        super::until_stopped(args.seconds.map(Duration::from_secs_f64)).await?;
         let totals = thread.finish();
         tap.undeclare().await;
         let _ = link.close().await;
