@@ -37,6 +37,8 @@ pub struct MasterConfig {
     pub arm: Side,
     /// Commands per second.
     pub command_rate_hz: f64,
+    /// The perceptual deadband of the commands (`[deadband]`; off by default).
+    pub deadband: teleop_protocol::deadband::DeadbandConfig,
     /// Handshake timeout per attempt.
     pub handshake_timeout: Duration,
     /// Haptic loop timing.
@@ -96,6 +98,7 @@ struct RawConfig {
     record: RawRecord<MasterLinkSampler>,
     sim: RawSim,
     device: RawDeviceSection,
+    deadband: teleop_protocol::deadband::DeadbandConfig,
 }
 
 #[derive(Debug, Deserialize, Default)]
@@ -441,7 +444,12 @@ impl MasterConfig {
         let openhaptics = raw.device.validate()?;
 
         let record = raw.record.validate()?;
+        let deadband = raw.deadband;
+        deadband
+            .validate()
+            .map_err(|e| invalid(e.field, e.value, e.reason))?;
         Ok(MasterConfig {
+            deadband,
             record,
             control,
             robot,

@@ -49,6 +49,8 @@ pub struct NetConfig {
     pub arm: Side,
     /// Commands per second.
     pub command_rate_hz: f64,
+    /// The perceptual deadband the publisher gates the commands with.
+    pub deadband: teleop_protocol::deadband::DeadbandConfig,
     /// Wait for a welcome this long per attempt.
     pub handshake_timeout: Duration,
 }
@@ -58,6 +60,8 @@ pub struct NetConfig {
 pub struct NetStats {
     /// Commands published.
     pub commands_sent: AtomicU64,
+    /// Commands the perceptual deadband kept off the wire.
+    pub commands_held: AtomicU64,
     /// The sequence numbers of our session's states: `arrivals` is every state decoded
     /// (the recorded and printed `states_received`), `lost` the numbers skipped and not
     /// arrived late since (`states_lost`), `reordered` those older than one already seen
@@ -89,6 +93,7 @@ impl Default for NetStats {
     fn default() -> Self {
         NetStats {
             commands_sent: AtomicU64::new(0),
+            commands_held: AtomicU64::new(0),
             states: SequenceCounter::default(),
             rtt: AtomicHistogram::new(10_000, 100_000),
             network_rtt: AtomicHistogram::new(10_000, 100_000),
@@ -297,6 +302,7 @@ impl CommandPublisher {
         stats: Arc<NetStats>,
         period: Duration,
         grant: Arc<Mailbox<Grant>>,
+        deadband: teleop_protocol::deadband::DeadbandConfig,
     ) -> Result<CommandPublisher, NetError> {
         let enabled = Arc::new(AtomicBool::new(false));
         let stop = Arc::new(AtomicBool::new(false));
@@ -312,6 +318,7 @@ impl CommandPublisher {
                 let spacing_ns = period_ns - period_ns / 10;
                 let mut last_put_ns: Option<u64> = None;
                 let mut failing = false;
+                let mut gate = teleop_protocol::deadband::Deadband::<Command>::new(deadband);
                 while !t_stop.load(Ordering::Acquire) {
                     std::thread::park_timeout(2 * period);
                     if !t_enabled.load(Ordering::Acquire) {
@@ -327,6 +334,10 @@ impl CommandPublisher {
                     sent_version = version;
                     let Some(g) = grant.load() else { continue };
                     cmd.session = g.session;
+                    if !gate.admit(&cmd, now) {
+                        stats.commands_held.fetch_add(1, Ordering::Relaxed);
+                        continue;
+                    }
                     match commands.put(&cmd) {
                         Ok(()) => {
                             let t = monotonic_ns();
@@ -414,6 +425,7 @@ pub async fn run(
         Arc::clone(&stats),
         period,
         Arc::clone(&grant),
+        cfg.deadband,
     )?;
 
     let result = async {

@@ -10,6 +10,7 @@
 //!   read before anything else so that a peer of another version is rejected by name.
 //! - [`keys`]: every key expression, built in one place from robot and arm names.
 //! - [`energy`]: the two-port passivity bookkeeping each end reports to the other.
+//! - [`deadband`]: the perceptual deadband that keeps unnoticeable messages off the wire.
 //! - [`mailbox`]: the lock-free latest-value slot between the network and a 1 kHz loop.
 //! - [`time`]: the monotonic clock every `_ns` field is stamped with.
 //! - [`stats`]: RTT, clock offset, jitter, loss and state age in HDR histograms, and the
@@ -22,6 +23,7 @@
 
 pub mod codec;
 pub mod common;
+pub mod deadband;
 pub mod energy;
 pub mod keys;
 #[cfg(feature = "link")]

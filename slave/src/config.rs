@@ -249,6 +249,8 @@ pub struct RawConfig {
     pub record: RawRecord<SlaveStatsSampler>,
     /// The real robot over ROS 1 (`--arm ros1`).
     pub ros1: RawRos1,
+    /// The perceptual deadband of the states (off by default).
+    pub deadband: teleop_protocol::deadband::DeadbandConfig,
 }
 
 /// The validated configuration (for one arm side, chosen on the command line).
@@ -272,6 +274,8 @@ pub struct SlaveConfig {
     pub robot: String,
     /// Status log period, seconds (0 = off).
     pub status_interval_s: f64,
+    /// The perceptual deadband the state publisher gates the states with.
+    pub deadband: teleop_protocol::deadband::DeadbandConfig,
 }
 
 fn invalid(
@@ -401,6 +405,9 @@ impl RawConfig {
         non_negative("passivity.credit_j", p.credit_j)?;
         non_negative("passivity.drift_gain_per_s", p.drift_gain_per_s)?;
         non_negative("passivity.max_drift_speed_m_s", p.max_drift_speed_m_s)?;
+        self.deadband
+            .validate()
+            .map_err(|e| invalid(e.field, e.value, e.reason))?;
 
         let mut clik = self.clik;
         let task = match c.task {
@@ -522,6 +529,7 @@ impl RawConfig {
             ros1,
             robot: self.network.robot.clone(),
             status_interval_s,
+            deadband: self.deadband,
         })
     }
 }

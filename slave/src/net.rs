@@ -47,6 +47,8 @@ pub struct NetConfig {
     pub keys: KeySpace,
     /// The arm's joints, announced in the `Welcome`.
     pub joints: Vec<JointInfo>,
+    /// The perceptual deadband the state publisher gates the states with.
+    pub deadband: teleop_protocol::deadband::DeadbandConfig,
 }
 
 /// The running network side. Dropping it stops its tasks; call [`Network::close`] to end the
@@ -160,14 +162,20 @@ impl Network {
 
         // The state publisher: woken by the control thread after each store.
         let p_shared = Arc::clone(&shared);
+        let deadband = config.deadband;
         let publisher_thread = std::thread::Builder::new()
             .name("state-publisher".into())
             .spawn(move || {
                 let mut seen = 0;
+                let mut gate = teleop_protocol::deadband::Deadband::<State>::new(deadband);
                 loop {
                     let finished = p_shared.finished.load(Ordering::Acquire);
                     if let Some((v, s)) = p_shared.states.load_newer(seen) {
                         seen = v;
+                        // The last state before stopping is always sent.
+                        if !(finished || gate.admit(&s, monotonic_ns())) {
+                            continue;
+                        }
                         if let Err(e) = state_pub.put(&s) {
                             tracing::debug!(error = %e, "state not sent");
                         }

@@ -1,6 +1,7 @@
 //! `teleop-lab experiment NAME`: run one of the paper's experiments and write its recording,
 //! metrics JSON and figures (`teleop-lab figures FILE` draws them again from the recording).
 
+use crate::experiments::deadband::{describe_deadband, run_deadband, CONTACT_TASK_S};
 use crate::experiments::delay_sweep::{
     describe_delay_sweep, run_delay_sweep, sweep_links, CONTACT_RUN_S,
 };
@@ -16,7 +17,8 @@ pub struct ExperimentArgs {
     /// (the paper's CLIK law alone), `b` (haptic feedback), `stability` (hold still after a
     /// move at 0–200 ms RTT: plain eq. 10 against ours) or `delay-sweep` (free motion and
     /// contact from 0 to 1000 ms RTT and an Analog-1-like trace: the one-port scheme against
-    /// the two-port one).
+    /// the two-port one) or `deadband` (experiments A, B and the contact task with the
+    /// perceptual deadband off and on: packets per second, tracking and force errors).
     pub name: String,
     /// Output folder (default `out/experiment-NAME`).
     #[arg(long)]
@@ -63,6 +65,20 @@ pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
         let report = run_delay_sweep(&sweep_links(), CONTACT_RUN_S)?;
         if !write_json(&args.json, &report)? {
             print!("{}", describe_delay_sweep(&report));
+        }
+        return Ok(());
+    }
+    if args.name == "deadband" {
+        anyhow::ensure!(
+            !args.real,
+            "experiment `deadband` runs on the deterministic harness only"
+        );
+        let report = run_deadband(
+            teleop_protocol::deadband::DeadbandConfig::on(),
+            CONTACT_TASK_S,
+        )?;
+        if !write_json(&args.json, &report)? {
+            print!("{}", describe_deadband(&report));
         }
         return Ok(());
     }

@@ -11,7 +11,10 @@
 //!   still, at 0, 50, 100 and 200 ms of round trip; plain eq. 10 against our rendering
 //!   (RTT-scheduled damping and the passivity controller): settling time, residual motion,
 //!   the observer's energy, and the drag felt in free motion (the price of passivity).
+//! - **delay sweep** ([`delay_sweep`]) and **deadband** ([`deadband`]): force feedback from a
+//!   zero round trip to a second, and the perceptual deadband's packet reduction.
 
+pub mod deadband;
 pub mod delay_sweep;
 
 use crate::figures::{self, TraceSample};
@@ -36,13 +39,14 @@ use teleop_record::messages::{
 use teleop_record::{RecorderBuilder, RecorderConfig};
 
 /// The experiments by name.
-pub const EXPERIMENTS: [&str; 6] = [
+pub const EXPERIMENTS: [&str; 7] = [
     "a",
     "a-joint",
     "a-no-feedforward",
     "b",
     "stability",
     "delay-sweep",
+    "deadband",
 ];
 
 /// The scenario of a named experiment.

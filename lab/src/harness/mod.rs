@@ -29,6 +29,7 @@ use teleop_kinematics::baxter::baxter_arm;
 use teleop_kinematics::frames::omni_to_baxter;
 use teleop_master::control::{ControlInput, Controller as MasterController, Engagement};
 use teleop_master::device::sim::SimDevice;
+use teleop_protocol::deadband::Deadband;
 use teleop_protocol::{Command, SlaveMode, State};
 use teleop_slave::arm::kinematic::{KinematicArm, KinematicConfig};
 use teleop_slave::arm::model::{ArmModel, NEUTRAL_Q_RAD};
@@ -263,6 +264,12 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
     let mut slave_net_j = 0.0f64;
     let mut slave_engaged = false;
     metrics.min_channel_energy_j = f64::INFINITY;
+    scenario
+        .deadband
+        .validate()
+        .context("the scenario's deadband")?;
+    let mut command_gate: Deadband<Command> = Deadband::new(scenario.deadband);
+    let mut state_gate: Deadband<State> = Deadband::new(scenario.deadband);
 
     let mut t = 0u64;
     while t <= end_ns {
@@ -300,12 +307,14 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
             let state = out.state;
             slave_net_j = slave.port_energy().net_j();
             slave_engaged = state.mode == SlaveMode::Engaged;
-            let size = teleop_protocol::encode(&state, &mut buf)
-                .context("encoding a state")?
-                .len();
-            s2m.send(ts, state, size);
-            states.push((ts, state));
-            metrics.states_sent += 1;
+            if state_gate.admit(&state, ts + slave_offset_ns) {
+                let size = teleop_protocol::encode(&state, &mut buf)
+                    .context("encoding a state")?
+                    .len();
+                s2m.send(ts, state, size);
+                states.push((ts, state));
+                metrics.states_sent += 1;
+            }
             if state.mode == SlaveMode::Engaged {
                 let e = Vector3::from(state.position_error_m.map(f64::from));
                 let x_s = Vector3::from(state.ee_pose.position_m);
@@ -405,7 +414,7 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
             port_energy_j,
         });
         if let Some(cmd) = out.command {
-            if master_ticks.is_multiple_of(command_every) {
+            if master_ticks.is_multiple_of(command_every) && command_gate.admit(&cmd, t) {
                 let size = teleop_protocol::encode(&cmd, &mut buf)
                     .context("encoding a command")?
                     .len();

@@ -104,6 +104,9 @@ pub struct Scenario {
     pub link: LinkScenario,
     /// The scene around the arm (physics backend).
     pub scene: Option<Scene>,
+    /// The perceptual deadband both senders gate their messages with (default: off, every
+    /// message sent).
+    pub deadband: teleop_protocol::deadband::DeadbandConfig,
 }
 
 /// The operator's hand: a mass pulled toward the scripted position by a spring and a damper
@@ -332,6 +335,7 @@ impl Default for Scenario {
             tremor_force_n: 0.0,
             link: LinkScenario::default(),
             scene: None,
+            deadband: teleop_protocol::deadband::DeadbandConfig::default(),
         }
     }
 }

@@ -302,6 +302,7 @@ impl Network {
             robot: cfg.robot.clone(),
             arm: cfg.arm,
             command_rate_hz: cfg.command_rate_hz,
+            deadband: cfg.deadband,
             handshake_timeout: cfg.handshake_timeout,
         };
         let (t_shared, t_stats, t_stop) = (shared.handles(), Arc::clone(&stats), Arc::clone(&stop));

@@ -367,6 +367,7 @@ fn start_network(
         link,
         keys: keys.clone(),
         joints: joint_infos(side),
+        deadband: cfg.deadband,
     };
     let network = runtime
         .block_on(Network::start(net_config, Arc::clone(shared)))
