@@ -9,6 +9,7 @@ pub mod clik;
 pub mod dh;
 mod error;
 pub mod force;
+pub mod frame_tree;
 pub mod frames;
 pub mod ik;
 #[cfg(feature = "std")]

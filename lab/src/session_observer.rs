@@ -86,7 +86,7 @@ impl Observer {
                 side,
                 ..ViewSettings::default()
             }),
-            teleop_slave::arm::sim::scene::Scene::default(),
+            teleop_slave::arm::sim::scene::Scene::default().world(),
         );
         let view = ViewThread::spawn(tap.queues(), publisher, sinks, VIEW_RATE_HZ)
             .context("observer: cannot start the view thread")?;

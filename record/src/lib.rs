@@ -12,12 +12,17 @@
 //! whose every complete chunk is readable ([`read_recording`] tolerates the missing end).
 //!
 //! Messages are JSON with a JSON Schema per channel (MCAP's `json` message encoding and
-//! `jsonschema` schema encoding), which Foxglove opens as they are.
+//! `jsonschema` schema encoding), which Foxglove opens as they are. The arm's 3-D channels
+//! ([`foxglove`]: frames, links and table, the commanded pose and the force, in Foxglove's
+//! well-known schemas) are made on the writer thread from the recorded states
+//! ([`RecorderBuilder::channel_deriving`]), never on a real-time thread; the live view sends
+//! the same messages.
 //!
 //! The programs' `[record]` configuration section is here too ([`settings`]), so both
 //! validate it alike.
 #![warn(missing_docs)]
 
+pub mod foxglove;
 pub mod messages;
 mod reader;
 pub mod schema;
@@ -30,7 +35,8 @@ pub use settings::{
     StatsSampler,
 };
 pub use writer::{
-    ChannelWriter, JsonChannelWriter, Recorder, RecorderBuilder, RecorderConfig, RecordingSummary,
+    ChannelSpec, ChannelWriter, Derive, Derived, JsonChannelWriter, Recorder, RecorderBuilder,
+    RecorderConfig, RecordingSummary,
 };
 
 /// Errors of recording and reading recordings.

@@ -96,92 +96,157 @@ impl JsonChannelWriter {
     }
 }
 
+/// One channel's name and schema as the file declares it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ChannelSpec {
+    /// The topic.
+    pub topic: String,
+    /// The schema's name (e.g. `foxglove.FrameTransforms`).
+    pub schema_name: String,
+    /// The JSON Schema.
+    pub schema: serde_json::Value,
+}
+
+/// Messages made on the writer thread from the values of one channel, for channels whose
+/// messages cost too much to make on a real-time thread (the arm's frames: forward kinematics
+/// and JSON). The producer pushes its `Copy` values as usual; the writer writes each value,
+/// then hands it to the derivation, which writes on its own channels through [`Derived`].
+pub trait Derive<T>: Send {
+    /// The channels it writes, in the order [`Derived::write`] numbers them.
+    fn channels(&self) -> Vec<ChannelSpec>;
+    /// Called with each value written on the source channel, in order, stamped `log_time_ns`.
+    fn derive(&mut self, log_time_ns: u64, value: &T, out: &mut Derived<'_>);
+}
+
+/// Where a [`Derive`] writes: its channels, numbered as [`Derive::channels`] lists them.
+pub struct Derived<'a> {
+    writer: &'a mut mcap::Writer<BufWriter<File>>,
+    sequence: &'a mut u32,
+    ids: &'a [u16],
+    counts: &'a mut [u64],
+    error: Option<String>,
+}
+
+impl std::fmt::Debug for Derived<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Derived").field("ids", &self.ids).finish()
+    }
+}
+
+impl Derived<'_> {
+    /// Writes one JSON message on derived channel `index`, stamped `log_time_ns`. After a
+    /// write error the rest are skipped; the recording reports the error when it finishes.
+    pub fn write(&mut self, index: usize, log_time_ns: u64, json: &[u8]) {
+        if self.error.is_some() {
+            return;
+        }
+        let Some(&id) = self.ids.get(index) else {
+            self.error = Some(format!("derived channel {index} was not declared"));
+            return;
+        };
+        match write_message(self.writer, id, self.sequence, log_time_ns, json) {
+            Ok(()) => self.counts[index] += 1,
+            Err(e) => self.error = Some(e),
+        }
+    }
+}
+
 trait Drain: Send {
-    fn topic(&self) -> &str;
-    fn schema_name(&self) -> &str;
-    fn schema(&self) -> serde_json::Value;
+    /// The channels it writes: its own first, then any derived ones.
+    fn specs(&self) -> Vec<ChannelSpec>;
+    /// Values dropped because its queue was full.
     fn dropped(&self) -> u64;
-    /// Writes what is queued; returns how many values.
+    /// Writes what is queued on `ids` (as `specs` lists them), adding to `counts`.
     fn drain(
-        &self,
-        channel_id: u16,
+        &mut self,
+        ids: &[u16],
+        counts: &mut [u64],
         writer: &mut mcap::Writer<BufWriter<File>>,
         sequence: &mut u32,
         buf: &mut Vec<u8>,
-    ) -> Result<usize, String>;
+    ) -> Result<(), String>;
 }
 
 struct Channel<T> {
     topic: String,
     queue: Arc<ArrayQueue<(u64, T)>>,
     dropped: Arc<AtomicU64>,
+    derive: Option<Box<dyn Derive<T>>>,
 }
 
 impl<T: Recordable> Drain for Channel<T> {
-    fn topic(&self) -> &str {
-        &self.topic
-    }
-    fn schema_name(&self) -> &str {
-        T::SCHEMA_NAME
-    }
-    fn schema(&self) -> serde_json::Value {
-        T::json_schema()
+    fn specs(&self) -> Vec<ChannelSpec> {
+        let mut specs = vec![ChannelSpec {
+            topic: self.topic.clone(),
+            schema_name: T::SCHEMA_NAME.to_owned(),
+            schema: T::json_schema(),
+        }];
+        if let Some(d) = &self.derive {
+            specs.extend(d.channels());
+        }
+        specs
     }
     fn dropped(&self) -> u64 {
         self.dropped.load(Ordering::Relaxed)
     }
     fn drain(
-        &self,
-        channel_id: u16,
+        &mut self,
+        ids: &[u16],
+        counts: &mut [u64],
         writer: &mut mcap::Writer<BufWriter<File>>,
         sequence: &mut u32,
         buf: &mut Vec<u8>,
-    ) -> Result<usize, String> {
-        let mut n = 0;
+    ) -> Result<(), String> {
+        let (own, derived_counts) = counts.split_at_mut(1);
         while let Some((t_ns, value)) = self.queue.pop() {
             buf.clear();
             serde_json::to_writer(&mut *buf, &value).map_err(|e| e.to_string())?;
-            write_message(writer, channel_id, sequence, t_ns, buf)?;
-            n += 1;
+            write_message(writer, ids[0], sequence, t_ns, buf)?;
+            own[0] += 1;
+            if let Some(d) = &mut self.derive {
+                let mut out = Derived {
+                    writer: &mut *writer,
+                    sequence: &mut *sequence,
+                    ids: &ids[1..],
+                    counts: &mut *derived_counts,
+                    error: None,
+                };
+                d.derive(t_ns, &value, &mut out);
+                if let Some(e) = out.error {
+                    return Err(e);
+                }
+            }
         }
-        Ok(n)
+        Ok(())
     }
 }
 
 struct JsonChannel {
-    topic: String,
-    schema_name: String,
-    schema: serde_json::Value,
+    spec: ChannelSpec,
     queue: Arc<ArrayQueue<(u64, Vec<u8>)>>,
     dropped: Arc<AtomicU64>,
 }
 
 impl Drain for JsonChannel {
-    fn topic(&self) -> &str {
-        &self.topic
-    }
-    fn schema_name(&self) -> &str {
-        &self.schema_name
-    }
-    fn schema(&self) -> serde_json::Value {
-        self.schema.clone()
+    fn specs(&self) -> Vec<ChannelSpec> {
+        vec![self.spec.clone()]
     }
     fn dropped(&self) -> u64 {
         self.dropped.load(Ordering::Relaxed)
     }
     fn drain(
-        &self,
-        channel_id: u16,
+        &mut self,
+        ids: &[u16],
+        counts: &mut [u64],
         writer: &mut mcap::Writer<BufWriter<File>>,
         sequence: &mut u32,
         _buf: &mut Vec<u8>,
-    ) -> Result<usize, String> {
-        let mut n = 0;
+    ) -> Result<(), String> {
         while let Some((t_ns, json)) = self.queue.pop() {
-            write_message(writer, channel_id, sequence, t_ns, &json)?;
-            n += 1;
+            write_message(writer, ids[0], sequence, t_ns, &json)?;
+            counts[0] += 1;
         }
-        Ok(n)
+        Ok(())
     }
 }
 
@@ -221,7 +286,12 @@ impl std::fmt::Debug for RecorderBuilder {
             .field("config", &self.config)
             .field(
                 "topics",
-                &self.channels.iter().map(|c| c.topic()).collect::<Vec<_>>(),
+                &self
+                    .channels
+                    .iter()
+                    .flat_map(|c| c.specs())
+                    .map(|s| s.topic)
+                    .collect::<Vec<_>>(),
             )
             .finish()
     }
@@ -244,17 +314,49 @@ impl RecorderBuilder {
 
     /// Declares a channel of `T` on `topic` and returns the producer's handle.
     pub fn channel<T: Recordable>(&mut self, topic: &str) -> Result<ChannelWriter<T>, RecordError> {
-        if self.channels.iter().any(|c| c.topic() == topic) {
+        self.typed_channel(topic, None)
+    }
+
+    /// Declares a channel of `T` on `topic` whose values also feed `derive` on the writer
+    /// thread, with the channels it writes, and returns the producer's handle.
+    pub fn channel_deriving<T: Recordable>(
+        &mut self,
+        topic: &str,
+        derive: impl Derive<T> + 'static,
+    ) -> Result<ChannelWriter<T>, RecordError> {
+        for spec in derive.channels() {
+            self.check_free(&spec.topic)?;
+        }
+        self.typed_channel(topic, Some(Box::new(derive)))
+    }
+
+    fn check_free(&self, topic: &str) -> Result<(), RecordError> {
+        if self
+            .channels
+            .iter()
+            .flat_map(|c| c.specs())
+            .any(|s| s.topic == topic)
+        {
             return Err(RecordError::DuplicateTopic {
                 topic: topic.to_owned(),
             });
         }
+        Ok(())
+    }
+
+    fn typed_channel<T: Recordable>(
+        &mut self,
+        topic: &str,
+        derive: Option<Box<dyn Derive<T>>>,
+    ) -> Result<ChannelWriter<T>, RecordError> {
+        self.check_free(topic)?;
         let queue = Arc::new(ArrayQueue::new(self.config.queue_capacity.max(1)));
         let dropped = Arc::new(AtomicU64::new(0));
         self.channels.push(Box::new(Channel::<T> {
             topic: topic.to_owned(),
             queue: queue.clone(),
             dropped: dropped.clone(),
+            derive,
         }));
         Ok(ChannelWriter { queue, dropped })
     }
@@ -268,17 +370,15 @@ impl RecorderBuilder {
         schema_name: &str,
         schema: serde_json::Value,
     ) -> Result<JsonChannelWriter, RecordError> {
-        if self.channels.iter().any(|c| c.topic() == topic) {
-            return Err(RecordError::DuplicateTopic {
-                topic: topic.to_owned(),
-            });
-        }
+        self.check_free(topic)?;
         let queue = Arc::new(ArrayQueue::new(self.config.queue_capacity.max(1)));
         let dropped = Arc::new(AtomicU64::new(0));
         self.channels.push(Box::new(JsonChannel {
-            topic: topic.to_owned(),
-            schema_name: schema_name.to_owned(),
-            schema,
+            spec: ChannelSpec {
+                topic: topic.to_owned(),
+                schema_name: schema_name.to_owned(),
+                schema,
+            },
             queue: queue.clone(),
             dropped: dropped.clone(),
         }));
@@ -303,16 +403,23 @@ impl RecorderBuilder {
             .compression(Some(mcap::Compression::Lz4))
             .create(BufWriter::new(file))
             .map_err(mcap_err)?;
-        let mut ids = Vec::with_capacity(self.channels.len());
+        let mut declared = Vec::with_capacity(self.channels.len());
         for c in &self.channels {
-            let schema = serde_json::to_vec(&c.schema()).expect("a JSON value serialises");
-            let schema_id = writer
-                .add_schema(c.schema_name(), "jsonschema", &schema)
-                .map_err(mcap_err)?;
-            let id = writer
-                .add_channel(schema_id, c.topic(), "json", &BTreeMap::new())
-                .map_err(mcap_err)?;
-            ids.push(id);
+            let mut ids = Vec::new();
+            let mut topics = Vec::new();
+            for spec in c.specs() {
+                let schema = serde_json::to_vec(&spec.schema).expect("a JSON value serialises");
+                let schema_id = writer
+                    .add_schema(&spec.schema_name, "jsonschema", &schema)
+                    .map_err(mcap_err)?;
+                ids.push(
+                    writer
+                        .add_channel(schema_id, &spec.topic, "json", &BTreeMap::new())
+                        .map_err(mcap_err)?,
+                );
+                topics.push(spec.topic);
+            }
+            declared.push(Declared { ids, topics });
         }
         if !self.metadata.is_empty() {
             writer
@@ -330,7 +437,9 @@ impl RecorderBuilder {
         let thread_path = path_str.clone();
         let handle = std::thread::Builder::new()
             .name("recorder".into())
-            .spawn(move || writer_thread(writer, channels, ids, config, stop_thread, thread_path))
+            .spawn(move || {
+                writer_thread(writer, channels, declared, config, stop_thread, thread_path)
+            })
             .map_err(|source| RecordError::Io {
                 path: path_str.clone(),
                 source,
@@ -352,10 +461,16 @@ pub struct RecordingSummary {
     pub dropped: BTreeMap<String, u64>,
 }
 
+/// The MCAP channels of one drain, as its `specs` list them.
+struct Declared {
+    ids: Vec<u16>,
+    topics: Vec<String>,
+}
+
 fn writer_thread(
     mut writer: mcap::Writer<BufWriter<File>>,
-    channels: Vec<Box<dyn Drain>>,
-    ids: Vec<u16>,
+    mut channels: Vec<Box<dyn Drain>>,
+    declared: Vec<Declared>,
     config: RecorderConfig,
     stop: Arc<AtomicBool>,
     path: String,
@@ -364,17 +479,15 @@ fn writer_thread(
         path: path.clone(),
         message,
     };
-    let mut summary = RecordingSummary::default();
+    let mut counts: Vec<Vec<u64>> = declared.iter().map(|d| vec![0; d.ids.len()]).collect();
     let mut sequence = 0u32;
     let mut buf = Vec::with_capacity(1024);
     let mut last_flush = Instant::now();
     loop {
         let stopping = stop.load(Ordering::Acquire);
-        for (c, &id) in channels.iter().zip(&ids) {
-            let n = c
-                .drain(id, &mut writer, &mut sequence, &mut buf)
+        for ((c, d), n) in channels.iter_mut().zip(&declared).zip(&mut counts) {
+            c.drain(&d.ids, n, &mut writer, &mut sequence, &mut buf)
                 .map_err(err)?;
-            *summary.messages.entry(c.topic().to_owned()).or_default() += n as u64;
         }
         if stopping {
             break;
@@ -385,8 +498,14 @@ fn writer_thread(
         }
         std::thread::park_timeout(Duration::from_millis(5));
     }
-    for c in &channels {
-        summary.dropped.insert(c.topic().to_owned(), c.dropped());
+    let mut summary = RecordingSummary::default();
+    for ((c, d), n) in channels.iter().zip(&declared).zip(&counts) {
+        for (i, (topic, &count)) in d.topics.iter().zip(n).enumerate() {
+            summary.messages.insert(topic.clone(), count);
+            // Derived channels have no queue of their own: nothing of theirs is dropped.
+            let dropped = if i == 0 { c.dropped() } else { 0 };
+            summary.dropped.insert(topic.clone(), dropped);
+        }
     }
     writer.finish().map_err(|e| err(e.to_string()))?;
     Ok(summary)

@@ -232,7 +232,10 @@ fn serve(args: &ReplayArgs, rec: &Recording, addr: &str) -> anyhow::Result<()> {
     let addr = crate::live_view::server::parse_address(addr)?;
     let events = replay::timeline(rec).with_context(|| args.recording.display().to_string())?;
     let t0 = events.first().map_or(0, |(t, _)| *t);
-    let mut publisher = Publisher::new(ViewModel::new(args.arm.settings()), args.arm.scene()?);
+    let mut publisher = Publisher::new(
+        ViewModel::new(args.arm.settings()),
+        args.arm.scene()?.world(),
+    );
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()

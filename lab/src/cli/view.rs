@@ -149,7 +149,7 @@ pub fn run(args: ViewArgs) -> anyhow::Result<()> {
             .await
             .context("view: cannot open the zenoh session")?;
         let tap = SessionTap::declare(link.session(), &keys).await?;
-        let publisher = Publisher::new(ViewModel::new(args.arm.settings()), scene);
+        let publisher = Publisher::new(ViewModel::new(args.arm.settings()), scene.world());
         let thread = ViewThread::spawn(
             tap.queues(),
             publisher,

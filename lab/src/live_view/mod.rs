@@ -6,19 +6,17 @@
 //! drains them at its own rate into a pure model of the session ([`model`]: frames from the
 //! joint angles and the kinematics crate, the commanded pose, the force, round trip and ages,
 //! mode and faults) and turns the newest state into messages of Foxglove's well-known schemas
-//! ([`publish`], [`wkt`], [`frames`], [`scene`]) for its sinks: the Foxglove server
-//! ([`server`]) and a recording ([`RecordingSink`]). Nothing in it reaches back into the
+//! ([`publish`]; the 3-D drawing is [`teleop_record::foxglove`]'s, the one the programs'
+//! own recordings write) for its sinks: the Foxglove server ([`server`]) and a recording
+//! ([`RecordingSink`]). Nothing in it reaches back into the
 //! session: a view that falls behind drops frames (in its queues and in the server's
 //! per-client queue) and never delays a command or a state.
 
-pub mod frames;
 pub mod model;
 pub mod publish;
 pub mod replay;
-pub mod scene;
 pub mod server;
 pub mod tap;
-pub mod wkt;
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;

@@ -4,7 +4,8 @@
 //! What the state message does not carry is derived or left out:
 //!
 //! - **Force**: the master renders eq. 10 from the state's error; the view draws
-//!   `K_f · position_error`, clamped to the peak force, while the slave is engaged. It leaves
+//!   `K_f · position_error`, clamped to the peak force, while the slave is engaged
+//!   ([`teleop_record::foxglove::ArmPicture`], the drawing the programs' recordings use). It leaves
 //!   out what the master adds on top (ramp-in, fade, damping, the motion made during the round
 //!   trip), so it is the spring part of the force, not the force written to the stylus. The
 //!   master's own recording holds the force written (`/teleop/force`).
@@ -23,14 +24,12 @@
 
 use std::collections::VecDeque;
 
-use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use teleop_kinematics::baxter::{BaxterLengths, Side};
 use teleop_protocol::stats::clock_offset::ClockOffset;
 use teleop_protocol::stats::Exchange;
 use teleop_protocol::{Command, FaultCode, SessionTag, SlaveMode, State};
-
-use super::frames::{ArmModel, FrameLink, FRAMES};
-use super::wkt::LogLevel;
+use teleop_record::foxglove::wkt::LogLevel;
+use teleop_record::foxglove::{ArmPicture, ArmPose, ArmSample, ForceDrawing};
 
 /// What the view needs to know about the session it shows.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -118,14 +117,9 @@ pub struct ViewUpdate {
     pub t_ns: u64,
     /// The state's joint angles, rad.
     pub q_rad: [f64; 7],
-    /// The slave's reported end-effector pose, `base`.
-    pub ee_reported: Isometry3<f64>,
-    /// The arm's frames at `q_rad`, root first.
-    pub frames: [FrameLink; FRAMES],
-    /// Where the command asks the end effector to be, `base`.
-    pub target: Isometry3<f64>,
-    /// The force drawn at the end effector, `base`, N.
-    pub force_n: Vector3<f64>,
+    /// The arm at `q_rad`: its frames, the reported end effector, the commanded pose and the
+    /// force drawn (always: the view knows `K_f`).
+    pub pose: ArmPose,
     /// The plotted figures.
     pub metrics: Metrics,
 }
@@ -180,7 +174,7 @@ fn mode_name(m: SlaveMode) -> (&'static str, u8) {
 #[derive(Debug)]
 pub struct ViewModel {
     settings: ViewSettings,
-    arm: ArmModel,
+    picture: ArmPicture,
     state: Option<Received<State>>,
     command: Option<Received<Command>>,
     command_times: VecDeque<(u64, u64)>,
@@ -200,7 +194,14 @@ impl ViewModel {
     pub fn new(settings: ViewSettings) -> Self {
         Self {
             settings,
-            arm: ArmModel::new(settings.side, settings.lengths),
+            picture: ArmPicture::new(
+                settings.side,
+                settings.lengths,
+                Some(ForceDrawing {
+                    k_f_n_per_m: settings.k_f_n_per_m,
+                    max_force_n: settings.max_force_n,
+                }),
+            ),
             state: None,
             command: None,
             command_times: VecDeque::with_capacity(COMMANDS_REMEMBERED),
@@ -221,9 +222,9 @@ impl ViewModel {
         &self.settings
     }
 
-    /// The arm model drawn.
-    pub fn arm(&self) -> &ArmModel {
-        &self.arm
+    /// The arm drawn.
+    pub fn picture(&self) -> &ArmPicture {
+        &self.picture
     }
 
     /// States and commands seen so far.
@@ -313,25 +314,9 @@ impl ViewModel {
 
     fn view_of(&self, st: &Received<State>) -> ViewUpdate {
         let s = &st.value;
-        let q_rad = s.q_rad_f64();
-        let [w, x, y, z] = s.ee_pose.orientation_wxyz;
-        let rotation = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z));
-        let p = s.ee_pose.position_m;
-        let ee_reported = Isometry3::from_parts(Translation3::new(p[0], p[1], p[2]), rotation);
-        let error = Vector3::from(s.position_error_m_f64());
-        let target = Isometry3::from_parts(
-            Translation3::from(ee_reported.translation.vector - error),
-            rotation,
-        );
-        let engaged = s.mode == SlaveMode::Engaged;
-        let mut force_n = if engaged {
-            error * self.settings.k_f_n_per_m
-        } else {
-            Vector3::zeros()
-        };
-        if force_n.norm() > self.settings.max_force_n {
-            force_n *= self.settings.max_force_n / force_n.norm();
-        }
+        let sample = ArmSample::from(s);
+        let pose = self.picture.pose(&sample);
+        let force_n = pose.force_n.unwrap_or_default();
         let theta = self.slave_clock.offset_ns();
         let master = self.master_clock.get();
         let ms = |ns: i64| ns as f64 * 1e-6;
@@ -349,15 +334,12 @@ impl ViewModel {
         let net = |e: [f64; 2]| e[0] - e[1];
         ViewUpdate {
             t_ns: st.recv_ns,
-            q_rad,
-            ee_reported,
-            frames: self.arm.frames(&q_rad),
-            target,
-            force_n,
+            q_rad: sample.q_rad,
+            pose,
             metrics: Metrics {
                 state_seq: s.seq,
                 tracking_error_m: f64::from(s.tracking_error_m),
-                position_error_m: error.into(),
+                position_error_m: sample.position_error_m,
                 rtt_ms: self.rtt_ns.map(|n| n as f64 * 1e-6),
                 command_age_ms,
                 state_age_ms,
@@ -377,6 +359,7 @@ impl ViewModel {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::Vector3;
     use teleop_protocol::Pose;
 
     fn command(seq: u64, sent_ns: u64) -> Command {
@@ -438,16 +421,16 @@ mod tests {
         m.on_state(1, &s);
         let u = m.update().unwrap();
         let expected = Vector3::new(0.01, 0.0, -0.02) * 50.0;
-        assert!((u.force_n - expected).norm() < 1e-5);
-        assert!((u.target.translation.vector - Vector3::new(0.59, 0.2, 0.12)).norm() < 1e-6);
+        assert!((u.pose.force_n.unwrap() - expected).norm() < 1e-5);
+        assert!((u.pose.target.translation.vector - Vector3::new(0.59, 0.2, 0.12)).norm() < 1e-6);
         s.seq = 2;
         s.set_position_error_m([1.0, 0.0, 0.0]);
         m.on_state(2, &s);
-        assert!((m.update().unwrap().force_n.norm() - 3.3).abs() < 1e-9);
+        assert!((m.update().unwrap().metrics.force_n - 3.3).abs() < 1e-9);
         s.seq = 3;
         s.mode = SlaveMode::Holding;
         m.on_state(3, &s);
-        assert_eq!(m.update().unwrap().force_n, Vector3::zeros());
+        assert_eq!(m.update().unwrap().pose.force_n, Some(Vector3::zeros()));
     }
 
     #[test]

@@ -4,13 +4,10 @@
 //! viewer shows live, from a file and from a replay is the same.
 
 use serde_json::{json, Value};
+use teleop_record::foxglove::{self, wkt, World, SCENE_EVERY_NS};
 use teleop_record::schema::{object, FieldType};
-use teleop_slave::arm::sim::scene::Scene;
 
-use super::frames::BASE_FRAME;
 use super::model::{ViewModel, ViewUpdate};
-use super::scene;
-use super::wkt;
 
 /// The view's channels.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -45,9 +42,9 @@ impl Topic {
     /// The channel's topic.
     pub fn name(self) -> &'static str {
         match self {
-            Topic::Transforms => "/arm/transforms",
-            Topic::Scene => "/arm/scene",
-            Topic::Markers => "/arm/markers",
+            Topic::Transforms => foxglove::TOPIC_TRANSFORMS,
+            Topic::Scene => foxglove::TOPIC_SCENE,
+            Topic::Markers => foxglove::TOPIC_MARKERS,
             Topic::Metrics => "/teleop/view/metrics",
             Topic::Joints => "/teleop/view/joints",
             Topic::Log => "/teleop/view/log",
@@ -176,13 +173,10 @@ pub trait ViewSink: Send {
 #[derive(Debug)]
 pub struct Publisher {
     model: ViewModel,
-    world: Scene,
+    world: World,
     last_scene_ns: Option<u64>,
     buf: Vec<u8>,
 }
-
-/// How often the fixed scene is sent again, for viewers that joined later, ns.
-const SCENE_EVERY_NS: u64 = 1_000_000_000;
 
 fn stamp(t_ns: u64, offset_ns: i64) -> u64 {
     (t_ns as i64).saturating_add(offset_ns).max(0) as u64
@@ -190,7 +184,7 @@ fn stamp(t_ns: u64, offset_ns: i64) -> u64 {
 
 impl Publisher {
     /// A publisher of `model`'s updates, drawing `world`.
-    pub fn new(model: ViewModel, world: Scene) -> Self {
+    pub fn new(model: ViewModel, world: World) -> Self {
         Self {
             model,
             world,
@@ -231,9 +225,7 @@ impl Publisher {
             let offset = sink.stamp_offset_ns();
             if scene_due {
                 let t = stamp(now_ns, offset);
-                let mut entities = scene::arm_entities(self.model.arm(), t);
-                entities.extend(scene::world_entities(&self.world, t));
-                let v = wkt::scene_update(entities);
+                let v = self.model.picture().scene(&self.world, t);
                 Self::emit(&mut self.buf, &mut **sink, Topic::Scene, t, &v);
             }
             for l in &logs {
@@ -253,16 +245,7 @@ impl Publisher {
 }
 
 fn messages(u: &ViewUpdate, stamp: u64) -> [(Topic, Value); 4] {
-    let transforms: Vec<Value> = u
-        .frames
-        .iter()
-        .map(|f| wkt::frame_transform(stamp, f.parent, f.child, &f.transform))
-        .collect();
-    let ee = u.ee_reported;
-    let markers = wkt::scene_update(vec![
-        scene::ghost_entity(&u.target, stamp),
-        scene::force_entity(&ee.translation.vector, &u.force_n, stamp),
-    ]);
+    let ee = u.pose.ee_reported;
     let m = &u.metrics;
     let q = ee.rotation;
     let joints = json!({
@@ -289,10 +272,9 @@ fn messages(u: &ViewUpdate, stamp: u64) -> [(Topic, Value); 4] {
         "slave_energy_j": m.slave_energy_j,
         "channel_energy_j": m.channel_energy_j,
     });
-    debug_assert_eq!(u.frames[0].parent, BASE_FRAME);
     [
-        (Topic::Transforms, json!({ "transforms": transforms })),
-        (Topic::Markers, markers),
+        (Topic::Transforms, foxglove::transforms(&u.pose, stamp)),
+        (Topic::Markers, foxglove::markers(&u.pose, stamp)),
         (Topic::Joints, joints),
         (Topic::Metrics, metrics),
     ]
@@ -325,7 +307,7 @@ mod tests {
 
     #[test]
     fn a_state_becomes_frames_markers_joints_and_metrics_and_the_scene_comes_first() {
-        let mut p = Publisher::new(ViewModel::new(ViewSettings::default()), Scene::default());
+        let mut p = Publisher::new(ViewModel::new(ViewSettings::default()), World::default());
         let s = State {
             seq: 4,
             mode: SlaveMode::Engaged,
@@ -363,7 +345,7 @@ mod tests {
 
     #[test]
     fn every_metrics_and_joints_field_is_in_the_schema() {
-        let mut p = Publisher::new(ViewModel::new(ViewSettings::default()), Scene::default());
+        let mut p = Publisher::new(ViewModel::new(ViewSettings::default()), World::default());
         p.model_mut().on_state(1, &State::default());
         let mut c = CollectSink::default();
         p.publish(1, &mut [&mut c]);

@@ -174,8 +174,8 @@ mod tests {
     use super::*;
     use crate::live_view::publish::CollectSink;
     use crate::live_view::{Topic, ViewModel, ViewSettings};
+    use teleop_record::foxglove::World;
     use teleop_record::RecordedMessage;
-    use teleop_slave::arm::sim::scene::Scene;
 
     fn recording() -> Recording {
         let mut rec = Recording::default();
@@ -214,7 +214,7 @@ mod tests {
         let events = timeline(&recording()).unwrap();
         assert_eq!(events.len(), 100);
         let mut publisher =
-            Publisher::new(ViewModel::new(ViewSettings::default()), Scene::default());
+            Publisher::new(ViewModel::new(ViewSettings::default()), World::default());
         let mut sink = CollectSink::default();
         let stop = AtomicBool::new(false);
         // 0.1 s of recording at 50× real time: 2 ms of wall clock.

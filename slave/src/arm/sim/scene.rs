@@ -121,6 +121,23 @@ impl Scene {
         }
     }
 
+    /// The scene as the 3-D view draws it (the live view, and the slave's recording).
+    pub fn world(&self) -> teleop_record::foxglove::World {
+        teleop_record::foxglove::World {
+            floor_height_m: self.floor.map(|f| f.height_m),
+            boxes: self
+                .objects
+                .iter()
+                .map(|o| teleop_record::foxglove::WorldBox {
+                    center_m: o.center_m,
+                    half_extents_m: o.half_extents_m,
+                    yaw_rad: o.yaw_rad,
+                    table: o.kind == ObjectKind::Table,
+                })
+                .collect(),
+        }
+    }
+
     /// Parses and validates a scene file.
     pub fn from_toml(text: &str) -> Result<Self, SceneError> {
         let scene: Scene = toml::from_str(text)?;

@@ -1,16 +1,15 @@
 //! Foxglove's well-known schemas (`foxglove.FrameTransforms`, `foxglove.SceneUpdate`,
-//! `foxglove.Log`) in their JSON encoding, with JSON Schemas, and the view's own plottable
-//! messages.
+//! `foxglove.Log`) in their JSON encoding, with JSON Schemas.
 //!
 //! Why JSON and not the SDK's protobuf types: the same bytes then go to the live view and into
-//! a recording (`teleop-record` writes JSON channels), so a recorded session opens in Foxglove
+//! a recording (this crate writes JSON channels), so a recorded session opens in Foxglove
 //! with the same schemas and the same layout as the live one, and any client can check what
 //! the view sends with a JSON parser. Foxglove and its forks recognise the well-known schemas by
 //! name in any encoding. Field names follow Foxglove's schema reference; only the fields the
 //! view fills are listed in the schemas, each required.
 
-use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 use serde_json::{json, Map, Value};
+use teleop_kinematics::nalgebra::{Isometry3, UnitQuaternion, Vector3};
 
 /// `foxglove.FrameTransforms`: transforms between named frames.
 pub const FRAME_TRANSFORMS: &str = "foxglove.FrameTransforms";

@@ -1,14 +1,17 @@
-//! The Baxter arm as a tree of frames, from the joint angles a state carries.
+//! The Baxter arm as a tree of named frames, from the joint angles a state carries: what a
+//! viewer composes into the arm (the live view's `foxglove.FrameTransforms` and the same
+//! channel in the programs' recordings).
 //!
 //! One frame per joint, named as on the robot (`left_s0` … `left_w2`: DH frame i, which moves
 //! with joint i), below the robot's `base` through the arm's DH frame 0 (`left_arm_mount`,
 //! fixed), and the end effector (`left_ee`, the chain's tool) below the last joint. Each
-//! transform is one DH link (`ⁱ⁻¹Aᵢ(qᵢ)`), so a viewer composes them into exactly the chain's
-//! forward kinematics, and the links can be drawn once, fixed in their frames ([`super::scene`]).
+//! transform is one DH link (`ⁱ⁻¹Aᵢ(qᵢ)`), so composing them from the root gives exactly the
+//! chain's forward kinematics, and the links can be drawn once, fixed in their frames.
 
 use nalgebra::Isometry3;
-use teleop_kinematics::baxter::{baxter_arm, BaxterLengths, Side};
-use teleop_kinematics::dh::DhChain;
+
+use crate::baxter::{baxter_arm, BaxterLengths, Side};
+use crate::dh::DhChain;
 
 /// The root frame: Baxter's `base`, the frame of the states' end-effector pose.
 pub const BASE_FRAME: &str = "base";
@@ -55,17 +58,17 @@ pub struct FrameLink {
     pub transform: Isometry3<f64>,
 }
 
-/// The arm model the view draws: the same DH chain the slave's controller uses.
+/// The frame tree of one arm: the same DH chain the slave's controller uses.
 #[derive(Debug, Clone)]
-pub struct ArmModel {
+pub struct ArmFrames {
     /// Which arm.
     pub side: Side,
     /// The chain (base in Baxter's `base` frame).
     pub chain: DhChain<7>,
 }
 
-impl ArmModel {
-    /// The model of `side` with `lengths`.
+impl ArmFrames {
+    /// The frames of `side` with `lengths`.
     pub fn new(side: Side, lengths: BaxterLengths) -> Self {
         Self {
             side,
@@ -109,7 +112,7 @@ mod tests {
     #[test]
     fn the_composed_frames_are_the_forward_kinematics() {
         for side in [Side::Left, Side::Right] {
-            let m = ArmModel::new(side, BaxterLengths::Urdf);
+            let m = ArmFrames::new(side, BaxterLengths::Urdf);
             let q = [0.3, -0.5, 0.2, 1.1, -0.4, 0.9, 0.6];
             let f = m.frames(&q);
             let ee = compose(&f);
@@ -120,6 +123,12 @@ mod tests {
                 assert_eq!(link.parent, f[i - 1].child, "the frames form one chain");
             }
             assert_eq!(f[0].parent, BASE_FRAME);
+            for (link, joint) in f[1..8].iter().zip(crate::baxter::joint_names(side)) {
+                assert_eq!(
+                    link.child, joint,
+                    "the joints' frames carry the joints' names"
+                );
+            }
         }
     }
 }

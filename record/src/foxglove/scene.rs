@@ -1,18 +1,17 @@
 //! What the 3-D panel draws besides the frames: the arm's links and joints (fixed in the joint
-//! frames, so they are sent once a second for late joiners, not at the state rate), the table
-//! and the floor of the simulator's default scene, and per update the ghost of the commanded
-//! pose and the force arrow.
+//! frames, so they are sent once a second for late joiners, not at the state rate), the floor
+//! and the boxes (the table) of the arm's surroundings ([`World`]), and per update the ghost
+//! of the commanded pose and the force arrow.
 //!
 //! A DH link `ⁱ⁻¹Aᵢ = Rz(θ) Tz(d) Tx(a) Rx(α)` runs from the origin of frame i−1 along its
 //! z axis by `d`, then along the new x axis by `a`. Seen from frame i, both of those points
 //! are fixed, whatever θ: the origin of frame i−1 is `(−a, −d sin α, −d cos α)` and the corner
 //! `(−a, 0, 0)`. So each link is drawn as two cylinders in frame i that never change.
 
-use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use serde_json::Value;
-use teleop_slave::arm::sim::scene::{ObjectKind, Scene};
+use teleop_kinematics::frame_tree::{frame_names, ArmFrames, BASE_FRAME};
+use teleop_kinematics::nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
-use super::frames::{frame_names, ArmModel, BASE_FRAME};
 use super::wkt::{self, Primitives};
 
 /// Diameter of the drawn links, m.
@@ -46,8 +45,31 @@ fn segment(from: Vector3<f64>, to: Vector3<f64>, diameter_m: f64, rgba: [f64; 4]
     Some(wkt::cylinder(&centre, diameter_m, length_m, rgba))
 }
 
+/// A box of the arm's surroundings, in `base`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WorldBox {
+    /// Its centre, m.
+    pub center_m: [f64; 3],
+    /// Half its size along its own axes, m.
+    pub half_extents_m: [f64; 3],
+    /// Its turn about the vertical, rad.
+    pub yaw_rad: f64,
+    /// A table (drawn in wood) or another obstacle.
+    pub table: bool,
+}
+
+/// What surrounds the arm, as drawn: a floor and boxes (the simulator's scene; empty for an
+/// arm whose surroundings the program does not know).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct World {
+    /// The floor's height in `base`, m, if there is one.
+    pub floor_height_m: Option<f64>,
+    /// The boxes.
+    pub boxes: Vec<WorldBox>,
+}
+
 /// The arm's links and joints, one entity per joint frame, and the end effector.
-pub fn arm_entities(model: &ArmModel, t_ns: u64) -> Vec<Value> {
+pub fn arm_entities(model: &ArmFrames, t_ns: u64) -> Vec<Value> {
     let names = frame_names(model.side);
     let mut out = Vec::with_capacity(9);
     for (i, joint) in model.chain.joints.iter().enumerate() {
@@ -74,23 +96,20 @@ pub fn arm_entities(model: &ArmModel, t_ns: u64) -> Vec<Value> {
     out
 }
 
-/// The floor and the boxes (the table) of a simulator scene, in `base`.
-pub fn world_entities(scene: &Scene, t_ns: u64) -> Vec<Value> {
+/// The floor and the boxes (the table) of the arm's surroundings, in `base`.
+pub fn world_entities(world: &World, t_ns: u64) -> Vec<Value> {
     let mut p = Primitives::default();
-    if let Some(floor) = scene.floor {
-        let pose = Isometry3::translation(0.5, 0.0, floor.height_m - 0.005);
+    if let Some(height_m) = world.floor_height_m {
+        let pose = Isometry3::translation(0.5, 0.0, height_m - 0.005);
         p.cubes.push(wkt::cube(&pose, [3.0, 3.0, 0.01], FLOOR_RGBA));
     }
-    for o in &scene.objects {
+    for o in &world.boxes {
         let pose = Isometry3::from_parts(
             Translation3::new(o.center_m[0], o.center_m[1], o.center_m[2]),
             UnitQuaternion::from_axis_angle(&Vector3::z_axis(), o.yaw_rad),
         );
         let size = o.half_extents_m.map(|h| 2.0 * h);
-        let rgba = match o.kind {
-            ObjectKind::Table => TABLE_RGBA,
-            _ => JOINT_RGBA,
-        };
+        let rgba = if o.table { TABLE_RGBA } else { JOINT_RGBA };
         p.cubes.push(wkt::cube(&pose, size, rgba));
     }
     vec![wkt::entity(t_ns, BASE_FRAME, "world", p)]
@@ -132,7 +151,7 @@ mod tests {
 
     #[test]
     fn each_link_ends_where_the_previous_frame_is_whatever_the_joint_angle() {
-        let m = ArmModel::new(Side::Left, BaxterLengths::Urdf);
+        let m = ArmFrames::new(Side::Left, BaxterLengths::Urdf);
         for (i, joint) in m.chain.joints.iter().enumerate() {
             let (sa, ca) = joint.alpha_rad.sin_cos();
             let drawn = Vector3::new(-joint.a_m, -joint.d_m * sa, -joint.d_m * ca);
@@ -152,7 +171,7 @@ mod tests {
         let e = force_entity(&Vector3::new(0.5, 0.1, 0.2), &f, 1);
         let a = &e["arrows"][0];
         let q = &a["pose"]["orientation"];
-        let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+        let q = UnitQuaternion::from_quaternion(teleop_kinematics::nalgebra::Quaternion::new(
             q["w"].as_f64().unwrap(),
             q["x"].as_f64().unwrap(),
             q["y"].as_f64().unwrap(),
@@ -166,8 +185,20 @@ mod tests {
     }
 
     #[test]
-    fn the_default_scene_has_a_table_and_a_floor() {
-        let w = world_entities(&Scene::default(), 1);
-        assert_eq!(w[0]["cubes"].as_array().unwrap().len(), 2);
+    fn a_floor_and_a_table_are_two_cubes() {
+        let world = World {
+            floor_height_m: Some(-0.9),
+            boxes: vec![WorldBox {
+                center_m: [0.8, 0.0, -0.5],
+                half_extents_m: [0.3, 0.6, 0.4],
+                yaw_rad: 0.0,
+                table: true,
+            }],
+        };
+        let w = world_entities(&world, 1);
+        let cubes = w[0]["cubes"].as_array().unwrap();
+        assert_eq!(cubes.len(), 2);
+        assert_eq!(cubes[1]["size"]["y"], 1.2);
+        assert_eq!(cubes[1]["color"]["r"], TABLE_RGBA[0]);
     }
 }
