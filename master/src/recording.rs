@@ -13,7 +13,10 @@
 //! from its mailbox ([`TOPIC_STATE`], stamped with their arrival time; a state replaced
 //! before the next tick read it is not recorded), forces rendered ([`TOPIC_FORCE`]),
 //! device samples ([`TOPIC_DEVICE`]), engagement changes ([`TOPIC_ENGAGEMENT`]) and link
-//! statistics ([`TOPIC_LINK`]).
+//! statistics ([`TOPIC_LINK`]); and, made by the writer thread from the recorded states (never
+//! on the haptic thread), the arm's 3-D channels of the live view at 50 Hz
+//! ([`teleop_record::foxglove`]: frames, links, the commanded pose and the force drawn with
+//! this master's `K_f`), so the recording opens in Foxglove with the live view's layout.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -22,6 +25,8 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::Duration;
 
+use teleop_kinematics::baxter::BaxterLengths;
+use teleop_record::foxglove::{ArmPicture, ArmRecording, ForceDrawing, World};
 use teleop_record::messages::{
     CommandRecord, DeviceRecord, EngagementName, EngagementRecord, ForceRecord, LinkRecord,
     StateRecord, TOPIC_COMMAND, TOPIC_DEVICE, TOPIC_ENGAGEMENT, TOPIC_FORCE, TOPIC_LINK,
@@ -52,11 +57,15 @@ pub struct SessionInfo {
     pub metadata: Vec<(String, String)>,
     /// Period of the link-statistics samples.
     pub link_interval: Duration,
+    /// How the arm's 3-D channels draw the slave's arm.
+    pub drawing: ArmPicture,
 }
 
 impl SessionInfo {
     /// The metadata of a `teleop-master run`: device, script, mode, `K_f` and the force
-    /// limit in use (the figures draw with the latter two), and the configured interval.
+    /// limit in use (the figures draw with the latter two), and the configured interval. The
+    /// arm is drawn as the configured side with the slave's default lengths (the URDF's: the
+    /// master does not know the slave's model) and the force with the same `K_f` and limit.
     pub fn for_run(
         device: &str,
         script: &str,
@@ -78,6 +87,14 @@ impl SessionInfo {
                 ("max_force_n".into(), max_force_n.to_string()),
             ],
             link_interval: cfg.record.stats_interval,
+            drawing: ArmPicture::new(
+                cfg.arm,
+                BaxterLengths::Urdf,
+                Some(ForceDrawing {
+                    k_f_n_per_m: cfg.control.force.k_f_n_per_m,
+                    max_force_n,
+                }),
+            ),
         }
     }
 }
@@ -107,7 +124,11 @@ impl MasterRecording {
         }
         let channels = MasterChannels {
             commands: b.channel(TOPIC_COMMAND)?,
-            states: b.channel(TOPIC_STATE)?,
+            // The master does not know the slave's surroundings: the arm alone.
+            states: b.channel_deriving(
+                TOPIC_STATE,
+                ArmRecording::new(info.drawing.clone(), World::default()),
+            )?,
             forces: b.channel(TOPIC_FORCE)?,
             device: b.channel(TOPIC_DEVICE)?,
             engagement: b.channel(TOPIC_ENGAGEMENT)?,
@@ -353,6 +374,11 @@ mod tests {
         let info = SessionInfo {
             metadata: vec![("device".into(), "test".into())],
             link_interval: Duration::from_millis(10),
+            drawing: ArmPicture::new(
+                teleop_kinematics::baxter::Side::Left,
+                BaxterLengths::Urdf,
+                None,
+            ),
         };
         let (rec, ch) = MasterRecording::start(&path, &info, Arc::clone(&stats)).unwrap();
         let shared = ServoShared::new(1_000_000);
@@ -397,6 +423,11 @@ mod tests {
         assert_eq!(r.topic::<ForceRecord>(TOPIC_FORCE).unwrap().len(), 200);
         assert_eq!(r.topic::<CommandRecord>(TOPIC_COMMAND).unwrap().len(), 200);
         assert_eq!(r.topic::<StateRecordOwned>(TOPIC_STATE).unwrap().len(), 100);
+        // 100 states over 0.2 s of log time: the arm's frames at 50 Hz.
+        assert_eq!(
+            summary.messages[teleop_record::foxglove::TOPIC_TRANSFORMS],
+            10
+        );
         let e: Vec<(u64, EngagementRecord)> = r.topic(TOPIC_ENGAGEMENT).unwrap();
         let names: Vec<_> = e.iter().map(|(_, e)| e.engagement).collect();
         assert_eq!(

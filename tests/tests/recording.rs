@@ -291,3 +291,184 @@ fn a_clean_recording_is_complete_replays_and_redraws() {
     let figs = teleop_lab::cli::figures::draw(&s, &dir.path().join("fig-s"), None, None).unwrap();
     assert!(figs.iter().all(|f| f.is_file()));
 }
+
+/// The pose of a `foxglove.FrameTransform`.
+fn transform_pose(t: &serde_json::Value) -> nalgebra::Isometry3<f64> {
+    use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
+    let (p, q) = (&t["translation"], &t["rotation"]);
+    let f = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap();
+    Isometry3::from_parts(
+        Translation3::new(f(p, "x"), f(p, "y"), f(p, "z")),
+        UnitQuaternion::from_quaternion(Quaternion::new(
+            f(q, "w"),
+            f(q, "x"),
+            f(q, "y"),
+            f(q, "z"),
+        )),
+    )
+}
+
+/// The end effector in `base`, composing a frame set by its frames' names as a viewer does.
+fn composed_ee(transforms: &[serde_json::Value]) -> nalgebra::Isometry3<f64> {
+    let mut frame = "left_ee";
+    let mut pose = nalgebra::Isometry3::identity();
+    while frame != "base" {
+        let t = transforms
+            .iter()
+            .find(|t| t["child_frame_id"] == frame)
+            .unwrap_or_else(|| panic!("no transform to {frame}"));
+        pose = transform_pose(t) * pose;
+        frame = t["parent_frame_id"].as_str().unwrap();
+    }
+    pose
+}
+
+/// What the 3-D channels of one program's recording hold.
+struct ArmChannels {
+    frame_sets: usize,
+    rate_hz: f64,
+    worst_fk_m: f64,
+    scenes: usize,
+    markers: Vec<serde_json::Value>,
+}
+
+/// Checks a recording's 3-D channels: Foxglove's schema names, every frame set stamped with
+/// a recorded state's log time and equal to the forward kinematics of that state's angles.
+fn arm_channels(rec: &Recording, who: &str) -> ArmChannels {
+    use teleop_kinematics::baxter::{baxter_arm, BaxterLengths, Side};
+    use teleop_record::foxglove::{TOPIC_MARKERS, TOPIC_SCENE, TOPIC_TRANSFORMS};
+    assert_eq!(
+        rec.schemas.get(TOPIC_TRANSFORMS).map(String::as_str),
+        Some("foxglove.FrameTransforms"),
+        "{who}: {:?}",
+        rec.schemas
+    );
+    assert_eq!(rec.schemas[TOPIC_SCENE], "foxglove.SceneUpdate", "{who}");
+    assert_eq!(rec.schemas[TOPIC_MARKERS], "foxglove.SceneUpdate", "{who}");
+    let states: std::collections::HashMap<u64, StateRecordOwned> =
+        rec.topic(TOPIC_STATE).unwrap().into_iter().collect();
+    let arm = baxter_arm(Side::Left, BaxterLengths::Urdf);
+    let frames: Vec<&teleop_record::RecordedMessage> = rec
+        .messages
+        .iter()
+        .filter(|m| m.topic == TOPIC_TRANSFORMS)
+        .collect();
+    let mut worst_fk_m: f64 = 0.0;
+    let mut moved = false;
+    for m in &frames {
+        let s = states
+            .get(&m.log_time_ns)
+            .unwrap_or_else(|| panic!("{who}: a frame set at {} ns, no state", m.log_time_ns));
+        let composed = composed_ee(m.value["transforms"].as_array().unwrap());
+        let fk = arm.fk(&s.q_rad);
+        worst_fk_m = worst_fk_m.max((composed.translation.vector - fk.translation.vector).norm());
+        moved |= s.q_rad != frames_first_q(&states, frames[0].log_time_ns);
+    }
+    assert!(moved, "{who}: the arm never moved in the frames");
+    let span_s = (frames.last().unwrap().log_time_ns - frames[0].log_time_ns) as f64 * 1e-9;
+    ArmChannels {
+        frame_sets: frames.len(),
+        rate_hz: (frames.len() - 1) as f64 / span_s,
+        worst_fk_m,
+        scenes: count(rec, TOPIC_SCENE),
+        markers: rec
+            .messages
+            .iter()
+            .filter(|m| m.topic == TOPIC_MARKERS)
+            .map(|m| m.value.clone())
+            .collect(),
+    }
+}
+
+fn frames_first_q(states: &std::collections::HashMap<u64, StateRecordOwned>, t: u64) -> [f64; 7] {
+    states[&t].q_rad
+}
+
+/// Issue #17: the master's and the slave's own recordings of a real session carry the live
+/// view's 3-D channels in Foxglove's well-known schemas, made from their recorded states: the
+/// frames are the forward kinematics of the recorded angles, at 50 Hz; the master's markers
+/// draw the force, the slave's scene the simulator's table.
+#[test]
+fn issue_17_the_programs_recordings_carry_the_arm_in_foxgloves_schemas() {
+    let dir = tempfile::tempdir().unwrap();
+    let (m_path, s_path) = (
+        dir.path().join("master.mcap"),
+        dir.path().join("slave.mcap"),
+    );
+    let (mut slave, endpoint) = slave(&s_path);
+    let mut master = master(
+        &endpoint,
+        &["--script", "circle", "--seconds", "4"],
+        &m_path,
+    );
+    let status = master
+        .wait_timeout(Duration::from_secs(60))
+        .unwrap()
+        .expect("the master ends by itself");
+    assert!(status.success(), "master: {status}");
+    slave.stop(Duration::from_secs(10)).unwrap();
+
+    let m = read_recording(&m_path).unwrap();
+    let s = read_recording(&s_path).unwrap();
+    assert!(engaged(&m), "the session engaged");
+    let ma = arm_channels(&m, "master");
+    let sa = arm_channels(&s, "slave");
+    eprintln!(
+        "master: {} frame sets at {:.1} Hz, FK {:.1e} m, {} scenes; slave: {} frame sets at \
+         {:.1} Hz, FK {:.1e} m, {} scenes",
+        ma.frame_sets,
+        ma.rate_hz,
+        ma.worst_fk_m,
+        ma.scenes,
+        sa.frame_sets,
+        sa.rate_hz,
+        sa.worst_fk_m,
+        sa.scenes
+    );
+    for (who, a) in [("master", &ma), ("slave", &sa)] {
+        // The same f64 angles through the same chain: only the JSON's rounding differs.
+        assert!(a.worst_fk_m < 1e-6, "{who}: {} m", a.worst_fk_m);
+        // At most 50 Hz by the states' log times, the recorder's rule (a state every 2 ms,
+        // so a frame set 20 to 22 ms after the one before: 47 Hz measured); the floor is
+        // half of that, for a loaded machine whose states arrive late.
+        assert!(
+            (23.0..=50.5).contains(&a.rate_hz),
+            "{who}: {} Hz",
+            a.rate_hz
+        );
+        // A scene a second for viewers that join later (5 measured over the 4 s session and
+        // the slave's start; 3 leaves a slow start a second and more).
+        assert!(a.scenes >= 3, "{who}: {} scenes", a.scenes);
+    }
+    // The master knows K_f: its markers carry the force arrow, drawn while engaged.
+    assert!(ma
+        .markers
+        .iter()
+        .all(|v| v["entities"].as_array().unwrap().len() == 2));
+    assert!(ma
+        .markers
+        .iter()
+        .any(|v| !v["entities"][1]["arrows"].as_array().unwrap().is_empty()));
+    // The slave does not: the ghost alone; its scene draws the simulator's floor and table.
+    assert!(sa
+        .markers
+        .iter()
+        .all(|v| v["entities"].as_array().unwrap().len() == 1));
+    let scene = &s
+        .messages
+        .iter()
+        .find(|m| m.topic == teleop_record::foxglove::TOPIC_SCENE)
+        .unwrap()
+        .value;
+    let world = scene["entities"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|e| e["id"] == "world")
+        .unwrap();
+    assert_eq!(
+        world["cubes"].as_array().unwrap().len(),
+        2,
+        "floor and table"
+    );
+}

@@ -13,6 +13,7 @@ use clap::Args;
 use teleop_protocol::keys::KeySpace;
 use teleop_protocol::link::LinkConfig;
 use teleop_protocol::{FaultCode, JointInfo, SlaveMode, State};
+use teleop_record::foxglove::{ArmPicture, ArmRecording, World};
 use teleop_slave::arm::guard::{GuardLimits, TargetGuard};
 use teleop_slave::arm::kinematic::KinematicArm;
 use teleop_slave::arm::model::{joint_names, ArmModel};
@@ -320,9 +321,21 @@ fn start_recording(
         ],
         shared,
         cfg.record.stats_interval,
+        recorded_arm(args, side, cfg),
     )
     .context("--record")?;
     Ok(Some(recording))
+}
+
+/// How the recording draws the arm: the controller's model, in the simulator's scene when the
+/// arm is simulated (a kinematic or real arm's surroundings are not known here). No force
+/// arrow: the force law's `K_f` is the master's.
+fn recorded_arm(args: &RunArgs, side: Side, cfg: &SlaveConfig) -> ArmRecording {
+    let world = match args.arm {
+        ArmKind::Sim => cfg.sim.scene.world(),
+        ArmKind::Kinematic | ArmKind::Ros1 => World::default(),
+    };
+    ArmRecording::new(ArmPicture::new(side, cfg.control.lengths, None), world)
 }
 
 fn finish_recording(recording: Option<SlaveRecording>) {

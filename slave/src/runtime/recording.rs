@@ -9,7 +9,11 @@
 //! Channels: commands received ([`TOPIC_COMMAND`], every decoded one, stamped with its arrival
 //! time, before the sequence filter), commands the controller applied
 //! ([`TOPIC_COMMAND_APPLIED`]), states sent ([`TOPIC_STATE`]), control ticks with their period
-//! and joint targets ([`TOPIC_SLAVE_TICK`]) and counters ([`TOPIC_SLAVE_STATS`]).
+//! and joint targets ([`TOPIC_SLAVE_TICK`]) and counters ([`TOPIC_SLAVE_STATS`]); and, made by
+//! the writer thread from the recorded states (never on the control thread), the arm's 3-D
+//! channels of the live view at 50 Hz ([`teleop_record::foxglove`]: frames, links and the
+//! simulator's scene, the commanded pose; no force arrow, since the slave does not know the
+//! master's `K_f`), so the recording opens in Foxglove with the live view's layout.
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -18,6 +22,7 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 
 use teleop_protocol::time::monotonic_ns;
+use teleop_record::foxglove::ArmRecording;
 use teleop_record::messages::{
     CommandRecord, SlaveStatsRecord, SlaveTickRecord, StateRecord, TOPIC_COMMAND,
     TOPIC_COMMAND_APPLIED, TOPIC_SLAVE_STATS, TOPIC_SLAVE_TICK, TOPIC_STATE,
@@ -68,7 +73,8 @@ pub fn stats_record(shared: &Shared) -> SlaveStatsRecord {
 impl SlaveRecording {
     /// Creates `path`, declares the channels, hands the taps to `shared` (before the control
     /// thread and the network start, or while they run: they pick them up on their next
-    /// tick) and starts the writer and the counter sampler (every `stats_interval`).
+    /// tick) and starts the writer and the counter sampler (every `stats_interval`); `arm`
+    /// draws the 3-D channels from the states.
     ///
     /// A second recording on the same `shared` is refused.
     pub fn start(
@@ -76,6 +82,7 @@ impl SlaveRecording {
         metadata: &[(String, String)],
         shared: &Arc<Shared>,
         stats_interval: Duration,
+        arm: ArmRecording,
     ) -> Result<SlaveRecording, RecordError> {
         let mut b = RecorderBuilder::new(RecorderConfig::default())
             .metadata("recorder", "teleop-slave")
@@ -86,7 +93,7 @@ impl SlaveRecording {
         let taps = SlaveTaps {
             commands_received: b.channel(TOPIC_COMMAND)?,
             commands_applied: b.channel(TOPIC_COMMAND_APPLIED)?,
-            states: b.channel(TOPIC_STATE)?,
+            states: b.channel_deriving(TOPIC_STATE, arm)?,
             ticks: b.channel(TOPIC_SLAVE_TICK)?,
         };
         let stats: ChannelWriter<SlaveStatsRecord> = b.channel(TOPIC_SLAVE_STATS)?;
@@ -161,7 +168,19 @@ mod tests {
     use crate::control::Controller;
     use crate::runtime::{run_control_loop, LoopConfig};
     use teleop_kinematics::baxter::Side;
+    use teleop_record::foxglove::{ArmPicture, World};
     use teleop_record::messages::StateRecordOwned;
+
+    fn drawing() -> ArmRecording {
+        ArmRecording::new(
+            ArmPicture::new(
+                Side::Left,
+                teleop_kinematics::baxter::BaxterLengths::Urdf,
+                None,
+            ),
+            World::default(),
+        )
+    }
 
     #[test]
     fn the_control_loop_records_its_ticks_and_states() {
@@ -174,6 +193,7 @@ mod tests {
             &[("arm".into(), "kinematic".into())],
             &shared,
             Duration::from_millis(20),
+            drawing(),
         )
         .unwrap();
         assert!(
@@ -181,7 +201,8 @@ mod tests {
                 &dir.path().join("b.mcap"),
                 &[],
                 &shared,
-                Duration::from_secs(1)
+                Duration::from_secs(1),
+                drawing(),
             )
             .is_err(),
             "a second recording on the same slave"
