@@ -33,6 +33,16 @@ pub struct CommandRecord {
     pub clutch: bool,
     /// Engage epoch.
     pub engage_epoch: u32,
+    /// The master port's energy into the channel since its session began, J (protocol
+    /// version 3; 0 in older recordings).
+    #[serde(default)]
+    pub energy_input_j: f64,
+    /// The master port's energy out of the channel, J (0 in older recordings).
+    #[serde(default)]
+    pub energy_output_j: f64,
+    /// Stiffness the slave's port may render against, N/m (0 in older recordings).
+    #[serde(default)]
+    pub coupling_n_per_m: f64,
 }
 
 impl From<&Command> for CommandRecord {
@@ -47,6 +57,9 @@ impl From<&Command> for CommandRecord {
             operator_present: c.buttons.operator_present,
             clutch: c.buttons.clutch,
             engage_epoch: c.engage_epoch,
+            energy_input_j: c.energy.input_j(),
+            energy_output_j: c.energy.output_j(),
+            coupling_n_per_m: f64::from(c.coupling_n_per_m),
         }
     }
 }
@@ -75,6 +88,21 @@ impl Recordable for CommandRecord {
                 ("operator_present", Boolean, "button 1 held"),
                 ("clutch", Boolean, "button 2 held"),
                 ("engage_epoch", Integer, "changes at every engagement"),
+                (
+                    "energy_input_j",
+                    Number,
+                    "master port's energy into the channel, J",
+                ),
+                (
+                    "energy_output_j",
+                    Number,
+                    "master port's energy out of the channel, J",
+                ),
+                (
+                    "coupling_n_per_m",
+                    Number,
+                    "stiffness the slave's port may render against, N/m",
+                ),
             ],
         )
     }
@@ -107,6 +135,11 @@ pub struct StateRecord {
     pub tracking_error_m: f64,
     /// `disabled`, `holding`, `engaged` or `fault`.
     pub mode: &'static str,
+    /// The slave port's energy into the channel since its session began, J (protocol
+    /// version 3).
+    pub energy_input_j: f64,
+    /// The slave port's energy out of the channel, J.
+    pub energy_output_j: f64,
 }
 
 fn mode_name(m: SlaveMode) -> &'static str {
@@ -133,6 +166,8 @@ impl From<&State> for StateRecord {
             position_error_m: s.position_error_m.map(f64::from),
             tracking_error_m: f64::from(s.tracking_error_m),
             mode: mode_name(s.mode),
+            energy_input_j: s.energy.input_j(),
+            energy_output_j: s.energy.output_j(),
         }
     }
 }
@@ -173,6 +208,12 @@ pub struct StateRecordOwned {
     pub tracking_error_m: f64,
     /// See [`StateRecord::mode`].
     pub mode: String,
+    /// See [`StateRecord::energy_input_j`] (0 when an older recording lacks it).
+    #[serde(default)]
+    pub energy_input_j: f64,
+    /// See [`StateRecord::energy_output_j`] (0 when an older recording lacks it).
+    #[serde(default)]
+    pub energy_output_j: f64,
 }
 
 fn identity_wxyz() -> [f64; 4] {
@@ -221,6 +262,16 @@ impl Recordable for StateRecord {
                 ("position_error_m", Numbers(3), "actual minus target, m"),
                 ("tracking_error_m", Number, "norm of the error, m"),
                 ("mode", String, "disabled, holding, engaged or fault"),
+                (
+                    "energy_input_j",
+                    Number,
+                    "slave port's energy into the channel, J",
+                ),
+                (
+                    "energy_output_j",
+                    Number,
+                    "slave port's energy out of the channel, J",
+                ),
             ],
         )
     }
@@ -548,6 +599,46 @@ mod tests {
             decode_errors: 0,
             master_alive: true,
         });
+    }
+
+    #[test]
+    fn the_energy_sums_are_recorded_and_older_recordings_read_them_as_zero() {
+        let c = Command {
+            energy: teleop_protocol::EnergyReport {
+                input_j: 0.5,
+                output_j: 0.25,
+            },
+            coupling_n_per_m: 120.0,
+            ..Command::default()
+        };
+        let r = CommandRecord::from(&c);
+        assert_eq!(
+            (r.energy_input_j, r.energy_output_j, r.coupling_n_per_m),
+            (0.5, 0.25, 120.0)
+        );
+        let s = State {
+            energy: teleop_protocol::EnergyReport {
+                input_j: 0.125,
+                output_j: 2.0,
+            },
+            ..State::default()
+        };
+        let json = serde_json::to_value(StateRecord::from(&s)).unwrap();
+        let back: StateRecordOwned = serde_json::from_value(json.clone()).unwrap();
+        assert_eq!((back.energy_input_j, back.energy_output_j), (0.125, 2.0));
+        let mut old = json;
+        let o = old.as_object_mut().unwrap();
+        o.remove("energy_input_j");
+        o.remove("energy_output_j");
+        let back: StateRecordOwned = serde_json::from_value(old).unwrap();
+        assert_eq!(back.energy_input_j, 0.0);
+        let mut old = serde_json::to_value(r).unwrap();
+        let o = old.as_object_mut().unwrap();
+        for k in ["energy_input_j", "energy_output_j", "coupling_n_per_m"] {
+            o.remove(k);
+        }
+        let back: CommandRecord = serde_json::from_value(old).unwrap();
+        assert_eq!(back.coupling_n_per_m, 0.0);
     }
 
     #[test]

@@ -387,7 +387,8 @@ fn frames_first_q(states: &std::collections::HashMap<u64, StateRecordOwned>, t: 
 /// Issue #17: the master's and the slave's own recordings of a real session carry the live
 /// view's 3-D channels in Foxglove's well-known schemas, made from their recorded states: the
 /// frames are the forward kinematics of the recorded angles, at 50 Hz; the master's markers
-/// draw the force, the slave's scene the simulator's table.
+/// draw the force, the slave's scene the simulator's table; and the recorded commands and
+/// states carry the protocol's energy sums.
 #[test]
 fn issue_17_the_programs_recordings_carry_the_arm_in_foxgloves_schemas() {
     let dir = tempfile::tempdir().unwrap();
@@ -471,4 +472,13 @@ fn issue_17_the_programs_recordings_carry_the_arm_in_foxgloves_schemas() {
         2,
         "floor and table"
     );
+
+    // The energy sums of protocol v3 are recorded (the two-port bookkeeping runs in every
+    // session: the master port's input grows once the operator moves).
+    let commands: Vec<(u64, CommandRecord)> = m.topic(TOPIC_COMMAND).unwrap();
+    assert!(commands.iter().any(|(_, c)| c.energy_input_j > 0.0));
+    let states: Vec<(u64, StateRecordOwned)> = s.topic(TOPIC_STATE).unwrap();
+    assert!(states
+        .iter()
+        .any(|(_, st)| st.energy_input_j > 0.0 || st.energy_output_j > 0.0));
 }

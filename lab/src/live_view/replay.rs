@@ -4,14 +4,15 @@
 //!
 //! The recorded forms leave out what the view does not draw; what they lack is filled in
 //! plainly: a state's session tag (not recorded) counts as held unless the slave was
-//! disabled, its fault code as none (the mode still says `fault`), and the energy sums of
-//! recordings made before protocol version 3 as zero.
+//! disabled, and its fault code as none (the mode still says `fault`). The energy sums of
+//! commands and states and the commands' coupling stiffness are recorded (protocol version 3)
+//! and played as recorded; a recording made before they were reads them as zero.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use teleop_protocol::{
-    Buttons, Command, ControlMode, FaultCode, Pose, SessionTag, SlaveMode, State,
+    Buttons, Command, ControlMode, EnergyReport, FaultCode, Pose, SessionTag, SlaveMode, State,
 };
 use teleop_record::messages::{CommandRecord, StateRecordOwned, TOPIC_COMMAND, TOPIC_STATE};
 use teleop_record::Recording;
@@ -68,7 +69,17 @@ fn command_of(c: &CommandRecord) -> Command {
             clutch: c.clutch,
         },
         engage_epoch: c.engage_epoch,
+        energy: energy(c.energy_input_j, c.energy_output_j),
+        coupling_n_per_m: c.coupling_n_per_m as f32,
         ..Command::default()
+    }
+}
+
+/// The wire's sums (f32, as sent) from the recorded ones (widened from them, so exact).
+fn energy(input_j: f64, output_j: f64) -> EnergyReport {
+    EnergyReport {
+        input_j: input_j as f32,
+        output_j: output_j as f32,
     }
 }
 
@@ -98,6 +109,7 @@ fn state_of(r: &StateRecordOwned) -> anyhow::Result<State> {
         },
         mode,
         fault: FaultCode::None,
+        energy: energy(r.energy_input_j, r.energy_output_j),
         ..State::default()
     };
     s.set_position_error_m(r.position_error_m);
@@ -184,6 +196,11 @@ mod tests {
             let c = Command {
                 seq: k + 1,
                 sent_ns: t,
+                energy: EnergyReport {
+                    input_j: 0.5,
+                    output_j: 0.125,
+                },
+                coupling_n_per_m: 80.0,
                 ..Command::default()
             };
             rec.messages.push(RecordedMessage {
@@ -196,6 +213,10 @@ mod tests {
                 echo_seq: k + 1,
                 echo_sent_ns: t,
                 mode: SlaveMode::Engaged,
+                energy: EnergyReport {
+                    input_j: 0.25,
+                    output_j: 0.5,
+                },
                 ..State::default()
             };
             s.q_rad[1] = -0.5 + 0.01 * k as f32;
@@ -241,6 +262,20 @@ mod tests {
                 .count() as u64,
             totals.updates
         );
+        // The recorded energy sums, not zeros: (0.5 − 0.125) + (0.25 − 0.5) = 0.125 J.
+        let metrics = &sink
+            .messages
+            .iter()
+            .rfind(|(t, _, _)| *t == Topic::Metrics)
+            .unwrap()
+            .2;
+        assert_eq!(metrics["master_energy_j"], serde_json::json!([0.5, 0.125]));
+        assert_eq!(metrics["slave_energy_j"], serde_json::json!([0.25, 0.5]));
+        assert_eq!(metrics["channel_energy_j"], 0.125);
+        let Recorded::Command(c) = events[0].1 else {
+            panic!("a command first")
+        };
+        assert_eq!(c.coupling_n_per_m, 80.0);
     }
 
     #[test]
