@@ -175,6 +175,12 @@ fn string() -> Value {
     json!({ "type": "string" })
 }
 
+/// An object whose fields the view never fills (an empty list of them on every message).
+/// `properties` is given, empty, since viewers walk it to learn the fields.
+fn unlisted_object() -> Value {
+    json!({ "type": "object", "properties": {} })
+}
+
 fn array_of(items: Value) -> Value {
     json!({ "type": "array", "items": items })
 }
@@ -313,15 +319,15 @@ pub fn scene_update_schema() -> Value {
                 ),
             ),
             ("frame_locked", json!({ "type": "boolean" })),
-            ("metadata", array_of(json!({ "type": "object" }))),
+            ("metadata", array_of(unlisted_object())),
             ("arrows", array_of(arrow)),
             ("cubes", array_of(sized("foxglove.CubePrimitive"))),
             ("spheres", array_of(sized("foxglove.SpherePrimitive"))),
             ("cylinders", array_of(cylinder)),
-            ("lines", array_of(json!({ "type": "object" }))),
-            ("triangles", array_of(json!({ "type": "object" }))),
-            ("texts", array_of(json!({ "type": "object" }))),
-            ("models", array_of(json!({ "type": "object" }))),
+            ("lines", array_of(unlisted_object())),
+            ("triangles", array_of(unlisted_object())),
+            ("texts", array_of(unlisted_object())),
+            ("models", array_of(unlisted_object())),
         ],
     );
     let deletion = object(
@@ -359,6 +365,30 @@ pub fn log_schema() -> Value {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Viewers learn a message's fields by walking `properties` of every object schema (one
+    /// that lacked it made a Foxglove-based viewer refuse the whole scene channel).
+    fn every_object_lists_its_properties(v: &Value, path: &str) {
+        if v["type"] == "object" {
+            assert!(v["properties"].is_object(), "{path}: no properties");
+        }
+        if let Value::Object(m) = v {
+            for (k, sub) in m {
+                every_object_lists_its_properties(sub, &format!("{path}.{k}"));
+            }
+        }
+    }
+
+    #[test]
+    fn every_object_schema_has_properties() {
+        for (name, s) in [
+            ("transforms", frame_transforms_schema()),
+            ("scene", scene_update_schema()),
+            ("log", log_schema()),
+        ] {
+            every_object_lists_its_properties(&s, name);
+        }
+    }
 
     #[test]
     fn times_split_into_seconds_and_nanoseconds() {
