@@ -9,8 +9,8 @@
 //! and for the contact task the RMS difference of the force felt during the hold against the
 //! deadband-off run, relative to that run's mean hold force.
 
-use super::delay_sweep::contact_scenario;
-use crate::harness::{self, Contact, LinkScenario, RunResult, Scenario, SchemeName};
+use super::delay_sweep::{contact_scenario, hold_forces, rms_difference};
+use crate::harness::{self, LinkScenario, RunResult, Scenario, SchemeName};
 use anyhow::Context;
 use teleop_protocol::deadband::DeadbandConfig;
 
@@ -46,15 +46,6 @@ pub struct DeadbandReport {
     pub deadband: DeadbandConfig,
     /// One row per task.
     pub rows: Vec<DeadbandRow>,
-}
-
-fn hold_forces(r: &RunResult, contact: &Contact) -> Vec<f64> {
-    let (t0, t1) = contact.hold_window_s();
-    r.stylus
-        .iter()
-        .filter(|s| s.t_s >= t0 && s.t_s <= t1)
-        .map(|s| s.force_n)
-        .collect()
 }
 
 fn mean(x: &[f64]) -> f64 {
@@ -99,14 +90,7 @@ pub fn run_deadband(deadband: DeadbandConfig, contact_s: f64) -> anyhow::Result<
                 hold_forces(&off, &base.contact),
                 hold_forces(&on, &base.contact),
             );
-            let n = f_off.len().min(f_on.len());
-            let rms = (f_off
-                .iter()
-                .zip(&f_on)
-                .map(|(a, b)| (a - b).powi(2))
-                .sum::<f64>()
-                / n.max(1) as f64)
-                .sqrt();
+            let rms = rms_difference(&f_off, &f_on);
             let reference = mean(&f_off);
             (
                 Some(if reference > 0.0 {

@@ -142,7 +142,7 @@ pub fn contact_scenario(scheme: SchemeName, link: &LinkScenario, duration_s: f64
 }
 
 /// The force felt during the contact hold, one sample per master tick, N.
-fn hold_forces(r: &RunResult, contact: &Contact) -> Vec<f64> {
+pub(crate) fn hold_forces(r: &RunResult, contact: &Contact) -> Vec<f64> {
     let (t0, t1) = contact.hold_window_s();
     r.stylus
         .iter()
@@ -151,7 +151,8 @@ fn hold_forces(r: &RunResult, contact: &Contact) -> Vec<f64> {
         .collect()
 }
 
-fn rms_difference(a: &[f64], b: &[f64]) -> f64 {
+/// The RMS difference of two series over their common length (0 when either is empty).
+pub(crate) fn rms_difference(a: &[f64], b: &[f64]) -> f64 {
     let n = a.len().min(b.len());
     if n == 0 {
         return 0.0;
