@@ -18,7 +18,8 @@ pub struct ExperimentArgs {
     /// move at 0–200 ms RTT: plain eq. 10 against ours) or `delay-sweep` (free motion and
     /// contact from 0 to 1000 ms RTT and an Analog-1-like trace: the one-port scheme against
     /// the two-port one) or `deadband` (experiments A, B and the contact task with the
-    /// perceptual deadband off and on: packets per second, tracking and force errors).
+    /// perceptual deadband off and on: packets per second, tracking and force errors) or
+    /// `zwidth` (the largest stable wall stiffness per rendered damping at 0–500 ms RTT).
     pub name: String,
     /// Output folder (default `out/experiment-NAME`).
     #[arg(long)]
@@ -79,6 +80,17 @@ pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
         )?;
         if !write_json(&args.json, &report)? {
             print!("{}", describe_deadband(&report));
+        }
+        return Ok(());
+    }
+    if args.name == "zwidth" {
+        anyhow::ensure!(
+            !args.real,
+            "experiment `zwidth` runs on the deterministic harness only"
+        );
+        let report = crate::experiments::zwidth::run_zwidth(Some(&out))?;
+        if !write_json(&args.json, &report)? {
+            print!("{}", crate::experiments::zwidth::describe_zwidth(&report));
         }
         return Ok(());
     }

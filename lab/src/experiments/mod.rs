@@ -11,11 +11,13 @@
 //!   still, at 0, 50, 100 and 200 ms of round trip; plain eq. 10 against our rendering
 //!   (RTT-scheduled damping and the passivity controller): settling time, residual motion,
 //!   the observer's energy, and the drag felt in free motion (the price of passivity).
-//! - **delay sweep** ([`delay_sweep`]) and **deadband** ([`deadband`]): force feedback from a
-//!   zero round trip to a second, and the perceptual deadband's packet reduction.
+//! - **delay sweep** ([`delay_sweep`]), **deadband** ([`deadband`]) and **Z-width**
+//!   ([`zwidth`]): force feedback from a zero round trip to a second, the perceptual
+//!   deadband's packet reduction, and the stiffest wall the chain renders stably.
 
 pub mod deadband;
 pub mod delay_sweep;
+pub mod zwidth;
 
 use crate::figures::{self, TraceSample};
 use crate::harness::stability::{
@@ -39,7 +41,7 @@ use teleop_record::messages::{
 use teleop_record::{RecorderBuilder, RecorderConfig};
 
 /// The experiments by name.
-pub const EXPERIMENTS: [&str; 7] = [
+pub const EXPERIMENTS: [&str; 8] = [
     "a",
     "a-joint",
     "a-no-feedforward",
@@ -47,6 +49,7 @@ pub const EXPERIMENTS: [&str; 7] = [
     "stability",
     "delay-sweep",
     "deadband",
+    "zwidth",
 ];
 
 /// The scenario of a named experiment.

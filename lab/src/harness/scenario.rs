@@ -104,6 +104,9 @@ pub struct Scenario {
     pub link: LinkScenario,
     /// The scene around the arm (physics backend).
     pub scene: Option<Scene>,
+    /// The damping the master renders at the stylus when it is not scheduled from the round
+    /// trip (`damping_schedule = false`), N·s/m (default the master's, 0).
+    pub min_damping_n_s_per_m: f64,
     /// The perceptual deadband both senders gate their messages with (default: off, every
     /// message sent).
     pub deadband: teleop_protocol::deadband::DeadbandConfig,
@@ -336,6 +339,7 @@ impl Default for Scenario {
             link: LinkScenario::default(),
             scene: None,
             deadband: teleop_protocol::deadband::DeadbandConfig::default(),
+            min_damping_n_s_per_m: master.force.damping.min_n_s_per_m,
         }
     }
 }
@@ -412,6 +416,12 @@ impl Scenario {
             "k_f_n_per_m",
             self.k_f_n_per_m,
             self.k_f_n_per_m >= 0.0,
+            "≥ 0",
+        )?;
+        check(
+            "min_damping_n_s_per_m",
+            self.min_damping_n_s_per_m,
+            self.min_damping_n_s_per_m >= 0.0,
             "≥ 0",
         )?;
         check(
@@ -510,6 +520,7 @@ impl Scenario {
             (self.echoed_max_rtt_ms > 0.0).then_some(self.echoed_max_rtt_ms * 1e-3);
         c.force.damping.passivity_factor = self.passivity_factor;
         c.force.damping.enabled = self.damping_schedule;
+        c.force.damping.min_n_s_per_m = self.min_damping_n_s_per_m;
         c.force.passivity.enabled = self.passivity_observer;
         c.force.passivity.max_stored_energy_j = self.passivity_max_stored_energy_j;
         c.force.passivity.scheme = match self.passivity_scheme {
