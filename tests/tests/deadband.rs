@@ -1,9 +1,11 @@
 //! Issue 16's perceptual deadband on the deterministic harness: with the Weber fraction at
 //! 10 % both directions carry at least 90 % fewer messages than 1 kHz / 500 Hz on
 //! experiments A and B and the contact task, with the tracking error within 2× and the
-//! contact force within 10 % of the deadband-off run.
+//! contact force within 10 % of the deadband-off run; and the real programs, configured with
+//! their `[deadband]` tables, do the same over loopback zenoh.
 
 use teleop_lab::experiments::deadband::{run_deadband, CONTACT_TASK_S};
+use teleop_lab::programs::{free_tcp_port, program, spawn_slave};
 use teleop_protocol::deadband::DeadbandConfig;
 
 #[test]
@@ -47,4 +49,68 @@ fn issue_16_the_deadband_keeps_nine_in_ten_messages_off_the_wire_at_no_noticeabl
         (on_n - off_n).abs() <= 0.1 * off_n,
         "{on_n} N against {off_n} N"
     );
+}
+
+/// One real session (master and slave processes over loopback zenoh, experiment A for 8 s)
+/// with both programs' deadband as `deadband` says; the master's summary.
+fn real_session(deadband: bool) -> serde_json::Value {
+    let dir = tempfile::tempdir().unwrap();
+    let table = format!("[deadband]\nenabled = {deadband}\n");
+    let (master_cfg, slave_cfg) = (dir.path().join("master.toml"), dir.path().join("slave.toml"));
+    std::fs::write(&master_cfg, &table).unwrap();
+    std::fs::write(&slave_cfg, &table).unwrap();
+    let endpoint = format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap());
+    let slave_cfg = slave_cfg.to_str().unwrap().to_owned();
+    let mut slave = spawn_slave(
+        &endpoint,
+        "sim",
+        &["--duration-s", "40", "--config", &slave_cfg],
+    )
+    .unwrap();
+    let summary_path = dir.path().join("summary.json");
+    let status = std::process::Command::new(program("teleop-master").unwrap())
+        .args(["run", "--script", "experiment-a", "--seconds", "8", "--quiet"])
+        .arg("--config")
+        .arg(&master_cfg)
+        .args(["--connect", &endpoint, "--connect-timeout", "20"])
+        .arg("--summary-json")
+        .arg(&summary_path)
+        .env("RUST_LOG", "warn")
+        .status()
+        .unwrap();
+    slave.stop(std::time::Duration::from_secs(5)).unwrap();
+    assert!(status.success(), "master exit {status:?}");
+    serde_json::from_str(&std::fs::read_to_string(&summary_path).unwrap()).unwrap()
+}
+
+#[test]
+fn issue_16_real_programs_with_the_deadband_send_a_tenth_and_track_as_well() {
+    let off = real_session(false);
+    let on = real_session(true);
+    let per_s = |s: &serde_json::Value, key: &str| {
+        s[key].as_f64().unwrap() / s["seconds"].as_f64().unwrap()
+    };
+    let (cmd_off, cmd_on) = (per_s(&off, "commands_sent"), per_s(&on, "commands_sent"));
+    let (st_off, st_on) = (per_s(&off, "states_received"), per_s(&on, "states_received"));
+    eprintln!(
+        "commands/s {cmd_off:.0} → {cmd_on:.0} ({} held), states/s {st_off:.0} → {st_on:.0}",
+        on["commands_held"]
+    );
+    // At least 90 % fewer each way (the harness measured 96 % and 93 %), and no fewer than
+    // the 25 Hz keep-alive (a gate that sent nothing would let the watchdogs fire).
+    assert!(cmd_on <= 0.1 * cmd_off, "commands/s {cmd_off} → {cmd_on}");
+    assert!(st_on <= 0.1 * st_off, "states/s {st_off} → {st_on}");
+    assert!(cmd_on >= 20.0 && st_on >= 20.0, "{cmd_on} {st_on}");
+    assert!(on["commands_held"].as_u64().unwrap() > 0);
+    // What the deadband must not cost: the slave stays engaged as long, and tracks within 2×
+    // (the issue's bound).
+    let t = |s: &serde_json::Value, key: &str| s["totals"][key].as_f64().unwrap();
+    let (eng_off, eng_on) = (t(&off, "engaged_ticks"), t(&on, "engaged_ticks"));
+    assert!(eng_on >= 0.95 * eng_off, "engaged ticks {eng_off} → {eng_on}");
+    let (rms_off, rms_on) = (
+        t(&off, "rms_tracking_error_m"),
+        t(&on, "rms_tracking_error_m"),
+    );
+    eprintln!("tracking RMS {:.2} → {:.2} mm", rms_off * 1e3, rms_on * 1e3);
+    assert!(rms_on <= 2.0 * rms_off, "tracking RMS {rms_off} → {rms_on}");
 }

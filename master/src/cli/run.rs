@@ -89,6 +89,8 @@ struct RunSummary {
     seconds: f64,
     loop_timing: LoopSummary,
     commands_sent: u64,
+    /// Commands the perceptual deadband kept off the wire (`[deadband]`; 0 when off).
+    commands_held: u64,
     states_received: u64,
     states_lost: u64,
     #[serde(serialize_with = "serialize_us")]
@@ -502,6 +504,7 @@ fn summarize(
         seconds: (monotonic_ns() - ended.start_ns) as f64 * 1e-9,
         loop_timing: shared.loop_stats.summary(),
         commands_sent: net_stats.commands_sent.load(Ordering::Relaxed),
+        commands_held: net_stats.commands_held.load(Ordering::Relaxed),
         states_received: net_stats.states.arrivals(),
         states_lost: net_stats.states.lost(),
         rtt: net_stats.rtt.summary(),
