@@ -319,7 +319,8 @@ fn issue_17_the_viewer_draws_the_arm_of_a_live_demo() {
         let url = format!("http://127.0.0.1:{http_port}/?ws=ws://127.0.0.1:{ws_port}");
         cdp.call("Page.navigate", json!({ "url": url })).await;
 
-        // The app up, with the layout's 3-D panel (the bundle is 54 MB of JavaScript).
+        // The app up, with the layout's 3-D panel (the bundle is 54 MB of JavaScript): 6.4 to
+        // 9.1 s measured; the deadlines here are generous, for software WebGL on a busy CI.
         let deadline = Instant::now() + Duration::from_secs(60);
         let rect = loop {
             let v = cdp.eval(PANEL_RECT_JS).await;
@@ -361,41 +362,54 @@ fn issue_17_the_viewer_draws_the_arm_of_a_live_demo() {
                 .stdout(Stdio::null())
                 .stderr(File::create(dir.path().join("demo.log")).unwrap()),
         );
+        // Connected: the viewer's sidebar names the live view as its current source (its text
+        // wraps the URL; before, the address appears only in the failed attempts' problems).
+        let source = format!("CURRENTSOURCEws://127.0.0.1:{ws_port}");
+        let has_source =
+            format!("document.body.innerText.replace(/\\s/g, '').includes({source:?})");
         let deadline = Instant::now() + Duration::from_secs(60);
-        let (mut shot, mut red) = loop {
+        while cdp.eval(&has_source).await != json!(true) {
+            assert!(
+                Instant::now() < deadline,
+                "the viewer never connected to the live view within 60 s; demo log: {}",
+                std::fs::read_to_string(dir.path().join("demo.log")).unwrap_or_default()
+            );
+            tokio::time::sleep(Duration::from_millis(250)).await;
+        }
+        let connected = Instant::now();
+        let connect_s = demo_started.elapsed().as_secs_f64();
+        // The operator starts as the viewer connects and engages for 10 s (experiment A):
+        // screenshots until the arm is drawn and 4 s have passed, mid-session, so that the
+        // plots have filled; the last is kept.
+        let mut arm_s = None;
+        let (shot, red) = loop {
             let shot = cdp.screenshot().await;
             let (red, _) = red_pixels(&shot, rect);
             if red > panel_px / 100 {
-                break (shot, red);
+                arm_s.get_or_insert(connected.elapsed().as_secs_f64());
+                if connected.elapsed() >= Duration::from_secs(4) {
+                    break (shot, red);
+                }
             }
             assert!(
-                Instant::now() < deadline,
-                "the 3-D panel never drew the arm within 60 s of the demo's start ({red} red \
-                 pixels); demo log: {}",
-                std::fs::read_to_string(dir.path().join("demo.log")).unwrap_or_default()
+                connected.elapsed() < Duration::from_secs(60),
+                "the 3-D panel never drew the arm within 60 s of the viewer's connection \
+                 ({red} red pixels)"
             );
             tokio::time::sleep(Duration::from_millis(500)).await;
         };
-        let arm_s = demo_started.elapsed().as_secs_f64();
-        // The operator at work (experiment A engages for 10 s from about when the viewer
-        // connects): the plots fill, the arm moves; the last screenshot, mid-session, is kept.
-        let until = Instant::now() + Duration::from_secs(5);
-        while Instant::now() < until {
-            tokio::time::sleep(Duration::from_millis(500)).await;
-            let s = cdp.screenshot().await;
-            red = red.min(red_pixels(&s, rect).0);
-            shot = s;
-        }
         let path = shots.join("live-view-screenshot.png");
         std::fs::write(&path, &shot).unwrap();
         eprintln!(
-            "the arm drawn {arm_s:.1} s after the demo started; at least {red} red pixels of \
-             {panel_px} over the next 5 s; screenshot: {}",
+            "the viewer connected {connect_s:.1} s after the demo started, drew the arm {:.1} s \
+             later; {red} red pixels of {panel_px} {:.1} s after connecting; screenshot: {}",
+            arm_s.unwrap_or(f64::NAN),
+            connected.elapsed().as_secs_f64(),
             path.display()
         );
-        // Measured: no red pixel at all without a live view; with it, at least 12,800 (3.7 % of
-        // the panel) in each screenshot of the session. The bounds: a few stray pixels
-        // before, and half the arm after (the frames' axes alone are far fewer).
+        // Measured: no red pixel at all without a live view; with it, 12,700 to 13,800 (3.7 to
+        // 4 % of the panel) in five runs. The bounds: a few stray pixels before, and half the
+        // arm after (the frames' red axes alone are far fewer).
         assert!(
             red_before <= 100,
             "{red_before} red pixels without a live view"
