@@ -279,7 +279,7 @@ fn issue_17_the_viewer_draws_the_arm_of_a_live_demo() {
     let shots = PathBuf::from(env!("CARGO_TARGET_TMPDIR"));
 
     let started = Instant::now();
-    let _browser = Group::spawn(
+    let mut browser = Group::spawn(
         "chromium",
         Command::new(chromium)
             .args([
@@ -382,8 +382,11 @@ fn issue_17_the_viewer_draws_the_arm_of_a_live_demo() {
         // screenshots until the arm is drawn and 4 s have passed, mid-session, so that the
         // plots have filled; the last is kept.
         let mut arm_s = None;
+        let mut slowest_shot = Duration::ZERO;
         let (shot, red) = loop {
+            let asked = Instant::now();
             let shot = cdp.screenshot().await;
+            slowest_shot = slowest_shot.max(asked.elapsed());
             let (red, _) = red_pixels(&shot, rect);
             if red > panel_px / 100 {
                 arm_s.get_or_insert(connected.elapsed().as_secs_f64());
@@ -402,14 +405,16 @@ fn issue_17_the_viewer_draws_the_arm_of_a_live_demo() {
         std::fs::write(&path, &shot).unwrap();
         eprintln!(
             "the viewer connected {connect_s:.1} s after the demo started, drew the arm {:.1} s \
-             later; {red} red pixels of {panel_px} {:.1} s after connecting; screenshot: {}",
+             later; {red} red pixels of {panel_px} {:.1} s after connecting (the slowest \
+             screenshot took {:.1} s); screenshot: {}",
             arm_s.unwrap_or(f64::NAN),
             connected.elapsed().as_secs_f64(),
+            slowest_shot.as_secs_f64(),
             path.display()
         );
         // Measured: no red pixel at all without a live view; with it, 12,700 to 13,800 (3.7 to
         // 4 % of the panel) in five runs. The bounds: a few stray pixels before, and half the
-        // arm after (the frames' red axes alone are far fewer).
+        // arm after (with the links hidden, the frames' red axes alone gave 922).
         assert!(
             red_before <= 100,
             "{red_before} red pixels without a live view"
@@ -421,7 +426,12 @@ fn issue_17_the_viewer_draws_the_arm_of_a_live_demo() {
             "the demo ended {:.1} s after it started",
             demo_started.elapsed().as_secs_f64()
         );
-        let _ = cdp.call("Browser.close", json!({})).await;
+        // An orderly close, so that Chromium ends its own helpers (the connection drops
+        // before any answer).
+        let close = json!({ "id": 0, "method": "Browser.close" });
+        let _ = cdp.ws.send(Message::Text(close.to_string())).await;
     });
+    let closed = browser.0.wait_timeout(Duration::from_secs(10)).unwrap();
+    assert!(closed.is_some(), "Chromium did not close within 10 s");
     eprintln!("{:.1} s in all", started.elapsed().as_secs_f64());
 }
