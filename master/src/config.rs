@@ -148,6 +148,9 @@ struct RawPassivity {
     max_damping_n_s_per_m: Option<f64>,
     max_stored_energy_j: Option<f64>,
     initial_energy_j: Option<f64>,
+    harvest_damping_n_s_per_m: Option<f64>,
+    reserve_j: Option<f64>,
+    pool_time_constant_s: Option<f64>,
 }
 
 #[derive(Debug, Deserialize, Default)]
@@ -346,6 +349,15 @@ impl MasterConfig {
                         .max_stored_energy_j
                         .unwrap_or(dp.max_stored_energy_j),
                     initial_energy_j: f.passivity.initial_energy_j.unwrap_or(dp.initial_energy_j),
+                    harvest_damping_n_s_per_m: f
+                        .passivity
+                        .harvest_damping_n_s_per_m
+                        .unwrap_or(dp.harvest_damping_n_s_per_m),
+                    reserve_j: f.passivity.reserve_j.unwrap_or(dp.reserve_j),
+                    pool_time_constant_s: f
+                        .passivity
+                        .pool_time_constant_s
+                        .unwrap_or(dp.pool_time_constant_s),
                 },
                 damping: DampingConfig {
                     enabled: d.enabled.unwrap_or(dd.enabled),

@@ -26,6 +26,7 @@ fn command() -> Command {
         energy: EnergyReport {
             input_j: 0.0123,
             output_j: 0.0045,
+            granted_j: 0.0,
         },
         coupling_n_per_m: 12.5,
     }
@@ -58,6 +59,7 @@ fn state() -> State {
         energy: EnergyReport {
             input_j: 0.0067,
             output_j: 0.0012,
+            granted_j: 0.0,
         },
     }
 }

@@ -1,26 +1,29 @@
-//! The energy each end of the teleoperation channel has exchanged with it: the bookkeeping of
-//! the two-port time-domain passivity approach (Ryu, Artigas et al., the time-delay power
-//! network), shared by the master's and the slave's controllers and carried in every
-//! [`crate::Command`] and [`crate::State`].
+//! The energy each end of the teleoperation channel has exchanged with it, and the energy it
+//! has granted the other end: the bookkeeping of the two-port time-domain passivity approach
+//! (Ryu, Artigas et al., the time-delay power network), shared by the master's and the
+//! slave's controllers and carried in every [`crate::Command`] and [`crate::State`].
 //!
 //! The network between the operator's hand and the arm is a two-port: power enters or leaves
-//! it at the master's port (the stylus: the force written against the stylus velocity) and at
-//! the slave's port (the commanded target against the coupling force between target and
-//! arm). Each port adds up, separately, the energy that flowed *into* the channel and the
-//! energy that flowed *out of* it since the engagement began. The channel is passive if at
-//! every instant it has given out no more than it took in; with a delay, each end can only
-//! check that its own output does not exceed the input the other end *reported*, which is an
-//! older, hence smaller, value of a sum that only grows:
+//! it at the master's port (the stylus: the force written against the stylus's motion) and at
+//! the slave's port (the commanded target's motion against the coupling force between target
+//! and arm). Each port adds up, separately, the energy that flowed *into* the channel and the
+//! energy that flowed *out of* it since the engagement began ([`PortEnergy`]).
+//!
+//! Each end also keeps a **pool**, the energy it may spend, and **grants** the other end
+//! energy from it; `granted_j` is the sum of its grants. An end spends only from its pool (its
+//! own earnings and what the other end granted), never below zero, so the energy stored in the
+//! channel is a sum of non-negative terms whatever the delay:
 //!
 //! ```text
-//! E_out_master(t) ≤ E_in_slave(t − T_back)   and   E_out_slave(t) ≤ E_in_master(t − T_fwd)
-//!   ⇒  E_in_master(t) + E_in_slave(t) − E_out_master(t) − E_out_slave(t) ≥ 0
+//! E_in_m + E_in_s − E_out_m − E_out_s
+//!     = pool_m + stored_m + pool_s + (granted_m − received_s) + (granted_s − received_m) ≥ 0
 //! ```
 //!
-//! Each end enforces its inequality with its own passivity controller (damping at the master,
-//! a velocity correction at the slave). The sums are monotonic, so a lost, late or skipped
-//! message only delays the budget the other end sees, never inflates it: the bookkeeping stays
-//! exact whatever the link does, which is what lets a deadband skip messages.
+//! (`stored_m`: the energy held by the master's rendering spring; the grants in flight are
+//! non-negative because a receiver only counts the largest sum it has seen). The grants are
+//! monotonic sums, so a lost, late or skipped message only delays what the other end may
+//! spend, never inflates it: the bookkeeping stays exact whatever the link does, which is
+//! what lets a deadband skip messages.
 
 use crate::codec::{check_f64, DecodeError, EncodeError, Reader, Writer};
 use serde::{Deserialize, Serialize};
@@ -64,30 +67,35 @@ impl PortEnergy {
         self.input_j - self.output_j
     }
 
-    /// What this port may still give out against `peer_input_j` (the input the other end
-    /// reported) and an initial `credit_j`: `peer_input_j + credit_j − output_j`, J.
-    pub fn budget_j(&self, peer_input_j: f64, credit_j: f64) -> f64 {
-        peer_input_j + credit_j - self.output_j
-    }
-
     /// The sums as a message carries them, rounded so that the receiver never sees more
     /// input or less output than there was (input rounded down, output up).
     pub fn report(&self) -> EnergyReport {
+        self.report_with_grant(0.0)
+    }
+
+    /// The sums and `granted_j`, the energy this end has granted the other, as a message
+    /// carries them (the grant rounded down: the receiver never spends more than was granted).
+    pub fn report_with_grant(&self, granted_j: f64) -> EnergyReport {
         EnergyReport {
             input_j: round_f32_down(self.input_j.clamp(0.0, MAX_ENERGY_J)),
             output_j: round_f32_up(self.output_j.clamp(0.0, MAX_ENERGY_J)),
+            granted_j: round_f32_down(granted_j.clamp(0.0, MAX_ENERGY_J)),
         }
     }
 }
 
-/// A port's energy sums on the wire, J (`f32`: 4 bytes each keeps the messages in their
-/// budget; a receiver uses them only as a budget, which rounding down keeps conservative).
+/// A port's energy sums and its grant on the wire, J (`f32`: 4 bytes each keeps the messages
+/// in their budget; a receiver spends only the grant, which rounding down keeps
+/// conservative).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct EnergyReport {
     /// Energy that flowed into the channel at the sender's port, J.
     pub input_j: f32,
     /// Energy that flowed out of the channel at the sender's port, J.
     pub output_j: f32,
+    /// Energy the sender has granted the receiver's port in this engagement, J: what the
+    /// receiver may spend, on top of what it earned itself.
+    pub granted_j: f32,
 }
 
 impl EnergyReport {
@@ -95,6 +103,7 @@ impl EnergyReport {
     pub const ZERO: EnergyReport = EnergyReport {
         input_j: 0.0,
         output_j: 0.0,
+        granted_j: 0.0,
     };
 
     /// The input, widened, J.
@@ -105,6 +114,11 @@ impl EnergyReport {
     /// The output, widened, J.
     pub fn output_j(&self) -> f64 {
         f64::from(self.output_j)
+    }
+
+    /// The grant, widened, J.
+    pub fn granted_j(&self) -> f64 {
+        f64::from(self.granted_j)
     }
 }
 
@@ -126,31 +140,41 @@ fn round_f32_up(x: f64) -> f32 {
     }
 }
 
-/// Writes both sums (2 × f32), checked non-negative and at most [`MAX_ENERGY_J`].
+/// The field names of one message's energy report.
+pub(crate) struct EnergyFields {
+    pub(crate) input: &'static str,
+    pub(crate) output: &'static str,
+    pub(crate) granted: &'static str,
+}
+
+/// Writes both sums and the grant (3 × f32), checked non-negative and at most
+/// [`MAX_ENERGY_J`].
 pub(crate) fn write_energy(
     w: &mut Writer<'_>,
     e: &EnergyReport,
-    input_field: &'static str,
-    output_field: &'static str,
+    names: &EnergyFields,
 ) -> Result<(), EncodeError> {
-    check_f64(input_field, None, e.input_j(), 0.0, MAX_ENERGY_J)?;
-    check_f64(output_field, None, e.output_j(), 0.0, MAX_ENERGY_J)?;
-    w.f32(input_field, e.input_j)?;
-    w.f32(output_field, e.output_j)
+    check_f64(names.input, None, e.input_j(), 0.0, MAX_ENERGY_J)?;
+    check_f64(names.output, None, e.output_j(), 0.0, MAX_ENERGY_J)?;
+    check_f64(names.granted, None, e.granted_j(), 0.0, MAX_ENERGY_J)?;
+    w.f32(names.input, e.input_j)?;
+    w.f32(names.output, e.output_j)?;
+    w.f32(names.granted, e.granted_j)
 }
 
-/// Reads both sums and checks them as [`write_energy`] does.
+/// Reads both sums and the grant and checks them as [`write_energy`] does.
 pub(crate) fn read_energy(
     r: &mut Reader<'_>,
-    input_field: &'static str,
-    output_field: &'static str,
+    names: &EnergyFields,
 ) -> Result<EnergyReport, DecodeError> {
     let e = EnergyReport {
-        input_j: r.f32(input_field, None)?,
-        output_j: r.f32(output_field, None)?,
+        input_j: r.f32(names.input, None)?,
+        output_j: r.f32(names.output, None)?,
+        granted_j: r.f32(names.granted, None)?,
     };
-    check_f64(input_field, None, e.input_j(), 0.0, MAX_ENERGY_J)?;
-    check_f64(output_field, None, e.output_j(), 0.0, MAX_ENERGY_J)?;
+    check_f64(names.input, None, e.input_j(), 0.0, MAX_ENERGY_J)?;
+    check_f64(names.output, None, e.output_j(), 0.0, MAX_ENERGY_J)?;
+    check_f64(names.granted, None, e.granted_j(), 0.0, MAX_ENERGY_J)?;
     Ok(e)
 }
 
@@ -174,7 +198,6 @@ mod tests {
             }
         );
         assert_eq!(e.net_j(), 0.125);
-        assert_eq!(e.budget_j(0.5, 0.01), 0.5 + 0.01 - 0.125);
     }
 
     #[test]
@@ -187,6 +210,8 @@ mod tests {
             .report();
             assert!(r.input_j() <= x && x - r.input_j() <= x * 1.2e-7, "{x}");
             assert!(r.output_j() >= x && r.output_j() - x <= x * 1.2e-7, "{x}");
+            let g = PortEnergy::ZERO.report_with_grant(x);
+            assert!(g.granted_j() <= x && x - g.granted_j() <= x * 1.2e-7, "{x}");
         }
     }
 }

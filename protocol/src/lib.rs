@@ -47,4 +47,4 @@ pub use slave_to_master::{ProbeReply, State, Welcome};
 
 /// The protocol version this build speaks. It is the first field of every payload and the
 /// `v<major>` segment of every key expression; peers of another version are rejected.
-pub const PROTOCOL_VERSION: u16 = 3;
+pub const PROTOCOL_VERSION: u16 = 4;

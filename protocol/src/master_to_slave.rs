@@ -8,7 +8,13 @@ use crate::codec::{
     MessageKind, Reader, WireMessage, Writer, HEADER_MAX_LEN, MAX_ANGLE_RAD, MAX_NAME_LEN,
 };
 use crate::common::{Buttons, ControlMode, Pose, Role, SessionId};
-use crate::energy::{read_energy, write_energy, EnergyReport};
+use crate::energy::{read_energy, write_energy, EnergyFields, EnergyReport};
+
+const ENERGY_FIELDS: EnergyFields = EnergyFields {
+    input: "Command.energy.input_j",
+    output: "Command.energy.output_j",
+    granted: "Command.energy.granted_j",
+};
 use serde::{Deserialize, Serialize};
 
 /// The master's command, sent at the haptic rate (1 kHz) while the link is up.
@@ -16,7 +22,7 @@ use serde::{Deserialize, Serialize};
 /// Wire body: `session` 16 bytes, `seq` varint, `sent_ns` varint, `mode` tag,
 /// `pose.position_m` 3×f64, `pose.orientation_wxyz` 4×f64, `omni_angles_rad` 6×f64,
 /// `buttons.operator_present` bool, `buttons.clutch` bool, `engage_epoch` varint,
-/// `energy.input_j` f32, `energy.output_j` f32, `coupling_n_per_m` f32. At most 162 bytes
+/// `energy.input_j`, `energy.output_j`, `energy.granted_j` f32, `coupling_n_per_m` f32. At most 166 bytes
 /// with this build's 2-byte header.
 ///
 /// Timing rules: `seq` grows by one per command sent; `sent_ns` is the master's
@@ -107,7 +113,7 @@ pub(crate) fn read_role(r: &mut Reader<'_>, field: &'static str) -> Result<Role,
 impl WireMessage for Command {
     const KIND: MessageKind = MessageKind::Command;
     const MAX_ENCODED_LEN: usize =
-        HEADER_MAX_LEN + 16 + 10 + 10 + 1 + 7 * 8 + 6 * 8 + 2 + 5 + 3 * 4;
+        HEADER_MAX_LEN + 16 + 10 + 10 + 1 + 7 * 8 + 6 * 8 + 2 + 5 + 4 * 4;
 
     fn encode_body(&self, w: &mut Writer<'_>) -> Result<(), EncodeError> {
         check_symmetric(
@@ -132,12 +138,7 @@ impl WireMessage for Command {
         )?;
         w.bool("Command.buttons.clutch", self.buttons.clutch)?;
         w.varint("Command.engage_epoch", u64::from(self.engage_epoch))?;
-        write_energy(
-            w,
-            &self.energy,
-            "Command.energy.input_j",
-            "Command.energy.output_j",
-        )?;
+        write_energy(w, &self.energy, &ENERGY_FIELDS)?;
         check_f64(
             "Command.coupling_n_per_m",
             None,
@@ -172,7 +173,7 @@ impl WireMessage for Command {
         let operator_present = r.bool("Command.buttons.operator_present")?;
         let clutch = r.bool("Command.buttons.clutch")?;
         let engage_epoch = r.u32("Command.engage_epoch")?;
-        let energy = read_energy(r, "Command.energy.input_j", "Command.energy.output_j")?;
+        let energy = read_energy(r, &ENERGY_FIELDS)?;
         let coupling_n_per_m = r.f32("Command.coupling_n_per_m", None)?;
         check_f64(
             "Command.coupling_n_per_m",

@@ -11,7 +11,13 @@ use crate::codec::{
 use crate::common::{
     CommandCounters, FaultCode, JointInfo, Pose, Role, SessionId, SessionTag, SlaveMode, Verdict,
 };
-use crate::energy::{read_energy, write_energy, EnergyReport};
+use crate::energy::{read_energy, write_energy, EnergyFields, EnergyReport};
+
+const ENERGY_FIELDS: EnergyFields = EnergyFields {
+    input: "State.energy.input_j",
+    output: "State.energy.output_j",
+    granted: "State.energy.granted_j",
+};
 use crate::master_to_slave::{read_pose, read_role, write_pose};
 use serde::{Deserialize, Serialize};
 
@@ -21,9 +27,9 @@ use serde::{Deserialize, Serialize};
 /// `slave_sent_ns` (varints), `q_rad` 7×f32, `qd_rad_s` 7×f32, `ee_pose.position_m` 3×f64,
 /// `ee_pose.orientation_wxyz` 4×f64, `position_error_m` 3×f32, `tracking_error_m` f32,
 /// `mode` tag, `fault` tag, `counters.stale`, `counters.reordered`, `counters.invalid`,
-/// `counters.foreign` (varints), `energy.input_j` f32, `energy.output_j` f32. At most 220
-/// bytes with this build's 2-byte header; joint and energy values are `f32` to keep it
-/// small.
+/// `counters.foreign` (varints), `energy.input_j`, `energy.output_j`, `energy.granted_j`
+/// f32. At most 224 bytes with this build's 2-byte header; joint and energy values are `f32`
+/// to keep it small.
 ///
 /// Timing rules: `echo_seq`/`echo_sent_ns` copy `seq`/`sent_ns` of the last command the slave
 /// applied (0/0 before the first); `slave_recv_ns` is the slave's monotonic clock when that
@@ -160,7 +166,7 @@ fn check_state_values(
 impl WireMessage for State {
     const KIND: MessageKind = MessageKind::State;
     const MAX_ENCODED_LEN: usize =
-        HEADER_MAX_LEN + 10 + 5 * 10 + 14 * 4 + 7 * 8 + 4 * 4 + 2 + 4 * 5 + 2 * 4;
+        HEADER_MAX_LEN + 10 + 5 * 10 + 14 * 4 + 7 * 8 + 4 * 4 + 2 + 4 * 5 + 3 * 4;
 
     fn encode_body(&self, w: &mut Writer<'_>) -> Result<(), EncodeError> {
         check_state_values(
@@ -194,12 +200,7 @@ impl WireMessage for State {
         )?;
         w.varint("State.counters.invalid", u64::from(self.counters.invalid))?;
         w.varint("State.counters.foreign", u64::from(self.counters.foreign))?;
-        write_energy(
-            w,
-            &self.energy,
-            "State.energy.input_j",
-            "State.energy.output_j",
-        )
+        write_energy(w, &self.energy, &ENERGY_FIELDS)
     }
 
     fn decode_body(r: &mut Reader<'_>) -> Result<Self, DecodeError> {
@@ -227,7 +228,7 @@ impl WireMessage for State {
             invalid: r.u32("State.counters.invalid")?,
             foreign: r.u32("State.counters.foreign")?,
         };
-        let energy = read_energy(r, "State.energy.input_j", "State.energy.output_j")?;
+        let energy = read_energy(r, &ENERGY_FIELDS)?;
         Ok(State {
             session_tag,
             seq,

@@ -55,8 +55,13 @@ fn command() -> impl Strategy<Value = Command> {
 }
 
 fn energy() -> impl Strategy<Value = EnergyReport> {
-    (0.0f32..1.0e3, 0.0f32..1.0e3)
-        .prop_map(|(input_j, output_j)| EnergyReport { input_j, output_j })
+    (0.0f32..1.0e3, 0.0f32..1.0e3, 0.0f32..1.0e3).prop_map(|(input_j, output_j, granted_j)| {
+        EnergyReport {
+            input_j,
+            output_j,
+            granted_j,
+        }
+    })
 }
 
 fn slave_mode() -> impl Strategy<Value = SlaveMode> {

@@ -79,6 +79,7 @@ fn command() -> Command {
         energy: EnergyReport {
             input_j: 0.015625,
             output_j: 0.0078125,
+            granted_j: 0.00390625,
         },
         coupling_n_per_m: 12.5,
     }
@@ -111,6 +112,7 @@ fn state() -> State {
         energy: EnergyReport {
             input_j: 0.03125,
             output_j: 0.001953125,
+            granted_j: 0.0009765625,
         },
     }
 }
@@ -166,34 +168,34 @@ fn busy_welcome() -> Welcome {
 }
 
 #[test]
-fn v3_command() {
-    check("v3_command.hex", &command());
+fn v4_command() {
+    check("v4_command.hex", &command());
 }
 
 #[test]
-fn v3_state() {
-    check("v3_state.hex", &state());
+fn v4_state() {
+    check("v4_state.hex", &state());
 }
 
 #[test]
-fn v3_hello() {
-    check("v3_hello.hex", &hello());
+fn v4_hello() {
+    check("v4_hello.hex", &hello());
 }
 
 #[test]
-fn v3_welcome() {
-    check("v3_welcome.hex", &welcome());
+fn v4_welcome() {
+    check("v4_welcome.hex", &welcome());
 }
 
 #[test]
-fn v3_welcome_busy() {
-    check("v3_welcome_busy.hex", &busy_welcome());
+fn v4_welcome_busy() {
+    check("v4_welcome_busy.hex", &busy_welcome());
 }
 
 #[test]
-fn v3_probe() {
+fn v4_probe() {
     check(
-        "v3_probe.hex",
+        "v4_probe.hex",
         &Probe {
             session: SESSION,
             seq: 7,
@@ -203,9 +205,9 @@ fn v3_probe() {
 }
 
 #[test]
-fn v3_probe_reply() {
+fn v4_probe_reply() {
     check(
-        "v3_probe_reply.hex",
+        "v4_probe_reply.hex",
         &ProbeReply {
             session_tag: TAG,
             seq: 7,
@@ -217,15 +219,15 @@ fn v3_probe_reply() {
 }
 
 #[test]
-fn v3_release() {
-    check("v3_release.hex", &Release { session: SESSION });
+fn v4_release() {
+    check("v4_release.hex", &Release { session: SESSION });
 }
 
 #[test]
-fn v3_command_bytes_by_hand() {
+fn v4_command_bytes_by_hand() {
     // The first bytes spelled out, as PROTOCOL.md documents them.
     let bytes = encode_to_vec(&command()).unwrap();
-    assert_eq!(bytes[0], 0x03, "version 3");
+    assert_eq!(bytes[0], 0x04, "version 4");
     assert_eq!(bytes[1], 0x00, "kind Command");
     assert_eq!(&bytes[2..18], &SESSION.0, "session, 16 bytes as is");
     assert_eq!(&bytes[18..20], &[0xe8, 0x07], "seq 1000 as LEB128");
@@ -237,16 +239,21 @@ fn v3_command_bytes_by_hand() {
     assert_eq!(bytes[24], 0x00, "mode TaskSpace");
     assert_eq!(&bytes[25..33], &0.6f64.to_le_bytes(), "position_m[0]");
     assert_eq!(
-        &bytes[bytes.len() - 12..bytes.len() - 8],
+        &bytes[bytes.len() - 16..bytes.len() - 12],
         &0.015625f32.to_le_bytes(),
         "energy.input_j"
+    );
+    assert_eq!(
+        &bytes[bytes.len() - 8..bytes.len() - 4],
+        &0.00390625f32.to_le_bytes(),
+        "energy.granted_j"
     );
     assert_eq!(
         &bytes[bytes.len() - 4..],
         &12.5f32.to_le_bytes(),
         "coupling_n_per_m, last"
     );
-    assert_eq!(bytes.len(), 2 + 16 + 2 + 4 + 1 + 56 + 48 + 2 + 1 + 12);
+    assert_eq!(bytes.len(), 2 + 16 + 2 + 4 + 1 + 56 + 48 + 2 + 1 + 16);
 }
 
 /// Every message of the older versions, as committed: this peer refuses each by name,
@@ -279,6 +286,23 @@ fn v2_vectors_are_rejected_by_name() {
             "v2_probe.hex",
             "v2_probe_reply.hex",
             "v2_release.hex",
+        ],
+    );
+}
+
+#[test]
+fn v3_vectors_are_rejected_by_name() {
+    older_vectors_are_rejected_by_name(
+        3,
+        &[
+            "v3_command.hex",
+            "v3_state.hex",
+            "v3_hello.hex",
+            "v3_welcome.hex",
+            "v3_welcome_busy.hex",
+            "v3_probe.hex",
+            "v3_probe_reply.hex",
+            "v3_release.hex",
         ],
     );
 }

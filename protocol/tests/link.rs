@@ -376,10 +376,10 @@ async fn wrong_version_peers_are_rejected_by_name() {
                 error:
                     Some(DecodeError::VersionMismatch {
                         ours: PROTOCOL_VERSION,
-                        theirs: 4,
+                        theirs,
                     }),
                 ..
-            }) => {}
+            }) if theirs == u16::from(NEXT_VERSION) => {}
             other => panic!("{other:?}"),
         }
         drop(server);

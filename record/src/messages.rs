@@ -40,6 +40,10 @@ pub struct CommandRecord {
     /// The master port's energy out of the channel, J (0 in older recordings).
     #[serde(default)]
     pub energy_output_j: f64,
+    /// Energy the master has granted the slave's port, J (protocol version 4; 0 in older
+    /// recordings).
+    #[serde(default)]
+    pub energy_granted_j: f64,
     /// Stiffness the slave's port may render against, N/m (0 in older recordings).
     #[serde(default)]
     pub coupling_n_per_m: f64,
@@ -59,6 +63,7 @@ impl From<&Command> for CommandRecord {
             engage_epoch: c.engage_epoch,
             energy_input_j: c.energy.input_j(),
             energy_output_j: c.energy.output_j(),
+            energy_granted_j: c.energy.granted_j(),
             coupling_n_per_m: f64::from(c.coupling_n_per_m),
         }
     }
@@ -97,6 +102,11 @@ impl Recordable for CommandRecord {
                     "energy_output_j",
                     Number,
                     "master port's energy out of the channel, J",
+                ),
+                (
+                    "energy_granted_j",
+                    Number,
+                    "energy the master granted the slave's port, J",
                 ),
                 (
                     "coupling_n_per_m",
@@ -140,6 +150,8 @@ pub struct StateRecord {
     pub energy_input_j: f64,
     /// The slave port's energy out of the channel, J.
     pub energy_output_j: f64,
+    /// Energy the slave has granted the master's port, J (protocol version 4).
+    pub energy_granted_j: f64,
 }
 
 fn mode_name(m: SlaveMode) -> &'static str {
@@ -168,6 +180,7 @@ impl From<&State> for StateRecord {
             mode: mode_name(s.mode),
             energy_input_j: s.energy.input_j(),
             energy_output_j: s.energy.output_j(),
+            energy_granted_j: s.energy.granted_j(),
         }
     }
 }
@@ -214,6 +227,9 @@ pub struct StateRecordOwned {
     /// See [`StateRecord::energy_output_j`] (0 when an older recording lacks it).
     #[serde(default)]
     pub energy_output_j: f64,
+    /// See [`StateRecord::energy_granted_j`] (0 when an older recording lacks it).
+    #[serde(default)]
+    pub energy_granted_j: f64,
 }
 
 fn identity_wxyz() -> [f64; 4] {
@@ -271,6 +287,11 @@ impl Recordable for StateRecord {
                     "energy_output_j",
                     Number,
                     "slave port's energy out of the channel, J",
+                ),
+                (
+                    "energy_granted_j",
+                    Number,
+                    "energy the slave granted the master's port, J",
                 ),
             ],
         )
@@ -607,6 +628,7 @@ mod tests {
             energy: teleop_protocol::EnergyReport {
                 input_j: 0.5,
                 output_j: 0.25,
+                granted_j: 0.0,
             },
             coupling_n_per_m: 120.0,
             ..Command::default()
@@ -620,6 +642,7 @@ mod tests {
             energy: teleop_protocol::EnergyReport {
                 input_j: 0.125,
                 output_j: 2.0,
+                granted_j: 0.0,
             },
             ..State::default()
         };

@@ -403,6 +403,8 @@ impl RawConfig {
 
         let p = &self.passivity;
         non_negative("passivity.credit_j", p.credit_j)?;
+        non_negative("passivity.reserve_j", p.reserve_j)?;
+        non_negative("passivity.pool_time_constant_s", p.pool_time_constant_s)?;
         non_negative("passivity.drift_gain_per_s", p.drift_gain_per_s)?;
         non_negative("passivity.max_drift_speed_m_s", p.max_drift_speed_m_s)?;
         self.deadband

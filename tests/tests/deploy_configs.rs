@@ -529,7 +529,7 @@ fn probe_keys() -> Vec<String> {
             format!("{}/alive/master/**", k.prefix()),
             format!("{}/bench/raw_ping", k.prefix()),
         ]);
-        let v1 = k.cmd().replacen("teleop/v3/", "teleop/v1/", 1);
+        let v1 = k.cmd().replacen("teleop/v4/", "teleop/v1/", 1);
         assert_ne!(v1, k.cmd(), "the probe keys assume protocol v2");
         keys.push(v1);
     }
@@ -537,7 +537,7 @@ fn probe_keys() -> Vec<String> {
         [
             "**",
             "teleop/**",
-            "teleop/v3/baxter/*/*",
+            "teleop/v4/baxter/*/*",
             "@/**",
             "@/a1b2c3d4/router/**",
         ]
@@ -548,7 +548,7 @@ fn probe_keys() -> Vec<String> {
 
 /// The robot whose keys a file's rules cover, and whether `key` is one of them.
 fn robot_of(key: &str) -> Option<&str> {
-    key.strip_prefix("teleop/v3/")?.split('/').next()
+    key.strip_prefix("teleop/v4/")?.split('/').next()
 }
 
 /// Who is at the other end of the links the file's access control filters, by common name.

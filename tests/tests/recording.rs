@@ -473,7 +473,7 @@ fn issue_17_the_programs_recordings_carry_the_arm_in_foxgloves_schemas() {
         "floor and table"
     );
 
-    // The energy sums of protocol v3 are recorded (the two-port bookkeeping runs in every
+    // The energy sums of protocol v4 are recorded (the two-port bookkeeping runs in every
     // session: the master port's input grows once the operator moves).
     let commands: Vec<(u64, CommandRecord)> = m.topic(TOPIC_COMMAND).unwrap();
     assert!(commands.iter().any(|(_, c)| c.energy_input_j > 0.0));

@@ -9,7 +9,7 @@
 //!   out what the master adds on top (ramp-in, fade, damping, the motion made during the round
 //!   trip), so it is the spring part of the force, not the force written to the stylus. The
 //!   master's own recording holds the force written (`/teleop/force`).
-//! - **Passivity energy**: each message carries its port's energy sums (protocol version 3,
+//! - **Passivity energy**: each message carries its port's energy sums (protocol version 4,
 //!   the two-port bookkeeping): the view plots the master's from the latest command, the
 //!   slave's from the latest state, and the channel's as the sum of their nets. The two
 //!   reports are of different instants (each a one-way delay old), so on a long link that
@@ -464,12 +464,14 @@ mod tests {
         c.energy = teleop_protocol::EnergyReport {
             input_j: 0.5,
             output_j: 0.125,
+            granted_j: 0.0,
         };
         m.on_command(10, &c);
         let mut s = state(1, &c, 0, 0);
         s.energy = teleop_protocol::EnergyReport {
             input_j: 0.25,
             output_j: 0.5,
+            granted_j: 0.0,
         };
         m.on_state(20, &s);
         let u = m.update().unwrap();

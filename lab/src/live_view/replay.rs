@@ -69,17 +69,18 @@ fn command_of(c: &CommandRecord) -> Command {
             clutch: c.clutch,
         },
         engage_epoch: c.engage_epoch,
-        energy: energy(c.energy_input_j, c.energy_output_j),
+        energy: energy(c.energy_input_j, c.energy_output_j, c.energy_granted_j),
         coupling_n_per_m: c.coupling_n_per_m as f32,
         ..Command::default()
     }
 }
 
 /// The wire's sums (f32, as sent) from the recorded ones (widened from them, so exact).
-fn energy(input_j: f64, output_j: f64) -> EnergyReport {
+fn energy(input_j: f64, output_j: f64, granted_j: f64) -> EnergyReport {
     EnergyReport {
         input_j: input_j as f32,
         output_j: output_j as f32,
+        granted_j: granted_j as f32,
     }
 }
 
@@ -109,7 +110,7 @@ fn state_of(r: &StateRecordOwned) -> anyhow::Result<State> {
         },
         mode,
         fault: FaultCode::None,
-        energy: energy(r.energy_input_j, r.energy_output_j),
+        energy: energy(r.energy_input_j, r.energy_output_j, r.energy_granted_j),
         ..State::default()
     };
     s.set_position_error_m(r.position_error_m);
@@ -199,6 +200,7 @@ mod tests {
                 energy: EnergyReport {
                     input_j: 0.5,
                     output_j: 0.125,
+                    granted_j: 0.0,
                 },
                 coupling_n_per_m: 80.0,
                 ..Command::default()
@@ -216,6 +218,7 @@ mod tests {
                 energy: EnergyReport {
                     input_j: 0.25,
                     output_j: 0.5,
+                    granted_j: 0.0,
                 },
                 ..State::default()
             };

@@ -311,6 +311,25 @@ impl ControlConfig {
             "must be in [0, max_stored_energy_j]",
         )?;
         check(
+            "force.passivity.harvest_damping_n_s_per_m",
+            f.passivity.harvest_damping_n_s_per_m,
+            f.passivity.harvest_damping_n_s_per_m >= 0.0
+                && f.passivity.harvest_damping_n_s_per_m <= f.passivity.max_damping_n_s_per_m,
+            "must be in [0, max_damping_n_s_per_m]",
+        )?;
+        check(
+            "force.passivity.reserve_j",
+            f.passivity.reserve_j,
+            f.passivity.reserve_j >= 0.0,
+            "must not be negative",
+        )?;
+        check(
+            "force.passivity.pool_time_constant_s",
+            f.passivity.pool_time_constant_s,
+            f.passivity.pool_time_constant_s >= 0.0,
+            "must not be negative",
+        )?;
+        check(
             "force.damping.velocity_cutoff_hz",
             d.velocity_cutoff_hz,
             d.velocity_cutoff_hz > 0.0,

@@ -37,7 +37,7 @@ pub use events::{ControlEvent, ControlEvents};
 pub use history::HISTORY_LEN;
 pub use passivity::{PassivityConfig, PassivityObserver, PassivityScheme, PassivityStep};
 pub use render::DampingSchedule;
-pub use two_port::{MasterPort, TwoPortStep};
+pub use two_port::{MasterPort, PortSettings, TwoPortStep};
 
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use teleop_kinematics::dh::DhChain;
@@ -436,7 +436,7 @@ impl Controller {
         self.link_fade &= out.gain > 0.0;
         let port = *self.renderer.port();
         let command = command.map(|c| Command {
-            energy: port.energy().report(),
+            energy: port.energy().report_with_grant(port.granted_j()),
             coupling_n_per_m: out.coupling_n_per_m as f32,
             ..c
         });

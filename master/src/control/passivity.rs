@@ -99,6 +99,18 @@ pub struct PassivityConfig {
     /// The port stays passive with this much initial storage: the master can never give out
     /// more than the credit plus what it absorbed.
     pub initial_energy_j: f64,
+    /// Two-port scheme: damping the master's port adds against the stylus's motion, N·s/m
+    /// (default 1.5). What it dissipates fills the port's pool, the energy the channel
+    /// starts from: it is granted to the slave to move the arm before the arm's motion
+    /// earns any.
+    pub harvest_damping_n_s_per_m: f64,
+    /// Two-port scheme: energy the master's port keeps in its pool before granting what it
+    /// earned to the slave, J (default 0.002).
+    pub reserve_j: f64,
+    /// Two-port scheme: time constant of the pool's leak, s (default 0.5; 0: none). Energy
+    /// the pool holds unspent is let go at this rate, so that what the channel once stored
+    /// cannot keep an oscillation going.
+    pub pool_time_constant_s: f64,
 }
 
 /// Default ceiling of the injected damping, N·s/m.
@@ -112,6 +124,9 @@ impl Default for PassivityConfig {
             max_damping_n_s_per_m: DEFAULT_MAX_INJECTED_DAMPING_N_S_PER_M,
             max_stored_energy_j: 0.01,
             initial_energy_j: 1e-4,
+            harvest_damping_n_s_per_m: 1.5,
+            reserve_j: 0.002,
+            pool_time_constant_s: 0.5,
         }
     }
 }
@@ -263,6 +278,7 @@ mod tests {
             max_damping_n_s_per_m,
             max_stored_energy_j: f64::INFINITY,
             initial_energy_j: 0.0,
+            ..PassivityConfig::default()
         })
     }
 

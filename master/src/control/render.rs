@@ -13,7 +13,7 @@ use super::config::{DampingConfig, DesiredVariant, ForceConfig, ECHOED_RESUME_FR
 use super::events::{ControlEvent, ControlEvents};
 use super::history::TargetHistory;
 use super::passivity::{PassivityObserver, PassivityScheme, PassivityStep};
-use super::two_port::MasterPort;
+use super::two_port::{MasterPort, PortSettings};
 
 /// Damping chosen for a round trip.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -236,7 +236,7 @@ impl ForceRenderer {
         // The force written last tick acted during the motion just measured.
         self.port.account(&(raw_velocity_m_s * dt_s));
         if let (true, Some(state)) = (input.usable, input.state) {
-            self.port.observe_peer_input(state.energy.input_j());
+            self.port.observe_peer_input(state.energy.granted_j());
             let error = Vector3::from(state.position_error_m_f64());
             let slave_force = match self.variant_now(events) {
                 DesiredVariant::Echoed => error * self.cfg.k_f_n_per_m,
@@ -289,18 +289,21 @@ impl ForceRenderer {
             }
             PassivityScheme::TwoPort => {
                 let cfg = self.observer.config();
-                let ceiling =
-                    (cfg.max_damping_n_s_per_m - damping.damping_n_s_per_m * self.gain).max(0.0);
                 let step = self.port.step(
                     &force,
                     &raw_velocity_m_s,
                     dt_s,
-                    cfg.initial_energy_j,
-                    ceiling,
+                    &PortSettings {
+                        stiffness_n_per_m: k_dev,
+                        harvest_n_s_per_m: cfg.harvest_damping_n_s_per_m * self.gain,
+                        reserve_j: cfg.reserve_j,
+                        pool_time_constant_s: cfg.pool_time_constant_s,
+                        max_force_n: input.max_force_n,
+                    },
                 );
                 PassivityStep {
                     force_n: step.force_n,
-                    energy_j: self.port.energy().net_j(),
+                    energy_j: self.port.pool_j(),
                     damping_n_s_per_m: step.damping_n_s_per_m,
                     active: step.active,
                 }

@@ -23,6 +23,7 @@ fn command() -> Command {
         energy: crate::EnergyReport {
             input_j: 0.5,
             output_j: 0.25,
+            granted_j: 0.0,
         },
         coupling_n_per_m: 20.0,
     }
@@ -52,6 +53,7 @@ fn state() -> State {
         energy: crate::EnergyReport {
             input_j: 0.125,
             output_j: 0.0625,
+            granted_j: 0.0,
         },
     }
 }
@@ -93,18 +95,18 @@ fn empty_input_is_truncated_version() {
 
 #[test]
 fn other_version_is_rejected_before_the_body() {
-    // Version 4 followed by garbage: the body is never read.
-    let err = decode::<Command>(&[4, 0xff, 0xff]).unwrap_err();
+    // Version 5 followed by garbage: the body is never read.
+    let err = decode::<Command>(&[5, 0xff, 0xff]).unwrap_err();
     assert_eq!(
         err,
         DecodeError::VersionMismatch {
             ours: PROTOCOL_VERSION,
-            theirs: 4
+            theirs: 5
         }
     );
     let text = err.to_string();
     assert!(
-        text.contains("ours is 3") && text.contains("peer's is 4"),
+        text.contains("ours is 4") && text.contains("peer's is 5"),
         "{text}"
     );
     // A multi-byte version varint (300 = 0xac 0x02).
@@ -217,8 +219,8 @@ fn unknown_enum_tags_are_named() {
 
     let bytes = enc(&state());
     let n = bytes.len();
-    // The tail is mode, fault, four one-byte counters, then the energy (2 × f32).
-    let n = n - 8;
+    // The tail is mode, fault, four one-byte counters, then the energy (3 × f32).
+    let n = n - 12;
     let mut b = bytes.clone();
     b[n - 6] = 4;
     assert_eq!(
@@ -263,8 +265,8 @@ fn bad_bool_is_named() {
     let mut bytes = enc(&command());
     let n = bytes.len();
     // The tail is operator_present, clutch, engage_epoch (1 byte), then energy and coupling
-    // (3 × f32).
-    bytes[n - 12 - 3] = 2;
+    // (4 × f32).
+    bytes[n - 16 - 3] = 2;
     assert_eq!(
         decode::<Command>(&bytes),
         Err(DecodeError::BadBool {
@@ -318,7 +320,7 @@ fn non_canonical_and_overlong_varints_are_rejected() {
 fn integers_too_large_for_their_field_are_named() {
     // engage_epoch is a u32: write 2^32 in its place.
     let mut bytes = enc(&command());
-    let tail = bytes.split_off(bytes.len() - 12);
+    let tail = bytes.split_off(bytes.len() - 16);
     bytes.pop();
     bytes.extend_from_slice(&[0x80, 0x80, 0x80, 0x80, 0x10]);
     bytes.extend_from_slice(&tail);
@@ -550,9 +552,10 @@ fn small_buffers_are_an_error_not_a_panic() {
     assert_eq!(encode(&c, &mut buf).unwrap(), &full[..]);
 }
 
-// The buffer bounds themselves fit the 224-byte budget (checked at compile time): one small
-// datagram each, whatever the values.
-const _: () = assert!(Command::MAX_ENCODED_LEN <= 224 && State::MAX_ENCODED_LEN <= 224);
+// The buffer bounds themselves (with the longest header a version may have) fit a 232-byte
+// budget (checked at compile time): one small datagram each, whatever the values, and within
+// the publisher's 256-byte stack buffer.
+const _: () = assert!(Command::MAX_ENCODED_LEN <= 232 && State::MAX_ENCODED_LEN <= 232);
 
 #[test]
 fn worst_case_sizes_fit_the_budget() {
@@ -561,7 +564,7 @@ fn worst_case_sizes_fit_the_budget() {
     c.sent_ns = u64::MAX;
     c.engage_epoch = u32::MAX;
     let n = enc(&c).len();
-    assert!(n <= 162, "Command worst case {n} bytes");
+    assert!(n <= 166, "Command worst case {n} bytes");
     assert!(n <= Command::MAX_ENCODED_LEN);
     let mut s = state();
     s.seq = u64::MAX;
@@ -578,7 +581,7 @@ fn worst_case_sizes_fit_the_budget() {
     };
     s.session_tag = SessionTag(u64::MAX);
     let n = enc(&s).len();
-    assert!(n <= 220, "State worst case {n} bytes");
+    assert!(n <= 224, "State worst case {n} bytes");
     assert!(n <= State::MAX_ENCODED_LEN);
     let mut w = welcome();
     w.robot = "r".repeat(MAX_NAME_LEN);
@@ -634,8 +637,8 @@ fn energy_sums_must_be_finite_and_non_negative_on_both_sides() {
     // A peer that writes a negative output anyway is refused by name on decode.
     let mut s = state();
     let mut bytes = enc(&s);
-    let at = bytes.len() - 4;
-    bytes[at..].copy_from_slice(&(-0.5f32).to_le_bytes());
+    let at = bytes.len() - 8;
+    bytes[at..at + 4].copy_from_slice(&(-0.5f32).to_le_bytes());
     assert!(matches!(
         decode::<State>(&bytes),
         Err(DecodeError::Invalid(ValueError::OutOfRange {
@@ -643,6 +646,26 @@ fn energy_sums_must_be_finite_and_non_negative_on_both_sides() {
             ..
         }))
     ));
+    // And a negative grant, the last field.
+    let mut bytes = enc(&s);
+    let at = bytes.len() - 4;
+    bytes[at..].copy_from_slice(&(-0.5f32).to_le_bytes());
+    assert!(matches!(
+        decode::<State>(&bytes),
+        Err(DecodeError::Invalid(ValueError::OutOfRange {
+            field: "State.energy.granted_j",
+            ..
+        }))
+    ));
     s.energy.output_j = 1.0e7;
     assert!(encode_to_vec(&s).is_err(), "above MAX_ENERGY_J");
+    let mut c = command();
+    c.energy.granted_j = f32::INFINITY;
+    assert!(matches!(
+        encode_to_vec(&c),
+        Err(EncodeError::Invalid(ValueError::NonFinite {
+            field: "Command.energy.granted_j",
+            ..
+        }))
+    ));
 }

@@ -470,7 +470,7 @@ mod tests {
         match judge(&keys, &v1) {
             HandshakeEvent::Rejected {
                 verdict: Verdict::VersionMismatch,
-                error: Some(DecodeError::VersionMismatch { ours: 3, theirs: 1 }),
+                error: Some(DecodeError::VersionMismatch { ours: 4, theirs: 1 }),
                 ..
             } => {}
             other => panic!("{other:?}"),

@@ -473,14 +473,16 @@ impl Controller {
                         commanded_m: commanded.translation.vector,
                         arm_m,
                         coupling_n_per_m: f64::from(cmd.coupling_n_per_m),
-                        master_input_j: cmd.energy.input_j(),
+                        master_granted_j: cmd.energy.granted_j(),
                     },
                     dt_s,
                     true,
                 );
                 let target =
                     Isometry3::from_parts(Translation3::from(passive_m), commanded.rotation);
-                desired_position = Some(target.translation.vector);
+                // The error is reported against the command, not the passive target: the
+                // master renders the arm where it is, whatever the port held back.
+                desired_position = Some(commanded.translation.vector);
                 let gain_per_s = self.config.clik.gain_position_per_s;
                 let lead = match &self.config.feedforward {
                     Some(ff) => self.feedforward.lead_while_fresh(
@@ -527,7 +529,7 @@ impl Controller {
                         commanded_m: mapped_m,
                         arm_m,
                         coupling_n_per_m: f64::from(cmd.coupling_n_per_m),
-                        master_input_j: cmd.energy.input_j(),
+                        master_granted_j: cmd.energy.granted_j(),
                     },
                     dt_s,
                     false,
@@ -625,7 +627,7 @@ impl Controller {
             s.echo_sent_ns = c.command.sent_ns;
             s.slave_recv_ns = c.recv_ns;
         }
-        s.energy = self.port.energy().report();
+        s.energy = self.port.report();
         if let Some(a) = arm {
             s.q_rad = a.q_rad.map(|v| v as f32);
             s.qd_rad_s = a.qd_rad_s.map(|v| v as f32);

@@ -36,20 +36,27 @@
 //! of floating-point operations and allocates nothing.
 
 use nalgebra::Vector3;
-use teleop_protocol::PortEnergy;
+use teleop_protocol::{EnergyReport, PortEnergy};
 
 /// Settings of the slave's passivity controller (the `[passivity]` table of the slave's
 /// file).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PassivityConfig {
-    /// Hold the target back when the coupling force would give out more than the master put
-    /// in (default false: the two-port scheme is experimental until the delay sweep shows it
-    /// passive). When false the port's energy is still accounted and reported.
+    /// Hold the target back when moving it would give out more than the pool holds (default
+    /// false: the two-port scheme is experimental until the delay sweep shows it passive).
+    /// When false the port's energy is still accounted and reported.
     pub enabled: bool,
-    /// Energy this port may give out before the master has reported any, J (default 1e-4:
-    /// the first millimetres of an engagement, before the master's first report arrives).
+    /// Energy the pool starts each engagement with, J (default 0: the channel starts empty,
+    /// and the master's grants fill it).
     pub credit_j: f64,
+    /// Energy this port keeps in its pool before granting what it earned to the master, J
+    /// (default 0.002).
+    pub reserve_j: f64,
+    /// Time constant of the pool's leak, s (default 0.5; 0: none). Energy the pool holds
+    /// unspent is let go at this rate, so that what the channel once stored cannot keep an
+    /// oscillation going.
+    pub pool_time_constant_s: f64,
     /// Rate at which a drift is worked off when the energy allows, 1/s (default 2).
     pub drift_gain_per_s: f64,
     /// Fastest the compensation moves the target toward the command, m/s (default 0.05).
@@ -60,7 +67,9 @@ impl Default for PassivityConfig {
     fn default() -> Self {
         PassivityConfig {
             enabled: false,
-            credit_j: 1e-4,
+            credit_j: 0.0,
+            reserve_j: 0.002,
+            pool_time_constant_s: 0.5,
             drift_gain_per_s: 2.0,
             max_drift_speed_m_s: 0.05,
         }
@@ -76,38 +85,61 @@ pub struct PortInput {
     pub arm_m: Vector3<f64>,
     /// The master's coupling stiffness at this side, N/m (`Command.coupling_n_per_m`).
     pub coupling_n_per_m: f64,
-    /// The master's reported input, J (`Command.energy.input_j`).
-    pub master_input_j: f64,
+    /// What the master has granted this port in this engagement, J
+    /// (`Command.energy.granted_j`).
+    pub master_granted_j: f64,
 }
 
-/// The slave's port: the passive target, its drift from the command and the energy sums of
-/// the current engagement.
+/// The slave's port: the passive target, its drift from the command, the pool and the
+/// grants, and the energy sums of the current engagement.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct SlavePort {
     energy: PortEnergy,
+    /// Energy this port may spend on moving the target, J.
+    pool_j: f64,
+    /// Part of the pool this port earned itself and has not granted, J.
+    unshared_j: f64,
+    /// Energy granted to the master in this engagement, J.
+    granted_j: f64,
+    /// Largest grant the master reported in this engagement, J.
+    peer_granted_j: f64,
     /// The target the arm tracks (the command, held back by the controller), m.
     target_m: Option<Vector3<f64>>,
     /// The commanded position at the last step, m.
     last_commanded_m: Vector3<f64>,
-    /// The arm's position at the last step, m.
-    last_arm_m: Vector3<f64>,
-    /// The coupling force held since the last step, N.
-    last_force_n: Vector3<f64>,
     /// Steps in which the controller cut the target's motion.
     active_steps: u64,
 }
 
 impl SlavePort {
-    /// Forgets the target and the sums (a new engagement).
+    /// Forgets the target, the pool, the grants and the sums (a new engagement).
     pub fn reset(&mut self) {
         self.energy = PortEnergy::ZERO;
+        self.pool_j = 0.0;
+        self.unshared_j = 0.0;
+        self.granted_j = 0.0;
+        self.peer_granted_j = 0.0;
         self.target_m = None;
-        self.last_force_n = Vector3::zeros();
     }
 
     /// The sums of this engagement.
     pub fn energy(&self) -> PortEnergy {
         self.energy
+    }
+
+    /// The pool, J.
+    pub fn pool_j(&self) -> f64 {
+        self.pool_j
+    }
+
+    /// Energy granted to the master in this engagement, J.
+    pub fn granted_j(&self) -> f64 {
+        self.granted_j
+    }
+
+    /// The sums and the grant as a state carries them.
+    pub fn report(&self) -> EnergyReport {
+        self.energy.report_with_grant(self.granted_j)
     }
 
     /// `commanded − target`, m (zero before the first step of an engagement).
@@ -123,7 +155,7 @@ impl SlavePort {
 
     /// One step over `dt_s`; returns the target to track. `apply = false` (joint space,
     /// where the target is the mapped angles, or the controller disabled) accounts the
-    /// arm's motion against the command and returns the command unchanged.
+    /// target's motion and returns the command unchanged.
     pub fn step(
         &mut self,
         cfg: &PassivityConfig,
@@ -135,72 +167,73 @@ impl SlavePort {
             commanded_m,
             arm_m,
             coupling_n_per_m,
-            master_input_j,
+            master_granted_j,
         } = *input;
+        if master_granted_j.is_finite() && master_granted_j > self.peer_granted_j {
+            self.pool_j += master_granted_j - self.peer_granted_j;
+            self.peer_granted_j = master_granted_j;
+        }
         let Some(target) = self.target_m else {
             self.target_m = Some(commanded_m);
             self.last_commanded_m = commanded_m;
-            self.last_arm_m = arm_m;
-            self.last_force_n = Vector3::zeros();
+            self.pool_j += cfg.credit_j.max(0.0);
             return commanded_m;
         };
-        // 1. What the force held over the last tick gave the arm (or took from it).
-        let moved_m = arm_m - self.last_arm_m;
-        self.energy.account(-self.last_force_n.dot(&moved_m));
         let kappa = if coupling_n_per_m.is_finite() {
             coupling_n_per_m.max(0.0)
         } else {
             0.0
         };
         let apply = apply && cfg.enabled;
-        // 2. The proposed target.
-        let mut next = if apply {
+        let wanted = if apply {
             target + (commanded_m - self.last_commanded_m) + self.compensation(cfg, target, dt_s)
         } else {
             commanded_m
         };
-        // 3. Its force over the coming tick, at the arm's current velocity.
-        let mut force = (next - arm_m) * kappa;
-        if apply {
-            // A deficit (a tick that gave out more than predicted) is repaid: a negative
-            // budget turns the force against the arm's motion until the sums balance.
-            let allowed_j = self.energy.budget_j(master_input_j.max(0.0), cfg.credit_j);
-            let out_j = force.dot(&moved_m);
-            let moved_sq = moved_m.norm_squared();
-            let mut cut = false;
-            if out_j > allowed_j && moved_sq > 0.0 && kappa > 0.0 {
-                // At most the whole component along the motion: a damper, never a push
-                // against the arm (which a servo would turn into an oscillation).
-                let beta = ((out_j - allowed_j) / moved_sq).min(out_j.max(0.0) / moved_sq);
-                force -= moved_m * beta;
-                next -= moved_m * (beta / kappa);
-                cut = beta > 0.0;
-            }
-            if allowed_j <= 0.0 && kappa > 0.0 {
-                // Nothing left to give: the target may not stretch the spring further, or
-                // an arm at rest (whose motion predicts nothing) would be pulled out for
-                // free. The stretching part of this tick's step is cut.
-                let e = target - arm_m;
-                let e_sq = e.norm_squared();
-                let stretch = e.dot(&(next - target));
-                if e_sq > 0.0 && stretch > 0.0 {
-                    next -= e * (stretch / e_sq);
-                    cut = true;
-                } else if e_sq == 0.0 && next != target {
-                    // No spring yet: any step would stretch it.
-                    next = target;
-                    cut = true;
-                }
-                force = (next - arm_m) * kappa;
-            }
-            if cut {
-                self.active_steps += 1;
-            }
+        // Moving the target by `λ d` against the spring to the arm, `F = κ (x_d − x_arm)`,
+        // gives out `κ (λ e·d + λ² |d|² / 2)` (e = target − arm): quadratic in λ.
+        let e = target - arm_m;
+        let d = wanted - target;
+        let a = 0.5 * kappa * d.norm_squared();
+        let b = kappa * e.dot(&d);
+        let cost = |l: f64| l * (b + a * l);
+        let mut lambda = 1.0;
+        if apply && cost(1.0) > self.pool_j {
+            // The largest λ in [0, 1] with cost(λ) ≤ pool (cost(0) = 0 ≤ pool ≥ 0).
+            let p = self.pool_j.max(0.0);
+            let disc = b * b + 4.0 * a * p;
+            lambda = if a > 0.0 {
+                ((-b + disc.max(0.0).sqrt()) / (2.0 * a)).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            self.active_steps += 1;
+        }
+        let next = target + d * lambda;
+        let spent = cost(lambda);
+        self.energy.account(-spent);
+        self.pool_j -= spent;
+        if spent < 0.0 {
+            self.unshared_j -= spent;
+        } else {
+            self.unshared_j = (self.unshared_j - spent).max(0.0);
+        }
+        let grant = self
+            .unshared_j
+            .min(self.pool_j - cfg.reserve_j.max(0.0))
+            .max(0.0);
+        self.pool_j -= grant;
+        self.unshared_j -= grant;
+        self.granted_j += grant;
+        // The pool leaks, as the master's does: energy not spent within about
+        // `pool_time_constant_s` is let go, so that it cannot feed an oscillation long after.
+        let tau = cfg.pool_time_constant_s;
+        if tau > 0.0 && tau.is_finite() && self.pool_j > 0.0 && dt_s.is_finite() && dt_s > 0.0 {
+            self.pool_j *= (-dt_s / tau).exp();
+            self.unshared_j = self.unshared_j.min(self.pool_j);
         }
         self.target_m = Some(next);
         self.last_commanded_m = commanded_m;
-        self.last_arm_m = arm_m;
-        self.last_force_n = force;
         next
     }
 
@@ -231,12 +264,12 @@ mod tests {
         }
     }
 
-    fn inp(commanded_m: Vector3<f64>, arm_m: Vector3<f64>, k: f64, e: f64) -> PortInput {
+    fn inp(commanded_m: Vector3<f64>, arm_m: Vector3<f64>, k: f64, granted: f64) -> PortInput {
         PortInput {
             commanded_m,
             arm_m,
             coupling_n_per_m: k,
-            master_input_j: e,
+            master_granted_j: granted,
         }
     }
 
@@ -256,78 +289,78 @@ mod tests {
     }
 
     #[test]
-    fn the_held_force_is_accounted_against_the_arms_measured_motion() {
+    fn moving_the_target_against_the_spring_is_accounted_exactly() {
         let cfg = on();
         let mut p = started(0.0);
-        // Target 1 cm ahead of the arm: 100 N/m · 0.01 m = 1 N held over the next tick.
-        p.step(&cfg, &inp(x(0.01), x(0.0), 100.0, 1.0), DT, true);
-        assert_eq!(p.energy(), PortEnergy::ZERO);
-        // The arm moved 4 mm along it: 4 mJ out of the channel. Then 1 mm back against the
-        // 0.6 N now held (the table pushes it back): 0.6 mJ in.
-        p.step(&cfg, &inp(x(0.01), x(0.004), 100.0, 1.0), DT, true);
+        // Granted 10 mJ; the target moves 1 cm from the arm: κ |d|² / 2 = 5 mJ out.
+        let t = p.step(&cfg, &inp(x(0.01), x(0.0), 100.0, 0.01), DT, true);
+        assert_eq!(t, x(0.01));
         assert!(
-            (p.energy().output_j - 4e-3).abs() < 1e-15,
+            (p.energy().output_j - 5e-3).abs() < 1e-15,
             "{:?}",
             p.energy()
         );
-        p.step(&cfg, &inp(x(0.01), x(0.003), 100.0, 1.0), DT, true);
+        // The arm reached 4 mm; the target comes back 2 mm toward it, relaxing the spring
+        // from 6 mm to 4 mm: κ (4² − 6²) mm² / 2 = −1 mJ, energy into the channel.
+        p.step(&cfg, &inp(x(0.008), x(0.004), 100.0, 0.01), DT, true);
         assert!(
-            (p.energy().input_j - 6e-4).abs() < 1e-15,
+            (p.energy().input_j - 1e-3).abs() < 1e-15,
             "{:?}",
             p.energy()
         );
+        // The pool: 10 mJ granted − 5 + 1, less what it granted back beyond the reserve.
+        assert!((p.pool_j() + p.granted_j() - 6e-3).abs() < 1e-15);
     }
 
     #[test]
-    fn without_the_masters_input_the_arm_gets_no_more_than_the_credit() {
+    fn without_the_masters_grant_the_target_never_leaves_the_arm() {
         let cfg = on();
         let mut p = started(0.0);
         let (mut arm, mut target) = (0.0, 0.0);
         for k in 1..=500 {
-            // The command runs away at 5 cm/s; the servo chases the passive target.
+            // The command runs away at 5 cm/s; nothing was granted.
             arm = servo(arm, target, 0.3);
             target = p
                 .step(&cfg, &inp(x(1e-4 * k as f64), x(arm), 100.0, 0.0), DT, true)
                 .x;
         }
-        // The credit, and what the prediction missed on top of it: measured 0.16 µJ over;
-        // the bound is 1 µJ (without the stretch cut, 300 µJ leak out).
-        assert!(
-            p.energy().output_j <= cfg.credit_j + 1e-6,
-            "{:?}",
-            p.energy()
-        );
-        assert!(arm < 0.01, "the arm went {arm} m on 0.1 mJ");
-        assert!((p.drift_m().x - (0.05 - target)).abs() < 1e-12);
+        assert_eq!(p.energy().output_j, 0.0, "{:?}", p.energy());
+        assert_eq!(arm, 0.0);
+        assert!((p.drift_m().x - 0.05).abs() < 1e-12);
         assert!(p.active_steps() > 400);
     }
 
     #[test]
-    fn the_output_follows_the_reported_input_and_the_arm_tracks_what_is_paid() {
-        let cfg = on();
+    fn the_output_follows_the_grants_and_the_arm_tracks_what_is_paid() {
+        let cfg = PassivityConfig {
+            reserve_j: f64::INFINITY,
+            ..on()
+        };
         let mut p = started(0.0);
         let (mut arm, mut target) = (0.0, 0.0);
-        let mut input = 0.0;
+        let mut granted = 0.0;
         for k in 1..=1000 {
-            // The operator pays 2 µJ a tick: the arm follows a 5 cm/s command as far as that
-            // buys, never giving out more than was put in plus the credit.
-            input += 2e-6;
+            // The master grants 2 µJ a tick: the arm follows a 5 cm/s command as far as
+            // that buys, never given more than was granted.
+            granted += 2e-6;
             arm = servo(arm, target, 0.3);
             target = p
                 .step(
                     &cfg,
-                    &inp(x(1e-4 * k as f64), x(arm), 100.0, input),
+                    &inp(x(1e-4 * k as f64), x(arm), 100.0, granted),
                     DT,
                     true,
                 )
                 .x;
             assert!(
-                p.energy().output_j <= input + cfg.credit_j + 1e-6,
-                "step {k}: {:?} against {input}",
+                -p.energy().net_j() <= granted + 1e-15,
+                "step {k}: {:?} against {granted}",
                 p.energy()
             );
+            assert!(p.pool_j() >= -1e-15, "{}", p.pool_j());
         }
-        assert!(p.energy().output_j > 0.9 * input, "{:?}", p.energy());
+        assert!(-p.energy().net_j() > 0.9 * granted, "{:?}", p.energy());
+        assert!(arm > 0.01, "{arm}");
     }
 
     #[test]
@@ -342,7 +375,7 @@ mod tests {
                 .x;
         }
         assert!(p.drift_m().x > 0.04, "{:?}", p.drift_m());
-        // The master reports plenty: the target re-joins the command at the speed limit
+        // The master grants plenty: the target re-joins the command at the speed limit
         // (5 cm/s) down to 2.5 cm, then at 2/s (6 s in all leave 0.025 · e^(−11) m).
         for _ in 0..3000 {
             arm = servo(arm, target, 0.3);
@@ -353,6 +386,20 @@ mod tests {
     }
 
     #[test]
+    fn what_the_port_earns_beyond_its_reserve_is_granted_back() {
+        let cfg = on();
+        let mut p = started(0.0);
+        // Granted 20 mJ, the target stretched 2 cm (20 mJ), then brought back to the arm:
+        // the 20 mJ come back in, 18 beyond the 2 mJ reserve go to the master.
+        p.step(&cfg, &inp(x(0.02), x(0.0), 100.0, 0.02), DT, true);
+        assert!(p.pool_j().abs() < 1e-15);
+        p.step(&cfg, &inp(x(0.0), x(0.0), 100.0, 0.02), DT, true);
+        assert!((p.granted_j() - 0.018).abs() < 1e-12, "{}", p.granted_j());
+        assert!((p.pool_j() - 0.002).abs() < 1e-12);
+        assert!((p.report().granted_j() - 0.018).abs() < 1e-8);
+    }
+
+    #[test]
     fn without_applying_the_command_is_followed_and_still_accounted() {
         let cfg = on();
         let mut p = started(0.0);
@@ -360,8 +407,12 @@ mod tests {
         assert_eq!(t, x(0.01));
         let t = p.step(&cfg, &inp(x(0.02), x(0.005), 100.0, 0.0), DT, false);
         assert_eq!(t, x(0.02));
-        // 100 N/m · 0.01 m held while the arm moved 5 mm: 5 mJ out of the channel.
-        assert!((p.energy().output_j - 5e-3).abs() < 1e-15);
+        // 5 mJ for the first centimetre, then κ (15² − 5²) mm² / 2 = 10 mJ.
+        assert!(
+            (p.energy().output_j - 15e-3).abs() < 1e-15,
+            "{:?}",
+            p.energy()
+        );
         assert_eq!(p.drift_m(), Vector3::zeros());
         assert_eq!(p.active_steps(), 0);
     }
