@@ -1,37 +1,33 @@
 //! The slave's port of the two-port passivity controller (see `teleop_protocol::energy`):
-//! the channel gives the arm no more energy than the master reported the operator putting in,
-//! and the drift this costs the target is worked off whenever there is energy to spare.
+//! the target moves against the coupling force only as far as this port's pool pays for, and
+//! the drift this costs the target is worked off whenever there is energy to spare.
 //!
-//! The port (position–position TDPA, Artigas et al.): the channel ends at the slave in the
-//! coupling spring between the target and the arm, `F = κ (x_d − x_arm)`, with `κ` the
-//! master's stiffness expressed at this side (`Command.coupling_n_per_m`). The arm moving
-//! along that force takes energy out of the channel, `F · Δx_arm`; the arm pushed back against
-//! it (by the table, or by its own overshoot) puts energy in. The port is the arm's
-//! *measured* motion, not the target's: the arm is driven by an active servo (CLIK with
-//! velocity feedforward, the robot's own joint controllers), and only its measured motion
-//! tells what the channel really gave it: a port on the target's motion alone would call a
-//! servo that lags and overshoots passive.
+//! The port (admittance type: the controller chooses the motion, knowing the force): the
+//! channel ends at the slave in the coupling spring between the target and the arm,
+//! `F = κ (x_d − x_arm)`, with `κ` the master's stiffness expressed at this side
+//! (`Command.coupling_n_per_m`), and its velocity is the **target's**. Moving the target by
+//! `d` against the arm where it was measured gives out `κ (e·d + |d|²/2)` (`e = x_d − x_arm`),
+//! exactly, before the target moves: stretching the spring costs, relaxing it (the target
+//! coming back toward the arm) earns. The arm, its servo (CLIK with velocity feedforward, the
+//! robot's own joint controllers) and whatever it touches are the environment beyond the
+//! port: an arm that lags or overshoots changes what the next step costs, never the books.
+//! (A port on the arm's measured motion was tried before: the servo keeps the arm moving for
+//! several ticks after its target is cut, and the channel leaked 0.35 J at 50 ms.)
 //!
-//! Each tick (an impedance-type passivity controller, acting on the force through the
-//! target):
+//! Each tick:
 //!
-//! 1. the force held over the tick just ended is accounted against the arm's measured
-//!    displacement, `W = F_{k−1} · (x_arm,k − x_arm,k−1)`, into the port's sums (exact);
+//! 1. the master's grant (`Command.energy.granted_j`, a monotonic sum) adds what it grew by
+//!    to the pool;
 //! 2. the proposed target is the command's motion plus a drift-compensation step toward the
 //!    commanded position (`k_dc · drift · Δt`, at most `max_drift_speed · Δt`: Artigas et al.
-//!    2016's compensation, here paid from the same budget);
-//! 3. the force it gives, held over the coming tick at the arm's current velocity, would give
-//!    out `F · Δx_arm`; if that exceeds the budget (the master's reported input plus a small
-//!    credit minus what this port has given out), the target moves back along the arm's
-//!    motion until it fits: the force loses exactly the component that would pay for the
-//!    excess, `F ← F − β Δx_arm`, as a damper on the arm would take it.
+//!    2016's compensation, paid like any other step);
+//! 3. the target goes along that step as far as the pool pays (the larger root of the cost's
+//!    quadratic in the step's fraction); the pool never goes below zero;
+//! 4. what the port earned itself beyond its reserve is granted to the master, and the pool
+//!    leaks with `pool_time_constant_s`, so that energy stored long ago cannot feed an
+//!    oscillation.
 //!
-//! The cut is at most the force's whole component along the motion (a damper, never a push
-//! back, which the arm's servo would turn into an oscillation). A motion whose velocity
-//! changes within one tick can exceed the prediction by that change, and an arm at rest
-//! predicts nothing: so once the budget is spent (or in deficit) the target may also not
-//! stretch the spring any further, which is what would pull an arm at rest out for free.
-//! The harness measures the channel's energy to show it stays non-negative. The
+//! A static push into the table costs the target's first stretch and nothing to hold. The
 //! orientation is not part of the port: the Omni renders no torque. The step does a handful
 //! of floating-point operations and allocates nothing.
 
@@ -257,9 +253,11 @@ mod tests {
 
     const DT: f64 = 0.002;
 
+    /// On, without the leak: the books below are exact.
     fn on() -> PassivityConfig {
         PassivityConfig {
             enabled: true,
+            pool_time_constant_s: 0.0,
             ..PassivityConfig::default()
         }
     }
@@ -397,6 +395,25 @@ mod tests {
         assert!((p.granted_j() - 0.018).abs() < 1e-12, "{}", p.granted_j());
         assert!((p.pool_j() - 0.002).abs() < 1e-12);
         assert!((p.report().granted_j() - 0.018).abs() < 1e-8);
+    }
+
+    #[test]
+    fn the_pool_leaks_at_its_time_constant() {
+        let cfg = PassivityConfig {
+            reserve_j: f64::INFINITY,
+            pool_time_constant_s: 0.5,
+            ..on()
+        };
+        let mut p = started(0.0);
+        // Granted 10 mJ with nothing to spend it on: after 0.5 s (250 ticks) e⁻¹ is left.
+        for _ in 0..250 {
+            p.step(&cfg, &inp(x(0.0), x(0.0), 100.0, 0.01), DT, true);
+        }
+        assert!(
+            (p.pool_j() - 0.01 * (-1.0f64).exp()).abs() < 1e-9,
+            "{}",
+            p.pool_j()
+        );
     }
 
     #[test]
