@@ -285,6 +285,9 @@ fn serve(args: &ReplayArgs, rec: &Recording, addr: &str) -> anyhow::Result<()> {
             }
         }
         .context("the replay thread panicked")??;
+        // The server sends from per-viewer queues: give the last updates a moment to leave
+        // before stopping it, or a viewer misses the end of the recording.
+        tokio::time::sleep(std::time::Duration::from_millis(300)).await;
         server.stop().await;
         eprintln!(
             "replay: {} messages ({:.1} s of recording) in {} updates",
