@@ -290,12 +290,14 @@ impl MasterConfig {
         let dp = PassivityConfig::default();
         let desired = match f.desired.as_deref() {
             Some("echoed") => DesiredVariant::Echoed,
-            None | Some("current") => DesiredVariant::Current,
+            Some("current") => DesiredVariant::Current,
+            Some("model") => DesiredVariant::Model,
+            None => df.desired,
             Some(other) => {
                 return Err(invalid(
                     "force.desired",
                     other,
-                    "must be \"echoed\" or \"current\"",
+                    "must be \"model\", \"current\" or \"echoed\"",
                 ))
             }
         };

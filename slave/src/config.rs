@@ -405,8 +405,8 @@ impl RawConfig {
         non_negative("passivity.credit_j", p.credit_j)?;
         non_negative("passivity.reserve_j", p.reserve_j)?;
         non_negative("passivity.pool_time_constant_s", p.pool_time_constant_s)?;
-        non_negative("passivity.drift_gain_per_s", p.drift_gain_per_s)?;
-        non_negative("passivity.max_drift_speed_m_s", p.max_drift_speed_m_s)?;
+        non_negative("passivity.held_error_m", p.held_error_m)?;
+        non_negative("passivity.still_speed_m_s", p.still_speed_m_s)?;
         self.deadband
             .validate()
             .map_err(|e| invalid(e.field, e.value, e.reason))?;

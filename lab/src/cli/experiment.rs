@@ -3,7 +3,7 @@
 
 use crate::experiments::deadband::{describe_deadband, run_deadband, CONTACT_TASK_S};
 use crate::experiments::delay_sweep::{
-    describe_delay_sweep, run_delay_sweep, sweep_links, CONTACT_RUN_S,
+    describe_delay_sweep, run_delay_sweep, sweep_links, sweep_variants, CONTACT_RUN_S,
 };
 use crate::experiments::{
     describe, describe_stability, run_on_harness, run_stability, EXPERIMENTS,
@@ -63,7 +63,7 @@ pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
             !args.real,
             "experiment `delay-sweep` runs on the deterministic harness only"
         );
-        let report = run_delay_sweep(&sweep_links(), CONTACT_RUN_S)?;
+        let report = run_delay_sweep(&sweep_links(), &sweep_variants(), CONTACT_RUN_S)?;
         if !write_json(&args.json, &report)? {
             print!("{}", describe_delay_sweep(&report));
         }

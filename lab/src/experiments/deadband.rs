@@ -9,8 +9,8 @@
 //! and for the contact task the RMS difference of the force felt during the hold against the
 //! deadband-off run, relative to that run's mean hold force.
 
-use super::delay_sweep::{contact_scenario, hold_forces, rms_difference};
-use crate::harness::{self, LinkScenario, RunResult, Scenario, SchemeName};
+use super::delay_sweep::{contact_scenario, hold_forces, rms_difference, SweepScheme};
+use crate::harness::{self, LinkScenario, RunResult, Scenario};
 use anyhow::Context;
 use teleop_protocol::deadband::DeadbandConfig;
 
@@ -59,7 +59,7 @@ pub fn tasks(contact_s: f64) -> anyhow::Result<Vec<(&'static str, Scenario)>> {
         ("b", super::scenario("b")?),
         (
             "contact",
-            contact_scenario(SchemeName::OnePort, &LinkScenario::default(), contact_s),
+            contact_scenario(SweepScheme::OnePort, &LinkScenario::default(), contact_s),
         ),
     ])
 }

@@ -1,6 +1,9 @@
 //! The delay sweep: force feedback from a zero round trip to a second and an Analog-1-like
-//! trace, for the one-port scheme (the master's observer with the RTT-scheduled damping) and
-//! the two-port scheme (both ports of the channel's passivity controller), side by side.
+//! trace, for three schemes side by side: the one-port scheme (the master's observer with the
+//! RTT-scheduled damping, eq. 10 against the current target), the two-port scheme with the
+//! same eq. 10 (pools and grants at both ports), and the programs' default, the two-port
+//! scheme with the master's contact model (`model`); the default also runs with the
+//! perceptual deadband on both directions.
 //!
 //! Each row runs two scenarios on the deterministic harness with the barely holding hand of
 //! the stability experiment (the worst case for a renderer):
@@ -18,15 +21,54 @@
 //! (`min_channel_energy_j`).
 
 use crate::harness::stability::{drag_report, hold_report, hold_scenario, HoldCriteria, Rendering};
-use crate::harness::{self, Contact, LinkScenario, RunResult, Scenario, SchemeName};
+use crate::harness::{self, Contact, DesiredName, LinkScenario, RunResult, Scenario, SchemeName};
 use crate::link_model::Impairment;
 use anyhow::Context;
 
 /// Round trips of the sweep, ms (split evenly over both directions).
 pub const SWEEP_RTTS_MS: [f64; 5] = [0.0, 50.0, 200.0, 500.0, 1000.0];
 
-/// The two schemes compared.
-pub const SCHEMES: [SchemeName; 2] = [SchemeName::OnePort, SchemeName::TwoPort];
+/// A scheme of the sweep: the passivity controller and the force it renders.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SweepScheme {
+    /// The one-port observer with the RTT-scheduled damping, eq. 10 (`current`).
+    OnePort,
+    /// Pools and grants at both ports, eq. 10 (`current`).
+    TwoPort,
+    /// Pools and grants at both ports, the master's contact model: the programs' default.
+    Model,
+}
+
+impl SweepScheme {
+    /// Every scheme, in the order of the rows.
+    pub const ALL: [SweepScheme; 3] = [
+        SweepScheme::OnePort,
+        SweepScheme::TwoPort,
+        SweepScheme::Model,
+    ];
+
+    /// The name in reports.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            SweepScheme::OnePort => "one-port",
+            SweepScheme::TwoPort => "two-port",
+            SweepScheme::Model => "model",
+        }
+    }
+
+    fn passivity(self) -> SchemeName {
+        match self {
+            SweepScheme::OnePort => SchemeName::OnePort,
+            SweepScheme::TwoPort | SweepScheme::Model => SchemeName::TwoPort,
+        }
+    }
+}
+
+/// Commands per second without a deadband (the master's command rate), for
+/// `packet_reduction`.
+const FULL_COMMAND_RATE_HZ: f64 = 1000.0;
+/// States per second without a deadband (the slave's control rate).
+const FULL_STATE_RATE_HZ: f64 = 500.0;
 
 /// Length of the contact run, s (the drift is read at its end).
 pub const CONTACT_RUN_S: f64 = 60.0;
@@ -79,8 +121,13 @@ pub struct SweepRow {
     pub link: String,
     /// Nominal round trip, ms.
     pub rtt_ms: f64,
-    /// `one-port` or `two-port`.
+    /// `one-port`, `two-port` or `model` (the programs' default).
     pub scheme: &'static str,
+    /// Whether both senders gated their messages with the perceptual deadband.
+    pub deadband: bool,
+    /// Fraction of the messages the deadband kept off the wire, master → slave and slave →
+    /// master, against 1 kHz commands and 500 Hz states.
+    pub packet_reduction: [f64; 2],
     /// The lowest energy stored in the channel over both runs while both ends were engaged,
     /// J (a passive channel never goes below 0).
     pub min_channel_energy_j: f64,
@@ -118,20 +165,24 @@ pub struct DelaySweep {
 }
 
 /// A scheme's free-motion scenario on `link`.
-pub fn free_scenario(scheme: SchemeName, link: &LinkScenario) -> Scenario {
+pub fn free_scenario(scheme: SweepScheme, link: &LinkScenario) -> Scenario {
     let base = hold_scenario(0.0, Rendering::Passive);
     Scenario {
         name: format!("{}, free motion", scheme.as_str()),
-        passivity_scheme: scheme,
+        passivity_scheme: scheme.passivity(),
+        desired: match scheme {
+            SweepScheme::Model => DesiredName::Model,
+            SweepScheme::OnePort | SweepScheme::TwoPort => DesiredName::Current,
+        },
         // The two-port scheme needs no damping scheduled from the round trip.
-        damping_schedule: scheme == SchemeName::OnePort,
+        damping_schedule: scheme == SweepScheme::OnePort,
         link: link.clone(),
         ..base
     }
 }
 
 /// A scheme's contact scenario on `link`, `duration_s` long.
-pub fn contact_scenario(scheme: SchemeName, link: &LinkScenario, duration_s: f64) -> Scenario {
+pub fn contact_scenario(scheme: SweepScheme, link: &LinkScenario, duration_s: f64) -> Scenario {
     Scenario {
         name: format!("{}, contact", scheme.as_str()),
         script: "contact".into(),
@@ -142,7 +193,7 @@ pub fn contact_scenario(scheme: SchemeName, link: &LinkScenario, duration_s: f64
 }
 
 /// The force felt during the contact hold, one sample per master tick, N.
-pub(crate) fn hold_forces(r: &RunResult, contact: &Contact) -> Vec<f64> {
+pub fn hold_forces(r: &RunResult, contact: &Contact) -> Vec<f64> {
     let (t0, t1) = contact.hold_window_s();
     r.stylus
         .iter()
@@ -152,7 +203,7 @@ pub(crate) fn hold_forces(r: &RunResult, contact: &Contact) -> Vec<f64> {
 }
 
 /// The RMS difference of two series over their common length (0 when either is empty).
-pub(crate) fn rms_difference(a: &[f64], b: &[f64]) -> f64 {
+pub fn rms_difference(a: &[f64], b: &[f64]) -> f64 {
     let n = a.len().min(b.len());
     if n == 0 {
         return 0.0;
@@ -160,13 +211,40 @@ pub(crate) fn rms_difference(a: &[f64], b: &[f64]) -> f64 {
     (a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum::<f64>() / n as f64).sqrt()
 }
 
-/// Runs the sweep over `links`, with contact runs `contact_s` long (the sweep's own is
-/// [`CONTACT_RUN_S`]; tests use shorter ones).
-pub fn run_delay_sweep(links: &[SweepLink], contact_s: f64) -> anyhow::Result<DelaySweep> {
+/// The deadband of the sweep's deadband rows: the programs' `[deadband]` tables, on.
+fn deadband_on() -> teleop_protocol::deadband::DeadbandConfig {
+    teleop_protocol::deadband::DeadbandConfig {
+        enabled: true,
+        ..teleop_protocol::deadband::DeadbandConfig::default()
+    }
+}
+
+/// The schemes and deadbands of the sweep's rows: every scheme without the deadband, and the
+/// default scheme with it.
+pub fn sweep_variants() -> Vec<(SweepScheme, bool)> {
+    let mut v: Vec<_> = SweepScheme::ALL.iter().map(|&s| (s, false)).collect();
+    v.push((SweepScheme::Model, true));
+    v
+}
+
+/// Runs the sweep over `links` for `variants`, with contact runs `contact_s` long (the
+/// sweep's own is [`CONTACT_RUN_S`]; tests use shorter ones).
+pub fn run_delay_sweep(
+    links: &[SweepLink],
+    variants: &[(SweepScheme, bool)],
+    contact_s: f64,
+) -> anyhow::Result<DelaySweep> {
     let criteria = HoldCriteria::default();
     let contact = Contact::default();
     let mut rows = Vec::new();
-    for scheme in SCHEMES {
+    for &(scheme, deadband) in variants {
+        let gate = |mut s: Scenario| {
+            if deadband {
+                s.deadband = deadband_on();
+            }
+            s
+        };
+        // Every row is compared with the same scheme's undelayed run without the deadband.
         let undelayed = harness::run(&contact_scenario(
             scheme,
             &LinkScenario::default(),
@@ -175,20 +253,28 @@ pub fn run_delay_sweep(links: &[SweepLink], contact_s: f64) -> anyhow::Result<De
         .context("the undelayed contact run")?;
         let reference = hold_forces(&undelayed, &contact);
         for link in links {
-            let free = free_scenario(scheme, &link.free);
+            let free = gate(free_scenario(scheme, &link.free));
             let free_run =
                 harness::run(&free).with_context(|| format!("{}, {}", link.name, free.name))?;
-            let contact_run = harness::run(&contact_scenario(scheme, &link.contact, contact_s))
-                .with_context(|| format!("{}, contact", link.name))?;
+            let contact_run =
+                harness::run(&gate(contact_scenario(scheme, &link.contact, contact_s)))
+                    .with_context(|| format!("{}, contact", link.name))?;
             let hold = hold_report(&free_run, &free.move_hold, &criteria);
             let drag = drag_report(&free_run, &free.move_hold, &criteria);
             let forces = hold_forces(&contact_run, &contact);
             let seconds = free.duration_s + contact_s;
             let (fm, cm) = (&free_run.metrics, &contact_run.metrics);
+            let m2s = (fm.commands_sent + cm.commands_sent) as f64 / seconds;
+            let s2m = (fm.states_sent + cm.states_sent) as f64 / seconds;
             rows.push(SweepRow {
                 link: link.name.clone(),
                 rtt_ms: link.rtt_ms,
                 scheme: scheme.as_str(),
+                deadband,
+                packet_reduction: [
+                    1.0 - m2s / FULL_COMMAND_RATE_HZ,
+                    1.0 - s2m / FULL_STATE_RATE_HZ,
+                ],
                 min_channel_energy_j: fm.min_channel_energy_j.min(cm.min_channel_energy_j),
                 at_rest_after_s: hold.settling_time_s,
                 residual_speed_m_s: hold.final_peak_speed_m_s,
@@ -196,14 +282,14 @@ pub fn run_delay_sweep(links: &[SweepLink], contact_s: f64) -> anyhow::Result<De
                 drift_mm: cm.final_drift_m * 1e3,
                 contact_force_mean_n: forces.iter().sum::<f64>() / forces.len().max(1) as f64,
                 contact_force_rms_error_n: rms_difference(&forces, &reference),
-                packets_per_s_m2s: (fm.commands_sent + cm.commands_sent) as f64 / seconds,
-                packets_per_s_s2m: (fm.states_sent + cm.states_sent) as f64 / seconds,
+                packets_per_s_m2s: m2s,
+                packets_per_s_s2m: s2m,
                 slave_engaged_s: [fm.engaged_s, cm.engaged_s],
                 slave_passivity_steps: fm.slave_passivity_steps + cm.slave_passivity_steps,
             });
         }
     }
-    // Link by link, the two schemes next to each other.
+    // Link by link, the schemes next to each other.
     rows.sort_by(|a, b| {
         let link = |r: &SweepRow| links.iter().position(|l| l.name == r.link);
         link(a).cmp(&link(b))
@@ -214,13 +300,14 @@ pub fn run_delay_sweep(links: &[SweepLink], contact_s: f64) -> anyhow::Result<De
 /// A Markdown table of the sweep.
 pub fn describe_delay_sweep(s: &DelaySweep) -> String {
     let mut out = String::from(
-        "| link | scheme | min channel energy (mJ) | at rest after (s) | drag (N) | contact force (N) | contact error RMS (N) | drift at 60 s (mm) | pkt/s m→s | pkt/s s→m |\n|---|---|---|---|---|---|---|---|---|---|\n",
+        "| link | scheme | deadband | min channel energy (mJ) | at rest after (s) | drag (N) | contact force (N) | contact error RMS (N) | drift at 60 s (mm) | pkt/s m→s | pkt/s s→m |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in &s.rows {
         out.push_str(&format!(
-            "| {} | {} | {:.3} | {} | {:.2} | {:.2} | {:.3} | {:.1} | {:.0} | {:.0} |\n",
+            "| {} | {} | {} | {:.3} | {} | {:.2} | {:.2} | {:.3} | {:.1} | {:.0} | {:.0} |\n",
             r.link,
             r.scheme,
+            if r.deadband { "on" } else { "off" },
             r.min_channel_energy_j * 1e3,
             r.at_rest_after_s.map_or_else(
                 || format!("never ({:.0} mm/s)", r.residual_speed_m_s * 1e3),

@@ -543,6 +543,7 @@ impl StabilityReport {
 fn desired_name(d: DesiredName) -> &'static str {
     match d {
         DesiredName::Echoed => "echoed",
+        DesiredName::Model => "model",
         DesiredName::Current => "current",
     }
 }

@@ -281,7 +281,8 @@ pub enum ModeName {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default, serde::Serialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum SchemeName {
-    /// The master's one-port observer (the programs' default), the slave's controller off.
+    /// The master's one-port observer with the damping scheduled from the round trip, the
+    /// slave's controller off: the paper's experiments on the harness.
     #[default]
     OnePort,
     /// Both ports of the two-port controller.
@@ -304,9 +305,11 @@ impl SchemeName {
 pub enum DesiredName {
     /// The target the slave was answering.
     Echoed,
-    /// The master's current target (the programs' default).
+    /// The master's current target.
     #[default]
     Current,
+    /// The master's model of the arm's contact, against its current target.
+    Model,
 }
 
 impl Default for Scenario {
@@ -327,7 +330,9 @@ impl Default for Scenario {
             desired: DesiredName::default(),
             echoed_max_rtt_ms: master.force.echoed_max_rtt_s.map_or(0.0, |s| s * 1e3),
             passivity_factor: master.force.damping.passivity_factor,
-            damping_schedule: master.force.damping.enabled,
+            // The paper's experiments run the one-port scheme with eq. 10 as the paper has it,
+            // whatever the programs' default scheme (the delay sweep compares them).
+            damping_schedule: true,
             passivity_observer: master.force.passivity.enabled,
             passivity_max_stored_energy_j: master.force.passivity.max_stored_energy_j,
             passivity_scheme: SchemeName::default(),
@@ -515,6 +520,7 @@ impl Scenario {
         c.force.desired = match self.desired {
             DesiredName::Echoed => DesiredVariant::Echoed,
             DesiredName::Current => DesiredVariant::Current,
+            DesiredName::Model => DesiredVariant::Model,
         };
         c.force.echoed_max_rtt_s =
             (self.echoed_max_rtt_ms > 0.0).then_some(self.echoed_max_rtt_ms * 1e-3);

@@ -20,7 +20,7 @@ use super::passivity::PassivityConfig;
 ///   and a delayed damper of `K_dev` × lag (about 10 N·s/m here) drives a lightly held
 ///   stylus into oscillation from 50 ms of RTT on, which no damping within the device's
 ///   ceiling cures without lowering the stiffness far more than `Current` needs. For LANs.
-/// * [`DesiredVariant::Current`] (the default): `x_d` is the target being sent now,
+/// * [`DesiredVariant::Current`]: `x_d` is the target being sent now,
 ///   `K_f (x_d(echo) + error − x_d(now))`. It also includes the motion made during the
 ///   round trip, so in free space a fast motion feels like dragging the slave through a
 ///   spring — the delay becomes perceptible (a drag proportional to speed × τ), which tells
@@ -28,13 +28,24 @@ use super::passivity::PassivityConfig;
 ///   `B ≥ 0.2172·K·τ` is derived for, so the RTT-scheduled damping keeps it passive at any
 ///   delay (`cargo lab experiment stability`). At zero delay both feel the same: the slave's
 ///   own lag dominates.
+/// * [`DesiredVariant::Model`] (the default): no `x_d` from the past at all. The states tell
+///   where the arm is held (a surface and its normal, [`super::contact_model`]), and the
+///   force is that surface's spring against the target being sent now: nothing in free
+///   space, eq. 10's force at rest in contact, and no loop through the network, so the
+///   stylus comes to rest as the hand does at any delay (`cargo lab experiment
+///   delay-sweep`). With the two-port scheme, a surface found a round trip late is paid
+///   from the channel's pool, never rendered as an unpaid jump.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum DesiredVariant {
     /// The target the slave answered (its reported error).
     Echoed,
-    /// The target being sent now. The default.
-    #[default]
+    /// The target being sent now.
     Current,
+    /// The surface the arm is held by, modelled from the states and rendered against the
+    /// target being sent now ([`super::contact_model`]): no force in free space, eq. 10's
+    /// force at rest in contact, and no loop through the network. The default.
+    #[default]
+    Model,
 }
 
 impl DesiredVariant {
@@ -43,6 +54,7 @@ impl DesiredVariant {
         match self {
             DesiredVariant::Echoed => "echoed",
             DesiredVariant::Current => "current",
+            DesiredVariant::Model => "model",
         }
     }
 }
@@ -50,7 +62,8 @@ impl DesiredVariant {
 /// Damping scheduled from the measured round trip: `B = factor · K_dev · (τ + lag)`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DampingConfig {
-    /// Schedule the damping from the round trip (default true). When false the damping is
+    /// Schedule the damping from the round trip (default false: the default two-port scheme
+    /// needs none; the one-port scheme does). When false the damping is
     /// `min_n_s_per_m` and the stiffness is never lowered: with the passivity observer also
     /// off, this is plain eq. 10, for comparisons.
     pub enabled: bool,
@@ -72,7 +85,9 @@ pub struct DampingConfig {
 impl Default for DampingConfig {
     fn default() -> Self {
         DampingConfig {
-            enabled: true,
+            // The default scheme (two-port with the contact model) needs no damping
+            // scheduled from the round trip; the one-port scheme does (set it true).
+            enabled: false,
             passivity_factor: 0.22,
             servo_lag_s: 0.01,
             min_n_s_per_m: 0.0,
@@ -116,7 +131,7 @@ impl Default for ForceConfig {
         ForceConfig {
             k_f_n_per_m: 50.0,
             max_force_n: 3.3,
-            desired: DesiredVariant::Current,
+            desired: DesiredVariant::Model,
             echoed_max_rtt_s: Some(DEFAULT_ECHOED_MAX_RTT_S),
             ramp_s: 0.5,
             fade_s: 0.05,

@@ -3,8 +3,9 @@
 
 use nalgebra::Point3;
 
-/// Number of targets kept: 1 s of commands at 1 kHz, far beyond the state timeout.
-pub const HISTORY_LEN: usize = 1024;
+/// Number of targets kept: 4 s of commands at 1 kHz, beyond the longest round trip a
+/// session renders from (the Analog-1-like link's outliers reach 3 s).
+pub const HISTORY_LEN: usize = 4096;
 
 #[derive(Debug, Clone)]
 pub(crate) struct TargetHistory {
@@ -41,8 +42,12 @@ mod tests {
             h.record(seq, Point3::new(seq as f64, 0.0, 0.0));
         }
         assert_eq!(h.get(2000).unwrap().x, 2000.0);
-        assert_eq!(h.get(2000 - HISTORY_LEN as u64 + 1).unwrap().x, 977.0);
+        assert_eq!(h.get(1).unwrap().x, 1.0);
+        for seq in 2001..=5000u64 {
+            h.record(seq, Point3::new(seq as f64, 0.0, 0.0));
+        }
+        assert_eq!(h.get(5000 - HISTORY_LEN as u64 + 1).unwrap().x, 905.0);
         assert_eq!(h.get(100), None);
-        assert_eq!(h.get(3000), None);
+        assert_eq!(h.get(6000), None);
     }
 }

@@ -23,6 +23,7 @@
 //! clutching and re-engaging.
 
 mod config;
+pub mod contact_model;
 mod events;
 mod history;
 pub mod passivity;
@@ -33,6 +34,7 @@ pub use config::{
     ControlConfig, ControlConfigError, DampingConfig, DesiredVariant, ForceConfig,
     DEFAULT_ECHOED_MAX_RTT_S, ECHOED_RESUME_FRACTION, MAX_FADE_S, MIN_PASSIVITY_FACTOR,
 };
+pub use contact_model::{ContactModel, ContactModelConfig, Surface};
 pub use events::{ControlEvent, ControlEvents};
 pub use history::HISTORY_LEN;
 pub use passivity::{PassivityConfig, PassivityObserver, PassivityScheme, PassivityStep};

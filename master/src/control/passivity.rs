@@ -57,11 +57,12 @@ use nalgebra::Vector3;
 pub enum PassivityScheme {
     /// This module's observer at the device port alone, with the RTT-scheduled damping of
     /// [`super::DampingSchedule`]: passive up to the round trips the schedule covers.
-    #[default]
     OnePort,
-    /// The two-port controller of [`super::two_port`] (the device's output bounded by the
-    /// slave's reported input), with the slave's own controller at the other end: the whole
-    /// channel passive under any delay, jitter or loss.
+    /// The two-port controller of [`super::two_port`] (pools and grants: each end spends
+    /// only what it holds), with the slave's own controller at the other end: the whole
+    /// channel passive under any delay, jitter or loss. The default, with the contact model
+    /// ([`super::DesiredVariant::Model`]).
+    #[default]
     TwoPort,
 }
 
@@ -100,16 +101,17 @@ pub struct PassivityConfig {
     /// more than the credit plus what it absorbed.
     pub initial_energy_j: f64,
     /// Two-port scheme: damping the master's port adds against the stylus's motion, N·s/m
-    /// (default 1.5). What it dissipates fills the port's pool, the energy the channel
+    /// (default 3, the device's damping ceiling). What it dissipates fills the port's pool, the energy the channel
     /// starts from: it is granted to the slave to move the arm before the arm's motion
     /// earns any.
     pub harvest_damping_n_s_per_m: f64,
     /// Two-port scheme: energy the master's port keeps in its pool before granting what it
-    /// earned to the slave, J (default 0.002).
+    /// earned to the slave, J (default 0.02: a contact of 1.4 N at the stylus's stiffness).
     pub reserve_j: f64,
-    /// Two-port scheme: time constant of the pool's leak, s (default 0.5; 0: none). Energy
+    /// Two-port scheme: time constant of the pool's leak, s (default 5; 0: none). Energy
     /// the pool holds unspent is let go at this rate, so that what the channel once stored
-    /// cannot keep an oscillation going.
+    /// cannot keep an oscillation going. With the contact model nothing in free space draws
+    /// on the pool, so it keeps what the approach harvested until a surface needs it.
     pub pool_time_constant_s: f64,
 }
 
@@ -119,14 +121,14 @@ pub const DEFAULT_MAX_INJECTED_DAMPING_N_S_PER_M: f64 = 3.0;
 impl Default for PassivityConfig {
     fn default() -> Self {
         PassivityConfig {
-            scheme: PassivityScheme::OnePort,
+            scheme: PassivityScheme::TwoPort,
             enabled: true,
             max_damping_n_s_per_m: DEFAULT_MAX_INJECTED_DAMPING_N_S_PER_M,
             max_stored_energy_j: 0.01,
             initial_energy_j: 1e-4,
-            harvest_damping_n_s_per_m: 1.5,
-            reserve_j: 0.002,
-            pool_time_constant_s: 0.5,
+            harvest_damping_n_s_per_m: 3.0,
+            reserve_j: 0.02,
+            pool_time_constant_s: 5.0,
         }
     }
 }

@@ -10,6 +10,7 @@ use teleop_kinematics::mapping::WorkspaceMapping;
 use teleop_protocol::slave_to_master::State;
 
 use super::config::{DampingConfig, DesiredVariant, ForceConfig, ECHOED_RESUME_FRACTION};
+use super::contact_model::{ContactModel, ContactModelConfig};
 use super::events::{ControlEvent, ControlEvents};
 use super::history::TargetHistory;
 use super::passivity::{PassivityObserver, PassivityScheme, PassivityStep};
@@ -96,6 +97,7 @@ pub(crate) struct ForceRenderer {
     spring_n: Vector3<f64>,
     observer: PassivityObserver,
     port: MasterPort,
+    contact: ContactModel,
     echoed_suspended: bool,
 }
 
@@ -112,6 +114,7 @@ impl ForceRenderer {
             spring_n: Vector3::zeros(),
             observer: PassivityObserver::new(cfg.passivity),
             port: MasterPort::default(),
+            contact: ContactModel::new(ContactModelConfig::default()),
             echoed_suspended: false,
         }
     }
@@ -123,6 +126,7 @@ impl ForceRenderer {
         self.spring_n = Vector3::zeros();
         self.observer.reset();
         self.port.reset();
+        self.contact.reset();
     }
 
     /// The master's port of the channel (its sums are reported in every command).
@@ -240,6 +244,22 @@ impl ForceRenderer {
             let error = Vector3::from(state.position_error_m_f64());
             let slave_force = match self.variant_now(events) {
                 DesiredVariant::Echoed => error * self.cfg.k_f_n_per_m,
+                DesiredVariant::Model => match history.get(state.echo_seq) {
+                    Some(echoed_target) => {
+                        self.contact.observe(
+                            state.seq,
+                            state.slave_sent_ns,
+                            echoed_target + error,
+                            error,
+                        );
+                        self.contact
+                            .force_n(&input.current_target_m, self.cfg.k_f_n_per_m)
+                    }
+                    None => {
+                        events.insert(ControlEvent::HistoryMiss);
+                        Vector3::zeros()
+                    }
+                },
                 DesiredVariant::Current => match history.get(state.echo_seq) {
                     Some(echoed_target) => {
                         (echoed_target.coords + error - input.current_target_m.coords)

@@ -14,16 +14,24 @@
 //! (A port on the arm's measured motion was tried before: the servo keeps the arm moving for
 //! several ticks after its target is cut, and the channel leaked 0.35 J at 50 ms.)
 //!
+//! The coupling's work goes to the environment only while the arm is **held**: far from its
+//! target (`held_error_m`) and not moving toward it (`still_speed_m_s`), as an arm pressed
+//! into a table is. An arm that follows its target turns that work into its own motion
+//! (its servo, its inertia, gravity), not into anything it touches, so free motion costs the
+//! channel nothing and the arm tracks the command exactly, at any delay. (Booking the
+//! servo's lag as well starved the port in free motion: the target was held back, the arm
+//! drifted behind the command for seconds, and the force that followed it kept the stylus
+//! creeping.)
+//!
 //! Each tick:
 //!
 //! 1. the master's grant (`Command.energy.granted_j`, a monotonic sum) adds what it grew by
 //!    to the pool;
-//! 2. the proposed target is the command's motion plus a drift-compensation step toward the
-//!    commanded position (`k_dc · drift · Δt`, at most `max_drift_speed · Δt`: Artigas et al.
-//!    2016's compensation, paid like any other step);
-//! 3. the target goes along that step as far as the pool pays (the larger root of the cost's
-//!    quadratic in the step's fraction); the pool never goes below zero;
-//! 4. what the port earned itself beyond its reserve is granted to the master, and the pool
+//! 2. the target goes toward the command, as far as the pool pays (the larger root of the
+//!    cost's quadratic in the step's fraction): a drift left by an earlier step is worked off
+//!    as soon as the energy allows, and at once when the command comes back toward the arm
+//!    (relaxing the spring costs nothing); the pool never goes below zero;
+//! 3. what the port earned itself beyond its reserve is granted to the master, and the pool
 //!    leaks with `pool_time_constant_s`, so that energy stored long ago cannot feed an
 //!    oscillation.
 //!
@@ -53,21 +61,22 @@ pub struct PassivityConfig {
     /// unspent is let go at this rate, so that what the channel once stored cannot keep an
     /// oscillation going.
     pub pool_time_constant_s: f64,
-    /// Rate at which a drift is worked off when the energy allows, 1/s (default 2).
-    pub drift_gain_per_s: f64,
-    /// Fastest the compensation moves the target toward the command, m/s (default 0.05).
-    pub max_drift_speed_m_s: f64,
+    /// Distance of the target from the arm beyond which a still arm is *held* (by what it
+    /// touches, or by its own limits), m (default 0.005: more than the servo's lag at rest).
+    pub held_error_m: f64,
+    /// Speed of the arm toward its target below which it counts as still, m/s (default 0.02).
+    pub still_speed_m_s: f64,
 }
 
 impl Default for PassivityConfig {
     fn default() -> Self {
         PassivityConfig {
-            enabled: false,
+            enabled: true,
             credit_j: 0.0,
-            reserve_j: 0.002,
-            pool_time_constant_s: 0.5,
-            drift_gain_per_s: 2.0,
-            max_drift_speed_m_s: 0.05,
+            reserve_j: 0.02,
+            pool_time_constant_s: 5.0,
+            held_error_m: 0.005,
+            still_speed_m_s: 0.02,
         }
     }
 }
@@ -105,6 +114,12 @@ pub struct SlavePort {
     last_commanded_m: Vector3<f64>,
     /// Steps in which the controller cut the target's motion.
     active_steps: u64,
+    /// The arm's position at the last step, m.
+    last_arm_m: Option<Vector3<f64>>,
+    /// Its velocity, filtered, m/s.
+    arm_velocity_m_s: Vector3<f64>,
+    /// Whether the arm was held at the last step.
+    held: bool,
 }
 
 impl SlavePort {
@@ -116,6 +131,7 @@ impl SlavePort {
         self.granted_j = 0.0;
         self.peer_granted_j = 0.0;
         self.target_m = None;
+        self.held = false;
     }
 
     /// The sums of this engagement.
@@ -149,6 +165,11 @@ impl SlavePort {
         self.active_steps
     }
 
+    /// Whether the arm was held at the last step (still, short of its target).
+    pub fn held(&self) -> bool {
+        self.held
+    }
+
     /// One step over `dt_s`; returns the target to track. `apply = false` (joint space,
     /// where the target is the mapped angles, or the controller disabled) accounts the
     /// target's motion and returns the command unchanged.
@@ -169,6 +190,16 @@ impl SlavePort {
             self.pool_j += master_granted_j - self.peer_granted_j;
             self.peer_granted_j = master_granted_j;
         }
+        // The arm's velocity, from its positions (the port needs only whether it moves
+        // toward its target).
+        if let Some(prev) = self.last_arm_m {
+            if dt_s > 0.0 && dt_s.is_finite() {
+                let v = (arm_m - prev) / dt_s;
+                let a = dt_s / (dt_s + ARM_VELOCITY_TIME_CONSTANT_S);
+                self.arm_velocity_m_s += (v - self.arm_velocity_m_s) * a;
+            }
+        }
+        self.last_arm_m = Some(arm_m);
         let Some(target) = self.target_m else {
             self.target_m = Some(commanded_m);
             self.last_commanded_m = commanded_m;
@@ -181,15 +212,22 @@ impl SlavePort {
             0.0
         };
         let apply = apply && cfg.enabled;
-        let wanted = if apply {
-            target + (commanded_m - self.last_commanded_m) + self.compensation(cfg, target, dt_s)
-        } else {
-            commanded_m
-        };
+        // The target goes to the command, as far as the pool pays: a drift left by an
+        // earlier step is worked off as soon as the energy allows (and at once when the
+        // command comes back toward the arm, which costs nothing).
+        let wanted = commanded_m;
         // Moving the target by `λ d` against the spring to the arm, `F = κ (x_d − x_arm)`,
-        // gives out `κ (λ e·d + λ² |d|² / 2)` (e = target − arm): quadratic in λ.
+        // gives out `κ (λ e·d + λ² |d|² / 2)` (e = target − arm): quadratic in λ. It goes to
+        // what the arm touches only while the arm is held there; an arm that follows its
+        // target turns the coupling's work into its own motion, not into the environment.
         let e = target - arm_m;
+        let e_norm = e.norm();
+        // Held: far from its target and not moving toward it (an arm that moves toward its
+        // target, however slowly its limits let it, follows).
+        self.held = e_norm > cfg.held_error_m
+            && self.arm_velocity_m_s.dot(&(e / e_norm)) < cfg.still_speed_m_s;
         let d = wanted - target;
+        let kappa = if self.held { kappa } else { 0.0 };
         let a = 0.5 * kappa * d.norm_squared();
         let b = kappa * e.dot(&d);
         let cost = |l: f64| l * (b + a * l);
@@ -232,20 +270,10 @@ impl SlavePort {
         self.last_commanded_m = commanded_m;
         next
     }
-
-    /// The drift-compensation step toward the command, bounded in speed.
-    fn compensation(&self, cfg: &PassivityConfig, target: Vector3<f64>, dt_s: f64) -> Vector3<f64> {
-        let drift = self.last_commanded_m - target;
-        let step = drift * (cfg.drift_gain_per_s * dt_s).clamp(0.0, 1.0);
-        let max = cfg.max_drift_speed_m_s * dt_s;
-        let n = step.norm();
-        if n > max && n > 0.0 {
-            step * (max / n)
-        } else {
-            step
-        }
-    }
 }
+
+/// Time constant of the port's estimate of the arm's velocity, s.
+const ARM_VELOCITY_TIME_CONSTANT_S: f64 = 0.01;
 
 #[cfg(test)]
 mod tests {
