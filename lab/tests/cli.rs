@@ -43,3 +43,34 @@ fn an_unknown_experiment_is_named_with_the_known_ones() {
     assert!(err.contains("unknown experiment `no-such-thing`"), "{err}");
     assert!(err.contains("a-no-feedforward"), "{err}");
 }
+
+/// The help's words, with the wrapping of its lines undone.
+fn help_words(args: &[&str]) -> String {
+    let out = lab(args);
+    assert!(out.status.success(), "{args:?} failed");
+    String::from_utf8_lossy(&out.stdout)
+        .split_whitespace()
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+#[test]
+fn the_help_names_every_experiment_and_every_benchmark() {
+    let top = help_words(&["--help"]);
+    let experiment = help_words(&["experiment", "--help"]);
+    for name in teleop_lab::experiments::EXPERIMENTS {
+        assert!(top.contains(name), "`{name}` missing from:\n{top}");
+        assert!(
+            experiment.contains(name),
+            "`{name}` missing from:\n{experiment}"
+        );
+    }
+    let bench = help_words(&["bench", "--help"]);
+    for sub in ["link", "wan"] {
+        assert!(
+            top.contains(&format!("bench {sub}")),
+            "`bench {sub}` missing from:\n{top}"
+        );
+        assert!(bench.contains(sub), "`{sub}` missing from:\n{bench}");
+    }
+}

@@ -25,8 +25,8 @@ pub enum BenchCommand {
     /// Raw zenoh ping-pong vs the Probe path through our codec and link, side by side on
     /// loopback.
     Link(LinkBenchArgs),
-    /// The link over emulated long-distance paths (delay, jitter, loss, blackout) on UDP and
-    /// TCP: RTT against the emulated RTT, loss, and experiment A's error per scenario.
+    /// The link over emulated long-distance paths (delay, jitter, loss, blackout) on UDP, QUIC
+    /// and TCP: RTT against the emulated RTT, loss, and experiment A's error per scenario.
     Wan(super::bench_wan::WanArgs),
 }
 

@@ -14,10 +14,11 @@ use teleop_protocol::keys::KeySpace;
 /// Arguments of `teleop-lab demo`.
 #[derive(Debug, clap::Args)]
 pub struct DemoArgs {
-    /// How long the operator works, s.
+    /// The longest the operator works, s; the session ends earlier when its script does
+    /// (experiment-a after 10.5 s), so only a shorter time changes the demo.
     #[arg(long, default_value_t = 20.0)]
     pub seconds: f64,
-    /// Operator script (experiment-a, circle, figure-eight, push-down).
+    /// Operator script (experiment-a, circle, figure-eight, push-down, hold).
     #[arg(long, default_value = "experiment-a")]
     pub script: String,
     /// Control mode: task-space (CLIK) or joint-space (direct angles).

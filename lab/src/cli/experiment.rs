@@ -13,13 +13,21 @@ use std::path::PathBuf;
 /// Arguments of `teleop-lab experiment`.
 #[derive(Debug, clap::Args)]
 pub struct ExperimentArgs {
-    /// `a` (free space, CLIK), `a-joint` (free space, direct angles), `a-no-feedforward`
-    /// (the paper's CLIK law alone), `b` (haptic feedback), `stability` (hold still after a
-    /// move at 0–200 ms RTT: plain eq. 10 against ours) or `delay-sweep` (free motion and
-    /// contact from 0 to 1000 ms RTT and an Analog-1-like trace: the one-port scheme against
-    /// the two-port one) or `deadband` (experiments A, B and the contact task with the
-    /// perceptual deadband off and on: packets per second, tracking and force errors) or
-    /// `zwidth` (the largest stable wall stiffness per rendered damping at 0–500 ms RTT).
+    /// The experiment, one of:
+    ///   a                 the paper's experiment A: free space, CLIK
+    ///   a-joint           experiment A with the direct joint-angle mapping
+    ///   a-no-feedforward  experiment A with the paper's CLIK law alone (no velocity feedforward)
+    ///   b                 the paper's experiment B: haptic feedback while the stylus moves
+    ///                     (down 40 mm, hold, back up); the force against the tracking error
+    ///   stability         hold still after a move at 0–200 ms RTT: plain eq. 10 against ours
+    ///   delay-sweep       free motion and contact from 0 to 1000 ms RTT and on an
+    ///                     Analog-1-like trace: the one-port scheme against the two-port one
+    ///   deadband          A, B and the contact task with the perceptual deadband off and on:
+    ///                     packets per second, tracking and force errors
+    ///   zwidth            the stiffest wall that stays stable, per rendered damping, at
+    ///                     0–500 ms RTT
+    /// a, a-joint and b also run as real processes (--real); the others on the harness only.
+    #[arg(verbatim_doc_comment)]
     pub name: String,
     /// Output folder (default `out/experiment-NAME`).
     #[arg(long)]
@@ -27,7 +35,8 @@ pub struct ExperimentArgs {
     /// Run as real processes over loopback zenoh instead of on the deterministic harness.
     #[arg(long)]
     pub real: bool,
-    /// With --real: seconds of operation.
+    /// With --real: the longest the operator works, s; the session ends earlier when its
+    /// script does (experiment A's after 10.5 s, B's after 8.5 s).
     #[arg(long, default_value_t = 20.0)]
     pub seconds: f64,
     /// Write the report as JSON to FILE (`-`, or no FILE: print it).

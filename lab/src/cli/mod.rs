@@ -14,7 +14,8 @@ pub mod view;
 
 use clap::{Parser, Subcommand};
 
-/// Lab tooling of the teleoperation system: kinematics inspection, experiments, benchmarks.
+/// Lab tooling of the teleoperation system: the demo, the paper's experiments and the
+/// force-feedback studies, benchmarks, kinematics inspection, the live view, a link emulator.
 #[derive(Debug, Parser)]
 #[command(name = "teleop-lab", version, about)]
 pub struct Cli {
@@ -28,7 +29,8 @@ pub struct Cli {
 pub enum Command {
     /// The main job: simulated operator and Baxter as two processes over loopback zenoh.
     Demo(demo::DemoArgs),
-    /// Run one of the paper's experiments (a, a-joint, b) and write recording, metrics, figures.
+    /// Run one of the paper's experiments or studies (a, a-joint, a-no-feedforward, b,
+    /// stability, delay-sweep, deadband, zwidth) and write its report, recording and figures.
     Experiment(experiment::ExperimentArgs),
     /// Draw the figures of a session recording (MCAP): the observer's, a program's, the harness's.
     Figures(figures::FiguresArgs),
@@ -36,7 +38,8 @@ pub enum Command {
     Replay(replay::ReplayArgs),
     /// Look inside the kinematics: FK, IK, workspaces, mapping fit, IK benchmark.
     Kin(kin::KinArgs),
-    /// Benchmarks of the link (`bench link`).
+    /// Benchmarks of the link: `bench link` (raw zenoh against our link, on loopback) and
+    /// `bench wan` (the real programs over emulated long-distance paths).
     Bench(bench::BenchArgs),
     /// A Baxter on a real rosmaster (the robot's ROS 1 SDK topics), backed by the physics
     /// simulator: for `teleop-slave run --arm ros1` without a robot.

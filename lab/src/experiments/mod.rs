@@ -70,7 +70,7 @@ pub fn scenario(name: &str) -> anyhow::Result<Scenario> {
             ..Scenario::default()
         },
         "b" => Scenario {
-            name: "experiment B, haptic feedback (pushing into the table)".into(),
+            name: "experiment B, haptic feedback (the stylus moves down and back)".into(),
             script: "push-down".into(),
             arm: ArmBackend::Physics,
             ..Scenario::default()

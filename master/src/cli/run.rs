@@ -78,7 +78,7 @@ pub(crate) struct RunArgs {
     /// No status line, even on a terminal.
     #[arg(long)]
     quiet: bool,
-    /// Run the haptic loop under SCHED_FIFO (overrides `[haptic_loop] realtime`; needs
+    /// Run the haptic loop under SCHED_FIFO (overrides `[loop] realtime`; needs
     /// CAP_SYS_NICE or an rtprio limit, and says so when refused).
     #[arg(long)]
     realtime: bool,
