@@ -530,7 +530,7 @@ fn probe_keys() -> Vec<String> {
             format!("{}/bench/raw_ping", k.prefix()),
         ]);
         let v1 = k.cmd().replacen("teleop/v4/", "teleop/v1/", 1);
-        assert_ne!(v1, k.cmd(), "the probe keys assume protocol v2");
+        assert_ne!(v1, k.cmd(), "the probe keys assume protocol v4");
         keys.push(v1);
     }
     keys.extend(
