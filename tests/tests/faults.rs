@@ -438,9 +438,9 @@ fn killed_slave_the_master_notices_fades_and_engages_only_on_a_fresh_press() {
         "the master noticed the slave's loss {:.0} ms after its last state",
         notice_s * 1e3
     );
-    // The closed socket drops the slave's token at once: measured 8 ms. The README's
-    // requirement is 1 s; the bound is 50 ms, what a loaded debug build may add to the
-    // measured figure.
+    // The closed socket drops the slave's token at once: measured 8 ms. The requirement
+    // (docs/results.md, "The loopback fault suite") is 50 ms, which also covers what a loaded
+    // debug build may add to the measured figure.
     assert!(notice_s <= 0.05, "noticed after {notice_s:.3} s");
     assert_eq!(noticed.1.engagement, EngagementName::Disengaged);
     let back = engagement

@@ -20,8 +20,8 @@ const RTTS_S: [f64; 4] = [0.0, 0.05, 0.1, 0.2];
 const SETTLE_BOUNDS_S: [f64; 4] = [1.4, 1.2, 1.2, 1.75];
 
 /// The price of passivity, per round trip of `RTTS_S`: the drag felt over the fast half of
-/// the move, N. Twice the measured 1.30, 1.64, 1.44 and 1.08 N (README, "Force feedback under
-/// delay"): more drag than that is a loss of transparency.
+/// the move, N. Twice the measured 1.30, 1.64, 1.44 and 1.08 N (docs/force-feedback.md, the
+/// stability experiment): more drag than that is a loss of transparency.
 const DRAG_BOUNDS_N: [f64; 4] = [2.6, 3.3, 2.9, 2.2];
 
 /// Plain eq. 10 "still moving": the stylus exceeds this speed in the last second of a 6 s

@@ -197,7 +197,7 @@ fn the_proxy_adds_little_latency() {
     // The median, at twice what the suite's load lets it reach: a proxy that queued or
     // polled would add its queue or its poll interval to every packet. The p99 of 300 samples
     // on a shared two-core machine measures the machine's other load (14–205 µs alone, 3.8 ms
-    // beside a compile), so it is printed, not bounded; the README's figure is the release
+    // beside a compile), so it is printed, not bounded; the figure in docs/results.md is the release
     // build's one-way p99 on a quiet machine (`cargo lab netem selftest`).
     assert!(
         report.added_rtt_p50_us < 2.0 * DEBUG_ADDED_RTT_P50_US,

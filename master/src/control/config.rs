@@ -198,7 +198,7 @@ fn check(
 /// Default round trip above which the echoed variant is suspended, s. On the harness, with our
 /// rendering, a light grip (0.1 kg, 100 N/m, 1 N·s/m) comes to rest with the observer's energy
 /// positive up to 5 ms and not from 10–20 ms on; a firm grip is stable to 50 ms; a barely
-/// holding one only below 2 ms (README, "Force feedback under delay").
+/// holding one only below 2 ms (docs/force-feedback.md).
 pub const DEFAULT_ECHOED_MAX_RTT_S: f64 = 0.005;
 
 /// A suspended echoed variant resumes when the round trip falls below this fraction of

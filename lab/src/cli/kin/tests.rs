@@ -137,7 +137,7 @@ fn ik_bench_reports_its_protocol() {
     };
     let r = ik_bench(&a).unwrap();
     assert_eq!((r.samples, r.tolerance, r.timeout_ms), (20, 1e-5, 300.0));
-    // The benchmark solves 30,000 poses of this protocol without a failure (README,
+    // The benchmark solves 30,000 poses of this protocol without a failure (docs/results.md,
     // "Benchmarks"); twenty of them must all succeed, the debug build's speed with the
     // 300 ms timeout included.
     assert_eq!(r.success_rate, 1.0, "{r:?}");
