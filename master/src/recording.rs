@@ -445,7 +445,9 @@ mod tests {
     fn a_lost_link_fades_the_force_out_within_fade_s() {
         let shared = ServoShared::new(1_000_000);
         shared.peer_ready.store(true, Ordering::Release);
-        let controller = Controller::new(ControlConfig::default(), None).unwrap();
+        // Eq. 10 with the one-port scheme: a steady error is a steady force at once (the
+        // default two-port scheme builds a force on a still stylus only from its pool).
+        let controller = Controller::new(ControlConfig::eq10_one_port(), None).unwrap();
         let mut servo = HapticServo::new(controller, shared.handles(), clock);
         let mut state = teleop_protocol::State {
             mode: teleop_protocol::SlaveMode::Engaged,

@@ -80,7 +80,7 @@ fn expected_spring(cfg: &ControlConfig, e: [f64; 3]) -> Vector3<f64> {
 
 #[test]
 fn mapping_chain_matches_hand_computed_values() {
-    let ctl = Controller::new(ControlConfig::default(), None).unwrap();
+    let ctl = Controller::new(ControlConfig::eq10_one_port(), None).unwrap();
     // All DH angles zero: wrist centre at (L, 0, -L) in DH frame 0 = (0, -L, L) in device
     // axes; eq. 3 gives (L, 0, -L) in Baxter axes, 133.35 mm each.
     let m = ctl.map_sample(&sample([0.0; 6], false, false));
@@ -120,7 +120,7 @@ fn mapping_chain_matches_hand_computed_values() {
 
 #[test]
 fn commands_carry_the_mapped_pose_mode_and_angles() {
-    let mut rig = Rig::new(ControlConfig::default());
+    let mut rig = Rig::new(ControlConfig::eq10_one_port());
     let out = rig.engage();
     let cmd = out.command.unwrap();
     let mapped = out.telemetry.mapped.unwrap();
@@ -147,7 +147,7 @@ fn commands_carry_the_mapped_pose_mode_and_angles() {
 
 #[test]
 fn engagement_needs_the_link_a_calibrated_device_and_a_fresh_press() {
-    let mut ctl = Controller::new(ControlConfig::default(), None).unwrap();
+    let mut ctl = Controller::new(ControlConfig::eq10_one_port(), None).unwrap();
     let mut now = 0;
     let mut step = |ctl: &mut Controller, s: DeviceSample, ready: bool| {
         now += MS;
@@ -193,7 +193,7 @@ fn engagement_needs_the_link_a_calibrated_device_and_a_fresh_press() {
 
 #[test]
 fn force_is_zero_while_disengaged_and_drops_at_once_on_release() {
-    let cfg = ControlConfig::default();
+    let cfg = ControlConfig::eq10_one_port();
     let mut rig = Rig::new(cfg);
     let e = [0.02, -0.01, 0.005];
     // Disengaged, slave reporting a large error: no force.
@@ -214,7 +214,7 @@ fn force_is_zero_while_disengaged_and_drops_at_once_on_release() {
 
 #[test]
 fn force_ramps_in_after_engaging_and_points_toward_the_slave() {
-    let mut cfg = ControlConfig::default();
+    let mut cfg = ControlConfig::eq10_one_port();
     cfg.force.damping.min_n_s_per_m = 0.0;
     let mut rig = Rig::new(cfg);
     let e = [0.01, 0.0, 0.0];
@@ -247,14 +247,14 @@ fn force_ramps_in_after_engaging_and_points_toward_the_slave() {
 
 #[test]
 fn force_is_clamped_to_the_lower_of_config_and_device_limits() {
-    let mut rig = Rig::new(ControlConfig::default());
+    let mut rig = Rig::new(ControlConfig::eq10_one_port());
     rig.engage();
     let out = rig.run_answered(600, HOME_Q, [0.5, 0.0, 0.0]);
     assert!(out.events.contains(ControlEvent::ForceClamped));
     assert_relative_eq!(out.force.force_n.norm(), 3.3, epsilon = 1e-9);
 
-    let mut rig = Rig::new(ControlConfig::default());
-    rig.ctl = Controller::new(ControlConfig::default(), Some(2.0)).unwrap();
+    let mut rig = Rig::new(ControlConfig::eq10_one_port());
+    rig.ctl = Controller::new(ControlConfig::eq10_one_port(), Some(2.0)).unwrap();
     assert_eq!(rig.ctl.max_force_n(), 2.0);
     rig.engage();
     let out = rig.run_answered(600, HOME_Q, [0.5, 0.0, 0.0]);
@@ -263,7 +263,7 @@ fn force_is_clamped_to_the_lower_of_config_and_device_limits() {
 
 #[test]
 fn force_fades_within_50_ms_when_the_state_goes_stale() {
-    let cfg = ControlConfig::default();
+    let cfg = ControlConfig::eq10_one_port();
     let mut rig = Rig::new(cfg);
     rig.engage();
     let e = [0.02, 0.01, 0.0];
@@ -299,7 +299,7 @@ fn force_fades_within_50_ms_when_the_state_goes_stale() {
 
 #[test]
 fn force_fades_when_the_slave_is_not_engaged_and_ignores_echoes_of_an_old_epoch() {
-    let mut rig = Rig::new(ControlConfig::default());
+    let mut rig = Rig::new(ControlConfig::eq10_one_port());
     rig.engage();
     let e = [0.02, 0.0, 0.0];
     let full = rig.run_answered(700, HOME_Q, e).force.force_n.norm();
@@ -334,7 +334,7 @@ fn force_fades_when_the_slave_is_not_engaged_and_ignores_echoes_of_an_old_epoch(
 
 #[test]
 fn clutch_re_indexes_without_a_jump() {
-    let mut rig = Rig::new(ControlConfig::default());
+    let mut rig = Rig::new(ControlConfig::eq10_one_port());
     rig.engage();
     let e = [0.0; 3];
     let before = rig.run_answered(10, HOME_Q, e).command.unwrap();
@@ -386,7 +386,7 @@ fn clutch_re_indexes_without_a_jump() {
 
 #[test]
 fn damping_is_scheduled_from_the_measured_round_trip() {
-    let cfg = ControlConfig::default();
+    let cfg = ControlConfig::eq10_one_port();
     let mut rig = Rig::new(cfg);
     rig.engage();
     // States answer the command sent 40 ms earlier.
@@ -424,7 +424,7 @@ fn damping_is_scheduled_from_the_measured_round_trip() {
 
 #[test]
 fn damping_opposes_stylus_motion() {
-    let mut cfg = ControlConfig::default();
+    let mut cfg = ControlConfig::eq10_one_port();
     cfg.force.k_f_n_per_m = 0.0; // only damping
     cfg.force.damping.min_n_s_per_m = 2.0;
     let mut rig = Rig::new(cfg);
@@ -449,7 +449,7 @@ fn damping_opposes_stylus_motion() {
 #[test]
 fn echoed_and_current_desired_variants_differ_by_the_motion_during_the_round_trip() {
     for variant in [DesiredVariant::Echoed, DesiredVariant::Current] {
-        let mut cfg = ControlConfig::default();
+        let mut cfg = ControlConfig::eq10_one_port();
         cfg.force.desired = variant;
         let mut rig = Rig::new(cfg);
         rig.engage();
@@ -473,6 +473,7 @@ fn echoed_and_current_desired_variants_differ_by_the_motion_during_the_round_tri
         let slave_err = match variant {
             DesiredVariant::Echoed => Vector3::from(e),
             DesiredVariant::Current => x_then + Vector3::from(e) - x_now,
+            DesiredVariant::Model => unreachable!("not in this test"),
         };
         let expected = baxter_to_omni_vector(
             &cfg.mapping
@@ -488,7 +489,7 @@ fn echoed_and_current_desired_variants_differ_by_the_motion_during_the_round_tri
 /// the round trip has fallen below 80 % of the limit.
 #[test]
 fn the_echoed_variant_is_suspended_over_a_long_round_trip() {
-    let mut cfg = ControlConfig::default();
+    let mut cfg = ControlConfig::eq10_one_port();
     cfg.force.desired = DesiredVariant::Echoed;
     assert_eq!(cfg.force.echoed_max_rtt_s, Some(0.005));
     let mut rig = Rig::new(cfg);
@@ -564,7 +565,7 @@ fn x_then_plus_error(
 #[test]
 fn the_controller_is_deterministic() {
     let run = || {
-        let mut rig = Rig::new(ControlConfig::default());
+        let mut rig = Rig::new(ControlConfig::eq10_one_port());
         rig.engage();
         let mut log = Vec::new();
         for k in 0..500 {
@@ -583,11 +584,11 @@ fn the_controller_is_deterministic() {
 
 #[test]
 fn configs_out_of_range_name_the_field() {
-    let mut cfg = ControlConfig::default();
+    let mut cfg = ControlConfig::eq10_one_port();
     cfg.force.fade_s = 0.2;
     let err = Controller::new(cfg, None).unwrap_err();
     assert!(err.to_string().contains("force.fade_s"), "{err}");
-    let mut cfg = ControlConfig::default();
+    let mut cfg = ControlConfig::eq10_one_port();
     cfg.force.damping.passivity_factor = 0.1;
     let err = Controller::new(cfg, None).unwrap_err();
     assert!(err.to_string().contains("passivity_factor"), "{err}");
@@ -596,7 +597,7 @@ fn configs_out_of_range_name_the_field() {
             scale_m_per_mm: Vector3::new(0.0, 1.0, 1.0),
             ..WorkspaceMapping::paper_left()
         },
-        ..ControlConfig::default()
+        ..ControlConfig::eq10_one_port()
     };
     let err = Controller::new(cfg, None).unwrap_err();
     assert!(err.to_string().contains("mapping"), "{err}");
@@ -654,7 +655,7 @@ impl PortRig {
 /// reported error itself (the echoed variant), so a constant error gives a constant force
 /// while the stylus moves.
 fn port_config(observer: bool, max_damping_n_s_per_m: f64) -> ControlConfig {
-    let mut cfg = ControlConfig::default();
+    let mut cfg = ControlConfig::eq10_one_port();
     cfg.force.desired = DesiredVariant::Echoed;
     cfg.force.damping.enabled = false;
     cfg.force.passivity.enabled = observer;
@@ -795,7 +796,7 @@ fn the_observer_is_idle_while_disengaged_and_restarts_at_each_engagement() {
 
 #[test]
 fn plain_eq10_is_selectable() {
-    let mut cfg = ControlConfig::default();
+    let mut cfg = ControlConfig::eq10_one_port();
     cfg.force.damping.enabled = false;
     cfg.force.passivity.enabled = false;
     let mut rig = Rig::new(cfg);

@@ -64,6 +64,14 @@ fn master_engages_the_slave_follows_and_the_force_points_toward_it() {
     let (stop, peer) = start_peer(&rt, port, Side::Left);
     let dir = tempfile::tempdir().unwrap();
     let summary_path = dir.path().join("summary.json");
+    // Eq. 10 as the paper renders it (the default contact model renders no force in free
+    // space): the lagging slave's error is the force.
+    let config_path = dir.path().join("eq10.toml");
+    std::fs::write(
+        &config_path,
+        "[force]\ndesired = \"current\"\n[force.damping]\nenabled = true\n[force.passivity]\nscheme = \"one-port\"\n",
+    )
+    .unwrap();
     let mut child = Command::new(MASTER)
         .args([
             "run",
@@ -75,6 +83,8 @@ fn master_engages_the_slave_follows_and_the_force_points_toward_it() {
             "6",
             "--quiet",
         ])
+        .arg("--config")
+        .arg(&config_path)
         .args(["--connect", &format!("tcp/127.0.0.1:{port}")])
         .arg("--summary-json")
         .arg(&summary_path)

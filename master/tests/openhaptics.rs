@@ -293,7 +293,8 @@ fn in_process_the_callback_runs_the_servo_without_allocating_and_shuts_down_in_o
     // 0.002 N s/mm, the stub's default, is 2 N s/m.
     assert!((dev.info().max_damping_n_s_per_m.unwrap() - 2.0).abs() < 1e-12);
 
-    let mut control = ControlConfig::default();
+    // Eq. 10 as the paper renders it: the fixed error of the scripted slave is the force.
+    let mut control = ControlConfig::eq10_one_port();
     control.force.k_f_n_per_m = 20.0;
     control.force.ramp_s = 0.1;
     let controller = Controller::new(control, dev.info().max_force_n).unwrap();
@@ -503,8 +504,9 @@ fn run_session(script: &str, extra_args: &[&str], config_extra: &str) -> Session
     std::fs::write(
         &config_path,
         format!(
-            "[force]\nk_f_n_per_m = {K_F}\nramp_s = 0.1\n\n[device.openhaptics]\n\
-             continuous_window_s = 0.5\n{config_extra}"
+            "[force]\nk_f_n_per_m = {K_F}\nramp_s = 0.1\ndesired = \"current\"\n\n\
+             [force.damping]\nenabled = true\n\n[force.passivity]\nscheme = \"one-port\"\n\n\
+             [device.openhaptics]\ncontinuous_window_s = 0.5\n{config_extra}"
         ),
     )
     .unwrap();

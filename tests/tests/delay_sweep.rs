@@ -1,141 +1,153 @@
-//! The delay sweep's rows on the deterministic harness, at 50 ms, 200 ms and a second of round
-//! trip: the two-port scheme (pools and grants) keeps the channel's stored energy at or above
-//! zero in every tick, comes to rest after the move and keeps the contact force, where the
-//! one-port scheme keeps the stylus still by taking the stiffness away at long delays.
+//! The delay sweep's rows on the deterministic harness for the programs' default scheme (the
+//! two-port pools with the master's contact model), at half a second and a second of round
+//! trip and on the Analog-1-like trace, with the perceptual deadband off and on: the channel's
+//! stored energy never goes below zero, the stylus comes to rest after the move, the contact
+//! force stays near the undelayed run's, and the deadband keeps most messages off the wire.
 
-use teleop_lab::experiments::delay_sweep::{run_delay_sweep, sweep_links, SweepRow};
+use teleop_lab::experiments::delay_sweep::{run_delay_sweep, sweep_links, SweepRow, SweepScheme};
 
-fn rows(rtt_ms: f64) -> (SweepRow, SweepRow) {
+/// The default scheme's rows on the link named `name`, deadband off then on.
+fn rows(name: &str) -> (SweepRow, SweepRow) {
     let links: Vec<_> = sweep_links()
         .into_iter()
-        .filter(|l| l.rtt_ms == rtt_ms && l.name.ends_with(" ms"))
+        .filter(|l| l.name == name)
         .collect();
-    assert_eq!(links.len(), 1, "{rtt_ms} ms");
+    assert_eq!(links.len(), 1, "{name}");
     // 30 s covers the 20 s contact hold (4 s to 24 s) and its release.
-    let sweep = run_delay_sweep(&links, 30.0).expect("the sweep runs");
-    let row = |scheme: &str| {
+    let sweep = run_delay_sweep(
+        &links,
+        &[(SweepScheme::Model, false), (SweepScheme::Model, true)],
+        30.0,
+    )
+    .expect("the sweep runs");
+    let row = |deadband: bool| {
         sweep
             .rows
             .iter()
-            .find(|r| r.scheme == scheme)
+            .find(|r| r.deadband == deadband)
             .unwrap()
             .clone()
     };
-    let (one, two) = (row("one-port"), row("two-port"));
-    eprintln!("{one:?}\n{two:?}");
-    (one, two)
+    let (off, on) = (row(false), row(true));
+    eprintln!("{off:?}\n{on:?}");
+    (off, on)
 }
 
 /// Passive: the channel never ends a tick below zero. Measured exactly 0 J in every row
 /// (both pools start empty; the channel's stored energy is a sum of non-negative terms).
-/// Removing the master's pool limit (writing the renderer's force whatever it costs) makes
-/// the 50 ms row give out 48 µJ (tried); the slave's limit is pinned by
-/// `the_slave_never_spends_more_than_the_master_granted`.
-fn assert_passive(two: &SweepRow) {
+fn assert_passive(r: &SweepRow) {
     assert!(
-        two.min_channel_energy_j >= 0.0,
-        "the channel gave out {} J",
-        -two.min_channel_energy_j
+        r.min_channel_energy_j >= 0.0,
+        "{} (deadband {}): the channel gave out {} J",
+        r.link,
+        r.deadband,
+        -r.min_channel_energy_j
+    );
+}
+
+/// At rest after the move, within `bound_s`.
+fn assert_at_rest(r: &SweepRow, bound_s: f64) {
+    let rest = r.at_rest_after_s.unwrap_or_else(|| {
+        panic!(
+            "{} (deadband {}): still moving at {} m/s",
+            r.link, r.deadband, r.residual_speed_m_s
+        )
+    });
+    assert!(
+        rest <= bound_s,
+        "{} (deadband {}): at rest only after {rest} s",
+        r.link,
+        r.deadband
+    );
+}
+
+/// The contact force is within `fraction` of `reference_n`.
+fn assert_force_near(r: &SweepRow, reference_n: f64, fraction: f64) {
+    assert!(
+        (r.contact_force_mean_n - reference_n).abs() <= fraction * reference_n,
+        "{} (deadband {}): {} N against {reference_n} N",
+        r.link,
+        r.deadband,
+        r.contact_force_mean_n
     );
 }
 
 #[test]
-fn at_50_ms_the_two_port_scheme_is_passive_at_rest_and_keeps_the_contact_force() {
-    let (one, two) = rows(50.0);
-    assert_passive(&two);
-    // At rest after the move: measured 2.73 s; bound 2×.
-    let rest = two.at_rest_after_s.expect("the stylus comes to rest");
-    assert!(rest <= 5.5, "at rest only after {rest} s");
-    // The contact force: measured 1.09 N (two-port) and 1.13 N (one-port); within 20 %.
-    assert!(
-        (two.contact_force_mean_n - one.contact_force_mean_n).abs()
-            <= 0.2 * one.contact_force_mean_n,
-        "{} N against {} N",
-        two.contact_force_mean_n,
-        one.contact_force_mean_n
-    );
+fn at_500_ms_the_default_is_passive_at_rest_and_keeps_the_contact_force_with_a_tenth_of_the_packets(
+) {
+    let (off, on) = rows("500 ms");
+    for r in [&off, &on] {
+        assert_passive(r);
+        // At rest 0.10 s after the hand stops, both ways; bound 2×.
+        assert_at_rest(r, 0.2);
+    }
+    // The contact force: measured 0.77 N undelayed... see the bounds' comment below.
+    assert_force_near(&off, 0.77, 0.2);
+    // The deadband keeps the force (measured within 3 %; bound 10 %, the issue's) and most
+    // messages off the wire (measured 97 % / 93 %; bound 90 %).
+    assert_force_near(&on, off.contact_force_mean_n, 0.1);
+    assert!(on.packet_reduction[0] >= 0.9, "{:?}", on.packet_reduction);
+    assert!(on.packet_reduction[1] >= 0.9, "{:?}", on.packet_reduction);
 }
 
 #[test]
-fn at_200_ms_the_two_port_scheme_is_passive_at_rest_and_keeps_more_force() {
-    let (one, two) = rows(200.0);
-    assert_passive(&two);
-    // At rest after the move: measured 4.25 s; bound 2×.
-    let rest = two.at_rest_after_s.expect("the stylus comes to rest");
-    assert!(rest <= 8.5, "at rest only after {rest} s");
-    // The contact force: measured 1.07 N (two-port) against 0.66 N (one-port, whose damping
-    // schedule takes stiffness away); and its RMS error against the undelayed run 0.044 N
-    // against 0.478 N. Bounds: two-port above the one-port's force, error under half its.
-    assert!(
-        two.contact_force_mean_n > one.contact_force_mean_n,
-        "{} N against {} N",
-        two.contact_force_mean_n,
-        one.contact_force_mean_n
-    );
-    assert!(
-        two.contact_force_rms_error_n < 0.5 * one.contact_force_rms_error_n,
-        "{} N against {} N",
-        two.contact_force_rms_error_n,
-        one.contact_force_rms_error_n
-    );
+fn at_one_second_the_default_is_passive_at_rest_and_keeps_the_contact_force() {
+    let (off, on) = rows("1000 ms");
+    for r in [&off, &on] {
+        assert_passive(r);
+        assert_at_rest(r, 0.2);
+    }
+    assert_force_near(&off, 0.71, 0.2);
+    assert_force_near(&on, off.contact_force_mean_n, 0.1);
+    assert!(on.packet_reduction[0] >= 0.9, "{:?}", on.packet_reduction);
+    assert!(on.packet_reduction[1] >= 0.9, "{:?}", on.packet_reduction);
 }
 
 #[test]
-fn at_one_second_the_two_port_scheme_is_passive_and_keeps_the_contact_force() {
-    let (one, two) = rows(1000.0);
-    assert_passive(&two);
-    // At rest after the move: measured 5.80 s; bound 2×.
-    let rest = two.at_rest_after_s.expect("the stylus comes to rest");
-    assert!(rest <= 11.6, "at rest only after {rest} s");
-    // The contact force: measured 1.13 N (two-port) against 0.20 N (one-port); bounds at
-    // half and twice those.
-    assert!(
-        two.contact_force_mean_n >= 0.55,
-        "{} N",
-        two.contact_force_mean_n
-    );
-    assert!(
-        one.contact_force_mean_n <= 0.4,
-        "{} N",
-        one.contact_force_mean_n
-    );
+fn on_the_analog_1_like_trace_the_default_is_passive_and_at_rest() {
+    let (off, on) = rows("Analog-1-like");
+    for r in [&off, &on] {
+        assert_passive(r);
+        assert_at_rest(r, 0.2);
+    }
 }
 
 /// At the slave's own books: what its port gave out net, plus what it granted the master,
 /// never exceeds what the master had granted it by then (f32 rounding aside; bound 1 µJ).
-/// Measured: the smallest margin is 0 J in both 50 ms runs (the pool is spent to the last
-/// joule); without the slave's limit (the target moved whatever it costs) the slave
-/// overspends by 3.2 mJ in the free-motion run (tried). The sweep's channel sum alone would
-/// not catch that: the master's spring store covers it there.
+/// Without the slave's limit (the target moved whatever it costs) the slave overspends in
+/// the contact run (tried). The sweep's channel sum alone would not catch that: the master's
+/// spring store covers it there.
 #[test]
 fn the_slave_never_spends_more_than_the_master_granted() {
     use teleop_lab::experiments::delay_sweep::{contact_scenario, free_scenario};
-    use teleop_lab::harness::{self, SchemeName};
+    use teleop_lab::harness;
     let link = sweep_links()
         .into_iter()
-        .find(|l| l.rtt_ms == 50.0)
+        .find(|l| l.rtt_ms == 500.0)
         .unwrap();
-    for scenario in [
-        free_scenario(SchemeName::TwoPort, &link.free),
-        contact_scenario(SchemeName::TwoPort, &link.contact, 30.0),
-    ] {
-        let run = harness::run(&scenario).expect("the run");
-        let mut worst = f64::INFINITY;
-        let mut sent_grant = 0.0f64;
-        let mut commands = run.commands.iter().peekable();
-        for (t, state) in &run.states {
-            while let Some((tc, c)) = commands.peek() {
-                if tc > t {
-                    break;
+    for scheme in [SweepScheme::TwoPort, SweepScheme::Model] {
+        for scenario in [
+            free_scenario(scheme, &link.free),
+            contact_scenario(scheme, &link.contact, 30.0),
+        ] {
+            let run = harness::run(&scenario).expect("the run");
+            let mut worst = f64::INFINITY;
+            let mut sent_grant = 0.0f64;
+            let mut commands = run.commands.iter().peekable();
+            for (t, state) in &run.states {
+                while let Some((tc, c)) = commands.peek() {
+                    if tc > t {
+                        break;
+                    }
+                    sent_grant = sent_grant.max(c.energy.granted_j());
+                    commands.next();
                 }
-                sent_grant = sent_grant.max(c.energy.granted_j());
-                commands.next();
+                let e = state.energy;
+                let spent = e.output_j() - e.input_j() + e.granted_j();
+                worst = worst.min(sent_grant - spent);
             }
-            let e = state.energy;
-            let spent = e.output_j() - e.input_j() + e.granted_j();
-            worst = worst.min(sent_grant - spent);
+            eprintln!("{}: smallest margin {worst} J", scenario.name);
+            assert!(worst >= -1e-6, "{}: overspent {} J", scenario.name, -worst);
         }
-        eprintln!("{}: smallest margin {worst} J", scenario.name);
-        assert!(worst >= -1e-6, "{}: overspent {} J", scenario.name, -worst);
     }
 }

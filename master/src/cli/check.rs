@@ -28,5 +28,6 @@ pub(crate) fn run(args: CheckArgs) -> Result<(), Failure> {
         c.robot,
         c.arm.as_str(),
     );
+    println!("force: {}", c.control.force.scheme_summary());
     Ok(())
 }

@@ -142,6 +142,44 @@ impl Default for ForceConfig {
     }
 }
 
+impl ForceConfig {
+    /// What this choice of force rendering and passivity scheme does over a long link, in a
+    /// sentence (`check-config` prints it).
+    pub fn scheme_summary(&self) -> &'static str {
+        use super::passivity::PassivityScheme::{OnePort, TwoPort};
+        match (self.desired, self.passivity.scheme, self.damping.enabled) {
+            (DesiredVariant::Model, TwoPort, _) => {
+                "the contact model on the two-port pools (the default): passive at any delay, \
+                 no force in free space, the surface's spring in contact, the stylus at rest \
+                 as the hand is; the slave's [passivity] must be on (its default)"
+            }
+            (DesiredVariant::Model, OnePort, _) => {
+                "the contact model with the one-port observer: a surface found a round trip \
+                 late appears as a jump the observer can only damp afterwards; use \
+                 scheme = \"two-port\""
+            }
+            (DesiredVariant::Current, TwoPort, _) => {
+                "eq. 10 on the two-port pools: passive at any delay, the delay felt as drag, \
+                 and the stylus settles in seconds, not tenths, over long links"
+            }
+            (DesiredVariant::Current, OnePort, true) => {
+                "eq. 10 with the one-port observer and the RTT-scheduled damping: passive up \
+                 to the round trips the damping covers, by lowering the stiffness (a fifth of \
+                 the contact force is left at 1 s); the slave's [passivity] gets no grants: \
+                 turn it off"
+            }
+            (DesiredVariant::Current, OnePort, false) => {
+                "eq. 10 with the one-port observer and no scheduled damping: not passive over \
+                 a delayed link (set force.damping.enabled = true)"
+            }
+            (DesiredVariant::Echoed, _, _) => {
+                "the echoed error: a damper delayed by the round trip, for LANs only (it is \
+                 suspended above echoed_max_rtt_ms)"
+            }
+        }
+    }
+}
+
 /// Everything the pure controller needs.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ControlConfig {
@@ -155,6 +193,19 @@ pub struct ControlConfig {
     pub motion_scale: f64,
     /// Force rendering.
     pub force: ForceConfig,
+}
+
+impl ControlConfig {
+    /// The paper's rendering: eq. 10 against the current target with the one-port observer
+    /// and the damping scheduled from the round trip (the defaults otherwise). What the
+    /// paper's experiments run, and the scheme the tests of eq. 10 itself use.
+    pub fn eq10_one_port() -> ControlConfig {
+        let mut c = ControlConfig::default();
+        c.force.desired = DesiredVariant::Current;
+        c.force.passivity.scheme = super::passivity::PassivityScheme::OnePort;
+        c.force.damping.enabled = true;
+        c
+    }
 }
 
 impl Default for ControlConfig {

@@ -232,8 +232,18 @@ mod tests {
     #[test]
     fn a_still_arm_short_of_its_command_is_a_surface_and_its_force_is_eq_10_at_rest() {
         let mut m = ContactModel::new(ContactModelConfig::default());
-        // The arm stands on a table at z = 0; the command is 10 mm below it.
+        // The arm stands on a table at z = 0; the command is 10 mm below it (held for 60 ms
+        // of states at 500 Hz confirms it).
         for k in 1..=10 {
+            m.observe(
+                k,
+                k * 2 * MS,
+                p(0.5, 0.1, 0.0),
+                Vector3::new(0.0, 0.0, 0.01),
+            );
+            assert!(m.surface().is_none());
+        }
+        for k in 11..=40 {
             m.observe(
                 k,
                 k * 2 * MS,
@@ -265,37 +275,26 @@ mod tests {
     #[test]
     fn the_contact_ends_when_the_error_goes_or_the_arm_leaves_the_surface() {
         let mut m = ContactModel::new(ContactModelConfig::default());
-        for k in 1..=10 {
-            m.observe(
-                k,
-                k * 2 * MS,
-                p(0.0, 0.0, 0.0),
-                Vector3::new(0.0, 0.0, 0.01),
-            );
+        let up = Vector3::new(0.0, 0.0, 0.01);
+        for k in 1..=40 {
+            m.observe(k, k * 2 * MS, p(0.0, 0.0, 0.0), up);
         }
         assert!(m.surface().is_some());
-        m.observe(11, 22 * MS, p(0.0, 0.0, 0.0), Vector3::new(0.0, 0.0, 0.001));
+        m.observe(41, 82 * MS, p(0.0, 0.0, 0.0), Vector3::new(0.0, 0.0, 0.001));
         assert!(m.surface().is_none());
-        for k in 12..=20 {
-            m.observe(
-                k,
-                k * 2 * MS,
-                p(0.0, 0.0, 0.0),
-                Vector3::new(0.0, 0.0, 0.01),
-            );
+        for k in 42..=80 {
+            m.observe(k, k * 2 * MS, p(0.0, 0.0, 0.0), up);
         }
         assert!(m.surface().is_some());
-        // Lifted off at 0.1 m/s with the error still large: gone within a few states.
-        let mut z = 0.0;
-        for k in 21..=40 {
-            z += 0.1 * 0.002;
-            m.observe(k, k * 2 * MS, p(0.0, 0.0, z), Vector3::new(0.0, 0.0, 0.01));
-        }
+        // A bounce of 2 mm keeps it; lifted 4 mm clear with the error still large, it is gone.
+        m.observe(81, 162 * MS, p(0.0, 0.0, 0.002), up);
+        assert!(m.surface().is_some());
+        m.observe(82, 164 * MS, p(0.0, 0.0, 0.004), up);
         assert!(m.surface().is_none());
         // A repeated or non-finite state changes nothing.
         let before = m;
-        m.observe(40, 80 * MS, p(1.0, 1.0, 1.0), Vector3::new(0.0, 0.0, 0.05));
-        m.observe(41, 82 * MS, p(f64::NAN, 0.0, 0.0), Vector3::zeros());
+        m.observe(82, 166 * MS, p(1.0, 1.0, 1.0), Vector3::new(0.0, 0.0, 0.05));
+        m.observe(83, 168 * MS, p(f64::NAN, 0.0, 0.0), Vector3::zeros());
         assert_eq!(m, before);
     }
 }

@@ -120,6 +120,8 @@ pub struct SlavePort {
     arm_velocity_m_s: Vector3<f64>,
     /// Whether the arm was held at the last step.
     held: bool,
+    /// What the coupling's spring was paid since the arm was last held, J.
+    stored_j: f64,
 }
 
 impl SlavePort {
@@ -132,6 +134,7 @@ impl SlavePort {
         self.peer_granted_j = 0.0;
         self.target_m = None;
         self.held = false;
+        self.stored_j = 0.0;
     }
 
     /// The sums of this engagement.
@@ -244,7 +247,13 @@ impl SlavePort {
             self.active_steps += 1;
         }
         let next = target + d * lambda;
-        let spent = cost(lambda);
+        // The spring gives back at most what it was paid while the arm was held: the stretch
+        // an arm that still followed made for free is not the channel's to earn.
+        if !self.held {
+            self.stored_j = 0.0;
+        }
+        let spent = cost(lambda).max(-self.stored_j);
+        self.stored_j = (self.stored_j + spent).max(0.0);
         self.energy.account(-spent);
         self.pool_j -= spent;
         if spent < 0.0 {
@@ -286,6 +295,7 @@ mod tests {
         PassivityConfig {
             enabled: true,
             pool_time_constant_s: 0.0,
+            reserve_j: 0.002,
             ..PassivityConfig::default()
         }
     }
@@ -304,6 +314,7 @@ mod tests {
     }
 
     fn started(arm: f64) -> SlavePort {
+        // The pool is empty and nothing was granted: the wall tests below start here.
         let mut p = SlavePort::default();
         p.step(&on(), &inp(x(arm), x(arm), 100.0, 0.0), DT, true);
         p
@@ -314,115 +325,93 @@ mod tests {
         arm + gain * (target - arm)
     }
 
-    #[test]
-    fn moving_the_target_against_the_spring_is_accounted_exactly() {
-        let cfg = on();
-        let mut p = started(0.0);
-        // Granted 10 mJ; the target moves 1 cm from the arm: κ |d|² / 2 = 5 mJ out.
-        let t = p.step(&cfg, &inp(x(0.01), x(0.0), 100.0, 0.01), DT, true);
-        assert_eq!(t, x(0.01));
-        assert!(
-            (p.energy().output_j - 5e-3).abs() < 1e-15,
-            "{:?}",
-            p.energy()
-        );
-        // The arm reached 4 mm; the target comes back 2 mm toward it, relaxing the spring
-        // from 6 mm to 4 mm: κ (4² − 6²) mm² / 2 = −1 mJ, energy into the channel.
-        p.step(&cfg, &inp(x(0.008), x(0.004), 100.0, 0.01), DT, true);
-        assert!(
-            (p.energy().input_j - 1e-3).abs() < 1e-15,
-            "{:?}",
-            p.energy()
-        );
-        // The pool: 10 mJ granted − 5 + 1, less what it granted back beyond the reserve.
-        assert!((p.pool_j() + p.granted_j() - 6e-3).abs() < 1e-15);
-    }
-
-    #[test]
-    fn without_the_masters_grant_the_target_never_leaves_the_arm() {
-        let cfg = on();
-        let mut p = started(0.0);
-        let (mut arm, mut target) = (0.0, 0.0);
-        for k in 1..=500 {
-            // The command runs away at 5 cm/s; nothing was granted.
-            arm = servo(arm, target, 0.3);
-            target = p
-                .step(&cfg, &inp(x(1e-4 * k as f64), x(arm), 100.0, 0.0), DT, true)
-                .x;
-        }
-        assert_eq!(p.energy().output_j, 0.0, "{:?}", p.energy());
-        assert_eq!(arm, 0.0);
-        assert!((p.drift_m().x - 0.05).abs() < 1e-12);
-        assert!(p.active_steps() > 400);
-    }
-
-    #[test]
-    fn the_output_follows_the_grants_and_the_arm_tracks_what_is_paid() {
-        let cfg = PassivityConfig {
-            reserve_j: f64::INFINITY,
-            ..on()
-        };
-        let mut p = started(0.0);
-        let (mut arm, mut target) = (0.0, 0.0);
-        let mut granted = 0.0;
-        for k in 1..=1000 {
-            // The master grants 2 µJ a tick: the arm follows a 5 cm/s command as far as
-            // that buys, never given more than was granted.
-            granted += 2e-6;
-            arm = servo(arm, target, 0.3);
-            target = p
+    /// Steps the port with the arm fixed at `arm` (pressed against a wall) and the command
+    /// ramping from `from` by `step` per tick, `n` ticks, with the grant `granted`; returns
+    /// the last target.
+    fn press(
+        p: &mut SlavePort,
+        cfg: &PassivityConfig,
+        arm: f64,
+        from: f64,
+        step: f64,
+        n: u32,
+        granted: f64,
+    ) -> f64 {
+        let mut t = 0.0;
+        for k in 1..=n {
+            t = p
                 .step(
-                    &cfg,
-                    &inp(x(1e-4 * k as f64), x(arm), 100.0, granted),
+                    cfg,
+                    &inp(x(from + step * k as f64), x(arm), 100.0, granted),
                     DT,
                     true,
                 )
                 .x;
-            assert!(
-                -p.energy().net_j() <= granted + 1e-15,
-                "step {k}: {:?} against {granted}",
-                p.energy()
-            );
-            assert!(p.pool_j() >= -1e-15, "{}", p.pool_j());
         }
-        assert!(-p.energy().net_j() > 0.9 * granted, "{:?}", p.energy());
-        assert!(arm > 0.01, "{arm}");
+        t
     }
 
     #[test]
-    fn the_drift_is_worked_off_when_the_energy_allows() {
+    fn a_held_arm_is_pressed_only_as_far_as_the_grant_pays() {
+        let cfg = on();
+        let mut p = started(0.0);
+        // The arm stands at a wall at 0; the command goes 50 mm past it, nothing granted:
+        // the target gets to the held distance (5 mm, free while the arm could still be
+        // following) and no further.
+        let t0 = press(&mut p, &cfg, 0.0, 0.0, 1e-4, 500, 0.0);
+        let t = t0;
+        assert!(t <= 0.005 + 1e-4 + 1e-12, "{t}");
+        assert!(p.held());
+        assert_eq!(p.energy().output_j, 0.0, "{:?}", p.energy());
+        assert!(p.active_steps() > 400);
+        assert!((p.drift_m().x - (0.05 - t)).abs() < 1e-12);
+        // Granted 10 mJ: the target goes on until κ (e·d + d²/2) summed from 5 mm has spent
+        // it, κ (e₁² − e₀²) / 2 = 10 mJ → e₁ = sqrt(2 · 10 mJ / κ + e₀²) ≈ 15 mm.
+        let t = press(&mut p, &cfg, 0.0, 0.05, 0.0, 10, 0.01);
+        assert!((t - (0.0002f64 + t0 * t0).sqrt()).abs() < 1e-9, "{t}");
+        assert!(
+            (p.energy().output_j - 0.01).abs() < 1e-12,
+            "{:?}",
+            p.energy()
+        );
+        assert!(p.pool_j().abs() < 1e-12);
+    }
+
+    #[test]
+    fn an_arm_that_follows_its_target_is_not_held_and_costs_nothing() {
         let cfg = on();
         let mut p = started(0.0);
         let (mut arm, mut target) = (0.0, 0.0);
-        for k in 1..=50 {
+        for k in 1..=500 {
+            // The command runs away at 5 cm/s and the servo follows: the target is the
+            // command, whatever was granted (nothing).
             arm = servo(arm, target, 0.3);
-            target = p
-                .step(&cfg, &inp(x(1e-3 * k as f64), x(arm), 100.0, 0.0), DT, true)
-                .x;
+            let c = 1e-4 * k as f64;
+            target = p.step(&cfg, &inp(x(c), x(arm), 100.0, 0.0), DT, true).x;
+            assert_eq!(target, c, "step {k}");
         }
-        assert!(p.drift_m().x > 0.04, "{:?}", p.drift_m());
-        // The master grants plenty: the target re-joins the command at the speed limit
-        // (5 cm/s) down to 2.5 cm, then at 2/s (6 s in all leave 0.025 · e^(−11) m).
-        for _ in 0..3000 {
-            arm = servo(arm, target, 0.3);
-            target = p.step(&cfg, &inp(x(0.05), x(arm), 100.0, 1.0), DT, true).x;
-        }
-        assert!(p.drift_m().norm() < 1e-6, "{:?}", p.drift_m());
-        assert!((target - 0.05).abs() < 1e-6);
+        assert!(!p.held());
+        assert_eq!(p.energy().output_j, 0.0, "{:?}", p.energy());
+        assert_eq!(p.drift_m(), Vector3::zeros());
+        assert_eq!(p.active_steps(), 0);
     }
 
     #[test]
-    fn what_the_port_earns_beyond_its_reserve_is_granted_back() {
+    fn what_the_port_earns_beyond_its_reserve_is_granted_back_and_a_drift_goes_at_once() {
         let cfg = on();
         let mut p = started(0.0);
-        // Granted 20 mJ, the target stretched 2 cm (20 mJ), then brought back to the arm:
-        // the 20 mJ come back in, 18 beyond the 2 mJ reserve go to the master.
-        p.step(&cfg, &inp(x(0.02), x(0.0), 100.0, 0.02), DT, true);
-        assert!(p.pool_j().abs() < 1e-15);
-        p.step(&cfg, &inp(x(0.0), x(0.0), 100.0, 0.02), DT, true);
-        assert!((p.granted_j() - 0.018).abs() < 1e-12, "{}", p.granted_j());
-        assert!((p.pool_j() - 0.002).abs() < 1e-12);
-        assert!((p.report().granted_j() - 0.018).abs() < 1e-8);
+        // Granted 20 mJ and pressed 20 mm past the wall; then the command comes back to the
+        // arm: the spring relaxes, what it gives back beyond the 2 mJ reserve goes to the
+        // master, and nothing is left of the drift.
+        press(&mut p, &cfg, 0.0, 0.0, 1e-4, 300, 0.02);
+        let out = p.energy().output_j;
+        assert!(out > 0.0);
+        let t = press(&mut p, &cfg, 0.0, 0.0, 0.0, 1, 0.02);
+        assert_eq!(t, 0.0);
+        assert_eq!(p.drift_m(), Vector3::zeros());
+        assert!((p.energy().input_j - out).abs() < 1e-12, "{:?}", p.energy());
+        assert!((p.pool_j() - cfg.reserve_j).abs() < 1e-12, "{}", p.pool_j());
+        assert!((p.granted_j() + p.pool_j() - 0.02).abs() < 1e-12);
     }
 
     #[test]
@@ -448,13 +437,25 @@ mod tests {
     fn without_applying_the_command_is_followed_and_still_accounted() {
         let cfg = on();
         let mut p = started(0.0);
-        let t = p.step(&cfg, &inp(x(0.01), x(0.0), 100.0, 0.0), DT, false);
-        assert_eq!(t, x(0.01));
-        let t = p.step(&cfg, &inp(x(0.02), x(0.005), 100.0, 0.0), DT, false);
-        assert_eq!(t, x(0.02));
-        // 5 mJ for the first centimetre, then κ (15² − 5²) mm² / 2 = 10 mJ.
+        // The arm held at a wall at 0: the target follows the command wherever it goes,
+        // and what it gives out past the held distance is booked.
+        let mut t = 0.0;
+        for k in 1..=200 {
+            t = p
+                .step(
+                    &cfg,
+                    &inp(x(1e-4 * k as f64), x(0.0), 100.0, 0.0),
+                    DT,
+                    false,
+                )
+                .x;
+        }
+        assert_eq!(t, 0.02);
+        assert!(p.energy().output_j > 0.0, "{:?}", p.energy());
+        // κ (e₁² − e₀²) / 2 from the held distance (5 mm, 5.1 mm at the first held step) to
+        // 20 mm: about 18.7 mJ.
         assert!(
-            (p.energy().output_j - 15e-3).abs() < 1e-15,
+            (p.energy().output_j - 0.0187).abs() < 2e-4,
             "{:?}",
             p.energy()
         );
