@@ -14,6 +14,14 @@ fn master_and_slave_processes_engage_and_the_force_points_toward_the_slave() {
     let mut slave = spawn_slave(&endpoint, "sim", &["--duration-s", "40"]).unwrap();
     let dir = tempfile::tempdir().unwrap();
     let summary_path = dir.path().join("summary.json");
+    // Eq. 10 as the paper renders it, whose force points toward the slave's reported error
+    // (the default contact model renders none in free space).
+    let config_path = dir.path().join("eq10.toml");
+    std::fs::write(
+        &config_path,
+        "[force]\ndesired = \"current\"\n[force.damping]\nenabled = true\n[force.passivity]\nscheme = \"one-port\"\n",
+    )
+    .unwrap();
     let start = Instant::now();
     let status = Command::new(program("teleop-master").unwrap())
         .args([
@@ -24,6 +32,8 @@ fn master_and_slave_processes_engage_and_the_force_points_toward_the_slave() {
             "8",
             "--quiet",
         ])
+        .arg("--config")
+        .arg(&config_path)
         .args(["--connect", &endpoint, "--connect-timeout", "20"])
         .arg("--summary-json")
         .arg(&summary_path)
@@ -41,7 +51,7 @@ fn master_and_slave_processes_engage_and_the_force_points_toward_the_slave() {
     assert!(t["max_force_n"].as_f64().unwrap() > 0.0, "{s}");
     assert!(t["aligned_ticks"].as_f64().unwrap() > 100.0, "{s}");
     // The force points toward the slave. The angle is measured against the slave's reported
-    // error, to which the default (current) variant adds the motion made during the round
+    // error, to which the current variant adds the motion made during the round
     // trip: a few degrees at experiment A's speeds (5.1° worst on the harness). The bound is
     // about twice that; a wrong frame or sign would be 90° or more.
     let angle = t["worst_force_error_angle_deg"].as_f64().unwrap();
