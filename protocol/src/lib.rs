@@ -13,6 +13,8 @@
 //! - [`deadband`]: the perceptual deadband that keeps unnoticeable messages off the wire.
 //! - [`mailbox`]: the lock-free latest-value slot between the network and a 1 kHz loop.
 //! - [`time`]: the monotonic clock every `_ns` field is stamped with.
+//! - [`throttle`]: the rate limit on log lines that a peer could otherwise cause once per
+//!   message (the first at once, then one a second with the count).
 //! - [`stats`]: RTT, clock offset, jitter, loss and state age in HDR histograms, and the
 //!   lock-free histograms and sequence counters that real-time loops and zenoh's callbacks
 //!   write, for both programs.
@@ -34,6 +36,7 @@ pub mod program;
 pub mod rt;
 pub mod slave_to_master;
 pub mod stats;
+pub mod throttle;
 pub mod time;
 
 pub use codec::{decode, encode, encode_to_vec, DecodeError, EncodeError, WireMessage};

@@ -17,6 +17,14 @@
 //! sequence again) and counts the others; the controller's own sequence check stays as the
 //! second line.
 //!
+//! Why some warnings are throttled: a peer that reaches the slave decides how many hellos,
+//! commands and tokens arrive, so a warning per message would let it write the log at its
+//! rate (1,000 hellos a second answered `Busy` wrote nearly 1 MB in 5 s). Those warnings
+//! (here the rejected commands; in `teleop_protocol::link` the busy and rejected hellos, the
+//! undecodable payloads, the malformed probes and the master tokens) go through
+//! [`LogThrottle`]: the first at once, then one line a second with the count. The counters
+//! (the status line, the states' `counters`) still count every one.
+//!
 //! [`SessionId`]: teleop_protocol::SessionId
 //! [`CommandFilter`]: crate::shared::CommandFilter
 
@@ -26,8 +34,10 @@ use std::time::Duration;
 
 use teleop_protocol::keys::KeySpace;
 use teleop_protocol::link::{
-    HandshakeServer, Link, LinkConfig, LinkError, ProbeResponder, Subscription,
+    HandshakeServer, Link, LinkConfig, LinkError, ProbeResponder, Subscription, TokenLosses,
 };
+use teleop_protocol::throttle::LogThrottle;
+use teleop_protocol::throttled;
 use teleop_protocol::time::monotonic_ns;
 use teleop_protocol::{
     Command, JointInfo, Release, Role, SessionId, SessionTag, State, Verdict, Welcome,
@@ -62,6 +72,7 @@ pub struct Network {
     commands: Subscription,
     releases: Subscription,
     probes: ProbeResponder,
+    master_losses: TokenLosses,
     tasks: Vec<tokio::task::JoinHandle<()>>,
     publisher_thread: Option<std::thread::JoinHandle<()>>,
 }
@@ -87,6 +98,7 @@ impl Network {
         // The masters' tokens first, so that the authority knows who is there before it
         // answers any hello.
         let watcher = link.watch_masters(keys).await?;
+        let master_losses = watcher.losses();
         sessions.set_presence(Box::new(watcher));
         let server = Arc::new(
             link.serve_handshake(keys, welcome, Arc::clone(&sessions))
@@ -198,6 +210,7 @@ impl Network {
             commands,
             releases,
             probes,
+            master_losses,
             tasks,
             publisher_thread: Some(publisher_thread),
         })
@@ -238,6 +251,11 @@ impl Network {
         self.probes.invalid()
     }
 
+    /// Master liveliness tokens that vanished so far (a master's clean exit included).
+    pub fn master_tokens_lost(&self) -> u64 {
+        self.master_losses.get()
+    }
+
     /// Waits for the publisher thread (after the control loop finished), stops the tasks and
     /// closes the session.
     pub async fn close(mut self) -> Result<(), LinkError> {
@@ -256,6 +274,10 @@ impl Network {
     }
 }
 
+/// The rejected-command warning, at most once a second: the sender decides how many
+/// invalid commands there are (one per control tick at most reaches the controller).
+static REJECTED_LOG: LogThrottle = LogThrottle::per_second();
+
 /// Logs one control event (from the network side, never from the control thread).
 pub fn log_event(t_ns: u64, e: &Event) {
     match e {
@@ -269,7 +291,7 @@ pub fn log_event(t_ns: u64, e: &Event) {
         ),
         Event::FaultRaised { code } => tracing::error!(t_ns, ?code, "fault raised"),
         Event::CommandRejected { seq, reason } => {
-            tracing::warn!(t_ns, seq, ?reason, "command rejected")
+            throttled!(REJECTED_LOG, warn, t_ns, seq, ?reason, "command rejected")
         }
         Event::CommandStale { seq, age_ns } => {
             tracing::debug!(

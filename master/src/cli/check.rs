@@ -1,8 +1,11 @@
-//! `check-config`: load and validate a configuration file.
+//! `check-config`: load and validate a configuration file, and with `--zenoh-config` the
+//! zenoh file the master will use (a `tls/` endpoint there gets the warning the session would
+//! log: zenoh 1.10's TLS link is unsound under load, see `teleop_protocol::link::transports`).
 
 use std::path::PathBuf;
 
 use clap::Args;
+use teleop_protocol::link::transports;
 
 use super::{load_config, Failure};
 
@@ -12,6 +15,10 @@ pub(crate) struct CheckArgs {
     /// The configuration file.
     #[arg(value_name = "FILE")]
     config: PathBuf,
+    /// Also load this zenoh JSON5 file as `run --zenoh-config` would, and warn about what it
+    /// must not use.
+    #[arg(long, value_name = "FILE")]
+    zenoh_config: Option<PathBuf>,
 }
 
 pub(crate) fn run(args: CheckArgs) -> Result<(), Failure> {
@@ -28,5 +35,20 @@ pub(crate) fn run(args: CheckArgs) -> Result<(), Failure> {
         c.robot,
         c.arm.as_str(),
     );
+    if let Some(path) = &args.zenoh_config {
+        let tls = transports::check_file(path).map_err(|e| Failure::new(3, e))?;
+        for e in &tls {
+            eprintln!("warning: {}: {}", path.display(), e.warning());
+        }
+        println!(
+            "{}: valid zenoh configuration{}",
+            path.display(),
+            if tls.is_empty() {
+                String::new()
+            } else {
+                format!(", with {} tls/ endpoint(s): see the warning", tls.len())
+            }
+        );
+    }
     Ok(())
 }

@@ -12,12 +12,19 @@
 //! session ([`Admission::Granted`], a fresh [`SessionId`] in the `Welcome`) or names the
 //! master that holds it ([`Admission::Busy`]). A master takes the first answer to its hello
 //! and counts any further one ([`Link::extra_welcomes`]) without acting on it.
+//!
+//! Every hello is counted ([`HandshakeServer::accepted`], [`HandshakeServer::busy`],
+//! [`HandshakeServer::rejected`]), but the warnings of the busy, rejected and unanswerable
+//! ones, and of the extra answers a master ignores, go through a
+//! [`LogThrottle`](crate::throttle::LogThrottle): any peer that reaches `hello` decides how
+//! many of those there are, and one line per hello let a flood write the log at its rate.
 
 use super::{Link, LinkError};
 use crate::codec::{decode, encode_to_vec, DecodeError};
 use crate::common::{Role, SessionId, SessionTag, Verdict};
 use crate::keys::KeySpace;
-use crate::{Hello, Welcome, PROTOCOL_VERSION};
+use crate::throttle::LogThrottle;
+use crate::{throttled, Hello, Welcome, PROTOCOL_VERSION};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -264,6 +271,12 @@ impl Link {
         let task_state = Arc::clone(&state);
         let keys = keys.clone();
         let task = tokio::spawn(async move {
+            // One line a second per kind at most (the counters above count every hello).
+            let (busy_log, rejected_log, reply_log) = (
+                LogThrottle::per_second(),
+                LogThrottle::per_second(),
+                LogThrottle::per_second(),
+            );
             while let Ok(query) = queryable.recv_async().await {
                 let payload = query
                     .payload()
@@ -307,7 +320,9 @@ impl Link {
                         Verdict::Accepted
                     }
                     HandshakeEvent::Busy { hello, holder_zid } => {
-                        tracing::warn!(
+                        throttled!(
+                            busy_log,
+                            warn,
                             software = %hello.software_name,
                             zid = %hello.zid,
                             holder = %holder_zid,
@@ -318,8 +333,10 @@ impl Link {
                     }
                     HandshakeEvent::Rejected { verdict, error, .. } => {
                         match error {
-                            Some(e) => tracing::warn!(error = %e, "handshake rejected"),
-                            None => tracing::warn!(?verdict, "handshake rejected"),
+                            Some(e) => {
+                                throttled!(rejected_log, warn, error = %e, "handshake rejected")
+                            }
+                            None => throttled!(rejected_log, warn, ?verdict, "handshake rejected"),
                         }
                         task_state.rejected.fetch_add(1, Ordering::AcqRel);
                         *verdict
@@ -333,7 +350,7 @@ impl Link {
                 match encode_to_vec(&answer) {
                     Ok(bytes) => {
                         if let Err(e) = query.reply(query.key_expr().clone(), bytes).await {
-                            tracing::warn!(error = %e, "cannot answer a hello");
+                            throttled!(reply_log, warn, error = %e, "cannot answer a hello");
                         }
                     }
                     Err(e) => tracing::error!(error = %e, "cannot encode the welcome"),
@@ -393,10 +410,11 @@ impl Link {
                     // Any further answer to this hello is another peer on `hello`: counted
                     // and ignored (only the slave may answer there where the ACL is on).
                     let extra = std::sync::Arc::clone(&self.extra_welcomes);
+                    let log = std::sync::Arc::clone(&self.extra_welcome_log);
                     tokio::spawn(async move {
                         while replies.recv_async().await.is_ok() {
                             extra.fetch_add(1, Ordering::AcqRel);
-                            tracing::warn!("a second answer to the hello was ignored");
+                            throttled!(log, warn, "a second answer to the hello was ignored");
                         }
                     });
                     break sample;

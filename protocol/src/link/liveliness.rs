@@ -5,10 +5,17 @@
 //! A token vanishes at once when its session closes cleanly and after the link lease when
 //! the peer crashes or the network breaks ([`super::LinkConfig::lease_ms`]). Losing the
 //! peer's token is an event both sides act on (the slave holds, the master fades force).
+//!
+//! The slave watches a wildcard (`alive/master/*`), so any peer that reaches it decides how
+//! many tokens come and go there: each is counted ([`MasterWatcher::losses`]), and their
+//! log lines go through a [`LogThrottle`] (the first at once, then one a second with the
+//! count), so that a peer declaring tokens in a loop cannot write the slave's log at its pace.
 
 use super::{Link, LinkError};
 use crate::common::Role;
 use crate::keys::KeySpace;
+use crate::throttle::LogThrottle;
+use crate::throttled;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
@@ -165,9 +172,26 @@ impl Link {
 pub struct MasterWatcher {
     _subscriber: zenoh::pubsub::Subscriber<()>,
     masters: Arc<std::sync::Mutex<std::collections::HashMap<String, bool>>>,
+    lost: TokenLosses,
+}
+
+/// How many master tokens vanished so far (a handle that outlives a boxed watcher).
+#[derive(Debug, Clone, Default)]
+pub struct TokenLosses(Arc<AtomicU64>);
+
+impl TokenLosses {
+    /// The count now.
+    pub fn get(&self) -> u64 {
+        self.0.load(Ordering::Acquire)
+    }
 }
 
 impl MasterWatcher {
+    /// How many master tokens vanished so far (any master's: a clean exit counts too).
+    pub fn losses(&self) -> TokenLosses {
+        self.lost.clone()
+    }
+
     /// Whether the token of the master `zid` is present.
     pub fn is_alive(&self, zid: &str) -> bool {
         self.masters
@@ -204,6 +228,9 @@ impl Link {
         let masters: Arc<std::sync::Mutex<std::collections::HashMap<String, bool>>> =
             Arc::default();
         let cb_masters = Arc::clone(&masters);
+        let lost = TokenLosses::default();
+        let cb_lost = lost.clone();
+        let (appeared_log, lost_log) = (LogThrottle::per_second(), LogThrottle::per_second());
         let subscriber = self
             .watch_tokens(key, move |sample| {
                 let Some(zid) = sample.key_expr().as_str().rsplit('/').next() else {
@@ -211,9 +238,10 @@ impl Link {
                 };
                 let alive = sample.kind() == SampleKind::Put;
                 if alive {
-                    tracing::info!(zid, "master token appeared");
+                    throttled!(appeared_log, info, zid, "master token appeared");
                 } else {
-                    tracing::warn!(zid, "master token lost");
+                    cb_lost.0.fetch_add(1, Ordering::AcqRel);
+                    throttled!(lost_log, warn, zid, "master token lost");
                 }
                 cb_masters
                     .lock()
@@ -224,6 +252,7 @@ impl Link {
         Ok(MasterWatcher {
             _subscriber: subscriber,
             masters,
+            lost,
         })
     }
 

@@ -11,6 +11,12 @@
 //!   protocol version, so a version mismatch is a typed error naming both versions.
 //! - **Liveliness tokens** announce each side; the watcher reports the peer's appearance and
 //!   loss (a clean close is seen at once, a crash after the link lease).
+//! - A **`tls/` endpoint** gets a warning when the session opens ([`transports`]): zenoh
+//!   1.10's TLS link is unsound under load (zenoh issue #2557); `quic/` with the same
+//!   certificates is the fix.
+//! - Warnings a peer can cause once per message (a busy or malformed hello, an undecodable
+//!   payload, a malformed probe, a master token) are written at most once a second per
+//!   kind, with the count ([`crate::throttle`]); the counters count every one.
 //!
 //! ```no_run
 //! # async fn demo() -> Result<(), Box<dyn std::error::Error>> {
@@ -33,12 +39,13 @@ mod liveliness;
 pub mod logging;
 mod probe;
 mod pubsub;
+pub mod transports;
 
 pub use handshake::{
     Admission, GrantAll, HandshakeError, HandshakeEvent, HandshakeServer, SessionGate,
     HELLO_ATTEMPT, HELLO_ATTEMPT_MAX,
 };
-pub use liveliness::{AliveToken, MasterWatcher, PeerPresence, PeerWatcher};
+pub use liveliness::{AliveToken, MasterWatcher, PeerPresence, PeerWatcher, TokenLosses};
 pub use probe::ProbeResponder;
 pub use pubsub::{Received, SubscriberCounts, Subscription, TypedPublisher, TypedSubscriber};
 
@@ -265,12 +272,15 @@ pub enum LinkError {
 pub struct Link {
     session: zenoh::Session,
     extra_welcomes: std::sync::Arc<std::sync::atomic::AtomicU64>,
+    /// The warning for each of them, at most once a second (another peer decides how many).
+    extra_welcome_log: std::sync::Arc<crate::throttle::LogThrottle>,
 }
 
 impl Link {
     /// Opens a session (needs a tokio multi-thread runtime).
     pub async fn open(config: &LinkConfig) -> Result<Link, LinkError> {
         let zconfig = config.to_zenoh()?;
+        transports::warn_about_tls(&zconfig);
         let session = zenoh::open(zconfig).await.map_err(|e| LinkError::Open {
             reason: e.to_string(),
         })?;
@@ -278,6 +288,7 @@ impl Link {
         Ok(Link {
             session,
             extra_welcomes: Default::default(),
+            extra_welcome_log: Default::default(),
         })
     }
 

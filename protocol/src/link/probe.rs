@@ -7,8 +7,9 @@
 use super::{Link, LinkError, TypedPublisher};
 use crate::codec::decode;
 use crate::keys::KeySpace;
+use crate::throttle::LogThrottle;
 use crate::time::monotonic_ns;
-use crate::{Probe, ProbeReply, SessionTag};
+use crate::{throttled, Probe, ProbeReply, SessionTag};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
@@ -17,7 +18,8 @@ struct ProbeCounts {
     answered: AtomicU64,
     invalid: AtomicU64,
     refused: AtomicU64,
-    last_invalid_log_ns: AtomicU64,
+    /// The malformed-probe warning, at most once a second: the sender decides how many.
+    invalid_log: LogThrottle,
 }
 
 /// Answers each [`Probe`] on `probe` that its gate admits with a [`ProbeReply`] on
@@ -72,17 +74,12 @@ impl Link {
                     Ok(p) => p,
                     Err(e) => {
                         cb_counts.invalid.fetch_add(1, Ordering::Relaxed);
-                        let last = cb_counts.last_invalid_log_ns.load(Ordering::Relaxed);
-                        if last == 0 || recv_ns.saturating_sub(last) >= 1_000_000_000 {
-                            cb_counts
-                                .last_invalid_log_ns
-                                .store(recv_ns.max(1), Ordering::Relaxed);
-                            tracing::warn!(
-                                error = %e,
-                                total = cb_counts.invalid.load(Ordering::Relaxed),
-                                "malformed probe dropped"
-                            );
-                        }
+                        throttled!(
+                            cb_counts.invalid_log,
+                            warn,
+                            error = %e,
+                            "malformed probe dropped"
+                        );
                         return;
                     }
                 };

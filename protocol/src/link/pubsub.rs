@@ -4,6 +4,7 @@
 use super::{Link, LinkError};
 use crate::codec::{decode, encode, encode_to_vec, DecodeError, WireMessage};
 use crate::mailbox::Mailbox;
+use crate::throttle::{LogThrottle, Tally};
 use crate::time::monotonic_ns;
 use std::marker::PhantomData;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -13,8 +14,6 @@ use zenoh::Wait;
 
 /// Messages up to this size are encoded on the stack.
 const STACK_BUF_LEN: usize = 256;
-/// At most one decode-error log line per this interval.
-const ERROR_LOG_INTERVAL_NS: u64 = 1_000_000_000;
 
 /// A publisher of one message type with the control QoS: express (no batching),
 /// [`Priority::RealTime`], [`CongestionControl::Drop`].
@@ -115,8 +114,8 @@ struct Counters {
     decoded: AtomicU64,
     decode_errors: AtomicU64,
     version_mismatches: AtomicU64,
-    last_log_ns: AtomicU64,
-    unlogged: AtomicU64,
+    /// The decode-error warning, at most once a second: the sender decides how many.
+    log: LogThrottle,
 }
 
 impl Counters {
@@ -129,31 +128,22 @@ impl Counters {
         }
     }
 
-    /// Counts a decode error and logs it unless one was logged within the last second.
-    fn decode_error(&self, key: &str, err: &DecodeError, now_ns: u64) {
+    /// Counts a decode error and logs it unless one was logged within the last second;
+    /// what the line said, if one was written.
+    fn decode_error(&self, key: &str, err: &DecodeError, now_ns: u64) -> Option<Tally> {
         self.decode_errors.fetch_add(1, Ordering::Relaxed);
         if matches!(err, DecodeError::VersionMismatch { .. }) {
             self.version_mismatches.fetch_add(1, Ordering::Relaxed);
         }
-        let last = self.last_log_ns.load(Ordering::Relaxed);
-        let due = last == 0 || now_ns.saturating_sub(last) >= ERROR_LOG_INTERVAL_NS;
-        if due
-            && self
-                .last_log_ns
-                .compare_exchange(last, now_ns.max(1), Ordering::Relaxed, Ordering::Relaxed)
-                .is_ok()
-        {
-            let suppressed = self.unlogged.swap(0, Ordering::Relaxed);
-            tracing::warn!(
-                key,
-                error = %err,
-                suppressed,
-                total = self.decode_errors.load(Ordering::Relaxed),
-                "dropping undecodable payload"
-            );
-        } else {
-            self.unlogged.fetch_add(1, Ordering::Relaxed);
-        }
+        let tally = self.log.hit(now_ns)?;
+        tracing::warn!(
+            key,
+            error = %err,
+            suppressed = tally.suppressed,
+            total = tally.total,
+            "dropping undecodable payload"
+        );
+        Some(tally)
     }
 }
 
@@ -303,7 +293,9 @@ impl Link {
                         cb_counters.decoded.fetch_add(1, Ordering::Relaxed);
                         on_message(&Received { msg, recv_ns });
                     }
-                    Err(err) => cb_counters.decode_error(&cb_key, &err, recv_ns),
+                    Err(err) => {
+                        cb_counters.decode_error(&cb_key, &err, recv_ns);
+                    }
                 }
             })
             .await
@@ -329,13 +321,21 @@ mod tests {
         let c = Counters::default();
         let err = DecodeError::Truncated { field: "x" };
         let version = DecodeError::VersionMismatch { ours: 1, theirs: 2 };
-        c.decode_error("k", &err, 10);
-        c.decode_error("k", &version, 20);
-        c.decode_error("k", &err, 30);
-        // Two were not logged (within the second after the first log).
-        assert_eq!(c.unlogged.load(Ordering::Relaxed), 2);
-        c.decode_error("k", &err, 10 + ERROR_LOG_INTERVAL_NS);
-        assert_eq!(c.unlogged.load(Ordering::Relaxed), 0);
+        assert!(
+            c.decode_error("k", &err, 10).is_some(),
+            "the first is logged"
+        );
+        // Within the second after the first line: counted, not logged.
+        assert_eq!(c.decode_error("k", &version, 20), None);
+        assert_eq!(c.decode_error("k", &err, 30), None);
+        let next = c.decode_error("k", &err, 10 + crate::throttle::LOG_INTERVAL_NS);
+        assert_eq!(
+            next,
+            Some(Tally {
+                suppressed: 2,
+                total: 4
+            })
+        );
         let s = c.snapshot();
         assert_eq!(s.decode_errors, 4);
         assert_eq!(s.version_mismatches, 1);

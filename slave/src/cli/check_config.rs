@@ -1,12 +1,15 @@
-//! `teleop-slave check-config FILE`.
+//! `teleop-slave check-config FILE [--zenoh-config ZENOH_FILE]`: the slave's TOML, and the
+//! zenoh file it will use (a `tls/` endpoint there gets the warning the session would log:
+//! zenoh 1.10's TLS link is unsound under load, see `teleop_protocol::link::transports`).
 
 use std::path::Path;
 use teleop_kinematics::baxter::Side;
+use teleop_protocol::link::transports;
 use teleop_slave::config::RawConfig;
 
 use super::{Failure, EXIT_USAGE};
 
-pub(crate) fn check(file: &Path, side: Side) -> Result<(), Failure> {
+pub(crate) fn check(file: &Path, side: Side, zenoh_config: Option<&Path>) -> Result<(), Failure> {
     match RawConfig::from_file(file).and_then(|raw| raw.validate(side)) {
         Ok(cfg) => {
             println!(
@@ -16,11 +19,28 @@ pub(crate) fn check(file: &Path, side: Side) -> Result<(), Failure> {
                 cfg.control.cmd_timeout_ns as f64 * 1e-6,
                 cfg.control.clik.task
             );
-            Ok(())
         }
-        Err(e) => Err(Failure::new(
-            EXIT_USAGE,
-            anyhow::anyhow!("{}: {e}", file.display()),
-        )),
+        Err(e) => {
+            return Err(Failure::new(
+                EXIT_USAGE,
+                anyhow::anyhow!("{}: {e}", file.display()),
+            ))
+        }
     }
+    if let Some(path) = zenoh_config {
+        let tls = transports::check_file(path).map_err(|e| Failure::new(EXIT_USAGE, e))?;
+        for e in &tls {
+            eprintln!("warning: {}: {}", path.display(), e.warning());
+        }
+        println!(
+            "{}: valid zenoh configuration{}",
+            path.display(),
+            if tls.is_empty() {
+                String::new()
+            } else {
+                format!(", with {} tls/ endpoint(s): see the warning", tls.len())
+            }
+        );
+    }
+    Ok(())
 }

@@ -34,6 +34,10 @@ enum Command {
         /// Validate for this arm.
         #[arg(long, value_enum, default_value_t = Side::Left)]
         side: Side,
+        /// Also load this zenoh JSON5 file as `run --zenoh-config` would, and warn about
+        /// what it must not use.
+        #[arg(long, value_name = "FILE")]
+        zenoh_config: Option<PathBuf>,
     },
 }
 
@@ -59,7 +63,11 @@ pub(crate) fn dispatch(cli: Cli) -> Result<(), Failure> {
     }
     match cli.command {
         Some(Command::Run(args)) => run::run(args),
-        Some(Command::CheckConfig { file, side }) => check_config::check(&file, side),
+        Some(Command::CheckConfig {
+            file,
+            side,
+            zenoh_config,
+        }) => check_config::check(&file, side, zenoh_config.as_deref()),
         None => Err(Failure::new(
             EXIT_USAGE,
             anyhow::anyhow!("nothing to do (try --help)"),

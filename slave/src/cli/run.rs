@@ -468,6 +468,7 @@ fn status_line(shared: &Shared, network: &Network) {
         commands = network.commands_received(),
         busy_hellos = network.busy_hellos(),
         malformed_probes = network.malformed_probes(),
+        master_tokens_lost = network.master_tokens_lost(),
         invalid = c.invalid,
         foreign = c.foreign,
         reordered = c.reordered,

@@ -1,5 +1,7 @@
-//! What can go wrong when the backend joins the ROS graph, and how often a repeated error
-//! of the running link is logged. A leaf shared by the node and its tasks.
+//! What can go wrong when the backend joins the ROS graph. A leaf shared by the node and its
+//! tasks. (A repeated error of the running link is logged through
+//! `teleop_protocol::throttle`: the first at once, then one line a second with the count, so
+//! a broken link cannot flood the log at the control rate.)
 
 /// Errors of connecting to the robot.
 #[derive(Debug, thiserror::Error)]
@@ -69,10 +71,4 @@ pub(super) fn topic_err(action: &'static str, topic: &str, e: impl std::fmt::Dis
         topic: topic.to_owned(),
         reason: e.to_string(),
     }
-}
-
-/// Whether the `count`-th occurrence of a repeated error is logged: the first, then one in
-/// a thousand, so a broken link cannot flood the log at the control rate.
-pub(super) fn rate_limited(count: u64) -> bool {
-    count == 1 || count.is_multiple_of(1000)
 }

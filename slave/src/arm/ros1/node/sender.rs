@@ -7,10 +7,11 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use roslibrust::ros1::Publisher;
+use teleop_protocol::throttle::LogThrottle;
+use teleop_protocol::throttled;
 use teleop_protocol::time::monotonic_ns;
 use tokio::runtime::Handle;
 
-use super::error::rate_limited;
 use super::topics::{ENABLE, RESET};
 use crate::arm::ros1::bridge::Bridge;
 use crate::arm::ros1::msgs::baxter_core_msgs::JointCommand;
@@ -50,7 +51,7 @@ impl CommandSender {
         let b = Arc::clone(&self.bridge);
         let mut seen = 0u64;
         let mut enabling: Option<(Instant, Instant)> = None; // (deadline, last publish)
-        let mut send_errors = 0u64;
+        let send_log = LogThrottle::per_second();
         loop {
             std::thread::park_timeout(SENDER_IDLE);
             let stop = b.stop.load(Ordering::Acquire);
@@ -89,14 +90,12 @@ impl CommandSender {
                             b.commands_sent.fetch_add(1, Ordering::Relaxed);
                         }
                         Err(e) => {
-                            send_errors += 1;
-                            if rate_limited(send_errors) {
-                                tracing::error!(
-                                    count = send_errors,
-                                    "cannot publish on {}: {e}",
-                                    self.command_topic
-                                );
-                            }
+                            throttled!(
+                                send_log,
+                                error,
+                                "cannot publish on {}: {e}",
+                                self.command_topic
+                            );
                         }
                     }
                 }

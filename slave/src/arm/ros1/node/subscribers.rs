@@ -7,9 +7,10 @@ use std::sync::Arc;
 
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 use roslibrust::ros1::Subscriber;
+use teleop_protocol::throttle::LogThrottle;
+use teleop_protocol::throttled;
 use teleop_protocol::time::monotonic_ns;
 
-use super::error::rate_limited;
 use super::topics::{JOINT_STATES, ROBOT_STATE};
 use crate::arm::ros1::bridge::{Bridge, JointSample};
 use crate::arm::ros1::joints::JointPicker;
@@ -23,6 +24,7 @@ pub(super) async fn joint_states_task(
     bridge: Arc<Bridge>,
     mut picker: JointPicker,
 ) {
+    let (reject_log, decode_log) = (LogThrottle::per_second(), LogThrottle::per_second());
     while let Some(received) = sub.next().await {
         match received {
             Ok(m) => match picker.pick(&m.name, &m.position, &m.velocity) {
@@ -32,28 +34,29 @@ pub(super) async fn joint_states_task(
                     qd_rad_s: p.qd_rad_s,
                 }),
                 Err(e) => {
-                    let n = bridge.joint_state_rejects.fetch_add(1, Ordering::Relaxed) + 1;
-                    if rate_limited(n) {
-                        tracing::warn!(count = n, "ignoring a joint state message: {e}");
-                    }
+                    bridge.joint_state_rejects.fetch_add(1, Ordering::Relaxed);
+                    throttled!(reject_log, warn, "ignoring a joint state message: {e}");
                 }
             },
-            Err(e) => decode_error(&bridge, JOINT_STATES, &e),
+            Err(e) => decode_error(&bridge, &decode_log, JOINT_STATES, &e),
         }
     }
 }
 
-/// Counts and logs a subscriber error. Messages skipped because this task fell behind
-/// (roslibrust's `Lagged`, whose error type is not exported) are no error: the newest message
-/// is the one that matters.
-fn decode_error(bridge: &Bridge, topic: &str, e: &(impl std::fmt::Debug + std::fmt::Display)) {
+/// Counts a subscriber error and logs it through the topic's `log`. Messages skipped
+/// because this task fell behind (roslibrust's `Lagged`, whose error type is not exported)
+/// are no error: the newest message is the one that matters.
+fn decode_error(
+    bridge: &Bridge,
+    log: &LogThrottle,
+    topic: &str,
+    e: &(impl std::fmt::Debug + std::fmt::Display),
+) {
     if format!("{e:?}").starts_with("Lagged") {
         return;
     }
-    let n = bridge.decode_errors.fetch_add(1, Ordering::Relaxed) + 1;
-    if rate_limited(n) {
-        tracing::warn!(count = n, "undecodable message on {topic}: {e}");
-    }
+    bridge.decode_errors.fetch_add(1, Ordering::Relaxed);
+    throttled!(log, warn, "undecodable message on {topic}: {e}");
 }
 
 /// The end-point pose as an isometry, when its values are usable.
@@ -75,6 +78,7 @@ pub(crate) fn endpoint_pose(m: &EndpointState) -> Option<Isometry3<f64>> {
 
 /// Stores each usable end-point pose into the bridge.
 pub(super) async fn endpoint_task(mut sub: Subscriber<EndpointState>, bridge: Arc<Bridge>) {
+    let log = LogThrottle::per_second();
     while let Some(received) = sub.next().await {
         match received {
             Ok(m) => {
@@ -82,17 +86,18 @@ pub(super) async fn endpoint_task(mut sub: Subscriber<EndpointState>, bridge: Ar
                     bridge.endpoint.store(pose);
                 }
             }
-            Err(e) => decode_error(&bridge, "endpoint_state", &e),
+            Err(e) => decode_error(&bridge, &log, "endpoint_state", &e),
         }
     }
 }
 
 /// Stores each robot state into the bridge.
 pub(super) async fn robot_state_task(mut sub: Subscriber<AssemblyState>, bridge: Arc<Bridge>) {
+    let log = LogThrottle::per_second();
     while let Some(received) = sub.next().await {
         match received {
             Ok(m) => bridge.robot.store(RobotState::from(&m)),
-            Err(e) => decode_error(&bridge, ROBOT_STATE, &e),
+            Err(e) => decode_error(&bridge, &log, ROBOT_STATE, &e),
         }
     }
 }
