@@ -4,10 +4,14 @@
 //!   endpoints (nothing listens by zenoh's default);
 //! - the loopback files listen and connect on 127.0.0.1 only;
 //! - every file that listens beyond 127.0.0.1 fails closed: access control on, default deny;
-//!   over TLS/QUIC with mutual TLS and the project's CA; plaintext only in the pair named
+//!   over QUIC with mutual TLS and the project's CA; plaintext only in the pair named
 //!   "isolated robot network only";
 //! - every TLS block closes links when a certificate expires, verifies the server's name and
 //!   names its certificates by absolute paths;
+//! - no file connects to or listens on a `tls/` endpoint (zenoh 1.10's TLS link is unsound,
+//!   zenoh issue #2557: QUIC takes the same certificates), and both programs' `check-config
+//!   --zenoh-config` pass every shipped file without a warning and warn, naming the issue,
+//!   about a file with a `tls/` endpoint (as `run` does when it opens the session);
 //! - the access-control rules agree with the protocol's key space (`KeySpace`): for every key
 //!   a role uses, every message type and both flows, zenoh's decision (modelled on its
 //!   `policy_decision_point`, with zenoh's own key-expression `includes`) allows exactly what
@@ -18,10 +22,12 @@
 //!   cannot leave a stale rule behind.
 
 use std::collections::BTreeSet;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use serde_json::Value;
+use teleop_lab::programs::program;
 use teleop_protocol::keys::KeySpace;
+use teleop_protocol::link::transports;
 use teleop_protocol::Role;
 use zenoh::key_expr::KeyExpr;
 
@@ -154,7 +160,7 @@ fn every_listener_beyond_loopback_fails_closed() {
         for e in beyond {
             let (proto, _) = proto_host(e);
             match proto.as_str() {
-                "quic" | "tls" => {
+                "quic" => {
                     let tls = json(&config, "transport/link/tls", &file);
                     assert_eq!(
                         tls["enable_mtls"],
@@ -187,9 +193,7 @@ fn every_tls_block_closes_expired_links_verifies_names_and_uses_absolute_paths()
             .into_iter()
             .chain(endpoints(&config, "connect/endpoints", &file))
             .collect();
-        let uses_tls = all
-            .iter()
-            .any(|e| matches!(proto_host(e).0.as_str(), "tls" | "quic"));
+        let uses_tls = all.iter().any(|e| proto_host(e).0 == "quic");
         let tls = json(&config, "transport/link/tls", &file);
         let configured = [
             "root_ca_certificate",
@@ -227,10 +231,7 @@ fn every_tls_block_closes_expired_links_verifies_names_and_uses_absolute_paths()
                 );
             }
         }
-        if all
-            .iter()
-            .any(|e| e.starts_with("quic/") || e.starts_with("tls/"))
-        {
+        if all.iter().any(|e| e.starts_with("quic/")) {
             let connecting = !endpoints(&config, "connect/endpoints", &file).is_empty();
             if connecting {
                 assert!(
@@ -242,6 +243,151 @@ fn every_tls_block_closes_expired_links_verifies_names_and_uses_absolute_paths()
         }
     }
     assert!(tls_files >= 5, "router, WAN pair and LAN pair: {tls_files}");
+}
+
+#[test]
+fn no_shipped_file_uses_zenohs_unsound_tls_link() {
+    for (file, config) in shipped() {
+        let tls = transports::tls_endpoints(&config);
+        assert!(
+            tls.is_empty(),
+            "{file}: {:?}: {}",
+            tls,
+            tls.first().map(|t| t.warning()).unwrap_or_default()
+        );
+    }
+}
+
+/// `PROGRAM check-config CONFIG --zenoh-config ZENOH`: (exit code, stdout, stderr).
+fn check_config(program_name: &str, config: &Path, zenoh: &Path) -> (Option<i32>, String, String) {
+    let out = std::process::Command::new(program(program_name).unwrap())
+        .arg("check-config")
+        .arg(config)
+        .arg("--zenoh-config")
+        .arg(zenoh)
+        .output()
+        .unwrap();
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn both_programs_warn_about_a_tls_endpoint_and_not_about_the_shipped_files() {
+    let tmp = tempfile::tempdir().unwrap();
+    // Each program's own default configuration, as the TOML to check alongside.
+    let tomls: Vec<(&str, PathBuf)> = ["teleop-master", "teleop-slave"]
+        .into_iter()
+        .map(|p| {
+            let out = std::process::Command::new(program(p).unwrap())
+                .arg("--show-default-config")
+                .output()
+                .unwrap();
+            assert!(out.status.success(), "{p} --show-default-config");
+            let path = tmp.path().join(format!("{p}.toml"));
+            std::fs::write(&path, out.stdout).unwrap();
+            (p, path)
+        })
+        .collect();
+    for (program_name, toml) in &tomls {
+        for entry in std::fs::read_dir(deploy_dir()).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().and_then(|e| e.to_str()) != Some("json5") {
+                continue;
+            }
+            let (code, stdout, stderr) = check_config(program_name, toml, &path);
+            assert_eq!(code, Some(0), "{program_name} {}: {stderr}", path.display());
+            assert!(stdout.contains("valid zenoh configuration"), "{stdout}");
+            assert!(
+                !stderr.contains("warning"),
+                "{program_name} warns about the shipped {}: {stderr}",
+                path.display()
+            );
+        }
+        // The shipped WAN client, and the router as it was, with a `tls/` endpoint: to
+        // connect to, and to listen on.
+        let wan = std::fs::read_to_string(deploy_dir().join("wan-master.json5")).unwrap();
+        let router = std::fs::read_to_string(deploy_dir().join("wan-router.json5")).unwrap();
+        for (name, text, endpoint, used) in [
+            (
+                "connect.json5",
+                wan.replace(
+                    "quic/router.example.org:7447",
+                    "tls/router.example.org:7448",
+                ),
+                "tls/router.example.org:7448",
+                "(connect)",
+            ),
+            (
+                "listen.json5",
+                router.replace(
+                    "[\"quic/0.0.0.0:7447\"]",
+                    "[\"quic/0.0.0.0:7447\", \"tls/0.0.0.0:7448\"]",
+                ),
+                "tls/0.0.0.0:7448",
+                "(listen)",
+            ),
+        ] {
+            assert!(
+                text.contains(endpoint),
+                "the rewriting of {name} found nothing"
+            );
+            let path = tmp.path().join(name);
+            std::fs::write(&path, text).unwrap();
+            let (code, stdout, stderr) = check_config(program_name, toml, &path);
+            eprintln!("{program_name} check-config, {name}:\n{stderr}");
+            assert_eq!(code, Some(0), "a warning, not a refusal: {stderr}");
+            assert!(stdout.contains("1 tls/ endpoint"), "{stdout}");
+            for needle in [
+                "warning",
+                endpoint,
+                used,
+                "#2557",
+                "abort",
+                "quic/",
+                "same certificates",
+            ] {
+                assert!(
+                    stderr.contains(needle),
+                    "{program_name}: {needle:?} is not in the warning: {stderr}"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn the_master_warns_about_a_tls_endpoint_when_it_opens_its_session() {
+    let tmp = tempfile::tempdir().unwrap();
+    let path = tmp.path().join("tls.json5");
+    // Nothing answers there: the master gives up after its connect timeout.
+    std::fs::write(
+        &path,
+        r#"{ mode: "peer", connect: { endpoints: ["tls/127.0.0.1:9"] }, listen: { endpoints: [] },
+             scouting: { multicast: { enabled: false }, gossip: { enabled: false } } }"#,
+    )
+    .unwrap();
+    let out = std::process::Command::new(program("teleop-master").unwrap())
+        .args([
+            "run",
+            "--device",
+            "sim",
+            "--quiet",
+            "--connect-timeout",
+            "1",
+        ])
+        .arg("--zenoh-config")
+        .arg(&path)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "no slave there: {stderr}");
+    assert!(
+        stderr.contains("tls/127.0.0.1:9") && stderr.contains("#2557"),
+        "no warning at the session's start: {stderr}"
+    );
 }
 
 // --- The access-control model -------------------------------------------------------------

@@ -1,11 +1,12 @@
 //! The secure setups hold against real attempts, judged at the slave.
 //!
 //! Through a real `zenohd` started as its own process with the shipped
-//! `deploy/zenoh/wan-router.json5` (only its certificate paths and its two ports rewritten, to
-//! free ports on 127.0.0.1), with certificates from `deploy/certs/make-certs.sh`, and the real
+//! `deploy/zenoh/wan-router.json5` (only its certificate paths and its port rewritten, to a
+//! free port on 127.0.0.1), with certificates from `deploy/certs/make-certs.sh`, and the real
 //! `teleop-slave` (kinematic arm) as a client of it with the shipped `wan-slave.json5`:
 //!
-//! - over `quic/` and over `tls/`, a client with no certificate, with a certificate of another
+//! - over `quic/` (the router's only transport: zenoh 1.10's `tls/` link is unsound, zenoh
+//!   issue #2557), a client with no certificate, with a certificate of another
 //!   CA (bearing an authorised common name), with an expired certificate of the project's CA,
 //!   with a valid certificate whose common name no rule names, and with the slave's own
 //!   certificate, each publishes commands for a while: the slave's count of received
@@ -16,12 +17,15 @@
 //!   subscriber never sees one;
 //! - the admin space answers nobody;
 //! - positive control, with the same router and slave: the master's certificate delivers
-//!   commands over both transports (the slave counts them), and while it does, another
+//!   commands (the slave counts them), and while it does, another
 //!   master's session subscribed to the command key receives none of them;
 //! - a master whose certificate expires during its session is cut off when it expires
 //!   (`close_link_on_expiration`);
 //! - the real `teleop-master` and `teleop-slave` through the router over QUIC reach Engaged
-//!   and track experiment A.
+//!   and track experiment A;
+//! - the QUIC soak: the real master and slave through the router for two and a half minutes
+//!   of an engaged session: no abort (both exit cleanly with their summaries, zenohd still
+//!   runs), no liveliness token lost on either side, one handshake, engaged to the end.
 //!
 //! The LAN pair (`lan-slave.json5`, mutual TLS peer to peer, the ACL on the slave's session)
 //! gets the same attempts and the positive control, straight to the slave. The real master
@@ -174,22 +178,29 @@ fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
 struct Router {
     child: ChildGuard,
     quic_port: u16,
-    tls_port: u16,
     log: PathBuf,
 }
 
+/// Whether a socket is bound to UDP `127.0.0.1:port` (`/proc/net/udp`, whose local address
+/// column is `0100007F:PORT` in hex).
+fn udp_bound(port: u16) -> bool {
+    let local = format!("0100007F:{port:04X}");
+    std::fs::read_to_string("/proc/net/udp")
+        .unwrap_or_default()
+        .lines()
+        .skip(1)
+        .any(|l| l.split_whitespace().nth(1) == Some(local.as_str()))
+}
+
 impl Router {
-    /// zenohd with the shipped `wan-router.json5`, listening on free ports of 127.0.0.1.
+    /// zenohd with the shipped `wan-router.json5`, listening on a free port of 127.0.0.1.
     fn start(zenohd: &Path, certs: &Certs, dir: &Path) -> Router {
         let installed = certs.install("router", "good", Some("router"), "router");
-        let (quic_port, tls_port) = (free_udp_port().unwrap(), free_tcp_port().unwrap());
+        let quic_port = free_udp_port().unwrap();
         let config = rewritten(
             "wan-router.json5",
             &installed,
-            &[
-                ("quic/0.0.0.0:7447", format!("quic/127.0.0.1:{quic_port}")),
-                ("tls/0.0.0.0:7448", format!("tls/127.0.0.1:{tls_port}")),
-            ],
+            &[("quic/0.0.0.0:7447", format!("quic/127.0.0.1:{quic_port}"))],
         );
         let config = write(dir, "router.json5", &config);
         let log = dir.join("zenohd.log");
@@ -205,8 +216,9 @@ impl Router {
                 .stderr(out),
         )
         .unwrap();
+        // QUIC is UDP: nothing to connect to before a handshake, so wait for the socket.
         let deadline = Instant::now() + Duration::from_secs(30);
-        while std::net::TcpStream::connect(("127.0.0.1", tls_port)).is_err() {
+        while !udp_bound(quic_port) {
             assert!(
                 child.running(),
                 "zenohd exited at start:\n{}",
@@ -218,17 +230,13 @@ impl Router {
         Router {
             child,
             quic_port,
-            tls_port,
             log,
         }
     }
 
-    fn endpoint(&self, proto: &str) -> String {
-        match proto {
-            "quic" => format!("quic/127.0.0.1:{}", self.quic_port),
-            "tls" => format!("tls/127.0.0.1:{}", self.tls_port),
-            other => panic!("no {other} listener"),
-        }
+    /// The router's QUIC endpoint (its only one).
+    fn endpoint(&self) -> String {
+        format!("quic/127.0.0.1:{}", self.quic_port)
     }
 
     fn log(&self) -> String {
@@ -294,6 +302,12 @@ impl Slave {
                 "the slave stopped reporting its status:\n{log}"
             );
         }
+    }
+
+    /// SIGINT; its exit status and its whole log.
+    fn stop_with_log(mut self) -> (std::process::ExitStatus, String) {
+        let status = self.child.stop(Duration::from_secs(10)).unwrap();
+        (status, self.log())
     }
 
     /// SIGINT, a clean exit, and the count of its final status line.
@@ -803,51 +817,44 @@ fn the_router_refuses_every_unauthorised_client_and_delivers_the_masters_command
     let slave_config = rewritten(
         "wan-slave.json5",
         &slave_certs,
-        &[("quic/router.example.org:7447", router.endpoint("quic"))],
+        &[("quic/router.example.org:7447", router.endpoint())],
     );
     let slave = Slave::start(&write(tmp.path(), "slave.json5", &slave_config), tmp.path());
     let alice = certs.install("alice", "good", Some("master-alice"), "master");
-    let master = |proto: &str| {
+    let master = || {
         session_config(
             "wan-master.json5",
             "quic/router.example.org:7447",
-            &router.endpoint(proto),
+            &router.endpoint(),
             &alice,
             true,
         )
     };
-    let watch = Watcher::start(&rt, master("quic"));
+    let watch = Watcher::start(&rt, master());
     watch.wait_for_states(&slave, Some(&router));
     let before = settle(&watch);
     assert_eq!(slave.fresh_commands(), 0);
 
-    for proto in ["quic", "tls"] {
-        attempts_fail(
-            &rt,
-            &certs,
-            "wan-master.json5",
-            "quic/router.example.org:7447",
-            &router.endpoint(proto),
-            proto,
-            &watch,
-            &slave,
-            &before,
-        );
-        forged_states_fail(
-            &rt,
-            master(proto),
-            &format!("{proto}, a master's certificate"),
-            &watch,
-        );
-    }
-    admin_space_closed(&rt, master("tls"), "a master's certificate");
+    attempts_fail(
+        &rt,
+        &certs,
+        "wan-master.json5",
+        "quic/router.example.org:7447",
+        &router.endpoint(),
+        "quic",
+        &watch,
+        &slave,
+        &before,
+    );
+    forged_states_fail(&rt, master(), "quic, a master's certificate", &watch);
+    admin_space_closed(&rt, master(), "a master's certificate");
     let slave_cert = certs.install("slave-probe", "good", Some("slave-baxter"), "slave");
     admin_space_closed(
         &rt,
         session_config(
             "wan-slave.json5",
             "quic/router.example.org:7447",
-            &router.endpoint("quic"),
+            &router.endpoint(),
             &slave_cert,
             true,
         ),
@@ -855,15 +862,13 @@ fn the_router_refuses_every_unauthorised_client_and_delivers_the_masters_command
     );
     assert_untouched("after every attempt", &watch, &slave, &before, 0);
 
-    for proto in ["quic", "tls"] {
-        master_delivers(
-            &rt,
-            master(proto),
-            Some(master("tls")),
-            &format!("{proto}, the master's certificate"),
-            &slave,
-        );
-    }
+    master_delivers(
+        &rt,
+        master(),
+        Some(master()),
+        "quic, the master's certificate",
+        &slave,
+    );
     let received = slave.stop();
     assert!(
         received > 0,
@@ -886,7 +891,7 @@ fn a_master_is_cut_off_when_its_certificate_expires() {
     let slave_config = rewritten(
         "wan-slave.json5",
         &slave_certs,
-        &[("quic/router.example.org:7447", router.endpoint("quic"))],
+        &[("quic/router.example.org:7447", router.endpoint())],
     );
     let slave = Slave::start(&write(tmp.path(), "slave.json5", &slave_config), tmp.path());
     let alice = certs.install("alice", "good", Some("master-alice"), "master");
@@ -895,7 +900,7 @@ fn a_master_is_cut_off_when_its_certificate_expires() {
         session_config(
             "wan-master.json5",
             "quic/router.example.org:7447",
-            &router.endpoint("quic"),
+            &router.endpoint(),
             &alice,
             true,
         ),
@@ -914,22 +919,17 @@ fn a_master_is_cut_off_when_its_certificate_expires() {
     );
     let expires = Instant::now() + Duration::from_secs(8);
     let dir = certs.install("short-alice", "short", Some("master-alice"), "master");
-    let sessions: Vec<zenoh::Session> = ["quic", "tls"]
-        .iter()
-        .map(|proto| {
-            open(
-                &rt,
-                session_config(
-                    "wan-master.json5",
-                    "quic/router.example.org:7447",
-                    &router.endpoint(proto),
-                    &dir,
-                    true,
-                ),
-            )
-            .unwrap_or_else(|e| panic!("{proto}: a certificate still valid connects: {e}"))
-        })
-        .collect();
+    let sessions = [open(
+        &rt,
+        session_config(
+            "wan-master.json5",
+            "quic/router.example.org:7447",
+            &router.endpoint(),
+            &dir,
+            true,
+        ),
+    )
+    .unwrap_or_else(|e| panic!("a certificate still valid connects: {e}"))];
     let mut seq = 9_000_000;
     let mut publish_for = |d: Duration| {
         let end = Instant::now() + d;
@@ -978,21 +978,21 @@ fn the_real_master_and_slave_engage_and_track_through_the_router_over_quic() {
     let slave_config = rewritten(
         "wan-slave.json5",
         &slave_certs,
-        &[("quic/router.example.org:7447", router.endpoint("quic"))],
+        &[("quic/router.example.org:7447", router.endpoint())],
     );
     let slave = Slave::start(&write(tmp.path(), "slave.json5", &slave_config), tmp.path());
     let alice = certs.install("alice", "good", Some("master-alice"), "master");
     let master_config = rewritten(
         "wan-master.json5",
         &alice,
-        &[("quic/router.example.org:7447", router.endpoint("quic"))],
+        &[("quic/router.example.org:7447", router.endpoint())],
     );
     let watch = Watcher::start(
         &rt,
         session_config(
             "wan-master.json5",
             "quic/router.example.org:7447",
-            &router.endpoint("quic"),
+            &router.endpoint(),
             &alice,
             true,
         ),
@@ -1006,6 +1006,334 @@ fn the_real_master_and_slave_engage_and_track_through_the_router_over_quic() {
         &watch,
         Some(&router),
         "through zenohd over QUIC",
+    );
+}
+
+/// How long the soak's master runs. Two and a half minutes: with the certificates, zenohd's
+/// start and the teardown (about 10 s) the test adds under 3 minutes to CI, which is what it
+/// may take (measured: 152 s for the whole test). That is about 74,000 states and 97,000
+/// commands through the router's QUIC links and its access control at the programs' own
+/// rates, where a flapping token or a dying link shows as a lost token, a second handshake
+/// or a gap in the states, and an abort as an exit without the summary.
+const SOAK_S: f64 = 150.0;
+
+/// The longest the watcher may go without a state during the soak. Measured 18 ms (the
+/// slave's own loop peaked at 10 ms); the bound is about twice that. A link that drops and
+/// comes back, or a token lost and found, is a silence of the link lease (seconds).
+const SOAK_MAX_GAP: Duration = Duration::from_millis(40);
+
+/// What the soak's watcher keeps of the slave's states (150 s of them are too many to keep):
+/// counts, the longest silence, and the engaged stretch.
+#[derive(Debug, Default)]
+struct SoakStates {
+    count: u64,
+    engaged: u64,
+    last: Option<Instant>,
+    longest_gap: Duration,
+    first_engaged: Option<Instant>,
+    last_engaged: Option<Instant>,
+    /// States not Engaged between two Engaged ones: the arm left Engaged and came back.
+    left_engaged: u64,
+    /// States not Engaged since the last Engaged one (the session's end, unless another
+    /// Engaged state follows).
+    pending_not_engaged: u64,
+}
+
+impl SoakStates {
+    fn add(&mut self, now: Instant, s: &State) {
+        self.count += 1;
+        if let Some(last) = self.last {
+            self.longest_gap = self.longest_gap.max(now - last);
+        }
+        self.last = Some(now);
+        if s.mode == SlaveMode::Engaged {
+            self.engaged += 1;
+            self.first_engaged.get_or_insert(now);
+            self.last_engaged = Some(now);
+            self.left_engaged += std::mem::take(&mut self.pending_not_engaged);
+        } else if self.first_engaged.is_some() {
+            self.pending_not_engaged += 1;
+        }
+    }
+}
+
+/// An operator for `--recording` (the sim device follows it): a slow circle around the
+/// default centre for the whole soak, the operator button held from 0.5 s on.
+fn soak_operator_csv(path: &Path, seconds: f64) {
+    use std::fmt::Write as _;
+    let c = teleop_kinematics::omni::geometry::wrist_position_device_m(
+        &teleop_master::device::sim::script::DEFAULT_CENTER_Q_RAD,
+    );
+    let mut out = String::from("t_s,x_m,y_m,z_m,button1,button2\n");
+    let mut t = 0.0;
+    while t <= seconds {
+        let a = std::f64::consts::TAU * t / 8.0;
+        let _ = writeln!(
+            out,
+            "{t:.3},{},{},{},{},0",
+            c.x + 0.015 * a.sin(),
+            c.y + 0.015 * (1.0 - a.cos()),
+            c.z,
+            u8::from(t >= 0.5)
+        );
+        t += 0.01;
+    }
+    std::fs::write(path, out).unwrap();
+}
+
+/// The lines of `log` containing `needle`.
+fn lines_with<'a>(log: &'a str, needle: &str) -> Vec<&'a str> {
+    log.lines().filter(|l| l.contains(needle)).collect()
+}
+
+/// `field=N` of a log line.
+fn field(line: &str, name: &str) -> Option<u64> {
+    let (_, rest) = line.split_once(&format!(" {name}="))?;
+    rest.split(|c: char| !c.is_ascii_digit())
+        .next()?
+        .parse()
+        .ok()
+}
+
+/// The QUIC soak (issue #2557 is why the shipped files use QUIC only): zenohd with the
+/// shipped router file, the real slave and the real master through it over QUIC, for
+/// [`SOAK_S`] of an engaged session. Over `tls/` the programs aborted (`memory allocation of
+/// … bytes failed` in rustls) and tokens flapped under this load; here nothing may: both
+/// programs exit cleanly with their summaries and zenohd still runs, neither side loses the
+/// other's liveliness token while the session lasts, the master handshakes once, and the arm
+/// is engaged from the operator's press to the master's end.
+#[test]
+fn a_quic_soak_through_the_router_has_no_abort_no_token_loss_and_stays_engaged() {
+    let _serial = one_at_a_time();
+    let Some(zenohd) = tools("a_quic_soak_through_the_router") else {
+        return;
+    };
+    let rt = runtime();
+    let tmp = tempfile::tempdir().unwrap();
+    let certs = Certs::make(tmp.path());
+    let mut router = Router::start(&zenohd, &certs, tmp.path());
+    let slave_certs = certs.install("slave", "good", Some("slave-baxter"), "slave");
+    let slave_config = rewritten(
+        "wan-slave.json5",
+        &slave_certs,
+        &[("quic/router.example.org:7447", router.endpoint())],
+    );
+    let slave = Slave::start(&write(tmp.path(), "slave.json5", &slave_config), tmp.path());
+    let alice = certs.install("alice", "good", Some("master-alice"), "master");
+    let config = |file: &str| {
+        rewritten(
+            file,
+            &alice,
+            &[("quic/router.example.org:7447", router.endpoint())],
+        )
+    };
+    let master_config = write(tmp.path(), "master.json5", &config("wan-master.json5"));
+
+    // The watcher: another master's session through the router, subscribed to the states.
+    let watch_session = open(
+        &rt,
+        session_config(
+            "wan-master.json5",
+            "quic/router.example.org:7447",
+            &router.endpoint(),
+            &alice,
+            true,
+        ),
+    )
+    .expect("the watcher (a master's certificate) connects");
+    let seen: Arc<Mutex<SoakStates>> = Arc::default();
+    let sink = Arc::clone(&seen);
+    let _sub = watch_session
+        .declare_subscriber(keys().state())
+        .callback(move |sample| {
+            if let Ok(st) = decode::<State>(&sample.payload().to_bytes()) {
+                sink.lock().unwrap().add(Instant::now(), &st);
+            }
+        })
+        .wait()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while seen.lock().unwrap().count < 20 {
+        assert!(
+            Instant::now() < deadline,
+            "no states reached the watcher\nslave:\n{}\nrouter:\n{}",
+            slave.log(),
+            router.log()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+
+    let operator = tmp.path().join("operator.csv");
+    soak_operator_csv(&operator, SOAK_S + 1.0);
+    let (master_log, master_out, summary) = (
+        tmp.path().join("master.log"),
+        tmp.path().join("master.out"),
+        tmp.path().join("summary.json"),
+    );
+    let started = Instant::now();
+    let mut master = ChildGuard::spawn(
+        "teleop-master",
+        Command::new(program("teleop-master").unwrap())
+            .args(["run", "--device", "sim", "--quiet", "--recording"])
+            .arg(&operator)
+            .arg("--zenoh-config")
+            .arg(&master_config)
+            .args(["--seconds", &SOAK_S.to_string(), "--summary-json"])
+            .arg(&summary)
+            .env("RUST_LOG", "info")
+            .stdin(Stdio::null())
+            .stdout(std::fs::File::create(&master_out).unwrap())
+            .stderr(std::fs::File::create(&master_log).unwrap()),
+    )
+    .unwrap();
+    let status = master
+        .wait_timeout(Duration::from_secs_f64(SOAK_S + 60.0))
+        .unwrap()
+        .expect("the master ends after --seconds");
+    let ended = Instant::now();
+    let ran_s = (ended - started).as_secs_f64();
+    std::thread::sleep(Duration::from_millis(500));
+    let router_alive = router.child.running();
+    let master_text = std::fs::read_to_string(&master_log).unwrap_or_default();
+    let master_stdout = std::fs::read_to_string(&master_out).unwrap_or_default();
+    let slave_log_at_end = slave.log();
+    let context = || {
+        format!(
+            "master (exit {status}):\n{master_text}\n{master_stdout}\nslave:\n{}\nrouter:\n{}",
+            slave.log(),
+            router.log()
+        )
+    };
+
+    // No abort: the master exited 0 with its summary, the slave exits 0 on SIGINT with its
+    // final status line, and zenohd still runs.
+    assert!(
+        status.success(),
+        "the master did not exit cleanly\n{}",
+        context()
+    );
+    assert!(
+        master_stdout.contains("ran ") && summary.is_file(),
+        "the master's summary is missing\n{}",
+        context()
+    );
+    assert!(router_alive, "zenohd died\n{}", context());
+    for (who, log) in [
+        ("master", master_text.as_str()),
+        ("slave", slave_log_at_end.as_str()),
+    ] {
+        for bad in ["memory allocation", "panicked", "ERROR"] {
+            assert!(
+                lines_with(log, bad).is_empty(),
+                "{who} logged {bad:?}: {:?}\n{}",
+                lines_with(log, bad),
+                context()
+            );
+        }
+    }
+
+    // No token lost while the session lasted: the master never lost the slave's, and the
+    // slave lost a master's token once, at the master's clean exit, after its release.
+    for lost in ["peer lost", "slave lost"] {
+        assert!(
+            lines_with(&master_text, lost).is_empty(),
+            "the master logged {lost:?}\n{}",
+            context()
+        );
+    }
+    assert_eq!(
+        lines_with(&master_text, "handshake accepted").len(),
+        1,
+        "the master handshook more than once\n{}",
+        context()
+    );
+    let released = slave_log_at_end
+        .find("the master released the session")
+        .unwrap_or_else(|| {
+            panic!(
+                "the master's release never reached the slave\n{}",
+                context()
+            )
+        });
+    let during = &slave_log_at_end[..released];
+    for lost in [
+        "master token lost",
+        "no master present",
+        "the master holding the session is lost",
+        "watchdog",
+    ] {
+        assert!(
+            lines_with(during, lost).is_empty(),
+            "the slave logged {lost:?} during the session: {:?}\n{}",
+            lines_with(during, lost),
+            context()
+        );
+    }
+    let context = context();
+    let (slave_status, stopped) = slave.stop_with_log();
+    assert!(
+        slave_status.success(),
+        "the slave did not exit cleanly: {slave_status}\n{stopped}\n{context}"
+    );
+    assert!(
+        stopped.contains("stopped: arm held"),
+        "the slave's summary is missing\n{stopped}"
+    );
+    let last_status = stopped
+        .lines()
+        .rev()
+        .find(|l| l.contains(" handshakes="))
+        .unwrap_or_else(|| panic!("the slave's final status line is missing\n{stopped}"));
+    eprintln!("slave's final status: {last_status}");
+    assert_eq!(field(last_status, "handshakes"), Some(1), "{last_status}");
+    assert_eq!(
+        field(last_status, "master_tokens_lost"),
+        Some(1),
+        "only the master's exit may take its token: {last_status}"
+    );
+
+    // Engaged from the press to the end.
+    let s = seen.lock().unwrap();
+    let (first, last) = (s.first_engaged.unwrap(), s.last_engaged.unwrap());
+    let engaged_s = (last - first).as_secs_f64();
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&summary).unwrap()).unwrap();
+    eprintln!(
+        "soak: master ran {ran_s:.1} s; {} states seen, {} engaged over {engaged_s:.1} s, longest \
+         gap {:.0} ms, {} non-engaged states inside the engaged stretch; master: {} commands \
+         sent, {} states received, {} lost, engage epoch {}",
+        s.count,
+        s.engaged,
+        s.longest_gap.as_secs_f64() * 1e3,
+        s.left_engaged,
+        json["commands_sent"],
+        json["states_received"],
+        json["states_lost"],
+        json["final_engage_epoch"],
+    );
+    assert_eq!(
+        s.left_engaged, 0,
+        "the slave left Engaged during the session"
+    );
+    assert!(
+        s.longest_gap <= SOAK_MAX_GAP,
+        "{:.0} ms without a state (bound {:.0} ms)",
+        s.longest_gap.as_secs_f64() * 1e3,
+        SOAK_MAX_GAP.as_secs_f64() * 1e3
+    );
+    assert!(
+        engaged_s > SOAK_S - 5.0,
+        "engaged for {engaged_s:.1} s of the {SOAK_S} s session"
+    );
+    assert!(
+        ended.saturating_duration_since(last) < Duration::from_secs(2),
+        "the last engaged state came {:.1} s before the master's end",
+        (ended - last).as_secs_f64()
+    );
+    assert_eq!(
+        json["final_engage_epoch"],
+        serde_json::json!(1),
+        "one press, one engagement"
     );
 }
 
