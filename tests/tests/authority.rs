@@ -12,7 +12,12 @@
 //!   fresh press; the first session's commands are then foreign;
 //! - a master holding the operator button across a slave restart gets no motion until it
 //!   releases and presses again;
-//! - a slave killed in Fault restarts in Fault, until the explicit reset.
+//! - a slave killed in Fault restarts in Fault, until the explicit reset;
+//! - a peer flooding `hello` at 1,000 hellos a second for 5 s while a real master is
+//!   engaged (valid hellos, answered `Busy`, and malformed and wrong-arm ones, rejected):
+//!   every hello is answered and counted, the master keeps the arm, the slave's log grows by
+//!   a few kilobytes (its warnings are rate-limited), and the slave's final status line at
+//!   SIGINT still carries its counters.
 
 use std::process::{Command as Process, Stdio};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -625,5 +630,273 @@ fn a_slave_killed_in_fault_restarts_in_fault_until_reset() {
         watch.latest().mode,
         SlaveMode::Holding,
         "a reset fault came back"
+    );
+}
+
+/// Hellos a second in the flood, and for how long: the flood that, with one warning per
+/// `Busy` answer, wrote 5,000 lines and 958 kB of the slave's log in 5 s.
+const HELLO_FLOOD_HZ: u64 = 1_000;
+const HELLO_FLOOD_S: u64 = 5;
+
+/// The bytes the slave's log may grow by over the flood and the 1.5 s after it. Measured
+/// 2,600: one busy and one rejected line a second (each with the count left out) and the
+/// status lines of every 2 s; the bound is twice that. Without the throttle the same flood
+/// wrote one line per hello: 5,000 lines, 996,474 bytes.
+const FLOOD_LOG_BOUND_BYTES: u64 = 5_200;
+
+/// The slave with its log (stderr, the default filter as deployed) in `log`, listening on
+/// the TCP `endpoint`.
+fn spawn_logged_slave(endpoint: &str, log: &std::path::Path) -> ChildGuard {
+    let port: u16 = endpoint.rsplit(':').next().unwrap().parse().unwrap();
+    let slave = ChildGuard::spawn(
+        "teleop-slave",
+        Process::new(program("teleop-slave").unwrap())
+            .args(["run", "--arm", "kinematic", "--listen", endpoint])
+            .env_remove("RUST_LOG")
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(log).unwrap()),
+    )
+    .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(Instant::now() < deadline, "the slave never listened");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    slave
+}
+
+/// `name=N` of a log line.
+fn field(line: &str, name: &str) -> Option<u64> {
+    let (_, rest) = line.split_once(&format!(" {name}="))?;
+    rest.split(|c: char| !c.is_ascii_digit())
+        .next()?
+        .parse()
+        .ok()
+}
+
+#[test]
+fn a_flood_of_hellos_is_answered_busy_with_a_small_log_and_the_master_keeps_control() {
+    let _serial = one_at_a_time();
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("slave.log");
+    let endpoint = format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap());
+    let mut slave = spawn_logged_slave(&endpoint, &log);
+    let watch = StateWatcher::start(&endpoint).unwrap();
+    let _master = ChildGuard::spawn(
+        "teleop-master",
+        Process::new(program("teleop-master").unwrap())
+            .args(["run", "--device", "sim", "--quiet", "--script", "circle"])
+            .args(["--connect", &endpoint, "--connect", &watch.endpoint])
+            .args(["--seconds", "40"])
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null()),
+    )
+    .unwrap();
+    watch.wait_for(
+        "engaged",
+        Duration::from_secs(30),
+        |s| s.mode == SlaveMode::Engaged,
+        String::new,
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    let before = watch.latest();
+    let log_size = || std::fs::metadata(&log).map(|m| m.len()).unwrap_or(0);
+    let log_before = log_size();
+
+    // The flood, from the watcher's session: each hello a query sent without waiting for
+    // its answer, paced per millisecond. Nine in ten are valid (another master asking for
+    // the session: Busy), one in twenty names another arm, one in twenty is cut short
+    // (both rejected).
+    let hello = |n: u64, arm: &str| {
+        teleop_protocol::encode_to_vec(&Hello {
+            role: Role::Master,
+            robot: "baxter".into(),
+            arm: arm.into(),
+            software_version: "flood".into(),
+            software_name: "hello-flood".into(),
+            zid: format!("{n:032x}"),
+        })
+        .unwrap()
+    };
+    let answers: Arc<Mutex<std::collections::BTreeMap<String, u64>>> = Arc::default();
+    let flood_from = Instant::now();
+    let sent = watch.runtime().block_on(async {
+        let total = HELLO_FLOOD_HZ * HELLO_FLOOD_S;
+        let start = Instant::now();
+        let mut n = 0u64;
+        let mut sent = std::collections::BTreeMap::<&str, u64>::new();
+        while n < total {
+            let due = ((start.elapsed().as_secs_f64() * HELLO_FLOOD_HZ as f64) as u64).min(total);
+            while n < due {
+                let (kind, payload) = match n % 20 {
+                    0 => ("truncated", hello(n, "left")[..6].to_vec()),
+                    1 => ("wrong arm", hello(n, "right")),
+                    _ => ("valid", hello(n, "left")),
+                };
+                *sent.entry(kind).or_default() += 1;
+                let sink = Arc::clone(&answers);
+                watch
+                    .session()
+                    .get(keys().hello())
+                    .payload(payload)
+                    .timeout(Duration::from_secs(5))
+                    .callback(move |reply| {
+                        let verdict = reply
+                            .result()
+                            .ok()
+                            .and_then(|s| {
+                                teleop_protocol::decode::<teleop_protocol::Welcome>(
+                                    &s.payload().to_bytes(),
+                                )
+                                .ok()
+                            })
+                            .map_or("no welcome".to_owned(), |w| format!("{:?}", w.verdict));
+                        *sink.lock().unwrap().entry(verdict).or_default() += 1;
+                    })
+                    .await
+                    .unwrap();
+                n += 1;
+            }
+            tokio::time::sleep(Duration::from_millis(1)).await;
+        }
+        sent
+    });
+    let flood_until = Instant::now();
+    let flood_s = (flood_until - flood_from).as_secs_f64();
+    // The last answers, and a second for the throttled lines that the flood's last second
+    // leaves due (they are written at the next occurrence, so none may come).
+    std::thread::sleep(Duration::from_millis(1500));
+    let grown = log_size() - log_before;
+    let answers = answers.lock().unwrap().clone();
+    let text = std::fs::read_to_string(&log).unwrap();
+    let flood_lines: Vec<&str> = text
+        .lines()
+        .filter(|l| l.contains("answered busy") || l.contains("handshake rejected"))
+        .collect();
+    // The first lines (all of them when throttled): a flood's thousands say nothing more.
+    let shown = flood_lines[..flood_lines.len().min(12)].join("\n");
+    eprintln!(
+        "hello flood: {sent:?} in {flood_s:.2} s; answers {answers:?}; the slave's log grew by \
+         {grown} bytes, {} lines about busy or rejected hellos:\n{shown}",
+        flood_lines.len(),
+    );
+
+    // Every hello answered, each with its verdict.
+    let valid = sent["valid"];
+    assert_eq!(answers.get("Busy").copied(), Some(valid), "{answers:?}");
+    assert_eq!(
+        answers.get("Malformed").copied(),
+        Some(sent["truncated"]),
+        "{answers:?}"
+    );
+    assert_eq!(
+        answers.get("WrongArm").copied(),
+        Some(sent["wrong arm"]),
+        "{answers:?}"
+    );
+
+    // The master kept the arm: engaged throughout, its session unchanged, its commands
+    // applied all along.
+    let during: Vec<_> = watch
+        .states_since(flood_from)
+        .into_iter()
+        .filter(|(t, _)| *t <= flood_until)
+        .collect();
+    assert!(
+        during.len() as f64 > 200.0 * flood_s,
+        "only {} states in the {flood_s:.1} s flood",
+        during.len()
+    );
+    for (_, s) in &during {
+        assert_eq!(s.mode, SlaveMode::Engaged, "the master lost the arm");
+        assert_eq!(s.session_tag, before.session_tag, "the session changed");
+    }
+    let advanced = during.last().unwrap().1.echo_seq - during[0].1.echo_seq;
+    assert!(
+        advanced as f64 > 200.0 * flood_s,
+        "the master's commands advanced by only {advanced}"
+    );
+
+    // The log stayed small.
+    assert!(
+        grown <= FLOOD_LOG_BOUND_BYTES,
+        "the slave's log grew by {grown} bytes during the flood (bound \
+         {FLOOD_LOG_BOUND_BYTES}), {} lines about busy or rejected hellos:\n{shown}",
+        flood_lines.len()
+    );
+
+    // Counters of the states too: commands of no session (foreign), undecodable commands
+    // (invalid) and malformed probes, each put as it is (Block: every one reaches the slave).
+    const EXTRA: u64 = 100;
+    let foreign = |i: u64| {
+        teleop_protocol::encode_to_vec(&Command {
+            seq: 1 + i,
+            ..Command::default()
+        })
+        .unwrap()
+    };
+    let garbage = |_: u64| vec![0xFF, 0x13, 0x37];
+    watch.runtime().block_on(async {
+        type Payload = fn(u64) -> Vec<u8>;
+        let extra: [(String, Payload); 3] = [
+            (keys().cmd(), foreign),
+            (keys().cmd(), garbage),
+            (keys().probe(), garbage),
+        ];
+        for (key, payload) in extra {
+            let publisher = watch
+                .session()
+                .declare_publisher(key)
+                .congestion_control(zenoh::qos::CongestionControl::Block)
+                .await
+                .unwrap();
+            for i in 0..EXTRA {
+                publisher.put(payload(i)).await.unwrap();
+                tokio::time::sleep(Duration::from_millis(1)).await;
+            }
+        }
+    });
+    let counted = settle(&watch, |s| {
+        u64::from(s.counters.foreign - before.counters.foreign) >= EXTRA
+            && u64::from(s.counters.invalid - before.counters.invalid) >= EXTRA
+    });
+    assert_eq!(
+        u64::from(counted.counters.foreign - before.counters.foreign),
+        EXTRA
+    );
+    assert_eq!(
+        u64::from(counted.counters.invalid - before.counters.invalid),
+        EXTRA
+    );
+
+    // The final status line at SIGINT keeps the counters.
+    let status = slave.stop(Duration::from_secs(10)).unwrap();
+    let text = std::fs::read_to_string(&log).unwrap();
+    assert!(status.success(), "slave: {status}\n{text}");
+    let last = text
+        .lines()
+        .rev()
+        .find(|l| l.contains(" busy_hellos="))
+        .unwrap_or_else(|| panic!("no final status line:\n{text}"));
+    eprintln!("the slave's final status: {last}");
+    assert_eq!(field(last, "busy_hellos"), Some(valid), "{last}");
+    assert_eq!(field(last, "handshakes"), Some(1), "{last}");
+    assert_eq!(
+        field(last, "foreign"),
+        Some(u64::from(before.counters.foreign) + EXTRA),
+        "{last}"
+    );
+    assert_eq!(
+        field(last, "invalid"),
+        Some(u64::from(before.counters.invalid) + EXTRA),
+        "{last}"
+    );
+    assert_eq!(field(last, "malformed_probes"), Some(EXTRA), "{last}");
+    let commands = field(last, "commands").unwrap_or(0);
+    assert!(
+        commands > advanced,
+        "the final status counts {commands} commands: {last}"
     );
 }

@@ -175,18 +175,8 @@ pub fn run_control_loop<A: Arm>(
             }
         }
         let mut state = out.state;
-        let decode_errors = shared.decode_errors.load(Ordering::Relaxed);
-        state.counters.invalid = state
-            .counters
-            .invalid
-            .saturating_add(u32::try_from(decode_errors).unwrap_or(u32::MAX));
+        add_network_counters(&mut state, shared);
         state.session_tag = session.tag;
-        state.counters.foreign = u32::try_from(shared.sessions.foreign()).unwrap_or(u32::MAX);
-        let filtered = shared.command_filter.filtered();
-        state.counters.reordered = state
-            .counters
-            .reordered
-            .saturating_add(u32::try_from(filtered).unwrap_or(u32::MAX));
         state.slave_sent_ns = monotonic_ns();
         shared.states.store(state);
         if let Some(taps) = shared.taps.get() {
@@ -241,6 +231,8 @@ pub fn run_control_loop<A: Arm>(
         stop_requested: true,
     });
     let mut state = out.state;
+    // The last state carries the counters too: it is what the final status line reports.
+    add_network_counters(&mut state, shared);
     state.slave_sent_ns = monotonic_ns();
     shared.states.store(state);
     for e in out.events.iter() {
@@ -255,4 +247,21 @@ pub fn run_control_loop<A: Arm>(
         mode_at_stop,
         came_to_rest,
     }
+}
+
+/// Adds what the network side counted to the controller's counters in `state`: the
+/// undecodable commands to `invalid`, the commands the sequence filter dropped to
+/// `reordered`, and the foreign messages (only the network side sees those).
+fn add_network_counters(state: &mut State, shared: &Shared) {
+    let decode_errors = shared.decode_errors.load(Ordering::Relaxed);
+    state.counters.invalid = state
+        .counters
+        .invalid
+        .saturating_add(u32::try_from(decode_errors).unwrap_or(u32::MAX));
+    state.counters.foreign = u32::try_from(shared.sessions.foreign()).unwrap_or(u32::MAX);
+    let filtered = shared.command_filter.filtered();
+    state.counters.reordered = state
+        .counters
+        .reordered
+        .saturating_add(u32::try_from(filtered).unwrap_or(u32::MAX));
 }
