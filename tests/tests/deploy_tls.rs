@@ -1017,8 +1017,8 @@ fn the_real_master_and_slave_engage_and_track_through_the_router_over_quic() {
 /// or a gap in the states, and an abort as an exit without the summary.
 const SOAK_S: f64 = 150.0;
 
-/// The longest the watcher may go without a state during the soak. Measured 18 ms (the
-/// slave's own loop peaked at 10 ms); the bound is about twice that. A link that drops and
+/// The longest the watcher may go without a state during the soak. Measured 18 and 20 ms
+/// (the slave's own loop peaked at 10 ms); the bound is about twice that. A link that drops and
 /// comes back, or a token lost and found, is a silence of the link lease (seconds).
 const SOAK_MAX_GAP: Duration = Duration::from_millis(40);
 
@@ -1101,7 +1101,9 @@ fn field(line: &str, name: &str) -> Option<u64> {
 /// … bytes failed` in rustls) and tokens flapped under this load; here nothing may: both
 /// programs exit cleanly with their summaries and zenohd still runs, neither side loses the
 /// other's liveliness token while the session lasts, the master handshakes once, and the arm
-/// is engaged from the operator's press to the master's end.
+/// is engaged from the operator's press to the master's end. The same test with the router
+/// and both files on `tls/` instead saw the master lose the slave's token 850 and 663 times
+/// in two runs (826 and 656 handshakes), and fails.
 #[test]
 fn a_quic_soak_through_the_router_has_no_abort_no_token_loss_and_stays_engaged() {
     let _serial = one_at_a_time();
@@ -1222,7 +1224,21 @@ fn a_quic_soak_through_the_router_has_no_abort_no_token_loss_and_stays_engaged()
         ("master", master_text.as_str()),
         ("slave", slave_log_at_end.as_str()),
     ] {
-        for bad in ["memory allocation", "panicked", "ERROR"] {
+        // The abort of issue #2557 (`memory allocation of 94000000000000 bytes failed`;
+        // the programs' own warning about `tls/` quotes it without a number), a panic, an
+        // error.
+        let abort = |l: &&str| {
+            l.split("memory allocation of ")
+                .skip(1)
+                .any(|rest| rest.starts_with(|c: char| c.is_ascii_digit()))
+        };
+        let aborts: Vec<&str> = log.lines().filter(abort).collect();
+        assert!(
+            aborts.is_empty(),
+            "{who} aborted: {aborts:?}\n{}",
+            context()
+        );
+        for bad in ["panicked", "ERROR"] {
             assert!(
                 lines_with(log, bad).is_empty(),
                 "{who} logged {bad:?}: {:?}\n{}",
