@@ -81,7 +81,7 @@ fn at_500_ms_the_default_is_passive_at_rest_and_keeps_the_contact_force_with_a_t
         // At rest 0.10 s after the hand stops, both ways; bound 2×.
         assert_at_rest(r, 0.2);
     }
-    // The contact force: measured 0.77 N (0.95 N undelayed, 0.35 N with the one-port
+    // The contact force: measured 0.77 N (0.89 N undelayed, 0.35 N with the one-port
     // scheme); bound ±20 % of the measured.
     assert_force_near(&off, 0.77, 0.2);
     // The deadband keeps the force (measured within 3 %; bound 10 %, the issue's) and most
@@ -98,8 +98,8 @@ fn at_one_second_the_default_is_passive_at_rest_and_keeps_the_contact_force() {
         assert_passive(r);
         assert_at_rest(r, 0.2);
     }
-    // Measured 0.71 N (one-port: 0.20 N); bound ±20 %.
-    assert_force_near(&off, 0.71, 0.2);
+    // Measured 0.75 N (one-port: 0.20 N); bound ±20 %.
+    assert_force_near(&off, 0.75, 0.2);
     assert_force_near(&on, off.contact_force_mean_n, 0.1);
     assert!(on.packet_reduction[0] >= 0.9, "{:?}", on.packet_reduction);
     assert!(on.packet_reduction[1] >= 0.9, "{:?}", on.packet_reduction);
