@@ -134,6 +134,7 @@ struct RawForce {
     desired: Option<String>,
     echoed_max_rtt_ms: Option<f64>,
     ramp_s: Option<f64>,
+    max_rate_n_per_s: Option<f64>,
     fade_s: Option<f64>,
     state_timeout_s: Option<f64>,
     damping: RawDamping,
@@ -337,6 +338,7 @@ impl MasterConfig {
                 desired,
                 echoed_max_rtt_s,
                 ramp_s: f.ramp_s.unwrap_or(df.ramp_s),
+                max_rate_n_per_s: f.max_rate_n_per_s.unwrap_or(df.max_rate_n_per_s),
                 fade_s: f.fade_s.unwrap_or(df.fade_s),
                 state_timeout_s: f.state_timeout_s.unwrap_or(df.state_timeout_s),
                 passivity: PassivityConfig {

@@ -1,6 +1,7 @@
 //! `teleop-lab experiment NAME`: run one of the paper's experiments and write its recording,
 //! metrics JSON and figures (`teleop-lab figures FILE` draws them again from the recording).
 
+use crate::experiments::campaign::{describe_campaign, run_campaign};
 use crate::experiments::deadband::{describe_deadband, run_deadband, CONTACT_TASK_S};
 use crate::experiments::delay_sweep::{
     describe_delay_sweep, run_delay_sweep, sweep_links, sweep_variants, CONTACT_RUN_S,
@@ -21,7 +22,11 @@ pub struct ExperimentArgs {
     ///                     (down 40 mm, hold, back up); the force against the tracking error
     ///   stability         hold still after a move at 0–200 ms RTT: plain eq. 10 against ours
     ///   delay-sweep       free motion and contact from 0 to 1000 ms RTT and on an
-    ///                     Analog-1-like trace: the one-port scheme against the two-port one
+    ///                     Analog-1-like trace: the one-port and two-port schemes against
+    ///                     the default contact model, with and without the deadband
+    ///   campaign          --runs N short runs of the default over random links (0-1.5 s
+    ///                     RTT, jitter, bursty loss, blackouts) and tasks: passivity
+    ///                     violations, unsafe events, at rest at the end
     ///   deadband          A, B and the contact task with the perceptual deadband off and on:
     ///                     packets per second, tracking and force errors
     ///   zwidth            the stiffest wall that stays stable, per rendered damping, at
@@ -39,6 +44,12 @@ pub struct ExperimentArgs {
     /// script does (experiment A's after 10.5 s, B's after 8.5 s).
     #[arg(long, default_value_t = 20.0)]
     pub seconds: f64,
+    /// campaign: the number of runs.
+    #[arg(long, default_value_t = 100)]
+    pub runs: usize,
+    /// campaign: the first run's seed (run i has seed + i; `--runs 1 --seed S` replays one).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
     /// Write the report as JSON to FILE (`-`, or no FILE: print it).
     #[arg(long, value_name = "FILE", num_args = 0..=1, default_missing_value = "-")]
     pub json: Option<PathBuf>,
@@ -67,6 +78,18 @@ pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from(format!("out/experiment-{}", args.name)));
+    if args.name == "campaign" {
+        anyhow::ensure!(
+            !args.real,
+            "experiment `campaign` runs on the deterministic harness only"
+        );
+        let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let report = run_campaign(args.runs, args.seed, threads)?;
+        if !write_json(&args.json, &report)? {
+            print!("{}", describe_campaign(&report));
+        }
+        return Ok(());
+    }
     if args.name == "delay-sweep" {
         anyhow::ensure!(
             !args.real,

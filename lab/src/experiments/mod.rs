@@ -15,6 +15,7 @@
 //!   ([`zwidth`]): force feedback from a zero round trip to a second, the perceptual
 //!   deadband's packet reduction, and the stiffest wall the chain renders stably.
 
+pub mod campaign;
 pub mod deadband;
 pub mod delay_sweep;
 pub mod zwidth;

@@ -81,7 +81,21 @@ pub struct RunMetrics {
     pub final_drift_m: f64,
     /// Slave ticks in which its passivity controller cut the target's motion.
     pub slave_passivity_steps: u64,
+    /// How far the arm went past the last command it had followed while the slave held
+    /// after an engagement ended (a loss, a release): beyond that command along the way the
+    /// arm was heading to it, or any distance from it when the arm had reached it, m.
+    pub max_hold_overshoot_m: f64,
+    /// Master ticks, engaged in both, between which the force written changed by more than
+    /// [`FORCE_JUMP_N`].
+    pub force_jumps: u64,
+    /// The largest change of the force written between two engaged master ticks, N.
+    pub max_force_step_n: f64,
+    /// Times the slave entered Fault.
+    pub faults: u64,
 }
+
+/// A change of the force written between two engaged ticks above this is a jump, N.
+pub const FORCE_JUMP_N: f64 = 0.5;
 
 /// Everything one run produced.
 #[derive(Debug, Clone)]
@@ -271,6 +285,11 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
     let mut command_gate: Deadband<Command> = Deadband::new(scenario.deadband);
     let mut state_gate: Deadband<State> = Deadband::new(scenario.deadband);
 
+    let mut hold_from: Option<(Vector3<f64>, Vector3<f64>)> = None;
+    let mut last_followed: Option<(Vector3<f64>, Vector3<f64>)> = None;
+    let mut last_engaged_force: Option<Vector3<f64>> = None;
+    let mut let_go_done = false;
+
     let mut t = 0u64;
     while t <= end_ns {
         // The slave side runs first at its instants, so a state it sends at t can reach a
@@ -336,8 +355,39 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
                 err_sq_sum += e.norm_squared();
                 metrics.engaged_s += slave_period_ns as f64 / NS_PER_S;
             }
+            if state.mode == SlaveMode::Engaged {
+                // The command the slave follows, in its base frame, and the direction the arm
+                // heads to reach it (none when it is there already).
+                let e = Vector3::from(state.position_error_m.map(f64::from));
+                let x_s = Vector3::from(state.ee_pose.position_m);
+                let toward = if e.norm() > 5e-4 {
+                    -e / e.norm()
+                } else {
+                    Vector3::zeros()
+                };
+                last_followed = Some((x_s - e, toward));
+            }
             if prev_mode == SlaveMode::Engaged && state.mode == SlaveMode::Holding {
                 metrics.disengagements += 1;
+                hold_from = last_followed;
+            }
+            if state.mode == SlaveMode::Fault && prev_mode != SlaveMode::Fault {
+                metrics.faults += 1;
+            }
+            match (state.mode, hold_from) {
+                (SlaveMode::Holding, Some((x_cmd, toward))) => {
+                    // Past the command: beyond it along the way the arm was going, or any
+                    // distance from it when the arm had reached it.
+                    let beyond = Vector3::from(state.ee_pose.position_m) - x_cmd;
+                    let past = if toward == Vector3::zeros() {
+                        beyond.norm()
+                    } else {
+                        beyond.dot(&toward)
+                    };
+                    metrics.max_hold_overshoot_m = metrics.max_hold_overshoot_m.max(past);
+                }
+                (SlaveMode::Holding, None) => {}
+                _ => hold_from = None,
             }
             prev_mode = state.mode;
             next_slave_ns += slave_period_ns;
@@ -350,6 +400,16 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
             }
             let version = master_mailbox.map_or(1, |(v, _)| v + 1);
             master_mailbox = Some((version, state));
+        }
+        if let Some(t_go) = scenario.let_go_s {
+            if !let_go_done && t as f64 / NS_PER_S >= t_go {
+                let_go_done = true;
+                device.set_hand(teleop_master::device::sim::hand::HandParams {
+                    stiffness_n_per_m: 0.0,
+                    damping_n_s_per_m: 0.0,
+                    ..device.config().hand
+                });
+            }
         }
         let before_m = device.stylus_position_m();
         device.advance_to(t);
@@ -379,6 +439,17 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
         if engaged {
             force_sum += force_norm;
             force_ticks += 1;
+            let f = device.applied_force_n();
+            if let Some(prev) = last_engaged_force {
+                let step = (f - prev).norm();
+                metrics.max_force_step_n = metrics.max_force_step_n.max(step);
+                if step > FORCE_JUMP_N {
+                    metrics.force_jumps += 1;
+                }
+            }
+            last_engaged_force = Some(f);
+        } else {
+            last_engaged_force = None;
         }
         if !engaged {
             // Same reset rule as the master's observer: energy counts from the engagement.

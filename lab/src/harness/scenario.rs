@@ -110,6 +110,10 @@ pub struct Scenario {
     /// The perceptual deadband both senders gate their messages with (default: off, every
     /// message sent).
     pub deadband: teleop_protocol::deadband::DeadbandConfig,
+    /// Run time at which the hand lets go of the stylus (its grip's stiffness and damping
+    /// drop to zero; the deadman stays pressed, as a slipping grip on a held button does),
+    /// s; `None`: it holds to the end.
+    pub let_go_s: Option<f64>,
 }
 
 /// The operator's hand: a mass pulled toward the scripted position by a spring and a damper
@@ -345,6 +349,7 @@ impl Default for Scenario {
             scene: None,
             deadband: teleop_protocol::deadband::DeadbandConfig::default(),
             min_damping_n_s_per_m: master.force.damping.min_n_s_per_m,
+            let_go_s: None,
         }
     }
 }
@@ -417,6 +422,9 @@ impl Scenario {
             self.command_rate_hz > 0.0 && ratio >= 1.0 && (ratio - ratio.round()).abs() < 1e-9,
             "a divisor of master_rate_hz",
         )?;
+        if let Some(t) = self.let_go_s {
+            check("let_go_s", t, t >= 0.0, "seconds ≥ 0")?;
+        }
         check(
             "k_f_n_per_m",
             self.k_f_n_per_m,

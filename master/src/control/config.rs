@@ -116,6 +116,11 @@ pub struct ForceConfig {
     pub echoed_max_rtt_s: Option<f64>,
     /// Ramp-in time after engaging, s (default 0.5).
     pub ramp_s: f64,
+    /// Fastest the rendered spring force changes, N/s (default 200: 0.2 N per 1 ms tick,
+    /// five times what a 0.2 m/s stroke into the stiffest rendered wall asks). A new state
+    /// that moves the force further (a surface found a round trip late, a link that comes
+    /// back) is felt within tens of milliseconds, never as a knock in one tick.
+    pub max_rate_n_per_s: f64,
     /// Fade-out time on stale or non-engaged slave state, s (default 0.05, at most 0.05).
     pub fade_s: f64,
     /// Slave state older than this is stale, s (default 0.1).
@@ -134,6 +139,7 @@ impl Default for ForceConfig {
             desired: DesiredVariant::Model,
             echoed_max_rtt_s: Some(DEFAULT_ECHOED_MAX_RTT_S),
             ramp_s: 0.5,
+            max_rate_n_per_s: 200.0,
             fade_s: 0.05,
             state_timeout_s: 0.1,
             damping: DampingConfig::default(),
@@ -300,6 +306,12 @@ impl ControlConfig {
             f.max_force_n,
             f.max_force_n > 0.0,
             "must be positive",
+        )?;
+        check(
+            "force.max_rate_n_per_s",
+            f.max_rate_n_per_s,
+            f.max_rate_n_per_s > 0.0,
+            "N/s > 0",
         )?;
         check(
             "force.ramp_s",

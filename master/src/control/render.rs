@@ -272,7 +272,16 @@ impl ForceRenderer {
                 },
             };
             let master = input.mapping.rotate_slave_to_master(&slave_force);
-            self.spring_n = baxter_to_omni_vector(&master) * damping.stiffness_scale;
+            let wanted = baxter_to_omni_vector(&master) * damping.stiffness_scale;
+            // The force moves toward what the state asks at most `max_rate_n_per_s`: a new
+            // state that moves it far is felt within tens of milliseconds, not as a knock.
+            let step = wanted - self.spring_n;
+            let max_step = self.cfg.max_rate_n_per_s * dt_s;
+            self.spring_n += if step.norm() > max_step {
+                step * (max_step / step.norm())
+            } else {
+                step
+            };
         }
         // When not usable, the last spring force is kept and faded with the gain.
 

@@ -313,6 +313,12 @@ impl SimDevice {
         self.t_s >= self.script.duration_s()
     }
 
+    /// Changes the hand from now on (a grip that tightens, or a hand that lets go: zero
+    /// stiffness and damping leave the stylus to its mass and the rendered force).
+    pub fn set_hand(&mut self, hand: HandParams) {
+        self.config.hand = hand;
+    }
+
     /// The config.
     pub fn config(&self) -> &SimConfig {
         &self.config
