@@ -458,7 +458,7 @@ impl Controller {
     ) -> Option<Vector3<f64>> {
         let (Some(rc), Some(anchor)) = (self.last_cmd, self.anchor) else {
             // Unreachable by construction; hold rather than guess.
-            self.enter_holding(Reason::Fault, events);
+            self.enter_holding(Reason::Fault, arm, events);
             return None;
         };
         let desired_position;

@@ -17,6 +17,13 @@ use super::safety::Stopper;
 use super::{Controller, StepInput};
 use crate::arm::{ArmFault, ArmState, JOINTS};
 
+/// Distance of the arm from its target beyond which a hold starts from the arm, m: more than
+/// the servo's lag at rest, less than a press into a surface.
+const HELD_AT_HOLD_M: f64 = 0.005;
+
+/// Joint speed toward the target below which an arm that far from it is held, rad/s.
+const HELD_STILL_RAD_S: f64 = 0.05;
+
 /// What the transitions leave for the rest of the step.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(super) enum Next {
@@ -125,9 +132,32 @@ impl Controller {
         self.set_mode(SlaveMode::Fault, Reason::Fault, events);
     }
 
-    /// Enter `Holding`: the controlled stop from the current target and its velocity.
-    pub(super) fn enter_holding(&mut self, reason: Reason, events: &mut Events) {
-        self.stopper = Stopper::new(self.q_target, self.target_v);
+    /// Enter `Holding`: the controlled stop from the current target and its velocity, or,
+    /// when the arm is held short of that target (more than [`HELD_AT_HOLD_M`] from it and
+    /// not moving toward it: pressed into a surface), from where the arm *is*, at rest, as a
+    /// fault holds: a stop that
+    /// went on from a target inside the surface would keep pressing and slide the arm along it
+    /// (a fault campaign saw 50 mm of slide along the table after a loss in contact).
+    pub(super) fn enter_holding(&mut self, reason: Reason, arm: &ArmState, events: &mut Events) {
+        let gap_m = (self.fk(&arm.q_rad).translation.vector
+            - self.fk(&self.q_target).translation.vector)
+            .norm();
+        // Moving toward its target (a following arm that lags) or not (a held one).
+        let dq: [f64; JOINTS] = core::array::from_fn(|i| self.q_target[i] - arm.q_rad[i]);
+        let dq_norm = dq.iter().map(|d| d * d).sum::<f64>().sqrt();
+        let closing_rad_s = if dq_norm > 0.0 {
+            (0..JOINTS).map(|i| arm.qd_rad_s[i] * dq[i]).sum::<f64>() / dq_norm
+        } else {
+            0.0
+        };
+        let held = gap_m > HELD_AT_HOLD_M && closing_rad_s < HELD_STILL_RAD_S;
+        self.stopper = if held {
+            self.q_target = arm.q_rad;
+            self.target_v = [0.0; JOINTS];
+            Stopper::new(arm.q_rad, [0.0; JOINTS])
+        } else {
+            Stopper::new(self.q_target, self.target_v)
+        };
         self.anchor = None;
         // Releasing the operator button is itself the start of a new operator action: the
         // next press engages. Every other cause needs a new action after it.
@@ -218,7 +248,7 @@ impl Controller {
         }
 
         if std::mem::take(&mut self.session_changed) && self.mode == SlaveMode::Engaged {
-            self.enter_holding(Reason::SessionChanged, events);
+            self.enter_holding(Reason::SessionChanged, arm, events);
             self.operator.disarm();
         }
 
@@ -236,7 +266,7 @@ impl Controller {
         // itself: no targets, Holding, and a new operator action once it is back.
         if input.arm_status.stale {
             if self.mode == SlaveMode::Engaged {
-                self.enter_holding(Reason::ArmStale, events);
+                self.enter_holding(Reason::ArmStale, arm, events);
             }
             if self.mode != SlaveMode::Fault {
                 self.operator.disarm();
@@ -246,7 +276,7 @@ impl Controller {
         }
 
         if self.mode == SlaveMode::Engaged {
-            self.engaged_transitions(input, now, events);
+            self.engaged_transitions(input, arm, now, events);
         }
         if self.mode == SlaveMode::Holding {
             self.holding_transitions(input, arm, now, events);
@@ -256,25 +286,31 @@ impl Controller {
 
     /// Leaving `Engaged`: shutdown, link loss, the watchdog, the operator button released,
     /// the clutch, a switch of control mode; a new engage epoch re-captures the offsets.
-    fn engaged_transitions(&mut self, input: &StepInput, now: u64, events: &mut Events) {
+    fn engaged_transitions(
+        &mut self,
+        input: &StepInput,
+        arm: &ArmState,
+        now: u64,
+        events: &mut Events,
+    ) {
         let cmd = self.last_cmd.map(|c| c.command);
         let anchor = self.anchor;
         if input.stop_requested {
-            self.enter_holding(Reason::Shutdown, events);
+            self.enter_holding(Reason::Shutdown, arm, events);
         } else if !input.link.ready() {
-            self.enter_holding(Reason::LinkLost, events);
+            self.enter_holding(Reason::LinkLost, arm, events);
         } else if !self.fresh(now) {
             let gap_ns = self.last_cmd.map_or(0, |c| now.saturating_sub(c.recv_ns));
             events.push(Event::WatchdogTimeout { gap_ns });
-            self.enter_holding(Reason::Watchdog, events);
+            self.enter_holding(Reason::Watchdog, arm, events);
         } else if let (Some(cmd), Some(anchor)) = (cmd, anchor) {
             if !cmd.buttons.operator_present {
-                self.enter_holding(Reason::OperatorReleased, events);
+                self.enter_holding(Reason::OperatorReleased, arm, events);
             } else if cmd.buttons.clutch {
                 self.operator.clutch_pending = true;
-                self.enter_holding(Reason::Clutch, events);
+                self.enter_holding(Reason::Clutch, arm, events);
             } else if cmd.mode != anchor.mode {
-                self.enter_holding(Reason::ModeSwitch, events);
+                self.enter_holding(Reason::ModeSwitch, arm, events);
             } else if cmd.engage_epoch != anchor.epoch {
                 self.capture(&cmd, events);
             }
