@@ -451,6 +451,8 @@ fn echoed_and_current_desired_variants_differ_by_the_motion_during_the_round_tri
     for variant in [DesiredVariant::Echoed, DesiredVariant::Current] {
         let mut cfg = ControlConfig::eq10_one_port();
         cfg.force.desired = variant;
+        // The formula of one tick, without the rate guard that spreads a change over ticks.
+        cfg.force.max_rate_n_per_s = f64::MAX;
         let mut rig = Rig::new(cfg);
         rig.engage();
         let e = [0.001, 0.0, 0.0];
