@@ -8,6 +8,7 @@ pub mod bench;
 pub mod config;
 pub mod control;
 pub mod device;
+pub mod diagnosis;
 pub mod haptic_loop;
 pub mod net;
 pub mod recording;

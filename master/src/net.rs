@@ -33,6 +33,7 @@ use teleop_protocol::slave_to_master::{State, Welcome};
 use teleop_protocol::time::monotonic_ns;
 use teleop_protocol::{SessionId, SessionTag};
 
+use crate::diagnosis::Diagnosis;
 use crate::servo::ServoShared;
 use teleop_protocol::stats::atomic::AtomicHistogram;
 use teleop_protocol::stats::clock_offset::ClockOffset;
@@ -53,6 +54,9 @@ pub struct NetConfig {
     pub deadband: teleop_protocol::deadband::DeadbandConfig,
     /// Wait for a welcome this long per attempt.
     pub handshake_timeout: Duration,
+    /// Give up the first handshake after this long, with a [`Diagnosis`] of why no slave
+    /// answered ([`NetError::NoSlave`]); `None` waits until stopped.
+    pub connect_timeout: Option<Duration>,
 }
 
 /// Counters of the network side, readable from any thread.
@@ -162,6 +166,14 @@ pub enum NetError {
     /// The handshake failed for a reason that retrying will not fix.
     #[error("handshake refused: {0}")]
     Handshake(#[from] HandshakeError),
+    /// No slave answered the first handshake within the connect timeout.
+    #[error("no slave answered the handshake within {waited_s} s: {diagnosis}")]
+    NoSlave {
+        /// The connect timeout, s.
+        waited_s: f64,
+        /// What the master found about why.
+        diagnosis: Box<Diagnosis>,
+    },
     /// The slave drives another arm than configured.
     #[error("the slave drives joints [{theirs}], the master is configured for [{ours}]")]
     ArmMismatch {
@@ -231,19 +243,41 @@ const HANDSHAKE_TIMEOUT_MAX: Duration = Duration::from_secs(8);
 /// Handshakes until accepted (retrying while the slave does not answer or is busy with
 /// another master) or `stop`. Each unanswered call waits twice as long as the one before, up
 /// to [`HANDSHAKE_TIMEOUT_MAX`]: a LAN answers within the first, and a path of a second or
-/// more of round trip is still answered.
+/// more of round trip is still answered. A call in flight is abandoned as soon as `stop` is
+/// set or `deadline` passes, so neither waits for the longest call.
+///
+/// The first unanswered call logs a [`Diagnosis`] (at `info`: the slave may simply not be
+/// started yet); at `deadline` a fresh one is the error ([`NetError::NoSlave`]).
 pub async fn handshake_until_accepted(
     link: &Link,
     keys: &KeySpace,
     cfg: &NetConfig,
     stop: &AtomicBool,
+    deadline: Option<tokio::time::Instant>,
 ) -> Result<Option<Welcome>, NetError> {
     let hello = hello(keys, &link.zid());
     let mut logged = false;
     let mut busy_logged = false;
     let mut timeout = cfg.handshake_timeout;
+    let gave_up = || async {
+        let diagnosis = Diagnosis::run(link, &cfg.link, keys).await;
+        Err(NetError::NoSlave {
+            waited_s: cfg.connect_timeout.unwrap_or_default().as_secs_f64(),
+            diagnosis: Box::new(diagnosis),
+        })
+    };
     while !stop.load(Ordering::Relaxed) {
-        match link.handshake(keys, &hello, timeout).await {
+        let until_deadline =
+            deadline.map(|d| d.saturating_duration_since(tokio::time::Instant::now()));
+        if until_deadline == Some(Duration::ZERO) {
+            return gave_up().await;
+        }
+        let attempt = timeout.min(until_deadline.unwrap_or(timeout));
+        let answer = tokio::select! {
+            a = link.handshake(keys, &hello, attempt) => a,
+            () = stopped(stop) => return Ok(None),
+        };
+        match answer {
             Ok(w) => {
                 check_welcome(&w, cfg.arm)?;
                 tracing::info!(
@@ -267,7 +301,8 @@ pub async fn handshake_until_accepted(
             }
             Err(HandshakeError::NoAnswer { .. }) | Err(HandshakeError::Query { .. }) => {
                 if !logged {
-                    tracing::info!(key = %keys.hello(), "waiting for the slave to answer the handshake");
+                    let diagnosis = Diagnosis::run(link, &cfg.link, keys).await;
+                    tracing::info!(key = %keys.hello(), "waiting for the slave to answer the handshake: {diagnosis}");
                     logged = true;
                 }
                 timeout = (timeout * 2).min(HANDSHAKE_TIMEOUT_MAX.max(cfg.handshake_timeout));
@@ -277,6 +312,13 @@ pub async fn handshake_until_accepted(
         }
     }
     Ok(None)
+}
+
+/// Returns once `stop` is set (polled every 10 ms).
+async fn stopped(stop: &AtomicBool) {
+    while !stop.load(Ordering::Relaxed) {
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
 }
 
 /// How often the session task checks for a stop and for the slave's liveliness.
@@ -392,6 +434,7 @@ pub async fn run(
 ) -> Result<(), NetError> {
     let keys =
         KeySpace::new(&cfg.robot, cfg.arm.as_str()).map_err(|e| NetError::Keys(e.to_string()))?;
+    let deadline = cfg.connect_timeout.map(|t| tokio::time::Instant::now() + t);
     let link = Link::open(&cfg.link).await?;
     let _token = link.declare_alive(&keys, Role::Master).await?;
     let watcher = link.watch_peer(&keys, Role::Slave).await?;
@@ -430,7 +473,12 @@ pub async fn run(
 
     let result = async {
         'session: while !stop.load(Ordering::Relaxed) {
-            let Some(welcome) = handshake_until_accepted(&link, &keys, &cfg, &stop).await? else {
+            // Only the first handshake has a deadline: a slave lost later is waited for.
+            let first = stats.handshakes.load(Ordering::Relaxed) == 0;
+            let Some(welcome) =
+                handshake_until_accepted(&link, &keys, &cfg, &stop, deadline.filter(|_| first))
+                    .await?
+            else {
                 break;
             };
             grant.store(Grant {
@@ -481,7 +529,18 @@ pub async fn run(
     // Let the release leave, and the states sent before the undeclaration arrive, before the
     // session closes.
     tokio::time::sleep(Duration::from_millis(20)).await;
-    let _ = link.close().await;
+    // zenoh's close waits for a connection attempt in flight (a QUIC one times out after
+    // 10 s): a master that gave up has no session to close cleanly and must not wait for it.
+    let close_within = match &result {
+        Err(NetError::NoSlave { .. }) => Duration::from_millis(100),
+        _ => Duration::from_secs(2),
+    };
+    if tokio::time::timeout(close_within, link.close())
+        .await
+        .is_err()
+    {
+        tracing::debug!(?close_within, "the zenoh session did not close in time");
+    }
     result
 }
 

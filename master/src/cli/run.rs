@@ -27,7 +27,7 @@ use teleop_master::recording::{
 use teleop_master::servo::{HapticServo, ServoShared};
 use teleop_master::status::StatusReporter;
 use teleop_protocol::common::ControlMode;
-use teleop_protocol::link::HandshakeError;
+use teleop_protocol::link::{HandshakeError, LinkError};
 use teleop_protocol::stats::atomic::LoopSummary;
 use teleop_protocol::stats::{serialize_us, HistogramSummary};
 use teleop_protocol::time::monotonic_ns;
@@ -177,6 +177,8 @@ fn build_device(
 fn net_failure(e: NetError) -> Failure {
     let code = match &e {
         NetError::ArmMismatch { .. } => 4,
+        NetError::NoSlave { .. } => 5,
+        NetError::Link(LinkError::TlsFile(_)) => 3,
         NetError::Handshake(
             HandshakeError::VersionMismatch { .. }
             | HandshakeError::Rejected { .. }
@@ -306,6 +308,7 @@ impl Network {
             command_rate_hz: cfg.command_rate_hz,
             deadband: cfg.deadband,
             handshake_timeout: cfg.handshake_timeout,
+            connect_timeout: Duration::try_from_secs_f64(args.connect_timeout).ok(),
         };
         let (t_shared, t_stats, t_stop) = (shared.handles(), Arc::clone(&stats), Arc::clone(&stop));
         let thread = std::thread::Builder::new()
@@ -334,7 +337,9 @@ impl Network {
         stop: &AtomicBool,
         connect_timeout_s: f64,
     ) -> Result<Option<Network>, Failure> {
-        let deadline = monotonic_ns() + (connect_timeout_s * 1e9) as u64;
+        // The network side gives up at the timeout itself, with a diagnosis; this is the
+        // backstop should it not (a second later: its diagnosis and close take less).
+        let deadline = monotonic_ns() + ((connect_timeout_s + 1.0) * 1e9) as u64;
         while !shared.peer_ready.load(Ordering::Acquire) {
             if self.thread.is_finished() {
                 let r = self

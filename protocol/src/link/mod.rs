@@ -14,6 +14,8 @@
 //! - A **`tls/` endpoint** gets a warning when the session opens ([`transports`]): zenoh
 //!   1.10's TLS link is unsound under load (zenoh issue #2557); `quic/` with the same
 //!   certificates is the fix.
+//! - A **missing certificate or key** is an error when the session opens, naming the file,
+//!   and an unreachable endpoint is probed for its cause ([`reach`]).
 //! - Warnings a peer can cause once per message (a busy or malformed hello, an undecodable
 //!   payload, a malformed probe, a master token) are written at most once a second per
 //!   kind, with the count ([`crate::throttle`]); the counters count every one.
@@ -39,6 +41,7 @@ mod liveliness;
 pub mod logging;
 mod probe;
 mod pubsub;
+pub mod reach;
 pub mod transports;
 
 pub use handshake::{
@@ -259,6 +262,9 @@ pub enum LinkError {
         /// Zenoh's message.
         reason: String,
     },
+    /// A certificate or key file the configuration names cannot be read.
+    #[error(transparent)]
+    TlsFile(#[from] reach::TlsFileError),
     /// A message could not be encoded.
     #[error(transparent)]
     Encode(#[from] crate::codec::EncodeError),
@@ -281,6 +287,9 @@ impl Link {
     pub async fn open(config: &LinkConfig) -> Result<Link, LinkError> {
         let zconfig = config.to_zenoh()?;
         transports::warn_about_tls(&zconfig);
+        // zenoh would retry a link whose certificate is missing forever, saying why only at
+        // debug: a file that is not there now will not appear by waiting.
+        reach::check_tls_files(&zconfig)?;
         let session = zenoh::open(zconfig).await.map_err(|e| LinkError::Open {
             reason: e.to_string(),
         })?;

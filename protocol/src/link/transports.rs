@@ -70,21 +70,26 @@ impl TlsEndpoint {
     }
 }
 
+/// The endpoints `config` connects to or listens on (zenoh's per-mode lists included).
+pub fn endpoints(config: &zenoh::Config, used: EndpointUse) -> Vec<String> {
+    let mut found = Vec::new();
+    let value = config
+        .get_json(used.key())
+        .ok()
+        .and_then(|json| serde_json::from_str::<serde_json::Value>(&json).ok());
+    if let Some(value) = value {
+        strings(&value, &mut found);
+    }
+    found
+}
+
 /// Every `tls/` endpoint that `config` connects to or listens on (zenoh's per-mode lists
 /// included).
 pub fn tls_endpoints(config: &zenoh::Config) -> Vec<TlsEndpoint> {
     let mut found = Vec::new();
     for used in [EndpointUse::Connect, EndpointUse::Listen] {
-        let Ok(json) = config.get_json(used.key()) else {
-            continue;
-        };
-        let Ok(value) = serde_json::from_str::<serde_json::Value>(&json) else {
-            continue;
-        };
-        let mut endpoints = Vec::new();
-        strings(&value, &mut endpoints);
         found.extend(
-            endpoints
+            endpoints(config, used)
                 .into_iter()
                 .filter(|e| is_tls(e))
                 .map(|endpoint| TlsEndpoint { used, endpoint }),
