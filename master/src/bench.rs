@@ -69,7 +69,7 @@ impl BenchReport {
              rtt      p50 {:.3} ms  p90 {:.3} ms  p99 {:.3} ms  p99.9 {:.3} ms  max {:.3} ms\n\
              network  p50 {:.3} ms  p99 {:.3} ms   (slave hold removed)\n\
              one-way  forward p50 {:.3} ms  backward p50 {:.3} ms   clock offset {}\n\
-             jitter   {:.1} us",
+             jitter   {:.1} µs",
             self.sent,
             self.rate_hz,
             self.seconds,
@@ -87,7 +87,7 @@ impl BenchReport {
             ms(l.forward.p50_ns),
             ms(l.backward.p50_ns),
             l.clock_offset_ns
-                .map_or("n/a".to_string(), |o| format!("{:+.1} us", o as f64 / 1e3)),
+                .map_or("n/a".to_string(), |o| format!("{:+.1} µs", o as f64 / 1e3)),
             l.jitter_ns / 1e3,
         )
     }

@@ -91,7 +91,7 @@ impl StatusReporter {
             )
         });
         format!(
-            "{engagement} (epoch {epoch}) | slave {slave} | loop {rate:.0} Hz, dev p99 {:.0} us | rtt p50 {:.2} ms p99 {:.2} ms | loss {:.2} % | force {force:.2} N | err {err_mm:.1} mm{passivity}",
+            "{engagement} (epoch {epoch}) | slave {slave} | loop {rate:.0} Hz, dev p99 {:.0} µs | rtt p50 {:.2} ms p99 {:.2} ms | loss {:.2} % | force {force:.2} N | err {err_mm:.1} mm{passivity}",
             loop_summary.period_deviation.us().p99_us,
             rtt.us().p50_us / 1e3,
             rtt.us().p99_us / 1e3,

@@ -146,6 +146,9 @@ impl Network {
         let m_shared = Arc::clone(&shared);
         tasks.push(tokio::spawn(async move {
             let mut alive = false;
+            // A master that released its session left as planned: its absence is news, not
+            // a warning (a lost holder was warned about above).
+            let mut released = false;
             let mut tick = tokio::time::interval(Duration::from_millis(5));
             loop {
                 tick.tick().await;
@@ -155,12 +158,15 @@ impl Network {
                 }
                 if let Some(reason) = sessions.take_end_reason() {
                     tracing::info!(?reason, "session ended");
+                    released = reason == crate::session::EndReason::Released;
                 }
                 let now_alive = sessions.holder_alive(monotonic_ns());
                 if now_alive != alive {
                     alive = now_alive;
                     if alive {
                         tracing::info!("master present");
+                    } else if released {
+                        tracing::info!("no master present");
                     } else {
                         tracing::warn!("no master present");
                     }

@@ -527,7 +527,7 @@ fn summarize(
 fn print_summary(summary: &RunSummary) {
     let l = &summary.loop_timing;
     println!(
-        "ran {:.1} s: {} ticks, period deviation p50 {:.0} us p99 {:.0} us max {:.0} us, tick compute p50 {:.1} us p99 {:.1} us\n\
+        "ran {:.1} s: {} ticks, period deviation p50 {:.0} µs p99 {:.0} µs max {:.0} µs, tick compute p50 {:.1} µs p99 {:.1} µs\n\
          link: {} commands sent, {} states received ({} lost), rtt p50 {:.3} ms p99 {:.3} ms\n\
          ages: command at the slave p50 {:.3} ms p99 {:.3} ms, state at render p50 {:.3} ms p99 {:.3} ms\n\
          slave tracking error max {:.1} mm rms {:.1} mm, max force {:.2} N, engage epochs {}",

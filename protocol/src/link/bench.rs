@@ -97,7 +97,7 @@ fn free_loopback_endpoint() -> Result<String, LinkError> {
     let port = listener
         .local_addr()
         .map_err(|e| LinkError::Open {
-            reason: e.to_string(),
+            reason: crate::link::zenoh_reason(e),
         })?
         .port();
     Ok(format!("tcp/127.0.0.1:{port}"))
@@ -128,7 +128,7 @@ async fn control_publisher(
         .map_err(|e| LinkError::Declare {
             what: "publisher",
             key,
-            reason: e.to_string(),
+            reason: crate::link::zenoh_reason(e),
         })
 }
 
@@ -139,7 +139,7 @@ fn declare_error<'k>(
     move |e| LinkError::Declare {
         what,
         key: key.to_owned(),
-        reason: e.to_string(),
+        reason: crate::link::zenoh_reason(e),
     }
 }
 
@@ -344,7 +344,7 @@ pub fn run_ping_pong(cfg: &PingPongConfig) -> Result<PingPongReport, LinkError> 
         .enable_all()
         .build()
         .map_err(|e| LinkError::Runtime {
-            reason: e.to_string(),
+            reason: crate::link::zenoh_reason(e),
         })?;
     let endpoint = match &cfg.endpoint {
         Some(e) => e.clone(),

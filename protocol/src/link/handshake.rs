@@ -265,7 +265,7 @@ impl Link {
             .map_err(|e| LinkError::Declare {
                 what: "queryable",
                 key: key.clone(),
-                reason: e.to_string(),
+                reason: crate::link::zenoh_reason(e),
             })?;
         let state = Arc::new(ServerState::default());
         let task_state = Arc::clone(&state);
@@ -403,7 +403,7 @@ impl Link {
                 .timeout(attempt)
                 .await
                 .map_err(|e| HandshakeError::Query {
-                    reason: e.to_string(),
+                    reason: crate::link::zenoh_reason(e),
                 })?;
             if let Ok(Ok(reply)) = tokio::time::timeout(attempt, replies.recv_async()).await {
                 if let Ok(sample) = reply.into_result() {

@@ -130,7 +130,7 @@ impl Link {
             .map_err(|e| LinkError::Declare {
                 what: "liveliness token",
                 key: key.clone(),
-                reason: e.to_string(),
+                reason: crate::link::zenoh_reason(e),
             })?;
         Ok(AliveToken { _token: token, key })
     }
@@ -241,7 +241,10 @@ impl Link {
                     throttled!(appeared_log, info, zid, "master token appeared");
                 } else {
                     cb_lost.0.fetch_add(1, Ordering::AcqRel);
-                    throttled!(lost_log, warn, zid, "master token lost");
+                    // Every master's token, the holder's or not, ends like this at a clean
+                    // exit too: the slave's session authority warns when it was the
+                    // holder's and no release came first.
+                    throttled!(lost_log, info, zid, "master token lost");
                 }
                 cb_masters
                     .lock()
@@ -272,7 +275,7 @@ impl Link {
             .map_err(|e| LinkError::Declare {
                 what: "liveliness subscriber",
                 key,
-                reason: e.to_string(),
+                reason: crate::link::zenoh_reason(e),
             })
     }
 }

@@ -157,7 +157,7 @@ impl LinkConfig {
         let mut config = match &self.config_file {
             Some(path) => zenoh::Config::from_file(path).map_err(|e| LinkError::ConfigFile {
                 path: path.clone(),
-                reason: e.to_string(),
+                reason: zenoh_reason(e),
             })?,
             None => {
                 let mut c = zenoh::Config::default();
@@ -190,6 +190,39 @@ impl LinkConfig {
     }
 }
 
+/// zenoh's message of `e` without the source locations it appends (` at
+/// /…/zenoh-link-tcp-1.10.2/src/unicast.rs:338.`): they name a file of zenoh's on the
+/// machine that built the program, which tells a user nothing.
+pub fn zenoh_reason(e: impl std::fmt::Display) -> String {
+    let text = e.to_string();
+    let mut out = String::with_capacity(text.len());
+    let mut rest = text.as_str();
+    while let Some(i) = rest.find(" at ") {
+        let after = &rest[i + 4..];
+        let end = after.find(char::is_whitespace).unwrap_or(after.len());
+        let token = after[..end].trim_end_matches(['.', ']', ',']);
+        let is_location = token
+            .rsplit_once(':')
+            .is_some_and(|(file, line)| file.ends_with(".rs") && line.parse::<u32>().is_ok());
+        if is_location {
+            out.push_str(&rest[..i]);
+            // Keep what closed the message (`]`), drop the location and its full stop.
+            let consumed = &after[..end];
+            let kept: String = consumed[token.len()..]
+                .chars()
+                .filter(|c| *c == ']')
+                .collect();
+            out.push_str(&kept);
+            rest = &after[end..];
+        } else {
+            out.push_str(&rest[..i + 4]);
+            rest = after;
+        }
+    }
+    out.push_str(rest);
+    out
+}
+
 fn json_list(items: &[String]) -> String {
     serde_json::to_string(items).unwrap_or_else(|_| "[]".to_owned())
 }
@@ -200,7 +233,7 @@ fn set(config: &mut zenoh::Config, key: &'static str, value: String) -> Result<(
         .map_err(|e| LinkError::ConfigValue {
             key,
             value,
-            reason: e.to_string(),
+            reason: zenoh_reason(e),
         })
 }
 
@@ -291,7 +324,7 @@ impl Link {
         // debug: a file that is not there now will not appear by waiting.
         reach::check_tls_files(&zconfig)?;
         let session = zenoh::open(zconfig).await.map_err(|e| LinkError::Open {
-            reason: e.to_string(),
+            reason: zenoh_reason(e),
         })?;
         tracing::debug!(zid = %session.zid(), "zenoh session open");
         Ok(Link {
@@ -328,7 +361,7 @@ impl Link {
     /// Closes the session: the peer sees this side's liveliness token vanish at once.
     pub async fn close(&self) -> Result<(), LinkError> {
         self.session.close().await.map_err(|e| LinkError::Close {
-            reason: e.to_string(),
+            reason: zenoh_reason(e),
         })
     }
 }
@@ -409,6 +442,20 @@ mod tests {
         assert!(get(&overridden, "connect/endpoints").contains("127.0.0.1:9000"));
         assert_eq!(get(&overridden, "transport/link/tx/lease"), "1000");
         std::fs::remove_file(&path).unwrap();
+    }
+
+    #[test]
+    fn zenohs_source_locations_are_left_out_of_its_messages() {
+        let zenoh = "Can not create a new TCP listener bound to tcp/127.0.0.1:17555: \
+                     [127.0.0.1:17555: Address already in use (os error 98) at \
+                     /home/u/.cargo/registry/src/x/zenoh-link-commons-1.10.2/src/tcp.rs:61.] \
+                     at /home/u/.cargo/registry/src/x/zenoh-link-tcp-1.10.2/src/unicast.rs:338.";
+        assert_eq!(
+            zenoh_reason(zenoh),
+            "Can not create a new TCP listener bound to tcp/127.0.0.1:17555: \
+             [127.0.0.1:17555: Address already in use (os error 98)]"
+        );
+        assert_eq!(zenoh_reason("look at me"), "look at me");
     }
 
     #[test]

@@ -103,7 +103,7 @@ impl Link {
             .map_err(|e| LinkError::Declare {
                 what: "probe subscriber",
                 key,
-                reason: e.to_string(),
+                reason: crate::link::zenoh_reason(e),
             })?;
         Ok(ProbeResponder {
             _subscriber: subscriber,

@@ -46,7 +46,7 @@ impl<M: WireMessage> TypedPublisher<M> {
             .wait()
             .map_err(|e| LinkError::Publish {
                 key: self.key.clone(),
-                reason: e.to_string(),
+                reason: crate::link::zenoh_reason(e),
             })?;
         self.sent.fetch_add(1, Ordering::Relaxed);
         Ok(())
@@ -180,7 +180,7 @@ impl Subscription {
             .map_err(|e| LinkError::Declare {
                 what: "subscriber (undeclare)",
                 key,
-                reason: e.to_string(),
+                reason: crate::link::zenoh_reason(e),
             })
     }
 }
@@ -238,7 +238,7 @@ impl Link {
             .map_err(|e| LinkError::Declare {
                 what: "publisher",
                 key: key.to_owned(),
-                reason: e.to_string(),
+                reason: crate::link::zenoh_reason(e),
             })?;
         Ok(TypedPublisher {
             publisher,
@@ -302,7 +302,7 @@ impl Link {
             .map_err(|e| LinkError::Declare {
                 what: "subscriber",
                 key: key.to_owned(),
-                reason: e.to_string(),
+                reason: crate::link::zenoh_reason(e),
             })?;
         Ok(Subscription {
             subscriber,

@@ -292,7 +292,7 @@ impl Link {
             .map_err(|e| LinkError::Declare {
                 what: "liveliness query",
                 key: key.to_owned(),
-                reason: e.to_string(),
+                reason: super::zenoh_reason(e),
             })?;
         let mut seen = Vec::new();
         let collect = async {

@@ -277,9 +277,9 @@ fn run_with(args: RunArgs, side: Side, cfg: SlaveConfig) -> Result<()> {
         ticks = report.ticks,
         mode_at_stop = ?report.mode_at_stop,
         came_to_rest = report.came_to_rest,
-        period_p50_us = periods.p50_us,
-        period_p99_us = periods.p99_us,
-        period_max_us = periods.max_us,
+        period_p50_us = %format_args!("{:.0}", periods.p50_us),
+        period_p99_us = %format_args!("{:.0}", periods.p99_us),
+        period_max_us = %format_args!("{:.0}", periods.max_us),
         "stopped: arm held, then disabled"
     );
     runtime
@@ -460,9 +460,11 @@ fn status_line(shared: &Shared, network: &Network) {
         ?mode,
         ?fault,
         ticks = shared.ticks.load(Ordering::Relaxed),
-        period_p50_us = p.p50_us,
-        period_p99_us = p.p99_us,
-        period_max_us = p.max_us,
+        // Microseconds of a 2 ms period and hundredths of a millimetre are what these say;
+        // more digits are the float's, not the measurement's.
+        period_p50_us = %format_args!("{:.0}", p.p50_us),
+        period_p99_us = %format_args!("{:.0}", p.p99_us),
+        period_max_us = %format_args!("{:.0}", p.max_us),
         master = network.master_alive(),
         handshakes = network.handshakes(),
         commands = network.commands_received(),
@@ -473,7 +475,7 @@ fn status_line(shared: &Shared, network: &Network) {
         foreign = c.foreign,
         reordered = c.reordered,
         stale = c.stale,
-        tracking_error_mm = err_mm,
+        tracking_error_mm = %format_args!("{err_mm:.2}"),
         "status"
     );
 }
