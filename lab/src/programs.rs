@@ -1,10 +1,20 @@
 //! Running the real programs as child processes: finding their executables, choosing free
 //! loopback ports, and making sure no child outlives the test or the demo that started it.
+//!
+//! A program that shows its children's output (the demo) starts them labelled
+//! ([`ChildGuard::spawn_labelled`]): every line they write carries their name, since the
+//! slave's and the master's logs interleave and read alike, and their last lines of stderr
+//! are kept so that a child that dies is named with its own words. Such a child also gets
+//! SIGTERM when the process that started it dies, even by SIGKILL (Linux's
+//! `PR_SET_PDEATHSIG`): a demo killed any way leaves no slave running.
 
 use anyhow::{bail, Context};
+use std::collections::VecDeque;
+use std::io::{BufRead, Write};
 use std::net::{TcpListener, UdpSocket};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 /// Where the workspace's executables are: next to the running one (a binary in
@@ -201,7 +211,72 @@ pub fn free_udp_port() -> anyhow::Result<u16> {
 pub struct ChildGuard {
     name: String,
     child: Option<Child>,
+    /// The last lines of a labelled child's stderr.
+    tail: Arc<Mutex<VecDeque<String>>>,
+    /// The threads copying a labelled child's output.
+    pumps: Vec<std::thread::JoinHandle<()>>,
 }
+
+/// How many lines of a labelled child's stderr are kept for its error.
+pub const TAIL_LINES: usize = 8;
+
+/// Copies `from` line by line to `to`, each line after `label | `; keeps the last
+/// [`TAIL_LINES`] in `tail` when given.
+fn pump(
+    from: impl std::io::Read + Send + 'static,
+    label: String,
+    to_stderr: bool,
+    tail: Option<Arc<Mutex<VecDeque<String>>>>,
+) -> std::io::Result<std::thread::JoinHandle<()>> {
+    std::thread::Builder::new()
+        .name(format!("{}-output", label.trim()))
+        .spawn(move || {
+            let reader = std::io::BufReader::new(from);
+            for line in reader.split(b'\n') {
+                let Ok(line) = line else { break };
+                let line = String::from_utf8_lossy(&line);
+                let line = line.trim_end_matches('\r');
+                let text = format!("{label} | {line}\n");
+                // One write per line, so that the children's lines never interleave.
+                let _ = if to_stderr {
+                    std::io::stderr().lock().write_all(text.as_bytes())
+                } else {
+                    std::io::stdout().lock().write_all(text.as_bytes())
+                };
+                if let Some(tail) = &tail {
+                    let mut t = tail.lock().unwrap_or_else(|p| p.into_inner());
+                    if t.len() == TAIL_LINES {
+                        t.pop_front();
+                    }
+                    t.push_back(line.to_owned());
+                }
+            }
+        })
+}
+
+/// Makes the child get SIGTERM when this process's spawning thread dies (Linux); a child
+/// whose parent died before the request took effect stops at once.
+#[cfg(target_os = "linux")]
+fn die_with_parent(cmd: &mut Command) {
+    use std::os::unix::process::CommandExt;
+    // SAFETY: getpid is async-signal-safe, and so are prctl, getppid and raise, which are
+    // all the closure calls between fork and exec.
+    let parent = unsafe { libc::getpid() };
+    unsafe {
+        cmd.pre_exec(move || {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            if libc::getppid() != parent {
+                libc::raise(libc::SIGTERM);
+            }
+            Ok(())
+        });
+    }
+}
+
+#[cfg(not(target_os = "linux"))]
+fn die_with_parent(_cmd: &mut Command) {}
 
 impl ChildGuard {
     /// Spawns `cmd`, naming it `name` in errors.
@@ -212,7 +287,48 @@ impl ChildGuard {
         Ok(Self {
             name: name.to_owned(),
             child: Some(child),
+            tail: Arc::default(),
+            pumps: Vec::new(),
         })
+    }
+
+    /// Spawns `cmd` labelled: its stdout and stderr go to this process's, each line after
+    /// `label | `, its last stderr lines are kept ([`ChildGuard::last_stderr`]), and it gets
+    /// SIGTERM if this thread dies first (Linux). Spawn from a thread that lives as long as
+    /// the child should.
+    pub fn spawn_labelled(name: &str, label: &str, cmd: &mut Command) -> anyhow::Result<Self> {
+        die_with_parent(cmd);
+        cmd.stdout(Stdio::piped()).stderr(Stdio::piped());
+        let mut guard = Self::spawn(name, cmd)?;
+        let child = guard.child_mut();
+        let (stdout, stderr) = (child.stdout.take(), child.stderr.take());
+        if let Some(out) = stdout {
+            guard.pumps.push(pump(out, label.to_owned(), false, None)?);
+        }
+        if let Some(err) = stderr {
+            let tail = Some(Arc::clone(&guard.tail));
+            guard.pumps.push(pump(err, label.to_owned(), true, tail)?);
+        }
+        Ok(guard)
+    }
+
+    /// The name it was started under (`teleop-slave`).
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// The last lines a labelled child wrote to stderr, once its output is copied (at most
+    /// a second after it exited).
+    pub fn last_stderr(&mut self) -> Vec<String> {
+        let deadline = Instant::now() + Duration::from_secs(1);
+        while self.pumps.iter().any(|p| !p.is_finished()) && Instant::now() < deadline {
+            if self.running() {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let tail = self.tail.lock().unwrap_or_else(|p| p.into_inner());
+        tail.iter().cloned().collect()
     }
 
     /// The process id.
@@ -286,7 +402,56 @@ impl Drop for ChildGuard {
                 let _ = child.wait();
             }
         }
+        // Its last lines reach the terminal before whatever the owner prints next.
+        let deadline = Instant::now() + Duration::from_millis(500);
+        for p in std::mem::take(&mut self.pumps) {
+            while !p.is_finished() && Instant::now() < deadline {
+                std::thread::sleep(Duration::from_millis(2));
+            }
+            if p.is_finished() {
+                let _ = p.join();
+            }
+        }
     }
+}
+
+/// Whether process `pid` has a TCP socket listening on `port` (Linux: its descriptors
+/// against `/proc/net/tcp{,6}`), so that a port some other program holds is not taken for
+/// the child's. Elsewhere: whether anything accepts a connection there.
+pub fn listens_on(pid: u32, port: u16) -> bool {
+    if !cfg!(target_os = "linux") {
+        return std::net::TcpStream::connect(("127.0.0.1", port)).is_ok();
+    }
+    let mut inodes = Vec::new();
+    for table in ["/proc/net/tcp", "/proc/net/tcp6"] {
+        let Ok(text) = std::fs::read_to_string(table) else {
+            continue;
+        };
+        for line in text.lines().skip(1) {
+            let f: Vec<&str> = line.split_whitespace().collect();
+            // local_address is `ADDR:PORT` in hex, st `0A` is LISTEN, inode the 10th field.
+            let (Some(local), Some(state), Some(inode)) = (f.get(1), f.get(3), f.get(9)) else {
+                continue;
+            };
+            let listening_port = local
+                .rsplit(':')
+                .next()
+                .and_then(|p| u16::from_str_radix(p, 16).ok());
+            if *state == "0A" && listening_port == Some(port) {
+                inodes.push(format!("socket:[{inode}]"));
+            }
+        }
+    }
+    if inodes.is_empty() {
+        return false;
+    }
+    let Ok(fds) = std::fs::read_dir(format!("/proc/{pid}/fd")) else {
+        return false;
+    };
+    fds.flatten().any(|fd| {
+        std::fs::read_link(fd.path())
+            .is_ok_and(|target| inodes.iter().any(|i| target.as_os_str() == i.as_str()))
+    })
 }
 
 /// Makes `dir` (and parents) and returns it.

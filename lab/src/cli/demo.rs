@@ -1,15 +1,55 @@
 //! `teleop-lab demo`: the main job. A `teleop-slave` (physics simulator of the Baxter arm) and
 //! a `teleop-master` (a simulated operator running the paper's experiment A) as two processes
 //! over loopback zenoh, a passive observer recording the session, then a summary and figures.
+//!
+//! The demo supervises its two children, because a new user reads its output first and
+//! must not be sent the wrong way:
+//! - **A child that dies stops the demo at once**, naming it with its exit status and its
+//!   last lines of stderr (a slave whose port is taken used to die unseen while the demo went
+//!   on and, half a minute later, blamed the master).
+//! - **SIGINT and SIGTERM stop both children**, then the demo says `interrupted after X s`
+//!   and reports what was recorded until then (summary and figures), and exits 128 + the
+//!   signal. No child outlives the demo, also when it is killed (see
+//!   [`ChildGuard::spawn_labelled`]).
+//! - **Every line names its program** (`slave  |`, `master |`, `demo   |`): the two logs
+//!   interleave and read alike.
 
 use crate::figures;
-use crate::programs::{build_siblings, ensure_dir, free_tcp_port, program, ChildGuard};
+use crate::programs::{build_siblings, ensure_dir, free_tcp_port, listens_on, program, ChildGuard};
 use crate::session_observer::{trace_from_file, Observer};
 use anyhow::{bail, Context};
-use std::path::PathBuf;
-use std::process::{Command, Stdio};
+use std::path::{Path, PathBuf};
+use std::process::{Command, ExitStatus, Stdio};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 use teleop_protocol::keys::KeySpace;
+
+/// What each of the demo's own lines starts with (the children's: `slave  | `, `master | `).
+pub const PREFIX: &str = "demo   | ";
+
+/// Prints one of the demo's own lines on stdout.
+macro_rules! say {
+    ($($arg:tt)*) => {
+        println!("{PREFIX}{}", format_args!($($arg)*))
+    };
+}
+
+/// Prints one of the demo's own lines on stderr.
+macro_rules! note {
+    ($($arg:tt)*) => {
+        eprintln!("{PREFIX}{}", format_args!($($arg)*))
+    };
+}
+
+/// The demo was stopped by a signal (after reporting what it recorded); the program exits
+/// 128 + the signal, as a shell expects of a process a signal ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("interrupted by signal {signal}")]
+pub struct Interrupted {
+    /// SIGINT or SIGTERM.
+    pub signal: i32,
+}
 
 /// Arguments of `teleop-lab demo`.
 #[derive(Debug, clap::Args)]
@@ -72,6 +112,80 @@ fn json_f64(v: &serde_json::Value, path: &[&str]) -> f64 {
         .unwrap_or(f64::NAN)
 }
 
+/// The signal that asked the demo to stop, if any (0: none).
+#[derive(Debug, Clone)]
+struct StopSignal(Arc<AtomicUsize>);
+
+impl StopSignal {
+    /// SIGINT and SIGTERM set it (a terminal's Ctrl-C also reaches the children, which stop
+    /// by themselves; a SIGTERM reaches the demo only).
+    fn install() -> anyhow::Result<StopSignal> {
+        let flag = Arc::new(AtomicUsize::new(0));
+        for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+            signal_hook::flag::register_usize(sig, Arc::clone(&flag), sig as usize)
+                .context("cannot install the signal handlers")?;
+        }
+        Ok(StopSignal(flag))
+    }
+
+    fn get(&self) -> Option<i32> {
+        match self.0.load(Ordering::Relaxed) {
+            0 => None,
+            s => Some(s as i32),
+        }
+    }
+}
+
+/// How a wait on the children ended.
+enum Waited {
+    /// What was waited for happened.
+    Done,
+    /// A child exited first.
+    Died(ExitStatus),
+    /// A signal asked the demo to stop.
+    Interrupted(i32),
+}
+
+/// The error of a child that exited when it should not have: its name, status and last
+/// lines of stderr.
+fn died(child: &mut ChildGuard, status: ExitStatus, when: &str) -> anyhow::Error {
+    let lines = child.last_stderr();
+    let said = if lines.is_empty() {
+        " (it wrote nothing to stderr)".to_owned()
+    } else {
+        format!("; its last lines:\n  {}", lines.join("\n  "))
+    };
+    anyhow::anyhow!("{} exited {when} ({status}){said}", child.name())
+}
+
+/// Waits until `done()` or `limit`, each 10 ms checking that every one of `children` runs
+/// and that no signal came.
+fn supervise(
+    children: &mut [&mut ChildGuard],
+    stop: &StopSignal,
+    limit: Duration,
+    mut done: impl FnMut(&mut [&mut ChildGuard]) -> bool,
+) -> anyhow::Result<(Waited, usize)> {
+    let deadline = Instant::now() + limit;
+    loop {
+        if let Some(sig) = stop.get() {
+            return Ok((Waited::Interrupted(sig), 0));
+        }
+        if done(children) {
+            return Ok((Waited::Done, 0));
+        }
+        for (i, c) in children.iter_mut().enumerate() {
+            if let Some(status) = c.wait_timeout(Duration::ZERO)? {
+                return Ok((Waited::Died(status), i));
+            }
+        }
+        if Instant::now() >= deadline {
+            bail!("still waiting after {limit:?}");
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
 /// Runs the demo.
 pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     anyhow::ensure!(
@@ -87,6 +201,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     } else {
         None
     };
+    let stop = StopSignal::install()?;
     build_siblings(&["teleop-master", "teleop-slave"], !cfg!(debug_assertions))?;
     let master_exe = program("teleop-master")?;
     let slave_exe = program("teleop-slave")?;
@@ -96,20 +211,42 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         None => free_tcp_port()?,
     };
     let endpoint = format!("tcp/127.0.0.1:{port}");
-    eprintln!(
-        "demo: slave listens on {endpoint}; output in {}",
-        out.display()
-    );
+    note!("slave listens on {endpoint}; output in {}", out.display());
 
-    let mut slave = ChildGuard::spawn(
+    let began = Instant::now();
+    let mut slave = ChildGuard::spawn_labelled(
         "teleop-slave",
+        "slave ",
         Command::new(&slave_exe)
             .args([
                 "run", "--arm", "sim", "--side", "left", "--listen", &endpoint,
             ])
             .stdin(Stdio::null()),
     )?;
-    wait_for_port(port, Duration::from_secs(20)).context("the slave did not start listening")?;
+    // Its own socket: another program on the port is not the slave.
+    let slave_pid = slave.id();
+    match supervise(&mut [&mut slave], &stop, Duration::from_secs(20), |_| {
+        listens_on(slave_pid, port)
+    })
+    .with_context(|| format!("the slave did not listen on {endpoint}"))?
+    {
+        (Waited::Done, _) => {}
+        (Waited::Died(status), _) => {
+            return Err(died(
+                &mut slave,
+                status,
+                &format!("before it listened on {endpoint}"),
+            ))
+        }
+        (Waited::Interrupted(signal), _) => {
+            let _ = slave.stop(Duration::from_secs(5));
+            note!(
+                "interrupted after {:.1} s, before the session began",
+                began.elapsed().as_secs_f64()
+            );
+            return Err(Interrupted { signal }.into());
+        }
+    }
 
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
@@ -127,15 +264,38 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         foxglove,
     ))?;
     if let Some(addr) = observer.foxglove_addr() {
-        eprintln!(
-            "demo: live view on ws://{addr}: open Foxglove (or Lichtblick) on it with the layout \
+        note!(
+            "live view on ws://{addr}: open Foxglove (or Lichtblick) on it with the layout \
              deploy/foxglove/teleop-layout.json; the operator starts when a viewer connects \
              (at most {:.0} s)",
             args.view_wait_s
         );
-        let deadline = Instant::now() + Duration::from_secs_f64(args.view_wait_s);
-        while observer.viewers() == 0 && Instant::now() < deadline {
-            std::thread::sleep(Duration::from_millis(100));
+        let wait = Duration::from_secs_f64(args.view_wait_s);
+        let viewer_or_timeout = Instant::now() + wait;
+        match supervise(
+            &mut [&mut slave],
+            &stop,
+            wait + Duration::from_secs(1),
+            |_| observer.viewers() > 0 || Instant::now() >= viewer_or_timeout,
+        )? {
+            (Waited::Done, _) => {}
+            (Waited::Died(status), _) => {
+                let _ = runtime.block_on(observer.finish());
+                return Err(died(
+                    &mut slave,
+                    status,
+                    "while the demo waited for a viewer",
+                ));
+            }
+            (Waited::Interrupted(signal), _) => {
+                let _ = slave.stop(Duration::from_secs(5));
+                let _ = runtime.block_on(observer.finish());
+                note!(
+                    "interrupted after {:.1} s, before the session began",
+                    began.elapsed().as_secs_f64()
+                );
+                return Err(Interrupted { signal }.into());
+            }
         }
         // A viewer subscribes right after it connects; give it a moment to see the start.
         if observer.viewers() > 0 {
@@ -145,8 +305,9 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
 
     let master_summary = out.join("master-summary.json");
     let started = Instant::now();
-    let mut master = ChildGuard::spawn(
+    let mut master = ChildGuard::spawn_labelled(
         "teleop-master",
+        "master",
         Command::new(&master_exe)
             .args(["run", "--device", "sim", "--script", &args.script])
             .args(["--mode", &args.mode, "--connect", &endpoint])
@@ -158,21 +319,68 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
             .stdin(Stdio::null()),
     )?;
     let limit = Duration::from_secs_f64(args.seconds + 40.0);
-    let status = master
-        .wait_timeout(limit)?
+    // The master ending is the session's end; the slave ending first is a failure.
+    let waited = supervise(&mut [&mut slave], &stop, limit, |_| !master.running())
         .with_context(|| format!("the master did not finish within {limit:?}"))?;
     let run_s = started.elapsed().as_secs_f64();
-    let slave_status = slave.stop(Duration::from_secs(5));
+    let interrupted = match waited {
+        (Waited::Done, _) => None,
+        (Waited::Died(status), _) => {
+            let _ = master.stop(Duration::from_secs(5));
+            let _ = runtime.block_on(observer.finish());
+            return Err(died(&mut slave, status, "while the master ran"));
+        }
+        (Waited::Interrupted(signal), _) => {
+            let master_status = master.stop(Duration::from_secs(5));
+            let slave_status = slave.stop(Duration::from_secs(5));
+            for (name, s) in [
+                ("teleop-master", master_status),
+                ("teleop-slave", slave_status),
+            ] {
+                if let Err(e) = s {
+                    note!("{name}: {e:#}");
+                }
+            }
+            note!("interrupted after {:.1} s", began.elapsed().as_secs_f64());
+            Some(signal)
+        }
+    };
+    if interrupted.is_none() {
+        let status = master
+            .wait_timeout(Duration::ZERO)?
+            .context("the master's status")?;
+        let slave_status = slave.stop(Duration::from_secs(5));
+        if !status.success() {
+            let _ = runtime.block_on(observer.finish());
+            return Err(died(&mut master, status, "with an error"));
+        }
+        let slave_status = slave_status?;
+        if !slave_status.success() {
+            let _ = runtime.block_on(observer.finish());
+            return Err(died(&mut slave, slave_status, "with an error after SIGINT"));
+        }
+    }
     let rec_summary = runtime.block_on(observer.finish())?;
-    if !status.success() {
-        bail!("teleop-master exited with {status}");
+    let report = report(&out, &recording, &master_summary, &rec_summary, run_s);
+    match (interrupted, report) {
+        (Some(signal), Err(e)) => {
+            note!("nothing to report: {e:#}");
+            Err(Interrupted { signal }.into())
+        }
+        (Some(signal), Ok(())) => Err(Interrupted { signal }.into()),
+        (None, r) => r,
     }
-    let slave_status = slave_status?;
-    if !slave_status.success() {
-        bail!("teleop-slave exited with {slave_status} after SIGINT");
-    }
+}
 
-    let (_, trace) = trace_from_file(&recording, 50.0, 3.3)?;
+/// The summary and figures of what `recording` holds, printed and written to `out`.
+fn report(
+    out: &Path,
+    recording: &Path,
+    master_summary: &Path,
+    rec_summary: &teleop_record::RecordingSummary,
+    run_s: f64,
+) -> anyhow::Result<()> {
+    let (_, trace) = trace_from_file(recording, 50.0, 3.3)?;
     if trace.is_empty() {
         bail!(
             "the slave never reported Engaged (recorded {:?}); see the programs' output above",
@@ -183,12 +391,12 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     let max_error_m = errors.iter().cloned().fold(0.0, f64::max);
     let rms_error_m = (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt();
     let engaged_s = trace.last().map_or(0.0, |l| l.t_s) - trace[0].t_s;
-    let ms: serde_json::Value = serde_json::from_slice(
-        &std::fs::read(&master_summary)
-            .with_context(|| format!("reading {}", master_summary.display()))?,
-    )
-    .context("the master's summary is not JSON")?;
-    let figs = figures::trace_figures(&out, &trace)?;
+    // An interrupted master may not have written its summary: its figures are then unknown.
+    let ms: serde_json::Value = match std::fs::read(master_summary) {
+        Ok(bytes) => serde_json::from_slice(&bytes).context("the master's summary is not JSON")?,
+        Err(_) => serde_json::Value::Null,
+    };
+    let figs = figures::trace_figures(out, &trace)?;
     let summary = DemoSummary {
         engaged_s,
         max_error_m,
@@ -204,9 +412,8 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         out.join("demo-summary.json"),
         serde_json::to_vec_pretty(&summary)?,
     )?;
-    println!();
-    println!(
-        "demo: {:.1} s of teleoperation ({run_s:.1} s wall), {} states and {} commands recorded",
+    say!(
+        "{:.1} s of teleoperation ({run_s:.1} s wall), {} states and {} commands recorded",
         summary.engaged_s,
         rec_summary
             .messages
@@ -217,34 +424,25 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
             .get(teleop_record::messages::TOPIC_COMMAND)
             .unwrap_or(&0),
     );
-    println!(
+    say!(
         "  position error   max {:6.2} mm   RMS {:6.2} mm   (paper: max ≤ 100 mm)",
         summary.max_error_m * 1e3,
         summary.rms_error_m * 1e3
     );
-    println!(
+    say!(
         "  round trip       p50 {:6.0} µs   p99 {:6.0} µs",
-        summary.rtt_p50_us, summary.rtt_p99_us
+        summary.rtt_p50_us,
+        summary.rtt_p99_us
     );
-    println!(
+    say!(
         "  haptic loop      period deviation p50 {:.1} µs, p99 {:.1} µs",
-        summary.loop_deviation_p50_us, summary.loop_deviation_p99_us
+        summary.loop_deviation_p50_us,
+        summary.loop_deviation_p99_us
     );
-    println!("  force            max {:.2} N", summary.max_force_n);
-    println!("  recording        {}", recording.display());
+    say!("  force            max {:.2} N", summary.max_force_n);
+    say!("  recording        {}", recording.display());
     for f in &summary.figures {
-        println!("  figure           {}", f.display());
+        say!("  figure           {}", f.display());
     }
     Ok(())
-}
-
-fn wait_for_port(port: u16, timeout: Duration) -> anyhow::Result<()> {
-    let deadline = Instant::now() + timeout;
-    while Instant::now() < deadline {
-        if std::net::TcpStream::connect(("127.0.0.1", port)).is_ok() {
-            return Ok(());
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    bail!("nothing listens on 127.0.0.1:{port} after {timeout:?}")
 }
