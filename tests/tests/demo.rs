@@ -203,6 +203,20 @@ fn alive(pid: u32) -> bool {
     })
 }
 
+/// Fails if one of `pids` runs, killing the survivors first (a failing test leaves no
+/// orphan behind either).
+fn assert_none_alive(pids: &[u32], when: &str) {
+    let survivors: Vec<u32> = pids.iter().copied().filter(|p| alive(*p)).collect();
+    for p in &survivors {
+        // SAFETY: kill(2) on one of the demo's children, still running.
+        unsafe { libc::kill(*p as i32, libc::SIGKILL) };
+    }
+    assert!(
+        survivors.is_empty(),
+        "children {survivors:?} still running {when}"
+    );
+}
+
 /// Waits until `cond` or `timeout`; whether it held.
 fn wait_until(timeout: Duration, mut cond: impl FnMut() -> bool) -> bool {
     let deadline = Instant::now() + timeout;
@@ -258,9 +272,10 @@ fn a_slave_whose_port_is_taken_stops_the_demo_at_once_naming_the_slave_and_the_p
     );
     // The slave's own words follow: the port it could not bind.
     assert!(stderr.contains("Address already in use"), "{stderr}");
-    // Measured 0.05-0.1 s (the slave fails as it opens its session); it used to take 33.7 s.
-    // 0.5 s leaves a loaded 2-core machine room to start two debug binaries.
-    assert!(took < 0.5, "took {took:.2} s\n{stderr}");
+    // Measured 0.04-0.05 s, alone and beside the other demo tests (the slave fails as it
+    // opens its session); it used to take 33.7 s. 0.25 s: two debug binaries' start on a
+    // loaded 2-core machine varies by more than the figure itself.
+    assert!(took < 0.25, "took {took:.2} s\n{stderr}");
     eprintln!("port taken: the demo failed after {took:.2} s");
     drop(taken);
 }
@@ -289,12 +304,10 @@ fn sigterm_stops_the_demo_with_a_report_and_leaves_no_child() {
     assert!(stdout.contains("s of teleoperation"), "no summary\n{all}");
     assert!(stdout.contains("figure"), "no figures\n{all}");
     assert!(out.path().join("demo-summary.json").is_file());
-    for pid in &children {
-        assert!(!alive(*pid), "child {pid} outlived the demo\n{all}");
-    }
-    // Measured 0.5 s: the master's and the slave's clean stops, the observer's close and
-    // the figures; each child has 5 s of grace, so a hang would show as more than 10 s.
-    assert!(took < 5.0, "stopping took {took:.2} s\n{all}");
+    assert_none_alive(&children, &format!("after the demo exited\n{all}"));
+    // Measured 0.50-0.52 s: the master's and the slave's clean stops, the observer's close
+    // and the figures (each child has 5 s of grace: one that hung would show as more).
+    assert!(took < 1.0, "stopping took {took:.2} s\n{all}");
     eprintln!("SIGTERM: the demo ended {took:.2} s after it");
 }
 
@@ -305,16 +318,14 @@ fn a_demo_killed_outright_takes_its_children_with_it() {
     demo.kill().unwrap();
     demo.wait().unwrap();
     let killed = Instant::now();
-    // Each child gets SIGTERM from the kernel (PR_SET_PDEATHSIG) and stops as on a signal:
-    // measured 0.3 s; 5 s is the bound a child without it fails by running on.
-    let gone = wait_until(Duration::from_secs(5), || {
+    // Each child gets SIGTERM from the kernel (PR_SET_PDEATHSIG) and stops as on a signal
+    // (the slave holds, then disables the arm): BOUND_S.
+    const BOUND_S: f64 = 1.0;
+    wait_until(Duration::from_secs_f64(BOUND_S), || {
         children.iter().all(|p| !alive(*p))
     });
     let took = killed.elapsed().as_secs_f64();
     drop(output);
-    assert!(
-        gone,
-        "children still running 5 s after the demo was killed: {children:?}"
-    );
+    assert_none_alive(&children, &format!("{BOUND_S} s after the demo was killed"));
     eprintln!("SIGKILL: the children ended {took:.2} s after the demo");
 }

@@ -16,8 +16,18 @@ const TIMEOUT_S: f64 = 2.0;
 
 /// Runs `teleop-master run --quiet --connect-timeout 2 ARGS…`: exit code, stderr, seconds.
 fn master(args: &[&str]) -> (Option<i32>, String, f64) {
+    master_with_log(args, None)
+}
+
+/// [`master`] with `RUST_LOG` set to `rust_log` (unset: the programs' default filter).
+fn master_with_log(args: &[&str], rust_log: Option<&str>) -> (Option<i32>, String, f64) {
     let started = Instant::now();
-    let out = Command::new(program("teleop-master").unwrap())
+    let mut cmd = Command::new(program("teleop-master").unwrap());
+    match rust_log {
+        Some(filter) => cmd.env("RUST_LOG", filter),
+        None => cmd.env_remove("RUST_LOG"),
+    };
+    let out = cmd
         .args(["run", "--quiet", "--connect-timeout"])
         .arg(TIMEOUT_S.to_string())
         .args(args)
@@ -69,6 +79,22 @@ fn nothing_listening_on_a_tcp_port_is_a_refused_connection() {
             .lines()
             .any(|l| l.contains(" INFO ") && l.contains("connection refused")),
         "{stderr}"
+    );
+    // zenoh warned here that its scouting delay had elapsed (a peer whose slave is not up
+    // yet): noise by default, since the master says what is wrong itself.
+    assert!(
+        !stderr.contains(" WARN "),
+        "a warning from the default filter:\n{stderr}"
+    );
+}
+
+#[test]
+fn rust_log_still_shows_zenohs_own_view() {
+    let endpoint = format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap());
+    let (_, stderr, _) = master_with_log(&["--connect", &endpoint], Some("info,zenoh=warn"));
+    assert!(
+        stderr.contains("WARN Scouting delay elapsed"),
+        "RUST_LOG did not replace the default filter:\n{stderr}"
     );
 }
 
