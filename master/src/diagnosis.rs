@@ -104,7 +104,8 @@ impl fmt::Display for Diagnosis {
             return write!(
                 f,
                 "connected to {} zenoh peer(s), but none declares a slave for {} (a router \
-                 with no slave behind it, or access rules that refuse this master)",
+                 with no slave behind it, or access rules that do not admit this master's \
+                 certificate)",
                 self.connected, self.wanted
             );
         }

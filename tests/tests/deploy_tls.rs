@@ -1497,3 +1497,94 @@ fn the_real_master_and_slave_engage_and_track_over_plain_udp_under_its_access_co
         "LAN, plain UDP",
     );
 }
+
+/// Issue 26: a master whose certificate the slave's access rules do not name connects (the
+/// CA is the project's) but sees no slave; it says so, names the rules as a cause, and
+/// gives up within a second of its timeout. The same master with the operator's certificate
+/// the rules name, for a slave of the other arm, is told which slave is there.
+#[test]
+fn a_master_the_access_rules_refuse_is_told_it_sees_no_slave_and_one_of_another_arm_is_listed() {
+    let _serial = one_at_a_time();
+    let Some(_) = openssl(
+        "a_master_the_access_rules_refuse_is_told_it_sees_no_slave_and_one_of_another_arm_is_listed",
+    ) else {
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let certs = Certs::make(tmp.path());
+    let port = free_udp_port().unwrap();
+    let endpoint = format!("quic/127.0.0.1:{port}");
+    let slave_certs = certs.install("lan-slave", "lan", Some("slave-baxter"), "slave");
+    let slave_config = rewritten(
+        "lan-slave.json5",
+        &slave_certs,
+        &[("quic/0.0.0.0:7447", endpoint.clone())],
+    );
+    let slave = Slave::start(&write(tmp.path(), "slave.json5", &slave_config), tmp.path());
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while !udp_bound(port) {
+        assert!(
+            Instant::now() < deadline,
+            "the slave never listened\n{}",
+            slave.log()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    // The slave listens a moment before its session declares its token.
+    std::thread::sleep(Duration::from_millis(500));
+    let master = |name: &str, stem: &str, arm: &str| {
+        let installed = certs.install(name, "good", Some(stem), "master");
+        let config = rewritten(
+            "lan-master.json5",
+            &installed,
+            &[("quic/robot-pc.local:7447", endpoint.clone())],
+        );
+        let zenoh = write(tmp.path(), &format!("{name}.json5"), &config);
+        let toml = write(
+            tmp.path(),
+            &format!("{name}.toml"),
+            &format!("[link]\nrobot = \"baxter\"\narm = \"{arm}\"\n"),
+        );
+        let started = Instant::now();
+        let out = Command::new(program("teleop-master").unwrap())
+            .args(["run", "--quiet", "--connect-timeout", "3", "--config"])
+            .arg(&toml)
+            .arg("--zenoh-config")
+            .arg(&zenoh)
+            .env_remove("RUST_LOG")
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+        (out.status.code(), stderr, started.elapsed().as_secs_f64())
+    };
+    // The slave drives the left arm (its default side).
+    for (name, stem, arm, cause) in [
+        (
+            "mallory",
+            "master-mallory",
+            "left",
+            "connected to 1 zenoh peer(s), but none declares a slave for baxter/left \
+             (protocol v4) (a router with no slave behind it, or access rules that do not \
+             admit this master's certificate)",
+        ),
+        (
+            "alice",
+            "master-alice",
+            "right",
+            "no slave for baxter/right (protocol v4) on the network; slaves seen: \
+             baxter/left (protocol v4)",
+        ),
+    ] {
+        let (code, stderr, took) = master(name, stem, arm);
+        let error = stderr.lines().last().unwrap_or("");
+        eprintln!("{name}: exited after {took:.2} s");
+        assert_eq!(code, Some(5), "{name}\n{stderr}\n{}", slave.log());
+        assert!(error.contains(cause), "{name}: {cause:?} not in\n{error}");
+        // Timeout 3 s; measured 3.3 s (process start, a QUIC handshake, the diagnosis).
+        assert!(
+            took < 4.0,
+            "{name}: exited {took:.2} s after its start\n{stderr}"
+        );
+    }
+    slave.stop();
+}

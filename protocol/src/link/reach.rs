@@ -280,9 +280,16 @@ impl SlaveSeen {
 
 impl Link {
     /// Every slave whose liveliness token answers within `budget`, under any robot, arm or
-    /// protocol version, sorted.
+    /// protocol version, sorted (the LAN slave's access rules let this query through to a
+    /// master they admit: the token's key is one they allow).
     pub async fn slaves_seen(&self, budget: Duration) -> Result<Vec<SlaveSeen>, LinkError> {
-        let key = "teleop/*/*/*/alive/slave";
+        let mut seen = self.tokens_seen("teleop/*/*/*/alive/slave", budget).await?;
+        seen.sort();
+        seen.dedup();
+        Ok(seen)
+    }
+
+    async fn tokens_seen(&self, key: &str, budget: Duration) -> Result<Vec<SlaveSeen>, LinkError> {
         let replies = self
             .session()
             .liveliness()
@@ -305,8 +312,6 @@ impl Link {
             }
         };
         let _ = tokio::time::timeout(budget, collect).await;
-        seen.sort();
-        seen.dedup();
         Ok(seen)
     }
 }
