@@ -37,19 +37,11 @@ pub(crate) fn run(args: CheckArgs) -> Result<(), Failure> {
     );
     println!("force: {}", c.control.force.scheme_summary());
     if let Some(path) = &args.zenoh_config {
-        let tls = transports::check_file(path).map_err(|e| Failure::new(3, e))?;
-        for e in &tls {
-            eprintln!("warning: {}: {}", path.display(), e.warning());
+        let (warnings, verdict) = transports::report_file(path).map_err(|e| Failure::new(3, e))?;
+        for w in warnings {
+            eprintln!("{w}");
         }
-        println!(
-            "{}: valid zenoh configuration{}",
-            path.display(),
-            if tls.is_empty() {
-                String::new()
-            } else {
-                format!(", with {} tls/ endpoint(s): see the warning", tls.len())
-            }
-        );
+        println!("{verdict}");
     }
     Ok(())
 }

@@ -119,6 +119,26 @@ pub fn check_file(path: &std::path::Path) -> Result<Vec<TlsEndpoint>, super::Lin
     Ok(tls_endpoints(&config))
 }
 
+/// What `check-config --zenoh-config FILE` says in both programs: a warning per `tls/`
+/// endpoint (for standard error) and the verdict line (for standard output).
+pub fn report_file(path: &std::path::Path) -> Result<(Vec<String>, String), super::LinkError> {
+    let tls = check_file(path)?;
+    let warnings = tls
+        .iter()
+        .map(|e| format!("warning: {}: {}", path.display(), e.warning()))
+        .collect();
+    let verdict = format!(
+        "{}: valid zenoh configuration{}",
+        path.display(),
+        if tls.is_empty() {
+            String::new()
+        } else {
+            format!(", with {} tls/ endpoint(s): see the warning", tls.len())
+        }
+    );
+    Ok((warnings, verdict))
+}
+
 /// Whether the endpoint's protocol (what comes before the first `/`) is `tls`.
 fn is_tls(endpoint: &str) -> bool {
     endpoint

@@ -28,19 +28,12 @@ pub(crate) fn check(file: &Path, side: Side, zenoh_config: Option<&Path>) -> Res
         }
     }
     if let Some(path) = zenoh_config {
-        let tls = transports::check_file(path).map_err(|e| Failure::new(EXIT_USAGE, e))?;
-        for e in &tls {
-            eprintln!("warning: {}: {}", path.display(), e.warning());
+        let (warnings, verdict) =
+            transports::report_file(path).map_err(|e| Failure::new(EXIT_USAGE, e))?;
+        for w in warnings {
+            eprintln!("{w}");
         }
-        println!(
-            "{}: valid zenoh configuration{}",
-            path.display(),
-            if tls.is_empty() {
-                String::new()
-            } else {
-                format!(", with {} tls/ endpoint(s): see the warning", tls.len())
-            }
-        );
+        println!("{verdict}");
     }
     Ok(())
 }
