@@ -48,16 +48,16 @@ use teleop_protocol::{EnergyReport, PortEnergy};
 #[serde(default, deny_unknown_fields)]
 pub struct PassivityConfig {
     /// Hold the target back when moving it would give out more than the pool holds (default
-    /// false: the two-port scheme is experimental until the delay sweep shows it passive).
-    /// When false the port's energy is still accounted and reported.
+    /// true, with the master's two-port scheme; a one-port master grants nothing, so turn it
+    /// off there). When false the port's energy is still accounted and reported.
     pub enabled: bool,
     /// Energy the pool starts each engagement with, J (default 0: the channel starts empty,
     /// and the master's grants fill it).
     pub credit_j: f64,
     /// Energy this port keeps in its pool before granting what it earned to the master, J
-    /// (default 0.002).
+    /// (default 0.02).
     pub reserve_j: f64,
-    /// Time constant of the pool's leak, s (default 0.5; 0: none). Energy the pool holds
+    /// Time constant of the pool's leak, s (default 5; 0: none). Energy the pool holds
     /// unspent is let go at this rate, so that what the channel once stored cannot keep an
     /// oscillation going.
     pub pool_time_constant_s: f64,
