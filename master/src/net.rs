@@ -425,12 +425,15 @@ impl CommandPublisher {
 }
 
 /// Runs the network side until `stop`: opens the link, handshakes, then publishes commands
-/// and receives states.
+/// and receives states. `signalled` is set when the program was asked to stop (before it
+/// sets `stop`, after its goodbye): a slave lost in between left for the same reason (a
+/// terminal's Ctrl-C reaches both programs of a demo) and is no warning.
 pub async fn run(
     cfg: NetConfig,
     shared: ServoShared,
     stats: Arc<NetStats>,
     stop: Arc<AtomicBool>,
+    signalled: Arc<AtomicBool>,
 ) -> Result<(), NetError> {
     let keys =
         KeySpace::new(&cfg.robot, cfg.arm.as_str()).map_err(|e| NetError::Keys(e.to_string()))?;
@@ -499,9 +502,13 @@ pub async fn run(
                     break 'session;
                 }
                 if watcher.losses() != losses_at_start {
-                    tracing::warn!(
-                        "slave lost; commands stop until it is back and answers the handshake"
-                    );
+                    if signalled.load(Ordering::Relaxed) {
+                        tracing::info!("slave gone as the master stops");
+                    } else {
+                        tracing::warn!(
+                            "slave lost; commands stop until it is back and answers the handshake"
+                        );
+                    }
                     publisher.enable(false);
                     shared.peer_ready.store(false, Ordering::Release);
                     stats.ready.store(false, Ordering::Release);

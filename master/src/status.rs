@@ -22,6 +22,7 @@ pub struct StatusReporter {
     last_ticks: u64,
     last_poll_ns: Option<u64>,
     drew: bool,
+    stopping: bool,
 }
 
 impl StatusReporter {
@@ -34,7 +35,15 @@ impl StatusReporter {
             last_ticks: 0,
             last_poll_ns: None,
             drew: false,
+            stopping: false,
         }
+    }
+
+    /// The program is stopping (a signal, the end of its time): what the slave does next
+    /// (it leaves Engaged, its states stop) follows from that and is logged at `info`, not
+    /// as a warning. A terminal's Ctrl-C reaches both programs of a demo at once.
+    pub fn stopping(&mut self) {
+        self.stopping = true;
     }
 
     /// Logs pending events and redraws the line (call every ~250 ms).
@@ -42,7 +51,7 @@ impl StatusReporter {
         let bits = self.shared.pending_events.swap(0, Ordering::Relaxed);
         let events = ControlEvents::from_bits(bits);
         for e in events.iter() {
-            log_event(e);
+            log_event(e, self.stopping);
         }
         if self.tty {
             let line = self.line(now_ns);
@@ -108,15 +117,18 @@ impl StatusReporter {
     }
 }
 
-fn log_event(e: ControlEvent) {
+fn log_event(e: ControlEvent, stopping: bool) {
     match e {
+        ControlEvent::StateStale | ControlEvent::SlaveNotEngaged if stopping => {
+            tracing::info!("{}, as the master stops", expected_at_stop(e))
+        }
         ControlEvent::Engaged => tracing::info!("engaged"),
         ControlEvent::Disengaged => tracing::info!("disengaged"),
         ControlEvent::ClutchPressed => tracing::info!("clutch pressed: slave holds"),
         ControlEvent::ClutchReleased => tracing::info!("clutch released: re-indexed"),
-        ControlEvent::StateStale => tracing::warn!("slave state stale: force fading"),
+        ControlEvent::StateStale => tracing::warn!("{}", expected_at_stop(e)),
         ControlEvent::StateFresh => tracing::info!("slave state fresh"),
-        ControlEvent::SlaveNotEngaged => tracing::warn!("slave left Engaged: force fading"),
+        ControlEvent::SlaveNotEngaged => tracing::warn!("{}", expected_at_stop(e)),
         ControlEvent::SlaveFault => tracing::error!("slave reports a fault"),
         ControlEvent::ForceClamped => tracing::debug!("force clamped to the device maximum"),
         ControlEvent::DampingSaturated => {
@@ -138,5 +150,13 @@ fn log_event(e: ControlEvent) {
             tracing::info!("round trip back below the limit: the echoed variant renders again")
         }
         ControlEvent::StateReceived => {}
+    }
+}
+
+/// The text of an event the master's own stop can cause.
+fn expected_at_stop(e: ControlEvent) -> &'static str {
+    match e {
+        ControlEvent::StateStale => "slave state stale: force fading",
+        _ => "slave left Engaged: force fading",
     }
 }

@@ -229,10 +229,15 @@ fn wait_until(timeout: Duration, mut cond: impl FnMut() -> bool) -> bool {
     cond()
 }
 
-/// Starts a long demo and returns it once the operator is engaged, with its two children.
+/// Starts a long demo (in a process group of its own, as a terminal's job) and returns it
+/// once the operator is engaged, with its two children.
 fn engaged_demo(out: &std::path::Path) -> (Child, Output, Vec<u32>) {
+    use std::os::unix::process::CommandExt;
     // experiment-a: engaged from about 0.5 s to 10 s.
-    let mut demo = lab_demo(&["--seconds", "60"], out).spawn().unwrap();
+    let mut demo = lab_demo(&["--seconds", "60"], out)
+        .process_group(0)
+        .spawn()
+        .unwrap();
     let output = read_output(&mut demo);
     let engaged = wait_until(Duration::from_secs(30), || {
         let seen = output.seen.lock().unwrap();
@@ -272,29 +277,54 @@ fn a_slave_whose_port_is_taken_stops_the_demo_at_once_naming_the_slave_and_the_p
     );
     // The slave's own words follow: the port it could not bind.
     assert!(stderr.contains("Address already in use"), "{stderr}");
-    // Measured 0.04-0.05 s, alone and beside the other demo tests (the slave fails as it
-    // opens its session); it used to take 33.7 s. 0.25 s: two debug binaries' start on a
-    // loaded 2-core machine varies by more than the figure itself.
-    assert!(took < 0.25, "took {took:.2} s\n{stderr}");
+    // Measured 0.03-0.06 s beside the other demo tests (the slave fails as it opens its
+    // session), 0.27 s with two runs of them at once on 2 cores; it used to take 33.7 s.
+    // 0.5 s is about twice the loaded figure.
+    assert!(took < 0.5, "took {took:.2} s\n{stderr}");
     eprintln!("port taken: the demo failed after {took:.2} s");
     drop(taken);
 }
 
 #[test]
 fn sigterm_stops_the_demo_with_a_report_and_leaves_no_child() {
+    interrupted_demo_reports_and_leaves_no_child(libc::SIGTERM, false);
+}
+
+#[test]
+fn ctrl_c_at_a_terminal_stops_the_demo_and_both_programs_without_a_warning() {
+    // A terminal's Ctrl-C signals the whole job: the demo and its children at once.
+    interrupted_demo_reports_and_leaves_no_child(libc::SIGINT, true);
+}
+
+/// `signal` to a running demo (to its process group when `group`): it says it was
+/// interrupted, reports what was recorded, exits 128 + the signal, warns of nothing, and no
+/// child of it runs on.
+fn interrupted_demo_reports_and_leaves_no_child(signal: i32, group: bool) {
     let out = tempfile::tempdir().unwrap();
     let (demo, output, children) = engaged_demo(out.path());
     // A second of teleoperation to report on.
     std::thread::sleep(Duration::from_secs(1));
     let sent = Instant::now();
-    // SAFETY: kill(2) on our own child.
-    assert_eq!(unsafe { libc::kill(demo.id() as i32, libc::SIGTERM) }, 0);
+    let target = if group {
+        -(demo.id() as i32)
+    } else {
+        demo.id() as i32
+    };
+    // SAFETY: kill(2) on our own child (or its process group, which it leads).
+    assert_eq!(unsafe { libc::kill(target, signal) }, 0);
     let mut demo = demo;
     let status = demo.wait().unwrap();
     let took = sent.elapsed().as_secs_f64();
     let (stdout, stderr) = (output.stdout.join().unwrap(), output.stderr.join().unwrap());
     let all = format!("{stdout}{stderr}");
-    assert_eq!(status.code(), Some(128 + libc::SIGTERM), "{all}");
+    assert_eq!(status.code(), Some(128 + signal), "{all}");
+    // Stopping on request is not a fault of either program.
+    for line in all.lines() {
+        assert!(
+            !line.contains(" WARN ") && !line.contains(" ERROR "),
+            "a warning at an interruption: {line}\n{all}"
+        );
+    }
     assert!(
         stderr
             .lines()
@@ -305,10 +335,12 @@ fn sigterm_stops_the_demo_with_a_report_and_leaves_no_child() {
     assert!(stdout.contains("figure"), "no figures\n{all}");
     assert!(out.path().join("demo-summary.json").is_file());
     assert_none_alive(&children, &format!("after the demo exited\n{all}"));
-    // Measured 0.50-0.52 s: the master's and the slave's clean stops, the observer's close
-    // and the figures (each child has 5 s of grace: one that hung would show as more).
-    assert!(took < 1.0, "stopping took {took:.2} s\n{all}");
-    eprintln!("SIGTERM: the demo ended {took:.2} s after it");
+    // Measured 0.50-0.52 s beside the other demo tests (the master's and the slave's clean
+    // stops, the observer's close, the figures), 1.15-1.69 s with two runs of them at once
+    // on 2 cores. 2 s is above the loaded figure and well below a child's 5 s of grace,
+    // which a child that hung at its stop would use up.
+    assert!(took < 2.0, "stopping took {took:.2} s\n{all}");
+    eprintln!("signal {signal}: the demo ended {took:.2} s after it");
 }
 
 #[test]

@@ -196,7 +196,7 @@ pub(crate) fn run(args: RunArgs) -> Result<(), Failure> {
     let stop = stop_on_signals()?;
     let shared = ServoShared::new(cfg.haptic_loop.period_ns);
     // A simulated operator's script starts when the slave is there.
-    let Some(net) = Network::start(&args, &cfg, &shared)?.wait_for_handshake(
+    let Some(net) = Network::start(&args, &cfg, &shared, &stop)?.wait_for_handshake(
         &shared,
         &stop,
         args.connect_timeout,
@@ -298,6 +298,7 @@ impl Network {
         args: &RunArgs,
         cfg: &teleop_master::config::MasterConfig,
         shared: &ServoShared,
+        signalled: &Arc<AtomicBool>,
     ) -> Result<Network, Failure> {
         let stats = Arc::new(NetStats::default());
         let stop = Arc::new(AtomicBool::new(false));
@@ -311,6 +312,7 @@ impl Network {
             connect_timeout: Duration::try_from_secs_f64(args.connect_timeout).ok(),
         };
         let (t_shared, t_stats, t_stop) = (shared.handles(), Arc::clone(&stats), Arc::clone(&stop));
+        let t_signalled = Arc::clone(signalled);
         let thread = std::thread::Builder::new()
             .name("network".into())
             .spawn(move || -> Result<(), NetError> {
@@ -319,7 +321,7 @@ impl Network {
                     .enable_all()
                     .build()
                     .map_err(|e| NetError::Keys(format!("cannot start tokio: {e}")))?;
-                rt.block_on(net::run(net_cfg, t_shared, t_stats, t_stop))
+                rt.block_on(net::run(net_cfg, t_shared, t_stats, t_stop, t_signalled))
             })
             .context("cannot start the network thread")?;
         Ok(Network {
@@ -447,6 +449,9 @@ fn run_session(
     let mut status = StatusReporter::new(shared.handles(), Arc::clone(&net.stats), args.quiet);
     loop {
         std::thread::sleep(Duration::from_millis(250));
+        if stop.load(Ordering::Relaxed) {
+            status.stopping();
+        }
         status.poll(monotonic_ns());
         alignment.drain();
         let elapsed_s = (monotonic_ns() - start_ns) as f64 * 1e-9;

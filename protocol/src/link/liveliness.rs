@@ -152,7 +152,9 @@ impl Link {
                     }
                     SampleKind::Delete => {
                         cb_presence.lost.fetch_add(1, Ordering::AcqRel);
-                        tracing::warn!(key = %cb_key, "peer lost");
+                        // A peer that stops cleanly goes the same way: the owner of the
+                        // watcher warns when the loss was not its own stop's doing.
+                        tracing::info!(key = %cb_key, "peer lost");
                     }
                 }
                 tx.send_replace(cb_presence.get());
