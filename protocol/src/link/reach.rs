@@ -349,6 +349,11 @@ mod tests {
         );
         // TCP never reads the block.
         check_tls_files(&config(&json5("tcp"))).unwrap();
+        // A folder opens on Linux, but is no certificate.
+        std::fs::create_dir(&missing).unwrap();
+        let err = check_tls_files(&config(&json5("quic"))).unwrap_err();
+        assert_eq!(err.reason, "it is a folder", "{err}");
+        std::fs::remove_dir(&missing).unwrap();
         std::fs::write(&missing, "key").unwrap();
         check_tls_files(&config(&json5("quic"))).unwrap();
         std::fs::remove_dir_all(&dir).unwrap();
