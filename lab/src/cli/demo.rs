@@ -158,26 +158,24 @@ fn died(child: &mut ChildGuard, status: ExitStatus, when: &str) -> anyhow::Error
     anyhow::anyhow!("{} exited {when} ({status}){said}", child.name())
 }
 
-/// Waits until `done()` or `limit`, each 10 ms checking that every one of `children` runs
-/// and that no signal came.
+/// Waits until `done()` or `limit`, each 10 ms checking that `child` (the slave, which
+/// must outlast everything the demo waits for) runs and that no signal came.
 fn supervise(
-    children: &mut [&mut ChildGuard],
+    child: &mut ChildGuard,
     stop: &StopSignal,
     limit: Duration,
-    mut done: impl FnMut(&mut [&mut ChildGuard]) -> bool,
-) -> anyhow::Result<(Waited, usize)> {
+    mut done: impl FnMut() -> bool,
+) -> anyhow::Result<Waited> {
     let deadline = Instant::now() + limit;
     loop {
         if let Some(sig) = stop.get() {
-            return Ok((Waited::Interrupted(sig), 0));
+            return Ok(Waited::Interrupted(sig));
         }
-        if done(children) {
-            return Ok((Waited::Done, 0));
+        if done() {
+            return Ok(Waited::Done);
         }
-        for (i, c) in children.iter_mut().enumerate() {
-            if let Some(status) = c.wait_timeout(Duration::ZERO)? {
-                return Ok((Waited::Died(status), i));
-            }
+        if let Some(status) = child.wait_timeout(Duration::ZERO)? {
+            return Ok(Waited::Died(status));
         }
         if Instant::now() >= deadline {
             bail!("still waiting after {limit:?}");
@@ -225,20 +223,20 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     )?;
     // Its own socket: another program on the port is not the slave.
     let slave_pid = slave.id();
-    match supervise(&mut [&mut slave], &stop, Duration::from_secs(20), |_| {
+    match supervise(&mut slave, &stop, Duration::from_secs(20), || {
         listens_on(slave_pid, port)
     })
     .with_context(|| format!("the slave did not listen on {endpoint}"))?
     {
-        (Waited::Done, _) => {}
-        (Waited::Died(status), _) => {
+        Waited::Done => {}
+        Waited::Died(status) => {
             return Err(died(
                 &mut slave,
                 status,
                 &format!("before it listened on {endpoint}"),
             ))
         }
-        (Waited::Interrupted(signal), _) => {
+        Waited::Interrupted(signal) => {
             let _ = slave.stop(Duration::from_secs(5));
             note!(
                 "interrupted after {:.1} s, before the session began",
@@ -272,14 +270,11 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         );
         let wait = Duration::from_secs_f64(args.view_wait_s);
         let viewer_or_timeout = Instant::now() + wait;
-        match supervise(
-            &mut [&mut slave],
-            &stop,
-            wait + Duration::from_secs(1),
-            |_| observer.viewers() > 0 || Instant::now() >= viewer_or_timeout,
-        )? {
-            (Waited::Done, _) => {}
-            (Waited::Died(status), _) => {
+        match supervise(&mut slave, &stop, wait + Duration::from_secs(1), || {
+            observer.viewers() > 0 || Instant::now() >= viewer_or_timeout
+        })? {
+            Waited::Done => {}
+            Waited::Died(status) => {
                 let _ = runtime.block_on(observer.finish());
                 return Err(died(
                     &mut slave,
@@ -287,7 +282,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
                     "while the demo waited for a viewer",
                 ));
             }
-            (Waited::Interrupted(signal), _) => {
+            Waited::Interrupted(signal) => {
                 let _ = slave.stop(Duration::from_secs(5));
                 let _ = runtime.block_on(observer.finish());
                 note!(
@@ -320,17 +315,17 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     )?;
     let limit = Duration::from_secs_f64(args.seconds + 40.0);
     // The master ending is the session's end; the slave ending first is a failure.
-    let waited = supervise(&mut [&mut slave], &stop, limit, |_| !master.running())
+    let waited = supervise(&mut slave, &stop, limit, || !master.running())
         .with_context(|| format!("the master did not finish within {limit:?}"))?;
     let run_s = started.elapsed().as_secs_f64();
     let interrupted = match waited {
-        (Waited::Done, _) => None,
-        (Waited::Died(status), _) => {
+        Waited::Done => None,
+        Waited::Died(status) => {
             let _ = master.stop(Duration::from_secs(5));
             let _ = runtime.block_on(observer.finish());
             return Err(died(&mut slave, status, "while the master ran"));
         }
-        (Waited::Interrupted(signal), _) => {
+        Waited::Interrupted(signal) => {
             let master_status = master.stop(Duration::from_secs(5));
             let slave_status = slave.stop(Duration::from_secs(5));
             for (name, s) in [
