@@ -162,7 +162,7 @@ fn a_missing_certificate_file_is_an_error_at_once_naming_the_key_and_the_file() 
 }
 
 #[test]
-fn a_slave_of_another_arm_is_listed() {
+fn a_slave_of_another_arm_or_robot_is_listed() {
     let endpoint = format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap());
     let _slave = spawn_slave(&endpoint, "sim", &["--side", "right"]).unwrap();
     let (code, stderr, took) = master(&["--connect", &endpoint]);
@@ -171,5 +171,17 @@ fn a_slave_of_another_arm_is_listed() {
         &stderr,
         took,
         "no slave for baxter/left (protocol v4) on the network; slaves seen: baxter/right (protocol v4)",
+    );
+    // The right arm, of a robot named otherwise in the master's configuration.
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("master.toml");
+    std::fs::write(&config, "[link]\nrobot = \"rethink\"\narm = \"right\"\n").unwrap();
+    let (code, stderr, took) =
+        master(&["--connect", &endpoint, "--config", config.to_str().unwrap()]);
+    assert_gave_up_in_time(
+        code,
+        &stderr,
+        took,
+        "no slave for rethink/right (protocol v4) on the network; slaves seen: baxter/right (protocol v4)",
     );
 }
