@@ -72,37 +72,33 @@ fn assert_force_near(r: &SweepRow, reference_n: f64, fraction: f64) {
     );
 }
 
-#[test]
-fn at_500_ms_the_default_is_passive_at_rest_and_keeps_the_contact_force_with_a_tenth_of_the_packets(
-) {
-    let (off, on) = rows("500 ms");
+/// A fixed-delay row of the default, deadband off and on: passive, at rest 0.10 s after the
+/// hand stops (measured, both ways; bound 2×), the contact force within ±20 % of the measured
+/// `force_n`, and the deadband keeping that force (measured within 5 %; bound 10 %, the
+/// issue's) with most messages off the wire (measured 96 % / 94 %; bound 90 %).
+fn assert_default_row(name: &str, force_n: f64) {
+    let (off, on) = rows(name);
     for r in [&off, &on] {
         assert_passive(r);
-        // At rest 0.10 s after the hand stops, both ways; bound 2×.
         assert_at_rest(r, 0.2);
     }
-    // The contact force: measured 0.77 N (0.89 N undelayed, 0.35 N with the one-port
-    // scheme); bound ±20 % of the measured.
-    assert_force_near(&off, 0.77, 0.2);
-    // The deadband keeps the force (measured within 3 %; bound 10 %, the issue's) and most
-    // messages off the wire (measured 97 % / 93 %; bound 90 %).
+    assert_force_near(&off, force_n, 0.2);
     assert_force_near(&on, off.contact_force_mean_n, 0.1);
     assert!(on.packet_reduction[0] >= 0.9, "{:?}", on.packet_reduction);
     assert!(on.packet_reduction[1] >= 0.9, "{:?}", on.packet_reduction);
 }
 
 #[test]
+fn at_500_ms_the_default_is_passive_at_rest_and_keeps_the_contact_force_with_a_tenth_of_the_packets(
+) {
+    // Measured 0.77 N (0.89 N undelayed, 0.35 N with the one-port scheme).
+    assert_default_row("500 ms", 0.77);
+}
+
+#[test]
 fn at_one_second_the_default_is_passive_at_rest_and_keeps_the_contact_force() {
-    let (off, on) = rows("1000 ms");
-    for r in [&off, &on] {
-        assert_passive(r);
-        assert_at_rest(r, 0.2);
-    }
-    // Measured 0.75 N (one-port: 0.20 N); bound ±20 %.
-    assert_force_near(&off, 0.75, 0.2);
-    assert_force_near(&on, off.contact_force_mean_n, 0.1);
-    assert!(on.packet_reduction[0] >= 0.9, "{:?}", on.packet_reduction);
-    assert!(on.packet_reduction[1] >= 0.9, "{:?}", on.packet_reduction);
+    // Measured 0.75 N (one-port: 0.20 N).
+    assert_default_row("1000 ms", 0.75);
 }
 
 /// With the deadband on, this trace's loss bursts outlast the slave's 100 ms command timeout
