@@ -152,6 +152,7 @@ struct RawPassivity {
     harvest_damping_n_s_per_m: Option<f64>,
     reserve_j: Option<f64>,
     pool_time_constant_s: Option<f64>,
+    book_stiffness_ratio: Option<f64>,
 }
 
 #[derive(Debug, Deserialize, Default)]
@@ -362,6 +363,10 @@ impl MasterConfig {
                         .passivity
                         .pool_time_constant_s
                         .unwrap_or(dp.pool_time_constant_s),
+                    book_stiffness_ratio: f
+                        .passivity
+                        .book_stiffness_ratio
+                        .unwrap_or(dp.book_stiffness_ratio),
                 },
                 damping: DampingConfig {
                     enabled: d.enabled.unwrap_or(dd.enabled),

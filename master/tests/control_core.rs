@@ -298,6 +298,49 @@ fn force_fades_within_50_ms_when_the_state_goes_stale() {
 }
 
 #[test]
+fn the_contact_model_is_felt_through_a_dropout_and_a_hold_and_stops_at_a_release() {
+    // The default: the contact model. The arm is held 10 mm short of its command (a
+    // surface); every command answered at once, the slave's clock running with the master's.
+    let mut rig = Rig::new(ControlConfig::default());
+    rig.engage();
+    let e = [0.0, 0.0, 0.01];
+    let mut answered = |rig: &mut Rig, n: usize, mode: SlaveMode| {
+        let mut out = None;
+        for _ in 0..n {
+            let o = rig.tick(sample(HOME_Q, true, false));
+            let cmd = o.command.unwrap();
+            let mut s = state(cmd.seq, cmd.sent_ns, e);
+            s.slave_sent_ns = cmd.sent_ns;
+            s.mode = mode;
+            // The slave grants the energy a still stylus cannot harvest.
+            s.energy.granted_j = 0.05;
+            rig.deliver(s);
+            out = Some(o);
+        }
+        out.unwrap()
+    };
+    let held = answered(&mut rig, 700, SlaveMode::Engaged).force.force_n;
+    assert!(held.norm() > 0.3, "the surface is rendered: {held}");
+    // A dropout of 3 s: no state at all. The surface stays (the stylus has not moved).
+    for k in 0..3000 {
+        let out = rig.tick(sample(HOME_Q, true, false));
+        // Stale after the state timeout (100 ms), rendered locally all the same.
+        assert!(k < 105 || !out.telemetry.state_usable, "tick {k}");
+        assert!(
+            (out.force.force_n - held).norm() < 1e-9,
+            "tick {k}: {} vs {held}",
+            out.force.force_n
+        );
+    }
+    // The slave holds (its watchdog fired): still the surface.
+    let out = answered(&mut rig, 100, SlaveMode::Holding);
+    assert!((out.force.force_n - held).norm() < 1e-9);
+    // The deadman released: nothing, at once.
+    let out = rig.tick(sample(HOME_Q, false, false));
+    assert_eq!(out.force.force_n, Vector3::zeros());
+}
+
+#[test]
 fn force_fades_when_the_slave_is_not_engaged_and_ignores_echoes_of_an_old_epoch() {
     let mut rig = Rig::new(ControlConfig::eq10_one_port());
     rig.engage();

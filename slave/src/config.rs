@@ -82,6 +82,9 @@ pub struct RawControl {
     pub rate_hz: f64,
     /// Watchdog: no valid command for this long → Holding, milliseconds.
     pub cmd_timeout_ms: f64,
+    /// After a hold the link caused, engage again when the same press's commands return
+    /// (from where the arm is held, offsets re-captured); false: every hold needs a new press.
+    pub resume_after_link_loss: bool,
     /// A command that waited on the way (its one-way delay this much above the link's
     /// recent minimum: a queue in the transport) is dropped as stale, milliseconds; 0 turns
     /// the check off.
@@ -124,6 +127,7 @@ impl Default for RawControl {
         Self {
             rate_hz: 500.0,
             cmd_timeout_ms: c.cmd_timeout_ns as f64 * 1e-6,
+            resume_after_link_loss: c.resume_after_link_loss,
             max_command_queue_ms: c.max_command_queue_ns.map_or(0.0, |n| n as f64 * 1e-6),
             task: TaskKind::Position,
             lengths: LengthsKind::Urdf,
@@ -439,6 +443,7 @@ impl RawConfig {
             clik,
             joint_mapping: self.joint_mapping,
             cmd_timeout_ns: (timeout_ms * 1e6).round() as u64,
+            resume_after_link_loss: c.resume_after_link_loss,
             max_command_queue_ns: (queue_ms > 0.0).then(|| (queue_ms * 1e6).round() as u64),
             speed_ratio,
             joint_limit_margin_rad: c.joint_limit_margin_rad,

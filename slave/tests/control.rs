@@ -165,7 +165,12 @@ impl Rig {
 
     /// Engaged at epoch 1 with the command at `neutral_pose`.
     fn engaged() -> Self {
-        let mut r = Rig::new(ControlConfig::default());
+        Self::engaged_with(ControlConfig::default())
+    }
+
+    /// [`Rig::engaged`] with `config`.
+    fn engaged_with(config: ControlConfig) -> Self {
+        let mut r = Rig::new(config);
         r.tick(None);
         let p = r.neutral_pose();
         // Released, then pressed: the press the slave saw after a release engages.
@@ -360,8 +365,11 @@ fn task_space_follows_relative_motion() {
 }
 
 #[test]
-fn watchdog_holds_within_timeout_plus_one_tick_and_needs_a_new_engage() {
-    let mut r = Rig::engaged();
+fn watchdog_holds_within_timeout_plus_one_tick_and_needs_a_new_engage_without_resume() {
+    let mut r = Rig::engaged_with(ControlConfig {
+        resume_after_link_loss: false,
+        ..ControlConfig::default()
+    });
     let p0 = r.neutral_pose();
     // Move so that the targets are in motion when the commands stop.
     let mut k = 0.0;
@@ -419,6 +427,103 @@ fn watchdog_holds_within_timeout_plus_one_tick_and_needs_a_new_engage() {
     let c = r.command(p0, true, false, 2);
     r.tick(Some(c));
     assert_eq!(r.ctl.mode(), SlaveMode::Engaged);
+}
+
+/// The arm's end-effector position in the state of `out`, m.
+fn ee_m(out: &StepOutput) -> Vector3<f64> {
+    Vector3::from(out.state.ee_pose.position_m).cast::<f64>()
+}
+
+/// Engaged at `p`, settled there, then 150 ticks (300 ms) without commands: the watchdog
+/// holds. Returns the arm's position at the hold's end.
+fn dropout_while_pressing(r: &mut Rig, p: Isometry3<f64>) -> Vector3<f64> {
+    r.run(200, |r| Some(r.command(p, true, false, 1)));
+    let outs = r.run(150, |_| None);
+    assert!(outs
+        .iter()
+        .any(|o| changed_to(o, SlaveMode::Holding, Reason::Watchdog)));
+    ee_m(outs.last().unwrap())
+}
+
+#[test]
+fn a_dropout_in_one_press_resumes_on_its_own_anchor_when_the_target_stayed() {
+    let mut r = Rig::engaged();
+    let p = shifted(r.neutral_pose(), 0.02);
+    let held = dropout_while_pressing(&mut r, p);
+    // The same press's commands come back, 4 mm on: engaged again with the anchor it had,
+    // and the arm follows the 4 mm.
+    let outs = r.run(300, |r| Some(r.command(shifted(p, 0.004), true, false, 1)));
+    assert!(outs
+        .iter()
+        .any(|o| changed_to(o, SlaveMode::Engaged, Reason::LinkResumed)));
+    assert!(!outs
+        .iter()
+        .any(|o| o.events.any(|e| matches!(e, Event::Captured { .. }))));
+    let moved = ee_m(outs.last().unwrap()) - held;
+    // The kinematic arm tracks to well under a millimetre in 0.6 s (measured 0.01 mm).
+    assert!(
+        (moved - Vector3::new(0.004, 0.0, 0.0)).norm() < 5e-4,
+        "{moved}"
+    );
+}
+
+#[test]
+fn a_dropout_resumes_from_where_the_arm_is_held_when_the_stylus_moved_away() {
+    let mut r = Rig::engaged();
+    let p = r.neutral_pose();
+    let held = dropout_while_pressing(&mut r, p);
+    // The stylus moved 50 mm during the dropout: engaged again, offsets re-captured, the arm
+    // stays where it was held; then it follows the stylus's next 5 mm.
+    let far = shifted(p, 0.05);
+    let outs = r.run(100, |r| Some(r.command(far, true, false, 1)));
+    assert!(outs
+        .iter()
+        .any(|o| changed_to(o, SlaveMode::Engaged, Reason::LinkResumed)));
+    for o in &outs {
+        // Bumpless: the held arm does not go toward the stylus (measured 0.0 mm).
+        assert!((ee_m(o) - held).norm() < 5e-4, "{}", ee_m(o) - held);
+    }
+    let outs = r.run(300, |r| {
+        Some(r.command(shifted(far, 0.005), true, false, 1))
+    });
+    let moved = ee_m(outs.last().unwrap()) - held;
+    assert!(
+        (moved - Vector3::new(0.005, 0.0, 0.0)).norm() < 5e-4,
+        "{moved}"
+    );
+}
+
+#[test]
+fn a_release_seen_after_a_dropout_ends_the_press() {
+    let mut r = Rig::engaged();
+    let p = r.neutral_pose();
+    dropout_while_pressing(&mut r, p);
+    // The button was let go during the dropout and pressed again with the same epoch (a
+    // master that did not see the release): the release re-arms, so the press engages as a
+    // new one, with its offsets captured.
+    let c = r.command(p, false, false, 1);
+    r.tick(Some(c));
+    assert_eq!(r.ctl.mode(), SlaveMode::Holding);
+    let c = r.command(p, true, false, 1);
+    let out = r.tick(Some(c));
+    assert!(changed_to(
+        &out,
+        SlaveMode::Engaged,
+        Reason::OperatorEngaged
+    ));
+    // A hold the operator caused never resumes on its own.
+    let c = r.command(p, false, false, 1);
+    r.tick(Some(c));
+    let outs = r.run(50, |r| Some(r.command(p, true, false, 1)));
+    assert!(outs
+        .iter()
+        .any(|o| changed_to(o, SlaveMode::Engaged, Reason::OperatorEngaged)));
+    let c = r.command(p, true, true, 1);
+    r.tick(Some(c));
+    let outs = r.run(50, |r| Some(r.command(p, true, false, 1)));
+    assert!(!outs
+        .iter()
+        .any(|o| changed_to(o, SlaveMode::Engaged, Reason::LinkResumed)));
 }
 
 #[test]
@@ -893,9 +998,28 @@ fn a_steady_long_delay_is_followed_and_a_queue_building_up_is_stale() {
     assert!(held_at - queued_at <= r.ctl.config().cmd_timeout_ns + 2 * TICK_NS);
     assert!(r.ctl.counters().stale > 200);
 
-    // The queue drains: commands are fresh again, but the slave stays in Holding until the
-    // operator engages anew.
+    // The queue drains: commands are fresh again, and the same press goes on from where the
+    // arm is held (the command went back 90 mm meanwhile: the offsets are re-captured, the
+    // arm does not jump).
+    let held = ee_m(r.run(100, |_| None).last().unwrap());
     r.delay_ns = 800_000_000;
+    let outs = r.run(50, |r| Some(r.command(p0, true, false, 1)));
+    assert!(outs
+        .iter()
+        .any(|o| changed_to(o, SlaveMode::Engaged, Reason::LinkResumed)));
+    for o in &outs {
+        assert!((ee_m(o) - held).norm() < 5e-4, "{}", ee_m(o) - held);
+    }
+    // Without the resume, the slave stays in Holding until the operator engages anew.
+    let mut r = Rig::new(ControlConfig {
+        resume_after_link_loss: false,
+        ..ControlConfig::default()
+    });
+    r.tick(None);
+    r.release();
+    r.run(100, |r| Some(r.command(p0, true, false, 1)));
+    assert_eq!(r.ctl.mode(), SlaveMode::Engaged);
+    r.run(100, |_| None);
     r.run(50, |r| Some(r.command(p0, true, false, 1)));
     assert_eq!(r.ctl.mode(), SlaveMode::Holding);
     let c = r.command(p0, true, false, 2);

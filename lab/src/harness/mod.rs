@@ -176,6 +176,8 @@ pub struct StylusSample {
     pub master_port_j: [f64; 2],
     /// The slave's reported input the master's port uses as its budget, J.
     pub master_peer_input_j: f64,
+    /// The master port's pool, J.
+    pub master_pool_j: f64,
 }
 
 enum SimulatedArm {
@@ -468,6 +470,7 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
                 out.telemetry.port_energy.output_j,
             ],
             master_peer_input_j: out.telemetry.peer_input_j,
+            master_pool_j: out.telemetry.pool_j,
             t_s: t as f64 / NS_PER_S,
             position_m: device.stylus_position_m().coords.into(),
             velocity_m_s: device.stylus_velocity_m_s().into(),

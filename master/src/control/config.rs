@@ -408,6 +408,12 @@ impl ControlConfig {
             "must not be negative",
         )?;
         check(
+            "force.passivity.book_stiffness_ratio",
+            f.passivity.book_stiffness_ratio,
+            (1.0..=100.0).contains(&f.passivity.book_stiffness_ratio),
+            "must be in [1, 100] (the books' spring over the rendering's)",
+        )?;
+        check(
             "force.damping.velocity_cutoff_hz",
             d.velocity_cutoff_hz,
             d.velocity_cutoff_hz > 0.0,

@@ -141,6 +141,8 @@ pub struct Telemetry {
     pub port_energy: teleop_protocol::PortEnergy,
     /// The slave's reported input the two-port controller budgets against, J.
     pub peer_input_j: f64,
+    /// The two-port controller's pool: what it may spend on changes of force, J.
+    pub pool_j: f64,
     /// The coupling stiffness rendered, at the slave's side, N/m (`Command.coupling_n_per_m`).
     pub coupling_n_per_m: f64,
     /// The mapping chain of this tick (when the sample was valid).
@@ -467,6 +469,7 @@ impl Controller {
                 passivity_active: out.passivity.active,
                 port_energy: port.energy(),
                 peer_input_j: port.peer_input_j(),
+                pool_j: port.pool_j(),
                 coupling_n_per_m: out.coupling_n_per_m,
                 mapped,
                 target_m: command.map(|c| Point3::from(c.pose.position_m)),

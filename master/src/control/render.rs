@@ -283,9 +283,32 @@ impl ForceRenderer {
                 step
             };
         }
-        // When not usable, the last spring force is kept and faded with the gain.
+        // The contact model is local: while the states are stale or the slave holds (a
+        // dropout, the watchdog), the surface the arm was last held by is still rendered
+        // against the current target, so a hand pressing on it stays where it is through a
+        // dropout of seconds and the same press goes on when the link is back. Every other
+        // desired position keeps the last spring force and fades it with the gain.
+        let local_model = !input.usable && self.cfg.desired == DesiredVariant::Model;
+        if local_model {
+            let slave_force = self
+                .contact
+                .force_n(&input.current_target_m, self.cfg.k_f_n_per_m);
+            let master = input.mapping.rotate_slave_to_master(&slave_force);
+            let wanted = baxter_to_omni_vector(&master) * damping.stiffness_scale;
+            let step = wanted - self.spring_n;
+            let max_step = self.cfg.max_rate_n_per_s * dt_s;
+            self.spring_n += if step.norm() > max_step {
+                step * (max_step / step.norm())
+            } else {
+                step
+            };
+        }
 
-        let target_gain = if input.usable { 1.0 } else { 0.0 };
+        let target_gain = if input.usable || local_model {
+            1.0
+        } else {
+            0.0
+        };
         let rate = if target_gain > self.gain {
             if self.cfg.ramp_s > 0.0 {
                 dt_s / self.cfg.ramp_s
@@ -323,7 +346,7 @@ impl ForceRenderer {
                     &raw_velocity_m_s,
                     dt_s,
                     &PortSettings {
-                        stiffness_n_per_m: k_dev,
+                        stiffness_n_per_m: k_dev * cfg.book_stiffness_ratio,
                         harvest_n_s_per_m: cfg.harvest_damping_n_s_per_m * self.gain,
                         reserve_j: cfg.reserve_j,
                         pool_time_constant_s: cfg.pool_time_constant_s,

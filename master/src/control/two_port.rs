@@ -10,9 +10,9 @@
 //! both pools, the energy held in the master's spring and the grants in flight, each of them
 //! non-negative, so the channel is passive by construction, not by prediction.
 //!
-//! The port renders the force as a spring of the rendering's stiffness `k` (the force's
-//! gradient at the stylus), which is what makes the bookkeeping exact without predicting the
-//! hand: the force `f` written at a tick acts, held, during the next tick's motion `Δx`, and
+//! The port books the force as a spring of stiffness `k` (a multiple of the force's gradient
+//! at the stylus), which is what makes the bookkeeping exact without predicting the hand —
+//! for any `k`: the force `f` written at a tick acts, held, during the next tick's motion `Δx`, and
 //! `f·Δx = U − U' + k|Δx|²/2` with `U = |f|²/2k` the spring's store and `U'` that of the force
 //! carried by the spring to the new position, `g = f − kΔx`. So the store pays for the hand's
 //! motion whatever it is, and only two things draw on the pool: the hold's excess
@@ -55,7 +55,9 @@ pub const MIN_BOOK_STIFFNESS_N_PER_M: f64 = 1.0;
 /// What one tick of the master's port works with.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PortSettings {
-    /// The rendering's stiffness at the stylus, N/m: the spring of the bookkeeping.
+    /// Stiffness of the spring of the bookkeeping, N/m: the rendering's at the stylus times
+    /// the configured ratio (the identity below holds for any stiffness; see
+    /// `PassivityConfig::book_stiffness_ratio`).
     pub stiffness_n_per_m: f64,
     /// Damping the port adds against the stylus's motion, N·s/m.
     pub harvest_n_s_per_m: f64,

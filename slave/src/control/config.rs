@@ -23,6 +23,11 @@ pub struct ControlConfig {
     pub joint_mapping: JointMapping,
     /// Watchdog: no valid command for this long → Holding.
     pub cmd_timeout_ns: u64,
+    /// After a hold the link caused (the watchdog, the master's liveliness), engage again
+    /// by itself when the same press's commands come back (same session, same engage epoch,
+    /// operator present, clutch released), from where the arm is held: offsets re-captured,
+    /// as after a clutch. Off: every hold needs a new press.
+    pub resume_after_link_loss: bool,
     /// A command whose one-way delay lies more than this above the link's recent minimum
     /// waited in a queue on the way and is stale (see [`super::queueing`]); `None` turns the check
     /// off.
@@ -59,6 +64,7 @@ impl Default for ControlConfig {
             clik: ClikConfig::default(),
             joint_mapping: JointMapping::default(),
             cmd_timeout_ns: 100_000_000,
+            resume_after_link_loss: true,
             max_command_queue_ns: Some(100_000_000),
             speed_ratio: 0.5,
             joint_limit_margin_rad: 0.05,

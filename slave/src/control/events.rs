@@ -24,6 +24,9 @@ pub enum Reason {
     NewEpoch,
     /// No valid command within the command timeout.
     Watchdog,
+    /// The commands of the press a link-caused hold interrupted came back: engaged again
+    /// from where the arm is held.
+    LinkResumed,
     /// The master's handshake or liveliness went away.
     LinkLost,
     /// A fault; see the fault code.

@@ -331,6 +331,15 @@ impl Controller {
         self.clik.chain().fk(q)
     }
 
+    /// Goes on with the anchor of a press a link-caused hold interrupted (see `mode`).
+    fn resume(&mut self, anchor: Anchor, cmd: &Command) {
+        self.anchor = Some(anchor);
+        self.tracking.reset();
+        self.port.reset();
+        self.feedforward
+            .reset(cmd.sent_ns, Vector3::from(cmd.pose.position_m));
+    }
+
     fn capture(&mut self, cmd: &Command, events: &mut Events) {
         self.anchor = Some(Anchor {
             epoch: cmd.engage_epoch,

@@ -8,13 +8,22 @@
 //! come first, in [`Controller::transitions`].
 //!
 //! Engaging needs a new operator action after every disengage: [`OperatorActions`] is the
-//! record of what the operator did since, fed by every command in sequence.
+//! record of what the operator did since, fed by every command in sequence. One exception,
+//! on by default (`resume_after_link_loss`): a hold the *link* caused (the watchdog, the
+//! master's liveliness) while the operator kept pressing. Across a long link dropouts of
+//! seconds are routine (DLR's Analog-1 saw them every few minutes), and a press that ended
+//! at each one would end the work. The same press — same session, same engage epoch (the
+//! master starts a new one at every press), the operator present throughout (a release seen
+//! in between ends it) — engages again from where the arm is held, its offsets re-captured
+//! as after a clutch, so the arm continues from rest and never jumps to where the stylus
+//! went during the dropout.
 
+use nalgebra::Vector3;
 use teleop_protocol::{Command, ControlMode, FaultCode, SlaveMode};
 
 use super::events::{Event, Events, Reason};
 use super::safety::Stopper;
-use super::{Controller, StepInput};
+use super::{Anchor, Controller, StepInput};
 use crate::arm::{ArmFault, ArmState, JOINTS};
 
 /// Distance of the arm from its target beyond which a hold starts from the arm, m: more than
@@ -23,6 +32,11 @@ const HELD_AT_HOLD_M: f64 = 0.005;
 
 /// Joint speed toward the target below which an arm that far from it is held, rad/s.
 const HELD_STILL_RAD_S: f64 = 0.05;
+
+/// How far the task target of an interrupted press may have moved during the dropout for the
+/// press to go on with its own anchor, m: a hand held against a surface (its force rendered
+/// locally all along) moves by millimetres; farther, the offsets are re-captured.
+const RESUME_KEEP_ANCHOR_M: f64 = 0.01;
 
 /// What the transitions leave for the rest of the step.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -34,7 +48,7 @@ pub(super) enum Next {
 }
 
 /// What the operator has done since the arm last left `Engaged`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub(super) struct OperatorActions {
     /// A new operator action was seen: a fresh press with the clutch released engages.
     rearmed: bool,
@@ -45,6 +59,18 @@ pub(super) struct OperatorActions {
     last_seen_epoch: Option<u32>,
     /// A joint-space refusal was reported for this press (once per press, not per tick).
     refused_reported: bool,
+    /// The press a link-caused hold interrupted: its commands coming back engage again
+    /// (when the configuration allows it).
+    interrupted: Option<Interrupted>,
+}
+
+/// A press a link-caused hold interrupted.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct Interrupted {
+    /// Its anchor.
+    anchor: Anchor,
+    /// The task target of its last command, base frame, m.
+    target_m: Vector3<f64>,
 }
 
 impl OperatorActions {
@@ -68,6 +94,8 @@ impl OperatorActions {
         }
         if !present {
             self.refused_reported = false;
+            // The interrupted press is over: only a new one engages.
+            self.interrupted = None;
         }
     }
 
@@ -76,11 +104,19 @@ impl OperatorActions {
         self.last_seen_epoch = None;
         self.rearmed = false;
         self.clutch_pending = false;
+        self.interrupted = None;
     }
 
     /// The next engage needs a new action.
     fn disarm(&mut self) {
         self.rearmed = false;
+        self.interrupted = None;
+    }
+
+    /// Whether `cmd` continues the press a link-caused hold interrupted.
+    fn resumes(&self, cmd: &Command) -> bool {
+        self.interrupted
+            .is_some_and(|i| i.anchor.epoch == cmd.engage_epoch && i.anchor.mode == cmd.mode)
     }
 
     /// A freshly started slave never engages on the first command: it needs an operator
@@ -158,6 +194,18 @@ impl Controller {
         } else {
             Stopper::new(self.q_target, self.target_v)
         };
+        // A hold the link caused keeps the press it interrupted, so that the same press
+        // can go on once its commands are back (see `holding_transitions`).
+        let link_caused = matches!(reason, Reason::Watchdog | Reason::LinkLost);
+        self.operator.interrupted = match (self.anchor, self.last_cmd) {
+            (Some(anchor), Some(c)) if link_caused && self.config.resume_after_link_loss => {
+                Some(Interrupted {
+                    anchor,
+                    target_m: Self::task_target(&anchor, &c.command).translation.vector,
+                })
+            }
+            _ => None,
+        };
         self.anchor = None;
         // Releasing the operator button is itself the start of a new operator action: the
         // next press engages. Every other cause needs a new action after it.
@@ -168,7 +216,7 @@ impl Controller {
 
     /// Enter `Engaged` on the last command, unless joint space finds a mapped joint too far
     /// from the arm (refused, reported once per press; see the module docs of `super`).
-    fn try_engage(&mut self, arm: &ArmState, events: &mut Events) {
+    fn try_engage(&mut self, arm: &ArmState, reason: Reason, events: &mut Events) {
         let Some(rc) = self.last_cmd else { return };
         let cmd = rc.command;
         if cmd.mode == ControlMode::JointSpace {
@@ -193,9 +241,22 @@ impl Controller {
         // Bumpless: continue from the hold target, at rest.
         self.q_target = self.stopper.target();
         self.target_v = [0.0; JOINTS];
-        self.capture(&cmd, events);
+        // A press the link interrupted keeps its anchor when the target it asks for now lies
+        // within reach of the one it asked for before the loss: the arm goes back to what it
+        // was doing (pressing on a surface presses again). Farther — the stylus moved during
+        // the dropout — the offsets are re-captured where the arm is held, and nothing jumps.
+        let kept = self.operator.interrupted.filter(|i| {
+            reason == Reason::LinkResumed
+                && cmd.mode != ControlMode::JointSpace
+                && (Self::task_target(&i.anchor, &cmd).translation.vector - i.target_m).norm()
+                    <= RESUME_KEEP_ANCHOR_M
+        });
+        match kept {
+            Some(i) => self.resume(i.anchor, &cmd),
+            None => self.capture(&cmd, events),
+        }
         self.operator.disarm();
-        self.set_mode(SlaveMode::Engaged, Reason::OperatorEngaged, events);
+        self.set_mode(SlaveMode::Engaged, reason, events);
     }
 
     // ---- transitions ---------------------------------------------------------------------
@@ -329,13 +390,18 @@ impl Controller {
         if input.stop_requested || !input.link.ready() || !self.fresh(now) {
             return;
         }
-        if !self.operator.rearmed {
+        let Some(c) = self.last_cmd else { return };
+        let resuming = !self.operator.rearmed && self.operator.resumes(&c.command);
+        if !self.operator.rearmed && !resuming {
             return;
         }
-        if let Some(c) = self.last_cmd {
-            if c.command.buttons.operator_present && !c.command.buttons.clutch {
-                self.try_engage(arm, events);
-            }
+        if c.command.buttons.operator_present && !c.command.buttons.clutch {
+            let reason = if resuming {
+                Reason::LinkResumed
+            } else {
+                Reason::OperatorEngaged
+            };
+            self.try_engage(arm, reason, events);
         }
     }
 }
