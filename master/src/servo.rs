@@ -19,7 +19,7 @@ use teleop_protocol::slave_to_master::State;
 use teleop_protocol::stats::atomic::{AtomicHistogram, LoopStats};
 use teleop_protocol::stats::clock_offset::ClockOffset;
 
-use crate::control::{ControlInput, ControlOutput, Controller, Telemetry};
+use crate::control::{ControlInput, ControlOutput, Controller, Engagement, Telemetry};
 use crate::device::{DeviceSample, ForceCommand, ServoCallback};
 
 /// What the servo shares with the network side and the status line.
@@ -51,12 +51,43 @@ pub struct ServoShared {
 }
 
 /// Totals over a session, written by the servo (one writer), read by anyone.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub struct SessionTotals {
     max_force_bits: AtomicU64,
     max_error_bits: AtomicU64,
     sum_sq_error_bits: AtomicU64,
     engaged_ticks: AtomicU64,
+    contact_force_sum_bits: AtomicU64,
+    contact_ticks: AtomicU64,
+    min_channel_energy_bits: AtomicU64,
+}
+
+impl Default for SessionTotals {
+    fn default() -> Self {
+        SessionTotals {
+            max_force_bits: AtomicU64::new(0),
+            max_error_bits: AtomicU64::new(0),
+            sum_sq_error_bits: AtomicU64::new(0),
+            engaged_ticks: AtomicU64::new(0),
+            contact_force_sum_bits: AtomicU64::new(0),
+            contact_ticks: AtomicU64::new(0),
+            min_channel_energy_bits: AtomicU64::new(f64::INFINITY.to_bits()),
+        }
+    }
+}
+
+/// What one servo tick adds to the [`SessionTotals`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TickTotals {
+    /// The force written, N.
+    pub force_n: f64,
+    /// The slave's tracking error in the state rendered from, m (a usable state only).
+    pub tracking_error_m: Option<f64>,
+    /// The contact model held a surface.
+    pub in_contact: bool,
+    /// The energy stored in the channel by both programs' own sums — this port's net input
+    /// plus the slave's, as its state reports them — while both ends are engaged, J.
+    pub channel_energy_j: Option<f64>,
 }
 
 /// The force–error alignment (measured off the servo by [`crate::alignment`]): the worst
@@ -82,6 +113,14 @@ pub struct TotalsSummary {
     pub rms_tracking_error_m: f64,
     /// Those ticks.
     pub engaged_ticks: u64,
+    /// Mean force rendered while the contact model held a surface, N (0 without a contact).
+    pub contact_force_mean_n: f64,
+    /// Those ticks.
+    pub contact_ticks: u64,
+    /// Lowest energy stored in the channel by both programs' sums (this port's net input
+    /// plus the slave's reported one) while both ends were engaged, J; `None` before both
+    /// were. Negative would mean the channel gave out more than it was given.
+    pub min_channel_energy_j: Option<f64>,
     /// The force–error alignment, measured off the servo's thread ([`crate::alignment`]);
     /// the default until filled in.
     #[serde(flatten)]
@@ -89,18 +128,29 @@ pub struct TotalsSummary {
 }
 
 impl SessionTotals {
-    fn record(&self, force_n: f64, tracking_error_m: Option<f64>) {
+    fn record(&self, tick: &TickTotals) {
         let r = Ordering::Relaxed;
+        let force_n = tick.force_n;
         if force_n > f64::from_bits(self.max_force_bits.load(r)) {
             self.max_force_bits.store(force_n.to_bits(), r);
         }
-        if let Some(e) = tracking_error_m {
+        if let Some(e) = tick.tracking_error_m {
             if e > f64::from_bits(self.max_error_bits.load(r)) {
                 self.max_error_bits.store(e.to_bits(), r);
             }
             let sum = f64::from_bits(self.sum_sq_error_bits.load(r)) + e * e;
             self.sum_sq_error_bits.store(sum.to_bits(), r);
             self.engaged_ticks.fetch_add(1, r);
+        }
+        if tick.in_contact {
+            let sum = f64::from_bits(self.contact_force_sum_bits.load(r)) + force_n;
+            self.contact_force_sum_bits.store(sum.to_bits(), r);
+            self.contact_ticks.fetch_add(1, r);
+        }
+        if let Some(e) = tick.channel_energy_j.filter(|e| e.is_finite()) {
+            if e < f64::from_bits(self.min_channel_energy_bits.load(r)) {
+                self.min_channel_energy_bits.store(e.to_bits(), r);
+            }
         }
     }
 
@@ -117,6 +167,13 @@ impl SessionTotals {
                 (f64::from_bits(self.sum_sq_error_bits.load(r)) / n as f64).sqrt()
             },
             engaged_ticks: n,
+            contact_force_mean_n: match self.contact_ticks.load(r) {
+                0 => 0.0,
+                c => f64::from_bits(self.contact_force_sum_bits.load(r)) / c as f64,
+            },
+            contact_ticks: self.contact_ticks.load(r),
+            min_channel_energy_j: Some(f64::from_bits(self.min_channel_energy_bits.load(r)))
+                .filter(|e| e.is_finite()),
             alignment,
         }
     }
@@ -305,12 +362,15 @@ impl<O: TickObserver> ServoCallback for HapticServo<O> {
             let sent_ns = (r.msg.slave_sent_ns as i128 - offset_ns as i128).max(0) as u64;
             self.shared.state_age.record(now_ns.saturating_sub(sent_ns));
         }
-        let tracking = state
-            .filter(|_| out.telemetry.state_usable)
-            .map(|(_, s)| f64::from(s.tracking_error_m));
-        self.shared
-            .totals
-            .record(out.force.force_n.norm(), tracking);
+        let usable = state.filter(|_| out.telemetry.state_usable).map(|(_, s)| s);
+        self.shared.totals.record(&TickTotals {
+            force_n: out.force.force_n.norm(),
+            tracking_error_m: usable.map(|s| f64::from(s.tracking_error_m)),
+            in_contact: out.telemetry.in_contact && out.telemetry.engagement == Engagement::Engaged,
+            channel_energy_j: usable.map(|s| {
+                out.telemetry.port_energy.net_j() + s.energy.input_j() - s.energy.output_j()
+            }),
+        });
         self.observer.observe(&Tick {
             now_ns,
             sample,

@@ -58,7 +58,7 @@ pub struct DemoArgs {
     /// (experiment-a after 10.5 s), so only a shorter time changes the demo.
     #[arg(long, default_value_t = 20.0)]
     pub seconds: f64,
-    /// Operator script (experiment-a, circle, figure-eight, push-down, hold).
+    /// Operator script (experiment-a, circle, figure-eight, push-down, contact, hold).
     #[arg(long, default_value = "experiment-a")]
     pub script: String,
     /// Control mode: task-space (CLIK) or joint-space (direct angles).

@@ -178,6 +178,8 @@ pub struct StylusSample {
     pub master_peer_input_j: f64,
     /// The master port's pool, J.
     pub master_pool_j: f64,
+    /// The master's contact model held a surface.
+    pub in_contact: bool,
 }
 
 enum SimulatedArm {
@@ -471,6 +473,7 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
             ],
             master_peer_input_j: out.telemetry.peer_input_j,
             master_pool_j: out.telemetry.pool_j,
+            in_contact: out.telemetry.in_contact,
             t_s: t as f64 / NS_PER_S,
             position_m: device.stylus_position_m().coords.into(),
             velocity_m_s: device.stylus_velocity_m_s().into(),

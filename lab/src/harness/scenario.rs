@@ -247,6 +247,21 @@ impl Default for Contact {
     }
 }
 
+#[cfg(test)]
+mod contact_tests {
+    use super::*;
+
+    #[test]
+    fn the_default_contact_is_the_masters_contact_script() {
+        // `bench wan` runs the real master's `contact` script and compares with this task.
+        let ours = Contact::default().script(28.0);
+        let theirs = Script::contact();
+        assert_eq!(ours.motion, theirs.motion);
+        assert_eq!(ours.motion_start_s, theirs.motion_start_s);
+        assert_eq!(ours.duration_s(), theirs.duration_s());
+    }
+}
+
 impl Contact {
     /// Script time at which the hold at the bottom starts and ends, s.
     pub fn hold_window_s(&self) -> (f64, f64) {

@@ -49,7 +49,7 @@ pub(crate) struct RunArgs {
     /// Path of libHD.so for --device openhaptics (overrides `[device.openhaptics] library`).
     #[arg(long, value_name = "PATH")]
     hd_library: Option<PathBuf>,
-    /// Script of the simulated operator: experiment-a, circle, figure-eight, push-down, hold.
+    /// Script of the simulated operator: experiment-a, circle, figure-eight, push-down, contact, hold.
     #[arg(long, default_value = "experiment-a")]
     script: String,
     /// Recording (CSV): followed by the simulated hand (--device sim) or played back
@@ -557,4 +557,18 @@ fn print_summary(summary: &RunSummary) {
         summary.totals.max_force_n,
         summary.final_engage_epoch,
     );
+    let t = &summary.totals;
+    if t.contact_ticks > 0 {
+        println!(
+            "contact: mean force {:.2} N over {:.1} s of ticks",
+            t.contact_force_mean_n,
+            t.contact_ticks as f64 * l.nominal_period_us * 1e-6
+        );
+    }
+    if let Some(e) = t.min_channel_energy_j {
+        println!(
+            "channel energy (both programs' sums) never below {:.3} mJ",
+            e * 1e3
+        );
+    }
 }

@@ -51,13 +51,10 @@ pub struct ContactModelConfig {
     pub confirm_s: f64,
     /// Time constant of the arm's velocity estimate, s.
     pub velocity_time_constant_s: f64,
-    /// Time constant with which the plane settles on the arm's height while in contact, s.
-    pub surface_time_constant_s: f64,
 }
 
 impl Default for ContactModelConfig {
-    /// 3 mm on, 1.5 mm off, still below 20 mm/s along the error, velocity filtered over 20 ms,
-    /// the plane settling over 0.3 s.
+    /// 3 mm on, 1.5 mm off, still below 20 mm/s along the error, velocity filtered over 20 ms.
     fn default() -> Self {
         ContactModelConfig {
             contact_error_m: 0.003,
@@ -66,7 +63,6 @@ impl Default for ContactModelConfig {
             confirm_s: 0.06,
             lift_off_m: 0.003,
             velocity_time_constant_s: 0.02,
-            surface_time_constant_s: 0.3,
         }
     }
 }
@@ -160,10 +156,9 @@ impl ContactModel {
             return;
         }
         self.last_seq = seq;
-        let mut dt_s = 0.0;
         if let Some((t0, p0)) = self.last_arm_m {
             if slave_sent_ns > t0 {
-                dt_s = (slave_sent_ns - t0) as f64 * 1e-9;
+                let dt_s = (slave_sent_ns - t0) as f64 * 1e-9;
                 let v = (arm_m - p0) / dt_s;
                 let a = dt_s / (dt_s + cfg.velocity_time_constant_s.max(0.0));
                 self.velocity_m_s += (v - self.velocity_m_s) * a.min(1.0);
@@ -205,12 +200,11 @@ impl ContactModel {
                 } else {
                     let n = error_m / e;
                     let tangential = (arm_m - s.point_m) - s.normal * height_m;
-                    // Along the normal the plane settles on where the arm stands, both
-                    // ways and slowly: a surface that gives under a deeper press is felt
-                    // giving, a press that eases lets it come back, and a bounce or the
-                    // ringing of a stop moves it by a fraction of its height.
-                    let settle = dt_s / (dt_s + cfg.surface_time_constant_s.max(0.0));
-                    s.point_m += tangential + s.normal * (height_m * settle.min(1.0));
+                    // Along the normal the plane only sinks with the arm: a plane that rose
+                    // with an arm the table pushes back up as the press eases would push the
+                    // stylus up, which eases the press further — a loop through the network
+                    // that a campaign saw ring at 0.2 m/s.
+                    s.point_m += tangential + s.normal * height_m.min(0.0);
                     // The normal turns toward the error's direction, slowly: a bounce of the
                     // arm does not tilt the surface.
                     if n.dot(&s.normal) > HELD_DIRECTION_COS {

@@ -143,6 +143,8 @@ pub struct Telemetry {
     pub peer_input_j: f64,
     /// The two-port controller's pool: what it may spend on changes of force, J.
     pub pool_j: f64,
+    /// The contact model holds a surface this tick (the force is a contact's).
+    pub in_contact: bool,
     /// The coupling stiffness rendered, at the slave's side, N/m (`Command.coupling_n_per_m`).
     pub coupling_n_per_m: f64,
     /// The mapping chain of this tick (when the sample was valid).
@@ -470,6 +472,7 @@ impl Controller {
                 port_energy: port.energy(),
                 peer_input_j: port.peer_input_j(),
                 pool_j: port.pool_j(),
+                in_contact: self.renderer.in_contact(),
                 coupling_n_per_m: out.coupling_n_per_m,
                 mapped,
                 target_m: command.map(|c| Point3::from(c.pose.position_m)),

@@ -108,12 +108,14 @@ pub struct PassivityConfig {
     /// Two-port scheme: energy the master's port keeps in its pool before granting what it
     /// earned to the slave, J (default 0.02: a contact of 1.4 N at the stylus's stiffness).
     pub reserve_j: f64,
-    /// Two-port scheme: time constant of the pool's leak, s (default 60; 0: none). Energy
+    /// Two-port scheme: time constant of the pool's leak, s (default 5; 0: none). Energy
     /// the pool holds unspent is let go at this rate, so that what the channel once stored
     /// cannot keep an oscillation going. With the contact model nothing in free space draws
-    /// on the pool, so it keeps what the approach harvested until a surface needs it: a
-    /// surface found a second of round trip after the stylus reached it is paid from the
-    /// approach's harvest (a 5 s leak let a sixth of it go and cost 14 % of the force).
+    /// on the pool, so it keeps what the approach harvested until a surface needs it. A
+    /// longer leak keeps more of the approach's harvest for a surface found a second late
+    /// (60 s: +5 % of force at 1 s of round trip) but also pays a contact the model finds
+    /// where an arm lags behind a fast move away from a surface, and the fault campaign's
+    /// styluses come to rest less often (94 % against 98 %).
     pub pool_time_constant_s: f64,
     /// Two-port scheme: stiffness of the books' spring over the rendering's, ≥ 1 (default
     /// 4). The books are exact at any stiffness; a stiffer one books less of a held force as
@@ -137,7 +139,7 @@ impl Default for PassivityConfig {
             initial_energy_j: 1e-4,
             harvest_damping_n_s_per_m: 3.0,
             reserve_j: 0.02,
-            pool_time_constant_s: 60.0,
+            pool_time_constant_s: 5.0,
             book_stiffness_ratio: 4.0,
         }
     }

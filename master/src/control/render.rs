@@ -129,6 +129,11 @@ impl ForceRenderer {
         self.contact.reset();
     }
 
+    /// Whether the contact model holds a surface (the force felt is a contact's).
+    pub(crate) fn in_contact(&self) -> bool {
+        self.contact.surface().is_some()
+    }
+
     /// The master's port of the channel (its sums are reported in every command).
     pub(crate) fn port(&self) -> &MasterPort {
         &self.port

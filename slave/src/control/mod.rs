@@ -331,16 +331,31 @@ impl Controller {
         self.clik.chain().fk(q)
     }
 
-    /// Goes on with the anchor of a press a link-caused hold interrupted (see `mode`).
+    /// Goes on with the anchor of a press a link-caused hold interrupted (see `mode`): the
+    /// port's books go on too (the master's did not restart; its grants are sums over the
+    /// press).
     fn resume(&mut self, anchor: Anchor, cmd: &Command) {
         self.anchor = Some(anchor);
         self.tracking.reset();
-        self.port.reset();
         self.feedforward
             .reset(cmd.sent_ns, Vector3::from(cmd.pose.position_m));
     }
 
+    /// Re-captures the offsets of a press a link-caused hold interrupted where the arm is
+    /// held; the port's books go on, its target starts at the new anchor.
+    fn recapture_after_loss(&mut self, cmd: &Command, events: &mut Events) {
+        self.anchor_at(cmd, events);
+        self.port
+            .reanchor(self.fk(&self.q_target).translation.vector);
+    }
+
     fn capture(&mut self, cmd: &Command, events: &mut Events) {
+        self.anchor_at(cmd, events);
+        self.port.reset();
+    }
+
+    /// The anchor at `cmd` and the arm's current target; tracking and feedforward restart.
+    fn anchor_at(&mut self, cmd: &Command, events: &mut Events) {
         self.anchor = Some(Anchor {
             epoch: cmd.engage_epoch,
             mode: cmd.mode,
@@ -348,7 +363,6 @@ impl Controller {
             cmd0: cmd.pose.to_isometry(),
         });
         self.tracking.reset();
-        self.port.reset();
         self.feedforward
             .reset(cmd.sent_ns, Vector3::from(cmd.pose.position_m));
         events.push(Event::Captured {

@@ -253,6 +253,7 @@ impl Controller {
         });
         match kept {
             Some(i) => self.resume(i.anchor, &cmd),
+            None if reason == Reason::LinkResumed => self.recapture_after_loss(&cmd, events),
             None => self.capture(&cmd, events),
         }
         self.operator.disarm();

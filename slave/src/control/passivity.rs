@@ -137,6 +137,17 @@ impl SlavePort {
         self.stored_j = 0.0;
     }
 
+    /// The target starts again at `target_m` (the offsets were re-captured where the arm is
+    /// held, in a press that goes on): the sums, the pool and the grants go on, as the
+    /// master's do; the hold's spring, released by the re-capture, is no longer stored.
+    pub fn reanchor(&mut self, target_m: Vector3<f64>) {
+        self.target_m = Some(target_m);
+        self.last_commanded_m = target_m;
+        self.last_arm_m = None;
+        self.held = false;
+        self.stored_j = 0.0;
+    }
+
     /// The sums of this engagement.
     pub fn energy(&self) -> PortEnergy {
         self.energy
@@ -318,6 +329,25 @@ mod tests {
         let mut p = SlavePort::default();
         p.step(&on(), &inp(x(arm), x(arm), 100.0, 0.0), DT, true);
         p
+    }
+
+    #[test]
+    fn a_re_anchored_port_keeps_its_books_and_counts_no_grant_twice() {
+        let mut p = started(0.0);
+        // The master grants 10 mJ over the press; the port spends some on a press.
+        press(&mut p, &on(), 0.0, 0.0, 0.0002, 100, 0.01);
+        let (energy, pool, granted) = (p.energy(), p.pool_j(), p.granted_j());
+        // A dropout; the offsets re-captured 50 mm away, where the arm is held.
+        p.reanchor(x(0.05));
+        assert_eq!(
+            (p.energy(), p.pool_j(), p.granted_j()),
+            (energy, pool, granted)
+        );
+        // The master's sum has not grown: nothing new in the pool; the target starts at
+        // the new anchor, with no credit.
+        let t = p.step(&on(), &inp(x(0.05), x(0.05), 100.0, 0.01), DT, true);
+        assert_eq!(t, x(0.05));
+        assert!(p.pool_j() <= pool + 1e-15, "{} > {pool}", p.pool_j());
     }
 
     /// A first-order servo: the arm goes `gain` of the way to its target each tick.

@@ -16,18 +16,21 @@
 //!
 //! Experiment A's error on the deterministic harness with the same impairment is reported too
 //! (the physics arm, a virtual link, no scheduling noise): it separates what the link does to
-//! tracking from what the machine does.
+//! tracking from what the machine does. The 500 ms and Analog-1-like scenarios also run the
+//! contact task over UDP on the real programs (`contact`).
 //!
 //! The parts: `rows` (scenarios and result rows), `expected` (the emulated references),
-//! `slave` and `session` (the two programs of a row), `report` (the Markdown table); this
-//! module runs them.
+//! `slave` and `session` (the two programs of a row), `contact` (the contact rows), `report`
+//! (the Markdown table); this module runs them.
 
+mod contact;
 mod expected;
 mod report;
 mod rows;
 mod session;
 mod slave;
 
+pub use contact::ContactRow;
 pub use rows::{scenarios, SessionRow, WanRow, WanScenario};
 
 use crate::programs::build_siblings;
@@ -68,6 +71,9 @@ pub struct WanArgs {
     /// Skip the real master session per row (no ages, no real tracking error).
     #[arg(long)]
     pub no_session: bool,
+    /// Skip the contact task on the real programs (the 500 ms and Analog-1-like UDP rows).
+    #[arg(long)]
+    pub no_contact: bool,
     /// Only the scenarios whose name contains one of these (e.g. `50`, `blackout`).
     #[arg(long, value_delimiter = ',')]
     pub only: Vec<String>,
@@ -207,17 +213,32 @@ pub fn run(args: WanArgs) -> anyhow::Result<()> {
                 overhead_ms: [rtt[0] - emulated[0], rtt[1] - emulated[1]],
                 tracking_mm,
                 session,
+                contact: None,
             };
             let log_start = slave.log_start;
             slave.stop();
             if let Some(x) = row.session.as_mut() {
                 x.slave_tick_max_ms = slave_tick_max_ms(&slave_log_path, log_start);
             }
+            if sc.contact && transport_name == "udp" && !args.no_contact {
+                match contact::contact_row(&sc.impairment, &slave_log_path, args.realtime) {
+                    Ok(c) => row.contact = Some(c),
+                    Err(e) => eprintln!("contact task, {} over udp: {e:#}", sc.name),
+                }
+            }
             eprintln!("{}", row_line(&row));
             rows.push(row);
         }
     }
-    let md = markdown(&rows, args.rate, args.seconds);
+    let mut md = markdown(&rows, args.rate, args.seconds);
+    let contacts: Vec<(String, ContactRow)> = rows
+        .iter()
+        .filter_map(|r| r.contact.clone().map(|c| (r.scenario.clone(), c)))
+        .collect();
+    if !contacts.is_empty() {
+        md.push('\n');
+        md.push_str(&contact::markdown(&contacts));
+    }
     println!("{md}");
     if let Some(p) = &args.json {
         std::fs::write(p, serde_json::to_vec_pretty(&rows)?)?;

@@ -21,21 +21,25 @@ pub struct WanScenario {
     pub name: &'static str,
     /// Impairment each way.
     pub impairment: Impairment,
+    /// Also run the contact task over UDP (`super::contact`).
+    pub contact: bool,
 }
 
 /// The scenarios: loopback; 10 ± 1 ms; 50 ± 5 ms with 1 % loss; 150 ± 20 ms with 3 % bursty
 /// loss; a 2 s blackout on a 10 ms path; 500 ± 50 ms (one second of round trip) with 1 %
 /// loss; and a trace like DLR's Analog-1 from the ISS (about 800 ms of round trip, jitter,
-/// 5 % bursty loss, a 1 s and a 3 s dropout).
+/// 5 % bursty loss, a 1 s and a 3 s dropout). The last two also run the contact task.
 pub fn scenarios() -> Vec<WanScenario> {
     vec![
         WanScenario {
             name: "loopback",
             impairment: Impairment::perfect(),
+            contact: false,
         },
         WanScenario {
             name: "10±1 ms",
             impairment: Impairment::delay(0.010, 0.001),
+            contact: false,
         },
         WanScenario {
             name: "50±5 ms, 1% loss",
@@ -43,6 +47,7 @@ pub fn scenarios() -> Vec<WanScenario> {
                 loss: LossModel::Random { probability: 0.01 },
                 ..Impairment::delay(0.050, 0.005)
             },
+            contact: false,
         },
         WanScenario {
             name: "150±20 ms, 3% bursty",
@@ -50,6 +55,7 @@ pub fn scenarios() -> Vec<WanScenario> {
                 loss: LossModel::bursty(0.03, 4.0),
                 ..Impairment::delay(0.150, 0.020)
             },
+            contact: false,
         },
         WanScenario {
             name: "2 s blackout",
@@ -61,6 +67,7 @@ pub fn scenarios() -> Vec<WanScenario> {
                 }],
                 ..Impairment::delay(0.010, 0.001)
             },
+            contact: false,
         },
         WanScenario {
             name: "500±50 ms, 1% loss",
@@ -68,10 +75,12 @@ pub fn scenarios() -> Vec<WanScenario> {
                 loss: LossModel::Random { probability: 0.01 },
                 ..Impairment::delay(0.500, 0.050)
             },
+            contact: true,
         },
         WanScenario {
             name: "Analog-1-like",
             impairment: Impairment::analog_1_like(BLACKOUT_START_S),
+            contact: true,
         },
     ]
 }
@@ -99,6 +108,8 @@ pub struct WanRow {
     pub tracking_mm: Option<[f64; 2]>,
     /// The real master session through the proxy, if run.
     pub session: Option<SessionRow>,
+    /// The contact task on the real programs (UDP, the scenarios that ask for it).
+    pub contact: Option<super::contact::ContactRow>,
 }
 
 /// What a real master session through the emulated path measured.

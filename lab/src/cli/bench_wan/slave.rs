@@ -126,11 +126,32 @@ pub(super) struct BenchSlave {
 }
 
 impl BenchSlave {
+    /// The slave of a probe and experiment-A row: the kinematic arm at 1 kHz.
     pub(super) fn start(
         name: &str,
         quic: Option<&QuicFiles>,
         log_path: &Path,
         realtime: bool,
+    ) -> anyhow::Result<Self> {
+        let rate = SLAVE_RATE_HZ.to_string();
+        Self::start_arm(
+            name,
+            quic,
+            log_path,
+            realtime,
+            &["--arm", "kinematic", "--rate-hz", &rate],
+            None,
+        )
+    }
+
+    /// A slave listening on transport `name`, with its arm arguments and configuration file.
+    pub(super) fn start_arm(
+        name: &str,
+        quic: Option<&QuicFiles>,
+        log_path: &Path,
+        realtime: bool,
+        arm_args: &[&str],
+        config: Option<&Path>,
     ) -> anyhow::Result<Self> {
         let (port, listen, datagrams) = match name {
             "udp" => {
@@ -150,13 +171,16 @@ impl BenchSlave {
         // tells when it is up, whatever the transport under test.
         let ready_port = free_tcp_port()?;
         let mut cmd = Command::new(program("teleop-slave")?);
-        cmd.args(["run", "--arm", "kinematic", "--rate-hz"])
-            .arg(SLAVE_RATE_HZ.to_string())
+        cmd.arg("run")
+            .args(arm_args)
             .args(["--listen", &listen])
             .args(["--listen", &format!("tcp/127.0.0.1:{ready_port}")]);
         if name == "quic" {
             let q = quic.context("QUIC certificates were not made")?;
             cmd.arg("--zenoh-config").arg(&q.slave_config);
+        }
+        if let Some(c) = config {
+            cmd.arg("--config").arg(c);
         }
         if realtime {
             cmd.arg("--realtime");

@@ -117,11 +117,12 @@ pub struct Script {
 }
 
 /// Names accepted by [`Script::named`].
-pub const SCRIPT_NAMES: [&str; 5] = [
+pub const SCRIPT_NAMES: [&str; 6] = [
     "experiment-a",
     "circle",
     "figure-eight",
     "push-down",
+    "contact",
     "hold",
 ];
 
@@ -130,7 +131,7 @@ pub const SCRIPT_NAMES: [&str; 5] = [
 #[non_exhaustive]
 pub enum ScriptError {
     /// Unknown script name.
-    #[error("unknown script `{name}` (known: experiment-a, circle, figure-eight, push-down, hold; or a CSV file via replay)")]
+    #[error("unknown script `{name}` (known: experiment-a, circle, figure-eight, push-down, contact, hold; or a CSV file via replay)")]
     UnknownName {
         /// The name given.
         name: String,
@@ -182,6 +183,7 @@ impl Script {
                 hold_s: 2.0,
             },
             "hold" => Motion::Hold,
+            "contact" => return Ok(Script::contact()),
             other => {
                 return Err(ScriptError::UnknownName {
                     name: other.to_string(),
@@ -191,6 +193,23 @@ impl Script {
         let script = Script::new(name, motion);
         script.validate()?;
         Ok(script)
+    }
+
+    /// The delay sweep's contact task (`teleop-lab experiment delay-sweep`): from 2 s on,
+    /// 60 mm down in 2 s (at the default mapping the arm presses into the simulator's table),
+    /// 20 s held there, 2 s back up, 2 s at rest.
+    pub fn contact() -> Script {
+        let mut s = Script::new(
+            "contact",
+            Motion::PushDown {
+                depth_m: 0.06,
+                move_s: 2.0,
+                hold_s: 20.0,
+            },
+        );
+        s.motion_start_s = 2.0;
+        s.tail_s = 2.0;
+        s
     }
 
     /// A script that follows a recording; buttons come from the recording when it has them.

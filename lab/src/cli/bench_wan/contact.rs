@@ -1,0 +1,184 @@
+//! The contact rows of `bench wan`: force feedback across a long path, on the real programs.
+//!
+//! The delay sweep measures the shipped force feedback on the deterministic harness; here the
+//! same task runs on a real `teleop-slave` (the physics arm, its table) and a real
+//! `teleop-master` (the simulated operator's `contact` script: 60 mm down, 20 s pressed into
+//! the table, back up) through the user-space emulator, with the programs' defaults and the
+//! perceptual deadband on in both. What the operator felt and what the channel stored come
+//! from the programs' own sums (the master's `--summary-json`: the mean force while its
+//! contact model held a surface, the lowest channel energy by its port's and the slave's
+//! reported books), so the row checks the programs, and the harness's figure for the same
+//! task and path stands beside it.
+
+use crate::experiments::delay_sweep::{contact_scenario, SweepScheme};
+use crate::harness::{self, HandScenario, LinkScenario};
+use crate::link_model::Impairment;
+use crate::programs::{program, ChildGuard};
+use anyhow::Context;
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use super::session::start_proxy;
+use super::slave::{fault_in_log, BenchSlave};
+
+/// The contact script's length, s (2 s still, 2 s down, 20 s pressed, 2 s up, 2 s still).
+const CONTACT_SCRIPT_S: f64 = 28.0;
+
+/// Both programs' deadband, on (the rest of their files: defaults).
+const DEADBAND_ON: &str = "[deadband]\nenabled = true\n";
+
+/// What a contact row measured.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ContactRow {
+    /// Both senders gated their messages with the perceptual deadband.
+    pub deadband: bool,
+    /// Mean force the master rendered while its contact model held a surface, N.
+    pub force_mean_n: f64,
+    /// Seconds of ticks with a surface held.
+    pub contact_s: f64,
+    /// The same task and path on the deterministic harness, N (same measure).
+    pub harness_force_mean_n: f64,
+    /// Lowest channel energy by both programs' sums while both were engaged, J.
+    pub min_channel_energy_j: Option<f64>,
+    /// Commands the master sent per second (master to slave).
+    pub packets_per_s_m2s: f64,
+    /// States the master received per second (slave to master).
+    pub packets_per_s_s2m: f64,
+    /// Seconds the master rendered from a usable state of an engaged slave.
+    pub engaged_s: f64,
+    /// How long the master ran, s.
+    pub run_s: f64,
+    /// The fault the slave raised, if any.
+    pub slave_fault: Option<String>,
+}
+
+/// Runs one contact row over UDP through `impairment`.
+pub(super) fn contact_row(
+    impairment: &Impairment,
+    log_path: &Path,
+    realtime: bool,
+) -> anyhow::Result<ContactRow> {
+    let dir = std::env::temp_dir().join(format!("teleop-bench-wan-contact-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let config = dir.join("deadband.toml");
+    std::fs::write(&config, DEADBAND_ON)?;
+    let summary_path = dir.join("summary.json");
+    let _ = std::fs::remove_file(&summary_path);
+
+    let slave = BenchSlave::start_arm(
+        "udp",
+        None,
+        log_path,
+        realtime,
+        &["--arm", "sim"],
+        Some(&config),
+    )?;
+    let proxy = start_proxy(&slave.transport, impairment, CONTACT_SCRIPT_S + 60.0)?;
+    let endpoint = slave.transport.endpoint(proxy.addr);
+    let mut cmd = Command::new(program("teleop-master")?);
+    cmd.args(["run", "--device", "sim", "--script", "contact", "--quiet"])
+        .args(["--connect", &endpoint])
+        .arg("--config")
+        .arg(&config)
+        .arg("--summary-json")
+        .arg(&summary_path);
+    if realtime {
+        cmd.arg("--realtime");
+    }
+    let mut master = ChildGuard::spawn(
+        "teleop-master",
+        cmd.stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped()),
+    )?;
+    let status = master
+        .wait_timeout(Duration::from_secs_f64(CONTACT_SCRIPT_S + 60.0))?
+        .context("the master did not finish the contact script in time")?;
+    let mut stderr = String::new();
+    if let Some(mut e) = master.child_mut().stderr.take() {
+        use std::io::Read;
+        let _ = e.read_to_string(&mut stderr);
+    }
+    drop(proxy);
+    let log_start = slave.log_start;
+    slave.stop();
+    let text = std::fs::read_to_string(&summary_path).with_context(|| {
+        format!("the master wrote no summary (exit {status}); its stderr:\n{stderr}")
+    })?;
+    let _ = std::fs::remove_dir_all(&dir);
+    let v: serde_json::Value = serde_json::from_str(&text)?;
+    let field = |path: &[&str]| -> anyhow::Result<f64> {
+        path.iter()
+            .fold(&v, |v, k| &v[*k])
+            .as_f64()
+            .with_context(|| format!("summary field {} missing", path.join(".")))
+    };
+    let run_s = field(&["seconds"])?;
+    let period_s = field(&["loop_timing", "nominal_period_us"])? * 1e-6;
+    Ok(ContactRow {
+        deadband: true,
+        force_mean_n: field(&["totals", "contact_force_mean_n"])?,
+        contact_s: field(&["totals", "contact_ticks"])? * period_s,
+        harness_force_mean_n: harness_contact_force_n(impairment)?,
+        min_channel_energy_j: v["totals"]["min_channel_energy_j"].as_f64(),
+        packets_per_s_m2s: field(&["commands_sent"])? / run_s,
+        packets_per_s_s2m: field(&["states_received"])? / run_s,
+        engaged_s: field(&["totals", "engaged_ticks"])? * period_s,
+        run_s,
+        slave_fault: fault_in_log(log_path, log_start),
+    })
+}
+
+/// The same task on the harness: the programs' defaults, the master's default hand, both
+/// deadbands on; the mean force over master ticks with a surface held, N.
+fn harness_contact_force_n(impairment: &Impairment) -> anyhow::Result<f64> {
+    let mut scenario = contact_scenario(
+        SweepScheme::Model,
+        &LinkScenario::symmetric(impairment.clone()),
+        CONTACT_SCRIPT_S,
+    );
+    scenario.hand = HandScenario::default();
+    scenario.deadband.enabled = true;
+    let run = harness::run(&scenario).context("the contact task on the harness")?;
+    let forces: Vec<f64> = run
+        .stylus
+        .iter()
+        .filter(|s| s.engaged && s.in_contact)
+        .map(|s| s.force_n)
+        .collect();
+    anyhow::ensure!(
+        !forces.is_empty(),
+        "no contact on the harness: the path never let the surface be found"
+    );
+    Ok(forces.iter().sum::<f64>() / forces.len() as f64)
+}
+
+/// The contact rows as a Markdown table.
+pub(super) fn markdown(rows: &[(String, ContactRow)]) -> String {
+    let mut s = String::from(
+        "Contact rows: the real programs, defaults and the deadband on, the physics arm pressed \
+         into its table for 20 s through UDP and the emulator; force = mean while the master's \
+         contact model held a surface, channel energy from both programs' own sums.\n\n\
+         | scenario | force felt (N) | harness (N) | real / harness | held (s) | channel energy min (mJ) | packets/s m→s / s→m | engaged (s) of run (s) | slave fault |\n\
+         |---|---|---|---|---|---|---|---|---|\n",
+    );
+    for (name, r) in rows {
+        s.push_str(&format!(
+            "| {} | {:.2} | {:.2} | {:.2} | {:.1} | {} | {:.0} / {:.0} | {:.1} of {:.1} | {} |\n",
+            name,
+            r.force_mean_n,
+            r.harness_force_mean_n,
+            r.force_mean_n / r.harness_force_mean_n,
+            r.contact_s,
+            r.min_channel_energy_j
+                .map_or("—".into(), |e| format!("{:.3}", e * 1e3)),
+            r.packets_per_s_m2s,
+            r.packets_per_s_s2m,
+            r.engaged_s,
+            r.run_s,
+            r.slave_fault.as_deref().unwrap_or("none"),
+        ));
+    }
+    s
+}
