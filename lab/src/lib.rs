@@ -11,6 +11,7 @@
 pub mod baxter_emulator;
 pub mod cli;
 pub mod experiments;
+pub mod export;
 pub mod figures;
 pub mod harness;
 pub mod link_model;

@@ -29,7 +29,9 @@ pub mod schema;
 pub mod settings;
 mod writer;
 
-pub use reader::{read_recording, RecordedMessage, Recording};
+pub use reader::{
+    read_recording, scan_recording, RawMessage, RecordedMessage, Recording, ScanSummary,
+};
 pub use settings::{
     MasterLinkSampler, RawRecord, RecordConfigError, RecordSettings, SlaveStatsSampler,
     StatsSampler,

@@ -56,9 +56,40 @@ impl Recording {
     }
 }
 
-/// Reads a recording. A file cut short (no footer, a partial last chunk) is read up to its last
-/// complete record and marked `truncated`; a file that is not MCAP at all is an error.
-pub fn read_recording(path: &Path) -> Result<Recording, RecordError> {
+/// One message as [`scan_recording`] hands it over: still the recorded JSON bytes, so a
+/// reader that wants typed values decodes them straight into its own type.
+#[derive(Debug, Clone, Copy)]
+pub struct RawMessage<'a> {
+    /// Its channel's topic.
+    pub topic: &'a str,
+    /// Its channel's schema name (e.g. `teleop.State`; empty when the channel has none).
+    pub schema: &'a str,
+    /// Log time, ns (the recording program's monotonic clock).
+    pub log_time_ns: u64,
+    /// The message, as recorded (JSON).
+    pub data: &'a [u8],
+}
+
+/// What a scan found besides the messages.
+#[derive(Debug, Clone, Default)]
+pub struct ScanSummary {
+    /// True when the file ended before its footer (the recorder was killed).
+    pub truncated: bool,
+    /// The `session` metadata record (recorder, program version, options), if written.
+    pub metadata: BTreeMap<String, String>,
+    /// Messages handed to the visitor.
+    pub messages: u64,
+}
+
+/// Hands every message of a recording to `visit`, in file order (chunk by chunk, so a long
+/// recording is never decoded whole into memory), and says whether the file was cut short.
+/// The tolerance is [`read_recording`]'s: a file without its footer is read up to its last
+/// complete record; a file that is not MCAP is an error. The first error `visit` returns
+/// ends the scan.
+pub fn scan_recording(
+    path: &Path,
+    mut visit: impl FnMut(RawMessage<'_>) -> Result<(), RecordError>,
+) -> Result<ScanSummary, RecordError> {
     let path_str = path.display().to_string();
     let bytes = std::fs::read(path).map_err(|source| RecordError::Io {
         path: path_str.clone(),
@@ -79,28 +110,21 @@ pub fn read_recording(path: &Path) -> Result<Recording, RecordError> {
         path: path_str.clone(),
         message: e.to_string(),
     })?;
-    let mut out = Recording {
+    let mut out = ScanSummary {
         truncated: !complete,
         metadata: session_metadata(&bytes),
-        ..Recording::default()
+        messages: 0,
     };
     for item in stream {
         match item {
             Ok(msg) => {
-                if !out.schemas.contains_key(&msg.channel.topic) {
-                    let name = msg.channel.schema.as_ref().map_or("", |s| s.name.as_str());
-                    out.schemas
-                        .insert(msg.channel.topic.clone(), name.to_owned());
-                }
-                let value = serde_json::from_slice(&msg.data).map_err(|e| RecordError::Decode {
-                    topic: msg.channel.topic.clone(),
-                    message: e.to_string(),
-                })?;
-                out.messages.push(RecordedMessage {
-                    topic: msg.channel.topic.clone(),
+                visit(RawMessage {
+                    topic: &msg.channel.topic,
+                    schema: msg.channel.schema.as_ref().map_or("", |s| s.name.as_str()),
                     log_time_ns: msg.log_time,
-                    value,
-                });
+                    data: &msg.data,
+                })?;
+                out.messages += 1;
             }
             Err(e) if !complete => {
                 tracing::debug!(error = %e, "recording ends in a partial record");
@@ -114,8 +138,36 @@ pub fn read_recording(path: &Path) -> Result<Recording, RecordError> {
             }
         }
     }
-    out.messages.sort_by_key(|m| m.log_time_ns);
     Ok(out)
+}
+
+/// Reads a recording. A file cut short (no footer, a partial last chunk) is read up to its last
+/// complete record and marked `truncated`; a file that is not MCAP at all is an error.
+pub fn read_recording(path: &Path) -> Result<Recording, RecordError> {
+    let mut messages = Vec::new();
+    let mut schemas = BTreeMap::new();
+    let scan = scan_recording(path, |msg| {
+        if !schemas.contains_key(msg.topic) {
+            schemas.insert(msg.topic.to_owned(), msg.schema.to_owned());
+        }
+        let value = serde_json::from_slice(msg.data).map_err(|e| RecordError::Decode {
+            topic: msg.topic.to_owned(),
+            message: e.to_string(),
+        })?;
+        messages.push(RecordedMessage {
+            topic: msg.topic.to_owned(),
+            log_time_ns: msg.log_time_ns,
+            value,
+        });
+        Ok(())
+    })?;
+    messages.sort_by_key(|m| m.log_time_ns);
+    Ok(Recording {
+        messages,
+        truncated: scan.truncated,
+        schemas,
+        metadata: scan.metadata,
+    })
 }
 
 /// The `session` metadata record, read by a linear scan that stops at the first damaged

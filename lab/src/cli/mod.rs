@@ -6,6 +6,7 @@ pub mod bench;
 pub mod bench_wan;
 pub mod demo;
 pub mod experiment;
+pub mod export;
 pub mod figures;
 pub mod kin;
 pub mod netem;
@@ -32,6 +33,9 @@ pub enum Command {
     /// Run one of the paper's experiments or studies (a, a-joint, a-no-feedforward, b,
     /// stability, delay-sweep, deadband, zwidth) and write its report, recording and figures.
     Experiment(experiment::ExperimentArgs),
+    /// Export session recordings as a dataset: `export lerobot` (LeRobot v3.0, the 1 kHz
+    /// haptic channels as windows per frame).
+    Export(export::ExportArgs),
     /// Draw the figures of a session recording (MCAP): the observer's, a program's, the harness's.
     Figures(figures::FiguresArgs),
     /// Summarise a session recording; re-render its figures; export its stylus trajectory.
@@ -56,6 +60,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Demo(args) => demo::run(args),
         Command::Experiment(args) => experiment::run(args),
+        Command::Export(args) => export::run(args),
         Command::Figures(args) => figures::run(args),
         Command::Replay(args) => replay::run(args),
         Command::Kin(args) => kin::run(args),
