@@ -63,7 +63,8 @@ pub struct SessionInfo {
 
 impl SessionInfo {
     /// The metadata of a `teleop-master run`: device, script, mode, `K_f` and the force
-    /// limit in use (the figures draw with the latter two), and the configured interval. The
+    /// limit in use (the figures draw with the latter two), the arm's side, and the
+    /// configured interval. The
     /// arm is drawn as the configured side with the slave's default lengths (the URDF's: the
     /// master does not know the slave's model) and the force with the same `K_f` and limit.
     pub fn for_run(
@@ -85,6 +86,8 @@ impl SessionInfo {
                     cfg.control.force.k_f_n_per_m.to_string(),
                 ),
                 ("max_force_n".into(), max_force_n.to_string()),
+                // The arm this master drives, as the slave names it (a dataset's robot type).
+                ("side".into(), cfg.arm.as_str().into()),
             ],
             link_interval: cfg.record.stats_interval,
             drawing: ArmPicture::new(
