@@ -144,7 +144,10 @@ fn each_bad_input_is_refused_by_name_and_leaves_nothing_behind() {
         ..options(vec![idle.clone()], &out)
     })
     .unwrap();
-    assert_eq!((whole.episodes, whole.robot_type.as_str()), (1, "baxter_left"));
+    assert_eq!(
+        (whole.episodes, whole.robot_type.as_str()),
+        (1, "baxter_left")
+    );
     std::fs::remove_dir_all(&out).unwrap();
 
     let e = export(&ExportOptions {
@@ -179,7 +182,10 @@ fn each_bad_input_is_refused_by_name_and_leaves_nothing_behind() {
     assert_eq!(two.episodes, 2);
     // Without a master's recording: no haptic windows, but the arm's, at 1 kHz.
     assert!(!two.features.iter().any(|f| f == "observation.force_window"));
-    assert!(two.features.iter().any(|f| f == "observation.arm_position_window"));
+    assert!(two
+        .features
+        .iter()
+        .any(|f| f == "observation.arm_position_window"));
 
     // An existing output stays unless --force.
     let e = export(&options(vec![a.clone()], &out)).unwrap_err();

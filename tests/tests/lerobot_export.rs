@@ -23,8 +23,8 @@ use teleop_lab::export::{export, EpisodeRule, ExportOptions};
 use teleop_lab::programs::{free_tcp_port, program, spawn_slave, ChildGuard};
 use teleop_protocol::stats::{clock_offset::ClockOffset, Exchange};
 use teleop_record::messages::{
-    EngagementName, EngagementRecord, ForceRecord, StateRecordOwned, TOPIC_ENGAGEMENT,
-    TOPIC_FORCE, TOPIC_STATE,
+    EngagementName, EngagementRecord, ForceRecord, StateRecordOwned, TOPIC_ENGAGEMENT, TOPIC_FORCE,
+    TOPIC_STATE,
 };
 use teleop_record::{read_recording, Recording};
 
@@ -68,7 +68,14 @@ fn record_session(dir: &Path, seconds: &str) -> (PathBuf, PathBuf) {
     let mut master = ChildGuard::spawn(
         "teleop-master",
         Command::new(program("teleop-master").unwrap())
-            .args(["run", "--quiet", "--device", "sim", "--script", "experiment-a"])
+            .args([
+                "run",
+                "--quiet",
+                "--device",
+                "sim",
+                "--script",
+                "experiment-a",
+            ])
             .args(["--connect", &endpoint, "--seconds", seconds, "--record"])
             .arg(&m)
             .stdin(Stdio::null())
@@ -184,7 +191,11 @@ fn lerobot_loads_the_export_and_its_frames_are_the_recordings_samples() {
         let mut held: Option<[f64; 3]> = None;
         let mut valid = Vec::with_capacity(W);
         for slot in k * W..(k + 1) * W {
-            valid.push(if placed.iter().any(|(s, _)| *s == slot) { 1.0f32 } else { 0.0 });
+            valid.push(if placed.iter().any(|(s, _)| *s == slot) {
+                1.0f32
+            } else {
+                0.0
+            });
             if let Some((_, i)) = placed.iter().rev().find(|(s, _)| *s <= slot) {
                 held = Some(ticks[*i].1);
             }

@@ -80,6 +80,10 @@ pub struct DemoArgs {
     /// With --view: longest wait for a viewer to connect before the operator starts, s.
     #[arg(long, default_value_t = 60.0)]
     pub view_wait_s: f64,
+    /// Also export the session as a LeRobot v3.0 dataset into this folder (replacing it),
+    /// from the master's recording (`master.mcap` in --out): see docs/lerobot.md.
+    #[arg(long, value_name = "DIR")]
+    pub export: Option<PathBuf>,
 }
 
 /// The demo's figures of merit.
@@ -299,6 +303,9 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     }
 
     let master_summary = out.join("master-summary.json");
+    // The master's own recording: the 1 kHz channels (device, force) that a dataset's
+    // haptic windows are made of, which the observer cannot overhear.
+    let master_recording = out.join("master.mcap");
     let started = Instant::now();
     let mut master = ChildGuard::spawn_labelled(
         "teleop-master",
@@ -311,6 +318,8 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
             .arg(args.seconds.to_string())
             .arg("--summary-json")
             .arg(&master_summary)
+            .arg("--record")
+            .arg(&master_recording)
             .stdin(Stdio::null()),
     )?;
     let limit = Duration::from_secs_f64(args.seconds + 40.0);
@@ -356,7 +365,8 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         }
     }
     let rec_summary = runtime.block_on(observer.finish())?;
-    let report = report(&out, &recording, &master_summary, &rec_summary, run_s);
+    let report = report(&out, &recording, &master_summary, &rec_summary, run_s)
+        .and_then(|()| dataset(&master_recording, args.export.as_deref()));
     match (interrupted, report) {
         (Some(signal), Err(e)) => {
             note!("nothing to report: {e:#}");
@@ -365,6 +375,36 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         (Some(signal), Ok(())) => Err(Interrupted { signal }.into()),
         (None, r) => r,
     }
+}
+
+/// The dataset line of the summary: the export done (`--export DIR`), or the command that
+/// makes it.
+fn dataset(master_recording: &Path, export: Option<&Path>) -> anyhow::Result<()> {
+    let Some(dir) = export else {
+        say!(
+            "  dataset          cargo lab export lerobot {} --out DIR   (LeRobot v3.0; or cargo demo --export DIR)",
+            master_recording.display()
+        );
+        return Ok(());
+    };
+    let summary = crate::export::export(&crate::export::ExportOptions {
+        recordings: vec![master_recording.to_owned()],
+        out: dir.to_owned(),
+        fps: 50,
+        task: "teleoperate the arm".into(),
+        episodes: crate::export::EpisodeRule::Engagement,
+        force: true,
+    })
+    .context("the LeRobot export")?;
+    say!(
+        "  dataset          {} (LeRobot v3.0: {} episode(s), {} frames at {} fps, {} samples at 1 kHz)",
+        dir.display(),
+        summary.episodes,
+        summary.frames,
+        summary.fps,
+        summary.samples_1khz
+    );
+    Ok(())
 }
 
 /// The summary and figures of what `recording` holds, printed and written to `out`.

@@ -162,6 +162,7 @@ pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
             view: false,
             foxglove: String::new(),
             view_wait_s: 0.0,
+            export: None,
         });
     }
     let report = run_on_harness(&args.name, &out)?;
