@@ -92,6 +92,8 @@ pub(crate) struct EpisodeRow {
     pub start_ns: u64,
     /// The recordings it was read from.
     pub recordings: Vec<String>,
+    /// The data file it is in (chunk `file / 1000`, file `file % 1000`).
+    pub file: usize,
 }
 
 /// Which optional features every session given can fill.
@@ -348,10 +350,80 @@ pub(crate) fn build(sessions: &[(Session, Vec<EpisodeSpan>)], fps: u32) -> Frame
                     .iter()
                     .map(|p| p.display().to_string())
                     .collect(),
+                file: 0,
             });
             global += frames;
         }
     }
     out.columns = cols;
+    assign_files(&mut out);
     out
+}
+
+/// LeRobot's data file size, MB: a file takes episodes until the next would pass it.
+pub(crate) const DATA_FILE_MB: usize = 100;
+
+/// Puts the episodes into data files of at most [`DATA_FILE_MB`] (of values, before
+/// compression: Snappy only makes them smaller), whole episodes each, as LeRobot's writer
+/// does.
+fn assign_files(frames: &mut Frames) {
+    let frame_bytes: usize = frames
+        .columns
+        .iter()
+        .map(|c| {
+            c.width()
+                * match c.values {
+                    Values::F32(_) => 4,
+                    Values::I64(_) => 8,
+                }
+        })
+        .sum();
+    let (mut file, mut bytes) = (0usize, 0usize);
+    for e in &mut frames.episodes {
+        let size = e.length * frame_bytes;
+        if bytes > 0 && bytes + size > DATA_FILE_MB * 1_000_000 {
+            file += 1;
+            bytes = 0;
+        }
+        e.file = file;
+        bytes += size;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn episode(index: usize, length: usize) -> EpisodeRow {
+        EpisodeRow {
+            index,
+            length,
+            from: 0,
+            to: length,
+            start_ns: 0,
+            recordings: Vec::new(),
+            file: 0,
+        }
+    }
+
+    #[test]
+    fn data_files_take_whole_episodes_up_to_lerobots_size() {
+        // 1000 float32 a frame: 4 kB, so 25,000 frames fill a 100 MB file.
+        let mut frames = Frames {
+            columns: vec![Column::f32("w", vec![1000], &[])],
+            episodes: vec![
+                episode(0, 20_000),
+                episode(1, 5_000),
+                episode(2, 1),
+                episode(3, 30_000),
+                episode(4, 10),
+            ],
+            samples_1khz: 0,
+            masked_slots: 0,
+        };
+        assign_files(&mut frames);
+        let files: Vec<usize> = frames.episodes.iter().map(|e| e.file).collect();
+        // An episode larger than a file has a file of its own.
+        assert_eq!(files, vec![0, 0, 1, 2, 3]);
+    }
 }

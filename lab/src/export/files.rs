@@ -25,8 +25,19 @@ use super::ExportError;
 
 /// LeRobot's dataset format version this exporter writes.
 pub(crate) const CODEBASE_VERSION: &str = "v3.0";
-/// Where the frames go (LeRobot's `data_path` for chunk 0, file 0).
-pub(crate) const DATA_FILE: &str = "data/chunk-000/file-000.parquet";
+/// LeRobot's files per chunk folder.
+const CHUNK_FILES: usize = 1000;
+
+/// `(chunk, file)` of data file number `n`.
+pub(crate) fn chunk_file(n: usize) -> (usize, usize) {
+    (n / CHUNK_FILES, n % CHUNK_FILES)
+}
+
+/// Where data file number `n` goes (LeRobot's `data_path`).
+fn data_file(n: usize) -> String {
+    let (chunk, file) = chunk_file(n);
+    format!("data/chunk-{chunk:03}/file-{file:03}.parquet")
+}
 /// Where the episodes' rows go.
 pub(crate) const EPISODES_FILE: &str = "meta/episodes/chunk-000/file-000.parquet";
 
@@ -98,28 +109,34 @@ fn batch(fields: Vec<Field>, arrays: Vec<ArrayRef>, metadata: Option<String>) ->
     RecordBatch::try_new(Arc::new(schema), arrays).expect("columns of one length")
 }
 
-/// The frames, one row group per episode.
+/// The frames, one row group per episode, in the data files [`EpisodeRow::file`] says.
 pub(crate) fn write_data(root: &Path, frames: &Frames) -> Result<(), ExportError> {
-    let batches: Vec<RecordBatch> = frames
-        .episodes
-        .iter()
-        .filter(|e| e.length > 0)
-        .map(|e| {
-            let arrays: Vec<ArrayRef> = frames
-                .columns
-                .iter()
-                .map(|c| array(c, e.from, e.to))
-                .collect();
-            let fields = frames
-                .columns
-                .iter()
-                .zip(&arrays)
-                .map(|(c, a)| Field::new(c.name, a.data_type().clone(), true))
-                .collect();
-            batch(fields, arrays, None)
-        })
-        .collect();
-    write_parquet(&root.join(DATA_FILE), &batches)
+    let files = frames.episodes.iter().map(|e| e.file).max().unwrap_or(0) + 1;
+    for n in 0..files {
+        let batches: Vec<RecordBatch> = frames
+            .episodes
+            .iter()
+            .filter(|e| e.file == n && e.length > 0)
+            .map(|e| {
+                let arrays: Vec<ArrayRef> = frames
+                    .columns
+                    .iter()
+                    .map(|c| array(c, e.from, e.to))
+                    .collect();
+                let fields = frames
+                    .columns
+                    .iter()
+                    .zip(&arrays)
+                    .map(|(c, a)| Field::new(c.name, a.data_type().clone(), true))
+                    .collect();
+                batch(fields, arrays, None)
+            })
+            .collect();
+        if !batches.is_empty() {
+            write_parquet(&root.join(data_file(n)), &batches)?;
+        }
+    }
+    Ok(())
 }
 
 /// `meta/tasks.parquet`: the tasks indexed by their text, as pandas writes a frame whose
@@ -179,8 +196,8 @@ pub(crate) fn write_episodes(
         ("episode_index", ints(&|e| e.index as i64)),
         ("tasks", strings(vec![vec![task.to_owned()]; n])),
         ("length", ints(&|e| e.length as i64)),
-        ("data/chunk_index", ints(&|_| 0)),
-        ("data/file_index", ints(&|_| 0)),
+        ("data/chunk_index", ints(&|e| chunk_file(e.file).0 as i64)),
+        ("data/file_index", ints(&|e| chunk_file(e.file).1 as i64)),
         ("dataset_from_index", ints(&|e| e.from as i64)),
         ("dataset_to_index", ints(&|e| e.to as i64)),
         ("meta/episodes/chunk_index", ints(&|_| 0)),
@@ -238,7 +255,7 @@ pub(crate) fn write_meta(
         "total_frames": total_frames,
         "total_tasks": 1,
         "chunks_size": 1000,
-        "data_files_size_in_mb": 100,
+        "data_files_size_in_mb": super::build::DATA_FILE_MB,
         "video_files_size_in_mb": 200,
         "fps": extras.fps,
         "splits": {"train": format!("0:{}", frames.episodes.len())},
