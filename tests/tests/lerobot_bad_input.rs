@@ -27,9 +27,13 @@ const MS: u64 = 1_000_000;
 /// from 0.5 s on when `engaged`; `session` shifts the sequence numbers and times, so two
 /// different values give recordings of two sessions.
 fn recording(path: &Path, seconds: f64, engaged: bool, session: u64) {
-    let mut b = RecorderBuilder::new(RecorderConfig::default())
-        .metadata("recorder", "teleop-slave")
-        .metadata("side", "left");
+    // Small chunks: a file cut in the middle loses its end, not only its index.
+    let mut b = RecorderBuilder::new(RecorderConfig {
+        chunk_size_bytes: 16 * 1024,
+        ..RecorderConfig::default()
+    })
+    .metadata("recorder", "teleop-slave")
+    .metadata("side", "left");
     let states = b.channel::<StateRecord>(TOPIC_STATE).unwrap();
     let commands = b.channel::<CommandRecord>(TOPIC_COMMAND).unwrap();
     let rec = b.start(path).unwrap();
@@ -208,7 +212,7 @@ fn a_truncated_recording_exports_to_its_last_complete_chunk_and_says_so() {
     recording(&full, 3.0, true, 4);
     let bytes = std::fs::read(&full).unwrap();
     let cut = dir.path().join("cut.mcap");
-    std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).unwrap();
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
     let whole = export(&options(vec![full], &dir.path().join("a"))).unwrap();
     let part = export(&options(vec![cut.clone()], &dir.path().join("b"))).unwrap();
     assert_eq!(part.truncated, vec![cut.clone()]);

@@ -228,6 +228,7 @@ fn lerobot_loads_the_export_and_its_frames_are_the_recordings_samples() {
             "action": [7],
             "action.joint_targets": [7],
             "observation.operator.stylus_angles": [6],
+            "observation.operator.stylus_pose": [7],
             "observation.operator.buttons": [2],
             "observation.operator.force": [3],
             "observation.force_window": [W, 3],

@@ -131,7 +131,7 @@ pub(crate) struct Frames {
 const JOINTS: [&str; 7] = ["s0", "s1", "e0", "e1", "w0", "w1", "w2"];
 
 fn state_names() -> Vec<&'static str> {
-    let mut n: Vec<&str> = JOINTS.iter().map(|j| *j).collect();
+    let mut n: Vec<&str> = JOINTS.to_vec();
     n.extend([
         "ee_x_m", "ee_y_m", "ee_z_m", "ee_qw", "ee_qx", "ee_qy", "ee_qz",
     ]);
@@ -157,6 +157,11 @@ fn columns(avail: Available, w: usize) -> Vec<Column> {
         &[
             "dh1_rad", "dh2_rad", "dh3_rad", "dh4_rad", "dh5_rad", "dh6_rad",
         ],
+    ));
+    c.push(Column::f32(
+        "observation.operator.stylus_pose",
+        vec![7],
+        &["x_m", "y_m", "z_m", "qw", "qx", "qy", "qz"],
     ));
     c.push(Column::f32(
         "observation.operator.buttons",
@@ -210,6 +215,14 @@ fn columns(avail: Available, w: usize) -> Vec<Column> {
     ts.names = None;
     c.push(ts);
     c
+}
+
+/// The stylus (gimbal centre) pose from its DH angles, in the device's axes (x right, y up,
+/// z toward the operator, m; orientation `[w, x, y, z]`), by the Omni chain of Table I.
+fn stylus_pose(dh_rad: &[f32; 6]) -> [f32; 7] {
+    let pose = teleop_kinematics::omni::omni_chain().fk(&dh_rad.map(f64::from));
+    let (p, q) = (pose.translation.vector, pose.rotation);
+    [p.x, p.y, p.z, q.w, q.i, q.j, q.k].map(|v| v as f32)
 }
 
 fn f32s<const N: usize>(v: [f64; N]) -> [f32; N] {
@@ -293,6 +306,7 @@ pub(crate) fn build(sessions: &[(Session, Vec<EpisodeSpan>)], fps: u32) -> Frame
                     cols[idx["action.joint_targets"]].push_f32(&f32s(t));
                 }
                 cols[idx["observation.operator.stylus_angles"]].push_f32(&dh);
+                cols[idx["observation.operator.stylus_pose"]].push_f32(&stylus_pose(&dh));
                 let last_tick = map.latest_tick((k + 1) * w - 1);
                 let buttons = match last_tick {
                     Some(i) if avail.haptics => bools(session.ticks[i].buttons),
