@@ -81,60 +81,118 @@ pub struct ScanSummary {
     pub messages: u64,
 }
 
-/// Hands every message of a recording to `visit`, in file order (chunk by chunk, so a long
-/// recording is never decoded whole into memory), and says whether the file was cut short.
-/// The tolerance is [`read_recording`]'s: a file without its footer is read up to its last
-/// complete record; a file that is not MCAP is an error. The first error `visit` returns
-/// ends the scan.
+/// Hands every message of a recording to `visit`, in file order, reading the file as a
+/// stream (one chunk in memory at a time, so a long recording is never held whole), and says
+/// whether the file was cut short. The tolerance is [`read_recording`]'s: a file without its
+/// end (a killed recorder) is read up to its last complete record; a file that is not MCAP is
+/// an error. The first error `visit` returns ends the scan.
 pub fn scan_recording(
     path: &Path,
     mut visit: impl FnMut(RawMessage<'_>) -> Result<(), RecordError>,
 ) -> Result<ScanSummary, RecordError> {
+    use mcap::records::Record;
+    use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+    use std::io::{Read, Seek, SeekFrom};
+
     let path_str = path.display().to_string();
-    let bytes = std::fs::read(path).map_err(|source| RecordError::Io {
+    let io = |source| RecordError::Io {
         path: path_str.clone(),
         source,
-    })?;
-    if !bytes.starts_with(mcap::MAGIC) {
+    };
+    let mut file = std::fs::File::open(path).map_err(io)?;
+    let len = file.metadata().map_err(io)?.len();
+    let magic_len = mcap::MAGIC.len() as u64;
+    let mut head = [0u8; 8];
+    if len < magic_len || file.read_exact(&mut head).is_err() || head[..] != mcap::MAGIC[..] {
         return Err(RecordError::Mcap {
             path: path_str,
             message: "not an MCAP file (no MCAP magic at the start)".into(),
         });
     }
-    let complete = mcap::read::footer(&bytes).is_ok();
-    let stream = mcap::MessageStream::new_with_options(
-        &bytes,
-        enumset::EnumSet::only(mcap::read::Options::IgnoreEndMagic),
-    )
-    .map_err(|e| RecordError::Mcap {
-        path: path_str.clone(),
-        message: e.to_string(),
-    })?;
+    // A recorder that finished wrote the end magic; a killed one did not.
+    let mut tail = [0u8; 8];
+    let complete = len >= 2 * magic_len
+        && file.seek(SeekFrom::Start(len - magic_len)).is_ok()
+        && file.read_exact(&mut tail).is_ok()
+        && tail[..] == mcap::MAGIC[..];
+    file.seek(SeekFrom::Start(0)).map_err(io)?;
+
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default().with_skip_end_magic(!complete),
+    );
+    // Channel id → (topic, schema name); schema id → name.
+    let mut schemas: BTreeMap<u16, String> = BTreeMap::new();
+    let mut channels: BTreeMap<u16, (String, String)> = BTreeMap::new();
     let mut out = ScanSummary {
         truncated: !complete,
-        metadata: session_metadata(&bytes),
-        messages: 0,
+        ..ScanSummary::default()
     };
-    for item in stream {
-        match item {
-            Ok(msg) => {
-                visit(RawMessage {
-                    topic: &msg.channel.topic,
-                    schema: msg.channel.schema.as_ref().map_or("", |s| s.name.as_str()),
-                    log_time_ns: msg.log_time,
-                    data: &msg.data,
-                })?;
-                out.messages += 1;
-            }
+    let mut past_data_end = false;
+    let fail = |e: mcap::McapError| RecordError::Mcap {
+        path: path_str.clone(),
+        message: e.to_string(),
+    };
+    while let Some(event) = reader.next_event() {
+        let event = match event {
+            Ok(e) => e,
             Err(e) if !complete => {
                 tracing::debug!(error = %e, "recording ends in a partial record");
                 break;
             }
-            Err(e) => {
-                return Err(RecordError::Mcap {
-                    path: path_str,
-                    message: e.to_string(),
-                })
+            Err(e) => return Err(fail(e)),
+        };
+        match event {
+            LinearReadEvent::ReadRequest(n) => {
+                let buf = reader.insert(n);
+                let read = file.read(buf).map_err(io)?;
+                reader.notify_read(read);
+            }
+            LinearReadEvent::Record { opcode, data } => {
+                if opcode == mcap::records::op::DATA_END {
+                    past_data_end = true;
+                    continue;
+                }
+                // The summary repeats schemas and channels: nothing new there.
+                if past_data_end {
+                    continue;
+                }
+                let record = match mcap::parse_record(opcode, data) {
+                    Ok(r) => r,
+                    Err(e) if !complete => {
+                        tracing::debug!(error = %e, "recording ends in a damaged record");
+                        break;
+                    }
+                    Err(e) => return Err(fail(e)),
+                };
+                match record {
+                    Record::Schema { header, .. } => {
+                        schemas.insert(header.id, header.name);
+                    }
+                    Record::Channel(c) => {
+                        let schema = schemas.get(&c.schema_id).cloned().unwrap_or_default();
+                        channels.insert(c.id, (c.topic, schema));
+                    }
+                    Record::Metadata(m) if m.name == "session" => out.metadata = m.metadata,
+                    Record::Message { header, data } => {
+                        let Some((topic, schema)) = channels.get(&header.channel_id) else {
+                            return Err(RecordError::Mcap {
+                                path: path_str,
+                                message: format!(
+                                    "a message on channel {} before its channel record",
+                                    header.channel_id
+                                ),
+                            });
+                        };
+                        visit(RawMessage {
+                            topic,
+                            schema,
+                            log_time_ns: header.log_time,
+                            data: &data,
+                        })?;
+                        out.messages += 1;
+                    }
+                    _ => {}
+                }
             }
         }
     }
@@ -168,23 +226,4 @@ pub fn read_recording(path: &Path) -> Result<Recording, RecordError> {
         schemas,
         metadata: scan.metadata,
     })
-}
-
-/// The `session` metadata record, read by a linear scan that stops at the first damaged
-/// record (the writer puts it before any chunk, so a truncated file still has it).
-fn session_metadata(bytes: &[u8]) -> BTreeMap<String, String> {
-    let Ok(reader) = mcap::read::LinearReader::new_with_options(
-        bytes,
-        enumset::EnumSet::only(mcap::read::Options::IgnoreEndMagic),
-    ) else {
-        return BTreeMap::new();
-    };
-    for record in reader {
-        match record {
-            Ok(mcap::records::Record::Metadata(m)) if m.name == "session" => return m.metadata,
-            Ok(_) => {}
-            Err(_) => break,
-        }
-    }
-    BTreeMap::new()
 }

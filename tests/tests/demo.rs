@@ -47,6 +47,9 @@ fn demo_runs_two_processes_and_reports_the_session() {
     let output = Command::new(lab)
         .args(["demo", "--seconds", "6", "--out"])
         .arg(out.path())
+        // Issue 29: a new user gets a dataset from the first run.
+        .arg("--export")
+        .arg(out.path().join("dataset"))
         // The sibling binaries come from this `cargo test` build; no nested cargo build.
         .env_remove("CARGO")
         // The default filter is the one under test.
@@ -71,6 +74,13 @@ fn demo_runs_two_processes_and_reports_the_session() {
     assert!(f("max_error_m") < 0.05, "max error {} m", f("max_error_m"));
     assert!(f("rtt_p50_us") > 0.0 && f("rtt_p50_us") < 50_000.0);
     assert!(f("max_force_n") > 0.0, "no force was rendered");
+    let info: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(out.path().join("dataset/meta/info.json")).expect("the dataset written"),
+    )
+    .unwrap();
+    assert_eq!(info["codebase_version"], "v3.0");
+    assert!(info["total_frames"].as_u64().unwrap() > 150, "{info}");
+    assert!(stdout.contains("dataset "), "no dataset line\n{all}");
     for fig in summary["figures"].as_array().unwrap() {
         let p = std::path::Path::new(fig.as_str().unwrap());
         assert!(

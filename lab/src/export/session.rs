@@ -120,7 +120,50 @@ pub struct Session {
     pub robot_type: String,
 }
 
-/// One recording's content in its own program's clock.
+/// A state as one recording has it: when it was logged (its program's clock) and when the
+/// slave received the command it answers (slave clock), with the state (its `t_ns` not yet
+/// on the master's clock).
+#[derive(Debug, Clone, Copy)]
+struct RecordedState {
+    log_ns: u64,
+    slave_recv_ns: u64,
+    state: ArmState,
+}
+
+impl From<(u64, StateRecordOwned)> for RecordedState {
+    fn from((log_ns, s): (u64, StateRecordOwned)) -> Self {
+        RecordedState {
+            log_ns,
+            slave_recv_ns: s.slave_recv_ns,
+            state: ArmState {
+                t_ns: 0,
+                seq: s.seq,
+                slave_sent_ns: s.slave_sent_ns,
+                echo_sent_ns: s.echo_sent_ns,
+                q_rad: s.q_rad,
+                ee_position_m: s.ee_position_m,
+                ee_orientation_wxyz: s.ee_orientation_wxyz,
+                engaged: s.mode == "engaged",
+            },
+        }
+    }
+}
+
+impl From<CommandRecord> for Cmd {
+    fn from(c: CommandRecord) -> Self {
+        Cmd {
+            t_ns: c.sent_ns,
+            seq: c.seq,
+            position_m: c.position_m,
+            orientation_wxyz: c.orientation_wxyz,
+            omni_angles_rad: c.omni_angles_rad,
+            buttons: [c.operator_present, c.clutch],
+        }
+    }
+}
+
+/// One recording's content in its own program's clock, decoded into compact samples as it
+/// is read (a recording is never held as JSON).
 #[derive(Debug, Default)]
 struct Source {
     path: PathBuf,
@@ -128,8 +171,8 @@ struct Source {
     metadata: BTreeMap<String, String>,
     device: Vec<(u64, DeviceRecord)>,
     forces: Vec<(u64, ForceRecord)>,
-    commands: Vec<CommandRecord>,
-    states: Vec<(u64, StateRecordOwned)>,
+    commands: Vec<Cmd>,
+    states: Vec<RecordedState>,
     slave_ticks: Vec<(u64, SlaveTickRecord)>,
     engagement: Vec<(u64, EngagementRecord)>,
 }
@@ -151,8 +194,10 @@ impl Source {
             match m.topic {
                 TOPIC_DEVICE => s.device.push((t, decode(&m)?)),
                 TOPIC_FORCE => s.forces.push((t, decode(&m)?)),
-                TOPIC_COMMAND => s.commands.push(decode(&m)?),
-                TOPIC_STATE => s.states.push((t, decode(&m)?)),
+                TOPIC_COMMAND => s.commands.push(Cmd::from(decode::<CommandRecord>(&m)?)),
+                TOPIC_STATE => s
+                    .states
+                    .push(RecordedState::from((t, decode::<StateRecordOwned>(&m)?))),
                 TOPIC_SLAVE_TICK => s.slave_ticks.push((t, decode(&m)?)),
                 TOPIC_ENGAGEMENT => s.engagement.push((t, decode(&m)?)),
                 _ => {}
@@ -174,7 +219,7 @@ impl Source {
         }
         s.device.sort_by_key(|(t, _)| *t);
         s.forces.sort_by_key(|(t, _)| *t);
-        s.states.sort_by_key(|(t, _)| *t);
+        s.states.sort_by_key(|r| r.log_ns);
         s.slave_ticks.sort_by_key(|(t, _)| *t);
         s.engagement.sort_by_key(|(t, _)| *t);
         Ok(s)
@@ -188,12 +233,12 @@ impl Source {
     fn state_keys(&self) -> HashSet<(u64, u64)> {
         self.states
             .iter()
-            .map(|(_, s)| (s.seq, s.slave_sent_ns))
+            .map(|r| (r.state.seq, r.state.slave_sent_ns))
             .collect()
     }
 
     fn command_keys(&self) -> HashSet<(u64, u64)> {
-        self.commands.iter().map(|c| (c.seq, c.sent_ns)).collect()
+        self.commands.iter().map(|c| (c.seq, c.t_ns)).collect()
     }
 
     /// The 1 kHz ticks: each device sample with the force of the same servo tick (both are
@@ -285,30 +330,17 @@ fn merge(sources: Vec<Source>) -> Result<Session, ExportError> {
     let mut seen_states = HashSet::new();
     let mut seen_commands = HashSet::new();
     for s in &sources {
-        for (_, st) in &s.states {
-            if seen_states.insert((st.seq, st.slave_sent_ns)) {
+        for r in &s.states {
+            if seen_states.insert((r.state.seq, r.state.slave_sent_ns)) {
                 session.states.push(ArmState {
-                    t_ns: to_master(st.slave_sent_ns),
-                    seq: st.seq,
-                    slave_sent_ns: st.slave_sent_ns,
-                    echo_sent_ns: st.echo_sent_ns,
-                    q_rad: st.q_rad,
-                    ee_position_m: st.ee_position_m,
-                    ee_orientation_wxyz: st.ee_orientation_wxyz,
-                    engaged: st.mode == "engaged",
+                    t_ns: to_master(r.state.slave_sent_ns),
+                    ..r.state
                 });
             }
         }
         for c in &s.commands {
-            if seen_commands.insert((c.seq, c.sent_ns)) {
-                session.commands.push(Cmd {
-                    t_ns: c.sent_ns,
-                    seq: c.seq,
-                    position_m: c.position_m,
-                    orientation_wxyz: c.orientation_wxyz,
-                    omni_angles_rad: c.omni_angles_rad,
-                    buttons: [c.operator_present, c.clutch],
-                });
+            if seen_commands.insert((c.seq, c.t_ns)) {
+                session.commands.push(*c);
             }
         }
         if !s.slave_ticks.is_empty() {
@@ -345,12 +377,12 @@ fn merge(sources: Vec<Source>) -> Result<Session, ExportError> {
 /// slave sent, arrived), as the running master computes it.
 fn exchange_offset(master: &Source) -> Option<i64> {
     let estimate = ClockOffset::default();
-    for (arrived_ns, s) in &master.states {
+    for r in &master.states {
         estimate.observe(&Exchange {
-            sent_ns: s.echo_sent_ns,
-            peer_recv_ns: s.slave_recv_ns,
-            peer_sent_ns: s.slave_sent_ns,
-            recv_ns: *arrived_ns,
+            sent_ns: r.state.echo_sent_ns,
+            peer_recv_ns: r.slave_recv_ns,
+            peer_sent_ns: r.state.slave_sent_ns,
+            recv_ns: r.log_ns,
         });
     }
     estimate.offset_ns()
@@ -362,8 +394,8 @@ fn one_way_offset(sources: &[Source]) -> i64 {
     sources
         .iter()
         .flat_map(|s| s.states.iter())
-        .filter(|(_, s)| s.echo_sent_ns > 0 && s.slave_recv_ns > 0)
-        .map(|(_, s)| s.slave_recv_ns as i64 - s.echo_sent_ns as i64)
+        .filter(|r| r.state.echo_sent_ns > 0 && r.slave_recv_ns > 0)
+        .map(|r| r.slave_recv_ns as i64 - r.state.echo_sent_ns as i64)
         .min()
         .unwrap_or(0)
 }
