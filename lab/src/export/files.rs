@@ -173,11 +173,8 @@ pub(crate) fn write_tasks(root: &Path, tasks: &[String]) -> Result<(), ExportErr
 /// `meta/episodes/chunk-000/file-000.parquet`: one row per episode, where its frames are
 /// (LeRobot's columns), and where it came from (ours: its start on the master's clock and
 /// its recordings, so any frame can be found in the recording again).
-pub(crate) fn write_episodes(
-    root: &Path,
-    episodes: &[EpisodeRow],
-    task: &str,
-) -> Result<(), ExportError> {
+pub(crate) fn write_episodes(root: &Path, frames: &Frames, task: &str) -> Result<(), ExportError> {
+    let episodes = &frames.episodes;
     let n = episodes.len();
     let ints = |f: &dyn Fn(&EpisodeRow) -> i64| -> ArrayRef {
         Arc::new(Int64Array::from_iter_values(episodes.iter().map(f)))
@@ -208,12 +205,91 @@ pub(crate) fn write_episodes(
             strings(episodes.iter().map(|e| e.recordings.clone()).collect()),
         ),
     ];
-    let fields = columns
+    // Each episode's statistics, as LeRobot keeps them: `stats/<feature>/<statistic>`.
+    let mut stats_columns: Vec<(String, ArrayRef)> = Vec::new();
+    let per_episode: Vec<Vec<Value>> = frames
+        .columns
+        .iter()
+        .map(|c| {
+            episodes
+                .iter()
+                .map(|e| super::stats::column_stats(c, e.from..e.to))
+                .collect()
+        })
+        .collect();
+    for (c, stats) in frames.columns.iter().zip(&per_episode) {
+        let Some(first) = stats.first().and_then(Value::as_object) else {
+            continue;
+        };
+        for key in first.keys() {
+            let values: Vec<&Value> = stats.iter().map(|s| &s[key.as_str()]).collect();
+            stats_columns.push((
+                format!("stats/{}/{key}", c.name),
+                nested(&values, key == "count"),
+            ));
+        }
+    }
+    let mut fields: Vec<Field> = columns
         .iter()
         .map(|(name, a)| Field::new(*name, a.data_type().clone(), true))
         .collect();
-    let arrays = columns.into_iter().map(|(_, a)| a).collect();
+    let mut arrays: Vec<ArrayRef> = columns.into_iter().map(|(_, a)| a).collect();
+    for (name, a) in stats_columns {
+        fields.push(Field::new(name, a.data_type().clone(), true));
+        arrays.push(a);
+    }
     write_parquet(&root.join(EPISODES_FILE), &[batch(fields, arrays, None)])
+}
+
+/// One row per value: nested JSON arrays of numbers (all of one shape) as nested lists of
+/// `float64`, or of `int64` for counts, as pyarrow makes them of LeRobot's numpy statistics.
+fn nested(rows: &[&Value], integers: bool) -> ArrayRef {
+    let depth = {
+        let mut d = 0;
+        let mut v = rows.first().copied();
+        while let Some(Value::Array(a)) = v {
+            d += 1;
+            v = a.first();
+        }
+        d
+    };
+    fn flatten<'a>(v: &'a Value, out: &mut Vec<&'a Value>) {
+        match v {
+            Value::Array(a) => a.iter().for_each(|x| flatten(x, out)),
+            x => out.push(x),
+        }
+    }
+    // Lengths per level, outermost first.
+    let mut levels: Vec<Vec<usize>> = vec![Vec::new(); depth];
+    fn lengths(v: &Value, level: usize, levels: &mut [Vec<usize>]) {
+        if let (Value::Array(a), Some(l)) = (v, levels.get_mut(level)) {
+            l.push(a.len());
+            a.iter().for_each(|x| lengths(x, level + 1, levels));
+        }
+    }
+    let mut leaves = Vec::new();
+    for r in rows {
+        lengths(r, 0, &mut levels);
+        flatten(r, &mut leaves);
+    }
+    let mut array: ArrayRef = if integers {
+        Arc::new(Int64Array::from_iter_values(
+            leaves.iter().map(|v| v.as_i64().unwrap_or(0)),
+        ))
+    } else {
+        Arc::new(arrow_array::Float64Array::from_iter_values(
+            leaves.iter().map(|v| v.as_f64().unwrap_or(f64::NAN)),
+        ))
+    };
+    for l in levels.into_iter().rev() {
+        array = Arc::new(ListArray::new(
+            item(array.data_type().clone()),
+            OffsetBuffer::from_lengths(l),
+            array,
+            None,
+        ));
+    }
+    array
 }
 
 /// What `meta/info.json` says besides LeRobot's own keys.
@@ -245,7 +321,7 @@ pub(crate) fn write_meta(
         );
         stats.insert(
             c.name.to_owned(),
-            super::stats::column_stats(c, total_frames),
+            super::stats::column_stats(c, 0..total_frames),
         );
     }
     let info = json!({

@@ -339,7 +339,7 @@ pub fn export(opts: &ExportOptions) -> Result<ExportSummary, ExportError> {
     let staging = Staging::new(&opts.out)?;
     files::write_data(&staging.path, &built)?;
     files::write_tasks(&staging.path, std::slice::from_ref(&opts.task))?;
-    files::write_episodes(&staging.path, &built.episodes, &opts.task)?;
+    files::write_episodes(&staging.path, &built, &opts.task)?;
     files::write_meta(&staging.path, &built, &extras)?;
     let bytes = folder_bytes(&staging.path);
     staging.commit(&opts.out, opts.force)?;

@@ -17,8 +17,9 @@ const QUANTILES: [(&str, f64); 5] = [
     ("q99", 0.99),
 ];
 
-/// Statistics of one column over its frames, each a JSON array of the column's shape.
-pub(crate) fn column_stats(col: &Column, frames: usize) -> Value {
+/// Statistics of one column over frames `frames` (all of the dataset's, or one episode's),
+/// each a JSON array of the column's shape.
+pub(crate) fn column_stats(col: &Column, frames: std::ops::Range<usize>) -> Value {
     let width = col.width();
     let value = |f: usize, e: usize| -> f64 {
         match &col.values {
@@ -35,10 +36,10 @@ pub(crate) fn column_stats(col: &Column, frames: usize) -> Value {
                 .map(|(k, _)| (*k, Vec::with_capacity(width))),
         )
         .collect();
-    let mut element = Vec::with_capacity(frames);
+    let mut element = Vec::with_capacity(frames.len());
     for e in 0..width {
         element.clear();
-        element.extend((0..frames).map(|f| value(f, e)));
+        element.extend(frames.clone().map(|f| value(f, e)));
         let n = element.len().max(1) as f64;
         let mean = element.iter().sum::<f64>() / n;
         let var = element.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n;
@@ -59,7 +60,7 @@ pub(crate) fn column_stats(col: &Column, frames: usize) -> Value {
     for (k, v) in stats {
         out.insert(k.to_owned(), shaped(&v, &col.shape));
     }
-    out.insert("count".to_owned(), json!([frames]));
+    out.insert("count".to_owned(), json!([frames.len()]));
     Value::Object(out)
 }
 
@@ -103,13 +104,16 @@ mod tests {
             names: None,
             values: Values::F32(vec![0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0]),
         };
-        let s = column_stats(&col, 2);
+        let s = column_stats(&col, 0..2);
         assert_eq!(s["min"], json!([[0.0, 1.0], [2.0, 3.0]]));
         assert_eq!(s["max"], json!([[4.0, 5.0], [6.0, 7.0]]));
         assert_eq!(s["mean"], json!([[2.0, 3.0], [4.0, 5.0]]));
         assert_eq!(s["std"], json!([[2.0, 2.0], [2.0, 2.0]]));
         assert_eq!(s["q50"], json!([[2.0, 3.0], [4.0, 5.0]]));
         assert_eq!(s["count"], json!([2]));
+        let second = column_stats(&col, 1..2);
+        assert_eq!(second["mean"], json!([[4.0, 5.0], [6.0, 7.0]]));
+        assert_eq!(second["count"], json!([1]));
     }
 
     #[test]

@@ -15,7 +15,31 @@ import sys
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 import numpy as np  # noqa: E402
+import pyarrow.parquet as pq  # noqa: E402
+from lerobot.datasets.compute_stats import aggregate_stats  # noqa: E402
 from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: E402
+
+
+def check_stats(root: str, ds: LeRobotDataset) -> None:
+    """Each episode's statistics (the episodes file's stats/...) aggregate, by LeRobot's own
+    aggregate_stats, to the dataset's (meta/stats.json), for every feature."""
+    rows = pq.read_table(f"{root}/meta/episodes/chunk-000/file-000.parquet").to_pylist()
+    per_episode = []
+    for row in rows:
+        stats = {}
+        for key, value in row.items():
+            if key.startswith("stats/"):
+                _, feature, stat = key.split("/", 2)
+                stats.setdefault(feature, {})[stat] = np.array(value)
+        per_episode.append(stats)
+    aggregated = aggregate_stats(per_episode)
+    assert sorted(ds.meta.stats) == sorted(ds.features), sorted(ds.meta.stats)
+    for feature, stats in ds.meta.stats.items():
+        for stat in ["min", "max", "mean", "std", "count"]:
+            got = np.asarray(aggregated[feature][stat], dtype=np.float64)
+            want = np.asarray(stats[stat], dtype=np.float64)
+            assert got.shape == want.shape, (feature, stat, got.shape, want.shape)
+            assert np.allclose(got, want, rtol=1e-5, atol=1e-6), (feature, stat)
 
 
 def main() -> None:
@@ -40,6 +64,8 @@ def main() -> None:
         assert list(ds.features[key]["shape"]) == (shape or [1]), (key, ds.features[key])
     assert item["task"] == exp["task"], item["task"]
     print(f"features: {len(names)} with their shapes")
+    check_stats(root, ds)
+    print("stats: the episodes' aggregate (LeRobot's aggregate_stats) to the dataset's")
 
     episodes = ds.meta.episodes
     for check in exp["frames_to_check"]:
