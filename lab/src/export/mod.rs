@@ -92,7 +92,7 @@ pub enum ExportError {
     #[error("no recording given")]
     NoRecordings,
     /// A file could not be read or written.
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Io {
         /// The file.
         path: PathBuf,
