@@ -239,13 +239,8 @@ pub(crate) fn build(sessions: &[(Session, Vec<EpisodeSpan>)], fps: u32) -> Frame
     let w = (1000 / fps) as usize;
     let avail = Available::of(sessions);
     let mut cols = columns(avail, w);
-    let col = |cols: &[Column], name: &str| {
-        cols.iter()
-            .position(|c| c.name == name)
-            .expect("declared above")
-    };
     let idx: std::collections::HashMap<&'static str, usize> =
-        cols.iter().map(|c| (c.name, col(&cols, c.name))).collect();
+        cols.iter().enumerate().map(|(i, c)| (c.name, i)).collect();
     let mut out = Frames {
         columns: Vec::new(),
         episodes: Vec::new(),
