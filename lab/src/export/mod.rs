@@ -180,17 +180,21 @@ impl ExportError {
     }
 }
 
-/// The episode spans of one session.
+/// The episode spans of one session. With a master's recording the session ends with the
+/// master's last tick (states a slave or an observer recorded after the operator left are
+/// not part of it); without, with the last state or command.
 fn spans(session: &Session, rule: EpisodeRule) -> Vec<EpisodeSpan> {
-    let end_ns = session
-        .ticks
-        .last()
-        .map(|t| t.t_ns + frames::SLOT_NS)
-        .into_iter()
-        .chain(session.states.last().map(|s| s.t_ns + 1))
-        .chain(session.commands.last().map(|c| c.t_ns + 1))
-        .max()
-        .unwrap_or(0);
+    let end_ns = match session.ticks.last() {
+        Some(t) => t.t_ns + frames::SLOT_NS,
+        None => session
+            .states
+            .last()
+            .map(|s| s.t_ns + 1)
+            .into_iter()
+            .chain(session.commands.last().map(|c| c.t_ns + 1))
+            .max()
+            .unwrap_or(0),
+    };
     match rule {
         EpisodeRule::Recording => {
             // From the first instant at which there is both a state and a command (a tick too,
