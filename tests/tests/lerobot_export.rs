@@ -233,6 +233,7 @@ fn lerobot_loads_the_export_and_its_frames_are_the_recordings_samples() {
             "observation.operator.force": [3],
             "observation.force_window": [W, 3],
             "observation.stylus_window": [W, 6],
+            "observation.stylus_position_window": [W, 3],
             "observation.window_valid": [W],
             "observation.arm_position_window": [W, 3],
             "observation.link": [4],

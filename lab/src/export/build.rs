@@ -185,6 +185,11 @@ fn columns(avail: Available, w: usize) -> Vec<Column> {
             &["sample_1khz", "raw_angle_rad"],
         ));
         c.push(Column::f32(
+            "observation.stylus_position_window",
+            vec![w, 3],
+            &["sample_1khz", "device_axis_xyz_m"],
+        ));
+        c.push(Column::f32(
             "observation.window_valid",
             vec![w],
             &["sample_1khz"],
@@ -250,6 +255,22 @@ pub(crate) fn build(sessions: &[(Session, Vec<EpisodeSpan>)], fps: u32) -> Frame
     let mut global = 0usize;
     for (session, spans) in sessions {
         let tick_ns: Vec<u64> = session.ticks.iter().map(|t| t.t_ns).collect();
+        // The stylus position of each tick: the master's command of that tick (stamped with
+        // it) carries the calibrated DH angles.
+        let stylus_position_m: Vec<[f32; 3]> = if avail.haptics {
+            session
+                .ticks
+                .iter()
+                .map(|t| {
+                    latest_at(&session.commands, t.t_ns, |c| c.t_ns).map_or([0.0; 3], |i| {
+                        let p = stylus_pose(&f32s(session.commands[i].omni_angles_rad));
+                        [p[0], p[1], p[2]]
+                    })
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
         for span in spans {
             let map = SlotMap::assign(&tick_ns, *span, w);
             let frames = map.frames(w);
@@ -262,11 +283,14 @@ pub(crate) fn build(sessions: &[(Session, Vec<EpisodeSpan>)], fps: u32) -> Frame
                 out.masked_slots += valid.len() - real;
                 let force = map.window(|i| f32s(ticks[i].force_n));
                 let stylus = map.window(|i| f32s(ticks[i].stylus_rad));
+                let stylus_m = map.window(|i| stylus_position_m[i]);
                 for k in 0..frames {
                     cols[idx["observation.force_window"]]
                         .push_f32(&force[k * w * 3..(k + 1) * w * 3]);
                     cols[idx["observation.stylus_window"]]
                         .push_f32(&stylus[k * w * 6..(k + 1) * w * 6]);
+                    cols[idx["observation.stylus_position_window"]]
+                        .push_f32(&stylus_m[k * w * 3..(k + 1) * w * 3]);
                     cols[idx["observation.window_valid"]].push_f32(&valid[k * w..(k + 1) * w]);
                 }
             }
