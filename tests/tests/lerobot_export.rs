@@ -181,9 +181,12 @@ fn lerobot_loads_the_export_and_its_frames_are_the_recordings_samples() {
     states.sort_by_key(|x| x.0);
     let placed = slots(&ticks, start, u64::MAX);
     let frames = summary.frames;
+    // Engaged from the first round trip after the press (0.5 s into the script; later on a
+    // loaded machine) to the master's end at 4 s.
+    let engaged_s = frames as f64 / FPS as f64;
     assert!(
-        (frames as f64 / FPS as f64 - 3.5).abs() < 0.6,
-        "{frames} frames for about 3.5 s engaged"
+        (2.0..3.6).contains(&engaged_s),
+        "{frames} frames: {engaged_s} s engaged"
     );
 
     let frame_check = |k: usize| {
