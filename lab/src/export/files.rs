@@ -45,25 +45,24 @@ fn item(dt: DataType) -> Arc<Field> {
     Arc::new(Field::new("item", dt, true))
 }
 
-/// The Arrow array of one column over frames `from..to`.
-fn array(col: &Column, from: usize, to: usize) -> ArrayRef {
+/// The Arrow array of one column over every frame, its values moved in (no copy).
+fn array(col: Column) -> ArrayRef {
     let w = col.width();
-    match (&col.values, col.shape.as_slice()) {
-        (Values::I64(d), _) => Arc::new(Int64Array::from(d[from..to].to_vec())),
-        (Values::F32(d), [1]) => Arc::new(Float32Array::from(d[from..to].to_vec())),
+    match (col.values, col.shape.as_slice()) {
+        (Values::I64(d), _) => Arc::new(Int64Array::from(d)),
+        (Values::F32(d), [1]) => Arc::new(Float32Array::from(d)),
         (Values::F32(d), [n]) => Arc::new(FixedSizeListArray::new(
             item(DataType::Float32),
             *n as i32,
-            Arc::new(Float32Array::from(d[from * w..to * w].to_vec())),
+            Arc::new(Float32Array::from(d)),
             None,
         )),
         (Values::F32(d), [rows, n]) => {
-            let frames = to - from;
-            let values = Arc::new(Float32Array::from(d[from * w..to * w].to_vec()));
+            let frames = d.len() / w.max(1);
             let inner = ListArray::new(
                 item(DataType::Float32),
                 OffsetBuffer::from_lengths(std::iter::repeat_n(*n, frames * rows)),
-                values,
+                Arc::new(Float32Array::from(d)),
                 None,
             );
             Arc::new(ListArray::new(
@@ -94,8 +93,11 @@ fn write_parquet(path: &Path, batches: &[RecordBatch]) -> Result<(), ExportError
         message: e.to_string(),
     };
     let mut writer = ArrowWriter::try_new(file, schema, Some(props)).map_err(parquet)?;
+    // A row group per batch (an episode, in a data file), so a reader that wants some
+    // episodes skips the others' pages.
     for b in batches {
         writer.write(b).map_err(parquet)?;
+        writer.flush().map_err(parquet)?;
     }
     writer.close().map_err(parquet)?;
     Ok(())
@@ -109,28 +111,28 @@ fn batch(fields: Vec<Field>, arrays: Vec<ArrayRef>, metadata: Option<String>) ->
     RecordBatch::try_new(Arc::new(schema), arrays).expect("columns of one length")
 }
 
-/// The frames, one row group per episode, in the data files [`EpisodeRow::file`] says.
-pub(crate) fn write_data(root: &Path, frames: &Frames) -> Result<(), ExportError> {
-    let files = frames.episodes.iter().map(|e| e.file).max().unwrap_or(0) + 1;
+/// The frames, one row group per episode (a zero-copy slice of the whole), in the data
+/// files [`EpisodeRow::file`] says.
+pub(crate) fn write_data(root: &Path, frames: Frames) -> Result<(), ExportError> {
+    let Frames {
+        columns, episodes, ..
+    } = frames;
+    let fields: Vec<(&'static str, ArrayRef)> =
+        columns.into_iter().map(|c| (c.name, array(c))).collect();
+    let whole = batch(
+        fields
+            .iter()
+            .map(|(name, a)| Field::new(*name, a.data_type().clone(), true))
+            .collect(),
+        fields.into_iter().map(|(_, a)| a).collect(),
+        None,
+    );
+    let files = episodes.iter().map(|e| e.file).max().unwrap_or(0) + 1;
     for n in 0..files {
-        let batches: Vec<RecordBatch> = frames
-            .episodes
+        let batches: Vec<RecordBatch> = episodes
             .iter()
             .filter(|e| e.file == n && e.length > 0)
-            .map(|e| {
-                let arrays: Vec<ArrayRef> = frames
-                    .columns
-                    .iter()
-                    .map(|c| array(c, e.from, e.to))
-                    .collect();
-                let fields = frames
-                    .columns
-                    .iter()
-                    .zip(&arrays)
-                    .map(|(c, a)| Field::new(c.name, a.data_type().clone(), true))
-                    .collect();
-                batch(fields, arrays, None)
-            })
+            .map(|e| whole.slice(e.from, e.length))
             .collect();
         if !batches.is_empty() {
             write_parquet(&root.join(data_file(n)), &batches)?;

@@ -340,14 +340,10 @@ pub fn export(opts: &ExportOptions) -> Result<ExportSummary, ExportError> {
             })
             .collect(),
     };
-    let staging = Staging::new(&opts.out)?;
-    files::write_data(&staging.path, &built)?;
-    files::write_tasks(&staging.path, std::slice::from_ref(&opts.task))?;
-    files::write_episodes(&staging.path, &built, &opts.task)?;
-    files::write_meta(&staging.path, &built, &extras)?;
-    let bytes = folder_bytes(&staging.path);
-    staging.commit(&opts.out, opts.force)?;
-    Ok(ExportSummary {
+    let truncated: Vec<PathBuf> = cut.iter().flat_map(|(s, _)| s.truncated.clone()).collect();
+    // The sessions' samples are in the frames now.
+    drop(cut);
+    let summary = ExportSummary {
         out: opts.out.clone(),
         episodes: built.episodes.len(),
         frames: built.episodes.iter().map(|e| e.length).sum(),
@@ -355,8 +351,17 @@ pub fn export(opts: &ExportOptions) -> Result<ExportSummary, ExportError> {
         samples_1khz: built.samples_1khz,
         masked_slots: built.masked_slots,
         features: built.columns.iter().map(|c| c.name.to_owned()).collect(),
-        truncated: cut.iter().flat_map(|(s, _)| s.truncated.clone()).collect(),
-        robot_type: extras.robot_type,
-        bytes,
-    })
+        truncated,
+        robot_type: extras.robot_type.clone(),
+        bytes: 0,
+    };
+    let staging = Staging::new(&opts.out)?;
+    files::write_tasks(&staging.path, std::slice::from_ref(&opts.task))?;
+    files::write_episodes(&staging.path, &built, &opts.task)?;
+    files::write_meta(&staging.path, &built, &extras)?;
+    // Last: the frames' values move into Arrow's buffers without a copy.
+    files::write_data(&staging.path, built)?;
+    let bytes = folder_bytes(&staging.path);
+    staging.commit(&opts.out, opts.force)?;
+    Ok(ExportSummary { bytes, ..summary })
 }

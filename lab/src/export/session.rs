@@ -222,6 +222,12 @@ impl Source {
         s.states.sort_by_key(|r| r.log_ns);
         s.slave_ticks.sort_by_key(|(t, _)| *t);
         s.engagement.sort_by_key(|(t, _)| *t);
+        // Growth leaves up to half of each list unused: give it back before the next file.
+        s.device.shrink_to_fit();
+        s.forces.shrink_to_fit();
+        s.commands.shrink_to_fit();
+        s.states.shrink_to_fit();
+        s.slave_ticks.shrink_to_fit();
         Ok(s)
     }
 
@@ -327,10 +333,21 @@ fn merge(sources: Vec<Source>) -> Result<Session, ExportError> {
         robot_type: robot_type(&sources),
         ..Session::default()
     };
+    if let Some(m) = masters.first() {
+        session.ticks = m.ticks();
+        session.engagement = Some(
+            m.engagement
+                .iter()
+                .map(|(t, e)| (*t, e.engagement == EngagementName::Engaged))
+                .collect(),
+        );
+    }
+    // Each recording's samples move into the session and are freed as they go: the memory
+    // an export needs is the session's, not twice it.
     let mut seen_states = HashSet::new();
     let mut seen_commands = HashSet::new();
-    for s in &sources {
-        for r in &s.states {
+    for s in sources {
+        for r in s.states {
             if seen_states.insert((r.state.seq, r.state.slave_sent_ns)) {
                 session.states.push(ArmState {
                     t_ns: to_master(r.state.slave_sent_ns),
@@ -338,9 +355,9 @@ fn merge(sources: Vec<Source>) -> Result<Session, ExportError> {
                 });
             }
         }
-        for c in &s.commands {
+        for c in s.commands {
             if seen_commands.insert((c.seq, c.t_ns)) {
-                session.commands.push(*c);
+                session.commands.push(c);
             }
         }
         if !s.slave_ticks.is_empty() {
@@ -355,15 +372,6 @@ fn merge(sources: Vec<Source>) -> Result<Session, ExportError> {
                     }),
             );
         }
-    }
-    if let Some(m) = masters.first() {
-        session.ticks = m.ticks();
-        session.engagement = Some(
-            m.engagement
-                .iter()
-                .map(|(t, e)| (*t, e.engagement == EngagementName::Engaged))
-                .collect(),
-        );
     }
     session.states.sort_by_key(|s| s.t_ns);
     session.commands.sort_by_key(|c| c.t_ns);
