@@ -277,6 +277,32 @@ fn lerobot_loads_the_export_and_its_frames_are_the_recordings_samples() {
     });
     std::fs::write(&exp_path, serde_json::to_vec(&expected).unwrap()).unwrap();
     run_check(&python, &whole, &exp_path);
+    // Two episodes (each recording whole): LeRobot finds each episode's frames and the
+    // statistics of both aggregate to the dataset's.
+    let two = dir.path().join("two");
+    let summary2 = export(&ExportOptions {
+        recordings: vec![m_path.clone(), s_path.clone()],
+        out: two.clone(),
+        fps: FPS,
+        task: task.into(),
+        episodes: EpisodeRule::Recording,
+        force: false,
+    })
+    .unwrap();
+    assert_eq!(summary2.episodes, 2);
+    let expected = serde_json::json!({
+        "frames": summary2.frames,
+        "episodes": 2,
+        "fps": FPS,
+        "robot_type": "baxter_left",
+        "task": task,
+        "features": summary2.features,
+        "shapes": {"observation.state": [14], "observation.arm_position_window": [W, 3]},
+        "frames_to_check": [],
+    });
+    std::fs::write(&exp_path, serde_json::to_vec(&expected).unwrap()).unwrap();
+    run_check(&python, &two, &exp_path);
+
     // Only the ticks before the first state and command are outside the episode.
     assert!(
         ticks.len() - summary.samples_1khz < 500,

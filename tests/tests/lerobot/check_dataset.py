@@ -68,6 +68,16 @@ def main() -> None:
     print("stats: the episodes' aggregate (LeRobot's aggregate_stats) to the dataset's")
 
     episodes = ds.meta.episodes
+    start = 0
+    for ep in range(ds.num_episodes):
+        row = episodes[ep]
+        assert row["dataset_from_index"] == start, (ep, row["dataset_from_index"], start)
+        first, last = ds[start], ds[row["dataset_to_index"] - 1]
+        assert first["episode_index"].item() == ep and first["frame_index"].item() == 0
+        assert last["frame_index"].item() == row["length"] - 1
+        start = row["dataset_to_index"]
+    assert start == ds.num_frames
+    print(f"episodes: {ds.num_episodes}, each where its row says")
     for check in exp["frames_to_check"]:
         ep = check["episode"]
         index = episodes[ep]["dataset_from_index"] + check["frame"]
