@@ -6,7 +6,7 @@
 //! are computed over, and what a test compares with the recording, with no row type between.
 
 use super::frames::{latest_at, EpisodeSpan, SlotMap};
-use super::session::Session;
+use super::session::{ArmState, Session};
 
 /// A feature's values, frame after frame.
 #[derive(Debug, Clone, PartialEq)]
@@ -238,14 +238,155 @@ fn bools(v: [bool; 2]) -> [f32; 2] {
     v.map(|b| if b { 1.0 } else { 0.0 })
 }
 
+/// The columns being filled, by name.
+struct Table {
+    cols: Vec<Column>,
+    idx: std::collections::HashMap<&'static str, usize>,
+}
+
+impl Table {
+    fn new(cols: Vec<Column>) -> Table {
+        let idx = cols.iter().enumerate().map(|(i, c)| (c.name, i)).collect();
+        Table { cols, idx }
+    }
+
+    fn f32(&mut self, name: &str, v: &[f32]) {
+        self.cols[self.idx[name]].push_f32(v);
+    }
+
+    fn i64(&mut self, name: &str, v: i64) {
+        self.cols[self.idx[name]].push_i64(v);
+    }
+}
+
+/// One episode being sampled: its session, span and slot grid.
+struct EpisodeFrames<'a> {
+    session: &'a Session,
+    span: EpisodeSpan,
+    map: SlotMap,
+    /// Slots (1 kHz samples) per frame.
+    w: usize,
+    avail: Available,
+}
+
+impl EpisodeFrames<'_> {
+    fn state_at(&self, t_ns: u64) -> &ArmState {
+        let states = &self.session.states;
+        &states[latest_at(states, t_ns, |s| s.t_ns).unwrap_or(0)]
+    }
+
+    /// The haptic windows of every frame; returns the slots a tick filled and those masked.
+    fn push_windows(&self, table: &mut Table, stylus_position_m: &[[f32; 3]]) -> (usize, usize) {
+        let (ticks, map, w) = (&self.session.ticks, &self.map, self.w);
+        let valid = map.valid_mask();
+        let real = valid.iter().filter(|v| **v == 1.0).count();
+        let force = map.window(|i| f32s(ticks[i].force_n));
+        let stylus = map.window(|i| f32s(ticks[i].stylus_rad));
+        let stylus_m = map.window(|i| stylus_position_m[i]);
+        for k in 0..map.frames(w) {
+            table.f32(
+                "observation.force_window",
+                &force[k * w * 3..(k + 1) * w * 3],
+            );
+            table.f32(
+                "observation.stylus_window",
+                &stylus[k * w * 6..(k + 1) * w * 6],
+            );
+            table.f32(
+                "observation.stylus_position_window",
+                &stylus_m[k * w * 3..(k + 1) * w * 3],
+            );
+            table.f32("observation.window_valid", &valid[k * w..(k + 1) * w]);
+        }
+        (real, valid.len() - real)
+    }
+
+    /// Frame `k`'s values sampled at its instant (all but the windows and the indices).
+    fn push_frame(&self, table: &mut Table, k: usize) {
+        let (session, w, avail) = (self.session, self.w, self.avail);
+        let instant = self.span.frame_instant_ns(k, w);
+        let st = self.state_at(instant);
+        let mut obs = [0f32; 14];
+        obs[..7].copy_from_slice(&f32s(st.q_rad));
+        obs[7..10].copy_from_slice(&f32s(st.ee_position_m));
+        obs[10..].copy_from_slice(&f32s(st.ee_orientation_wxyz));
+        table.f32("observation.state", &obs);
+
+        let cmd = latest_at(&session.commands, instant, |c| c.t_ns).map(|i| session.commands[i]);
+        let (pose, dh, cmd_buttons) = match cmd {
+            Some(c) => {
+                let mut p = [0f32; 7];
+                p[..3].copy_from_slice(&f32s(c.position_m));
+                p[3..].copy_from_slice(&f32s(c.orientation_wxyz));
+                (p, f32s(c.omni_angles_rad), bools(c.buttons))
+            }
+            // Before the first command: the arm's own pose is where it is held.
+            None => (std::array::from_fn(|i| obs[7 + i]), [0.0; 6], [0.0; 2]),
+        };
+        table.f32("action", &pose);
+        if avail.joint_targets {
+            let targets = session.joint_targets.as_deref().unwrap_or(&[]);
+            let t =
+                latest_at(targets, instant, |t| t.t_ns).map_or(st.q_rad, |i| targets[i].target_rad);
+            table.f32("action.joint_targets", &f32s(t));
+        }
+        table.f32("observation.operator.stylus_angles", &dh);
+        table.f32("observation.operator.stylus_pose", &stylus_pose(&dh));
+        let last_tick = self.map.latest_tick((k + 1) * w - 1);
+        let buttons = match last_tick {
+            Some(i) if avail.haptics => bools(session.ticks[i].buttons),
+            _ => cmd_buttons,
+        };
+        table.f32("observation.operator.buttons", &buttons);
+        if avail.haptics {
+            let f = last_tick.map_or([0.0; 3], |i| f32s(session.ticks[i].force_n));
+            table.f32("observation.operator.force", &f);
+        }
+        let arm: Vec<f32> = (k * w..(k + 1) * w)
+            .flat_map(|s| f32s(self.state_at(self.span.slot_ns(s)).ee_position_m))
+            .collect();
+        table.f32("observation.arm_position_window", &arm);
+
+        let command_age_s = (st.t_ns.saturating_sub(st.echo_sent_ns) as f64 * 1e-9) as f32;
+        let state_age_s = (instant.saturating_sub(st.t_ns) as f64 * 1e-9) as f32;
+        let engaged = match &session.engagement {
+            Some(changes) => latest_at(changes, instant, |c| c.0).is_some_and(|i| changes[i].1),
+            None => st.engaged,
+        };
+        let engaged = if engaged { 1.0 } else { 0.0 };
+        if avail.haptics {
+            let rtt_s = last_tick.map_or(0.0, |i| session.ticks[i].rtt_s) as f32;
+            table.f32(
+                "observation.link",
+                &[rtt_s, command_age_s, state_age_s, engaged],
+            );
+        } else {
+            table.f32("observation.link", &[command_age_s, state_age_s, engaged]);
+        }
+    }
+}
+
+/// The stylus position at each tick: the master's command of that tick (stamped with its
+/// time) carries the calibrated DH angles.
+fn tick_stylus_positions_m(session: &Session) -> Vec<[f32; 3]> {
+    session
+        .ticks
+        .iter()
+        .map(|t| {
+            latest_at(&session.commands, t.t_ns, |c| c.t_ns).map_or([0.0; 3], |i| {
+                let p = stylus_pose(&f32s(session.commands[i].omni_angles_rad));
+                [p[0], p[1], p[2]]
+            })
+        })
+        .collect()
+}
+
 /// Assembles the frames of every episode of every session, `fps` frames a second (a divisor
 /// of 1000), all with task 0.
 pub(crate) fn build(sessions: &[(Session, Vec<EpisodeSpan>)], fps: u32) -> Frames {
     let w = (1000 / fps) as usize;
     let avail = Available::of(sessions);
-    let mut cols = columns(avail, w);
-    let idx: std::collections::HashMap<&'static str, usize> =
-        cols.iter().enumerate().map(|(i, c)| (c.name, i)).collect();
+    let mut table = Table::new(columns(avail, w));
     let mut out = Frames {
         columns: Vec::new(),
         episodes: Vec::new(),
@@ -255,125 +396,36 @@ pub(crate) fn build(sessions: &[(Session, Vec<EpisodeSpan>)], fps: u32) -> Frame
     let mut global = 0usize;
     for (session, spans) in sessions {
         let tick_ns: Vec<u64> = session.ticks.iter().map(|t| t.t_ns).collect();
-        // The stylus position of each tick: the master's command of that tick (stamped with
-        // it) carries the calibrated DH angles.
-        let stylus_position_m: Vec<[f32; 3]> = if avail.haptics {
-            session
-                .ticks
-                .iter()
-                .map(|t| {
-                    latest_at(&session.commands, t.t_ns, |c| c.t_ns).map_or([0.0; 3], |i| {
-                        let p = stylus_pose(&f32s(session.commands[i].omni_angles_rad));
-                        [p[0], p[1], p[2]]
-                    })
-                })
-                .collect()
+        let stylus_position_m = if avail.haptics {
+            tick_stylus_positions_m(session)
         } else {
             Vec::new()
         };
         for span in spans {
-            let map = SlotMap::assign(&tick_ns, *span, w);
-            let frames = map.frames(w);
-            let episode = out.episodes.len();
+            let episode = EpisodeFrames {
+                session,
+                span: *span,
+                map: SlotMap::assign(&tick_ns, *span, w),
+                w,
+                avail,
+            };
+            let frames = episode.map.frames(w);
+            let index = out.episodes.len();
             if avail.haptics {
-                let ticks = &session.ticks;
-                let valid = map.valid_mask();
-                let real = valid.iter().filter(|v| **v == 1.0).count();
+                let (real, masked) = episode.push_windows(&mut table, &stylus_position_m);
                 out.samples_1khz += real;
-                out.masked_slots += valid.len() - real;
-                let force = map.window(|i| f32s(ticks[i].force_n));
-                let stylus = map.window(|i| f32s(ticks[i].stylus_rad));
-                let stylus_m = map.window(|i| stylus_position_m[i]);
-                for k in 0..frames {
-                    cols[idx["observation.force_window"]]
-                        .push_f32(&force[k * w * 3..(k + 1) * w * 3]);
-                    cols[idx["observation.stylus_window"]]
-                        .push_f32(&stylus[k * w * 6..(k + 1) * w * 6]);
-                    cols[idx["observation.stylus_position_window"]]
-                        .push_f32(&stylus_m[k * w * 3..(k + 1) * w * 3]);
-                    cols[idx["observation.window_valid"]].push_f32(&valid[k * w..(k + 1) * w]);
-                }
+                out.masked_slots += masked;
             }
-            let states = &session.states;
-            let state_at = |t: u64| latest_at(states, t, |s| s.t_ns).unwrap_or(0);
             for k in 0..frames {
-                let instant = span.frame_instant_ns(k, w);
-                let st = &states[state_at(instant)];
-                let mut obs = [0f32; 14];
-                obs[..7].copy_from_slice(&f32s(st.q_rad));
-                obs[7..10].copy_from_slice(&f32s(st.ee_position_m));
-                obs[10..].copy_from_slice(&f32s(st.ee_orientation_wxyz));
-                cols[idx["observation.state"]].push_f32(&obs);
-
-                let cmd =
-                    latest_at(&session.commands, instant, |c| c.t_ns).map(|i| session.commands[i]);
-                let (pose, dh, cmd_buttons) = match cmd {
-                    Some(c) => {
-                        let mut p = [0f32; 7];
-                        p[..3].copy_from_slice(&f32s(c.position_m));
-                        p[3..].copy_from_slice(&f32s(c.orientation_wxyz));
-                        (p, f32s(c.omni_angles_rad), bools(c.buttons))
-                    }
-                    // Before the first command: the arm's own pose is where it is held.
-                    None => (std::array::from_fn(|i| obs[7 + i]), [0.0; 6], [0.0; 2]),
-                };
-                cols[idx["action"]].push_f32(&pose);
-                if avail.joint_targets {
-                    let targets = session.joint_targets.as_deref().unwrap_or(&[]);
-                    let t = latest_at(targets, instant, |t| t.t_ns)
-                        .map_or(st.q_rad, |i| targets[i].target_rad);
-                    cols[idx["action.joint_targets"]].push_f32(&f32s(t));
-                }
-                cols[idx["observation.operator.stylus_angles"]].push_f32(&dh);
-                cols[idx["observation.operator.stylus_pose"]].push_f32(&stylus_pose(&dh));
-                let last_tick = map.latest_tick((k + 1) * w - 1);
-                let buttons = match last_tick {
-                    Some(i) if avail.haptics => bools(session.ticks[i].buttons),
-                    _ => cmd_buttons,
-                };
-                cols[idx["observation.operator.buttons"]].push_f32(&buttons);
-                if avail.haptics {
-                    let f = last_tick.map_or([0.0; 3], |i| f32s(session.ticks[i].force_n));
-                    cols[idx["observation.operator.force"]].push_f32(&f);
-                }
-                let mut arm = Vec::with_capacity(w * 3);
-                for s in k * w..(k + 1) * w {
-                    arm.extend_from_slice(&f32s(states[state_at(span.slot_ns(s))].ee_position_m));
-                }
-                cols[idx["observation.arm_position_window"]].push_f32(&arm);
-
-                let command_age_s = st.t_ns.saturating_sub(st.echo_sent_ns) as f64 * 1e-9;
-                let state_age_s = instant.saturating_sub(st.t_ns) as f64 * 1e-9;
-                let engaged = match &session.engagement {
-                    Some(changes) => {
-                        latest_at(changes, instant, |c| c.0).is_some_and(|i| changes[i].1)
-                    }
-                    None => st.engaged,
-                };
-                let engaged = if engaged { 1.0 } else { 0.0 };
-                if avail.haptics {
-                    let rtt_s = last_tick.map_or(0.0, |i| session.ticks[i].rtt_s);
-                    cols[idx["observation.link"]].push_f32(&[
-                        rtt_s as f32,
-                        command_age_s as f32,
-                        state_age_s as f32,
-                        engaged,
-                    ]);
-                } else {
-                    cols[idx["observation.link"]].push_f32(&[
-                        command_age_s as f32,
-                        state_age_s as f32,
-                        engaged,
-                    ]);
-                }
-                cols[idx["frame_index"]].push_i64(k as i64);
-                cols[idx["episode_index"]].push_i64(episode as i64);
-                cols[idx["index"]].push_i64((global + k) as i64);
-                cols[idx["task_index"]].push_i64(0);
-                cols[idx["timestamp"]].push_f32(&[(k as f64 / fps as f64) as f32]);
+                episode.push_frame(&mut table, k);
+                table.i64("frame_index", k as i64);
+                table.i64("episode_index", index as i64);
+                table.i64("index", (global + k) as i64);
+                table.i64("task_index", 0);
+                table.f32("timestamp", &[(k as f64 / fps as f64) as f32]);
             }
             out.episodes.push(EpisodeRow {
-                index: episode,
+                index,
                 length: frames,
                 from: global,
                 to: global + frames,
@@ -388,7 +440,7 @@ pub(crate) fn build(sessions: &[(Session, Vec<EpisodeSpan>)], fps: u32) -> Frame
             global += frames;
         }
     }
-    out.columns = cols;
+    out.columns = table.cols;
     assign_files(&mut out);
     out
 }
