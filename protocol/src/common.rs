@@ -184,6 +184,9 @@ pub struct CommandCounters {
     /// Commands and probes of another session than the current one (or of none): dropped
     /// before they reach the controller, so they change nothing.
     pub foreign: u32,
+    /// Commands, probes and releases of the current session whose tag did not verify (a
+    /// forgery, or bytes altered on the way): dropped before anything reads them.
+    pub unauthenticated: u32,
 }
 
 /// Which program a peer is.
@@ -241,6 +244,9 @@ pub enum Verdict {
     /// Another master holds the session and is still there (wire tag 6); the `Welcome`
     /// names it.
     Busy = 6,
+    /// The hello's operator key is not among the slave's authorised operators, or it has
+    /// none while the slave requires one (wire tag 7).
+    Unauthorized = 7,
 }
 
 /// One joint of the slave's arm as announced in [`crate::Welcome`].

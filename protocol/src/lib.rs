@@ -6,6 +6,8 @@
 //!
 //! - [`master_to_slave`] and [`slave_to_master`]: one file per direction, every message a
 //!   plain `Copy` struct except the handshake pair, which owns strings.
+//! - [`auth`]: the handshake's key agreement (X25519, HKDF) and the HMAC tag every later
+//!   message carries, and the key files.
 //! - [`codec`]: the one [`codec::encode`] and the one [`codec::decode`]; a version header is
 //!   read before anything else so that a peer of another version is rejected by name.
 //! - [`keys`]: every key expression, built in one place from robot and arm names.
@@ -23,6 +25,7 @@
 //! The wire format is specified byte by byte in `PROTOCOL.md` next to this crate.
 #![warn(missing_docs)]
 
+pub mod auth;
 pub mod codec;
 pub mod common;
 pub mod deadband;
@@ -39,7 +42,10 @@ pub mod stats;
 pub mod throttle;
 pub mod time;
 
-pub use codec::{decode, encode, encode_to_vec, DecodeError, EncodeError, WireMessage};
+pub use auth::{MacKey, PublicKey, SessionKeys};
+pub use codec::{
+    decode, decode_with_tag, encode, encode_to_vec, DecodeError, EncodeError, WireMessage,
+};
 pub use common::{
     Buttons, CommandCounters, ControlMode, FaultCode, JointInfo, Pose, Role, SessionId, SessionTag,
     SlaveMode, Verdict,
@@ -50,4 +56,4 @@ pub use slave_to_master::{ProbeReply, State, Welcome};
 
 /// The protocol version this build speaks. It is the first field of every payload and the
 /// `v<major>` segment of every key expression; peers of another version are rejected.
-pub const PROTOCOL_VERSION: u16 = 4;
+pub const PROTOCOL_VERSION: u16 = 5;

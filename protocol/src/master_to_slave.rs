@@ -7,6 +7,7 @@ use crate::codec::{
     check_f64, check_position, check_quaternion, check_symmetric, DecodeError, EncodeError,
     MessageKind, Reader, WireMessage, Writer, HEADER_MAX_LEN, MAX_ANGLE_RAD, MAX_NAME_LEN,
 };
+use crate::auth::{PublicKey, KEY_LEN, TAG_LEN};
 use crate::common::{Buttons, ControlMode, Pose, Role, SessionId};
 use crate::energy::{read_energy, write_energy, EnergyFields, EnergyReport};
 
@@ -22,8 +23,8 @@ use serde::{Deserialize, Serialize};
 /// Wire body: `session` 16 bytes, `seq` varint, `sent_ns` varint, `mode` tag,
 /// `pose.position_m` 3×f64, `pose.orientation_wxyz` 4×f64, `omni_angles_rad` 6×f64,
 /// `buttons.operator_present` bool, `buttons.clutch` bool, `engage_epoch` varint,
-/// `energy.input_j`, `energy.output_j`, `energy.granted_j` f32, `coupling_n_per_m` f32. At most 166 bytes
-/// with this build's 2-byte header.
+/// `energy.input_j`, `energy.output_j`, `energy.granted_j` f32, `coupling_n_per_m` f32, then
+/// the 16-byte tag ([`crate::auth`]). At most 182 bytes with this build's 2-byte header.
 ///
 /// Timing rules: `seq` grows by one per command sent; `sent_ns` is the master's
 /// [`crate::time::monotonic_ns`] when it was encoded. The slave drops a command of another
@@ -113,7 +114,7 @@ pub(crate) fn read_role(r: &mut Reader<'_>, field: &'static str) -> Result<Role,
 impl WireMessage for Command {
     const KIND: MessageKind = MessageKind::Command;
     const MAX_ENCODED_LEN: usize =
-        HEADER_MAX_LEN + 16 + 10 + 10 + 1 + 7 * 8 + 6 * 8 + 2 + 5 + 4 * 4;
+        HEADER_MAX_LEN + 16 + 10 + 10 + 1 + 7 * 8 + 6 * 8 + 2 + 5 + 4 * 4 + TAG_LEN;
 
     fn encode_body(&self, w: &mut Writer<'_>) -> Result<(), EncodeError> {
         check_symmetric(
@@ -207,8 +208,9 @@ pub const MAX_COUPLING_N_PER_M: f64 = 1.0e5;
 /// The master's handshake request, sent as a query on the `hello` key before any command.
 ///
 /// Wire body: `role` tag, `robot` string, `arm` string, `software_version` string,
-/// `software_name` string, `zid` string (each at most [`MAX_NAME_LEN`] bytes). The protocol
-/// version is the header's.
+/// `software_name` string, `zid` string (each at most [`MAX_NAME_LEN`] bytes),
+/// `ephemeral_key` 32 bytes, `identity_key` 32 bytes (zero: none). The protocol version is
+/// the header's. The one message without a tag: no key exists yet.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Hello {
     /// The sender's role (a master says [`Role::Master`]).
@@ -225,11 +227,17 @@ pub struct Hello {
     /// liveliness token under it ([`crate::keys::KeySpace::alive_master`]); the slave watches
     /// that token to know whether the master holding its session is still there.
     pub zid: String,
+    /// The master's ephemeral X25519 public key for this handshake ([`crate::auth`]).
+    pub ephemeral_key: PublicKey,
+    /// The operator's long-term X25519 public key ([`PublicKey::NONE`]: the master has no
+    /// identity); the slave authorises operators by it.
+    pub identity_key: PublicKey,
 }
 
 impl WireMessage for Hello {
     const KIND: MessageKind = MessageKind::Hello;
-    const MAX_ENCODED_LEN: usize = HEADER_MAX_LEN + 5 + 5 * (2 + MAX_NAME_LEN);
+    const MAX_ENCODED_LEN: usize = HEADER_MAX_LEN + 5 + 5 * (2 + MAX_NAME_LEN) + 2 * KEY_LEN;
+    const SEALED: bool = false;
 
     fn encode_body(&self, w: &mut Writer<'_>) -> Result<(), EncodeError> {
         w.varint("Hello.role", self.role as u64)?;
@@ -241,7 +249,9 @@ impl WireMessage for Hello {
             MAX_NAME_LEN,
         )?;
         w.str("Hello.software_name", &self.software_name, MAX_NAME_LEN)?;
-        w.str("Hello.zid", &self.zid, MAX_NAME_LEN)
+        w.str("Hello.zid", &self.zid, MAX_NAME_LEN)?;
+        w.bytes("Hello.ephemeral_key", &self.ephemeral_key.0)?;
+        w.bytes("Hello.identity_key", &self.identity_key.0)
     }
 
     fn decode_body(r: &mut Reader<'_>) -> Result<Self, DecodeError> {
@@ -251,6 +261,8 @@ impl WireMessage for Hello {
         let software_version = r.str("Hello.software_version", MAX_NAME_LEN)?.to_owned();
         let software_name = r.str("Hello.software_name", MAX_NAME_LEN)?.to_owned();
         let zid = r.str("Hello.zid", MAX_NAME_LEN)?.to_owned();
+        let ephemeral_key = PublicKey(r.bytes::<KEY_LEN>("Hello.ephemeral_key")?);
+        let identity_key = PublicKey(r.bytes::<KEY_LEN>("Hello.identity_key")?);
         Ok(Hello {
             role,
             robot,
@@ -258,6 +270,8 @@ impl WireMessage for Hello {
             software_version,
             software_name,
             zid,
+            ephemeral_key,
+            identity_key,
         })
     }
 }
@@ -265,8 +279,8 @@ impl WireMessage for Hello {
 /// A link probe: measures the raw round trip without the control loop. The slave answers
 /// each one at once with a [`crate::ProbeReply`].
 ///
-/// Wire body: `session` 16 bytes, `seq` varint, `sent_ns` varint. The slave answers only
-/// probes of its current session.
+/// Wire body: `session` 16 bytes, `seq` varint, `sent_ns` varint, the tag. The slave answers
+/// only probes of its current session whose tag verifies and whose `seq` is new.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub struct Probe {
     /// The session the slave granted this master.
@@ -279,7 +293,7 @@ pub struct Probe {
 
 impl WireMessage for Probe {
     const KIND: MessageKind = MessageKind::Probe;
-    const MAX_ENCODED_LEN: usize = HEADER_MAX_LEN + 16 + 2 * 10;
+    const MAX_ENCODED_LEN: usize = HEADER_MAX_LEN + 16 + 2 * 10 + TAG_LEN;
 
     fn encode_body(&self, w: &mut Writer<'_>) -> Result<(), EncodeError> {
         w.bytes("Probe.session", &self.session.0)?;
@@ -299,8 +313,9 @@ impl WireMessage for Probe {
 /// The master gives its session back: when it exits, or when the operator hands over to
 /// another master. The slave holds, forgets the session, and answers the next hello.
 ///
-/// Wire body: `session` 16 bytes. A release of another session than the current one is
-/// counted as foreign and changes nothing.
+/// Wire body: `session` 16 bytes, the tag. A release of another session than the current
+/// one is counted as foreign, one whose tag does not verify as unauthenticated; neither
+/// changes anything.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub struct Release {
     /// The session released.
@@ -309,7 +324,7 @@ pub struct Release {
 
 impl WireMessage for Release {
     const KIND: MessageKind = MessageKind::Release;
-    const MAX_ENCODED_LEN: usize = HEADER_MAX_LEN + 16;
+    const MAX_ENCODED_LEN: usize = HEADER_MAX_LEN + 16 + TAG_LEN;
 
     fn encode_body(&self, w: &mut Writer<'_>) -> Result<(), EncodeError> {
         w.bytes("Release.session", &self.session.0)

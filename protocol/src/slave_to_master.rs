@@ -18,6 +18,7 @@ const ENERGY_FIELDS: EnergyFields = EnergyFields {
     output: "State.energy.output_j",
     granted: "State.energy.granted_j",
 };
+use crate::auth::{PublicKey, KEY_LEN, TAG_LEN};
 use crate::master_to_slave::{read_pose, read_role, write_pose};
 use serde::{Deserialize, Serialize};
 
@@ -27,9 +28,9 @@ use serde::{Deserialize, Serialize};
 /// `slave_sent_ns` (varints), `q_rad` 7×f32, `qd_rad_s` 7×f32, `ee_pose.position_m` 3×f64,
 /// `ee_pose.orientation_wxyz` 4×f64, `position_error_m` 3×f32, `tracking_error_m` f32,
 /// `mode` tag, `fault` tag, `counters.stale`, `counters.reordered`, `counters.invalid`,
-/// `counters.foreign` (varints), `energy.input_j`, `energy.output_j`, `energy.granted_j`
-/// f32. At most 224 bytes with this build's 2-byte header; joint and energy values are `f32`
-/// to keep it small.
+/// `counters.foreign`, `counters.unauthenticated` (varints), `energy.input_j`,
+/// `energy.output_j`, `energy.granted_j` f32, then the 16-byte tag. At most 245 bytes with
+/// this build's 2-byte header; joint and energy values are `f32` to keep it small.
 ///
 /// Timing rules: `echo_seq`/`echo_sent_ns` copy `seq`/`sent_ns` of the last command the slave
 /// applied (0/0 before the first); `slave_recv_ns` is the slave's monotonic clock when that
@@ -166,7 +167,7 @@ fn check_state_values(
 impl WireMessage for State {
     const KIND: MessageKind = MessageKind::State;
     const MAX_ENCODED_LEN: usize =
-        HEADER_MAX_LEN + 10 + 5 * 10 + 14 * 4 + 7 * 8 + 4 * 4 + 2 + 4 * 5 + 3 * 4;
+        HEADER_MAX_LEN + 10 + 5 * 10 + 14 * 4 + 7 * 8 + 4 * 4 + 2 + 5 * 5 + 3 * 4 + TAG_LEN;
 
     fn encode_body(&self, w: &mut Writer<'_>) -> Result<(), EncodeError> {
         check_state_values(
@@ -200,6 +201,10 @@ impl WireMessage for State {
         )?;
         w.varint("State.counters.invalid", u64::from(self.counters.invalid))?;
         w.varint("State.counters.foreign", u64::from(self.counters.foreign))?;
+        w.varint(
+            "State.counters.unauthenticated",
+            u64::from(self.counters.unauthenticated),
+        )?;
         write_energy(w, &self.energy, &ENERGY_FIELDS)
     }
 
@@ -227,6 +232,7 @@ impl WireMessage for State {
             reordered: r.u32("State.counters.reordered")?,
             invalid: r.u32("State.counters.invalid")?,
             foreign: r.u32("State.counters.foreign")?,
+            unauthenticated: r.u32("State.counters.unauthenticated")?,
         };
         let energy = read_energy(r, &ENERGY_FIELDS)?;
         Ok(State {
@@ -255,9 +261,11 @@ impl WireMessage for State {
 /// Wire body: `role` tag, `robot`, `arm`, `software_version` strings, `verdict` tag,
 /// `joints` as a varint count then for each joint `name` string, `lower_rad`, `upper_rad`,
 /// `max_velocity_rad_s` f64; then `session` 16 bytes, `session_tag` varint (both zero
-/// unless `Accepted`), `holder_software`, `holder_zid` strings (empty unless `Busy`). A slave
-/// of another version still answers with a `Welcome` in its own version, so the master's
-/// decode names both versions.
+/// unless `Accepted`), `holder_software`, `holder_zid` strings (empty unless `Busy`),
+/// `holder_key`, `ephemeral_key`, `identity_key` 32 bytes each, then the 16-byte tag (all
+/// zero unless `Accepted`: only an accepted hello has keys). A slave of another version
+/// still answers with a `Welcome` in its own version, so the master's decode names both
+/// versions.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Welcome {
     /// The sender's role (a slave says [`Role::Slave`]).
@@ -282,6 +290,14 @@ pub struct Welcome {
     pub holder_software: String,
     /// When `Busy`: that master's zenoh id; empty otherwise.
     pub holder_zid: String,
+    /// When `Busy`: the holding operator's identity key ([`PublicKey::NONE`] if it has
+    /// none, and otherwise).
+    pub holder_key: PublicKey,
+    /// When `Accepted`: the slave's ephemeral X25519 public key for this handshake.
+    pub ephemeral_key: PublicKey,
+    /// The robot's long-term X25519 public key ([`PublicKey::NONE`]: the slave has no
+    /// identity); the master pins it.
+    pub identity_key: PublicKey,
 }
 
 fn verdict(tag: u32) -> Result<Verdict, DecodeError> {
@@ -293,6 +309,7 @@ fn verdict(tag: u32) -> Result<Verdict, DecodeError> {
         4 => Verdict::WrongArm,
         5 => Verdict::Malformed,
         6 => Verdict::Busy,
+        7 => Verdict::Unauthorized,
         tag => {
             return Err(DecodeError::UnknownTag {
                 field: "Welcome.verdict",
@@ -337,7 +354,9 @@ impl WireMessage for Welcome {
         + MAX_JOINTS * (2 + MAX_NAME_LEN + 24)
         + 16
         + 10
-        + 2 * (2 + MAX_NAME_LEN);
+        + 2 * (2 + MAX_NAME_LEN)
+        + 3 * KEY_LEN
+        + TAG_LEN;
 
     fn encode_body(&self, w: &mut Writer<'_>) -> Result<(), EncodeError> {
         w.varint("Welcome.role", self.role as u64)?;
@@ -364,7 +383,10 @@ impl WireMessage for Welcome {
             &self.holder_software,
             MAX_NAME_LEN,
         )?;
-        w.str("Welcome.holder_zid", &self.holder_zid, MAX_NAME_LEN)
+        w.str("Welcome.holder_zid", &self.holder_zid, MAX_NAME_LEN)?;
+        w.bytes("Welcome.holder_key", &self.holder_key.0)?;
+        w.bytes("Welcome.ephemeral_key", &self.ephemeral_key.0)?;
+        w.bytes("Welcome.identity_key", &self.identity_key.0)
     }
 
     fn decode_body(r: &mut Reader<'_>) -> Result<Self, DecodeError> {
@@ -393,6 +415,9 @@ impl WireMessage for Welcome {
         let session_tag = SessionTag(r.varint("Welcome.session_tag")?);
         let holder_software = r.str("Welcome.holder_software", MAX_NAME_LEN)?.to_owned();
         let holder_zid = r.str("Welcome.holder_zid", MAX_NAME_LEN)?.to_owned();
+        let holder_key = PublicKey(r.bytes::<KEY_LEN>("Welcome.holder_key")?);
+        let ephemeral_key = PublicKey(r.bytes::<KEY_LEN>("Welcome.ephemeral_key")?);
+        let identity_key = PublicKey(r.bytes::<KEY_LEN>("Welcome.identity_key")?);
         Ok(Welcome {
             role,
             robot,
@@ -404,13 +429,16 @@ impl WireMessage for Welcome {
             session_tag,
             holder_software,
             holder_zid,
+            holder_key,
+            ephemeral_key,
+            identity_key,
         })
     }
 }
 
 /// The slave's immediate answer to a [`crate::Probe`].
 ///
-/// Wire body: `session_tag`, `seq`, `echo_sent_ns`, `recv_ns`, `sent_ns` (varints).
+/// Wire body: `session_tag`, `seq`, `echo_sent_ns`, `recv_ns`, `sent_ns` (varints), the tag.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub struct ProbeReply {
     /// The public tag of the session the probe belonged to.
@@ -427,7 +455,7 @@ pub struct ProbeReply {
 
 impl WireMessage for ProbeReply {
     const KIND: MessageKind = MessageKind::ProbeReply;
-    const MAX_ENCODED_LEN: usize = HEADER_MAX_LEN + 5 * 10;
+    const MAX_ENCODED_LEN: usize = HEADER_MAX_LEN + 5 * 10 + TAG_LEN;
 
     fn encode_body(&self, w: &mut Writer<'_>) -> Result<(), EncodeError> {
         w.varint("ProbeReply.session_tag", self.session_tag.0)?;

@@ -52,6 +52,27 @@ pub enum ConfigError {
     /// `[record]` holds a value out of range (the field is named).
     #[error(transparent)]
     Record(#[from] RecordConfigError),
+    /// A key file or key line of `[auth]` is unusable.
+    #[error("config field `{field}`: {source}")]
+    Key {
+        /// The dotted field name.
+        field: &'static str,
+        /// What is wrong with the key.
+        source: teleop_protocol::auth::files::KeyFileError,
+    },
+}
+
+/// `[auth]`: who the robot is and which operators may hold it (PROTOCOL.md section 6).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct RawAuth {
+    /// The robot's secret key file (`teleop-slave keygen --out FILE` writes one); masters
+    /// pin its public key. Unset: ephemeral keys only (anyone can answer for the robot).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub identity_key_file: Option<std::path::PathBuf>,
+    /// The public key lines (`teleop-x25519 <hex> [comment]`) of the operators that may hold
+    /// the slave, as `teleop-master keygen` prints them. Empty: any master may.
+    pub authorized_operators: Vec<String>,
 }
 
 /// Task-space tracking: position only, or the full pose.
@@ -251,6 +272,8 @@ pub struct RawConfig {
     pub ros1: RawRos1,
     /// The perceptual deadband of the states (off by default).
     pub deadband: teleop_protocol::deadband::DeadbandConfig,
+    /// The robot's identity and its authorised operators.
+    pub auth: RawAuth,
 }
 
 /// The validated configuration (for one arm side, chosen on the command line).
@@ -276,6 +299,10 @@ pub struct SlaveConfig {
     pub status_interval_s: f64,
     /// The perceptual deadband the state publisher gates the states with.
     pub deadband: teleop_protocol::deadband::DeadbandConfig,
+    /// The robot's identity, loaded from `auth.identity_key_file`.
+    pub identity: Option<teleop_protocol::auth::Identity>,
+    /// The authorised operators' keys with their comments (empty: any).
+    pub authorized_operators: Vec<(teleop_protocol::PublicKey, String)>,
 }
 
 fn invalid(
@@ -521,6 +548,32 @@ impl RawConfig {
         let ros1 = self.ros1.validate(side, speed_ratio)?;
 
         let record = self.record.validate()?;
+        let identity = self
+            .auth
+            .identity_key_file
+            .as_deref()
+            .map(teleop_protocol::auth::files::load_identity)
+            .transpose()
+            .map_err(|source| ConfigError::Key {
+                field: "auth.identity_key_file",
+                source,
+            })?;
+        let authorized_operators = self
+            .auth
+            .authorized_operators
+            .iter()
+            .enumerate()
+            .map(|(i, line)| {
+                teleop_protocol::auth::files::parse_public_key(
+                    line,
+                    &format!("entry {} of the list", i + 1),
+                )
+            })
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|source| ConfigError::Key {
+                field: "auth.authorized_operators",
+                source,
+            })?;
         Ok(SlaveConfig {
             record,
             rate_hz,
@@ -532,6 +585,8 @@ impl RawConfig {
             robot: self.network.robot.clone(),
             status_interval_s,
             deadband: self.deadband,
+            identity,
+            authorized_operators,
         })
     }
 }

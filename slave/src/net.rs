@@ -12,7 +12,10 @@
 //! the command key with old commands would overwrite the real master's between two ticks,
 //! and the controller would count one rejection per tick instead of one per message. The
 //! first gate is the session: a command that does not carry the current [`SessionId`] is
-//! foreign, counted, and dropped. The [`CommandFilter`] then passes a command only when its
+//! foreign, counted, and dropped; one that does but whose tag does not verify under the
+//! session's master-to-slave key is unauthenticated, counted, and dropped (so is a probe or
+//! a release). States and probe replies leave tagged with the slave-to-master key, on the
+//! publisher thread and in the probe callback (one HMAC each, well under a microsecond). The [`CommandFilter`] then passes a command only when its
 //! sequence number is above every one seen in the current session (a new session starts the
 //! sequence again) and counts the others; the controller's own sequence check stays as the
 //! second line.
@@ -59,6 +62,10 @@ pub struct NetConfig {
     pub joints: Vec<JointInfo>,
     /// The perceptual deadband the state publisher gates the states with.
     pub deadband: teleop_protocol::deadband::DeadbandConfig,
+    /// The robot's identity (`[auth] identity_key_file`; `None`: ephemeral keys only).
+    pub identity: Option<teleop_protocol::auth::Identity>,
+    /// The operator keys that may hold the slave, with their comments (empty: any).
+    pub authorized_operators: Vec<(teleop_protocol::PublicKey, String)>,
 }
 
 /// The running network side. Dropping it stops its tasks; call [`Network::close`] to end the
@@ -93,27 +100,45 @@ impl Network {
             session_tag: SessionTag::NONE,
             holder_software: String::new(),
             holder_zid: String::new(),
+            holder_key: teleop_protocol::PublicKey::NONE,
+            ephemeral_key: teleop_protocol::PublicKey::NONE,
+            identity_key: teleop_protocol::PublicKey::NONE,
         };
         let sessions = Arc::clone(&shared.sessions);
+        sessions.set_authorized_operators(config.authorized_operators.clone());
+        match &config.identity {
+            Some(id) => tracing::info!(robot_key = %id.public(), "the slave's identity"),
+            None => tracing::warn!(
+                "the slave has no identity key ([auth] identity_key_file): masters cannot tell it from an impostor"
+            ),
+        }
+        if config.authorized_operators.is_empty() {
+            tracing::warn!(
+                "no [auth] authorized_operators: any master may hold the slave (the session keys still protect it from readers of the wire)"
+            );
+        }
         // The masters' tokens first, so that the authority knows who is there before it
         // answers any hello.
         let watcher = link.watch_masters(keys).await?;
         let master_losses = watcher.losses();
         sessions.set_presence(Box::new(watcher));
         let server = Arc::new(
-            link.serve_handshake(keys, welcome, Arc::clone(&sessions))
+            link.serve_handshake_as(keys, welcome, config.identity.clone(), Arc::clone(&sessions))
                 .await?,
         );
         // Only the commands of the current session that the sequence filter passes reach the
         // control thread's mailbox.
         let c_shared = Arc::clone(&shared);
         let commands = link
-            .subscribe_with::<Command, _>(&keys.cmd(), move |r| {
+            .subscribe_raw_with::<Command, _>(&keys.cmd(), move |r, payload| {
                 if let Some(taps) = c_shared.taps.get() {
                     taps.commands_received
                         .record(r.recv_ns, CommandRecord::from(&r.msg));
                 }
-                let Some(generation) = c_shared.sessions.admit_command(&r.msg.session, r.recv_ns)
+                let Some(generation) =
+                    c_shared
+                        .sessions
+                        .admit_command(&r.msg.session, payload, r.recv_ns)
                 else {
                     return;
                 };
@@ -124,8 +149,8 @@ impl Network {
             .await?;
         let r_sessions = Arc::clone(&sessions);
         let releases = link
-            .subscribe_with::<Release, _>(&keys.release(), move |r| {
-                if r_sessions.release(&r.msg.session) {
+            .subscribe_raw_with::<Release, _>(&keys.release(), move |r, payload| {
+                if r_sessions.release(&r.msg.session, payload) {
                     tracing::info!("the master released the session; holding");
                 }
             })
@@ -135,10 +160,17 @@ impl Network {
 
         // Probes: answered from zenoh's callback (a Drop put never blocks), so a burst of
         // probes is answered probe by probe rather than collapsed into the latest one; only
-        // the current session's.
+        // the current session's authentic ones, each number once (a replayed probe is not
+        // answered: it is counted with the reordered ones).
         let p_sessions = Arc::clone(&sessions);
+        let probe_filter = crate::shared::CommandFilter::default();
         let probes = link
-            .serve_probes(keys, move |p| p_sessions.probe_tag(&p.session))
+            .serve_probes(keys, move |p, payload| {
+                let (generation, tag, key) = p_sessions.probe_answer(&p.session, payload)?;
+                probe_filter
+                    .admit(generation, p.seq)
+                    .then_some((tag, Some(key)))
+            })
             .await?;
         let mut tasks = Vec::new();
 
@@ -194,7 +226,13 @@ impl Network {
                         if !(finished || gate.admit(&s, monotonic_ns())) {
                             continue;
                         }
-                        if let Err(e) = state_pub.put(&s) {
+                        // Tagged with the session's key; a state of no session (or of one
+                        // that just ended) goes out with a zero tag, which no master renders.
+                        let sent = match p_shared.sessions.state_key(s.session_tag) {
+                            Some(key) => state_pub.put_sealed(&s, &key),
+                            None => state_pub.put(&s),
+                        };
+                        if let Err(e) = sent {
                             tracing::debug!(error = %e, "state not sent");
                         }
                     }

@@ -2,11 +2,19 @@
 //!
 //! Why it looks like this: a sequence number says nothing about who sent a command, so any
 //! peer that could reach the slave and read `echo_seq` from its states could out-number the
-//! real master and take the arm. Authority is instead a capability: at an accepted handshake
-//! the slave draws a [`SessionId`] (128 bits from the operating system's RNG) and a public
-//! [`SessionTag`], and acts only on commands, probes and releases that carry the current id.
-//! Everything else is *foreign*: counted, and changing nothing (no reset, no re-arm, no
-//! echo).
+//! real master and take the arm; and a session id alone is a bearer token that anyone who
+//! reads one command holds. Authority is instead the session's keys: at an accepted
+//! handshake the slave draws a [`SessionId`] (128 bits from the operating system's RNG) and
+//! a public [`SessionTag`], agrees on the session's keys with the master
+//! ([`teleop_protocol::auth`]), and acts only on commands, probes and releases that carry
+//! the current id **and** whose tag verifies under the master-to-slave key. A message of
+//! another id is *foreign*, one of the current id with a bad tag *unauthenticated*: both are
+//! counted and change nothing (no reset, no re-arm, no echo, no freshness of the holder).
+//!
+//! The holder is an identity, not a zenoh id: the operator key its hello named (the key
+//! agreement proves it holds that key's secret, or its commands never verify), or none in a
+//! demo without keys. With `[auth] authorized_operators` set, a hello naming another key (or
+//! none) is answered `Unauthorized`; `Busy` names the holder's key.
 //!
 //! The rules (PROTOCOL.md, "Sessions and authority"):
 //! - A valid hello while a master holds the session is answered `Busy` (naming it) as long
@@ -18,17 +26,17 @@
 //! - Every new or ended session bumps a generation the control thread watches; the
 //!   controller then forgets the sequence and needs a fresh release → press to engage.
 //!
-//! [`Sessions::admit_command`] and [`Sessions::probe_tag`] run in zenoh's callbacks: one
-//! lock-free mailbox read and a few atomics. The handshake, releases and token changes take
+//! [`Sessions::admit_command`] and [`Sessions::probe_answer`] run in zenoh's callbacks: one
+//! lock-free mailbox read, one HMAC and a few atomics. The handshake, releases and token changes take
 //! a mutex, off every real-time thread.
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Mutex;
 
-use teleop_protocol::link::{Admission, SessionGate};
+use teleop_protocol::link::{Admission, Agree, SessionGate};
 use teleop_protocol::mailbox::Mailbox;
 use teleop_protocol::time::monotonic_ns;
-use teleop_protocol::{Hello, SessionId, SessionTag};
+use teleop_protocol::{Hello, MacKey, PublicKey, SessionId, SessionKeys, SessionTag, Verdict};
 
 /// How long a granted session counts as present before its first command arrives: the
 /// welcome and the first command each cross the link once, so this covers a round trip of
@@ -44,6 +52,8 @@ pub struct CurrentSession {
     pub tag: SessionTag,
     /// Bumped at every grant and every end.
     pub generation: u64,
+    /// The session's keys (`None` while nobody holds the slave).
+    pub keys: Option<SessionKeys>,
 }
 
 impl CurrentSession {
@@ -58,8 +68,10 @@ impl CurrentSession {
 pub struct Holder {
     /// Its program, from its hello.
     pub software: String,
-    /// Its zenoh id, from its hello.
+    /// Its zenoh id, from its hello (it names the liveliness token watched).
     pub zid: String,
+    /// The operator key its hello named ([`PublicKey::NONE`]: none).
+    pub operator: PublicKey,
     /// When the session was granted (slave clock), ns.
     pub granted_ns: u64,
 }
@@ -100,6 +112,9 @@ pub struct Sessions {
     /// Receive time of the newest command of the current session (0: none yet).
     last_command_ns: AtomicU64,
     foreign: AtomicU64,
+    unauthenticated: AtomicU64,
+    unauthorized: AtomicU64,
+    authorized: Mutex<Vec<(PublicKey, String)>>,
     generation: AtomicU64,
     cmd_timeout_ns: AtomicU64,
     presence: std::sync::OnceLock<Box<dyn Presence>>,
@@ -141,6 +156,9 @@ impl Sessions {
             holder: Mutex::new(None),
             last_command_ns: AtomicU64::new(0),
             foreign: AtomicU64::new(0),
+            unauthenticated: AtomicU64::new(0),
+            unauthorized: AtomicU64::new(0),
+            authorized: Mutex::new(Vec::new()),
             generation: AtomicU64::new(0),
             cmd_timeout_ns: AtomicU64::new(cmd_timeout_ns),
             presence: std::sync::OnceLock::new(),
@@ -177,6 +195,22 @@ impl Sessions {
         self.foreign.load(Ordering::Relaxed)
     }
 
+    /// Messages of the current session whose tag did not verify, so far.
+    pub fn unauthenticated(&self) -> u64 {
+        self.unauthenticated.load(Ordering::Relaxed)
+    }
+
+    /// Hellos refused because their operator key is not authorised, so far.
+    pub fn unauthorized(&self) -> u64 {
+        self.unauthorized.load(Ordering::Relaxed)
+    }
+
+    /// Only these operator keys (with their comments, for the log) may hold the slave; an
+    /// empty list authorises any hello, with or without a key.
+    pub fn set_authorized_operators(&self, operators: Vec<(PublicKey, String)>) {
+        *self.authorized.lock().unwrap_or_else(|p| p.into_inner()) = operators;
+    }
+
     /// Sessions granted so far.
     pub fn granted(&self) -> u64 {
         self.granted.load(Ordering::Relaxed)
@@ -196,30 +230,54 @@ impl Sessions {
         self.holder.lock().unwrap_or_else(|p| p.into_inner())
     }
 
-    /// From zenoh's command callback: the session generation if `session` is the current
-    /// one (and the holder's freshness is renewed), `None` (counted as foreign) otherwise.
-    pub fn admit_command(&self, session: &SessionId, recv_ns: u64) -> Option<u64> {
+    /// The current session if `payload` (a master-to-slave message naming `session`) is of
+    /// it and its tag verifies; counts a foreign or unauthenticated message otherwise.
+    fn authentic(&self, session: &SessionId, payload: &[u8]) -> Option<CurrentSession> {
         let current = self.current();
-        if current.is_held() && current.id == *session {
-            self.last_command_ns
-                .fetch_max(recv_ns.max(1), Ordering::AcqRel);
-            Some(current.generation)
-        } else {
+        if !(current.is_held() && current.id == *session) {
             self.count_foreign();
-            None
+            return None;
+        }
+        match current.keys {
+            Some(keys) if keys.master_to_slave.verify(payload) => Some(current),
+            _ => {
+                self.unauthenticated.fetch_add(1, Ordering::Relaxed);
+                None
+            }
         }
     }
 
-    /// From zenoh's probe callback: the tag to answer with, if the probe is of the current
-    /// session; a foreign probe is counted and not answered.
-    pub fn probe_tag(&self, session: &SessionId) -> Option<SessionTag> {
+    /// From zenoh's command callback: the session generation if the command (`payload`,
+    /// naming `session`) is of the current session and authentic (and the holder's
+    /// freshness is renewed), `None` (counted as foreign or unauthenticated) otherwise.
+    pub fn admit_command(&self, session: &SessionId, payload: &[u8], recv_ns: u64) -> Option<u64> {
+        let current = self.authentic(session, payload)?;
+        self.last_command_ns
+            .fetch_max(recv_ns.max(1), Ordering::AcqRel);
+        Some(current.generation)
+    }
+
+    /// From zenoh's probe callback: the generation, the tag and the key to answer with, if
+    /// the probe is of the current session and authentic; others are counted and not
+    /// answered.
+    pub fn probe_answer(
+        &self,
+        session: &SessionId,
+        payload: &[u8],
+    ) -> Option<(u64, SessionTag, MacKey)> {
+        let current = self.authentic(session, payload)?;
+        let keys = current.keys?;
+        Some((current.generation, current.tag, keys.slave_to_master))
+    }
+
+    /// The key to tag a state of session `tag` with: the current session's, if `tag` is it
+    /// (a state of a session that just ended goes out untagged, and its master drops it).
+    pub fn state_key(&self, tag: SessionTag) -> Option<MacKey> {
         let current = self.current();
-        if current.is_held() && current.id == *session {
-            Some(current.tag)
-        } else {
-            self.count_foreign();
-            None
-        }
+        (current.is_held() && current.tag == tag)
+            .then_some(current.keys)
+            .flatten()
+            .map(|k| k.slave_to_master)
     }
 
     /// Whether the holder is present at `now_ns`: its token alive (or, before it was ever
@@ -249,8 +307,19 @@ impl Sessions {
         self.generation.fetch_add(1, Ordering::AcqRel) + 1
     }
 
-    /// Decides on a valid hello at `now_ns` (see the module's rules).
-    pub fn admit_hello(&self, hello: &Hello, now_ns: u64) -> Admission {
+    /// Whether `key` may hold the slave: any, with no list; one of the list otherwise.
+    fn authorised(&self, key: &PublicKey) -> bool {
+        let list = self.authorized.lock().unwrap_or_else(|p| p.into_inner());
+        list.is_empty() || (!key.is_none() && list.iter().any(|(k, _)| k == key))
+    }
+
+    /// Decides on a valid hello at `now_ns` (see the module's rules); `agree` derives the
+    /// keys of a granted session.
+    pub fn admit_hello(&self, hello: &Hello, agree: &mut Agree<'_>, now_ns: u64) -> Admission {
+        if !self.authorised(&hello.identity_key) {
+            self.unauthorized.fetch_add(1, Ordering::Relaxed);
+            return Admission::Refused(Verdict::Unauthorized);
+        }
         let mut holder = self.lock_holder();
         if let Some(h) = holder.as_ref() {
             if self.present(h, now_ns) {
@@ -258,37 +327,49 @@ impl Sessions {
                 return Admission::Busy {
                     software: h.software.clone(),
                     zid: h.zid.clone(),
+                    key: h.operator,
                 };
             }
+        }
+        let (id, tag) = random_session();
+        let keys = match agree(id, tag) {
+            Ok(keys) => keys,
+            Err(e) => {
+                tracing::error!(error = %e, "cannot answer the hello: the key agreement failed");
+                return Admission::Refused(Verdict::Malformed);
+            }
+        };
+        if let Some(h) = holder.as_ref() {
             tracing::warn!(
                 old = %h.zid,
+                old_operator = %h.operator.fingerprint(),
                 new = %hello.zid,
+                new_operator = %hello.identity_key.fingerprint(),
                 "the master holding the session is gone or silent: a new master takes over"
             );
             *self.ended.lock().unwrap_or_else(|p| p.into_inner()) = Some(EndReason::TakenOver);
         }
-        let (id, tag) = random_session();
         *holder = Some(Holder {
             software: hello.software_name.clone(),
             zid: hello.zid.clone(),
+            operator: hello.identity_key,
             granted_ns: now_ns,
         });
         self.install(CurrentSession {
             id,
             tag,
             generation: self.next_generation(),
+            keys: Some(keys),
         });
         self.granted.fetch_add(1, Ordering::Relaxed);
         Admission::Granted { session: id, tag }
     }
 
-    /// A `Release` for `session`: ends the current session if it is that one (true), counts
-    /// a foreign release otherwise.
-    pub fn release(&self, session: &SessionId) -> bool {
+    /// A `Release` (`payload`, naming `session`): ends the current session if it is that
+    /// one and authentic (true); counts a foreign or unauthenticated release otherwise.
+    pub fn release(&self, session: &SessionId, payload: &[u8]) -> bool {
         let mut holder = self.lock_holder();
-        let current = self.current();
-        if !(current.is_held() && current.id == *session) {
-            self.count_foreign();
+        if self.authentic(session, payload).is_none() {
             return false;
         }
         self.end_locked(&mut holder, EndReason::Released);
@@ -302,6 +383,7 @@ impl Sessions {
             id: SessionId::NONE,
             tag: SessionTag::NONE,
             generation: self.next_generation(),
+            keys: None,
         });
     }
 
@@ -346,8 +428,8 @@ impl Sessions {
 
 /// The handshake server's gate: [`Sessions::admit_hello`] on the slave's clock.
 impl SessionGate for Sessions {
-    fn admit(&self, hello: &Hello) -> Admission {
-        self.admit_hello(hello, monotonic_ns())
+    fn admit(&self, hello: &Hello, agree: &mut Agree<'_>) -> Admission {
+        self.admit_hello(hello, agree, monotonic_ns())
     }
 }
 
@@ -383,7 +465,34 @@ mod tests {
             software_version: "t".into(),
             software_name: "teleop-master".into(),
             zid: zid.into(),
+            ephemeral_key: PublicKey::NONE,
+            identity_key: PublicKey::NONE,
         }
+    }
+
+    const KEYS: SessionKeys = SessionKeys {
+        master_to_slave: MacKey([1; 32]),
+        slave_to_master: MacKey([2; 32]),
+    };
+
+    /// `s.admit_hello` with fixed session keys.
+    fn hello_at(s: &Sessions, zid: &str, now_ns: u64) -> Admission {
+        s.admit_hello(&hello(zid), &mut |_, _| Ok(KEYS), now_ns)
+    }
+
+    /// A command payload of `session`, tagged with the test keys.
+    fn sealed(session: SessionId) -> Vec<u8> {
+        let mut bytes = teleop_protocol::encode_to_vec(&teleop_protocol::Command {
+            session,
+            ..Default::default()
+        })
+        .unwrap();
+        KEYS.master_to_slave.seal(&mut bytes);
+        bytes
+    }
+
+    fn command(s: &Sessions, session: &SessionId, recv_ns: u64) -> Option<u64> {
+        s.admit_command(session, &sealed(*session), recv_ns)
     }
 
     const MS: u64 = 1_000_000;
@@ -406,17 +515,17 @@ mod tests {
     fn only_the_current_session_is_admitted() {
         let (s, p) = setup();
         assert!(
-            s.admit_command(&SessionId::NONE, 1).is_none(),
+            command(&s, &SessionId::NONE, 1).is_none(),
             "nobody holds it"
         );
         p.set("a", true);
-        let id = granted(s.admit_hello(&hello("a"), 10 * MS));
+        let id = granted(hello_at(&s, "a", 10 * MS));
         assert!(!id.is_none());
-        assert_eq!(s.admit_command(&id, 11 * MS), Some(s.current().generation));
-        assert!(s.admit_command(&SessionId([7; 16]), 11 * MS).is_none());
-        assert!(s.admit_command(&SessionId::NONE, 11 * MS).is_none());
-        assert!(s.probe_tag(&id).is_some());
-        assert!(s.probe_tag(&SessionId([7; 16])).is_none());
+        assert_eq!(command(&s, &id, 11 * MS), Some(s.current().generation));
+        assert!(command(&s, &SessionId([7; 16]), 11 * MS).is_none());
+        assert!(command(&s, &SessionId::NONE, 11 * MS).is_none());
+        assert!(s.probe_answer(&id, &sealed(id)).is_some());
+        assert!(s.probe_answer(&SessionId([7; 16]), &sealed(SessionId([7; 16]))).is_none());
         assert_eq!(s.foreign(), 4);
     }
 
@@ -425,42 +534,42 @@ mod tests {
         let (s, p) = setup();
         p.set("a", true);
         p.set("b", true);
-        let a = granted(s.admit_hello(&hello("a"), 0));
-        s.admit_command(&a, 50 * MS);
-        match s.admit_hello(&hello("b"), 100 * MS) {
+        let a = granted(hello_at(&s, "a", 0));
+        command(&s, &a, 50 * MS);
+        match hello_at(&s, "b", 100 * MS) {
             Admission::Busy { zid, software } => {
                 assert_eq!(zid, "a");
                 assert_eq!(software, "teleop-master");
             }
             other => panic!("{other:?}"),
         }
-        assert!(s.admit_command(&a, 120 * MS).is_some(), "a keeps it");
+        assert!(command(&s, &a, 120 * MS).is_some(), "a keeps it");
         // a's commands stop: 100 ms later it is stale and b takes over.
-        let b = granted(s.admit_hello(&hello("b"), 221 * MS));
+        let b = granted(hello_at(&s, "b", 221 * MS));
         assert_ne!(a, b);
         assert!(
-            s.admit_command(&a, 222 * MS).is_none(),
+            command(&s, &a, 222 * MS).is_none(),
             "a's session is gone"
         );
         assert_eq!(s.take_end_reason(), Some(EndReason::TakenOver));
         // b's token vanishes: the session ends at once.
-        s.admit_command(&b, 230 * MS);
+        command(&s, &b, 230 * MS);
         p.set("b", false);
         assert_eq!(s.check_holder().map(|h| h.zid), Some("b".into()));
         assert!(!s.is_held());
-        assert!(s.admit_command(&b, 231 * MS).is_none());
+        assert!(command(&s, &b, 231 * MS).is_none());
     }
 
     #[test]
     fn a_fresh_grant_is_held_through_the_grace_then_needs_commands() {
         let (s, p) = setup();
         p.set("a", true);
-        let a = granted(s.admit_hello(&hello("a"), 0));
+        let a = granted(hello_at(&s, "a", 0));
         assert!(matches!(
-            s.admit_hello(&hello("b"), FIRST_COMMAND_GRACE_NS),
+            hello_at(&s, "b", FIRST_COMMAND_GRACE_NS),
             Admission::Busy { .. }
         ));
-        let b = granted(s.admit_hello(&hello("b"), FIRST_COMMAND_GRACE_NS + 1));
+        let b = granted(hello_at(&s, "b", FIRST_COMMAND_GRACE_NS + 1));
         assert_ne!(a, b);
     }
 
@@ -468,15 +577,74 @@ mod tests {
     fn release_ends_only_its_own_session() {
         let (s, p) = setup();
         p.set("a", true);
-        let a = granted(s.admit_hello(&hello("a"), 0));
+        let a = granted(hello_at(&s, "a", 0));
         let g = s.current().generation;
-        assert!(!s.release(&SessionId([1; 16])));
+        assert!(!s.release(&SessionId([1; 16]), &sealed(SessionId([1; 16]))));
         assert!(s.is_held());
-        assert!(s.release(&a));
+        assert!(s.release(&a, &sealed(a)));
         assert!(!s.is_held());
         assert!(s.current().generation > g);
-        assert!(!s.release(&a), "twice is foreign");
+        assert!(!s.release(&a, &sealed(a)), "twice is foreign");
         assert_eq!(s.foreign(), 2);
+    }
+
+    #[test]
+    fn a_message_of_the_session_with_a_bad_tag_changes_nothing() {
+        let (s, p) = setup();
+        p.set("a", true);
+        let a = granted(hello_at(&s, "a", 0));
+        let g = s.current().generation;
+        let mut forged = sealed(a);
+        let last = forged.len() - 1;
+        forged[last] ^= 1;
+        assert!(s.admit_command(&a, &forged, 10 * MS).is_none());
+        assert!(s.probe_answer(&a, &forged).is_none());
+        assert!(!s.release(&a, &forged));
+        assert!(s.is_held(), "a forged release ends nothing");
+        assert_eq!(s.current().generation, g);
+        assert_eq!((s.unauthenticated(), s.foreign()), (3, 0));
+        // A forged command renews nothing: after the grace the holder is stale.
+        assert!(matches!(
+            hello_at(&s, "b", FIRST_COMMAND_GRACE_NS + 1),
+            Admission::Granted { .. }
+        ));
+    }
+
+    #[test]
+    fn only_authorised_operators_are_admitted() {
+        let (s, p) = setup();
+        p.set("a", true);
+        let alice = teleop_protocol::auth::Identity::generate().public();
+        let mallory = teleop_protocol::auth::Identity::generate().public();
+        s.set_authorized_operators(vec![(alice, "alice".into())]);
+        for key in [PublicKey::NONE, mallory] {
+            let h = Hello {
+                identity_key: key,
+                ..hello("m")
+            };
+            assert_eq!(
+                s.admit_hello(&h, &mut |_, _| Ok(KEYS), 0),
+                Admission::Refused(Verdict::Unauthorized)
+            );
+        }
+        let h = Hello {
+            identity_key: alice,
+            ..hello("a")
+        };
+        granted(s.admit_hello(&h, &mut |_, _| Ok(KEYS), 0));
+        match s.admit_hello(&hello("b"), &mut |_, _| Ok(KEYS), MS) {
+            Admission::Refused(Verdict::Unauthorized) => {}
+            other => panic!("{other:?}"),
+        }
+        let h = Hello {
+            identity_key: alice,
+            ..hello("b")
+        };
+        match s.admit_hello(&h, &mut |_, _| Ok(KEYS), MS) {
+            Admission::Busy { key, .. } => assert_eq!(key, alice, "Busy names the holder's key"),
+            other => panic!("{other:?}"),
+        }
+        assert_eq!(s.unauthorized(), 3);
     }
 
     #[test]

@@ -15,9 +15,16 @@
 //! what a control link needs: trailing bytes, truncation, non-canonical varints, unknown enum
 //! tags, non-finite floats and out-of-range values are all errors that name the field.
 //! Encoding applies the same value checks, so a peer never receives what it would reject.
+//!
+//! Every message but the `Hello` is *sealed*: its payload ends with a [`TAG_LEN`]-byte tag
+//! over all the bytes before it ([`crate::auth::MacKey`]). [`encode`] writes a zero tag
+//! (the sender's key fills it in: [`crate::auth::MacKey::seal`]) and [`decode`] requires the
+//! tag's bytes without judging them: only a receiver with the session's key can, and a
+//! passive observer still reads the message.
 
 pub mod wire;
 
+use crate::auth::TAG_LEN;
 use crate::PROTOCOL_VERSION;
 use serde::{Deserialize, Serialize};
 pub use wire::{Reader, Writer};
@@ -77,8 +84,12 @@ pub struct Header {
 pub trait WireMessage: Sized {
     /// The header tag of this message.
     const KIND: MessageKind;
-    /// An upper bound of the encoded size, header included: a buffer this long always fits.
+    /// An upper bound of the encoded size, header and tag included: a buffer this long
+    /// always fits.
     const MAX_ENCODED_LEN: usize;
+    /// Whether the payload ends with a [`TAG_LEN`]-byte authentication tag
+    /// ([`crate::auth`]): every message after the `Hello`.
+    const SEALED: bool = true;
     /// Writes the body (everything after the header), checking values on the way.
     fn encode_body(&self, w: &mut Writer<'_>) -> Result<(), EncodeError>;
     /// Reads the body (everything after the header), checking values on the way.
@@ -233,6 +244,9 @@ pub fn encode<'b, M: WireMessage>(msg: &M, buf: &'b mut [u8]) -> Result<&'b [u8]
     w.varint("header.version", u64::from(PROTOCOL_VERSION))?;
     w.varint("header.kind", M::KIND as u64)?;
     msg.encode_body(&mut w)?;
+    if M::SEALED {
+        w.bytes("tag", &[0u8; TAG_LEN])?;
+    }
     Ok(w.into_written())
 }
 
@@ -268,6 +282,12 @@ fn read_header(r: &mut Reader<'_>) -> Result<Header, DecodeError> {
 /// The version is checked first, then the kind, then the body field by field; bytes left
 /// after the body are an error.
 pub fn decode<M: WireMessage>(bytes: &[u8]) -> Result<M, DecodeError> {
+    decode_with_tag(bytes).map(|(msg, _)| msg)
+}
+
+/// [`decode`], also returning the tag of a sealed kind (all zero for the `Hello`). The tag is
+/// not checked: [`crate::auth::MacKey::verify`] does that on the payload.
+pub fn decode_with_tag<M: WireMessage>(bytes: &[u8]) -> Result<(M, [u8; TAG_LEN]), DecodeError> {
     let mut r = Reader::new(bytes);
     let header = read_header(&mut r)?;
     if header.kind_tag != M::KIND as u32 {
@@ -277,8 +297,13 @@ pub fn decode<M: WireMessage>(bytes: &[u8]) -> Result<M, DecodeError> {
         });
     }
     let msg = M::decode_body(&mut r)?;
+    let tag = if M::SEALED {
+        r.bytes::<TAG_LEN>("tag")?
+    } else {
+        [0; TAG_LEN]
+    };
     match r.remaining() {
-        0 => Ok(msg),
+        0 => Ok((msg, tag)),
         count => Err(DecodeError::TrailingBytes {
             kind: M::KIND,
             count,

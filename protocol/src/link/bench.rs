@@ -197,7 +197,7 @@ async fn set_up(pinger: &Link, ponger: &Link) -> Result<Arms, LinkError> {
     // Probe arm: the protocol's own path.
     // A bare link benchmark: every probe is answered, outside any session.
     let responder = ponger
-        .serve_probes(&keys, |_| Some(crate::SessionTag::NONE))
+        .serve_probes(&keys, |_, _| Some((crate::SessionTag::NONE, None)))
         .await?;
     let probe_sub = pinger.subscribe::<ProbeReply>(&keys.probe_reply()).await?;
     let probe_pongs = Arc::clone(probe_sub.mailbox());

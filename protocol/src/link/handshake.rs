@@ -13,6 +13,13 @@
 //! master that holds it ([`Admission::Busy`]). A master takes the first answer to its hello
 //! and counts any further one ([`Link::extra_welcomes`]) without acting on it.
 //!
+//! Since protocol version 5 the handshake is also a key agreement ([`crate::auth`]): the
+//! server answers an accepted hello with a `Welcome` carrying its ephemeral (and identity)
+//! key and tagged with the new session's slave-to-master key, which the gate installs with
+//! the session; [`Link::handshake_as`] checks the robot's key and the tag and returns the
+//! session keys. A hello whose keys cannot be agreed with is `Malformed`; a gate that does
+//! not authorise the operator's key answers `Unauthorized`.
+//!
 //! Every hello is counted ([`HandshakeServer::accepted`], [`HandshakeServer::busy`],
 //! [`HandshakeServer::rejected`]), but the warnings of the busy, rejected and unanswerable
 //! ones, and of the extra answers a master ignores, go through a
@@ -20,6 +27,7 @@
 //! many of those there are, and one line per hello let a flood write the log at its rate.
 
 use super::{Link, LinkError};
+use crate::auth::{AuthError, Identity, Initiator, PublicKey, Responder, SessionKeys};
 use crate::codec::{decode, encode_to_vec, DecodeError};
 use crate::common::{Role, SessionId, SessionTag, Verdict};
 use crate::keys::KeySpace;
@@ -50,13 +58,32 @@ pub enum HandshakeError {
         timeout_ms: u64,
     },
     /// Another master holds the slave's session and is still there.
-    #[error("the slave is busy: {software} (zenoh id {zid}) holds the session")]
+    #[error("the slave is busy: {software} (zenoh id {zid}, operator key {}) holds the session", .key.fingerprint())]
     Busy {
         /// The holder's program.
         software: String,
         /// The holder's zenoh id.
         zid: String,
+        /// The holder's operator key ([`PublicKey::NONE`]: it has none).
+        key: PublicKey,
     },
+    /// The slave does not authorise this operator key.
+    #[error(
+        "the slave ({robot}/{arm}) does not authorise operator key {}: add this master's public key line \
+         (`teleop-master keygen --show FILE` prints it) to the slave's [auth] authorized_operators",
+        .key.fingerprint()
+    )]
+    Unauthorized {
+        /// The slave's robot.
+        robot: String,
+        /// The slave's arm.
+        arm: String,
+        /// The key the hello named.
+        key: PublicKey,
+    },
+    /// The accepted Welcome failed the key agreement: not the pinned robot, or altered.
+    #[error("the handshake is not authentic: {0}")]
+    Auth(#[from] AuthError),
     /// The slave refused the hello.
     #[error("the slave ({robot}/{arm}) rejected the hello: {verdict:?}")]
     Rejected {
@@ -109,31 +136,89 @@ pub enum Admission {
         software: String,
         /// The holder's zenoh id.
         zid: String,
+        /// The holder's operator key.
+        key: PublicKey,
     },
+    /// Refused with this verdict (`Unauthorized`: the operator's key is not authorised).
+    Refused(Verdict),
 }
+
+/// Derives the keys of a session the gate grants: `(session, tag)` go into the Welcome,
+/// whose bytes the keys depend on. Fails only if the Welcome cannot be encoded.
+pub type Agree<'a> = dyn FnMut(SessionId, SessionTag) -> Result<SessionKeys, AuthError> + 'a;
 
 /// Decides who holds the slave (implemented by the slave; called from a tokio task, one
 /// hello at a time).
 pub trait SessionGate: Send + Sync + 'static {
-    /// The decision on `hello`, which already passed version, role, robot and arm.
-    fn admit(&self, hello: &Hello) -> Admission;
+    /// The decision on `hello`, which already passed version, role, robot, arm and the
+    /// keys' validity. A gate that grants calls `agree` with the new session's id and tag
+    /// and installs the keys it returns with the session.
+    fn admit(&self, hello: &Hello, agree: &mut Agree<'_>) -> Admission;
 }
 
 impl<T: SessionGate + ?Sized> SessionGate for Arc<T> {
-    fn admit(&self, hello: &Hello) -> Admission {
-        (**self).admit(hello)
+    fn admit(&self, hello: &Hello, agree: &mut Agree<'_>) -> Admission {
+        (**self).admit(hello, agree)
     }
 }
 
-/// A gate that grants every hello a new session (tests and tools that stand in for a slave).
+/// A gate that grants every hello a session of zero id and tag (tools that stand in for a
+/// slave and do not check what they receive).
 #[derive(Debug, Clone, Copy, Default)]
 pub struct GrantAll;
 
 impl SessionGate for GrantAll {
-    fn admit(&self, _hello: &Hello) -> Admission {
-        Admission::Granted {
-            session: SessionId::NONE,
-            tag: SessionTag::NONE,
+    fn admit(&self, _hello: &Hello, agree: &mut Agree<'_>) -> Admission {
+        match agree(SessionId::NONE, SessionTag::NONE) {
+            Ok(_) => Admission::Granted {
+                session: SessionId::NONE,
+                tag: SessionTag::NONE,
+            },
+            Err(_) => Admission::Refused(Verdict::Malformed),
+        }
+    }
+}
+
+/// A session a [`GrantEach`] gate granted.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Granted {
+    /// Its id.
+    pub session: SessionId,
+    /// Its public tag.
+    pub tag: SessionTag,
+    /// Its keys.
+    pub keys: SessionKeys,
+}
+
+/// A gate that grants every hello a new random session and keeps the newest one (tests'
+/// stand-in slaves that check and tag what they exchange).
+#[derive(Debug, Default)]
+pub struct GrantEach {
+    last: Mutex<Option<Granted>>,
+}
+
+impl GrantEach {
+    /// The newest session granted.
+    pub fn last(&self) -> Option<Granted> {
+        *self.last.lock().unwrap_or_else(|p| p.into_inner())
+    }
+}
+
+impl SessionGate for GrantEach {
+    fn admit(&self, _hello: &Hello, agree: &mut Agree<'_>) -> Admission {
+        let mut id = [0u8; 24];
+        getrandom::fill(&mut id).expect("the operating system's random number generator works");
+        let mut session = [0u8; 16];
+        session.copy_from_slice(&id[..16]);
+        let session = SessionId(session);
+        let tag = SessionTag(u64::from_le_bytes(id[16..].try_into().unwrap_or([1; 8])).max(1));
+        match agree(session, tag) {
+            Ok(keys) => {
+                *self.last.lock().unwrap_or_else(|p| p.into_inner()) =
+                    Some(Granted { session, tag, keys });
+                Admission::Granted { session, tag }
+            }
+            Err(_) => Admission::Refused(Verdict::Malformed),
         }
     }
 }
@@ -257,6 +342,20 @@ impl Link {
         welcome: Welcome,
         gate: G,
     ) -> Result<HandshakeServer, LinkError> {
+        self.serve_handshake_as(keys, welcome, None, gate).await
+    }
+
+    /// [`Link::serve_handshake`] as the robot `identity` (its public key goes into every
+    /// Welcome and into the key agreement; `None`: ephemeral keys only).
+    pub async fn serve_handshake_as<G: SessionGate>(
+        &self,
+        keys: &KeySpace,
+        welcome: Welcome,
+        identity: Option<Identity>,
+        gate: G,
+    ) -> Result<HandshakeServer, LinkError> {
+        // A Welcome that cannot be encoded (a bad joint list) would fail every hello.
+        encode_to_vec(&welcome)?;
         let key = keys.hello();
         let queryable = self
             .session()
@@ -288,21 +387,51 @@ impl Link {
                     session_tag: SessionTag::NONE,
                     holder_software: String::new(),
                     holder_zid: String::new(),
+                    holder_key: PublicKey::NONE,
+                    ephemeral_key: PublicKey::NONE,
+                    identity_key: identity.as_ref().map_or(PublicKey::NONE, Identity::public),
                     ..welcome.clone()
                 };
+                let mut sealed: Option<Vec<u8>> = None;
                 if let HandshakeEvent::Accepted(hello) = &event {
-                    match gate.admit(hello) {
-                        Admission::Granted { session, tag } => {
-                            answer.session = session;
-                            answer.session_tag = tag;
-                        }
-                        Admission::Busy { software, zid } => {
-                            event = HandshakeEvent::Busy {
-                                hello: hello.clone(),
-                                holder_zid: zid.clone(),
+                    let responder = Responder::new(identity.as_ref());
+                    if let Err(error) = responder.check_hello(hello) {
+                        throttled!(rejected_log, warn, error = %error, "handshake rejected");
+                        event = HandshakeEvent::Rejected {
+                            verdict: Verdict::Malformed,
+                            hello: Some(hello.clone()),
+                            error: None,
+                        };
+                    } else {
+                        let mut agree = |session, session_tag| {
+                            let granted = Welcome {
+                                session,
+                                session_tag,
+                                verdict: Verdict::Accepted,
+                                ..answer.clone()
                             };
-                            answer.holder_software = software;
-                            answer.holder_zid = zid;
+                            let (bytes, keys) = responder.accept(&payload, hello, granted)?;
+                            sealed = Some(bytes);
+                            Ok(keys)
+                        };
+                        match gate.admit(hello, &mut agree) {
+                            Admission::Granted { .. } => {}
+                            Admission::Busy { software, zid, key } => {
+                                event = HandshakeEvent::Busy {
+                                    hello: hello.clone(),
+                                    holder_zid: zid.clone(),
+                                };
+                                answer.holder_software = software;
+                                answer.holder_zid = zid;
+                                answer.holder_key = key;
+                            }
+                            Admission::Refused(verdict) => {
+                                event = HandshakeEvent::Rejected {
+                                    verdict,
+                                    hello: Some(hello.clone()),
+                                    error: None,
+                                };
+                            }
                         }
                     }
                 }
@@ -314,6 +443,7 @@ impl Link {
                             software = %hello.software_name,
                             version = %hello.software_version,
                             zid = %hello.zid,
+                            operator_key = %hello.identity_key.fingerprint(),
                             "handshake accepted: a new session"
                         );
                         task_state.accepted.fetch_add(1, Ordering::AcqRel);
@@ -347,7 +477,11 @@ impl Link {
                     .lock()
                     .unwrap_or_else(|poisoned| poisoned.into_inner()) = Some(event);
                 answer.verdict = verdict;
-                match encode_to_vec(&answer) {
+                let bytes = match sealed.filter(|_| verdict == Verdict::Accepted) {
+                    Some(bytes) => Ok(bytes),
+                    None => encode_to_vec(&answer),
+                };
+                match bytes {
                     Ok(bytes) => {
                         if let Err(e) = query.reply(query.key_expr().clone(), bytes).await {
                             throttled!(reply_log, warn, error = %e, "cannot answer a hello");
@@ -383,6 +517,46 @@ impl Link {
         payload: Vec<u8>,
         timeout: Duration,
     ) -> Result<Welcome, HandshakeError> {
+        self.query_welcome(keys, payload, timeout)
+            .await
+            .map(|(welcome, _)| welcome)
+    }
+
+    /// The authenticated handshake: sends `initiator`'s hello and, on `Accepted`, checks the
+    /// robot's key and the Welcome's tag and derives the session keys
+    /// ([`Initiator::finish`]). Retried like [`Link::handshake_raw`].
+    pub async fn handshake_as(
+        &self,
+        keys: &KeySpace,
+        initiator: &Initiator,
+        timeout: Duration,
+    ) -> Result<(Welcome, SessionKeys), HandshakeError> {
+        let (_, bytes) = self
+            .query_welcome(keys, initiator.hello_bytes().to_vec(), timeout)
+            .await
+            .map_err(|e| match e {
+                HandshakeError::Rejected {
+                    verdict: Verdict::Unauthorized,
+                    robot,
+                    arm,
+                } => HandshakeError::Unauthorized {
+                    robot,
+                    arm,
+                    key: initiator.hello().identity_key,
+                },
+                other => other,
+            })?;
+        Ok(initiator.finish(&bytes)?)
+    }
+
+    /// Queries `hello` until a Welcome answers; a verdict other than `Accepted` is the error.
+    /// Returns the Welcome and its payload.
+    async fn query_welcome(
+        &self,
+        keys: &KeySpace,
+        payload: Vec<u8>,
+        timeout: Duration,
+    ) -> Result<(Welcome, Vec<u8>), HandshakeError> {
         let key = keys.hello();
         let deadline = tokio::time::Instant::now() + timeout;
         let mut window = HELLO_ATTEMPT;
@@ -424,7 +598,8 @@ impl Link {
             // after a short pause so that an absent slave is not flooded.
             tokio::time::sleep(Duration::from_millis(20).min(attempt)).await;
         };
-        let welcome = match decode::<Welcome>(&sample.payload().to_bytes()) {
+        let bytes = sample.payload().to_bytes().into_owned();
+        let welcome = match decode::<Welcome>(&bytes) {
             Ok(w) => w,
             Err(DecodeError::VersionMismatch { ours, theirs }) => {
                 tracing::error!(ours, theirs, "slave speaks another protocol version");
@@ -445,6 +620,7 @@ impl Link {
             return Err(HandshakeError::Busy {
                 software: welcome.holder_software,
                 zid: welcome.holder_zid,
+                key: welcome.holder_key,
             });
         }
         if welcome.verdict != Verdict::Accepted {
@@ -458,7 +634,7 @@ impl Link {
                 arm: welcome.arm,
             });
         }
-        Ok(welcome)
+        Ok((welcome, bytes))
     }
 }
 
@@ -475,6 +651,8 @@ mod tests {
             software_version: "t".into(),
             software_name: "teleop-master".into(),
             zid: "a1".into(),
+            ephemeral_key: PublicKey::NONE,
+            identity_key: PublicKey::NONE,
         }
     }
 
@@ -488,7 +666,7 @@ mod tests {
         match judge(&keys, &v1) {
             HandshakeEvent::Rejected {
                 verdict: Verdict::VersionMismatch,
-                error: Some(DecodeError::VersionMismatch { ours: 4, theirs: 1 }),
+                error: Some(DecodeError::VersionMismatch { ours: 5, theirs: 1 }),
                 ..
             } => {}
             other => panic!("{other:?}"),

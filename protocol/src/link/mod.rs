@@ -45,7 +45,7 @@ pub mod reach;
 pub mod transports;
 
 pub use handshake::{
-    Admission, GrantAll, HandshakeError, HandshakeEvent, HandshakeServer, SessionGate,
+    Admission, Agree, GrantAll, GrantEach, Granted, HandshakeError, HandshakeEvent, HandshakeServer, SessionGate,
     HELLO_ATTEMPT, HELLO_ATTEMPT_MAX,
 };
 pub use liveliness::{AliveToken, MasterWatcher, PeerPresence, PeerWatcher, TokenLosses};

@@ -5,6 +5,7 @@
 //! in place keeps the probe path free of any scheduling delay that would hide the link's own.
 
 use super::{Link, LinkError, TypedPublisher};
+use crate::auth::MacKey;
 use crate::codec::decode;
 use crate::keys::KeySpace;
 use crate::throttle::LogThrottle;
@@ -50,15 +51,16 @@ impl ProbeResponder {
 
 impl Link {
     /// Starts answering probes of `keys`. `gate` decides from zenoh's callback (so it must
-    /// not block) whether a probe is answered, and with which session tag: the slave answers
-    /// only its current session's probes; a bare link benchmark answers all.
+    /// not block) whether a probe (decoded, and its payload to verify) is answered, with
+    /// which session tag and tagged with which key (`None`: a zero tag): the slave answers
+    /// only its current session's authentic probes; a bare link benchmark answers all.
     pub async fn serve_probes<G>(
         &self,
         keys: &KeySpace,
         gate: G,
     ) -> Result<ProbeResponder, LinkError>
     where
-        G: Fn(&Probe) -> Option<SessionTag> + Send + Sync + 'static,
+        G: Fn(&Probe, &[u8]) -> Option<(SessionTag, Option<MacKey>)> + Send + Sync + 'static,
     {
         let replies: Arc<TypedPublisher<ProbeReply>> =
             Arc::new(self.publisher(&keys.probe_reply()).await?);
@@ -70,7 +72,8 @@ impl Link {
             .declare_subscriber(key.clone())
             .callback(move |sample| {
                 let recv_ns = monotonic_ns();
-                let probe = match decode::<Probe>(&sample.payload().to_bytes()) {
+                let bytes = sample.payload().to_bytes();
+                let probe = match decode::<Probe>(&bytes) {
                     Ok(p) => p,
                     Err(e) => {
                         cb_counts.invalid.fetch_add(1, Ordering::Relaxed);
@@ -83,17 +86,21 @@ impl Link {
                         return;
                     }
                 };
-                let Some(session_tag) = gate(&probe) else {
+                let Some((session_tag, key)) = gate(&probe, &bytes) else {
                     cb_counts.refused.fetch_add(1, Ordering::Relaxed);
                     return;
                 };
-                let sent = replies.put(&ProbeReply {
+                let reply = ProbeReply {
                     session_tag,
                     seq: probe.seq,
                     echo_sent_ns: probe.sent_ns,
                     recv_ns,
                     sent_ns: monotonic_ns(),
-                });
+                };
+                let sent = match key {
+                    Some(key) => replies.put_sealed(&reply, &key),
+                    None => replies.put(&reply),
+                };
                 match sent {
                     Ok(()) => cb_counts.answered.fetch_add(1, Ordering::Relaxed),
                     Err(_) => cb_counts.invalid.fetch_add(1, Ordering::Relaxed),

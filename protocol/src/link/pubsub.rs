@@ -1,7 +1,13 @@
 //! Typed publishers with the control QoS; typed subscriptions that decode in zenoh's callback
 //! and hand each message to a closure, or store it into a latest-value mailbox.
+//!
+//! Sealed messages ([`crate::auth`]) go out through [`TypedPublisher::put_sealed`], which
+//! tags the encoded bytes with the sender's session key on the publishing thread; a
+//! subscriber that checks tags takes the payload next to the decoded message
+//! ([`Link::subscribe_raw_with`]) and verifies it before it acts.
 
 use super::{Link, LinkError};
+use crate::auth::MacKey;
 use crate::codec::{decode, encode, encode_to_vec, DecodeError, WireMessage};
 use crate::mailbox::Mailbox;
 use crate::throttle::{LogThrottle, Tally};
@@ -36,6 +42,21 @@ impl<M: WireMessage> TypedPublisher<M> {
             heap = encode_to_vec(msg)?;
             &heap
         };
+        self.put_bytes(bytes)
+    }
+
+    /// Encodes `msg`, tags it with `key` ([`MacKey::seal`]) and sends it.
+    pub fn put_sealed(&self, msg: &M, key: &MacKey) -> Result<(), LinkError> {
+        let mut stack = [0u8; STACK_BUF_LEN];
+        let mut heap;
+        let bytes: &mut [u8] = if M::MAX_ENCODED_LEN <= STACK_BUF_LEN {
+            let len = encode(msg, &mut stack)?.len();
+            &mut stack[..len]
+        } else {
+            heap = encode_to_vec(msg)?;
+            &mut heap
+        };
+        key.seal(bytes);
         self.put_bytes(bytes)
     }
 
@@ -279,6 +300,20 @@ impl Link {
         M: WireMessage + Copy + Send + 'static,
         F: Fn(&Received<M>) + Send + Sync + 'static,
     {
+        self.subscribe_raw_with(key, move |r: &Received<M>, _: &[u8]| on_message(r))
+            .await
+    }
+
+    /// [`Link::subscribe_with`], handing the closure the payload too (to verify its tag).
+    pub async fn subscribe_raw_with<M, F>(
+        &self,
+        key: &str,
+        on_message: F,
+    ) -> Result<Subscription, LinkError>
+    where
+        M: WireMessage + Copy + Send + 'static,
+        F: Fn(&Received<M>, &[u8]) + Send + Sync + 'static,
+    {
         let counters = Arc::new(Counters::default());
         let (cb_counters, cb_key) = (Arc::clone(&counters), key.to_owned());
         let subscriber = self
@@ -291,7 +326,7 @@ impl Link {
                 match decode::<M>(&bytes) {
                     Ok(msg) => {
                         cb_counters.decoded.fetch_add(1, Ordering::Relaxed);
-                        on_message(&Received { msg, recv_ns });
+                        on_message(&Received { msg, recv_ns }, &bytes);
                     }
                     Err(err) => {
                         cb_counters.decode_error(&cb_key, &err, recv_ns);

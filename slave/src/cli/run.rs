@@ -381,6 +381,8 @@ fn start_network(
         keys: keys.clone(),
         joints: joint_infos(side),
         deadband: cfg.deadband,
+        identity: cfg.identity.clone(),
+        authorized_operators: cfg.authorized_operators.clone(),
     };
     let network = runtime
         .block_on(Network::start(net_config, Arc::clone(shared)))
@@ -473,6 +475,8 @@ fn status_line(shared: &Shared, network: &Network) {
         master_tokens_lost = network.master_tokens_lost(),
         invalid = c.invalid,
         foreign = c.foreign,
+        unauthenticated = c.unauthenticated,
+        unauthorized_hellos = shared.sessions.unauthorized(),
         reordered = c.reordered,
         stale = c.stale,
         tracking_error_mm = %format_args!("{err_mm:.2}"),

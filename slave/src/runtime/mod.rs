@@ -251,7 +251,8 @@ pub fn run_control_loop<A: Arm>(
 
 /// Adds what the network side counted to the controller's counters in `state`: the
 /// undecodable commands to `invalid`, the commands the sequence filter dropped to
-/// `reordered`, and the foreign messages (only the network side sees those).
+/// `reordered`, and the foreign and unauthenticated messages (only the network side sees
+/// those).
 fn add_network_counters(state: &mut State, shared: &Shared) {
     let decode_errors = shared.decode_errors.load(Ordering::Relaxed);
     state.counters.invalid = state
@@ -259,6 +260,8 @@ fn add_network_counters(state: &mut State, shared: &Shared) {
         .invalid
         .saturating_add(u32::try_from(decode_errors).unwrap_or(u32::MAX));
     state.counters.foreign = u32::try_from(shared.sessions.foreign()).unwrap_or(u32::MAX);
+    state.counters.unauthenticated =
+        u32::try_from(shared.sessions.unauthenticated()).unwrap_or(u32::MAX);
     let filtered = shared.command_filter.filtered();
     state.counters.reordered = state
         .counters

@@ -1,0 +1,604 @@
+//! Who is talking: the key agreement of the handshake and the tag on every later message.
+//!
+//! Why it exists: a session id is a bearer token, and whoever reads one command holds it. In
+//! version 4 a peer that could read `cmd` (a zenoh client on an open network, or a slave's
+//! certificate behind the router) could move the arm, end the operator's session and take
+//! it over. Since version 5 the `Hello` and the `Welcome` carry ephemeral X25519 public keys
+//! and, where configured, each program's long-term X25519 identity; both ends derive two
+//! per-direction keys from the agreement (HKDF-SHA-256 over the handshake's transcript), and
+//! every later message carries a 16-byte HMAC-SHA-256 tag over all its bytes. Reading the
+//! wire gives no key; a forged, altered or replayed message fails its tag or its sequence
+//! check and changes nothing.
+//!
+//! The design is Noise's (`NK`/`KK`-like patterns, as WireGuard's handshake): the keys come
+//! from `DH(e_m, e_s)`, plus `DH(e_m, S_s)` when the slave has an identity and `DH(S_m, e_s)`
+//! when the master has one, so only the holder of an identity's private key can compute the
+//! session keys that identity's role uses. The `Welcome` of an accepted hello is itself
+//! tagged with the slave-to-master key: a master that verifies it knows it speaks with the
+//! holder of the robot key it pinned. Per-message tags take an explicit sequence number
+//! inside the tagged bytes instead of a chained state, so loss and reordering do not break
+//! them; the receivers' sequence filters refuse replays.
+//!
+//! Nothing here is hand-made cryptography: X25519 is `x25519-dalek`, HKDF and HMAC are the
+//! RustCrypto `hkdf` and `hmac` crates over `sha2`. PROTOCOL.md section 6 gives the exact
+//! inputs, and `tests/vectors/v5_handshake.txt` the keys and bytes of one handshake.
+//!
+//! This module is pure computation (no zenoh, no clock) except [`files`], which reads and
+//! writes the key files.
+
+pub mod files;
+
+use hmac::{Hmac, Mac};
+use sha2::{Digest, Sha256};
+use x25519_dalek::{PublicKey as DalekPublic, StaticSecret};
+
+use crate::codec::{decode, encode_to_vec, DecodeError, EncodeError};
+use crate::{Hello, Role, Verdict, Welcome};
+
+/// Bytes of the tag at the end of every sealed payload.
+pub const TAG_LEN: usize = 16;
+
+/// Bytes of an X25519 key (public or secret) and of a session key.
+pub const KEY_LEN: usize = 32;
+
+/// The HKDF `info` of the session keys: 64 bytes, master → slave then slave → master.
+pub const SESSION_KEYS_INFO: &[u8] = b"teleop v5 session keys";
+
+/// An X25519 public key as it travels in the handshake; all zero means "none" (the Hello of
+/// a master without an identity, the ephemeral key of a rejecting Welcome).
+#[derive(Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize)]
+pub struct PublicKey(pub [u8; KEY_LEN]);
+
+impl PublicKey {
+    /// No key.
+    pub const NONE: PublicKey = PublicKey([0; KEY_LEN]);
+
+    /// Whether this is [`PublicKey::NONE`].
+    pub fn is_none(&self) -> bool {
+        self.0 == [0; KEY_LEN]
+    }
+
+    /// The key in lower-case hex (64 characters), as key files and logs write it.
+    pub fn to_hex(&self) -> String {
+        hex(&self.0)
+    }
+
+    /// The first 8 bytes in hex: enough to tell keys apart in a log line.
+    pub fn fingerprint(&self) -> String {
+        if self.is_none() {
+            "none".to_owned()
+        } else {
+            hex(&self.0[..8])
+        }
+    }
+}
+
+impl core::fmt::Debug for PublicKey {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(f, "PublicKey({})", self.fingerprint())
+    }
+}
+
+impl core::fmt::Display for PublicKey {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(&self.to_hex())
+    }
+}
+
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// A long-term identity: an X25519 key pair, the operator's or the robot's.
+#[derive(Clone)]
+pub struct Identity {
+    secret: StaticSecret,
+    public: PublicKey,
+}
+
+impl core::fmt::Debug for Identity {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Identity")
+            .field("public", &self.public)
+            .finish_non_exhaustive()
+    }
+}
+
+/// Two identities are the same when their public keys are (the secret determines it).
+impl PartialEq for Identity {
+    fn eq(&self, other: &Identity) -> bool {
+        self.public == other.public
+    }
+}
+
+impl Eq for Identity {}
+
+impl Identity {
+    /// The identity with this 32-byte secret (X25519 clamps it).
+    pub fn from_secret(secret: [u8; KEY_LEN]) -> Identity {
+        let secret = StaticSecret::from(secret);
+        let public = PublicKey(DalekPublic::from(&secret).to_bytes());
+        Identity { secret, public }
+    }
+
+    /// A new identity from the operating system's RNG.
+    pub fn generate() -> Identity {
+        Identity::from_secret(random_bytes())
+    }
+
+    /// Its public key.
+    pub fn public(&self) -> PublicKey {
+        self.public
+    }
+
+    /// The secret's 32 bytes (for writing the key file).
+    pub fn secret_bytes(&self) -> [u8; KEY_LEN] {
+        self.secret.to_bytes()
+    }
+
+    fn dh(&self, peer: &PublicKey) -> Option<[u8; KEY_LEN]> {
+        let shared = self.secret.diffie_hellman(&DalekPublic::from(peer.0));
+        // A low-order peer key gives an all-zero secret anyone can compute: refuse it.
+        shared
+            .was_contributory()
+            .then(|| shared.to_bytes())
+    }
+}
+
+fn random_bytes() -> [u8; KEY_LEN] {
+    let mut bytes = [0u8; KEY_LEN];
+    // The OS RNG failing is not something to run a robot through.
+    getrandom::fill(&mut bytes).expect("the operating system's random number generator works");
+    bytes
+}
+
+/// One direction's key: tags the sender's messages, checks them at the receiver.
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub struct MacKey(pub [u8; KEY_LEN]);
+
+impl core::fmt::Debug for MacKey {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str("MacKey(..)")
+    }
+}
+
+impl MacKey {
+    fn mac(&self) -> Hmac<Sha256> {
+        // HMAC takes keys of any length; 32 bytes never fails.
+        <Hmac<Sha256> as Mac>::new_from_slice(&self.0).expect("HMAC accepts a 32-byte key")
+    }
+
+    /// The tag of `data`: HMAC-SHA-256 with this key, its first [`TAG_LEN`] bytes.
+    pub fn tag(&self, data: &[u8]) -> [u8; TAG_LEN] {
+        let mut mac = self.mac();
+        mac.update(data);
+        let full = mac.finalize().into_bytes();
+        let mut tag = [0u8; TAG_LEN];
+        tag.copy_from_slice(&full[..TAG_LEN]);
+        tag
+    }
+
+    /// Writes the tag of everything before the payload's last [`TAG_LEN`] bytes into them
+    /// (the payload of a sealed kind as [`crate::encode`] wrote it, with a zero tag).
+    pub fn seal(&self, payload: &mut [u8]) {
+        let Some(split) = payload.len().checked_sub(TAG_LEN) else {
+            return;
+        };
+        let tag = self.tag(&payload[..split]);
+        payload[split..].copy_from_slice(&tag);
+    }
+
+    /// Whether the payload's last [`TAG_LEN`] bytes are the tag of the rest (compared in
+    /// constant time).
+    pub fn verify(&self, payload: &[u8]) -> bool {
+        let Some(split) = payload.len().checked_sub(TAG_LEN) else {
+            return false;
+        };
+        let mut mac = self.mac();
+        mac.update(&payload[..split]);
+        mac.verify_truncated_left(&payload[split..]).is_ok()
+    }
+}
+
+/// The two keys of a session, one per direction.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+pub struct SessionKeys {
+    /// Tags Command, Probe and Release.
+    pub master_to_slave: MacKey,
+    /// Tags Welcome, State and ProbeReply.
+    pub slave_to_master: MacKey,
+}
+
+/// Why a handshake's key agreement failed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum AuthError {
+    /// A public key is of low order (it would give a secret anyone can compute).
+    #[error("the {which} public key is not a valid X25519 key (low order)")]
+    WeakKey {
+        /// Which key (`the master's ephemeral`, ...).
+        which: &'static str,
+    },
+    /// The Welcome's tag does not verify under the agreed keys.
+    #[error(
+        "the Welcome is not authentic: its tag does not verify under the agreed keys \
+         (altered on the way, or the answering slave does not hold the private key of robot key {robot_key})"
+    )]
+    BadWelcomeTag {
+        /// The robot key the Welcome names (fingerprint).
+        robot_key: String,
+    },
+    /// The robot's key is not the pinned one.
+    #[error(
+        "the slave's robot key {found} is not the pinned robot key {pinned}: another machine \
+         answers for this robot (or its key was replaced; if so, update the pin)"
+    )]
+    WrongRobotKey {
+        /// The pinned key (hex).
+        pinned: String,
+        /// The key in the Welcome (hex, or `none`).
+        found: String,
+    },
+    /// The answer does not decode.
+    #[error("the Welcome does not decode: {0}")]
+    Decode(#[from] DecodeError),
+    /// The hello could not be encoded.
+    #[error("the Hello cannot be encoded: {0}")]
+    Encode(#[from] EncodeError),
+}
+
+/// The keys both ends derive from one handshake (PROTOCOL.md section 6.2).
+///
+/// `hello` is the Hello payload as sent, `welcome` the Welcome payload without its trailing
+/// tag. `ikm` = `DH(e_m, e_s) ‖ [DH(e_m, S_s)] ‖ [DH(S_m, e_s)]` (each bracketed term only
+/// when that identity is in the messages), salt = SHA-256(`hello` ‖ `welcome`), 64 bytes of
+/// HKDF-Expand with [`SESSION_KEYS_INFO`].
+fn derive(hello: &[u8], welcome: &[u8], ikm: &[u8]) -> SessionKeys {
+    let salt = Sha256::new()
+        .chain_update(hello)
+        .chain_update(welcome)
+        .finalize();
+    let hk = hkdf::Hkdf::<Sha256>::new(Some(&salt), ikm);
+    let mut okm = [0u8; 2 * KEY_LEN];
+    hk.expand(SESSION_KEYS_INFO, &mut okm)
+        .expect("64 bytes is a valid HKDF-SHA-256 output length");
+    let mut m2s = [0u8; KEY_LEN];
+    let mut s2m = [0u8; KEY_LEN];
+    m2s.copy_from_slice(&okm[..KEY_LEN]);
+    s2m.copy_from_slice(&okm[KEY_LEN..]);
+    SessionKeys {
+        master_to_slave: MacKey(m2s),
+        slave_to_master: MacKey(s2m),
+    }
+}
+
+/// The master's side of one handshake: its ephemeral key, its identity (if any) and the
+/// robot key it pinned (if any).
+pub struct Initiator {
+    ephemeral: Identity,
+    identity: Option<Identity>,
+    robot_key: Option<PublicKey>,
+    hello: Hello,
+    hello_bytes: Vec<u8>,
+}
+
+impl core::fmt::Debug for Initiator {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Initiator")
+            .field("ephemeral", &self.ephemeral.public)
+            .field("identity", &self.identity.as_ref().map(Identity::public))
+            .field("robot_key", &self.robot_key)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Initiator {
+    /// A handshake with a fresh ephemeral key. `hello`'s key fields are filled in here.
+    pub fn new(
+        hello: Hello,
+        identity: Option<Identity>,
+        robot_key: Option<PublicKey>,
+    ) -> Result<Initiator, AuthError> {
+        Initiator::with_ephemeral(hello, identity, robot_key, random_bytes())
+    }
+
+    /// [`Initiator::new`] with a given ephemeral secret (golden vectors, tests).
+    pub fn with_ephemeral(
+        mut hello: Hello,
+        identity: Option<Identity>,
+        robot_key: Option<PublicKey>,
+        ephemeral_secret: [u8; KEY_LEN],
+    ) -> Result<Initiator, AuthError> {
+        let ephemeral = Identity::from_secret(ephemeral_secret);
+        hello.ephemeral_key = ephemeral.public;
+        hello.identity_key = identity
+            .as_ref()
+            .map_or(PublicKey::NONE, Identity::public);
+        let hello_bytes = encode_to_vec(&hello)?;
+        Ok(Initiator {
+            ephemeral,
+            identity,
+            robot_key,
+            hello,
+            hello_bytes,
+        })
+    }
+
+    /// The Hello as sent.
+    pub fn hello(&self) -> &Hello {
+        &self.hello
+    }
+
+    /// The Hello's payload.
+    pub fn hello_bytes(&self) -> &[u8] {
+        &self.hello_bytes
+    }
+
+    /// Checks an accepted Welcome's payload and derives the session keys: the robot key
+    /// against the pin, then the key agreement, then the Welcome's tag.
+    pub fn finish(&self, welcome_bytes: &[u8]) -> Result<(Welcome, SessionKeys), AuthError> {
+        let welcome = decode::<Welcome>(welcome_bytes)?;
+        if let Some(pinned) = self.robot_key {
+            if welcome.identity_key != pinned {
+                return Err(AuthError::WrongRobotKey {
+                    pinned: pinned.to_hex(),
+                    found: if welcome.identity_key.is_none() {
+                        "none".to_owned()
+                    } else {
+                        welcome.identity_key.to_hex()
+                    },
+                });
+            }
+        }
+        let mut ikm = Vec::with_capacity(3 * KEY_LEN);
+        ikm.extend_from_slice(&self.ephemeral.dh(&welcome.ephemeral_key).ok_or(
+            AuthError::WeakKey {
+                which: "slave's ephemeral",
+            },
+        )?);
+        if !welcome.identity_key.is_none() {
+            ikm.extend_from_slice(&self.ephemeral.dh(&welcome.identity_key).ok_or(
+                AuthError::WeakKey {
+                    which: "robot identity",
+                },
+            )?);
+        }
+        if let Some(id) = &self.identity {
+            ikm.extend_from_slice(&id.dh(&welcome.ephemeral_key).ok_or(AuthError::WeakKey {
+                which: "slave's ephemeral",
+            })?);
+        }
+        let split = welcome_bytes.len() - TAG_LEN;
+        let keys = derive(&self.hello_bytes, &welcome_bytes[..split], &ikm);
+        if !keys.slave_to_master.verify(welcome_bytes) {
+            return Err(AuthError::BadWelcomeTag {
+                robot_key: welcome.identity_key.fingerprint(),
+            });
+        }
+        Ok((welcome, keys))
+    }
+}
+
+/// The slave's side of one handshake: answers an accepted Hello with a tagged Welcome.
+pub struct Responder<'a> {
+    identity: Option<&'a Identity>,
+    ephemeral: Identity,
+}
+
+impl core::fmt::Debug for Responder<'_> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Responder")
+            .field("identity", &self.identity.map(Identity::public))
+            .field("ephemeral", &self.ephemeral.public)
+            .finish()
+    }
+}
+
+impl<'a> Responder<'a> {
+    /// A responder with a fresh ephemeral key.
+    pub fn new(identity: Option<&'a Identity>) -> Responder<'a> {
+        Responder::with_ephemeral(identity, random_bytes())
+    }
+
+    /// [`Responder::new`] with a given ephemeral secret (golden vectors, tests).
+    pub fn with_ephemeral(
+        identity: Option<&'a Identity>,
+        ephemeral_secret: [u8; KEY_LEN],
+    ) -> Responder<'a> {
+        Responder {
+            identity,
+            ephemeral: Identity::from_secret(ephemeral_secret),
+        }
+    }
+
+    /// Whether the hello's keys can be agreed with (checked before a session is granted).
+    pub fn check_hello(&self, hello: &Hello) -> Result<(), AuthError> {
+        self.ikm(hello).map(|_| ())
+    }
+
+    fn ikm(&self, hello: &Hello) -> Result<Vec<u8>, AuthError> {
+        let weak = |which| AuthError::WeakKey { which };
+        let mut ikm = Vec::with_capacity(3 * KEY_LEN);
+        ikm.extend_from_slice(
+            &self
+                .ephemeral
+                .dh(&hello.ephemeral_key)
+                .ok_or(weak("master's ephemeral"))?,
+        );
+        if let Some(id) = self.identity {
+            ikm.extend_from_slice(
+                &id.dh(&hello.ephemeral_key)
+                    .ok_or(weak("master's ephemeral"))?,
+            );
+        }
+        if !hello.identity_key.is_none() {
+            ikm.extend_from_slice(
+                &self
+                    .ephemeral
+                    .dh(&hello.identity_key)
+                    .ok_or(weak("operator identity"))?,
+            );
+        }
+        Ok(ikm)
+    }
+
+    /// The accepted Welcome's payload (its key fields filled in, tagged) and the session
+    /// keys, for the Hello whose payload was `hello_bytes`.
+    pub fn accept(
+        &self,
+        hello_bytes: &[u8],
+        hello: &Hello,
+        mut welcome: Welcome,
+    ) -> Result<(Vec<u8>, SessionKeys), AuthError> {
+        debug_assert_eq!(welcome.verdict, Verdict::Accepted);
+        debug_assert_eq!(welcome.role, Role::Slave);
+        let ikm = self.ikm(hello)?;
+        welcome.ephemeral_key = self.ephemeral.public;
+        welcome.identity_key = self.identity.map_or(PublicKey::NONE, Identity::public);
+        let mut bytes = encode_to_vec(&welcome)?;
+        let split = bytes.len() - TAG_LEN;
+        let keys = derive(hello_bytes, &bytes[..split], &ikm);
+        keys.slave_to_master.seal(&mut bytes);
+        Ok((bytes, keys))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn hello() -> Hello {
+        Hello {
+            role: Role::Master,
+            robot: "baxter".into(),
+            arm: "left".into(),
+            software_version: "t".into(),
+            software_name: "teleop-master".into(),
+            zid: "a1".into(),
+            ephemeral_key: PublicKey::NONE,
+            identity_key: PublicKey::NONE,
+        }
+    }
+
+    fn welcome() -> Welcome {
+        Welcome {
+            role: Role::Slave,
+            robot: "baxter".into(),
+            arm: "left".into(),
+            software_version: "t".into(),
+            verdict: Verdict::Accepted,
+            joints: vec![],
+            session: crate::SessionId([3; 16]),
+            session_tag: crate::SessionTag(9),
+            holder_software: String::new(),
+            holder_zid: String::new(),
+            holder_key: PublicKey::NONE,
+            ephemeral_key: PublicKey::NONE,
+            identity_key: PublicKey::NONE,
+        }
+    }
+
+    fn agree(
+        operator: Option<Identity>,
+        robot: Option<&Identity>,
+        pin: Option<PublicKey>,
+    ) -> Result<(SessionKeys, SessionKeys), AuthError> {
+        let init = Initiator::new(hello(), operator, pin)?;
+        let sent = decode::<Hello>(init.hello_bytes())?;
+        let resp = Responder::new(robot);
+        let (bytes, slave_keys) = resp.accept(init.hello_bytes(), &sent, welcome())?;
+        let (_, master_keys) = init.finish(&bytes)?;
+        Ok((master_keys, slave_keys))
+    }
+
+    #[test]
+    fn both_ends_agree_with_and_without_identities() {
+        let op = Identity::generate();
+        let robot = Identity::generate();
+        for (o, r) in [(false, false), (true, false), (false, true), (true, true)] {
+            let (m, s) = agree(
+                o.then(|| op.clone()),
+                r.then_some(&robot),
+                r.then(|| robot.public()),
+            )
+            .unwrap();
+            assert_eq!(m, s, "operator {o}, robot {r}");
+            assert_ne!(m.master_to_slave, m.slave_to_master);
+        }
+    }
+
+    #[test]
+    fn a_pinned_robot_key_must_answer() {
+        let robot = Identity::generate();
+        let impostor = Identity::generate();
+        match agree(None, Some(&impostor), Some(robot.public())) {
+            Err(AuthError::WrongRobotKey { .. }) => {}
+            other => panic!("{other:?}"),
+        }
+        // An impostor that names the pinned key but lacks its secret fails the tag.
+        let init = Initiator::new(hello(), None, Some(robot.public())).unwrap();
+        let sent = decode::<Hello>(init.hello_bytes()).unwrap();
+        let (mut bytes, _) = Responder::new(Some(&impostor))
+            .accept(init.hello_bytes(), &sent, welcome())
+            .unwrap();
+        // Replace the identity field (32 bytes before the tag) with the pinned key, re-tag
+        // with what the impostor can compute: it cannot compute the master's keys.
+        let at = bytes.len() - TAG_LEN - KEY_LEN;
+        bytes[at..at + KEY_LEN].copy_from_slice(&robot.public().0);
+        match init.finish(&bytes) {
+            Err(AuthError::BadWelcomeTag { .. }) => {}
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn an_operator_key_without_its_secret_gets_other_keys() {
+        let op = Identity::generate();
+        let thief = Identity::generate();
+        // The thief's hello names the operator's public key; it holds only its own secret.
+        let ephemeral = Identity::generate();
+        let mut h = hello();
+        h.ephemeral_key = ephemeral.public();
+        h.identity_key = op.public();
+        let forged = encode_to_vec(&h).unwrap();
+        let (bytes, _) = Responder::new(None).accept(&forged, &h, welcome()).unwrap();
+        let thief_side = Initiator {
+            ephemeral,
+            identity: Some(thief),
+            robot_key: None,
+            hello: h,
+            hello_bytes: forged,
+        };
+        match thief_side.finish(&bytes) {
+            Err(AuthError::BadWelcomeTag { .. }) => {}
+            other => panic!("the thief agreed on the keys: {other:?}"),
+        }
+    }
+
+    #[test]
+    fn tags_cover_every_byte_and_reject_a_flip() {
+        let key = MacKey([7; 32]);
+        let mut payload = vec![5, 0, 1, 2, 3, 4, 5, 6, 7, 8];
+        payload.extend_from_slice(&[0; TAG_LEN]);
+        assert!(!key.verify(&payload), "a zero tag is not a tag");
+        key.seal(&mut payload);
+        assert!(key.verify(&payload));
+        for i in 0..payload.len() {
+            let mut flipped = payload.clone();
+            flipped[i] ^= 1;
+            assert!(!key.verify(&flipped), "byte {i}");
+        }
+        assert!(!MacKey([8; 32]).verify(&payload));
+        assert!(!key.verify(&payload[..TAG_LEN - 1]));
+    }
+
+    #[test]
+    fn low_order_keys_are_refused() {
+        let mut h = hello();
+        h.ephemeral_key = PublicKey::NONE; // the point of order 1 in X25519's encoding
+        assert!(matches!(
+            Responder::new(None).check_hello(&h),
+            Err(AuthError::WeakKey { .. })
+        ));
+    }
+}
