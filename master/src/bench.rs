@@ -42,6 +42,8 @@ pub struct BenchConfig {
     pub duration: Duration,
     /// How long to wait for the first reply before giving up.
     pub answer_timeout: Duration,
+    /// The operator's identity and the robot key's trust.
+    pub auth: crate::auth::MasterAuth,
 }
 
 /// The result.
@@ -119,18 +121,27 @@ pub async fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
         .declare_alive(&keys, Role::Master)
         .await
         .map_err(NetError::from)?;
-    let welcome = link
-        .handshake(&keys, &hello(&keys, &link.zid()), cfg.answer_timeout)
+    let robot_arm = format!("{}/{}", keys.robot(), keys.arm());
+    let initiator = cfg
+        .auth
+        .initiator(hello(&keys, &link.zid()), &robot_arm)
+        .map_err(NetError::from)?;
+    let (welcome, session_keys) = link
+        .handshake_as(&keys, &initiator, cfg.answer_timeout)
         .await
         .map_err(NetError::from)?;
     check_welcome(&welcome, cfg.arm)?;
+    cfg.auth
+        .accepted(&welcome, &robot_arm)
+        .map_err(NetError::from)?;
     let (session, tag) = (welcome.session, welcome.session_tag);
     let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<Received<ProbeReply>>();
     let replies = Arc::new(AtomicU64::new(0));
     let cb_replies = Arc::clone(&replies);
     let _sub = link
-        .subscribe_with::<ProbeReply, _>(&keys.probe_reply(), move |r| {
-            if r.msg.session_tag == tag {
+        .subscribe_raw_with::<ProbeReply, _>(&keys.probe_reply(), move |r, payload| {
+            // Only our session's authentic replies are measured.
+            if r.msg.session_tag == tag && session_keys.slave_to_master.verify(payload) {
                 cb_replies.fetch_add(1, Ordering::Relaxed);
                 let _ = tx.send(*r);
             }
@@ -147,7 +158,7 @@ pub async fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
     let give_up = monotonic_ns() + cfg.answer_timeout.as_nanos() as u64;
     while replies.load(Ordering::Relaxed) == 0 {
         if monotonic_ns() > give_up {
-            release(&link, &keys, session).await;
+            release(&link, &keys, session, &session_keys).await;
             let _ = link.close().await;
             return Err(BenchError::NoAnswer {
                 key: keys.probe(),
@@ -155,11 +166,14 @@ pub async fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
             });
         }
         seq += 1;
-        let _ = probes.put(&Probe {
-            session,
-            seq,
-            sent_ns: monotonic_ns(),
-        });
+        let _ = probes.put_sealed(
+            &Probe {
+                session,
+                seq,
+                sent_ns: monotonic_ns(),
+            },
+            &session_keys.master_to_slave,
+        );
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
     tokio::time::sleep(Duration::from_millis(100)).await;
@@ -195,11 +209,14 @@ pub async fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
         interval.tick().await;
         seq += 1;
         if probes
-            .put(&Probe {
-                session,
-                seq,
-                sent_ns: monotonic_ns(),
-            })
+            .put_sealed(
+                &Probe {
+                    session,
+                    seq,
+                    sent_ns: monotonic_ns(),
+                },
+                &session_keys.master_to_slave,
+            )
             .is_ok()
         {
             sent += 1;
@@ -211,7 +228,7 @@ pub async fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
     done.store(true, Ordering::Relaxed);
     let stats = recorder.await.unwrap_or_default();
     drop(_sub);
-    release(&link, &keys, session).await;
+    release(&link, &keys, session, &session_keys).await;
     let _ = link.close().await;
     Ok(BenchReport {
         key: keys.probe(),
@@ -223,9 +240,14 @@ pub async fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
 }
 
 /// Gives the session back (best effort: the slave's command timeout frees it anyway).
-async fn release(link: &Link, keys: &KeySpace, session: teleop_protocol::SessionId) {
+async fn release(
+    link: &Link,
+    keys: &KeySpace,
+    session: teleop_protocol::SessionId,
+    session_keys: &teleop_protocol::SessionKeys,
+) {
     if let Ok(p) = link.publisher::<Release>(&keys.release()).await {
-        let _ = p.put(&Release { session });
+        let _ = p.put_sealed(&Release { session }, &session_keys.master_to_slave);
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
 }

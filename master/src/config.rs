@@ -49,6 +49,8 @@ pub struct MasterConfig {
     pub sim: SimConfig,
     /// The Omni through OpenHaptics (when `--device openhaptics`).
     pub openhaptics: OpenHapticsConfig,
+    /// The operator's identity and the robot key's trust (`[auth]`).
+    pub auth: crate::auth::MasterAuth,
 }
 
 /// Errors loading a configuration.
@@ -85,6 +87,59 @@ pub enum ConfigError {
     /// `[record]` holds a value out of range.
     #[error(transparent)]
     Record(#[from] RecordConfigError),
+    /// A key file or key line of `[auth]` is unusable.
+    #[error("config field `{field}`: {source}")]
+    Key {
+        /// The dotted field.
+        field: &'static str,
+        /// What is wrong with the key.
+        source: teleop_protocol::auth::files::KeyFileError,
+    },
+}
+
+/// `[auth]` as written.
+#[derive(Debug, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+struct RawAuth {
+    identity_key_file: Option<std::path::PathBuf>,
+    robot_key: Option<String>,
+    known_robots_file: Option<std::path::PathBuf>,
+}
+
+impl RawAuth {
+    fn validate(&self) -> Result<crate::auth::MasterAuth, ConfigError> {
+        use crate::auth::RobotTrust;
+        use teleop_protocol::auth::files;
+        let identity = self
+            .identity_key_file
+            .as_deref()
+            .map(files::load_identity)
+            .transpose()
+            .map_err(|source| ConfigError::Key {
+                field: "auth.identity_key_file",
+                source,
+            })?;
+        let robot = match (&self.robot_key, &self.known_robots_file) {
+            (Some(_), Some(_)) => {
+                return Err(invalid(
+                    "auth.robot_key",
+                    "set",
+                    "give either robot_key (a pin) or known_robots_file (trust on first use), not both",
+                ))
+            }
+            (Some(line), None) => RobotTrust::Pinned(
+                files::parse_public_key(line, "the key")
+                    .map_err(|source| ConfigError::Key {
+                        field: "auth.robot_key",
+                        source,
+                    })?
+                    .0,
+            ),
+            (None, Some(path)) => RobotTrust::FirstUse(files::KnownRobots::new(path)),
+            (None, None) => RobotTrust::Unpinned,
+        };
+        Ok(crate::auth::MasterAuth { identity, robot })
+    }
 }
 
 #[derive(Debug, Deserialize, Default)]
@@ -99,6 +154,7 @@ struct RawConfig {
     sim: RawSim,
     device: RawDeviceSection,
     deadband: teleop_protocol::deadband::DeadbandConfig,
+    auth: RawAuth,
 }
 
 #[derive(Debug, Deserialize, Default)]
@@ -464,7 +520,9 @@ impl MasterConfig {
         deadband
             .validate()
             .map_err(|e| invalid(e.field, e.value, e.reason))?;
+        let auth = raw.auth.validate()?;
         Ok(MasterConfig {
+            auth,
             deadband,
             record,
             control,

@@ -4,6 +4,7 @@
 #![warn(missing_docs)]
 
 pub mod alignment;
+pub mod auth;
 pub mod bench;
 pub mod config;
 pub mod control;

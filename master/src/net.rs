@@ -12,10 +12,19 @@
 //! is lost, commands stop, the loop is told the peer is not ready (it disengages), and the
 //! handshake starts again.
 //!
-//! Sessions: the accepted `Welcome` carries the session the slave granted. The publisher
-//! stamps it into every command; states are rendered from only when they carry its public
-//! tag (others are counted in [`NetStats::states_foreign`] and never reach the loop). At exit
-//! the master sends a `Release`, so another master can take over at once.
+//! Sessions: the accepted `Welcome` carries the session the slave granted, and the handshake
+//! agreed on the session's keys ([`teleop_protocol::auth`]; the robot's key checked against
+//! the pin, [`crate::auth`]). The publisher stamps the session into every command and tags
+//! it with the master-to-slave key, on its own thread (one HMAC, well under a microsecond:
+//! nothing on the haptic loop). States are rendered from only when they carry the session's
+//! public tag (others are counted in [`NetStats::states_foreign`]), their tag verifies under
+//! the slave-to-master key (others: [`NetStats::states_unauthenticated`]) and their `seq` is
+//! above every one seen in the session (a replayed state is never stored); none of the
+//! others reaches the loop, so a forged state cannot push the operator's hand. When the
+//! slave keeps sending states of another session while none of ours arrive, the session was
+//! taken over or ended: the master says so, stops commanding, and handshakes again (the
+//! slave then needs a fresh release → press to engage). At exit the master sends a
+//! `Release`, so another master can take over at once.
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
@@ -31,7 +40,9 @@ use teleop_protocol::mailbox::Mailbox;
 use teleop_protocol::master_to_slave::{Command, Hello, Release};
 use teleop_protocol::slave_to_master::{State, Welcome};
 use teleop_protocol::time::monotonic_ns;
-use teleop_protocol::{SessionId, SessionTag};
+use teleop_protocol::stats::SessionSequenceFilter;
+use teleop_protocol::throttle::LogThrottle;
+use teleop_protocol::{throttled, SessionId, SessionKeys, SessionTag};
 
 use crate::diagnosis::Diagnosis;
 use crate::servo::ServoShared;
@@ -57,6 +68,8 @@ pub struct NetConfig {
     /// Give up the first handshake after this long, with a [`Diagnosis`] of why no slave
     /// answered ([`NetError::NoSlave`]); `None` waits until stopped.
     pub connect_timeout: Option<Duration>,
+    /// The operator's identity and the robot key's trust.
+    pub auth: crate::auth::MasterAuth,
 }
 
 /// Counters of the network side, readable from any thread.
@@ -87,6 +100,17 @@ pub struct NetStats {
     pub handshakes: AtomicU64,
     /// States of another session than ours (or of none): counted, never rendered from.
     pub states_foreign: AtomicU64,
+    /// States of our session whose tag did not verify (forged or altered): counted, never
+    /// rendered from.
+    pub states_unauthenticated: AtomicU64,
+    /// Authentic states of our session not above the highest `seq` seen in it (reordered or
+    /// replayed): counted, never rendered from.
+    pub states_stale: AtomicU64,
+    /// Receive time of the newest authentic state of our session (master clock), ns.
+    pub last_state_ns: AtomicU64,
+    /// Sessions that ended under us (taken over or released by the slave) and were
+    /// handshaken again.
+    pub sessions_lost: AtomicU64,
     /// Answers to our hellos beyond the first (another peer on `hello`): ignored.
     pub welcomes_ignored: AtomicU64,
     /// Handshake done and peer alive.
@@ -106,6 +130,10 @@ impl Default for NetStats {
             command_period_ns: AtomicU64::new(1_000_000),
             handshakes: AtomicU64::new(0),
             states_foreign: AtomicU64::new(0),
+            states_unauthenticated: AtomicU64::new(0),
+            states_stale: AtomicU64::new(0),
+            last_state_ns: AtomicU64::new(0),
+            sessions_lost: AtomicU64::new(0),
             welcomes_ignored: AtomicU64::new(0),
             ready: AtomicBool::new(false),
         }
@@ -166,6 +194,9 @@ pub enum NetError {
     /// The handshake failed for a reason that retrying will not fix.
     #[error("handshake refused: {0}")]
     Handshake(#[from] HandshakeError),
+    /// The robot's key is not the trusted one, or the known-robots file is unusable.
+    #[error("the robot is not trusted: {0}")]
+    Trust(#[from] crate::auth::TrustError),
     /// No slave answered the first handshake within the connect timeout.
     #[error("no slave answered the handshake within {waited_s} s: {diagnosis}")]
     NoSlave {
@@ -224,16 +255,22 @@ pub fn hello(keys: &KeySpace, zid: &str) -> Hello {
         software_version: env!("CARGO_PKG_VERSION").to_owned(),
         software_name: SOFTWARE_NAME.to_owned(),
         zid: zid.to_owned(),
+        ephemeral_key: teleop_protocol::PublicKey::NONE,
+        identity_key: teleop_protocol::PublicKey::NONE,
     }
 }
 
 /// The session the slave granted, as the publisher and the state callback read it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Grant {
     /// Stamped into every command.
     pub session: SessionId,
     /// The tag our session's states carry.
     pub tag: SessionTag,
+    /// The session's keys: commands are tagged with one, states checked with the other.
+    pub keys: SessionKeys,
+    /// Which handshake of this master it is (1, 2, ...): the state filter restarts with it.
+    pub generation: u64,
 }
 
 /// The longest one handshake call may wait for its welcome (the first waits
@@ -254,8 +291,9 @@ pub async fn handshake_until_accepted(
     cfg: &NetConfig,
     stop: &AtomicBool,
     deadline: Option<tokio::time::Instant>,
-) -> Result<Option<Welcome>, NetError> {
+) -> Result<Option<(Welcome, SessionKeys)>, NetError> {
     let hello = hello(keys, &link.zid());
+    let robot_arm = format!("{}/{}", keys.robot(), keys.arm());
     let mut logged = false;
     let mut busy_logged = false;
     let mut timeout = cfg.handshake_timeout;
@@ -273,26 +311,42 @@ pub async fn handshake_until_accepted(
             return gave_up().await;
         }
         let attempt = timeout.min(until_deadline.unwrap_or(timeout));
+        // A fresh ephemeral key for every hello.
+        let initiator = cfg.auth.initiator(hello.clone(), &robot_arm)?;
         let answer = tokio::select! {
-            a = link.handshake(keys, &hello, attempt) => a,
+            a = link.handshake_as(keys, &initiator, attempt) => a,
             () = stopped(stop) => return Ok(None),
         };
         match answer {
-            Ok(w) => {
+            Ok((w, session_keys)) => {
                 check_welcome(&w, cfg.arm)?;
+                cfg.auth.accepted(&w, &robot_arm)?;
                 tracing::info!(
                     robot = %w.robot,
                     arm = %w.arm,
                     slave_version = %w.software_version,
-                    "handshake accepted"
+                    robot_key = %w.identity_key.fingerprint(),
+                    "handshake accepted: session keys agreed"
                 );
-                return Ok(Some(w));
+                return Ok(Some((w, session_keys)));
             }
-            Err(HandshakeError::Busy { software, zid }) => {
+            Err(HandshakeError::Auth(teleop_protocol::auth::AuthError::BadWelcomeTag {
+                robot_key,
+            })) => {
+                // Someone else's answer on `hello` (an impostor, or bytes altered on the
+                // way): ignored, and the hello is sent again.
+                tracing::warn!(
+                    robot_key,
+                    "a Welcome that is not authentic was ignored; asking again"
+                );
+                tokio::time::sleep(Duration::from_millis(200)).await;
+            }
+            Err(HandshakeError::Busy { software, zid, key }) => {
                 if !busy_logged {
                     tracing::warn!(
                         holder = %software,
                         holder_zid = %zid,
+                        holder_operator = %key.fingerprint(),
                         "the slave is held by another master; waiting until it releases or leaves"
                     );
                     busy_logged = true;
@@ -323,6 +377,48 @@ async fn stopped(stop: &AtomicBool) {
 
 /// How often the session task checks for a stop and for the slave's liveliness.
 const SESSION_POLL: Duration = Duration::from_millis(5);
+
+/// How long without an authentic state of our session, while states of another arrive, the
+/// session counts as ended under us: a slave at 500 Hz sends 150 states in this time, so a
+/// loss burst does not trigger it, and a blackout (no states at all) never does.
+pub const SESSION_LOST_AFTER: Duration = Duration::from_millis(300);
+
+/// States of another session (or of none) that must arrive in that time.
+const FOREIGN_STATES_FOR_LOSS: u64 = 10;
+
+/// Tells when the slave talks of another session than ours: no authentic state of ours for
+/// [`SESSION_LOST_AFTER`] (counted from the grant before the first) while at least
+/// [`FOREIGN_STATES_FOR_LOSS`] foreign ones arrived. Forged states of another session alone
+/// cannot trigger it: ours must stop too, which only the slave (or a cut link) can cause.
+struct SessionLoss {
+    since_ns: u64,
+    last_state_ns: u64,
+    foreign_at: u64,
+}
+
+impl SessionLoss {
+    fn new(stats: &NetStats) -> SessionLoss {
+        SessionLoss {
+            since_ns: monotonic_ns(),
+            last_state_ns: stats.last_state_ns.load(Ordering::Acquire),
+            foreign_at: stats.states_foreign.load(Ordering::Relaxed),
+        }
+    }
+
+    fn check(&mut self, stats: &NetStats, now_ns: u64) -> bool {
+        let last = stats.last_state_ns.load(Ordering::Acquire);
+        let foreign = stats.states_foreign.load(Ordering::Relaxed);
+        if last != self.last_state_ns {
+            // One of ours arrived: start counting again from it.
+            self.last_state_ns = last;
+            self.since_ns = last.max(self.since_ns);
+            self.foreign_at = foreign;
+            return false;
+        }
+        now_ns.saturating_sub(self.since_ns) >= SESSION_LOST_AFTER.as_nanos() as u64
+            && foreign >= self.foreign_at + FOREIGN_STATES_FOR_LOSS
+    }
+}
 
 /// The thread that publishes commands: woken by the servo after each command it stores
 /// ([`ServoShared::command_waker`]), it sends the newest one at once, at most once per
@@ -380,7 +476,7 @@ impl CommandPublisher {
                         stats.commands_held.fetch_add(1, Ordering::Relaxed);
                         continue;
                     }
-                    match commands.put(&cmd) {
+                    match commands.put_sealed(&cmd, &g.keys.master_to_slave) {
                         Ok(()) => {
                             let t = monotonic_ns();
                             last_put_ns = Some(t);
@@ -445,17 +541,37 @@ pub async fn run(
     let cb_stats = Arc::clone(&stats);
     let cb_clock = Arc::clone(&shared.clock_offset);
     let (cb_grant, cb_state) = (Arc::clone(&grant), Arc::clone(&shared.state));
+    let state_filter = SessionSequenceFilter::default();
+    let forged_log = LogThrottle::per_second();
     let states = link
-        .subscribe_with::<State, _>(&keys.state(), move |r| {
-            // Only our session's states reach the loop (and the link statistics).
-            let ours = cb_grant
+        .subscribe_raw_with::<State, _>(&keys.state(), move |r, payload| {
+            // Only our session's authentic, newer states reach the loop (and the link
+            // statistics).
+            let Some(g) = cb_grant
                 .load()
-                .is_some_and(|g| g.tag != SessionTag::NONE && r.msg.session_tag == g.tag);
-            if ours {
-                cb_state.store(*r);
-                cb_stats.on_state(r, &cb_clock);
-            } else {
+                .filter(|g| g.tag != SessionTag::NONE && r.msg.session_tag == g.tag)
+            else {
                 cb_stats.states_foreign.fetch_add(1, Ordering::Relaxed);
+                return;
+            };
+            if !g.keys.slave_to_master.verify(payload) {
+                cb_stats
+                    .states_unauthenticated
+                    .fetch_add(1, Ordering::Relaxed);
+                throttled!(
+                    forged_log,
+                    warn,
+                    seq = r.msg.seq,
+                    "a state of our session failed its tag (forged or altered): dropped"
+                );
+                return;
+            }
+            cb_stats.on_state(r, &cb_clock);
+            if state_filter.admit(g.generation, r.msg.seq) {
+                cb_state.store(*r);
+                cb_stats.last_state_ns.store(r.recv_ns, Ordering::Release);
+            } else {
+                cb_stats.states_stale.fetch_add(1, Ordering::Relaxed);
             }
         })
         .await?;
@@ -478,18 +594,21 @@ pub async fn run(
         'session: while !stop.load(Ordering::Relaxed) {
             // Only the first handshake has a deadline: a slave lost later is waited for.
             let first = stats.handshakes.load(Ordering::Relaxed) == 0;
-            let Some(welcome) =
+            let Some((welcome, session_keys)) =
                 handshake_until_accepted(&link, &keys, &cfg, &stop, deadline.filter(|_| first))
                     .await?
             else {
                 break;
             };
+            let generation = stats.handshakes.fetch_add(1, Ordering::Relaxed) + 1;
             grant.store(Grant {
                 session: welcome.session,
                 tag: welcome.session_tag,
+                keys: session_keys,
+                generation,
             });
-            stats.handshakes.fetch_add(1, Ordering::Relaxed);
             let losses_at_start = watcher.losses();
+            let mut lost = SessionLoss::new(&stats);
             shared.peer_ready.store(true, Ordering::Release);
             stats.ready.store(true, Ordering::Release);
             publisher.enable(true);
@@ -500,6 +619,16 @@ pub async fn run(
                     .store(link.extra_welcomes(), Ordering::Relaxed);
                 if stop.load(Ordering::Relaxed) {
                     break 'session;
+                }
+                if lost.check(&stats, monotonic_ns()) {
+                    tracing::warn!(
+                        "the session ended under this master (another master took over, or the slave released it): commands stop, handshaking again; engaging needs a fresh release → press of the deadman"
+                    );
+                    stats.sessions_lost.fetch_add(1, Ordering::Relaxed);
+                    publisher.enable(false);
+                    shared.peer_ready.store(false, Ordering::Release);
+                    stats.ready.store(false, Ordering::Release);
+                    continue 'session;
                 }
                 if watcher.losses() != losses_at_start {
                     if signalled.load(Ordering::Relaxed) {
@@ -528,7 +657,7 @@ pub async fn run(
     }
     // Give the session back, so that another master need not wait for the command timeout.
     if let Some(g) = grant.load().filter(|g| !g.session.is_none()) {
-        match releases.put(&Release { session: g.session }) {
+        match releases.put_sealed(&Release { session: g.session }, &g.keys.master_to_slave) {
             Ok(()) => tracing::info!("session released"),
             Err(e) => tracing::warn!(error = %e, "the release was not sent"),
         }

@@ -49,6 +49,7 @@ pub(crate) fn run(args: BenchArgs) -> Result<(), Failure> {
         rate_hz: args.rate,
         duration: Duration::from_secs_f64(args.seconds),
         answer_timeout: Duration::from_secs(10),
+        auth: c.auth,
     };
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)

@@ -2,6 +2,7 @@
 
 mod bench;
 mod check;
+mod keygen;
 mod run;
 
 use std::path::PathBuf;
@@ -31,6 +32,9 @@ enum Command {
     Bench(bench::BenchArgs),
     /// Validate a configuration file and print the result.
     CheckConfig(check::CheckArgs),
+    /// Issue the operator's identity key (`--out FILE`) or print its public key line
+    /// (`--show FILE`), for the slave's `[auth] authorized_operators`.
+    Keygen(keygen::KeygenArgs),
 }
 
 /// Zenoh options shared by the subcommands.
@@ -84,6 +88,7 @@ pub(crate) fn dispatch(cli: Cli) -> Result<(), Failure> {
         Some(Command::Run(a)) => run::run(a),
         Some(Command::Bench(a)) => bench::run(a),
         Some(Command::CheckConfig(a)) => check::run(a),
+        Some(Command::Keygen(a)) => keygen::run(a),
         None => Err(Failure::new(
             2,
             anyhow::anyhow!("no subcommand: use run, bench or check-config (see --help)"),

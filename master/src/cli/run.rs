@@ -93,6 +93,14 @@ struct RunSummary {
     commands_held: u64,
     states_received: u64,
     states_lost: u64,
+    /// States of another session (or of none): never rendered from.
+    states_foreign: u64,
+    /// States of our session whose tag did not verify: never rendered from.
+    states_unauthenticated: u64,
+    /// Authentic states not newer than one already seen (reordered or replayed).
+    states_stale: u64,
+    /// Sessions that ended under this master and were handshaken again.
+    sessions_lost: u64,
     #[serde(serialize_with = "serialize_us")]
     rtt: HistogramSummary,
     #[serde(serialize_with = "serialize_us")]
@@ -310,6 +318,7 @@ impl Network {
             deadband: cfg.deadband,
             handshake_timeout: cfg.handshake_timeout,
             connect_timeout: Duration::try_from_secs_f64(args.connect_timeout).ok(),
+            auth: cfg.auth.clone(),
         };
         let (t_shared, t_stats, t_stop) = (shared.handles(), Arc::clone(&stats), Arc::clone(&stop));
         let t_signalled = Arc::clone(signalled);
@@ -517,6 +526,10 @@ fn summarize(
         commands_held: net_stats.commands_held.load(Ordering::Relaxed),
         states_received: net_stats.states.arrivals(),
         states_lost: net_stats.states.lost(),
+        states_foreign: net_stats.states_foreign.load(Ordering::Relaxed),
+        states_unauthenticated: net_stats.states_unauthenticated.load(Ordering::Relaxed),
+        states_stale: net_stats.states_stale.load(Ordering::Relaxed),
+        sessions_lost: net_stats.sessions_lost.load(Ordering::Relaxed),
         rtt: net_stats.rtt.summary(),
         network_rtt: net_stats.network_rtt.summary(),
         command_age: net_stats.command_age.summary(),
@@ -535,7 +548,8 @@ fn print_summary(summary: &RunSummary) {
         "ran {:.1} s: {} ticks, period deviation p50 {:.0} µs p99 {:.0} µs max {:.0} µs, tick compute p50 {:.1} µs p99 {:.1} µs\n\
          link: {} commands sent, {} states received ({} lost), rtt p50 {:.3} ms p99 {:.3} ms\n\
          ages: command at the slave p50 {:.3} ms p99 {:.3} ms, state at render p50 {:.3} ms p99 {:.3} ms\n\
-         slave tracking error max {:.1} mm rms {:.1} mm, max force {:.2} N, engage epochs {}",
+         slave tracking error max {:.1} mm rms {:.1} mm, max force {:.2} N, engage epochs {}\n\
+         authentication: {} states unauthenticated, {} foreign, {} stale, {} sessions lost",
         summary.seconds,
         l.ticks,
         l.period_deviation.us().p50_us,
@@ -556,5 +570,9 @@ fn print_summary(summary: &RunSummary) {
         summary.totals.rms_tracking_error_m * 1e3,
         summary.totals.max_force_n,
         summary.final_engage_epoch,
+        summary.states_unauthenticated,
+        summary.states_foreign,
+        summary.states_stale,
+        summary.sessions_lost,
     );
 }

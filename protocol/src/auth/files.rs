@@ -231,6 +231,25 @@ pub fn write_identity(path: &Path, identity: &Identity, comment: &str) -> Result
     file.write_all(text.as_bytes()).map_err(|e| io(path, e))
 }
 
+/// The programs' `keygen` subcommand: writes a new identity to `out` (never overwriting),
+/// or reads the one in `show`; returns the public key line to print (and to copy into the
+/// other program's configuration).
+pub fn keygen(out: Option<&Path>, show: Option<&Path>, comment: &str) -> Result<String, KeyFileError> {
+    match (out, show) {
+        (Some(path), None) => {
+            let identity = Identity::generate();
+            write_identity(path, &identity, comment)?;
+            Ok(public_key_line(&identity.public(), comment))
+        }
+        (None, Some(path)) => Ok(public_key_line(&load_identity(path)?.public(), comment)),
+        _ => Err(KeyFileError::Malformed {
+            where_: "keygen".to_owned(),
+            problem: "give exactly one of --out FILE (a new key) and --show FILE (an existing one)"
+                .to_owned(),
+        }),
+    }
+}
+
 /// What the known-robots file said about a robot's key.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Trust {

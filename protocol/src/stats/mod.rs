@@ -33,7 +33,7 @@ pub mod atomic;
 pub mod clock_offset;
 pub mod sequence;
 
-pub use sequence::{SeqEvent, SequenceCounter};
+pub use sequence::{SeqEvent, SequenceCounter, SessionSequenceFilter};
 
 use crate::{ProbeReply, State};
 use hdrhistogram::Histogram;

@@ -145,6 +145,33 @@ impl SequenceCounter {
     }
 }
 
+/// Passes a message only when its sequence number is above every one seen in the current
+/// session (a generation number that changes at each new session), so that neither a late
+/// nor a replayed message overwrites a newer one in a latest-value slot. Lock-free, like the
+/// [`SequenceCounter`] it is made of.
+#[derive(Debug, Default)]
+pub struct SessionSequenceFilter {
+    sequence: SequenceCounter,
+    generation: AtomicU64,
+}
+
+impl SessionSequenceFilter {
+    /// Whether `seq` of session `generation` is newer than every one seen in it; a new
+    /// `generation` forgets the sequence.
+    pub fn admit(&self, generation: u64, seq: u64) -> bool {
+        let known = self.generation.load(Ordering::Acquire);
+        if known != generation
+            && self
+                .generation
+                .compare_exchange(known, generation, Ordering::AcqRel, Ordering::Acquire)
+                .is_ok()
+        {
+            self.sequence.restart();
+        }
+        self.sequence.observe(seq).advances()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1,6 +1,7 @@
 //! Command-line interface: one module per subcommand.
 
 mod check_config;
+mod keygen;
 mod run;
 
 use std::path::PathBuf;
@@ -39,6 +40,9 @@ enum Command {
         #[arg(long, value_name = "FILE")]
         zenoh_config: Option<PathBuf>,
     },
+    /// Issue the robot's identity key (`--out FILE`) or print its public key line
+    /// (`--show FILE`), for the masters' `[auth] robot_key`.
+    Keygen(keygen::KeygenArgs),
 }
 
 /// Which arm backend drives the motors.
@@ -68,6 +72,7 @@ pub(crate) fn dispatch(cli: Cli) -> Result<(), Failure> {
             side,
             zenoh_config,
         }) => check_config::check(&file, side, zenoh_config.as_deref()),
+        Some(Command::Keygen(args)) => keygen::run(args),
         None => Err(Failure::new(
             EXIT_USAGE,
             anyhow::anyhow!("nothing to do (try --help)"),

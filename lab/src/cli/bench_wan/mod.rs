@@ -160,6 +160,7 @@ pub fn run(args: WanArgs) -> anyhow::Result<()> {
                 rate_hz: args.rate,
                 duration: Duration::from_secs_f64(measure_s),
                 answer_timeout: Duration::from_secs(10),
+                auth: Default::default(),
             };
             let report = runtime
                 .block_on(run_bench(&bench))
