@@ -120,13 +120,11 @@ impl RawAuth {
                 source,
             })?;
         let robot = match (&self.robot_key, &self.known_robots_file) {
-            (Some(_), Some(_)) => {
-                return Err(invalid(
-                    "auth.robot_key",
-                    "set",
-                    "give either robot_key (a pin) or known_robots_file (trust on first use), not both",
-                ))
-            }
+            (Some(_), Some(_)) => return Err(invalid(
+                "auth.robot_key",
+                "set",
+                "give either robot_key (a pin) or known_robots_file (trust on first use), not both",
+            )),
             (Some(line), None) => RobotTrust::Pinned(
                 files::parse_public_key(line, "the key")
                     .map_err(|source| ConfigError::Key {

@@ -39,9 +39,9 @@ use teleop_protocol::link::{
 use teleop_protocol::mailbox::Mailbox;
 use teleop_protocol::master_to_slave::{Command, Hello, Release};
 use teleop_protocol::slave_to_master::{State, Welcome};
-use teleop_protocol::time::monotonic_ns;
 use teleop_protocol::stats::SessionSequenceFilter;
 use teleop_protocol::throttle::LogThrottle;
+use teleop_protocol::time::monotonic_ns;
 use teleop_protocol::{throttled, SessionId, SessionKeys, SessionTag};
 
 use crate::diagnosis::Diagnosis;

@@ -139,9 +139,7 @@ impl Identity {
     fn dh(&self, peer: &PublicKey) -> Option<[u8; KEY_LEN]> {
         let shared = self.secret.diffie_hellman(&DalekPublic::from(peer.0));
         // A low-order peer key gives an all-zero secret anyone can compute: refuse it.
-        shared
-            .was_contributory()
-            .then(|| shared.to_bytes())
+        shared.was_contributory().then(|| shared.to_bytes())
     }
 }
 
@@ -311,9 +309,7 @@ impl Initiator {
     ) -> Result<Initiator, AuthError> {
         let ephemeral = Identity::from_secret(ephemeral_secret);
         hello.ephemeral_key = ephemeral.public;
-        hello.identity_key = identity
-            .as_ref()
-            .map_or(PublicKey::NONE, Identity::public);
+        hello.identity_key = identity.as_ref().map_or(PublicKey::NONE, Identity::public);
         let hello_bytes = encode_to_vec(&hello)?;
         Ok(Initiator {
             ephemeral,

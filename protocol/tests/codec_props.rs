@@ -2,6 +2,7 @@
 //! random bytes, truncations and bit flips never panic and never decode into an invalid value.
 
 use proptest::prelude::*;
+use teleop_protocol::auth::TAG_LEN;
 use teleop_protocol::codec::{decode_header, MessageKind, MAX_JOINTS, MAX_NAME_LEN};
 use teleop_protocol::*;
 
@@ -109,6 +110,7 @@ fn state() -> impl Strategy<Value = State> {
                     reordered: c[1],
                     invalid: c[2],
                     foreign: c[3],
+                    unauthenticated: c[0] ^ c[3],
                 },
                 energy,
             },
@@ -125,15 +127,21 @@ fn role() -> impl Strategy<Value = Role> {
     prop_oneof![Just(Role::Master), Just(Role::Slave)]
 }
 
+fn key() -> impl Strategy<Value = PublicKey> {
+    prop_oneof![Just(PublicKey::NONE), any::<[u8; 32]>().prop_map(PublicKey)]
+}
+
 fn hello() -> impl Strategy<Value = Hello> {
-    (role(), name(), name(), name(), name(), name()).prop_map(
-        |(role, robot, arm, software_version, software_name, zid)| Hello {
+    (role(), name(), name(), name(), name(), name(), key(), key()).prop_map(
+        |(role, robot, arm, software_version, software_name, zid, e, i)| Hello {
             role,
             robot,
             arm,
             software_version,
             software_name,
             zid,
+            ephemeral_key: e,
+            identity_key: i,
         },
     )
 }
@@ -159,12 +167,23 @@ fn welcome() -> impl Strategy<Value = Welcome> {
             Verdict::WrongArm,
             Verdict::Malformed,
             Verdict::Busy,
+            Verdict::Unauthorized,
         ]),
         prop::collection::vec(joint, 0..=MAX_JOINTS),
         (any::<[u8; 16]>(), any::<u64>(), name(), name()),
+        (key(), key(), key()),
     )
         .prop_map(
-            |(role, robot, arm, software_version, verdict, joints, (id, tag, hs, hz))| Welcome {
+            |(
+                role,
+                robot,
+                arm,
+                software_version,
+                verdict,
+                joints,
+                (id, tag, hs, hz),
+                (holder_key, ephemeral_key, identity_key),
+            )| Welcome {
                 role,
                 robot,
                 arm,
@@ -175,6 +194,9 @@ fn welcome() -> impl Strategy<Value = Welcome> {
                 session_tag: SessionTag(tag),
                 holder_software: hs,
                 holder_zid: hz,
+                holder_key,
+                ephemeral_key,
+                identity_key,
             },
         )
 }
@@ -188,10 +210,13 @@ where
     prop_assert!(bytes.len() <= M::MAX_ENCODED_LEN);
     let back = decode::<M>(&bytes).unwrap();
     prop_assert_eq!(&back, msg);
-    // The same bytes as postcard's encoding of (version, kind, message).
+    // The same bytes as postcard's encoding of (version, kind, message), then the zero tag
+    // of a sealed kind.
     let mut pbuf = vec![0u8; 4096];
     let expected = postcard::to_slice(&(PROTOCOL_VERSION, M::KIND as u32, msg), &mut pbuf).unwrap();
-    prop_assert_eq!(&bytes[..], &expected[..]);
+    let body = bytes.len() - if M::SEALED { TAG_LEN } else { 0 };
+    prop_assert_eq!(&bytes[..body], &expected[..]);
+    prop_assert!(bytes[body..].iter().all(|b| *b == 0));
     Ok(())
 }
 
@@ -200,8 +225,13 @@ where
 fn check_bytes<M: WireMessage + PartialEq + core::fmt::Debug>(
     bytes: &[u8],
 ) -> Result<(), TestCaseError> {
-    if let Ok(msg) = decode::<M>(bytes) {
-        let again = encode_to_vec(&msg).unwrap();
+    if let Ok((msg, tag)) = decode_with_tag::<M>(bytes) {
+        // The tag is opaque to the codec: put the received one back.
+        let mut again = encode_to_vec(&msg).unwrap();
+        if M::SEALED {
+            let at = again.len() - TAG_LEN;
+            again[at..].copy_from_slice(&tag);
+        }
         prop_assert_eq!(&again[..], bytes);
     }
     Ok(())

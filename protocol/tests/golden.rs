@@ -9,6 +9,7 @@
 //! golden` writes missing files; it never overwrites an existing one.
 
 use std::path::PathBuf;
+use teleop_protocol::auth::{Identity, Initiator, Responder};
 use teleop_protocol::*;
 
 fn vectors_dir() -> PathBuf {
@@ -29,30 +30,6 @@ fn from_hex(text: &str) -> Vec<u8> {
     text.split_whitespace()
         .map(|w| u8::from_str_radix(w, 16).unwrap_or_else(|_| panic!("bad hex byte {w:?}")))
         .collect()
-}
-
-fn check<M>(file: &str, sample: &M)
-where
-    M: WireMessage + PartialEq + core::fmt::Debug,
-{
-    let path = vectors_dir().join(file);
-    let encoded = encode_to_vec(sample).unwrap();
-    if !path.exists() && std::env::var_os("TELEOP_BLESS").is_some() {
-        std::fs::write(&path, to_hex(&encoded)).unwrap();
-    }
-    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| {
-        panic!(
-            "golden vector {} missing ({e}); run with TELEOP_BLESS=1 once",
-            path.display()
-        )
-    });
-    let golden = from_hex(&text);
-    assert_eq!(
-        to_hex(&encoded),
-        to_hex(&golden),
-        "encode changed the bytes of {file}"
-    );
-    assert_eq!(&decode::<M>(&golden).unwrap(), sample, "decode of {file}");
 }
 
 const SESSION: SessionId = SessionId([
@@ -108,6 +85,7 @@ fn state() -> State {
             reordered: 1,
             invalid: 200,
             foreign: 5,
+            unauthenticated: 5,
         },
         energy: EnergyReport {
             input_j: 0.03125,
@@ -125,6 +103,9 @@ fn hello() -> Hello {
         software_version: "0.1.0".into(),
         software_name: "teleop-master".into(),
         zid: "a1b2c3".into(),
+        // Filled in by the initiator from the secrets below.
+        ephemeral_key: PublicKey::NONE,
+        identity_key: PublicKey::NONE,
     }
 }
 
@@ -153,61 +134,186 @@ fn welcome() -> Welcome {
         session_tag: TAG,
         holder_software: String::new(),
         holder_zid: String::new(),
+        holder_key: PublicKey::NONE,
+        // Filled in by the responder.
+        ephemeral_key: PublicKey::NONE,
+        identity_key: PublicKey::NONE,
     }
 }
 
-fn busy_welcome() -> Welcome {
-    Welcome {
+/// The four secrets of the golden handshake (X25519 scalars as given; X25519 clamps them).
+const OPERATOR_SECRET: [u8; 32] = [0x11; 32];
+const ROBOT_SECRET: [u8; 32] = [0x22; 32];
+const MASTER_EPHEMERAL_SECRET: [u8; 32] = [0x33; 32];
+const SLAVE_EPHEMERAL_SECRET: [u8; 32] = [0x44; 32];
+
+/// The golden handshake: the Hello's and the accepted Welcome's payloads and both keys.
+struct Golden {
+    hello: Vec<u8>,
+    welcome: Vec<u8>,
+    keys: SessionKeys,
+}
+
+fn handshake() -> Golden {
+    let operator = Identity::from_secret(OPERATOR_SECRET);
+    let robot = Identity::from_secret(ROBOT_SECRET);
+    let initiator = Initiator::with_ephemeral(
+        hello(),
+        Some(operator),
+        Some(robot.public()),
+        MASTER_EPHEMERAL_SECRET,
+    )
+    .unwrap();
+    let responder = Responder::with_ephemeral(Some(&robot), SLAVE_EPHEMERAL_SECRET);
+    let sent = decode::<Hello>(initiator.hello_bytes()).unwrap();
+    let (welcome, slave_keys) = responder
+        .accept(initiator.hello_bytes(), &sent, welcome())
+        .unwrap();
+    let (_, master_keys) = initiator.finish(&welcome).unwrap();
+    assert_eq!(master_keys, slave_keys, "both ends agree");
+    Golden {
+        hello: initiator.hello_bytes().to_vec(),
+        welcome,
+        keys: master_keys,
+    }
+}
+
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// The keys and secrets of the golden handshake as `name = hex` lines.
+fn handshake_text(g: &Golden) -> String {
+    let public = |s: [u8; 32]| Identity::from_secret(s).public().0;
+    let lines = [
+        ("operator_secret", OPERATOR_SECRET),
+        ("operator_public", public(OPERATOR_SECRET)),
+        ("robot_secret", ROBOT_SECRET),
+        ("robot_public", public(ROBOT_SECRET)),
+        ("master_ephemeral_secret", MASTER_EPHEMERAL_SECRET),
+        ("master_ephemeral_public", public(MASTER_EPHEMERAL_SECRET)),
+        ("slave_ephemeral_secret", SLAVE_EPHEMERAL_SECRET),
+        ("slave_ephemeral_public", public(SLAVE_EPHEMERAL_SECRET)),
+        ("master_to_slave_key", g.keys.master_to_slave.0),
+        ("slave_to_master_key", g.keys.slave_to_master.0),
+    ];
+    let mut out = String::from(
+        "# The golden handshake of protocol version 5 (PROTOCOL.md section 6.2).\n\
+         # v5_hello.hex and v5_welcome.hex are its two payloads; the sealed v5_*.hex\n\
+         # vectors are tagged with the keys below (Command, Probe, Release: master_to_slave;\n\
+         # State, ProbeReply, Welcome: slave_to_master).\n",
+    );
+    for (name, value) in lines {
+        out.push_str(&format!("{name} = {}\n", hex(&value)));
+    }
+    out
+}
+
+/// Checks (and with `TELEOP_BLESS`, writes) a file of exactly these bytes.
+fn check_bytes(file: &str, bytes: &[u8]) {
+    let path = vectors_dir().join(file);
+    if !path.exists() && std::env::var_os("TELEOP_BLESS").is_some() {
+        std::fs::write(&path, to_hex(bytes)).unwrap();
+    }
+    let text = std::fs::read_to_string(&path)
+        .unwrap_or_else(|e| panic!("golden vector {} missing ({e})", path.display()));
+    assert_eq!(
+        to_hex(bytes),
+        to_hex(&from_hex(&text)),
+        "the bytes of {file}"
+    );
+}
+
+/// A sealed message: the committed bytes are `sample` encoded and tagged with `key`, they
+/// decode to `sample`, and the tag verifies.
+fn check_sealed<M>(file: &str, sample: &M, key: &MacKey)
+where
+    M: WireMessage + PartialEq + core::fmt::Debug,
+{
+    let mut bytes = encode_to_vec(sample).unwrap();
+    key.seal(&mut bytes);
+    check_bytes(file, &bytes);
+    assert_eq!(&decode::<M>(&bytes).unwrap(), sample, "decode of {file}");
+    assert!(key.verify(&bytes), "the tag of {file}");
+}
+
+#[test]
+fn v5_handshake() {
+    let g = handshake();
+    check_bytes("v5_hello.hex", &g.hello);
+    check_bytes("v5_welcome.hex", &g.welcome);
+    let path = vectors_dir().join("v5_handshake.txt");
+    let text = handshake_text(&g);
+    if !path.exists() && std::env::var_os("TELEOP_BLESS").is_some() {
+        std::fs::write(&path, &text).unwrap();
+    }
+    assert_eq!(
+        std::fs::read_to_string(&path).expect("v5_handshake.txt"),
+        text,
+        "the keys of the golden handshake"
+    );
+    // The slave's side, from the committed Hello alone, gives the committed Welcome.
+    let robot = Identity::from_secret(ROBOT_SECRET);
+    let sent = decode::<Hello>(&g.hello).unwrap();
+    assert_eq!(
+        sent.identity_key,
+        Identity::from_secret(OPERATOR_SECRET).public()
+    );
+    let (again, _) = Responder::with_ephemeral(Some(&robot), SLAVE_EPHEMERAL_SECRET)
+        .accept(&g.hello, &sent, welcome())
+        .unwrap();
+    assert_eq!(again, g.welcome);
+}
+
+#[test]
+fn v5_command() {
+    check_sealed(
+        "v5_command.hex",
+        &command(),
+        &handshake().keys.master_to_slave,
+    );
+}
+
+#[test]
+fn v5_state() {
+    check_sealed("v5_state.hex", &state(), &handshake().keys.slave_to_master);
+}
+
+#[test]
+fn v5_welcome_busy() {
+    // A refusal carries no keys of a session and a zero tag; it names the holder.
+    let busy = Welcome {
         verdict: Verdict::Busy,
         session: SessionId::NONE,
         session_tag: SessionTag::NONE,
         holder_software: "teleop-master".into(),
         holder_zid: "a1b2c3".into(),
+        holder_key: Identity::from_secret(OPERATOR_SECRET).public(),
+        identity_key: Identity::from_secret(ROBOT_SECRET).public(),
         ..welcome()
-    }
+    };
+    let bytes = encode_to_vec(&busy).unwrap();
+    check_bytes("v5_welcome_busy.hex", &bytes);
+    assert_eq!(decode::<Welcome>(&bytes).unwrap(), busy);
 }
 
 #[test]
-fn v4_command() {
-    check("v4_command.hex", &command());
-}
-
-#[test]
-fn v4_state() {
-    check("v4_state.hex", &state());
-}
-
-#[test]
-fn v4_hello() {
-    check("v4_hello.hex", &hello());
-}
-
-#[test]
-fn v4_welcome() {
-    check("v4_welcome.hex", &welcome());
-}
-
-#[test]
-fn v4_welcome_busy() {
-    check("v4_welcome_busy.hex", &busy_welcome());
-}
-
-#[test]
-fn v4_probe() {
-    check(
-        "v4_probe.hex",
+fn v5_probe() {
+    check_sealed(
+        "v5_probe.hex",
         &Probe {
             session: SESSION,
             seq: 7,
             sent_ns: 1_000_000,
         },
+        &handshake().keys.master_to_slave,
     );
 }
 
 #[test]
-fn v4_probe_reply() {
-    check(
-        "v4_probe_reply.hex",
+fn v5_probe_reply() {
+    check_sealed(
+        "v5_probe_reply.hex",
         &ProbeReply {
             session_tag: TAG,
             seq: 7,
@@ -215,19 +321,39 @@ fn v4_probe_reply() {
             recv_ns: 2_000_000,
             sent_ns: 2_000_500,
         },
+        &handshake().keys.slave_to_master,
     );
 }
 
 #[test]
-fn v4_release() {
-    check("v4_release.hex", &Release { session: SESSION });
+fn v5_release() {
+    check_sealed(
+        "v5_release.hex",
+        &Release { session: SESSION },
+        &handshake().keys.master_to_slave,
+    );
 }
 
 #[test]
-fn v4_command_bytes_by_hand() {
+fn v5_tags_refuse_a_flipped_bit_and_the_other_direction() {
+    let g = handshake();
+    let mut bytes = encode_to_vec(&command()).unwrap();
+    g.keys.master_to_slave.seal(&mut bytes);
+    assert!(
+        !g.keys.slave_to_master.verify(&bytes),
+        "a key per direction"
+    );
+    let mut flipped = bytes.clone();
+    flipped[20] ^= 0x01;
+    assert!(!g.keys.master_to_slave.verify(&flipped));
+}
+
+#[test]
+fn v5_command_bytes_by_hand() {
     // The first bytes spelled out, as PROTOCOL.md documents them.
     let bytes = encode_to_vec(&command()).unwrap();
-    assert_eq!(bytes[0], 0x04, "version 4");
+    let body = bytes.len() - 16;
+    assert_eq!(bytes[0], 0x05, "version 5");
     assert_eq!(bytes[1], 0x00, "kind Command");
     assert_eq!(&bytes[2..18], &SESSION.0, "session, 16 bytes as is");
     assert_eq!(&bytes[18..20], &[0xe8, 0x07], "seq 1000 as LEB128");
@@ -239,21 +365,22 @@ fn v4_command_bytes_by_hand() {
     assert_eq!(bytes[24], 0x00, "mode TaskSpace");
     assert_eq!(&bytes[25..33], &0.6f64.to_le_bytes(), "position_m[0]");
     assert_eq!(
-        &bytes[bytes.len() - 16..bytes.len() - 12],
+        &bytes[body - 16..body - 12],
         &0.015625f32.to_le_bytes(),
         "energy.input_j"
     );
     assert_eq!(
-        &bytes[bytes.len() - 8..bytes.len() - 4],
+        &bytes[body - 8..body - 4],
         &0.00390625f32.to_le_bytes(),
         "energy.granted_j"
     );
     assert_eq!(
-        &bytes[bytes.len() - 4..],
+        &bytes[body - 4..body],
         &12.5f32.to_le_bytes(),
-        "coupling_n_per_m, last"
+        "coupling_n_per_m, the last field"
     );
-    assert_eq!(bytes.len(), 2 + 16 + 2 + 4 + 1 + 56 + 48 + 2 + 1 + 16);
+    assert_eq!(&bytes[body..], &[0; 16], "the tag, zero until sealed");
+    assert_eq!(bytes.len(), 2 + 16 + 2 + 4 + 1 + 56 + 48 + 2 + 1 + 16 + 16);
 }
 
 /// Every message of the older versions, as committed: this peer refuses each by name,
@@ -303,6 +430,23 @@ fn v3_vectors_are_rejected_by_name() {
             "v3_probe.hex",
             "v3_probe_reply.hex",
             "v3_release.hex",
+        ],
+    );
+}
+
+#[test]
+fn v4_vectors_are_rejected_by_name() {
+    older_vectors_are_rejected_by_name(
+        4,
+        &[
+            "v4_command.hex",
+            "v4_state.hex",
+            "v4_hello.hex",
+            "v4_welcome.hex",
+            "v4_welcome_busy.hex",
+            "v4_probe.hex",
+            "v4_probe_reply.hex",
+            "v4_release.hex",
         ],
     );
 }

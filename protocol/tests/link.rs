@@ -5,7 +5,8 @@
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use teleop_protocol::link::{
-    GrantAll, HandshakeError, HandshakeEvent, Link, LinkConfig, PeerPresence, Received, SessionMode,
+    GrantAll, GrantEach, HandshakeError, HandshakeEvent, Link, LinkConfig, PeerPresence, Received,
+    SessionMode,
 };
 use teleop_protocol::mailbox::Mailbox;
 use teleop_protocol::stats::LinkStats;
@@ -219,6 +220,9 @@ fn welcome() -> Welcome {
         session_tag: SessionTag::NONE,
         holder_software: String::new(),
         holder_zid: String::new(),
+        holder_key: PublicKey::NONE,
+        ephemeral_key: PublicKey::NONE,
+        identity_key: PublicKey::NONE,
     }
 }
 
@@ -230,6 +234,8 @@ fn hello() -> Hello {
         software_version: "test".into(),
         software_name: "test-master".into(),
         zid: "a1".into(),
+        ephemeral_key: PublicKey::NONE,
+        identity_key: PublicKey::NONE,
     }
 }
 
@@ -238,8 +244,10 @@ async fn handshake_and_liveliness() {
     tokio::time::timeout(TEST_BOUND, async {
         let (slave, master) = pair().await;
         let k = keys();
+        let robot = teleop_protocol::auth::Identity::generate();
+        let gate = Arc::new(GrantEach::default());
         let server = slave
-            .serve_handshake(&k, welcome(), GrantAll)
+            .serve_handshake_as(&k, welcome(), Some(robot.clone()), Arc::clone(&gate))
             .await
             .unwrap();
         let slave_watch = master.watch_peer(&k, Role::Slave).await.unwrap();
@@ -273,13 +281,35 @@ async fn handshake_and_liveliness() {
         );
         assert!(master_alive(true).await, "the master's own token is seen");
 
-        let w = master
-            .handshake(&k, &hello(), Duration::from_secs(5))
+        // The authenticated handshake: the pinned robot key answers, both ends hold the
+        // same session keys.
+        let initiator =
+            teleop_protocol::auth::Initiator::new(hello(), None, Some(robot.public())).unwrap();
+        let (w, session_keys) = master
+            .handshake_as(&k, &initiator, Duration::from_secs(5))
             .await
             .unwrap();
         assert_eq!(w.joints[0].name, "left_s0");
+        assert_eq!(w.identity_key, robot.public());
+        let granted = gate.last().expect("the gate granted a session");
+        assert_eq!((granted.session, granted.keys), (w.session, session_keys));
         assert_eq!(server.accepted(), 1);
-        assert_eq!(server.last_event(), Some(HandshakeEvent::Accepted(hello())));
+        assert_eq!(
+            server.last_event(),
+            Some(HandshakeEvent::Accepted(initiator.hello().clone()))
+        );
+        // Another robot key pinned: the answer is refused by name.
+        let impostor_pin = teleop_protocol::auth::Identity::generate().public();
+        let other =
+            teleop_protocol::auth::Initiator::new(hello(), None, Some(impostor_pin)).unwrap();
+        let err = master
+            .handshake_as(&k, &other, Duration::from_secs(5))
+            .await
+            .unwrap_err();
+        assert!(
+            err.to_string().contains("is not the pinned robot key"),
+            "{err}"
+        );
 
         // A hello for another arm is rejected and says so.
         let err = master

@@ -123,8 +123,13 @@ impl Network {
         let master_losses = watcher.losses();
         sessions.set_presence(Box::new(watcher));
         let server = Arc::new(
-            link.serve_handshake_as(keys, welcome, config.identity.clone(), Arc::clone(&sessions))
-                .await?,
+            link.serve_handshake_as(
+                keys,
+                welcome,
+                config.identity.clone(),
+                Arc::clone(&sessions),
+            )
+            .await?,
         );
         // Only the commands of the current session that the sequence filter passes reach the
         // control thread's mailbox.

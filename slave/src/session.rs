@@ -525,7 +525,9 @@ mod tests {
         assert!(command(&s, &SessionId([7; 16]), 11 * MS).is_none());
         assert!(command(&s, &SessionId::NONE, 11 * MS).is_none());
         assert!(s.probe_answer(&id, &sealed(id)).is_some());
-        assert!(s.probe_answer(&SessionId([7; 16]), &sealed(SessionId([7; 16]))).is_none());
+        assert!(s
+            .probe_answer(&SessionId([7; 16]), &sealed(SessionId([7; 16])))
+            .is_none());
         assert_eq!(s.foreign(), 4);
     }
 
@@ -547,10 +549,7 @@ mod tests {
         // a's commands stop: 100 ms later it is stale and b takes over.
         let b = granted(hello_at(&s, "b", 221 * MS));
         assert_ne!(a, b);
-        assert!(
-            command(&s, &a, 222 * MS).is_none(),
-            "a's session is gone"
-        );
+        assert!(command(&s, &a, 222 * MS).is_none(), "a's session is gone");
         assert_eq!(s.take_end_reason(), Some(EndReason::TakenOver));
         // b's token vanishes: the session ends at once.
         command(&s, &b, 230 * MS);

@@ -173,12 +173,12 @@ pub fn load_identity(path: &Path) -> Result<Identity, KeyFileError> {
     let mut words = line.split_whitespace();
     match words.next() {
         Some(SECRET_PREFIX) => {}
-        Some(PUBLIC_PREFIX) => {
-            return Err(KeyFileError::Malformed {
-                where_,
-                problem: "this is a public key: an identity needs its secret key file (written by `keygen`)".to_owned(),
-            })
-        }
+        Some(PUBLIC_PREFIX) => return Err(KeyFileError::Malformed {
+            where_,
+            problem:
+                "this is a public key: an identity needs its secret key file (written by `keygen`)"
+                    .to_owned(),
+        }),
         _ => {
             return Err(KeyFileError::Malformed {
                 where_,
@@ -234,7 +234,11 @@ pub fn write_identity(path: &Path, identity: &Identity, comment: &str) -> Result
 /// The programs' `keygen` subcommand: writes a new identity to `out` (never overwriting),
 /// or reads the one in `show`; returns the public key line to print (and to copy into the
 /// other program's configuration).
-pub fn keygen(out: Option<&Path>, show: Option<&Path>, comment: &str) -> Result<String, KeyFileError> {
+pub fn keygen(
+    out: Option<&Path>,
+    show: Option<&Path>,
+    comment: &str,
+) -> Result<String, KeyFileError> {
     match (out, show) {
         (Some(path), None) => {
             let identity = Identity::generate();
@@ -285,12 +289,12 @@ impl KnownRobots {
         };
         for (n, line) in content_lines(&text) {
             let where_ = format!("{} line {n}", self.path.display());
-            let (name, key) = line.split_once(char::is_whitespace).ok_or_else(|| {
-                KeyFileError::Malformed {
-                    where_: where_.clone(),
-                    problem: format!("expected `<robot>/<arm> {PUBLIC_PREFIX} <hex>`"),
-                }
-            })?;
+            let (name, key) =
+                line.split_once(char::is_whitespace)
+                    .ok_or_else(|| KeyFileError::Malformed {
+                        where_: where_.clone(),
+                        problem: format!("expected `<robot>/<arm> {PUBLIC_PREFIX} <hex>`"),
+                    })?;
             if name == robot_arm {
                 return Ok(Some(parse_public_key(key.trim(), &where_)?.0));
             }
@@ -299,11 +303,7 @@ impl KnownRobots {
     }
 
     /// Checks `key` against the record of `robot_arm`, recording it if there is none.
-    pub fn check_or_record(
-        &self,
-        robot_arm: &str,
-        key: &PublicKey,
-    ) -> Result<Trust, KeyFileError> {
+    pub fn check_or_record(&self, robot_arm: &str, key: &PublicKey) -> Result<Trust, KeyFileError> {
         match self.lookup(robot_arm)? {
             Some(recorded) if recorded == *key => Ok(Trust::Known),
             Some(recorded) => Err(KeyFileError::Changed {
@@ -349,7 +349,10 @@ mod tests {
     #[test]
     fn bad_lines_are_named() {
         let e = parse_public_key("teleop-x25519 abc", "the key").unwrap_err();
-        assert!(e.to_string().contains("64 hex digits, this one has 3"), "{e}");
+        assert!(
+            e.to_string().contains("64 hex digits, this one has 3"),
+            "{e}"
+        );
         let e = parse_public_key(&format!("ssh-ed25519 {}", "0".repeat(64)), "k").unwrap_err();
         assert!(e.to_string().contains("`ssh-ed25519`"), "{e}");
         let e = parse_public_key(&format!("teleop-x25519 {}zz", "0".repeat(62)), "k").unwrap_err();
@@ -366,9 +369,18 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let known = KnownRobots::new(dir.path().join("known_robots"));
         let (a, b) = (Identity::generate().public(), Identity::generate().public());
-        assert_eq!(known.check_or_record("baxter/left", &a).unwrap(), Trust::Recorded);
-        assert_eq!(known.check_or_record("baxter/left", &a).unwrap(), Trust::Known);
-        assert_eq!(known.check_or_record("baxter/right", &b).unwrap(), Trust::Recorded);
+        assert_eq!(
+            known.check_or_record("baxter/left", &a).unwrap(),
+            Trust::Recorded
+        );
+        assert_eq!(
+            known.check_or_record("baxter/left", &a).unwrap(),
+            Trust::Known
+        );
+        assert_eq!(
+            known.check_or_record("baxter/right", &b).unwrap(),
+            Trust::Recorded
+        );
         let e = known.check_or_record("baxter/left", &b).unwrap_err();
         assert!(matches!(e, KeyFileError::Changed { .. }), "{e}");
         assert!(e.to_string().contains("baxter/left"), "{e}");

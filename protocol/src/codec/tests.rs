@@ -1,6 +1,7 @@
 //! Unit tests of every error path of the codec.
 
 use super::*;
+use crate::auth::TAG_LEN;
 use crate::common::*;
 use crate::{Command, Hello, Probe, ProbeReply, Release, State, Welcome};
 
@@ -49,6 +50,7 @@ fn state() -> State {
             reordered: 2,
             invalid: 3,
             foreign: 4,
+            unauthenticated: 4,
         },
         energy: crate::EnergyReport {
             input_j: 0.125,
@@ -95,18 +97,18 @@ fn empty_input_is_truncated_version() {
 
 #[test]
 fn other_version_is_rejected_before_the_body() {
-    // Version 5 followed by garbage: the body is never read.
-    let err = decode::<Command>(&[5, 0xff, 0xff]).unwrap_err();
+    // Version 6 followed by garbage: the body is never read.
+    let err = decode::<Command>(&[6, 0xff, 0xff]).unwrap_err();
     assert_eq!(
         err,
         DecodeError::VersionMismatch {
             ours: PROTOCOL_VERSION,
-            theirs: 5
+            theirs: 6
         }
     );
     let text = err.to_string();
     assert!(
-        text.contains("ours is 4") && text.contains("peer's is 5"),
+        text.contains("ours is 5") && text.contains("peer's is 6"),
         "{text}"
     );
     // A multi-byte version varint (300 = 0xac 0x02).
@@ -219,10 +221,10 @@ fn unknown_enum_tags_are_named() {
 
     let bytes = enc(&state());
     let n = bytes.len();
-    // The tail is mode, fault, four one-byte counters, then the energy (3 × f32).
-    let n = n - 12;
+    // The tail is mode, fault, five one-byte counters, the energy (3 × f32), then the tag.
+    let n = n - TAG_LEN - 12;
     let mut b = bytes.clone();
-    b[n - 6] = 4;
+    b[n - 7] = 4;
     assert_eq!(
         decode::<State>(&b),
         Err(DecodeError::UnknownTag {
@@ -231,7 +233,7 @@ fn unknown_enum_tags_are_named() {
         })
     );
     let mut b = bytes.clone();
-    b[n - 5] = 10;
+    b[n - 6] = 10;
     assert_eq!(
         decode::<State>(&b),
         Err(DecodeError::UnknownTag {
@@ -266,7 +268,7 @@ fn bad_bool_is_named() {
     let n = bytes.len();
     // The tail is operator_present, clutch, engage_epoch (1 byte), then energy and coupling
     // (4 × f32).
-    bytes[n - 16 - 3] = 2;
+    bytes[n - TAG_LEN - 16 - 3] = 2;
     assert_eq!(
         decode::<Command>(&bytes),
         Err(DecodeError::BadBool {
@@ -320,7 +322,7 @@ fn non_canonical_and_overlong_varints_are_rejected() {
 fn integers_too_large_for_their_field_are_named() {
     // engage_epoch is a u32: write 2^32 in its place.
     let mut bytes = enc(&command());
-    let tail = bytes.split_off(bytes.len() - 16);
+    let tail = bytes.split_off(bytes.len() - TAG_LEN - 16);
     bytes.pop();
     bytes.extend_from_slice(&[0x80, 0x80, 0x80, 0x80, 0x10]);
     bytes.extend_from_slice(&tail);
@@ -456,6 +458,8 @@ fn hello() -> Hello {
         software_version: "0.1.0".into(),
         software_name: "teleop-master".into(),
         zid: "a1b2".into(),
+        ephemeral_key: crate::PublicKey([0x11; 32]),
+        identity_key: crate::PublicKey::NONE,
     }
 }
 
@@ -484,6 +488,9 @@ fn welcome() -> Welcome {
         session_tag: SessionTag(77),
         holder_software: String::new(),
         holder_zid: String::new(),
+        holder_key: crate::PublicKey::NONE,
+        ephemeral_key: crate::PublicKey([0x22; 32]),
+        identity_key: crate::PublicKey([0x33; 32]),
     }
 }
 
@@ -552,10 +559,10 @@ fn small_buffers_are_an_error_not_a_panic() {
     assert_eq!(encode(&c, &mut buf).unwrap(), &full[..]);
 }
 
-// The buffer bounds themselves (with the longest header a version may have) fit a 232-byte
-// budget (checked at compile time): one small datagram each, whatever the values, and within
-// the publisher's 256-byte stack buffer.
-const _: () = assert!(Command::MAX_ENCODED_LEN <= 232 && State::MAX_ENCODED_LEN <= 232);
+// The buffer bounds themselves (with the longest header a version may have, and the tag)
+// fit the publisher's 256-byte stack buffer (checked at compile time): one small datagram
+// each, whatever the values.
+const _: () = assert!(Command::MAX_ENCODED_LEN <= 256 && State::MAX_ENCODED_LEN <= 256);
 
 #[test]
 fn worst_case_sizes_fit_the_budget() {
@@ -564,7 +571,7 @@ fn worst_case_sizes_fit_the_budget() {
     c.sent_ns = u64::MAX;
     c.engage_epoch = u32::MAX;
     let n = enc(&c).len();
-    assert!(n <= 166, "Command worst case {n} bytes");
+    assert!(n <= 182, "Command worst case {n} bytes");
     assert!(n <= Command::MAX_ENCODED_LEN);
     let mut s = state();
     s.seq = u64::MAX;
@@ -578,10 +585,11 @@ fn worst_case_sizes_fit_the_budget() {
         reordered: u32::MAX,
         invalid: u32::MAX,
         foreign: u32::MAX,
+        unauthenticated: u32::MAX,
     };
     s.session_tag = SessionTag(u64::MAX);
     let n = enc(&s).len();
-    assert!(n <= 224, "State worst case {n} bytes");
+    assert!(n <= 245, "State worst case {n} bytes");
     assert!(n <= State::MAX_ENCODED_LEN);
     let mut w = welcome();
     w.robot = "r".repeat(MAX_NAME_LEN);
@@ -637,7 +645,7 @@ fn energy_sums_must_be_finite_and_non_negative_on_both_sides() {
     // A peer that writes a negative output anyway is refused by name on decode.
     let mut s = state();
     let mut bytes = enc(&s);
-    let at = bytes.len() - 8;
+    let at = bytes.len() - TAG_LEN - 8;
     bytes[at..at + 4].copy_from_slice(&(-0.5f32).to_le_bytes());
     assert!(matches!(
         decode::<State>(&bytes),
@@ -646,10 +654,10 @@ fn energy_sums_must_be_finite_and_non_negative_on_both_sides() {
             ..
         }))
     ));
-    // And a negative grant, the last field.
+    // And a negative grant, the last field before the tag.
     let mut bytes = enc(&s);
-    let at = bytes.len() - 4;
-    bytes[at..].copy_from_slice(&(-0.5f32).to_le_bytes());
+    let at = bytes.len() - TAG_LEN - 4;
+    bytes[at..at + 4].copy_from_slice(&(-0.5f32).to_le_bytes());
     assert!(matches!(
         decode::<State>(&bytes),
         Err(DecodeError::Invalid(ValueError::OutOfRange {

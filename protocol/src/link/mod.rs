@@ -45,8 +45,8 @@ pub mod reach;
 pub mod transports;
 
 pub use handshake::{
-    Admission, Agree, GrantAll, GrantEach, Granted, HandshakeError, HandshakeEvent, HandshakeServer, SessionGate,
-    HELLO_ATTEMPT, HELLO_ATTEMPT_MAX,
+    Admission, Agree, GrantAll, GrantEach, Granted, HandshakeError, HandshakeEvent,
+    HandshakeServer, SessionGate, HELLO_ATTEMPT, HELLO_ATTEMPT_MAX,
 };
 pub use liveliness::{AliveToken, MasterWatcher, PeerPresence, PeerWatcher, TokenLosses};
 pub use probe::ProbeResponder;

@@ -245,7 +245,7 @@ pub async fn probe(endpoint: &str, budget: Duration) -> Reach {
 /// A slave's liveliness token seen on the network.
 #[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord)]
 pub struct SlaveSeen {
-    /// Protocol version of its key space (`4` of `teleop/v4/…`).
+    /// Protocol version of its key space (`5` of `teleop/v5/…`).
     pub version: String,
     /// Robot name.
     pub robot: String,
