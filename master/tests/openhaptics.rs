@@ -415,11 +415,12 @@ async fn error_slave(
     })
     .await
     .unwrap();
+    let grant = Arc::new(FixedGrant::default());
     let _hs = link
         .serve_handshake(
             &keys,
             welcome(teleop_kinematics::baxter::Side::Left),
-            FixedGrant,
+            Arc::clone(&grant),
         )
         .await
         .unwrap();
@@ -474,7 +475,10 @@ async fn error_slave(
             ..State::default()
         };
         s.set_position_error_m(error);
-        let _ = states.put(&s);
+        // Tagged with the session's key, as a slave of protocol version 5 does.
+        if let Some(k) = grant.keys() {
+            let _ = states.put_sealed(&s, &k.slave_to_master);
+        }
     }
     let _ = link.close().await;
 }

@@ -539,7 +539,7 @@ mod tests {
         let a = granted(hello_at(&s, "a", 0));
         command(&s, &a, 50 * MS);
         match hello_at(&s, "b", 100 * MS) {
-            Admission::Busy { zid, software } => {
+            Admission::Busy { zid, software, .. } => {
                 assert_eq!(zid, "a");
                 assert_eq!(software, "teleop-master");
             }

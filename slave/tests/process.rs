@@ -95,11 +95,15 @@ fn silent_master_makes_the_slave_hold_and_sigterm_stops_it_cleanly() {
             software_version: "test".into(),
             software_name: "process-test".into(),
             zid: link.zid(),
+            ephemeral_key: teleop_protocol::PublicKey::NONE,
+            identity_key: teleop_protocol::PublicKey::NONE,
         };
         let deadline = Instant::now() + Duration::from_secs(60);
-        let welcome = loop {
+        let (welcome, session_keys) = loop {
+            let initiator =
+                teleop_protocol::auth::Initiator::new(hello.clone(), None, None).unwrap();
             match link
-                .handshake(&keys, &hello, Duration::from_millis(500))
+                .handshake_as(&keys, &initiator, Duration::from_millis(500))
                 .await
             {
                 Ok(w) => break w,
@@ -137,23 +141,26 @@ fn silent_master_makes_the_slave_hold_and_sigterm_stops_it_cleanly() {
             let mut pose = first.ee_pose;
             pose.position_m[0] += 0.02 * (t * 3.0).sin();
             commands
-                .put(&Command {
-                    session: welcome.session,
-                    seq,
-                    sent_ns: monotonic_ns(),
-                    mode: ControlMode::TaskSpace,
-                    pose,
-                    omni_angles_rad: [0.0; 6],
-                    buttons: Buttons {
-                        // Released first, then pressed: a slave engages only on a press
-                        // it saw after a release in the session.
-                        operator_present: seq > 5,
-                        clutch: false,
+                .put_sealed(
+                    &Command {
+                        session: welcome.session,
+                        seq,
+                        sent_ns: monotonic_ns(),
+                        mode: ControlMode::TaskSpace,
+                        pose,
+                        omni_angles_rad: [0.0; 6],
+                        buttons: Buttons {
+                            // Released first, then pressed: a slave engages only on a press
+                            // it saw after a release in the session.
+                            operator_present: seq > 5,
+                            clutch: false,
+                        },
+                        engage_epoch: 1,
+                        energy: teleop_protocol::EnergyReport::ZERO,
+                        coupling_n_per_m: 0.0,
                     },
-                    engage_epoch: 1,
-                    energy: teleop_protocol::EnergyReport::ZERO,
-                    coupling_n_per_m: 0.0,
-                })
+                    &session_keys.master_to_slave,
+                )
                 .unwrap();
             last_sent_seq = seq;
             if let Some(s) = states.latest() {

@@ -1,6 +1,8 @@
 //! A small stand-in for the slave, on real zenoh: answers the handshake and probes,
 //! declares its liveliness, and follows the commands with a first-order lag (so the master
 //! sees a tracking error), engaging bumplessly at each new engage epoch as the contract says.
+//! It speaks protocol version 5 like the slave: the handshake's key agreement, commands and
+//! probes checked against the session's key, states and probe replies tagged with it.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -10,11 +12,12 @@ use nalgebra::Vector3;
 use teleop_kinematics::baxter::{baxter_arm, joint_names, BaxterLengths, Side};
 use teleop_protocol::common::{JointInfo, Role, SlaveMode, Verdict};
 use teleop_protocol::keys::KeySpace;
-use teleop_protocol::link::{Admission, Link, LinkConfig, Received, SessionGate};
+use teleop_protocol::link::{Admission, Agree, Link, LinkConfig, Received, SessionGate};
+use teleop_protocol::mailbox::Mailbox;
 use teleop_protocol::master_to_slave::{Command, Probe};
 use teleop_protocol::slave_to_master::{ProbeReply, State, Welcome};
 use teleop_protocol::time::monotonic_ns;
-use teleop_protocol::{Hello, SessionId, SessionTag};
+use teleop_protocol::{Hello, PublicKey, SessionId, SessionKeys, SessionTag};
 
 #[derive(Debug, Clone)]
 pub struct PeerOptions {
@@ -41,14 +44,30 @@ pub const SESSION: SessionId = SessionId([0x42; 16]);
 /// Its public tag, carried by the stand-in's states and probe replies.
 pub const TAG: SessionTag = SessionTag(0x42);
 
-/// Grants every hello [`SESSION`] with [`TAG`].
-pub struct FixedGrant;
+/// Grants every hello [`SESSION`] with [`TAG`], keeping the newest session's keys.
+#[derive(Debug, Default)]
+pub struct FixedGrant {
+    keys: Mailbox<SessionKeys>,
+}
+
+impl FixedGrant {
+    /// The keys of the newest grant.
+    pub fn keys(&self) -> Option<SessionKeys> {
+        self.keys.load()
+    }
+}
 
 impl SessionGate for FixedGrant {
-    fn admit(&self, _hello: &Hello) -> Admission {
-        Admission::Granted {
-            session: SESSION,
-            tag: TAG,
+    fn admit(&self, _hello: &Hello, agree: &mut Agree<'_>) -> Admission {
+        match agree(SESSION, TAG) {
+            Ok(keys) => {
+                self.keys.store(keys);
+                Admission::Granted {
+                    session: SESSION,
+                    tag: TAG,
+                }
+            }
+            Err(_) => Admission::Refused(Verdict::Malformed),
         }
     }
 }
@@ -80,6 +99,9 @@ pub fn welcome(side: Side) -> Welcome {
         session_tag: SessionTag::NONE,
         holder_software: String::new(),
         holder_zid: String::new(),
+        holder_key: PublicKey::NONE,
+        ephemeral_key: PublicKey::NONE,
+        identity_key: PublicKey::NONE,
     }
 }
 
@@ -91,21 +113,41 @@ pub async fn run_peer(opts: PeerOptions, stop: Arc<AtomicBool>) -> PeerReport {
     })
     .await
     .unwrap();
+    let grant = Arc::new(FixedGrant::default());
     let _hs = link
-        .serve_handshake(&keys, welcome(opts.welcome_side), FixedGrant)
+        .serve_handshake(&keys, welcome(opts.welcome_side), Arc::clone(&grant))
         .await
         .unwrap();
     let _alive = link.declare_alive(&keys, Role::Slave).await.unwrap();
-    let commands = link.subscribe::<Command>(&keys.cmd()).await.unwrap();
+    // Only authentic commands of the session are followed.
+    let commands = Arc::new(Mailbox::<Received<Command>>::new());
+    let (c_grant, c_commands) = (Arc::clone(&grant), Arc::clone(&commands));
+    let _commands = link
+        .subscribe_raw_with::<Command, _>(&keys.cmd(), move |r, payload| {
+            if c_grant
+                .keys()
+                .is_some_and(|k| k.master_to_slave.verify(payload))
+            {
+                c_commands.store(*r);
+            }
+        })
+        .await
+        .unwrap();
     let states = link.publisher::<State>(&keys.state()).await.unwrap();
     let replies = link
         .publisher::<ProbeReply>(&keys.probe_reply())
         .await
         .unwrap();
     let (ptx, mut prx) = tokio::sync::mpsc::unbounded_channel::<Received<Probe>>();
+    let p_grant = Arc::clone(&grant);
     let _probes = link
-        .subscribe_with::<Probe, _>(&keys.probe(), move |p| {
-            let _ = ptx.send(*p);
+        .subscribe_raw_with::<Probe, _>(&keys.probe(), move |p, payload| {
+            if p_grant
+                .keys()
+                .is_some_and(|k| k.master_to_slave.verify(payload))
+            {
+                let _ = ptx.send(*p);
+            }
         })
         .await
         .unwrap();
@@ -121,20 +163,26 @@ pub async fn run_peer(opts: PeerOptions, stop: Arc<AtomicBool>) -> PeerReport {
     let mut last_cmd_seq = 0;
     while !stop.load(Ordering::Relaxed) {
         interval.tick().await;
+        let Some(session_keys) = grant.keys() else {
+            continue;
+        };
         while let Ok(p) = prx.try_recv() {
             if p.msg.session != SESSION {
                 continue;
             }
-            let _ = replies.put(&ProbeReply {
-                session_tag: TAG,
-                seq: p.msg.seq,
-                echo_sent_ns: p.msg.sent_ns,
-                recv_ns: p.recv_ns,
-                sent_ns: monotonic_ns(),
-            });
+            let _ = replies.put_sealed(
+                &ProbeReply {
+                    session_tag: TAG,
+                    seq: p.msg.seq,
+                    echo_sent_ns: p.msg.sent_ns,
+                    recv_ns: p.recv_ns,
+                    sent_ns: monotonic_ns(),
+                },
+                &session_keys.slave_to_master,
+            );
             report.probes_answered += 1;
         }
-        let Some(Received { msg: cmd, recv_ns }) = commands.latest() else {
+        let Some(Received { msg: cmd, recv_ns }) = commands.load() else {
             continue;
         };
         if cmd.session != SESSION {
@@ -178,7 +226,7 @@ pub async fn run_peer(opts: PeerOptions, stop: Arc<AtomicBool>) -> PeerReport {
         };
         s.ee_pose.position_m = [x.x, x.y, x.z];
         s.set_position_error_m([error.x, error.y, error.z]);
-        let _ = states.put(&s);
+        let _ = states.put_sealed(&s, &session_keys.slave_to_master);
     }
     let _ = link.close().await;
     report
