@@ -334,10 +334,8 @@ impl Sessions {
         let (id, tag) = random_session();
         let keys = match agree(id, tag) {
             Ok(keys) => keys,
-            Err(e) => {
-                tracing::error!(error = %e, "cannot answer the hello: the key agreement failed");
-                return Admission::Refused(Verdict::Malformed);
-            }
+            // The handshake server logs it (rate-limited: the sender decides how many).
+            Err(_) => return Admission::Refused(Verdict::Malformed),
         };
         if let Some(h) = holder.as_ref() {
             tracing::warn!(

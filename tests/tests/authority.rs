@@ -26,11 +26,13 @@ use std::time::{Duration, Instant};
 
 use teleop_lab::programs::{free_tcp_port, program, ChildGuard};
 use teleop_lab::state_watcher::StateWatcher;
+use teleop_protocol::auth::{Identity, Initiator};
 use teleop_protocol::keys::KeySpace;
 use teleop_protocol::link::{AliveToken, HandshakeError, Link, LinkConfig};
 use teleop_protocol::master_to_slave::Hello;
 use teleop_protocol::{
-    Buttons, Command, ControlMode, FaultCode, Pose, Release, Role, SessionId, SlaveMode, State,
+    Buttons, Command, ControlMode, FaultCode, Pose, PublicKey, Release, Role, SessionId,
+    SessionKeys, SlaveMode, State,
 };
 
 /// The tests start real programs and measure what the slave does; one at a time.
@@ -62,16 +64,23 @@ struct RawMaster {
     rt: tokio::runtime::Runtime,
     link: Link,
     _token: AliveToken,
-    session: Arc<Mutex<SessionId>>,
+    session: Arc<Mutex<Option<(SessionId, SessionKeys)>>>,
+    identity: Option<Identity>,
     pose: Arc<Mutex<(Pose, bool, u32)>>,
     sending: Arc<AtomicBool>,
     stop: Arc<AtomicBool>,
-    sent: Arc<Mutex<Vec<Command>>>,
+    /// Every command sent, with its payload as it went out (tagged).
+    sent: Arc<Mutex<Vec<(Command, Vec<u8>)>>>,
     thread: Option<std::thread::JoinHandle<()>>,
 }
 
 impl RawMaster {
     fn connect(endpoint: &str) -> RawMaster {
+        RawMaster::connect_as(endpoint, None)
+    }
+
+    /// A master whose hello names `identity` (an operator key).
+    fn connect_as(endpoint: &str, identity: Option<Identity>) -> RawMaster {
         let rt = runtime();
         let (link, token, commands) = rt.block_on(async {
             let link = Link::open(&LinkConfig {
@@ -85,7 +94,7 @@ impl RawMaster {
             (link, token, commands)
         });
         let commands = Arc::new(commands);
-        let session = Arc::new(Mutex::new(SessionId::NONE));
+        let session = Arc::new(Mutex::new(None::<(SessionId, SessionKeys)>));
         let seq = Arc::new(AtomicU64::new(0));
         let pose = Arc::new(Mutex::new((Pose::IDENTITY, false, 1)));
         let sending = Arc::new(AtomicBool::new(false));
@@ -108,8 +117,11 @@ impl RawMaster {
                         continue;
                     }
                     let (p, present, epoch) = *pose.lock().unwrap();
+                    let Some((id, keys)) = *session.lock().unwrap() else {
+                        continue;
+                    };
                     let cmd = Command {
-                        session: *session.lock().unwrap(),
+                        session: id,
                         seq: seq.fetch_add(1, Ordering::AcqRel) + 1,
                         sent_ns: teleop_protocol::time::monotonic_ns(),
                         mode: ControlMode::TaskSpace,
@@ -123,8 +135,10 @@ impl RawMaster {
                         energy: teleop_protocol::EnergyReport::ZERO,
                         coupling_n_per_m: 0.0,
                     };
-                    if commands.put(&cmd).is_ok() {
-                        sent.lock().unwrap().push(cmd);
+                    let mut bytes = teleop_protocol::encode_to_vec(&cmd).unwrap();
+                    keys.master_to_slave.seal(&mut bytes);
+                    if commands.put_bytes(&bytes).is_ok() {
+                        sent.lock().unwrap().push((cmd, bytes));
                     }
                 }
             })
@@ -134,6 +148,7 @@ impl RawMaster {
             link,
             _token: token,
             session,
+            identity,
             pose,
             sending,
             stop,
@@ -146,7 +161,7 @@ impl RawMaster {
         self.link.zid()
     }
 
-    fn hello(&self) -> Result<teleop_protocol::Welcome, HandshakeError> {
+    fn hello(&self) -> Result<(teleop_protocol::Welcome, SessionKeys), HandshakeError> {
         let hello = Hello {
             role: Role::Master,
             robot: "baxter".into(),
@@ -154,9 +169,14 @@ impl RawMaster {
             software_version: "test".into(),
             software_name: "raw-master".into(),
             zid: self.zid(),
+            ephemeral_key: PublicKey::NONE,
+            identity_key: PublicKey::NONE,
         };
-        self.rt
-            .block_on(self.link.handshake(&keys(), &hello, Duration::from_secs(5)))
+        let initiator = Initiator::new(hello, self.identity.clone(), None).unwrap();
+        self.rt.block_on(
+            self.link
+                .handshake_as(&keys(), &initiator, Duration::from_secs(5)),
+        )
     }
 
     /// Handshakes (retrying while the slave starts) and adopts the granted session.
@@ -164,8 +184,8 @@ impl RawMaster {
         let deadline = Instant::now() + Duration::from_secs(20);
         loop {
             match self.hello() {
-                Ok(w) => {
-                    *self.session.lock().unwrap() = w.session;
+                Ok((w, session_keys)) => {
+                    *self.session.lock().unwrap() = Some((w.session, session_keys));
                     return w.session;
                 }
                 Err(e) => {
@@ -190,21 +210,23 @@ impl RawMaster {
     fn release(&self) {
         self.sending(false);
         std::thread::sleep(Duration::from_millis(10));
-        let session = *self.session.lock().unwrap();
+        let (session, session_keys) = self.session.lock().unwrap().expect("a session");
         self.rt.block_on(async {
             let p = self
                 .link
                 .publisher::<Release>(&keys().release())
                 .await
                 .unwrap();
-            p.put(&Release { session }).unwrap();
+            p.put_sealed(&Release { session }, &session_keys.master_to_slave)
+                .unwrap();
             tokio::time::sleep(Duration::from_millis(20)).await;
         });
     }
 
-    /// Sends `cmds` again, as they were, with `Block` congestion control (every one reaches
-    /// the slave, so that its counters can be checked exactly).
-    fn replay(&self, cmds: &[Command]) {
+    /// Sends `cmds` again, byte for byte as they went out (tags included), with `Block`
+    /// congestion control (every one reaches the slave, so that its counters can be checked
+    /// exactly).
+    fn replay(&self, cmds: &[Vec<u8>]) {
         self.rt.block_on(async {
             let p = self
                 .link
@@ -214,16 +236,20 @@ impl RawMaster {
                 .await
                 .unwrap();
             for c in cmds {
-                p.put(teleop_protocol::encode_to_vec(c).unwrap())
-                    .await
-                    .unwrap();
+                p.put(c.clone()).await.unwrap();
                 tokio::time::sleep(Duration::from_micros(200)).await;
             }
         });
     }
 
-    fn sent(&self) -> Vec<Command> {
-        self.sent.lock().unwrap().clone()
+    /// The payloads sent so far, as they went out.
+    fn sent(&self) -> Vec<Vec<u8>> {
+        self.sent
+            .lock()
+            .unwrap()
+            .iter()
+            .map(|(_, b)| b.clone())
+            .collect()
     }
 }
 
@@ -438,12 +464,12 @@ fn a_second_master_is_busy_until_the_first_releases_then_needs_a_fresh_press() {
     let session_a = a.take_session();
     engage(&a, &watch, rest.ee_pose);
     std::thread::sleep(Duration::from_millis(300));
-    let a_early: Vec<Command> = a.sent().into_iter().take(50).collect();
+    let a_early: Vec<Vec<u8>> = a.sent().into_iter().take(50).collect();
 
     // B asks while A holds the slave: Busy, naming A.
     let b = RawMaster::connect(&endpoint);
     match b.hello() {
-        Err(HandshakeError::Busy { software, zid }) => {
+        Err(HandshakeError::Busy { software, zid, .. }) => {
             assert_eq!(software, "raw-master");
             assert_eq!(zid, a.zid(), "Busy names the holder");
         }
@@ -709,6 +735,7 @@ fn a_flood_of_hellos_is_answered_busy_with_a_small_log_and_the_master_keeps_cont
     // its answer, paced per millisecond. Nine in ten are valid (another master asking for
     // the session: Busy), one in twenty names another arm, one in twenty is cut short
     // (both rejected).
+    let flood_key = Identity::generate().public();
     let hello = |n: u64, arm: &str| {
         teleop_protocol::encode_to_vec(&Hello {
             role: Role::Master,
@@ -717,6 +744,10 @@ fn a_flood_of_hellos_is_answered_busy_with_a_small_log_and_the_master_keeps_cont
             software_version: "flood".into(),
             software_name: "hello-flood".into(),
             zid: format!("{n:032x}"),
+            // A valid X25519 key: the hello is judged on its merits (Busy), not refused for
+            // a key that cannot be agreed with.
+            ephemeral_key: flood_key,
+            identity_key: PublicKey::NONE,
         })
         .unwrap()
     };

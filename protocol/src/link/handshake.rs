@@ -17,8 +17,9 @@
 //! server answers an accepted hello with a `Welcome` carrying its ephemeral (and identity)
 //! key and tagged with the new session's slave-to-master key, which the gate installs with
 //! the session; [`Link::handshake_as`] checks the robot's key and the tag and returns the
-//! session keys. A hello whose keys cannot be agreed with is `Malformed`; a gate that does
-//! not authorise the operator's key answers `Unauthorized`.
+//! session keys. A hello whose keys cannot be agreed with is `Malformed` (found only when a
+//! session would be granted: a `Busy` answer costs no key agreement); a gate that does not
+//! authorise the operator's key answers `Unauthorized`.
 //!
 //! Every hello is counted ([`HandshakeServer::accepted`], [`HandshakeServer::busy`],
 //! [`HandshakeServer::rejected`]), but the warnings of the busy, rejected and unanswerable
@@ -371,7 +372,8 @@ impl Link {
         let keys = keys.clone();
         let task = tokio::spawn(async move {
             // One line a second per kind at most (the counters above count every hello).
-            let (busy_log, rejected_log, reply_log) = (
+            let (busy_log, rejected_log, reply_log, agree_log) = (
+                LogThrottle::per_second(),
                 LogThrottle::per_second(),
                 LogThrottle::per_second(),
                 LogThrottle::per_second(),
@@ -394,15 +396,11 @@ impl Link {
                 };
                 let mut sealed: Option<Vec<u8>> = None;
                 if let HandshakeEvent::Accepted(hello) = &event {
+                    // The key agreement runs only for a hello the gate grants: a Busy
+                    // answer costs no Diffie–Hellman, so a flood of hellos stays cheap. A key
+                    // that cannot be agreed with fails there (the gate answers Malformed).
                     let responder = Responder::new(identity.as_ref());
-                    if let Err(error) = responder.check_hello(hello) {
-                        throttled!(rejected_log, warn, error = %error, "handshake rejected");
-                        event = HandshakeEvent::Rejected {
-                            verdict: Verdict::Malformed,
-                            hello: Some(hello.clone()),
-                            error: None,
-                        };
-                    } else {
+                    {
                         let mut agree = |session, session_tag| {
                             let granted = Welcome {
                                 session,
@@ -410,7 +408,11 @@ impl Link {
                                 verdict: Verdict::Accepted,
                                 ..answer.clone()
                             };
-                            let (bytes, keys) = responder.accept(&payload, hello, granted)?;
+                            let (bytes, keys) = responder
+                                .accept(&payload, hello, granted)
+                                .inspect_err(|e| {
+                                    throttled!(agree_log, warn, error = %e, "handshake rejected");
+                                })?;
                             sealed = Some(bytes);
                             Ok(keys)
                         };
