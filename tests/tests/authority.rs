@@ -931,3 +931,423 @@ fn a_flood_of_hellos_is_answered_busy_with_a_small_log_and_the_master_keeps_cont
         "the final status counts {commands} commands: {last}"
     );
 }
+
+// ---------------------------------------------------------------------------------------
+// Issue #25: reading the wire is not enough. The attacker is the state watcher's zenoh
+// session, a direct peer of both programs on the open loopback setup: it reads every `cmd`
+// the master sends and every `state` the slave sends, as a client on the slave's port can.
+
+/// A real master engaged on the circle script, connected to the slave and to the watcher
+/// (so that the watcher reads its commands), and the slave's state once engaged.
+fn engaged_master(endpoint: &str, watch: &StateWatcher, extra: &[&str]) -> (ChildGuard, State) {
+    let master = ChildGuard::spawn(
+        "teleop-master",
+        Process::new(program("teleop-master").unwrap())
+            .args(["run", "--device", "sim", "--quiet", "--script", "circle"])
+            .args(["--connect", endpoint, "--connect", &watch.endpoint])
+            .args(extra)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null()),
+    )
+    .unwrap();
+    watch.wait_for(
+        "engaged",
+        Duration::from_secs(30),
+        |s| s.mode == SlaveMode::Engaged,
+        String::new,
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    (master, watch.latest())
+}
+
+/// Subscribes the watcher to `cmd` and returns the newest payload the master sent, as read
+/// off the wire.
+fn sniff_command(watch: &StateWatcher) -> Vec<u8> {
+    let seen: Arc<Mutex<Option<Vec<u8>>>> = Arc::default();
+    let sink = Arc::clone(&seen);
+    let _sub = watch
+        .runtime()
+        .block_on(async {
+            watch
+                .session()
+                .declare_subscriber(keys().cmd())
+                .callback(move |s| *sink.lock().unwrap() = Some(s.payload().to_bytes().to_vec()))
+                .await
+        })
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(5);
+    loop {
+        if let Some(bytes) = seen.lock().unwrap().clone() {
+            return bytes;
+        }
+        assert!(Instant::now() < deadline, "no command read off the wire");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+/// Puts each payload on `key` from the watcher's session, every one delivered (`Block`),
+/// one a millisecond.
+fn inject(watch: &StateWatcher, key: String, payloads: &[Vec<u8>]) {
+    watch.runtime().block_on(async {
+        let publisher = watch
+            .session()
+            .declare_publisher(key)
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .await
+            .unwrap();
+        for p in payloads {
+            publisher.put(p.clone()).await.unwrap();
+            tokio::time::sleep(Duration::from_millis(1)).await;
+        }
+    });
+}
+
+/// The largest tracking error of the states in `[from, until]`: the arm against the real
+/// master's commands (an attacker in control would put it where the attacker says).
+fn max_error_m(watch: &StateWatcher, from: Instant, until: Instant) -> f32 {
+    watch
+        .states_since(from)
+        .iter()
+        .filter(|(t, _)| *t <= until)
+        .map(|(_, s)| s.tracking_error_m)
+        .fold(0.0f32, f32::max)
+}
+
+#[test]
+fn sniffed_commands_reinjected_with_the_session_id_never_move_the_arm() {
+    let _serial = one_at_a_time();
+    let endpoint = format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap());
+    let _slave = spawn_slave(&endpoint, "kinematic", &[]);
+    let watch = StateWatcher::start(&endpoint).unwrap();
+    let (_master, _) = engaged_master(&endpoint, &watch, &["--seconds", "30"]);
+    let reference_from = Instant::now();
+    std::thread::sleep(Duration::from_millis(1000));
+    let ref_error_m = max_error_m(&watch, reference_from, Instant::now());
+    let before = watch.latest();
+
+    // The attack of the issue: read one command (its session id is on the wire), then send
+    // the attacker's own under that id: a sequence a million ahead, a new epoch, the button
+    // held, a pose 0.1 m away. Half keep the sniffed tag (now over other bytes), half carry
+    // none (zero).
+    let sniffed = sniff_command(&watch);
+    let stolen: Command = teleop_protocol::decode(&sniffed).unwrap();
+    let mut far = stolen.pose;
+    far.position_m[2] += 0.1;
+    let sniffed_tag = sniffed[sniffed.len() - 16..].to_vec();
+    let forged: Vec<Vec<u8>> = (1..=2000u64)
+        .map(|n| {
+            let mut bytes = teleop_protocol::encode_to_vec(&Command {
+                seq: stolen.seq + 1_000_000 + n,
+                sent_ns: stolen.sent_ns + n * 1_000_000,
+                pose: far,
+                buttons: Buttons {
+                    operator_present: !n.is_multiple_of(50),
+                    clutch: false,
+                },
+                engage_epoch: 1_000 + (n / 100) as u32,
+                ..stolen
+            })
+            .unwrap();
+            if n.is_multiple_of(2) {
+                let at = bytes.len() - 16;
+                bytes[at..].copy_from_slice(&sniffed_tag);
+            }
+            bytes
+        })
+        .collect();
+    let attack_from = Instant::now();
+    inject(&watch, keys().cmd(), &forged);
+    let attack_until = Instant::now();
+    std::thread::sleep(Duration::from_millis(1000));
+    let ref_error_m = ref_error_m.max(max_error_m(
+        &watch,
+        attack_until + Duration::from_millis(100),
+        Instant::now(),
+    ));
+
+    let during = watch.states_since(attack_from);
+    assert!(during.len() > 500, "only {} states", during.len());
+    for (_, s) in &during {
+        assert_eq!(s.mode, SlaveMode::Engaged, "the master lost the arm");
+        assert!(
+            s.echo_seq < stolen.seq + 1_000_000,
+            "the slave applied an injected command {}",
+            s.echo_seq
+        );
+        assert_eq!(s.session_tag, before.session_tag, "the session changed");
+    }
+    // At the arm: its error to the real master's commands is what it is without the attack
+    // (within 1 mm); the attacker in control put it 100 mm away (issue #25).
+    let attack_error_m = max_error_m(&watch, attack_from, attack_until);
+    eprintln!(
+        "tracking error: without the attack {:.2} mm, during it {:.2} mm",
+        ref_error_m * 1e3,
+        attack_error_m * 1e3
+    );
+    assert!(
+        attack_error_m <= ref_error_m + 1e-3,
+        "the arm left the master's path: {:.2} mm against {:.2} mm",
+        attack_error_m * 1e3,
+        ref_error_m * 1e3
+    );
+    // At the counters: every injected command unauthenticated, none foreign or reordered.
+    let after = settle(&watch, |s| {
+        u64::from(s.counters.unauthenticated - before.counters.unauthenticated)
+            >= forged.len() as u64
+    });
+    assert_eq!(
+        u64::from(after.counters.unauthenticated - before.counters.unauthenticated),
+        forged.len() as u64,
+        "unauthenticated count"
+    );
+    assert_eq!(after.counters.foreign, before.counters.foreign);
+    assert!(
+        after.echo_seq > before.echo_seq,
+        "the master's commands stopped"
+    );
+}
+
+#[test]
+fn a_forged_release_ends_nothing_and_a_hello_after_it_is_busy() {
+    let _serial = one_at_a_time();
+    let endpoint = format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap());
+    let _slave = spawn_slave(&endpoint, "kinematic", &[]);
+    let watch = StateWatcher::start(&endpoint).unwrap();
+    let (_master, _) = engaged_master(&endpoint, &watch, &["--seconds", "30"]);
+    let reference_from = Instant::now();
+    std::thread::sleep(Duration::from_millis(1000));
+    let ref_error_m = max_error_m(&watch, reference_from, Instant::now());
+    let before = watch.latest();
+
+    // Releases of the sniffed session: with the sniffed command's tag, and with none.
+    let sniffed = sniff_command(&watch);
+    let stolen: Command = teleop_protocol::decode(&sniffed).unwrap();
+    let release = teleop_protocol::encode_to_vec(&Release {
+        session: stolen.session,
+    })
+    .unwrap();
+    let mut with_tag = release.clone();
+    let at = with_tag.len() - 16;
+    with_tag[at..].copy_from_slice(&sniffed[sniffed.len() - 16..]);
+    let attack_from = Instant::now();
+    inject(&watch, keys().release(), &[release, with_tag]);
+    // Then the attacker's own hello, as in the issue (it was Accepted 1.7 ms later): Busy,
+    // since the release changed nothing.
+    let attacker = RawMaster::connect(&endpoint);
+    let answer = attacker.hello();
+    std::thread::sleep(Duration::from_millis(1000));
+    let attack_until = Instant::now();
+    match answer {
+        Err(HandshakeError::Busy { .. }) => {}
+        other => panic!("the attacker's hello after its release was not Busy: {other:?}"),
+    }
+
+    // The reference on both sides of the attack: the script's own tracking error.
+    std::thread::sleep(Duration::from_millis(1000));
+    let ref_error_m = ref_error_m.max(max_error_m(
+        &watch,
+        attack_until + Duration::from_millis(100),
+        Instant::now(),
+    ));
+    for (_, s) in watch.states_since(attack_from) {
+        assert_eq!(s.mode, SlaveMode::Engaged, "the operator lost the arm");
+        assert_eq!(s.session_tag, before.session_tag, "the session ended");
+    }
+    let attack_error_m = max_error_m(&watch, attack_from, attack_until);
+    eprintln!(
+        "tracking error: without the attack {:.2} mm, during it {:.2} mm",
+        ref_error_m * 1e3,
+        attack_error_m * 1e3
+    );
+    assert!(
+        attack_error_m <= ref_error_m + 1e-3,
+        "the arm left the master's path: {:.2} mm against {:.2} mm",
+        attack_error_m * 1e3,
+        ref_error_m * 1e3
+    );
+    let after = settle(&watch, |s| {
+        s.counters.unauthenticated - before.counters.unauthenticated >= 2
+    });
+    assert_eq!(
+        after.counters.unauthenticated - before.counters.unauthenticated,
+        2,
+        "both forged releases counted"
+    );
+    assert!(
+        after.echo_seq > before.echo_seq,
+        "the master's commands stopped"
+    );
+}
+
+/// The master's end-of-run summary, from `--summary-json`.
+fn read_summary(path: &std::path::Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+#[test]
+fn forged_states_toward_the_master_push_no_force() {
+    let _serial = one_at_a_time();
+    let endpoint = format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap());
+    let _slave = spawn_slave(&endpoint, "kinematic", &[]);
+    let watch = StateWatcher::start(&endpoint).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let summary_path = dir.path().join("summary.json");
+    let (mut master, engaged) = engaged_master(
+        &endpoint,
+        &watch,
+        &[
+            "--seconds",
+            "8",
+            "--summary-json",
+            summary_path.to_str().unwrap(),
+        ],
+    );
+
+    // States of the operator's session (its tag is in every state) saying the arm is held
+    // 0.3 m off: the force model would render a wall, the force clamped at its maximum. Each
+    // ahead of the real sequence, so that only the tag refuses them. Two seconds at 500 Hz.
+    let forged: Vec<Vec<u8>> = (1..=1000u64)
+        .map(|n| {
+            let mut s = State {
+                seq: engaged.seq + 1_000_000 + n,
+                ..engaged
+            };
+            s.set_position_error_m([0.3, 0.0, -0.3]);
+            let mut bytes = teleop_protocol::encode_to_vec(&s).unwrap();
+            // A made-up tag on every other one (the rest carry the zero tag).
+            if n.is_multiple_of(2) {
+                bytes.truncate(bytes.len() - 16);
+                bytes.extend_from_slice(&[0xa5; 16]);
+            }
+            bytes
+        })
+        .collect();
+    inject(&watch, keys().state(), &forged);
+    let status = master
+        .wait_timeout(Duration::from_secs(30))
+        .unwrap()
+        .expect("the master ends after its --seconds");
+    assert!(status.success(), "master: {status}");
+    let summary = read_summary(&summary_path);
+    let num = |path: &[&str]| {
+        path.iter()
+            .fold(&summary, |v, p| &v[*p])
+            .as_f64()
+            .unwrap_or_else(|| panic!("{path:?} in {summary}"))
+    };
+    eprintln!(
+        "master: max force {:.3} N, {} states unauthenticated, {} received",
+        num(&["totals", "max_force_n"]),
+        num(&["states_unauthenticated"]),
+        num(&["states_received"])
+    );
+    // Every forged state was refused before the loop, and the operator's hand felt nothing
+    // of them: the largest force of the run is the script's own (measured 0.24 N with the
+    // attack refused, on a loaded machine), where the forged 0.3 m wall renders the 3.3 N
+    // clamp. The bound is twice the measured figure.
+    assert_eq!(num(&["states_unauthenticated"]), forged.len() as f64);
+    assert!(
+        num(&["totals", "max_force_n"]) < 0.5,
+        "the forged states pushed the stylus: {summary}"
+    );
+    assert_eq!(num(&["sessions_lost"]), 0.0, "{summary}");
+}
+
+#[test]
+fn an_operator_key_the_slave_does_not_authorise_is_refused_and_moves_nothing() {
+    let _serial = one_at_a_time();
+    let dir = tempfile::tempdir().unwrap();
+    let path = |name: &str| dir.path().join(name);
+    // The keys, issued as an operator would: `keygen` writes the secret and prints the line.
+    let keygen = |program_name: &str, file: &str| -> String {
+        let out = Process::new(program(program_name).unwrap())
+            .args(["keygen", "--out"])
+            .arg(path(file))
+            .args(["--comment", file])
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{out:?}");
+        String::from_utf8(out.stdout).unwrap().trim().to_owned()
+    };
+    let robot_line = keygen("teleop-slave", "robot.key");
+    let alice_line = keygen("teleop-master", "alice.key");
+    let _bob_line = keygen("teleop-master", "bob.key");
+    std::fs::write(
+        path("slave.toml"),
+        format!(
+            "[auth]\nidentity_key_file = {:?}\nauthorized_operators = [{alice_line:?}]\n",
+            path("robot.key")
+        ),
+    )
+    .unwrap();
+    let master_config = |who: &str| {
+        let file = path(&format!("{who}.toml"));
+        std::fs::write(
+            &file,
+            format!(
+                "[auth]\nidentity_key_file = {:?}\nrobot_key = {robot_line:?}\n",
+                path(&format!("{who}.key"))
+            ),
+        )
+        .unwrap();
+        file
+    };
+    let endpoint = format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap());
+    let slave_cfg = path("slave.toml");
+    let _slave = spawn_slave(
+        &endpoint,
+        "kinematic",
+        &["--config", slave_cfg.to_str().unwrap()],
+    );
+    let watch = StateWatcher::start(&endpoint).unwrap();
+    let rest = holding_state(&watch);
+
+    // Bob's key and no key: refused by name at the handshake.
+    let bob = teleop_protocol::auth::files::load_identity(&path("bob.key")).unwrap();
+    for identity in [Some(bob), None] {
+        let m = RawMaster::connect_as(&endpoint, identity);
+        match m.hello() {
+            Err(HandshakeError::Unauthorized { .. }) => {}
+            other => panic!("an unauthorised operator was not refused: {other:?}"),
+        }
+    }
+    // The real master with Bob's key: it ends with the reason, and the arm never moved.
+    let bob_cfg = master_config("bob");
+    let out = Process::new(program("teleop-master").unwrap())
+        .args(["run", "--device", "sim", "--quiet", "--script", "circle"])
+        .args(["--connect", &endpoint, "--seconds", "10"])
+        .arg("--config")
+        .arg(&bob_cfg)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "Bob's master ran: {stderr}");
+    assert!(
+        stderr.contains("does not authorise operator key"),
+        "Bob's master did not say why: {stderr}"
+    );
+    let after_bob = watch.latest();
+    assert_eq!(after_bob.mode, SlaveMode::Holding);
+    assert!(max_joint_change(&after_bob, &rest) < 1e-3, "the arm moved");
+    // Alice's master, with the robot's key pinned, engages.
+    let alice_cfg = master_config("alice");
+    let _alice = ChildGuard::spawn(
+        "teleop-master",
+        Process::new(program("teleop-master").unwrap())
+            .args(["run", "--device", "sim", "--quiet", "--script", "circle"])
+            .args(["--connect", &endpoint, "--seconds", "20"])
+            .arg("--config")
+            .arg(&alice_cfg)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null()),
+    )
+    .unwrap();
+    watch.wait_for(
+        "engaged by the authorised operator",
+        Duration::from_secs(30),
+        |s| s.mode == SlaveMode::Engaged,
+        String::new,
+    );
+}
