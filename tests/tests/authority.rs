@@ -1206,24 +1206,34 @@ fn forged_states_toward_the_master_push_no_force() {
 
     // States of the operator's session (its tag is in every state) saying the arm is held
     // 0.3 m off: the force model would render a wall, the force clamped at its maximum. Each
-    // ahead of the real sequence, so that only the tag refuses them. Two seconds at 500 Hz.
-    let forged: Vec<Vec<u8>> = (1..=1000u64)
-        .map(|n| {
+    // is the newest real state (so it echoes a command the master just sent) with a
+    // sequence ahead of the real one, so that only the tag refuses it. Two seconds at 500 Hz.
+    const FORGED: u64 = 1000;
+    watch.runtime().block_on(async {
+        let publisher = watch
+            .session()
+            .declare_publisher(keys().state())
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .await
+            .unwrap();
+        for n in 1..=FORGED {
+            let real = watch.latest();
             let mut s = State {
-                seq: engaged.seq + 1_000_000 + n,
-                ..engaged
+                seq: real.seq + 1_000_000 + n,
+                ..real
             };
             s.set_position_error_m([0.3, 0.0, -0.3]);
             let mut bytes = teleop_protocol::encode_to_vec(&s).unwrap();
             // A made-up tag on every other one (the rest carry the zero tag).
             if n.is_multiple_of(2) {
-                bytes.truncate(bytes.len() - 16);
-                bytes.extend_from_slice(&[0xa5; 16]);
+                let at = bytes.len() - 16;
+                bytes[at..].copy_from_slice(&[0xa5; 16]);
             }
-            bytes
-        })
-        .collect();
-    inject(&watch, keys().state(), &forged);
+            publisher.put(bytes).await.unwrap();
+            tokio::time::sleep(Duration::from_millis(2)).await;
+        }
+    });
+    let _ = engaged;
     let status = master
         .wait_timeout(Duration::from_secs(30))
         .unwrap()
@@ -1243,10 +1253,11 @@ fn forged_states_toward_the_master_push_no_force() {
         num(&["states_received"])
     );
     // Every forged state was refused before the loop, and the operator's hand felt nothing
-    // of them: the largest force of the run is the script's own (measured 0.24 N with the
-    // attack refused, on a loaded machine), where the forged 0.3 m wall renders the 3.3 N
-    // clamp. The bound is twice the measured figure.
-    assert_eq!(num(&["states_unauthenticated"]), forged.len() as f64);
+    // of them: the largest force of the run is the script's own (measured 0.236 N in every
+    // run with the attack refused), where the forged 0.3 m wall, let through, rendered
+    // 1.03 N (the passivity pool and the ramp hold it below the 3.3 N clamp). The bound is
+    // twice the measured figure.
+    assert_eq!(num(&["states_unauthenticated"]), FORGED as f64);
     assert!(
         num(&["totals", "max_force_n"]) < 0.5,
         "the forged states pushed the stylus: {summary}"
