@@ -675,15 +675,16 @@ fn probe_keys() -> Vec<String> {
             format!("{}/alive/master/**", k.prefix()),
             format!("{}/bench/raw_ping", k.prefix()),
         ]);
-        let v1 = k.cmd().replacen("teleop/v4/", "teleop/v1/", 1);
-        assert_ne!(v1, k.cmd(), "the probe keys assume protocol v4");
-        keys.push(v1);
+        // The previous protocol version's keys: no rule may cover them.
+        let previous = k.cmd().replacen("teleop/v5/", "teleop/v4/", 1);
+        assert_ne!(previous, k.cmd(), "the probe keys assume protocol v5");
+        keys.push(previous);
     }
     keys.extend(
         [
             "**",
             "teleop/**",
-            "teleop/v4/baxter/*/*",
+            "teleop/v5/baxter/*/*",
             "@/**",
             "@/a1b2c3d4/router/**",
         ]
@@ -694,7 +695,7 @@ fn probe_keys() -> Vec<String> {
 
 /// The robot whose keys a file's rules cover, and whether `key` is one of them.
 fn robot_of(key: &str) -> Option<&str> {
-    key.strip_prefix("teleop/v4/")?.split('/').next()
+    key.strip_prefix("teleop/v5/")?.split('/').next()
 }
 
 /// Who is at the other end of the links the file's access control filters, by common name.

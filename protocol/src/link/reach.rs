@@ -401,13 +401,13 @@ mod tests {
     #[test]
     fn a_slave_token_names_robot_arm_and_version() {
         assert_eq!(
-            SlaveSeen::from_key("teleop/v4/baxter/right/alive/slave")
+            SlaveSeen::from_key("teleop/v5/baxter/right/alive/slave")
                 .unwrap()
                 .to_string(),
-            "baxter/right (protocol v4)"
+            "baxter/right (protocol v5)"
         );
         assert_eq!(
-            SlaveSeen::from_key("teleop/v4/baxter/right/alive/master/x"),
+            SlaveSeen::from_key("teleop/v5/baxter/right/alive/master/x"),
             None
         );
     }
