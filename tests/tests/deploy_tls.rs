@@ -19,6 +19,9 @@
 //! - positive control, with the same router and slave: the master's certificate delivers
 //!   commands (the slave counts them), and while it does, another
 //!   master's session subscribed to the command key receives none of them;
+//! - the slave's certificate reading the operator's commands and an operator's certificate
+//!   injecting under the session id read (issue #25): every injected command fails its tag
+//!   (counted `unauthenticated`), the arm stays on the real master's path;
 //! - a master whose certificate expires during its session is cut off when it expires
 //!   (`close_link_on_expiration`);
 //! - the real `teleop-master` and `teleop-slave` through the router over QUIC reach Engaged
@@ -1007,6 +1010,166 @@ fn the_real_master_and_slave_engage_and_track_through_the_router_over_quic() {
         Some(&router),
         "through zenohd over QUIC",
     );
+}
+
+/// Issue #25's hijack through the router: the slave's certificate may subscribe to `cmd`
+/// (the slave must), so a stolen slave key reads the operator's commands, session id and
+/// all; an operator's certificate may put on `cmd`. Together they moved the arm 155–161 mm
+/// off its path under protocol version 4. Since version 5 the injected commands fail their
+/// tag: the slave counts every one as unauthenticated, and the arm stays on the real
+/// master's path (within 1 mm of its tracking error without the attack).
+#[test]
+fn a_slave_certificate_reading_and_an_operator_certificate_injecting_cannot_command() {
+    let _serial = one_at_a_time();
+    let Some(zenohd) = tools("a_slave_certificate_reading_and_an_operator_certificate_injecting")
+    else {
+        return;
+    };
+    let rt = runtime();
+    let tmp = tempfile::tempdir().unwrap();
+    let certs = Certs::make(tmp.path());
+    let router = Router::start(&zenohd, &certs, tmp.path());
+    let on_router = |file: &str, dir: &Path| {
+        session_config(
+            file,
+            "quic/router.example.org:7447",
+            &router.endpoint(),
+            dir,
+            true,
+        )
+    };
+    let slave_certs = certs.install("slave", "good", Some("slave-baxter"), "slave");
+    let slave_config = rewritten(
+        "wan-slave.json5",
+        &slave_certs,
+        &[("quic/router.example.org:7447", router.endpoint())],
+    );
+    let slave = Slave::start(&write(tmp.path(), "slave.json5", &slave_config), tmp.path());
+    let alice = certs.install("alice", "good", Some("master-alice"), "master");
+    let watch = Watcher::start(&rt, on_router("wan-master.json5", &alice));
+    watch.wait_for_states(&slave, Some(&router));
+    let master_config = rewritten(
+        "wan-master.json5",
+        &alice,
+        &[("quic/router.example.org:7447", router.endpoint())],
+    );
+    let _master = ChildGuard::spawn(
+        "teleop-master",
+        Command::new(program("teleop-master").unwrap())
+            .args(["run", "--device", "sim", "--script", "circle", "--quiet"])
+            .arg("--zenoh-config")
+            .arg(write(tmp.path(), "master.json5", &master_config))
+            .args(["--seconds", "40"])
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null()),
+    )
+    .unwrap();
+    let engaged = |watch: &Watcher| watch.latest().is_some_and(|s| s.mode == SlaveMode::Engaged);
+    let deadline = Instant::now() + Duration::from_secs(40);
+    while !engaged(&watch) {
+        assert!(
+            Instant::now() < deadline,
+            "the real master never engaged\n{}",
+            slave.log()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let window_error_m = |from: Instant, until: Instant| {
+        watch
+            .states
+            .lock()
+            .unwrap()
+            .iter()
+            .filter(|(t, _)| *t >= from && *t <= until)
+            .map(|(_, s)| s.tracking_error_m)
+            .fold(0.0f32, f32::max)
+    };
+    std::thread::sleep(Duration::from_millis(500));
+    let reference_from = Instant::now();
+    std::thread::sleep(Duration::from_millis(1000));
+    let mut ref_error_m = window_error_m(reference_from, Instant::now());
+    let before = watch.latest().unwrap();
+
+    // The slave's certificate (a second, stolen copy) reads the commands off the router.
+    let thief = certs.install("slave-thief", "good", Some("slave-baxter"), "slave");
+    let reader = open(&rt, on_router("wan-slave.json5", &thief)).expect("the slave's certificate");
+    let seen: Arc<Mutex<Option<Vec<u8>>>> = Arc::default();
+    let sink = Arc::clone(&seen);
+    let _sub = reader
+        .declare_subscriber(keys().cmd())
+        .callback(move |s| *sink.lock().unwrap() = Some(s.payload().to_bytes().to_vec()))
+        .wait()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let sniffed = loop {
+        if let Some(b) = seen.lock().unwrap().clone() {
+            break b;
+        }
+        assert!(Instant::now() < deadline, "the slave's certificate read no command");
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    let stolen: teleop_protocol::Command = decode(&sniffed).unwrap();
+
+    // An operator's certificate (another session with alice's) injects under the sniffed id.
+    let injector = open(&rt, on_router("wan-master.json5", &alice)).expect("alice's certificate");
+    let mut far = stolen.pose;
+    far.position_m[2] += 0.15;
+    let tag = sniffed[sniffed.len() - 16..].to_vec();
+    let attack_from = Instant::now();
+    let sent = flood(&rt, &injector, &keys().cmd(), Duration::from_secs(2), |n| {
+        let mut bytes = encode_to_vec(&teleop_protocol::Command {
+            seq: stolen.seq + 1_000_000 + n,
+            sent_ns: stolen.sent_ns + n * 10_000_000,
+            pose: far,
+            engage_epoch: stolen.engage_epoch + 1 + (n / 50) as u32,
+            ..stolen
+        })
+        .unwrap();
+        let at = bytes.len() - 16;
+        bytes[at..].copy_from_slice(&tag);
+        bytes
+    });
+    let attack_until = Instant::now();
+    std::thread::sleep(Duration::from_millis(1500));
+    ref_error_m = ref_error_m.max(window_error_m(
+        attack_until + Duration::from_millis(100),
+        Instant::now(),
+    ));
+    let attack_error_m = window_error_m(attack_from, attack_until);
+    let after = watch.latest().unwrap();
+    eprintln!(
+        "through the router: {sent} injected; unauthenticated {} → {}; tracking error without \
+         the attack {:.2} mm, during it {:.2} mm",
+        before.counters.unauthenticated,
+        after.counters.unauthenticated,
+        ref_error_m * 1e3,
+        attack_error_m * 1e3
+    );
+    for (t, s) in watch.states.lock().unwrap().iter() {
+        if *t >= attack_from && *t <= attack_until {
+            assert_eq!(s.mode, SlaveMode::Engaged, "the operator lost the arm");
+            assert_eq!(s.session_tag, before.session_tag, "the session changed");
+            assert!(
+                s.echo_seq < stolen.seq + 1_000_000,
+                "the slave applied an injected command"
+            );
+        }
+    }
+    assert!(
+        attack_error_m <= ref_error_m + 1e-3,
+        "the arm left the master's path: {:.2} mm against {:.2} mm",
+        attack_error_m * 1e3,
+        ref_error_m * 1e3
+    );
+    assert_eq!(
+        u64::from(after.counters.unauthenticated - before.counters.unauthenticated),
+        sent,
+        "every injected command counted as unauthenticated"
+    );
+    assert!(after.echo_seq > before.echo_seq, "the master's commands stopped");
+    let _ = injector.close().wait();
+    let _ = reader.close().wait();
 }
 
 /// How long the soak's master runs. Two and a half minutes: with the certificates, zenohd's
