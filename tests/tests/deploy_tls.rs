@@ -1106,7 +1106,10 @@ fn a_slave_certificate_reading_and_an_operator_certificate_injecting_cannot_comm
         if let Some(b) = seen.lock().unwrap().clone() {
             break b;
         }
-        assert!(Instant::now() < deadline, "the slave's certificate read no command");
+        assert!(
+            Instant::now() < deadline,
+            "the slave's certificate read no command"
+        );
         std::thread::sleep(Duration::from_millis(10));
     };
     let stolen: teleop_protocol::Command = decode(&sniffed).unwrap();
@@ -1167,7 +1170,10 @@ fn a_slave_certificate_reading_and_an_operator_certificate_injecting_cannot_comm
         sent,
         "every injected command counted as unauthenticated"
     );
-    assert!(after.echo_seq > before.echo_seq, "the master's commands stopped");
+    assert!(
+        after.echo_seq > before.echo_seq,
+        "the master's commands stopped"
+    );
     let _ = injector.close().wait();
     let _ = reader.close().wait();
 }
