@@ -1362,3 +1362,87 @@ fn an_operator_key_the_slave_does_not_authorise_is_refused_and_moves_nothing() {
         String::new,
     );
 }
+
+#[test]
+fn a_master_whose_session_was_taken_says_so_handshakes_again_and_needs_a_fresh_press() {
+    let _serial = one_at_a_time();
+    let dir = tempfile::tempdir().unwrap();
+    let summary_path = dir.path().join("summary.json");
+    let log_path = dir.path().join("master.log");
+    let endpoint = format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap());
+    let _slave = spawn_slave(&endpoint, "kinematic", &[]);
+    let watch = StateWatcher::start(&endpoint).unwrap();
+    // The real master, its operator button held from start to end (the circle script).
+    let mut master = ChildGuard::spawn(
+        "teleop-master",
+        Process::new(program("teleop-master").unwrap())
+            .args(["run", "--device", "sim", "--quiet", "--script", "circle"])
+            .args(["--connect", &endpoint, "--seconds", "12"])
+            .arg("--summary-json")
+            .arg(&summary_path)
+            .env("RUST_LOG", "warn")
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(&log_path).unwrap()),
+    )
+    .unwrap();
+    watch.wait_for(
+        "engaged",
+        Duration::from_secs(30),
+        |s| s.mode == SlaveMode::Engaged,
+        String::new,
+    );
+    let first = watch.latest().session_tag;
+    // The master freezes (a laptop that stalls): its commands go stale, and a second master
+    // takes the slave by the protocol's rules.
+    master.signal(libc::SIGSTOP).unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    let b = RawMaster::connect(&endpoint);
+    b.take_session();
+    b.set(watch.latest().ee_pose, false);
+    b.sending(true);
+    master.signal(libc::SIGCONT).unwrap();
+    let taken = Instant::now();
+    watch.wait_for(
+        "B's session",
+        Duration::from_secs(5),
+        |s| s.session_tag != first && s.session_tag.0 != 0,
+        String::new,
+    );
+    std::thread::sleep(Duration::from_millis(1500));
+    // B leaves: the first master handshakes again, its button still held: no engagement.
+    b.release();
+    drop(b);
+    let released = Instant::now();
+    watch.wait_for(
+        "the first master's new session",
+        Duration::from_secs(10),
+        |s| s.session_tag != first && s.session_tag.0 != 0 && s.echo_seq > 0,
+        String::new,
+    );
+    std::thread::sleep(Duration::from_millis(1000));
+    for (_, s) in watch.states_since(taken) {
+        assert_ne!(
+            s.mode,
+            SlaveMode::Engaged,
+            "engaged without a fresh press after the session was taken"
+        );
+    }
+    assert!(watch.states_since(released).len() > 300);
+    let status = master
+        .wait_timeout(Duration::from_secs(30))
+        .unwrap()
+        .expect("the master ends after its --seconds");
+    let log = std::fs::read_to_string(&log_path).unwrap();
+    assert!(status.success(), "master: {status}\n{log}");
+    assert!(
+        log.contains("the session ended under this master"),
+        "the operator was not told:\n{log}"
+    );
+    let summary = read_summary(&summary_path);
+    assert_eq!(summary["sessions_lost"].as_f64(), Some(1.0), "{summary}");
+    assert!(
+        summary["states_foreign"].as_f64().unwrap_or(0.0) > 0.0,
+        "{summary}"
+    );
+}
