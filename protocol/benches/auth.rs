@@ -8,7 +8,7 @@ use samples::{command, state};
 use teleop_protocol::auth::{Identity, Initiator, Responder};
 use teleop_protocol::{decode, encode, encode_to_vec, Hello, MacKey, Role, Verdict, Welcome};
 
-#[path = "samples.rs"]
+#[path = "common/mod.rs"]
 mod samples;
 
 fn per_message(c: &mut Criterion) {

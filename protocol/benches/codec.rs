@@ -4,7 +4,7 @@ use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use samples::{command, state};
 use teleop_protocol::{decode, encode, WireMessage};
 
-#[path = "samples.rs"]
+#[path = "common/mod.rs"]
 mod samples;
 
 fn bench_message<M: WireMessage + serde::Serialize + serde::de::DeserializeOwned>(

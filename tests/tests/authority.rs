@@ -69,8 +69,8 @@ struct RawMaster {
     pose: Arc<Mutex<(Pose, bool, u32)>>,
     sending: Arc<AtomicBool>,
     stop: Arc<AtomicBool>,
-    /// Every command sent, with its payload as it went out (tagged).
-    sent: Arc<Mutex<Vec<(Command, Vec<u8>)>>>,
+    /// The payload of every command sent, as it went out (tagged).
+    sent: Arc<Mutex<Vec<Vec<u8>>>>,
     thread: Option<std::thread::JoinHandle<()>>,
 }
 
@@ -138,7 +138,7 @@ impl RawMaster {
                     let mut bytes = teleop_protocol::encode_to_vec(&cmd).unwrap();
                     keys.master_to_slave.seal(&mut bytes);
                     if commands.put_bytes(&bytes).is_ok() {
-                        sent.lock().unwrap().push((cmd, bytes));
+                        sent.lock().unwrap().push(bytes);
                     }
                 }
             })
@@ -244,12 +244,7 @@ impl RawMaster {
 
     /// The payloads sent so far, as they went out.
     fn sent(&self) -> Vec<Vec<u8>> {
-        self.sent
-            .lock()
-            .unwrap()
-            .iter()
-            .map(|(_, b)| b.clone())
-            .collect()
+        self.sent.lock().unwrap().clone()
     }
 }
 
