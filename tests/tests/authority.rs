@@ -17,7 +17,15 @@
 //!   engaged (valid hellos, answered `Busy`, and malformed and wrong-arm ones, rejected):
 //!   every hello is answered and counted, the master keeps the arm, the slave's log grows by
 //!   a few kilobytes (its warnings are rate-limited), and the slave's final status line at
-//!   SIGINT still carries its counters.
+//!   SIGINT still carries its counters;
+//! - issue #25, with the watcher's session as the attacker (it reads every command and
+//!   state): commands read off the wire and re-sent under their session id with the
+//!   attacker's pose, a forged release and the attacker's hello after it, and forged states
+//!   of the operator's session toward the master are each refused (at the arm within 1 mm of
+//!   the path without the attack, every one counted unauthenticated, the operator's rendered
+//!   force unchanged); an operator key the slave does not list is refused at the handshake,
+//!   the listed one engages; a master whose session was taken while it stalled says so,
+//!   handshakes again and, its button held throughout, engages nothing.
 
 use std::process::{Command as Process, Stdio};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
