@@ -47,16 +47,17 @@ pub enum TrustError {
 }
 
 impl MasterAuth {
-    /// Logs, once at start, what this configuration protects against.
+    /// Logs, once at start, what this configuration protects against (at `info`: the demo's
+    /// keyless setup is a choice, not a fault).
     pub fn log_setup(&self) {
         match &self.identity {
             Some(id) => tracing::info!(operator_key = %id.public(), "the operator's identity"),
-            None => tracing::warn!(
+            None => tracing::info!(
                 "no operator identity ([auth] identity_key_file): a slave that authorises operators will refuse this master"
             ),
         }
         match &self.robot {
-            RobotTrust::Unpinned => tracing::warn!(
+            RobotTrust::Unpinned => tracing::info!(
                 "the robot's key is not pinned ([auth] robot_key or known_robots_file): the session keys protect the link from readers, but an active man-in-the-middle could answer for the robot"
             ),
             RobotTrust::Pinned(key) => {

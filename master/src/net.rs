@@ -533,6 +533,7 @@ pub async fn run(
 ) -> Result<(), NetError> {
     let keys =
         KeySpace::new(&cfg.robot, cfg.arm.as_str()).map_err(|e| NetError::Keys(e.to_string()))?;
+    cfg.auth.log_setup();
     let deadline = cfg.connect_timeout.map(|t| tokio::time::Instant::now() + t);
     let link = Link::open(&cfg.link).await?;
     let _token = link.declare_alive(&keys, Role::Master).await?;

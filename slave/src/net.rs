@@ -108,12 +108,12 @@ impl Network {
         sessions.set_authorized_operators(config.authorized_operators.clone());
         match &config.identity {
             Some(id) => tracing::info!(robot_key = %id.public(), "the slave's identity"),
-            None => tracing::warn!(
+            None => tracing::info!(
                 "the slave has no identity key ([auth] identity_key_file): masters cannot tell it from an impostor"
             ),
         }
         if config.authorized_operators.is_empty() {
-            tracing::warn!(
+            tracing::info!(
                 "no [auth] authorized_operators: any master may hold the slave (the session keys still protect it from readers of the wire)"
             );
         }
