@@ -88,12 +88,13 @@ pub enum ConfigError {
     #[error(transparent)]
     Record(#[from] RecordConfigError),
     /// A key file or key line of `[auth]` is unusable.
-    #[error("config field `{field}`: {source}")]
+    #[error("config field `{field}`: {error}")]
     Key {
         /// The dotted field.
         field: &'static str,
-        /// What is wrong with the key.
-        source: teleop_protocol::auth::files::KeyFileError,
+        /// What is wrong with the key (named `error`, not `source`: the message already
+        /// says it, and a source would be printed twice).
+        error: teleop_protocol::auth::files::KeyFileError,
     },
 }
 
@@ -115,9 +116,9 @@ impl RawAuth {
             .as_deref()
             .map(files::load_identity)
             .transpose()
-            .map_err(|source| ConfigError::Key {
+            .map_err(|error| ConfigError::Key {
                 field: "auth.identity_key_file",
-                source,
+                error,
             })?;
         let robot = match (&self.robot_key, &self.known_robots_file) {
             (Some(_), Some(_)) => return Err(invalid(
@@ -127,9 +128,9 @@ impl RawAuth {
             )),
             (Some(line), None) => RobotTrust::Pinned(
                 files::parse_public_key(line, "the key")
-                    .map_err(|source| ConfigError::Key {
+                    .map_err(|error| ConfigError::Key {
                         field: "auth.robot_key",
-                        source,
+                        error,
                     })?
                     .0,
             ),

@@ -53,12 +53,13 @@ pub enum ConfigError {
     #[error(transparent)]
     Record(#[from] RecordConfigError),
     /// A key file or key line of `[auth]` is unusable.
-    #[error("config field `{field}`: {source}")]
+    #[error("config field `{field}`: {error}")]
     Key {
         /// The dotted field name.
         field: &'static str,
-        /// What is wrong with the key.
-        source: teleop_protocol::auth::files::KeyFileError,
+        /// What is wrong with the key (named `error`, not `source`: the message already
+        /// says it, and a source would be printed twice).
+        error: teleop_protocol::auth::files::KeyFileError,
     },
 }
 
@@ -554,9 +555,9 @@ impl RawConfig {
             .as_deref()
             .map(teleop_protocol::auth::files::load_identity)
             .transpose()
-            .map_err(|source| ConfigError::Key {
+            .map_err(|error| ConfigError::Key {
                 field: "auth.identity_key_file",
-                source,
+                error,
             })?;
         let authorized_operators = self
             .auth
@@ -570,9 +571,9 @@ impl RawConfig {
                 )
             })
             .collect::<Result<Vec<_>, _>>()
-            .map_err(|source| ConfigError::Key {
+            .map_err(|error| ConfigError::Key {
                 field: "auth.authorized_operators",
-                source,
+                error,
             })?;
         Ok(SlaveConfig {
             record,
