@@ -17,7 +17,15 @@
 //!   engaged (valid hellos, answered `Busy`, and malformed and wrong-arm ones, rejected):
 //!   every hello is answered and counted, the master keeps the arm, the slave's log grows by
 //!   a few kilobytes (its warnings are rate-limited), and the slave's final status line at
-//!   SIGINT still carries its counters.
+//!   SIGINT still carries its counters;
+//! - issue #25, with the watcher's session as the attacker (it reads every command and
+//!   state): commands read off the wire and re-sent under their session id with the
+//!   attacker's pose, a forged release and the attacker's hello after it, and forged states
+//!   of the operator's session toward the master are each refused (at the arm within 1 mm of
+//!   the path without the attack, every one counted unauthenticated, the operator's rendered
+//!   force unchanged); an operator key the slave does not list is refused at the handshake,
+//!   the listed one engages; a master whose session was taken while it stalled says so,
+//!   handshakes again and, its button held throughout, engages nothing.
 
 use std::process::{Command as Process, Stdio};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -26,11 +34,13 @@ use std::time::{Duration, Instant};
 
 use teleop_lab::programs::{free_tcp_port, program, ChildGuard};
 use teleop_lab::state_watcher::StateWatcher;
+use teleop_protocol::auth::{Identity, Initiator};
 use teleop_protocol::keys::KeySpace;
 use teleop_protocol::link::{AliveToken, HandshakeError, Link, LinkConfig};
 use teleop_protocol::master_to_slave::Hello;
 use teleop_protocol::{
-    Buttons, Command, ControlMode, FaultCode, Pose, Release, Role, SessionId, SlaveMode, State,
+    Buttons, Command, ControlMode, FaultCode, Pose, PublicKey, Release, Role, SessionId,
+    SessionKeys, SlaveMode, State,
 };
 
 /// The tests start real programs and measure what the slave does; one at a time.
@@ -62,16 +72,23 @@ struct RawMaster {
     rt: tokio::runtime::Runtime,
     link: Link,
     _token: AliveToken,
-    session: Arc<Mutex<SessionId>>,
+    session: Arc<Mutex<Option<(SessionId, SessionKeys)>>>,
+    identity: Option<Identity>,
     pose: Arc<Mutex<(Pose, bool, u32)>>,
     sending: Arc<AtomicBool>,
     stop: Arc<AtomicBool>,
-    sent: Arc<Mutex<Vec<Command>>>,
+    /// The payload of every command sent, as it went out (tagged).
+    sent: Arc<Mutex<Vec<Vec<u8>>>>,
     thread: Option<std::thread::JoinHandle<()>>,
 }
 
 impl RawMaster {
     fn connect(endpoint: &str) -> RawMaster {
+        RawMaster::connect_as(endpoint, None)
+    }
+
+    /// A master whose hello names `identity` (an operator key).
+    fn connect_as(endpoint: &str, identity: Option<Identity>) -> RawMaster {
         let rt = runtime();
         let (link, token, commands) = rt.block_on(async {
             let link = Link::open(&LinkConfig {
@@ -85,7 +102,7 @@ impl RawMaster {
             (link, token, commands)
         });
         let commands = Arc::new(commands);
-        let session = Arc::new(Mutex::new(SessionId::NONE));
+        let session = Arc::new(Mutex::new(None::<(SessionId, SessionKeys)>));
         let seq = Arc::new(AtomicU64::new(0));
         let pose = Arc::new(Mutex::new((Pose::IDENTITY, false, 1)));
         let sending = Arc::new(AtomicBool::new(false));
@@ -108,8 +125,11 @@ impl RawMaster {
                         continue;
                     }
                     let (p, present, epoch) = *pose.lock().unwrap();
+                    let Some((id, keys)) = *session.lock().unwrap() else {
+                        continue;
+                    };
                     let cmd = Command {
-                        session: *session.lock().unwrap(),
+                        session: id,
                         seq: seq.fetch_add(1, Ordering::AcqRel) + 1,
                         sent_ns: teleop_protocol::time::monotonic_ns(),
                         mode: ControlMode::TaskSpace,
@@ -123,8 +143,10 @@ impl RawMaster {
                         energy: teleop_protocol::EnergyReport::ZERO,
                         coupling_n_per_m: 0.0,
                     };
-                    if commands.put(&cmd).is_ok() {
-                        sent.lock().unwrap().push(cmd);
+                    let mut bytes = teleop_protocol::encode_to_vec(&cmd).unwrap();
+                    keys.master_to_slave.seal(&mut bytes);
+                    if commands.put_bytes(&bytes).is_ok() {
+                        sent.lock().unwrap().push(bytes);
                     }
                 }
             })
@@ -134,6 +156,7 @@ impl RawMaster {
             link,
             _token: token,
             session,
+            identity,
             pose,
             sending,
             stop,
@@ -146,7 +169,7 @@ impl RawMaster {
         self.link.zid()
     }
 
-    fn hello(&self) -> Result<teleop_protocol::Welcome, HandshakeError> {
+    fn hello(&self) -> Result<(teleop_protocol::Welcome, SessionKeys), HandshakeError> {
         let hello = Hello {
             role: Role::Master,
             robot: "baxter".into(),
@@ -154,9 +177,14 @@ impl RawMaster {
             software_version: "test".into(),
             software_name: "raw-master".into(),
             zid: self.zid(),
+            ephemeral_key: PublicKey::NONE,
+            identity_key: PublicKey::NONE,
         };
-        self.rt
-            .block_on(self.link.handshake(&keys(), &hello, Duration::from_secs(5)))
+        let initiator = Initiator::new(hello, self.identity.clone(), None).unwrap();
+        self.rt.block_on(
+            self.link
+                .handshake_as(&keys(), &initiator, Duration::from_secs(5)),
+        )
     }
 
     /// Handshakes (retrying while the slave starts) and adopts the granted session.
@@ -164,8 +192,8 @@ impl RawMaster {
         let deadline = Instant::now() + Duration::from_secs(20);
         loop {
             match self.hello() {
-                Ok(w) => {
-                    *self.session.lock().unwrap() = w.session;
+                Ok((w, session_keys)) => {
+                    *self.session.lock().unwrap() = Some((w.session, session_keys));
                     return w.session;
                 }
                 Err(e) => {
@@ -190,21 +218,23 @@ impl RawMaster {
     fn release(&self) {
         self.sending(false);
         std::thread::sleep(Duration::from_millis(10));
-        let session = *self.session.lock().unwrap();
+        let (session, session_keys) = self.session.lock().unwrap().expect("a session");
         self.rt.block_on(async {
             let p = self
                 .link
                 .publisher::<Release>(&keys().release())
                 .await
                 .unwrap();
-            p.put(&Release { session }).unwrap();
+            p.put_sealed(&Release { session }, &session_keys.master_to_slave)
+                .unwrap();
             tokio::time::sleep(Duration::from_millis(20)).await;
         });
     }
 
-    /// Sends `cmds` again, as they were, with `Block` congestion control (every one reaches
-    /// the slave, so that its counters can be checked exactly).
-    fn replay(&self, cmds: &[Command]) {
+    /// Sends `cmds` again, byte for byte as they went out (tags included), with `Block`
+    /// congestion control (every one reaches the slave, so that its counters can be checked
+    /// exactly).
+    fn replay(&self, cmds: &[Vec<u8>]) {
         self.rt.block_on(async {
             let p = self
                 .link
@@ -214,15 +244,14 @@ impl RawMaster {
                 .await
                 .unwrap();
             for c in cmds {
-                p.put(teleop_protocol::encode_to_vec(c).unwrap())
-                    .await
-                    .unwrap();
+                p.put(c.clone()).await.unwrap();
                 tokio::time::sleep(Duration::from_micros(200)).await;
             }
         });
     }
 
-    fn sent(&self) -> Vec<Command> {
+    /// The payloads sent so far, as they went out.
+    fn sent(&self) -> Vec<Vec<u8>> {
         self.sent.lock().unwrap().clone()
     }
 }
@@ -438,12 +467,12 @@ fn a_second_master_is_busy_until_the_first_releases_then_needs_a_fresh_press() {
     let session_a = a.take_session();
     engage(&a, &watch, rest.ee_pose);
     std::thread::sleep(Duration::from_millis(300));
-    let a_early: Vec<Command> = a.sent().into_iter().take(50).collect();
+    let a_early: Vec<Vec<u8>> = a.sent().into_iter().take(50).collect();
 
     // B asks while A holds the slave: Busy, naming A.
     let b = RawMaster::connect(&endpoint);
     match b.hello() {
-        Err(HandshakeError::Busy { software, zid }) => {
+        Err(HandshakeError::Busy { software, zid, .. }) => {
             assert_eq!(software, "raw-master");
             assert_eq!(zid, a.zid(), "Busy names the holder");
         }
@@ -709,6 +738,7 @@ fn a_flood_of_hellos_is_answered_busy_with_a_small_log_and_the_master_keeps_cont
     // its answer, paced per millisecond. Nine in ten are valid (another master asking for
     // the session: Busy), one in twenty names another arm, one in twenty is cut short
     // (both rejected).
+    let flood_key = Identity::generate().public();
     let hello = |n: u64, arm: &str| {
         teleop_protocol::encode_to_vec(&Hello {
             role: Role::Master,
@@ -717,6 +747,10 @@ fn a_flood_of_hellos_is_answered_busy_with_a_small_log_and_the_master_keeps_cont
             software_version: "flood".into(),
             software_name: "hello-flood".into(),
             zid: format!("{n:032x}"),
+            // A valid X25519 key: the hello is judged on its merits (Busy), not refused for
+            // a key that cannot be agreed with.
+            ephemeral_key: flood_key,
+            identity_key: PublicKey::NONE,
         })
         .unwrap()
     };
@@ -898,5 +932,520 @@ fn a_flood_of_hellos_is_answered_busy_with_a_small_log_and_the_master_keeps_cont
     assert!(
         commands > advanced,
         "the final status counts {commands} commands: {last}"
+    );
+}
+
+// ---------------------------------------------------------------------------------------
+// Issue #25: reading the wire is not enough. The attacker is the state watcher's zenoh
+// session, a direct peer of both programs on the open loopback setup: it reads every `cmd`
+// the master sends and every `state` the slave sends, as a client on the slave's port can.
+
+/// A real master engaged on the circle script, connected to the slave and to the watcher
+/// (so that the watcher reads its commands), and the slave's state once engaged.
+fn engaged_master(endpoint: &str, watch: &StateWatcher, extra: &[&str]) -> (ChildGuard, State) {
+    let master = ChildGuard::spawn(
+        "teleop-master",
+        Process::new(program("teleop-master").unwrap())
+            .args(["run", "--device", "sim", "--quiet", "--script", "circle"])
+            .args(["--connect", endpoint, "--connect", &watch.endpoint])
+            .args(extra)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null()),
+    )
+    .unwrap();
+    watch.wait_for(
+        "engaged",
+        Duration::from_secs(30),
+        |s| s.mode == SlaveMode::Engaged,
+        String::new,
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    (master, watch.latest())
+}
+
+/// Subscribes the watcher to `cmd` and returns the newest payload the master sent, as read
+/// off the wire.
+fn sniff_command(watch: &StateWatcher) -> Vec<u8> {
+    let seen: Arc<Mutex<Option<Vec<u8>>>> = Arc::default();
+    let sink = Arc::clone(&seen);
+    let _sub = watch
+        .runtime()
+        .block_on(async {
+            watch
+                .session()
+                .declare_subscriber(keys().cmd())
+                .callback(move |s| *sink.lock().unwrap() = Some(s.payload().to_bytes().to_vec()))
+                .await
+        })
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(5);
+    loop {
+        if let Some(bytes) = seen.lock().unwrap().clone() {
+            return bytes;
+        }
+        assert!(Instant::now() < deadline, "no command read off the wire");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+/// Puts each payload on `key` from the watcher's session, every one delivered (`Block`),
+/// one a millisecond.
+fn inject(watch: &StateWatcher, key: String, payloads: &[Vec<u8>]) {
+    watch.runtime().block_on(async {
+        let publisher = watch
+            .session()
+            .declare_publisher(key)
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .await
+            .unwrap();
+        for p in payloads {
+            publisher.put(p.clone()).await.unwrap();
+            tokio::time::sleep(Duration::from_millis(1)).await;
+        }
+    });
+}
+
+/// The largest tracking error of the states in `[from, until]`: the arm against the real
+/// master's commands (an attacker in control would put it where the attacker says).
+fn max_error_m(watch: &StateWatcher, from: Instant, until: Instant) -> f32 {
+    watch
+        .states_since(from)
+        .iter()
+        .filter(|(t, _)| *t <= until)
+        .map(|(_, s)| s.tracking_error_m)
+        .fold(0.0f32, f32::max)
+}
+
+#[test]
+fn sniffed_commands_reinjected_with_the_session_id_never_move_the_arm() {
+    let _serial = one_at_a_time();
+    let endpoint = format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap());
+    let _slave = spawn_slave(&endpoint, "kinematic", &[]);
+    let watch = StateWatcher::start(&endpoint).unwrap();
+    let (_master, _) = engaged_master(&endpoint, &watch, &["--seconds", "30"]);
+    let reference_from = Instant::now();
+    std::thread::sleep(Duration::from_millis(1000));
+    let ref_error_m = max_error_m(&watch, reference_from, Instant::now());
+    let before = watch.latest();
+
+    // The attack of the issue: read one command (its session id is on the wire), then send
+    // the attacker's own under that id: a sequence a million ahead, a new epoch, the button
+    // held, a pose 0.1 m away. Half keep the sniffed tag (now over other bytes), half carry
+    // none (zero).
+    let sniffed = sniff_command(&watch);
+    let stolen: Command = teleop_protocol::decode(&sniffed).unwrap();
+    let mut far = stolen.pose;
+    far.position_m[2] += 0.1;
+    let sniffed_tag = sniffed[sniffed.len() - 16..].to_vec();
+    let forged: Vec<Vec<u8>> = (1..=2000u64)
+        .map(|n| {
+            let mut bytes = teleop_protocol::encode_to_vec(&Command {
+                seq: stolen.seq + 1_000_000 + n,
+                sent_ns: stolen.sent_ns + n * 1_000_000,
+                pose: far,
+                buttons: Buttons {
+                    operator_present: !n.is_multiple_of(50),
+                    clutch: false,
+                },
+                engage_epoch: 1_000 + (n / 100) as u32,
+                ..stolen
+            })
+            .unwrap();
+            if n.is_multiple_of(2) {
+                let at = bytes.len() - 16;
+                bytes[at..].copy_from_slice(&sniffed_tag);
+            }
+            bytes
+        })
+        .collect();
+    let attack_from = Instant::now();
+    inject(&watch, keys().cmd(), &forged);
+    let attack_until = Instant::now();
+    std::thread::sleep(Duration::from_millis(1000));
+    let ref_error_m = ref_error_m.max(max_error_m(
+        &watch,
+        attack_until + Duration::from_millis(100),
+        Instant::now(),
+    ));
+
+    let during = watch.states_since(attack_from);
+    assert!(during.len() > 500, "only {} states", during.len());
+    for (_, s) in &during {
+        assert_eq!(s.mode, SlaveMode::Engaged, "the master lost the arm");
+        assert!(
+            s.echo_seq < stolen.seq + 1_000_000,
+            "the slave applied an injected command {}",
+            s.echo_seq
+        );
+        assert_eq!(s.session_tag, before.session_tag, "the session changed");
+    }
+    // At the arm: its error to the real master's commands is what it is without the attack
+    // (within 1 mm); the attacker in control put it 100 mm away (issue #25).
+    let attack_error_m = max_error_m(&watch, attack_from, attack_until);
+    eprintln!(
+        "tracking error: without the attack {:.2} mm, during it {:.2} mm",
+        ref_error_m * 1e3,
+        attack_error_m * 1e3
+    );
+    assert!(
+        attack_error_m <= ref_error_m + 1e-3,
+        "the arm left the master's path: {:.2} mm against {:.2} mm",
+        attack_error_m * 1e3,
+        ref_error_m * 1e3
+    );
+    // At the counters: every injected command unauthenticated, none foreign or reordered.
+    let after = settle(&watch, |s| {
+        u64::from(s.counters.unauthenticated - before.counters.unauthenticated)
+            >= forged.len() as u64
+    });
+    assert_eq!(
+        u64::from(after.counters.unauthenticated - before.counters.unauthenticated),
+        forged.len() as u64,
+        "unauthenticated count"
+    );
+    assert_eq!(after.counters.foreign, before.counters.foreign);
+    assert!(
+        after.echo_seq > before.echo_seq,
+        "the master's commands stopped"
+    );
+}
+
+#[test]
+fn a_forged_release_ends_nothing_and_a_hello_after_it_is_busy() {
+    let _serial = one_at_a_time();
+    let endpoint = format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap());
+    let _slave = spawn_slave(&endpoint, "kinematic", &[]);
+    let watch = StateWatcher::start(&endpoint).unwrap();
+    let (_master, _) = engaged_master(&endpoint, &watch, &["--seconds", "30"]);
+    let reference_from = Instant::now();
+    std::thread::sleep(Duration::from_millis(1000));
+    let ref_error_m = max_error_m(&watch, reference_from, Instant::now());
+    let before = watch.latest();
+
+    // Releases of the sniffed session: with the sniffed command's tag, and with none.
+    let sniffed = sniff_command(&watch);
+    let stolen: Command = teleop_protocol::decode(&sniffed).unwrap();
+    let release = teleop_protocol::encode_to_vec(&Release {
+        session: stolen.session,
+    })
+    .unwrap();
+    let mut with_tag = release.clone();
+    let at = with_tag.len() - 16;
+    with_tag[at..].copy_from_slice(&sniffed[sniffed.len() - 16..]);
+    let attack_from = Instant::now();
+    inject(&watch, keys().release(), &[release, with_tag]);
+    // Then the attacker's own hello, as in the issue (it was Accepted 1.7 ms later): Busy,
+    // since the release changed nothing.
+    let attacker = RawMaster::connect(&endpoint);
+    let answer = attacker.hello();
+    std::thread::sleep(Duration::from_millis(1000));
+    let attack_until = Instant::now();
+    match answer {
+        Err(HandshakeError::Busy { .. }) => {}
+        other => panic!("the attacker's hello after its release was not Busy: {other:?}"),
+    }
+
+    // The reference on both sides of the attack: the script's own tracking error.
+    std::thread::sleep(Duration::from_millis(1000));
+    let ref_error_m = ref_error_m.max(max_error_m(
+        &watch,
+        attack_until + Duration::from_millis(100),
+        Instant::now(),
+    ));
+    for (_, s) in watch.states_since(attack_from) {
+        assert_eq!(s.mode, SlaveMode::Engaged, "the operator lost the arm");
+        assert_eq!(s.session_tag, before.session_tag, "the session ended");
+    }
+    let attack_error_m = max_error_m(&watch, attack_from, attack_until);
+    eprintln!(
+        "tracking error: without the attack {:.2} mm, during it {:.2} mm",
+        ref_error_m * 1e3,
+        attack_error_m * 1e3
+    );
+    assert!(
+        attack_error_m <= ref_error_m + 1e-3,
+        "the arm left the master's path: {:.2} mm against {:.2} mm",
+        attack_error_m * 1e3,
+        ref_error_m * 1e3
+    );
+    let after = settle(&watch, |s| {
+        s.counters.unauthenticated - before.counters.unauthenticated >= 2
+    });
+    assert_eq!(
+        after.counters.unauthenticated - before.counters.unauthenticated,
+        2,
+        "both forged releases counted"
+    );
+    assert!(
+        after.echo_seq > before.echo_seq,
+        "the master's commands stopped"
+    );
+}
+
+/// The master's end-of-run summary, from `--summary-json`.
+fn read_summary(path: &std::path::Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+#[test]
+fn forged_states_toward_the_master_push_no_force() {
+    let _serial = one_at_a_time();
+    let endpoint = format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap());
+    let _slave = spawn_slave(&endpoint, "kinematic", &[]);
+    let watch = StateWatcher::start(&endpoint).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let summary_path = dir.path().join("summary.json");
+    let (mut master, engaged) = engaged_master(
+        &endpoint,
+        &watch,
+        &[
+            "--seconds",
+            "8",
+            "--summary-json",
+            summary_path.to_str().unwrap(),
+        ],
+    );
+
+    // States of the operator's session (its tag is in every state) saying the arm is held
+    // 0.3 m off: the force model would render a wall, the force clamped at its maximum. Each
+    // is the newest real state (so it echoes a command the master just sent) with a
+    // sequence ahead of the real one, so that only the tag refuses it. Two seconds at 500 Hz.
+    const FORGED: u64 = 1000;
+    watch.runtime().block_on(async {
+        let publisher = watch
+            .session()
+            .declare_publisher(keys().state())
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .await
+            .unwrap();
+        for n in 1..=FORGED {
+            let real = watch.latest();
+            let mut s = State {
+                seq: real.seq + 1_000_000 + n,
+                ..real
+            };
+            s.set_position_error_m([0.3, 0.0, -0.3]);
+            let mut bytes = teleop_protocol::encode_to_vec(&s).unwrap();
+            // A made-up tag on every other one (the rest carry the zero tag).
+            if n.is_multiple_of(2) {
+                let at = bytes.len() - 16;
+                bytes[at..].copy_from_slice(&[0xa5; 16]);
+            }
+            publisher.put(bytes).await.unwrap();
+            tokio::time::sleep(Duration::from_millis(2)).await;
+        }
+    });
+    let _ = engaged;
+    let status = master
+        .wait_timeout(Duration::from_secs(30))
+        .unwrap()
+        .expect("the master ends after its --seconds");
+    assert!(status.success(), "master: {status}");
+    let summary = read_summary(&summary_path);
+    let num = |path: &[&str]| {
+        path.iter()
+            .fold(&summary, |v, p| &v[*p])
+            .as_f64()
+            .unwrap_or_else(|| panic!("{path:?} in {summary}"))
+    };
+    eprintln!(
+        "master: max force {:.3} N, {} states unauthenticated, {} received",
+        num(&["totals", "max_force_n"]),
+        num(&["states_unauthenticated"]),
+        num(&["states_received"])
+    );
+    // Every forged state was refused before the loop, and the operator's hand felt nothing
+    // of them: the largest force of the run is the script's own (measured 0.236 N in every
+    // run with the attack refused), where the forged 0.3 m wall, let through, rendered
+    // 1.03 N (the passivity pool and the ramp hold it below the 3.3 N clamp). The bound is
+    // twice the measured figure.
+    assert_eq!(num(&["states_unauthenticated"]), FORGED as f64);
+    assert!(
+        num(&["totals", "max_force_n"]) < 0.5,
+        "the forged states pushed the stylus: {summary}"
+    );
+    assert_eq!(num(&["sessions_lost"]), 0.0, "{summary}");
+}
+
+#[test]
+fn an_operator_key_the_slave_does_not_authorise_is_refused_and_moves_nothing() {
+    let _serial = one_at_a_time();
+    let dir = tempfile::tempdir().unwrap();
+    let path = |name: &str| dir.path().join(name);
+    // The keys, issued as an operator would: `keygen` writes the secret and prints the line.
+    let keygen = |program_name: &str, file: &str| -> String {
+        let out = Process::new(program(program_name).unwrap())
+            .args(["keygen", "--out"])
+            .arg(path(file))
+            .args(["--comment", file])
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{out:?}");
+        String::from_utf8(out.stdout).unwrap().trim().to_owned()
+    };
+    let robot_line = keygen("teleop-slave", "robot.key");
+    let alice_line = keygen("teleop-master", "alice.key");
+    let _bob_line = keygen("teleop-master", "bob.key");
+    std::fs::write(
+        path("slave.toml"),
+        format!(
+            "[auth]\nidentity_key_file = {:?}\nauthorized_operators = [{alice_line:?}]\n",
+            path("robot.key")
+        ),
+    )
+    .unwrap();
+    let master_config = |who: &str| {
+        let file = path(&format!("{who}.toml"));
+        std::fs::write(
+            &file,
+            format!(
+                "[auth]\nidentity_key_file = {:?}\nrobot_key = {robot_line:?}\n",
+                path(&format!("{who}.key"))
+            ),
+        )
+        .unwrap();
+        file
+    };
+    let endpoint = format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap());
+    let slave_cfg = path("slave.toml");
+    let _slave = spawn_slave(
+        &endpoint,
+        "kinematic",
+        &["--config", slave_cfg.to_str().unwrap()],
+    );
+    let watch = StateWatcher::start(&endpoint).unwrap();
+    let rest = holding_state(&watch);
+
+    // Bob's key and no key: refused by name at the handshake.
+    let bob = teleop_protocol::auth::files::load_identity(&path("bob.key")).unwrap();
+    for identity in [Some(bob), None] {
+        let m = RawMaster::connect_as(&endpoint, identity);
+        match m.hello() {
+            Err(HandshakeError::Unauthorized { .. }) => {}
+            other => panic!("an unauthorised operator was not refused: {other:?}"),
+        }
+    }
+    // The real master with Bob's key: it ends with the reason, and the arm never moved.
+    let bob_cfg = master_config("bob");
+    let out = Process::new(program("teleop-master").unwrap())
+        .args(["run", "--device", "sim", "--quiet", "--script", "circle"])
+        .args(["--connect", &endpoint, "--seconds", "10"])
+        .arg("--config")
+        .arg(&bob_cfg)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "Bob's master ran: {stderr}");
+    assert!(
+        stderr.contains("does not authorise operator key"),
+        "Bob's master did not say why: {stderr}"
+    );
+    let after_bob = watch.latest();
+    assert_eq!(after_bob.mode, SlaveMode::Holding);
+    assert!(max_joint_change(&after_bob, &rest) < 1e-3, "the arm moved");
+    // Alice's master, with the robot's key pinned, engages.
+    let alice_cfg = master_config("alice");
+    let _alice = ChildGuard::spawn(
+        "teleop-master",
+        Process::new(program("teleop-master").unwrap())
+            .args(["run", "--device", "sim", "--quiet", "--script", "circle"])
+            .args(["--connect", &endpoint, "--seconds", "20"])
+            .arg("--config")
+            .arg(&alice_cfg)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null()),
+    )
+    .unwrap();
+    watch.wait_for(
+        "engaged by the authorised operator",
+        Duration::from_secs(30),
+        |s| s.mode == SlaveMode::Engaged,
+        String::new,
+    );
+}
+
+#[test]
+fn a_master_whose_session_was_taken_says_so_handshakes_again_and_needs_a_fresh_press() {
+    let _serial = one_at_a_time();
+    let dir = tempfile::tempdir().unwrap();
+    let summary_path = dir.path().join("summary.json");
+    let log_path = dir.path().join("master.log");
+    let endpoint = format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap());
+    let _slave = spawn_slave(&endpoint, "kinematic", &[]);
+    let watch = StateWatcher::start(&endpoint).unwrap();
+    // The real master, its operator button held from start to end (the circle script).
+    let mut master = ChildGuard::spawn(
+        "teleop-master",
+        Process::new(program("teleop-master").unwrap())
+            .args(["run", "--device", "sim", "--quiet", "--script", "circle"])
+            .args(["--connect", &endpoint, "--seconds", "12"])
+            .arg("--summary-json")
+            .arg(&summary_path)
+            .env("RUST_LOG", "warn")
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(&log_path).unwrap()),
+    )
+    .unwrap();
+    watch.wait_for(
+        "engaged",
+        Duration::from_secs(30),
+        |s| s.mode == SlaveMode::Engaged,
+        String::new,
+    );
+    let first = watch.latest().session_tag;
+    // The master freezes (a laptop that stalls): its commands go stale, and a second master
+    // takes the slave by the protocol's rules.
+    master.signal(libc::SIGSTOP).unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    let b = RawMaster::connect(&endpoint);
+    b.take_session();
+    b.set(watch.latest().ee_pose, false);
+    b.sending(true);
+    master.signal(libc::SIGCONT).unwrap();
+    let taken = Instant::now();
+    watch.wait_for(
+        "B's session",
+        Duration::from_secs(5),
+        |s| s.session_tag != first && s.session_tag.0 != 0,
+        String::new,
+    );
+    std::thread::sleep(Duration::from_millis(1500));
+    // B leaves: the first master handshakes again, its button still held: no engagement.
+    b.release();
+    drop(b);
+    let released = Instant::now();
+    watch.wait_for(
+        "the first master's new session",
+        Duration::from_secs(10),
+        |s| s.session_tag != first && s.session_tag.0 != 0 && s.echo_seq > 0,
+        String::new,
+    );
+    std::thread::sleep(Duration::from_millis(1000));
+    for (_, s) in watch.states_since(taken) {
+        assert_ne!(
+            s.mode,
+            SlaveMode::Engaged,
+            "engaged without a fresh press after the session was taken"
+        );
+    }
+    assert!(watch.states_since(released).len() > 300);
+    let status = master
+        .wait_timeout(Duration::from_secs(30))
+        .unwrap()
+        .expect("the master ends after its --seconds");
+    let log = std::fs::read_to_string(&log_path).unwrap();
+    assert!(status.success(), "master: {status}\n{log}");
+    assert!(
+        log.contains("the session ended under this master"),
+        "the operator was not told:\n{log}"
+    );
+    let summary = read_summary(&summary_path);
+    assert_eq!(summary["sessions_lost"].as_f64(), Some(1.0), "{summary}");
+    assert!(
+        summary["states_foreign"].as_f64().unwrap_or(0.0) > 0.0,
+        "{summary}"
     );
 }
