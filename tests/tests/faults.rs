@@ -549,19 +549,19 @@ fn a_flood_of_stale_commands_and_garbage_does_not_take_control() {
         s.mode == SlaveMode::Engaged
     });
     // The bounds below are the figures of a loop under SCHED_FIFO: without it they do not
-    // hold on 2 shared cores. CI runs as root and names `rt` in TELEOP_REQUIRE, so there the
-    // policy is asserted; elsewhere a refused SCHED_FIFO skips the test, loudly.
+    // hold on 2 shared cores. A refused SCHED_FIFO fails the test (CI runs as root), unless
+    // TELEOP_SKIP names `rt`: then it skips, loudly.
     if !control_thread_is_fifo(rig.slave.id()) {
-        let required =
-            std::env::var("TELEOP_REQUIRE").is_ok_and(|l| l.split(',').any(|t| t.trim() == "rt"));
+        let skip = std::env::var("TELEOP_SKIP")
+            .is_ok_and(|l| l.split(',').any(|t| matches!(t.trim(), "rt" | "all")));
         assert!(
-            !required,
-            "the slave's control loop did not get SCHED_FIFO (TELEOP_REQUIRE names rt)"
+            skip,
+            "the slave's control loop did not get SCHED_FIFO: run as root or with an rtprio \
+             limit (or set TELEOP_SKIP=rt to skip this test)"
         );
         eprintln!(
             "SKIPPED a_flood_of_stale_commands_and_garbage_does_not_take_control: SCHED_FIFO \
-             was refused (run as root or with an rtprio limit; TELEOP_REQUIRE=rt makes this \
-             a failure)"
+             was refused and TELEOP_SKIP names rt (run as root or with an rtprio limit)"
         );
         return;
     }

@@ -11,7 +11,7 @@
 //! the windows' valid slots, in order, once.
 //!
 //! The `lerobot` package lives in a venv that `.ci/setup` installs; without it the test
-//! skips loudly, unless `TELEOP_REQUIRE` names `lerobot` (as CI does): then it fails.
+//! fails naming `.ci/setup`, unless `TELEOP_SKIP` names `lerobot`: then it skips, loudly.
 
 mod deploy_common;
 

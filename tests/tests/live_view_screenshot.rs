@@ -5,7 +5,7 @@
 //! no live view to show, covers a good part of the panel once the demo serves one.
 //!
 //! Needs `chromium` and the viewer's packages (`.ci/setup` installs both); without them the test
-//! skips, loudly, unless `TELEOP_REQUIRE` names `chromium` or `viewer` (as CI does).
+//! fails, naming `.ci/setup`, unless `TELEOP_SKIP` names `chromium` or `viewer` (then it skips, loudly).
 
 mod deploy_common;
 

@@ -66,15 +66,18 @@ fn ros_missing() -> Option<String> {
 macro_rules! require_ros {
     () => {
         if let Some(reason) = ros_missing() {
-            // CI names ROS 1 in TELEOP_REQUIRE: there a missing rosmaster is a failure.
-            if std::env::var("TELEOP_REQUIRE")
-                .is_ok_and(|list| list.split(',').any(|t| t.trim() == "ros1"))
+            // A missing ROS 1 fails, unless TELEOP_SKIP names it (a developer's choice).
+            if !std::env::var("TELEOP_SKIP")
+                .is_ok_and(|list| list.split(',').any(|t| matches!(t.trim(), "ros1" | "all")))
             {
-                panic!("ROS 1 is required (TELEOP_REQUIRE) but {reason}; .ci/setup installs it");
+                panic!(
+                    "ROS 1 {reason}; `bash .ci/setup` installs it (or set TELEOP_SKIP=ros1 to \
+                     skip the tests that need it)"
+                );
             }
             eprintln!(
-                "SKIPPED: the ROS 1 packages are not installed ({reason}); run .ci/setup to \
-                 install them, or set TELEOP_REQUIRE=ros1 to make this a failure"
+                "SKIPPED: the ROS 1 packages are not installed ({reason}); TELEOP_SKIP names \
+                 ros1 (`bash .ci/setup` installs them)"
             );
             return;
         }

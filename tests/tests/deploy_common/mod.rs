@@ -2,9 +2,10 @@
 //! they need (`openssl`, `zenohd`, `systemd-analyze`) and the rule for a missing one, and the
 //! certificates of `deploy/certs/make-certs.sh`.
 //!
-//! A missing tool skips the test that needs it, loudly (on stderr), unless the environment
-//! variable `TELEOP_REQUIRE` names it (a comma-separated list, e.g.
-//! `TELEOP_REQUIRE=zenohd,openssl,systemd`, as CI sets it): then the test fails.
+//! A missing tool fails the test that needs it, naming the tool and `.ci/setup`, which
+//! installs it; on a machine where that is not wanted, the environment variable
+//! `TELEOP_SKIP` (a comma-separated list of tools, e.g. `TELEOP_SKIP=zenohd,chromium`, or
+//! `all`) turns that failure into a loud skip (on stderr).
 
 // Each test file uses a part of this module.
 #![allow(dead_code)]
@@ -28,16 +29,18 @@ pub(crate) fn deploy(rel: &str) -> PathBuf {
     repo().join("deploy").join(rel)
 }
 
-/// Whether `TELEOP_REQUIRE` names `tool` (`systemd` also stands for `systemd-analyze`).
+/// Whether a missing `tool` must fail its test: unless `TELEOP_SKIP` names it or `all`
+/// (`systemd` also stands for `systemd-analyze`).
 pub(crate) fn required(tool: &str) -> bool {
-    std::env::var("TELEOP_REQUIRE").is_ok_and(|list| {
+    !std::env::var("TELEOP_SKIP").is_ok_and(|list| {
         list.split(',')
             .map(str::trim)
-            .any(|t| t == tool || (tool == "systemd-analyze" && t == "systemd"))
+            .any(|t| t == "all" || t == tool || (tool == "systemd-analyze" && t == "systemd"))
     })
 }
 
-/// `found`, or: a failure when `TELEOP_REQUIRE` names `tool`, else a loud skip (`None`).
+/// `found`, or: a failure naming `tool` and `.ci/setup`, else (`TELEOP_SKIP` names it) a loud
+/// skip (`None`).
 pub(crate) fn tool_or_skip(
     tool: &str,
     found: Result<PathBuf, String>,
@@ -46,12 +49,15 @@ pub(crate) fn tool_or_skip(
     match found {
         Ok(path) => Some(path),
         Err(why) if required(tool) => {
-            panic!("{test}: {tool} is required (TELEOP_REQUIRE) but {why}; .ci/setup installs it")
+            panic!(
+                "{test}: {tool} {why}; `bash .ci/setup` installs it (or set TELEOP_SKIP={tool} \
+                 to skip the tests that need it)"
+            )
         }
         Err(why) => {
             eprintln!(
-                "SKIPPED {test}: {tool} {why} (.ci/setup installs it; set TELEOP_REQUIRE={tool} \
-                 to make this a failure)"
+                "SKIPPED {test}: {tool} {why} (TELEOP_SKIP names it; `bash .ci/setup` \
+                 installs it)"
             );
             None
         }
