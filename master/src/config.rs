@@ -541,6 +541,73 @@ impl MasterConfig {
     }
 }
 
+/// A setting inside its valid range but outside the safe one. `run` and `check-config` refuse
+/// a configuration with any, unless told `--allow-risky-settings` (experiments that probe the
+/// limits on purpose, as `teleop-lab experiment zwidth` does on the harness).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RiskySetting {
+    /// The field, as in the file.
+    pub field: &'static str,
+    /// Its value.
+    pub value: f64,
+    /// The safe range, and why.
+    pub why: String,
+}
+
+impl std::fmt::Display for RiskySetting {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} = {} is outside the safe range: {}",
+            self.field, self.value, self.why
+        )
+    }
+}
+
+/// Stiffest coupling at the stylus that is safe, N/m: the chain's Z-width measured undelayed
+/// with the device's damping ceiling (`teleop-lab experiment zwidth`: 2,181 N/m at 2–3 N·s/m;
+/// docs/force-feedback.md). Stiffer walls ring or go active at the hand.
+pub const SAFE_MAX_STYLUS_STIFFNESS_N_PER_M: f64 = 2200.0;
+
+/// The settings of `cfg` that are valid but not safe.
+pub fn risky_settings(cfg: &MasterConfig) -> Vec<RiskySetting> {
+    let c = &cfg.control;
+    let mut risky = Vec::new();
+    let per_k_f = crate::control::device_stiffness_per_k_f(&c.mapping, c.motion_scale);
+    let stylus_n_per_m = c.force.k_f_n_per_m * per_k_f;
+    if stylus_n_per_m > SAFE_MAX_STYLUS_STIFFNESS_N_PER_M {
+        risky.push(RiskySetting {
+            field: "force.k_f_n_per_m",
+            value: c.force.k_f_n_per_m,
+            why: format!(
+                "at most {:.0} N/m with this mapping: it makes {stylus_n_per_m:.0} N/m at the \
+                 stylus, above the {SAFE_MAX_STYLUS_STIFFNESS_N_PER_M:.0} N/m the chain renders \
+                 stably (its measured Z-width)",
+                SAFE_MAX_STYLUS_STIFFNESS_N_PER_M / per_k_f
+            ),
+        });
+    }
+    risky
+}
+
+/// An error listing `risky`, unless it is empty or allowed (then each is a warning on stderr).
+pub fn refuse_risky(risky: &[RiskySetting], allow: bool) -> anyhow::Result<()> {
+    if risky.is_empty() {
+        return Ok(());
+    }
+    let list: Vec<String> = risky.iter().map(|r| r.to_string()).collect();
+    if allow {
+        for l in &list {
+            eprintln!("warning (allowed by --allow-risky-settings): {l}");
+        }
+        return Ok(());
+    }
+    anyhow::bail!(
+        "{} (--allow-risky-settings accepts them, for experiments)",
+        list.join("; ")
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -553,6 +620,23 @@ mod tests {
         assert_eq!(from_file.haptic_loop.period_ns, 1_000_000);
         assert_eq!(from_file.command_rate_hz, 1000.0);
         assert_eq!(from_file.sim, SimConfig::default());
+    }
+
+    #[test]
+    fn a_coupling_stiffer_than_the_chain_renders_is_risky_and_named() {
+        let default = MasterConfig::from_toml("").unwrap();
+        assert!(risky_settings(&default).is_empty());
+        // 50,000 N/m of K_f is 205,000 N/m at the stylus (the default mapping's 4.1).
+        let stiff = MasterConfig::from_toml("[force]\nk_f_n_per_m = 50000.0\n").unwrap();
+        let risky = risky_settings(&stiff);
+        assert_eq!(risky.len(), 1);
+        assert_eq!(risky[0].field, "force.k_f_n_per_m");
+        let err = refuse_risky(&risky, false).unwrap_err().to_string();
+        assert!(err.contains("force.k_f_n_per_m") && err.contains("--allow-risky-settings"));
+        assert!(refuse_risky(&risky, true).is_ok());
+        // Just below the bound is safe: 500 N/m of K_f is 2,050 N/m at the stylus.
+        let edge = MasterConfig::from_toml("[force]\nk_f_n_per_m = 500.0\n").unwrap();
+        assert!(risky_settings(&edge).is_empty());
     }
 
     #[test]

@@ -277,6 +277,46 @@ fn config_subcommands_exit_codes() {
         .unwrap();
     assert_eq!(out.status.code(), Some(2));
 
+    // Valid but not safe: a 2 s watchdog, a 1 m error limit, a CLIK gain of 2000 /s at 500 Hz
+    // (K·dt = 4). Refused by check-config and run, each named; accepted when allowed.
+    let risky = dir.path().join("risky.toml");
+    std::fs::write(
+        &risky,
+        "[control]\ncmd_timeout_ms = 2000.0\nmax_position_error_m = 1.0\n\
+         [clik]\ngain_position_per_s = 2000.0\n",
+    )
+    .unwrap();
+    for args in [
+        vec!["check-config"],
+        vec!["run", "--arm", "kinematic", "--config"],
+    ] {
+        let out = Process::new(BIN).args(&args).arg(&risky).output().unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {stderr}");
+        for field in [
+            "control.cmd_timeout_ms",
+            "control.max_position_error_m",
+            "clik.gain_position_per_s",
+        ] {
+            assert!(
+                stderr.contains(field),
+                "{args:?} does not name {field}: {stderr}"
+            );
+        }
+    }
+    let out = Process::new(BIN)
+        .arg("check-config")
+        .arg(&risky)
+        .arg("--allow-risky-settings")
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stderr).contains("warning (allowed"));
+
     // A real robot's flags on a simulated arm are refused, naming the flag.
     for flag in [
         "--enable-robot",

@@ -19,10 +19,19 @@ pub(crate) struct CheckArgs {
     /// must not use.
     #[arg(long, value_name = "FILE")]
     zenoh_config: Option<PathBuf>,
+    /// Accept settings outside the safe ranges (a coupling stiffer than the chain renders
+    /// stably), for experiments.
+    #[arg(long)]
+    allow_risky_settings: bool,
 }
 
 pub(crate) fn run(args: CheckArgs) -> Result<(), Failure> {
     let c = load_config(Some(&args.config))?;
+    teleop_master::config::refuse_risky(
+        &teleop_master::config::risky_settings(&c),
+        args.allow_risky_settings,
+    )
+    .map_err(|e| Failure::new(2, e.context(format!("{}", args.config.display()))))?;
     println!(
         "{}: valid ({} mode, K_f {} N/m, max force {} N, desired {}, {} Hz loop, {} Hz commands, {}/{})",
         args.config.display(),

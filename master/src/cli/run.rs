@@ -71,6 +71,9 @@ pub(crate) struct RunArgs {
     /// Write an end-of-run summary as JSON.
     #[arg(long, value_name = "FILE")]
     summary_json: Option<PathBuf>,
+    /// Accept settings outside the safe ranges (see `check-config`), for experiments.
+    #[arg(long)]
+    allow_risky_settings: bool,
     /// Record the session to this MCAP file: commands, states, forces, device samples,
     /// engagement and link statistics (overrides `[record] path`).
     #[arg(long, value_name = "FILE")]
@@ -259,6 +262,11 @@ fn configure(args: &RunArgs) -> Result<teleop_master::config::MasterConfig, Fail
             return Err(Failure::new(2, anyhow!("--seconds {s} must be positive")));
         }
     }
+    teleop_master::config::refuse_risky(
+        &teleop_master::config::risky_settings(&cfg),
+        args.allow_risky_settings,
+    )
+    .map_err(|e| Failure::new(2, e))?;
     Ok(cfg)
 }
 

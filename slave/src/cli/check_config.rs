@@ -5,13 +5,21 @@
 use std::path::Path;
 use teleop_kinematics::baxter::Side;
 use teleop_protocol::link::transports;
-use teleop_slave::config::RawConfig;
+use teleop_slave::config::{risky_settings, RawConfig, RiskySetting};
 
 use super::{Failure, EXIT_USAGE};
 
-pub(crate) fn check(file: &Path, side: Side, zenoh_config: Option<&Path>) -> Result<(), Failure> {
+pub(crate) fn check(
+    file: &Path,
+    side: Side,
+    zenoh_config: Option<&Path>,
+    allow_risky: bool,
+) -> Result<(), Failure> {
     match RawConfig::from_file(file).and_then(|raw| raw.validate(side)) {
         Ok(cfg) => {
+            refuse_risky(&risky_settings(&cfg), allow_risky).map_err(|e| {
+                Failure::new(EXIT_USAGE, anyhow::anyhow!("{}: {e}", file.display()))
+            })?;
             println!(
                 "{}: valid ({} Hz, cmd_timeout {} ms, {:?} task)",
                 file.display(),
@@ -36,4 +44,22 @@ pub(crate) fn check(file: &Path, side: Side, zenoh_config: Option<&Path>) -> Res
         println!("{verdict}");
     }
     Ok(())
+}
+
+/// An error listing `risky`, unless it is empty or allowed (then each is a warning).
+pub(crate) fn refuse_risky(risky: &[RiskySetting], allow: bool) -> anyhow::Result<()> {
+    if risky.is_empty() {
+        return Ok(());
+    }
+    let list: Vec<String> = risky.iter().map(|r| r.to_string()).collect();
+    if allow {
+        for l in &list {
+            eprintln!("warning (allowed by --allow-risky-settings): {l}");
+        }
+        return Ok(());
+    }
+    anyhow::bail!(
+        "{} (--allow-risky-settings accepts them, for experiments)",
+        list.join("; ")
+    )
 }

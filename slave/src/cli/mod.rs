@@ -39,6 +39,10 @@ enum Command {
         /// what it must not use.
         #[arg(long, value_name = "FILE")]
         zenoh_config: Option<PathBuf>,
+        /// Accept settings outside the safe ranges (a watchdog above 1 s, an error limit
+        /// above 0.5 m, a CLIK gain above the control rate), for experiments.
+        #[arg(long)]
+        allow_risky_settings: bool,
     },
     /// Issue the robot's identity key (`--out FILE`) or print its public key line
     /// (`--show FILE`), for the masters' `[auth] robot_key`.
@@ -71,7 +75,8 @@ pub(crate) fn dispatch(cli: Cli) -> Result<(), Failure> {
             file,
             side,
             zenoh_config,
-        }) => check_config::check(&file, side, zenoh_config.as_deref()),
+            allow_risky_settings,
+        }) => check_config::check(&file, side, zenoh_config.as_deref(), allow_risky_settings),
         Some(Command::Keygen(args)) => keygen::run(args),
         None => Err(Failure::new(
             EXIT_USAGE,

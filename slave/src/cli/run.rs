@@ -85,6 +85,9 @@ pub(crate) struct RunArgs {
     /// `--arm ros1`: disable the motors on exit (after holding), whatever the config says.
     #[arg(long)]
     disable_robot_on_exit: bool,
+    /// Accept settings outside the safe ranges (see `check-config`), for experiments.
+    #[arg(long)]
+    allow_risky_settings: bool,
 }
 
 pub(crate) fn run(args: RunArgs) -> Result<(), Failure> {
@@ -121,6 +124,10 @@ fn load_config(args: &RunArgs, side: Side) -> Result<SlaveConfig> {
         cfg.control.max_dt_s = 5.0 / r;
     }
     cfg.realtime |= args.realtime;
+    super::check_config::refuse_risky(
+        &teleop_slave::config::risky_settings(&cfg),
+        args.allow_risky_settings,
+    )?;
     Ok(cfg)
 }
 
