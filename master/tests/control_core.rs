@@ -304,7 +304,7 @@ fn the_contact_model_is_felt_through_a_dropout_and_a_hold_and_stops_at_a_release
     let mut rig = Rig::new(ControlConfig::default());
     rig.engage();
     let e = [0.0, 0.0, 0.01];
-    let mut answered = |rig: &mut Rig, n: usize, mode: SlaveMode| {
+    let answered = |rig: &mut Rig, n: usize, mode: SlaveMode| {
         let mut out = None;
         for _ in 0..n {
             let o = rig.tick(sample(HOME_Q, true, false));
