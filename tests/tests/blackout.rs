@@ -2,7 +2,9 @@
 //! reaches the slave over zenoh/UDP through a proxy that adds WAN delay and then blacks the
 //! link out for 2 s. The slave must leave Engaged within `cmd_timeout` (plus a tick and the
 //! link's delay) of the blackout's start, hold still through it, and not jump back to the
-//! master's target when the link returns: engaging again takes a new operator action.
+//! master's target when the link returns. By default the same press then goes on from where
+//! the arm is held (`resume_after_link_loss`); with that off, engaging again takes a new
+//! operator action.
 
 use std::process::{Command, Stdio};
 use std::sync::{Arc, Mutex};
@@ -20,16 +22,36 @@ fn quiet(cmd: &mut Command) -> &mut Command {
 }
 
 #[test]
-fn a_blackout_brings_the_slave_to_hold_and_it_does_not_jump_after() {
+fn a_blackout_brings_the_slave_to_hold_and_the_same_press_goes_on_after_without_a_jump() {
+    blackout(true);
+}
+
+#[test]
+fn without_the_resume_a_blackout_holds_until_a_new_operator_action() {
+    blackout(false);
+}
+
+fn blackout(resume: bool) {
+    let config = tempfile::NamedTempFile::new().unwrap();
+    std::fs::write(
+        config.path(),
+        format!("[control]\nresume_after_link_loss = {resume}\n"),
+    )
+    .unwrap();
     let udp_port = free_udp_port().unwrap();
     let tcp_port = free_tcp_port().unwrap();
     let slave_udp = format!("udp/127.0.0.1:{udp_port}");
     let slave_tcp = format!("tcp/127.0.0.1:{tcp_port}");
     let mut slave = ChildGuard::spawn(
         "teleop-slave",
-        quiet(Command::new(program("teleop-slave").unwrap()).args([
-            "run", "--arm", "sim", "--listen", &slave_udp, "--listen", &slave_tcp,
-        ])),
+        quiet(
+            Command::new(program("teleop-slave").unwrap())
+                .args([
+                    "run", "--arm", "sim", "--listen", &slave_udp, "--listen", &slave_tcp,
+                ])
+                .arg("--config")
+                .arg(config.path()),
+        ),
     )
     .unwrap();
     let deadline = Instant::now() + Duration::from_secs(20);
@@ -126,16 +148,14 @@ fn a_blackout_brings_the_slave_to_hold_and_it_does_not_jump_after() {
         gap <= Duration::from_millis(100 + 11 + 2 + 40),
         "slave held only {gap:?} after the link went dark"
     );
-    // From then on it holds: no Engaged state again (the operator never released the button,
-    // so there is no new operator action), and the arm comes to rest without jumping.
+    // It holds through the blackout: no Engaged state until the link returns.
+    let return_at = blackout_at + Duration::from_secs(2);
     let after: Vec<&(Instant, State)> = states.iter().filter(|(t, _)| *t >= left).collect();
     assert!(after.len() > 500, "too few states after the blackout");
-    for (_, s) in &after {
-        assert_ne!(
-            s.mode,
-            SlaveMode::Engaged,
-            "the slave re-engaged without a new operator action"
-        );
+    for (t, s) in &after {
+        if *t < return_at {
+            assert_ne!(s.mode, SlaveMode::Engaged, "engaged during the blackout");
+        }
     }
     // No step between consecutive states above the slave's step limit (0.02 rad a tick),
     // from the hold on, across the moment the link returns.
@@ -152,11 +172,8 @@ fn a_blackout_brings_the_slave_to_hold_and_it_does_not_jump_after() {
             "a step of {step} rad between two states"
         );
     }
-    // At rest well before the link returns (the hold decelerates within milliseconds), and
-    // not moving from there on: through the return at 2 s and the 3 s after it, with no
-    // fresh press, nothing moves.
+    // At rest well before the link returns (the hold decelerates within milliseconds).
     let rest_from = blackout_at + Duration::from_millis(1500);
-    let return_at = blackout_at + Duration::from_secs(2);
     let across: Vec<&(Instant, State)> = states.iter().filter(|(t, _)| *t >= rest_from).collect();
     assert!(
         across
@@ -165,18 +182,44 @@ fn a_blackout_brings_the_slave_to_hold_and_it_does_not_jump_after() {
         "no states long after the link returned"
     );
     let rest = across[0].1;
-    for (t, s) in &across {
-        let moved = s
-            .q_rad
+    let moved_from_rest = |s: &State| {
+        s.q_rad
             .iter()
             .zip(rest.q_rad.iter())
-            .fold(0.0f32, |m, (a, b)| m.max((a - b).abs()));
+            .fold(0.0f32, |m, (a, b)| m.max((a - b).abs()))
+    };
+    if resume {
+        // The same press goes on once the commands are back (the circle's stylus went on
+        // during the dropout, so the offsets are re-captured where the arm is held): engaged
+        // again within half a second of the return (measured ~0.1 s: the link's delay and
+        // the first fresh command), starting from rest — no jump toward the master's target.
+        let (t_back, first) = across
+            .iter()
+            .find(|(_, s)| s.mode == SlaveMode::Engaged)
+            .map(|(t, s)| (*t, s))
+            .expect("the same press never went on after the blackout");
+        assert!(t_back >= return_at, "engaged before the link returned");
+        assert!(
+            t_back <= return_at + Duration::from_millis(500),
+            "engaged again only {:?} after the return",
+            t_back - return_at
+        );
+        let moved = moved_from_rest(first);
         assert!(
             moved < 1e-3,
-            "the arm moved {moved} rad, {:?} after the link returned",
-            t.saturating_duration_since(return_at)
+            "the first engaged state is {moved} rad from rest"
         );
-        assert_ne!(s.mode, SlaveMode::Engaged);
+    } else {
+        // Through the return at 2 s and the 3 s after it, with no fresh press, nothing moves.
+        for (t, s) in &across {
+            let moved = moved_from_rest(s);
+            assert!(
+                moved < 1e-3,
+                "the arm moved {moved} rad, {:?} after the link returned",
+                t.saturating_duration_since(return_at)
+            );
+            assert_ne!(s.mode, SlaveMode::Engaged);
+        }
     }
     // The link did come back: the master's commands are echoed again after the return.
     let echo_at_rest = rest.echo_seq;
