@@ -302,9 +302,10 @@ fn operator_csv_with(path: &std::path::Path, seconds: f64, release_s: f64, press
 /// The watchdog path: the link stays up (the master's socket and token live) but its commands
 /// stop, as from a master frozen with SIGSTOP. The slave holds within the command timeout plus
 /// one tick of the last command (on its own clock), and after SIGCONT, when the same master's
-/// commands come back with the button still held, nothing moves until a fresh press.
+/// commands come back with the button still held, the same press goes on from where the arm
+/// is held (`resume_after_link_loss`, the default): nothing jumps.
 #[test]
-fn a_frozen_master_is_held_by_the_watchdog_and_needs_a_fresh_press() {
+fn a_frozen_master_is_held_by_the_watchdog_and_its_press_goes_on_from_rest() {
     let _serial = one_at_a_time();
     let rig = Rig::start();
     let dir = tempfile::tempdir().unwrap();
@@ -339,33 +340,38 @@ fn a_frozen_master_is_held_by_the_watchdog_and_needs_a_fresh_press() {
     let rest = rig.latest();
     master.signal(libc::SIGCONT).unwrap();
     let resumed = Instant::now();
-    // The same master's commands come back (the button held): still holding, not moving,
-    // until the script's release and press.
+    // The same master's commands come back (the button held): engaged again from rest, well
+    // before the script's own release and press.
     let engaged = rig.first_since(
         resumed,
-        "engaged on the fresh press",
+        "engaged again when the commands came back",
         Duration::from_secs(20),
         |s| s.mode == SlaveMode::Engaged,
     );
     let script_s = (engaged - started).as_secs_f64();
-    let between: Vec<_> = rig
+    assert!(
+        script_s < RELEASE,
+        "engaged again only {script_s:.1} s after the master started (its release is at {RELEASE} s)"
+    );
+    let first = rig
+        .states_since(engaged)
+        .first()
+        .map(|(_, s)| *s)
+        .expect("an engaged state");
+    assert!(
+        first.echo_seq > rest.echo_seq,
+        "engaged on a command from before the freeze"
+    );
+    // Bumpless: the first engaged state is where the arm rested (the stylus moved during the
+    // freeze; the offsets are re-captured where the arm is held).
+    assert!(max_joint_change(&first, &rest) < 1e-3, "the arm jumped");
+    for (_, s) in rig
         .states_since(resumed)
         .into_iter()
         .filter(|(t, _)| *t < engaged)
-        .collect();
-    assert!(between.len() > 100, "only {} states", between.len());
-    assert!(
-        between.last().unwrap().1.echo_seq > rest.echo_seq,
-        "the master's commands did not come back"
-    );
-    for (_, s) in &between {
-        assert_eq!(s.mode, SlaveMode::Holding);
-        assert!(max_joint_change(s, &rest) < 1e-3, "moved before the press");
+    {
+        assert!(max_joint_change(&s, &rest) < 1e-3, "moved before engaging");
     }
-    assert!(
-        script_s > PRESS - 0.5,
-        "engaged {script_s:.1} s after the master started, before its press at {PRESS} s"
-    );
     drop(rig);
 }
 

@@ -421,6 +421,7 @@ impl Controller {
         let out = self.renderer.render(
             &RenderInput {
                 engaged: self.engagement == Engagement::Engaged || self.link_fade,
+                pressing: self.engagement == Engagement::Engaged,
                 usable,
                 state: slave_state,
                 current_target_m: current_target,

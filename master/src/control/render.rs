@@ -60,6 +60,8 @@ impl DampingSchedule {
 
 pub(crate) struct RenderInput<'a> {
     pub(crate) engaged: bool,
+    /// The master is engaged (not merely fading after losing the link).
+    pub(crate) pressing: bool,
     pub(crate) usable: bool,
     pub(crate) state: Option<&'a State>,
     pub(crate) current_target_m: Point3<f64>,
@@ -293,7 +295,9 @@ impl ForceRenderer {
         // against the current target, so a hand pressing on it stays where it is through a
         // dropout of seconds and the same press goes on when the link is back. Every other
         // desired position keeps the last spring force and fades it with the gain.
-        let local_model = !input.usable && self.cfg.desired == DesiredVariant::Model;
+        // Only while the press lasts: a master that lost its slave fades like any other.
+        let local_model =
+            input.pressing && !input.usable && self.cfg.desired == DesiredVariant::Model;
         if local_model {
             let slave_force = self
                 .contact
