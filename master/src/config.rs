@@ -541,28 +541,7 @@ impl MasterConfig {
     }
 }
 
-/// A setting inside its valid range but outside the safe one. `run` and `check-config` refuse
-/// a configuration with any, unless told `--allow-risky-settings` (experiments that probe the
-/// limits on purpose, as `teleop-lab experiment zwidth` does on the harness).
-#[derive(Debug, Clone, PartialEq)]
-pub struct RiskySetting {
-    /// The field, as in the file.
-    pub field: &'static str,
-    /// Its value.
-    pub value: f64,
-    /// The safe range, and why.
-    pub why: String,
-}
-
-impl std::fmt::Display for RiskySetting {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(
-            f,
-            "{} = {} is outside the safe range: {}",
-            self.field, self.value, self.why
-        )
-    }
-}
+pub use teleop_protocol::program::{refuse_risky, RiskySetting};
 
 /// Stiffest coupling at the stylus that is safe, N/m: the chain's Z-width measured undelayed
 /// with the device's damping ceiling (`teleop-lab experiment zwidth`: 2,181 N/m at 2–3 N·s/m;
@@ -588,24 +567,6 @@ pub fn risky_settings(cfg: &MasterConfig) -> Vec<RiskySetting> {
         });
     }
     risky
-}
-
-/// An error listing `risky`, unless it is empty or allowed (then each is a warning on stderr).
-pub fn refuse_risky(risky: &[RiskySetting], allow: bool) -> anyhow::Result<()> {
-    if risky.is_empty() {
-        return Ok(());
-    }
-    let list: Vec<String> = risky.iter().map(|r| r.to_string()).collect();
-    if allow {
-        for l in &list {
-            eprintln!("warning (allowed by --allow-risky-settings): {l}");
-        }
-        return Ok(());
-    }
-    anyhow::bail!(
-        "{} (--allow-risky-settings accepts them, for experiments)",
-        list.join("; ")
-    )
 }
 
 #[cfg(test)]

@@ -1,5 +1,6 @@
 //! How both programs end: a [`Failure`] carries the error and the exit code, and
-//! [`exit_code`] prints it the same way for each (`teleop-master: …`, `teleop-slave: …`).
+//! [`exit_code`] prints it the same way for each (`teleop-master: …`, `teleop-slave: …`);
+//! and how both refuse a configuration that is valid but not safe ([`refuse_risky`]).
 //!
 //! Here because the master and the slave never depend on each other, and both depend on this
 //! crate; what the codes mean is each program's (see their `main.rs`).
@@ -46,6 +47,47 @@ pub fn exit_code(program: &str, result: Result<(), Failure>) -> ExitCode {
             ExitCode::from(failure.code)
         }
     }
+}
+
+/// A setting inside its valid range but outside the safe one. Each program lists its own
+/// (`risky_settings` in its `config`); `run` and `check-config` refuse a configuration with
+/// any unless told `--allow-risky-settings` (experiments that probe the limits on purpose).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RiskySetting {
+    /// The field, as in the file.
+    pub field: &'static str,
+    /// Its value.
+    pub value: f64,
+    /// The safe range, and why.
+    pub why: String,
+}
+
+impl std::fmt::Display for RiskySetting {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} = {} is outside the safe range: {}",
+            self.field, self.value, self.why
+        )
+    }
+}
+
+/// An error listing `risky`, unless it is empty or allowed (then each is a warning on stderr).
+pub fn refuse_risky(risky: &[RiskySetting], allow: bool) -> anyhow::Result<()> {
+    if risky.is_empty() {
+        return Ok(());
+    }
+    let list: Vec<String> = risky.iter().map(|r| r.to_string()).collect();
+    if allow {
+        for l in &list {
+            eprintln!("warning (allowed by --allow-risky-settings): {l}");
+        }
+        return Ok(());
+    }
+    anyhow::bail!(
+        "{} (--allow-risky-settings accepts them, for experiments)",
+        list.join("; ")
+    )
 }
 
 #[cfg(test)]

@@ -597,28 +597,7 @@ impl RawConfig {
     }
 }
 
-/// A setting inside its valid range but outside the safe one: the value, the safe limit and
-/// why. `run` and `check-config` refuse a configuration with any, unless told
-/// `--allow-risky-settings` (experiments that probe the limits on purpose).
-#[derive(Debug, Clone, PartialEq)]
-pub struct RiskySetting {
-    /// The field, as in the file.
-    pub field: &'static str,
-    /// Its value.
-    pub value: f64,
-    /// What the safe range is, and why.
-    pub why: &'static str,
-}
-
-impl std::fmt::Display for RiskySetting {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(
-            f,
-            "{} = {} is outside the safe range: {}",
-            self.field, self.value, self.why
-        )
-    }
-}
+pub use teleop_protocol::program::{refuse_risky, RiskySetting};
 
 /// Longest watchdog that is safe, s: a longer one lets the arm act on a command that old.
 pub const SAFE_MAX_CMD_TIMEOUT_S: f64 = 1.0;
@@ -635,7 +614,8 @@ pub fn risky_settings(cfg: &SlaveConfig) -> Vec<RiskySetting> {
             field: "control.cmd_timeout_ms",
             value: timeout_s * 1e3,
             why: "at most 1000 ms: the arm would go on following a command a second old \
-                  after the link is gone",
+                  after the link is gone"
+                .into(),
         });
     }
     if c.tracking.max_position_error_m > SAFE_MAX_POSITION_ERROR_M {
@@ -643,7 +623,8 @@ pub fn risky_settings(cfg: &SlaveConfig) -> Vec<RiskySetting> {
             field: "control.max_position_error_m",
             value: c.tracking.max_position_error_m,
             why: "at most 0.5 m: an arm that far from its targets is blocked or failing, and \
-                  the fault must stop it",
+                  the fault must stop it"
+                .into(),
         });
     }
     let k_dt = c.clik.gain_position_per_s / cfg.rate_hz;
@@ -652,7 +633,8 @@ pub fn risky_settings(cfg: &SlaveConfig) -> Vec<RiskySetting> {
             field: "clik.gain_position_per_s",
             value: c.clik.gain_position_per_s,
             why: "at most the control rate (K·dt ≤ 1): beyond it each CLIK step overshoots \
-                  the error it corrects, and at K·dt ≥ 2 it diverges",
+                  the error it corrects, and at K·dt ≥ 2 it diverges"
+                .into(),
         });
     }
     risky

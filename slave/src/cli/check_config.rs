@@ -5,7 +5,7 @@
 use std::path::Path;
 use teleop_kinematics::baxter::Side;
 use teleop_protocol::link::transports;
-use teleop_slave::config::{risky_settings, RawConfig, RiskySetting};
+use teleop_slave::config::{refuse_risky, risky_settings, RawConfig};
 
 use super::{Failure, EXIT_USAGE};
 
@@ -44,22 +44,4 @@ pub(crate) fn check(
         println!("{verdict}");
     }
     Ok(())
-}
-
-/// An error listing `risky`, unless it is empty or allowed (then each is a warning).
-pub(crate) fn refuse_risky(risky: &[RiskySetting], allow: bool) -> anyhow::Result<()> {
-    if risky.is_empty() {
-        return Ok(());
-    }
-    let list: Vec<String> = risky.iter().map(|r| r.to_string()).collect();
-    if allow {
-        for l in &list {
-            eprintln!("warning (allowed by --allow-risky-settings): {l}");
-        }
-        return Ok(());
-    }
-    anyhow::bail!(
-        "{} (--allow-risky-settings accepts them, for experiments)",
-        list.join("; ")
-    )
 }

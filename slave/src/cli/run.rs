@@ -124,7 +124,7 @@ fn load_config(args: &RunArgs, side: Side) -> Result<SlaveConfig> {
         cfg.control.max_dt_s = 5.0 / r;
     }
     cfg.realtime |= args.realtime;
-    super::check_config::refuse_risky(
+    teleop_slave::config::refuse_risky(
         &teleop_slave::config::risky_settings(&cfg),
         args.allow_risky_settings,
     )?;
