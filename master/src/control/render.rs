@@ -131,6 +131,27 @@ impl ForceRenderer {
         self.contact.reset();
     }
 
+    /// Moves the spring force toward `slave_force_n` (slave frame, before the stiffness
+    /// scale) at most `max_rate_n_per_s`: a new state that moves it far is felt within tens
+    /// of milliseconds, not as a knock.
+    fn slew_spring_toward(
+        &mut self,
+        slave_force_n: &Vector3<f64>,
+        mapping: &WorkspaceMapping,
+        stiffness_scale: f64,
+        dt_s: f64,
+    ) {
+        let master = mapping.rotate_slave_to_master(slave_force_n);
+        let wanted = baxter_to_omni_vector(&master) * stiffness_scale;
+        let step = wanted - self.spring_n;
+        let max_step = self.cfg.max_rate_n_per_s * dt_s;
+        self.spring_n += if step.norm() > max_step {
+            step * (max_step / step.norm())
+        } else {
+            step
+        };
+    }
+
     /// Whether the contact model holds a surface (the force felt is a contact's).
     pub(crate) fn in_contact(&self) -> bool {
         self.contact.surface().is_some()
@@ -278,17 +299,7 @@ impl ForceRenderer {
                     }
                 },
             };
-            let master = input.mapping.rotate_slave_to_master(&slave_force);
-            let wanted = baxter_to_omni_vector(&master) * damping.stiffness_scale;
-            // The force moves toward what the state asks at most `max_rate_n_per_s`: a new
-            // state that moves it far is felt within tens of milliseconds, not as a knock.
-            let step = wanted - self.spring_n;
-            let max_step = self.cfg.max_rate_n_per_s * dt_s;
-            self.spring_n += if step.norm() > max_step {
-                step * (max_step / step.norm())
-            } else {
-                step
-            };
+            self.slew_spring_toward(&slave_force, input.mapping, damping.stiffness_scale, dt_s);
         }
         // The contact model is local: while the states are stale or the slave holds (a
         // dropout, the watchdog), the surface the arm was last held by is still rendered
@@ -302,15 +313,7 @@ impl ForceRenderer {
             let slave_force = self
                 .contact
                 .force_n(&input.current_target_m, self.cfg.k_f_n_per_m);
-            let master = input.mapping.rotate_slave_to_master(&slave_force);
-            let wanted = baxter_to_omni_vector(&master) * damping.stiffness_scale;
-            let step = wanted - self.spring_n;
-            let max_step = self.cfg.max_rate_n_per_s * dt_s;
-            self.spring_n += if step.norm() > max_step {
-                step * (max_step / step.norm())
-            } else {
-                step
-            };
+            self.slew_spring_toward(&slave_force, input.mapping, damping.stiffness_scale, dt_s);
         }
 
         let target_gain = if input.usable || local_model {
