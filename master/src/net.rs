@@ -297,6 +297,12 @@ pub async fn handshake_until_accepted(
     let mut logged = false;
     let mut busy_logged = false;
     let mut timeout = cfg.handshake_timeout;
+    // One ephemeral key for the whole wait, so every repeat is the same hello: on a path of
+    // a second's round trip the slave has granted the first before its answer arrives, and
+    // answers the repeats with that grant's Welcome (a new key would be a new hello, answered
+    // `Busy` by our own session until its grace ran out). The key serves one session only:
+    // the wait ends at the first Welcome.
+    let initiator = cfg.auth.initiator(hello.clone(), &robot_arm)?;
     let gave_up = || async {
         let diagnosis = Diagnosis::run(link, &cfg.link, keys).await;
         Err(NetError::NoSlave {
@@ -311,8 +317,6 @@ pub async fn handshake_until_accepted(
             return gave_up().await;
         }
         let attempt = timeout.min(until_deadline.unwrap_or(timeout));
-        // A fresh ephemeral key for every hello.
-        let initiator = cfg.auth.initiator(hello.clone(), &robot_arm)?;
         let answer = tokio::select! {
             a = link.handshake_as(keys, &initiator, attempt) => a,
             () = stopped(stop) => return Ok(None),

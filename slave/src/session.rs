@@ -429,6 +429,9 @@ impl SessionGate for Sessions {
     fn admit(&self, hello: &Hello, agree: &mut Agree<'_>) -> Admission {
         self.admit_hello(hello, agree, monotonic_ns())
     }
+    fn is_current(&self, session: &SessionId) -> bool {
+        !session.is_none() && self.current().id == *session
+    }
 }
 
 #[cfg(test)]

@@ -104,6 +104,8 @@ struct RunSummary {
     states_stale: u64,
     /// Sessions that ended under this master and were handshaken again.
     sessions_lost: u64,
+    /// Handshakes accepted (1 for a session that lasted the whole run).
+    handshakes: u64,
     #[serde(serialize_with = "serialize_us")]
     rtt: HistogramSummary,
     #[serde(serialize_with = "serialize_us")]
@@ -538,6 +540,7 @@ fn summarize(
         states_unauthenticated: net_stats.states_unauthenticated.load(Ordering::Relaxed),
         states_stale: net_stats.states_stale.load(Ordering::Relaxed),
         sessions_lost: net_stats.sessions_lost.load(Ordering::Relaxed),
+        handshakes: net_stats.handshakes.load(Ordering::Relaxed),
         rtt: net_stats.rtt.summary(),
         network_rtt: net_stats.network_rtt.summary(),
         command_age: net_stats.command_age.summary(),

@@ -155,11 +155,21 @@ pub trait SessionGate: Send + Sync + 'static {
     /// keys' validity. A gate that grants calls `agree` with the new session's id and tag
     /// and installs the keys it returns with the session.
     fn admit(&self, hello: &Hello, agree: &mut Agree<'_>) -> Admission;
+
+    /// Whether `session` (granted by this gate) is still the current one: a repeated hello
+    /// of that grant is then answered with the same Welcome. A gate that keeps no sessions
+    /// says no, and every hello is decided afresh.
+    fn is_current(&self, _session: &SessionId) -> bool {
+        false
+    }
 }
 
 impl<T: SessionGate + ?Sized> SessionGate for Arc<T> {
     fn admit(&self, hello: &Hello, agree: &mut Agree<'_>) -> Admission {
         (**self).admit(hello, agree)
+    }
+    fn is_current(&self, session: &SessionId) -> bool {
+        (**self).is_current(session)
     }
 }
 
@@ -260,7 +270,15 @@ struct ServerState {
     accepted: AtomicU64,
     rejected: AtomicU64,
     busy: AtomicU64,
+    repeated: AtomicU64,
     last: Mutex<Option<HandshakeEvent>>,
+}
+
+/// The newest grant: the hello's bytes and the sealed Welcome that answered them.
+struct LastGrant {
+    hello: Vec<u8>,
+    welcome: Vec<u8>,
+    session: SessionId,
 }
 
 /// The slave's side of the handshake; dropping it stops answering.
@@ -290,6 +308,12 @@ impl HandshakeServer {
     /// How many valid hellos were answered `Busy`.
     pub fn busy(&self) -> u64 {
         self.state.busy.load(Ordering::Acquire)
+    }
+
+    /// How many hellos repeated the one of the current session, and were answered with its
+    /// Welcome again (not counted as accepted).
+    pub fn repeated(&self) -> u64 {
+        self.state.repeated.load(Ordering::Acquire)
     }
 
     /// The most recent event.
@@ -378,11 +402,32 @@ impl Link {
                 LogThrottle::per_second(),
                 LogThrottle::per_second(),
             );
+            let mut last_grant: Option<LastGrant> = None;
             while let Ok(query) = queryable.recv_async().await {
                 let payload = query
                     .payload()
                     .map(|p| p.to_bytes().into_owned())
                     .unwrap_or_default();
+                // A master repeats its hello (the same bytes, the same ephemeral key) until an
+                // answer reaches it; on a path of a second's round trip the answer to the
+                // first is still on its way when the second arrives. The same Welcome goes
+                // back: the master's first answer completes the key agreement, and a reader
+                // who replays the hello learns nothing (the keys need the master's secret).
+                if let Some(g) = last_grant
+                    .as_ref()
+                    .filter(|g| g.hello == payload && gate.is_current(&g.session))
+                {
+                    task_state.repeated.fetch_add(1, Ordering::AcqRel);
+                    tracing::debug!("a repeated hello of the current session: its Welcome again");
+                    if let Err(e) = query
+                        .reply(query.key_expr().clone(), g.welcome.clone())
+                        .await
+                    {
+                        throttled!(reply_log, warn, error = %e, "cannot answer a hello");
+                    }
+                    continue;
+                }
+                let mut granted_session = None;
                 let mut event = judge(&keys, &payload);
                 let mut answer = Welcome {
                     session: SessionId::NONE,
@@ -417,7 +462,7 @@ impl Link {
                             Ok(keys)
                         };
                         match gate.admit(hello, &mut agree) {
-                            Admission::Granted { .. } => {}
+                            Admission::Granted { session, .. } => granted_session = Some(session),
                             Admission::Busy { software, zid, key } => {
                                 event = HandshakeEvent::Busy {
                                     hello: hello.clone(),
@@ -480,7 +525,14 @@ impl Link {
                     .unwrap_or_else(|poisoned| poisoned.into_inner()) = Some(event);
                 answer.verdict = verdict;
                 let bytes = match sealed.filter(|_| verdict == Verdict::Accepted) {
-                    Some(bytes) => Ok(bytes),
+                    Some(bytes) => {
+                        last_grant = granted_session.map(|session| LastGrant {
+                            hello: payload,
+                            welcome: bytes.clone(),
+                            session,
+                        });
+                        Ok(bytes)
+                    }
                     None => encode_to_vec(&answer),
                 };
                 match bytes {
