@@ -21,7 +21,9 @@
 //! (`min_channel_energy_j`).
 
 use crate::harness::stability::{drag_report, hold_report, hold_scenario, HoldCriteria, Rendering};
-use crate::harness::{self, Contact, DesiredName, LinkScenario, RunResult, Scenario, SchemeName};
+use crate::harness::{
+    self, Contact, DesiredName, HandScenario, LinkScenario, RunResult, Scenario, SchemeName,
+};
 use crate::link_model::Impairment;
 use anyhow::Context;
 
@@ -72,6 +74,9 @@ const FULL_STATE_RATE_HZ: f64 = 500.0;
 
 /// Length of the contact run, s (the drift is read at its end).
 pub const CONTACT_RUN_S: f64 = 60.0;
+
+/// Length of the firm hand's contact run, s: the contact script's own (20 s pressed).
+const FIRM_HAND_RUN_S: f64 = 28.0;
 
 /// When the Analog-1-like trace's first dropout starts in each run, s: during the hold of
 /// the free-motion run (the hand stopped at 2.4 s), and during the contact hold.
@@ -143,6 +148,11 @@ pub struct SweepRow {
     pub drift_mm: f64,
     /// Mean force felt during the contact hold, N.
     pub contact_force_mean_n: f64,
+    /// The same with the firm hand of the programs' simulated operator (0.3 kg, 300 N/m,
+    /// 12 N·s/m) in a 28 s contact run, N. The barely holding hand of the other runs is a
+    /// soft spring in series with the rendered one, so its force hardly depends on the
+    /// rendering; a firm hand feels what the rendering gives.
+    pub contact_force_firm_hand_n: f64,
     /// RMS difference of the force felt during the contact hold from the same scheme's
     /// undelayed run, N.
     pub contact_force_rms_error_n: f64,
@@ -259,6 +269,11 @@ pub fn run_delay_sweep(
             let contact_run =
                 harness::run(&gate(contact_scenario(scheme, &link.contact, contact_s)))
                     .with_context(|| format!("{}, contact", link.name))?;
+            let mut firm = gate(contact_scenario(scheme, &link.contact, FIRM_HAND_RUN_S));
+            firm.hand = HandScenario::default();
+            let firm_run = harness::run(&firm)
+                .with_context(|| format!("{}, contact, firm hand", link.name))?;
+            let firm_forces = hold_forces(&firm_run, &contact);
             let hold = hold_report(&free_run, &free.move_hold, &criteria);
             let drag = drag_report(&free_run, &free.move_hold, &criteria);
             let forces = hold_forces(&contact_run, &contact);
@@ -282,6 +297,8 @@ pub fn run_delay_sweep(
                 drift_mm: cm.final_drift_m * 1e3,
                 contact_force_mean_n: forces.iter().sum::<f64>() / forces.len().max(1) as f64,
                 contact_force_rms_error_n: rms_difference(&forces, &reference),
+                contact_force_firm_hand_n: firm_forces.iter().sum::<f64>()
+                    / firm_forces.len().max(1) as f64,
                 packets_per_s_m2s: m2s,
                 packets_per_s_s2m: s2m,
                 slave_engaged_s: [fm.engaged_s, cm.engaged_s],
@@ -300,11 +317,11 @@ pub fn run_delay_sweep(
 /// A Markdown table of the sweep.
 pub fn describe_delay_sweep(s: &DelaySweep) -> String {
     let mut out = String::from(
-        "| link | scheme | deadband | min channel energy (mJ) | at rest after (s) | drag (N) | contact force (N) | contact error RMS (N) | drift at 60 s (mm) | pkt/s m→s | pkt/s s→m |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| link | scheme | deadband | min channel energy (mJ) | at rest after (s) | drag (N) | contact force (N) | firm hand (N) | contact error RMS (N) | drift at 60 s (mm) | pkt/s m→s | pkt/s s→m |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in &s.rows {
         out.push_str(&format!(
-            "| {} | {} | {} | {:.3} | {} | {:.2} | {:.2} | {:.3} | {:.1} | {:.0} | {:.0} |\n",
+            "| {} | {} | {} | {:.3} | {} | {:.2} | {:.2} | {:.2} | {:.3} | {:.1} | {:.0} | {:.0} |\n",
             r.link,
             r.scheme,
             if r.deadband { "on" } else { "off" },
@@ -315,6 +332,7 @@ pub fn describe_delay_sweep(s: &DelaySweep) -> String {
             ),
             r.drag_n,
             r.contact_force_mean_n,
+            r.contact_force_firm_hand_n,
             r.contact_force_rms_error_n,
             r.drift_mm,
             r.packets_per_s_m2s,

@@ -16,8 +16,14 @@
 //! free space). A state shows a contact when the arm stands still along its error while the
 //! error (`x_arm − x_commanded`, the reported `position_error_m`) is larger than a servo lag
 //! leaves: the arm is held where it is by something, and the error's direction is the
-//! normal. The contact ends when the error falls below the release threshold or the arm
-//! moves along the normal again (it left the surface). The model changes only when a state
+//! normal. The contact ends when the states show the arm off it (the error below the release
+//! threshold, or the arm moved back along the normal) *and* the target sent now no longer
+//! presses into it. A state answers a command a round trip old: a hand the contact's onset
+//! pushed back for a moment shows a small error a round trip later while it already presses
+//! again, and an arm whose press the slave's pool eases rises a few millimetres off the
+//! table with the command still deep in it. Releasing there (as a first version did) dropped
+//! the force, found the surface again, paid its onset once more and knocked the hand back:
+//! a firm hand kept a fifth of the force at 1 s of round trip. The model changes only when a state
 //! arrives; a change of force it causes is paid by the master's port like any other
 //! ([`super::two_port`]), so a surface that appears a round trip late is felt as fast as the
 //! channel's energy allows, never as a jump the channel did not pay for.
@@ -137,13 +143,14 @@ impl ContactModel {
 
     /// Takes in a state: its sequence number (a repeated one changes nothing), the slave's
     /// send time, the arm's position in the command frame and its error from the command it
-    /// answered (`x_arm − x_commanded`), m.
+    /// answered (`x_arm − x_commanded`), m; and the target the master sends now, m.
     pub fn observe(
         &mut self,
         seq: u64,
         slave_sent_ns: u64,
         arm_m: Point3<f64>,
         error_m: Vector3<f64>,
+        target_now_m: Point3<f64>,
     ) {
         let cfg = self.cfg.unwrap_or_default();
         if seq == self.last_seq
@@ -195,7 +202,13 @@ impl ContactModel {
                 // it; it follows an arm that sinks in (a surface that yields), and it is gone
                 // once the arm stands clear of it or reaches its command.
                 let height_m = s.normal.dot(&(arm_m - s.point_m));
-                if e < cfg.release_error_m || height_m > cfg.lift_off_m {
+                // While the target sent now still presses into the surface the operator
+                // is on it, whatever a state a round trip old shows: a small error (the hand
+                // was pushed back for a moment) or the arm a few millimetres up (the slave's
+                // pool eases its press and the table pushes the arm back).
+                let pressed_now_m = s.normal.dot(&(s.point_m - target_now_m));
+                let left = e < cfg.release_error_m || height_m > cfg.lift_off_m;
+                if left && pressed_now_m < cfg.release_error_m {
                     self.surface = None;
                 } else {
                     let n = error_m / e;
@@ -233,27 +246,52 @@ mod tests {
         Point3::new(x, y, z)
     }
 
+    /// State `k` (500 Hz), the target sent now being the one the state answered.
+    fn observe(m: &mut ContactModel, k: u64, arm_m: Point3<f64>, error_m: Vector3<f64>) {
+        m.observe(k, k * 2 * MS, arm_m, error_m, arm_m - error_m);
+    }
+
+    #[test]
+    fn a_small_error_a_round_trip_old_does_not_end_a_press_that_goes_on_now() {
+        let mut m = ContactModel::new(ContactModelConfig::default());
+        let up = Vector3::new(0.0, 0.0, 0.01);
+        for k in 1..=40 {
+            observe(&mut m, k, p(0.0, 0.0, 0.0), up);
+        }
+        assert!(m.surface().is_some());
+        // The state answers a command from when the hand was pushed back (1 mm in), but the
+        // target now is 8 mm in: the surface stays, and with it the force.
+        m.observe(
+            41,
+            82 * MS,
+            p(0.0, 0.0, 0.0),
+            Vector3::new(0.0, 0.0, 0.001),
+            p(0.0, 0.0, -0.008),
+        );
+        assert!(m.surface().is_some());
+        assert!((m.force_n(&p(0.0, 0.0, -0.008), 100.0).z - 0.8).abs() < 1e-9);
+        // Once the target too is out of it, the contact ends.
+        m.observe(
+            42,
+            84 * MS,
+            p(0.0, 0.0, 0.0),
+            Vector3::new(0.0, 0.0, 0.001),
+            p(0.0, 0.0, -0.001),
+        );
+        assert!(m.surface().is_none());
+    }
+
     #[test]
     fn a_still_arm_short_of_its_command_is_a_surface_and_its_force_is_eq_10_at_rest() {
         let mut m = ContactModel::new(ContactModelConfig::default());
         // The arm stands on a table at z = 0; the command is 10 mm below it (held for 60 ms
         // of states at 500 Hz confirms it).
         for k in 1..=10 {
-            m.observe(
-                k,
-                k * 2 * MS,
-                p(0.5, 0.1, 0.0),
-                Vector3::new(0.0, 0.0, 0.01),
-            );
+            observe(&mut m, k, p(0.5, 0.1, 0.0), Vector3::new(0.0, 0.0, 0.01));
             assert!(m.surface().is_none());
         }
         for k in 11..=40 {
-            m.observe(
-                k,
-                k * 2 * MS,
-                p(0.5, 0.1, 0.0),
-                Vector3::new(0.0, 0.0, 0.01),
-            );
+            observe(&mut m, k, p(0.5, 0.1, 0.0), Vector3::new(0.0, 0.0, 0.01));
         }
         let s = m.surface().expect("a surface");
         assert_eq!(s.normal, Vector3::z());
@@ -271,7 +309,7 @@ mod tests {
         // The arm lags 20 mm behind a command and closes in at 0.2 m/s.
         for k in 1..=50u64 {
             let x = 0.2 * (k as f64) * 0.002;
-            m.observe(k, k * 2 * MS, p(x, 0.0, 0.0), Vector3::new(-0.02, 0.0, 0.0));
+            observe(&mut m, k, p(x, 0.0, 0.0), Vector3::new(-0.02, 0.0, 0.0));
             assert!(m.surface().is_none(), "state {k}");
         }
     }
@@ -281,24 +319,40 @@ mod tests {
         let mut m = ContactModel::new(ContactModelConfig::default());
         let up = Vector3::new(0.0, 0.0, 0.01);
         for k in 1..=40 {
-            m.observe(k, k * 2 * MS, p(0.0, 0.0, 0.0), up);
+            observe(&mut m, k, p(0.0, 0.0, 0.0), up);
         }
         assert!(m.surface().is_some());
-        m.observe(41, 82 * MS, p(0.0, 0.0, 0.0), Vector3::new(0.0, 0.0, 0.001));
+        observe(&mut m, 41, p(0.0, 0.0, 0.0), Vector3::new(0.0, 0.0, 0.001));
         assert!(m.surface().is_none());
         for k in 42..=80 {
-            m.observe(k, k * 2 * MS, p(0.0, 0.0, 0.0), up);
+            observe(&mut m, k, p(0.0, 0.0, 0.0), up);
         }
         assert!(m.surface().is_some());
-        // A bounce of 2 mm keeps it; lifted 4 mm clear with the error still large, it is gone.
-        m.observe(81, 162 * MS, p(0.0, 0.0, 0.002), up);
+        // A bounce of 2 mm keeps it; lifted 4 mm with the target still 6 mm into it, it stays
+        // (the press eased, the table pushed the arm back); lifted with the target out of it,
+        // it is gone.
+        observe(&mut m, 81, p(0.0, 0.0, 0.002), up);
         assert!(m.surface().is_some());
-        m.observe(82, 164 * MS, p(0.0, 0.0, 0.004), up);
+        observe(&mut m, 82, p(0.0, 0.0, 0.004), up);
+        assert!(m.surface().is_some());
+        m.observe(83, 166 * MS, p(0.0, 0.0, 0.004), up, p(0.0, 0.0, 0.001));
         assert!(m.surface().is_none());
         // A repeated or non-finite state changes nothing.
         let before = m;
-        m.observe(82, 166 * MS, p(1.0, 1.0, 1.0), Vector3::new(0.0, 0.0, 0.05));
-        m.observe(83, 168 * MS, p(f64::NAN, 0.0, 0.0), Vector3::zeros());
+        m.observe(
+            83,
+            168 * MS,
+            p(1.0, 1.0, 1.0),
+            Vector3::new(0.0, 0.0, 0.05),
+            p(1.0, 1.0, 0.95),
+        );
+        m.observe(
+            84,
+            170 * MS,
+            p(f64::NAN, 0.0, 0.0),
+            Vector3::zeros(),
+            p(0.0, 0.0, 0.0),
+        );
         assert_eq!(m, before);
     }
 }

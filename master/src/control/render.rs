@@ -279,6 +279,7 @@ impl ForceRenderer {
                             state.slave_sent_ns,
                             echoed_target + error,
                             error,
+                            input.current_target_m,
                         );
                         self.contact
                             .force_n(&input.current_target_m, self.cfg.k_f_n_per_m)

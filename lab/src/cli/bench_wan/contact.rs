@@ -39,6 +39,8 @@ pub struct ContactRow {
     pub contact_s: f64,
     /// The same task and path on the deterministic harness, N (same measure).
     pub harness_force_mean_n: f64,
+    /// Seconds of harness ticks with a surface held.
+    pub harness_contact_s: f64,
     /// Lowest channel energy by both programs' sums while both were engaged, J.
     pub min_channel_energy_j: Option<f64>,
     /// Commands the master sent per second (master to slave).
@@ -115,12 +117,14 @@ pub(super) fn contact_row(
             .with_context(|| format!("summary field {} missing", path.join(".")))
     };
     let run_s = field(&["seconds"])?;
+    let (harness_force_mean_n, harness_contact_s) = harness_contact(impairment)?;
     let period_s = field(&["loop_timing", "nominal_period_us"])? * 1e-6;
     Ok(ContactRow {
         deadband: true,
         force_mean_n: field(&["totals", "contact_force_mean_n"])?,
         contact_s: field(&["totals", "contact_ticks"])? * period_s,
-        harness_force_mean_n: harness_contact_force_n(impairment)?,
+        harness_force_mean_n,
+        harness_contact_s,
         min_channel_energy_j: v["totals"]["min_channel_energy_j"].as_f64(),
         packets_per_s_m2s: field(&["commands_sent"])? / run_s,
         packets_per_s_s2m: field(&["states_received"])? / run_s,
@@ -131,8 +135,9 @@ pub(super) fn contact_row(
 }
 
 /// The same task on the harness: the programs' defaults, the master's default hand, both
-/// deadbands on; the mean force over master ticks with a surface held, N.
-fn harness_contact_force_n(impairment: &Impairment) -> anyhow::Result<f64> {
+/// deadbands on: the mean force over master ticks with a surface held (N), and how long one
+/// was held (s).
+fn harness_contact(impairment: &Impairment) -> anyhow::Result<(f64, f64)> {
     let mut scenario = contact_scenario(
         SweepScheme::Model,
         &LinkScenario::symmetric(impairment.clone()),
@@ -151,7 +156,11 @@ fn harness_contact_force_n(impairment: &Impairment) -> anyhow::Result<f64> {
         !forces.is_empty(),
         "no contact on the harness: the path never let the surface be found"
     );
-    Ok(forces.iter().sum::<f64>() / forces.len() as f64)
+    let period_s = run.stylus.get(1).map_or(1e-3, |s| s.t_s) - run.stylus[0].t_s;
+    Ok((
+        forces.iter().sum::<f64>() / forces.len() as f64,
+        forces.len() as f64 * period_s,
+    ))
 }
 
 /// The contact rows as a Markdown table.
@@ -160,17 +169,18 @@ pub(super) fn markdown(rows: &[(String, ContactRow)]) -> String {
         "Contact rows: the real programs, defaults and the deadband on, the physics arm pressed \
          into its table for 20 s through UDP and the emulator; force = mean while the master's \
          contact model held a surface, channel energy from both programs' own sums.\n\n\
-         | scenario | force felt (N) | harness (N) | real / harness | held (s) | channel energy min (mJ) | packets/s m→s / s→m | engaged (s) of run (s) | slave fault |\n\
+         | scenario | force felt (N) | harness (N) | real / harness | held real / harness (s) | channel energy min (mJ) | packets/s m→s / s→m | engaged (s) of run (s) | slave fault |\n\
          |---|---|---|---|---|---|---|---|---|\n",
     );
     for (name, r) in rows {
         s.push_str(&format!(
-            "| {} | {:.2} | {:.2} | {:.2} | {:.1} | {} | {:.0} / {:.0} | {:.1} of {:.1} | {} |\n",
+            "| {} | {:.2} | {:.2} | {:.2} | {:.1} / {:.1} | {} | {:.0} / {:.0} | {:.1} of {:.1} | {} |\n",
             name,
             r.force_mean_n,
             r.harness_force_mean_n,
             r.force_mean_n / r.harness_force_mean_n,
             r.contact_s,
+            r.harness_contact_s,
             r.min_channel_energy_j
                 .map_or("—".into(), |e| format!("{:.3}", e * 1e3)),
             r.packets_per_s_m2s,

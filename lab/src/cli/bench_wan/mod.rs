@@ -221,8 +221,10 @@ pub fn run(args: WanArgs) -> anyhow::Result<()> {
             if let Some(x) = row.session.as_mut() {
                 x.slave_tick_max_ms = slave_tick_max_ms(&slave_log_path, log_start);
             }
-            if sc.contact && transport_name == "udp" && !args.no_contact {
-                match contact::contact_row(&sc.impairment, &slave_log_path, args.realtime) {
+            if let (Some(path), "udp", false) =
+                (&sc.contact, transport_name.as_str(), args.no_contact)
+            {
+                match contact::contact_row(path, &slave_log_path, args.realtime) {
                     Ok(c) => row.contact = Some(c),
                     Err(e) => eprintln!("contact task, {} over udp: {e:#}", sc.name),
                 }

@@ -21,25 +21,26 @@ pub struct WanScenario {
     pub name: &'static str,
     /// Impairment each way.
     pub impairment: Impairment,
-    /// Also run the contact task over UDP (`super::contact`).
-    pub contact: bool,
+    /// Also run the contact task over UDP (`super::contact`), through this impairment.
+    pub contact: Option<Impairment>,
 }
 
 /// The scenarios: loopback; 10 ± 1 ms; 50 ± 5 ms with 1 % loss; 150 ± 20 ms with 3 % bursty
 /// loss; a 2 s blackout on a 10 ms path; 500 ± 50 ms (one second of round trip) with 1 %
 /// loss; and a trace like DLR's Analog-1 from the ISS (about 800 ms of round trip, jitter,
-/// 5 % bursty loss, a 1 s and a 3 s dropout). The last two also run the contact task.
+/// 5 % bursty loss, a 1 s and a 3 s dropout). The last two also run the contact task (the
+/// Analog-like one with its dropouts during the press).
 pub fn scenarios() -> Vec<WanScenario> {
     vec![
         WanScenario {
             name: "loopback",
             impairment: Impairment::perfect(),
-            contact: false,
+            contact: None,
         },
         WanScenario {
             name: "10±1 ms",
             impairment: Impairment::delay(0.010, 0.001),
-            contact: false,
+            contact: None,
         },
         WanScenario {
             name: "50±5 ms, 1% loss",
@@ -47,7 +48,7 @@ pub fn scenarios() -> Vec<WanScenario> {
                 loss: LossModel::Random { probability: 0.01 },
                 ..Impairment::delay(0.050, 0.005)
             },
-            contact: false,
+            contact: None,
         },
         WanScenario {
             name: "150±20 ms, 3% bursty",
@@ -55,7 +56,7 @@ pub fn scenarios() -> Vec<WanScenario> {
                 loss: LossModel::bursty(0.03, 4.0),
                 ..Impairment::delay(0.150, 0.020)
             },
-            contact: false,
+            contact: None,
         },
         WanScenario {
             name: "2 s blackout",
@@ -67,7 +68,7 @@ pub fn scenarios() -> Vec<WanScenario> {
                 }],
                 ..Impairment::delay(0.010, 0.001)
             },
-            contact: false,
+            contact: None,
         },
         WanScenario {
             name: "500±50 ms, 1% loss",
@@ -75,12 +76,19 @@ pub fn scenarios() -> Vec<WanScenario> {
                 loss: LossModel::Random { probability: 0.01 },
                 ..Impairment::delay(0.500, 0.050)
             },
-            contact: true,
+            contact: Some(Impairment {
+                loss: LossModel::Random { probability: 0.01 },
+                ..Impairment::delay(0.500, 0.050)
+            }),
         },
         WanScenario {
             name: "Analog-1-like",
             impairment: Impairment::analog_1_like(BLACKOUT_START_S),
-            contact: true,
+            // The dropouts during the press (8 s and 12 s in, the table reached at about
+            // 5 s), as in the delay sweep: one during the descent holds the arm above the
+            // table, and the press resumes from there with the stylus already at the bottom
+            // of its script, so the arm never reaches the table.
+            contact: Some(Impairment::analog_1_like(8.0)),
         },
     ]
 }
