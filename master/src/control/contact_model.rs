@@ -36,6 +36,10 @@ use nalgebra::{Point3, Vector3};
 /// Cosine of the largest turn of the error's direction while a contact is confirmed (25°).
 const HELD_DIRECTION_COS: f64 = 0.906;
 
+/// Smallest upward part of a surface's normal for the arm to press down onto it: a table, or
+/// a slope up to 60° from level.
+const SUPPORT_NORMAL_MIN_Z: f64 = 0.5;
+
 /// Fraction of the way the surface's normal turns toward a state's error direction.
 const NORMAL_SMOOTHING: f64 = 0.02;
 
@@ -206,9 +210,15 @@ impl ContactModel {
                 // is on it, whatever a state a round trip old shows: a small error (the hand
                 // was pushed back for a moment) or the arm a few millimetres up (the slave's
                 // pool eases its press and the table pushes the arm back).
+                // Only for a surface the arm presses down onto (its normal has an upward
+                // part; the command frame is the base's, z up): an arm that lags a fast move
+                // away from the table while the slave's pool holds its target back looks,
+                // from the master, like an arm held by a ceiling, and a force that pushes
+                // the stylus into that ceiling would keep the target pressing it forever.
                 let pressed_now_m = s.normal.dot(&(s.point_m - target_now_m));
+                let supported = s.normal.z > SUPPORT_NORMAL_MIN_Z;
                 let left = e < cfg.release_error_m || height_m > cfg.lift_off_m;
-                if left && pressed_now_m < cfg.release_error_m {
+                if left && !(supported && pressed_now_m >= cfg.release_error_m) {
                     self.surface = None;
                 } else {
                     let n = error_m / e;
@@ -270,6 +280,22 @@ mod tests {
         );
         assert!(m.surface().is_some());
         assert!((m.force_n(&p(0.0, 0.0, -0.008), 100.0).z - 0.8).abs() < 1e-9);
+        // A ceiling (normal down) is left on the states alone: from the master an arm held
+        // back by the slave's pool below a target that moved up looks the same.
+        let mut c = ContactModel::new(ContactModelConfig::default());
+        let down = Vector3::new(0.0, 0.0, -0.01);
+        for k in 1..=40 {
+            observe(&mut c, k, p(0.0, 0.0, 0.0), down);
+        }
+        assert!(c.surface().is_some());
+        c.observe(
+            41,
+            82 * MS,
+            p(0.0, 0.0, 0.0),
+            -Vector3::new(0.0, 0.0, 0.001),
+            p(0.0, 0.0, 0.008),
+        );
+        assert!(c.surface().is_none());
         // Once the target too is out of it, the contact ends.
         m.observe(
             42,
