@@ -527,22 +527,42 @@ async fn a_garbage_sending_peer_leaves_the_receiver_working() {
     .expect("test took too long");
 }
 
+/// The protocol's probe path costs little on top of raw zenoh: docs/results.md gives its p50
+/// as within 1.2× of raw zenoh's (`cargo lab bench link`). Both arms are measured in the same
+/// run, alternating in rounds, so the machine's load falls on both alike and the ratio is
+/// steady where the absolute figures are not.
 #[test]
-fn side_by_side_ping_pong_measures_both_arms() {
+fn side_by_side_ping_pong_measures_both_arms_and_the_probe_path_costs_little() {
     use teleop_protocol::link::bench::{run_ping_pong, PingPongConfig};
+    const SAMPLES: u64 = 2000;
     let report = run_ping_pong(&PingPongConfig {
-        samples: 200,
-        warmup: 20,
-        rounds: 2,
+        samples: SAMPLES as usize,
+        warmup: 200,
+        rounds: 10,
         reply_timeout: Duration::from_millis(200),
         ..PingPongConfig::default()
     })
     .unwrap();
+    eprintln!(
+        "p50 raw {:.0} µs, probe {:.0} µs: ratio {:.3} (p99 ratio {:.3})",
+        report.raw.rtt.p50_ns as f64 * 1e-3,
+        report.probe.rtt.p50_ns as f64 * 1e-3,
+        report.p50_ratio,
+        report.p99_ratio
+    );
     for arm in [&report.raw, &report.probe] {
-        assert_eq!(arm.rtt.count + arm.lost, 200, "{arm:?}");
-        assert!(arm.rtt.count >= 150, "{arm:?}");
+        assert_eq!(arm.rtt.count + arm.lost, SAMPLES, "{arm:?}");
+        assert!(arm.rtt.count >= SAMPLES * 3 / 4, "{arm:?}");
         assert!(arm.rtt.p50_ns > 0 && arm.rtt.p50_ns <= arm.rtt.p99_ns);
     }
     assert_eq!(report.raw.ping_bytes, report.probe.ping_bytes);
-    assert!(report.p50_ratio.is_finite() && report.p50_ratio > 0.0);
+    // Measured in a debug build on 2 shared cores: 0.99-1.05 (the probe path's encode,
+    // decode and mailbox add up to 8 µs to a 160 µs round trip), up to 1.09 with a build
+    // running beside it. The bound is the documented 1.2×, about twice the largest overhead
+    // seen (9 %): a probe path that adds 30 µs to each round trip fails it.
+    assert!(
+        report.p50_ratio <= 1.2,
+        "the probe path's p50 is {:.2}× raw zenoh's (target ≤ 1.2×)",
+        report.p50_ratio
+    );
 }
