@@ -165,6 +165,84 @@ fn recordings_of_killed_programs_read_back_to_their_last_flushed_chunk() {
     let ticks: Vec<(u64, SlaveTickRecord)> = s.topic(TOPIC_SLAVE_TICK).unwrap();
     assert!(ticks.iter().any(|(_, t)| t.has_target));
     assert!(s.topic::<SlaveStatsRecord>(TOPIC_SLAVE_STATS).is_ok());
+    assert_slave_recording_is_what_it_sent(&m, &s);
+}
+
+/// The killed slave's file holds what the slave did, not just something: its states are
+/// every tick's, in order, and the ones the master received too are the same values; the
+/// commands it recorded are the master's; and it reaches to within the last unflushed
+/// fraction of a second of the last state the master got.
+fn assert_slave_recording_is_what_it_sent(m: &Recording, s: &Recording) {
+    use std::collections::HashMap;
+    let sent: Vec<(u64, StateRecordOwned)> = s.topic(TOPIC_STATE).unwrap();
+    let received: Vec<(u64, StateRecordOwned)> = m.topic(TOPIC_STATE).unwrap();
+    let mut seqs: Vec<u64> = sent.iter().map(|(_, st)| st.seq).collect();
+    seqs.sort_unstable();
+    let gaps = seqs.windows(2).filter(|w| w[1] != w[0] + 1).count();
+    let by_seq: HashMap<u64, &StateRecordOwned> = sent.iter().map(|(_, st)| (st.seq, st)).collect();
+    let (mut common, mut differ) = (0usize, 0usize);
+    for (_, r) in &received {
+        if let Some(st) = by_seq.get(&r.seq) {
+            common += 1;
+            let same = |a: &[f64], b: &[f64]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-6);
+            if !(same(&st.q_rad, &r.q_rad)
+                && same(&st.ee_position_m, &r.ee_position_m)
+                && st.echo_seq == r.echo_seq
+                && st.mode == r.mode)
+            {
+                differ += 1;
+            }
+        }
+    }
+    let last_sent = *seqs.last().expect("the slave recorded states");
+    let last_received = received.iter().map(|(_, r)| r.seq).max().unwrap();
+    let commands: Vec<(u64, CommandRecord)> = s.topic(TOPIC_COMMAND).unwrap();
+    let master_commands: HashMap<u64, CommandRecord> = m
+        .topic::<CommandRecord>(TOPIC_COMMAND)
+        .unwrap()
+        .into_iter()
+        .map(|(_, c)| (c.seq, c))
+        .collect();
+    // Commands after the master's last flushed one are in the slave's file only.
+    let master_last = master_commands.keys().max().copied().unwrap_or(0);
+    let foreign = commands
+        .iter()
+        .filter(|(_, c)| c.seq <= master_last)
+        .filter(|(_, c)| {
+            master_commands
+                .get(&c.seq)
+                .is_none_or(|mc| mc.position_m != c.position_m)
+        })
+        .count();
+    eprintln!(
+        "slave file: {} states (seq {}..={last_sent}, {gaps} gaps), {common} of them received \
+         by the master ({differ} differ), the master's last {last_received}; {} commands, \
+         {foreign} of the master's span not the master's",
+        sent.len(),
+        seqs[0],
+        commands.len()
+    );
+    // Measured: 2,061-2,926 states, no gap, 1,278-1,654 of them in the master's file too,
+    // all equal; the slave's file reached 7-60 states past the master's last (the master's
+    // own tail was not flushed). A recorder drops only when its queue is full, which it never
+    // is here: no gap at all. The master ran at least 1.5 s after it engaged, 750 states at
+    // 500 Hz: at least 500 in both files. The slave's file may lack at most its last
+    // unflushed chunk (200 ms, 100 states); the bound is twice that.
+    assert_eq!(gaps, 0, "the slave's file skips states");
+    assert!(common > 500, "only {common} states in both files");
+    assert_eq!(
+        differ, 0,
+        "states in the slave's file differ from what the master received"
+    );
+    assert!(
+        last_sent + 200 >= last_received,
+        "the slave's file ends at state {last_sent}, the master received up to {last_received}"
+    );
+    assert!(commands.len() > 1000, "only {} commands", commands.len());
+    assert_eq!(
+        foreign, 0,
+        "commands in the slave's file the master never sent"
+    );
 }
 
 #[test]
