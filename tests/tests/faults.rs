@@ -5,9 +5,9 @@
 //!   tick and comes to rest; a restarted master handshakes again and nothing moves until its
 //!   operator engages anew;
 //! - a slave killed with SIGKILL and restarted while the master runs: the master notices
-//!   through liveliness within 50 ms, its force is zero from then on, and it engages
-//!   again only on a fresh press of the operator button after the slave is back (read from
-//!   the master's own recording);
+//!   through liveliness within 20 ms, its force never rises and fades out from the notice,
+//!   and it engages again only on a fresh press of the operator button after the slave is
+//!   back (read from the master's own recording);
 //! - a peer flooding the command key at 50,000 messages per second, first with valid but
 //!   stale commands, then with garbage: the slave counts every one of them exactly, its
 //!   loop's p99 lateness stays within twice its idle value, its memory stays flat, and the real
@@ -15,7 +15,9 @@
 //! - a master frozen with SIGSTOP (its link up, its commands stopped): the watchdog holds
 //!   within the timeout plus a tick, and after SIGCONT nothing moves until a fresh press;
 //! - a peer of another protocol version, while a handshaken master is engaged: every one of
-//!   its commands counted invalid, and the master keeps the arm.
+//!   its commands counted invalid, and the master keeps the arm;
+//! - a slave in Fault: SIGUSR1 takes it to Holding and clears the recorded fault, and it
+//!   goes on running.
 //!
 //! Each test bounds itself in time; they run one at a time, since each measures timing.
 
@@ -444,10 +446,11 @@ fn killed_slave_the_master_notices_fades_and_engages_only_on_a_fresh_press() {
         "the master noticed the slave's loss {:.0} ms after its last state",
         notice_s * 1e3
     );
-    // The closed socket drops the slave's token at once: measured 8 ms. The requirement
-    // (docs/results.md, "The loopback fault suite") is 50 ms, which also covers what a loaded
-    // debug build may add to the measured figure.
-    assert!(notice_s <= 0.05, "noticed after {notice_s:.3} s");
+    // The closed socket drops the slave's token at once: measured 8-10 ms on a machine to
+    // itself. The bound is 20 ms, twice that (the requirement, docs/results.md "The loopback
+    // fault suite", is 50 ms). On 2 cores shared with other builds and test suites (load
+    // 6-11) it measured 14-49 ms: there the figure is the scheduler's, and this test fails.
+    assert!(notice_s <= 0.02, "noticed after {notice_s:.3} s");
     assert_eq!(noticed.1.engagement, EngagementName::Disengaged);
     let back = engagement
         .iter()
@@ -477,27 +480,59 @@ fn killed_slave_the_master_notices_fades_and_engages_only_on_a_fresh_press() {
         "engaged at {:.2} s, the press is at {PRESS_AGAIN_S} s",
         script_s(reengaged.0)
     );
-    // The force: no rise after the loss, faded out within `fade_s` (50 ms) of the notice,
-    // zero from then on until the fresh press.
+    // The force: held, never raised, until the notice (the master renders from the last
+    // state it has, which no longer changes); from the notice it fades, never rising, to zero
+    // within `fade_s` (50 ms, linear) plus a tick, and stays zero until the fresh press.
+    let force_at = |at: u64| {
+        forces
+            .iter()
+            .rev()
+            .find(|(t, _)| *t <= at)
+            .map_or(0.0, |(_, f)| f.norm_n)
+    };
     let max_in = |from: u64, to: u64| {
         forces
             .iter()
             .filter(|(t, _)| *t >= from && *t < to)
             .fold(0.0f64, |m, (_, f)| m.max(f.norm_n))
     };
+    // The force rendered from the last state (the first record after it).
     let at_kill = forces
         .iter()
-        .rev()
-        .find(|(t, _)| *t <= last_state)
+        .find(|(t, _)| *t > last_state)
         .map_or(0.0, |(_, f)| f.norm_n);
+    let at_notice = force_at(noticed.0);
     let faded_by = noticed.0 + 52_000_000;
+    let fade: Vec<f64> = forces
+        .iter()
+        .filter(|(t, _)| *t >= noticed.0 && *t < faded_by)
+        .map(|(_, f)| f.norm_n)
+        .collect();
+    let largest_rise = fade.windows(2).fold(0.0f64, |m, w| m.max(w[1] - w[0]));
     eprintln!(
-        "force {at_kill:.3} N at the last state, at most {:.3} N after the notice",
-        max_in(noticed.0, faded_by)
+        "force {at_kill:.6} N at the last state, at most {:.6} N until the notice, \
+         {at_notice:.6} N at it; largest rise in the fade {largest_rise:.2e} N",
+        max_in(last_state, noticed.0)
+    );
+    // Measured: the force rendered from the last state held to the notice (0.0353540 N,
+    // wobbling by under 0.5 µN), then fell at every tick (no rise at all). The bounds are
+    // 5 µN, ten times that wobble and far below anything felt: the force that rose by 13 mN
+    // after the loss (0.177 → 0.190 N, before the fade) fails them.
+    assert!(at_kill > 0.0, "no force was rendered before the loss");
+    assert!(
+        max_in(last_state, noticed.0) <= at_kill + 5e-6,
+        "the force rose after the slave's last state: {at_kill:.6} N, then {:.6} N",
+        max_in(last_state, noticed.0)
     );
     assert!(
-        max_in(last_state, faded_by) <= at_kill + 0.05,
-        "the force rose after the loss"
+        largest_rise <= 5e-6,
+        "the force rose by {largest_rise:.2e} N during the fade"
+    );
+    // A linear fade over 50 ms: 80 % left 10 ms after the notice.
+    let later = force_at(noticed.0 + 10_000_000);
+    assert!(
+        later < 0.9 * at_kill,
+        "no fade in the 10 ms after the notice ({at_kill:.4} N, then {later:.4} N)"
     );
     assert_eq!(
         max_in(faded_by, reengaged.0),
@@ -680,11 +715,11 @@ fn a_flood_of_stale_commands_and_garbage_does_not_take_control() {
         "slave loop p99 {flood_p99:.0} us under the flood (bound {bound_us:.0} us), idle \
          {idle_p99:.0} us"
     );
-    // Memory stayed flat: nothing queued or kept per message. Measured +4 KiB (one page);
-    // the bound is 256 KiB, two of glibc's 128 KiB heap growth steps, where keeping even 2
-    // bytes of each of the 150,000 messages would take 300 KiB.
+    // Memory stayed flat: nothing queued or kept per message. Measured +0 KiB (three runs)
+    // to +4 KiB (one page); the bound is 8 KiB, two pages, where keeping even one byte of
+    // each of the 150,000 messages would take 146 KiB.
     assert!(
-        rss_after <= rss_before + 256,
+        rss_after <= rss_before + 8,
         "slave RSS grew from {rss_before} to {rss_after} KiB during the flood"
     );
     drop(rig);
@@ -754,22 +789,71 @@ fn a_peer_of_another_protocol_version_is_refused() {
     drop(rig);
 }
 
+/// The operator's explicit reset: a slave in Fault (here the fault its state directory
+/// recorded, as a slave that stopped in one restarts) leaves it on SIGUSR1 for Holding, clears
+/// the record, and goes on running and publishing; SIGUSR1 outside a fault changes nothing.
 #[test]
 fn sigusr1_is_the_fault_reset_and_leaves_the_slave_running() {
     let _serial = one_at_a_time();
-    let mut rig = Rig::start();
-    rig.wait_for("a first state", Duration::from_secs(10), |_| true);
-    // Without the handler, SIGUSR1's default action would end the process.
+    let state_dir = tempfile::tempdir().unwrap();
+    let fault_file = state_dir.path().join("fault");
+    std::fs::write(&fault_file, "TrackingErrorLimit\n").unwrap();
+    let dir = state_dir.path().display().to_string();
+    let mut rig = Rig::start_with("sim", &["--state-dir", &dir]);
+    rig.wait_for("a first state", Duration::from_secs(20), |_| true);
+    std::thread::sleep(Duration::from_millis(300));
+    let faulted = rig.latest();
+    assert_eq!(
+        faulted.mode,
+        SlaveMode::Fault,
+        "the recorded fault was not restored"
+    );
+    assert_eq!(
+        faulted.fault,
+        teleop_protocol::FaultCode::TrackingErrorLimit
+    );
+
+    let reset = Instant::now();
+    rig.slave.signal(libc::SIGUSR1).unwrap();
+    let held = rig.first_since(
+        reset,
+        "holding after SIGUSR1",
+        Duration::from_secs(2),
+        |s| s.mode != SlaveMode::Fault,
+    );
+    let took = held - reset;
+    eprintln!("left Fault {took:?} after SIGUSR1");
+    let first = rig.states_since(held)[0].1;
+    assert_eq!(first.mode, SlaveMode::Holding, "{:?}", first.fault);
+    assert_eq!(first.fault, teleop_protocol::FaultCode::None);
+    // The flag is read by the control loop at its next tick (2 ms period), and the state of
+    // that tick is the first Holding one: measured 0.3-2.5 ms to its arrival here, 5-7 ms
+    // with a fuzzer's build sharing the 2 cores. The bound is 10 ms: twice the loaded figure,
+    // five ticks.
+    assert!(
+        took <= Duration::from_millis(10),
+        "left Fault only {took:?} after SIGUSR1"
+    );
+    // The record is cleared by the supervision loop (every 10 ms).
+    std::thread::sleep(Duration::from_millis(100));
+    assert!(!fault_file.exists(), "the fault file outlived the reset");
+
+    // Running and publishing on, in Holding; a second SIGUSR1 outside a fault changes nothing.
     rig.slave.signal(libc::SIGUSR1).unwrap();
     std::thread::sleep(Duration::from_millis(300));
     assert!(rig.slave.running(), "SIGUSR1 killed the slave");
-    let before = rig.watch.states().len();
+    let from = Instant::now();
     std::thread::sleep(Duration::from_millis(200));
+    let after = rig.states_since(from);
+    // 500 Hz: 100 states in 200 ms; more than half of them must come.
     assert!(
-        rig.watch.states().len() > before + 20,
-        "the slave stopped publishing after SIGUSR1"
+        after.len() > 50,
+        "only {} states in the 200 ms after SIGUSR1",
+        after.len()
     );
-    assert_ne!(rig.latest().mode, SlaveMode::Engaged);
+    for (_, s) in &after {
+        assert_eq!(s.mode, SlaveMode::Holding, "{:?}", s.fault);
+    }
 }
 
 impl Drop for Rig {
