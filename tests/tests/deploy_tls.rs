@@ -661,7 +661,7 @@ fn master_delivers(
     eavesdropper: Option<zenoh::Config>,
     what: &str,
     slave: &Slave,
-) {
+) -> u64 {
     let before = slave.fresh_commands();
     let overheard = Arc::new(Mutex::new(0u64));
     let spy = eavesdropper.map(|c| {
@@ -699,16 +699,24 @@ fn master_delivers(
          overheard {overheard}",
         after - before
     );
-    assert!(sent > 0, "{what}: nothing published");
     assert!(
-        after > before,
-        "{what}: the legitimate master's commands did not reach the slave\n{}",
+        sent > 100,
+        "{what}: only {sent} commands published in 1.5 s"
+    );
+    // Measured: every one (105-111 of 105-111, through zenohd and peer to peer, over QUIC
+    // on loopback, which loses nothing). The bound is 95 %, for a command still in flight when the session closes: a
+    // rule or a link that drops some of the master's commands fails it.
+    let delivered = after - before;
+    assert!(
+        delivered * 100 >= sent * 95,
+        "{what}: the slave counted {delivered} of the legitimate master's {sent} commands\n{}",
         slave.log()
     );
     assert_eq!(
         overheard, 0,
         "{what}: another master's session received the commands"
     );
+    after
 }
 
 /// `zenohd`, once `openssl` is known to be there too.
@@ -865,19 +873,25 @@ fn the_router_refuses_every_unauthorised_client_and_delivers_the_masters_command
     );
     assert_untouched("after every attempt", &watch, &slave, &before, 0);
 
-    master_delivers(
+    let counted = master_delivers(
         &rt,
         master(),
         Some(master()),
         "quic, the master's certificate",
         &slave,
     );
+    // No attempt took the router down (a crash there would cut every session off).
+    let mut router = router;
+    assert!(
+        router.child.running(),
+        "zenohd exited during the attempts:\n{}",
+        router.log()
+    );
     let received = slave.stop();
     assert!(
-        received > 0,
-        "the slave's summary counts the master's commands"
+        received >= counted,
+        "the slave's final status counts {received} commands, its status line had {counted}"
     );
-    assert!(router.child.id() > 0);
 }
 
 #[test]
@@ -1566,7 +1580,7 @@ fn the_lan_slave_refuses_every_unauthorised_peer_and_obeys_the_master() {
     );
     // (Peers do not forward one another's messages, so there is no third party on a LAN to
     // forge states for or to eavesdrop through the slave.)
-    master_delivers(
+    let counted = master_delivers(
         &rt,
         master(),
         None,
@@ -1574,7 +1588,10 @@ fn the_lan_slave_refuses_every_unauthorised_peer_and_obeys_the_master() {
         &slave,
     );
     let received = slave.stop();
-    assert!(received > 0);
+    assert!(
+        received >= counted,
+        "the slave's final status counts {received} commands, its status line had {counted}"
+    );
 }
 
 #[test]
