@@ -70,9 +70,30 @@ fn demo_runs_two_processes_and_reports_the_session() {
     )
     .unwrap();
     let f = |k: &str| summary[k].as_f64().unwrap_or(f64::NAN);
+    eprintln!(
+        "demo: engaged {:.1} s, max error {:.2} mm, RTT p50 {:.0} µs p99 {:.0} µs, max force {:.3} N",
+        f("engaged_s"),
+        f("max_error_m") * 1e3,
+        f("rtt_p50_us"),
+        f("rtt_p99_us"),
+        f("max_force_n")
+    );
     assert!(f("engaged_s") > 3.0, "engaged only {} s", f("engaged_s"));
-    assert!(f("max_error_m") < 0.05, "max error {} m", f("max_error_m"));
-    assert!(f("rtt_p50_us") > 0.0 && f("rtt_p50_us") < 50_000.0);
+    // The figures of this debug build (the release demo's are 5.1 mm and 0.9 ms, README):
+    // max error 6.0-7.1 mm, RTT p50 11-18 ms (the debug slave's physics fills much of its
+    // 2 ms tick, so a command waits for its echo), measured over ten runs on 2 cores shared
+    // with other builds; the bounds are about twice that, 15 mm and 30 ms. Two runs of the
+    // ten, at a load of 10-13, gave 13 and 21 mm.
+    assert!(
+        f("max_error_m") <= 0.015,
+        "max error {:.1} mm",
+        f("max_error_m") * 1e3
+    );
+    assert!(
+        f("rtt_p50_us") > 0.0 && f("rtt_p50_us") <= 30_000.0,
+        "RTT p50 {:.0} µs",
+        f("rtt_p50_us")
+    );
     assert!(f("max_force_n") > 0.0, "no force was rendered");
     let info: serde_json::Value = serde_json::from_slice(
         &std::fs::read(out.path().join("dataset/meta/info.json")).expect("the dataset written"),
