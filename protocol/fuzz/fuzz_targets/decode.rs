@@ -11,8 +11,8 @@ use libfuzzer_sys::fuzz_target;
 use teleop_protocol::auth::{Identity, Initiator, Responder, TAG_LEN};
 use teleop_protocol::codec::{decode_header, WireMessage};
 use teleop_protocol::{
-    decode, decode_with_tag, encode_to_vec, Command, DecodeError, Hello, MacKey, Probe,
-    ProbeReply, PublicKey, Release, Role, State, Welcome, PROTOCOL_VERSION,
+    decode, decode_with_tag, encode_to_vec, Command, DecodeError, Hello, MacKey, Probe, ProbeReply,
+    PublicKey, Release, Role, State, Welcome, PROTOCOL_VERSION,
 };
 
 fn check<M: WireMessage + PartialEq + core::fmt::Debug>(bytes: &[u8]) -> bool {
@@ -72,5 +72,8 @@ fuzz_target!(|bytes: &[u8]| {
         let _ = Responder::with_ephemeral(Some(&robot), [9; 32]).check_hello(&h);
     }
     let init = Initiator::with_ephemeral(hello(), None, None, [3; 32]).unwrap();
-    assert!(init.finish(bytes).is_err(), "made-up bytes gave session keys");
+    assert!(
+        init.finish(bytes).is_err(),
+        "made-up bytes gave session keys"
+    );
 });

@@ -94,17 +94,25 @@ fuzz_target!(|bytes: &[u8]| {
     let sent: Hello = decode(init.hello_bytes()).expect("the Hello as sent decodes");
     let responder = Responder::with_ephemeral(with_robot.then_some(&robot), secret(1));
     // X25519 secrets are clamped: every public key made from one has full order.
-    responder.check_hello(&sent).expect("a genuine Hello's keys");
+    responder
+        .check_hello(&sent)
+        .expect("a genuine Hello's keys");
     let (welcome_bytes, slave_keys) = responder
         .accept(init.hello_bytes(), &sent, welcome())
         .expect("a genuine Hello is answered");
     let finished = init.finish(&welcome_bytes);
     if pin.is_some() && !with_robot {
-        assert!(finished.is_err(), "a pinned key accepted a Welcome without it");
+        assert!(
+            finished.is_err(),
+            "a pinned key accepted a Welcome without it"
+        );
         return;
     }
     let (_, master_keys) = finished.expect("a genuine Welcome finishes the handshake");
-    assert_eq!(master_keys, slave_keys, "the two ends derived different keys");
+    assert_eq!(
+        master_keys, slave_keys,
+        "the two ends derived different keys"
+    );
     assert_ne!(
         master_keys.master_to_slave, master_keys.slave_to_master,
         "one key for both directions"
