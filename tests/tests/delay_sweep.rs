@@ -92,26 +92,38 @@ fn assert_default_row(name: &str, force_n: f64, deadband_fraction: f64) -> (Swee
 #[test]
 fn at_500_ms_the_default_is_passive_at_rest_and_keeps_the_contact_force_with_a_tenth_of_the_packets(
 ) {
-    // Measured 0.83 N (0.91 N undelayed, 0.35 N with the one-port scheme); the deadband
-    // 0.77 N (−8 %; bound 10 %, the issue's).
-    assert_default_row("500 ms", 0.83, 0.1);
+    // Measured 0.88 N (0.90 N undelayed, 0.35 N with the one-port scheme); the deadband
+    // 0.90 N (+2 %; bound 10 %, the issue's).
+    assert_default_row("500 ms", 0.88, 0.1);
 }
 
 #[test]
 fn at_one_second_the_default_is_passive_at_rest_and_keeps_the_contact_force() {
-    // Measured 0.82 N (one-port: 0.20 N); the deadband 0.70 N (−15 %; bound 20 %: the
-    // issue's 10 % is not met there yet, see docs/force-feedback.md).
-    assert_default_row("1000 ms", 0.82, 0.2);
+    // Measured 0.86 N (one-port: 0.20 N); the deadband 0.88 N (+2 %; bound 10 %, the
+    // issue's).
+    let (off, on) = assert_default_row("1000 ms", 0.86, 0.1);
+    // The firm hand of the simulated operator (300 N/m) feels what the rendering gives, where
+    // the barely holding one (100 N/m in series) hides it: measured 0.93 N at 1 s against
+    // 1.63 N undelayed. A contact model that let go on a state a round trip old (the arm a few
+    // millimetres up as the slave's pool eased its press) gave 0.27 N; the bound sits between.
+    for r in [&off, &on] {
+        assert!(
+            r.contact_force_firm_hand_n > 0.6,
+            "deadband {}: the firm hand felt {} N",
+            r.deadband,
+            r.contact_force_firm_hand_n
+        );
+    }
 }
 
 /// The Analog-1-like trace's dropouts (1 s and 3 s during the contact hold) no longer end
 /// the press: the master renders its contact model through them and the slave goes on with
 /// the same press when the link is back, so the force is felt through the whole hold.
-/// Measured 0.69 N without the deadband (0.15 N when a dropout ended the press) and 0.82 N
-/// with it, against 0.91 N undelayed: both within the 30 %.
+/// Measured 0.89 N without the deadband (0.15 N when a dropout ended the press) and 0.89 N
+/// with it, against 0.90 N undelayed: both within the 30 %.
 #[test]
 fn on_the_analog_1_like_trace_the_default_is_passive_at_rest_and_keeps_the_force() {
-    let (off, on) = assert_default_row("Analog-1-like", 0.69, 0.3);
+    let (off, on) = assert_default_row("Analog-1-like", 0.89, 0.3);
     let undelayed = rows("0 ms").0;
     for r in [&off, &on] {
         assert_force_near(r, undelayed.contact_force_mean_n, 0.3);
