@@ -30,7 +30,8 @@ pub mod settings;
 mod writer;
 
 pub use reader::{
-    read_recording, scan_recording, RawMessage, RecordedMessage, Recording, ScanSummary,
+    read_recording, scan_recording, RawMessage, RecordedMessage, Recording, RecordingStream,
+    ScanSummary,
 };
 pub use settings::{
     MasterLinkSampler, RawRecord, RecordConfigError, RecordSettings, SlaveStatsSampler,
