@@ -1,14 +1,21 @@
-//! The frames of a dataset, column by column: every feature LeRobot reads, sampled at each
-//! frame's instant on the master's clock, and the 1 kHz windows from the slot grid
-//! ([`super::frames`]).
+//! The frames of a dataset, made one at a time: every feature LeRobot reads, sampled at each
+//! frame's instant on the master's clock, and the 1 kHz windows slot by slot
+//! ([`super::frames::walk_episode`]), handed to the sink ([`super::files::DataSink`]) as
+//! they are made.
 //!
+//! Why one frame at a time: a session's samples are never held, only what the next frame
+//! needs (the merged streams of [`super::stream`], read through cursors that ask for "the
+//! latest at or before `t`"), so the memory an export needs does not grow with the session.
 //! Why columns of plain numbers: they are what the Parquet file stores, what the statistics
 //! are computed over, and what a test compares with the recording, with no row type between.
 
-use super::frames::{latest_at, EpisodeSpan, SlotMap};
-use super::session::{ArmState, Session};
+use super::files::DataSink;
+use super::frames::{latest_at, walk_episode, EpisodeSpan, EpisodeWalk};
+use super::session::{ArmState, Cmd, JointTargets, SessionPlan, Tick};
+use super::stream::{Fan, SessionStreams};
+use super::ExportError;
 
-/// A feature's values, frame after frame.
+/// A feature's values, frame after frame (those of the batch not yet written).
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) enum Values {
     /// `float32` values, `shape.iter().product()` of them per frame.
@@ -62,38 +69,38 @@ impl Column {
         }
     }
 
-    fn push_f32(&mut self, v: &[f32]) {
+    pub(crate) fn push_f32(&mut self, v: &[f32]) {
         debug_assert_eq!(v.len(), self.width(), "{}", self.name);
         if let Values::F32(d) = &mut self.values {
             d.extend_from_slice(v);
         }
     }
 
-    fn push_i64(&mut self, v: i64) {
+    pub(crate) fn push_i64(&mut self, v: i64) {
         if let Values::I64(d) = &mut self.values {
             d.push(v);
         }
     }
-}
 
-/// An episode as written: where its frames are and where it came from.
-#[derive(Debug, Clone, PartialEq)]
-pub(crate) struct EpisodeRow {
-    /// Its index.
-    pub index: usize,
-    /// Its frames.
-    pub length: usize,
-    /// Global index of its first frame.
-    pub from: usize,
-    /// Global index after its last frame.
-    pub to: usize,
-    /// Its start on the master's clock, ns (frame `k`'s instant is this plus
-    /// `((k + 1) · samples_per_frame − 1)` ms).
-    pub start_ns: u64,
-    /// The recordings it was read from.
-    pub recordings: Vec<String>,
-    /// The data file it is in (chunk `file / 1000`, file `file % 1000`).
-    pub file: usize,
+    /// The column with the values so far, leaving this one empty (its buffer's size kept).
+    pub(crate) fn take(&mut self) -> Column {
+        let values = match &mut self.values {
+            Values::F32(d) => {
+                let cap = d.capacity();
+                Values::F32(std::mem::replace(d, Vec::with_capacity(cap)))
+            }
+            Values::I64(d) => {
+                let cap = d.capacity();
+                Values::I64(std::mem::replace(d, Vec::with_capacity(cap)))
+            }
+        };
+        Column {
+            name: self.name,
+            shape: self.shape.clone(),
+            names: self.names.clone(),
+            values,
+        }
+    }
 }
 
 /// Which optional features every session given can fill.
@@ -106,22 +113,18 @@ pub(crate) struct Available {
 }
 
 impl Available {
-    pub(crate) fn of(sessions: &[(Session, Vec<EpisodeSpan>)]) -> Available {
+    pub(crate) fn of(plans: &[SessionPlan]) -> Available {
         Available {
-            haptics: sessions.iter().all(|(s, _)| !s.ticks.is_empty()),
-            joint_targets: sessions.iter().all(|(s, _)| s.joint_targets.is_some()),
+            haptics: plans.iter().all(SessionPlan::has_ticks),
+            joint_targets: plans.iter().all(SessionPlan::has_joint_targets),
         }
     }
 }
 
-/// The dataset's frames: the columns and the episodes.
-#[derive(Debug, Clone, PartialEq)]
-pub(crate) struct Frames {
-    /// Every feature, in the order written.
-    pub columns: Vec<Column>,
-    /// The episodes, in order.
-    pub episodes: Vec<EpisodeRow>,
-    /// Samples of the master's 1 kHz ticks in the windows (each once).
+/// What the windows held: the 1 kHz samples (each tick once) and the slots without one.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub(crate) struct WindowCounts {
+    /// Samples of the master's 1 kHz ticks in the windows.
     pub samples_1khz: usize,
     /// Window slots no tick reached (gaps, and the padding of each episode's last frame):
     /// held and masked.
@@ -139,7 +142,7 @@ fn state_names() -> Vec<&'static str> {
 }
 
 /// The columns, empty, for what is available at `samples_per_frame` samples a frame.
-fn columns(avail: Available, w: usize) -> Vec<Column> {
+pub(crate) fn columns(avail: Available, w: usize) -> Vec<Column> {
     let mut c = vec![
         Column::f32("observation.state", vec![14], &state_names()),
         Column::f32(
@@ -238,81 +241,203 @@ fn bools(v: [bool; 2]) -> [f32; 2] {
     v.map(|b| if b { 1.0 } else { 0.0 })
 }
 
-/// The columns being filled, by name.
-struct Table {
-    cols: Vec<Column>,
-    idx: std::collections::HashMap<&'static str, usize>,
+/// A tick with the stylus position of its command.
+#[derive(Debug, Clone, Copy)]
+struct TickAt {
+    tick: Tick,
+    stylus_position_m: [f32; 3],
 }
 
-impl Table {
-    fn new(cols: Vec<Column>) -> Table {
-        let idx = cols.iter().enumerate().map(|(i, c)| (c.name, i)).collect();
-        Table { cols, idx }
-    }
+/// The command cursor of the frames' instants, and of the ticks.
+const FRAME_COMMAND: usize = 0;
+const TICK_COMMAND: usize = 1;
+/// Between episodes the cursors move on together in steps of this, so no stream runs far
+/// ahead of the others (what one reads ahead, the others hold), ns.
+const SKIP_STEP_NS: u64 = 100_000_000;
 
-    fn f32(&mut self, name: &str, v: &[f32]) {
-        self.cols[self.idx[name]].push_f32(v);
-    }
-
-    fn i64(&mut self, name: &str, v: i64) {
-        self.cols[self.idx[name]].push_i64(v);
-    }
-}
-
-/// One episode being sampled: its session, span and slot grid.
-struct EpisodeFrames<'a> {
-    session: &'a Session,
-    span: EpisodeSpan,
-    map: SlotMap,
-    /// Slots (1 kHz samples) per frame.
-    w: usize,
+/// A session's merged streams as the frames read them.
+#[derive(Debug)]
+struct FrameReader {
+    streams: SessionStreams,
+    states: Fan<ArmState>,
+    commands: Fan<Cmd>,
+    targets: Fan<JointTargets>,
+    tick: Option<TickAt>,
     avail: Available,
+    /// Where the cursors stand at least (every query from now on is at or after it).
+    floor_ns: u64,
 }
 
-impl EpisodeFrames<'_> {
-    fn state_at(&self, t_ns: u64) -> &ArmState {
-        let states = &self.session.states;
-        &states[latest_at(states, t_ns, |s| s.t_ns).unwrap_or(0)]
+impl FrameReader {
+    fn new(plan: &SessionPlan, avail: Available) -> Result<FrameReader, ExportError> {
+        Ok(FrameReader {
+            streams: SessionStreams::for_frames(plan, avail.haptics, avail.joint_targets)?,
+            states: Fan::new(1),
+            commands: Fan::new(if avail.haptics { 2 } else { 1 }),
+            targets: Fan::new(1),
+            tick: None,
+            avail,
+            floor_ns: 0,
+        })
     }
 
-    /// The haptic windows of every frame; returns the slots a tick filled and those masked.
-    fn push_windows(&self, table: &mut Table, stylus_position_m: &[[f32; 3]]) -> (usize, usize) {
-        let (ticks, map, w) = (&self.session.ticks, &self.map, self.w);
-        let valid = map.valid_mask();
-        let real = valid.iter().filter(|v| **v == 1.0).count();
-        let force = map.window(|i| f32s(ticks[i].force_n));
-        let stylus = map.window(|i| f32s(ticks[i].stylus_rad));
-        let stylus_m = map.window(|i| stylus_position_m[i]);
-        for k in 0..map.frames(w) {
-            table.f32(
-                "observation.force_window",
-                &force[k * w * 3..(k + 1) * w * 3],
-            );
-            table.f32(
-                "observation.stylus_window",
-                &stylus[k * w * 6..(k + 1) * w * 6],
-            );
-            table.f32(
-                "observation.stylus_position_window",
-                &stylus_m[k * w * 3..(k + 1) * w * 3],
-            );
-            table.f32("observation.window_valid", &valid[k * w..(k + 1) * w]);
+    /// Every query from now on is at or after `t_ns` (and never earlier than before).
+    fn set_floor(&mut self, t_ns: u64) {
+        self.floor_ns = self.floor_ns.max(t_ns);
+        self.states.set_floor(self.floor_ns);
+        self.commands.set_floor(self.floor_ns);
+        self.targets.set_floor(self.floor_ns);
+    }
+
+    /// The arm's state at `t_ns`: the latest sent at or before it (the first, before any).
+    fn state_at(&mut self, t_ns: u64) -> Result<ArmState, ExportError> {
+        let streams = &mut self.streams;
+        let mut pull = || streams.next_state();
+        match self.states.latest_at(0, t_ns, &mut pull)? {
+            Some(s) => Ok(s),
+            None => Ok(self.states.upcoming(0, &mut pull)?.unwrap_or(ArmState {
+                t_ns: 0,
+                seq: 0,
+                slave_sent_ns: 0,
+                echo_sent_ns: 0,
+                q_rad: [0.0; 7],
+                ee_position_m: [0.0; 3],
+                ee_orientation_wxyz: [1.0, 0.0, 0.0, 0.0],
+                engaged: false,
+            })),
         }
-        (real, valid.len() - real)
     }
 
-    /// Frame `k`'s values sampled at its instant (all but the windows and the indices).
-    fn push_frame(&self, table: &mut Table, k: usize) {
-        let (session, w, avail) = (self.session, self.w, self.avail);
-        let instant = self.span.frame_instant_ns(k, w);
-        let st = self.state_at(instant);
+    fn command_at(&mut self, cursor: usize, t_ns: u64) -> Result<Option<Cmd>, ExportError> {
+        let streams = &mut self.streams;
+        self.commands
+            .latest_at(cursor, t_ns, &mut || streams.next_command())
+    }
+
+    fn targets_at(&mut self, t_ns: u64) -> Result<Option<JointTargets>, ExportError> {
+        let streams = &mut self.streams;
+        self.targets
+            .latest_at(0, t_ns, &mut || streams.next_targets())
+    }
+
+    /// The next tick (with its stylus position: the master's command of that tick, stamped
+    /// with its time, carries the calibrated DH angles).
+    fn peek_tick(&mut self) -> Result<Option<TickAt>, ExportError> {
+        if self.tick.is_none() && self.avail.haptics {
+            if let Some(tick) = self.streams.next_tick()? {
+                let stylus_position_m =
+                    self.command_at(TICK_COMMAND, tick.t_ns)?
+                        .map_or([0.0; 3], |c| {
+                            let p = stylus_pose(&f32s(c.omni_angles_rad));
+                            [p[0], p[1], p[2]]
+                        });
+                self.tick = Some(TickAt {
+                    tick,
+                    stylus_position_m,
+                });
+            }
+        }
+        Ok(self.tick)
+    }
+
+    /// Moves every cursor on to `t_ns`, dropping the ticks before it.
+    fn skip_to(&mut self, t_ns: u64) -> Result<(), ExportError> {
+        let mut at = self.floor_ns;
+        while at < t_ns {
+            at = at.saturating_add(SKIP_STEP_NS).min(t_ns);
+            self.set_floor(at);
+            self.state_at(at)?;
+            self.command_at(FRAME_COMMAND, at)?;
+            if self.avail.joint_targets {
+                self.targets_at(at)?;
+            }
+            while self.peek_tick()?.is_some_and(|t| t.tick.t_ns < at) {
+                self.tick = None;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// One episode being made, frame by frame.
+struct Episode<'a> {
+    reader: &'a mut FrameReader,
+    sink: &'a mut DataSink,
+    plan: &'a SessionPlan,
+    span: EpisodeSpan,
+    index: usize,
+    /// Global index of its first frame.
+    from: usize,
+    w: usize,
+    fps: u32,
+    /// The sample a window slot without a tick repeats (the episode's first before any),
+    /// and the latest tick taken.
+    held: Option<TickAt>,
+    last_tick: Option<TickAt>,
+    /// The current frame's windows.
+    force: Vec<f32>,
+    stylus: Vec<f32>,
+    stylus_m: Vec<f32>,
+    valid: Vec<f32>,
+    arm: Vec<f32>,
+    counts: &'a mut WindowCounts,
+}
+
+impl EpisodeWalk for Episode<'_> {
+    type Error = ExportError;
+
+    fn next_tick_ns(&mut self) -> Result<Option<u64>, ExportError> {
+        Ok(self.reader.peek_tick()?.map(|t| t.tick.t_ns))
+    }
+
+    fn take_tick(&mut self) -> Result<(), ExportError> {
+        let t = self.reader.peek_tick()?;
+        self.reader.tick = None;
+        self.held = t;
+        self.last_tick = t;
+        Ok(())
+    }
+
+    fn slot(&mut self, slot: usize, filled: bool) -> Result<(), ExportError> {
+        let t_ns = self.span.slot_ns(slot);
+        if slot.is_multiple_of(self.w) {
+            self.reader.set_floor(t_ns.min(self.span.end_ns));
+        }
+        if self.reader.avail.haptics {
+            let (f, s, m) = self.held.map_or(([0.0; 3], [0.0; 6], [0.0; 3]), |h| {
+                (
+                    f32s(h.tick.force_n),
+                    f32s(h.tick.stylus_rad),
+                    h.stylus_position_m,
+                )
+            });
+            self.force.extend_from_slice(&f);
+            self.stylus.extend_from_slice(&s);
+            self.stylus_m.extend_from_slice(&m);
+            self.valid.push(if filled { 1.0 } else { 0.0 });
+            if filled {
+                self.counts.samples_1khz += 1;
+            } else {
+                self.counts.masked_slots += 1;
+            }
+        }
+        let arm = self.reader.state_at(t_ns)?.ee_position_m;
+        self.arm.extend_from_slice(&f32s(arm));
+        Ok(())
+    }
+
+    /// Frame `k`'s values sampled at its instant, and its windows.
+    fn frame(&mut self, k: usize) -> Result<(), ExportError> {
+        let (avail, instant) = (self.reader.avail, self.span.frame_instant_ns(k, self.w));
+        let st = self.reader.state_at(instant)?;
+        let sink = &mut *self.sink;
         let mut obs = [0f32; 14];
         obs[..7].copy_from_slice(&f32s(st.q_rad));
         obs[7..10].copy_from_slice(&f32s(st.ee_position_m));
         obs[10..].copy_from_slice(&f32s(st.ee_orientation_wxyz));
-        table.f32("observation.state", &obs);
+        sink.f32("observation.state", &obs);
 
-        let cmd = latest_at(&session.commands, instant, |c| c.t_ns).map(|i| session.commands[i]);
+        let cmd = self.reader.command_at(FRAME_COMMAND, instant)?;
         let (pose, dh, cmd_buttons) = match cmd {
             Some(c) => {
                 let mut p = [0f32; 7];
@@ -323,192 +448,106 @@ impl EpisodeFrames<'_> {
             // Before the first command: the arm's own pose is where it is held.
             None => (std::array::from_fn(|i| obs[7 + i]), [0.0; 6], [0.0; 2]),
         };
-        table.f32("action", &pose);
+        sink.f32("action", &pose);
         if avail.joint_targets {
-            let targets = session.joint_targets.as_deref().unwrap_or(&[]);
-            let t =
-                latest_at(targets, instant, |t| t.t_ns).map_or(st.q_rad, |i| targets[i].target_rad);
-            table.f32("action.joint_targets", &f32s(t));
+            let t = self
+                .reader
+                .targets_at(instant)?
+                .map_or(st.q_rad, |t| t.target_rad);
+            sink.f32("action.joint_targets", &f32s(t));
         }
-        table.f32("observation.operator.stylus_angles", &dh);
-        table.f32("observation.operator.stylus_pose", &stylus_pose(&dh));
-        let last_tick = self.map.latest_tick((k + 1) * w - 1);
-        let buttons = match last_tick {
-            Some(i) if avail.haptics => bools(session.ticks[i].buttons),
-            _ => cmd_buttons,
-        };
-        table.f32("observation.operator.buttons", &buttons);
+        sink.f32("observation.operator.stylus_angles", &dh);
+        sink.f32("observation.operator.stylus_pose", &stylus_pose(&dh));
+        let last_tick = self.last_tick.filter(|_| avail.haptics).map(|t| t.tick);
+        let buttons = last_tick.map_or(cmd_buttons, |t| bools(t.buttons));
+        sink.f32("observation.operator.buttons", &buttons);
         if avail.haptics {
-            let f = last_tick.map_or([0.0; 3], |i| f32s(session.ticks[i].force_n));
-            table.f32("observation.operator.force", &f);
+            let f = last_tick.map_or([0.0; 3], |t| f32s(t.force_n));
+            sink.f32("observation.operator.force", &f);
+            sink.f32("observation.force_window", &self.force);
+            sink.f32("observation.stylus_window", &self.stylus);
+            sink.f32("observation.stylus_position_window", &self.stylus_m);
+            sink.f32("observation.window_valid", &self.valid);
         }
-        let arm: Vec<f32> = (k * w..(k + 1) * w)
-            .flat_map(|s| f32s(self.state_at(self.span.slot_ns(s)).ee_position_m))
-            .collect();
-        table.f32("observation.arm_position_window", &arm);
+        sink.f32("observation.arm_position_window", &self.arm);
+        for v in [
+            &mut self.force,
+            &mut self.stylus,
+            &mut self.stylus_m,
+            &mut self.valid,
+            &mut self.arm,
+        ] {
+            v.clear();
+        }
 
         let command_age_s = (st.t_ns.saturating_sub(st.echo_sent_ns) as f64 * 1e-9) as f32;
         let state_age_s = (instant.saturating_sub(st.t_ns) as f64 * 1e-9) as f32;
-        let engaged = match &session.engagement {
+        let engaged = match &self.plan.engagement {
             Some(changes) => latest_at(changes, instant, |c| c.0).is_some_and(|i| changes[i].1),
             None => st.engaged,
         };
         let engaged = if engaged { 1.0 } else { 0.0 };
         if avail.haptics {
-            let rtt_s = last_tick.map_or(0.0, |i| session.ticks[i].rtt_s) as f32;
-            table.f32(
+            let rtt_s = last_tick.map_or(0.0, |t| t.rtt_s) as f32;
+            sink.f32(
                 "observation.link",
                 &[rtt_s, command_age_s, state_age_s, engaged],
             );
         } else {
-            table.f32("observation.link", &[command_age_s, state_age_s, engaged]);
+            sink.f32("observation.link", &[command_age_s, state_age_s, engaged]);
         }
+        sink.i64("frame_index", k as i64);
+        sink.i64("episode_index", self.index as i64);
+        sink.i64("index", (self.from + k) as i64);
+        sink.i64("task_index", 0);
+        sink.f32("timestamp", &[(k as f64 / self.fps as f64) as f32]);
+        sink.end_frame()
     }
 }
 
-/// The stylus position at each tick: the master's command of that tick (stamped with its
-/// time) carries the calibrated DH angles.
-fn tick_stylus_positions_m(session: &Session) -> Vec<[f32; 3]> {
-    session
-        .ticks
-        .iter()
-        .map(|t| {
-            latest_at(&session.commands, t.t_ns, |c| c.t_ns).map_or([0.0; 3], |i| {
-                let p = stylus_pose(&f32s(session.commands[i].omni_angles_rad));
-                [p[0], p[1], p[2]]
-            })
-        })
-        .collect()
-}
-
-/// Assembles the frames of every episode of every session, `fps` frames a second (a divisor
-/// of 1000), all with task 0.
-pub(crate) fn build(sessions: &[(Session, Vec<EpisodeSpan>)], fps: u32) -> Frames {
+/// Makes the frames of every episode of one session, `fps` frames a second (a divisor of
+/// 1000), all with task 0, into `sink`.
+pub(crate) fn build_session(
+    plan: &SessionPlan,
+    avail: Available,
+    fps: u32,
+    sink: &mut DataSink,
+    counts: &mut WindowCounts,
+) -> Result<(), ExportError> {
     let w = (1000 / fps) as usize;
-    let avail = Available::of(sessions);
-    let mut table = Table::new(columns(avail, w));
-    let mut out = Frames {
-        columns: Vec::new(),
-        episodes: Vec::new(),
-        samples_1khz: 0,
-        masked_slots: 0,
-    };
-    let mut global = 0usize;
-    for (session, spans) in sessions {
-        let tick_ns: Vec<u64> = session.ticks.iter().map(|t| t.t_ns).collect();
-        let stylus_position_m = if avail.haptics {
-            tick_stylus_positions_m(session)
-        } else {
-            Vec::new()
-        };
-        for span in spans {
-            let episode = EpisodeFrames {
-                session,
-                span: *span,
-                map: SlotMap::assign(&tick_ns, *span, w),
-                w,
-                avail,
-            };
-            let frames = episode.map.frames(w);
-            let index = out.episodes.len();
-            if avail.haptics {
-                let (real, masked) = episode.push_windows(&mut table, &stylus_position_m);
-                out.samples_1khz += real;
-                out.masked_slots += masked;
-            }
-            for k in 0..frames {
-                episode.push_frame(&mut table, k);
-                table.i64("frame_index", k as i64);
-                table.i64("episode_index", index as i64);
-                table.i64("index", (global + k) as i64);
-                table.i64("task_index", 0);
-                table.f32("timestamp", &[(k as f64 / fps as f64) as f32]);
-            }
-            out.episodes.push(EpisodeRow {
-                index,
-                length: frames,
-                from: global,
-                to: global + frames,
-                start_ns: span.start_ns,
-                recordings: session
-                    .recordings
-                    .iter()
-                    .map(|p| p.display().to_string())
-                    .collect(),
-                file: 0,
-            });
-            global += frames;
-        }
-    }
-    out.columns = table.cols;
-    assign_files(&mut out);
-    out
-}
-
-/// LeRobot's data file size, MB: a file takes episodes until the next would pass it.
-pub(crate) const DATA_FILE_MB: usize = 100;
-
-/// Puts the episodes into data files of at most [`DATA_FILE_MB`] (of values, before
-/// compression: Snappy only makes them smaller), whole episodes each, as LeRobot's writer
-/// does.
-fn assign_files(frames: &mut Frames) {
-    let frame_bytes: usize = frames
-        .columns
+    let mut reader = FrameReader::new(plan, avail)?;
+    let recordings: Vec<String> = plan
+        .recordings()
         .iter()
-        .map(|c| {
-            c.width()
-                * match c.values {
-                    Values::F32(_) => 4,
-                    Values::I64(_) => 8,
-                }
-        })
-        .sum();
-    let (mut file, mut bytes) = (0usize, 0usize);
-    for e in &mut frames.episodes {
-        let size = e.length * frame_bytes;
-        if bytes > 0 && bytes + size > DATA_FILE_MB * 1_000_000 {
-            file += 1;
-            bytes = 0;
-        }
-        e.file = file;
-        bytes += size;
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn episode(index: usize, length: usize) -> EpisodeRow {
-        EpisodeRow {
+        .map(|p| p.display().to_string())
+        .collect();
+    for span in &plan.spans {
+        reader.skip_to(span.start_ns)?;
+        let (index, from) =
+            sink.begin_episode(span.start_ns, span.frames(w), recordings.clone())?;
+        let held = reader
+            .peek_tick()?
+            .filter(|t| t.tick.t_ns >= span.start_ns && t.tick.t_ns < span.end_ns);
+        let mut episode = Episode {
+            reader: &mut reader,
+            sink: &mut *sink,
+            plan,
+            span: *span,
             index,
-            length,
-            from: 0,
-            to: length,
-            start_ns: 0,
-            recordings: Vec::new(),
-            file: 0,
-        }
-    }
-
-    #[test]
-    fn data_files_take_whole_episodes_up_to_lerobots_size() {
-        // 1000 float32 a frame: 4 kB, so 25,000 frames fill a 100 MB file.
-        let mut frames = Frames {
-            columns: vec![Column::f32("w", vec![1000], &[])],
-            episodes: vec![
-                episode(0, 20_000),
-                episode(1, 5_000),
-                episode(2, 1),
-                episode(3, 30_000),
-                episode(4, 10),
-            ],
-            samples_1khz: 0,
-            masked_slots: 0,
+            from,
+            w,
+            fps,
+            held,
+            last_tick: None,
+            force: Vec::with_capacity(w * 3),
+            stylus: Vec::with_capacity(w * 6),
+            stylus_m: Vec::with_capacity(w * 3),
+            valid: Vec::with_capacity(w),
+            arm: Vec::with_capacity(w * 3),
+            counts: &mut *counts,
         };
-        assign_files(&mut frames);
-        let files: Vec<usize> = frames.episodes.iter().map(|e| e.file).collect();
-        // An episode larger than a file has a file of its own.
-        assert_eq!(files, vec![0, 0, 1, 2, 3]);
+        walk_episode(*span, w, &mut episode)?;
+        sink.end_episode()?;
     }
+    Ok(())
 }

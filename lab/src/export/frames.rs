@@ -45,32 +45,104 @@ impl EpisodeSpan {
 /// The spans in which the operator was engaged, from the engagement changes (time, engaged),
 /// sorted by time; an engagement still open at the end closes at `end_ns`.
 pub fn engaged_spans(changes: &[(u64, bool)], end_ns: u64) -> Vec<EpisodeSpan> {
-    let mut spans = Vec::new();
-    let mut open: Option<u64> = None;
-    for &(t, engaged) in changes {
-        match (open, engaged) {
-            (None, true) => open = Some(t),
+    let mut cutter = SpanCutter::default();
+    changes.iter().for_each(|&(t, e)| cutter.change(t, e));
+    cutter.finish(end_ns)
+}
+
+/// [`engaged_spans`] fed one change at a time, as a recording is read.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct SpanCutter {
+    open: Option<u64>,
+    spans: Vec<EpisodeSpan>,
+}
+
+impl SpanCutter {
+    /// The next change (time, engaged), in time order.
+    pub fn change(&mut self, t_ns: u64, engaged: bool) {
+        match (self.open, engaged) {
+            (None, true) => self.open = Some(t_ns),
             (Some(start), false) => {
-                if t > start {
-                    spans.push(EpisodeSpan {
+                if t_ns > start {
+                    self.spans.push(EpisodeSpan {
                         start_ns: start,
-                        end_ns: t,
+                        end_ns: t_ns,
                     });
                 }
-                open = None;
+                self.open = None;
             }
             _ => {}
         }
     }
-    if let Some(start) = open {
-        if end_ns > start {
-            spans.push(EpisodeSpan {
-                start_ns: start,
-                end_ns,
-            });
+
+    /// The spans, an engagement still open closing at `end_ns`.
+    pub fn finish(mut self, end_ns: u64) -> Vec<EpisodeSpan> {
+        if let Some(start) = self.open {
+            if end_ns > start {
+                self.spans.push(EpisodeSpan {
+                    start_ns: start,
+                    end_ns,
+                });
+            }
         }
+        self.spans
     }
-    spans
+}
+
+/// What [`walk_episode`] asks of the ticks and tells of the slots, so the slot rule is
+/// applied as the ticks stream by (the exporter) or over a list (the tests).
+pub trait EpisodeWalk {
+    /// The error of the tick source.
+    type Error;
+    /// The time of the next tick not yet taken (master clock), if any.
+    fn next_tick_ns(&mut self) -> Result<Option<u64>, Self::Error>;
+    /// Takes that tick: it fills the current slot.
+    fn take_tick(&mut self) -> Result<(), Self::Error>;
+    /// Slot `slot` is done: `filled` when a tick was taken for it.
+    fn slot(&mut self, slot: usize, filled: bool) -> Result<(), Self::Error>;
+    /// Frame `frame` (its last slot done) is done.
+    fn frame(&mut self, frame: usize) -> Result<(), Self::Error>;
+}
+
+/// Walks one episode slot by slot and frame by frame, placing its ticks by the rule of
+/// [`SlotMap::assign`] (the nearest slot, or the one after the previous tick's; ticks beyond
+/// the last slot extend the episode by whole frames) as they come: the walk needs only the
+/// next tick, never the episode's. The ticks before `span.start_ns` must have been taken
+/// away; those from `span.end_ns` on are left. Returns the frames walked.
+pub fn walk_episode<W: EpisodeWalk>(
+    span: EpisodeSpan,
+    slots_per_frame: usize,
+    walk: &mut W,
+) -> Result<usize, W::Error> {
+    let w = slots_per_frame;
+    let mut slots = span.frames(w) * w;
+    let mut next_free = 0usize;
+    let mut frame = 0usize;
+    let in_span = |t: Option<u64>| t.filter(|&t| t >= span.start_ns && t < span.end_ns);
+    loop {
+        if frame * w >= slots {
+            if in_span(walk.next_tick_ns()?).is_none() {
+                return Ok(frame);
+            }
+            slots += w;
+        }
+        for slot in frame * w..(frame + 1) * w {
+            let filled = match in_span(walk.next_tick_ns()?) {
+                Some(t) => {
+                    let nearest = ((t - span.start_ns + SLOT_NS / 2) / SLOT_NS) as usize;
+                    nearest.max(next_free) == slot
+                }
+                None => false,
+            };
+            if filled {
+                walk.take_tick()?;
+                next_free = slot + 1;
+            }
+            walk.slot(slot, filled)?;
+        }
+        walk.frame(frame)?;
+        frame += 1;
+    }
 }
 
 /// Where the ticks of one episode went: a slot for each tick inside the span.
@@ -236,6 +308,38 @@ mod tests {
         assert_eq!(map.valid_mask()[3], 0.0);
     }
 
+    /// The walk over a list of ticks: the slot each tick took.
+    struct ListWalk<'a> {
+        ticks: &'a [u64],
+        next: usize,
+        taken: Option<usize>,
+        tick_of_slot: Vec<Option<usize>>,
+        frames_done: usize,
+    }
+
+    impl EpisodeWalk for ListWalk<'_> {
+        type Error = std::convert::Infallible;
+        fn next_tick_ns(&mut self) -> Result<Option<u64>, Self::Error> {
+            Ok(self.ticks.get(self.next).copied())
+        }
+        fn take_tick(&mut self) -> Result<(), Self::Error> {
+            self.taken = Some(self.next);
+            self.next += 1;
+            Ok(())
+        }
+        fn slot(&mut self, slot: usize, filled: bool) -> Result<(), Self::Error> {
+            assert_eq!(slot, self.tick_of_slot.len());
+            assert_eq!(filled, self.taken.is_some());
+            self.tick_of_slot.push(self.taken.take());
+            Ok(())
+        }
+        fn frame(&mut self, frame: usize) -> Result<(), Self::Error> {
+            assert_eq!(frame, self.frames_done);
+            self.frames_done += 1;
+            Ok(())
+        }
+    }
+
     proptest! {
         /// Whatever the jitter, gaps, clock offset and episode edges: every tick inside the
         /// span is in exactly one valid slot, in order, and the windows are whole frames.
@@ -280,6 +384,21 @@ mod tests {
                 .map(|i| i as f32)
                 .collect();
             prop_assert_eq!(real, expected);
+
+            // The walk, tick by tick, places every tick where the whole-list rule does.
+            let first = ticks.partition_point(|&t| t < span.start_ns);
+            let mut walk = ListWalk {
+                ticks: &ticks[first..],
+                next: 0,
+                taken: None,
+                tick_of_slot: Vec::new(),
+                frames_done: 0,
+            };
+            let Ok(frames) = walk_episode(span, w, &mut walk);
+            prop_assert_eq!(frames, map.frames(w));
+            let walked: Vec<Option<usize>> =
+                walk.tick_of_slot.iter().map(|t| t.map(|i| i + first)).collect();
+            prop_assert_eq!(walked, map.tick_of_slot);
         }
     }
 }

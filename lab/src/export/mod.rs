@@ -7,24 +7,32 @@
 //! arm position) ride along as fixed windows of `1000 / fps` samples, none dropped or
 //! repeated ([`frames`]).
 //!
-//! The steps: [`session`] reads the recordings (chunk by chunk, into typed samples) and puts
-//! them on the master's clock; [`frames`] cuts episodes (each engagement, or each recording)
-//! and places the 1 kHz ticks on a slot grid; `build` samples every feature per frame;
-//! `files` writes the Parquet files and the metadata, `stats` the statistics. Everything
-//! is written into a temporary folder beside the output and renamed into place at the end,
-//! so a failed export leaves nothing behind, and an existing dataset is replaced only when
-//! asked (`--force`).
+//! The steps: [`session`] surveys the recordings (one pass each: the clock offset, the
+//! session's end, how far out of order each channel comes) and cuts the episodes (each
+//! engagement, or each recording); `stream` reads them again, merged in time order on the
+//! master's clock; [`frames`] places the 1 kHz ticks on a slot grid; `build` samples every
+//! feature per frame; `files` writes the Parquet files and the metadata, `stats` the
+//! statistics. Everything is written into a temporary folder beside the output and renamed
+//! into place at the end, so a failed export leaves nothing behind, and an existing dataset
+//! is replaced only when asked (`--force`).
+//!
+//! Why two passes and no more: the slave's times go through the offset the master estimated
+//! over the whole session, and the session ends with the master's last tick, so the frames
+//! can be made only once the recordings were read through; the second pass makes them as it
+//! reads. Nothing of a session is held whole: the memory an export needs is what a few
+//! frames, the channels' reordering and the statistics take, whatever the session's length
+//! (docs/lerobot.md has the figures).
 
 mod build;
 mod files;
 pub mod frames;
 pub mod session;
 mod stats;
+mod stream;
 
 use std::path::{Path, PathBuf};
 
-use frames::EpisodeSpan;
-use session::Session;
+use session::SessionPlan;
 
 /// How a session is cut into episodes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -180,50 +188,6 @@ impl ExportError {
     }
 }
 
-/// The episode spans of one session. With a master's recording the session ends with the
-/// master's last tick (states a slave or an observer recorded after the operator left are
-/// not part of it); without, with the last state or command.
-fn spans(session: &Session, rule: EpisodeRule) -> Vec<EpisodeSpan> {
-    let end_ns = match session.ticks.last() {
-        Some(t) => t.t_ns + frames::SLOT_NS,
-        None => session
-            .states
-            .last()
-            .map(|s| s.t_ns + 1)
-            .into_iter()
-            .chain(session.commands.last().map(|c| c.t_ns + 1))
-            .max()
-            .unwrap_or(0),
-    };
-    match rule {
-        EpisodeRule::Recording => {
-            // From the first instant at which there is both a state and a command (a tick too,
-            // when there are ticks): every frame has something to observe.
-            let start_ns = [
-                session.states.first().map(|s| s.t_ns),
-                session.commands.first().map(|c| c.t_ns),
-                session.ticks.first().map(|t| t.t_ns),
-            ]
-            .into_iter()
-            .flatten()
-            .max()
-            .unwrap_or(0);
-            vec![EpisodeSpan { start_ns, end_ns }]
-                .into_iter()
-                .filter(|s| s.end_ns > s.start_ns)
-                .collect()
-        }
-        EpisodeRule::Engagement => match &session.engagement {
-            Some(changes) => frames::engaged_spans(changes, end_ns),
-            None => {
-                let changes: Vec<(u64, bool)> =
-                    session.states.iter().map(|s| (s.t_ns, s.engaged)).collect();
-                frames::engaged_spans(&changes, end_ns)
-            }
-        },
-    }
-}
-
 /// A folder being written, removed unless [`Staging::commit`] renames it into place.
 #[derive(Debug)]
 struct Staging {
@@ -295,22 +259,15 @@ pub fn export(opts: &ExportOptions) -> Result<ExportSummary, ExportError> {
             path: opts.out.clone(),
         });
     }
-    let sessions: Vec<Session> = match opts.episodes {
-        EpisodeRule::Engagement => vec![session::read_session(&opts.recordings)?],
+    let plans: Vec<SessionPlan> = match opts.episodes {
+        EpisodeRule::Engagement => vec![session::plan(&opts.recordings, opts.episodes)?],
         EpisodeRule::Recording => opts
             .recordings
             .iter()
-            .map(|p| session::read_session(std::slice::from_ref(p)))
+            .map(|p| session::plan(std::slice::from_ref(p), opts.episodes))
             .collect::<Result<_, _>>()?,
     };
-    let cut: Vec<(Session, Vec<EpisodeSpan>)> = sessions
-        .into_iter()
-        .map(|s| {
-            let sp = spans(&s, opts.episodes);
-            (s, sp)
-        })
-        .collect();
-    if cut.iter().all(|(_, sp)| sp.is_empty()) {
+    if plans.iter().all(|p| p.spans.is_empty()) {
         return Err(ExportError::NoEngagement {
             recordings: opts
                 .recordings
@@ -320,16 +277,16 @@ pub fn export(opts: &ExportOptions) -> Result<ExportSummary, ExportError> {
                 .join(", "),
         });
     }
-    let built = build::build(&cut, opts.fps);
+    let avail = build::Available::of(&plans);
     let extras = files::InfoExtras {
-        robot_type: cut[0].0.robot_type.clone(),
+        robot_type: plans[0].robot_type.clone(),
         fps: opts.fps,
         samples_per_frame: (1000 / opts.fps) as usize,
-        clock: cut
+        clock: plans
             .iter()
-            .map(|(s, _)| {
+            .map(|s| {
                 serde_json::json!({
-                    "recordings": s.recordings.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
+                    "recordings": s.recordings().iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
                     "slave_minus_master_ns": s.offset_ns,
                     "estimate": if s.offset_from_exchanges {
                         "the master's clock-offset estimate over the recorded exchanges"
@@ -340,28 +297,32 @@ pub fn export(opts: &ExportOptions) -> Result<ExportSummary, ExportError> {
             })
             .collect(),
     };
-    let truncated: Vec<PathBuf> = cut.iter().flat_map(|(s, _)| s.truncated.clone()).collect();
-    // The sessions' samples are in the frames now.
-    drop(cut);
-    let summary = ExportSummary {
-        out: opts.out.clone(),
-        episodes: built.episodes.len(),
-        frames: built.episodes.iter().map(|e| e.length).sum(),
-        fps: opts.fps,
-        samples_1khz: built.samples_1khz,
-        masked_slots: built.masked_slots,
-        features: built.columns.iter().map(|c| c.name.to_owned()).collect(),
-        truncated,
-        robot_type: extras.robot_type.clone(),
-        bytes: 0,
-    };
+    let truncated: Vec<PathBuf> = plans.iter().flat_map(SessionPlan::truncated).collect();
     let staging = Staging::new(&opts.out)?;
     files::write_tasks(&staging.path, std::slice::from_ref(&opts.task))?;
-    files::write_episodes(&staging.path, &built, &opts.task)?;
-    files::write_meta(&staging.path, &built, &extras)?;
-    // Last: the frames' values move into Arrow's buffers without a copy.
-    files::write_data(&staging.path, built)?;
+    let mut sink = files::DataSink::new(
+        &staging.path,
+        build::columns(avail, (1000 / opts.fps) as usize),
+        &opts.task,
+    );
+    let features: Vec<String> = sink.columns().iter().map(|c| c.name.to_owned()).collect();
+    let mut counts = build::WindowCounts::default();
+    for plan in &plans {
+        build::build_session(plan, avail, opts.fps, &mut sink, &mut counts)?;
+    }
+    let written = sink.finish(&extras)?;
     let bytes = folder_bytes(&staging.path);
     staging.commit(&opts.out, opts.force)?;
-    Ok(ExportSummary { bytes, ..summary })
+    Ok(ExportSummary {
+        out: opts.out.clone(),
+        episodes: written.episodes,
+        frames: written.frames,
+        fps: opts.fps,
+        samples_1khz: counts.samples_1khz,
+        masked_slots: counts.masked_slots,
+        features,
+        truncated,
+        robot_type: extras.robot_type,
+        bytes,
+    })
 }

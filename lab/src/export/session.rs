@@ -1,4 +1,4 @@
-//! One session read from its recordings and put on the master's clock.
+//! One session's recordings surveyed, and put on the master's clock.
 //!
 //! Why the master's clock: it is the operator's, the one the 1 kHz haptic channels are
 //! sampled on, and the one every command is stamped with. Each program counts time from its
@@ -8,6 +8,15 @@
 //! a master recording the offset is the smallest `slave receive − master send` of the states'
 //! echoes, which is the offset plus the quickest one-way delay: on loopback a fraction of a
 //! millisecond.
+//!
+//! Why a survey before the frames: that offset is the estimate over the whole session, and
+//! the session's end (the master's last tick) and its episodes are known only at the end of
+//! the recordings, so the export reads them twice and never holds them. The survey
+//! ([`survey`], one recording at a time) keeps a few numbers per channel: how many messages,
+//! the first and last time, and how far behind the file's newest log time a message can
+//! come (its *lag*: a state is logged when it arrives, a drained queue lands in the file a
+//! few milliseconds late). With the lag the second read ([`super::stream`]) merges the
+//! recordings in time order exactly, holding only what the lag spans.
 //!
 //! What each recording gives (the kind is told by its channels, not its name):
 //! - the master's (`/teleop/device`): the 1 kHz ticks (device sample and force, one pair per
@@ -20,18 +29,20 @@
 //! send time, commands by sequence and send time); recordings that share neither are of two
 //! sessions, and are refused unless each is to be an episode of its own.
 
-use std::collections::{BTreeMap, HashSet};
+use std::cmp::Reverse;
+use std::collections::{BTreeMap, BinaryHeap, VecDeque};
 use std::path::{Path, PathBuf};
 
 use teleop_protocol::stats::{clock_offset::ClockOffset, Exchange};
 use teleop_record::messages::{
-    CommandRecord, DeviceRecord, EngagementName, EngagementRecord, ForceRecord, SlaveTickRecord,
-    StateRecordOwned, TOPIC_COMMAND, TOPIC_DEVICE, TOPIC_ENGAGEMENT, TOPIC_FORCE, TOPIC_SLAVE_TICK,
-    TOPIC_STATE,
+    EngagementName, EngagementRecord, TOPIC_COMMAND, TOPIC_DEVICE, TOPIC_ENGAGEMENT, TOPIC_FORCE,
+    TOPIC_SLAVE_TICK, TOPIC_STATE,
 };
-use teleop_record::{scan_recording, RawMessage, RecordError};
+use teleop_record::{RawMessage, RecordError, RecordingStream};
 
-use super::ExportError;
+use super::frames::{EpisodeSpan, SpanCutter, SLOT_NS};
+use super::stream::{Lane, SessionStreams, LANES};
+use super::{EpisodeRule, ExportError};
 
 /// One tick of the master's haptic loop (device sample and force of the same servo tick).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -95,322 +106,433 @@ pub struct JointTargets {
     pub target_rad: [f64; 7],
 }
 
-/// A session on the master's clock, every list sorted by time.
-#[derive(Debug, Clone, Default)]
-pub struct Session {
-    /// The 1 kHz ticks (a master recording only).
-    pub ticks: Vec<Tick>,
-    /// The arm's states.
-    pub states: Vec<ArmState>,
-    /// The commands.
-    pub commands: Vec<Cmd>,
-    /// The slave's joint targets, when a slave recording was given.
-    pub joint_targets: Option<Vec<JointTargets>>,
-    /// The master's engagement changes (time, engaged), when a master recording was given.
-    pub engagement: Option<Vec<(u64, bool)>>,
+/// What the survey keeps of one channel of one recording.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct LaneSurvey {
+    /// Messages.
+    pub count: u64,
+    /// The largest `newest log time read so far − this message's time` over its messages,
+    /// ns (both in the recording's raw clocks): once the file is read up to log time `L`,
+    /// every message still to come has a time of at least `L − lag`.
+    pub lag_ns: i128,
+    /// The smallest and largest time, ns (raw clock).
+    pub min_ns: u64,
+    pub max_ns: u64,
+    /// Whether the times came in order.
+    pub sorted: bool,
+}
+
+impl Default for LaneSurvey {
+    fn default() -> Self {
+        LaneSurvey {
+            count: 0,
+            lag_ns: i128::MIN,
+            min_ns: u64::MAX,
+            max_ns: 0,
+            sorted: true,
+        }
+    }
+}
+
+impl LaneSurvey {
+    fn see(&mut self, newest_log_ns: u64, t_ns: u64) {
+        if self.count > 0 && t_ns < self.max_ns {
+            self.sorted = false;
+        }
+        self.count += 1;
+        self.lag_ns = self
+            .lag_ns
+            .max(i128::from(newest_log_ns) - i128::from(t_ns));
+        self.min_ns = self.min_ns.min(t_ns);
+        self.max_ns = self.max_ns.max(t_ns);
+    }
+}
+
+/// The 1 kHz ticks of a master recording: how many, the first and the last (master clock).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub(crate) struct TickSurvey {
+    pub count: u64,
+    pub first_ns: Option<u64>,
+    pub last_ns: Option<u64>,
+}
+
+impl TickSurvey {
+    fn see(&mut self, t_ns: u64) {
+        self.count += 1;
+        self.first_ns = Some(self.first_ns.map_or(t_ns, |f| f.min(t_ns)));
+        self.last_ns = Some(self.last_ns.map_or(t_ns, |l| l.max(t_ns)));
+    }
+}
+
+/// One recording as the survey found it.
+#[derive(Debug, Clone)]
+pub(crate) struct SourceSurvey {
+    pub path: PathBuf,
+    pub truncated: bool,
+    pub metadata: BTreeMap<String, String>,
+    pub lanes: [LaneSurvey; LANES],
+    pub ticks: TickSurvey,
+    /// The master's offset estimate over its states' exchanges (a master recording).
+    pub exchange_offset_ns: Option<i64>,
+    /// The smallest `slave receive − master send` of its states.
+    pub one_way_offset_ns: Option<i64>,
+    /// The master's engagement changes (time, engaged), in time order.
+    pub engagement: Vec<(u64, bool)>,
+}
+
+impl SourceSurvey {
+    pub(crate) fn lane(&self, lane: Lane) -> &LaneSurvey {
+        &self.lanes[lane as usize]
+    }
+
+    /// A master's recording: the one with the 1 kHz device channel.
+    pub(crate) fn is_master(&self) -> bool {
+        self.lane(Lane::Device).count > 0
+    }
+}
+
+/// The fields of a state the survey needs.
+#[derive(serde::Deserialize)]
+struct StateTimes {
+    slave_sent_ns: u64,
+    echo_sent_ns: u64,
+    slave_recv_ns: u64,
+}
+
+/// The field of a command the survey needs.
+#[derive(serde::Deserialize)]
+struct CommandTime {
+    sent_ns: u64,
+}
+
+pub(crate) fn decode<T: serde::de::DeserializeOwned>(m: &RawMessage<'_>) -> Result<T, RecordError> {
+    serde_json::from_slice(m.data).map_err(|e| RecordError::Decode {
+        topic: m.topic.to_owned(),
+        message: e.to_string(),
+    })
+}
+
+/// The lane a topic feeds, if any.
+pub(crate) fn lane_of(topic: &str) -> Option<Lane> {
+    Some(match topic {
+        TOPIC_DEVICE => Lane::Device,
+        TOPIC_FORCE => Lane::Force,
+        TOPIC_STATE => Lane::State,
+        TOPIC_COMMAND => Lane::Command,
+        TOPIC_SLAVE_TICK => Lane::SlaveTick,
+        _ => return None,
+    })
+}
+
+/// The device samples and forces of one servo tick share its time; both channels are in
+/// time order (one producer each), so a join of the two as they come needs only what one
+/// runs ahead of the other (a drained queue).
+#[derive(Debug, Default)]
+struct TickJoin {
+    device: VecDeque<u64>,
+    force: VecDeque<u64>,
+    ticks: TickSurvey,
+}
+
+impl TickJoin {
+    fn settle(&mut self) {
+        while let (Some(&d), Some(&f)) = (self.device.front(), self.force.front()) {
+            if d == f {
+                self.ticks.see(d);
+                self.device.pop_front();
+                self.force.pop_front();
+            } else if f < d {
+                self.force.pop_front();
+            } else {
+                self.device.pop_front();
+            }
+        }
+    }
+}
+
+/// How far apart in log time two of the master's states may come out of order and still be
+/// fed to the offset estimate in order (the servo thread records them as they arrive, so in
+/// practice they never are).
+const EXCHANGE_REORDER_NS: u64 = 1_000_000_000;
+
+/// Reads one recording through once, keeping the survey's numbers.
+pub(crate) fn survey(path: &Path) -> Result<SourceSurvey, ExportError> {
+    let rec = |e| ExportError::from_record(path, e);
+    let mut stream = RecordingStream::open(path).map_err(rec)?;
+    let mut lanes = [LaneSurvey::default(); LANES];
+    let mut join = TickJoin::default();
+    let estimate = ClockOffset::default();
+    let mut exchanges: BinaryHeap<Reverse<(u64, u64, [u64; 3])>> = BinaryHeap::new();
+    let mut one_way: Option<i64> = None;
+    let mut engagement: Vec<(u64, bool)> = Vec::new();
+    let mut newest = 0u64;
+    let mut n = 0u64;
+    let feed = |(recv_ns, _, [sent_ns, peer_recv_ns, peer_sent_ns]): (u64, u64, [u64; 3])| {
+        estimate.observe(&Exchange {
+            sent_ns,
+            peer_recv_ns,
+            peer_sent_ns,
+            recv_ns,
+        });
+    };
+    while let Some(m) = stream.next_message().map_err(rec)? {
+        let log = m.log_time_ns;
+        newest = newest.max(log);
+        match m.topic {
+            TOPIC_DEVICE => {
+                lanes[Lane::Device as usize].see(newest, log);
+                join.device.push_back(log);
+                join.settle();
+            }
+            TOPIC_FORCE => {
+                lanes[Lane::Force as usize].see(newest, log);
+                join.force.push_back(log);
+                join.settle();
+            }
+            TOPIC_STATE => {
+                let s: StateTimes = decode(&m).map_err(rec)?;
+                lanes[Lane::State as usize].see(newest, s.slave_sent_ns);
+                if s.echo_sent_ns > 0 && s.slave_recv_ns > 0 {
+                    let d = s.slave_recv_ns as i64 - s.echo_sent_ns as i64;
+                    one_way = Some(one_way.map_or(d, |o| o.min(d)));
+                }
+                exchanges.push(Reverse((
+                    log,
+                    n,
+                    [s.echo_sent_ns, s.slave_recv_ns, s.slave_sent_ns],
+                )));
+                n += 1;
+                while let Some(Reverse(top)) = exchanges.peek() {
+                    if top.0 + EXCHANGE_REORDER_NS >= newest {
+                        break;
+                    }
+                    let Reverse(e) = exchanges.pop().expect("peeked");
+                    feed(e);
+                }
+            }
+            TOPIC_COMMAND => {
+                let c: CommandTime = decode(&m).map_err(rec)?;
+                lanes[Lane::Command as usize].see(newest, c.sent_ns);
+            }
+            TOPIC_SLAVE_TICK => lanes[Lane::SlaveTick as usize].see(newest, log),
+            TOPIC_ENGAGEMENT => {
+                let e: EngagementRecord = decode(&m).map_err(rec)?;
+                engagement.push((log, e.engagement == EngagementName::Engaged));
+            }
+            _ => {}
+        }
+    }
+    if stream.messages() == 0 {
+        return Err(ExportError::Empty {
+            path: path.to_owned(),
+        });
+    }
+    if lanes[Lane::State as usize].count == 0 {
+        return Err(ExportError::NoStates {
+            path: path.to_owned(),
+        });
+    }
+    while let Some(Reverse(e)) = exchanges.pop() {
+        feed(e);
+    }
+    engagement.sort_by_key(|c| c.0);
+    let mut s = SourceSurvey {
+        path: path.to_owned(),
+        truncated: stream.truncated(),
+        metadata: stream.metadata().clone(),
+        lanes,
+        ticks: join.ticks,
+        exchange_offset_ns: None,
+        one_way_offset_ns: one_way,
+        engagement,
+    };
+    if s.is_master() {
+        s.exchange_offset_ns = estimate.offset_ns();
+        let (d, f) = (s.lane(Lane::Device), s.lane(Lane::Force));
+        if !d.sorted || !f.sorted {
+            // Out of order (no recorder writes them so): pair them in time order instead.
+            s.ticks = SessionStreams::count_ticks(&s)?;
+        }
+    }
+    Ok(s)
+}
+
+/// A session: its recordings surveyed, its clock offset, and its episodes.
+#[derive(Debug, Clone)]
+pub(crate) struct SessionPlan {
+    pub sources: Vec<SourceSurvey>,
+    /// Which of them is the master's.
+    pub master: Option<usize>,
     /// Slave clock minus master clock, ns.
     pub offset_ns: i64,
     /// Whether the offset comes from full exchanges (a master recording) or one-way echoes.
     pub offset_from_exchanges: bool,
-    /// The recordings it was read from.
-    pub recordings: Vec<PathBuf>,
-    /// Those that ended without their footer (a killed program): read to their last chunk.
-    pub truncated: Vec<PathBuf>,
+    /// The master's engagement changes, when a master recording was given.
+    pub engagement: Option<Vec<(u64, bool)>>,
+    /// The episodes.
+    pub spans: Vec<EpisodeSpan>,
     /// The arm, as LeRobot's `robot_type` (e.g. `baxter_left`).
     pub robot_type: String,
 }
 
-/// A state as one recording has it: when it was logged (its program's clock) and when the
-/// slave received the command it answers (slave clock), with the state (its `t_ns` not yet
-/// on the master's clock).
-#[derive(Debug, Clone, Copy)]
-struct RecordedState {
-    log_ns: u64,
-    slave_recv_ns: u64,
-    state: ArmState,
-}
-
-impl From<(u64, StateRecordOwned)> for RecordedState {
-    fn from((log_ns, s): (u64, StateRecordOwned)) -> Self {
-        RecordedState {
-            log_ns,
-            slave_recv_ns: s.slave_recv_ns,
-            state: ArmState {
-                t_ns: 0,
-                seq: s.seq,
-                slave_sent_ns: s.slave_sent_ns,
-                echo_sent_ns: s.echo_sent_ns,
-                q_rad: s.q_rad,
-                ee_position_m: s.ee_position_m,
-                ee_orientation_wxyz: s.ee_orientation_wxyz,
-                engaged: s.mode == "engaged",
-            },
-        }
-    }
-}
-
-impl From<CommandRecord> for Cmd {
-    fn from(c: CommandRecord) -> Self {
-        Cmd {
-            t_ns: c.sent_ns,
-            seq: c.seq,
-            position_m: c.position_m,
-            orientation_wxyz: c.orientation_wxyz,
-            omni_angles_rad: c.omni_angles_rad,
-            buttons: [c.operator_present, c.clutch],
-        }
-    }
-}
-
-/// One recording's content in its own program's clock, decoded into compact samples as it
-/// is read (a recording is never held as JSON).
-#[derive(Debug, Default)]
-struct Source {
-    path: PathBuf,
-    truncated: bool,
-    metadata: BTreeMap<String, String>,
-    device: Vec<(u64, DeviceRecord)>,
-    forces: Vec<(u64, ForceRecord)>,
-    commands: Vec<Cmd>,
-    states: Vec<RecordedState>,
-    slave_ticks: Vec<(u64, SlaveTickRecord)>,
-    engagement: Vec<(u64, EngagementRecord)>,
-}
-
-impl Source {
-    fn read(path: &Path) -> Result<Source, ExportError> {
-        let mut s = Source {
-            path: path.to_owned(),
-            ..Source::default()
-        };
-        fn decode<T: serde::de::DeserializeOwned>(m: &RawMessage<'_>) -> Result<T, RecordError> {
-            serde_json::from_slice(m.data).map_err(|e| RecordError::Decode {
-                topic: m.topic.to_owned(),
-                message: e.to_string(),
-            })
-        }
-        let scan = scan_recording(path, |m| {
-            let t = m.log_time_ns;
-            match m.topic {
-                TOPIC_DEVICE => s.device.push((t, decode(&m)?)),
-                TOPIC_FORCE => s.forces.push((t, decode(&m)?)),
-                TOPIC_COMMAND => s.commands.push(Cmd::from(decode::<CommandRecord>(&m)?)),
-                TOPIC_STATE => s
-                    .states
-                    .push(RecordedState::from((t, decode::<StateRecordOwned>(&m)?))),
-                TOPIC_SLAVE_TICK => s.slave_ticks.push((t, decode(&m)?)),
-                TOPIC_ENGAGEMENT => s.engagement.push((t, decode(&m)?)),
-                _ => {}
-            }
-            Ok(())
-        })
-        .map_err(|e| ExportError::from_record(path, e))?;
-        s.truncated = scan.truncated;
-        s.metadata = scan.metadata;
-        if scan.messages == 0 {
-            return Err(ExportError::Empty {
-                path: path.to_owned(),
-            });
-        }
-        if s.states.is_empty() {
-            return Err(ExportError::NoStates {
-                path: path.to_owned(),
-            });
-        }
-        s.device.sort_by_key(|(t, _)| *t);
-        s.forces.sort_by_key(|(t, _)| *t);
-        s.states.sort_by_key(|r| r.log_ns);
-        s.slave_ticks.sort_by_key(|(t, _)| *t);
-        s.engagement.sort_by_key(|(t, _)| *t);
-        // Growth leaves up to half of each list unused: give it back before the next file.
-        s.device.shrink_to_fit();
-        s.forces.shrink_to_fit();
-        s.commands.shrink_to_fit();
-        s.states.shrink_to_fit();
-        s.slave_ticks.shrink_to_fit();
-        Ok(s)
+impl SessionPlan {
+    /// The recordings it was read from.
+    pub(crate) fn recordings(&self) -> Vec<PathBuf> {
+        self.sources.iter().map(|s| s.path.clone()).collect()
     }
 
-    /// A master's recording: the one with the 1 kHz device channel.
-    fn is_master(&self) -> bool {
-        !self.device.is_empty()
-    }
-
-    fn state_keys(&self) -> HashSet<(u64, u64)> {
-        self.states
-            .iter()
-            .map(|r| (r.state.seq, r.state.slave_sent_ns))
-            .collect()
-    }
-
-    fn command_keys(&self) -> HashSet<(u64, u64)> {
-        self.commands.iter().map(|c| (c.seq, c.t_ns)).collect()
-    }
-
-    /// The 1 kHz ticks: each device sample with the force of the same servo tick (both are
-    /// stamped with the tick's time). A sample whose pair a full queue dropped is left out.
-    fn ticks(&self) -> Vec<Tick> {
-        let mut out = Vec::with_capacity(self.device.len());
-        let mut f = self.forces.iter().peekable();
-        for (t, d) in &self.device {
-            while f.peek().is_some_and(|(tf, _)| tf < t) {
-                f.next();
-            }
-            if let Some((tf, force)) = f.peek() {
-                if tf == t {
-                    out.push(Tick {
-                        t_ns: *t,
-                        force_n: force.force_n,
-                        stylus_rad: [
-                            d.joints_rad[0],
-                            d.joints_rad[1],
-                            d.joints_rad[2],
-                            d.gimbal_rad[0],
-                            d.gimbal_rad[1],
-                            d.gimbal_rad[2],
-                        ],
-                        buttons: [d.button1, d.button2],
-                        rtt_s: force.rtt_s,
-                    });
-                    f.next();
-                }
-            }
-        }
-        out
-    }
-}
-
-/// Reads `paths` as the recordings of one session (any of a master's, a slave's and the
-/// demo's observer's) and merges them on the master's clock.
-pub fn read_session(paths: &[PathBuf]) -> Result<Session, ExportError> {
-    let sources = paths
-        .iter()
-        .map(|p| Source::read(p))
-        .collect::<Result<Vec<_>, _>>()?;
-    merge(sources)
-}
-
-fn merge(sources: Vec<Source>) -> Result<Session, ExportError> {
-    // One session: every recording shares a state or a command with the first.
-    if let Some((first, rest)) = sources.split_first() {
-        let (states, commands) = (first.state_keys(), first.command_keys());
-        for s in rest {
-            let shares = s.state_keys().iter().any(|k| states.contains(k))
-                || s.command_keys().iter().any(|k| commands.contains(k));
-            if !shares {
-                return Err(ExportError::DifferentSessions {
-                    first: first.path.clone(),
-                    other: s.path.clone(),
-                });
-            }
-        }
-    }
-    let masters: Vec<&Source> = sources.iter().filter(|s| s.is_master()).collect();
-    if masters.len() > 1 {
-        return Err(ExportError::TwoMasters {
-            first: masters[0].path.clone(),
-            other: masters[1].path.clone(),
-        });
-    }
-    let (offset_ns, offset_from_exchanges) = match masters.first() {
-        Some(m) => match exchange_offset(m) {
-            Some(o) => (o, true),
-            None => (one_way_offset(&sources), false),
-        },
-        None => (one_way_offset(&sources), false),
-    };
-    let to_master = |slave_ns: u64| (slave_ns as i128 - offset_ns as i128).max(0) as u64;
-
-    let mut session = Session {
-        offset_ns,
-        offset_from_exchanges,
-        recordings: sources.iter().map(|s| s.path.clone()).collect(),
-        truncated: sources
+    /// Those that ended without their footer (a killed program): read to their last chunk.
+    pub(crate) fn truncated(&self) -> Vec<PathBuf> {
+        self.sources
             .iter()
             .filter(|s| s.truncated)
             .map(|s| s.path.clone())
-            .collect(),
-        robot_type: robot_type(&sources),
-        ..Session::default()
-    };
-    if let Some(m) = masters.first() {
-        session.ticks = m.ticks();
-        session.engagement = Some(
-            m.engagement
-                .iter()
-                .map(|(t, e)| (*t, e.engagement == EngagementName::Engaged))
-                .collect(),
-        );
+            .collect()
     }
-    // Each recording's samples move into the session and are freed as they go: the memory
-    // an export needs is the session's, not twice it.
-    let mut seen_states = HashSet::new();
-    let mut seen_commands = HashSet::new();
-    for s in sources {
-        for r in s.states {
-            if seen_states.insert((r.state.seq, r.state.slave_sent_ns)) {
-                session.states.push(ArmState {
-                    t_ns: to_master(r.state.slave_sent_ns),
-                    ..r.state
-                });
-            }
-        }
-        for c in s.commands {
-            if seen_commands.insert((c.seq, c.t_ns)) {
-                session.commands.push(c);
-            }
-        }
-        if !s.slave_ticks.is_empty() {
-            let targets = session.joint_targets.get_or_insert_with(Vec::new);
-            targets.extend(
-                s.slave_ticks
-                    .iter()
-                    .filter(|(_, k)| k.has_target)
-                    .map(|(t, k)| JointTargets {
-                        t_ns: to_master(*t),
-                        target_rad: k.target_rad,
-                    }),
-            );
-        }
+
+    /// The master's 1 kHz ticks are there.
+    pub(crate) fn has_ticks(&self) -> bool {
+        self.master.is_some_and(|m| self.sources[m].ticks.count > 0)
     }
-    session.states.sort_by_key(|s| s.t_ns);
-    session.commands.sort_by_key(|c| c.t_ns);
-    if let Some(t) = &mut session.joint_targets {
-        t.sort_by_key(|t| t.t_ns);
+
+    /// The slave's joint targets are there.
+    pub(crate) fn has_joint_targets(&self) -> bool {
+        self.sources
+            .iter()
+            .any(|s| s.lane(Lane::SlaveTick).count > 0)
     }
-    Ok(session)
+
+    /// A slave time on the master's clock.
+    pub(crate) fn to_master(&self, slave_ns: u64) -> u64 {
+        to_master(slave_ns, self.offset_ns)
+    }
 }
 
-/// The master's estimate over every exchange its states completed (sent, slave received,
-/// slave sent, arrived), as the running master computes it.
-fn exchange_offset(master: &Source) -> Option<i64> {
-    let estimate = ClockOffset::default();
-    for r in &master.states {
-        estimate.observe(&Exchange {
-            sent_ns: r.state.echo_sent_ns,
-            peer_recv_ns: r.slave_recv_ns,
-            peer_sent_ns: r.state.slave_sent_ns,
-            recv_ns: r.log_ns,
+/// A slave time on the master's clock, through `offset_ns` (slave minus master).
+pub(crate) fn to_master(slave_ns: u64, offset_ns: i64) -> u64 {
+    (i128::from(slave_ns) - i128::from(offset_ns)).clamp(0, i128::from(u64::MAX)) as u64
+}
+
+/// Surveys `paths` as the recordings of one session (any of a master's, a slave's and the
+/// demo's observer's), checks that they are one, and cuts its episodes.
+pub(crate) fn plan(paths: &[PathBuf], rule: EpisodeRule) -> Result<SessionPlan, ExportError> {
+    let sources = paths
+        .iter()
+        .map(|p| survey(p))
+        .collect::<Result<Vec<_>, _>>()?;
+    let masters: Vec<usize> = (0..sources.len())
+        .filter(|&i| sources[i].is_master())
+        .collect();
+    let master = masters.first().copied();
+    let (offset_ns, offset_from_exchanges) =
+        match master.and_then(|m| sources[m].exchange_offset_ns) {
+            Some(o) => (o, true),
+            None => (
+                sources
+                    .iter()
+                    .filter_map(|s| s.one_way_offset_ns)
+                    .min()
+                    .unwrap_or(0),
+                false,
+            ),
+        };
+    let mut plan = SessionPlan {
+        robot_type: robot_type(&sources),
+        engagement: master.map(|m| sources[m].engagement.clone()),
+        sources,
+        master,
+        offset_ns,
+        offset_from_exchanges,
+        spans: Vec::new(),
+    };
+    let end_ns = end_ns(&plan);
+    // The merged states (and commands), when there is more than one recording to check or
+    // the slave's mode is what says when the operator was engaged.
+    let by_states = rule == EpisodeRule::Engagement && plan.engagement.is_none();
+    let mut cutter = SpanCutter::default();
+    if plan.sources.len() > 1 || by_states {
+        let shared = SessionStreams::merge_states(&plan, |s| {
+            if by_states {
+                cutter.change(s.t_ns, s.engaged);
+            }
+        })?;
+        if let Some(other) = (1..plan.sources.len()).find(|&i| !shared[i]) {
+            return Err(ExportError::DifferentSessions {
+                first: plan.sources[0].path.clone(),
+                other: plan.sources[other].path.clone(),
+            });
+        }
+    }
+    if masters.len() > 1 {
+        return Err(ExportError::TwoMasters {
+            first: plan.sources[masters[0]].path.clone(),
+            other: plan.sources[masters[1]].path.clone(),
         });
     }
-    estimate.offset_ns()
+    plan.spans = match (rule, &plan.engagement) {
+        (EpisodeRule::Recording, _) => {
+            // From the first instant at which there is both a state and a command (a tick too,
+            // when there are ticks): every frame has something to observe.
+            let first = |lane: Lane| {
+                plan.sources
+                    .iter()
+                    .map(|s| s.lane(lane))
+                    .filter(|l| l.count > 0)
+                    .map(|l| l.min_ns)
+                    .min()
+            };
+            let start_ns = [
+                first(Lane::State).map(|t| plan.to_master(t)),
+                first(Lane::Command),
+                plan.master.and_then(|m| plan.sources[m].ticks.first_ns),
+            ]
+            .into_iter()
+            .flatten()
+            .max()
+            .unwrap_or(0);
+            vec![EpisodeSpan { start_ns, end_ns }]
+                .into_iter()
+                .filter(|s| s.end_ns > s.start_ns)
+                .collect()
+        }
+        (EpisodeRule::Engagement, Some(changes)) => {
+            let mut cutter = SpanCutter::default();
+            changes.iter().for_each(|&(t, e)| cutter.change(t, e));
+            cutter.finish(end_ns)
+        }
+        (EpisodeRule::Engagement, None) => cutter.finish(end_ns),
+    };
+    Ok(plan)
 }
 
-/// Slave clock minus master clock from one-way echoes: the smallest `slave receive − master
-/// send` over every recorded state (the offset plus the quickest forward delay).
-fn one_way_offset(sources: &[Source]) -> i64 {
-    sources
-        .iter()
-        .flat_map(|s| s.states.iter())
-        .filter(|r| r.state.echo_sent_ns > 0 && r.slave_recv_ns > 0)
-        .map(|r| r.slave_recv_ns as i64 - r.state.echo_sent_ns as i64)
-        .min()
-        .unwrap_or(0)
+/// The session's end on the master's clock. With a master's recording it ends with the
+/// master's last tick (states a slave or an observer recorded after the operator left are
+/// not part of it); without, with the last state or command.
+fn end_ns(plan: &SessionPlan) -> u64 {
+    if let Some(last) = plan.master.and_then(|m| plan.sources[m].ticks.last_ns) {
+        return last + SLOT_NS;
+    }
+    let last = |lane: Lane| {
+        plan.sources
+            .iter()
+            .map(|s| s.lane(lane))
+            .filter(|l| l.count > 0)
+            .map(|l| l.max_ns)
+            .max()
+    };
+    [
+        last(Lane::State).map(|t| plan.to_master(t) + 1),
+        last(Lane::Command).map(|t| t + 1),
+    ]
+    .into_iter()
+    .flatten()
+    .max()
+    .unwrap_or(0)
 }
 
 /// `baxter_<arm>` from the recordings' metadata (the observer and the slave name the arm),
 /// `baxter` when none does.
-fn robot_type(sources: &[Source]) -> String {
+fn robot_type(sources: &[SourceSurvey]) -> String {
     let robot = sources
         .iter()
         .find_map(|s| s.metadata.get("robot").cloned())

@@ -1,11 +1,34 @@
-//! `meta/stats.json`: per feature and per element, over every frame, the statistics LeRobot
-//! normalises with (`min`, `max`, `mean`, `std`, `count` and the quantiles `q01` … `q99`).
+//! `meta/stats.json` and each episode's `stats/…` columns: per feature and per element, over
+//! the frames, the statistics LeRobot normalises with (`min`, `max`, `mean`, `std`, `count`
+//! and the quantiles `q01` … `q99`).
 //!
 //! Why computed here rather than left to LeRobot: a dataset without them cannot be trained
 //! on as it is, and LeRobot computes them once, at recording time, exactly so (per element,
 //! reducing over the frames only, so a `[20, 3]` window has `[20, 3]` statistics).
+//!
+//! Why streaming: the frames are written as they are made, so the statistics are kept as
+//! running values whose size does not depend on the number of frames: count, min, max,
+//! Welford's mean and sum of squared deviations (in `f64`, as exact as the two-pass formula
+//! to rounding), and for the quantiles a histogram per element. A histogram is also how
+//! LeRobot itself estimates quantiles (`RunningQuantileStats`, 5000 bins over an episode's
+//! range; across episodes it averages the episodes' quantiles). Ours:
+//!
+//! - the first [`Quantiles::bins`] values of an element are kept as they are, so an
+//!   episode of up to that many frames has the exact quantiles (numpy's linear
+//!   interpolation);
+//! - past that, a histogram of as many bins over the range of those values; a value outside
+//!   doubles the range toward it (pairs of bins merge, so no count moves between values),
+//!   so a bin stays narrower than `4 · (max − min) / bins` (`2 ·` when the range only ever
+//!   grew one way); each bin keeps the smallest and largest value it holds,
+//!   and a quantile interpolates within them. So a quantile is off by less than one bin's
+//!   width (under 0.4 % of the element's range with 1024 bins), and exact where its bin
+//!   holds one value (flags, masks, buttons).
+//!
+//! The bins per element are 1024 for the usual features (some 400 elements at 50 fps, about
+//! 8 MB for the dataset's and as much for an episode's), fewer when a low fps makes the
+//! windows very wide ([`bins_for`]), so the statistics' memory stays within about 16 MB at
+//! any fps.
 
-use super::build::{Column, Values};
 use serde_json::{json, Map, Value};
 
 /// The quantiles LeRobot records, with their keys.
@@ -17,55 +40,156 @@ const QUANTILES: [(&str, f64); 5] = [
     ("q99", 0.99),
 ];
 
-/// Statistics of one column over frames `frames` (all of the dataset's, or one episode's),
-/// each a JSON array of the column's shape.
-pub(crate) fn column_stats(col: &Column, frames: std::ops::Range<usize>) -> Value {
-    let width = col.width();
-    let value = |f: usize, e: usize| -> f64 {
-        match &col.values {
-            Values::F32(d) => f64::from(d[f * width + e]),
-            Values::I64(d) => d[f * width + e] as f64,
-        }
-    };
-    let mut stats: Vec<(&str, Vec<f64>)> = ["min", "max", "mean", "std"]
-        .iter()
-        .map(|k| (*k, Vec::with_capacity(width)))
-        .chain(
-            QUANTILES
-                .iter()
-                .map(|(k, _)| (*k, Vec::with_capacity(width))),
-        )
-        .collect();
-    let mut element = Vec::with_capacity(frames.len());
-    for e in 0..width {
-        element.clear();
-        element.extend(frames.clone().map(|f| value(f, e)));
-        let n = element.len().max(1) as f64;
-        let mean = element.iter().sum::<f64>() / n;
-        let var = element.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n;
-        element.sort_by(f64::total_cmp);
-        let (min, max) = (
-            element.first().copied().unwrap_or(0.0),
-            element.last().copied().unwrap_or(0.0),
-        );
-        stats[0].1.push(min);
-        stats[1].1.push(max);
-        stats[2].1.push(mean);
-        stats[3].1.push(var.sqrt());
-        for (i, (_, q)) in QUANTILES.iter().enumerate() {
-            stats[4 + i].1.push(quantile(&element, *q));
+/// Bins per element at most, and in all over a feature set (a budget of about 8 MB).
+const MAX_BINS: usize = 1024;
+const BIN_BUDGET: usize = 1 << 19;
+const MIN_BINS: usize = 64;
+
+/// Bins per element for a dataset of `elements` elements in all features.
+pub(crate) fn bins_for(elements: usize) -> usize {
+    (BIN_BUDGET / elements.max(1)).clamp(MIN_BINS, MAX_BINS)
+}
+
+/// The quantile estimate of one element: exact values first, then a histogram.
+#[derive(Debug, Clone)]
+struct Quantiles {
+    /// The histogram's size, and the exact values kept before it.
+    bins: usize,
+    exact: Vec<f64>,
+    /// The histogram (empty until `exact` is full): its low edge, bin width, and per bin the
+    /// count and the smallest and largest value in it.
+    lo: f64,
+    width: f64,
+    count: Vec<u32>,
+    min: Vec<f64>,
+    max: Vec<f64>,
+}
+
+impl Quantiles {
+    fn new(bins: usize) -> Quantiles {
+        Quantiles {
+            bins,
+            exact: Vec::new(),
+            lo: 0.0,
+            width: 0.0,
+            count: Vec::new(),
+            min: Vec::new(),
+            max: Vec::new(),
         }
     }
-    let mut out = Map::new();
-    for (k, v) in stats {
-        out.insert(k.to_owned(), shaped(&v, &col.shape));
+
+    fn add(&mut self, v: f64) {
+        if !v.is_finite() {
+            return;
+        }
+        if self.count.is_empty() {
+            if self.exact.len() < self.bins {
+                self.exact.push(v);
+                return;
+            }
+            self.start_histogram();
+        }
+        self.insert(v);
     }
-    out.insert("count".to_owned(), json!([frames.len()]));
-    Value::Object(out)
+
+    /// Turns the exact values into the histogram, over their range.
+    fn start_histogram(&mut self) {
+        let (lo, hi) = self
+            .exact
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+                (a.min(*v), b.max(*v))
+            });
+        // A range of one value still needs a width: a relative epsilon of it.
+        let span = (hi - lo).max(lo.abs().max(1.0) * 1e-9);
+        self.lo = lo;
+        self.width = span / self.bins as f64 * (1.0 + 1e-9);
+        self.count = vec![0; self.bins];
+        self.min = vec![f64::INFINITY; self.bins];
+        self.max = vec![f64::NEG_INFINITY; self.bins];
+        for v in std::mem::take(&mut self.exact) {
+            self.insert(v);
+        }
+    }
+
+    fn insert(&mut self, v: f64) {
+        loop {
+            let pos = (v - self.lo) / self.width;
+            if pos < 0.0 {
+                self.double(true);
+            } else if pos >= self.bins as f64 {
+                self.double(false);
+            } else {
+                let i = (pos as usize).min(self.bins - 1);
+                self.count[i] += 1;
+                self.min[i] = self.min[i].min(v);
+                self.max[i] = self.max[i].max(v);
+                return;
+            }
+        }
+    }
+
+    /// Doubles the range toward lower values (`down`) or higher ones, merging pairs of bins.
+    fn double(&mut self, down: bool) {
+        let n = self.bins;
+        let mut count = vec![0u32; n];
+        let mut min = vec![f64::INFINITY; n];
+        let mut max = vec![f64::NEG_INFINITY; n];
+        // Old bin i goes to new bin i / 2, shifted up by half the bins when the range grows
+        // downward (an odd count of bins leaves the last old bin alone in its pair).
+        for i in 0..n {
+            let j = i / 2 + if down { n - n.div_ceil(2) } else { 0 };
+            count[j] += self.count[i];
+            min[j] = min[j].min(self.min[i]);
+            max[j] = max[j].max(self.max[i]);
+        }
+        if down {
+            self.lo -= (n - n.div_ceil(2)) as f64 * 2.0 * self.width;
+        }
+        self.width *= 2.0;
+        self.count = count;
+        self.min = min;
+        self.max = max;
+    }
+
+    /// The `q`-quantile, linearly interpolated between ranks as numpy's default does.
+    fn quantile(&self, q: f64, n: u64) -> f64 {
+        if n == 0 {
+            return 0.0;
+        }
+        if self.count.is_empty() {
+            let mut sorted = self.exact.clone();
+            sorted.sort_by(f64::total_cmp);
+            return quantile_sorted(&sorted, q);
+        }
+        let total: u64 = self.count.iter().map(|c| u64::from(*c)).sum();
+        let pos = q * (total.max(1) - 1) as f64;
+        let (lo, hi) = (pos.floor() as u64, pos.ceil() as u64);
+        let (a, b) = (self.ranked(lo), self.ranked(hi));
+        a + (b - a) * (pos - lo as f64)
+    }
+
+    /// The value of rank `r` (0-based): within its bin, spread evenly from the bin's smallest
+    /// to its largest value.
+    fn ranked(&self, r: u64) -> f64 {
+        let mut before = 0u64;
+        for i in 0..self.bins {
+            let c = u64::from(self.count[i]);
+            if r < before + c {
+                if c == 1 || self.min[i] == self.max[i] {
+                    return self.min[i];
+                }
+                let f = (r - before) as f64 / (c - 1) as f64;
+                return self.min[i] + (self.max[i] - self.min[i]) * f;
+            }
+            before += c;
+        }
+        self.max.iter().copied().fold(f64::NEG_INFINITY, f64::max)
+    }
 }
 
 /// The `q`-quantile of sorted values, linearly interpolated (numpy's default).
-fn quantile(sorted: &[f64], q: f64) -> f64 {
+fn quantile_sorted(sorted: &[f64], q: f64) -> f64 {
     match sorted.len() {
         0 => 0.0,
         n => {
@@ -73,6 +197,96 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
             let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
             sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64)
         }
+    }
+}
+
+/// One element's running statistics.
+#[derive(Debug, Clone)]
+struct Element {
+    n: u64,
+    mean: f64,
+    m2: f64,
+    min: f64,
+    max: f64,
+    quantiles: Quantiles,
+}
+
+impl Element {
+    fn new(bins: usize) -> Element {
+        Element {
+            n: 0,
+            mean: 0.0,
+            m2: 0.0,
+            min: f64::INFINITY,
+            max: f64::NEG_INFINITY,
+            quantiles: Quantiles::new(bins),
+        }
+    }
+
+    fn add(&mut self, v: f64) {
+        self.n += 1;
+        let d = v - self.mean;
+        self.mean += d / self.n as f64;
+        self.m2 += d * (v - self.mean);
+        self.min = self.min.min(v);
+        self.max = self.max.max(v);
+        self.quantiles.add(v);
+    }
+}
+
+/// The running statistics of one feature: an element per value of its shape.
+#[derive(Debug, Clone)]
+pub(crate) struct FeatureStats {
+    shape: Vec<usize>,
+    frames: u64,
+    elements: Vec<Element>,
+}
+
+impl FeatureStats {
+    /// Empty statistics of a feature of `shape`, `bins` histogram bins per element.
+    pub(crate) fn new(shape: &[usize], bins: usize) -> FeatureStats {
+        let width = shape.iter().product();
+        FeatureStats {
+            shape: shape.to_vec(),
+            frames: 0,
+            elements: (0..width).map(|_| Element::new(bins)).collect(),
+        }
+    }
+
+    /// Adds one frame's values (as many as the shape has elements).
+    pub(crate) fn add_frame(&mut self, values: impl IntoIterator<Item = f64>) {
+        self.frames += 1;
+        for (e, v) in self.elements.iter_mut().zip(values) {
+            e.add(v);
+        }
+    }
+
+    /// The statistics as LeRobot stores them, each a JSON array of the feature's shape
+    /// (`count` a one-element array); zeros for a feature without frames.
+    pub(crate) fn to_json(&self) -> Value {
+        let n = self.frames;
+        let pick = |f: &dyn Fn(&Element) -> f64| -> Vec<f64> {
+            self.elements
+                .iter()
+                .map(|e| if n == 0 { 0.0 } else { f(e) })
+                .collect()
+        };
+        let mut out = Map::new();
+        out.insert("min".into(), shaped(&pick(&|e| e.min), &self.shape));
+        out.insert("max".into(), shaped(&pick(&|e| e.max), &self.shape));
+        out.insert("mean".into(), shaped(&pick(&|e| e.mean), &self.shape));
+        out.insert(
+            "std".into(),
+            shaped(&pick(&|e| (e.m2 / e.n.max(1) as f64).sqrt()), &self.shape),
+        );
+        for (key, q) in QUANTILES {
+            out.insert(
+                key.into(),
+                shaped(&pick(&|e| e.quantiles.quantile(q, e.n)), &self.shape),
+            );
+        }
+        out.insert("count".into(), json!([n]));
+        Value::Object(out)
     }
 }
 
@@ -95,32 +309,88 @@ fn shaped(values: &[f64], shape: &[usize]) -> Value {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proptest::prelude::*;
 
     #[test]
     fn statistics_are_per_element_over_frames_in_the_feature_shape() {
-        let col = Column {
-            name: "w",
-            shape: vec![2, 2],
-            names: None,
-            values: Values::F32(vec![0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0]),
-        };
-        let s = column_stats(&col, 0..2);
+        let mut s = FeatureStats::new(&[2, 2], 1024);
+        s.add_frame([0.0, 1.0, 2.0, 3.0]);
+        s.add_frame([4.0, 5.0, 6.0, 7.0]);
+        let s = s.to_json();
         assert_eq!(s["min"], json!([[0.0, 1.0], [2.0, 3.0]]));
         assert_eq!(s["max"], json!([[4.0, 5.0], [6.0, 7.0]]));
         assert_eq!(s["mean"], json!([[2.0, 3.0], [4.0, 5.0]]));
         assert_eq!(s["std"], json!([[2.0, 2.0], [2.0, 2.0]]));
         assert_eq!(s["q50"], json!([[2.0, 3.0], [4.0, 5.0]]));
         assert_eq!(s["count"], json!([2]));
-        let second = column_stats(&col, 1..2);
-        assert_eq!(second["mean"], json!([[4.0, 5.0], [6.0, 7.0]]));
-        assert_eq!(second["count"], json!([1]));
     }
 
     #[test]
     fn quantiles_interpolate_as_numpy_does() {
         let v = [1.0, 2.0, 3.0, 4.0];
-        assert_eq!(quantile(&v, 0.5), 2.5);
-        assert_eq!(quantile(&v, 0.0), 1.0);
-        assert!((quantile(&v, 0.99) - 3.97).abs() < 1e-12);
+        assert_eq!(quantile_sorted(&v, 0.5), 2.5);
+        assert_eq!(quantile_sorted(&v, 0.0), 1.0);
+        assert!((quantile_sorted(&v, 0.99) - 3.97).abs() < 1e-12);
+    }
+
+    fn exact(values: &[f64], q: f64) -> f64 {
+        let mut s = values.to_vec();
+        s.sort_by(f64::total_cmp);
+        quantile_sorted(&s, q)
+    }
+
+    #[test]
+    fn a_flag_keeps_exact_quantiles_past_the_exact_values() {
+        let mut q = Quantiles::new(64);
+        let values: Vec<f64> = (0..10_000).map(|i| f64::from(i % 10 < 3)).collect();
+        values.iter().for_each(|v| q.add(*v));
+        assert!(!q.count.is_empty(), "past the exact values");
+        for (_, p) in QUANTILES {
+            assert_eq!(q.quantile(p, 10_000), exact(&values, p), "q{p}");
+        }
+    }
+
+    proptest! {
+        /// Whatever the values (spread, drifting out of the first range one way or both,
+        /// repeated), each quantile is within one bin of numpy's: less than
+        /// 4 · (max − min) / bins.
+        #[test]
+        fn histogram_quantiles_are_within_one_bin_of_the_exact_ones(
+            base in proptest::collection::vec(-10.0f64..10.0, 1..400),
+            drift in -50.0f64..50.0,
+            swing in any::<bool>(),
+            n in 1usize..6000,
+            bins in prop::sample::select(vec![64usize, 256, 1024]),
+        ) {
+            let values: Vec<f64> = (0..n)
+                .map(|i| {
+                    let sign = if swing && i % 2 == 1 { -1.0 } else { 1.0 };
+                    base[i % base.len()] + sign * drift * (i as f64 / n as f64)
+                })
+                .collect();
+            let mut q = Quantiles::new(bins);
+            values.iter().for_each(|v| q.add(*v));
+            let (lo, hi) = values.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(*v), b.max(*v)));
+            let bound = 4.0 * (hi - lo) / bins as f64 + 1e-9;
+            for (_, p) in QUANTILES {
+                let (got, want) = (q.quantile(p, n as u64), exact(&values, p));
+                prop_assert!((got - want).abs() <= bound, "q{}: {} vs {} (bound {})", p, got, want, bound);
+            }
+        }
+
+        /// Welford's mean and deviation equal the two-pass formulas to rounding.
+        #[test]
+        fn running_mean_and_std_equal_the_two_pass_ones(
+            values in proptest::collection::vec(-1e3f64..1e3, 1..2000),
+        ) {
+            let mut s = FeatureStats::new(&[1], 64);
+            values.iter().for_each(|v| s.add_frame([*v]));
+            let j = s.to_json();
+            let n = values.len() as f64;
+            let mean = values.iter().sum::<f64>() / n;
+            let std = (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt();
+            prop_assert!((j["mean"][0].as_f64().unwrap() - mean).abs() < 1e-9);
+            prop_assert!((j["std"][0].as_f64().unwrap() - std).abs() < 1e-9);
+        }
     }
 }
