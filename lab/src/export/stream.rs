@@ -594,21 +594,23 @@ impl<T: Timed> Fan<T> {
         Ok(self.buf.get((i - self.base) as usize))
     }
 
-    /// Cursor `c`'s latest item at or before `t_ns` (not before the floor).
+    /// Cursor `c`'s latest item at or before `t_ns`: any time at or after its last, or back
+    /// to the floor.
     pub(crate) fn latest_at(
         &mut self,
         c: usize,
         t_ns: u64,
         pull: &mut dyn FnMut() -> Result<Option<T>, ExportError>,
     ) -> Result<Option<T>, ExportError> {
-        debug_assert!(
-            t_ns >= self.floor_ns,
-            "{t_ns} before the floor {}",
-            self.floor_ns
-        );
         while self.next[c] > self.base
             && self.buf[(self.next[c] - 1 - self.base) as usize].t_ns() > t_ns
         {
+            // Going back is safe to the floor only (what is before it may be gone).
+            debug_assert!(
+                t_ns >= self.floor_ns,
+                "{t_ns} before the floor {}",
+                self.floor_ns
+            );
             self.next[c] -= 1;
         }
         while let Some(x) = self.item(self.next[c], pull)? {
