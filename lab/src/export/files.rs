@@ -7,7 +7,7 @@
 //!
 //! Why a sink: the frames come one at a time, and nothing of a session may be held whole.
 //! [`DataSink`] keeps a batch of frames (about 1 MB of values), hands it to the Parquet
-//! writer, which closes a row group past 8 MB and at each episode's end (so a row group never
+//! writer, which closes a row group when it holds 16 MB for it and at each episode's end (so a row group never
 //! mixes episodes, and a reader that wants one skips the others' pages), and starts a new
 //! data file, as LeRobot does, when the next episode would pass 100 MB of values. It keeps
 //! the statistics running ([`super::stats`]) and writes each episode's row of the episodes
@@ -166,8 +166,10 @@ fn batch(fields: Vec<Field>, arrays: Vec<ArrayRef>, metadata: Option<String>) ->
 pub(crate) const DATA_FILE_MB: usize = 100;
 /// Values of the frames handed to the Parquet writer at a time, bytes.
 const BATCH_BYTES: usize = 1 << 20;
-/// A row group closes past this much encoded data, bytes (and at every episode's end).
-const ROW_GROUP_BYTES: usize = 8 << 20;
+/// A row group closes when the writer holds this much for it, bytes (and at every
+/// episode's end): its encoders' buffers, about five times the encoded size, so some 2000
+/// frames at 50 fps.
+const ROW_GROUP_BYTES: usize = 16 << 20;
 /// Rows of the episodes file per row group (each row holds the episode's statistics).
 const EPISODE_ROWS_PER_GROUP: usize = 64;
 
@@ -360,7 +362,7 @@ impl DataSink {
                 )?),
             };
             file.write(&b)?;
-            if end || file.writer.in_progress_size() >= ROW_GROUP_BYTES {
+            if end || file.writer.memory_size() >= ROW_GROUP_BYTES {
                 file.flush()?;
             }
         } else if end {

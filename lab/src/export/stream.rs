@@ -634,7 +634,6 @@ impl<T: Timed> Fan<T> {
         Ok(self.item(self.next[c], pull)?.cloned())
     }
 
-    /// Items held.
     #[cfg(test)]
     pub(crate) fn held(&self) -> usize {
         self.buf.len()
