@@ -9,9 +9,11 @@
 //! the slave's states, the commands as they arrive, and its 500 Hz control ticks with joint
 //! targets, on a clock 5 s ahead of the master's. Both are exported merged, by the
 //! `teleop-lab` binary, and its peak resident memory (`ru_maxrss` of the child) is compared.
+//! Every engaged tick of the session must be in a window slot (the summary's 1 kHz
+//! samples), and no slot masked: none lost or repeated over the whole session.
 //!
 //! `TELEOP_EXPORT_MINUTES` (default 3) sets the long session's length, the short one being
-//! half a minute; the figures are printed:
+//! a minute (one whole episode); the figures are printed:
 //!
 //! ```sh
 //! cargo test -p teleop-lab --release --test export_memory -- --nocapture
@@ -40,6 +42,11 @@ fn push<T: teleop_record::schema::Recordable + Copy>(ch: &ChannelWriter<T>, t_ns
     while !ch.record(t_ns, value) {
         std::thread::sleep(Duration::from_micros(200));
     }
+}
+
+/// Whether the operator is engaged at tick `i` (ms): from 5 s into each minute to 55 s.
+fn engaged_at(i: u64) -> bool {
+    (5_000..55_000).contains(&(i % 60_000))
 }
 
 /// Writes `seconds` of a session: the master's recording and the slave's.
@@ -72,8 +79,7 @@ fn write_session(dir: &Path, seconds: u64) -> (PathBuf, PathBuf) {
     for i in 0..seconds * 1000 {
         let t = start_ns + i * MS;
         let x = i as f64 * 1e-3;
-        // Engaged from 5 s into each minute to 55 s.
-        let now_engaged = (5_000..55_000).contains(&(i % 60_000));
+        let now_engaged = engaged_at(i);
         let angle = |k: usize| (x * (0.3 + 0.1 * k as f64)).sin() * 0.5;
         push(
             &device,
@@ -180,6 +186,8 @@ struct Run {
     peak_mb: f64,
     seconds: f64,
     frames: u64,
+    samples_1khz: u64,
+    masked_slots: u64,
 }
 
 /// Exports the recordings with the `teleop-lab` binary and measures the child.
@@ -214,6 +222,8 @@ fn export(recordings: &[PathBuf], out: &Path) -> Run {
         peak_mb: usage.ru_maxrss as f64 / 1024.0,
         seconds: started.elapsed().as_secs_f64(),
         frames: summary["frames"].as_u64().unwrap(),
+        samples_1khz: summary["samples_1khz"].as_u64().unwrap(),
+        masked_slots: summary["masked_slots"].as_u64().unwrap(),
     }
 }
 
@@ -233,7 +243,7 @@ fn a_long_session_exports_in_the_memory_of_a_short_one() {
         .unwrap_or(3.0);
     let dir = tempfile::tempdir().unwrap();
     let mut runs = Vec::new();
-    for (name, seconds) in [("short", 30u64), ("long", (long_minutes * 60.0) as u64)] {
+    for (name, seconds) in [("short", 60u64), ("long", (long_minutes * 60.0) as u64)] {
         let sub = dir.path().join(name);
         std::fs::create_dir_all(&sub).unwrap();
         let (m, s) = write_session(&sub, seconds);
@@ -246,17 +256,20 @@ fn a_long_session_exports_in_the_memory_of_a_short_one() {
             run.peak_mb,
             run.seconds
         );
-        // 50 s engaged a minute at 50 fps.
-        assert!(run.frames >= seconds / 60 * 2500, "{} frames", run.frames);
+        // Every engaged tick once, in whole seconds of 50 frames: nothing masked.
+        let engaged = (0..seconds * 1000).filter(|&i| engaged_at(i)).count() as u64;
+        assert_eq!(run.samples_1khz, engaged, "1 kHz samples in the windows");
+        assert_eq!(run.masked_slots, 0, "masked slots");
+        assert_eq!(run.frames, engaged / 20, "frames");
         for p in &recordings {
             std::fs::remove_file(p).unwrap();
         }
         runs.push(run);
     }
     let (short, long) = (runs[0], runs[1]);
-    // Measured: about the same peak for 30 s and for 3 or 10 minutes (docs/lerobot.md). A
+    // Measured: about the same peak for 1 and for 3 or 10 minutes (docs/lerobot.md). A
     // session held in memory adds some 35 MB a minute, so 3 minutes would pass this by far;
-    // the 8 MB allow for the allocator and the Parquet writer's row group in progress.
+    // the 8 MB allow for the allocator.
     assert!(
         long.peak_mb <= 1.5 * short.peak_mb + 8.0,
         "the long session's export peaked at {:.1} MB, the short one's at {:.1} MB",

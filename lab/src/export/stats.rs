@@ -24,10 +24,10 @@
 //!   width (under 0.4 % of the element's range with 1024 bins), and exact where its bin
 //!   holds one value (flags, masks, buttons).
 //!
-//! The bins per element are 1024 for the usual features (some 400 elements at 50 fps, about
-//! 8 MB for the dataset's and as much for an episode's), fewer when a low fps makes the
-//! windows very wide ([`bins_for`]), so the statistics' memory stays within about 16 MB at
-//! any fps.
+//! The bins per element are 1024 up to 512 elements in all (368 at 50 fps: 7.4 MB for the
+//! dataset's statistics and as much for an episode's), fewer when a lower fps makes the
+//! windows wider ([`bins_for`]: 317 at 10 fps, 64 at 1 fps), so the statistics stay within
+//! about 21 MB at any fps.
 
 use serde_json::{json, Map, Value};
 
