@@ -191,6 +191,10 @@ struct Run {
 }
 
 /// Exports the recordings with the `teleop-lab` binary and measures the child.
+#[expect(
+    clippy::zombie_processes,
+    reason = "the child is waited for by wait4, which also gives its resource usage"
+)]
 fn export(recordings: &[PathBuf], out: &Path) -> Run {
     let started = Instant::now();
     let child = Command::new(env!("CARGO_BIN_EXE_teleop-lab"))

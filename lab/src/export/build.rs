@@ -549,5 +549,5 @@ pub(crate) fn build_session(
         walk_episode(*span, w, &mut episode)?;
         sink.end_episode()?;
     }
-    Ok(())
+    super::session::check_sessions(plan, Some(&reader.streams.shared))
 }

@@ -268,6 +268,9 @@ pub fn export(opts: &ExportOptions) -> Result<ExportSummary, ExportError> {
             .collect::<Result<_, _>>()?,
     };
     if plans.iter().all(|p| p.spans.is_empty()) {
+        for p in &plans {
+            session::check_sessions(p, None)?;
+        }
         return Err(ExportError::NoEngagement {
             recordings: opts
                 .recordings

@@ -373,6 +373,8 @@ pub(crate) struct SessionPlan {
     pub spans: Vec<EpisodeSpan>,
     /// The arm, as LeRobot's `robot_type` (e.g. `baxter_left`).
     pub robot_type: String,
+    /// Whether its recordings are known to be of one session.
+    pub sessions_checked: bool,
 }
 
 impl SessionPlan {
@@ -416,10 +418,14 @@ pub(crate) fn to_master(slave_ns: u64, offset_ns: i64) -> u64 {
 /// Surveys `paths` as the recordings of one session (any of a master's, a slave's and the
 /// demo's observer's), checks that they are one, and cuts its episodes.
 pub(crate) fn plan(paths: &[PathBuf], rule: EpisodeRule) -> Result<SessionPlan, ExportError> {
-    let sources = paths
-        .iter()
-        .map(|p| survey(p))
-        .collect::<Result<Vec<_>, _>>()?;
+    // One thread a recording: the surveys are independent, and each holds little.
+    let sources = std::thread::scope(|scope| {
+        let surveys: Vec<_> = paths.iter().map(|p| scope.spawn(|| survey(p))).collect();
+        surveys
+            .into_iter()
+            .map(|h| h.join().expect("a survey does not panic"))
+            .collect::<Result<Vec<_>, _>>()
+    })?;
     let masters: Vec<usize> = (0..sources.len())
         .filter(|&i| sources[i].is_master())
         .collect();
@@ -437,6 +443,7 @@ pub(crate) fn plan(paths: &[PathBuf], rule: EpisodeRule) -> Result<SessionPlan, 
             ),
         };
     let mut plan = SessionPlan {
+        sessions_checked: sources.len() <= 1,
         robot_type: robot_type(&sources),
         engagement: master.map(|m| sources[m].engagement.clone()),
         sources,
@@ -446,22 +453,20 @@ pub(crate) fn plan(paths: &[PathBuf], rule: EpisodeRule) -> Result<SessionPlan, 
         spans: Vec::new(),
     };
     let end_ns = end_ns(&plan);
-    // The merged states (and commands), when there is more than one recording to check or
-    // the slave's mode is what says when the operator was engaged.
+    // Whether the recordings are of one session is seen in their merged states and
+    // commands: here, when the slave's mode cuts the episodes (that read is needed anyway)
+    // or when the recordings are to be refused anyway; otherwise the frames' own merge
+    // sees it as it goes ([`check_sessions`]).
     let by_states = rule == EpisodeRule::Engagement && plan.engagement.is_none();
     let mut cutter = SpanCutter::default();
-    if plan.sources.len() > 1 || by_states {
+    if by_states || (plan.sources.len() > 1 && masters.len() > 1) {
         let shared = SessionStreams::merge_states(&plan, |s| {
             if by_states {
                 cutter.change(s.t_ns, s.engaged);
             }
         })?;
-        if let Some(other) = (1..plan.sources.len()).find(|&i| !shared[i]) {
-            return Err(ExportError::DifferentSessions {
-                first: plan.sources[0].path.clone(),
-                other: plan.sources[other].path.clone(),
-            });
-        }
+        refuse_different(&plan, &shared)?;
+        plan.sessions_checked = true;
     }
     if masters.len() > 1 {
         return Err(ExportError::TwoMasters {
@@ -503,6 +508,31 @@ pub(crate) fn plan(paths: &[PathBuf], rule: EpisodeRule) -> Result<SessionPlan, 
         (EpisodeRule::Engagement, None) => cutter.finish(end_ns),
     };
     Ok(plan)
+}
+
+/// Refuses recordings of which one shares no state or command with the first.
+fn refuse_different(plan: &SessionPlan, shared: &[bool]) -> Result<(), ExportError> {
+    match (1..plan.sources.len()).find(|&i| !shared[i]) {
+        Some(other) => Err(ExportError::DifferentSessions {
+            first: plan.sources[0].path.clone(),
+            other: plan.sources[other].path.clone(),
+        }),
+        None => Ok(()),
+    }
+}
+
+/// Checks that the recordings of `plan` are of one session, unless already known: by what
+/// a merge saw shared (`shared`, the frames' merge, which may have ended early), else by a
+/// merge of all their states and commands.
+pub(crate) fn check_sessions(
+    plan: &SessionPlan,
+    shared: Option<&[bool]>,
+) -> Result<(), ExportError> {
+    if plan.sessions_checked || shared.is_some_and(|s| s.iter().all(|x| *x)) {
+        return Ok(());
+    }
+    let shared = SessionStreams::merge_states(plan, |_| {})?;
+    refuse_different(plan, &shared)
 }
 
 /// The session's end on the master's clock. With a master's recording it ends with the

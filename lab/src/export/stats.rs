@@ -24,10 +24,11 @@
 //!   width (under 0.4 % of the element's range with 1024 bins), and exact where its bin
 //!   holds one value (flags, masks, buttons).
 //!
-//! The bins per element are 1024 up to 512 elements in all (368 at 50 fps: 7.4 MB for the
+//! The bins per element are 1024 up to 512 elements in all (368 at 50 fps: 4.5 MB for the
 //! dataset's statistics and as much for an episode's), fewer when a lower fps makes the
 //! windows wider ([`bins_for`]: 317 at 10 fps, 64 at 1 fps), so the statistics stay within
-//! about 21 MB at any fps.
+//! about 13 MB at any fps. A bin keeps its smallest and largest value as `f32`, the
+//! features' precision (an index past 2^24 is rounded there, far inside a bin).
 
 use serde_json::{json, Map, Value};
 
@@ -50,19 +51,33 @@ pub(crate) fn bins_for(elements: usize) -> usize {
     (BIN_BUDGET / elements.max(1)).clamp(MIN_BINS, MAX_BINS)
 }
 
+/// One histogram bin: how many values, and the smallest and largest of them (`f32`, the
+/// features' own precision; one cache line holds five bins, so a value costs one miss).
+#[derive(Debug, Clone, Copy)]
+struct Bin {
+    count: u32,
+    min: f32,
+    max: f32,
+}
+
+const EMPTY: Bin = Bin {
+    count: 0,
+    min: f32::INFINITY,
+    max: f32::NEG_INFINITY,
+};
+
 /// The quantile estimate of one element: exact values first, then a histogram.
 #[derive(Debug, Clone)]
 struct Quantiles {
     /// The histogram's size, and the exact values kept before it.
     bins: usize,
     exact: Vec<f64>,
-    /// The histogram (empty until `exact` is full): its low edge, bin width, and per bin the
-    /// count and the smallest and largest value in it.
+    /// The histogram (empty until `exact` is full): its low edge, bin width (and its
+    /// inverse), and the bins.
     lo: f64,
     width: f64,
-    count: Vec<u32>,
-    min: Vec<f64>,
-    max: Vec<f64>,
+    per_width: f64,
+    hist: Vec<Bin>,
 }
 
 impl Quantiles {
@@ -72,9 +87,8 @@ impl Quantiles {
             exact: Vec::new(),
             lo: 0.0,
             width: 0.0,
-            count: Vec::new(),
-            min: Vec::new(),
-            max: Vec::new(),
+            per_width: 0.0,
+            hist: Vec::new(),
         }
     }
 
@@ -82,7 +96,7 @@ impl Quantiles {
         if !v.is_finite() {
             return;
         }
-        if self.count.is_empty() {
+        if self.hist.is_empty() {
             if self.exact.len() < self.bins {
                 self.exact.push(v);
                 return;
@@ -104,9 +118,8 @@ impl Quantiles {
         let span = (hi - lo).max(lo.abs().max(1.0) * 1e-9);
         self.lo = lo;
         self.width = span / self.bins as f64 * (1.0 + 1e-9);
-        self.count = vec![0; self.bins];
-        self.min = vec![f64::INFINITY; self.bins];
-        self.max = vec![f64::NEG_INFINITY; self.bins];
+        self.per_width = 1.0 / self.width;
+        self.hist = vec![EMPTY; self.bins];
         for v in std::mem::take(&mut self.exact) {
             self.insert(v);
         }
@@ -114,16 +127,17 @@ impl Quantiles {
 
     fn insert(&mut self, v: f64) {
         loop {
-            let pos = (v - self.lo) / self.width;
+            let pos = (v - self.lo) * self.per_width;
             if pos < 0.0 {
                 self.double(true);
             } else if pos >= self.bins as f64 {
                 self.double(false);
             } else {
-                let i = (pos as usize).min(self.bins - 1);
-                self.count[i] += 1;
-                self.min[i] = self.min[i].min(v);
-                self.max[i] = self.max[i].max(v);
+                let b = &mut self.hist[(pos as usize).min(self.bins - 1)];
+                let x = v as f32;
+                b.count += 1;
+                b.min = b.min.min(x);
+                b.max = b.max.max(x);
                 return;
             }
         }
@@ -132,24 +146,22 @@ impl Quantiles {
     /// Doubles the range toward lower values (`down`) or higher ones, merging pairs of bins.
     fn double(&mut self, down: bool) {
         let n = self.bins;
-        let mut count = vec![0u32; n];
-        let mut min = vec![f64::INFINITY; n];
-        let mut max = vec![f64::NEG_INFINITY; n];
+        let mut hist = vec![EMPTY; n];
         // Old bin i goes to new bin i / 2, shifted up by half the bins when the range grows
         // downward (an odd count of bins leaves the last old bin alone in its pair).
-        for i in 0..n {
-            let j = i / 2 + if down { n - n.div_ceil(2) } else { 0 };
-            count[j] += self.count[i];
-            min[j] = min[j].min(self.min[i]);
-            max[j] = max[j].max(self.max[i]);
+        let shift = if down { n - n.div_ceil(2) } else { 0 };
+        for (i, b) in self.hist.iter().enumerate() {
+            let j = &mut hist[i / 2 + shift];
+            j.count += b.count;
+            j.min = j.min.min(b.min);
+            j.max = j.max.max(b.max);
         }
         if down {
-            self.lo -= (n - n.div_ceil(2)) as f64 * 2.0 * self.width;
+            self.lo -= shift as f64 * 2.0 * self.width;
         }
         self.width *= 2.0;
-        self.count = count;
-        self.min = min;
-        self.max = max;
+        self.per_width = 1.0 / self.width;
+        self.hist = hist;
     }
 
     /// The `q`-quantile, linearly interpolated between ranks as numpy's default does.
@@ -157,12 +169,12 @@ impl Quantiles {
         if n == 0 {
             return 0.0;
         }
-        if self.count.is_empty() {
+        if self.hist.is_empty() {
             let mut sorted = self.exact.clone();
             sorted.sort_by(f64::total_cmp);
             return quantile_sorted(&sorted, q);
         }
-        let total: u64 = self.count.iter().map(|c| u64::from(*c)).sum();
+        let total: u64 = self.hist.iter().map(|b| u64::from(b.count)).sum();
         let pos = q * (total.max(1) - 1) as f64;
         let (lo, hi) = (pos.floor() as u64, pos.ceil() as u64);
         let (a, b) = (self.ranked(lo), self.ranked(hi));
@@ -173,18 +185,22 @@ impl Quantiles {
     /// to its largest value.
     fn ranked(&self, r: u64) -> f64 {
         let mut before = 0u64;
-        for i in 0..self.bins {
-            let c = u64::from(self.count[i]);
+        for b in &self.hist {
+            let c = u64::from(b.count);
             if r < before + c {
-                if c == 1 || self.min[i] == self.max[i] {
-                    return self.min[i];
+                let (min, max) = (f64::from(b.min), f64::from(b.max));
+                if c == 1 || min == max {
+                    return min;
                 }
                 let f = (r - before) as f64 / (c - 1) as f64;
-                return self.min[i] + (self.max[i] - self.min[i]) * f;
+                return min + (max - min) * f;
             }
             before += c;
         }
-        self.max.iter().copied().fold(f64::NEG_INFINITY, f64::max)
+        self.hist
+            .iter()
+            .map(|b| f64::from(b.max))
+            .fold(f64::NEG_INFINITY, f64::max)
     }
 }
 
@@ -344,7 +360,7 @@ mod tests {
         let mut q = Quantiles::new(64);
         let values: Vec<f64> = (0..10_000).map(|i| f64::from(i % 10 < 3)).collect();
         values.iter().for_each(|v| q.add(*v));
-        assert!(!q.count.is_empty(), "past the exact values");
+        assert!(!q.hist.is_empty(), "past the exact values");
         for (_, p) in QUANTILES {
             assert_eq!(q.quantile(p, 10_000), exact(&values, p), "q{p}");
         }

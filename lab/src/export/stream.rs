@@ -308,7 +308,7 @@ pub(crate) struct SessionStreams {
     last_state: Option<((u64, u64, u64), Vec<usize>)>,
     last_command: Option<((u64, u64), Vec<usize>)>,
     /// Whether each recording shared a state or a command with the first.
-    shared: Vec<bool>,
+    pub(crate) shared: Vec<bool>,
 }
 
 impl SessionStreams {
@@ -384,6 +384,7 @@ impl SessionStreams {
             engagement: None,
             spans: Vec::new(),
             robot_type: String::new(),
+            sessions_checked: true,
         };
         let mut s = SessionStreams::open(&plan, [true, true, false, false, false])?;
         let mut ticks = TickSurvey::default();
