@@ -40,6 +40,10 @@ const HELD_DIRECTION_COS: f64 = 0.906;
 /// a slope up to 60° from level.
 const SUPPORT_NORMAL_MIN_Z: f64 = 0.5;
 
+/// Most downward part of a held direction that is still a contact (a normal pointing down
+/// more than 30° below level, the underside of something, is not rendered; see `observe`).
+const CEILING_NORMAL_MAX_DOWN: f64 = -0.5;
+
 /// Fraction of the way the surface's normal turns toward a state's error direction.
 const NORMAL_SMOOTHING: f64 = 0.02;
 
@@ -182,7 +186,16 @@ impl ContactModel {
                 // Held: a large error, and the arm still along it (a following arm moves
                 // along −n, toward its command), in one direction for `confirm_s`.
                 let n = error_m / e.max(f64::MIN_POSITIVE);
+                // Not a ceiling: from the master an arm that the slave's pool holds below a
+                // target that moved up (it lags a fast move away from the table, and its
+                // target is held back until energy comes) is indistinguishable from one held
+                // by something above it, and rendering that "ceiling" kicked the stylus down
+                // again and again after every press in the fault campaign. Until the slave
+                // says in its states that its port holds the target back, surfaces above the
+                // arm are not rendered (the arm is still stopped by them, and the slave's
+                // pool still bounds how hard it presses).
                 let held = e >= cfg.contact_error_m
+                    && n.z >= CEILING_NORMAL_MAX_DOWN
                     && self.velocity_m_s.dot(&n).abs() < cfg.still_speed_m_s
                     && self
                         .held_since
@@ -280,20 +293,26 @@ mod tests {
         );
         assert!(m.surface().is_some());
         assert!((m.force_n(&p(0.0, 0.0, -0.008), 100.0).z - 0.8).abs() < 1e-9);
-        // A ceiling (normal down) is left on the states alone: from the master an arm held
-        // back by the slave's pool below a target that moved up looks the same.
+        // A ceiling (normal down) is never a contact: from the master an arm held back by the
+        // slave's pool below a target that moved up looks the same.
         let mut c = ContactModel::new(ContactModelConfig::default());
         let down = Vector3::new(0.0, 0.0, -0.01);
         for k in 1..=40 {
             observe(&mut c, k, p(0.0, 0.0, 0.0), down);
         }
+        assert!(c.surface().is_none());
+        // A wall leaning a little down is one, and is left on the states alone.
+        let wall = Vector3::new(0.01, 0.0, -0.002);
+        for k in 1..=40 {
+            observe(&mut c, k + 100, p(0.0, 0.0, 0.0), wall);
+        }
         assert!(c.surface().is_some());
         c.observe(
-            41,
-            82 * MS,
+            141,
+            282 * MS,
             p(0.0, 0.0, 0.0),
-            -Vector3::new(0.0, 0.0, 0.001),
-            p(0.0, 0.0, 0.008),
+            Vector3::new(0.001, 0.0, 0.0),
+            p(-0.008, 0.0, 0.0),
         );
         assert!(c.surface().is_none());
         // Once the target too is out of it, the contact ends.
