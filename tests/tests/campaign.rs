@@ -1,9 +1,9 @@
 //! A short fault campaign of the programs' default scheme on the harness: 32 runs over random
 //! links (0–1.5 s of round trip, jitter with reordering, bursty loss to 10 %, blackouts to
 //! 3 s) and tasks (free motion, contact, a strike into the table, a hand that lets go).
-//! Asserted at the channel's energy, the force written and the slave's mode; what the
-//! campaign still finds (an arm that goes past its last command while held, a stylus not yet
-//! at rest) is reported, with the seeds that replay it.
+//! Asserted at the channel's energy, the force written, the slave's mode and the stylus at
+//! rest at the end; what the campaign still finds (an arm that goes past its last command
+//! while held) is reported, with the seeds that replay it.
 
 use teleop_lab::experiments::campaign::{describe_campaign, run_campaign};
 
@@ -24,9 +24,12 @@ fn a_campaign_of_32_runs_has_no_passivity_violation_no_force_jump_and_no_fault()
         );
         assert_eq!(f.faults, 0, "seed {}: {:?}", f.seed, f.problems);
     }
-    // Most runs end at rest (measured 96.5 % of 200; bound 85 % over these 32).
+    // The runs end at rest: measured 99.5 % of 1,000 and 31 of these 32 (seed 10, a strike,
+    // ends at 56 mm/s); bound: that one run. A master that rendered the "ceiling" of an arm
+    // the slave's pool holds back kicked the stylus after the press in 84 of 1,000 runs
+    // (90.9 % at rest), which 32 runs see as three or four.
     assert!(
-        report.at_rest_fraction >= 0.85,
+        report.at_rest_fraction >= 0.96,
         "at rest in {:.1} % of the runs",
         report.at_rest_fraction * 100.0
     );
