@@ -52,9 +52,10 @@ fn master_and_slave_processes_engage_and_the_force_points_toward_the_slave() {
     assert!(t["aligned_ticks"].as_f64().unwrap() > 100.0, "{s}");
     // The force points toward the slave. The angle is measured against the slave's reported
     // error, to which the current variant adds the motion made during the round
-    // trip: a few degrees at experiment A's speeds (5.1° worst on the harness). The bound is
-    // about twice that; a wrong frame or sign would be 90° or more.
+    // trip: a few degrees at experiment A's speeds (5.1° worst on the harness, 10.6° once in
+    // CI when a 44 ms round trip outlier fell in a fast part of the script). The bound is
+    // 15°; a wrong frame or sign would be 90° or more.
     let angle = t["worst_force_error_angle_deg"].as_f64().unwrap();
     eprintln!("worst angle between the force and the reported error: {angle:.1}°");
-    assert!(angle < 10.0, "{s}");
+    assert!(angle < 15.0, "{s}");
 }
