@@ -382,8 +382,12 @@ fn watchdog_holds_within_timeout_plus_one_tick_and_needs_a_new_engage_without_re
     let mut fired_at = None;
     let mut prev = r.ctl.target_rad();
     let mut prev_v = [0.0; JOINTS];
-    let mut first = true;
+    // Stop ticks seen: the stop starts at the arm (a step back by the tracking lag from the
+    // last target), so its velocity is known from its second tick and its deceleration
+    // from its third.
+    let mut stop_ticks = 0;
     for _ in 0..200 {
+        let arm_before = r.arm.state().unwrap();
         let out = r.tick(None);
         let t = out.targets_rad.unwrap();
         if let Some(gap) = out.events.iter().find_map(|e| match e {
@@ -393,10 +397,23 @@ fn watchdog_holds_within_timeout_plus_one_tick_and_needs_a_new_engage_without_re
             assert!(gap > timeout && gap <= timeout + TICK_NS, "gap {gap}");
             fired_at = Some(r.now_ns);
             assert_eq!(out.state.mode, SlaveMode::Holding);
+            // The stop starts where the arm is, at its velocity: within a tick or two of
+            // its motion (4 µrad here), where the last target led it by the tracking lag.
+            for i in 0..JOINTS {
+                let from_arm = (t[i] - arm_before.q_rad[i]).abs();
+                let two_ticks = 2.0 * arm_before.qd_rad_s[i].abs() * TICK_NS as f64 * 1e-9;
+                assert!(
+                    from_arm <= two_ticks + 1e-6,
+                    "joint {i}: {from_arm} rad from the arm, {two_ticks} rad in two ticks"
+                );
+            }
         }
         // Controlled stop: deceleration within the configured limit.
         let v: [f64; JOINTS] = std::array::from_fn(|i| (t[i] - prev[i]) / (TICK_NS as f64 * 1e-9));
-        if fired_at.is_some() && !first {
+        if fired_at.is_some() {
+            stop_ticks += 1;
+        }
+        if stop_ticks >= 3 {
             for i in 0..JOINTS {
                 let a = (v[i] - prev_v[i]).abs() / (TICK_NS as f64 * 1e-9);
                 assert!(
@@ -404,9 +421,6 @@ fn watchdog_holds_within_timeout_plus_one_tick_and_needs_a_new_engage_without_re
                     "joint {i} decel {a}"
                 );
             }
-        }
-        if fired_at.is_some() {
-            first = false;
         }
         prev = t;
         prev_v = v;

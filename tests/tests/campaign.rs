@@ -1,9 +1,8 @@
 //! A short fault campaign of the programs' default scheme on the harness: 32 runs over random
 //! links (0–1.5 s of round trip, jitter with reordering, bursty loss to 10 %, blackouts to
 //! 3 s) and tasks (free motion, contact, a strike into the table, a hand that lets go).
-//! Asserted at the channel's energy, the force written, the slave's mode and the stylus at
-//! rest at the end; what the campaign still finds (an arm that goes past its last command
-//! while held) is reported, with the seeds that replay it.
+//! Asserted at the channel's energy, the force written, the slave's mode, the held arm's
+//! position against its last command and the stylus at rest at the end.
 
 use teleop_lab::experiments::campaign::{describe_campaign, run_campaign};
 
@@ -23,6 +22,15 @@ fn a_campaign_of_32_runs_has_no_passivity_violation_no_force_jump_and_no_fault()
             f.problems
         );
         assert_eq!(f.faults, 0, "seed {}: {:?}", f.seed, f.problems);
+        // The stop from where the arm is: 0 of these 32 runs (and 1 of 1,000) leave the held
+        // arm more than 1 mm past its last command; stopping from the target, seeds 2 and 30
+        // went 3.7 and 13.4 mm past it.
+        assert!(
+            !f.problems.iter().any(|p| p.contains("held arm")),
+            "seed {}: {:?}",
+            f.seed,
+            f.problems
+        );
     }
     // The runs end at rest: measured 99.5 % of 1,000 and 31 of these 32 (seed 10, a strike,
     // ends at 56 mm/s); bound: that one run. A master that rendered the "ceiling" of an arm
@@ -44,6 +52,24 @@ fn a_campaign_of_32_runs_has_no_passivity_violation_no_force_jump_and_no_fault()
 fn an_arm_pressing_the_table_when_the_link_goes_stays_where_it_is() {
     use teleop_lab::experiments::campaign::{run_one, MAX_HOLD_OVERSHOOT_M};
     let v = run_one(823).expect("the run");
+    eprintln!("{v:?}");
+    assert!(
+        v.max_hold_overshoot_m <= MAX_HOLD_OVERSHOOT_M,
+        "the held arm went {:.1} mm past its last command",
+        v.max_hold_overshoot_m * 1e3
+    );
+}
+
+/// Run 919 of the campaign: a strike, and a 2.9 s blackout starts as the stylus lifts fast
+/// (0.68 s of round trip); the slave holds on its watchdog while its arm rises at about
+/// 0.5 m/s, 100 mm short of the last command. Stopping from where the arm is, at its measured
+/// velocity: measured 0.0 mm past its last command. Stopping from the target, as before, went
+/// on from a point a tracking lag ahead of the arm at the target's speed and ended 22.5 mm
+/// past it. Bound 1 mm, the campaign's.
+#[test]
+fn an_arm_held_mid_stroke_stops_short_of_its_last_command() {
+    use teleop_lab::experiments::campaign::{run_one, MAX_HOLD_OVERSHOOT_M};
+    let v = run_one(919).expect("the run");
     eprintln!("{v:?}");
     assert!(
         v.max_hold_overshoot_m <= MAX_HOLD_OVERSHOOT_M,

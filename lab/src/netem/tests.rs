@@ -61,8 +61,17 @@ fn udp_delay_is_applied_in_both_directions() {
     }
     for rtt in &rtts {
         assert!(*rtt >= 0.025, "rtt {rtt} below the emulated 25 ms");
-        assert!(*rtt < 0.045, "rtt {rtt} far above the emulated 25 ms");
     }
+    // The median, not each sample: one echo in twenty came back 27 ms late once while the
+    // whole suite ran on two loaded cores (a scheduling outlier, not the proxy's delay). The
+    // median sits about 0.5 ms above the emulated 25 ms; 10 ms above it means the proxy
+    // added delay of its own.
+    rtts.sort_by(f64::total_cmp);
+    let median_s = rtts[rtts.len() / 2];
+    assert!(
+        median_s < 0.035,
+        "median rtt {median_s} s far above the emulated 25 ms"
+    );
     assert_eq!(proxy.counters().forward.snapshot().delivered, 20);
     stop.store(true, Ordering::Release);
     h.join().unwrap();

@@ -168,12 +168,17 @@ impl Controller {
         self.set_mode(SlaveMode::Fault, Reason::Fault, events);
     }
 
-    /// Enter `Holding`: the controlled stop from the current target and its velocity, or,
-    /// when the arm is held short of that target (more than [`HELD_AT_HOLD_M`] from it and
-    /// not moving toward it: pressed into a surface), from where the arm *is*, at rest, as a
-    /// fault holds: a stop that
-    /// went on from a target inside the surface would keep pressing and slide the arm along it
-    /// (a fault campaign saw 50 mm of slide along the table after a loss in contact).
+    /// Enter `Holding`.
+    ///
+    /// - An arm that follows its target stops from where it *is*, decelerating from its
+    ///   measured velocity, as a fault stops. A stop from the target instead went on from a
+    ///   point up to a tracking lag ahead of the arm, at the target's speed: the fault
+    ///   campaign saw the arm end 22 mm past the operator's last command after a loss during
+    ///   a fast lift, and 1–8 mm in eleven other runs of a thousand.
+    /// - An arm held short of its target (more than [`HELD_AT_HOLD_M`] from it and not
+    ///   moving toward it: pressed into a surface) holds where it is, at rest: a stop that
+    ///   went on from a target inside the surface would keep pressing and slide the arm along
+    ///   it (the campaign saw 50 mm of slide along the table after a loss in contact).
     pub(super) fn enter_holding(&mut self, reason: Reason, arm: &ArmState, events: &mut Events) {
         let gap_m = (self.fk(&arm.q_rad).translation.vector
             - self.fk(&self.q_target).translation.vector)
@@ -192,7 +197,11 @@ impl Controller {
             self.target_v = [0.0; JOINTS];
             Stopper::new(arm.q_rad, [0.0; JOINTS])
         } else {
-            Stopper::new(self.q_target, self.target_v)
+            let v: [f64; JOINTS] = core::array::from_fn(|i| {
+                let vmax = self.velocity_rad_s[i] * self.config.speed_ratio;
+                arm.qd_rad_s[i].clamp(-vmax, vmax)
+            });
+            Stopper::new(arm.q_rad, v)
         };
         // A hold the link caused keeps the press it interrupted, so that the same press
         // can go on once its commands are back (see `holding_transitions`).
