@@ -172,3 +172,34 @@ fn the_slave_never_spends_more_than_the_master_granted() {
         }
     }
 }
+
+/// After the press at 50 ms with the deadband, the arm comes back up to the command: measured
+/// 0.0 mm from it from 2 s after the lift to the end of the run. The slave's pool, rounded an
+/// ulp under zero by the press, had cut every later step of the target to nothing, and the
+/// arm stayed 90 mm below the command for the remaining 35 s. Bound 1 mm (the arm at rest on
+/// its target is within 0.1 mm).
+#[test]
+fn after_a_press_with_the_deadband_the_arm_comes_back_to_the_command() {
+    use teleop_lab::experiments::delay_sweep::contact_scenario;
+    use teleop_lab::harness::{self, LinkScenario};
+    use teleop_lab::link_model::Impairment;
+    let link = LinkScenario::symmetric(Impairment::delay(0.025, 0.0));
+    let mut s = contact_scenario(SweepScheme::Model, &link, 30.0);
+    s.deadband = teleop_protocol::deadband::DeadbandConfig {
+        enabled: true,
+        ..Default::default()
+    };
+    let run = harness::run(&s).expect("the run");
+    let worst_m = run
+        .states
+        .iter()
+        .filter(|(t, _)| *t as f64 * 1e-9 >= 27.0)
+        .map(|(_, st)| f64::from(st.tracking_error_m))
+        .fold(0.0, f64::max);
+    assert!(
+        worst_m < 1e-3,
+        "the arm was {:.1} mm from the command in the last 3 s (slave drift {:.1} mm)",
+        worst_m * 1e3,
+        run.metrics.final_drift_m * 1e3
+    );
+}

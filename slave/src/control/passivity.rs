@@ -246,7 +246,10 @@ impl SlavePort {
         let b = kappa * e.dot(&d);
         let cost = |l: f64| l * (b + a * l);
         let mut lambda = 1.0;
-        if apply && cost(1.0) > self.pool_j {
+        // Against the pool floored at zero: the solve below can leave it an ulp under zero,
+        // and a free step (cost 0) compared with that was cut to nothing, every tick, for
+        // good (the arm stayed 90 mm short of the command after a press with the deadband).
+        if apply && cost(1.0) > self.pool_j.max(0.0) {
             // The largest λ in [0, 1] with cost(λ) ≤ pool (cost(0) = 0 ≤ pool ≥ 0).
             let p = self.pool_j.max(0.0);
             let disc = b * b + 4.0 * a * p;
@@ -266,7 +269,8 @@ impl SlavePort {
         let spent = cost(lambda).max(-self.stored_j);
         self.stored_j = (self.stored_j + spent).max(0.0);
         self.energy.account(-spent);
-        self.pool_j -= spent;
+        // Never below zero: what rounding takes past it is not energy the port holds.
+        self.pool_j = (self.pool_j - spent).max(0.0);
         if spent < 0.0 {
             self.unshared_j -= spent;
         } else {
@@ -348,6 +352,20 @@ mod tests {
         let t = p.step(&on(), &inp(x(0.05), x(0.05), 100.0, 0.01), DT, true);
         assert_eq!(t, x(0.05));
         assert!(p.pool_j() <= pool + 1e-15, "{} > {pool}", p.pool_j());
+    }
+
+    /// The solve can leave the pool an ulp under zero (seen after a press with the
+    /// deadband); an arm that follows its target must still get the whole command, which
+    /// costs nothing. Compared with the unfloored pool, every step was cut to nothing and
+    /// the target stayed 90 mm short of the command for good.
+    #[test]
+    fn a_pool_rounded_under_zero_still_lets_a_free_arm_follow() {
+        let mut p = started(0.0);
+        p.pool_j = -1e-18;
+        let t = p.step(&on(), &inp(x(0.09), x(0.0), 100.0, 0.0), DT, true);
+        assert_eq!(t, x(0.09));
+        assert_eq!(p.drift_m(), Vector3::zeros());
+        assert!(p.pool_j() >= 0.0);
     }
 
     /// A first-order servo: the arm goes `gain` of the way to its target each tick.
