@@ -23,7 +23,6 @@ use teleop_protocol::master_to_slave::Release;
 use teleop_protocol::slave_to_master::ProbeReply;
 use teleop_protocol::stats::{LinkStats, LinkSummary};
 use teleop_protocol::time::monotonic_ns;
-use teleop_protocol::Role;
 
 use crate::net::{check_welcome, hello, NetError};
 
@@ -117,10 +116,6 @@ pub async fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
     let keys =
         KeySpace::new(&cfg.robot, cfg.arm.as_str()).map_err(|e| NetError::Keys(e.to_string()))?;
     let link = Link::open(&cfg.link).await.map_err(NetError::from)?;
-    let _token = link
-        .declare_alive(&keys, Role::Master)
-        .await
-        .map_err(NetError::from)?;
     let robot_arm = format!("{}/{}", keys.robot(), keys.arm());
     let initiator = cfg
         .auth
@@ -135,13 +130,18 @@ pub async fn run(cfg: &BenchConfig) -> Result<BenchReport, BenchError> {
         .accepted(&welcome, &robot_arm)
         .map_err(NetError::from)?;
     let (session, tag) = (welcome.session, welcome.session_tag);
+    let _token = link
+        .declare_holder_alive(&keys, &session, &session_keys)
+        .await
+        .map_err(NetError::from)?;
+    let reply_key = session_keys.slave_to_master.clone();
     let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<Received<ProbeReply>>();
     let replies = Arc::new(AtomicU64::new(0));
     let cb_replies = Arc::clone(&replies);
     let _sub = link
         .subscribe_raw_with::<ProbeReply, _>(&keys.probe_reply(), move |r, payload| {
             // Only our session's authentic replies are measured.
-            if r.msg.session_tag == tag && session_keys.slave_to_master.verify(payload) {
+            if r.msg.session_tag == tag && reply_key.verify(payload) {
                 cb_replies.fetch_add(1, Ordering::Relaxed);
                 let _ = tx.send(*r);
             }

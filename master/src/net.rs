@@ -25,6 +25,11 @@
 //! taken over or ended: the master says so, stops commanding, and handshakes again (the
 //! slave then needs a fresh release → press to engage). At exit the master sends a
 //! `Release`, so another master can take over at once.
+//!
+//! The master's liveliness token names its session, not its zenoh id
+//! ([`teleop_protocol::SessionKeys::presence_name`]): it is declared after each accepted
+//! handshake and withdrawn when the session ends, so that a peer that read the zenoh id (in
+//! the hello, or in a `Busy`) cannot make the slave think the holder came or went.
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
@@ -260,8 +265,9 @@ pub fn hello(keys: &KeySpace, zid: &str) -> Hello {
     }
 }
 
-/// The session the slave granted, as the publisher and the state callback read it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// The session the slave granted, as the publisher and the state callback read it (a clone
+/// each: its keys are wiped when the clone is dropped).
+#[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Grant {
     /// Stamped into every command.
     pub session: SessionId,
@@ -540,7 +546,9 @@ pub async fn run(
     cfg.auth.log_setup();
     let deadline = cfg.connect_timeout.map(|t| tokio::time::Instant::now() + t);
     let link = Link::open(&cfg.link).await?;
-    let _token = link.declare_alive(&keys, Role::Master).await?;
+    // The master's token names its session (declared after each handshake): a token named
+    // by the zenoh id would be anyone's to declare or withdraw.
+    let mut session_token: Option<teleop_protocol::link::AliveToken> = None;
     let watcher = link.watch_peer(&keys, Role::Slave).await?;
     let grant: Arc<Mailbox<Grant>> = Arc::new(Mailbox::new());
     let cb_stats = Arc::clone(&stats);
@@ -606,6 +614,12 @@ pub async fn run(
                 break;
             };
             let generation = stats.handshakes.fetch_add(1, Ordering::Relaxed) + 1;
+            // The previous session's token goes, this one's comes before the first command.
+            drop(session_token.take());
+            session_token = Some(
+                link.declare_holder_alive(&keys, &welcome.session, &session_keys)
+                    .await?,
+            );
             grant.store(Grant {
                 session: welcome.session,
                 tag: welcome.session_tag,
@@ -631,6 +645,7 @@ pub async fn run(
                     );
                     stats.sessions_lost.fetch_add(1, Ordering::Relaxed);
                     publisher.enable(false);
+                    session_token = None;
                     shared.peer_ready.store(false, Ordering::Release);
                     stats.ready.store(false, Ordering::Release);
                     continue 'session;
@@ -644,6 +659,7 @@ pub async fn run(
                         );
                     }
                     publisher.enable(false);
+                    session_token = None;
                     shared.peer_ready.store(false, Ordering::Release);
                     stats.ready.store(false, Ordering::Release);
                     continue 'session;

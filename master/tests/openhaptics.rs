@@ -424,7 +424,7 @@ async fn error_slave(
         )
         .await
         .unwrap();
-    let _alive = link.declare_alive(&keys, Role::Slave).await.unwrap();
+    let _alive = link.declare_slave_alive(&keys).await.unwrap();
     let commands = link
         .subscribe::<master_to_slave::Command>(&keys.cmd())
         .await

@@ -12,7 +12,7 @@ use teleop_protocol::{decode, encode, encode_to_vec, Hello, MacKey, Role, Verdic
 mod samples;
 
 fn per_message(c: &mut Criterion) {
-    let key = MacKey([0x5a; 32]);
+    let key = MacKey::from_bytes([0x5a; 32]);
     for (name, mut bytes) in [
         ("Command", encode_to_vec(&command()).unwrap()),
         ("State", encode_to_vec(&state()).unwrap()),

@@ -23,6 +23,14 @@
 //! RustCrypto `hkdf` and `hmac` crates over `sha2`. PROTOCOL.md section 6 gives the exact
 //! inputs, and `tests/vectors/v5_handshake.txt` the keys and bytes of one handshake.
 //!
+//! Key material is wiped when it goes: the identities' and ephemeral X25519 secrets
+//! (`x25519-dalek`'s own zeroize on drop), the Diffie–Hellman outputs and HKDF output of a
+//! handshake, and both session keys ([`MacKey`] is not `Copy`, and every copy of one, the
+//! mailboxes' included, is zeroed by [`zeroize`] when dropped). None has a `Debug` that
+//! prints it. What stays unwiped is inside the RustCrypto crates, which have no zeroize
+//! support at the versions in the tree: the HKDF extractor's pseudo-random key and an HMAC's
+//! keyed state on the stack of the thread that tagged or checked a message.
+//!
 //! This module is pure computation (no zenoh, no clock) except [`files`], which reads and
 //! writes the key files.
 
@@ -30,7 +38,9 @@ pub mod files;
 
 use hmac::{Hmac, Mac};
 use sha2::{Digest, Sha256};
+use subtle::ConstantTimeEq;
 use x25519_dalek::{PublicKey as DalekPublic, StaticSecret};
+use zeroize::{Zeroize, ZeroizeOnDrop, Zeroizing};
 
 use crate::codec::{decode, encode_to_vec, DecodeError, EncodeError};
 use crate::{Hello, Role, Verdict, Welcome};
@@ -43,6 +53,14 @@ pub const KEY_LEN: usize = 32;
 
 /// The HKDF `info` of the session keys: 64 bytes, master → slave then slave → master.
 pub const SESSION_KEYS_INFO: &[u8] = b"teleop v5 session keys";
+
+/// The HMAC input's prefix of the holder's liveliness token name
+/// ([`SessionKeys::presence_name`]); no message payload starts with these bytes (a payload's
+/// first byte is its version, 5).
+pub const PRESENCE_INFO: &[u8] = b"teleop v5 presence";
+
+/// Bytes of the HMAC output that name the holder's token (32 hex characters).
+pub const PRESENCE_LEN: usize = 16;
 
 /// An X25519 public key as it travels in the handshake; all zero means "none" (the Hello of
 /// a master without an identity, the ephemeral key of a rejecting Welcome).
@@ -114,16 +132,21 @@ impl PartialEq for Identity {
 impl Eq for Identity {}
 
 impl Identity {
-    /// The identity with this 32-byte secret (X25519 clamps it).
-    pub fn from_secret(secret: [u8; KEY_LEN]) -> Identity {
-        let secret = StaticSecret::from(secret);
-        let public = PublicKey(DalekPublic::from(&secret).to_bytes());
-        Identity { secret, public }
+    /// The identity with this 32-byte secret (X25519 clamps it). The argument's bytes are
+    /// wiped once the key holds them (the caller's own copies are the caller's to wipe).
+    pub fn from_secret(mut secret: [u8; KEY_LEN]) -> Identity {
+        let key = StaticSecret::from(secret);
+        secret.zeroize();
+        let public = PublicKey(DalekPublic::from(&key).to_bytes());
+        Identity {
+            secret: key,
+            public,
+        }
     }
 
     /// A new identity from the operating system's RNG.
     pub fn generate() -> Identity {
-        Identity::from_secret(random_bytes())
+        Identity::from_secret(*random_secret())
     }
 
     /// Its public key.
@@ -131,28 +154,47 @@ impl Identity {
         self.public
     }
 
-    /// The secret's 32 bytes (for writing the key file).
-    pub fn secret_bytes(&self) -> [u8; KEY_LEN] {
-        self.secret.to_bytes()
+    /// The secret's 32 bytes (for writing the key file), wiped when dropped.
+    pub fn secret_bytes(&self) -> Zeroizing<[u8; KEY_LEN]> {
+        Zeroizing::new(self.secret.to_bytes())
     }
 
-    fn dh(&self, peer: &PublicKey) -> Option<[u8; KEY_LEN]> {
+    /// Appends `DH(self, peer)` to `ikm`; `None` for a low-order peer key (it gives an
+    /// all-zero secret anyone can compute). The shared secret is wiped on return
+    /// (`x25519-dalek`'s `SharedSecret` zeroizes on drop).
+    fn dh_into(&self, peer: &PublicKey, ikm: &mut Vec<u8>) -> Option<()> {
         let shared = self.secret.diffie_hellman(&DalekPublic::from(peer.0));
-        // A low-order peer key gives an all-zero secret anyone can compute: refuse it.
-        shared.was_contributory().then(|| shared.to_bytes())
+        if !shared.was_contributory() {
+            return None;
+        }
+        ikm.extend_from_slice(shared.as_bytes());
+        Some(())
     }
 }
 
-fn random_bytes() -> [u8; KEY_LEN] {
-    let mut bytes = [0u8; KEY_LEN];
+/// 32 bytes from the operating system's RNG (an ephemeral secret), wiped when dropped.
+fn random_secret() -> Zeroizing<[u8; KEY_LEN]> {
+    let mut bytes = Zeroizing::new([0u8; KEY_LEN]);
     // The OS RNG failing is not something to run a robot through.
-    getrandom::fill(&mut bytes).expect("the operating system's random number generator works");
+    getrandom::fill(&mut bytes[..])
+        .expect("the operating system's random number generator works");
     bytes
 }
 
+/// The input keying material of one handshake: up to three Diffie–Hellman outputs in a
+/// buffer allocated once at their full size (so no partial copy is left behind by a
+/// reallocation) and wiped when dropped.
+fn ikm_buffer() -> Zeroizing<Vec<u8>> {
+    Zeroizing::new(Vec::with_capacity(3 * KEY_LEN))
+}
+
 /// One direction's key: tags the sender's messages, checks them at the receiver.
-#[derive(Clone, Copy, PartialEq, Eq)]
-pub struct MacKey(pub [u8; KEY_LEN]);
+///
+/// Not `Copy`: a copy is made on purpose (`clone`, no allocation: the mailboxes hand the
+/// 1 kHz paths their own), and each is zeroed when dropped. Its `Debug` prints no byte, and
+/// two keys compare in constant time.
+#[derive(Clone)]
+pub struct MacKey([u8; KEY_LEN]);
 
 impl core::fmt::Debug for MacKey {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
@@ -160,7 +202,33 @@ impl core::fmt::Debug for MacKey {
     }
 }
 
+impl Drop for MacKey {
+    fn drop(&mut self) {
+        self.0.zeroize();
+    }
+}
+
+impl ZeroizeOnDrop for MacKey {}
+
+impl PartialEq for MacKey {
+    fn eq(&self, other: &MacKey) -> bool {
+        self.0.ct_eq(&other.0).into()
+    }
+}
+
+impl Eq for MacKey {}
+
 impl MacKey {
+    /// The key with these bytes (golden vectors, tests; the handshake derives real ones).
+    pub const fn from_bytes(bytes: [u8; KEY_LEN]) -> MacKey {
+        MacKey(bytes)
+    }
+
+    /// The key's bytes (to print a golden vector; nothing else needs them).
+    pub fn as_bytes(&self) -> &[u8; KEY_LEN] {
+        &self.0
+    }
+
     fn mac(&self) -> Hmac<Sha256> {
         // HMAC takes keys of any length; 32 bytes never fails.
         <Hmac<Sha256> as Mac>::new_from_slice(&self.0).expect("HMAC accepts a 32-byte key")
@@ -198,13 +266,38 @@ impl MacKey {
     }
 }
 
-/// The two keys of a session, one per direction.
-#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+/// The two keys of a session, one per direction (each wiped when dropped; `Debug` prints
+/// neither).
+#[derive(Clone, PartialEq, Eq)]
 pub struct SessionKeys {
     /// Tags Command, Probe and Release.
     pub master_to_slave: MacKey,
     /// Tags Welcome, State and ProbeReply.
     pub slave_to_master: MacKey,
+}
+
+impl SessionKeys {
+    /// The name of the liveliness token by which the master holding session `session` is
+    /// present (the last segment of `alive/master/<name>`): the first [`PRESENCE_LEN`] bytes
+    /// of HMAC-SHA-256(`master_to_slave`, [`PRESENCE_INFO`] ‖ the session id's 16 bytes), in
+    /// lower-case hex.
+    ///
+    /// Why: a token named by the zenoh id (or by a public key) can be declared by anyone who
+    /// reads that id; this name is known only to the two ends of the key agreement until the
+    /// master declares it, so no other peer can stand for the holder beforehand, and a token
+    /// at any other name (the holder's zenoh id included) is nobody's.
+    pub fn presence_name(&self, session: &crate::SessionId) -> String {
+        let mut mac = self.master_to_slave.mac();
+        mac.update(PRESENCE_INFO);
+        mac.update(&session.0);
+        hex(&mac.finalize().into_bytes()[..PRESENCE_LEN])
+    }
+}
+
+impl core::fmt::Debug for SessionKeys {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("SessionKeys").finish_non_exhaustive()
+    }
 }
 
 /// Why a handshake's key agreement failed.
@@ -257,17 +350,16 @@ fn derive(hello: &[u8], welcome: &[u8], ikm: &[u8]) -> SessionKeys {
         .chain_update(welcome)
         .finalize();
     let hk = hkdf::Hkdf::<Sha256>::new(Some(&salt), ikm);
-    let mut okm = [0u8; 2 * KEY_LEN];
-    hk.expand(SESSION_KEYS_INFO, &mut okm)
+    let mut okm = Zeroizing::new([0u8; 2 * KEY_LEN]);
+    hk.expand(SESSION_KEYS_INFO, &mut okm[..])
         .expect("64 bytes is a valid HKDF-SHA-256 output length");
-    let mut m2s = [0u8; KEY_LEN];
-    let mut s2m = [0u8; KEY_LEN];
-    m2s.copy_from_slice(&okm[..KEY_LEN]);
-    s2m.copy_from_slice(&okm[KEY_LEN..]);
-    SessionKeys {
-        master_to_slave: MacKey(m2s),
-        slave_to_master: MacKey(s2m),
-    }
+    let mut keys = SessionKeys {
+        master_to_slave: MacKey([0; KEY_LEN]),
+        slave_to_master: MacKey([0; KEY_LEN]),
+    };
+    keys.master_to_slave.0.copy_from_slice(&okm[..KEY_LEN]);
+    keys.slave_to_master.0.copy_from_slice(&okm[KEY_LEN..]);
+    keys
 }
 
 /// The master's side of one handshake: its ephemeral key, its identity (if any) and the
@@ -297,7 +389,7 @@ impl Initiator {
         identity: Option<Identity>,
         robot_key: Option<PublicKey>,
     ) -> Result<Initiator, AuthError> {
-        Initiator::with_ephemeral(hello, identity, robot_key, random_bytes())
+        Initiator::with_ephemeral(hello, identity, robot_key, *random_secret())
     }
 
     /// [`Initiator::new`] with a given ephemeral secret (golden vectors, tests).
@@ -346,23 +438,19 @@ impl Initiator {
                 });
             }
         }
-        let mut ikm = Vec::with_capacity(3 * KEY_LEN);
-        ikm.extend_from_slice(&self.ephemeral.dh(&welcome.ephemeral_key).ok_or(
-            AuthError::WeakKey {
-                which: "slave's ephemeral",
-            },
-        )?);
+        let weak = |which| AuthError::WeakKey { which };
+        let mut ikm = ikm_buffer();
+        self.ephemeral
+            .dh_into(&welcome.ephemeral_key, &mut ikm)
+            .ok_or(weak("slave's ephemeral"))?;
         if !welcome.identity_key.is_none() {
-            ikm.extend_from_slice(&self.ephemeral.dh(&welcome.identity_key).ok_or(
-                AuthError::WeakKey {
-                    which: "robot identity",
-                },
-            )?);
+            self.ephemeral
+                .dh_into(&welcome.identity_key, &mut ikm)
+                .ok_or(weak("robot identity"))?;
         }
         if let Some(id) = &self.identity {
-            ikm.extend_from_slice(&id.dh(&welcome.ephemeral_key).ok_or(AuthError::WeakKey {
-                which: "slave's ephemeral",
-            })?);
+            id.dh_into(&welcome.ephemeral_key, &mut ikm)
+                .ok_or(weak("slave's ephemeral"))?;
         }
         let split = welcome_bytes.len() - TAG_LEN;
         let keys = derive(&self.hello_bytes, &welcome_bytes[..split], &ikm);
@@ -393,7 +481,7 @@ impl core::fmt::Debug for Responder<'_> {
 impl<'a> Responder<'a> {
     /// A responder with a fresh ephemeral key.
     pub fn new(identity: Option<&'a Identity>) -> Responder<'a> {
-        Responder::with_ephemeral(identity, random_bytes())
+        Responder::with_ephemeral(identity, *random_secret())
     }
 
     /// [`Responder::new`] with a given ephemeral secret (golden vectors, tests).
@@ -412,28 +500,20 @@ impl<'a> Responder<'a> {
         self.ikm(hello).map(|_| ())
     }
 
-    fn ikm(&self, hello: &Hello) -> Result<Vec<u8>, AuthError> {
+    fn ikm(&self, hello: &Hello) -> Result<Zeroizing<Vec<u8>>, AuthError> {
         let weak = |which| AuthError::WeakKey { which };
-        let mut ikm = Vec::with_capacity(3 * KEY_LEN);
-        ikm.extend_from_slice(
-            &self
-                .ephemeral
-                .dh(&hello.ephemeral_key)
-                .ok_or(weak("master's ephemeral"))?,
-        );
+        let mut ikm = ikm_buffer();
+        self.ephemeral
+            .dh_into(&hello.ephemeral_key, &mut ikm)
+            .ok_or(weak("master's ephemeral"))?;
         if let Some(id) = self.identity {
-            ikm.extend_from_slice(
-                &id.dh(&hello.ephemeral_key)
-                    .ok_or(weak("master's ephemeral"))?,
-            );
+            id.dh_into(&hello.ephemeral_key, &mut ikm)
+                .ok_or(weak("master's ephemeral"))?;
         }
         if !hello.identity_key.is_none() {
-            ikm.extend_from_slice(
-                &self
-                    .ephemeral
-                    .dh(&hello.identity_key)
-                    .ok_or(weak("operator identity"))?,
-            );
+            self.ephemeral
+                .dh_into(&hello.identity_key, &mut ikm)
+                .ok_or(weak("operator identity"))?;
         }
         Ok(ikm)
     }
@@ -573,7 +653,7 @@ mod tests {
 
     #[test]
     fn tags_cover_every_byte_and_reject_a_flip() {
-        let key = MacKey([7; 32]);
+        let key = MacKey::from_bytes([7; 32]);
         let mut payload = vec![5, 0, 1, 2, 3, 4, 5, 6, 7, 8];
         payload.extend_from_slice(&[0; TAG_LEN]);
         assert!(!key.verify(&payload), "a zero tag is not a tag");
@@ -584,8 +664,31 @@ mod tests {
             flipped[i] ^= 1;
             assert!(!key.verify(&flipped), "byte {i}");
         }
-        assert!(!MacKey([8; 32]).verify(&payload));
+        assert!(!MacKey::from_bytes([8; 32]).verify(&payload));
         assert!(!key.verify(&payload[..TAG_LEN - 1]));
+    }
+
+    #[test]
+    fn a_dropped_key_leaves_zeros_behind() {
+        let mut slot = core::mem::ManuallyDrop::new(MacKey::from_bytes([0xa5; KEY_LEN]));
+        let at: *mut MacKey = &mut *slot;
+        // SAFETY: the key is dropped once, in place, and its storage (still ours, never
+        // freed: `ManuallyDrop` on the stack) is then read as the plain bytes it holds.
+        let left = unsafe {
+            core::ptr::drop_in_place(at);
+            core::ptr::read(at.cast::<[u8; KEY_LEN]>())
+        };
+        assert_eq!(left, [0; KEY_LEN]);
+    }
+
+    #[test]
+    fn no_debug_prints_a_key() {
+        let keys = SessionKeys {
+            master_to_slave: MacKey::from_bytes([0xab; KEY_LEN]),
+            slave_to_master: MacKey::from_bytes([0xcd; KEY_LEN]),
+        };
+        let text = format!("{keys:?} {:?}", keys.master_to_slave);
+        assert!(!text.contains("ab") && !text.contains("cd") && !text.contains("171"));
     }
 
     #[test]

@@ -1,9 +1,11 @@
 //! Every key expression of the protocol, built in one place.
 //!
 //! Layout: `teleop/v<major>/<robot>/<arm>/{cmd,state,hello,probe,probe_reply,release,
-//! alive/slave,alive/master/<zid>}`. Each master's token carries its zenoh id, so that the
-//! slave can tell whether the master that holds the session is still there while another
-//! one is asking for it.
+//! alive/slave,alive/master/<name>}`. The holder's token is named by its session
+//! ([`crate::auth::SessionKeys::presence_name`]: a name derived from the session's keys), so
+//! that the slave can tell whether the master that holds the session is still there while
+//! another one is asking for it, and no peer without the session's keys can stand for it (a
+//! zenoh id is on the wire for anyone to copy).
 //! The version segment keeps peers of different major versions from ever seeing each other's
 //! control traffic; robot and arm come from configuration (`baxter`, `left`).
 
@@ -112,12 +114,12 @@ impl KeySpace {
         format!("{}/alive/{}", self.prefix, role.as_str())
     }
 
-    /// The liveliness token of the master whose zenoh id is `zid` (as zenoh prints it: hex).
-    /// A `zid` that is not 1–64 characters of `[A-Za-z0-9_-]` is refused, since it becomes a
-    /// key segment.
-    pub fn alive_master(&self, zid: &str) -> Result<String, KeyError> {
-        check_name("zid", zid)?;
-        Ok(format!("{}/alive/master/{zid}", self.prefix))
+    /// The liveliness token `alive/master/<name>`; the programs' `name` is the session's
+    /// [`crate::auth::SessionKeys::presence_name`]. A `name` that is not 1–64 characters of
+    /// `[A-Za-z0-9_-]` is refused, since it becomes a key segment.
+    pub fn alive_master(&self, name: &str) -> Result<String, KeyError> {
+        check_name("token", name)?;
+        Ok(format!("{}/alive/master/{name}", self.prefix))
     }
 
     /// The pattern that matches every master's token (the slave watches it).

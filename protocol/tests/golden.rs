@@ -194,8 +194,8 @@ fn handshake_text(g: &Golden) -> String {
         ("master_ephemeral_public", public(MASTER_EPHEMERAL_SECRET)),
         ("slave_ephemeral_secret", SLAVE_EPHEMERAL_SECRET),
         ("slave_ephemeral_public", public(SLAVE_EPHEMERAL_SECRET)),
-        ("master_to_slave_key", g.keys.master_to_slave.0),
-        ("slave_to_master_key", g.keys.slave_to_master.0),
+        ("master_to_slave_key", *g.keys.master_to_slave.as_bytes()),
+        ("slave_to_master_key", *g.keys.slave_to_master.as_bytes()),
     ];
     let mut out = String::from(
         "# The golden handshake of protocol version 5 (PROTOCOL.md section 6.2).\n\
@@ -206,6 +206,12 @@ fn handshake_text(g: &Golden) -> String {
     for (name, value) in lines {
         out.push_str(&format!("{name} = {}\n", hex(&value)));
     }
+    out.push_str(&format!(
+        "# The master's liveliness token for the Welcome's session is\n\
+         # alive/master/<presence_name> (PROTOCOL.md section 6.4).\n\
+         presence_name = {}\n",
+        g.keys.presence_name(&SESSION)
+    ));
     out
 }
 

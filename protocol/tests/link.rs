@@ -252,13 +252,11 @@ async fn handshake_and_liveliness() {
             .unwrap();
         let slave_watch = master.watch_peer(&k, Role::Slave).await.unwrap();
         let master_watch = slave.watch_masters(&k).await.unwrap();
-        let master_zid = master.zid();
-        let master_alive = |want: bool| {
+        let master_alive = |name: String, want: bool| {
             let w = &master_watch;
-            let zid = master_zid.clone();
             async move {
                 for _ in 0..500 {
-                    if w.is_alive(&zid) == want {
+                    if w.is_alive(&name) == want {
                         return true;
                     }
                     tokio::time::sleep(Duration::from_millis(10)).await;
@@ -268,18 +266,12 @@ async fn handshake_and_liveliness() {
         };
         assert_eq!(slave_watch.presence(), PeerPresence::NeverSeen);
 
-        let token = slave.declare_alive(&k, Role::Slave).await.unwrap();
-        let master_token = master.declare_alive(&k, Role::Master).await.unwrap();
-        assert_eq!(
-            master_token.key(),
-            format!("{}/alive/master/{}", k.prefix(), master.zid())
-        );
+        let token = slave.declare_slave_alive(&k).await.unwrap();
         assert!(
             slave_watch
                 .wait_for(PeerPresence::Alive, Duration::from_secs(5))
                 .await
         );
-        assert!(master_alive(true).await, "the master's own token is seen");
 
         // The authenticated handshake: the pinned robot key answers, both ends hold the
         // same session keys.
@@ -292,7 +284,25 @@ async fn handshake_and_liveliness() {
         assert_eq!(w.joints[0].name, "left_s0");
         assert_eq!(w.identity_key, robot.public());
         let granted = gate.last().expect("the gate granted a session");
-        assert_eq!((granted.session, granted.keys), (w.session, session_keys));
+        assert_eq!(
+            (granted.session, &granted.keys),
+            (w.session, &session_keys)
+        );
+        // The master's token names its session (derived from the keys), not its zenoh id.
+        let master_token = master
+            .declare_holder_alive(&k, &w.session, &session_keys)
+            .await
+            .unwrap();
+        let token_name = session_keys.presence_name(&w.session);
+        assert_eq!(
+            master_token.key(),
+            format!("{}/alive/master/{token_name}", k.prefix())
+        );
+        assert_ne!(token_name, master.zid());
+        assert!(
+            master_alive(token_name.clone(), true).await,
+            "the master's own token is seen"
+        );
         assert_eq!(server.accepted(), 1);
         assert_eq!(
             server.last_event(),
@@ -347,8 +357,9 @@ async fn handshake_and_liveliness() {
 
         // The master's session closes: the slave sees the loss at once.
         master.close().await.unwrap();
-        assert!(master_alive(false).await);
-        assert!(master_watch.was_seen(&master_zid));
+        assert!(master_alive(token_name.clone(), false).await);
+        assert!(master_watch.was_seen(&token_name));
+        drop(master_token);
         slave.close().await.unwrap();
     })
     .await

@@ -160,7 +160,7 @@ impl Network {
                 }
             })
             .await?;
-        let token = link.declare_alive(keys, Role::Slave).await?;
+        let token = link.declare_slave_alive(keys).await?;
         let state_pub = link.publisher::<State>(&keys.state()).await?;
 
         // Probes: answered from zenoh's callback (a Drop put never blocks), so a burst of

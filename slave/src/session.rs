@@ -14,11 +14,15 @@
 //! The holder is an identity, not a zenoh id: the operator key its hello named (the key
 //! agreement proves it holds that key's secret, or its commands never verify), or none in a
 //! demo without keys. With `[auth] authorized_operators` set, a hello naming another key (or
-//! none) is answered `Unauthorized`; `Busy` names the holder's key.
+//! none) is answered `Unauthorized`; `Busy` names the holder's key. Its presence follows the
+//! liveliness token named by the session's keys (`alive/master/<presence name>`,
+//! [`teleop_protocol::SessionKeys::presence_name`]), which only the holder of those keys
+//! can name before it appears: a token at the holder's zenoh id, which anyone who read a
+//! hello or a `Busy` knows, is nobody's.
 //!
 //! The rules (PROTOCOL.md, "Sessions and authority"):
 //! - A valid hello while a master holds the session is answered `Busy` (naming it) as long
-//!   as that master is *present*: its liveliness token lives and its commands are fresh (one
+//!   as that master is *present*: its session's token lives and its commands are fresh (one
 //!   within the command timeout; before its first command, [`FIRST_COMMAND_GRACE_NS`] from
 //!   the grant). Otherwise the hello takes over with a new session.
 //! - A `Release` of the current session, or the loss of its master's token (seen, then
@@ -43,8 +47,9 @@ use teleop_protocol::{Hello, MacKey, PublicKey, SessionId, SessionKeys, SessionT
 /// well over a second.
 pub const FIRST_COMMAND_GRACE_NS: u64 = 2_000_000_000;
 
-/// The current session as the callbacks and the control thread read it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+/// The current session as the callbacks and the control thread read it (a clone each: its
+/// keys are wiped when the clone is dropped).
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
 pub struct CurrentSession {
     /// The capability commands must carry ([`SessionId::NONE`]: nobody holds the slave).
     pub id: SessionId,
@@ -68,8 +73,11 @@ impl CurrentSession {
 pub struct Holder {
     /// Its program, from its hello.
     pub software: String,
-    /// Its zenoh id, from its hello (it names the liveliness token watched).
+    /// Its zenoh id, from its hello (for the log and `Busy` only).
     pub zid: String,
+    /// The name of its session's liveliness token (`alive/master/<token>`), derived from the
+    /// session's keys: its presence is that token's.
+    pub token: String,
     /// The operator key its hello named ([`PublicKey::NONE`]: none).
     pub operator: PublicKey,
     /// When the session was granted (slave clock), ns.
@@ -90,18 +98,18 @@ pub enum EndReason {
 /// Where the holder's liveliness comes from (the zenoh watcher in the program; a fake in
 /// tests).
 pub trait Presence: Send + Sync {
-    /// Whether the token of master `zid` is present.
-    fn is_alive(&self, zid: &str) -> bool;
-    /// Whether the token of `zid` was ever seen.
-    fn was_seen(&self, zid: &str) -> bool;
+    /// Whether the master token named `token` is present.
+    fn is_alive(&self, token: &str) -> bool;
+    /// Whether the master token named `token` was ever seen.
+    fn was_seen(&self, token: &str) -> bool;
 }
 
 impl Presence for teleop_protocol::link::MasterWatcher {
-    fn is_alive(&self, zid: &str) -> bool {
-        teleop_protocol::link::MasterWatcher::is_alive(self, zid)
+    fn is_alive(&self, token: &str) -> bool {
+        teleop_protocol::link::MasterWatcher::is_alive(self, token)
     }
-    fn was_seen(&self, zid: &str) -> bool {
-        teleop_protocol::link::MasterWatcher::was_seen(self, zid)
+    fn was_seen(&self, token: &str) -> bool {
+        teleop_protocol::link::MasterWatcher::was_seen(self, token)
     }
 }
 
@@ -238,7 +246,7 @@ impl Sessions {
             self.count_foreign();
             return None;
         }
-        match current.keys {
+        match &current.keys {
             Some(keys) if keys.master_to_slave.verify(payload) => Some(current),
             _ => {
                 self.unauthenticated.fetch_add(1, Ordering::Relaxed);
@@ -284,7 +292,7 @@ impl Sessions {
     /// seen, within the grace of the grant) and its commands fresh.
     fn present(&self, holder: &Holder, now_ns: u64) -> bool {
         let token = match self.presence.get() {
-            Some(p) if p.was_seen(&holder.zid) => p.is_alive(&holder.zid),
+            Some(p) if p.was_seen(&holder.token) => p.is_alive(&holder.token),
             // Not seen yet (the token may still be on its way): the grace decides.
             _ => now_ns.saturating_sub(holder.granted_ns) <= FIRST_COMMAND_GRACE_NS,
         };
@@ -350,6 +358,7 @@ impl Sessions {
         *holder = Some(Holder {
             software: hello.software_name.clone(),
             zid: hello.zid.clone(),
+            token: keys.presence_name(&id),
             operator: hello.identity_key,
             granted_ns: now_ns,
         });
@@ -391,7 +400,7 @@ impl Sessions {
         let presence = self.presence.get()?;
         let mut holder = self.lock_holder();
         let h = holder.as_ref()?;
-        if presence.was_seen(&h.zid) && !presence.is_alive(&h.zid) {
+        if presence.was_seen(&h.token) && !presence.is_alive(&h.token) {
             let lost = h.clone();
             self.end_locked(&mut holder, EndReason::HolderLost);
             return Some(lost);
@@ -407,7 +416,7 @@ impl Sessions {
             return false;
         };
         match self.presence.get() {
-            Some(p) if p.was_seen(&h.zid) => p.is_alive(&h.zid),
+            Some(p) if p.was_seen(&h.token) => p.is_alive(&h.token),
             Some(_) => now_ns.saturating_sub(h.granted_ns) <= FIRST_COMMAND_GRACE_NS,
             None => true,
         }
@@ -472,8 +481,8 @@ mod tests {
     }
 
     const KEYS: SessionKeys = SessionKeys {
-        master_to_slave: MacKey([1; 32]),
-        slave_to_master: MacKey([2; 32]),
+        master_to_slave: MacKey::from_bytes([1; 32]),
+        slave_to_master: MacKey::from_bytes([2; 32]),
     };
 
     /// `s.admit_hello` with fixed session keys.
@@ -554,10 +563,30 @@ mod tests {
         assert_eq!(s.take_end_reason(), Some(EndReason::TakenOver));
         // b's token vanishes: the session ends at once.
         command(&s, &b, 230 * MS);
-        p.set("b", false);
+        p.set(&KEYS.presence_name(&b), false);
         assert_eq!(s.check_holder().map(|h| h.zid), Some("b".into()));
         assert!(!s.is_held());
         assert!(command(&s, &b, 231 * MS).is_none());
+    }
+
+    #[test]
+    fn presence_follows_the_token_the_session_names_not_the_zenoh_id() {
+        let (s, p) = setup();
+        let a = granted(hello_at(&s, "a", 0));
+        let token = KEYS.presence_name(&a);
+        assert_eq!(s.holder().unwrap().token, token);
+        assert_eq!(token.len(), 32);
+        // The holder's session token is up; one at its zenoh id comes and goes: nothing.
+        p.set(&token, true);
+        p.set("a", true);
+        p.set("a", false);
+        assert_eq!(s.check_holder(), None);
+        assert!(s.is_held() && s.holder_alive(10 * MS));
+        // One at its zenoh id stays up while the session's token goes: the holder is lost.
+        p.set("a", true);
+        p.set(&token, false);
+        assert_eq!(s.check_holder().map(|h| h.zid), Some("a".into()));
+        assert!(!s.is_held());
     }
 
     #[test]

@@ -83,7 +83,6 @@ fn silent_master_makes_the_slave_hold_and_sigterm_stops_it_cleanly() {
         })
         .await
         .unwrap();
-        let _alive = link.declare_alive(&keys, Role::Master).await.unwrap();
         let states = link.subscribe::<State>(&keys.state()).await.unwrap();
         let commands = link.publisher::<Command>(&keys.cmd()).await.unwrap();
 
@@ -114,6 +113,10 @@ fn silent_master_makes_the_slave_hold_and_sigterm_stops_it_cleanly() {
                 Err(e) => panic!("no handshake: {e}"),
             }
         };
+        let _alive = link
+            .declare_holder_alive(&keys, &welcome.session, &session_keys)
+            .await
+            .unwrap();
         assert_eq!(welcome.verdict, Verdict::Accepted);
         assert_eq!(welcome.joints.len(), 7);
         assert_eq!(welcome.joints[0].name, "left_s0");

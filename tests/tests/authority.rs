@@ -25,7 +25,12 @@
 //!   the path without the attack, every one counted unauthenticated, the operator's rendered
 //!   force unchanged); an operator key the slave does not list is refused at the handshake,
 //!   the listed one engages; a master whose session was taken while it stalled says so,
-//!   handshakes again and, its button held throughout, engages nothing.
+//!   handshakes again and, its button held throughout, engages nothing;
+//! - issue #25, the holder's presence tied to its session's keys: a liveliness token an
+//!   impostor declares at the holder's zenoh id (which a `Busy` names), declared and
+//!   withdrawn while the holder is engaged, ends nothing (at the arm within 1 mm of the path,
+//!   the session and the engagement kept); kept up while the holder is killed, it does not
+//!   hide the loss (the slave ends the session as promptly as without it).
 
 use std::process::{Command as Process, Stdio};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -71,7 +76,8 @@ fn runtime() -> tokio::runtime::Runtime {
 struct RawMaster {
     rt: tokio::runtime::Runtime,
     link: Link,
-    _token: AliveToken,
+    /// Its session's liveliness token, declared at each session it takes.
+    token: Mutex<Option<AliveToken>>,
     session: Arc<Mutex<Option<(SessionId, SessionKeys)>>>,
     identity: Option<Identity>,
     pose: Arc<Mutex<(Pose, bool, u32)>>,
@@ -90,16 +96,15 @@ impl RawMaster {
     /// A master whose hello names `identity` (an operator key).
     fn connect_as(endpoint: &str, identity: Option<Identity>) -> RawMaster {
         let rt = runtime();
-        let (link, token, commands) = rt.block_on(async {
+        let (link, commands) = rt.block_on(async {
             let link = Link::open(&LinkConfig {
                 connect: vec![endpoint.to_owned()],
                 ..LinkConfig::default()
             })
             .await
             .unwrap();
-            let token = link.declare_alive(&keys(), Role::Master).await.unwrap();
             let commands = link.publisher::<Command>(&keys().cmd()).await.unwrap();
-            (link, token, commands)
+            (link, commands)
         });
         let commands = Arc::new(commands);
         let session = Arc::new(Mutex::new(None::<(SessionId, SessionKeys)>));
@@ -125,7 +130,7 @@ impl RawMaster {
                         continue;
                     }
                     let (p, present, epoch) = *pose.lock().unwrap();
-                    let Some((id, keys)) = *session.lock().unwrap() else {
+                    let Some((id, keys)) = session.lock().unwrap().clone() else {
                         continue;
                     };
                     let cmd = Command {
@@ -154,7 +159,7 @@ impl RawMaster {
         RawMaster {
             rt,
             link,
-            _token: token,
+            token: Mutex::new(None),
             session,
             identity,
             pose,
@@ -193,6 +198,16 @@ impl RawMaster {
         loop {
             match self.hello() {
                 Ok((w, session_keys)) => {
+                    // The token of this session, as a real master declares it.
+                    let token = self
+                        .rt
+                        .block_on(self.link.declare_holder_alive(
+                            &keys(),
+                            &w.session,
+                            &session_keys,
+                        ))
+                        .unwrap();
+                    *self.token.lock().unwrap() = Some(token);
                     *self.session.lock().unwrap() = Some((w.session, session_keys));
                     return w.session;
                 }
@@ -218,7 +233,7 @@ impl RawMaster {
     fn release(&self) {
         self.sending(false);
         std::thread::sleep(Duration::from_millis(10));
-        let (session, session_keys) = self.session.lock().unwrap().expect("a session");
+        let (session, session_keys) = self.session.lock().unwrap().clone().expect("a session");
         self.rt.block_on(async {
             let p = self
                 .link
@@ -1447,5 +1462,95 @@ fn a_master_whose_session_was_taken_says_so_handshakes_again_and_needs_a_fresh_p
     assert!(
         summary["states_foreign"].as_f64().unwrap_or(0.0) > 0.0,
         "{summary}"
+    );
+}
+
+/// Declares a liveliness token at `key` from `m`'s zenoh session (any peer may: zenoh does
+/// not authenticate tokens).
+fn declare_token(m: &RawMaster, key: &str) -> zenoh::liveliness::LivelinessToken {
+    m.rt.block_on(async { m.link.session().liveliness().declare_token(key.to_owned()).await })
+        .unwrap()
+}
+
+/// Issue #25, "the liveliness token tied to the key": the holder's token is named by its
+/// session's keys, so a token an impostor declares at the holder's old-style name
+/// (`alive/master/<zid>`, with the zenoh id any `Busy` names) is nobody's. Declared and
+/// withdrawn over and over while the holder is engaged, it ends nothing (with the zid naming
+/// a withdrawal read as the holder leaving: the session ended and the arm held); kept up
+/// while the holder is killed, it does not hide the loss (with the zid naming the slave kept
+/// the dead holder's session, present by the impostor's token).
+#[test]
+fn a_token_at_the_holders_zenoh_id_changes_nothing_at_the_slave() {
+    let _serial = one_at_a_time();
+    let endpoint = format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap());
+    let _slave = spawn_slave(&endpoint, "kinematic", &[]);
+    let watch = StateWatcher::start(&endpoint).unwrap();
+    let (master, _) = engaged_master(&endpoint, &watch, &["--seconds", "60"]);
+    let reference_from = Instant::now();
+    std::thread::sleep(Duration::from_millis(1000));
+    let ref_error_m = max_error_m(&watch, reference_from, Instant::now());
+    let before = watch.latest();
+
+    // The impostor learns the holder's zenoh id as anyone can: its hello is answered Busy,
+    // naming the holder.
+    let impostor = RawMaster::connect(&endpoint);
+    let holder_zid = match impostor.hello() {
+        Err(HandshakeError::Busy { zid, .. }) => zid,
+        other => panic!("the impostor's hello was not Busy: {other:?}"),
+    };
+    let old_name = keys().alive_master(&holder_zid).unwrap();
+
+    // 1. The token at the holder's zenoh id, declared and withdrawn five times.
+    let attack_from = Instant::now();
+    for _ in 0..5 {
+        let token = declare_token(&impostor, &old_name);
+        std::thread::sleep(Duration::from_millis(200));
+        drop(token);
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    let attack_until = Instant::now();
+    let during = watch.states_since(attack_from);
+    assert!(during.len() > 500, "only {} states", during.len());
+    for (_, s) in &during {
+        assert_eq!(s.mode, SlaveMode::Engaged, "the operator lost the arm");
+        assert_eq!(s.session_tag, before.session_tag, "the session ended");
+    }
+    let attack_error_m = max_error_m(&watch, attack_from, attack_until);
+    eprintln!(
+        "tracking error: without the impostor {:.2} mm, during its tokens {:.2} mm",
+        ref_error_m * 1e3,
+        attack_error_m * 1e3
+    );
+    assert!(
+        attack_error_m <= ref_error_m + 1e-3,
+        "the arm left the master's path: {:.2} mm against {:.2} mm",
+        attack_error_m * 1e3,
+        ref_error_m * 1e3
+    );
+    assert!(
+        watch.latest().echo_seq > before.echo_seq,
+        "the master's commands stopped"
+    );
+
+    // 2. The token at the holder's zenoh id kept up, and the holder killed: the slave sees
+    // its holder lost (the session ends, its states carry no session) through the token
+    // named by the session, as without the impostor.
+    let _kept = declare_token(&impostor, &old_name);
+    std::thread::sleep(Duration::from_millis(300));
+    assert_eq!(watch.latest().session_tag, before.session_tag);
+    let killed = Instant::now();
+    master.signal(libc::SIGKILL).unwrap();
+    let ended = watch.wait_for(
+        "the session's end after the holder's death",
+        Duration::from_secs(5),
+        |s| s.session_tag == teleop_protocol::SessionTag::NONE,
+        String::new,
+    );
+    let gap = ended.saturating_duration_since(killed);
+    eprintln!("the slave ended the dead holder's session {gap:?} after SIGKILL");
+    assert!(
+        gap <= Duration::from_millis(200),
+        "the slave ended the dead holder's session {gap:?} after it died"
     );
 }

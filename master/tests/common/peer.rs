@@ -118,7 +118,7 @@ pub async fn run_peer(opts: PeerOptions, stop: Arc<AtomicBool>) -> PeerReport {
         .serve_handshake(&keys, welcome(opts.welcome_side), Arc::clone(&grant))
         .await
         .unwrap();
-    let _alive = link.declare_alive(&keys, Role::Slave).await.unwrap();
+    let _alive = link.declare_slave_alive(&keys).await.unwrap();
     // Only authentic commands of the session are followed.
     let commands = Arc::new(Mailbox::<Received<Command>>::new());
     let (c_grant, c_commands) = (Arc::clone(&grant), Arc::clone(&commands));

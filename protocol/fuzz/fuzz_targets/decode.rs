@@ -66,7 +66,7 @@ fuzz_target!(|bytes: &[u8]| {
         assert!(header.is_ok());
     }
     // No key accepts bytes it did not tag (a 2^-128 chance aside).
-    assert!(!MacKey([0x5a; 32]).verify(bytes));
+    assert!(!MacKey::from_bytes([0x5a; 32]).verify(bytes));
     if let Ok(h) = decode::<Hello>(bytes) {
         let robot = Identity::from_secret([7; 32]);
         let _ = Responder::with_ephemeral(Some(&robot), [9; 32]).check_hello(&h);

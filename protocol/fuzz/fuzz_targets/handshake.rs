@@ -117,6 +117,11 @@ fuzz_target!(|bytes: &[u8]| {
         master_keys.master_to_slave, master_keys.slave_to_master,
         "one key for both directions"
     );
+    // Both ends name the holder's liveliness token alike, as one key segment.
+    let session = SessionId(*b"fuzzed session!!");
+    let name = master_keys.presence_name(&session);
+    assert_eq!(name, slave_keys.presence_name(&session));
+    assert!(name.len() == 32 && name.bytes().all(|b| b.is_ascii_hexdigit()));
 
     // The Welcome altered anywhere: refused (the tag covers every byte, the tag itself too).
     let (at, mask) = alteration(welcome_change, welcome_bytes.len());

@@ -191,7 +191,7 @@ impl SessionGate for GrantAll {
 }
 
 /// A session a [`GrantEach`] gate granted.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Granted {
     /// Its id.
     pub session: SessionId,
@@ -211,7 +211,7 @@ pub struct GrantEach {
 impl GrantEach {
     /// The newest session granted.
     pub fn last(&self) -> Option<Granted> {
-        *self.last.lock().unwrap_or_else(|p| p.into_inner())
+        self.last.lock().unwrap_or_else(|p| p.into_inner()).clone()
     }
 }
 

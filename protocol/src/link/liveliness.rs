@@ -1,6 +1,16 @@
-//! Liveliness: the slave declares `alive/slave`, each master `alive/master/<its zenoh id>`;
-//! the master watches the slave's token ([`PeerWatcher`]), the slave every master's
-//! ([`MasterWatcher`]), so that it knows whether the one holding its session is still there.
+//! Liveliness: the slave declares `alive/slave`, the master holding a session
+//! `alive/master/<name>`, `name` derived from the session's keys
+//! ([`crate::auth::SessionKeys::presence_name`]); the master watches the slave's token
+//! ([`PeerWatcher`]), the slave every master's ([`MasterWatcher`]), so that it knows whether
+//! the one holding its session is still there.
+//!
+//! Why the session names the master's token, not its zenoh id: zenoh does not authenticate
+//! tokens, and a zenoh id is on the wire (in the hello, in every `Busy`), so a peer that read
+//! one could declare the holder's token and undeclare it (the slave saw the holder leave and
+//! ended the operator's session), or keep it up after the holder was gone. The session's name
+//! is known to the two ends of the key agreement only, until the master declares it; the
+//! slave looks the holder up by that name, so a token anywhere else is nobody's. A master
+//! declares its token after the handshake, one per session.
 //!
 //! A token vanishes at once when its session closes cleanly and after the link lease when
 //! the peer crashes or the network breaks ([`super::LinkConfig::lease_ms`]). Losing the
@@ -111,17 +121,25 @@ impl PeerWatcher {
 }
 
 impl Link {
-    /// Declares this side's liveliness token: `alive/slave`, or `alive/master/<zid>` with
-    /// this session's zenoh id.
-    pub async fn declare_alive(
+    /// Declares the slave's liveliness token, `alive/slave`.
+    pub async fn declare_slave_alive(&self, keys: &KeySpace) -> Result<AliveToken, LinkError> {
+        self.declare_token(keys.alive(Role::Slave)).await
+    }
+
+    /// Declares the token of the master holding `session` (whose keys are `session_keys`):
+    /// `alive/master/<SessionKeys::presence_name>`. Dropping it (at the session's end, before
+    /// the next handshake) withdraws it.
+    pub async fn declare_holder_alive(
         &self,
         keys: &KeySpace,
-        role: Role,
+        session: &crate::SessionId,
+        session_keys: &crate::auth::SessionKeys,
     ) -> Result<AliveToken, LinkError> {
-        let key = match role {
-            Role::Slave => keys.alive(role),
-            Role::Master => keys.alive_master(&self.zid())?,
-        };
+        let key = keys.alive_master(&session_keys.presence_name(session))?;
+        self.declare_token(key).await
+    }
+
+    async fn declare_token(&self, key: String) -> Result<AliveToken, LinkError> {
         let token = self
             .session()
             .liveliness()
@@ -168,8 +186,8 @@ impl Link {
     }
 }
 
-/// Every master token seen: zenoh id → present now. Updated from zenoh's callback; read by
-/// the slave's network task (never by its control thread).
+/// Every master token seen: its name (the last key segment) → present now. Updated from
+/// zenoh's callback; read by the slave's network task (never by its control thread).
 #[derive(Debug)]
 pub struct MasterWatcher {
     _subscriber: zenoh::pubsub::Subscriber<()>,
@@ -194,22 +212,22 @@ impl MasterWatcher {
         self.lost.clone()
     }
 
-    /// Whether the token of the master `zid` is present.
-    pub fn is_alive(&self, zid: &str) -> bool {
+    /// Whether the master token named `name` (`alive/master/<name>`) is present.
+    pub fn is_alive(&self, name: &str) -> bool {
         self.masters
             .lock()
             .unwrap_or_else(|p| p.into_inner())
-            .get(zid)
+            .get(name)
             .copied()
             .unwrap_or(false)
     }
 
-    /// Whether the token of `zid` was ever seen (present or gone).
-    pub fn was_seen(&self, zid: &str) -> bool {
+    /// Whether the master token named `name` was ever seen (present or gone).
+    pub fn was_seen(&self, name: &str) -> bool {
         self.masters
             .lock()
             .unwrap_or_else(|p| p.into_inner())
-            .contains_key(zid)
+            .contains_key(name)
     }
 
     /// How many master tokens are present.
@@ -235,23 +253,23 @@ impl Link {
         let (appeared_log, lost_log) = (LogThrottle::per_second(), LogThrottle::per_second());
         let subscriber = self
             .watch_tokens(key, move |sample| {
-                let Some(zid) = sample.key_expr().as_str().rsplit('/').next() else {
+                let Some(name) = sample.key_expr().as_str().rsplit('/').next() else {
                     return;
                 };
                 let alive = sample.kind() == SampleKind::Put;
                 if alive {
-                    throttled!(appeared_log, info, zid, "master token appeared");
+                    throttled!(appeared_log, info, token = name, "master token appeared");
                 } else {
                     cb_lost.0.fetch_add(1, Ordering::AcqRel);
                     // Every master's token, the holder's or not, ends like this at a clean
                     // exit too: the slave's session authority warns when it was the
                     // holder's and no release came first.
-                    throttled!(lost_log, info, zid, "master token lost");
+                    throttled!(lost_log, info, token = name, "master token lost");
                 }
                 cb_masters
                     .lock()
                     .unwrap_or_else(|p| p.into_inner())
-                    .insert(zid.to_owned(), alive);
+                    .insert(name.to_owned(), alive);
             })
             .await?;
         Ok(MasterWatcher {

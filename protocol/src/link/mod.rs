@@ -26,7 +26,6 @@
 //! use teleop_protocol::{keys::KeySpace, Command, Role};
 //! let keys = KeySpace::new("baxter", "left")?;
 //! let link = Link::open(&LinkConfig::for_role(Role::Master)).await?;
-//! let _token = link.declare_alive(&keys, Role::Master).await?;
 //! let slave = link.watch_peer(&keys, Role::Slave).await?;
 //! let states = link.subscribe::<teleop_protocol::State>(&keys.state()).await?;
 //! let commands = link.publisher::<Command>(&keys.cmd()).await?;
