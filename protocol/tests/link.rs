@@ -538,10 +538,12 @@ async fn a_garbage_sending_peer_leaves_the_receiver_working() {
     .expect("test took too long");
 }
 
-/// The protocol's probe path costs little on top of raw zenoh: docs/results.md gives its p50
-/// as within 1.2× of raw zenoh's (`cargo lab bench link`). Both arms are measured in the same
-/// run, alternating in rounds, so the machine's load falls on both alike and the ratio is
-/// steady where the absolute figures are not.
+/// The protocol's probe path, authentication included, costs little on top of raw zenoh:
+/// docs/results.md gives its p50 as within 1.2× of raw zenoh's (`cargo lab bench link`).
+/// The probes and their replies are sealed and verified with the keys of a real handshake,
+/// as the programs' are, so the ratio includes the tags' cost. Both arms are measured in the
+/// same run, alternating in rounds, so the machine's load falls on both alike and the ratio
+/// is steady where the absolute figures are not.
 #[test]
 fn side_by_side_ping_pong_measures_both_arms_and_the_probe_path_costs_little() {
     use teleop_protocol::link::bench::{run_ping_pong, PingPongConfig};
@@ -567,10 +569,18 @@ fn side_by_side_ping_pong_measures_both_arms_and_the_probe_path_costs_little() {
         assert!(arm.rtt.p50_ns > 0 && arm.rtt.p50_ns <= arm.rtt.p99_ns);
     }
     assert_eq!(report.raw.ping_bytes, report.probe.ping_bytes);
-    // Measured in a debug build on 2 shared cores: 0.99-1.05 (the probe path's encode,
-    // decode and mailbox add up to 8 µs to a 160 µs round trip), up to 1.09 with a build
-    // running beside it. The bound is the documented 1.2×, about twice the largest overhead
-    // seen (9 %): a probe path that adds 30 µs to each round trip fails it.
+    // Every probe and every reply was authentic: the tags were made and checked, and none
+    // failed (a failure would be an unanswered probe, counted lost).
+    assert_eq!(
+        (report.probes_unauthenticated, report.replies_unauthenticated),
+        (0, 0)
+    );
+    // Measured in a test build on 2 shared cores, the probes and replies tagged and checked:
+    // 0.98-1.04 (before the tags: 0.99-1.05, up to 1.09 with a build running beside it;
+    // with the protocol crate unoptimised, HMAC's generic code made it 1.12-1.22, hence its
+    // opt-level in the workspace's dev profile). The bound is the documented 1.2×, about
+    // twice the largest overhead seen (9 %): a probe path that adds 30 µs to each round trip
+    // fails it.
     assert!(
         report.p50_ratio <= 1.2,
         "the probe path's p50 is {:.2}× raw zenoh's (target ≤ 1.2×)",

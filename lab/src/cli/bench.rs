@@ -132,6 +132,11 @@ pub fn render(report: &PingPongReport) -> String {
         "above"
     };
     out.push_str(&format!(
+        "probe arm sealed and verified with session keys (HMAC-SHA-256 tags both ways): \
+         {} probes and {} replies failed their tag\n",
+        report.probes_unauthenticated, report.replies_unauthenticated
+    ));
+    out.push_str(&format!(
         "probe/raw: p50 {:.2}x, p99 {:.2}x ({verdict} the {TARGET_P50_RATIO}x p50 target)\n",
         report.p50_ratio, report.p99_ratio
     ));

@@ -8,13 +8,22 @@
 //! - **raw**: the ping is opaque bytes of the size of an encoded [`Probe`] (the sequence
 //!   number in its first 8 bytes); the pong copies the sequence number into a buffer of the
 //!   size of an encoded [`ProbeReply`];
-//! - **probe**: [`Probe`] and [`ProbeReply`] through [`crate::codec`], [`TypedPublisher`],
-//!   [`super::TypedSubscriber`] into a [`Mailbox`], and [`Link::serve_probes`].
+//! - **probe**: [`Probe`] and [`ProbeReply`] as the programs send them: through
+//!   [`crate::codec`] and [`TypedPublisher::put_sealed`], [`Link::serve_probes`] (which
+//!   answers a probe only when its tag verifies, as the slave's session gate does) and
+//!   [`Link::subscribe_raw_with`] into a [`Mailbox`], the reply's tag verified before it is
+//!   stored (as the master's bench does). Both ends hold the keys of a real handshake
+//!   ([`crate::auth::Initiator`] and [`crate::auth::Responder`], run in-process before the
+//!   first ping), so the arm's round trip carries authentication's whole cost: an HMAC to
+//!   tag and one to check in each direction.
 //!
 //! The arms alternate in rounds so that the machine's load falls on both alike. One ping is
 //! in flight at a time; a pong missing after `reply_timeout` counts as lost.
 
 use super::{Link, LinkConfig, LinkError, SessionMode, TypedPublisher};
+use crate::auth::{Initiator, MacKey, PublicKey, Responder, SessionKeys};
+use crate::SessionTag;
+use std::sync::atomic::{AtomicU64, Ordering};
 use crate::codec::encode_to_vec;
 use crate::keys::KeySpace;
 use crate::mailbox::Mailbox;
@@ -82,8 +91,12 @@ pub struct PingPongReport {
     pub interval_us: u64,
     /// The raw zenoh arm.
     pub raw: ArmReport,
-    /// The protocol's probe arm.
+    /// The protocol's probe arm (sealed and verified with the session keys).
     pub probe: ArmReport,
+    /// Probes the ponger refused because their tag failed (0 unless something is broken).
+    pub probes_unauthenticated: u64,
+    /// Replies the pinger dropped because their tag failed (0 unless something is broken).
+    pub replies_unauthenticated: u64,
     /// `probe.p50 / raw.p50`.
     pub p50_ratio: f64,
     /// `probe.p99 / raw.p99`.
@@ -109,6 +122,11 @@ struct Arms {
     raw_pongs: Arc<Mailbox<(u64, u64)>>,
     probe_ping: TypedPublisher<Probe>,
     probe_pongs: Arc<Mailbox<super::Received<ProbeReply>>>,
+    /// The session the probes name and the master's key that tags them.
+    session: crate::SessionId,
+    probe_key: MacKey,
+    probes_refused: Arc<AtomicU64>,
+    replies_refused: Arc<AtomicU64>,
     ping_bytes: usize,
     pong_bytes: usize,
     // Kept alive for the run.
@@ -143,8 +161,53 @@ fn declare_error<'k>(
     }
 }
 
+/// The session keys of one real handshake, as the master and the slave each derive them
+/// (no identities: the demo's key agreement), and the session's id and tag.
+fn session_keys() -> Result<(SessionKeys, SessionKeys, crate::SessionId, SessionTag), LinkError> {
+    let fail = |e: crate::auth::AuthError| LinkError::Open {
+        reason: format!("the bench's key agreement failed: {e}"),
+    };
+    let (session, tag) = (crate::SessionId([0x5e; 16]), SessionTag(0x5e55_1011));
+    let hello = crate::Hello {
+        role: crate::Role::Master,
+        robot: "bench".into(),
+        arm: "loopback".into(),
+        software_version: env!("CARGO_PKG_VERSION").into(),
+        software_name: "bench".into(),
+        zid: "bench".into(),
+        ephemeral_key: PublicKey::NONE,
+        identity_key: PublicKey::NONE,
+    };
+    let welcome = crate::Welcome {
+        role: crate::Role::Slave,
+        robot: "bench".into(),
+        arm: "loopback".into(),
+        software_version: env!("CARGO_PKG_VERSION").into(),
+        verdict: crate::Verdict::Accepted,
+        joints: Vec::new(),
+        session,
+        session_tag: tag,
+        holder_software: String::new(),
+        holder_zid: String::new(),
+        holder_key: PublicKey::NONE,
+        ephemeral_key: PublicKey::NONE,
+        identity_key: PublicKey::NONE,
+    };
+    let initiator = Initiator::new(hello, None, None).map_err(fail)?;
+    let sent: crate::Hello =
+        crate::codec::decode(initiator.hello_bytes()).map_err(|e| LinkError::Open {
+            reason: format!("the bench's hello does not decode: {e}"),
+        })?;
+    let (welcome_bytes, slave_keys) = Responder::new(None)
+        .accept(initiator.hello_bytes(), &sent, welcome)
+        .map_err(fail)?;
+    let (_, master_keys) = initiator.finish(&welcome_bytes).map_err(fail)?;
+    Ok((master_keys, slave_keys, session, tag))
+}
+
 async fn set_up(pinger: &Link, ponger: &Link) -> Result<Arms, LinkError> {
     let keys = KeySpace::new("bench", "loopback")?;
+    let (master_keys, slave_keys, session, tag) = session_keys()?;
     let typical_probe = Probe {
         seq: 1_000,
         sent_ns: 10_000_000_000,
@@ -194,13 +257,41 @@ async fn set_up(pinger: &Link, ponger: &Link) -> Result<Arms, LinkError> {
         .map_err(declare_error("subscriber", &raw_pong_key))?;
     let raw_ping = control_publisher(pinger, raw_ping_key).await?;
 
-    // Probe arm: the protocol's own path.
-    // A bare link benchmark: every probe is answered, outside any session.
+    // Probe arm: the protocol's own path, authenticated as the programs' is. The ponger
+    // answers a probe of the session whose tag verifies, tagging its reply (the slave's
+    // gate, without its session table); the pinger keeps only replies whose tag verifies.
+    let probes_refused = Arc::new(AtomicU64::new(0));
+    let cb_refused = Arc::clone(&probes_refused);
+    let SessionKeys {
+        master_to_slave: slave_check,
+        slave_to_master: reply_key,
+    } = slave_keys;
     let responder = ponger
-        .serve_probes(&keys, |_, _| Some((crate::SessionTag::NONE, None)))
+        .serve_probes(&keys, move |p, payload| {
+            if p.session == session && slave_check.verify(payload) {
+                Some((tag, Some(reply_key.clone())))
+            } else {
+                cb_refused.fetch_add(1, Ordering::Relaxed);
+                None
+            }
+        })
         .await?;
-    let probe_sub = pinger.subscribe::<ProbeReply>(&keys.probe_reply()).await?;
-    let probe_pongs = Arc::clone(probe_sub.mailbox());
+    let probe_pongs = Arc::new(Mailbox::<super::Received<ProbeReply>>::new());
+    let replies_refused = Arc::new(AtomicU64::new(0));
+    let (cb_pongs, cb_refused) = (Arc::clone(&probe_pongs), Arc::clone(&replies_refused));
+    let SessionKeys {
+        master_to_slave: probe_key,
+        slave_to_master: reply_check,
+    } = master_keys;
+    let probe_sub = pinger
+        .subscribe_raw_with::<ProbeReply, _>(&keys.probe_reply(), move |r, payload| {
+            if r.msg.session_tag == tag && reply_check.verify(payload) {
+                cb_pongs.store(*r);
+            } else {
+                cb_refused.fetch_add(1, Ordering::Relaxed);
+            }
+        })
+        .await?;
     let probe_ping = pinger.publisher::<Probe>(&keys.probe()).await?;
 
     // Wait until every declaration has reached the other session.
@@ -222,6 +313,10 @@ async fn set_up(pinger: &Link, ponger: &Link) -> Result<Arms, LinkError> {
         raw_pongs,
         probe_ping,
         probe_pongs,
+        session,
+        probe_key,
+        probes_refused,
+        replies_refused,
         ping_bytes,
         pong_bytes,
         _keep: vec![
@@ -307,11 +402,14 @@ fn ping_probe(arms: &Arms, arm: &mut Arm, n: usize, cfg: &PingPongConfig, record
         let sent_ns = monotonic_ns();
         if arms
             .probe_ping
-            .put(&Probe {
-                seq,
-                sent_ns,
-                ..Probe::default()
-            })
+            .put_sealed(
+                &Probe {
+                    session: arms.session,
+                    seq,
+                    sent_ns,
+                },
+                &arms.probe_key,
+            )
             .is_err()
         {
             arm.lost += u64::from(record);
@@ -380,6 +478,8 @@ pub fn run_ping_pong(cfg: &PingPongConfig) -> Result<PingPongReport, LinkError> 
         ping_probe(&arms, &mut probe, per_round, cfg, true);
     }
     let (ping_bytes, pong_bytes) = (arms.ping_bytes, arms.pong_bytes);
+    let probes_unauthenticated = arms.probes_refused.load(Ordering::Relaxed);
+    let replies_unauthenticated = arms.replies_refused.load(Ordering::Relaxed);
     drop(arms);
     runtime.block_on(async {
         let _ = pinger.close().await;
@@ -408,5 +508,7 @@ pub fn run_ping_pong(cfg: &PingPongConfig) -> Result<PingPongReport, LinkError> 
         p99_ratio: ratio(probe.rtt.p99_ns, raw.rtt.p99_ns),
         raw,
         probe,
+        probes_unauthenticated,
+        replies_unauthenticated,
     })
 }
