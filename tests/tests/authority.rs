@@ -1486,8 +1486,10 @@ fn a_token_at_the_holders_zenoh_id_changes_nothing_at_the_slave() {
     let _slave = spawn_slave(&endpoint, "kinematic", &[]);
     let watch = StateWatcher::start(&endpoint).unwrap();
     let (master, _) = engaged_master(&endpoint, &watch, &["--seconds", "60"]);
+    // The reference: the script's own tracking error on both sides of the attack, each
+    // side as long as the attack (the circle has faster and slower parts).
     let reference_from = Instant::now();
-    std::thread::sleep(Duration::from_millis(1000));
+    std::thread::sleep(Duration::from_millis(2500));
     let ref_error_m = max_error_m(&watch, reference_from, Instant::now());
     let before = watch.latest();
 
@@ -1510,7 +1512,13 @@ fn a_token_at_the_holders_zenoh_id_changes_nothing_at_the_slave() {
     }
     std::thread::sleep(Duration::from_millis(300));
     let attack_until = Instant::now();
-    let during = watch.states_since(attack_from);
+    std::thread::sleep(Duration::from_millis(2500));
+    let ref_error_m = ref_error_m.max(max_error_m(&watch, attack_until, Instant::now()));
+    let during: Vec<_> = watch
+        .states_since(attack_from)
+        .into_iter()
+        .filter(|(t, _)| *t <= attack_until)
+        .collect();
     assert!(during.len() > 500, "only {} states", during.len());
     for (_, s) in &during {
         assert_eq!(s.mode, SlaveMode::Engaged, "the operator lost the arm");
@@ -1549,8 +1557,11 @@ fn a_token_at_the_holders_zenoh_id_changes_nothing_at_the_slave() {
     );
     let gap = ended.saturating_duration_since(killed);
     eprintln!("the slave ended the dead holder's session {gap:?} after SIGKILL");
+    // The kernel closes the dead master's socket at once, its session's token goes and the
+    // slave's presence check (every 5 ms) ends the session: measured 21-32 ms in a test
+    // build. The bound is 70 ms, about twice the largest.
     assert!(
-        gap <= Duration::from_millis(200),
+        gap <= Duration::from_millis(70),
         "the slave ended the dead holder's session {gap:?} after it died"
     );
 }
