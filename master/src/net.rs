@@ -547,7 +547,7 @@ pub async fn run(
     let deadline = cfg.connect_timeout.map(|t| tokio::time::Instant::now() + t);
     let link = Link::open(&cfg.link).await?;
     // The master's token names its session (declared after each handshake): a token named
-    // by the zenoh id would be anyone's to declare or withdraw.
+    // by the zenoh id would be anyone's to declare (and keep up after this master is gone).
     let mut session_token: Option<teleop_protocol::link::AliveToken> = None;
     let watcher = link.watch_peer(&keys, Role::Slave).await?;
     let grant: Arc<Mailbox<Grant>> = Arc::new(Mailbox::new());

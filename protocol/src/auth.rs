@@ -176,8 +176,7 @@ impl Identity {
 fn random_secret() -> Zeroizing<[u8; KEY_LEN]> {
     let mut bytes = Zeroizing::new([0u8; KEY_LEN]);
     // The OS RNG failing is not something to run a robot through.
-    getrandom::fill(&mut bytes[..])
-        .expect("the operating system's random number generator works");
+    getrandom::fill(&mut bytes[..]).expect("the operating system's random number generator works");
     bytes
 }
 

@@ -340,7 +340,11 @@ mod tests {
         }
         assert!(live.load(Ordering::SeqCst) >= 1);
         drop(m);
-        assert_eq!(live.load(Ordering::SeqCst), 0, "the mailbox dropped all it held");
+        assert_eq!(
+            live.load(Ordering::SeqCst),
+            0,
+            "the mailbox dropped all it held"
+        );
     }
 
     #[test]

@@ -284,10 +284,7 @@ async fn handshake_and_liveliness() {
         assert_eq!(w.joints[0].name, "left_s0");
         assert_eq!(w.identity_key, robot.public());
         let granted = gate.last().expect("the gate granted a session");
-        assert_eq!(
-            (granted.session, &granted.keys),
-            (w.session, &session_keys)
-        );
+        assert_eq!((granted.session, &granted.keys), (w.session, &session_keys));
         // The master's token names its session (derived from the keys), not its zenoh id.
         let master_token = master
             .declare_holder_alive(&k, &w.session, &session_keys)
@@ -572,7 +569,10 @@ fn side_by_side_ping_pong_measures_both_arms_and_the_probe_path_costs_little() {
     // Every probe and every reply was authentic: the tags were made and checked, and none
     // failed (a failure would be an unanswered probe, counted lost).
     assert_eq!(
-        (report.probes_unauthenticated, report.replies_unauthenticated),
+        (
+            report.probes_unauthenticated,
+            report.replies_unauthenticated
+        ),
         (0, 0)
     );
     // Measured in a test build on 2 shared cores, the probes and replies tagged and checked:

@@ -1468,17 +1468,24 @@ fn a_master_whose_session_was_taken_says_so_handshakes_again_and_needs_a_fresh_p
 /// Declares a liveliness token at `key` from `m`'s zenoh session (any peer may: zenoh does
 /// not authenticate tokens).
 fn declare_token(m: &RawMaster, key: &str) -> zenoh::liveliness::LivelinessToken {
-    m.rt.block_on(async { m.link.session().liveliness().declare_token(key.to_owned()).await })
-        .unwrap()
+    m.rt.block_on(async {
+        m.link
+            .session()
+            .liveliness()
+            .declare_token(key.to_owned())
+            .await
+    })
+    .unwrap()
 }
 
 /// Issue #25, "the liveliness token tied to the key": the holder's token is named by its
 /// session's keys, so a token an impostor declares at the holder's old-style name
 /// (`alive/master/<zid>`, with the zenoh id any `Busy` names) is nobody's. Declared and
-/// withdrawn over and over while the holder is engaged, it ends nothing (with the zid naming
-/// a withdrawal read as the holder leaving: the session ended and the arm held); kept up
-/// while the holder is killed, it does not hide the loss (with the zid naming the slave kept
-/// the dead holder's session, present by the impostor's token).
+/// withdrawn over and over while the holder is engaged, it ends nothing; kept up while the
+/// holder is killed, it does not hide the loss. With the zid naming put back, the first part
+/// passes (zenoh reports one key's tokens as one, so a copy withdrawn while the holder's own
+/// lives changes nothing) and the second fails: the slave kept the dead holder's session,
+/// present by the impostor's token, past the 5 s wait.
 #[test]
 fn a_token_at_the_holders_zenoh_id_changes_nothing_at_the_slave() {
     let _serial = one_at_a_time();

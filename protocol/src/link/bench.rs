@@ -22,15 +22,15 @@
 
 use super::{Link, LinkConfig, LinkError, SessionMode, TypedPublisher};
 use crate::auth::{Initiator, MacKey, PublicKey, Responder, SessionKeys};
-use crate::SessionTag;
-use std::sync::atomic::{AtomicU64, Ordering};
 use crate::codec::encode_to_vec;
 use crate::keys::KeySpace;
 use crate::mailbox::Mailbox;
 use crate::stats::{summarize, HistogramSummary, HISTOGRAM_MAX_NS};
 use crate::time::monotonic_ns;
+use crate::SessionTag;
 use crate::{Probe, ProbeReply};
 use hdrhistogram::Histogram;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 use zenoh::qos::{CongestionControl, Priority};

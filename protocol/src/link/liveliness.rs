@@ -6,8 +6,9 @@
 //!
 //! Why the session names the master's token, not its zenoh id: zenoh does not authenticate
 //! tokens, and a zenoh id is on the wire (in the hello, in every `Busy`), so a peer that read
-//! one could declare the holder's token and undeclare it (the slave saw the holder leave and
-//! ended the operator's session), or keep it up after the holder was gone. The session's name
+//! one could declare the holder's token too and keep it up after the holder was gone (zenoh
+//! reports one key's tokens as one: the slave never saw the holder leave, and kept its
+//! session). The session's name
 //! is known to the two ends of the key agreement only, until the master declares it; the
 //! slave looks the holder up by that name, so a token anywhere else is nobody's. A master
 //! declares its token after the handshake, one per session.
