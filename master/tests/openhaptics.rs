@@ -32,7 +32,7 @@ use teleop_master::control::{map_dh, ControlConfig, Controller, Engagement};
 use teleop_master::device::openhaptics::{OpenHapticsConfig, OpenHapticsDevice};
 use teleop_master::device::{DeviceSample, ForceCommand, HapticDevice, ServoCallback};
 use teleop_master::servo::{HapticServo, ServoShared};
-use teleop_protocol::common::{Role, SlaveMode};
+use teleop_protocol::common::SlaveMode;
 use teleop_protocol::keys::KeySpace;
 use teleop_protocol::link::{Link, LinkConfig, Received};
 use teleop_protocol::master_to_slave;
