@@ -32,7 +32,7 @@ use teleop_master::control::{map_dh, ControlConfig, Controller, Engagement};
 use teleop_master::device::openhaptics::{OpenHapticsConfig, OpenHapticsDevice};
 use teleop_master::device::{DeviceSample, ForceCommand, HapticDevice, ServoCallback};
 use teleop_master::servo::{HapticServo, ServoShared};
-use teleop_protocol::common::{Role, SlaveMode};
+use teleop_protocol::common::SlaveMode;
 use teleop_protocol::keys::KeySpace;
 use teleop_protocol::link::{Link, LinkConfig, Received};
 use teleop_protocol::master_to_slave;
@@ -424,7 +424,7 @@ async fn error_slave(
         )
         .await
         .unwrap();
-    let _alive = link.declare_alive(&keys, Role::Slave).await.unwrap();
+    let _alive = link.declare_slave_alive(&keys).await.unwrap();
     let commands = link
         .subscribe::<master_to_slave::Command>(&keys.cmd())
         .await

@@ -252,13 +252,11 @@ async fn handshake_and_liveliness() {
             .unwrap();
         let slave_watch = master.watch_peer(&k, Role::Slave).await.unwrap();
         let master_watch = slave.watch_masters(&k).await.unwrap();
-        let master_zid = master.zid();
-        let master_alive = |want: bool| {
+        let master_alive = |name: String, want: bool| {
             let w = &master_watch;
-            let zid = master_zid.clone();
             async move {
                 for _ in 0..500 {
-                    if w.is_alive(&zid) == want {
+                    if w.is_alive(&name) == want {
                         return true;
                     }
                     tokio::time::sleep(Duration::from_millis(10)).await;
@@ -268,18 +266,12 @@ async fn handshake_and_liveliness() {
         };
         assert_eq!(slave_watch.presence(), PeerPresence::NeverSeen);
 
-        let token = slave.declare_alive(&k, Role::Slave).await.unwrap();
-        let master_token = master.declare_alive(&k, Role::Master).await.unwrap();
-        assert_eq!(
-            master_token.key(),
-            format!("{}/alive/master/{}", k.prefix(), master.zid())
-        );
+        let token = slave.declare_slave_alive(&k).await.unwrap();
         assert!(
             slave_watch
                 .wait_for(PeerPresence::Alive, Duration::from_secs(5))
                 .await
         );
-        assert!(master_alive(true).await, "the master's own token is seen");
 
         // The authenticated handshake: the pinned robot key answers, both ends hold the
         // same session keys.
@@ -292,7 +284,22 @@ async fn handshake_and_liveliness() {
         assert_eq!(w.joints[0].name, "left_s0");
         assert_eq!(w.identity_key, robot.public());
         let granted = gate.last().expect("the gate granted a session");
-        assert_eq!((granted.session, granted.keys), (w.session, session_keys));
+        assert_eq!((granted.session, &granted.keys), (w.session, &session_keys));
+        // The master's token names its session (derived from the keys), not its zenoh id.
+        let master_token = master
+            .declare_holder_alive(&k, &w.session, &session_keys)
+            .await
+            .unwrap();
+        let token_name = session_keys.presence_name(&w.session);
+        assert_eq!(
+            master_token.key(),
+            format!("{}/alive/master/{token_name}", k.prefix())
+        );
+        assert_ne!(token_name, master.zid());
+        assert!(
+            master_alive(token_name.clone(), true).await,
+            "the master's own token is seen"
+        );
         assert_eq!(server.accepted(), 1);
         assert_eq!(
             server.last_event(),
@@ -347,8 +354,9 @@ async fn handshake_and_liveliness() {
 
         // The master's session closes: the slave sees the loss at once.
         master.close().await.unwrap();
-        assert!(master_alive(false).await);
-        assert!(master_watch.was_seen(&master_zid));
+        assert!(master_alive(token_name.clone(), false).await);
+        assert!(master_watch.was_seen(&token_name));
+        drop(master_token);
         slave.close().await.unwrap();
     })
     .await
@@ -527,10 +535,12 @@ async fn a_garbage_sending_peer_leaves_the_receiver_working() {
     .expect("test took too long");
 }
 
-/// The protocol's probe path costs little on top of raw zenoh: docs/results.md gives its p50
-/// as within 1.2× of raw zenoh's (`cargo lab bench link`). Both arms are measured in the same
-/// run, alternating in rounds, so the machine's load falls on both alike and the ratio is
-/// steady where the absolute figures are not.
+/// The protocol's probe path, authentication included, costs little on top of raw zenoh:
+/// docs/results.md gives its p50 as within 1.2× of raw zenoh's (`cargo lab bench link`).
+/// The probes and their replies are sealed and verified with the keys of a real handshake,
+/// as the programs' are, so the ratio includes the tags' cost. Both arms are measured in the
+/// same run, alternating in rounds, so the machine's load falls on both alike and the ratio
+/// is steady where the absolute figures are not.
 #[test]
 fn side_by_side_ping_pong_measures_both_arms_and_the_probe_path_costs_little() {
     use teleop_protocol::link::bench::{run_ping_pong, PingPongConfig};
@@ -556,10 +566,21 @@ fn side_by_side_ping_pong_measures_both_arms_and_the_probe_path_costs_little() {
         assert!(arm.rtt.p50_ns > 0 && arm.rtt.p50_ns <= arm.rtt.p99_ns);
     }
     assert_eq!(report.raw.ping_bytes, report.probe.ping_bytes);
-    // Measured in a debug build on 2 shared cores: 0.99-1.05 (the probe path's encode,
-    // decode and mailbox add up to 8 µs to a 160 µs round trip), up to 1.09 with a build
-    // running beside it. The bound is the documented 1.2×, about twice the largest overhead
-    // seen (9 %): a probe path that adds 30 µs to each round trip fails it.
+    // Every probe and every reply was authentic: the tags were made and checked, and none
+    // failed (a failure would be an unanswered probe, counted lost).
+    assert_eq!(
+        (
+            report.probes_unauthenticated,
+            report.replies_unauthenticated
+        ),
+        (0, 0)
+    );
+    // Measured in a test build on 2 shared cores, the probes and replies tagged and checked:
+    // 0.98-1.04 (before the tags: 0.99-1.05, up to 1.09 with a build running beside it;
+    // with the protocol crate unoptimised, HMAC's generic code made it 1.12-1.22, hence its
+    // opt-level in the workspace's dev profile). The bound is the documented 1.2×, about
+    // twice the largest overhead seen (9 %): a probe path that adds 30 µs to each round trip
+    // fails it.
     assert!(
         report.p50_ratio <= 1.2,
         "the probe path's p50 is {:.2}× raw zenoh's (target ≤ 1.2×)",
