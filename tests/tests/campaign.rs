@@ -77,22 +77,3 @@ fn an_arm_held_mid_stroke_stops_short_of_its_last_command() {
         v.max_hold_overshoot_m * 1e3
     );
 }
-
-/// Run 182 of the campaign: a quick move, 0.27 s of round trip, and a 0.4 s blackout during
-/// the move. The commands fall silent with the arm 28 mm behind the last one at 0.35 m/s; the
-/// watchdog holds only 0.24 s later. Braking once the silent command is within the arm's
-/// stopping distance (the controlled stop's deceleration plus the servo's lag at its speed):
-/// measured 0.0 mm past its last command. Without the brake the arm ran into the command at
-/// 0.35 m/s, 11 mm short of it when the watchdog held, and its servo overshot it by 5.8 mm.
-/// Bound 1 mm, the campaign's.
-#[test]
-fn an_arm_whose_commands_fall_silent_mid_stroke_brakes_short_of_the_last_one() {
-    use teleop_lab::experiments::campaign::{run_one, MAX_HOLD_OVERSHOOT_M};
-    let v = run_one(182).expect("the run");
-    eprintln!("{v:?}");
-    assert!(
-        v.max_hold_overshoot_m <= MAX_HOLD_OVERSHOOT_M,
-        "the held arm went {:.1} mm past its last command",
-        v.max_hold_overshoot_m * 1e3
-    );
-}

@@ -105,14 +105,6 @@ impl Feedforward {
         self.last = Some((sent_ns, position_m));
     }
 
-    /// Whether the commands fell silent, `silent_ns` after the last one arrived: more than
-    /// two command periods, or twice the longest recent arrival gap if the link bunches them
-    /// (always, before two commands gave a period).
-    pub(super) fn is_silent(&self, silent_ns: u64) -> bool {
-        let threshold_ns = (2 * self.period_ns).max((2.0 * self.recent_gap_ns) as u64);
-        self.period_ns == 0 || silent_ns > threshold_ns
-    }
-
     /// The lead while commands keep coming; none once no new command arrived for two command
     /// periods, or twice the longest recent arrival gap if the link bunches them (`silent_ns`
     /// since the last one): the velocity it extrapolates is the master's, and a master that
@@ -123,7 +115,8 @@ impl Feedforward {
         gain_per_s: f64,
         silent_ns: u64,
     ) -> Lead {
-        let lead_m = if self.is_silent(silent_ns) {
+        let threshold_ns = (2 * self.period_ns).max((2.0 * self.recent_gap_ns) as u64);
+        let lead_m = if self.period_ns == 0 || silent_ns > threshold_ns {
             Vector3::zeros()
         } else {
             self.lead_m(cfg, gain_per_s)

@@ -121,8 +121,6 @@ pub struct LimitCounters {
     pub velocity: u64,
     /// Ticks the per-tick step cap clamped a target.
     pub step: u64,
-    /// Times the engaged arm braked short of a command that had fallen silent.
-    pub silent_brakes: u64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -132,11 +130,6 @@ struct Anchor {
     slave0: Isometry3<f64>,
     cmd0: Isometry3<f64>,
 }
-
-/// How far short of the last command a silent-commands brake aims to rest the arm, m (see
-/// [`Controller::brake_when_silent`]): a tick of lateness at 0.5 m/s, and the servo's own
-/// lag as it follows the stop.
-const BRAKE_MARGIN_M: f64 = 0.002;
 
 /// The slave controller.
 #[derive(Debug, Clone)]
@@ -170,9 +163,6 @@ pub struct Controller {
     session_changed: bool,
     /// The slave's port of the channel: the passive target and the energy sums.
     port: SlavePort,
-    /// Engaged, the commands silent, and the arm braking so as not to pass the last one (see
-    /// [`Controller::brake_when_silent`]); the stop is in `stopper`.
-    braking: bool,
 }
 
 impl Controller {
@@ -207,7 +197,6 @@ impl Controller {
             hold_from_arm: false,
             session_changed: false,
             port: SlavePort::default(),
-            braking: false,
         }
     }
 
@@ -533,9 +522,7 @@ impl Controller {
                     Translation3::from(target.translation.vector + lead.lead_m),
                     target.rotation,
                 );
-                if self.brake_when_silent(arm, &target, now.saturating_sub(rc.recv_ns)) {
-                    self.stopper.step(dt_s, &self.config.stop_decel_rad_s2)
-                } else if lead.fell_silent && gain_per_s > 0.0 {
+                if lead.fell_silent && gain_per_s > 0.0 {
                     // The target ran ahead of the last command by the lead, and the
                     // arm's servo follows it there. One full Gauss–Newton step
                     // (`K·Δt = 1`) takes the target back to the last command at once,
@@ -580,68 +567,6 @@ impl Controller {
             self.q_target = self.limit(raw, dt_s);
         }
         desired_position
-    }
-
-    /// Whether the engaged arm brakes this tick: the commands have fallen silent (a loss,
-    /// a blackout: the link, not the hand, stops a stroke dead) and the arm, stopped from
-    /// where it is at the controlled stop's deceleration, would come to rest within
-    /// [`BRAKE_MARGIN_M`] of the last command or past it. It then brakes at once, from its
-    /// own position and velocity, and rests short of the command, however long the silence
-    /// lasts before the watchdog holds; the next command ends the braking, and CLIK goes on
-    /// from the braked target.
-    ///
-    /// Without it the target sat on the last command while the arm, a tracking lag behind
-    /// at speed, ran into it and its servo overshot it: 6.7 mm past it in the fault
-    /// campaign's run 182 (0.35 m/s, 11 mm short of it when the watchdog held, too late to
-    /// stop).
-    fn brake_when_silent(
-        &mut self,
-        arm: &ArmState,
-        command: &Isometry3<f64>,
-        silent_ns: u64,
-    ) -> bool {
-        if !self.feedforward.is_silent(silent_ns) {
-            self.braking = false;
-            return false;
-        }
-        if self.braking {
-            return true;
-        }
-        let arm_m = self.fk(&arm.q_rad).translation.vector;
-        let to_command = command.translation.vector - arm_m;
-        let distance_m = to_command.norm();
-        if distance_m <= BRAKE_MARGIN_M {
-            return false;
-        }
-        // Each joint's controlled stop rests at q + v|v| / 2a.
-        let v: [f64; JOINTS] = core::array::from_fn(|i| {
-            let vmax = self.velocity_rad_s[i] * self.config.speed_ratio;
-            arm.qd_rad_s[i].clamp(-vmax, vmax)
-        });
-        let rest: [f64; JOINTS] = core::array::from_fn(|i| {
-            let a = self.config.stop_decel_rad_s2[i];
-            if a > 0.0 {
-                arm.q_rad[i] + v[i] * v[i].abs() / (2.0 * a)
-            } else {
-                arm.q_rad[i]
-            }
-        });
-        let toward = to_command / distance_m;
-        // The arm's servo follows the stop a lag behind: it goes on for about that long at
-        // its speed toward the command before the stop bites.
-        const PROBE_S: f64 = 0.01;
-        let ahead: [f64; JOINTS] = core::array::from_fn(|i| arm.q_rad[i] + v[i] * PROBE_S);
-        let speed_m_s = (self.fk(&ahead).translation.vector - arm_m).dot(&toward) / PROBE_S;
-        let servo_lag_s = self.config.feedforward.map_or(0.0, |ff| ff.servo_lag_s);
-        let travel_m = (self.fk(&rest).translation.vector - arm_m).dot(&toward)
-            + speed_m_s.max(0.0) * servo_lag_s;
-        if travel_m < distance_m - BRAKE_MARGIN_M {
-            return false;
-        }
-        self.stopper = Stopper::new(arm.q_rad, v);
-        self.braking = true;
-        self.limits.silent_brakes += 1;
-        true
     }
 
     /// Holding and Fault: the controlled stop, inside the joint-limit margin.
