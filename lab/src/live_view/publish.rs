@@ -360,6 +360,38 @@ mod tests {
     }
 
     #[test]
+    fn each_plot_of_the_shipped_layout_has_one_unit_which_its_title_names() {
+        let layout: Value =
+            serde_json::from_str(include_str!("../../../deploy/foxglove/teleop-layout.json"))
+                .unwrap();
+        // A field's unit is its name's suffix; the title's words for it.
+        let unit = |path: &str| match path.rsplit('_').next() {
+            Some("m") => "(m)",
+            Some("n") => "(N)",
+            Some("ms") => "(ms)",
+            Some("j") => "(J)",
+            Some("index") => "(0 ",
+            other => panic!("{path}: no unit suffix ({other:?})"),
+        };
+        let mut plots = 0;
+        for (id, panel) in layout["configById"].as_object().unwrap() {
+            let Some(paths) = panel["paths"].as_array() else {
+                continue;
+            };
+            plots += 1;
+            let units: std::collections::BTreeSet<&str> = paths
+                .iter()
+                .map(|p| unit(p["value"].as_str().unwrap()))
+                .collect();
+            assert_eq!(units.len(), 1, "{id} mixes units: {units:?}");
+            let title = panel["title"].as_str().unwrap();
+            let u = units.first().unwrap();
+            assert!(title.contains(u), "{id}: {title:?} does not name {u}");
+        }
+        assert!(plots >= 4, "{plots} plots");
+    }
+
+    #[test]
     fn the_shipped_layout_names_only_channels_that_exist() {
         let layout: Value =
             serde_json::from_str(include_str!("../../../deploy/foxglove/teleop-layout.json"))

@@ -18,16 +18,28 @@ use super::wkt::{self, Primitives};
 const LINK_DIAMETER_M: f64 = 0.07;
 /// Diameter of the drawn joints, m.
 const JOINT_DIAMETER_M: f64 = 0.09;
-/// Arrow length per newton of force, m/N.
-pub const ARROW_M_PER_N: f64 = 0.05;
+/// Arrow length per newton of force, m/N: 0.1 N (about the least an operator feels) draws
+/// 25 mm, as long as the end-effector sphere is wide, and the demo's 0.3 N draws 75 mm.
+pub const ARROW_M_PER_N: f64 = 0.25;
+/// The longest arrow drawn, m (2 N and up): the arm's links are about 0.4 m long, and a
+/// longer arrow would leave the 3-D panel's view of the arm.
+pub const MAX_ARROW_M: f64 = 0.5;
 /// Below this the force arrow is not drawn, N.
 const MIN_ARROW_FORCE_N: f64 = 0.01;
+/// Diameter of the end-effector sphere, m; the force arrow starts at its surface, so that
+/// none of a short arrow is hidden inside it.
+pub const EE_DIAMETER_M: f64 = 0.05;
+/// Half the length of each of the ghost's three bars, m: they reach 35 mm out of the
+/// end-effector sphere, so the ghost shows even when the arm tracks it to the millimetre.
+pub const GHOST_HALF_BAR_M: f64 = 0.06;
+/// Diameter of the ghost's bars, m.
+const GHOST_BAR_DIAMETER_M: f64 = 0.008;
 
 const ARM_RGBA: [f64; 4] = [0.75, 0.12, 0.12, 1.0];
 const JOINT_RGBA: [f64; 4] = [0.2, 0.2, 0.22, 1.0];
 const TABLE_RGBA: [f64; 4] = [0.55, 0.42, 0.3, 1.0];
 const FLOOR_RGBA: [f64; 4] = [0.5, 0.5, 0.5, 0.3];
-const GHOST_RGBA: [f64; 4] = [0.1, 0.8, 0.3, 0.45];
+const GHOST_RGBA: [f64; 4] = [0.1, 0.85, 0.3, 0.9];
 const EE_RGBA: [f64; 4] = [0.9, 0.9, 0.9, 1.0];
 const FORCE_RGBA: [f64; 4] = [1.0, 0.55, 0.0, 1.0];
 
@@ -91,7 +103,7 @@ pub fn arm_entities(model: &ArmFrames, t_ns: u64) -> Vec<Value> {
     }
     let mut p = Primitives::default();
     p.spheres
-        .push(wkt::sphere(&Isometry3::identity(), 0.05, EE_RGBA));
+        .push(wkt::sphere(&Isometry3::identity(), EE_DIAMETER_M, EE_RGBA));
     out.push(wkt::entity(t_ns, names[8], "end_effector", p));
     out
 }
@@ -115,20 +127,42 @@ pub fn world_entities(world: &World, t_ns: u64) -> Vec<Value> {
     vec![wkt::entity(t_ns, BASE_FRAME, "world", p)]
 }
 
-/// The ghost: where the commanded pose asks the end effector to be (a translucent sphere
-/// with a short stub along the tool's z axis), in `base`.
+/// The ghost: where the commanded pose asks the end effector to be, in `base`. A wire
+/// marker, not a solid: three thin bars along the tool's axes, each longer than the
+/// end-effector sphere is wide, and a thicker stub along the tool's z axis. A solid ghost
+/// the size of the sphere hides inside it (or hides it) whenever the arm tracks well, which
+/// is most of the time.
 pub fn ghost_entity(target: &Isometry3<f64>, t_ns: u64) -> Value {
     let mut p = Primitives::default();
-    p.spheres.push(wkt::sphere(target, 0.06, GHOST_RGBA));
+    let centre = target.translation.vector;
+    for axis in [Vector3::x(), Vector3::y(), Vector3::z()] {
+        let half = target.rotation * axis * GHOST_HALF_BAR_M;
+        p.cylinders.extend(segment(
+            centre - half,
+            centre + half,
+            GHOST_BAR_DIAMETER_M,
+            GHOST_RGBA,
+        ));
+    }
     let stub_axis = target.rotation * Vector3::z();
-    let from = target.translation.vector;
-    p.cylinders
-        .extend(segment(from, from + stub_axis * 0.08, 0.015, GHOST_RGBA));
+    p.cylinders.extend(segment(
+        centre + stub_axis * GHOST_HALF_BAR_M,
+        centre + stub_axis * (GHOST_HALF_BAR_M + 0.04),
+        0.015,
+        GHOST_RGBA,
+    ));
     wkt::entity(t_ns, BASE_FRAME, "command_ghost", p)
 }
 
-/// The force arrow at the end effector `at_m`, along `force_n` (`ARROW_M_PER_N` long per
-/// newton), in `base`; an empty entity when the force is negligible, so the last arrow goes.
+/// The drawn length of the arrow of a force of `force_n`, m: [`ARROW_M_PER_N`] per newton,
+/// at most [`MAX_ARROW_M`].
+pub fn arrow_length_m(force_n: f64) -> f64 {
+    (force_n * ARROW_M_PER_N).min(MAX_ARROW_M)
+}
+
+/// The force arrow out of the end effector at `at_m`, along `force_n`
+/// ([`arrow_length_m`] long), in `base`: it starts on the end-effector sphere's surface, so
+/// all of it shows. An empty entity when the force is negligible, so the last arrow goes.
 pub fn force_entity(at_m: &Vector3<f64>, force_n: &Vector3<f64>, t_ns: u64) -> Value {
     let mut p = Primitives::default();
     let n = force_n.norm();
@@ -137,9 +171,10 @@ pub fn force_entity(at_m: &Vector3<f64>, force_n: &Vector3<f64>, t_ns: u64) -> V
             UnitQuaternion::rotation_between(&Vector3::x(), force_n).unwrap_or_else(|| {
                 UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI)
             });
-        let pose = Isometry3::from_parts(Translation3::from(*at_m), rotation);
+        let start = at_m + force_n / n * (0.5 * EE_DIAMETER_M);
+        let pose = Isometry3::from_parts(Translation3::from(start), rotation);
         p.arrows
-            .push(wkt::arrow(&pose, n * ARROW_M_PER_N, 0.012, FORCE_RGBA));
+            .push(wkt::arrow(&pose, arrow_length_m(n), 0.012, FORCE_RGBA));
     }
     wkt::entity(t_ns, BASE_FRAME, "force", p)
 }
@@ -179,9 +214,51 @@ mod tests {
         ));
         assert!((q * Vector3::x() - Vector3::y()).norm() < 1e-9);
         let total = a["shaft_length"].as_f64().unwrap() + a["head_length"].as_f64().unwrap();
-        assert!((total - 2.0 * ARROW_M_PER_N).abs() < 1e-12);
+        assert!(
+            (total - MAX_ARROW_M).abs() < 1e-12,
+            "2 N draws the longest arrow"
+        );
         let none = force_entity(&Vector3::zeros(), &Vector3::zeros(), 1);
         assert_eq!(none["arrows"].as_array().unwrap().len(), 0);
+    }
+
+    #[test]
+    fn a_tenth_of_a_newton_draws_an_arrow_out_of_the_sphere() {
+        let at = Vector3::new(0.5, 0.1, 0.2);
+        let e = force_entity(&at, &Vector3::new(0.0, 0.0, -0.1), 1);
+        let a = &e["arrows"][0];
+        let total = a["shaft_length"].as_f64().unwrap() + a["head_length"].as_f64().unwrap();
+        // At least 20 mm: a few pixels' width at the layout's camera distance (2.6 m) would
+        // not show; 25 mm is the sphere's width.
+        assert!(total >= 0.02, "{total} m");
+        let p = &a["pose"]["position"];
+        let start = Vector3::new(
+            p["x"].as_f64().unwrap(),
+            p["y"].as_f64().unwrap(),
+            p["z"].as_f64().unwrap(),
+        );
+        // Starts on the sphere's surface, below the end effector (the force's way).
+        assert!(
+            (start - (at - Vector3::z() * 0.025)).norm() < 1e-12,
+            "{start}"
+        );
+    }
+
+    #[test]
+    fn the_ghost_reaches_out_of_the_end_effector_sphere() {
+        let target = Isometry3::translation(0.5, 0.1, 0.2);
+        let g = ghost_entity(&target, 1);
+        let bars = g["cylinders"].as_array().unwrap();
+        assert_eq!(bars.len(), 4, "three bars and the stub");
+        let longest = bars
+            .iter()
+            .map(|c| c["size"]["z"].as_f64().unwrap())
+            .fold(0.0, f64::max);
+        assert!(longest > EE_DIAMETER_M + 0.05, "{longest} m");
+        assert!(
+            g["spheres"].as_array().unwrap().is_empty(),
+            "no solid ghost"
+        );
     }
 
     #[test]
