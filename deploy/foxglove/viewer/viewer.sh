@@ -6,7 +6,7 @@
 #
 #   viewer.sh fetch        the pinned packages into the cache (once; idempotent)
 #   viewer.sh prepare DIR  a folder to serve over HTTP: index.html, the layout, React, and the
-#                          bundle (linked from the cache, its entry file patched in a copy)
+#                          bundle (linked from the cache)
 #
 # The cache is $TELEOP_VIEWER_CACHE, else ${XDG_CACHE_HOME:-$HOME/.cache}/teleop-viewer.
 # Exit status 3: the packages are not in the cache (run `viewer.sh fetch`, or .ci/setup).
@@ -65,19 +65,13 @@ prepare() {
     fi
   done
   mkdir -p "$out"
-  # The bundle's chunks, fonts and WebAssembly, loaded relative to index.js: linked, not copied.
-  for f in "$base"/assets/*; do
-    [ "$(basename "$f")" = index.js ] || ln -sfn "$f" "$out/$(basename "$f")"
-  done
-  # The one patch, to a copy (the cache stays as fetched): the bundle offers the protocol's
-  # older subprotocol name only, which the Foxglove SDK's server (the live view) refuses with
-  # HTTP 400; the newer name is the same protocol.
+  # The bundle, its chunks, fonts and WebAssembly: linked, not copied, and not patched. The
+  # bundle offers the protocol's older subprotocol name (foxglove.websocket.v1), which the
+  # live view accepts beside the current one (lab/src/live_view/server.rs).
   rm -f "$out/index.js"
-  sed 's/foxglove\.websocket\.v1/foxglove.sdk.v1/g' "$base/assets/index.js" >"$out/index.js"
-  if grep -q 'foxglove\.websocket\.v1' "$out/index.js" || ! grep -q 'foxglove\.sdk\.v1' "$out/index.js"; then
-    echo "viewer: the subprotocol patch did not apply" >&2
-    exit 1
-  fi
+  for f in "$base"/assets/*; do
+    ln -sfn "$f" "$out/$(basename "$f")"
+  done
   ln -sfn "$react/umd/react.production.min.js" "$out/react.production.min.js"
   ln -sfn "$react_dom/umd/react-dom.production.min.js" "$out/react-dom.production.min.js"
   cp -f "$here/index.html" "$out/index.html"
