@@ -16,11 +16,16 @@
 //!   sum is an estimate; the one-port observer's own energy stays in the master's recording
 //!   (`observed_energy_j` of `/teleop/force`).
 //! - **Round trip and ages** are measured from where the view is. The round trip is the time
-//!   from the view's receipt of a command to its receipt of the state echoing it; the slave's
-//!   clock is estimated as the master does it (NTP-style, quickest recent exchange,
-//!   [`ClockOffset`]) with the view's receipt of the command as `t1`; the master's clock from
-//!   the smallest recent `receipt − sent` of commands. On the operator's machine (next to the
-//!   master) these are the master's own figures; elsewhere they lack the master-to-view delay.
+//!   from the view's receipt of a command to its receipt of the state echoing it. The
+//!   master's clock is estimated from the smallest recent `receipt − sent` of commands (`m`),
+//!   and the slave's as the master does it (NTP-style, quickest recent exchange,
+//!   [`ClockOffset`]) with the command's send time on the view's clock, `sent + m`, as `t1`.
+//!   Not its receipt: the view's receipt of a command is late by a varying amount (its own
+//!   scheduling, a loaded machine), and the quickest-exchange filter picks exactly the
+//!   exchanges where the view heard the command latest relative to the slave, which biases
+//!   the offset by that lateness and makes the ages negative. On the operator's machine
+//!   (next to the master) these are the master's own figures; elsewhere they lack the
+//!   master-to-view delay.
 
 use std::collections::VecDeque;
 
@@ -252,8 +257,13 @@ impl ViewModel {
             .rev()
             .find(|(seq, _)| *seq == s.echo_seq && s.echo_seq != 0)
         {
+            // The command's send time on the view's clock (see the module's documentation).
+            let sent_ns = self
+                .master_clock
+                .get()
+                .map_or(cmd_recv_ns, |m| (s.echo_sent_ns as i64 + m).max(0) as u64);
             let ex = Exchange {
-                sent_ns: cmd_recv_ns,
+                sent_ns,
                 peer_recv_ns: s.slave_recv_ns,
                 peer_sent_ns: s.slave_sent_ns,
                 recv_ns,
@@ -411,6 +421,41 @@ mod tests {
         let state_age = u.metrics.state_age_ms.unwrap();
         assert!((state_age - 2.0).abs() < 0.2, "{state_age}");
         assert!(m.update().is_none(), "a state is shown once");
+    }
+
+    #[test]
+    fn a_view_that_hears_some_commands_late_still_gets_positive_ages() {
+        // Every clock the same; 2 ms master → slave, 0.5 or 1 ms slave → view (alternating),
+        // the slave holds a command 0.2 ms; the view hears most commands 0.1 ms after they
+        // are sent, every seventh 2.9 ms after (it was busy). Paired on the view's receipt, a
+        // late one with the slow way back is the quickest exchange (0.1 ms of network round
+        // trip), the offset comes out 0.95 ms off and a state on the quick way back is
+        // −0.45 ms old.
+        let mut m = ViewModel::new(ViewSettings::default());
+        let mut ages = Vec::new();
+        for i in 1..200u64 {
+            let sent = i * 1_000_000;
+            let c = command(i, sent);
+            let late = if i % 7 == 0 { 2_900_000 } else { 100_000 };
+            m.on_command(sent + late, &c);
+            let slave_recv = sent + 2_000_000;
+            let back = if i % 2 == 0 { 500_000 } else { 1_000_000 };
+            let s = state(i, &c, slave_recv, slave_recv + 200_000);
+            m.on_state(slave_recv + 200_000 + back, &s);
+            if let Some(u) = m.update() {
+                let true_ms = back as f64 * 1e-6;
+                ages.extend(u.metrics.state_age_ms.map(|a| (a, true_ms)));
+            }
+        }
+        assert!(ages.len() > 100);
+        for (a, true_ms) in &ages {
+            // Never below the true age; above it by half the asymmetry of the quickest
+            // exchange (1.9 ms forward as the view sees it, 0.5 ms back): 0.7 ms.
+            assert!(
+                *a >= true_ms - 1e-9 && *a <= true_ms + 0.7 + 1e-9,
+                "state age {a} ms, truly {true_ms} ms"
+            );
+        }
     }
 
     #[test]
