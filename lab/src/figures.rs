@@ -7,6 +7,7 @@
 
 use plotters::coord::Shift;
 use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
 use std::path::{Path, PathBuf};
 
 /// One sample of a teleoperation trace, in the slave's base frame.
@@ -32,6 +33,31 @@ impl TraceSample {
             .sum();
         d.sqrt()
     }
+}
+
+/// Where a trace's force norm (`device_force_n`) comes from, as the figures name it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ForceSource {
+    /// The force written to the stylus, as recorded (a master's recording, the harness).
+    Rendered,
+    /// Recomputed from the recorded error by eq. 10's spring, `K_f · e` clamped (a
+    /// recording without the master's forces: the slave's or an observer's). Not what the
+    /// operator felt (no ramp, fade, damping or passivity), and a copy of the error panel.
+    Spring,
+}
+
+impl ForceSource {
+    fn label(self) -> &'static str {
+        match self {
+            Self::Rendered => "force on the stylus, as rendered (N)",
+            Self::Spring => "spring force K_f·e, recomputed: no rendered force recorded (N)",
+        }
+    }
+}
+
+/// The largest force norm of a trace (`device_force_n`), N: the "longest" of Fig. 9.
+pub fn max_force_n(trace: &[TraceSample]) -> f64 {
+    trace.iter().map(|s| s.device_force_n).fold(0.0, f64::max)
 }
 
 /// A figure could not be drawn.
@@ -151,8 +177,46 @@ fn titled<DB: DrawingBackend>(
 where
     DB::ErrorType: 'static,
 {
-    root.titled(title, ("sans-serif", 22))
-        .map_err(draw_err(figure))
+    const FONT_PX: f64 = 22.0;
+    // An SVG's text is laid out by whoever views it, so the width is estimated: a
+    // sans-serif's characters average about 0.55 of its size.
+    let (w, _) = root.dim_in_pixel();
+    let max_chars = ((f64::from(w) - 24.0) / (0.55 * FONT_PX)).max(12.0) as usize;
+    let lines = wrap(title, max_chars);
+    if lines.len() <= 1 {
+        return root
+            .titled(title, ("sans-serif", FONT_PX))
+            .map_err(draw_err(figure));
+    }
+    let style = ("sans-serif", FONT_PX)
+        .into_text_style(root)
+        .pos(Pos::new(HPos::Center, VPos::Top));
+    let line_px = (1.3 * FONT_PX) as i32;
+    for (i, line) in lines.iter().enumerate() {
+        root.draw(&Text::new(
+            line.clone(),
+            ((w / 2) as i32, 6 + i as i32 * line_px),
+            style.clone(),
+        ))
+        .map_err(draw_err(figure))?;
+    }
+    Ok(root.margin(6 + lines.len() as i32 * line_px + 4, 0, 0, 0))
+}
+
+/// `text` broken at spaces into lines of at most `max_chars` characters (a longer word
+/// stays whole on its own line).
+fn wrap(text: &str, max_chars: usize) -> Vec<String> {
+    let mut lines: Vec<String> = Vec::new();
+    for word in text.split_whitespace() {
+        match lines.last_mut() {
+            Some(l) if l.chars().count() + 1 + word.chars().count() <= max_chars => {
+                l.push(' ');
+                l.push_str(word);
+            }
+            _ => lines.push(word.to_owned()),
+        }
+    }
+    lines
 }
 
 /// Fig. 6: the master's workspace after mapping and the slave's workspace.
@@ -213,7 +277,10 @@ pub fn trajectories(path: &Path, trace: &[TraceSample]) -> Result<(), FigureErro
 }
 
 /// Fig. 9: trajectories with the feedback force drawn as arrows from the desired position,
-/// `arrows` of them evenly spaced in time, scaled so the largest is a tenth of the plot.
+/// `arrows` of them evenly spaced in time, scaled so the largest is a tenth of the plot. An
+/// arrow points along eq. 10's force in the slave frame (`force_n`) and is as long as the
+/// trace's force norm (`device_force_n`: as rendered, when the recording has it), so that
+/// its "longest" is the largest force of the trace, the summaries' maximum.
 pub fn force_arrows(path: &Path, trace: &[TraceSample], arrows: usize) -> Result<(), FigureError> {
     const FIG: &str = "force arrows";
     let (desired, slave) = split_trace(trace);
@@ -224,10 +291,7 @@ pub fn force_arrows(path: &Path, trace: &[TraceSample], arrows: usize) -> Result
         FIG,
     )?;
     let panels = area.split_evenly((1, 3));
-    let max_force = trace
-        .iter()
-        .map(|s| s.force_n.iter().map(|f| f * f).sum::<f64>().sqrt())
-        .fold(0.0, f64::max);
+    let max_force = max_force_n(trace);
     let step = (trace.len() / arrows.max(1)).max(1);
     for (panel, &(a, b)) in panels.iter().zip(PLANES.iter()) {
         let all = desired.iter().chain(slave.iter()).map(|p| (p[a], p[b]));
@@ -269,7 +333,12 @@ pub fn force_arrows(path: &Path, trace: &[TraceSample], arrows: usize) -> Result
             )
             .map_err(draw_err(FIG))?
             .label("master (desired)")
-            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], MASTER_COLOR));
+            .legend(|(x, y)| {
+                // Dashed, as drawn: two dashes.
+                EmptyElement::at((x, y))
+                    + PathElement::new(vec![(0, 0), (7, 0)], MASTER_COLOR.stroke_width(2))
+                    + PathElement::new(vec![(11, 0), (18, 0)], MASTER_COLOR.stroke_width(2))
+            });
         chart
             .draw_series(LineSeries::new(
                 slave.iter().map(|p| (p[a], p[b])),
@@ -277,10 +346,19 @@ pub fn force_arrows(path: &Path, trace: &[TraceSample], arrows: usize) -> Result
             ))
             .map_err(draw_err(FIG))?
             .label("slave (actual)")
-            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], SLAVE_COLOR));
+            .legend(|(x, y)| {
+                PathElement::new(vec![(x, y), (x + 18, y)], SLAVE_COLOR.stroke_width(2))
+            });
         let arrows_iter = trace.iter().step_by(step).flat_map(|s| {
             let from = (s.desired_m[a], s.desired_m[b]);
-            let to = (from.0 + scale * s.force_n[a], from.1 + scale * s.force_n[b]);
+            // eq. 10's direction, the trace's norm.
+            let spring = s.force_n.iter().map(|f| f * f).sum::<f64>().sqrt();
+            let k = if spring > 0.0 {
+                scale * s.device_force_n / spring
+            } else {
+                0.0
+            };
+            let to = (from.0 + k * s.force_n[a], from.1 + k * s.force_n[b]);
             arrow(from, to, (x1 - x0).max(y1 - y0) * 0.012)
         });
         chart
@@ -318,8 +396,13 @@ fn arrow(from: (f64, f64), to: (f64, f64), head: f64) -> Vec<PathElement<(f64, f
     out
 }
 
-/// Position error (mm) and device force (N) over time, one above the other.
-pub fn error_and_force(path: &Path, trace: &[TraceSample]) -> Result<(), FigureError> {
+/// Position error (mm) and the trace's force norm (N, named after `source`) over time, one
+/// above the other.
+pub fn error_and_force(
+    path: &Path,
+    trace: &[TraceSample],
+    source: ForceSource,
+) -> Result<(), FigureError> {
     const FIG: &str = "error and force";
     let last = trace.last().ok_or(FigureError::Empty { figure: FIG })?;
     let t1 = last.t_s.max(trace[0].t_s + 1e-3);
@@ -331,7 +414,7 @@ pub fn error_and_force(path: &Path, trace: &[TraceSample]) -> Result<(), FigureE
     type Value<'a> = &'a dyn Fn(&TraceSample) -> f64;
     let series: [(&_, &str, Value<'_>, RGBColor); 2] = [
         (&top, "position error (mm)", &error_mm, SLAVE_COLOR),
-        (&bottom, "force on the stylus (N)", &force_n, FORCE_COLOR),
+        (&bottom, source.label(), &force_n, FORCE_COLOR),
     ];
     for (panel, label, value, color) in series {
         let y1 = trace.iter().map(value).fold(0.0, f64::max).max(1e-6) * 1.1;
@@ -366,7 +449,54 @@ pub fn error_and_force(path: &Path, trace: &[TraceSample]) -> Result<(), FigureE
     root.present().map_err(draw_err(FIG))
 }
 
-/// Histogram of round-trip times, µs, with p50 and p99 in the title.
+/// The bins of a histogram of `sorted` (ascending, not empty): `(lo, hi, width, counts)`.
+///
+/// From the data, because round trips come in two kinds: the harness's, on a simulated
+/// clock, take a few distinct values (whole ticks of the loops), which fixed bins over the
+/// range lump into one bar or spread into a comb; the real programs' are continuous with a
+/// long tail. So: with at most 40 distinct values on a grid of at most 120 steps, one bar per
+/// step, as wide as the smallest gap between two values; otherwise the Freedman–Diaconis width (2·IQR/n^⅓) over
+/// p0.1 to p99.9 (one outlier does not flatten the plot), between 10 and 80 bins.
+pub fn histogram_bins(sorted: &[f64]) -> (f64, f64, f64, Vec<u32>) {
+    let n = sorted.len();
+    let q = |p: f64| sorted[((n - 1) as f64 * p).round() as usize];
+    let mut distinct: Vec<f64> = sorted.to_vec();
+    distinct.dedup();
+    let gap = distinct
+        .windows(2)
+        .map(|w| w[1] - w[0])
+        .fold(f64::INFINITY, f64::min);
+    let width = if gap.is_finite() { gap } else { 1.0 };
+    let span_bins = ((distinct[distinct.len() - 1] - distinct[0]) / width).round() as usize + 1;
+    // A few values on a grid (not two close values far from a third: that is a comb).
+    if distinct.len() <= 40 && span_bins <= 120 {
+        let lo = distinct[0] - 0.5 * width;
+        let bins = span_bins;
+        let mut counts = vec![0u32; bins];
+        for &v in sorted {
+            let i = (((v - lo) / width) as usize).min(bins - 1);
+            counts[i] += 1;
+        }
+        return (lo, lo + bins as f64 * width, width, counts);
+    }
+    // The body of the distribution: a long tail (a few late round trips) would squeeze it
+    // into a few bars; the samples beyond p99 are counted in the legend.
+    let lo = q(0.001);
+    let hi = q(0.99).max(lo + 1.0);
+    let iqr = (q(0.75) - q(0.25)).max((hi - lo) / 80.0);
+    let fd = 2.0 * iqr / (n as f64).cbrt();
+    let bins = (((hi - lo) / fd).ceil() as usize).clamp(10, 80);
+    let width = (hi - lo) / bins as f64;
+    let mut counts = vec![0u32; bins];
+    for &v in sorted.iter().filter(|v| (lo..=hi).contains(*v)) {
+        let i = (((v - lo) / width) as usize).min(bins - 1);
+        counts[i] += 1;
+    }
+    (lo, hi, width, counts)
+}
+
+/// Histogram of round-trip times, µs, with p50 and p99 in the title (bins:
+/// [`histogram_bins`]).
 pub fn rtt_histogram(path: &Path, rtt_us: &[f64]) -> Result<(), FigureError> {
     const FIG: &str = "rtt histogram";
     if rtt_us.is_empty() {
@@ -375,16 +505,7 @@ pub fn rtt_histogram(path: &Path, rtt_us: &[f64]) -> Result<(), FigureError> {
     let mut sorted = rtt_us.to_vec();
     sorted.sort_by(f64::total_cmp);
     let q = |p: f64| sorted[((sorted.len() - 1) as f64 * p).round() as usize];
-    // Clip the axis at p99.9 so one outlier does not flatten the plot.
-    let hi = q(0.999).max(sorted[0] + 1.0);
-    let lo = sorted[0].min(hi - 1.0);
-    let bins = 60usize;
-    let width = (hi - lo) / bins as f64;
-    let mut counts = vec![0u32; bins];
-    for &v in &sorted {
-        let i = (((v - lo) / width) as usize).min(bins - 1);
-        counts[i] += 1;
-    }
+    let (lo, hi, width, counts) = histogram_bins(&sorted);
     let top = *counts.iter().max().unwrap_or(&1) as f64 * 1.1;
     let root = svg_root(path, (1000, 600));
     let title = format!(
@@ -399,7 +520,7 @@ pub fn rtt_histogram(path: &Path, rtt_us: &[f64]) -> Result<(), FigureError> {
         .margin(15)
         .x_label_area_size(40)
         .y_label_area_size(60)
-        .build_cartesian_2d(lo..hi, 0.0..top)
+        .build_cartesian_2d((lo - width)..(hi + width), 0.0..top)
         .map_err(draw_err(FIG))?;
     chart
         .configure_mesh()
@@ -409,11 +530,18 @@ pub fn rtt_histogram(path: &Path, rtt_us: &[f64]) -> Result<(), FigureError> {
         .map_err(draw_err(FIG))?;
     chart
         .draw_series(counts.iter().enumerate().map(|(i, &c)| {
-            let x0 = lo + i as f64 * width;
-            Rectangle::new([(x0, 0.0), (x0 + width, c as f64)], MASTER_COLOR.filled())
+            // A sliver between bars, so that neighbours stay apart.
+            let x0 = lo + (i as f64 + 0.05) * width;
+            Rectangle::new(
+                [(x0, 0.0), (x0 + 0.9 * width, c as f64)],
+                MASTER_COLOR.filled(),
+            )
         }))
         .map_err(draw_err(FIG))?
-        .label("RTT samples")
+        .label(format!(
+            "RTT samples ({} beyond the axis)",
+            sorted.len() - counts.iter().map(|&c| c as usize).sum::<usize>()
+        ))
         .legend(|(x, y)| Rectangle::new([(x, y - 5), (x + 15, y + 5)], MASTER_COLOR.filled()));
     chart
         .configure_series_labels()
@@ -542,14 +670,24 @@ pub fn panels(
     root.present().map_err(draw_err(FIG))
 }
 
-/// Writes Fig. 8, Fig. 9 and the error/force plot of `trace` into `dir`; returns the paths.
+/// Writes Fig. 8, Fig. 9 and the error/force plot of `trace` (its forces as rendered: the
+/// harness's, a master's recording) into `dir`; returns the paths.
 pub fn trace_figures(dir: &Path, trace: &[TraceSample]) -> Result<Vec<PathBuf>, FigureError> {
+    trace_figures_of(dir, trace, ForceSource::Rendered)
+}
+
+/// [`trace_figures`], with the trace's forces from `source`.
+pub fn trace_figures_of(
+    dir: &Path,
+    trace: &[TraceSample],
+    source: ForceSource,
+) -> Result<Vec<PathBuf>, FigureError> {
     let fig8 = dir.join("fig8-trajectories.svg");
     let fig9 = dir.join("fig9-force-arrows.svg");
     let err = dir.join("error-and-force.svg");
     trajectories(&fig8, trace)?;
     force_arrows(&fig9, trace, 25)?;
-    error_and_force(&err, trace)?;
+    error_and_force(&err, trace, source)?;
     Ok(vec![fig8, fig9, err])
 }
 
@@ -577,6 +715,94 @@ mod tests {
                 }
             })
             .collect()
+    }
+
+    #[test]
+    fn a_title_too_wide_for_its_figure_is_wrapped_not_cut() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("z.svg");
+        let title = "Z-width of the chain: the stiffest stable wall against the damping rendered";
+        let panel = Panel {
+            caption: "c".into(),
+            x_desc: "x (s)".into(),
+            y_desc: "y (m)".into(),
+            series: vec![Series {
+                label: "l".into(),
+                points: vec![(0.0, 0.0), (1.0, 1.0)],
+                markers: false,
+            }],
+        };
+        panels(&path, title, 1, &[panel]).unwrap();
+        let svg = std::fs::read_to_string(&path).unwrap();
+        // 560 px hold about 44 characters at 22 px: two lines, each whole.
+        assert!(
+            svg.contains("\nZ-width of the chain: the stiffest stable\n"),
+            "{svg}"
+        );
+        assert!(
+            svg.contains("\nwall against the damping rendered\n"),
+            "{svg}"
+        );
+        assert_eq!(wrap("a bb ccc", 4), ["a bb", "ccc"]);
+    }
+
+    #[test]
+    fn the_histogram_bins_come_from_the_data() {
+        // The harness's kind: three values on a 1000 µs grid, one bar each.
+        let mut ticks: Vec<f64> = (0..900)
+            .map(|i| [2000.0, 3000.0, 3000.0, 5000.0][i % 4])
+            .collect();
+        ticks.sort_by(f64::total_cmp);
+        let (lo, hi, width, counts) = histogram_bins(&ticks);
+        assert_eq!(width, 1000.0);
+        assert_eq!((lo, hi), (1500.0, 5500.0));
+        assert_eq!(counts, [225, 450, 0, 225]);
+        // The real programs' kind: continuous, with a tail; many bars, most of the samples
+        // in the body.
+        let mut rtt: Vec<f64> = (0..5000)
+            .map(|i| {
+                300.0 + (i * 7919 % 1000) as f64 * 0.1 + if i % 100 == 0 { 2000.0 } else { 0.0 }
+            })
+            .collect();
+        rtt.sort_by(f64::total_cmp);
+        let (_, _, _, counts) = histogram_bins(&rtt);
+        let filled = counts.iter().filter(|&&c| c > 0).count();
+        assert!(filled >= 10, "{counts:?}");
+        // One value: one bar.
+        assert_eq!(histogram_bins(&[7.0; 10]).3, [10]);
+    }
+
+    #[test]
+    fn fig9_draws_the_master_dashed_in_its_legend_and_the_rendered_force_longest() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut trace = circle_trace();
+        // The rendered force is not the spring's (ramp, damping): the legend names it.
+        for s in &mut trace {
+            s.device_force_n *= 1.25;
+        }
+        let path = dir.path().join("f9.svg");
+        force_arrows(&path, &trace, 25).unwrap();
+        let svg = std::fs::read_to_string(&path).unwrap();
+        let longest = format!("force (longest = {:.2} N)", max_force_n(&trace));
+        assert!(svg.contains(&longest), "{longest}");
+        // The master's legend entry: two level 7-px dashes in its colour, 4 px apart, in each
+        // of the three panels (the path's own dashes are data segments, never level 7 px).
+        let dash = |l: &str| -> Option<(i32, i32, i32)> {
+            let pts = l.split("points=\"").nth(1)?.split('"').next()?;
+            let p: Vec<i32> = pts
+                .split([' ', ','])
+                .filter(|t| !t.is_empty())
+                .map(|t| t.parse().ok())
+                .collect::<Option<_>>()?;
+            (p.len() == 4 && p[1] == p[3] && p[2] - p[0] == 7).then_some((p[0], p[2], p[1]))
+        };
+        let dashes: Vec<_> = svg
+            .lines()
+            .filter(|l| l.contains("<polyline") && l.contains("stroke=\"#1F77B4\""))
+            .filter_map(dash)
+            .collect();
+        assert_eq!(dashes.len(), 6, "{dashes:?}");
+        assert_eq!(dashes[1].0 - dashes[0].1, 4, "{dashes:?}");
     }
 
     #[test]

@@ -103,7 +103,8 @@ pub struct DemoSummary {
     pub loop_deviation_p50_us: f64,
     /// Haptic loop period deviation p99, µs.
     pub loop_deviation_p99_us: f64,
-    /// Largest force written to the stylus, N.
+    /// Largest force written to the stylus while the slave was engaged, N (from the master's
+    /// recording, as Fig. 9's longest arrow).
     pub max_force_n: f64,
     /// Figures written.
     pub figures: Vec<PathBuf>,
@@ -365,8 +366,15 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         }
     }
     let rec_summary = runtime.block_on(observer.finish())?;
-    let report = report(&out, &recording, &master_summary, &rec_summary, run_s)
-        .and_then(|()| dataset(&master_recording, args.export.as_deref()));
+    let report = report(
+        &out,
+        &recording,
+        &master_recording,
+        &master_summary,
+        &rec_summary,
+        run_s,
+    )
+    .and_then(|()| dataset(&master_recording, args.export.as_deref()));
     match (interrupted, report) {
         (Some(signal), Err(e)) => {
             note!("nothing to report: {e:#}");
@@ -411,6 +419,7 @@ fn dataset(master_recording: &Path, export: Option<&Path>) -> anyhow::Result<()>
 fn report(
     out: &Path,
     recording: &Path,
+    master_recording: &Path,
     master_summary: &Path,
     rec_summary: &teleop_record::RecordingSummary,
     run_s: f64,
@@ -431,7 +440,27 @@ fn report(
         Ok(bytes) => serde_json::from_slice(&bytes).context("the master's summary is not JSON")?,
         Err(_) => serde_json::Value::Null,
     };
-    let figs = figures::trace_figures(out, &trace)?;
+    // The figures and the summary's largest force from the same data: the master's recording,
+    // with the forces it rendered (the observer overhears only the error, and `K_f · e` is
+    // not what the operator felt); from the observer's, the spring recomputed, when the
+    // master's is missing or holds no engaged state.
+    let from_master = teleop_record::read_recording(master_recording)
+        .ok()
+        .filter(|r| super::figures::force_source(r) == figures::ForceSource::Rendered)
+        .and_then(|r| {
+            let t = super::figures::trace(&r, None, None).ok()?;
+            (!t.is_empty()).then_some((r, t))
+        });
+    let (figs, max_force_n) = match from_master {
+        Some((rec, master_trace)) => (
+            super::figures::draw(&rec, out, None, None)?,
+            figures::max_force_n(&master_trace),
+        ),
+        None => (
+            figures::trace_figures_of(out, &trace, figures::ForceSource::Spring)?,
+            json_f64(&ms, &["totals", "max_force_n"]),
+        ),
+    };
     let summary = DemoSummary {
         engaged_s,
         max_error_m,
@@ -440,7 +469,7 @@ fn report(
         rtt_p99_us: json_f64(&ms, &["rtt", "p99_us"]),
         loop_deviation_p50_us: json_f64(&ms, &["loop_timing", "period_deviation", "p50_us"]),
         loop_deviation_p99_us: json_f64(&ms, &["loop_timing", "period_deviation", "p99_us"]),
-        max_force_n: json_f64(&ms, &["totals", "max_force_n"]),
+        max_force_n,
         figures: figs,
     };
     std::fs::write(

@@ -5,13 +5,14 @@
 //! Every recording has the slave's states (`/teleop/state`), which give the target and the
 //! actual end-effector positions. What else is drawn depends on who recorded:
 //! - the master's recording has the forces it rendered (`/teleop/force`): the force curve is
-//!   the one the operator felt, not one recomputed from the error; its states are stamped on
+//!   the one the operator felt (the largest since the previous state, so that the figures'
+//!   largest force is the recording's), not one recomputed from the error; its states are stamped on
 //!   the master's clock at arrival, so it also gives the round trip of every echoed command
 //!   (the RTT histogram); its `K_f` and force limit come from its metadata;
 //! - the slave's and the observer's recordings give the force recomputed by eq. 10 with
 //!   `--k-f` and `--max-force`.
 
-use crate::figures::{rtt_histogram, trace_figures, TraceSample};
+use crate::figures::{rtt_histogram, trace_figures_of, ForceSource, TraceSample};
 use crate::session_observer::trace_from_recording;
 use std::path::{Path, PathBuf};
 use teleop_record::messages::{ForceRecord, StateRecordOwned, TOPIC_FORCE, TOPIC_STATE};
@@ -70,16 +71,41 @@ pub fn trace(
     if !forces.is_empty() {
         // The states' times, in the same order as the trace (engaged ones).
         let states: Vec<(u64, StateRecordOwned)> = rec.topic(TOPIC_STATE)?;
-        let engaged = states.iter().filter(|(_, s)| s.mode == "engaged");
-        for (sample, (t, _)) in trace.iter_mut().zip(engaged) {
-            // The force rendered last at or before the state's arrival.
-            let i = forces.partition_point(|(tf, _)| tf <= t);
-            if i > 0 {
-                sample.device_force_n = forces[i - 1].1.norm_n;
-            }
+        let engaged = states
+            .iter()
+            .enumerate()
+            .filter(|(_, (_, s))| s.mode == "engaged");
+        for (sample, (k, (t, _))) in trace.iter_mut().zip(engaged) {
+            // The largest force rendered since the previous state (of any mode) arrived, or
+            // the last one before this state when none was: at the states' 1 kHz it is the
+            // force curve, and no peak falls between two samples, so the figures' largest
+            // force is the recording's (the summaries').
+            let from = if k > 0 { states[k - 1].0 } else { 0 };
+            let i0 = forces.partition_point(|(tf, _)| *tf <= from);
+            let i1 = forces.partition_point(|(tf, _)| tf <= t);
+            sample.device_force_n = if i1 > i0 {
+                forces[i0..i1]
+                    .iter()
+                    .map(|(_, f)| f.norm_n)
+                    .fold(0.0, f64::max)
+            } else if i1 > 0 {
+                forces[i1 - 1].1.norm_n
+            } else {
+                0.0
+            };
         }
     }
     Ok(trace)
+}
+
+/// Where the forces of a recording's trace come from: the master's rendered forces when it
+/// holds them, else eq. 10's spring recomputed from the error.
+pub fn force_source(rec: &Recording) -> ForceSource {
+    if rec.schemas.contains_key(TOPIC_FORCE) {
+        ForceSource::Rendered
+    } else {
+        ForceSource::Spring
+    }
 }
 
 /// Round trips of the commands echoed by the states of a master's recording, µs (empty for
@@ -109,7 +135,7 @@ pub fn draw(
         "the recording holds no engaged slave state to draw"
     );
     std::fs::create_dir_all(out)?;
-    let mut files = trace_figures(out, &trace)?;
+    let mut files = trace_figures_of(out, &trace, force_source(rec))?;
     let rtt = rtt_us(rec)?;
     if !rtt.is_empty() {
         let path = out.join("rtt-histogram.svg");
