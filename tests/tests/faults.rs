@@ -21,6 +21,8 @@
 //!
 //! Each test bounds itself in time; they run one at a time, since each measures timing.
 
+mod deploy_common;
+
 use std::process::{Command, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
@@ -601,9 +603,9 @@ fn a_flood_of_stale_commands_and_garbage_does_not_take_control() {
             "the slave's control loop did not get SCHED_FIFO: run as root or with an rtprio \
              limit (or set TELEOP_SKIP=rt to skip this test)"
         );
-        eprintln!(
-            "SKIPPED a_flood_of_stale_commands_and_garbage_does_not_take_control: SCHED_FIFO \
-             was refused and TELEOP_SKIP names rt (run as root or with an rtprio limit)"
+        deploy_common::note_skip(
+            "SCHED_FIFO was refused and TELEOP_SKIP names rt (run as root or with an rtprio \
+             limit)",
         );
         return;
     }

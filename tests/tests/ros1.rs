@@ -19,6 +19,8 @@
 //! When the ROS packages are missing the tests say so and pass without running; `.ci/setup`
 //! installs them, so CI always runs them. Each test bounds itself in time.
 
+mod deploy_common;
+
 use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -75,10 +77,10 @@ macro_rules! require_ros {
                      skip the tests that need it)"
                 );
             }
-            eprintln!(
-                "SKIPPED: the ROS 1 packages are not installed ({reason}); TELEOP_SKIP names \
-                 ros1 (`bash .ci/setup` installs them)"
-            );
+            deploy_common::note_skip(&format!(
+                "the ROS 1 packages are not installed ({reason}); TELEOP_SKIP names ros1 \
+                 (`bash .ci/setup` installs them)"
+            ));
             return;
         }
     };

@@ -5,7 +5,8 @@
 //! A missing tool fails the test that needs it, naming the tool and `.ci/setup`, which
 //! installs it; on a machine where that is not wanted, the environment variable
 //! `TELEOP_SKIP` (a comma-separated list of tools, e.g. `TELEOP_SKIP=zenohd,chromium`, or
-//! `all`) turns that failure into a loud skip (on stderr).
+//! `all`) turns that failure into a loud skip (on stderr, and listed at the end of
+//! `.ci/test`'s output: [`note_skip`]).
 
 // Each test file uses a part of this module.
 #![allow(dead_code)]
@@ -55,11 +56,33 @@ pub(crate) fn tool_or_skip(
             )
         }
         Err(why) => {
-            eprintln!(
-                "SKIPPED {test}: {tool} {why} (TELEOP_SKIP names it; `bash .ci/setup` \
-                 installs it)"
-            );
+            note_skip(&format!(
+                "{test}: {tool} {why} (TELEOP_SKIP names it; `bash .ci/setup` installs it)"
+            ));
             None
+        }
+    }
+}
+
+/// Says loudly that the running test skips, and why: on stderr (which libtest shows only
+/// with `--nocapture`) and, when `TELEOP_SKIP_LOG` names a file, as a line appended to it,
+/// which `.ci/test` lists at the end of its output. The line starts with the test's name
+/// (libtest names each test's thread after it).
+pub(crate) fn note_skip(why: &str) {
+    let thread = std::thread::current();
+    let name = thread.name().unwrap_or("?");
+    let line = format!("SKIPPED {name} — {why}");
+    eprintln!("{line}");
+    if let Some(path) = std::env::var_os("TELEOP_SKIP_LOG") {
+        use std::io::Write as _;
+        // One short write to a file opened for appending: whole lines, whichever test
+        // binaries write at once.
+        if let Ok(mut f) = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)
+        {
+            let _ = f.write_all(format!("{line}\n").as_bytes());
         }
     }
 }
