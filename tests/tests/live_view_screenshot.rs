@@ -1,8 +1,11 @@
 //! Issue #17: the live view of a real demo, opened in a Foxglove-compatible viewer (the offline
 //! viewer of `deploy/foxglove/viewer/`: Foxglove Studio's app from the npm registry, with the
 //! shipped layout) in headless Chromium, driven over the DevTools protocol. The test saves a
-//! screenshot and checks that the 3-D panel draws the arm: its red, absent while the viewer has
-//! no live view to show, covers a good part of the panel once the demo serves one.
+//! screenshot and checks that the 3-D panel draws the arm and the force: the arm's red, absent
+//! while the viewer has no live view to show, covers a good part of the panel once the demo
+//! serves one, and the force arrow's orange shows while the operator feels a force. The viewer
+//! is the unpatched bundle, which offers the protocol's older subprotocol name
+//! (`foxglove.websocket.v1`): the test also shows that the live view accepts it.
 //!
 //! Needs `chromium` and the viewer's packages (`.ci/setup` installs both); without them the test
 //! fails, naming `.ci/setup`, unless `TELEOP_SKIP` names `chromium` or `viewer` (then it skips, loudly).
@@ -28,6 +31,8 @@ const TEST: &str = "live_view_screenshot";
 /// The viewport of the screenshots, CSS pixels (one device pixel each).
 const WIDTH: u32 = 1280;
 const HEIGHT: u32 = 720;
+/// The force arrow's orange pixels the kept screenshot must hold. PLACEHOLDER
+const MIN_ORANGE_PIXELS: usize = 40;
 
 /// Runs `viewer.sh prepare` into `site`: the folder to serve, or why it cannot be made.
 fn prepare_viewer(site: &Path) -> Result<PathBuf, String> {
@@ -230,11 +235,14 @@ const PANEL_RECT_JS: &str = r#"(() => {
   return r.width > 0 && r.height > 0 ? [r.x, r.y, r.width, r.height] : null;
 })()"#;
 
-/// Pixels of the arm's red within `rect` of the PNG `png`, and the pixels `rect` holds. The
-/// links are drawn in RGB (0.75, 0.12, 0.12) (`record/src/foxglove/scene.rs`), shaded by the
-/// panel's lights; nothing else in the scene is that red but the frames' x axes (also drawn
-/// from the live view). Red: bright, with green and blue well under half of it.
-fn red_pixels(png_bytes: &[u8], rect: [f64; 4]) -> (usize, usize) {
+/// Pixels of the arm's red and of the force arrow's orange within `rect` of the PNG `png`,
+/// and the pixels `rect` holds. The links are drawn in RGB (0.75, 0.12, 0.12) and the arrow in
+/// (1.0, 0.55, 0.0) (`record/src/foxglove/scene.rs`), shaded by the panel's lights; nothing
+/// else in the scene is that red but the frames' x axes (also drawn from the live view), and
+/// nothing else is orange (the table's wood has far more blue). Red: bright, with green and
+/// blue well under half of it. Orange: bright, green between a third and four fifths of red,
+/// little blue.
+fn pixels(png_bytes: &[u8], rect: [f64; 4]) -> (usize, usize, usize) {
     let mut decoder = png::Decoder::new(png_bytes);
     decoder.set_transformations(png::Transformations::normalize_to_color8());
     let mut reader = decoder.read_info().unwrap();
@@ -246,17 +254,19 @@ fn red_pixels(png_bytes: &[u8], rect: [f64; 4]) -> (usize, usize) {
     let y0 = (rect[1].ceil() as usize).min(h);
     let x1 = ((rect[0] + rect[2]).floor() as usize).min(w);
     let y1 = ((rect[1] + rect[3]).floor() as usize).min(h);
-    let mut red = 0;
+    let (mut red, mut orange) = (0, 0);
     for y in y0..y1 {
         for x in x0..x1 {
             let p = &buf[(y * w + x) * channels..][..3];
             let (r, g, b) = (u32::from(p[0]), u32::from(p[1]), u32::from(p[2]));
             if r >= 90 && 2 * g < r && 2 * b < r {
                 red += 1;
+            } else if r >= 150 && 3 * g >= r && 5 * g <= 4 * r && 4 * b < r {
+                orange += 1;
             }
         }
     }
-    (red, (x1 - x0) * (y1 - y0))
+    (red, orange, (x1 - x0) * (y1 - y0))
 }
 
 #[test]
@@ -339,10 +349,10 @@ fn issue_17_the_viewer_draws_the_arm_of_a_live_demo() {
         tokio::time::sleep(Duration::from_secs(2)).await;
         let before = cdp.screenshot().await;
         std::fs::write(shots.join("live-view-before.png"), &before).unwrap();
-        let (red_before, panel_px) = red_pixels(&before, rect);
+        let (red_before, orange_before, panel_px) = pixels(&before, rect);
         eprintln!(
             "viewer up with its 3-D panel {rect:?} after {app_s:.1} s; without a live view: \
-             {red_before} red pixels of {panel_px}"
+             {red_before} red and {orange_before} orange pixels of {panel_px}"
         );
 
         // The demo with its live view on the port the viewer keeps trying; its operator
@@ -351,7 +361,11 @@ fn issue_17_the_viewer_draws_the_arm_of_a_live_demo() {
         let mut demo = Group::spawn(
             "teleop-lab demo",
             Command::new(&lab)
-                .args(["demo", "--view", "--seconds", "10", "--view-wait-s", "60"])
+                // The contact script: the arm pressed into the table for 20 s, a steady
+                // force of about 0.9 N for the arrow (experiment A's is under 0.1 N most of
+                // its 10 s, a few pixels).
+                .args(["demo", "--view", "--script", "contact", "--seconds", "30"])
+                .args(["--view-wait-s", "60"])
                 .args(["--foxglove", &format!("127.0.0.1:{ws_port}")])
                 .arg("--out")
                 .arg(dir.path().join("demo"))
@@ -362,53 +376,49 @@ fn issue_17_the_viewer_draws_the_arm_of_a_live_demo() {
                 .stdout(Stdio::null())
                 .stderr(File::create(dir.path().join("demo.log")).unwrap()),
         );
-        // Connected: the viewer's sidebar names the live view as its current source (its text
-        // wraps the URL; before, the address appears only in the failed attempts' problems).
-        let source = format!("CURRENTSOURCEws://127.0.0.1:{ws_port}");
-        let has_source =
-            format!("document.body.innerText.replace(/\\s/g, '').includes({source:?})");
-        let deadline = Instant::now() + Duration::from_secs(60);
-        while cdp.eval(&has_source).await != json!(true) {
-            assert!(
-                Instant::now() < deadline,
-                "the viewer never connected to the live view within 60 s; demo log: {}",
-                std::fs::read_to_string(dir.path().join("demo.log")).unwrap_or_default()
-            );
-            tokio::time::sleep(Duration::from_millis(250)).await;
-        }
-        let connected = Instant::now();
-        let connect_s = demo_started.elapsed().as_secs_f64();
-        // The operator starts as the viewer connects and engages for 10 s (experiment A):
-        // screenshots until the arm is drawn and 4 s have passed, mid-session, so that the
-        // plots have filled; the last is kept.
-        let mut arm_s = None;
+        // The viewer opens with its sidebars closed (the shipped index.html), so the sign of
+        // its connection is the arm in the 3-D panel. The operator starts as the viewer
+        // connects, engages, and from 2 s on presses the arm into the table: screenshots
+        // every half second from the first drawing of the arm until 4 s have passed and the
+        // force arrow shows (or until the demo ends); the one with the most orange is kept.
+        let mut connected = None;
         let mut slowest_shot = Duration::ZERO;
-        let (shot, red) = loop {
+        let mut best: Option<(Vec<u8>, usize, usize)> = None;
+        loop {
             let asked = Instant::now();
             let shot = cdp.screenshot().await;
             slowest_shot = slowest_shot.max(asked.elapsed());
-            let (red, _) = red_pixels(&shot, rect);
+            let (red, orange, _) = pixels(&shot, rect);
             if red > panel_px / 100 {
-                arm_s.get_or_insert(connected.elapsed().as_secs_f64());
-                if connected.elapsed() >= Duration::from_secs(4) {
-                    break (shot, red);
+                let since = *connected.get_or_insert_with(Instant::now);
+                if best.as_ref().is_none_or(|b| orange > b.2) {
+                    best = Some((shot, red, orange));
                 }
+                let enough = best.as_ref().is_some_and(|b| b.2 >= MIN_ORANGE_PIXELS);
+                // A screenshot of software WebGL takes up to 8 s on a loaded machine: the
+                // session's end, not a fixed time, is the last chance.
+                if since.elapsed() >= Duration::from_secs(4) && enough || !demo.0.running() {
+                    break;
+                }
+            } else {
+                assert!(
+                    demo_started.elapsed() < Duration::from_secs(90) && demo.0.running(),
+                    "the 3-D panel did not draw the arm before the demo ended or within 90 s \
+                     of its start ({red} red pixels); demo log: {}",
+                    std::fs::read_to_string(dir.path().join("demo.log")).unwrap_or_default()
+                );
             }
-            assert!(
-                connected.elapsed() < Duration::from_secs(60),
-                "the 3-D panel never drew the arm within 60 s of the viewer's connection \
-                 ({red} red pixels)"
-            );
             tokio::time::sleep(Duration::from_millis(500)).await;
-        };
+        }
+        let connected = connected.expect("the arm was drawn");
+        let arm_s = (connected - demo_started).as_secs_f64();
+        let (shot, red, orange) = best.expect("a screenshot with the arm");
         let path = shots.join("live-view-screenshot.png");
         std::fs::write(&path, &shot).unwrap();
         eprintln!(
-            "the viewer connected {connect_s:.1} s after the demo started, drew the arm {:.1} s \
-             later; {red} red pixels of {panel_px} {:.1} s after connecting (the slowest \
-             screenshot took {:.1} s); screenshot: {}",
-            arm_s.unwrap_or(f64::NAN),
-            connected.elapsed().as_secs_f64(),
+            "the viewer drew the arm {arm_s:.1} s after the demo started; kept: {red} red and \
+             {orange} orange pixels of {panel_px} (the slowest screenshot took {:.1} s); \
+             screenshot: {}",
             slowest_shot.as_secs_f64(),
             path.display()
         );
@@ -420,6 +430,11 @@ fn issue_17_the_viewer_draws_the_arm_of_a_live_demo() {
             "{red_before} red pixels without a live view"
         );
         assert!(red >= 6_000, "only {red} red pixels of the arm");
+        // The force arrow (orange, 0.25 m/N from the end-effector sphere's surface).
+        assert!(
+            orange >= MIN_ORANGE_PIXELS,
+            "only {orange} orange pixels of the force arrow in the 3-D panel"
+        );
         let status = demo.0.wait_timeout(Duration::from_secs(60)).unwrap();
         assert!(status.is_some_and(|s| s.success()), "demo: {status:?}");
         eprintln!(

@@ -23,7 +23,13 @@
 //!   Not its receipt: the view's receipt of a command is late by a varying amount (its own
 //!   scheduling, a loaded machine), and the quickest-exchange filter picks exactly the
 //!   exchanges where the view heard the command latest relative to the slave, which biases
-//!   the offset by that lateness and makes the ages negative. On the operator's machine
+//!   the offset by that lateness and makes the ages negative. And the estimate is kept within
+//!   what causality allows: no command reaches the slave before it was sent (`θ ≤
+//!   slave_recv − t1`) and no state reaches the view before it was sent (`θ ≥ slave_sent −
+//!   receipt`), the tightest of each over the recent exchanges. The quickest exchange's
+//!   midpoint assumes both ways take as long; where they do not (the slave stamps at its
+//!   control tick, a loaded machine delays one side) it is off by half the difference, more
+//!   than a loopback state's age, and the ages came out negative. On the operator's machine
 //!   (next to the master) these are the master's own figures; elsewhere they lack the
 //!   master-to-view delay.
 
@@ -184,6 +190,12 @@ pub struct ViewModel {
     command: Option<Received<Command>>,
     command_times: VecDeque<(u64, u64)>,
     slave_clock: ClockOffset,
+    /// Upper bound of the slave clock's offset: no command reaches the slave before it was
+    /// sent, so `θ ≤ slave_recv − t1` (windowed minimum).
+    slave_clock_upper: WindowMin,
+    /// Lower bound: no state reaches the view before it was sent, so `θ ≥ slave_sent −
+    /// recv` (windowed minimum of the negation).
+    slave_clock_lower: WindowMin,
     master_clock: WindowMin,
     rtt_ns: Option<u64>,
     last_mode: Option<(SlaveMode, FaultCode)>,
@@ -211,6 +223,8 @@ impl ViewModel {
             command: None,
             command_times: VecDeque::with_capacity(COMMANDS_REMEMBERED),
             slave_clock: ClockOffset::default(),
+            slave_clock_upper: WindowMin::new(),
+            slave_clock_lower: WindowMin::new(),
             master_clock: WindowMin::new(),
             rtt_ns: None,
             last_mode: None,
@@ -268,9 +282,15 @@ impl ViewModel {
                 peer_sent_ns: s.slave_sent_ns,
                 recv_ns,
             };
+            self.slave_clock_upper
+                .observe(s.slave_recv_ns as i64 - sent_ns as i64);
             if self.slave_clock.observe(&ex) {
                 self.rtt_ns = recv_ns.checked_sub(cmd_recv_ns);
             }
+        }
+        if s.slave_sent_ns != 0 {
+            self.slave_clock_lower
+                .observe(recv_ns as i64 - s.slave_sent_ns as i64);
         }
         if self.last_session != Some(s.session_tag) {
             let message = if s.session_tag == SessionTag::NONE {
@@ -322,12 +342,31 @@ impl ViewModel {
         Some(self.view_of(&st))
     }
 
+    /// The slave clock minus the view's, ns: the quickest exchange's estimate, kept within
+    /// what causality allows (see the module's documentation).
+    fn slave_offset_ns(&self) -> Option<i64> {
+        let estimate = self.slave_clock.offset_ns()?;
+        let upper = self.slave_clock_upper.get();
+        let lower = self.slave_clock_lower.get().map(|v| -v);
+        Some(match (lower, upper) {
+            (Some(lo), Some(hi)) if lo <= hi => estimate.clamp(lo, hi),
+            // Bounds that contradict each other: the states' wins, so that no state is
+            // younger than zero (seen in a demo on an overloaded machine, about its
+            // engagement: a command the slave stamped received 20 ms before the states'
+            // bound allows).
+            (Some(lo), Some(_)) => estimate.max(lo),
+            (Some(lo), None) => estimate.max(lo),
+            (None, Some(hi)) => estimate.min(hi),
+            (None, None) => estimate,
+        })
+    }
+
     fn view_of(&self, st: &Received<State>) -> ViewUpdate {
         let s = &st.value;
         let sample = ArmSample::from(s);
         let pose = self.picture.pose(&sample);
         let force_n = pose.force_n.unwrap_or_default();
-        let theta = self.slave_clock.offset_ns();
+        let theta = self.slave_offset_ns();
         let master = self.master_clock.get();
         let ms = |ns: i64| ns as f64 * 1e-6;
         let command_age_ms = match (theta, master) {
@@ -453,6 +492,41 @@ mod tests {
             // exchange (1.9 ms forward as the view sees it, 0.5 ms back): 0.7 ms.
             assert!(
                 *a >= true_ms - 1e-9 && *a <= true_ms + 0.7 + 1e-9,
+                "state age {a} ms, truly {true_ms} ms"
+            );
+        }
+    }
+
+    #[test]
+    fn asymmetric_ways_give_no_state_an_age_below_zero() {
+        // Every clock the same; the view hears each command as it is sent. Even commands take
+        // 0.5 ms to the slave and their states 1.5 ms back; odd ones 4 ms and 0.2 ms. The
+        // quickest exchange (an even one, 2 ms) puts the slave's clock 0.5 ms behind, and
+        // the odd states come out −0.3 ms old; causality (no state arrives before it left)
+        // keeps the offset at −0.2 ms or later.
+        let mut m = ViewModel::new(ViewSettings::default());
+        let mut ages = Vec::new();
+        for i in 1..300u64 {
+            let sent = i * 10_000_000;
+            let c = command(i, sent);
+            m.on_command(sent, &c);
+            let (fwd, back) = if i % 2 == 0 {
+                (500_000, 1_500_000)
+            } else {
+                (4_000_000, 200_000)
+            };
+            let s = state(i, &c, sent + fwd, sent + fwd + 100_000);
+            m.on_state(sent + fwd + 100_000 + back, &s);
+            // After the first exchange of each kind (the first alone puts the offset at its
+            // own midpoint, 1.9 ms ahead).
+            if let Some(u) = m.update().filter(|_| i > 2) {
+                ages.extend(u.metrics.state_age_ms.map(|a| (a, back as f64 * 1e-6)));
+            }
+        }
+        assert!(ages.len() > 200);
+        for (a, true_ms) in &ages {
+            assert!(
+                *a >= -1e-9 && *a <= true_ms + 1e-9,
                 "state age {a} ms, truly {true_ms} ms"
             );
         }

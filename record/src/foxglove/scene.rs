@@ -24,6 +24,9 @@ pub const ARROW_M_PER_N: f64 = 0.25;
 /// The longest arrow drawn, m (2 N and up): the arm's links are about 0.4 m long, and a
 /// longer arrow would leave the 3-D panel's view of the arm.
 pub const MAX_ARROW_M: f64 = 0.5;
+/// Diameter of the arrow's shaft, m (its head is twice as wide): a few pixels at the
+/// layout's camera distance.
+const ARROW_DIAMETER_M: f64 = 0.016;
 /// Below this the force arrow is not drawn, N.
 const MIN_ARROW_FORCE_N: f64 = 0.01;
 /// Diameter of the end-effector sphere, m; the force arrow starts at its surface, so that
@@ -173,8 +176,12 @@ pub fn force_entity(at_m: &Vector3<f64>, force_n: &Vector3<f64>, t_ns: u64) -> V
             });
         let start = at_m + force_n / n * (0.5 * EE_DIAMETER_M);
         let pose = Isometry3::from_parts(Translation3::from(start), rotation);
-        p.arrows
-            .push(wkt::arrow(&pose, arrow_length_m(n), 0.012, FORCE_RGBA));
+        p.arrows.push(wkt::arrow(
+            &pose,
+            arrow_length_m(n),
+            ARROW_DIAMETER_M,
+            FORCE_RGBA,
+        ));
     }
     wkt::entity(t_ns, BASE_FRAME, "force", p)
 }
