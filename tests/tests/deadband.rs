@@ -20,6 +20,12 @@ fn issue_16_the_deadband_keeps_nine_in_ten_messages_off_the_wire_at_no_noticeabl
         let [m2s, s2m] = row.packet_reduction;
         assert!(m2s >= 0.90, "{}: commands reduced by {m2s}", row.task);
         assert!(s2m >= 0.90, "{}: states reduced by {s2m}", row.task);
+        // The rates themselves, a deterministic count on the scripted tasks (the harness is
+        // bit-for-bit reproducible, so this is not a timing): measured 35.4, 38.0 and 36.9
+        // commands a second (a, b, contact) and 33.9, 36.0 and 35.0 states; a 2× regression
+        // of the largest fails.
+        assert!(row.packets_per_s_m2s[1] <= 76.0, "{row:?}");
+        assert!(row.packets_per_s_s2m[1] <= 72.0, "{row:?}");
         // And not more than the keep-alive allows: a gate that sent nothing would fail the
         // watchdogs (measured ≥ 34 messages a second each way; 25 Hz is the floor).
         assert!(row.packets_per_s_m2s[1] >= 25.0, "{row:?}");
