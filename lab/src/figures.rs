@@ -287,7 +287,7 @@ pub fn force_arrows(path: &Path, trace: &[TraceSample], arrows: usize) -> Result
     let root = svg_root(path, (1500, 520));
     let area = titled(
         &root,
-        "Fig. 9 — feedback force (arrows, eq. 10) along the master (dashed) and slave (solid) paths",
+        "Fig. 9 — feedback force (arrows: the force rendered, along eq. 10's) on the master (dashed) and slave (solid) paths",
         FIG,
     )?;
     let panels = area.split_evenly((1, 3));
@@ -466,7 +466,13 @@ pub fn histogram_bins(sorted: &[f64]) -> (f64, f64, f64, Vec<u32>) {
         .windows(2)
         .map(|w| w[1] - w[0])
         .fold(f64::INFINITY, f64::min);
-    let width = if gap.is_finite() { gap } else { 1.0 };
+    // One value (the harness on a link without jitter: every round trip one tick): a bar a
+    // hundredth of it wide, on an axis a fifth of it wide, so that it reads as one value.
+    let width = if gap.is_finite() {
+        gap
+    } else {
+        (0.01 * distinct[0].abs()).max(1.0)
+    };
     let span_bins = ((distinct[distinct.len() - 1] - distinct[0]) / width).round() as usize + 1;
     // A few values on a grid (not two close values far from a third: that is a comb).
     if distinct.len() <= 40 && span_bins <= 120 {
@@ -508,8 +514,15 @@ pub fn rtt_histogram(path: &Path, rtt_us: &[f64]) -> Result<(), FigureError> {
     let (lo, hi, width, counts) = histogram_bins(&sorted);
     let top = *counts.iter().max().unwrap_or(&1) as f64 * 1.1;
     let root = svg_root(path, (1000, 600));
+    let one_value = sorted[0] == sorted[sorted.len() - 1];
+    let axis = if one_value {
+        (sorted[0] - 10.0 * width, sorted[0] + 10.0 * width)
+    } else {
+        (lo - width, hi + width)
+    };
     let title = format!(
-        "Round-trip time: p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs ({} samples)",
+        "Round-trip time{}: p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs ({} samples)",
+        if one_value { ", one value" } else { "" },
         q(0.5),
         q(0.99),
         sorted[sorted.len() - 1],
@@ -520,7 +533,7 @@ pub fn rtt_histogram(path: &Path, rtt_us: &[f64]) -> Result<(), FigureError> {
         .margin(15)
         .x_label_area_size(40)
         .y_label_area_size(60)
-        .build_cartesian_2d((lo - width)..(hi + width), 0.0..top)
+        .build_cartesian_2d(axis.0..axis.1, 0.0..top)
         .map_err(draw_err(FIG))?;
     chart
         .configure_mesh()
@@ -768,8 +781,9 @@ mod tests {
         let (_, _, _, counts) = histogram_bins(&rtt);
         let filled = counts.iter().filter(|&&c| c > 0).count();
         assert!(filled >= 10, "{counts:?}");
-        // One value: one bar.
-        assert_eq!(histogram_bins(&[7.0; 10]).3, [10]);
+        // One value: one bar, a hundredth of it wide.
+        let (lo, hi, width, counts) = histogram_bins(&[1000.0; 10]);
+        assert_eq!((lo, hi, width, counts), (995.0, 1005.0, 10.0, vec![10]));
     }
 
     #[test]
