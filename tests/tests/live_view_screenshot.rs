@@ -31,8 +31,9 @@ const TEST: &str = "live_view_screenshot";
 /// The viewport of the screenshots, CSS pixels (one device pixel each).
 const WIDTH: u32 = 1280;
 const HEIGHT: u32 = 720;
-/// The force arrow's orange pixels the kept screenshot must hold. PLACEHOLDER
-const MIN_ORANGE_PIXELS: usize = 40;
+/// The force arrow's orange pixels the kept screenshot must hold: 954 measured (a 1.75 N
+/// arrow, 0.44 m, on the contact script); the bound is under half of it (an arrow of about 0.7 N).
+const MIN_ORANGE_PIXELS: usize = 400;
 
 /// Runs `viewer.sh prepare` into `site`: the folder to serve, or why it cannot be made.
 fn prepare_viewer(site: &Path) -> Result<PathBuf, String> {
@@ -433,7 +434,10 @@ fn issue_17_the_viewer_draws_the_arm_of_a_live_demo() {
         // The force arrow (orange, 0.25 m/N from the end-effector sphere's surface).
         assert!(
             orange >= MIN_ORANGE_PIXELS,
-            "only {orange} orange pixels of the force arrow in the 3-D panel"
+            "only {orange} orange pixels of the force arrow in the 3-D panel (a screenshot took \
+             up to {:.1} s: on a machine that slow the 20 s the arm is pressed into the table \
+             may pass between two)",
+            slowest_shot.as_secs_f64()
         );
         let status = demo.0.wait_timeout(Duration::from_secs(60)).unwrap();
         assert!(status.is_some_and(|s| s.success()), "demo: {status:?}");
