@@ -111,6 +111,17 @@ fn demo_runs_two_processes_and_reports_the_session() {
             p.display()
         );
     }
+    // Issue #26: the figures and the summary from the same data, the master's recording:
+    // Fig. 9's longest arrow is the summary's largest force, and the force plotted over time
+    // is the one rendered (not `K_f ·` the error panel).
+    let fig9 = std::fs::read_to_string(out.path().join("fig9-force-arrows.svg")).unwrap();
+    let longest = format!("force (longest = {:.2} N)", f("max_force_n"));
+    assert!(fig9.contains(&longest), "Fig. 9 does not say {longest}");
+    let error_and_force = std::fs::read_to_string(out.path().join("error-and-force.svg")).unwrap();
+    assert!(
+        error_and_force.contains("force on the stylus, as rendered (N)"),
+        "the force panel is not the rendered force"
+    );
     let rec = teleop_record::read_recording(&out.path().join("session.mcap")).unwrap();
     assert!(!rec.truncated);
     // The messages overheard, and the live view's 3-D and plot channels (so the recording

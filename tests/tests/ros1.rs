@@ -16,8 +16,9 @@
 //!   emulator's death leaves the slave with stale joint states: it stops following and logs
 //!   it.
 //!
-//! When the ROS packages are missing the tests say so and pass without running; `.ci/setup`
-//! installs them, so CI always runs them. Each test bounds itself in time.
+//! When the ROS packages are missing the tests fail, naming `.ci/setup` (which installs them,
+//! so CI always runs them), unless `TELEOP_SKIP` names `ros1`: then they skip, and `.ci/test`
+//! lists them at the end of its output. Each test bounds itself in time.
 
 mod deploy_common;
 
