@@ -16,8 +16,11 @@
 //!   emulator's death leaves the slave with stale joint states: it stops following and logs
 //!   it.
 //!
-//! When the ROS packages are missing the tests say so and pass without running; `.ci/setup`
-//! installs them, so CI always runs them. Each test bounds itself in time.
+//! When the ROS packages are missing the tests fail, naming `.ci/setup` (which installs them,
+//! so CI always runs them), unless `TELEOP_SKIP` names `ros1`: then they skip, and `.ci/test`
+//! lists them at the end of its output. Each test bounds itself in time.
+
+mod deploy_common;
 
 use std::io::Read;
 use std::path::{Path, PathBuf};
@@ -75,10 +78,10 @@ macro_rules! require_ros {
                      skip the tests that need it)"
                 );
             }
-            eprintln!(
-                "SKIPPED: the ROS 1 packages are not installed ({reason}); TELEOP_SKIP names \
-                 ros1 (`bash .ci/setup` installs them)"
-            );
+            deploy_common::note_skip(&format!(
+                "the ROS 1 packages are not installed ({reason}); TELEOP_SKIP names ros1 \
+                 (`bash .ci/setup` installs them)"
+            ));
             return;
         }
     };
