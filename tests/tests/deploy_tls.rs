@@ -50,24 +50,17 @@ use std::process::{Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use deploy_common::processes::{command, flood, open, runtime, udp_bound, write, Router, Slave};
 use deploy_common::{deploy, make_certs, openssl, replace, zenohd};
 use teleop_lab::programs::{free_tcp_port, free_udp_port, program, ChildGuard};
 use teleop_protocol::keys::KeySpace;
-use teleop_protocol::{decode, encode_to_vec, Buttons, SlaveMode, State};
+use teleop_protocol::{decode, encode_to_vec, SlaveMode, State};
 use zenoh::Wait;
 
 static SERIAL: Mutex<()> = Mutex::new(());
 
 fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
     SERIAL.lock().unwrap_or_else(|p| p.into_inner())
-}
-
-fn runtime() -> tokio::runtime::Runtime {
-    tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .unwrap()
 }
 
 fn keys() -> KeySpace {
@@ -169,156 +162,19 @@ fn with_endpoints(mut text: String, endpoints: &[(&str, String)]) -> String {
     text
 }
 
-fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
-    let path = dir.join(name);
-    std::fs::write(&path, text).unwrap();
-    path
-}
-
 // --- The router and the slave -------------------------------------------------------------
 
-#[derive(Debug)]
-struct Router {
-    child: ChildGuard,
-    quic_port: u16,
-    log: PathBuf,
-}
-
-/// Whether a socket is bound to UDP `127.0.0.1:port` (`/proc/net/udp`, whose local address
-/// column is `0100007F:PORT` in hex).
-fn udp_bound(port: u16) -> bool {
-    let local = format!("0100007F:{port:04X}");
-    std::fs::read_to_string("/proc/net/udp")
-        .unwrap_or_default()
-        .lines()
-        .skip(1)
-        .any(|l| l.split_whitespace().nth(1) == Some(local.as_str()))
-}
-
-impl Router {
-    /// zenohd with the shipped `wan-router.json5`, listening on a free port of 127.0.0.1.
-    fn start(zenohd: &Path, certs: &Certs, dir: &Path) -> Router {
-        let installed = certs.install("router", "good", Some("router"), "router");
-        let quic_port = free_udp_port().unwrap();
-        let config = rewritten(
-            "wan-router.json5",
-            &installed,
-            &[("quic/0.0.0.0:7447", format!("quic/127.0.0.1:{quic_port}"))],
-        );
-        let config = write(dir, "router.json5", &config);
-        let log = dir.join("zenohd.log");
-        let out = std::fs::File::create(&log).unwrap();
-        let mut child = ChildGuard::spawn(
-            "zenohd",
-            Command::new(zenohd)
-                .arg("--config")
-                .arg(&config)
-                .env("RUST_LOG", "info")
-                .stdin(Stdio::null())
-                .stdout(out.try_clone().unwrap())
-                .stderr(out),
-        )
-        .unwrap();
-        // QUIC is UDP: nothing to connect to before a handshake, so wait for the socket.
-        let deadline = Instant::now() + Duration::from_secs(30);
-        while !udp_bound(quic_port) {
-            assert!(
-                child.running(),
-                "zenohd exited at start:\n{}",
-                std::fs::read_to_string(&log).unwrap_or_default()
-            );
-            assert!(Instant::now() < deadline, "zenohd never listened");
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        Router {
-            child,
-            quic_port,
-            log,
-        }
-    }
-
-    /// The router's QUIC endpoint (its only one).
-    fn endpoint(&self) -> String {
-        format!("quic/127.0.0.1:{}", self.quic_port)
-    }
-
-    fn log(&self) -> String {
-        std::fs::read_to_string(&self.log).unwrap_or_default()
-    }
-}
-
-/// The real slave (kinematic arm, status line every 0.2 s) with `zenoh_config`.
-#[derive(Debug)]
-struct Slave {
-    child: ChildGuard,
-    log: PathBuf,
-}
-
-impl Slave {
-    fn start(zenoh_config: &Path, dir: &Path) -> Slave {
-        let toml = write(dir, "slave.toml", "[network]\nstatus_interval_s = 0.2\n");
-        let log = dir.join("slave.log");
-        let out = std::fs::File::create(&log).unwrap();
-        let child = ChildGuard::spawn(
-            "teleop-slave",
-            Command::new(program("teleop-slave").unwrap())
-                .args(["run", "--arm", "kinematic", "--config"])
-                .arg(&toml)
-                .arg("--zenoh-config")
-                .arg(zenoh_config)
-                .env("RUST_LOG", "info")
-                .stdin(Stdio::null())
-                .stdout(Stdio::null())
-                .stderr(out),
-        )
-        .unwrap();
-        Slave { child, log }
-    }
-
-    fn log(&self) -> String {
-        std::fs::read_to_string(&self.log).unwrap_or_default()
-    }
-
-    /// The received-commands count of the slave's latest status line (`commands=N`).
-    fn commands(&self) -> Option<u64> {
-        self.log().lines().rev().find_map(|l| {
-            let (_, rest) = l.split_once(" commands=")?;
-            rest.split(|c: char| !c.is_ascii_digit())
-                .next()?
-                .parse()
-                .ok()
-        })
-    }
-
-    /// Waits for a status line written after now, and returns its count.
-    fn fresh_commands(&self) -> u64 {
-        let lines = self.log().lines().count();
-        let deadline = Instant::now() + Duration::from_secs(10);
-        loop {
-            std::thread::sleep(Duration::from_millis(100));
-            let log = self.log();
-            if log.lines().skip(lines).any(|l| l.contains(" commands=")) {
-                return self.commands().unwrap();
-            }
-            assert!(
-                Instant::now() < deadline,
-                "the slave stopped reporting its status:\n{log}"
-            );
-        }
-    }
-
-    /// SIGINT; its exit status and its whole log.
-    fn stop_with_log(mut self) -> (std::process::ExitStatus, String) {
-        let status = self.child.stop(Duration::from_secs(10)).unwrap();
-        (status, self.log())
-    }
-
-    /// SIGINT, a clean exit, and the count of its final status line.
-    fn stop(mut self) -> u64 {
-        let status = self.child.stop(Duration::from_secs(10)).unwrap();
-        assert!(status.success(), "slave: {status}\n{}", self.log());
-        self.commands().expect("the slave's final status line")
-    }
+/// zenohd with the shipped `wan-router.json5`, listening on a free port of 127.0.0.1.
+fn start_router(zenohd: &Path, certs: &Certs, dir: &Path) -> Router {
+    let installed = certs.install("router", "good", Some("router"), "router");
+    let quic_port = free_udp_port().unwrap();
+    let config = rewritten(
+        "wan-router.json5",
+        &installed,
+        &[("quic/0.0.0.0:7447", format!("quic/127.0.0.1:{quic_port}"))],
+    );
+    let config = write(dir, "router.json5", &config);
+    Router::start(zenohd, &config, quic_port, dir, "zenohd")
 }
 
 // --- Sessions of the test ------------------------------------------------------------------
@@ -351,57 +207,6 @@ fn session_config(
         .insert_json5("connect/exit_on_failure", "true")
         .unwrap();
     config
-}
-
-/// Opens a session, or says why not (an attacker's session may well be refused).
-fn open(rt: &tokio::runtime::Runtime, config: zenoh::Config) -> Result<zenoh::Session, String> {
-    rt.block_on(async {
-        match tokio::time::timeout(Duration::from_secs(15), zenoh::open(config)).await {
-            Ok(Ok(s)) => Ok(s),
-            Ok(Err(e)) => Err(e.to_string()),
-            Err(_) => Err("timed out".into()),
-        }
-    })
-}
-
-/// A command as a master would send it, operator present, with sequence number `seq`.
-fn command(seq: u64) -> Vec<u8> {
-    encode_to_vec(&teleop_protocol::Command {
-        seq,
-        sent_ns: seq * 10_000_000,
-        buttons: Buttons {
-            operator_present: true,
-            clutch: false,
-        },
-        ..teleop_protocol::Command::default()
-    })
-    .unwrap()
-}
-
-/// Puts `payload(i)` on `key` every 10 ms for `for_`. Errors are the attacker's problem.
-///
-/// Through `Session::put`, not a declared publisher: a publisher puts only where its
-/// session has heard of a matching subscriber, which the router's egress rules already hide
-/// from an unauthorised client, so its messages would never leave it. A plain put always goes
-/// to the router, whose ingress rules then have to refuse it.
-fn flood(
-    rt: &tokio::runtime::Runtime,
-    session: &zenoh::Session,
-    key: &str,
-    for_: Duration,
-    payload: impl Fn(u64) -> Vec<u8>,
-) -> u64 {
-    rt.block_on(async {
-        let start = Instant::now();
-        let mut sent = 0;
-        while start.elapsed() < for_ {
-            if session.put(key.to_owned(), payload(sent)).await.is_ok() {
-                sent += 1;
-            }
-            tokio::time::sleep(Duration::from_millis(10)).await;
-        }
-        sent
-    })
 }
 
 /// A legitimate master's session subscribed to the slave's states.
@@ -822,7 +627,7 @@ fn the_router_refuses_every_unauthorised_client_and_delivers_the_masters_command
     let rt = runtime();
     let tmp = tempfile::tempdir().unwrap();
     let certs = Certs::make(tmp.path());
-    let router = Router::start(&zenohd, &certs, tmp.path());
+    let router = start_router(&zenohd, &certs, tmp.path());
 
     let slave_certs = certs.install("slave", "good", Some("slave-baxter"), "slave");
     let slave_config = rewritten(
@@ -903,7 +708,7 @@ fn a_master_is_cut_off_when_its_certificate_expires() {
     let rt = runtime();
     let tmp = tempfile::tempdir().unwrap();
     let certs = Certs::make(tmp.path());
-    let router = Router::start(&zenohd, &certs, tmp.path());
+    let router = start_router(&zenohd, &certs, tmp.path());
     let slave_certs = certs.install("slave", "good", Some("slave-baxter"), "slave");
     let slave_config = rewritten(
         "wan-slave.json5",
@@ -990,7 +795,7 @@ fn the_real_master_and_slave_engage_and_track_through_the_router_over_quic() {
     let rt = runtime();
     let tmp = tempfile::tempdir().unwrap();
     let certs = Certs::make(tmp.path());
-    let router = Router::start(&zenohd, &certs, tmp.path());
+    let router = start_router(&zenohd, &certs, tmp.path());
     let slave_certs = certs.install("slave", "good", Some("slave-baxter"), "slave");
     let slave_config = rewritten(
         "wan-slave.json5",
@@ -1042,7 +847,7 @@ fn a_slave_certificate_reading_and_an_operator_certificate_injecting_cannot_comm
     let rt = runtime();
     let tmp = tempfile::tempdir().unwrap();
     let certs = Certs::make(tmp.path());
-    let router = Router::start(&zenohd, &certs, tmp.path());
+    let router = start_router(&zenohd, &certs, tmp.path());
     let on_router = |file: &str, dir: &Path| {
         session_config(
             file,
@@ -1296,7 +1101,7 @@ fn a_quic_soak_through_the_router_has_no_abort_no_token_loss_and_stays_engaged()
     let rt = runtime();
     let tmp = tempfile::tempdir().unwrap();
     let certs = Certs::make(tmp.path());
-    let mut router = Router::start(&zenohd, &certs, tmp.path());
+    let mut router = start_router(&zenohd, &certs, tmp.path());
     let slave_certs = certs.install("slave", "good", Some("slave-baxter"), "slave");
     let slave_config = rewritten(
         "wan-slave.json5",

@@ -11,6 +11,8 @@
 // Each test file uses a part of this module.
 #![allow(dead_code)]
 
+pub(crate) mod processes;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
