@@ -10,6 +10,7 @@
 
 pub mod baxter_emulator;
 pub mod cli;
+pub mod deploy_policy;
 pub mod experiments;
 pub mod export;
 pub mod figures;

@@ -5,6 +5,7 @@ pub mod baxter_emulator;
 pub mod bench;
 pub mod bench_wan;
 pub mod demo;
+pub mod deploy_policy;
 pub mod experiment;
 pub mod export;
 pub mod figures;
@@ -30,6 +31,9 @@ pub struct Cli {
 pub enum Command {
     /// The main job: simulated operator and Baxter as two processes over loopback zenoh.
     Demo(demo::DemoArgs),
+    /// Generate deployment files: `deploy policy FILE --out DIR` writes the router's access
+    /// control, each arm's slave configuration and the certificates to issue from one policy.
+    Deploy(deploy_policy::DeployArgs),
     /// Run one of the paper's experiments or studies (a, a-joint, a-no-feedforward, b,
     /// stability, delay-sweep, deadband, zwidth) and write its report, recording and figures.
     Experiment(experiment::ExperimentArgs),
@@ -59,6 +63,7 @@ pub enum Command {
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Demo(args) => demo::run(args),
+        Command::Deploy(args) => deploy_policy::run(args),
         Command::Experiment(args) => experiment::run(args),
         Command::Export(args) => export::run(args),
         Command::Figures(args) => figures::run(args),
