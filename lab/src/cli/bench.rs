@@ -28,6 +28,10 @@ pub enum BenchCommand {
     /// The link over emulated long-distance paths (delay, jitter, loss, blackout) on UDP, QUIC
     /// and TCP: RTT against the emulated RTT, loss, and experiment A's error per scenario.
     Wan(super::bench_wan::WanArgs),
+    /// Many sessions through one zenohd (1, 2, 5, 10, 25: real pairs, then generated ones)
+    /// against direct peer to peer, and two routers meshed across an emulated WAN against
+    /// one: command age at the slave, loss, the router's CPU and memory.
+    Fleet(super::bench_fleet::FleetArgs),
 }
 
 /// Arguments of `teleop-lab bench link`.
@@ -65,6 +69,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     match args.command {
         BenchCommand::Link(link) => run_link(link),
         BenchCommand::Wan(wan) => super::bench_wan::run(wan),
+        BenchCommand::Fleet(fleet) => super::bench_fleet::run(fleet),
     }
 }
 

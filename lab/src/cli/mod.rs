@@ -3,6 +3,7 @@
 
 pub mod baxter_emulator;
 pub mod bench;
+pub mod bench_fleet;
 pub mod bench_wan;
 pub mod demo;
 pub mod deploy_policy;
