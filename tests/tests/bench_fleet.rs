@@ -1,5 +1,5 @@
-//! A short `teleop-lab bench fleet` in CI (issue #28): the direct pair, then one and two real
-//! pairs through a real zenohd, and the report's fields checked for sense and against the
+//! A short `teleop-lab bench fleet` in CI (issue #28): the direct pair and a generated session
+//! peer to peer, then one and two real pairs through a real zenohd, and the report's fields checked for sense and against the
 //! figures measured on this machine.
 //!
 //! The bounds are about twice what was measured (below), not targets: this machine has 2
@@ -29,8 +29,13 @@ const STATE_LOSS_BOUND: f64 = 0.18;
 const ROUTER_CPU_BOUND_PERCENT: f64 = 20.0;
 /// Measured: 14.9-15.3 MiB resident.
 const ROUTER_RSS_BOUND_MIB: f64 = 32.0;
-/// Measured: 2,267-2,473 commands per master over the 5 s of a row.
+/// Measured: 2,267-2,473 commands per master over the 5 s of a row, 3,000 by the generated
+/// session over its 3 measured seconds.
 const COMMANDS_SENT_MIN: f64 = 1_000.0;
+/// Measured: 0.35-0.73 % of the generated session's commands lost peer to peer, and up to
+/// 6.4 % for one generated session on the busiest run (Drop congestion control when the
+/// machine is saturated; loss is the noisiest figure): twice the latter.
+const COMMAND_LOSS_BOUND: f64 = 0.13;
 
 fn f(v: &Value, key: &str) -> f64 {
     v[key]
@@ -56,7 +61,7 @@ fn sane(row: &Value) {
         "{row}"
     );
     for s in sessions {
-        assert_eq!(s["kind"], "program", "{row}");
+        assert!(s["kind"] == "program" || s["kind"] == "generator", "{row}");
         assert!(f(s, "commands_sent") >= COMMANDS_SENT_MIN, "{s}");
     }
 }
@@ -98,6 +103,11 @@ fn a_short_fleet_run_reports_sane_figures_near_the_measured_ones() {
     let direct = &report["direct"];
     assert_eq!(direct["setup"], "direct");
     assert!(direct["cost"].is_null(), "the direct row has no router");
+    // One real pair and one generated session, both peer to peer.
+    assert_eq!(direct["programs"].as_u64(), Some(1), "{direct}");
+    assert_eq!(direct["generated"].as_u64(), Some(1), "{direct}");
+    let gen_loss = f(direct, "command_loss");
+    assert!((0.0..=COMMAND_LOSS_BOUND).contains(&gen_loss), "{direct}");
     sane(direct);
     let rows = report["rows"].as_array().expect("rows");
     assert_eq!(rows.len(), 2);
@@ -106,6 +116,7 @@ fn a_short_fleet_run_reports_sane_figures_near_the_measured_ones() {
         assert_eq!(row["setup"], "one router");
         assert_eq!(row["sessions"].as_u64(), Some(n), "{row}");
         assert_eq!(row["programs"].as_u64(), Some(n), "{row}");
+        assert_eq!(row["generated"].as_u64(), Some(0), "{row}");
         sane(row);
         // The added age is the row's programs' p99 minus the direct pair's.
         let added = f(row, "added_p99_over_direct_ms");

@@ -51,24 +51,57 @@ pub(super) struct Generator {
     sessions: Vec<GenSession>,
 }
 
+/// How a generated session's two sides reach each other.
+pub(super) enum GenWiring {
+    /// Both clients of the router at this endpoint.
+    Router(String),
+    /// Peer to peer: the slave side listens on a free loopback port, the master side connects
+    /// (the generator's own reference, as the direct pair is the programs').
+    Direct,
+}
+
 impl Generator {
-    /// One session per key space, both sides clients of the router at `endpoint`.
-    pub(super) fn start(endpoint: &str, keys: Vec<KeySpace>) -> anyhow::Result<Generator> {
+    /// One session per key space, wired by `wiring`.
+    pub(super) fn start(wiring: &GenWiring, keys: Vec<KeySpace>) -> anyhow::Result<Generator> {
+        use teleop_protocol::link::SessionMode;
         let rt = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(2)
             .enable_all()
             .build()?;
-        let config = LinkConfig {
-            mode: Some(teleop_protocol::link::SessionMode::Client),
-            connect: vec![endpoint.to_owned()],
-            multicast_scouting: Some(false),
-            ..LinkConfig::default()
-        };
         let mut sessions = Vec::new();
         for k in keys {
+            let (master_cfg, slave_cfg) = match wiring {
+                GenWiring::Router(endpoint) => {
+                    let c = LinkConfig {
+                        mode: Some(SessionMode::Client),
+                        connect: vec![endpoint.clone()],
+                        multicast_scouting: Some(false),
+                        ..LinkConfig::default()
+                    };
+                    (c.clone(), c)
+                }
+                GenWiring::Direct => {
+                    let endpoint = format!("tcp/127.0.0.1:{}", crate::programs::free_tcp_port()?);
+                    let peer = LinkConfig {
+                        mode: Some(SessionMode::Peer),
+                        multicast_scouting: Some(false),
+                        ..LinkConfig::default()
+                    };
+                    (
+                        LinkConfig {
+                            connect: vec![endpoint.clone()],
+                            ..peer.clone()
+                        },
+                        LinkConfig {
+                            listen: vec![endpoint],
+                            ..peer
+                        },
+                    )
+                }
+            };
             let s = rt.block_on(async {
-                let master = Link::open(&config).await?;
-                let slave = Link::open(&config).await?;
+                let slave = Link::open(&slave_cfg).await?;
+                let master = Link::open(&master_cfg).await?;
                 let age = Arc::new(AtomicHistogram::for_loop_periods());
                 let commands_received = Arc::new(AtomicU64::new(0));
                 let states_received = Arc::new(AtomicU64::new(0));

@@ -34,7 +34,7 @@ use teleop_protocol::keys::KeySpace;
 use crate::link_model::Impairment;
 use crate::netem::{ProxyConfig, TcpProxy};
 use crate::programs::{build_siblings, free_tcp_port};
-use generator::{GenResult, Generator};
+use generator::{GenResult, GenWiring, Generator};
 use pairs::{Pair, PairResult, Wiring};
 use router::{client_config, Router, Window};
 
@@ -125,6 +125,8 @@ pub struct FleetRow {
     pub generator_command_age_p99_ms: Option<f64>,
     /// `program_command_age_p99_ms` minus the direct row's, ms.
     pub added_p99_over_direct_ms: Option<f64>,
+    /// `generator_command_age_p99_ms` minus the direct row's, ms.
+    pub generator_added_p99_over_direct_ms: Option<f64>,
     /// Commands lost over all generated sessions.
     pub command_loss: Option<f64>,
     /// States lost over all sessions.
@@ -199,7 +201,7 @@ fn row(
     pairs: Vec<PairResult>,
     gens: Vec<GenResult>,
     cost: Option<RouterCost>,
-    direct_p99_ms: Option<f64>,
+    direct: Option<&FleetRow>,
 ) -> FleetRow {
     let mut per_session: Vec<SessionFigures> = pairs
         .iter()
@@ -227,6 +229,7 @@ fn row(
         state_loss: 1.0 - g.states_received.min(g.states_sent) as f64 / g.states_sent.max(1) as f64,
     }));
     let program_p99 = max_of(pairs.iter().map(|p| p.command_age_p99_ms));
+    let generator_p99 = max_of(gens.iter().map(|g| g.command_age_p99_ms));
     let (sent, received) = gens.iter().fold((0u64, 0u64), |(s, r), g| {
         (
             s + g.commands_sent,
@@ -252,8 +255,13 @@ fn row(
         command_age_p99_ms: max_of(per_session.iter().map(|s| s.command_age_p99_ms))
             .unwrap_or(f64::NAN),
         program_command_age_p99_ms: program_p99,
-        generator_command_age_p99_ms: max_of(gens.iter().map(|g| g.command_age_p99_ms)),
-        added_p99_over_direct_ms: program_p99.zip(direct_p99_ms).map(|(a, d)| a - d),
+        generator_command_age_p99_ms: generator_p99,
+        added_p99_over_direct_ms: program_p99
+            .zip(direct.and_then(|d| d.program_command_age_p99_ms))
+            .map(|(a, d)| a - d),
+        generator_added_p99_over_direct_ms: generator_p99
+            .zip(direct.and_then(|d| d.generator_command_age_p99_ms))
+            .map(|(a, d)| a - d),
         command_loss: (sent > 0).then(|| 1.0 - received as f64 / sent as f64),
         state_loss: if states_all > 0.0 {
             states_lost / states_all
@@ -289,14 +297,14 @@ impl Run<'_> {
         programs: usize,
         wiring: &dyn Fn(usize) -> anyhow::Result<Wiring>,
         generated: usize,
-        gen_endpoint: Option<&str>,
+        gen_wiring: Option<GenWiring>,
         pids: &[u32],
     ) -> anyhow::Result<(Vec<PairResult>, Vec<GenResult>, Option<RouterCost>)> {
         let a = self.args;
-        let generator = match (generated, gen_endpoint) {
+        let generator = match (generated, gen_wiring) {
             (0, _) | (_, None) => None,
-            (n, Some(endpoint)) => Some(Generator::start(
-                endpoint,
+            (n, Some(wiring)) => Some(Generator::start(
+                &wiring,
                 (0..n)
                     .map(|i| KeySpace::new(&format!("gen{i}"), "left"))
                     .collect::<Result<_, _>>()?,
@@ -340,21 +348,23 @@ impl Run<'_> {
 
     fn direct(&self) -> anyhow::Result<FleetRow> {
         let endpoint = format!("tcp/127.0.0.1:{}", free_tcp_port()?);
-        let (pairs, _, _) = self.sessions(
+        // One real pair and one generated session, each peer to peer: the references of the
+        // routed rows' two kinds of sessions.
+        let (pairs, gens, _) = self.sessions(
             1,
             &|_| {
                 Ok(Wiring::Direct {
                     endpoint: endpoint.clone(),
                 })
             },
-            0,
-            None,
+            1,
+            Some(GenWiring::Direct),
             &[],
         )?;
-        Ok(row("direct", pairs, Vec::new(), None, None))
+        Ok(row("direct", pairs, gens, None, None))
     }
 
-    fn one_router(&self, n: usize, direct_p99_ms: Option<f64>) -> anyhow::Result<FleetRow> {
+    fn one_router(&self, n: usize, direct: &FleetRow) -> anyhow::Result<FleetRow> {
         let r = Router::start(self.zenohd, self.dir, &format!("zenohd-{n}"), &[])?;
         let cfg = client_config(self.dir, &format!("client-{n}"), &r.endpoint)?;
         let programs = n.min(self.args.programs.min(MAX_PROGRAMS));
@@ -367,12 +377,12 @@ impl Run<'_> {
                 })
             },
             n - programs,
-            Some(&r.endpoint),
+            Some(GenWiring::Router(r.endpoint.clone())),
             &[r.pid()],
         );
         r.stop();
         let (pairs, gens, cost) = result?;
-        Ok(row("one router", pairs, gens, cost, direct_p99_ms))
+        Ok(row("one router", pairs, gens, cost, Some(direct)))
     }
 
     /// The WAN between the sites: a TCP proxy in front of `upstream_port`.
@@ -390,7 +400,7 @@ impl Run<'_> {
         })?)
     }
 
-    fn mesh(&self, two_routers: bool, direct_p99_ms: Option<f64>) -> anyhow::Result<FleetRow> {
+    fn mesh(&self, two_routers: bool, direct: &FleetRow) -> anyhow::Result<FleetRow> {
         let n = self.args.mesh_sessions.min(MAX_PROGRAMS);
         let robot = Router::start(self.zenohd, self.dir, "zenohd-robot-site", &[])?;
         let slave_cfg = client_config(self.dir, "client-robot-site", &robot.endpoint)?;
@@ -435,7 +445,7 @@ impl Run<'_> {
         } else {
             "WAN: one router"
         };
-        Ok(row(setup, pairs, gens, cost, direct_p99_ms))
+        Ok(row(setup, pairs, gens, cost, Some(direct)))
     }
 }
 
@@ -466,11 +476,10 @@ pub fn measure(args: &FleetArgs) -> anyhow::Result<FleetReport> {
     let result = (|| {
         eprintln!("direct: one pair peer to peer");
         let direct = run.direct()?;
-        let d = direct.program_command_age_p99_ms;
         let mut rows = Vec::new();
         for &n in &args.sessions {
             eprintln!("one router: {n} session(s)");
-            let r = run.one_router(n, d)?;
+            let r = run.one_router(n, &direct)?;
             eprintln!("  {}", line(&r));
             rows.push(r);
         }
@@ -482,7 +491,7 @@ pub fn measure(args: &FleetArgs) -> anyhow::Result<FleetReport> {
                     if two { 2 } else { 1 },
                     args.mesh_sessions
                 );
-                let r = run.mesh(two, d)?;
+                let r = run.mesh(two, &direct)?;
                 eprintln!("  {}", line(&r));
                 mesh.push(r);
             }
@@ -535,7 +544,7 @@ pub fn line(r: &FleetRow) -> String {
         )
     });
     format!(
-        "{:<17} {:>3} sessions ({} programs): command age p50 {:.3} ms, p99 {:.3} ms (programs {}, added over direct {}), command loss {}, state loss {:.4}; {cost}",
+        "{:<17} {:>3} sessions ({} programs): command age p50 {:.3} ms, p99 {:.3} ms (programs {}, {} over direct; generated {}, {} over direct), command loss {}, state loss {:.4}; {cost}",
         r.setup,
         r.sessions,
         r.programs,
@@ -543,6 +552,8 @@ pub fn line(r: &FleetRow) -> String {
         r.command_age_p99_ms,
         r.program_command_age_p99_ms.map_or("-".into(), |x| format!("{x:.3}")),
         r.added_p99_over_direct_ms.map_or("-".into(), |x| format!("{x:+.3}")),
+        r.generator_command_age_p99_ms.map_or("-".into(), |x| format!("{x:.3}")),
+        r.generator_added_p99_over_direct_ms.map_or("-".into(), |x| format!("{x:+.3}")),
         r.command_loss.map_or("-".into(), |x| format!("{x:.4}")),
         r.state_loss,
     )
