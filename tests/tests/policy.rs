@@ -10,13 +10,15 @@
 //!
 //! - every operator publishes commands to every arm: each slave's count of received commands
 //!   rises for the operator who may command it and for nobody else;
-//! - every operator subscribes to every arm's states, one key at a time and with `teleop/**`:
-//!   each reads exactly the arms of the robots the policy gives them;
+//! - every operator subscribes to every arm's states, one key at a time and with `teleop/**`
+//!   (a declaration wider than its rules, which gets nothing): each reads exactly the arms of
+//!   the robots the policy gives them;
 //! - the real master of an operator on an arm that is not theirs (bob on alpha's left) never
 //!   gets a session: the slave never engages and its arm does not move; alice's real master on
 //!   the same arm engages and moves it;
-//! - with the router's rules switched off (the generated file with default allow), each
-//!   slave's generated operator list alone still refuses bob's real master on alice's arm.
+//! - with the router's rules switched off (the generated file with its access control
+//!   disabled), each slave's generated operator list alone still refuses bob's real master on
+//!   alice's arm.
 //!
 //! Each check was seen to fail with its protection removed (deploy/README.md's table): with the
 //! generated router file at default allow, alice reads alpha's right arm; with one rule
