@@ -1066,14 +1066,14 @@ fn a_new_master_session_brings_a_new_clock_origin() {
 /// +x), stops: with `cut` the link is cut there (from the last command through Holding and
 /// 0.5 s after), without it the master stops dead and keeps sending that pose for 0.6 s,
 /// metres.
-fn furthest_past_the_last_command_m(mut r: Rig, cut: bool) -> f64 {
+fn furthest_past_the_last_command_m(mut r: Rig, cut: bool, speed_m_s: f64) -> f64 {
     r.tick(None);
     r.release();
     let p0 = r.neutral_pose();
     let c = r.command(p0, true, false, 1);
     r.tick(Some(c));
     assert_eq!(r.ctl.mode(), SlaveMode::Engaged);
-    let per_tick_m = 0.1 * TICK_NS as f64 * 1e-9;
+    let per_tick_m = speed_m_s * TICK_NS as f64 * 1e-9;
     let mut k = 0.0;
     r.run(500, |r| {
         k += 1.0;
@@ -1097,14 +1097,18 @@ fn furthest_past_the_last_command_m(mut r: Rig, cut: bool) -> f64 {
 
 /// Link loss while the master moves at 0.1 m/s: between the last command and Holding (and
 /// after it) the arm passes the last commanded position by little. Once commands stop the
-/// slave drops the velocity feedforward and takes the lead out of the target in one step.
-/// Measured: kinematic arm 0.35 mm, physics arm 1.73 mm; each bound is twice that. Without
-/// the decay of the feedforward CLIK keeps aiming `v · (1/K + servo lag)` (8 mm here) past
-/// the last command until the watchdog holds (5.4 mm kinematic, 6.5 mm physics); with the
-/// decay but without the one-step correction the target drifts back at CLIK's rate (0.90 mm
-/// kinematic, 2.25 mm physics), which breaks the kinematic bound. The physics arm's PD servo
-/// (about 20 rad/s) coasts on its own momentum: stopping the master abruptly with the link up
-/// takes it 3.0 mm past, so its bound is about the arm, not the link.
+/// slave drops the velocity feedforward and takes the lead out of the target in one step,
+/// and the brake for a silent stream stops an arm whose stop would reach the command from
+/// where it is. Measured: kinematic arm 0.000 mm (0.35 mm without the brake, which breaks
+/// its 0.1 mm bound), physics arm 1.73 mm, and 2.17 mm at 0.35 m/s; the physics bounds are
+/// about twice that. Without the decay of the feedforward CLIK keeps aiming
+/// `v · (1/K + servo lag)` (8 mm here) past the last command until the watchdog holds
+/// (5.4 mm kinematic, 6.5 mm physics); with the decay but without the one-step correction
+/// the target drifts back at CLIK's rate (0.90 mm kinematic, 2.25 mm physics). The physics
+/// arm's PD servo (about 20 rad/s) coasts on its own momentum: stopping the master abruptly
+/// with the link up takes it 3.0 mm past, so its bound is about the arm, not the link. (An
+/// arm that runs at its command from far behind, as after a quick move, is the campaign's
+/// run 182 in `tests/tests/campaign.rs`.)
 #[test]
 fn after_the_last_command_the_arm_never_passes_it() {
     let physics_rig = || {
@@ -1118,21 +1122,24 @@ fn after_the_last_command_the_arm_never_passes_it() {
         .unwrap();
         Rig::with_arm(ControlConfig::default(), Box::new(sim))
     };
-    let kinematic = furthest_past_the_last_command_m(Rig::new(ControlConfig::default()), true);
-    let physics = furthest_past_the_last_command_m(physics_rig(), true);
-    let physics_stop = furthest_past_the_last_command_m(physics_rig(), false);
+    let kinematic = furthest_past_the_last_command_m(Rig::new(ControlConfig::default()), true, 0.1);
+    let physics = furthest_past_the_last_command_m(physics_rig(), true, 0.1);
+    let physics_stop = furthest_past_the_last_command_m(physics_rig(), false, 0.1);
+    let physics_fast = furthest_past_the_last_command_m(physics_rig(), true, 0.35);
     eprintln!(
-        "furthest past the last command: link cut: kinematic {:.3} mm, physics {:.3} mm; \
-         physics, master stopping with the link up: {:.3} mm",
+        "furthest past the last command: link cut: kinematic {:.3} mm, physics {:.3} mm, \
+         physics at 0.35 m/s {:.3} mm; physics, master stopping with the link up: {:.3} mm",
         kinematic * 1e3,
         physics * 1e3,
+        physics_fast * 1e3,
         physics_stop * 1e3
     );
     // Losing the link never takes the arm further than the master stopping would.
     assert!(physics <= physics_stop);
     for (arm, m, bound_m) in [
-        ("kinematic", kinematic, 0.7e-3),
+        ("kinematic", kinematic, 0.1e-3),
         ("physics", physics, 3.5e-3),
+        ("physics at 0.35 m/s", physics_fast, 4.5e-3),
     ] {
         assert!(
             m <= bound_m,

@@ -130,6 +130,12 @@ impl Feedforward {
         }
     }
 
+    /// Whether no command came for more than two command periods, whatever the link's
+    /// recent gaps: the brake's test (see `super::brake`), which may fire in a burst of loss.
+    pub(super) fn missed_two_periods(&self, silent_ns: u64) -> bool {
+        self.period_ns != 0 && silent_ns > 2 * self.period_ns
+    }
+
     fn lead_s(&self, cfg: &FeedforwardConfig, gain_per_s: f64) -> f64 {
         (if gain_per_s > 0.0 {
             1.0 / gain_per_s

@@ -26,6 +26,7 @@
 //! master would move the arm on its own, with no motion of the operator's hand to explain it;
 //! refusing keeps every slave motion a consequence of a master motion.
 
+mod brake;
 mod config;
 pub mod events;
 mod feedforward;
@@ -163,6 +164,8 @@ pub struct Controller {
     session_changed: bool,
     /// The slave's port of the channel: the passive target and the energy sums.
     port: SlavePort,
+    /// The brake for a silent stream is stopping the engaged arm (see [`brake`]).
+    braking: bool,
 }
 
 impl Controller {
@@ -197,6 +200,7 @@ impl Controller {
             hold_from_arm: false,
             session_changed: false,
             port: SlavePort::default(),
+            braking: false,
         }
     }
 
@@ -363,6 +367,7 @@ impl Controller {
             cmd0: cmd.pose.to_isometry(),
         });
         self.tracking.reset();
+        self.braking = false;
         self.feedforward
             .reset(cmd.sent_ns, Vector3::from(cmd.pose.position_m));
         events.push(Event::Captured {
@@ -522,7 +527,14 @@ impl Controller {
                     Translation3::from(target.translation.vector + lead.lead_m),
                     target.rotation,
                 );
-                if lead.fell_silent && gain_per_s > 0.0 {
+                let silent = self.config.feedforward.is_some()
+                    && self
+                        .feedforward
+                        .missed_two_periods(now.saturating_sub(rc.recv_ns));
+                if let Some(q) = self.silence_brake(arm, silent, commanded.translation.vector, dt_s)
+                {
+                    q
+                } else if lead.fell_silent && gain_per_s > 0.0 {
                     // The target ran ahead of the last command by the lead, and the
                     // arm's servo follows it there. One full Gauss–Newton step
                     // (`K·Δt = 1`) takes the target back to the last command at once,

@@ -197,12 +197,9 @@ impl Controller {
             self.target_v = [0.0; JOINTS];
             Stopper::new(arm.q_rad, [0.0; JOINTS])
         } else {
-            let v: [f64; JOINTS] = core::array::from_fn(|i| {
-                let vmax = self.velocity_rad_s[i] * self.config.speed_ratio;
-                arm.qd_rad_s[i].clamp(-vmax, vmax)
-            });
-            Stopper::new(arm.q_rad, v)
+            Stopper::new(arm.q_rad, self.clamped_arm_velocity(arm))
         };
+        self.braking = false;
         // A hold the link caused keeps the press it interrupted, so that the same press
         // can go on once its commands are back (see `holding_transitions`).
         let link_caused = matches!(reason, Reason::Watchdog | Reason::LinkLost);
