@@ -5,6 +5,7 @@
 extern crate alloc;
 
 pub mod baxter;
+pub mod capsules;
 pub mod clik;
 pub mod dh;
 mod error;
