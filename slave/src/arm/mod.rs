@@ -8,6 +8,7 @@
 //! the motors even if an upstream stage has a bug. What they all share about the robot —
 //! joint names, limits, masses, the neutral pose — is the arm model ([`model`]).
 
+pub mod clearance;
 pub mod guard;
 pub mod kinematic;
 pub mod model;
