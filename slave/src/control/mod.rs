@@ -18,7 +18,11 @@
 //! 4. **Limits** on every target: joint-limit margin, velocity × speed ratio, per-tick step.
 //! 5. **Tracking monitor**: a sustained error of the arm from its own targets faults (the
 //!    error from the *commanded* pose is what the operator feels, and never faults).
-//! 6. **State** message for the master.
+//! 6. **State** message for the master, built in one place ([`Controller::state_message`])
+//!    from the controller's own part and what only the program's network side knows
+//!    ([`Outbound`]: the session's tag, the counters of messages dropped before the mailbox,
+//!    the send stamp). The program's tick (`crate::runtime::tick`) and the lab's harness hand
+//!    it the network side's view; [`Controller::step`] alone builds it with none.
 //!
 //! Joint-space engage policy: the slave *refuses* to engage while any mapped joint is more
 //! than `engage_max_joint_error_rad` (default 0.3 rad) from the arm, and engages by itself as
@@ -37,7 +41,9 @@ pub mod safety;
 use nalgebra::{Isometry3, Point3, Translation3, Vector3};
 use teleop_kinematics::baxter::baxter_arm;
 use teleop_kinematics::clik::{Clik, ClikTask};
-use teleop_protocol::{Command, CommandCounters, ControlMode, FaultCode, Pose, SlaveMode, State};
+use teleop_protocol::{
+    Command, CommandCounters, ControlMode, FaultCode, Pose, SessionTag, SlaveMode, State,
+};
 
 pub use config::ControlConfig;
 pub use events::{Event, Events, Reason, RejectReason};
@@ -106,10 +112,71 @@ pub struct StepInput {
 pub struct StepOutput {
     /// Joint targets for the arm (`None` while disabled: send nothing).
     pub targets_rad: Option<[f64; JOINTS]>,
-    /// The state message for the master (`slave_sent_ns` = `now`; the shell may restamp it).
+    /// The state message for the master, with no network side ([`Outbound::standalone`]:
+    /// `slave_sent_ns` = `now`, no session tag, the controller's counters only).
     pub state: State,
     /// What happened.
     pub events: Events,
+}
+
+/// The first half of a step ([`Controller::step_targets`]): the targets and events, and what
+/// the state message will be built from once the targets have gone to the arm.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Stepped {
+    /// Joint targets for the arm (`None` while disabled: send nothing).
+    pub targets_rad: Option<[f64; JOINTS]>,
+    /// What happened.
+    pub events: Events,
+    /// The controller's part of the state message.
+    pub basis: StateBasis,
+}
+
+/// The controller's part of one state message: the arm the step read and the reported error
+/// (the rest is the controller's own: mode, fault, counters, echo, energy).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StateBasis {
+    arm: Option<ArmState>,
+    error_m: [f64; 3],
+}
+
+/// What the network side counted before the command mailbox: only it sees these messages,
+/// so the state's counters take them from here.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct NetworkCounters {
+    /// Command payloads that failed to decode (added to `counters.invalid`).
+    pub undecodable: u64,
+    /// Commands the sequence filter ([`crate::shared::CommandFilter`]) dropped: a number
+    /// not above the session's highest (`counters.reordered`).
+    pub filtered: u64,
+    /// Commands and probes of another session (`counters.foreign`).
+    pub foreign: u64,
+    /// Commands, probes and releases whose tag did not verify (`counters.unauthenticated`).
+    pub unauthenticated: u64,
+}
+
+/// What only the program around the controller knows about a state message.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Outbound {
+    /// The current session's public tag ([`SessionTag::NONE`] while nobody holds the slave).
+    pub session_tag: SessionTag,
+    /// The network side's counters.
+    pub network: NetworkCounters,
+    /// The send stamp, slave clock, ns.
+    pub sent_ns: u64,
+}
+
+impl Outbound {
+    /// No network side: no tag, nothing counted before the mailbox, stamped at `now_ns`.
+    pub fn standalone(now_ns: u64) -> Self {
+        Outbound {
+            sent_ns: now_ns,
+            ..Outbound::default()
+        }
+    }
+}
+
+fn saturating_u32(v: u64) -> u32 {
+    u32::try_from(v).unwrap_or(u32::MAX)
 }
 
 /// How many targets each limiting stage changed (since start).
@@ -231,7 +298,9 @@ impl Controller {
         self.fault
     }
 
-    /// Command counters (stale, reordered, invalid).
+    /// The controller's own command counters: stale and invalid. `reordered`, `foreign` and
+    /// `unauthenticated` stay 0 here: those commands are dropped before the mailbox, and the
+    /// state message takes them from the network side ([`NetworkCounters`]).
     pub fn counters(&self) -> CommandCounters {
         self.counters
     }
@@ -425,6 +494,18 @@ impl Controller {
     /// sustained error of the arm from its targets (see `finish`); only `reset_fault` leaves
     /// it, to `Holding`.
     pub fn step(&mut self, input: &StepInput) -> StepOutput {
+        let stepped = self.step_targets(input);
+        let state = self.state_message(&stepped.basis, &Outbound::standalone(input.now_ns));
+        StepOutput {
+            targets_rad: stepped.targets_rad,
+            state,
+            events: stepped.events,
+        }
+    }
+
+    /// The step up to the targets (see [`Controller::step`]); the state message follows with
+    /// [`Controller::state_message`], once the targets have gone to the arm.
+    pub fn step_targets(&mut self, input: &StepInput) -> Stepped {
         let now = input.now_ns;
         let mut events = Events::new();
         let dt_s = match self.last_now_ns {
@@ -439,20 +520,24 @@ impl Controller {
 
         let Some(arm) = input.arm else {
             self.without_arm(&mut events);
-            let state = self.state_message(now, None, [0.0; 3]);
-            return StepOutput {
+            return Stepped {
                 targets_rad: None,
-                state,
                 events,
+                basis: StateBasis {
+                    arm: None,
+                    error_m: [0.0; 3],
+                },
             };
         };
 
         if let Next::Idle = self.transitions(input, &arm, now, &mut events) {
-            let state = self.state_message(now, Some(&arm), [0.0; 3]);
-            return StepOutput {
+            return Stepped {
                 targets_rad: None,
-                state,
                 events,
+                basis: StateBasis {
+                    arm: Some(arm),
+                    error_m: [0.0; 3],
+                },
             };
         }
 
@@ -593,7 +678,7 @@ impl Controller {
         desired_position: Option<Vector3<f64>>,
         dt_s: f64,
         mut events: Events,
-    ) -> StepOutput {
+    ) -> Stepped {
         if dt_s > 0.0 {
             self.target_v = core::array::from_fn(|i| (self.q_target[i] - previous[i]) / dt_s);
         }
@@ -627,24 +712,45 @@ impl Controller {
             SlaveMode::Disabled => None,
             _ => Some(self.q_target),
         };
-        let state = self.state_message(now, Some(arm), error.into());
-        StepOutput {
+        Stepped {
             targets_rad,
-            state,
             events,
+            basis: StateBasis {
+                arm: Some(*arm),
+                error_m: error.into(),
+            },
         }
     }
 
-    fn state_message(&mut self, now: u64, arm: Option<&ArmState>, error_m: [f64; 3]) -> State {
+    /// The state message of the step that returned `basis`, complete: the one place a
+    /// `State` is built. Call it once per step (it numbers the states).
+    pub fn state_message(&mut self, basis: &StateBasis, outbound: &Outbound) -> State {
         self.state_seq += 1;
+        let network = &outbound.network;
+        let counters = CommandCounters {
+            invalid: self
+                .counters
+                .invalid
+                .saturating_add(saturating_u32(network.undecodable)),
+            reordered: self
+                .counters
+                .reordered
+                .saturating_add(saturating_u32(network.filtered)),
+            foreign: saturating_u32(network.foreign),
+            unauthenticated: saturating_u32(network.unauthenticated),
+            ..self.counters
+        };
         let mut s = State {
             seq: self.state_seq,
-            slave_sent_ns: now,
+            slave_sent_ns: outbound.sent_ns,
+            session_tag: outbound.session_tag,
             mode: self.mode,
             fault: self.fault,
-            counters: self.counters,
+            counters,
             ..State::default()
         };
+        let arm = basis.arm.as_ref();
+        let error_m = basis.error_m;
         if let Some(c) = self.last_cmd {
             s.echo_seq = c.command.seq;
             s.echo_sent_ns = c.command.sent_ns;

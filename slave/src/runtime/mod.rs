@@ -1,17 +1,20 @@
-//! The real-time shell: a dedicated thread that runs the pure controller at a fixed rate
-//! against an [`Arm`], through the lock-free block it shares with the network side
+//! The real-time shell: a dedicated thread that runs the slave's control tick ([`tick`]) at a
+//! fixed rate against an [`Arm`], through the lock-free block it shares with the network side
 //! ([`crate::shared`]).
 //!
-//! Per tick the thread reads the newest command from a [`Mailbox`], steps the controller,
-//! sends the targets to the arm, stores the `State` into another mailbox and wakes the
-//! publisher thread (`unpark`, a futex: no lock, no allocation). Events go into a bounded
-//! lock-free queue that the network side drains and logs. The achieved period goes into the
-//! protocol's histogram of atomic buckets (`teleop_protocol::stats::atomic`, the one the
-//! master's haptic loop records into). Nothing in the tick allocates, locks, logs or touches
-//! the network. When a recording runs ([`recording`]), the tick also pushes its state,
-//! period, targets and the command it applied into the recorder's bounded lock-free queues.
+//! Why the shell is thin: everything between the command mailbox and the complete `State` is
+//! the tick, which the lab's harness runs too; the shell keeps the timing (a precise sleep to
+//! the next deadline, the achieved period into the protocol's histogram of atomic buckets,
+//! `teleop_protocol::stats::atomic`, the one the master's haptic loop records into), hands
+//! each tick's output on (the state into the mailbox, the publisher thread woken with
+//! `unpark`, a futex: no lock, no allocation; events into a bounded lock-free queue that the
+//! network side drains and logs) and the stop: hold, wait for the arm to come to rest,
+//! disable. Nothing in the loop allocates, locks, logs or touches the network. When a
+//! recording runs ([`recording`]), each tick's state, period, targets and the command it
+//! applied go into the recorder's bounded lock-free queues.
 
 pub mod recording;
+pub mod tick;
 
 pub use crate::shared::Shared;
 
@@ -19,11 +22,12 @@ use std::sync::atomic::Ordering;
 use std::thread::Thread;
 
 use teleop_protocol::time::{monotonic_ns, sleep_until};
-use teleop_protocol::{SlaveMode, State};
+use teleop_protocol::SlaveMode;
 use teleop_record::messages::{CommandRecord, SlaveTickRecord, StateRecord};
 
 use crate::arm::Arm;
-use crate::control::{Controller, LinkStatus, ReceivedCommand, StepInput};
+use crate::control::Controller;
+use tick::{network_counters, SlaveTick, TickInput, TickOutput};
 
 /// Settings of the control thread.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -55,16 +59,15 @@ impl Default for LoopConfig {
 /// Pushes one tick into the recording's queues (never blocks; a full queue counts a drop).
 fn record_tick(
     taps: &recording::SlaveTaps,
-    state: &State,
-    command: Option<&ReceivedCommand>,
-    targets_rad: &Option<[f64; crate::arm::JOINTS]>,
+    out: &TickOutput,
     controller: &Controller,
     now_ns: u64,
     period_ns: u64,
 ) {
+    let state = &out.state;
     taps.states
         .record(state.slave_sent_ns, StateRecord::from(state));
-    if let Some(c) = command.filter(|c| c.command.seq == state.echo_seq) {
+    if let Some(c) = out.command.filter(|c| c.command.seq == state.echo_seq) {
         taps.commands_applied
             .record(now_ns, CommandRecord::from(&c.command));
     }
@@ -72,10 +75,10 @@ fn record_tick(
         now_ns,
         SlaveTickRecord {
             period_ns,
-            new_command: command.is_some(),
+            new_command: out.command.is_some(),
             echo_seq: state.echo_seq,
-            has_target: targets_rad.is_some(),
-            target_rad: targets_rad.unwrap_or_else(|| controller.target_rad()),
+            has_target: out.targets_rad.is_some(),
+            target_rad: out.targets_rad.unwrap_or_else(|| controller.target_rad()),
         },
     );
 }
@@ -97,7 +100,7 @@ pub struct LoopReport {
 /// `publisher` is woken after every state is stored.
 pub fn run_control_loop<A: Arm>(
     mut arm: A,
-    mut controller: Controller,
+    controller: Controller,
     shared: &Shared,
     config: LoopConfig,
     publisher: Option<Thread>,
@@ -120,11 +123,10 @@ pub fn run_control_loop<A: Arm>(
     if arm.enable().is_err() {
         shared.arm_errors.fetch_add(1, Ordering::Relaxed);
     }
+    let mut tick = SlaveTick::new(controller);
     let t0 = monotonic_ns();
     let mut next = t0 + period_ns;
     let mut last_wake = t0;
-    let mut seen_version = 0;
-    let mut seen_generation = 0;
     let mut stop_since: Option<u64> = None;
     let mut mode_at_stop = SlaveMode::Disabled;
     let mut ticks = 0u64;
@@ -141,54 +143,15 @@ pub fn run_control_loop<A: Arm>(
             // Missed ticks are skipped, not run in a burst.
             next = now + period_ns;
         }
-        // A new or ended session: the controller forgets the sequence and needs a fresh
-        // release → press; only the current session's commands reach it.
-        let session = shared.sessions.current();
-        if session.generation != seen_generation {
-            seen_generation = session.generation;
-            controller.new_session();
+        let input = TickInput::read(shared, now, now - t0);
+        let stop = input.stop_requested;
+        let out = tick.tick(&input, &shared.commands, &mut arm, monotonic_ns);
+        if out.arm_refused {
+            shared.arm_errors.fetch_add(1, Ordering::Relaxed);
         }
-        arm.advance(now - t0);
-        let command = shared.commands.load_newer(seen_version).and_then(|(v, r)| {
-            seen_version = v;
-            (session.is_held() && r.msg.session == session.id).then_some(ReceivedCommand {
-                command: r.msg,
-                recv_ns: r.recv_ns,
-            })
-        });
-        let stop = shared.stop.load(Ordering::Acquire);
-        let out = controller.step(&StepInput {
-            now_ns: now,
-            command,
-            arm: arm.state(),
-            arm_status: arm.status(),
-            link: LinkStatus {
-                handshake_ok: session.is_held(),
-                peer_alive: shared.peer_alive.load(Ordering::Acquire),
-            },
-            reset_fault: shared.reset.swap(false, Ordering::AcqRel),
-            stop_requested: stop,
-        });
-        if let Some(t) = out.targets_rad {
-            if arm.command_positions(&t).is_err() {
-                shared.arm_errors.fetch_add(1, Ordering::Relaxed);
-            }
-        }
-        let mut state = out.state;
-        add_network_counters(&mut state, shared);
-        state.session_tag = session.tag;
-        state.slave_sent_ns = monotonic_ns();
-        shared.states.store(state);
+        shared.states.store(out.state);
         if let Some(taps) = shared.taps.get() {
-            record_tick(
-                taps,
-                &state,
-                command.as_ref(),
-                &out.targets_rad,
-                &controller,
-                now,
-                measured_ns,
-            );
+            record_tick(taps, &out, tick.controller(), now, measured_ns);
         }
         if let Some(p) = &publisher {
             p.unpark();
@@ -218,23 +181,17 @@ pub fn run_control_loop<A: Arm>(
     if arm.disable().is_err() {
         shared.arm_errors.fetch_add(1, Ordering::Relaxed);
     }
-    // One more step so that the last state says Disabled.
+    // One more step so that the last state says Disabled; it carries the counters too: it is
+    // what the final status line reports.
     let now = monotonic_ns();
-    arm.advance(now - t0);
-    let out = controller.step(&StepInput {
-        now_ns: now,
-        command: None,
-        arm: arm.state(),
-        arm_status: arm.status(),
-        link: LinkStatus::default(),
-        reset_fault: false,
-        stop_requested: true,
-    });
-    let mut state = out.state;
-    // The last state carries the counters too: it is what the final status line reports.
-    add_network_counters(&mut state, shared);
-    state.slave_sent_ns = monotonic_ns();
-    shared.states.store(state);
+    let out = tick.last_tick(
+        now,
+        now - t0,
+        network_counters(shared),
+        &mut arm,
+        monotonic_ns,
+    );
+    shared.states.store(out.state);
     for e in out.events.iter() {
         let _ = shared.events.push((now, *e));
     }
@@ -247,24 +204,4 @@ pub fn run_control_loop<A: Arm>(
         mode_at_stop,
         came_to_rest,
     }
-}
-
-/// Adds what the network side counted to the controller's counters in `state`: the
-/// undecodable commands to `invalid`, the commands the sequence filter dropped to
-/// `reordered`, and the foreign and unauthenticated messages (only the network side sees
-/// those).
-fn add_network_counters(state: &mut State, shared: &Shared) {
-    let decode_errors = shared.decode_errors.load(Ordering::Relaxed);
-    state.counters.invalid = state
-        .counters
-        .invalid
-        .saturating_add(u32::try_from(decode_errors).unwrap_or(u32::MAX));
-    state.counters.foreign = u32::try_from(shared.sessions.foreign()).unwrap_or(u32::MAX);
-    state.counters.unauthenticated =
-        u32::try_from(shared.sessions.unauthenticated()).unwrap_or(u32::MAX);
-    let filtered = shared.command_filter.filtered();
-    state.counters.reordered = state
-        .counters
-        .reordered
-        .saturating_add(u32::try_from(filtered).unwrap_or(u32::MAX));
 }
