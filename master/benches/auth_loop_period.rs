@@ -26,18 +26,18 @@
 //! 6, and `AUTH_LOOP_SECONDS` per arm and round, default 2, change the run's length).
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use teleop_master::control::{ControlConfig, Controller};
 use teleop_master::device::sim::SimDevice;
 use teleop_master::device::HapticDevice;
 use teleop_master::haptic_loop::{run_polled, tighten_timer_slack, LoopConfig};
-use teleop_master::servo::{HapticServo, ServoShared};
+use teleop_master::servo::HapticServo;
+use teleop_master::shared::Shared;
 use teleop_protocol::auth::{Initiator, Responder};
 use teleop_protocol::keys::KeySpace;
-use teleop_protocol::link::{Link, LinkConfig, Received, SessionMode, TypedPublisher};
-use teleop_protocol::mailbox::Mailbox;
+use teleop_protocol::link::{Link, LinkConfig, SessionMode, TypedPublisher};
 use teleop_protocol::stats::atomic::LoopSummary;
 use teleop_protocol::time::monotonic_ns;
 use teleop_protocol::{
@@ -109,8 +109,9 @@ struct Traffic {
     sealed: Arc<AtomicBool>,
     stop: Arc<AtomicBool>,
     commands: Arc<TypedPublisher<Command>>,
-    /// Where the master's state callback stores: the servo's state mailbox.
-    states_in: Arc<Mailbox<Received<State>>>,
+    /// Where the master's state callback stores: the state mailbox of the round's servo
+    /// (set at the start of each round; a lock on the callback's thread, never the servo's).
+    states_in: Arc<Mutex<Option<Arc<Shared>>>>,
     master_keys: SessionKeys,
     checked: Arc<AtomicU64>,
     failed: Arc<AtomicU64>,
@@ -132,7 +133,7 @@ fn start_traffic(rt: &tokio::runtime::Runtime) -> Traffic {
     let stop = Arc::new(AtomicBool::new(false));
     let checked = Arc::new(AtomicU64::new(0));
     let failed = Arc::new(AtomicU64::new(0));
-    let states_in = Arc::new(Mailbox::new());
+    let states_in: Arc<Mutex<Option<Arc<Shared>>>> = Arc::new(Mutex::new(None));
     let (master, slave, commands, state_pub, keep) = rt.block_on(async {
         let slave = Link::open(&LinkConfig {
             mode: Some(SessionMode::Peer),
@@ -186,7 +187,9 @@ fn start_traffic(rt: &tokio::runtime::Runtime) -> Traffic {
                     }
                     c.fetch_add(1, Ordering::Relaxed);
                 }
-                into.store(*r);
+                if let Some(shared) = into.lock().unwrap().as_ref() {
+                    shared.state.store(*r);
+                }
             })
             .await
             .unwrap();
@@ -243,10 +246,10 @@ fn round(traffic: &Traffic, sealed: bool, seconds: f64) -> (LoopSummary, f64) {
     traffic.sealed.store(sealed, Ordering::SeqCst);
     let mut device = SimDevice::named("circle").unwrap();
     let controller = Controller::new(ControlConfig::default(), device.info().max_force_n).unwrap();
-    let mut shared = ServoShared::new(PERIOD_NS);
-    shared.state = Arc::clone(&traffic.states_in);
+    let shared = Arc::new(Shared::new(PERIOD_NS));
+    *traffic.states_in.lock().unwrap() = Some(Arc::clone(&shared));
     shared.peer_ready.store(true, Ordering::Release);
-    let handles = shared.handles();
+    let handles = Arc::clone(&shared);
     let mut servo = HapticServo::new(controller, shared, monotonic_ns);
     let stop = AtomicBool::new(false);
     let cfg = LoopConfig {

@@ -8,6 +8,7 @@
 //! and are printed at the end.
 
 use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
 use std::time::Duration;
 
 use criterion::{criterion_group, criterion_main, Criterion};
@@ -15,7 +16,8 @@ use teleop_master::control::{ControlConfig, Controller};
 use teleop_master::device::sim::SimDevice;
 use teleop_master::device::HapticDevice;
 use teleop_master::haptic_loop::{run_polled, tighten_timer_slack, LoopConfig};
-use teleop_master::servo::{HapticServo, ServoShared};
+use teleop_master::servo::HapticServo;
+use teleop_master::shared::Shared;
 use teleop_protocol::time::{monotonic_ns, sleep_until};
 
 const PERIOD_NS: u64 = 1_000_000;
@@ -55,8 +57,8 @@ fn bench(c: &mut Criterion) {
 fn real_loop(cfg: &LoopConfig, realtime: bool) {
     let mut device = SimDevice::named("circle").unwrap();
     let controller = Controller::new(ControlConfig::default(), device.info().max_force_n).unwrap();
-    let shared = ServoShared::new(PERIOD_NS);
-    let stats = shared.handles();
+    let shared = Arc::new(Shared::new(PERIOD_NS));
+    let stats = Arc::clone(&shared);
     let mut servo = HapticServo::new(controller, shared, monotonic_ns);
     let stop = AtomicBool::new(false);
     let loop_cfg = LoopConfig {

@@ -2,11 +2,14 @@
 //! fresh slave state every tick, the full servo tick (mailboxes, telemetry, statistics), and
 //! the mapping chain alone as a baseline.
 
+use std::sync::Arc;
+
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use teleop_kinematics::omni::{dh_to_raw, OmniCalibration};
 use teleop_master::control::{ControlConfig, ControlInput, Controller, DesiredVariant};
 use teleop_master::device::{DeviceButtons, DeviceSample, ServoCallback};
-use teleop_master::servo::{HapticServo, ServoShared};
+use teleop_master::servo::HapticServo;
+use teleop_master::shared::Shared;
 use teleop_protocol::common::SlaveMode;
 use teleop_protocol::link::Received;
 use teleop_protocol::slave_to_master::State;
@@ -91,11 +94,11 @@ fn bench(c: &mut Criterion) {
     });
 
     let (ctl, mut now) = engaged_controller(DesiredVariant::Echoed);
-    let shared = ServoShared::new(1_000_000);
+    let shared = Arc::new(Shared::new(1_000_000));
     shared
         .peer_ready
         .store(true, std::sync::atomic::Ordering::Release);
-    let net = shared.handles();
+    let net = Arc::clone(&shared);
     let mut servo = HapticServo::new(ctl, shared, teleop_protocol::time::monotonic_ns);
     let mut k = 0u64;
     c.bench_function("servo_tick_with_mailboxes", |b| {

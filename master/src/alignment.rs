@@ -16,8 +16,8 @@ use crossbeam_queue::ArrayQueue;
 use nalgebra::Vector3;
 use teleop_kinematics::mapping::WorkspaceMapping;
 
-pub use crate::servo::AlignmentSummary;
 use crate::servo::{Tick, TickObserver};
+pub use crate::shared::AlignmentSummary;
 
 /// Below this spring force, N, the direction of the force means nothing.
 const MIN_FORCE_N: f64 = 0.05;

@@ -14,4 +14,5 @@ pub mod haptic_loop;
 pub mod net;
 pub mod recording;
 pub mod servo;
+pub mod shared;
 pub mod status;

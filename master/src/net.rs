@@ -50,7 +50,7 @@ use teleop_protocol::time::monotonic_ns;
 use teleop_protocol::{throttled, SessionId, SessionKeys, SessionTag};
 
 use crate::diagnosis::Diagnosis;
-use crate::servo::ServoShared;
+use crate::shared::Shared;
 use teleop_protocol::stats::atomic::AtomicHistogram;
 use teleop_protocol::stats::clock_offset::ClockOffset;
 use teleop_protocol::stats::{Exchange, SequenceCounter};
@@ -431,7 +431,7 @@ impl SessionLoss {
 }
 
 /// The thread that publishes commands: woken by the servo after each command it stores
-/// ([`ServoShared::command_waker`]), it sends the newest one at once, at most once per
+/// ([`Shared::command_waker`]), it sends the newest one at once, at most once per
 /// command period (a lower command rate skips ticks, it never delays a command). A tokio
 /// interval would add its own phase to the servo's (half a period on average) and the timer
 /// wheel's millisecond granularity on top. It publishes only while a session is up; when the
@@ -446,7 +446,7 @@ struct CommandPublisher {
 impl CommandPublisher {
     fn start(
         commands: TypedPublisher<Command>,
-        shared: &ServoShared,
+        shared: &Arc<Shared>,
         stats: Arc<NetStats>,
         period: Duration,
         grant: Arc<Mailbox<Grant>>,
@@ -454,7 +454,7 @@ impl CommandPublisher {
     ) -> Result<CommandPublisher, NetError> {
         let enabled = Arc::new(AtomicBool::new(false));
         let stop = Arc::new(AtomicBool::new(false));
-        let mailbox = Arc::clone(&shared.command);
+        let t_shared = Arc::clone(shared);
         let (t_enabled, t_stop) = (Arc::clone(&enabled), Arc::clone(&stop));
         let period_ns = period.as_nanos() as u64;
         let thread = std::thread::Builder::new()
@@ -476,7 +476,7 @@ impl CommandPublisher {
                     if last_put_ns.is_some_and(|t| now.saturating_sub(t) < spacing_ns) {
                         continue;
                     }
-                    let Some((version, mut cmd)) = mailbox.load_newer(sent_version) else {
+                    let Some((version, mut cmd)) = t_shared.command.load_newer(sent_version) else {
                         continue;
                     };
                     sent_version = version;
@@ -536,7 +536,7 @@ impl CommandPublisher {
 /// terminal's Ctrl-C reaches both programs of a demo) and is no warning.
 pub async fn run(
     cfg: NetConfig,
-    shared: ServoShared,
+    shared: Arc<Shared>,
     stats: Arc<NetStats>,
     stop: Arc<AtomicBool>,
     signalled: Arc<AtomicBool>,
@@ -552,8 +552,7 @@ pub async fn run(
     let watcher = link.watch_peer(&keys, Role::Slave).await?;
     let grant: Arc<Mailbox<Grant>> = Arc::new(Mailbox::new());
     let cb_stats = Arc::clone(&stats);
-    let cb_clock = Arc::clone(&shared.clock_offset);
-    let (cb_grant, cb_state) = (Arc::clone(&grant), Arc::clone(&shared.state));
+    let (cb_grant, cb_shared) = (Arc::clone(&grant), Arc::clone(&shared));
     let state_filter = SessionSequenceFilter::default();
     let forged_log = LogThrottle::per_second();
     let states = link
@@ -579,9 +578,9 @@ pub async fn run(
                 );
                 return;
             }
-            cb_stats.on_state(r, &cb_clock);
+            cb_stats.on_state(r, &cb_shared.clock_offset);
             if state_filter.admit(g.generation, r.msg.seq) {
-                cb_state.store(*r);
+                cb_shared.state.store(*r);
                 cb_stats.last_state_ns.store(r.recv_ns, Ordering::Release);
             } else {
                 cb_stats.states_stale.fetch_add(1, Ordering::Relaxed);

@@ -348,7 +348,9 @@ mod tests {
     use super::*;
     use crate::control::{ControlConfig, Controller};
     use crate::device::{DeviceButtons, DeviceSample, ServoCallback};
-    use crate::servo::{HapticServo, ServoShared};
+    use crate::servo::HapticServo;
+    use crate::shared::Shared;
+    use std::sync::Arc;
     use teleop_record::messages::StateRecordOwned;
     use teleop_record::read_recording;
 
@@ -384,11 +386,15 @@ mod tests {
             ),
         };
         let (rec, ch) = MasterRecording::start(&path, &info, Arc::clone(&stats)).unwrap();
-        let shared = ServoShared::new(1_000_000);
+        let shared = Arc::new(Shared::new(1_000_000));
         shared.peer_ready.store(true, Ordering::Release);
         let controller = Controller::new(ControlConfig::default(), None).unwrap();
-        let mut servo =
-            HapticServo::with_observer(controller, shared.handles(), clock, TickRecorder::new(ch));
+        let mut servo = HapticServo::with_observer(
+            controller,
+            Arc::clone(&shared),
+            clock,
+            TickRecorder::new(ch),
+        );
         let sample = DeviceSample {
             joints_rad: [0.0, 0.3, 0.6],
             gimbal_rad: [0.0, 0.0, 0.0],
@@ -446,12 +452,12 @@ mod tests {
 
     #[test]
     fn a_lost_link_fades_the_force_out_within_fade_s() {
-        let shared = ServoShared::new(1_000_000);
+        let shared = Arc::new(Shared::new(1_000_000));
         shared.peer_ready.store(true, Ordering::Release);
         // Eq. 10 with the one-port scheme: a steady error is a steady force at once (the
         // default two-port scheme builds a force on a still stylus only from its pool).
         let controller = Controller::new(ControlConfig::eq10_one_port(), None).unwrap();
-        let mut servo = HapticServo::new(controller, shared.handles(), clock);
+        let mut servo = HapticServo::new(controller, Arc::clone(&shared), clock);
         let mut state = teleop_protocol::State {
             mode: teleop_protocol::SlaveMode::Engaged,
             position_error_m: [0.02, 0.0, 0.0],

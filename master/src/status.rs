@@ -11,12 +11,12 @@ use std::sync::Arc;
 
 use crate::control::{ControlEvent, ControlEvents};
 use crate::net::NetStats;
-use crate::servo::ServoShared;
+use crate::shared::Shared;
 
 /// Draws the status line and logs events.
 #[derive(Debug)]
 pub struct StatusReporter {
-    shared: ServoShared,
+    shared: Arc<Shared>,
     net: Arc<NetStats>,
     tty: bool,
     last_ticks: u64,
@@ -27,7 +27,7 @@ pub struct StatusReporter {
 
 impl StatusReporter {
     /// A reporter; `force_quiet` suppresses the line even on a terminal.
-    pub fn new(shared: ServoShared, net: Arc<NetStats>, force_quiet: bool) -> StatusReporter {
+    pub fn new(shared: Arc<Shared>, net: Arc<NetStats>, force_quiet: bool) -> StatusReporter {
         StatusReporter {
             shared,
             net,

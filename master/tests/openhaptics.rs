@@ -31,7 +31,8 @@ use teleop_kinematics::omni::{omni_chain, raw_to_dh, OmniCalibration, OmniRawAng
 use teleop_master::control::{map_dh, ControlConfig, Controller, Engagement};
 use teleop_master::device::openhaptics::{OpenHapticsConfig, OpenHapticsDevice};
 use teleop_master::device::{DeviceSample, ForceCommand, HapticDevice, ServoCallback};
-use teleop_master::servo::{HapticServo, ServoShared};
+use teleop_master::servo::HapticServo;
+use teleop_master::shared::Shared;
 use teleop_protocol::common::SlaveMode;
 use teleop_protocol::keys::KeySpace;
 use teleop_protocol::link::{Link, LinkConfig, Received};
@@ -298,15 +299,15 @@ fn in_process_the_callback_runs_the_servo_without_allocating_and_shuts_down_in_o
     control.force.k_f_n_per_m = 20.0;
     control.force.ramp_s = 0.1;
     let controller = Controller::new(control, dev.info().max_force_n).unwrap();
-    let shared = ServoShared::new(1_000_000);
+    let shared = Arc::new(Shared::new(1_000_000));
     shared.peer_ready.store(true, Ordering::Release);
-    let mut servo = HapticServo::new(controller, shared.handles(), monotonic_ns);
+    let mut servo = HapticServo::new(controller, Arc::clone(&shared), monotonic_ns);
 
     // A slave that answers every engaged command with a constant error.
     let error_m = [0.01, -0.005, 0.012];
     let stop = Arc::new(AtomicBool::new(false));
     let slave = {
-        let (shared, stop) = (shared.handles(), Arc::clone(&stop));
+        let (shared, stop) = (Arc::clone(&shared), Arc::clone(&stop));
         std::thread::spawn(move || {
             let start = Instant::now();
             while start.elapsed() < Duration::from_millis(2000) {

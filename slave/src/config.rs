@@ -551,7 +551,14 @@ impl RawConfig {
         let status_interval_s =
             non_negative("network.status_interval_s", self.network.status_interval_s)?;
 
-        let ros1 = self.ros1.validate(side, speed_ratio)?;
+        let ros1 = self
+            .ros1
+            .validate(side, speed_ratio)
+            .map_err(|e| ConfigError::Invalid {
+                field: e.field,
+                value: e.value,
+                reason: e.reason,
+            })?;
 
         let record = self.record.validate()?;
         let identity = self

@@ -17,8 +17,9 @@
 //! a release). States and probe replies leave tagged with the slave-to-master key, on the
 //! publisher thread and in the probe callback (one HMAC each, well under a microsecond). The [`CommandFilter`] then passes a command only when its
 //! sequence number is above every one seen in the current session (a new session starts the
-//! sequence again) and counts the others; the controller's own sequence check stays as the
-//! second line.
+//! sequence again) and counts the others ([`Shared::offer_command`]); it is the only
+//! sequence check, and its drops reach the states' `counters.reordered` through the control
+//! tick (`crate::runtime::tick`).
 //!
 //! Why some warnings are throttled: a peer that reaches the slave decides how many hellos,
 //! commands and tokens arrive, so a warning per message would let it write the log at its
@@ -147,9 +148,7 @@ impl Network {
                 else {
                     return;
                 };
-                if c_shared.command_filter.admit(generation, r.msg.seq) {
-                    c_shared.commands.store(*r);
-                }
+                c_shared.offer_command(generation, *r);
             })
             .await?;
         let r_sessions = Arc::clone(&sessions);

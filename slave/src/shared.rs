@@ -15,8 +15,10 @@ use teleop_protocol::stats::atomic::AtomicHistogram;
 use teleop_protocol::stats::SequenceCounter;
 use teleop_protocol::{Command, State};
 
+use teleop_record::messages::{CommandRecord, SlaveTickRecord, StateRecord};
+use teleop_record::ChannelWriter;
+
 use crate::control::Event;
-use crate::runtime::recording;
 use crate::session::Sessions;
 
 /// Capacity of the event queue (events beyond it are counted and dropped).
@@ -57,7 +59,22 @@ pub struct Shared {
     /// `State.counters.reordered`).
     pub command_filter: CommandFilter,
     /// The recording's producer handles, when one runs.
-    pub taps: OnceLock<recording::SlaveTaps>,
+    pub taps: OnceLock<SlaveTaps>,
+}
+
+/// The producer handles of a slave recording (`crate::runtime::recording` starts it): the
+/// command callback and the control thread push into them, lock-free, and a full queue
+/// counts a drop.
+#[derive(Debug)]
+pub struct SlaveTaps {
+    /// Every decoded command, at its arrival.
+    pub commands_received: ChannelWriter<CommandRecord>,
+    /// Commands the controller applied (the state's echo moved to them).
+    pub commands_applied: ChannelWriter<CommandRecord>,
+    /// States as sent.
+    pub states: ChannelWriter<StateRecord>,
+    /// Control ticks.
+    pub ticks: ChannelWriter<SlaveTickRecord>,
 }
 
 impl Default for Shared {
@@ -86,6 +103,18 @@ impl Shared {
             command_filter: CommandFilter::default(),
             taps: OnceLock::new(),
         }
+    }
+
+    /// Offers a command of the session of generation `session` (already admitted by the
+    /// session authority) to the control thread: stored in its mailbox when the sequence
+    /// filter passes it, counted otherwise. The network side's callback and the lab's harness
+    /// both deliver commands through here.
+    pub fn offer_command(&self, session: u64, command: Received<Command>) -> bool {
+        let admitted = self.command_filter.admit(session, command.msg.seq);
+        if admitted {
+            self.commands.store(command);
+        }
+        admitted
     }
 }
 

@@ -24,7 +24,8 @@ use teleop_master::net::{self, NetConfig, NetError, NetStats};
 use teleop_master::recording::{
     MasterChannels, MasterRecording, RecordingReport, SessionInfo, TickRecorder,
 };
-use teleop_master::servo::{HapticServo, ServoShared};
+use teleop_master::servo::HapticServo;
+use teleop_master::shared::Shared;
 use teleop_master::status::StatusReporter;
 use teleop_protocol::common::ControlMode;
 use teleop_protocol::link::{HandshakeError, LinkError};
@@ -118,7 +119,7 @@ struct RunSummary {
     state_age: HistogramSummary,
     /// Slave clock minus master clock, ns (NTP minimum-delay estimate).
     clock_offset_ns: Option<i64>,
-    totals: teleop_master::servo::TotalsSummary,
+    totals: teleop_master::shared::TotalsSummary,
     final_engage_epoch: u32,
     recording: Option<RecordingReport>,
 }
@@ -207,7 +208,7 @@ pub(crate) fn run(args: RunArgs) -> Result<(), Failure> {
     let device = build_device(&args, &cfg)?;
     let controller = build_controller(&args, &cfg, device.as_ref())?;
     let stop = stop_on_signals()?;
-    let shared = ServoShared::new(cfg.haptic_loop.period_ns);
+    let shared = Arc::new(Shared::new(cfg.haptic_loop.period_ns));
     // A simulated operator's script starts when the slave is there.
     let Some(net) = Network::start(&args, &cfg, &shared, &stop)?.wait_for_handshake(
         &shared,
@@ -315,7 +316,7 @@ impl Network {
     fn start(
         args: &RunArgs,
         cfg: &teleop_master::config::MasterConfig,
-        shared: &ServoShared,
+        shared: &Arc<Shared>,
         signalled: &Arc<AtomicBool>,
     ) -> Result<Network, Failure> {
         let stats = Arc::new(NetStats::default());
@@ -330,7 +331,8 @@ impl Network {
             connect_timeout: Duration::try_from_secs_f64(args.connect_timeout).ok(),
             auth: cfg.auth.clone(),
         };
-        let (t_shared, t_stats, t_stop) = (shared.handles(), Arc::clone(&stats), Arc::clone(&stop));
+        let (t_shared, t_stats, t_stop) =
+            (Arc::clone(shared), Arc::clone(&stats), Arc::clone(&stop));
         let t_signalled = Arc::clone(signalled);
         let thread = std::thread::Builder::new()
             .name("network".into())
@@ -354,7 +356,7 @@ impl Network {
     /// first (a clean exit); an error when the network side ended or no slave answered.
     fn wait_for_handshake(
         self,
-        shared: &ServoShared,
+        shared: &Arc<Shared>,
         stop: &AtomicBool,
         connect_timeout_s: f64,
     ) -> Result<Option<Network>, Failure> {
@@ -432,7 +434,7 @@ struct Session {
 /// and the stop flag.
 struct Around<'a> {
     args: &'a RunArgs,
-    shared: &'a ServoShared,
+    shared: &'a Arc<Shared>,
     net: &'a Network,
     stop: &'a AtomicBool,
 }
@@ -455,7 +457,7 @@ fn run_session(
     let haptic_stop = Arc::new(AtomicBool::new(false));
     let (mut alignment, probe) = ForceAlignment::new(cfg.control.mapping);
     let observer = (probe, channels.map(TickRecorder::new));
-    let servo = HapticServo::with_observer(controller, shared.handles(), monotonic_ns, observer);
+    let servo = HapticServo::with_observer(controller, Arc::clone(shared), monotonic_ns, observer);
     let haptic = haptic_loop::spawn(
         device,
         servo,
@@ -465,7 +467,7 @@ fn run_session(
     )
     .context("cannot start the haptic thread")?;
     let start_ns = monotonic_ns();
-    let mut status = StatusReporter::new(shared.handles(), Arc::clone(&net.stats), args.quiet);
+    let mut status = StatusReporter::new(Arc::clone(shared), Arc::clone(&net.stats), args.quiet);
     loop {
         std::thread::sleep(Duration::from_millis(250));
         if stop.load(Ordering::Relaxed) {
@@ -504,7 +506,7 @@ fn run_session(
 }
 
 /// Tells the slave the operator has gone (instead of letting its watchdog find out).
-fn say_goodbye(shared: &ServoShared) {
+fn say_goodbye(shared: &Arc<Shared>) {
     if let Some(mut last) = shared.command.load() {
         last.seq += 1;
         last.sent_ns = monotonic_ns();
@@ -518,7 +520,7 @@ fn say_goodbye(shared: &ServoShared) {
 /// The end-of-run summary.
 fn summarize(
     ended: SessionEnd,
-    shared: &ServoShared,
+    shared: &Arc<Shared>,
     net_stats: &NetStats,
     recording: Option<RecordingReport>,
 ) -> RunSummary {

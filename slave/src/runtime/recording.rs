@@ -24,8 +24,8 @@ use std::time::Duration;
 use teleop_protocol::time::monotonic_ns;
 use teleop_record::foxglove::ArmRecording;
 use teleop_record::messages::{
-    CommandRecord, SlaveStatsRecord, SlaveTickRecord, StateRecord, TOPIC_COMMAND,
-    TOPIC_COMMAND_APPLIED, TOPIC_SLAVE_STATS, TOPIC_SLAVE_TICK, TOPIC_STATE,
+    SlaveStatsRecord, TOPIC_COMMAND, TOPIC_COMMAND_APPLIED, TOPIC_SLAVE_STATS, TOPIC_SLAVE_TICK,
+    TOPIC_STATE,
 };
 use teleop_record::{
     ChannelWriter, RecordError, Recorder, RecorderBuilder, RecorderConfig, RecordingSummary,
@@ -33,18 +33,7 @@ use teleop_record::{
 
 use super::Shared;
 
-/// The producer handles of a slave recording.
-#[derive(Debug)]
-pub struct SlaveTaps {
-    /// Every decoded command, at its arrival.
-    pub commands_received: ChannelWriter<CommandRecord>,
-    /// Commands the controller applied (the state's echo moved to them).
-    pub commands_applied: ChannelWriter<CommandRecord>,
-    /// States as sent.
-    pub states: ChannelWriter<StateRecord>,
-    /// Control ticks.
-    pub ticks: ChannelWriter<SlaveTickRecord>,
-}
+pub use crate::shared::SlaveTaps;
 
 /// A slave recording in progress.
 #[derive(Debug)]
@@ -169,7 +158,7 @@ mod tests {
     use crate::runtime::{run_control_loop, LoopConfig};
     use teleop_kinematics::baxter::Side;
     use teleop_record::foxglove::{ArmPicture, World};
-    use teleop_record::messages::StateRecordOwned;
+    use teleop_record::messages::{SlaveTickRecord, StateRecordOwned};
 
     fn drawing() -> ArmRecording {
         ArmRecording::new(

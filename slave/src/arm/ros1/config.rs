@@ -6,7 +6,6 @@
 //! command-line flags that an operator types for one run (`--enable-robot`,
 //! `--raw-position-mode`), never a value left behind in a file.
 
-use crate::config::ConfigError;
 use serde::{Deserialize, Serialize};
 use teleop_kinematics::baxter::Side;
 
@@ -110,12 +109,26 @@ pub struct Ros1Config {
     pub mode: CommandMode,
 }
 
+/// A value of the `[ros1]` section out of range. The backend checks its own section, so the
+/// arm does not import the configuration file that holds it; the file's validation turns it
+/// into its own `ConfigError::Invalid`, field and all.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("config field `{field}` is invalid ({value}): {reason}")]
+pub struct Ros1ConfigError {
+    /// The dotted field name.
+    pub field: &'static str,
+    /// The offending value, printed.
+    pub value: String,
+    /// What is expected.
+    pub reason: &'static str,
+}
+
 fn invalid(
     field: &'static str,
     value: impl std::fmt::Display,
     reason: &'static str,
-) -> ConfigError {
-    ConfigError::Invalid {
+) -> Ros1ConfigError {
+    Ros1ConfigError {
         field,
         value: value.to_string(),
         reason,
@@ -128,7 +141,7 @@ impl RawRos1 {
         &self,
         side: Side,
         control_speed_ratio: f64,
-    ) -> Result<Ros1Config, ConfigError> {
+    ) -> Result<Ros1Config, Ros1ConfigError> {
         let uri = self.master_uri.trim();
         let uri_ok = uri.is_empty() || (uri.starts_with("http://") && uri.len() > "http://".len());
         if !uri_ok {
@@ -302,10 +315,7 @@ mod tests {
         ];
         for (field, raw) in cases {
             let err = raw.validate(Side::Left, 0.5).unwrap_err();
-            assert!(
-                matches!(&err, ConfigError::Invalid { field: f, .. } if *f == field),
-                "{field}: {err}"
-            );
+            assert!(err.field == field, "{field}: {err}");
         }
     }
 

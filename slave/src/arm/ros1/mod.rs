@@ -32,7 +32,7 @@ pub mod msgs;
 mod node;
 pub mod robot;
 
-pub use config::{CommandMode, RawRos1, Ros1Config};
+pub use config::{CommandMode, RawRos1, Ros1Config, Ros1ConfigError};
 pub use node::{Ros1Error, Ros1Node, Ros1Stats};
 
 use std::sync::atomic::{AtomicU64, Ordering};
