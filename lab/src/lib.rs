@@ -1,5 +1,5 @@
 //! `teleop-lab`: the tools that look inside the teleoperation system — the demo, the paper's
-//! experiments on a deterministic harness (both controllers, the operator, the physics arm
+//! experiments on a deterministic harness (both programs' ticks, the operator, the physics arm
 //! and a virtual link on one virtual clock), the link impairment model and its user-space
 //! emulator, the WAN and link benchmarks, a Baxter emulator for the ROS 1 interface, figures
 //! of any recording, and the helpers that run the real programs as processes.

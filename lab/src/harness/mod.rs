@@ -1,16 +1,29 @@
-//! The deterministic harness: the master's and the slave's pure controllers, the simulated
-//! operator, the simulated arm and a virtual link, on one virtual clock with no sleeping.
+//! The deterministic harness: the programs' own ticks between a simulated operator, a
+//! simulated arm and a virtual link, on one virtual clock with no sleeping.
 //!
 //! Ten seconds of teleoperation run in a fraction of that, and the same scenario gives
 //! bit-identical results on every run (tested), so experiments, delay-stability checks and
 //! most end-to-end tests run here; the real-time path over real zenoh sockets is tested
 //! separately.
 //!
-//! What is modelled: both controllers exactly as the programs run them; each side's
-//! latest-value mailbox (a newer arrival overwrites an unread older one, as on the real
-//! network side); the link per direction with the shared impairment model; the arm as the
-//! rapier3d physics simulation or the kinematic follower. What is not: thread scheduling
-//! jitter and the network stack's own latency (the real-process tests cover those).
+//! Why it runs the programs' ticks and not their controllers: what the lab measures must be
+//! what the programs do around the controllers too. Only the edges are simulated (the
+//! operator and its device, the arm, the sockets); the middle is the programs' code. The
+//! master side is the master's [`HapticServo::servo`] on its shared block
+//! ([`teleop_master::shared::Shared`]): the state mailbox it reads, the command mailbox it
+//! stores into, its session totals; the harness reads each tick's controller output through
+//! a [`TickObserver`], as the recorder does. The slave side is the slave's control tick
+//! ([`SlaveTick::tick`]) on the slave's shared block ([`teleop_slave::shared::Shared`]): each
+//! command the link delivers goes in through [`teleop_slave::shared::Shared::offer_command`]
+//! (the program's sequence filter and latest-value mailbox), and the tick builds the complete
+//! state, session tag and network counters included, as in the program. The harness keeps
+//! the clock, the link (per direction, the shared impairment model), the publishers' rate
+//! and deadband gates (the protocol's [`Deadband`], as the programs' publisher threads use
+//! it), and the metrics. A session is granted at the start and never ends: the handshake,
+//! its keys and the tags are the real-process tests' (`tests/tests/authority.rs`).
+//!
+//! What is not modelled: thread scheduling jitter and the network stack's own latency (the
+//! real-process tests cover those).
 
 mod scenario;
 pub mod stability;
@@ -25,20 +38,25 @@ use crate::figures::TraceSample;
 use crate::link_model::VirtualLink;
 use anyhow::Context;
 use nalgebra::Vector3;
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
 use teleop_kinematics::baxter::baxter_arm;
 use teleop_kinematics::frames::omni_to_baxter;
-use teleop_master::control::{ControlInput, Controller as MasterController, Engagement};
+use teleop_master::control::{ControlOutput, Controller as MasterController, Engagement};
 use teleop_master::device::sim::SimDevice;
+use teleop_master::device::ServoCallback;
+use teleop_master::servo::{HapticServo, Tick, TickObserver};
+use teleop_master::shared::Shared as MasterShared;
 use teleop_protocol::deadband::Deadband;
-use teleop_protocol::{Command, SlaveMode, State};
+use teleop_protocol::link::Received;
+use teleop_protocol::{Command, SessionId, SessionTag, SlaveMode, State};
 use teleop_slave::arm::kinematic::{KinematicArm, KinematicConfig};
 use teleop_slave::arm::model::{ArmModel, NEUTRAL_Q_RAD};
 use teleop_slave::arm::sim::{SimArm, SimConfig};
 use teleop_slave::arm::Arm;
-use teleop_slave::control::{
-    Controller as SlaveController, LinkStatus, ReceivedCommand, StepInput,
-};
-use teleop_slave::shared::CommandFilter;
+use teleop_slave::control::Controller as SlaveController;
+use teleop_slave::runtime::tick::{network_counters, SlaveTick, TickInput, TickSession};
+use teleop_slave::shared::Shared as SlaveShared;
 
 const NS_PER_S: f64 = 1e9;
 
@@ -182,6 +200,30 @@ pub struct StylusSample {
     pub in_contact: bool,
 }
 
+/// The session the harness grants at the start: the id the master's commands carry (the
+/// programs' command publisher stamps it) and the tag the slave's states carry.
+const SESSION: TickSession = TickSession {
+    id: SessionId([0x5e; 16]),
+    tag: SessionTag(0x5e55_1011),
+    generation: 1,
+};
+
+/// The master's tick output as the harness reads it: the servo hands each tick to its
+/// observers, and this one keeps the last.
+#[derive(Debug, Default)]
+struct LastOutput(Option<ControlOutput>);
+
+impl TickObserver for LastOutput {
+    fn observe(&mut self, tick: &Tick<'_>) {
+        self.0 = Some(*tick.output);
+    }
+}
+
+/// The servo's clock for its compute time: the virtual clock has none to measure.
+fn no_compute_clock() -> u64 {
+    0
+}
+
 enum SimulatedArm {
     Physics(Box<SimArm>),
     Kinematic(Box<KinematicArm>),
@@ -202,10 +244,21 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
     let mut device = SimDevice::new(scenario.script()?, scenario.device_config())
         .context("building the simulated operator")?;
     let master_cfg = scenario.master_config();
-    let mut master = MasterController::new(master_cfg, Some(device.config().max_force_n))
+    let master_controller = MasterController::new(master_cfg, Some(device.config().max_force_n))
         .context("building the master controller")?;
+    let max_force_n = master_controller.max_force_n();
+    let master_period_ns = (NS_PER_S / scenario.master_rate_hz).round() as u64;
+    let master_shared = Arc::new(MasterShared::new(master_period_ns));
+    master_shared.peer_ready.store(true, Ordering::Release);
+    let mut master = HapticServo::with_observer(
+        master_controller,
+        Arc::clone(&master_shared),
+        no_compute_clock,
+        LastOutput::default(),
+    );
     let slave_cfg = scenario.slave_config();
-    let mut slave = SlaveController::new(slave_cfg);
+    let mut slave = SlaveTick::new(SlaveController::new(slave_cfg));
+    let slave_shared = SlaveShared::new();
     // Joint-space mode engages only when the arm matches the mapped master angles (the slave
     // refuses to jump there); a lab operator would first align the arm, so the run starts
     // with the arm at the mapped angles of the operator's first pose.
@@ -249,18 +302,14 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
         0,
     )?;
 
-    let master_period_ns = (NS_PER_S / scenario.master_rate_hz).round() as u64;
     let slave_period_ns = (NS_PER_S / scenario.slave_rate_hz).round() as u64;
     let command_every = (scenario.master_rate_hz / scenario.command_rate_hz).round() as u64;
     let end_ns = (scenario.duration_s * NS_PER_S).round() as u64;
     let slave_offset_ns = scenario.slave_clock_offset_ns;
 
-    // Mailboxes: the latest arrival wins, with a version that counts stores. In front of the
-    // slave's, the program's sequence filter: a late older command never overwrites a newer
-    // unread one.
-    let mut master_mailbox: Option<(u64, State)> = None;
-    let mut slave_mailbox: Option<ReceivedCommand> = None;
-    let command_filter = CommandFilter::default();
+    // The programs' own mailboxes (the latest arrival wins); in front of the slave's, its
+    // sequence filter: a late older command never overwrites a newer unread one.
+    let mut command_seen = 0u64;
     let mut master_ticks = 0u64;
     let mut next_slave_ns = 0u64;
     let mut buf = [0u8; 512];
@@ -300,37 +349,33 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
         // zero-delay master in the same tick, as on a fast real link.
         while next_slave_ns <= t {
             let ts = next_slave_ns;
+            let slave_now_ns = ts + slave_offset_ns;
             while let Some(cmd) = m2s.recv(ts) {
-                if !command_filter.admit(1, cmd.seq) {
-                    continue;
-                }
-                slave_mailbox = Some(ReceivedCommand {
-                    command: cmd,
-                    recv_ns: ts + slave_offset_ns,
-                });
+                slave_shared.offer_command(
+                    SESSION.generation,
+                    Received {
+                        msg: cmd,
+                        recv_ns: slave_now_ns,
+                    },
+                );
             }
-            let a = arm.arm();
-            a.advance(ts + slave_offset_ns);
-            let out = slave.step(&StepInput {
-                now_ns: ts + slave_offset_ns,
-                command: slave_mailbox.take(),
-                arm: a.state(),
-                arm_status: a.status(),
-                link: LinkStatus {
-                    handshake_ok: true,
-                    peer_alive: true,
-                },
+            let input = TickInput {
+                now_ns: slave_now_ns,
+                arm_time_ns: slave_now_ns,
+                session: SESSION,
+                peer_alive: true,
                 reset_fault: false,
                 stop_requested: false,
-            });
-            if let Some(targets) = out.targets_rad {
-                a.command_positions(&targets)
-                    .context("the simulated arm refused a target")?;
+                network: network_counters(&slave_shared),
+            };
+            let out = slave.tick(&input, &slave_shared.commands, arm.arm(), || slave_now_ns);
+            if out.arm_refused {
+                anyhow::bail!("the simulated arm refused a target");
             }
             let state = out.state;
-            slave_net_j = slave.port_energy().net_j();
+            slave_net_j = slave.controller().port_energy().net_j();
             slave_engaged = state.mode == SlaveMode::Engaged;
-            if state_gate.admit(&state, ts + slave_offset_ns) {
+            if state_gate.admit(&state, slave_now_ns) {
                 let size = teleop_protocol::encode(&state, &mut buf)
                     .context("encoding a state")?
                     .len();
@@ -343,8 +388,8 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
                 let x_s = Vector3::from(state.ee_pose.position_m);
                 let x_d = x_s - e;
                 let f = e * k_f;
-                let f = if f.norm() > master.max_force_n() {
-                    f * (master.max_force_n() / f.norm())
+                let f = if f.norm() > max_force_n {
+                    f * (max_force_n / f.norm())
                 } else {
                     f
                 };
@@ -397,13 +442,15 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
             next_slave_ns += slave_period_ns;
         }
 
-        // Master tick.
+        // Master tick: the states the link delivered into the servo's mailbox.
         while let Some(state) = s2m.recv(t) {
             if state.echo_sent_ns > 0 && state.echo_sent_ns <= t {
                 rtt_us.push((t - state.echo_sent_ns) as f64 * 1e-3);
             }
-            let version = master_mailbox.map_or(1, |(v, _)| v + 1);
-            master_mailbox = Some((version, state));
+            master_shared.state.store(Received {
+                msg: state,
+                recv_ns: t,
+            });
         }
         if let Some(t_go) = scenario.let_go_s {
             if !let_go_done && t as f64 / NS_PER_S >= t_go {
@@ -421,18 +468,19 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
         port_energy_j -= device
             .applied_force_n()
             .dot(&(device.stylus_position_m() - before_m));
-        let out = master.step(&ControlInput {
-            sample: device.sample(),
-            state: master_mailbox,
-            peer_ready: true,
-            now_ns: t,
-        });
-        device.apply_force(&out.force.force_n);
+        let force = master.servo(&device.sample(), t);
+        let out = master
+            .observer()
+            .0
+            .context("the servo handed no tick to its observer")?;
+        device.apply_force(&force.force_n);
         let force_norm = device.applied_force_n().norm();
         last_force_n = force_norm;
         metrics.max_force_n = metrics.max_force_n.max(force_norm);
         let engaged = out.telemetry.engagement == Engagement::Engaged;
-        if let (true, Some((_, st))) = (out.telemetry.state_usable, master_mailbox) {
+        if let (true, Some(Received { msg: st, .. })) =
+            (out.telemetry.state_usable, master_shared.state.load())
+        {
             feedback.push(FeedbackSample {
                 t_s: t as f64 / NS_PER_S,
                 error_m: st.position_error_m.map(f64::from),
@@ -490,7 +538,11 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
             passivity_active: out.telemetry.passivity_active,
             port_energy_j,
         });
-        if let Some(cmd) = out.command {
+        // The command publisher's part: the newest command from the servo's mailbox, stamped
+        // with the session, at the command rate, through the deadband.
+        if let Some((version, mut cmd)) = master_shared.command.load_newer(command_seen) {
+            command_seen = version;
+            cmd.session = SESSION.id;
             if master_ticks.is_multiple_of(command_every) && command_gate.admit(&cmd, t) {
                 let size = teleop_protocol::encode(&cmd, &mut buf)
                     .context("encoding a command")?
@@ -505,19 +557,19 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
         t += master_period_ns;
     }
 
-    let c = slave.counters();
+    let c = slave.controller().counters();
     metrics.commands_dropped = u64::from(c.stale)
         + u64::from(c.reordered)
         + u64::from(c.invalid)
-        + command_filter.filtered();
+        + slave_shared.command_filter.filtered();
     metrics.commands_delivered = m2s.counters().delivered;
     metrics.states_delivered = s2m.counters().delivered;
     metrics.duration_s = scenario.duration_s;
     if !metrics.min_channel_energy_j.is_finite() {
         metrics.min_channel_energy_j = 0.0;
     }
-    metrics.final_drift_m = slave.drift_m().norm();
-    metrics.slave_passivity_steps = slave.passivity_active_steps();
+    metrics.final_drift_m = slave.controller().drift_m().norm();
+    metrics.slave_passivity_steps = slave.controller().passivity_active_steps();
     metrics.mean_force_n = if force_ticks > 0 {
         force_sum / force_ticks as f64
     } else {

@@ -106,3 +106,30 @@ fn experiment_a_on_the_physics_arm() {
     eprintln!("physics 20 s in {:?}: {:#?}", t0.elapsed(), r.metrics);
     assert!(r.metrics.engaged_s > 10.0);
 }
+
+#[test]
+fn the_harness_states_are_the_programs_complete_states() {
+    // Duplicates and reordering on the way in: the slave's own sequence filter drops them,
+    // and the tick counts them in the states as the program does, with the session's tag.
+    let s = Scenario {
+        link: LinkScenario::symmetric(Impairment {
+            reorder: true,
+            duplicate_probability: 0.1,
+            ..Impairment::delay(0.01, 0.004)
+        }),
+        ..short(ArmBackend::Kinematic, 3.0)
+    };
+    let r = run(&s).unwrap();
+    let (_, last) = *r.states.last().unwrap();
+    assert_ne!(last.session_tag, teleop_protocol::SessionTag::NONE);
+    assert!(r
+        .states
+        .iter()
+        .all(|(_, st)| st.session_tag == last.session_tag));
+    assert!(last.counters.reordered > 0, "{:?}", last.counters);
+    assert_eq!(
+        u64::from(last.counters.reordered + last.counters.stale + last.counters.invalid),
+        r.metrics.commands_dropped,
+        "the states count every command the slave dropped"
+    );
+}
