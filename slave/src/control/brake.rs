@@ -10,10 +10,13 @@
 //!
 //! The brake acts only when the commands are silent *and* the controlled stop started now,
 //! from the arm's measured position and velocity, would end within a margin of the last
-//! command (its predicted stop point, plus the servo's lag at the arm's speed). Silent means
-//! two command periods without one, however jittery the link has been: the feedforward's
-//! own test widens with the recent gaps, and one 80 ms loss burst widened it past the
-//! watchdog (two campaign runs then ran 4–5 mm past their commands). A burst far from the
+//! command (its predicted stop point, plus the servo's lag at the arm's speed), and the arm
+//! heads there fast enough for its servo to overshoot. Silent means two command periods
+//! plus twice the link's recent *lateness* (an arrival gap beyond the gap of the send
+//! times): jitter widens it, loss does not. The feedforward's own test widens with the
+//! recent arrival gaps, and one 80 ms loss burst widened it past the watchdog (two campaign
+//! runs then ran 4–5 mm past their commands); two bare periods instead fired on every
+//! jittery gap and cost experiment A 2.5 mm of tracking at 500 ± 50 ms. A burst far from the
 //! command costs nothing; a burst near it stops the arm a little early, and the next command
 //! takes it on from where its targets are, as after any tick.
 

@@ -47,6 +47,11 @@ pub(super) struct Feedforward {
     /// The longest recent gap between arrivals, ns, forgotten with a 1 s time constant: a
     /// jittery link bunches commands, and a gap it usually shows is not the master stopping.
     recent_gap_ns: f64,
+    /// The longest recent lateness of an arrival, ns: its arrival gap beyond the gap between
+    /// the two commands' send times, forgotten with the same 1 s time constant. Jitter shows
+    /// here; loss does not (commands lost in a burst were sent apart as far as the survivors
+    /// arrive apart).
+    recent_lateness_ns: f64,
     /// Whether the last target had a lead in it.
     leading: bool,
 }
@@ -81,10 +86,13 @@ impl Feedforward {
     ) {
         if let Some(r0) = self.last_recv_ns {
             let gap_ns = recv_ns.saturating_sub(r0);
+            let forget = (-(gap_ns as f64) * 1e-9).exp();
             if gap_ns < OUTAGE_GAP_NS {
-                let forget = (-(gap_ns as f64) * 1e-9).exp();
                 self.recent_gap_ns = (self.recent_gap_ns * forget).max(gap_ns as f64);
             }
+            let sent_gap_ns = self.last.map_or(0, |(t0, _)| sent_ns.saturating_sub(t0));
+            let late_ns = gap_ns.saturating_sub(sent_gap_ns).min(OUTAGE_GAP_NS);
+            self.recent_lateness_ns = (self.recent_lateness_ns * forget).max(late_ns as f64);
         }
         self.last_recv_ns = Some(recv_ns);
         if let Some((t0, p0)) = self.last {
@@ -130,10 +138,12 @@ impl Feedforward {
         }
     }
 
-    /// Whether no command came for more than two command periods, whatever the link's
-    /// recent gaps: the brake's test (see `super::brake`), which may fire in a burst of loss.
-    pub(super) fn missed_two_periods(&self, silent_ns: u64) -> bool {
-        self.period_ns != 0 && silent_ns > 2 * self.period_ns
+    /// Whether no command came for two command periods plus twice the link's recent
+    /// lateness: the brake's test (see `super::brake`). Unlike the lead's test it does not
+    /// widen with loss: one 80 ms burst widened the lead's past the watchdog.
+    pub(super) fn silent_for_brake(&self, silent_ns: u64) -> bool {
+        let threshold_ns = 2 * self.period_ns + (2.0 * self.recent_lateness_ns) as u64;
+        self.period_ns != 0 && silent_ns > threshold_ns
     }
 
     fn lead_s(&self, cfg: &FeedforwardConfig, gain_per_s: f64) -> f64 {
@@ -245,5 +255,32 @@ mod tests {
             Vector3::new(5.0, 0.0, 0.0),
         );
         assert_eq!(ff.velocity_m_s, Vector3::zeros());
+    }
+
+    /// The brake's silence test widens with jitter (an arrival late against its send time)
+    /// and not with loss (a burst of commands never arriving): after an 80 ms burst it still
+    /// fires at three periods of silence, after a command 20 ms late it waits 42 ms.
+    #[test]
+    fn the_brake_waits_out_jitter_but_not_loss() {
+        let cfg = FeedforwardConfig::default();
+        let ms = 1_000_000u64;
+        let arrive = |ff: &mut Feedforward, sent_ns: u64, recv_ns: u64| {
+            ff.observe(&cfg, sent_ns, recv_ns, Vector3::zeros());
+        };
+        let mut ff = Feedforward::default();
+        ff.reset(0, Vector3::zeros());
+        for i in 1..=200 {
+            arrive(&mut ff, i * ms, i * ms);
+        }
+        // 80 commands lost: the next arrives 80 ms after the last, sent 80 ms after it.
+        arrive(&mut ff, 280 * ms, 280 * ms);
+        arrive(&mut ff, 281 * ms, 281 * ms);
+        assert!(!ff.silent_for_brake(2 * ms));
+        assert!(ff.silent_for_brake(3 * ms));
+        // One command 20 ms late, the next on time behind it.
+        arrive(&mut ff, 282 * ms, 302 * ms);
+        arrive(&mut ff, 283 * ms, 302 * ms);
+        assert!(!ff.silent_for_brake(40 * ms));
+        assert!(ff.silent_for_brake(43 * ms));
     }
 }

@@ -615,7 +615,7 @@ impl Controller {
                 let silent = self.config.feedforward.is_some()
                     && self
                         .feedforward
-                        .missed_two_periods(now.saturating_sub(rc.recv_ns));
+                        .silent_for_brake(now.saturating_sub(rc.recv_ns));
                 if let Some(q) = self.silence_brake(arm, silent, commanded.translation.vector, dt_s)
                 {
                     q
