@@ -22,7 +22,6 @@ use crate::dh::{DhChain, DhJoint};
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 #[cfg_attr(feature = "serde", serde(rename_all = "lowercase"))]
-#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 pub enum Side {
     /// The left arm (the paper's).
     Left,

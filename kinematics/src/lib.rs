@@ -12,8 +12,6 @@ pub mod force;
 pub mod frame_tree;
 pub mod frames;
 pub mod ik;
-#[cfg(feature = "std")]
-pub mod ik_bench;
 pub mod joint_map;
 pub mod mapping;
 mod math;

@@ -15,6 +15,7 @@ pub mod experiments;
 pub mod export;
 pub mod figures;
 pub mod harness;
+pub mod ik_bench;
 pub mod link_model;
 pub mod live_view;
 pub mod netem;

@@ -13,6 +13,7 @@ pub mod figures;
 pub mod kin;
 pub mod netem;
 pub mod replay;
+pub mod side;
 pub mod view;
 
 use clap::{Parser, Subcommand};

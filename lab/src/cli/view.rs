@@ -16,6 +16,7 @@ use teleop_protocol::keys::KeySpace;
 use teleop_protocol::link::{Link, LinkConfig};
 use teleop_slave::arm::sim::scene::Scene;
 
+use crate::cli::side::side_parser;
 use crate::live_view::{
     self, FoxgloveServer, Publisher, SessionTap, ViewModel, ViewSettings, ViewThread,
 };
@@ -78,7 +79,7 @@ pub struct ViewArmArgs {
     #[arg(long, default_value = "baxter")]
     pub robot: String,
     /// Which arm.
-    #[arg(long, value_enum, default_value = "left")]
+    #[arg(long, value_parser = side_parser(), default_value = "left")]
     pub side: Side,
     /// DH lengths of the slave's model: urdf (the slave's default) or paper.
     #[arg(long, default_value = "urdf", value_parser = ["urdf", "paper"])]

@@ -3,6 +3,7 @@
 mod check_config;
 mod keygen;
 mod run;
+mod side;
 
 use std::path::PathBuf;
 use teleop_kinematics::baxter::Side;
@@ -33,7 +34,7 @@ enum Command {
         /// The TOML file.
         file: PathBuf,
         /// Validate for this arm.
-        #[arg(long, value_enum, default_value_t = Side::Left)]
+        #[arg(long, value_parser = side::side_parser(), default_value_t = Side::Left)]
         side: Side,
         /// Also load this zenoh JSON5 file as `run --zenoh-config` would, and warn about
         /// what it must not use.

@@ -27,6 +27,7 @@ use teleop_slave::net::{NetConfig, Network};
 use teleop_slave::runtime::recording::SlaveRecording;
 use teleop_slave::runtime::{run_control_loop, LoopConfig, Shared};
 
+use super::side::side_parser;
 use super::{ArmKind, Failure, EXIT_USAGE};
 
 /// Arguments of `run`.
@@ -36,7 +37,7 @@ pub(crate) struct RunArgs {
     #[arg(long, value_enum, default_value_t = ArmKind::Sim)]
     arm: ArmKind,
     /// Which arm of the robot.
-    #[arg(long, value_enum, default_value_t = Side::Left)]
+    #[arg(long, value_parser = side_parser(), default_value_t = Side::Left)]
     side: Side,
     /// Slave configuration (TOML); defaults when absent.
     #[arg(long)]

@@ -11,12 +11,13 @@ use teleop_kinematics::ik::{IkConfig, IkSolver};
 use teleop_kinematics::nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 
 use super::common::{arm, finite_vec, text_pose, Lengths, PoseOut};
+use crate::cli::side::side_parser;
 
 /// `kin ik` arguments.
 #[derive(Debug, clap::Args)]
 pub struct IkArgs {
     /// Baxter arm.
-    #[arg(long, value_enum, default_value = "left")]
+    #[arg(long, value_parser = side_parser(), default_value = "left")]
     pub side: Side,
     /// Baxter link lengths.
     #[arg(long, value_enum, default_value = "paper")]

@@ -6,15 +6,16 @@ use std::time::Duration;
 use anyhow::bail;
 use serde::Serialize;
 use teleop_kinematics::baxter::Side;
-use teleop_kinematics::ik_bench::{self, IkBenchConfig};
 
 use super::common::{arm, Lengths};
+use crate::cli::side::side_parser;
+use crate::ik_bench::{self, IkBenchConfig};
 
 /// `kin ik-bench` arguments.
 #[derive(Debug, clap::Args)]
 pub struct IkBenchArgs {
     /// Baxter arm.
-    #[arg(long, value_enum, default_value = "left")]
+    #[arg(long, value_parser = side_parser(), default_value = "left")]
     pub side: Side,
     /// Baxter link lengths.
     #[arg(long, value_enum, default_value = "paper")]

@@ -10,12 +10,13 @@ use teleop_kinematics::mapping::fit::{self, FitConfig, MappingQuality, Workspace
 use teleop_kinematics::mapping::WorkspaceMapping;
 
 use super::common::{arm, Lengths};
+use crate::cli::side::side_parser;
 
 /// `kin mapping fit` arguments.
 #[derive(Debug, clap::Args)]
 pub struct FitArgs {
     /// Baxter arm.
-    #[arg(long, value_enum, default_value = "left")]
+    #[arg(long, value_parser = side_parser(), default_value = "left")]
     pub side: Side,
     /// Baxter link lengths.
     #[arg(long, value_enum, default_value = "paper")]

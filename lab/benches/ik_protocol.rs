@@ -1,12 +1,12 @@
-//! TRAC-IK's benchmark protocol on both Baxter models, printed as a table (the same run as
-//! `teleop-lab kin ik-bench`, without building the rest of the workspace):
+//! TRAC-IK's benchmark protocol on both Baxter models, printed as one table of the three
+//! models (the same run as `teleop-lab kin ik-bench`, which does one model a call):
 //!
-//! `cargo bench -p teleop-kinematics --bench ik_protocol`
+//! `cargo bench -p teleop-lab --bench ik_protocol`
 //!
 //! Set `IK_BENCH_SAMPLES` to change the sample count (default 10 000).
 
 use teleop_kinematics::baxter::{baxter_arm, BaxterLengths, Side};
-use teleop_kinematics::ik_bench::{run, IkBenchConfig};
+use teleop_lab::ik_bench::{run, IkBenchConfig};
 
 fn main() {
     // `cargo bench` passes `--bench`; a filter argument selects nothing here.

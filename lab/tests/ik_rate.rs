@@ -1,5 +1,5 @@
 //! The IK figures of docs/results.md (TRAC-IK's protocol: 100.00 % of 10,000 poses, 0.031 ms
-//! mean, `cargo bench -p teleop-kinematics --bench ik_protocol`) as checks that fail on a 2×
+//! mean, `cargo bench -p teleop-lab --bench ik_protocol`) as checks that fail on a 2×
 //! regression, on a shared and noisy machine:
 //!
 //! - the success rate and the mean iterations per solve are counts on a fixed set of poses
@@ -14,8 +14,8 @@ use std::time::{Duration, Instant};
 
 use teleop_kinematics::baxter::{baxter_arm, BaxterLengths, Side};
 use teleop_kinematics::ik::{IkConfig, IkSolver};
-use teleop_kinematics::ik_bench::{run, IkBenchConfig};
 use teleop_kinematics::workspace::sample_joints;
+use teleop_lab::ik_bench::{run, IkBenchConfig};
 
 #[test]
 fn the_ik_solves_every_pose_in_as_many_iterations_as_measured() {
@@ -88,7 +88,7 @@ fn an_ik_solve_costs_as_many_fk_and_jacobians_as_measured() {
         reference_s * 1e6
     );
     // Measured: 80.1 to 80.7 FK-and-Jacobians a solve in five runs (28 iterations of about
-    // three each); 2× is 160. (The test profile builds this crate and nalgebra optimised, as
-    // a release does.)
+    // three each); 2× is 160. (The test profile builds the kinematics crate and nalgebra
+    // optimised, as a release does.)
     assert!(ratio <= 160.0, "a solve costs {ratio:.1} FK and Jacobians");
 }

@@ -8,14 +8,17 @@
 //! a check outside the solver: FK of the returned joints against the target (position and
 //! rotation angle within the tolerance) and every joint within its limits. The solver's own
 //! `converged` flag is not trusted.
+//!
+//! It lives in the lab, not beside the solver, because it needs a clock: the kinematics
+//! crate stays pure math (no_std, no I/O, no time). `kin ik-bench`, the `ik_protocol`
+//! benchmark and the `ik_rate` test all run it.
 
 use std::time::{Duration, Instant};
 
-use nalgebra::Isometry3;
-
-use crate::dh::DhChain;
-use crate::ik::{IkConfig, IkSolver};
-use crate::workspace::sample_joints;
+use teleop_kinematics::dh::DhChain;
+use teleop_kinematics::ik::{IkConfig, IkSolver};
+use teleop_kinematics::nalgebra::Isometry3;
+use teleop_kinematics::workspace::sample_joints;
 
 /// Parameters of a run.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -71,8 +74,9 @@ pub struct IkBenchReport {
     pub timeout_s: f64,
 }
 
-/// Runs the protocol on a 7-joint arm (single-threaded). Not generic on purpose: it is
-/// compiled (optimised) in this crate, so the figures do not depend on the caller's profile.
+/// Runs the protocol on a 7-joint arm (single-threaded). What it times is the kinematics
+/// crate's solver, which every profile of the workspace builds optimised, so the figures do
+/// not depend on the caller's profile; the loop around it only counts and sorts.
 pub fn run(chain: &DhChain<7>, config: &IkBenchConfig) -> IkBenchReport {
     let solver = IkSolver::new(
         chain.clone(),
@@ -161,7 +165,7 @@ fn verified(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::baxter::{baxter_arm, BaxterLengths, Side};
+    use teleop_kinematics::baxter::{baxter_arm, BaxterLengths, Side};
 
     #[test]
     fn the_check_refuses_a_wrong_answer_and_a_joint_past_its_limit() {
