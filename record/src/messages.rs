@@ -1,7 +1,9 @@
-//! The recorded forms of the protocol's messages and of the master's force output, with their
-//! JSON Schemas. Flat, named, unit-suffixed fields, so that Foxglove plots them as they are.
+//! The recorded forms of the protocol's messages and of the master's force output. Flat,
+//! named, unit-suffixed fields, so that Foxglove plots them as they are. Each struct is declared
+//! once, in [`recorded!`](crate::schema), which derives its JSON Schema from the fields (type
+//! from the Rust type, description from the doc comment).
 
-use crate::schema::{object, FieldType, Recordable};
+use crate::schema::{recorded, FieldSchema, FieldType};
 use serde::{Deserialize, Serialize};
 use teleop_protocol::{Command, ControlMode, SlaveMode, State};
 
@@ -12,41 +14,43 @@ pub const TOPIC_STATE: &str = "/teleop/state";
 /// Topic of rendered forces (master).
 pub const TOPIC_FORCE: &str = "/teleop/force";
 
-/// A command as recorded.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct CommandRecord {
-    /// Sequence number.
-    pub seq: u64,
-    /// Master send time, ns (master clock).
-    pub sent_ns: u64,
-    /// `true` in task space (CLIK), `false` in joint space.
-    pub task_space: bool,
-    /// Desired position, slave base frame, m.
-    pub position_m: [f64; 3],
-    /// Desired orientation, `[w, x, y, z]`.
-    pub orientation_wxyz: [f64; 4],
-    /// Omni DH angles, rad.
-    pub omni_angles_rad: [f64; 6],
-    /// Operator-present button.
-    pub operator_present: bool,
-    /// Clutch button.
-    pub clutch: bool,
-    /// Engage epoch.
-    pub engage_epoch: u32,
-    /// The master port's energy into the channel since its session began, J (protocol
-    /// version 3; 0 in older recordings).
-    #[serde(default)]
-    pub energy_input_j: f64,
-    /// The master port's energy out of the channel, J (0 in older recordings).
-    #[serde(default)]
-    pub energy_output_j: f64,
-    /// Energy the master has granted the slave's port, J (protocol version 4; 0 in older
-    /// recordings).
-    #[serde(default)]
-    pub energy_granted_j: f64,
-    /// Stiffness the slave's port may render against, N/m (0 in older recordings).
-    #[serde(default)]
-    pub coupling_n_per_m: f64,
+recorded! {
+    /// A command as recorded.
+    #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+    pub struct CommandRecord as "teleop.Command" {
+        /// Sequence number.
+        pub seq: u64,
+        /// Master send time, ns (master clock).
+        pub sent_ns: u64,
+        /// `true` in task space (CLIK), `false` in joint space.
+        pub task_space: bool,
+        /// Desired position, slave base frame, m.
+        pub position_m: [f64; 3],
+        /// Desired orientation, `[w, x, y, z]`.
+        pub orientation_wxyz: [f64; 4],
+        /// Omni DH angles, rad.
+        pub omni_angles_rad: [f64; 6],
+        /// Operator-present button.
+        pub operator_present: bool,
+        /// Clutch button.
+        pub clutch: bool,
+        /// Engage epoch.
+        pub engage_epoch: u32,
+        /// The master port's energy into the channel since its session began, J (protocol
+        /// version 3; 0 in older recordings).
+        #[serde(default)]
+        pub energy_input_j: f64,
+        /// The master port's energy out of the channel, J (0 in older recordings).
+        #[serde(default)]
+        pub energy_output_j: f64,
+        /// Energy the master has granted the slave's port, J (protocol version 4; 0 in older
+        /// recordings).
+        #[serde(default)]
+        pub energy_granted_j: f64,
+        /// Stiffness the slave's port may render against, N/m (0 in older recordings).
+        #[serde(default)]
+        pub coupling_n_per_m: f64,
+    }
 }
 
 impl From<&Command> for CommandRecord {
@@ -69,89 +73,42 @@ impl From<&Command> for CommandRecord {
     }
 }
 
-impl Recordable for CommandRecord {
-    const SCHEMA_NAME: &'static str = "teleop.Command";
-    fn json_schema() -> serde_json::Value {
-        use FieldType::*;
-        object(
-            "Command",
-            &[
-                ("seq", Integer, "sequence number"),
-                ("sent_ns", Integer, "master send time, ns, master clock"),
-                ("task_space", Boolean, "task space (CLIK) or joint space"),
-                (
-                    "position_m",
-                    Numbers(3),
-                    "desired position, slave base frame, m",
-                ),
-                (
-                    "orientation_wxyz",
-                    Numbers(4),
-                    "desired orientation quaternion",
-                ),
-                ("omni_angles_rad", Numbers(6), "Omni DH joint angles, rad"),
-                ("operator_present", Boolean, "button 1 held"),
-                ("clutch", Boolean, "button 2 held"),
-                ("engage_epoch", Integer, "changes at every engagement"),
-                (
-                    "energy_input_j",
-                    Number,
-                    "master port's energy into the channel, J",
-                ),
-                (
-                    "energy_output_j",
-                    Number,
-                    "master port's energy out of the channel, J",
-                ),
-                (
-                    "energy_granted_j",
-                    Number,
-                    "energy the master granted the slave's port, J",
-                ),
-                (
-                    "coupling_n_per_m",
-                    Number,
-                    "stiffness the slave's port may render against, N/m",
-                ),
-            ],
-        )
+recorded! {
+    /// A state as recorded (read it back as [`StateRecordOwned`]).
+    #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+    pub struct StateRecord as "teleop.State" {
+        /// Slave sequence number.
+        pub seq: u64,
+        /// Sequence of the command it answers.
+        pub echo_seq: u64,
+        /// That command's master send time, ns (master clock).
+        pub echo_sent_ns: u64,
+        /// Slave receive time of that command, ns (slave clock).
+        pub slave_recv_ns: u64,
+        /// Slave send time, ns (slave clock).
+        pub slave_sent_ns: u64,
+        /// Joint positions s0..w2, rad.
+        pub q_rad: [f64; 7],
+        /// Joint velocities, rad/s.
+        pub qd_rad_s: [f64; 7],
+        /// End-effector position, slave base frame, m.
+        pub ee_position_m: [f64; 3],
+        /// End-effector orientation `[w, x, y, z]`.
+        pub ee_orientation_wxyz: [f64; 4],
+        /// Actual minus target position, slave base frame, m.
+        pub position_error_m: [f64; 3],
+        /// Norm of the tracking error, m.
+        pub tracking_error_m: f64,
+        /// `disabled`, `holding`, `engaged` or `fault`.
+        pub mode: &'static str,
+        /// The slave port's energy into the channel since its session began, J (protocol
+        /// version 3).
+        pub energy_input_j: f64,
+        /// The slave port's energy out of the channel, J.
+        pub energy_output_j: f64,
+        /// Energy the slave has granted the master's port, J (protocol version 4).
+        pub energy_granted_j: f64,
     }
-}
-
-/// A state as recorded (read it back as [`StateRecordOwned`]).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct StateRecord {
-    /// Slave sequence number.
-    pub seq: u64,
-    /// Sequence of the command it answers.
-    pub echo_seq: u64,
-    /// That command's master send time, ns (master clock).
-    pub echo_sent_ns: u64,
-    /// Slave receive time of that command, ns (slave clock).
-    pub slave_recv_ns: u64,
-    /// Slave send time, ns (slave clock).
-    pub slave_sent_ns: u64,
-    /// Joint positions, rad.
-    pub q_rad: [f64; 7],
-    /// Joint velocities, rad/s.
-    pub qd_rad_s: [f64; 7],
-    /// End-effector position, slave base frame, m.
-    pub ee_position_m: [f64; 3],
-    /// End-effector orientation `[w, x, y, z]`.
-    pub ee_orientation_wxyz: [f64; 4],
-    /// Actual minus target position, slave base frame, m.
-    pub position_error_m: [f64; 3],
-    /// Norm of the tracking error, m.
-    pub tracking_error_m: f64,
-    /// `disabled`, `holding`, `engaged` or `fault`.
-    pub mode: &'static str,
-    /// The slave port's energy into the channel since its session began, J (protocol
-    /// version 3).
-    pub energy_input_j: f64,
-    /// The slave port's energy out of the channel, J.
-    pub energy_output_j: f64,
-    /// Energy the slave has granted the master's port, J (protocol version 4).
-    pub energy_granted_j: f64,
 }
 
 fn mode_name(m: SlaveMode) -> &'static str {
@@ -243,111 +200,29 @@ impl StateRecordOwned {
     }
 }
 
-impl Recordable for StateRecord {
-    const SCHEMA_NAME: &'static str = "teleop.State";
-    fn json_schema() -> serde_json::Value {
-        use FieldType::*;
-        object(
-            "State",
-            &[
-                ("seq", Integer, "slave sequence number"),
-                ("echo_seq", Integer, "sequence of the command answered"),
-                (
-                    "echo_sent_ns",
-                    Integer,
-                    "its master send time, ns, master clock",
-                ),
-                (
-                    "slave_recv_ns",
-                    Integer,
-                    "its slave receive time, ns, slave clock",
-                ),
-                ("slave_sent_ns", Integer, "slave send time, ns, slave clock"),
-                ("q_rad", Numbers(7), "joint positions s0..w2, rad"),
-                ("qd_rad_s", Numbers(7), "joint velocities, rad/s"),
-                (
-                    "ee_position_m",
-                    Numbers(3),
-                    "end effector, slave base frame, m",
-                ),
-                (
-                    "ee_orientation_wxyz",
-                    Numbers(4),
-                    "end-effector orientation",
-                ),
-                ("position_error_m", Numbers(3), "actual minus target, m"),
-                ("tracking_error_m", Number, "norm of the error, m"),
-                ("mode", String, "disabled, holding, engaged or fault"),
-                (
-                    "energy_input_j",
-                    Number,
-                    "slave port's energy into the channel, J",
-                ),
-                (
-                    "energy_output_j",
-                    Number,
-                    "slave port's energy out of the channel, J",
-                ),
-                (
-                    "energy_granted_j",
-                    Number,
-                    "energy the slave granted the master's port, J",
-                ),
-            ],
-        )
-    }
-}
-
-/// A force the master rendered. Fields missing from an older recording read as zero.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
-#[serde(default)]
-pub struct ForceRecord {
-    /// Force written to the device, device axes, N.
-    pub force_n: [f64; 3],
-    /// Its norm, N.
-    pub norm_n: f64,
-    /// Ramp/fade gain, 0..1.
-    pub gain: f64,
-    /// Damping in use, N·s/m.
-    pub damping_n_s_per_m: f64,
-    /// Round-trip estimate, s.
-    pub rtt_s: f64,
-    /// Age of the slave state rendered from, s (−1 before any state arrived).
-    pub state_age_s: f64,
-    /// Energy the device port absorbed since the engagement began (passivity observer), J.
-    pub observed_energy_j: f64,
-    /// Damping the passivity controller injected, N·s/m.
-    pub injected_damping_n_s_per_m: f64,
-    /// Whether the passivity controller injected damping this tick.
-    pub passivity_active: bool,
-}
-
-impl Recordable for ForceRecord {
-    const SCHEMA_NAME: &'static str = "teleop.Force";
-    fn json_schema() -> serde_json::Value {
-        use FieldType::*;
-        object(
-            "Force",
-            &[
-                ("force_n", Numbers(3), "force on the stylus, device axes, N"),
-                ("norm_n", Number, "its norm, N"),
-                ("gain", Number, "ramp-in / fade-out gain"),
-                ("damping_n_s_per_m", Number, "scheduled damping, N s/m"),
-                ("rtt_s", Number, "round-trip estimate, s"),
-                ("state_age_s", Number, "age of the slave state used, s"),
-                (
-                    "observed_energy_j",
-                    Number,
-                    "energy absorbed by the port, J",
-                ),
-                (
-                    "injected_damping_n_s_per_m",
-                    Number,
-                    "passivity damping injected, N s/m",
-                ),
-                ("passivity_active", Boolean, "passivity damping injected"),
-            ],
-        )
+recorded! {
+    /// A force the master rendered. Fields missing from an older recording read as zero.
+    #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+    #[serde(default)]
+    pub struct ForceRecord as "teleop.Force" {
+        /// Force written to the device, device axes, N.
+        pub force_n: [f64; 3],
+        /// Its norm, N.
+        pub norm_n: f64,
+        /// Ramp/fade gain, 0..1.
+        pub gain: f64,
+        /// Damping in use, N·s/m.
+        pub damping_n_s_per_m: f64,
+        /// Round-trip estimate, s.
+        pub rtt_s: f64,
+        /// Age of the slave state rendered from, s (−1 before any state arrived).
+        pub state_age_s: f64,
+        /// Energy the device port absorbed since the engagement began (passivity observer), J.
+        pub observed_energy_j: f64,
+        /// Damping the passivity controller injected, N·s/m.
+        pub injected_damping_n_s_per_m: f64,
+        /// Whether the passivity controller injected damping this tick.
+        pub passivity_active: bool,
     }
 }
 
@@ -364,36 +239,21 @@ pub const TOPIC_SLAVE_TICK: &str = "/teleop/slave/tick";
 /// Topic of the slave's counters (periodic).
 pub const TOPIC_SLAVE_STATS: &str = "/teleop/slave/stats";
 
-/// One servo frame of the master's haptic device, in the vendor's terms (the columns of the
-/// replay device's raw-angle CSV).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct DeviceRecord {
-    /// Actuator angles as the device reports them, rad.
-    pub joints_rad: [f64; 3],
-    /// Gimbal angles, rad.
-    pub gimbal_rad: [f64; 3],
-    /// Button 1 (operator present).
-    pub button1: bool,
-    /// Button 2 (clutch).
-    pub button2: bool,
-    /// Encoders calibrated.
-    pub calibrated: bool,
-}
-
-impl Recordable for DeviceRecord {
-    const SCHEMA_NAME: &'static str = "teleop.Device";
-    fn json_schema() -> serde_json::Value {
-        use FieldType::*;
-        object(
-            "Device",
-            &[
-                ("joints_rad", Numbers(3), "actuator angles, rad"),
-                ("gimbal_rad", Numbers(3), "gimbal angles, rad"),
-                ("button1", Boolean, "operator-present button held"),
-                ("button2", Boolean, "clutch button held"),
-                ("calibrated", Boolean, "encoders calibrated"),
-            ],
-        )
+recorded! {
+    /// One servo frame of the master's haptic device, in the vendor's terms (the columns of the
+    /// replay device's raw-angle CSV).
+    #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+    pub struct DeviceRecord as "teleop.Device" {
+        /// Actuator angles as the device reports them, rad.
+        pub joints_rad: [f64; 3],
+        /// Gimbal angles, rad.
+        pub gimbal_rad: [f64; 3],
+        /// Button 1 (operator present).
+        pub button1: bool,
+        /// Button 2 (clutch).
+        pub button2: bool,
+        /// Encoders calibrated.
+        pub calibrated: bool,
     }
 }
 
@@ -409,161 +269,97 @@ pub enum EngagementName {
     Clutched,
 }
 
-/// The master's engagement, recorded at every change (of engagement, epoch or link).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct EngagementRecord {
-    /// Engagement after the tick.
-    pub engagement: EngagementName,
-    /// Engage epoch.
-    pub engage_epoch: u32,
-    /// Handshake done and the slave's liveliness token present.
-    pub peer_ready: bool,
+impl FieldSchema for EngagementName {
+    const FIELD_TYPE: FieldType = FieldType::String;
 }
 
-impl Recordable for EngagementRecord {
-    const SCHEMA_NAME: &'static str = "teleop.Engagement";
-    fn json_schema() -> serde_json::Value {
-        use FieldType::*;
-        object(
-            "Engagement",
-            &[
-                ("engagement", String, "disengaged, engaged or clutched"),
-                ("engage_epoch", Integer, "changes at every engagement"),
-                ("peer_ready", Boolean, "handshake done and slave alive"),
-            ],
-        )
+recorded! {
+    /// The master's engagement, recorded at every change (of engagement, epoch or link).
+    #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+    pub struct EngagementRecord as "teleop.Engagement" {
+        /// Engagement after the tick: `disengaged`, `engaged` or `clutched`.
+        pub engagement: EngagementName,
+        /// Engage epoch.
+        pub engage_epoch: u32,
+        /// Handshake done and the slave's liveliness token present.
+        pub peer_ready: bool,
     }
 }
 
-/// The master's link statistics, sampled periodically (counters since the start).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct LinkRecord {
-    /// Handshake done and the slave alive.
-    pub ready: bool,
-    /// Accepted handshakes.
-    pub handshakes: u64,
-    /// Commands published.
-    pub commands_sent: u64,
-    /// States decoded.
-    pub states_received: u64,
-    /// States missing by sequence number.
-    pub states_lost: u64,
-    /// States older than one already seen.
-    pub states_reordered: u64,
-    /// Round trip p50 (command echoed by a state), ms.
-    pub rtt_p50_ms: f64,
-    /// Round trip p99, ms.
-    pub rtt_p99_ms: f64,
-    /// Round trip minus the slave's hold time, p50, ms.
-    pub network_rtt_p50_ms: f64,
-    /// Same, p99, ms.
-    pub network_rtt_p99_ms: f64,
-}
-
-impl Recordable for LinkRecord {
-    const SCHEMA_NAME: &'static str = "teleop.Link";
-    fn json_schema() -> serde_json::Value {
-        use FieldType::*;
-        object(
-            "Link",
-            &[
-                ("ready", Boolean, "handshake done and slave alive"),
-                ("handshakes", Integer, "accepted handshakes"),
-                ("commands_sent", Integer, "commands published"),
-                ("states_received", Integer, "states decoded"),
-                ("states_lost", Integer, "states missing by sequence"),
-                ("states_reordered", Integer, "states arriving late"),
-                ("rtt_p50_ms", Number, "round trip p50, ms"),
-                ("rtt_p99_ms", Number, "round trip p99, ms"),
-                ("network_rtt_p50_ms", Number, "network round trip p50, ms"),
-                ("network_rtt_p99_ms", Number, "network round trip p99, ms"),
-            ],
-        )
+recorded! {
+    /// The master's link statistics, sampled periodically (counters since the start).
+    #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+    pub struct LinkRecord as "teleop.Link" {
+        /// Handshake done and the slave alive.
+        pub ready: bool,
+        /// Accepted handshakes.
+        pub handshakes: u64,
+        /// Commands published.
+        pub commands_sent: u64,
+        /// States decoded.
+        pub states_received: u64,
+        /// States missing by sequence number.
+        pub states_lost: u64,
+        /// States older than one already seen.
+        pub states_reordered: u64,
+        /// Round trip p50 (command echoed by a state), ms.
+        pub rtt_p50_ms: f64,
+        /// Round trip p99, ms.
+        pub rtt_p99_ms: f64,
+        /// Round trip minus the slave's hold time, p50, ms.
+        pub network_rtt_p50_ms: f64,
+        /// Same, p99, ms.
+        pub network_rtt_p99_ms: f64,
     }
 }
 
-/// One tick of the slave's control loop.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct SlaveTickRecord {
-    /// Time since the previous tick, ns.
-    pub period_ns: u64,
-    /// A new command was taken from the mailbox this tick.
-    pub new_command: bool,
-    /// Sequence of the last command applied (0 before the first).
-    pub echo_seq: u64,
-    /// Joint targets were sent to the arm this tick.
-    pub has_target: bool,
-    /// Those targets, rad (the last ones when none were sent).
-    pub target_rad: [f64; 7],
-}
-
-impl Recordable for SlaveTickRecord {
-    const SCHEMA_NAME: &'static str = "teleop.SlaveTick";
-    fn json_schema() -> serde_json::Value {
-        use FieldType::*;
-        object(
-            "SlaveTick",
-            &[
-                ("period_ns", Integer, "time since the previous tick, ns"),
-                ("new_command", Boolean, "a new command was read"),
-                ("echo_seq", Integer, "last command applied"),
-                ("has_target", Boolean, "targets sent this tick"),
-                ("target_rad", Numbers(7), "joint targets s0..w2, rad"),
-            ],
-        )
+recorded! {
+    /// One tick of the slave's control loop.
+    #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+    pub struct SlaveTickRecord as "teleop.SlaveTick" {
+        /// Time since the previous tick, ns.
+        pub period_ns: u64,
+        /// A new command was taken from the mailbox this tick.
+        pub new_command: bool,
+        /// Sequence of the last command applied (0 before the first).
+        pub echo_seq: u64,
+        /// Joint targets were sent to the arm this tick.
+        pub has_target: bool,
+        /// Those targets, rad (the last ones when none were sent).
+        pub target_rad: [f64; 7],
     }
 }
 
-/// The slave's counters, sampled periodically (since the start).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct SlaveStatsRecord {
-    /// Control ticks run.
-    pub ticks: u64,
-    /// Tick period p50 since the start, µs.
-    pub period_p50_us: f64,
-    /// Tick period p99 since the start, µs.
-    pub period_p99_us: f64,
-    /// Longest tick period, µs.
-    pub period_max_us: f64,
-    /// Commands decoded and passed to the controller.
-    pub commands_accepted: u64,
-    /// Commands decoded but dropped before the controller (older sequence in this session).
-    pub commands_filtered: u64,
-    /// Payloads that did not decode.
-    pub decode_errors: u64,
-    /// The master's liveliness token is present.
-    pub master_alive: bool,
-}
-
-impl Recordable for SlaveStatsRecord {
-    const SCHEMA_NAME: &'static str = "teleop.SlaveStats";
-    fn json_schema() -> serde_json::Value {
-        use FieldType::*;
-        object(
-            "SlaveStats",
-            &[
-                ("ticks", Integer, "control ticks run"),
-                ("period_p50_us", Number, "tick period p50, us"),
-                ("period_p99_us", Number, "tick period p99, us"),
-                ("period_max_us", Number, "longest tick period, us"),
-                ("commands_accepted", Integer, "commands passed on"),
-                (
-                    "commands_filtered",
-                    Integer,
-                    "stale-sequence commands dropped",
-                ),
-                ("decode_errors", Integer, "undecodable payloads"),
-                ("master_alive", Boolean, "master liveliness token present"),
-            ],
-        )
+recorded! {
+    /// The slave's counters, sampled periodically (since the start).
+    #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+    pub struct SlaveStatsRecord as "teleop.SlaveStats" {
+        /// Control ticks run.
+        pub ticks: u64,
+        /// Tick period p50 since the start, µs.
+        pub period_p50_us: f64,
+        /// Tick period p99 since the start, µs.
+        pub period_p99_us: f64,
+        /// Longest tick period, µs.
+        pub period_max_us: f64,
+        /// Commands decoded and passed to the controller.
+        pub commands_accepted: u64,
+        /// Commands decoded but dropped before the controller (older sequence in this session).
+        pub commands_filtered: u64,
+        /// Payloads that did not decode.
+        pub decode_errors: u64,
+        /// The master's liveliness token is present.
+        pub master_alive: bool,
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::schema::Recordable;
 
-    /// The schema names exactly the fields the value serialises to, so Foxglove shows them all.
+    /// The schema names exactly the fields the value serialises to, with the JSON type each
+    /// serialises to and a description, so Foxglove shows them all as what they are.
     fn schema_matches<T: Recordable>(value: T) {
         let json = serde_json::to_value(value).unwrap();
         let mut fields: Vec<&String> = json.as_object().unwrap().keys().collect();
@@ -572,6 +368,29 @@ mod tests {
         let mut props: Vec<&String> = schema["properties"].as_object().unwrap().keys().collect();
         props.sort();
         assert_eq!(fields, props, "{}", T::SCHEMA_NAME);
+        for (name, value) in json.as_object().unwrap() {
+            let field = &schema["properties"][name];
+            let typed = match field["type"].as_str().unwrap() {
+                "integer" => value.is_u64(),
+                "number" => value.is_number(),
+                "boolean" => value.is_boolean(),
+                "string" => value.is_string(),
+                "array" => {
+                    value.as_array().map(Vec::len) == field["maxItems"].as_u64().map(|n| n as usize)
+                }
+                other => panic!("{}: {name}: type {other}", T::SCHEMA_NAME),
+            };
+            assert!(
+                typed,
+                "{}: {name} is {value}, schema {field}",
+                T::SCHEMA_NAME
+            );
+            assert!(
+                !field["description"].as_str().unwrap().is_empty(),
+                "{}: {name} undescribed",
+                T::SCHEMA_NAME
+            );
+        }
     }
 
     #[test]
