@@ -82,7 +82,7 @@ fn an_arm_held_mid_stroke_stops_short_of_its_last_command() {
 /// freezes the command; the arm runs on toward it at 0.35 m/s. Waiting for the watchdog, it
 /// reached the command at 0.3 m/s and its servo carried it 6.7 mm past (measured). The brake
 /// for a silent stream stops it from where it is once two command periods (plus the link's
-/// recent lateness) pass and its stop would reach the command: measured 0.0 mm. Runs 353
+/// recent lateness, at most 10 ms of it) pass and its stop would reach the command: measured 0.0 mm. Runs 353
 /// and 536 are the loss bursts that defeated a brake waiting for the silence test of the
 /// feedforward, which widens with every arrival gap (5.3 and 4.5 mm past: an 80 ms burst
 /// widened it past the watchdog); the brake's own test does not widen with loss: 0.0 mm.

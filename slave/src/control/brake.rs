@@ -13,10 +13,11 @@
 //! command (its predicted stop point, plus the servo's lag at the arm's speed), and the arm
 //! heads there fast enough for its servo to overshoot. Silent means two command periods
 //! plus twice the link's recent *lateness* (an arrival gap beyond the gap of the send
-//! times): jitter widens it, loss does not. The feedforward's own test widens with the
-//! recent arrival gaps, and one 80 ms loss burst widened it past the watchdog (two campaign
-//! runs then ran 4–5 mm past their commands); two bare periods instead fired on every
-//! jittery gap and cost experiment A 2.5 mm of tracking at 500 ± 50 ms. A burst far from the
+//! times), at most 10 ms of it: jitter widens it, loss does not. The feedforward's own test
+//! widens with the recent arrival gaps, and one 80 ms loss burst widened it past the
+//! watchdog (two campaign runs then ran 4–5 mm past their commands); two bare periods fired
+//! on every jittery gap and cost experiment A 2.5 mm of tracking at 500 ± 50 ms; the
+//! lateness without a cap let two runs with 24–44 ms of jitter run 2–4 mm past. A burst far from the
 //! command costs nothing; a burst near it stops the arm a little early, and the next command
 //! takes it on from where its targets are, as after any tick.
 

@@ -65,6 +65,9 @@ pub(super) struct Lead {
     pub(super) fell_silent: bool,
 }
 
+/// The most the link's lateness widens the brake's silence test, ns (see `silent_for_brake`).
+pub(super) const BRAKE_MAX_LATENESS_NS: u64 = 10_000_000;
+
 /// Arrival gaps this long or longer are outages, not jitter; they do not widen the silence
 /// threshold.
 const OUTAGE_GAP_NS: u64 = 100_000_000;
@@ -139,10 +142,12 @@ impl Feedforward {
     }
 
     /// Whether no command came for two command periods plus twice the link's recent
-    /// lateness: the brake's test (see `super::brake`). Unlike the lead's test it does not
-    /// widen with loss: one 80 ms burst widened the lead's past the watchdog.
+    /// lateness, at most [`BRAKE_MAX_LATENESS_NS`] of it: the brake's test (see
+    /// `super::brake`). Unlike the lead's test it does not widen with loss: one 80 ms burst
+    /// widened the lead's past the watchdog.
     pub(super) fn silent_for_brake(&self, silent_ns: u64) -> bool {
-        let threshold_ns = 2 * self.period_ns + (2.0 * self.recent_lateness_ns) as u64;
+        let threshold_ns = 2 * self.period_ns
+            + ((2.0 * self.recent_lateness_ns) as u64).min(BRAKE_MAX_LATENESS_NS);
         self.period_ns != 0 && silent_ns > threshold_ns
     }
 
@@ -259,7 +264,8 @@ mod tests {
 
     /// The brake's silence test widens with jitter (an arrival late against its send time)
     /// and not with loss (a burst of commands never arriving): after an 80 ms burst it still
-    /// fires at three periods of silence, after a command 20 ms late it waits 42 ms.
+    /// fires at three periods of silence, after a command 4 ms late it waits 10 ms, and
+    /// however late one was, never more than two periods and 10 ms.
     #[test]
     fn the_brake_waits_out_jitter_but_not_loss() {
         let cfg = FeedforwardConfig::default();
@@ -277,10 +283,15 @@ mod tests {
         arrive(&mut ff, 281 * ms, 281 * ms);
         assert!(!ff.silent_for_brake(2 * ms));
         assert!(ff.silent_for_brake(3 * ms));
-        // One command 20 ms late, the next on time behind it.
-        arrive(&mut ff, 282 * ms, 302 * ms);
-        arrive(&mut ff, 283 * ms, 302 * ms);
-        assert!(!ff.silent_for_brake(40 * ms));
-        assert!(ff.silent_for_brake(43 * ms));
+        // One command 4 ms late, the next on time behind it.
+        arrive(&mut ff, 282 * ms, 286 * ms);
+        arrive(&mut ff, 283 * ms, 286 * ms);
+        assert!(!ff.silent_for_brake(9 * ms));
+        assert!(ff.silent_for_brake(11 * ms));
+        // One 40 ms late: the allowance stops at 10 ms.
+        arrive(&mut ff, 284 * ms, 326 * ms);
+        arrive(&mut ff, 285 * ms, 326 * ms);
+        assert!(!ff.silent_for_brake(12 * ms));
+        assert!(ff.silent_for_brake(13 * ms));
     }
 }
