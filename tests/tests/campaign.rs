@@ -86,11 +86,13 @@ fn an_arm_held_mid_stroke_stops_short_of_its_last_command() {
 /// and 536 are the loss bursts that defeated a brake waiting for the silence test of the
 /// feedforward, which widens with every arrival gap (5.3 and 4.5 mm past: an 80 ms burst
 /// widened it past the watchdog); the brake's own test does not widen with loss: 0.0 mm.
-/// Bound 1 mm, the campaign's.
+/// Runs 303 and 926 are blackouts on links with 44 and 24 ms of jitter: with the lateness's
+/// share uncapped the brake came too late and they ended 4.0 and 2.2 mm past; capped at
+/// 10 ms, 0.0 mm. Bound 1 mm, the campaign's.
 #[test]
 fn an_arm_running_at_a_frozen_command_is_braked_before_it() {
     use teleop_lab::experiments::campaign::{run_one, MAX_HOLD_OVERSHOOT_M};
-    for seed in [182, 353, 536] {
+    for seed in [182, 353, 536, 303, 926] {
         let v = run_one(seed).expect("the run");
         eprintln!("{v:?}");
         assert!(
