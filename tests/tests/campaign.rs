@@ -81,14 +81,14 @@ fn an_arm_held_mid_stroke_stops_short_of_its_last_command() {
 /// Run 182 of the campaign: a quick move (0.27 s of round trip) when a 0.4 s blackout
 /// freezes the command; the arm runs on toward it at 0.35 m/s. Waiting for the watchdog, it
 /// reached the command at 0.3 m/s and its servo carried it 6.7 mm past (measured). The brake
-/// for a silent stream stops it from where it is once two command periods (plus the link's
-/// recent lateness, at most 10 ms of it) pass and its stop would reach the command: measured 0.0 mm. Runs 353
+/// for a silent stream stops it from where it is once two command periods pass and its stop
+/// would reach the command: measured 0.0 mm. Runs 353
 /// and 536 are the loss bursts that defeated a brake waiting for the silence test of the
 /// feedforward, which widens with every arrival gap (5.3 and 4.5 mm past: an 80 ms burst
 /// widened it past the watchdog); the brake's own test does not widen with loss: 0.0 mm.
-/// Runs 303 and 926 are blackouts on links with 44 and 24 ms of jitter: with the lateness's
-/// share uncapped the brake came too late and they ended 4.0 and 2.2 mm past; capped at
-/// 10 ms, 0.0 mm. Bound 1 mm, the campaign's.
+/// Runs 303 and 926 are blackouts on links with 44 and 24 ms of jitter: a brake whose test
+/// waited out the jitter came too late and they ended 4.0 and 2.2 mm past; 0.0 mm. Bound
+/// 1 mm, the campaign's.
 #[test]
 fn an_arm_running_at_a_frozen_command_is_braked_before_it() {
     use teleop_lab::experiments::campaign::{run_one, MAX_HOLD_OVERSHOOT_M};

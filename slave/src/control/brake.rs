@@ -12,14 +12,17 @@
 //! from the arm's measured position and velocity, would end within a margin of the last
 //! command (its predicted stop point, plus the servo's lag at the arm's speed), and the arm
 //! heads there fast enough for its servo to overshoot. Silent means two command periods
-//! plus twice the link's recent *lateness* (an arrival gap beyond the gap of the send
-//! times), at most 10 ms of it: jitter widens it, loss does not. The feedforward's own test
-//! widens with the recent arrival gaps, and one 80 ms loss burst widened it past the
-//! watchdog (two campaign runs then ran 4–5 mm past their commands); two bare periods fired
-//! on every jittery gap and cost experiment A 2.5 mm of tracking at 500 ± 50 ms; the
-//! lateness without a cap let two runs with 24–44 ms of jitter run 2–4 mm past. A burst far from the
-//! command costs nothing; a burst near it stops the arm a little early, and the next command
-//! takes it on from where its targets are, as after any tick.
+//! without one, however the link has bunched them. The feedforward's own test widens with
+//! the recent arrival gaps, and one 80 ms loss burst widened it past the watchdog (two
+//! campaign runs then ran 4–5 mm past their commands). Widening the brake's test by the
+//! link's jitter instead (an arrival's lateness against its send time, capped at 10 ms) kept
+//! the tracking on jittery links, but let a braked descent stop short before a dropout on
+//! the Analog-1-like trace with the deadband, and the press resumed above the table (0.20 N
+//! felt instead of 0.90 N). The price of two bare periods: on a link with 50 ms of jitter the
+//! brake also fires in ordinary gaps near the command, and experiment A's largest error
+//! grows from 6.8 to 9.3 mm (docs/force-feedback.md). A burst far from the command costs
+//! nothing; a burst near it stops the arm a little early, and the next command takes it on
+//! from where its targets are, as after any tick.
 
 use nalgebra::Vector3;
 

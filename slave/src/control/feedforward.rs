@@ -47,11 +47,6 @@ pub(super) struct Feedforward {
     /// The longest recent gap between arrivals, ns, forgotten with a 1 s time constant: a
     /// jittery link bunches commands, and a gap it usually shows is not the master stopping.
     recent_gap_ns: f64,
-    /// The longest recent lateness of an arrival, ns: its arrival gap beyond the gap between
-    /// the two commands' send times, forgotten with the same 1 s time constant. Jitter shows
-    /// here; loss does not (commands lost in a burst were sent apart as far as the survivors
-    /// arrive apart).
-    recent_lateness_ns: f64,
     /// Whether the last target had a lead in it.
     leading: bool,
 }
@@ -64,9 +59,6 @@ pub(super) struct Lead {
     /// to be taken out at once.
     pub(super) fell_silent: bool,
 }
-
-/// The most the link's lateness widens the brake's silence test, ns (see `silent_for_brake`).
-pub(super) const BRAKE_MAX_LATENESS_NS: u64 = 10_000_000;
 
 /// Arrival gaps this long or longer are outages, not jitter; they do not widen the silence
 /// threshold.
@@ -93,9 +85,6 @@ impl Feedforward {
             if gap_ns < OUTAGE_GAP_NS {
                 self.recent_gap_ns = (self.recent_gap_ns * forget).max(gap_ns as f64);
             }
-            let sent_gap_ns = self.last.map_or(0, |(t0, _)| sent_ns.saturating_sub(t0));
-            let late_ns = gap_ns.saturating_sub(sent_gap_ns).min(OUTAGE_GAP_NS);
-            self.recent_lateness_ns = (self.recent_lateness_ns * forget).max(late_ns as f64);
         }
         self.last_recv_ns = Some(recv_ns);
         if let Some((t0, p0)) = self.last {
@@ -141,14 +130,11 @@ impl Feedforward {
         }
     }
 
-    /// Whether no command came for two command periods plus twice the link's recent
-    /// lateness, at most [`BRAKE_MAX_LATENESS_NS`] of it: the brake's test (see
-    /// `super::brake`). Unlike the lead's test it does not widen with loss: one 80 ms burst
-    /// widened the lead's past the watchdog.
+    /// Whether no command came for two command periods, however the link has bunched them:
+    /// the brake's test (see `super::brake`). The lead's test widens with the recent arrival
+    /// gaps, and one 80 ms loss burst widened it past the watchdog.
     pub(super) fn silent_for_brake(&self, silent_ns: u64) -> bool {
-        let threshold_ns = 2 * self.period_ns
-            + ((2.0 * self.recent_lateness_ns) as u64).min(BRAKE_MAX_LATENESS_NS);
-        self.period_ns != 0 && silent_ns > threshold_ns
+        self.period_ns != 0 && silent_ns > 2 * self.period_ns
     }
 
     fn lead_s(&self, cfg: &FeedforwardConfig, gain_per_s: f64) -> f64 {
@@ -262,12 +248,11 @@ mod tests {
         assert_eq!(ff.velocity_m_s, Vector3::zeros());
     }
 
-    /// The brake's silence test widens with jitter (an arrival late against its send time)
-    /// and not with loss (a burst of commands never arriving): after an 80 ms burst it still
-    /// fires at three periods of silence, after a command 4 ms late it waits 10 ms, and
-    /// however late one was, never more than two periods and 10 ms.
+    /// The brake's silence test does not widen with the link's gaps: after an 80 ms loss
+    /// burst, and after a command 20 ms late, it still fires at three periods of silence
+    /// (the lead's test waits out twice the longest recent gap).
     #[test]
-    fn the_brake_waits_out_jitter_but_not_loss() {
+    fn the_brake_does_not_wait_out_the_links_gaps() {
         let cfg = FeedforwardConfig::default();
         let ms = 1_000_000u64;
         let arrive = |ff: &mut Feedforward, sent_ns: u64, recv_ns: u64| {
@@ -283,15 +268,9 @@ mod tests {
         arrive(&mut ff, 281 * ms, 281 * ms);
         assert!(!ff.silent_for_brake(2 * ms));
         assert!(ff.silent_for_brake(3 * ms));
-        // One command 4 ms late, the next on time behind it.
-        arrive(&mut ff, 282 * ms, 286 * ms);
-        arrive(&mut ff, 283 * ms, 286 * ms);
-        assert!(!ff.silent_for_brake(9 * ms));
-        assert!(ff.silent_for_brake(11 * ms));
-        // One 40 ms late: the allowance stops at 10 ms.
-        arrive(&mut ff, 284 * ms, 326 * ms);
-        arrive(&mut ff, 285 * ms, 326 * ms);
-        assert!(!ff.silent_for_brake(12 * ms));
-        assert!(ff.silent_for_brake(13 * ms));
+        // One command 20 ms late, the next on time behind it.
+        arrive(&mut ff, 282 * ms, 302 * ms);
+        arrive(&mut ff, 283 * ms, 302 * ms);
+        assert!(ff.silent_for_brake(3 * ms));
     }
 }
