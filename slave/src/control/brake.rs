@@ -37,10 +37,12 @@ const BRAKE_MARGIN_M: f64 = 0.002;
 
 /// Tip speed toward the command below which the brake leaves the arm to CLIK, m/s. The
 /// servo's momentum carried the physics arm about 19 mm past a frozen command per m/s of
-/// approach (6.7 mm at 0.35 m/s), so below this it stays under the campaign's 1 mm. Slow
-/// approaches are also where an arm presses a surface: braking there would move its targets
-/// back to the arm and let go of the press.
-const BRAKE_MIN_SPEED_M_S: f64 = 0.05;
+/// approach (6.7 mm at 0.35 m/s); the campaign's overshoots were all in strokes above
+/// 0.3 m/s. Slower approaches are where an arm presses a surface (braking there lets go of
+/// the press) and where ordinary teleoperation runs: at 0.05 m/s the brake also fired in
+/// the gaps a flood of forged commands put into the real stream, and doubled the arm's
+/// error to the master's path.
+const BRAKE_MIN_SPEED_M_S: f64 = 0.2;
 
 /// Time step of the finite difference that turns joint speeds into the tip's speed, s.
 const VELOCITY_PROBE_S: f64 = 1e-3;
