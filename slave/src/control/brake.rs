@@ -44,6 +44,12 @@ const BRAKE_MARGIN_M: f64 = 0.002;
 /// error to the master's path.
 const BRAKE_MIN_SPEED_M_S: f64 = 0.2;
 
+/// Distance from the last command below which the brake leaves the arm to CLIK, m. Run 182's
+/// arm was 39 mm behind its command when the blackout began; an arm that tracks within a
+/// centimetre (the kinematic arm in the authority tests, during a flood of forged commands
+/// that bunches the real ones) was braked in every gap and left the master's path by 6 mm.
+const BRAKE_MIN_GAP_M: f64 = 0.01;
+
 /// Time step of the finite difference that turns joint speeds into the tip's speed, s.
 const VELOCITY_PROBE_S: f64 = 1e-3;
 
@@ -100,6 +106,10 @@ impl Controller {
         let to_cmd = commanded_m - arm_m;
         let gap_m = to_cmd.norm();
         if gap_m <= f64::EPSILON {
+            return false;
+        }
+        if gap_m <= BRAKE_MIN_GAP_M {
+            // An arm that close follows its command; its servo's momentum is not the risk.
             return false;
         }
         let toward = to_cmd / gap_m;
