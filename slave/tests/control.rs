@@ -464,9 +464,11 @@ fn a_dropout_in_one_press_resumes_on_its_own_anchor_when_the_target_stayed() {
     let mut r = Rig::engaged();
     let p = shifted(r.neutral_pose(), 0.02);
     let held = dropout_while_pressing(&mut r, p);
-    // The same press's commands come back, 4 mm on: engaged again with the anchor it had,
-    // and the arm follows the 4 mm.
-    let outs = r.run(300, |r| Some(r.command(shifted(p, 0.004), true, false, 1)));
+    // The same press's commands come back, 25 mm on (a stroke that went on through a short
+    // hold: 24 mm on the Analog-1-like trace with the deadband): engaged again with the
+    // anchor it had, and the arm follows the 25 mm. Re-capturing there, at 10 mm, lost the
+    // press (tried).
+    let outs = r.run(300, |r| Some(r.command(shifted(p, 0.025), true, false, 1)));
     assert!(outs
         .iter()
         .any(|o| changed_to(o, SlaveMode::Engaged, Reason::LinkResumed)));
@@ -476,7 +478,7 @@ fn a_dropout_in_one_press_resumes_on_its_own_anchor_when_the_target_stayed() {
     let moved = ee_m(outs.last().unwrap()) - held;
     // The kinematic arm tracks to well under a millimetre in 0.6 s (measured 0.01 mm).
     assert!(
-        (moved - Vector3::new(0.004, 0.0, 0.0)).norm() < 5e-4,
+        (moved - Vector3::new(0.025, 0.0, 0.0)).norm() < 5e-4,
         "{moved}"
     );
 }

@@ -25,8 +25,11 @@ const P99_BOUND_MS: f64 = 40.0;
 /// Measured: 1.3-9.0 % of the states lost (the states' Drop congestion control on a busy
 /// machine).
 const STATE_LOSS_BOUND: f64 = 0.18;
-/// Measured: the router at 5.7-9.0 % of one core for one or two pairs.
-const ROUTER_CPU_BOUND_PERCENT: f64 = 20.0;
+/// The router's share of one core per pair it routes, bound. Measured: 5.7-9.0 % in all for
+/// one or two pairs on an idle machine; 12.0 % for one pair and 20.4 % for two in CI, where
+/// the debug programs and the build around them contend for the two cores. Twice CI's
+/// per-pair figure.
+const ROUTER_CPU_PER_PAIR_BOUND_PERCENT: f64 = 24.0;
 /// Measured: 14.9-15.3 MiB resident.
 const ROUTER_RSS_BOUND_MIB: f64 = 32.0;
 /// Measured: 2,267-2,473 commands per master over the 5 s of a row, 3,000 by the generated
@@ -126,7 +129,7 @@ fn a_short_fleet_run_reports_sane_figures_near_the_measured_ones() {
         let cpu = cost["cpu_percent"][0].as_f64().expect("the router's CPU");
         let rss = cost["rss_mib"][0].as_f64().expect("the router's RSS");
         assert!(
-            cpu > 0.0 && cpu <= ROUTER_CPU_BOUND_PERCENT,
+            cpu > 0.0 && cpu <= ROUTER_CPU_PER_PAIR_BOUND_PERCENT * n as f64,
             "router CPU {cpu} %: {row}"
         );
         assert!(

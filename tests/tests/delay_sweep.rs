@@ -119,8 +119,9 @@ fn at_one_second_the_default_is_passive_at_rest_and_keeps_the_contact_force() {
 /// The Analog-1-like trace's dropouts (1 s and 3 s during the contact hold) no longer end
 /// the press: the master renders its contact model through them and the slave goes on with
 /// the same press when the link is back, so the force is felt through the whole hold.
-/// Measured 0.91 N without the deadband (0.15 N when a dropout ended the press) and 0.90 N
-/// with it, against 0.90 N undelayed: both within the 30 %.
+/// Measured 0.91 N without the deadband (0.15 N when a dropout ended the press) and 0.89 N
+/// with it (0.16 N when a short hold mid-stroke re-captured the offsets above the table),
+/// against 0.90 N undelayed: both within the 30 %.
 #[test]
 fn on_the_analog_1_like_trace_the_default_is_passive_at_rest_and_keeps_the_force() {
     let (off, on) = assert_default_row("Analog-1-like", 0.91, 0.3);

@@ -14,9 +14,10 @@
 //! seconds are routine (DLR's Analog-1 saw them every few minutes), and a press that ended
 //! at each one would end the work. The same press — same session, same engage epoch (the
 //! master starts a new one at every press), the operator present throughout (a release seen
-//! in between ends it) — engages again from where the arm is held, its offsets re-captured
-//! as after a clutch, so the arm continues from rest and never jumps to where the stylus
-//! went during the dropout.
+//! in between ends it) — engages again. On its own anchor when the stylus stayed within
+//! [`RESUME_KEEP_ANCHOR_M`] of where it was (a press on a surface presses again); farther,
+//! from where the arm is held, its offsets re-captured as after a clutch, so the arm
+//! continues from rest and never runs after where the stylus went during the dropout.
 
 use nalgebra::Vector3;
 use teleop_protocol::{Command, ControlMode, FaultCode, SlaveMode};
@@ -34,9 +35,15 @@ const HELD_AT_HOLD_M: f64 = 0.005;
 const HELD_STILL_RAD_S: f64 = 0.05;
 
 /// How far the task target of an interrupted press may have moved during the dropout for the
-/// press to go on with its own anchor, m: a hand held against a surface (its force rendered
-/// locally all along) moves by millimetres; farther, the offsets are re-captured.
-const RESUME_KEEP_ANCHOR_M: f64 = 0.01;
+/// press to go on with its own anchor, m; farther, the offsets are re-captured. A hand held
+/// against a surface (its force rendered locally all along) moves by millimetres; but with
+/// the deadband on a lossy link, a burst of lost keep-alives trips the watchdog for a few
+/// tenths of a second in the middle of a stroke, and the hand goes on moving: 24 mm in one
+/// such hold on the Analog-1-like trace. At 10 mm that hold re-captured the offsets above
+/// the table, the press went on 24 mm short of it, and 0.16 N was felt instead of 0.90 N.
+/// 30 mm is less than the arm lags a 5 cm/s stroke over a 0.8 s round trip in ordinary
+/// tracking, so catching up that far asks nothing of it that tracking does not.
+const RESUME_KEEP_ANCHOR_M: f64 = 0.03;
 
 /// What the transitions leave for the rest of the step.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
