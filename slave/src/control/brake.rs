@@ -14,15 +14,13 @@
 //! heads there fast enough for its servo to overshoot. Silent means two command periods
 //! without one, however the link has bunched them. The feedforward's own test widens with
 //! the recent arrival gaps, and one 80 ms loss burst widened it past the watchdog (two
-//! campaign runs then ran 4–5 mm past their commands). Widening the brake's test by the
-//! link's jitter instead (an arrival's lateness against its send time, capped at 10 ms) kept
-//! the tracking on jittery links, but let a braked descent stop short before a dropout on
-//! the Analog-1-like trace with the deadband, and the press resumed above the table (0.20 N
-//! felt instead of 0.90 N). The price of two bare periods: on a link with 50 ms of jitter the
-//! brake also fires in ordinary gaps near the command, and experiment A's largest error
-//! grows from 6.8 to 9.3 mm (docs/force-feedback.md). A burst far from the command costs
-//! nothing; a burst near it stops the arm a little early, and the next command takes it on
-//! from where its targets are, as after any tick.
+//! campaign runs then ran 4–5 mm past their commands); widening it by the link's jitter
+//! instead let two others run 2–4 mm past. Two bare periods also fall in the ordinary gaps
+//! of a jittery or bunched stream; the brake's two floors (the arm more than 1 cm from the
+//! command, heading there faster than 0.2 m/s) keep it out of those, and experiment A tracks
+//! as without a brake (6.8 mm at 500 ± 50 ms, docs/force-feedback.md). A burst far from the
+//! command costs nothing; a burst near it stops the arm a little early, and the next command
+//! takes it on from where its targets are, as after any tick.
 
 use nalgebra::Vector3;
 
