@@ -49,3 +49,70 @@ fn the_probe_round_trip_above_the_emulated_path_stays_small() {
 /// Measured +0.33 ms at p50 on the release build (docs/long-distance.md) and +0.44 / +0.48 ms
 /// on the debug build the tests use (p99 +0.56 / +0.60 ms); bound about twice that.
 const OVERHEAD_P50_BOUND_MS: f64 = 1.0;
+
+/// The contact task on the real programs over the Analog-1-like path (0.8 s of round trip,
+/// bursty loss, dropouts of 1 s and 3 s during the press), the shipped defaults and the
+/// deadband on: the operator feels what the harness says, the channel stays passive by both
+/// programs' own sums, and the slave raises no fault. The harness itself splits on this path:
+/// a press whose descent no hold interrupts finds the table before the hand stops and feels
+/// 1.69–1.78 N, the others 0.90–0.95 N (seeds 1–24), and the real run draws its own losses.
+/// Measured 0.90–0.92 N on the release build, 0.91 and 1.69 N on the debug one; before a
+/// short hold kept its press (`RESUME_KEEP_ANCHOR_M`) the real row also gave 0.44 N, in
+/// neither mode. The bound: within 15 % of the harness (its seed nearest).
+#[test]
+fn on_the_analog_1_like_path_the_real_programs_feel_the_harness_force() {
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("wan.json");
+    let out = Command::new(teleop_lab::programs::program("teleop-lab").unwrap())
+        .args([
+            "bench",
+            "wan",
+            "--only",
+            "Analog",
+            "--transports",
+            "udp",
+            "--seconds",
+            "1",
+            "--no-tracking",
+            "--no-session",
+            "--json",
+        ])
+        .arg(&json)
+        .env("RUST_LOG", "warn")
+        .output()
+        .expect("teleop-lab runs");
+    assert!(
+        out.status.success(),
+        "bench wan failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rows: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let contact = &rows.as_array().expect("a list of rows")[0]["contact"];
+    eprintln!("{contact}");
+    let real_n = contact["force_mean_n"].as_f64().expect("the real force");
+    let seeds_n: Vec<f64> = contact["harness_seed_forces_n"]
+        .as_array()
+        .expect("the harness's forces per seed")
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let ratio = contact["real_over_nearest_harness"].as_f64().unwrap();
+    let nearest_n = seeds_n
+        .iter()
+        .copied()
+        .min_by(|a, b| (a - real_n).abs().total_cmp(&(b - real_n).abs()))
+        .unwrap();
+    assert!((ratio - real_n / nearest_n).abs() < 1e-9, "{contact}");
+    assert!(
+        (ratio - 1.0).abs() <= 0.15,
+        "felt {real_n:.2} N on the real programs; the harness over its seeds: {seeds_n:?} N"
+    );
+    let energy_j = contact["min_channel_energy_j"].as_f64().unwrap();
+    assert!(energy_j >= -1e-9, "channel energy {energy_j} J: {contact}");
+    assert!(contact["slave_fault"].is_null(), "{contact}");
+    // Pressed for most of the 20 s hold through both dropouts (measured 19.6 s of contact;
+    // a press that ended at the first dropout gives under 8 s).
+    let contact_s = contact["contact_s"].as_f64().unwrap();
+    assert!(contact_s > 12.0, "in contact {contact_s} s: {contact}");
+}

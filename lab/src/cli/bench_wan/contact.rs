@@ -28,6 +28,11 @@ const CONTACT_SCRIPT_S: f64 = 28.0;
 /// Both programs' deadband, on (the rest of their files: defaults).
 const DEADBAND_ON: &str = "[deadband]\nenabled = true\n";
 
+/// The harness runs the row's task with the link's seeds 1 to this. On the Analog-1-like
+/// path 2 of the first 24 seeds found the table before the hand stopped (no hold during the
+/// descent) and felt 1.69–1.78 N; the others 0.90–0.95 N.
+const HARNESS_SEEDS: u64 = 8;
+
 /// What a contact row measured.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct ContactRow {
@@ -37,8 +42,15 @@ pub struct ContactRow {
     pub force_mean_n: f64,
     /// Seconds of ticks with a surface held.
     pub contact_s: f64,
-    /// The same task and path on the deterministic harness, N (same measure).
+    /// The same task and path on the deterministic harness, N (same measure), with the
+    /// link's seed 1 (the delay sweep's).
     pub harness_force_mean_n: f64,
+    /// The same on the harness with the link's seeds 1 to `HARNESS_SEEDS` (8), N. On a lossy
+    /// path the press's outcome depends on where the losses fall (a hold during the descent
+    /// or not), and the real run draws its own: this is the spread it is judged against.
+    pub harness_seed_forces_n: Vec<f64>,
+    /// The real force over the harness seed's force nearest to it.
+    pub real_over_nearest_harness: f64,
     /// Seconds of harness ticks with a surface held.
     pub harness_contact_s: f64,
     /// Lowest channel energy by both programs' sums while both were engaged, J.
@@ -117,13 +129,33 @@ pub(super) fn contact_row(
             .with_context(|| format!("summary field {} missing", path.join(".")))
     };
     let run_s = field(&["seconds"])?;
-    let (harness_force_mean_n, harness_contact_s) = harness_contact(impairment)?;
+    let mut harness_seed_forces_n = Vec::new();
+    let mut harness_contact_s = 0.0;
+    for seed in 1..=HARNESS_SEEDS {
+        let (force_n, contact_s) = harness_contact(impairment, seed)?;
+        if seed == 1 {
+            harness_contact_s = contact_s;
+        }
+        harness_seed_forces_n.push(force_n);
+    }
+    let force_mean_n = field(&["totals", "contact_force_mean_n"])?;
+    let nearest_n = harness_seed_forces_n
+        .iter()
+        .copied()
+        .min_by(|a, b| {
+            (a - force_mean_n)
+                .abs()
+                .total_cmp(&(b - force_mean_n).abs())
+        })
+        .unwrap_or(f64::NAN);
     let period_s = field(&["loop_timing", "nominal_period_us"])? * 1e-6;
     Ok(ContactRow {
         deadband: true,
-        force_mean_n: field(&["totals", "contact_force_mean_n"])?,
+        force_mean_n,
         contact_s: field(&["totals", "contact_ticks"])? * period_s,
-        harness_force_mean_n,
+        harness_force_mean_n: harness_seed_forces_n[0],
+        real_over_nearest_harness: force_mean_n / nearest_n,
+        harness_seed_forces_n,
         harness_contact_s,
         min_channel_energy_j: v["totals"]["min_channel_energy_j"].as_f64(),
         packets_per_s_m2s: field(&["commands_sent"])? / run_s,
@@ -134,10 +166,10 @@ pub(super) fn contact_row(
     })
 }
 
-/// The same task on the harness: the programs' defaults, the master's default hand, both
-/// deadbands on: the mean force over master ticks with a surface held (N), and how long one
-/// was held (s).
-fn harness_contact(impairment: &Impairment) -> anyhow::Result<(f64, f64)> {
+/// The same task on the harness with the link's `seed`: the programs' defaults, the
+/// master's default hand, both deadbands on: the mean force over master ticks with a surface
+/// held (N), and how long one was held (s).
+fn harness_contact(impairment: &Impairment, seed: u64) -> anyhow::Result<(f64, f64)> {
     let mut scenario = contact_scenario(
         SweepScheme::Model,
         &LinkScenario::symmetric(impairment.clone()),
@@ -145,6 +177,7 @@ fn harness_contact(impairment: &Impairment) -> anyhow::Result<(f64, f64)> {
     );
     scenario.hand = HandScenario::default();
     scenario.deadband.enabled = true;
+    scenario.seed = seed;
     let run = harness::run(&scenario).context("the contact task on the harness")?;
     let forces: Vec<f64> = run
         .stylus
@@ -165,20 +198,36 @@ fn harness_contact(impairment: &Impairment) -> anyhow::Result<(f64, f64)> {
 
 /// The contact rows as a Markdown table.
 pub(super) fn markdown(rows: &[(String, ContactRow)]) -> String {
-    let mut s = String::from(
+    let mut s = format!(
         "Contact rows: the real programs, defaults and the deadband on, the physics arm pressed \
          into its table for 20 s through UDP and the emulator; force = mean while the master's \
          contact model held a surface, channel energy from both programs' own sums.\n\n\
-         | scenario | force felt (N) | harness (N) | real / harness | held real / harness (s) | channel energy min (mJ) | packets/s m→s / s→m | engaged (s) of run (s) | slave fault |\n\
-         |---|---|---|---|---|---|---|---|---|\n",
+         The harness runs the same task and path with the link's seeds 1 to {seeds}: its \
+         figure for seed 1, the spread over all, and the real force over the seed's nearest \
+         to it.\n\n\
+         | scenario | force felt (N) | harness (N) | harness over {seeds} seeds (N) | real / nearest harness | held real / harness (s) | channel energy min (mJ) | packets/s m→s / s→m | engaged (s) of run (s) | slave fault |\n\
+         |---|---|---|---|---|---|---|---|---|---|\n",
+        seeds = HARNESS_SEEDS,
     );
     for (name, r) in rows {
+        let lo = r
+            .harness_seed_forces_n
+            .iter()
+            .copied()
+            .fold(f64::INFINITY, f64::min);
+        let hi = r
+            .harness_seed_forces_n
+            .iter()
+            .copied()
+            .fold(f64::NEG_INFINITY, f64::max);
         s.push_str(&format!(
-            "| {} | {:.2} | {:.2} | {:.2} | {:.1} / {:.1} | {} | {:.0} / {:.0} | {:.1} of {:.1} | {} |\n",
+            "| {} | {:.2} | {:.2} | {:.2}–{:.2} | {:.2} | {:.1} / {:.1} | {} | {:.0} / {:.0} | {:.1} of {:.1} | {} |\n",
             name,
             r.force_mean_n,
             r.harness_force_mean_n,
-            r.force_mean_n / r.harness_force_mean_n,
+            lo,
+            hi,
+            r.real_over_nearest_harness,
             r.contact_s,
             r.harness_contact_s,
             r.min_channel_energy_j
