@@ -5,25 +5,16 @@
 
 use std::process::Command;
 
-#[test]
-fn the_probe_round_trip_above_the_emulated_path_stays_small() {
+/// Runs `teleop-lab bench wan` over UDP on the scenarios named by `only`, with `extra`
+/// flags, and returns the first row of its JSON report.
+fn first_row(only: &str, seconds: &str, extra: &[&str]) -> serde_json::Value {
     let dir = tempfile::tempdir().unwrap();
     let json = dir.path().join("wan.json");
     let out = Command::new(teleop_lab::programs::program("teleop-lab").unwrap())
-        .args([
-            "bench",
-            "wan",
-            "--only",
-            "10±1",
-            "--transports",
-            "udp",
-            "--seconds",
-            "5",
-            "--no-tracking",
-            "--no-session",
-            "--no-contact",
-            "--json",
-        ])
+        .args(["bench", "wan", "--only", only, "--transports", "udp"])
+        .args(["--seconds", seconds, "--no-tracking", "--no-session"])
+        .args(extra)
+        .arg("--json")
         .arg(&json)
         .env("RUST_LOG", "warn")
         .output()
@@ -35,7 +26,12 @@ fn the_probe_round_trip_above_the_emulated_path_stays_small() {
     );
     let rows: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-    let row = &rows.as_array().expect("a list of rows")[0];
+    rows.as_array().expect("a list of rows")[0].clone()
+}
+
+#[test]
+fn the_probe_round_trip_above_the_emulated_path_stays_small() {
+    let row = first_row("10±1", "5", &["--no-contact"]);
     eprintln!("{row}");
     let overhead_p50_ms = row["overhead_ms"][0].as_f64().unwrap();
     let answers = row["answers"].as_u64().unwrap();
@@ -61,34 +57,8 @@ const OVERHEAD_P50_BOUND_MS: f64 = 1.0;
 /// neither mode. The bound: within 15 % of the harness (its seed nearest).
 #[test]
 fn on_the_analog_1_like_path_the_real_programs_feel_the_harness_force() {
-    let dir = tempfile::tempdir().unwrap();
-    let json = dir.path().join("wan.json");
-    let out = Command::new(teleop_lab::programs::program("teleop-lab").unwrap())
-        .args([
-            "bench",
-            "wan",
-            "--only",
-            "Analog",
-            "--transports",
-            "udp",
-            "--seconds",
-            "1",
-            "--no-tracking",
-            "--no-session",
-            "--json",
-        ])
-        .arg(&json)
-        .env("RUST_LOG", "warn")
-        .output()
-        .expect("teleop-lab runs");
-    assert!(
-        out.status.success(),
-        "bench wan failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let rows: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-    let contact = &rows.as_array().expect("a list of rows")[0]["contact"];
+    let row = first_row("Analog", "1", &[]);
+    let contact = &row["contact"];
     eprintln!("{contact}");
     let real_n = contact["force_mean_n"].as_f64().expect("the real force");
     let seeds_n: Vec<f64> = contact["harness_seed_forces_n"]
