@@ -72,6 +72,7 @@ fn input(now_ns: u64, command: Option<Command>, arm: ArmState) -> StepInput {
         },
         reset_fault: false,
         stop_requested: false,
+        sibling: None,
     }
 }
 

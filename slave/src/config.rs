@@ -17,6 +17,7 @@ use crate::arm::model::NEUTRAL_Q_RAD;
 use crate::arm::ros1::{RawRos1, Ros1Config};
 use crate::arm::sim::{PdGains, Scene, SimConfig};
 use crate::arm::JOINTS;
+use crate::control::keep_clear::KeepClearConfig;
 use crate::control::safety::{CommandBounds, TrackingLimits};
 use crate::control::{ControlConfig, FeedforwardConfig, PassivityConfig};
 
@@ -279,6 +280,106 @@ pub struct RawConfig {
     pub deadband: teleop_protocol::deadband::DeadbandConfig,
     /// The robot's identity and its authorised operators.
     pub auth: RawAuth,
+    /// Keep clear of the robot's other arm and body (off by default).
+    pub clearance: RawClearance,
+}
+
+/// `[clearance]`: keep clear of the robot's other arm (driven by its own slave) and of the
+/// torso and head. Off while `sibling_arm` is empty.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RawClearance {
+    /// The other arm of the same robot (`"left"` or `"right"`), whose slave's states are
+    /// read; empty: the stage is off.
+    pub sibling_arm: String,
+    /// The gap kept, surface to surface, m.
+    pub clearance_m: f64,
+    /// Closing steps are slowed over this band above the clearance, m.
+    pub slow_band_m: f64,
+    /// Also keep clear of the torso and head.
+    pub body: bool,
+    /// A sibling state older than this is stale: steps toward its last position are held,
+    /// ms.
+    pub sibling_max_age_ms: f64,
+}
+
+impl Default for RawClearance {
+    fn default() -> Self {
+        let g = crate::arm::clearance::ClearanceConfig::default();
+        Self {
+            sibling_arm: String::new(),
+            clearance_m: g.clearance_m,
+            slow_band_m: g.slow_band_m,
+            body: g.body,
+            sibling_max_age_ms: 100.0,
+        }
+    }
+}
+
+impl RawClearance {
+    /// The validated stage for arm `side` and the sibling's arm name, or `None` when off.
+    fn validate(
+        &self,
+        side: Side,
+        rate_hz: f64,
+    ) -> Result<Option<(KeepClearConfig, String)>, ConfigError> {
+        if self.sibling_arm.is_empty() {
+            return Ok(None);
+        }
+        let sibling = match self.sibling_arm.as_str() {
+            "left" => Side::Left,
+            "right" => Side::Right,
+            other => {
+                return Err(invalid(
+                    "clearance.sibling_arm",
+                    format!("{other:?}"),
+                    "must be \"left\", \"right\" or empty (off)",
+                ))
+            }
+        };
+        if sibling == side {
+            return Err(invalid(
+                "clearance.sibling_arm",
+                format!("{:?}", self.sibling_arm),
+                "must be the other arm than this slave's --side",
+            ));
+        }
+        let clearance_m = positive("clearance.clearance_m", self.clearance_m)?;
+        if clearance_m > 0.5 {
+            return Err(invalid(
+                "clearance.clearance_m",
+                clearance_m,
+                "must be at most 0.5 m",
+            ));
+        }
+        let slow_band_m = non_negative("clearance.slow_band_m", self.slow_band_m)?;
+        if slow_band_m > 0.5 {
+            return Err(invalid(
+                "clearance.slow_band_m",
+                slow_band_m,
+                "must be at most 0.5 m",
+            ));
+        }
+        let age_ms = positive("clearance.sibling_max_age_ms", self.sibling_max_age_ms)?;
+        if age_ms * 1e-3 < 2.0 / rate_hz || age_ms > 1000.0 {
+            return Err(invalid(
+                "clearance.sibling_max_age_ms",
+                age_ms,
+                "must cover two control ticks and be at most 1000 ms",
+            ));
+        }
+        Ok(Some((
+            KeepClearConfig {
+                guard: crate::arm::clearance::ClearanceConfig {
+                    clearance_m,
+                    slow_band_m,
+                    body: self.body,
+                },
+                sibling_max_age_ns: (age_ms * 1e6).round() as u64,
+            },
+            self.sibling_arm.clone(),
+        )))
+    }
 }
 
 /// The validated configuration (for one arm side, chosen on the command line).
@@ -308,6 +409,8 @@ pub struct SlaveConfig {
     pub identity: Option<teleop_protocol::auth::Identity>,
     /// The authorised operators' keys with their comments (empty: any).
     pub authorized_operators: Vec<(teleop_protocol::PublicKey, String)>,
+    /// The other arm whose states the clearance stage reads (`None`: off).
+    pub sibling_arm: Option<String>,
 }
 
 fn invalid(
@@ -462,7 +565,9 @@ impl RawConfig {
             .validate()
             .map_err(|e| invalid("joint_mapping", e, "see the joint mapping settings"))?;
 
+        let clearance = self.clearance.validate(side, rate_hz)?;
         let control = ControlConfig {
+            clearance: clearance.as_ref().map(|c| c.0),
             side,
             lengths: match c.lengths {
                 LengthsKind::Urdf => BaxterLengths::Urdf,
@@ -596,6 +701,7 @@ impl RawConfig {
             kinematic,
             ros1,
             robot: self.network.robot.clone(),
+            sibling_arm: clearance.map(|c| c.1),
             status_interval_s,
             deadband: self.deadband,
             identity,

@@ -67,6 +67,9 @@ pub struct NetConfig {
     pub identity: Option<teleop_protocol::auth::Identity>,
     /// The operator keys that may hold the slave, with their comments (empty: any).
     pub authorized_operators: Vec<(teleop_protocol::PublicKey, String)>,
+    /// The robot's other arm, whose states the clearance stage reads (`[clearance]
+    /// sibling_arm`; `None`: not subscribed).
+    pub sibling_arm: Option<String>,
 }
 
 /// The running network side. Dropping it stops its tasks; call [`Network::close`] to end the
@@ -80,6 +83,7 @@ pub struct Network {
     commands: Subscription,
     releases: Subscription,
     probes: ProbeResponder,
+    _sibling: Option<Subscription>,
     master_losses: TokenLosses,
     tasks: Vec<tokio::task::JoinHandle<()>>,
     publisher_thread: Option<std::thread::JoinHandle<()>>,
@@ -159,6 +163,27 @@ impl Network {
                 }
             })
             .await?;
+        // The other arm's states, from its own slave on the robot's network: their joints go
+        // to the clearance stage. They are not tag-checked (the session keys are the
+        // sibling's and its master's); the arm's own slave is the only publisher of its key
+        // where access control is on (deploy/), and a state that says the sibling is near
+        // only holds this arm.
+        let sibling = match &config.sibling_arm {
+            Some(arm) => {
+                let sibling_keys =
+                    KeySpace::new(keys.robot(), arm).map_err(|e| LinkError::Open {
+                        reason: format!("sibling arm {arm:?}: {e}"),
+                    })?;
+                let s_shared = Arc::clone(&shared);
+                Some(
+                    link.subscribe_raw_with::<State, _>(&sibling_keys.state(), move |r, _| {
+                        s_shared.sibling.store(*r);
+                    })
+                    .await?,
+                )
+            }
+            None => None,
+        };
         let token = link.declare_slave_alive(keys).await?;
         let state_pub = link.publisher::<State>(&keys.state()).await?;
 
@@ -258,6 +283,7 @@ impl Network {
             commands,
             releases,
             probes,
+            _sibling: sibling,
             master_losses,
             tasks,
             publisher_thread: Some(publisher_thread),
@@ -364,5 +390,11 @@ pub fn log_event(t_ns: u64, e: &Event) {
             "engage refused: master joint too far from the arm"
         ),
         Event::Captured { epoch } => tracing::info!(t_ns, epoch, "engage offsets captured"),
+        Event::Clearance { status, gap_m } => tracing::warn!(
+            t_ns,
+            ?status,
+            gap_mm = gap_m * 1e3,
+            "clearance to the other arm or the body"
+        ),
     }
 }

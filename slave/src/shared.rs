@@ -60,6 +60,9 @@ pub struct Shared {
     pub command_filter: CommandFilter,
     /// The recording's producer handles, when one runs.
     pub taps: OnceLock<SlaveTaps>,
+    /// The newest state of the robot's other arm, from its own slave (written by the
+    /// sibling subscriber when `[clearance]` names one).
+    pub sibling: Mailbox<Received<State>>,
 }
 
 /// The producer handles of a slave recording (`crate::runtime::recording` starts it): the
@@ -102,6 +105,7 @@ impl Shared {
             finished: AtomicBool::new(false),
             command_filter: CommandFilter::default(),
             taps: OnceLock::new(),
+            sibling: Mailbox::new(),
         }
     }
 

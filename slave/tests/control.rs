@@ -134,6 +134,7 @@ impl Rig {
             link: self.link,
             reset_fault: self.reset,
             stop_requested: self.stop,
+            sibling: None,
         });
         out.state.counters.reordered += self.filter.filtered() as u32;
         if let Some(t) = out.targets_rad {
@@ -664,6 +665,7 @@ fn invalid_reordered_and_stale_commands_are_dropped_and_counted() {
         link: r.link,
         reset_fault: false,
         stop_requested: false,
+        sibling: None,
     });
     assert_eq!(out.state.counters.stale, 1);
     // None of them moved the target beyond the small valid move.

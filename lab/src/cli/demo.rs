@@ -84,6 +84,10 @@ pub struct DemoArgs {
     /// from the master's recording (`master.mcap` in --out): see docs/lerobot.md.
     #[arg(long, value_name = "DIR")]
     pub export: Option<PathBuf>,
+    /// Both arms at once: two slaves keeping clear of each other and two operators (the
+    /// right one experiment A mirrored); see docs/fleet.md.
+    #[arg(long)]
+    pub bimanual: bool,
 }
 
 /// The demo's figures of merit.
@@ -204,6 +208,13 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     } else {
         None
     };
+    if args.bimanual {
+        anyhow::ensure!(
+            !args.view && args.export.is_none() && args.port.is_none(),
+            "--bimanual runs without --view, --export and --port"
+        );
+        return super::demo_bimanual::run(&args);
+    }
     let stop = StopSignal::install()?;
     build_siblings(&["teleop-master", "teleop-slave"], !cfg!(debug_assertions))?;
     let master_exe = program("teleop-master")?;

@@ -366,6 +366,7 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
                 peer_alive: true,
                 reset_fault: false,
                 stop_requested: false,
+                sibling: None,
                 network: network_counters(&slave_shared),
             };
             let out = slave.tick(&input, &slave_shared.commands, arm.arm(), || slave_now_ns);

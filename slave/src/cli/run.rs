@@ -391,6 +391,7 @@ fn start_network(
         deadband: cfg.deadband,
         identity: cfg.identity.clone(),
         authorized_operators: cfg.authorized_operators.clone(),
+        sibling_arm: cfg.sibling_arm.clone(),
     };
     let network = runtime
         .block_on(Network::start(net_config, Arc::clone(shared)))

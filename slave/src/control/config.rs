@@ -6,6 +6,7 @@ use teleop_kinematics::clik::ClikConfig;
 use teleop_kinematics::joint_map::JointMapping;
 
 use super::feedforward::FeedforwardConfig;
+use super::keep_clear::KeepClearConfig;
 use super::passivity::PassivityConfig;
 use super::safety::{CommandBounds, TrackingLimits};
 use crate::arm::JOINTS;
@@ -54,6 +55,9 @@ pub struct ControlConfig {
     pub feedforward: Option<FeedforwardConfig>,
     /// The slave's port of the two-port passivity controller (see [`super::passivity`]).
     pub passivity: PassivityConfig,
+    /// Keep clear of the robot's other arm and body (see [`super::keep_clear`]); `None`
+    /// turns the stage off.
+    pub clearance: Option<KeepClearConfig>,
 }
 
 impl Default for ControlConfig {
@@ -80,6 +84,7 @@ impl Default for ControlConfig {
             max_dt_s: 0.02,
             feedforward: Some(FeedforwardConfig::default()),
             passivity: PassivityConfig::default(),
+            clearance: None,
         }
     }
 }

@@ -114,6 +114,14 @@ pub enum Event {
         /// The fault.
         code: FaultCode,
     },
+    /// The clearance stage began or stopped holding the arm's steps toward the other arm or
+    /// the body (see `super::keep_clear`).
+    Clearance {
+        /// What it does now.
+        status: super::keep_clear::ClearanceStatus,
+        /// The gap it saw, m.
+        gap_m: f64,
+    },
 }
 
 /// Capacity of an [`Events`] list; more events in one step are counted as overflow.

@@ -34,6 +34,7 @@ mod brake;
 mod config;
 pub mod events;
 mod feedforward;
+pub mod keep_clear;
 mod mode;
 pub mod passivity;
 pub mod queueing;
@@ -58,6 +59,7 @@ use safety::{
 };
 
 use crate::arm::{ArmState, ArmStatus, JOINTS};
+use keep_clear::{ClearanceStatus, KeepClear, SiblingView};
 use queueing::DelayFloor;
 
 /// How long the delay floor remembers the link's fastest command (see [`queueing`]): long
@@ -106,6 +108,8 @@ pub struct StepInput {
     pub reset_fault: bool,
     /// The shell is shutting down: stop and hold, never engage.
     pub stop_requested: bool,
+    /// The robot's other arm, when a clearance stage is configured ([`keep_clear`]).
+    pub sibling: Option<SiblingView>,
 }
 
 /// Everything one step produces.
@@ -180,6 +184,14 @@ fn saturating_u32(v: u64) -> u32 {
     u32::try_from(v).unwrap_or(u32::MAX)
 }
 
+/// Whether a clearance status refuses the arm's steps toward the obstacle.
+fn holds(s: ClearanceStatus) -> bool {
+    matches!(
+        s,
+        ClearanceStatus::Held | ClearanceStatus::SiblingStale | ClearanceStatus::SiblingUnknown
+    )
+}
+
 /// How many targets each limiting stage changed (since start).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct LimitCounters {
@@ -233,6 +245,8 @@ pub struct Controller {
     port: SlavePort,
     /// The brake for a silent stream is stopping the engaged arm (see [`brake`]).
     braking: bool,
+    /// The clearance stage, when configured.
+    keep_clear: Option<KeepClear>,
 }
 
 impl Controller {
@@ -268,6 +282,9 @@ impl Controller {
             session_changed: false,
             port: SlavePort::default(),
             braking: false,
+            keep_clear: config
+                .clearance
+                .map(|c| KeepClear::new(config.side, config.lengths, c)),
         }
     }
 
@@ -295,6 +312,16 @@ impl Controller {
     /// the error the `TrackingErrorLimit` fault watches (see [`Controller::step`]).
     pub fn servo_error_m(&self) -> f64 {
         self.last_servo_error_m
+    }
+
+    /// What the clearance stage did at the last step, and the gap it saw, m
+    /// ([`ClearanceStatus::Off`] and infinity without a stage).
+    pub fn clearance(&self) -> (ClearanceStatus, f64) {
+        self.keep_clear
+            .as_ref()
+            .map_or((ClearanceStatus::Off, f64::INFINITY), |k| {
+                (k.status(), k.gap_m())
+            })
     }
 
     /// The current fault code.
@@ -555,6 +582,7 @@ impl Controller {
             }
             SlaveMode::Disabled => None,
         };
+        self.keep_clear_of_sibling(&previous, input.sibling.as_ref(), &mut events);
         self.finish(now, &arm, previous, desired_position, dt_s, events)
     }
 
@@ -664,6 +692,32 @@ impl Controller {
             self.q_target = self.limit(raw, dt_s);
         }
         desired_position
+    }
+
+    /// The clearance stage on this step's target (every mode that sends targets): shortened
+    /// or refused when it would close on the other arm or the body; a change between moving
+    /// and held is an event (the operator's reason, logged outside the loop).
+    fn keep_clear_of_sibling(
+        &mut self,
+        previous: &[f64; JOINTS],
+        sibling: Option<&SiblingView>,
+        events: &mut Events,
+    ) {
+        let Some(k) = self.keep_clear.as_mut() else {
+            return;
+        };
+        if self.mode == SlaveMode::Disabled {
+            return;
+        }
+        let was = k.status();
+        self.q_target = k.apply(previous, &self.q_target, sibling);
+        let now = k.status();
+        if holds(was) != holds(now) {
+            events.push(Event::Clearance {
+                status: now,
+                gap_m: k.gap_m(),
+            });
+        }
     }
 
     /// Holding and Fault: the controlled stop, inside the joint-limit margin.

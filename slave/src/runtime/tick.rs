@@ -21,6 +21,7 @@ use teleop_protocol::mailbox::Mailbox;
 use teleop_protocol::{Command, SessionId, SessionTag, State};
 
 use crate::arm::{Arm, JOINTS};
+use crate::control::keep_clear::SiblingView;
 use crate::control::{
     Controller, Events, LinkStatus, NetworkCounters, Outbound, ReceivedCommand, StepInput,
 };
@@ -73,6 +74,9 @@ pub struct TickInput {
     pub stop_requested: bool,
     /// What the network side counted before the mailbox.
     pub network: NetworkCounters,
+    /// The robot's other arm as its slave last published it (`None` before its first
+    /// state, or with no sibling configured).
+    pub sibling: Option<SiblingView>,
 }
 
 impl TickInput {
@@ -87,8 +91,18 @@ impl TickInput {
             reset_fault: shared.reset.swap(false, Ordering::AcqRel),
             stop_requested: shared.stop.load(Ordering::Acquire),
             network: network_counters(shared),
+            sibling: sibling_view(shared, now_ns),
         }
     }
+}
+
+/// The sibling arm's newest state from the shared block, aged at `now_ns`.
+pub fn sibling_view(shared: &Shared, now_ns: u64) -> Option<SiblingView> {
+    shared.sibling.load().map(|r| SiblingView {
+        q_rad: r.msg.q_rad_f64(),
+        qd_rad_s: r.msg.qd_rad_s_f64(),
+        age_ns: now_ns.saturating_sub(r.recv_ns),
+    })
 }
 
 /// What the network side of the program counted so far.
@@ -180,6 +194,7 @@ impl SlaveTick {
             },
             reset_fault: input.reset_fault,
             stop_requested: input.stop_requested,
+            sibling: input.sibling,
         });
         let arm_refused = stepped
             .targets_rad
@@ -221,6 +236,7 @@ impl SlaveTick {
             link: LinkStatus::default(),
             reset_fault: false,
             stop_requested: true,
+            sibling: None,
         });
         let state = self.controller.state_message(
             &stepped.basis,
@@ -375,6 +391,7 @@ mod tests {
                 },
                 reset_fault: false,
                 stop_requested: false,
+                sibling: None,
             });
             if let Some(t) = reference.targets_rad {
                 arm_b.command_positions(&t).unwrap();

@@ -1,0 +1,212 @@
+//! The clearance stage of the step: the last change of every target, so that this arm never
+//! closes on the robot's other arm (or its own torso and head) below the clearance.
+//!
+//! Why in the controller and after the limits: the controller's own target must be the one
+//! the arm is sent, or CLIK and the tracking monitor would run on a target the arm never
+//! got (the monitor would fault an arm the guard holds, and a released guard would let the
+//! arm jump to where CLIK had gone meanwhile). Run last, the stage sees each step exactly as
+//! it would reach the arm and can only shorten or refuse it.
+//!
+//! The other arm comes from its own slave process ([`SiblingView`], read by the tick from
+//! the sibling's published states). Its view can be missing or old, and the stage never
+//! guesses in the arm's favour: with no view yet every step is refused (the arm holds where
+//! it is); with a view older than `sibling_max_age_ns` only steps that do not shrink the gap
+//! to the arm's last known position pass. The stage never moves this arm to keep the other
+//! one out: it only holds or slows its own steps, and moving away always passes.
+
+use teleop_kinematics::baxter::BaxterLengths;
+
+use crate::arm::clearance::{ClearanceAction, ClearanceConfig, ClearanceGuard};
+use crate::arm::JOINTS;
+use teleop_kinematics::baxter::Side;
+
+/// How far ahead of the sibling's measured joints its target is taken to be, s: its
+/// velocity times this stands in for the target its states do not carry (the servo lag of
+/// the simulated and the real arm is below it).
+pub const SIBLING_LEAD_S: f64 = 0.05;
+
+/// The settings of the stage (`[clearance]` in the slave's file).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct KeepClearConfig {
+    /// The guard's clearance, slow-down band and body check.
+    pub guard: ClearanceConfig,
+    /// A sibling view older than this is stale, ns.
+    pub sibling_max_age_ns: u64,
+}
+
+/// The other arm as this slave last heard of it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SiblingView {
+    /// Its measured joints, rad.
+    pub q_rad: [f64; JOINTS],
+    /// Its measured joint velocities, rad/s.
+    pub qd_rad_s: [f64; JOINTS],
+    /// How old the view is at this step, ns.
+    pub age_ns: u64,
+}
+
+/// What the stage did at the last step: the reason the operator is told.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ClearanceStatus {
+    /// No stage configured.
+    #[default]
+    Off,
+    /// The step passed.
+    Free,
+    /// Closing within the slow-down band: shortened.
+    Slowed,
+    /// Closing at the clearance: refused.
+    Held,
+    /// The sibling's view is stale: steps toward its last position refused.
+    SiblingStale,
+    /// No view of the sibling yet: every step refused.
+    SiblingUnknown,
+}
+
+/// The stage: the guard and what it last did.
+#[derive(Debug, Clone)]
+pub struct KeepClear {
+    guard: ClearanceGuard,
+    max_age_ns: u64,
+    last_known: Option<[f64; JOINTS]>,
+    status: ClearanceStatus,
+    gap_m: f64,
+}
+
+impl KeepClear {
+    /// The stage of arm `side`.
+    pub fn new(side: Side, lengths: BaxterLengths, config: KeepClearConfig) -> Self {
+        Self {
+            guard: ClearanceGuard::new(side, lengths, config.guard),
+            max_age_ns: config.sibling_max_age_ns,
+            last_known: None,
+            status: ClearanceStatus::Free,
+            gap_m: f64::INFINITY,
+        }
+    }
+
+    /// What the last step did.
+    pub fn status(&self) -> ClearanceStatus {
+        self.status
+    }
+
+    /// The gap at the last target, m (infinite when unknown).
+    pub fn gap_m(&self) -> f64 {
+        self.gap_m
+    }
+
+    /// The step `previous_rad → proposed_rad` as it may go to the arm.
+    pub fn apply(
+        &mut self,
+        previous_rad: &[f64; JOINTS],
+        proposed_rad: &[f64; JOINTS],
+        sibling: Option<&SiblingView>,
+    ) -> [f64; JOINTS] {
+        let fresh = sibling.filter(|s| s.age_ns <= self.max_age_ns);
+        if let Some(s) = sibling {
+            self.last_known = Some(s.q_rad);
+        }
+        if let Some(s) = fresh {
+            let lead: [f64; JOINTS] =
+                core::array::from_fn(|i| s.q_rad[i] + SIBLING_LEAD_S * s.qd_rad_s[i]);
+            let v = self
+                .guard
+                .check(previous_rad, proposed_rad, &s.q_rad, &lead);
+            self.status = match v.action {
+                ClearanceAction::Free => ClearanceStatus::Free,
+                ClearanceAction::Slowed => ClearanceStatus::Slowed,
+                ClearanceAction::Held => ClearanceStatus::Held,
+            };
+            self.gap_m = v.gap_m;
+            return v.target_rad;
+        }
+        let Some(known) = self.last_known else {
+            self.status = ClearanceStatus::SiblingUnknown;
+            self.gap_m = f64::INFINITY;
+            return *previous_rad;
+        };
+        // Stale: only a step that does not shrink the gap to where the sibling was last
+        // seen passes (it may have moved closer since; no step toward it is safe).
+        let others = [known];
+        let before = self.guard.separation(previous_rad, &others).gap_m;
+        let after = self.guard.separation(proposed_rad, &others).gap_m;
+        self.status = ClearanceStatus::SiblingStale;
+        if after >= before {
+            self.gap_m = after;
+            *proposed_rad
+        } else {
+            self.gap_m = before;
+            *previous_rad
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::arm::model::NEUTRAL_Q_RAD;
+    use teleop_kinematics::baxter::mirror_joints;
+
+    fn stage() -> KeepClear {
+        KeepClear::new(
+            Side::Left,
+            BaxterLengths::Urdf,
+            KeepClearConfig {
+                guard: ClearanceConfig::default(),
+                sibling_max_age_ns: 100_000_000,
+            },
+        )
+    }
+
+    fn view(q_rad: [f64; JOINTS], age_ns: u64) -> SiblingView {
+        SiblingView {
+            q_rad,
+            qd_rad_s: [0.0; JOINTS],
+            age_ns,
+        }
+    }
+
+    #[test]
+    fn no_view_of_the_sibling_holds_every_step() {
+        let mut s = stage();
+        let mut p = NEUTRAL_Q_RAD;
+        p[3] += 0.01;
+        assert_eq!(s.apply(&NEUTRAL_Q_RAD, &p, None), NEUTRAL_Q_RAD);
+        assert_eq!(s.status(), ClearanceStatus::SiblingUnknown);
+    }
+
+    #[test]
+    fn a_stale_view_refuses_steps_toward_the_sibling_and_passes_steps_away() {
+        let mut s = stage();
+        let other = mirror_joints(&NEUTRAL_Q_RAD);
+        // Fresh once, then 200 ms old (the bound is 100 ms).
+        let _ = s.apply(&NEUTRAL_Q_RAD, &NEUTRAL_Q_RAD, Some(&view(other, 0)));
+        let stale = view(other, 200_000_000);
+        let mut toward = NEUTRAL_Q_RAD;
+        toward[0] -= 0.01; // s0 toward the midline
+        assert_eq!(
+            s.apply(&NEUTRAL_Q_RAD, &toward, Some(&stale)),
+            NEUTRAL_Q_RAD
+        );
+        assert_eq!(s.status(), ClearanceStatus::SiblingStale);
+        let mut away = NEUTRAL_Q_RAD;
+        away[0] += 0.01;
+        assert_eq!(s.apply(&NEUTRAL_Q_RAD, &away, Some(&stale)), away);
+        // And with no view at all after one was seen, the last one stands.
+        assert_eq!(s.apply(&NEUTRAL_Q_RAD, &toward, None), NEUTRAL_Q_RAD);
+    }
+
+    #[test]
+    fn a_fresh_view_far_away_passes_the_step() {
+        let mut s = stage();
+        let mut p = NEUTRAL_Q_RAD;
+        p[3] += 0.01;
+        let other = mirror_joints(&NEUTRAL_Q_RAD);
+        assert_eq!(
+            s.apply(&NEUTRAL_Q_RAD, &p, Some(&view(other, 1_000_000))),
+            p
+        );
+        assert_eq!(s.status(), ClearanceStatus::Free);
+        assert!(s.gap_m() > 0.1, "{}", s.gap_m());
+    }
+}

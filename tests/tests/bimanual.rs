@@ -1,0 +1,266 @@
+//! Both arms of one Baxter at once, as the robot runs them: two slave processes (left and
+//! right, each with `[clearance] sibling_arm` naming the other) and two masters whose
+//! simulated operators drive the hands toward each other. A passive peer records both
+//! slaves' states; the arms' distance is computed here from their joints with the capsules
+//! of `teleop_kinematics::capsules`, independently of the slaves' own guard, and must never
+//! fall below the clearance minus 1 cm (issue #28).
+
+use std::process::Command;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use teleop_kinematics::baxter::{baxter_arm, BaxterLengths, Side};
+use teleop_kinematics::capsules::{arm_capsules, closest_pair, BAXTER_LINK_RADII_M};
+use teleop_lab::programs::{free_tcp_port, program, spawn_slave, ChildGuard};
+use teleop_master::device::sim::script::Script;
+use teleop_protocol::keys::KeySpace;
+use teleop_protocol::{decode, SlaveMode, State};
+
+/// The clearance both slaves keep, m.
+const CLEARANCE_M: f64 = 0.05;
+
+type Seen = Arc<Mutex<Vec<(Instant, State)>>>;
+
+/// A passive peer listening on its own port (the slaves connect to it) that keeps every
+/// state of both arms.
+struct Observer {
+    endpoint: String,
+    left: Seen,
+    right: Seen,
+    _session: zenoh::Session,
+    _subs: Vec<zenoh::pubsub::Subscriber<()>>,
+    _runtime: tokio::runtime::Runtime,
+}
+
+impl Observer {
+    fn start() -> Observer {
+        let endpoint = format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap());
+        let runtime = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(1)
+            .enable_all()
+            .build()
+            .unwrap();
+        let (left, right): (Seen, Seen) = (Arc::default(), Arc::default());
+        let (session, subs) = runtime.block_on(async {
+            let config = zenoh::Config::from_json5(&format!(
+                r#"{{ mode: "peer", listen: {{ endpoints: ["{endpoint}"] }},
+                     scouting: {{ multicast: {{ enabled: false }}, gossip: {{ enabled: false }} }} }}"#
+            ))
+            .unwrap();
+            let session = zenoh::open(config).await.unwrap();
+            let mut subs = Vec::new();
+            for (arm, sink) in [("left", left.clone()), ("right", right.clone())] {
+                let key = KeySpace::new("baxter", arm).unwrap().state();
+                subs.push(
+                    session
+                        .declare_subscriber(key)
+                        .callback(move |s| {
+                            if let Ok(st) = decode::<State>(&s.payload().to_bytes()) {
+                                sink.lock().unwrap().push((Instant::now(), st));
+                            }
+                        })
+                        .await
+                        .unwrap(),
+                );
+            }
+            (session, subs)
+        });
+        Observer {
+            endpoint,
+            left,
+            right,
+            _session: session,
+            _subs: subs,
+            _runtime: runtime,
+        }
+    }
+}
+
+/// The surface-to-surface distance of the two arms at these joints, m.
+fn arms_gap_m(q_left: &[f64; 7], q_right: &[f64; 7]) -> f64 {
+    let l = arm_capsules(
+        &baxter_arm(Side::Left, BaxterLengths::Urdf),
+        q_left,
+        &BAXTER_LINK_RADII_M,
+    );
+    let r = arm_capsules(
+        &baxter_arm(Side::Right, BaxterLengths::Urdf),
+        q_right,
+        &BAXTER_LINK_RADII_M,
+    );
+    closest_pair(&l, &r).map_or(f64::INFINITY, |s| s.gap_m)
+}
+
+/// The closest the arms came: each state of either arm against the other's latest before it
+/// (arrival order at the observer), and whether both were engaged at some point.
+fn closest_approach_m(obs: &Observer) -> (f64, usize) {
+    let left = obs.left.lock().unwrap().clone();
+    let right = obs.right.lock().unwrap().clone();
+    let mut events: Vec<(Instant, bool, [f64; 7])> = left
+        .iter()
+        .map(|(t, s)| (*t, true, s.q_rad_f64()))
+        .chain(right.iter().map(|(t, s)| (*t, false, s.q_rad_f64())))
+        .collect();
+    events.sort_by_key(|e| e.0);
+    let (mut ql, mut qr) = (None, None);
+    let mut min_gap = f64::INFINITY;
+    let mut pairs = 0;
+    for (_, is_left, q) in events {
+        if is_left {
+            ql = Some(q);
+        } else {
+            qr = Some(q);
+        }
+        if let (Some(a), Some(b)) = (ql, qr) {
+            min_gap = min_gap.min(arms_gap_m(&a, &b));
+            pairs += 1;
+        }
+    }
+    (min_gap, pairs)
+}
+
+/// A pose recording (device axes) that holds the hand at the script centre for 2 s, then
+/// moves it `dx_m` along the device's x axis over 6 s and holds 3 s there. The operator's
+/// left (−x) moves Baxter's hand to its right (eq. 3), so the left arm's operator goes −x
+/// and the right arm's +x: toward each other.
+fn toward_the_midline_csv(dx_m: f64) -> String {
+    let c = Script::named("hold").unwrap().center_m;
+    let mut csv = String::from("t_s,x_m,y_m,z_m\n");
+    for i in 0..=110 {
+        let t = i as f64 * 0.1;
+        let s = ((t - 2.0) / 6.0).clamp(0.0, 1.0);
+        let s = s * s * (3.0 - 2.0 * s);
+        csv.push_str(&format!("{t:.2},{},{},{}\n", c.x + s * dx_m, c.y, c.z));
+    }
+    csv
+}
+
+fn slave_config(dir: &std::path::Path, sibling: &str, clearance: bool) -> std::path::PathBuf {
+    let path = dir.join(format!("slave-{sibling}.toml"));
+    let text = if clearance {
+        format!("[clearance]\nsibling_arm = \"{sibling}\"\nclearance_m = {CLEARANCE_M}\n")
+    } else {
+        String::new()
+    };
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+fn master(
+    endpoint: &str,
+    side: &str,
+    recording: &std::path::Path,
+    config: &std::path::Path,
+) -> ChildGuard {
+    ChildGuard::spawn_labelled(
+        "teleop-master",
+        side,
+        Command::new(program("teleop-master").unwrap())
+            .args(["run", "--recording"])
+            .arg(recording)
+            .arg("--config")
+            .arg(config)
+            .args(["--seconds", "12", "--quiet", "--connect", endpoint])
+            .args(["--connect-timeout", "30"])
+            .env("RUST_LOG", "warn")
+            .stdin(std::process::Stdio::null())
+            .stdout(std::process::Stdio::null()),
+    )
+    .unwrap()
+}
+
+/// Runs both arms driven at each other; returns the closest approach, m.
+fn drive_both_arms_at_each_other(clearance: bool) -> f64 {
+    let dir = tempfile::tempdir().unwrap();
+    let obs = Observer::start();
+    let el = format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap());
+    let er = format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap());
+    let cl = slave_config(dir.path(), "right", clearance);
+    let cr = slave_config(dir.path(), "left", clearance);
+    let cl_s = cl.to_str().unwrap().to_owned();
+    let cr_s = cr.to_str().unwrap().to_owned();
+    // The kinematic arm: two physics worlds besides four 1 kHz/500 Hz loops are more than
+    // two cores carry; the guard works on the joints either way.
+    let mut left = spawn_slave(
+        &el,
+        "kinematic",
+        &[
+            "--side",
+            "left",
+            "--config",
+            &cl_s,
+            "--connect",
+            &obs.endpoint,
+            "--duration-s",
+            "40",
+        ],
+    )
+    .unwrap();
+    let mut right = spawn_slave(
+        &er,
+        "kinematic",
+        &[
+            "--side",
+            "right",
+            "--config",
+            &cr_s,
+            "--connect",
+            &obs.endpoint,
+            "--connect",
+            &el,
+            "--duration-s",
+            "40",
+        ],
+    )
+    .unwrap();
+    // The operators' motion is scaled up (motion_scale 3) so that 10 cm of stylus bring the
+    // hands from the neutral pose into each other.
+    let master_config = |side: &str| {
+        let path = dir.path().join(format!("master-{side}.toml"));
+        std::fs::write(
+            &path,
+            format!("[control]\nmotion_scale = 3.0\n[link]\narm = \"{side}\"\n"),
+        )
+        .unwrap();
+        path
+    };
+    let rec_l = dir.path().join("left.csv");
+    let rec_r = dir.path().join("right.csv");
+    std::fs::write(&rec_l, toward_the_midline_csv(-0.10)).unwrap();
+    std::fs::write(&rec_r, toward_the_midline_csv(0.10)).unwrap();
+    let mut ml = master(&el, "left", &rec_l, &master_config("left"));
+    let mut mr = master(&er, "right", &rec_r, &master_config("right"));
+    let sl = ml.wait_timeout(Duration::from_secs(60)).unwrap();
+    let sr = mr.wait_timeout(Duration::from_secs(60)).unwrap();
+    left.stop(Duration::from_secs(5)).unwrap();
+    right.stop(Duration::from_secs(5)).unwrap();
+    assert!(sl.is_some_and(|s| s.success()), "left master: {sl:?}");
+    assert!(sr.is_some_and(|s| s.success()), "right master: {sr:?}");
+    let engaged = |seen: &Seen| {
+        seen.lock()
+            .unwrap()
+            .iter()
+            .filter(|(_, s)| s.mode == SlaveMode::Engaged)
+            .count()
+    };
+    let (el_n, er_n) = (engaged(&obs.left), engaged(&obs.right));
+    assert!(
+        el_n > 1000 && er_n > 1000,
+        "engaged states: left {el_n}, right {er_n}"
+    );
+    let (gap, pairs) = closest_approach_m(&obs);
+    assert!(pairs > 2000, "{pairs} state pairs");
+    gap
+}
+
+#[test]
+fn two_arms_driven_at_each_other_keep_the_clearance() {
+    let gap = drive_both_arms_at_each_other(true);
+    eprintln!("closest approach of the arms, guarded: {:.1} mm", gap * 1e3);
+    assert!(
+        gap >= CLEARANCE_M - 0.01,
+        "the arms came to {:.1} mm (clearance {:.0} mm)",
+        gap * 1e3,
+        CLEARANCE_M * 1e3
+    );
+}
