@@ -798,6 +798,22 @@ mod tests {
             ("[sim]\ndt_s = 0.005\n", "sim.dt_s"),
             ("[network]\nrobot = \"\"\n", "network.robot"),
             ("[clik]\nspeed_ratio = 0\n", "clik"),
+            (
+                "[clearance]\nsibling_arm = \"middle\"\n",
+                "clearance.sibling_arm",
+            ),
+            (
+                "[clearance]\nsibling_arm = \"left\"\n",
+                "clearance.sibling_arm",
+            ),
+            (
+                "[clearance]\nsibling_arm = \"right\"\nclearance_m = 0\n",
+                "clearance.clearance_m",
+            ),
+            (
+                "[clearance]\nsibling_arm = \"right\"\nsibling_max_age_ms = 1\n",
+                "clearance.sibling_max_age_ms",
+            ),
         ] {
             let err = RawConfig::from_toml(text)
                 .unwrap()
@@ -808,6 +824,21 @@ mod tests {
                 "{text}: {err}"
             );
         }
+    }
+
+    #[test]
+    fn clearance_is_off_without_a_sibling_and_on_with_one() {
+        let off = RawConfig::default().validate(Side::Left).unwrap();
+        assert!(off.control.clearance.is_none());
+        assert!(off.sibling_arm.is_none());
+        let on = RawConfig::from_toml("[clearance]\nsibling_arm = \"right\"\nclearance_m = 0.08\n")
+            .unwrap()
+            .validate(Side::Left)
+            .unwrap();
+        assert_eq!(on.sibling_arm.as_deref(), Some("right"));
+        let c = on.control.clearance.unwrap();
+        assert_eq!(c.guard.clearance_m, 0.08);
+        assert_eq!(c.sibling_max_age_ns, 100_000_000);
     }
 
     #[test]

@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 
 use teleop_kinematics::baxter::{baxter_arm, BaxterLengths, Side};
 use teleop_kinematics::capsules::{arm_capsules, closest_pair, BAXTER_LINK_RADII_M};
-use teleop_lab::programs::{free_tcp_port, program, spawn_slave, ChildGuard};
+use teleop_lab::programs::{free_tcp_port, program, ChildGuard};
 use teleop_master::device::sim::script::Script;
 use teleop_protocol::keys::KeySpace;
 use teleop_protocol::{decode, SlaveMode, State};
@@ -120,17 +120,26 @@ fn closest_approach_m(obs: &Observer) -> (f64, usize) {
 }
 
 /// A pose recording (device axes) that holds the hand at the script centre for 2 s, then
-/// moves it `dx_m` along the device's x axis over 6 s and holds 3 s there. The operator's
-/// left (−x) moves Baxter's hand to its right (eq. 3), so the left arm's operator goes −x
-/// and the right arm's +x: toward each other.
-fn toward_the_midline_csv(dx_m: f64) -> String {
+/// moves it by `dx_m` along the device's x and `dz_m` along its z over 6 s and holds 3 s
+/// there. Through eq. 3 and 5 and the arm's mount, −x −z moves the left hand straight
+/// toward the robot's midline and +x +z the right hand (measured from the states: the hands
+/// start at y = ±0.83 m). The left operator goes further (0.09 m against 0.055 m, with
+/// `motion_scale` 2) and across the midline: the right arm's commands leave its
+/// workspace beyond about 0.06 m, and the left must reach into the right arm's side for the
+/// arms to meet.
+fn toward_the_midline_csv(dx_m: f64, dz_m: f64) -> String {
     let c = Script::named("hold").unwrap().center_m;
     let mut csv = String::from("t_s,x_m,y_m,z_m\n");
     for i in 0..=110 {
         let t = i as f64 * 0.1;
         let s = ((t - 2.0) / 6.0).clamp(0.0, 1.0);
         let s = s * s * (3.0 - 2.0 * s);
-        csv.push_str(&format!("{t:.2},{},{},{}\n", c.x + s * dx_m, c.y, c.z));
+        csv.push_str(&format!(
+            "{t:.2},{},{},{}\n",
+            c.x + s * dx_m,
+            c.y,
+            c.z + s * dz_m
+        ));
     }
     csv
 }
@@ -144,6 +153,44 @@ fn slave_config(dir: &std::path::Path, sibling: &str, clearance: bool) -> std::p
     };
     std::fs::write(&path, text).unwrap();
     path
+}
+
+/// A slave of the kinematic arm on `side`, listening on `endpoint` and connected to
+/// `connect`, once it accepts connections. The kinematic arm: two physics worlds besides
+/// four 1 kHz/500 Hz loops are more than two cores carry; the guard works on the joints
+/// either way.
+fn slave(endpoint: &str, side: &str, config: &std::path::Path, connect: &[&str]) -> ChildGuard {
+    let mut cmd = Command::new(program("teleop-slave").unwrap());
+    cmd.args([
+        "run",
+        "--arm",
+        "kinematic",
+        "--side",
+        side,
+        "--listen",
+        endpoint,
+    ])
+    .arg("--config")
+    .arg(config)
+    .args(["--duration-s", "40"])
+    .env("RUST_LOG", "warn")
+    .stdin(std::process::Stdio::null())
+    .stdout(std::process::Stdio::null());
+    for c in connect {
+        cmd.args(["--connect", c]);
+    }
+    let child =
+        ChildGuard::spawn_labelled("teleop-slave", &format!("slave {side}"), &mut cmd).unwrap();
+    let port: u16 = endpoint.rsplit(':').next().unwrap().parse().unwrap();
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(
+            Instant::now() < deadline,
+            "the {side} slave never listened on {endpoint}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child
 }
 
 fn master(
@@ -177,57 +224,25 @@ fn drive_both_arms_at_each_other(clearance: bool) -> f64 {
     let er = format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap());
     let cl = slave_config(dir.path(), "right", clearance);
     let cr = slave_config(dir.path(), "left", clearance);
-    let cl_s = cl.to_str().unwrap().to_owned();
-    let cr_s = cr.to_str().unwrap().to_owned();
     // The kinematic arm: two physics worlds besides four 1 kHz/500 Hz loops are more than
     // two cores carry; the guard works on the joints either way.
-    let mut left = spawn_slave(
-        &el,
-        "kinematic",
-        &[
-            "--side",
-            "left",
-            "--config",
-            &cl_s,
-            "--connect",
-            &obs.endpoint,
-            "--duration-s",
-            "40",
-        ],
-    )
-    .unwrap();
-    let mut right = spawn_slave(
-        &er,
-        "kinematic",
-        &[
-            "--side",
-            "right",
-            "--config",
-            &cr_s,
-            "--connect",
-            &obs.endpoint,
-            "--connect",
-            &el,
-            "--duration-s",
-            "40",
-        ],
-    )
-    .unwrap();
-    // The operators' motion is scaled up (motion_scale 3) so that 10 cm of stylus bring the
-    // hands from the neutral pose into each other.
+    let mut left = slave(&el, "left", &cl, &[&obs.endpoint]);
+    let mut right = slave(&er, "right", &cr, &[&obs.endpoint, &el]);
+    // The operators' motion is doubled (motion_scale 2) so that a few centimetres of
+    // stylus bring the hands from the neutral pose into each other.
     let master_config = |side: &str| {
         let path = dir.path().join(format!("master-{side}.toml"));
         std::fs::write(
             &path,
-            format!("[control]\nmotion_scale = 3.0\n[link]\narm = \"{side}\"\n"),
+            format!("[control]\nmotion_scale = 2.0\n[link]\narm = \"{side}\"\n"),
         )
         .unwrap();
         path
     };
     let rec_l = dir.path().join("left.csv");
     let rec_r = dir.path().join("right.csv");
-    std::fs::write(&rec_l, toward_the_midline_csv(-0.10)).unwrap();
-    std::fs::write(&rec_r, toward_the_midline_csv(0.10)).unwrap();
+    std::fs::write(&rec_l, toward_the_midline_csv(-0.09, -0.09)).unwrap();
+    std::fs::write(&rec_r, toward_the_midline_csv(0.055, 0.055)).unwrap();
     let mut ml = master(&el, "left", &rec_l, &master_config("left"));
     let mut mr = master(&er, "right", &rec_r, &master_config("right"));
     let sl = ml.wait_timeout(Duration::from_secs(60)).unwrap();
@@ -248,6 +263,15 @@ fn drive_both_arms_at_each_other(clearance: bool) -> f64 {
         el_n > 1000 && er_n > 1000,
         "engaged states: left {el_n}, right {er_n}"
     );
+    for (arm, seen) in [("left", &obs.left), ("right", &obs.right)] {
+        let v = seen.lock().unwrap();
+        let p = |s: &State| s.ee_pose.position_m;
+        eprintln!(
+            "{arm}: hand from {:?} to {:?}",
+            v.first().map(|(_, s)| p(s)),
+            v.last().map(|(_, s)| p(s))
+        );
+    }
     let (gap, pairs) = closest_approach_m(&obs);
     assert!(pairs > 2000, "{pairs} state pairs");
     gap
@@ -257,10 +281,19 @@ fn drive_both_arms_at_each_other(clearance: bool) -> f64 {
 fn two_arms_driven_at_each_other_keep_the_clearance() {
     let gap = drive_both_arms_at_each_other(true);
     eprintln!("closest approach of the arms, guarded: {:.1} mm", gap * 1e3);
+    // The bound. Measured: 50.0 mm guarded; with both slaves' `[clearance]` removed
+    // the same scripts cross the arms (−80.8 mm, overlapping).
     assert!(
         gap >= CLEARANCE_M - 0.01,
         "the arms came to {:.1} mm (clearance {:.0} mm)",
         gap * 1e3,
         CLEARANCE_M * 1e3
+    );
+    // And the scripts did drive them into the guard (50.0 mm measured; 2 cm above the
+    // clearance is well inside its 5 cm slow-down band).
+    assert!(
+        gap < CLEARANCE_M + 0.02,
+        "the arms stayed {:.1} mm apart: the scripts did not reach the guard",
+        gap * 1e3
     );
 }

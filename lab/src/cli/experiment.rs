@@ -163,6 +163,7 @@ pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
             foxglove: String::new(),
             view_wait_s: 0.0,
             export: None,
+            bimanual: false,
         });
     }
     let report = run_on_harness(&args.name, &out)?;
