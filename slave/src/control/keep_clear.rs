@@ -25,6 +25,11 @@ use teleop_kinematics::baxter::Side;
 /// the simulated and the real arm is below it).
 pub const SIBLING_LEAD_S: f64 = 0.05;
 
+/// The fastest the sibling's links are taken to move while its state is stale, m/s: Baxter's
+/// joint speed limits move its hand at about 1.5 m/s at full reach; 2 m/s covers its
+/// elbow and hand with room to spare.
+pub const SIBLING_MAX_SPEED_M_S: f64 = 2.0;
+
 /// The settings of the stage (`[clearance]` in the slave's file).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct KeepClearConfig {
@@ -57,7 +62,8 @@ pub enum ClearanceStatus {
     Slowed,
     /// Closing at the clearance: refused.
     Held,
-    /// The sibling's view is stale: steps toward its last position refused.
+    /// The sibling's view is stale and a step toward its last position, which it may have
+    /// closed meanwhile, was refused.
     SiblingStale,
     /// No view of the sibling yet: every step refused.
     SiblingUnknown,
@@ -125,16 +131,22 @@ impl KeepClear {
             self.gap_m = f64::INFINITY;
             return *previous_rad;
         };
-        // Stale: only a step that does not shrink the gap to where the sibling was last
-        // seen passes (it may have moved closer since; no step toward it is safe).
+        // Stale: the sibling may have come closer since it was last seen, by at most its
+        // top speed times the view's age. A step that keeps the gap to where it was seen
+        // beyond the clearance, the slow-down band and that distance passes; otherwise only
+        // a step that does not shrink the gap does.
         let others = [known];
         let before = self.guard.separation(previous_rad, &others).gap_m;
         let after = self.guard.separation(proposed_rad, &others).gap_m;
-        self.status = ClearanceStatus::SiblingStale;
-        if after >= before {
+        let age_s = sibling.map_or(f64::INFINITY, |s| s.age_ns as f64 * 1e-9);
+        let config = self.guard.config();
+        let far_m = config.clearance_m + config.slow_band_m + SIBLING_MAX_SPEED_M_S * age_s;
+        if after >= before || after >= far_m {
+            self.status = ClearanceStatus::Free;
             self.gap_m = after;
             *proposed_rad
         } else {
+            self.status = ClearanceStatus::SiblingStale;
             self.gap_m = before;
             *previous_rad
         }
@@ -194,6 +206,19 @@ mod tests {
         assert_eq!(s.apply(&NEUTRAL_Q_RAD, &away, Some(&stale)), away);
         // And with no view at all after one was seen, the last one stands.
         assert_eq!(s.apply(&NEUTRAL_Q_RAD, &toward, None), NEUTRAL_Q_RAD);
+    }
+
+    #[test]
+    fn a_briefly_stale_view_far_away_still_passes_steps_toward_it() {
+        let mut s = stage();
+        let other = mirror_joints(&NEUTRAL_Q_RAD);
+        // 120 ms old: the sibling can have come 0.24 m closer; the arms are 0.36 m apart
+        // (above 0.05 + 0.05 + 0.24 m).
+        let late = view(other, 120_000_000);
+        let mut toward = NEUTRAL_Q_RAD;
+        toward[0] -= 0.01;
+        assert_eq!(s.apply(&NEUTRAL_Q_RAD, &toward, Some(&late)), toward);
+        assert_eq!(s.status(), ClearanceStatus::Free);
     }
 
     #[test]
