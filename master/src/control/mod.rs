@@ -14,7 +14,8 @@
 //! [`Controller::step`] with the sample, the latest slave state from the mailbox and `now`.
 //! It allocates nothing per tick.
 //!
-//! Engagement: button 1 is the deadman — pressing it (after a release, with the link ready
+//! Engagement (`engagement.rs`, a mode machine: per mode its enter, transition and run):
+//! button 1 is the deadman — pressing it (after a release, with the link ready
 //! and the device calibrated) engages with a new engage epoch; releasing it disengages at
 //! once and the force drops to zero. Button 2 is the clutch — while held the command is
 //! frozen (the slave holds) and the force fades; on release the offset between stylus and
@@ -24,6 +25,7 @@
 
 mod config;
 pub mod contact_model;
+mod engagement;
 mod events;
 mod history;
 pub mod passivity;
@@ -35,6 +37,7 @@ pub use config::{
     DEFAULT_ECHOED_MAX_RTT_S, ECHOED_RESUME_FRACTION, MAX_FADE_S, MIN_PASSIVITY_FACTOR,
 };
 pub use contact_model::{ContactModel, ContactModelConfig, Surface};
+pub use engagement::Engagement;
 pub use events::{ControlEvent, ControlEvents};
 pub use history::HISTORY_LEN;
 pub use passivity::{PassivityConfig, PassivityObserver, PassivityScheme, PassivityStep};
@@ -53,29 +56,6 @@ use teleop_protocol::slave_to_master::State;
 use crate::device::sample::{DeviceButtons, DeviceSample, ForceCommand};
 use history::TargetHistory;
 use render::{ForceRenderer, RenderInput};
-
-/// Where the master is in its engagement cycle.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum Engagement {
-    /// Not driving the slave: zero force, commands say "operator absent".
-    #[default]
-    Disengaged,
-    /// Driving the slave and rendering force.
-    Engaged,
-    /// Deadman held, clutch held: slave holds, force fades, target frozen.
-    Clutched,
-}
-
-impl Engagement {
-    /// Short name for status lines.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Engagement::Disengaged => "disengaged",
-            Engagement::Engaged => "engaged",
-            Engagement::Clutched => "clutched",
-        }
-    }
-}
 
 /// One tick's input.
 #[derive(Debug, Clone, Copy)]
@@ -364,11 +344,7 @@ impl Controller {
         self.update_engagement(input, mapped.as_ref(), &mut events);
 
         // Target: follows the stylus while engaged, frozen otherwise.
-        if let (Some(m), Engagement::Engaged) = (&mapped, self.engagement) {
-            self.target = Some(self.indexed_target(&m.mapped_slave));
-        } else if self.target.is_none() {
-            self.target = mapped.map(|m| m.mapped_slave);
-        }
+        self.run_engagement(mapped.as_ref());
 
         let command = match (&mapped, &self.target) {
             (Some(m), Some(target)) => {
@@ -479,80 +455,6 @@ impl Controller {
                 target_m: command.map(|c| Point3::from(c.pose.position_m)),
             },
         }
-    }
-
-    fn update_engagement(
-        &mut self,
-        input: &ControlInput,
-        mapped: Option<&Mapped>,
-        events: &mut ControlEvents,
-    ) {
-        let b = input.sample.buttons;
-        let can_drive = mapped.is_some() && input.sample.calibrated && input.peer_ready;
-        if !b.button1 {
-            self.armed = true;
-        }
-        let pressed_now = b.button1 && !self.last_buttons.button1;
-        self.last_buttons = b;
-        match self.engagement {
-            Engagement::Disengaged => {
-                if b.button1 && can_drive && self.armed {
-                    if let Some(m) = mapped {
-                        self.engage(m, events);
-                        events.insert(ControlEvent::Engaged);
-                    }
-                } else if pressed_now {
-                    if !input.peer_ready {
-                        events.insert(ControlEvent::PeerNotReady);
-                    } else if !self.armed {
-                        events.insert(ControlEvent::PressAgain);
-                    }
-                } else if b.button1 && !self.armed && can_drive {
-                    // Held since before the master could engage: ask for a fresh press.
-                    events.insert(ControlEvent::PressAgain);
-                }
-            }
-            Engagement::Engaged | Engagement::Clutched => {
-                if !b.button1 || !can_drive {
-                    self.link_fade = b.button1 && !input.peer_ready;
-                    self.engagement = Engagement::Disengaged;
-                    // Losing the link or the device needs a new press to re-engage.
-                    self.armed = !b.button1;
-                    events.insert(ControlEvent::Disengaged);
-                } else if self.engagement == Engagement::Engaged && b.button2 {
-                    self.engagement = Engagement::Clutched;
-                    events.insert(ControlEvent::ClutchPressed);
-                } else if self.engagement == Engagement::Clutched && !b.button2 {
-                    if let Some(m) = mapped {
-                        self.engage(m, events);
-                    }
-                    events.insert(ControlEvent::ClutchReleased);
-                }
-            }
-        }
-    }
-
-    /// Re-captures the offset (target continues from where it is) and starts a new epoch.
-    fn engage(&mut self, m: &Mapped, _events: &mut ControlEvents) {
-        if let Some(scale) = self.pending_scale.take() {
-            self.motion_scale = scale;
-        }
-        self.anchor_target = self.target.unwrap_or(m.mapped_slave);
-        self.anchor_mapped = m.mapped_slave;
-        self.epoch = self.epoch.wrapping_add(1);
-        self.epoch_first_seq = self.seq + 1;
-        self.engagement = Engagement::Engaged;
-        self.renderer.reset_gain();
-    }
-
-    /// Target = anchor + scale · (mapped − mapped at anchor); rotation composed the same way
-    /// the slave composes it (`anchor ∘ mapped_anchor⁻¹ ∘ mapped`).
-    fn indexed_target(&self, mapped: &Isometry3<f64>) -> Isometry3<f64> {
-        let dp = mapped.translation.vector - self.anchor_mapped.translation.vector;
-        let p = self.anchor_target.translation.vector + dp * self.motion_scale;
-        let r =
-            self.anchor_target.rotation * self.anchor_mapped.rotation.inverse() * mapped.rotation;
-        Isometry3::from_parts(Translation3::from(p), r)
     }
 }
 
