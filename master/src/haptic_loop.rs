@@ -12,7 +12,9 @@ use teleop_protocol::time::sleep_until;
 
 use crate::device::{DeviceError, ForceCommand, HapticDevice, ServoCallback, ServoTiming};
 
-/// Timing of the polled loop.
+/// Timing of the polled loop, in the unit the slave's control loop uses too
+/// (`teleop_slave::runtime::LoopConfig`): a period of integer nanoseconds, added to the
+/// deadline each tick exactly; the file's `loop.rate_hz` becomes it once, at validation.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LoopConfig {
     /// Period, ns (1 kHz: 1 000 000).

@@ -65,12 +65,12 @@ pub enum ConfigError {
     },
     /// Not valid TOML, or an unknown key, or a value of the wrong type or not among the
     /// choices: the parser's message, with the key it is about when there is one.
-    #[error("{}line {line}): {message}", key.as_ref().map_or("config (".to_string(), |k| format!("config key `{k}` (")))]
+    #[error("{}: {message}", parse_place(key.as_deref(), *line))]
     Parse {
         /// The dotted key, when the error is about one.
         key: Option<String>,
-        /// Line of the file, from 1.
-        line: usize,
+        /// Line of the file, from 1, when the parser gave a position.
+        line: Option<usize>,
         /// What the parser found wrong (named `message`, not `source`: printed once).
         message: String,
     },
@@ -110,7 +110,7 @@ impl ConfigError {
         let at = e.span().map(|s| s.start);
         ConfigError::Parse {
             key: at.and_then(|at| key::key_at(text, at)),
-            line: at.map_or(1, |at| key::line_of(text, at)),
+            line: at.map(|at| key::line_of(text, at)),
             message: e.message().trim().to_string(),
         }
     }
@@ -124,6 +124,18 @@ impl ConfigError {
             _ => None,
         }
     }
+}
+
+/// Where a parse error is: the key and the line, as far as they are known.
+fn parse_place(key: Option<&str>, line: Option<usize>) -> String {
+    let mut place = match key {
+        Some(k) => format!("config key `{k}`"),
+        None => "config".to_string(),
+    };
+    if let Some(line) = line {
+        place.push_str(&format!(" (line {line})"));
+    }
+    place
 }
 
 impl Default for MasterConfig {

@@ -246,7 +246,7 @@ fn run_with(args: RunArgs, side: Side, cfg: SlaveConfig) -> Result<()> {
     let (arm, ros1) = build_arm(&args, &cfg, runtime.handle())?;
     let (controller, mut kept_fault) = controller_for(&cfg, persisted);
     let loop_config = LoopConfig {
-        rate_hz: cfg.rate_hz,
+        period_ns: (1e9 / cfg.rate_hz).round() as u64,
         realtime: cfg.realtime,
         ..LoopConfig::default()
     };

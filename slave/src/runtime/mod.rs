@@ -29,17 +29,21 @@ use crate::arm::Arm;
 use crate::control::Controller;
 use tick::{network_counters, SlaveTick, TickInput, TickOutput};
 
-/// Settings of the control thread.
+/// Settings of the control thread. The timing is in the master's haptic loop's unit, a
+/// period of integer nanoseconds: the loop adds it to its deadline each tick on the
+/// monotonic clock in nanoseconds, exactly, with no rounding to repeat. The files of both
+/// programs write a rate (`rate_hz`, what a person reads); it becomes the period once,
+/// before the loop starts.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LoopConfig {
-    /// Tick rate, Hz.
-    pub rate_hz: f64,
+    /// Tick period, ns (500 Hz: 2 000 000).
+    pub period_ns: u64,
     /// On stop: longest wait for the arm to come to rest before disabling, seconds.
     pub stop_timeout_s: f64,
     /// Joint speed below which the arm counts as at rest, rad/s.
     pub rest_speed_rad_s: f64,
-    /// The final part of each wait is spent spinning for precision, microseconds.
-    pub spin_us: u64,
+    /// The final part of each wait is spent spinning for precision, ns.
+    pub spin_ns: u64,
     /// Ask for `SCHED_FIFO` ([`teleop_protocol::rt`]).
     pub realtime: bool,
 }
@@ -47,10 +51,10 @@ pub struct LoopConfig {
 impl Default for LoopConfig {
     fn default() -> Self {
         Self {
-            rate_hz: 500.0,
+            period_ns: 2_000_000,
             stop_timeout_s: 2.0,
             rest_speed_rad_s: 0.02,
-            spin_us: 150,
+            spin_ns: 150_000,
             realtime: false,
         }
     }
@@ -105,8 +109,8 @@ pub fn run_control_loop<A: Arm>(
     config: LoopConfig,
     publisher: Option<Thread>,
 ) -> LoopReport {
-    let period_ns = (1e9 / config.rate_hz).round() as u64;
-    let spin_ns = config.spin_us * 1000;
+    let period_ns = config.period_ns;
+    let spin_ns = config.spin_ns;
     if !teleop_protocol::rt::tighten_timer_slack() {
         tracing::debug!("timer slack unchanged");
     }
