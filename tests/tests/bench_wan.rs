@@ -1,13 +1,23 @@
 //! `teleop-lab bench wan` on one emulated path, through real zenoh sessions over UDP: the
 //! probes' round trip above what the emulator itself draws for the same traffic is the
 //! system's own overhead (the README's and docs/long-distance.md's "+0.3 to +0.7 ms"), and a
-//! regression that doubles it fails here.
+//! regression that doubles it fails here. And the contact task on the real programs over
+//! the Analog-1-like path: the force the harness gives, passive, no fault.
 
 use std::process::Command;
+use std::sync::Mutex;
+
+/// Held by each test while its bench runs.
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
 /// Runs `teleop-lab bench wan` over UDP on the scenarios named by `only`, with `extra`
 /// flags, and returns the first row of its JSON report.
 fn first_row(only: &str, seconds: &str, extra: &[&str]) -> serde_json::Value {
+    // One at a time: the contact row's programs load both cores, and the probes beside them
+    // measured +25 ms of overhead instead of +0.5 ms.
+    let _one = ONE_AT_A_TIME
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner());
     let dir = tempfile::tempdir().unwrap();
     let json = dir.path().join("wan.json");
     let out = Command::new(teleop_lab::programs::program("teleop-lab").unwrap())
@@ -42,9 +52,11 @@ fn the_probe_round_trip_above_the_emulated_path_stays_small() {
     );
 }
 
-/// Measured +0.33 ms at p50 on the release build (docs/long-distance.md) and +0.44 / +0.48 ms
-/// on the debug build the tests use (p99 +0.56 / +0.60 ms); bound about twice that.
-const OVERHEAD_P50_BOUND_MS: f64 = 1.0;
+/// Measured +0.33 ms at p50 on the release build (docs/long-distance.md); on the debug build
+/// the tests use, +0.44 / +0.48 ms once and +0.87 to +1.11 ms in seven runs since on an idle
+/// machine (the same on the commit before this bound moved, so the machine, not the code);
+/// bound about twice the latter.
+const OVERHEAD_P50_BOUND_MS: f64 = 2.0;
 
 /// The contact task on the real programs over the Analog-1-like path (0.8 s of round trip,
 /// bursty loss, dropouts of 1 s and 3 s during the press), the shipped defaults and the
