@@ -708,11 +708,12 @@ fn a_flood_of_stale_commands_and_garbage_does_not_take_control() {
         flooded.len()
     );
     // Under SCHED_FIFO the flood only adds the network thread's wake-ups to the loop's own
-    // jitter: measured p99 2.004 ms idle, 2.009 ms flooded. The bound on the flooded lateness
-    // (p99 above the 2 ms period) is twice the idle lateness, or 25 µs (about 2× the measured
-    // 9 µs) where the idle one is smaller.
+    // jitter: measured p99 2.004-2.021 ms idle, 2.005-2.009 ms flooded, and 2.028 ms flooded
+    // once in CI (idle 2.004). The bound on the flooded lateness (p99 above the 2 ms period)
+    // is twice the idle lateness, or 50 µs (about 2× CI's 28 µs) where the idle one is
+    // smaller; a network side that blocked the loop would add milliseconds.
     let period_us = SLAVE_TICK.as_secs_f64() * 1e6;
-    let bound_us = period_us + (2.0 * (idle_p99 - period_us)).max(25.0);
+    let bound_us = period_us + (2.0 * (idle_p99 - period_us)).max(50.0);
     assert!(
         flood_p99 <= bound_us,
         "slave loop p99 {flood_p99:.0} us under the flood (bound {bound_us:.0} us), idle \
