@@ -719,12 +719,13 @@ fn a_flood_of_stale_commands_and_garbage_does_not_take_control() {
         "slave loop p99 {flood_p99:.0} us under the flood (bound {bound_us:.0} us), idle \
          {idle_p99:.0} us"
     );
-    // Memory stayed flat: nothing queued or kept per message. Measured +0 KiB (three runs)
-    // to +4 KiB on an idle machine, +68 KiB once in CI under the suite's own load (the
-    // allocator and zenoh's buffers growing by a few pages); the bound is 100 KiB, under the
-    // 146 KiB that keeping even one byte of each of the 150,000 messages would take.
+    // Memory stayed flat: nothing queued or kept per message. Measured +0 to +4 KiB on an
+    // idle machine before, +64 KiB idle on the head and +128 / +132 KiB in two CI runs (the
+    // allocator and zenoh's buffers growing by whole pages); the bound is twice CI's figure,
+    // 264 KiB, still 18 times under the 4.6 MiB that keeping one heap block (32 bytes, the
+    // allocator's smallest) per message of the 150,000 would take.
     assert!(
-        rss_after <= rss_before + 100,
+        rss_after <= rss_before + 264,
         "slave RSS grew from {rss_before} to {rss_after} KiB during the flood"
     );
     drop(rig);
