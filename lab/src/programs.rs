@@ -50,11 +50,23 @@ pub fn program(name: &str) -> anyhow::Result<PathBuf> {
 /// A `teleop-slave run --arm ARM --listen ENDPOINT EXTRA…` with its output discarded, once it
 /// accepts connections (within 20 s) on the TCP `endpoint` (`tcp/127.0.0.1:PORT`).
 pub fn spawn_slave(endpoint: &str, arm: &str, extra: &[&str]) -> anyhow::Result<ChildGuard> {
+    spawn_slave_with_env(endpoint, arm, extra, &[])
+}
+
+/// [`spawn_slave`] with `env` added to the slave's environment (e.g. the allocator's
+/// settings for a test that reads the slave's memory).
+pub fn spawn_slave_with_env(
+    endpoint: &str,
+    arm: &str,
+    extra: &[&str],
+    env: &[(&str, &str)],
+) -> anyhow::Result<ChildGuard> {
     let slave = ChildGuard::spawn(
         "teleop-slave",
         Command::new(program("teleop-slave")?)
             .args(["run", "--arm", arm, "--listen", endpoint])
             .args(extra)
+            .envs(env.iter().copied())
             .stdin(std::process::Stdio::null())
             .stdout(std::process::Stdio::null())
             .stderr(std::process::Stdio::null()),

@@ -56,8 +56,8 @@ fn quiet(cmd: &mut Command) -> &mut Command {
         .stderr(Stdio::null())
 }
 
-fn spawn_slave(endpoint: &str, arm: &str, extra: &[&str]) -> ChildGuard {
-    teleop_lab::programs::spawn_slave(endpoint, arm, extra).unwrap()
+fn spawn_slave(endpoint: &str, arm: &str, extra: &[&str], env: &[(&str, &str)]) -> ChildGuard {
+    teleop_lab::programs::spawn_slave_with_env(endpoint, arm, extra, env).unwrap()
 }
 
 /// Whether the slave's thread named `control` runs under SCHED_FIFO (policy 1 in
@@ -110,9 +110,14 @@ impl Rig {
     }
 
     fn start_with(arm: &str, slave_args: &[&str]) -> Rig {
+        Rig::start_with_env(arm, slave_args, &[])
+    }
+
+    /// [`Rig::start_with`], the slave run with `env` added to its environment.
+    fn start_with_env(arm: &str, slave_args: &[&str], env: &[(&str, &str)]) -> Rig {
         let port = free_tcp_port().unwrap();
         let endpoint = format!("tcp/127.0.0.1:{port}");
-        let slave = spawn_slave(&endpoint, arm, slave_args);
+        let slave = spawn_slave(&endpoint, arm, slave_args, env);
         let watch = StateWatcher::start(&endpoint).unwrap();
         Rig {
             endpoint,
@@ -402,7 +407,7 @@ fn killed_slave_the_master_notices_fades_and_engages_only_on_a_fresh_press() {
     rig.slave.signal(libc::SIGKILL).unwrap();
     let _ = rig.slave.wait_timeout(Duration::from_secs(5));
     let restarted = Instant::now();
-    rig.slave = spawn_slave(&rig.endpoint, "sim", &[]);
+    rig.slave = spawn_slave(&rig.endpoint, "sim", &[], &[]);
     // The new slave: it holds until the operator presses again.
     let engaged_again = rig.first_since(
         restarted,
@@ -587,7 +592,13 @@ fn a_flood_of_stale_commands_and_garbage_does_not_take_control() {
     // warning, where that is not permitted): on 2 cores shared with the flooding process the
     // flood's decoding would otherwise take the loop's CPU, which is a scheduling question,
     // not what the slave does with the messages.
-    let rig = Rig::start_with("kinematic", &["--realtime"]);
+    //
+    // The slave's allocator runs without its heap top pad (`MALLOC_TOP_PAD_=0`): glibc's
+    // malloc otherwise grows the heap 128 KiB beyond each request, so a flood whose timing
+    // leaves a few more receive buffers in flight at its peak read as +0, +64 or +132 KiB
+    // from run to run (7 runs on one build); without the pad the same runs read +4 to
+    // +12 KiB, the buffers themselves, and the bound below can sit near that.
+    let rig = Rig::start_with_env("kinematic", &["--realtime"], &[("MALLOC_TOP_PAD_", "0")]);
     let _master = rig.master("circle", 30.0);
     rig.wait_for("engaged", Duration::from_secs(30), |s| {
         s.mode == SlaveMode::Engaged
@@ -644,6 +655,15 @@ fn a_flood_of_stale_commands_and_garbage_does_not_take_control() {
     assert!(
         stale as f64 / stale_s > FLOOD_FLOOR_HZ && garbage as f64 / garbage_s > FLOOD_FLOOR_HZ,
         "the flood fell short of {FLOOD_FLOOR_HZ} msg/s"
+    );
+    // Memory stayed flat: nothing queued or kept per message. Measured +4 to +12 KiB
+    // without the heap's top pad (above), on an idle machine and with two builds beside it;
+    // the bound, 32 KiB, is about twice that and 140 times under the 4.6 MiB that keeping
+    // one heap block (32 bytes, the allocator's smallest) per message of the 150,000 would
+    // take.
+    assert!(
+        rss_after <= rss_before + 32,
+        "slave RSS grew from {rss_before} to {rss_after} KiB during the flood"
     );
 
     // Every flood message is counted, each once, under its reason.
@@ -718,15 +738,6 @@ fn a_flood_of_stale_commands_and_garbage_does_not_take_control() {
         flood_p99 <= bound_us,
         "slave loop p99 {flood_p99:.0} us under the flood (bound {bound_us:.0} us), idle \
          {idle_p99:.0} us"
-    );
-    // Memory stayed flat: nothing queued or kept per message. Measured +0 to +4 KiB on an
-    // idle machine before, +64 KiB idle on the head and +128 / +132 KiB in two CI runs (the
-    // allocator and zenoh's buffers growing by whole pages); the bound is twice CI's figure,
-    // 264 KiB, still 18 times under the 4.6 MiB that keeping one heap block (32 bytes, the
-    // allocator's smallest) per message of the 150,000 would take.
-    assert!(
-        rss_after <= rss_before + 264,
-        "slave RSS grew from {rss_before} to {rss_after} KiB during the flood"
     );
     drop(rig);
 }
