@@ -145,7 +145,7 @@ mod tests {
 
     fn diagnosis(connected: usize, endpoints: &[(&str, Reach)], slaves: &[&str]) -> Diagnosis {
         Diagnosis {
-            wanted: "baxter/left (protocol v5)".into(),
+            wanted: "baxter/left (protocol v6)".into(),
             connected,
             endpoints: endpoints
                 .iter()
@@ -166,11 +166,11 @@ mod tests {
         let d = diagnosis(
             1,
             &[("tcp/127.0.0.1:7447", Reach::Listening)],
-            &["teleop/v5/baxter/right/alive/slave"],
+            &["teleop/v6/baxter/right/alive/slave"],
         );
         assert!(
             d.to_string()
-                .contains("slaves seen: baxter/right (protocol v5)"),
+                .contains("slaves seen: baxter/right (protocol v6)"),
             "{d}"
         );
         let d = diagnosis(1, &[("tcp/127.0.0.1:7447", Reach::Listening)], &[]);

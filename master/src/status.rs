@@ -149,6 +149,10 @@ fn log_event(e: ControlEvent, stopping: bool) {
         ControlEvent::EchoedResumed => {
             tracing::info!("round trip back below the limit: the echoed variant renders again")
         }
+        ControlEvent::ClearanceHolding => tracing::warn!(
+            "the slave holds the arm off the robot's other arm or its body (or an other arm it cannot see): push the way the stylus is pushed to free it"
+        ),
+        ControlEvent::ClearanceFree => tracing::info!("the slave's clearance guard lets the arm follow again"),
         ControlEvent::StateReceived => {}
     }
 }

@@ -875,3 +875,59 @@ fn plain_eq10_is_selectable() {
     cfg.force.damping.enabled = true;
     assert!(DampingSchedule::schedule(&cfg.force.damping, k_dev, 0.2).saturated);
 }
+
+/// On a two-armed robot the slave's guard reports how close the arm is to the other arm or
+/// the body and which way opens the gap: the stylus is pushed that way, in proportion to the
+/// closeness, on top of the tracking error's spring; the master says once that the arm is
+/// held, and once that it is free again.
+#[test]
+fn the_clearance_guard_pushes_the_stylus_the_way_that_opens_the_gap() {
+    use teleop_protocol::{ClearanceCode, ClearanceReport};
+    let mut cfg = ControlConfig::eq10_one_port();
+    cfg.force.desired = DesiredVariant::Echoed;
+    cfg.force.max_rate_n_per_s = f64::MAX;
+    assert_eq!(cfg.force.clearance_cue_n, 1.0, "the default cue");
+    let mut rig = Rig::new(cfg);
+    rig.engage();
+    let e = [0.002, 0.0, 0.0];
+    rig.run_answered(600, HOME_Q, e);
+    let answered = |rig: &mut Rig, report: ClearanceReport| {
+        let o = rig.tick(sample(HOME_Q, true, false));
+        let c = o.command.unwrap();
+        let mut s = state(c.seq, c.sent_ns, e);
+        s.clearance = report;
+        rig.deliver(s);
+        rig.tick(sample(HOME_Q, true, false))
+    };
+    let away = [0.0, 0.6, 0.8];
+    let held = answered(
+        &mut rig,
+        ClearanceReport::new(ClearanceCode::Held, 0.05, 1.0, away),
+    );
+    let cue_slave = Vector3::from(away) * 1.0;
+    let expected = expected_spring(&cfg, e)
+        + baxter_to_omni_vector(&cfg.mapping.rotate_slave_to_master(&cue_slave));
+    // The report travels as f32.
+    assert_relative_eq!(held.telemetry.spring_force_n, expected, epsilon = 1e-6);
+    assert!(held.events.contains(ControlEvent::ClearanceHolding));
+    // Halfway into the band: half the cue; still held, so no second event.
+    let half = answered(
+        &mut rig,
+        ClearanceReport::new(ClearanceCode::Held, 0.075, 0.5, away),
+    );
+    let expected_half = expected_spring(&cfg, e)
+        + baxter_to_omni_vector(&cfg.mapping.rotate_slave_to_master(&(cue_slave * 0.5)));
+    assert_relative_eq!(half.telemetry.spring_force_n, expected_half, epsilon = 1e-6);
+    assert!(!half.events.contains(ControlEvent::ClearanceHolding));
+    // Out of the band: the tracking error's spring alone, and the arm is free again.
+    let free = answered(
+        &mut rig,
+        ClearanceReport::new(ClearanceCode::Free, 0.2, 0.0, away),
+    );
+    assert_relative_eq!(
+        free.telemetry.spring_force_n,
+        expected_spring(&cfg, e),
+        epsilon = 1e-6
+    );
+    assert!(free.events.contains(ControlEvent::ClearanceFree));
+}

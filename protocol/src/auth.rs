@@ -21,7 +21,7 @@
 //!
 //! Nothing here is hand-made cryptography: X25519 is `x25519-dalek`, HKDF and HMAC are the
 //! RustCrypto `hkdf` and `hmac` crates over `sha2`. PROTOCOL.md section 6 gives the exact
-//! inputs, and `tests/vectors/v5_handshake.txt` the keys and bytes of one handshake.
+//! inputs, and `tests/vectors/v6_handshake.txt` the keys and bytes of one handshake.
 //!
 //! Key material is wiped when it goes: the identities' and ephemeral X25519 secrets
 //! (`x25519-dalek`'s own zeroize on drop), the Diffie–Hellman outputs and HKDF output of a

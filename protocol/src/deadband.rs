@@ -20,7 +20,9 @@
 //!   orientations: the angle between them `> angle_floor_rad`; the state's joint angles: any
 //!   joint `> angle_floor_rad` (for viewers);
 //! - the command's coupling stiffness: Weber, `|Δκ| > k · κ_sent`;
-//! - anything discrete (session, mode, buttons, engage epoch, fault, counters): any change.
+//! - anything discrete (session, mode, buttons, engage epoch, fault, counters, the state's
+//!   clearance code): any change; the clearance's closeness, which scales the master's
+//!   clearance cue: a change above 0.1.
 //!
 //! The energy sums of the two-port controller are not gated: a receiver holding an older sum
 //! holds a smaller input, which only lowers the budget it grants (the bookkeeping stays exact
@@ -250,10 +252,15 @@ impl Perceptual for State {
             .iter()
             .zip(&sent.q_rad)
             .any(|(a, b)| f64::from((a - b).abs()) > cfg.angle_floor_rad);
+        // The clearance cue is a force too: a new reason at once, its strength by steps
+        // of a tenth of the band.
+        let clearance_changed = self.clearance.code != sent.clearance.code
+            || (self.clearance.closeness - sent.clearance.closeness).abs() > 0.1;
         self.session_tag != sent.session_tag
             || self.mode != sent.mode
             || self.fault != sent.fault
             || self.counters != sent.counters
+            || clearance_changed
             || force_changed
             || joints_changed
             || pose_differs(&self.ee_pose, &sent.ee_pose, cfg)
@@ -368,6 +375,21 @@ mod tests {
         assert!(!g.admit(&moved, 4 * MS));
         moved.pose.position_m[1] += 0.2e-3;
         assert!(g.admit(&moved, 5 * MS));
+    }
+
+    #[test]
+    fn a_new_clearance_reason_is_always_sent_and_its_closeness_by_tenths() {
+        use crate::clearance::{ClearanceCode, ClearanceReport};
+        let mut g = Deadband::<State>::new(DeadbandConfig::on());
+        let mut s = State::default();
+        assert!(g.admit(&s, 0));
+        assert!(!g.admit(&s, MS));
+        s.clearance = ClearanceReport::new(ClearanceCode::Slowed, 0.09, 0.2, [0.0, 1.0, 0.0]);
+        assert!(g.admit(&s, 2 * MS), "a new code");
+        s.clearance.closeness = 0.28;
+        assert!(!g.admit(&s, 3 * MS), "0.08 closer is held");
+        s.clearance.closeness = 0.35;
+        assert!(g.admit(&s, 4 * MS), "0.15 closer is sent");
     }
 
     #[test]

@@ -73,7 +73,7 @@ impl KeySpace {
         &self.arm
     }
 
-    /// `teleop/v5/<robot>/<arm>`.
+    /// `teleop/v6/<robot>/<arm>`.
     pub fn prefix(&self) -> &str {
         &self.prefix
     }
@@ -135,18 +135,18 @@ mod tests {
     #[test]
     fn keys_follow_the_layout() {
         let k = KeySpace::new("baxter", "left").unwrap();
-        assert_eq!(k.cmd(), "teleop/v5/baxter/left/cmd");
-        assert_eq!(k.state(), "teleop/v5/baxter/left/state");
-        assert_eq!(k.hello(), "teleop/v5/baxter/left/hello");
-        assert_eq!(k.probe(), "teleop/v5/baxter/left/probe");
-        assert_eq!(k.probe_reply(), "teleop/v5/baxter/left/probe_reply");
-        assert_eq!(k.release(), "teleop/v5/baxter/left/release");
-        assert_eq!(k.alive(Role::Slave), "teleop/v5/baxter/left/alive/slave");
+        assert_eq!(k.cmd(), "teleop/v6/baxter/left/cmd");
+        assert_eq!(k.state(), "teleop/v6/baxter/left/state");
+        assert_eq!(k.hello(), "teleop/v6/baxter/left/hello");
+        assert_eq!(k.probe(), "teleop/v6/baxter/left/probe");
+        assert_eq!(k.probe_reply(), "teleop/v6/baxter/left/probe_reply");
+        assert_eq!(k.release(), "teleop/v6/baxter/left/release");
+        assert_eq!(k.alive(Role::Slave), "teleop/v6/baxter/left/alive/slave");
         assert_eq!(
             k.alive_master("a1b2").unwrap(),
-            "teleop/v5/baxter/left/alive/master/a1b2"
+            "teleop/v6/baxter/left/alive/master/a1b2"
         );
-        assert_eq!(k.alive_masters(), "teleop/v5/baxter/left/alive/master/*");
+        assert_eq!(k.alive_masters(), "teleop/v6/baxter/left/alive/master/*");
         assert!(k.alive_master("a/b").is_err());
         assert!(k.alive_master("*").is_err());
     }

@@ -12,6 +12,7 @@
 //!   read before anything else so that a peer of another version is rejected by name.
 //! - [`keys`]: every key expression, built in one place from robot and arm names.
 //! - [`energy`]: the two-port passivity bookkeeping each end reports to the other.
+//! - [`clearance`]: what the slave's guard between the arms did, the operator's reason.
 //! - [`deadband`]: the perceptual deadband that keeps unnoticeable messages off the wire.
 //! - [`mailbox`]: the lock-free latest-value slot between the network and a 1 kHz loop.
 //! - [`time`]: the monotonic clock every `_ns` field is stamped with.
@@ -26,6 +27,7 @@
 #![warn(missing_docs)]
 
 pub mod auth;
+pub mod clearance;
 pub mod codec;
 pub mod common;
 pub mod deadband;
@@ -43,6 +45,7 @@ pub mod throttle;
 pub mod time;
 
 pub use auth::{MacKey, PublicKey, SessionKeys};
+pub use clearance::{ClearanceCode, ClearanceReport};
 pub use codec::{
     decode, decode_with_tag, encode, encode_to_vec, DecodeError, EncodeError, WireMessage,
 };
@@ -56,4 +59,4 @@ pub use slave_to_master::{ProbeReply, State, Welcome};
 
 /// The protocol version this build speaks. It is the first field of every payload and the
 /// `v<major>` segment of every key expression; peers of another version are rejected.
-pub const PROTOCOL_VERSION: u16 = 5;
+pub const PROTOCOL_VERSION: u16 = 6;

@@ -3,6 +3,7 @@
 //! Wire layouts (after the header, see [`crate::codec`]) are listed on each type, in field
 //! order; `PROTOCOL.md` has the byte-level details.
 
+use crate::clearance::{read_clearance, write_clearance, ClearanceReport, CLEARANCE_MAX_LEN};
 use crate::codec::{
     check_f64, check_position, check_symmetric, DecodeError, EncodeError, MessageKind, Reader,
     ValueError, WireMessage, Writer, HEADER_MAX_LEN, MAX_ANGLE_RAD, MAX_JOINTS, MAX_NAME_LEN,
@@ -29,8 +30,10 @@ use serde::{Deserialize, Serialize};
 /// `ee_pose.orientation_wxyz` 4×f64, `position_error_m` 3×f32, `tracking_error_m` f32,
 /// `mode` tag, `fault` tag, `counters.stale`, `counters.reordered`, `counters.invalid`,
 /// `counters.foreign`, `counters.unauthenticated` (varints), `energy.input_j`,
-/// `energy.output_j`, `energy.granted_j` f32, then the 16-byte tag. At most 245 bytes with
-/// this build's 2-byte header; joint and energy values are `f32` to keep it small.
+/// `energy.output_j`, `energy.granted_j` f32, `clearance.code` tag, `clearance.gap_m`,
+/// `clearance.closeness` f32, `clearance.away` 3×f32, then the 16-byte tag. At most 266
+/// bytes with this build's 2-byte header; joint, energy and clearance values are `f32` to
+/// keep it small.
 ///
 /// Timing rules: `echo_seq`/`echo_sent_ns` copy `seq`/`sent_ns` of the last command the slave
 /// applied (0/0 before the first); `slave_recv_ns` is the slave's monotonic clock when that
@@ -71,6 +74,9 @@ pub struct State {
     /// The energy the slave's port exchanged with the channel in this engagement (see
     /// [`crate::energy`]): the master's passivity controller gives out at most `input_j`.
     pub energy: EnergyReport,
+    /// What the slave's clearance guard did at this tick (see [`crate::clearance`]):
+    /// [`ClearanceReport::OFF`] on an arm without one.
+    pub clearance: ClearanceReport,
 }
 
 impl Default for State {
@@ -91,6 +97,7 @@ impl Default for State {
             fault: FaultCode::None,
             counters: CommandCounters::default(),
             energy: EnergyReport::ZERO,
+            clearance: ClearanceReport::OFF,
         }
     }
 }
@@ -166,8 +173,17 @@ fn check_state_values(
 
 impl WireMessage for State {
     const KIND: MessageKind = MessageKind::State;
-    const MAX_ENCODED_LEN: usize =
-        HEADER_MAX_LEN + 10 + 5 * 10 + 14 * 4 + 7 * 8 + 4 * 4 + 2 + 5 * 5 + 3 * 4 + TAG_LEN;
+    const MAX_ENCODED_LEN: usize = HEADER_MAX_LEN
+        + 10
+        + 5 * 10
+        + 14 * 4
+        + 7 * 8
+        + 4 * 4
+        + 2
+        + 5 * 5
+        + 3 * 4
+        + CLEARANCE_MAX_LEN
+        + TAG_LEN;
 
     fn encode_body(&self, w: &mut Writer<'_>) -> Result<(), EncodeError> {
         check_state_values(
@@ -205,7 +221,8 @@ impl WireMessage for State {
             "State.counters.unauthenticated",
             u64::from(self.counters.unauthenticated),
         )?;
-        write_energy(w, &self.energy, &ENERGY_FIELDS)
+        write_energy(w, &self.energy, &ENERGY_FIELDS)?;
+        write_clearance(w, &self.clearance)
     }
 
     fn decode_body(r: &mut Reader<'_>) -> Result<Self, DecodeError> {
@@ -235,6 +252,7 @@ impl WireMessage for State {
             unauthenticated: r.u32("State.counters.unauthenticated")?,
         };
         let energy = read_energy(r, &ENERGY_FIELDS)?;
+        let clearance = read_clearance(r)?;
         Ok(State {
             session_tag,
             seq,
@@ -251,6 +269,7 @@ impl WireMessage for State {
             fault,
             counters,
             energy,
+            clearance,
         })
     }
 }

@@ -78,6 +78,18 @@ fn fault() -> impl Strategy<Value = FaultCode> {
     prop::sample::select(FaultCode::ALL.to_vec())
 }
 
+fn clearance() -> impl Strategy<Value = ClearanceReport> {
+    (
+        prop::sample::select(ClearanceCode::ALL.to_vec()),
+        -1.0f64..20.0,
+        -0.5f64..1.5,
+        prop::array::uniform3(-2.0f64..2.0),
+    )
+        .prop_map(|(code, gap_m, closeness, away)| {
+            ClearanceReport::new(code, gap_m, closeness, away)
+        })
+}
+
 fn state() -> impl Strategy<Value = State> {
     (
         prop::array::uniform5(any::<u64>()),
@@ -89,9 +101,10 @@ fn state() -> impl Strategy<Value = State> {
         slave_mode(),
         fault(),
         (prop::array::uniform4(any::<u32>()), any::<u64>(), energy()),
+        clearance(),
     )
         .prop_map(
-            |(t, q, qd, ee, err, track, mode, fault, (c, tag, energy))| State {
+            |(t, q, qd, ee, err, track, mode, fault, (c, tag, energy), clearance)| State {
                 session_tag: SessionTag(tag),
                 seq: t[0],
                 echo_seq: t[1],
@@ -113,6 +126,7 @@ fn state() -> impl Strategy<Value = State> {
                     unauthenticated: c[0] ^ c[3],
                 },
                 energy,
+                clearance,
             },
         )
 }

@@ -92,6 +92,12 @@ fn state() -> State {
             output_j: 0.001953125,
             granted_j: 0.0009765625,
         },
+        clearance: ClearanceReport {
+            code: ClearanceCode::Slowed,
+            gap_m: 0.0625,
+            closeness: 0.75,
+            away: [0.0, -0.6, 0.8],
+        },
     }
 }
 
@@ -198,8 +204,8 @@ fn handshake_text(g: &Golden) -> String {
         ("slave_to_master_key", *g.keys.slave_to_master.as_bytes()),
     ];
     let mut out = String::from(
-        "# The golden handshake of protocol version 5 (PROTOCOL.md section 6.2).\n\
-         # v5_hello.hex and v5_welcome.hex are its two payloads; the sealed v5_*.hex\n\
+        "# The golden handshake of protocol version 6 (PROTOCOL.md section 6.2).\n\
+         # v6_hello.hex and v6_welcome.hex are its two payloads; the sealed v6_*.hex\n\
          # vectors are tagged with the keys below (Command, Probe, Release: master_to_slave;\n\
          # State, ProbeReply, Welcome: slave_to_master).\n",
     );
@@ -244,17 +250,17 @@ where
 }
 
 #[test]
-fn v5_handshake() {
+fn v6_handshake() {
     let g = handshake();
-    check_bytes("v5_hello.hex", &g.hello);
-    check_bytes("v5_welcome.hex", &g.welcome);
-    let path = vectors_dir().join("v5_handshake.txt");
+    check_bytes("v6_hello.hex", &g.hello);
+    check_bytes("v6_welcome.hex", &g.welcome);
+    let path = vectors_dir().join("v6_handshake.txt");
     let text = handshake_text(&g);
     if !path.exists() && std::env::var_os("TELEOP_BLESS").is_some() {
         std::fs::write(&path, &text).unwrap();
     }
     assert_eq!(
-        std::fs::read_to_string(&path).expect("v5_handshake.txt"),
+        std::fs::read_to_string(&path).expect("v6_handshake.txt"),
         text,
         "the keys of the golden handshake"
     );
@@ -272,21 +278,21 @@ fn v5_handshake() {
 }
 
 #[test]
-fn v5_command() {
+fn v6_command() {
     check_sealed(
-        "v5_command.hex",
+        "v6_command.hex",
         &command(),
         &handshake().keys.master_to_slave,
     );
 }
 
 #[test]
-fn v5_state() {
-    check_sealed("v5_state.hex", &state(), &handshake().keys.slave_to_master);
+fn v6_state() {
+    check_sealed("v6_state.hex", &state(), &handshake().keys.slave_to_master);
 }
 
 #[test]
-fn v5_welcome_busy() {
+fn v6_welcome_busy() {
     // A refusal carries no keys of a session and a zero tag; it names the holder.
     let busy = Welcome {
         verdict: Verdict::Busy,
@@ -299,14 +305,14 @@ fn v5_welcome_busy() {
         ..welcome()
     };
     let bytes = encode_to_vec(&busy).unwrap();
-    check_bytes("v5_welcome_busy.hex", &bytes);
+    check_bytes("v6_welcome_busy.hex", &bytes);
     assert_eq!(decode::<Welcome>(&bytes).unwrap(), busy);
 }
 
 #[test]
-fn v5_probe() {
+fn v6_probe() {
     check_sealed(
-        "v5_probe.hex",
+        "v6_probe.hex",
         &Probe {
             session: SESSION,
             seq: 7,
@@ -317,9 +323,9 @@ fn v5_probe() {
 }
 
 #[test]
-fn v5_probe_reply() {
+fn v6_probe_reply() {
     check_sealed(
-        "v5_probe_reply.hex",
+        "v6_probe_reply.hex",
         &ProbeReply {
             session_tag: TAG,
             seq: 7,
@@ -332,16 +338,16 @@ fn v5_probe_reply() {
 }
 
 #[test]
-fn v5_release() {
+fn v6_release() {
     check_sealed(
-        "v5_release.hex",
+        "v6_release.hex",
         &Release { session: SESSION },
         &handshake().keys.master_to_slave,
     );
 }
 
 #[test]
-fn v5_tags_refuse_a_flipped_bit_and_the_other_direction() {
+fn v6_tags_refuse_a_flipped_bit_and_the_other_direction() {
     let g = handshake();
     let mut bytes = encode_to_vec(&command()).unwrap();
     g.keys.master_to_slave.seal(&mut bytes);
@@ -355,11 +361,11 @@ fn v5_tags_refuse_a_flipped_bit_and_the_other_direction() {
 }
 
 #[test]
-fn v5_command_bytes_by_hand() {
+fn v6_command_bytes_by_hand() {
     // The first bytes spelled out, as PROTOCOL.md documents them.
     let bytes = encode_to_vec(&command()).unwrap();
     let body = bytes.len() - 16;
-    assert_eq!(bytes[0], 0x05, "version 5");
+    assert_eq!(bytes[0], 0x06, "version 6");
     assert_eq!(bytes[1], 0x00, "kind Command");
     assert_eq!(&bytes[2..18], &SESSION.0, "session, 16 bytes as is");
     assert_eq!(&bytes[18..20], &[0xe8, 0x07], "seq 1000 as LEB128");
@@ -453,6 +459,23 @@ fn v4_vectors_are_rejected_by_name() {
             "v4_probe.hex",
             "v4_probe_reply.hex",
             "v4_release.hex",
+        ],
+    );
+}
+
+#[test]
+fn v5_vectors_are_rejected_by_name() {
+    older_vectors_are_rejected_by_name(
+        5,
+        &[
+            "v5_command.hex",
+            "v5_state.hex",
+            "v5_hello.hex",
+            "v5_welcome.hex",
+            "v5_welcome_busy.hex",
+            "v5_probe.hex",
+            "v5_probe_reply.hex",
+            "v5_release.hex",
         ],
     );
 }

@@ -14,7 +14,7 @@ use teleop_kinematics::capsules::{arm_capsules, closest_pair, BAXTER_LINK_RADII_
 use teleop_lab::programs::{free_tcp_port, program, ChildGuard};
 use teleop_master::device::sim::script::Script;
 use teleop_protocol::keys::KeySpace;
-use teleop_protocol::{decode, SlaveMode, State};
+use teleop_protocol::{decode, ClearanceCode, SlaveMode, State};
 
 /// The clearance both slaves keep, m.
 const CLEARANCE_M: f64 = 0.05;
@@ -216,8 +216,9 @@ fn master(
     .unwrap()
 }
 
-/// Runs both arms driven at each other; returns the closest approach, m.
-fn drive_both_arms_at_each_other(clearance: bool) -> f64 {
+/// Runs both arms driven at each other; returns the closest approach, m, and every state of
+/// the left and the right arm.
+fn drive_both_arms_at_each_other(clearance: bool) -> (f64, Vec<State>, Vec<State>) {
     let dir = tempfile::tempdir().unwrap();
     let obs = Observer::start();
     let el = format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap());
@@ -274,13 +275,40 @@ fn drive_both_arms_at_each_other(clearance: bool) -> f64 {
     }
     let (gap, pairs) = closest_approach_m(&obs);
     assert!(pairs > 2000, "{pairs} state pairs");
-    gap
+    let states = |seen: &Seen| seen.lock().unwrap().iter().map(|(_, s)| *s).collect();
+    (gap, states(&obs.left), states(&obs.right))
+}
+
+/// What the slave's states told the operator: how many states were held at the clearance,
+/// how many inside the slow-down band, and of those how many carried a direction that opens
+/// the gap sideways, away from the other arm (`toward_left` +1 for the left arm, whose side
+/// is the robot's +y, −1 for the right).
+fn reasons(states: &[State], toward_left: f64) -> (usize, usize, usize) {
+    let held = states
+        .iter()
+        .filter(|s| s.clearance.code == ClearanceCode::Held)
+        .count();
+    let near: Vec<_> = states
+        .iter()
+        .filter(|s| s.clearance.closeness > 0.0)
+        .collect();
+    let outward = near
+        .iter()
+        .filter(|s| f64::from(s.clearance.away[1]) * toward_left > 0.0)
+        .count();
+    (held, near.len(), outward)
 }
 
 #[test]
 fn two_arms_driven_at_each_other_keep_the_clearance() {
-    let gap = drive_both_arms_at_each_other(true);
+    let (gap, left, right) = drive_both_arms_at_each_other(true);
     eprintln!("closest approach of the arms, guarded: {:.1} mm", gap * 1e3);
+    let (lh, ln, lo) = reasons(&left, 1.0);
+    let (rh, rn, ro) = reasons(&right, -1.0);
+    eprintln!(
+        "states held at the clearance: left {lh}, right {rh}; in the slow-down band: left \
+         {ln} ({lo} pushing outward), right {rn} ({ro} outward)"
+    );
     // The issue's bound. Measured: 50.0 mm guarded; with both slaves' `[clearance]` removed
     // the same scripts cross the arms (−80.8 mm, overlapping).
     assert!(
@@ -295,5 +323,18 @@ fn two_arms_driven_at_each_other_keep_the_clearance() {
         gap < CLEARANCE_M + 0.02,
         "the arms stayed {:.1} mm apart: the scripts did not reach the guard",
         gap * 1e3
+    );
+    // The operator is told why: the held arm's states say so, and the direction they carry
+    // (the master pushes the stylus along it) opens the gap sideways.
+    assert!(
+        lh + rh > 0,
+        "no state reported the arm held at the clearance"
+    );
+    assert!(ln > 0 && rn > 0, "an arm never reported the slow-down band");
+    assert!(
+        lo == ln && ro == rn,
+        "directions toward the other arm: left {}/{ln}, right {}/{rn}",
+        ln - lo,
+        rn - ro
     );
 }

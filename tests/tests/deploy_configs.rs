@@ -676,15 +676,15 @@ fn probe_keys() -> Vec<String> {
             format!("{}/bench/raw_ping", k.prefix()),
         ]);
         // The previous protocol version's keys: no rule may cover them.
-        let previous = k.cmd().replacen("teleop/v5/", "teleop/v4/", 1);
-        assert_ne!(previous, k.cmd(), "the probe keys assume protocol v5");
+        let previous = k.cmd().replacen("teleop/v6/", "teleop/v5/", 1);
+        assert_ne!(previous, k.cmd(), "the probe keys assume protocol v6");
         keys.push(previous);
     }
     keys.extend(
         [
             "**",
             "teleop/**",
-            "teleop/v5/baxter/*/*",
+            "teleop/v6/baxter/*/*",
             "@/**",
             "@/a1b2c3d4/router/**",
         ]
@@ -695,7 +695,7 @@ fn probe_keys() -> Vec<String> {
 
 /// The robot whose keys a file's rules cover, and whether `key` is one of them.
 fn robot_of(key: &str) -> Option<&str> {
-    key.strip_prefix("teleop/v5/")?.split('/').next()
+    key.strip_prefix("teleop/v6/")?.split('/').next()
 }
 
 /// Who is at the other end of the links the file's access control filters, by common name.

@@ -1555,15 +1555,15 @@ fn a_master_the_access_rules_refuse_is_told_it_sees_no_slave_and_one_of_another_
             "master-mallory",
             "left",
             "connected to 1 zenoh peer(s), but none declares a slave for baxter/left \
-             (protocol v5) (a router with no slave behind it, or access rules that do not \
+             (protocol v6) (a router with no slave behind it, or access rules that do not \
              admit this master's certificate)",
         ),
         (
             "alice",
             "master-alice",
             "right",
-            "no slave for baxter/right (protocol v5) on the network; slaves seen: \
-             baxter/left (protocol v5)",
+            "no slave for baxter/right (protocol v6) on the network; slaves seen: \
+             baxter/left (protocol v6)",
         ),
     ] {
         let (code, stderr, took) = master(name, stem, arm);

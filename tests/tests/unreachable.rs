@@ -170,7 +170,7 @@ fn a_slave_of_another_arm_or_robot_is_listed() {
         code,
         &stderr,
         took,
-        "no slave for baxter/left (protocol v5) on the network; slaves seen: baxter/right (protocol v5)",
+        "no slave for baxter/left (protocol v6) on the network; slaves seen: baxter/right (protocol v6)",
     );
     // The right arm, of a robot named otherwise in the master's configuration.
     let dir = tempfile::tempdir().unwrap();
@@ -182,6 +182,6 @@ fn a_slave_of_another_arm_or_robot_is_listed() {
         code,
         &stderr,
         took,
-        "no slave for rethink/right (protocol v5) on the network; slaves seen: baxter/right (protocol v5)",
+        "no slave for rethink/right (protocol v6) on the network; slaves seen: baxter/right (protocol v6)",
     );
 }

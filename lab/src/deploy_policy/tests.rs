@@ -188,11 +188,11 @@ fn the_router_gives_each_subject_exactly_its_arms() {
     let alice = grants("operator-alice");
     let put = |k: &str| ("ingress".to_owned(), "put".to_owned(), k.to_owned());
     let reads = |k: &str| ("egress".to_owned(), "put".to_owned(), k.to_owned());
-    assert!(alice.contains(&put("teleop/v5/alpha/left/cmd")));
-    assert!(!alice.contains(&put("teleop/v5/alpha/right/cmd")));
-    assert!(!alice.contains(&put("teleop/v5/bravo/left/cmd")));
-    assert!(alice.contains(&reads("teleop/v5/bravo/left/state")));
-    assert!(!alice.contains(&reads("teleop/v5/alpha/right/state")));
+    assert!(alice.contains(&put("teleop/v6/alpha/left/cmd")));
+    assert!(!alice.contains(&put("teleop/v6/alpha/right/cmd")));
+    assert!(!alice.contains(&put("teleop/v6/bravo/left/cmd")));
+    assert!(alice.contains(&reads("teleop/v6/bravo/left/state")));
+    assert!(!alice.contains(&reads("teleop/v6/alpha/right/state")));
     // A watcher sends nothing but declarations and never receives the commands.
     let carol = grants("operator-carol");
     assert!(carol
@@ -200,20 +200,20 @@ fn the_router_gives_each_subject_exactly_its_arms() {
         .all(|(f, m, _)| f == "egress" || m.starts_with("declare") || m == "liveliness_query"));
     assert!(carol
         .iter()
-        .all(|(_, _, k)| k.starts_with("teleop/v5/alpha/")));
+        .all(|(_, _, k)| k.starts_with("teleop/v6/alpha/")));
     assert!(!carol.iter().any(|(_, _, k)| k.ends_with("/cmd")));
-    assert!(carol.contains(&reads("teleop/v5/alpha/right/state")));
+    assert!(carol.contains(&reads("teleop/v6/alpha/right/state")));
     // Each robot's slaves: only their own arms.
     let bravo = grants("slave-bravo");
     assert!(bravo
         .iter()
-        .all(|(_, _, k)| k.starts_with("teleop/v5/bravo/left/")));
-    assert!(bravo.contains(&reads("teleop/v5/bravo/left/cmd")));
+        .all(|(_, _, k)| k.starts_with("teleop/v6/bravo/left/")));
+    assert!(bravo.contains(&reads("teleop/v6/bravo/left/cmd")));
     // No wildcard outside the masters' tokens, no admin space.
     for (_, r) in rules {
         for k in r["key_exprs"].as_array().unwrap() {
             let k = k.as_str().unwrap();
-            assert!(k.starts_with("teleop/v5/"), "{k}");
+            assert!(k.starts_with("teleop/v6/"), "{k}");
             assert!(
                 !k.contains("**") && (!k.contains('*') || k.ends_with("alive/master/*")),
                 "{k}"

@@ -162,6 +162,7 @@ impl RawConfig {
                 echoed_max_rtt_s,
                 ramp_s: f.ramp_s,
                 max_rate_n_per_s: f.max_rate_n_per_s,
+                clearance_cue_n: f.clearance_cue_n,
                 fade_s: f.fade_s,
                 state_timeout_s: f.state_timeout_s,
                 passivity: PassivityConfig {

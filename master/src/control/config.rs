@@ -121,6 +121,13 @@ pub struct ForceConfig {
     /// that moves the force further (a surface found a round trip late, a link that comes
     /// back) is felt within tens of milliseconds, never as a knock in one tick.
     pub max_rate_n_per_s: f64,
+    /// The clearance cue at the clearance, N (default 1.0, about the Omni's continuous
+    /// force): on a two-armed robot, while the slave's guard slows or holds the arm near the
+    /// other arm or the body, the stylus is pushed along the direction that opens the gap,
+    /// from zero at the slow-down band's outer edge to this at the clearance (`State.
+    /// clearance`). It rides on the rendered spring, so the gain, the clamp and the
+    /// passivity controller shape it like every other force. 0: no cue.
+    pub clearance_cue_n: f64,
     /// Fade-out time on stale or non-engaged slave state, s (default 0.05, at most 0.05).
     pub fade_s: f64,
     /// Slave state older than this is stale, s (default 0.1).
@@ -140,6 +147,7 @@ impl Default for ForceConfig {
             echoed_max_rtt_s: Some(DEFAULT_ECHOED_MAX_RTT_S),
             ramp_s: 0.5,
             max_rate_n_per_s: 200.0,
+            clearance_cue_n: 1.0,
             fade_s: 0.05,
             state_timeout_s: 0.1,
             damping: DampingConfig::default(),
@@ -312,6 +320,12 @@ impl ControlConfig {
             f.max_rate_n_per_s,
             f.max_rate_n_per_s > 0.0,
             "N/s > 0",
+        )?;
+        check(
+            "force.clearance_cue_n",
+            f.clearance_cue_n,
+            (0.0..=f.max_force_n).contains(&f.clearance_cue_n),
+            "N, from 0 to force.max_force_n",
         )?;
         check(
             "force.ramp_s",

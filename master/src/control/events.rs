@@ -45,9 +45,15 @@ pub enum ControlEvent {
     EchoedSuspended = 16,
     /// The round trip is back below the limit: the echoed variant renders again.
     EchoedResumed = 17,
+    /// The slave's clearance guard began refusing the arm's steps toward the other arm or
+    /// the body (or toward an other arm it cannot see): the arm no longer follows the hand
+    /// that way, and the stylus is pushed the way that opens the gap.
+    ClearanceHolding = 18,
+    /// The guard lets the arm follow again.
+    ClearanceFree = 19,
 }
 
-const ALL: [ControlEvent; 18] = [
+const ALL: [ControlEvent; 20] = [
     ControlEvent::Engaged,
     ControlEvent::Disengaged,
     ControlEvent::ClutchPressed,
@@ -66,6 +72,8 @@ const ALL: [ControlEvent; 18] = [
     ControlEvent::PressAgain,
     ControlEvent::EchoedSuspended,
     ControlEvent::EchoedResumed,
+    ControlEvent::ClearanceHolding,
+    ControlEvent::ClearanceFree,
 ];
 
 /// The events of one tick.

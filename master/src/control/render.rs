@@ -101,6 +101,7 @@ pub(crate) struct ForceRenderer {
     port: MasterPort,
     contact: ContactModel,
     echoed_suspended: bool,
+    clearance_holding: bool,
 }
 
 impl ForceRenderer {
@@ -118,6 +119,7 @@ impl ForceRenderer {
             port: MasterPort::default(),
             contact: ContactModel::new(ContactModelConfig::default()),
             echoed_suspended: false,
+            clearance_holding: false,
         }
     }
 
@@ -150,6 +152,14 @@ impl ForceRenderer {
         } else {
             step
         };
+    }
+
+    /// The clearance cue in the slave's frame, N: along the direction that opens the gap,
+    /// scaled by how far into the slow-down band the slave's guard found the arm (zero
+    /// outside it, and on an arm without a guard).
+    fn clearance_cue_n(&self, state: &State) -> Vector3<f64> {
+        let c = &state.clearance;
+        Vector3::from(c.away_f64()) * (self.cfg.clearance_cue_n * f64::from(c.closeness))
     }
 
     /// Whether the contact model holds a surface (the force felt is a contact's).
@@ -300,6 +310,16 @@ impl ForceRenderer {
                     }
                 },
             };
+            let slave_force = slave_force + self.clearance_cue_n(state);
+            let holding = state.clearance.code.holds();
+            if holding != self.clearance_holding {
+                self.clearance_holding = holding;
+                events.insert(if holding {
+                    ControlEvent::ClearanceHolding
+                } else {
+                    ControlEvent::ClearanceFree
+                });
+            }
             self.slew_spring_toward(&slave_force, input.mapping, damping.stiffness_scale, dt_s);
         }
         // The contact model is local: while the states are stale or the slave holds (a

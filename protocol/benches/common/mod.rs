@@ -60,5 +60,6 @@ pub(crate) fn state() -> State {
             output_j: 0.0012,
             granted_j: 0.0,
         },
+        clearance: teleop_protocol::ClearanceReport::OFF,
     }
 }

@@ -57,6 +57,12 @@ fn state() -> State {
             output_j: 0.0625,
             granted_j: 0.0,
         },
+        clearance: crate::ClearanceReport {
+            code: crate::ClearanceCode::Slowed,
+            gap_m: 0.075,
+            closeness: 0.5,
+            away: [0.0, 0.6, 0.8],
+        },
     }
 }
 
@@ -97,18 +103,18 @@ fn empty_input_is_truncated_version() {
 
 #[test]
 fn other_version_is_rejected_before_the_body() {
-    // Version 6 followed by garbage: the body is never read.
-    let err = decode::<Command>(&[6, 0xff, 0xff]).unwrap_err();
+    // Version 7 followed by garbage: the body is never read.
+    let err = decode::<Command>(&[7, 0xff, 0xff]).unwrap_err();
     assert_eq!(
         err,
         DecodeError::VersionMismatch {
             ours: PROTOCOL_VERSION,
-            theirs: 6
+            theirs: 7
         }
     );
     let text = err.to_string();
     assert!(
-        text.contains("ours is 5") && text.contains("peer's is 6"),
+        text.contains("ours is 6") && text.contains("peer's is 7"),
         "{text}"
     );
     // A multi-byte version varint (300 = 0xac 0x02).
@@ -221,8 +227,9 @@ fn unknown_enum_tags_are_named() {
 
     let bytes = enc(&state());
     let n = bytes.len();
-    // The tail is mode, fault, five one-byte counters, the energy (3 × f32), then the tag.
-    let n = n - TAG_LEN - 12;
+    // The tail is mode, fault, five one-byte counters, the energy (3 × f32), the clearance
+    // (a one-byte code and 5 × f32), then the tag.
+    let n = n - TAG_LEN - 12 - 21;
     let mut b = bytes.clone();
     b[n - 7] = 4;
     assert_eq!(
@@ -560,9 +567,9 @@ fn small_buffers_are_an_error_not_a_panic() {
 }
 
 // The buffer bounds themselves (with the longest header a version may have, and the tag)
-// fit the publisher's 256-byte stack buffer (checked at compile time): one small datagram
+// fit the publisher's 320-byte stack buffer (checked at compile time): one small datagram
 // each, whatever the values.
-const _: () = assert!(Command::MAX_ENCODED_LEN <= 256 && State::MAX_ENCODED_LEN <= 256);
+const _: () = assert!(Command::MAX_ENCODED_LEN <= 320 && State::MAX_ENCODED_LEN <= 320);
 
 #[test]
 fn worst_case_sizes_fit_the_budget() {
@@ -589,7 +596,7 @@ fn worst_case_sizes_fit_the_budget() {
     };
     s.session_tag = SessionTag(u64::MAX);
     let n = enc(&s).len();
-    assert!(n <= 245, "State worst case {n} bytes");
+    assert!(n <= 266, "State worst case {n} bytes");
     assert!(n <= State::MAX_ENCODED_LEN);
     let mut w = welcome();
     w.robot = "r".repeat(MAX_NAME_LEN);
@@ -645,7 +652,7 @@ fn energy_sums_must_be_finite_and_non_negative_on_both_sides() {
     // A peer that writes a negative output anyway is refused by name on decode.
     let mut s = state();
     let mut bytes = enc(&s);
-    let at = bytes.len() - TAG_LEN - 8;
+    let at = bytes.len() - TAG_LEN - 21 - 8;
     bytes[at..at + 4].copy_from_slice(&(-0.5f32).to_le_bytes());
     assert!(matches!(
         decode::<State>(&bytes),
@@ -654,9 +661,9 @@ fn energy_sums_must_be_finite_and_non_negative_on_both_sides() {
             ..
         }))
     ));
-    // And a negative grant, the last field before the tag.
+    // And a negative grant, the last energy field (the clearance follows it).
     let mut bytes = enc(&s);
-    let at = bytes.len() - TAG_LEN - 4;
+    let at = bytes.len() - TAG_LEN - 21 - 4;
     bytes[at..at + 4].copy_from_slice(&(-0.5f32).to_le_bytes());
     assert!(matches!(
         decode::<State>(&bytes),
@@ -673,6 +680,41 @@ fn energy_sums_must_be_finite_and_non_negative_on_both_sides() {
         encode_to_vec(&c),
         Err(EncodeError::Invalid(ValueError::NonFinite {
             field: "Command.energy.granted_j",
+            ..
+        }))
+    ));
+}
+
+#[test]
+fn a_clearance_report_out_of_range_is_refused_by_name() {
+    let s = state();
+    // The clearance is the last field before the tag: code, gap_m, closeness, away.
+    let bytes = enc(&s);
+    let at = bytes.len() - TAG_LEN - 21;
+    let mut b = bytes.clone();
+    b[at] = 6;
+    assert_eq!(
+        decode::<State>(&b),
+        Err(DecodeError::UnknownTag {
+            field: "State.clearance.code",
+            tag: 6
+        })
+    );
+    let mut b = bytes.clone();
+    b[at + 5..at + 9].copy_from_slice(&1.5f32.to_le_bytes());
+    assert!(matches!(
+        decode::<State>(&b),
+        Err(DecodeError::Invalid(ValueError::OutOfRange {
+            field: "State.clearance.closeness",
+            ..
+        }))
+    ));
+    let mut b = bytes;
+    b[at + 1..at + 5].copy_from_slice(&f32::NAN.to_le_bytes());
+    assert!(matches!(
+        decode::<State>(&b),
+        Err(DecodeError::Invalid(ValueError::NonFinite {
+            field: "State.clearance.gap_m",
             ..
         }))
     ));

@@ -720,7 +720,7 @@ mod tests {
         match judge(&keys, &v1) {
             HandshakeEvent::Rejected {
                 verdict: Verdict::VersionMismatch,
-                error: Some(DecodeError::VersionMismatch { ours: 5, theirs: 1 }),
+                error: Some(DecodeError::VersionMismatch { ours: 6, theirs: 1 }),
                 ..
             } => {}
             other => panic!("{other:?}"),

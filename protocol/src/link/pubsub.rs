@@ -18,8 +18,9 @@ use std::sync::Arc;
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::Wait;
 
-/// Messages up to this size are encoded on the stack.
-const STACK_BUF_LEN: usize = 256;
+/// Messages up to this size are encoded on the stack (the control messages, Command and
+/// State, fit: checked at compile time in the codec tests).
+const STACK_BUF_LEN: usize = 320;
 
 /// A publisher of one message type with the control QoS: express (no batching),
 /// [`Priority::RealTime`], [`CongestionControl::Drop`].

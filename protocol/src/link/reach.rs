@@ -245,7 +245,7 @@ pub async fn probe(endpoint: &str, budget: Duration) -> Reach {
 /// A slave's liveliness token seen on the network.
 #[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord)]
 pub struct SlaveSeen {
-    /// Protocol version of its key space (`5` of `teleop/v5/…`).
+    /// Protocol version of its key space (`6` of `teleop/v6/…`).
     pub version: String,
     /// Robot name.
     pub robot: String,
@@ -401,13 +401,13 @@ mod tests {
     #[test]
     fn a_slave_token_names_robot_arm_and_version() {
         assert_eq!(
-            SlaveSeen::from_key("teleop/v5/baxter/right/alive/slave")
+            SlaveSeen::from_key("teleop/v6/baxter/right/alive/slave")
                 .unwrap()
                 .to_string(),
-            "baxter/right (protocol v5)"
+            "baxter/right (protocol v6)"
         );
         assert_eq!(
-            SlaveSeen::from_key("teleop/v5/baxter/right/alive/master/x"),
+            SlaveSeen::from_key("teleop/v6/baxter/right/alive/master/x"),
             None
         );
     }

@@ -15,6 +15,7 @@
 //! one out: it only holds or slows its own steps, and moving away always passes.
 
 use teleop_kinematics::baxter::BaxterLengths;
+use teleop_protocol::{ClearanceCode, ClearanceReport};
 
 use crate::arm::clearance::{ClearanceAction, ClearanceConfig, ClearanceGuard};
 use crate::arm::JOINTS;
@@ -69,6 +70,20 @@ pub enum ClearanceStatus {
     SiblingUnknown,
 }
 
+impl ClearanceStatus {
+    /// The status as the states carry it.
+    pub fn code(self) -> ClearanceCode {
+        match self {
+            ClearanceStatus::Off => ClearanceCode::Off,
+            ClearanceStatus::Free => ClearanceCode::Free,
+            ClearanceStatus::Slowed => ClearanceCode::Slowed,
+            ClearanceStatus::Held => ClearanceCode::Held,
+            ClearanceStatus::SiblingStale => ClearanceCode::SiblingStale,
+            ClearanceStatus::SiblingUnknown => ClearanceCode::SiblingUnknown,
+        }
+    }
+}
+
 /// The stage: the guard and what it last did.
 #[derive(Debug, Clone)]
 pub struct KeepClear {
@@ -77,6 +92,8 @@ pub struct KeepClear {
     last_known: Option<[f64; JOINTS]>,
     status: ClearanceStatus,
     gap_m: f64,
+    /// The base-frame direction that opens the gap at the last step (zero when unknown).
+    away: [f64; 3],
 }
 
 impl KeepClear {
@@ -88,6 +105,7 @@ impl KeepClear {
             last_known: None,
             status: ClearanceStatus::Free,
             gap_m: f64::INFINITY,
+            away: [0.0; 3],
         }
     }
 
@@ -99,6 +117,24 @@ impl KeepClear {
     /// The gap at the last target, m (infinite when unknown).
     pub fn gap_m(&self) -> f64 {
         self.gap_m
+    }
+
+    /// What the last step did, as the states carry it: the status, the gap, how far into
+    /// the slow-down band the arm is (0 at its outer edge, 1 at the clearance) and the
+    /// direction that opens the gap. The slave's base frame is the commands' frame up to the
+    /// engage offset, a translation, so the direction needs no rotation.
+    pub fn report(&self) -> ClearanceReport {
+        let config = self.guard.config();
+        let closeness = if !self.gap_m.is_finite() {
+            0.0
+        } else if config.slow_band_m > 0.0 {
+            (config.clearance_m + config.slow_band_m - self.gap_m) / config.slow_band_m
+        } else if self.gap_m <= config.clearance_m {
+            1.0
+        } else {
+            0.0
+        };
+        ClearanceReport::new(self.status.code(), self.gap_m, closeness, self.away)
     }
 
     /// The step `previous_rad → proposed_rad` as it may go to the arm.
@@ -124,11 +160,13 @@ impl KeepClear {
                 ClearanceAction::Held => ClearanceStatus::Held,
             };
             self.gap_m = v.gap_m;
+            self.away = v.away.into();
             return v.target_rad;
         }
         let Some(known) = self.last_known else {
             self.status = ClearanceStatus::SiblingUnknown;
             self.gap_m = f64::INFINITY;
+            self.away = [0.0; 3];
             return *previous_rad;
         };
         // Stale: the sibling may have come closer since it was last seen, by at most its
@@ -136,18 +174,21 @@ impl KeepClear {
         // beyond the clearance, the slow-down band and that distance passes; otherwise only
         // a step that does not shrink the gap does.
         let others = [known];
-        let before = self.guard.separation(previous_rad, &others).gap_m;
-        let after = self.guard.separation(proposed_rad, &others).gap_m;
+        let before_sep = self.guard.separation(previous_rad, &others);
+        let after_sep = self.guard.separation(proposed_rad, &others);
+        let (before, after) = (before_sep.gap_m, after_sep.gap_m);
         let age_s = sibling.map_or(f64::INFINITY, |s| s.age_ns as f64 * 1e-9);
         let config = self.guard.config();
         let far_m = config.clearance_m + config.slow_band_m + SIBLING_MAX_SPEED_M_S * age_s;
         if after >= before || after >= far_m {
             self.status = ClearanceStatus::Free;
             self.gap_m = after;
+            self.away = after_sep.away_from_second().into();
             *proposed_rad
         } else {
             self.status = ClearanceStatus::SiblingStale;
             self.gap_m = before;
+            self.away = before_sep.away_from_second().into();
             *previous_rad
         }
     }
@@ -233,5 +274,63 @@ mod tests {
         );
         assert_eq!(s.status(), ClearanceStatus::Free);
         assert!(s.gap_m() > 0.1, "{}", s.gap_m());
+    }
+
+    #[test]
+    fn the_report_says_held_how_close_and_which_way_opens_the_gap() {
+        // Against the other arm alone (the body is checked the same way).
+        let mut s = KeepClear::new(
+            Side::Left,
+            BaxterLengths::Urdf,
+            KeepClearConfig {
+                guard: ClearanceConfig {
+                    body: false,
+                    ..ClearanceConfig::default()
+                },
+                sibling_max_age_ns: 100_000_000,
+            },
+        );
+        let other = mirror_joints(&NEUTRAL_Q_RAD);
+        let mut q = NEUTRAL_Q_RAD;
+        // The left shoulder swings in toward the still right arm: the guard slows it ever
+        // more as the gap nears the clearance.
+        for _ in 0..3000 {
+            let mut toward = q;
+            toward[0] -= 1e-3;
+            q = s.apply(&q, &toward, Some(&view(other, 0)));
+        }
+        let r = s.report();
+        assert!(
+            matches!(r.code, ClearanceCode::Slowed | ClearanceCode::Held),
+            "{r:?}"
+        );
+        assert!(r.closeness > 0.8, "{r:?}");
+        assert!((f64::from(r.gap_m) - 0.05).abs() < 0.01, "{r:?}");
+        // The direction opens the gap: the left arm's links moved 1 cm along it (rigidly)
+        // are 1 cm further from the right arm's; 1 cm against it, 1 cm closer.
+        use teleop_kinematics::baxter::baxter_arm;
+        use teleop_kinematics::capsules::{arm_capsules, closest_pair, BAXTER_LINK_RADII_M};
+        let capsules = |side, q: &[f64; JOINTS]| {
+            arm_capsules(
+                &baxter_arm(side, BaxterLengths::Urdf),
+                q,
+                &BAXTER_LINK_RADII_M,
+            )
+        };
+        let (mine, theirs) = (capsules(Side::Left, &q), capsules(Side::Right, &other));
+        let away = nalgebra::Vector3::from(r.away_f64());
+        let gap_moved = |d_m: f64| {
+            let moved = mine.map(|mut c| {
+                c.a_m += away * d_m;
+                c.b_m += away * d_m;
+                c
+            });
+            closest_pair(&moved, &theirs).unwrap().gap_m
+        };
+        let gap_m = closest_pair(&mine, &theirs).unwrap().gap_m;
+        assert!((gap_moved(0.01) - gap_m - 0.01).abs() < 1e-3, "{r:?}");
+        assert!((gap_m - gap_moved(-0.01) - 0.01).abs() < 1e-3, "{r:?}");
+        let free = stage().report();
+        assert_eq!((free.code, free.closeness), (ClearanceCode::Free, 0.0));
     }
 }

@@ -186,10 +186,7 @@ fn saturating_u32(v: u64) -> u32 {
 
 /// Whether a clearance status refuses the arm's steps toward the obstacle.
 fn holds(s: ClearanceStatus) -> bool {
-    matches!(
-        s,
-        ClearanceStatus::Held | ClearanceStatus::SiblingStale | ClearanceStatus::SiblingUnknown
-    )
+    s.code().holds()
 }
 
 /// How many targets each limiting stage changed (since start).
@@ -823,6 +820,9 @@ impl Controller {
             s.slave_recv_ns = c.recv_ns;
         }
         s.energy = self.port.report();
+        if let Some(k) = &self.keep_clear {
+            s.clearance = k.report();
+        }
         if let Some(a) = arm {
             s.q_rad = a.q_rad.map(|v| v as f32);
             s.qd_rad_s = a.qd_rad_s.map(|v| v as f32);
