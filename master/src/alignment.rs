@@ -9,12 +9,11 @@
 //! counts, never blocks); [`ForceAlignment`], on the main thread, drains the queue and keeps
 //! the worst angle.
 
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
-use crossbeam_queue::ArrayQueue;
 use nalgebra::Vector3;
 use teleop_kinematics::mapping::WorkspaceMapping;
+use teleop_protocol::queue::DropQueue;
 
 use crate::servo::{Tick, TickObserver};
 pub use crate::shared::AlignmentSummary;
@@ -37,8 +36,7 @@ struct Sample {
 /// The servo's side: copies each usable tick's force and error into the queue.
 #[derive(Debug)]
 pub struct AlignmentProbe {
-    queue: Arc<ArrayQueue<Sample>>,
-    dropped: Arc<AtomicU64>,
+    queue: Arc<DropQueue<Sample>>,
 }
 
 impl TickObserver for AlignmentProbe {
@@ -52,17 +50,14 @@ impl TickObserver for AlignmentProbe {
             spring_force_n: [s.x, s.y, s.z],
             position_error_m: received.msg.position_error_m_f64(),
         };
-        if self.queue.push(sample).is_err() {
-            self.dropped.fetch_add(1, Ordering::Relaxed);
-        }
+        self.queue.push(sample);
     }
 }
 
 /// The analysis side: drains the probe's queue off the real-time thread.
 #[derive(Debug)]
 pub struct ForceAlignment {
-    queue: Arc<ArrayQueue<Sample>>,
-    dropped: Arc<AtomicU64>,
+    queue: Arc<DropQueue<Sample>>,
     mapping: WorkspaceMapping,
     summary: AlignmentSummary,
 }
@@ -70,15 +65,12 @@ pub struct ForceAlignment {
 impl ForceAlignment {
     /// The analysis for a controller using `mapping`, and the probe to hand the servo.
     pub fn new(mapping: WorkspaceMapping) -> (ForceAlignment, AlignmentProbe) {
-        let queue = Arc::new(ArrayQueue::new(QUEUE_LEN));
-        let dropped = Arc::new(AtomicU64::new(0));
+        let queue = Arc::new(DropQueue::new(QUEUE_LEN));
         let probe = AlignmentProbe {
             queue: Arc::clone(&queue),
-            dropped: Arc::clone(&dropped),
         };
         let analysis = ForceAlignment {
             queue,
-            dropped,
             mapping,
             summary: AlignmentSummary::default(),
         };
@@ -106,7 +98,7 @@ impl ForceAlignment {
 
     /// Ticks the probe dropped because the queue was full (not drained for seconds).
     pub fn dropped(&self) -> u64 {
-        self.dropped.load(Ordering::Relaxed)
+        self.queue.dropped()
     }
 
     /// Drains, then the summary.

@@ -15,6 +15,7 @@
 //! - [`clearance`]: what the slave's guard between the arms did, the operator's reason.
 //! - [`deadband`]: the perceptual deadband that keeps unnoticeable messages off the wire.
 //! - [`mailbox`]: the lock-free latest-value slot between the network and a 1 kHz loop.
+//! - [`queue`]: the bounded hand-over queue whose full pushes drop and are counted.
 //! - [`time`]: the monotonic clock every `_ns` field is stamped with.
 //! - [`throttle`]: the rate limit on log lines that a peer could otherwise cause once per
 //!   message (the first at once, then one a second with the count).
@@ -38,6 +39,7 @@ pub mod link;
 pub mod mailbox;
 pub mod master_to_slave;
 pub mod program;
+pub mod queue;
 pub mod rt;
 pub mod slave_to_master;
 pub mod stats;

@@ -210,6 +210,7 @@ impl Network {
             // A master that released its session left as planned: its absence is news, not
             // a warning (a lost holder was warned about above).
             let mut released = false;
+            let mut events_dropped_logged = 0;
             let mut tick = tokio::time::interval(Duration::from_millis(5));
             loop {
                 tick.tick().await;
@@ -235,6 +236,14 @@ impl Network {
                 m_shared.peer_alive.store(now_alive, Ordering::Release);
                 while let Some((t, e)) = m_shared.events.pop() {
                     log_event(t, &e);
+                }
+                let dropped = m_shared.events.dropped();
+                if dropped > events_dropped_logged {
+                    tracing::warn!(
+                        "{} control events not logged (the event queue was full), {dropped} in all",
+                        dropped - events_dropped_logged
+                    );
+                    events_dropped_logged = dropped;
                 }
             }
         }));

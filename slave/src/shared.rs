@@ -8,9 +8,9 @@
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, OnceLock};
 
-use crossbeam_queue::ArrayQueue;
 use teleop_protocol::link::Received;
 use teleop_protocol::mailbox::Mailbox;
+use teleop_protocol::queue::DropQueue;
 use teleop_protocol::stats::atomic::AtomicHistogram;
 use teleop_protocol::stats::SequenceCounter;
 use teleop_protocol::{Command, State};
@@ -42,10 +42,8 @@ pub struct Shared {
     pub reset: Arc<AtomicBool>,
     /// Command payloads that failed to decode (added to `State.counters.invalid`).
     pub decode_errors: AtomicU64,
-    /// Events of the control step, with the tick time.
-    pub events: ArrayQueue<(u64, Event)>,
-    /// Events dropped because the queue was full.
-    pub events_dropped: AtomicU64,
+    /// Events of the control step, with the tick time (a full queue drops and counts).
+    pub events: DropQueue<(u64, Event)>,
     /// Achieved tick periods, ns (1 µs buckets up to 20 ms; longer ones count as overflow,
     /// the max stays exact).
     pub periods: AtomicHistogram,
@@ -97,8 +95,7 @@ impl Shared {
             stop: Arc::new(AtomicBool::new(false)),
             reset: Arc::new(AtomicBool::new(false)),
             decode_errors: AtomicU64::new(0),
-            events: ArrayQueue::new(EVENT_QUEUE_LEN),
-            events_dropped: AtomicU64::new(0),
+            events: DropQueue::new(EVENT_QUEUE_LEN),
             periods: AtomicHistogram::for_loop_periods(),
             ticks: AtomicU64::new(0),
             arm_errors: AtomicU64::new(0),

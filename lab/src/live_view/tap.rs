@@ -7,8 +7,8 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
 use anyhow::Context;
-use crossbeam_queue::ArrayQueue;
 use teleop_protocol::keys::KeySpace;
+use teleop_protocol::queue::DropQueue;
 use teleop_protocol::{decode, Command, State};
 
 use super::model::{Received, ViewModel};
@@ -20,18 +20,16 @@ const QUEUE_CAPACITY: usize = 2048;
 /// What the callbacks hand to the publisher.
 #[derive(Debug)]
 pub struct TapQueues {
-    states: ArrayQueue<Received<State>>,
-    commands: ArrayQueue<Received<Command>>,
-    dropped: AtomicU64,
+    states: DropQueue<Received<State>>,
+    commands: DropQueue<Received<Command>>,
     undecodable: AtomicU64,
 }
 
 impl Default for TapQueues {
     fn default() -> Self {
         Self {
-            states: ArrayQueue::new(QUEUE_CAPACITY),
-            commands: ArrayQueue::new(QUEUE_CAPACITY),
-            dropped: AtomicU64::new(0),
+            states: DropQueue::new(QUEUE_CAPACITY),
+            commands: DropQueue::new(QUEUE_CAPACITY),
             undecodable: AtomicU64::new(0),
         }
     }
@@ -40,21 +38,17 @@ impl Default for TapQueues {
 impl TapQueues {
     /// Queues a state received at `recv_ns` (never blocks).
     pub fn push_state(&self, recv_ns: u64, value: State) {
-        if self.states.push(Received { recv_ns, value }).is_err() {
-            self.dropped.fetch_add(1, Ordering::Relaxed);
-        }
+        self.states.push(Received { recv_ns, value });
     }
 
     /// Queues a command received at `recv_ns` (never blocks).
     pub fn push_command(&self, recv_ns: u64, value: Command) {
-        if self.commands.push(Received { recv_ns, value }).is_err() {
-            self.dropped.fetch_add(1, Ordering::Relaxed);
-        }
+        self.commands.push(Received { recv_ns, value });
     }
 
     /// Samples dropped because the publisher was behind.
     pub fn dropped(&self) -> u64 {
-        self.dropped.load(Ordering::Relaxed)
+        self.states.dropped() + self.commands.dropped()
     }
 
     /// Samples that did not decode (another protocol version, a corrupt payload).

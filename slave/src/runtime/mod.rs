@@ -161,9 +161,7 @@ pub fn run_control_loop<A: Arm>(
             p.unpark();
         }
         for e in out.events.iter() {
-            if shared.events.push((now, *e)).is_err() {
-                shared.events_dropped.fetch_add(1, Ordering::Relaxed);
-            }
+            shared.events.push((now, *e));
         }
         ticks += 1;
         shared.ticks.store(ticks, Ordering::Relaxed);
@@ -197,7 +195,7 @@ pub fn run_control_loop<A: Arm>(
     );
     shared.states.store(out.state);
     for e in out.events.iter() {
-        let _ = shared.events.push((now, *e));
+        shared.events.push((now, *e));
     }
     shared.finished.store(true, Ordering::Release);
     if let Some(p) = &publisher {
