@@ -43,13 +43,15 @@ use x25519_dalek::{PublicKey as DalekPublic, StaticSecret};
 use zeroize::{Zeroize, ZeroizeOnDrop, Zeroizing};
 
 use crate::codec::{decode, encode_to_vec, DecodeError, EncodeError};
-use crate::{Hello, Role, Verdict, Welcome};
+use crate::common::{hex, Role, Verdict};
+use crate::master_to_slave::Hello;
+use crate::slave_to_master::Welcome;
 
-/// Bytes of the tag at the end of every sealed payload.
-pub const TAG_LEN: usize = 16;
-
-/// Bytes of an X25519 key (public or secret) and of a session key.
-pub const KEY_LEN: usize = 32;
+// The sizes and the key type the messages carry are the wire's (the codec frames the tag, the
+// handshake messages carry the keys), so they are declared below the messages, and named here
+// too, where the handshake and the tag use them.
+pub use crate::codec::TAG_LEN;
+pub use crate::common::{PublicKey, KEY_LEN};
 
 /// The HKDF `info` of the session keys: 64 bytes, master → slave then slave → master.
 pub const SESSION_KEYS_INFO: &[u8] = b"teleop v5 session keys";
@@ -61,51 +63,6 @@ pub const PRESENCE_INFO: &[u8] = b"teleop v5 presence";
 
 /// Bytes of the HMAC output that name the holder's token (32 hex characters).
 pub const PRESENCE_LEN: usize = 16;
-
-/// An X25519 public key as it travels in the handshake; all zero means "none" (the Hello of
-/// a master without an identity, the ephemeral key of a rejecting Welcome).
-#[derive(Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize)]
-pub struct PublicKey(pub [u8; KEY_LEN]);
-
-impl PublicKey {
-    /// No key.
-    pub const NONE: PublicKey = PublicKey([0; KEY_LEN]);
-
-    /// Whether this is [`PublicKey::NONE`].
-    pub fn is_none(&self) -> bool {
-        self.0 == [0; KEY_LEN]
-    }
-
-    /// The key in lower-case hex (64 characters), as key files and logs write it.
-    pub fn to_hex(&self) -> String {
-        hex(&self.0)
-    }
-
-    /// The first 8 bytes in hex: enough to tell keys apart in a log line.
-    pub fn fingerprint(&self) -> String {
-        if self.is_none() {
-            "none".to_owned()
-        } else {
-            hex(&self.0[..8])
-        }
-    }
-}
-
-impl core::fmt::Debug for PublicKey {
-    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        write!(f, "PublicKey({})", self.fingerprint())
-    }
-}
-
-impl core::fmt::Display for PublicKey {
-    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        f.write_str(&self.to_hex())
-    }
-}
-
-fn hex(bytes: &[u8]) -> String {
-    bytes.iter().map(|b| format!("{b:02x}")).collect()
-}
 
 /// A long-term identity: an X25519 key pair, the operator's or the robot's.
 #[derive(Clone)]
@@ -285,7 +242,7 @@ impl SessionKeys {
     /// reads that id; this name is known only to the two ends of the key agreement until the
     /// master declares it, so no other peer can stand for the holder beforehand, and a token
     /// at any other name (the holder's zenoh id included) is nobody's.
-    pub fn presence_name(&self, session: &crate::SessionId) -> String {
+    pub fn presence_name(&self, session: &crate::common::SessionId) -> String {
         let mut mac = self.master_to_slave.mac();
         mac.update(PRESENCE_INFO);
         mac.update(&session.0);
@@ -563,8 +520,8 @@ mod tests {
             software_version: "t".into(),
             verdict: Verdict::Accepted,
             joints: vec![],
-            session: crate::SessionId([3; 16]),
-            session_tag: crate::SessionTag(9),
+            session: crate::common::SessionId([3; 16]),
+            session_tag: crate::common::SessionTag(9),
             holder_software: String::new(),
             holder_zid: String::new(),
             holder_key: PublicKey::NONE,

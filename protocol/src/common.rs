@@ -1,4 +1,5 @@
-//! Types both directions share: poses, modes, buttons, fault codes, counters, roles.
+//! Types both directions share: poses, modes, buttons, fault codes, counters, roles, and the
+//! public keys the handshake carries.
 //!
 //! They are plain `Copy` values (no heap) so that the messages built from them fit in a
 //! [`crate::mailbox::Mailbox`]. Every enum has explicit wire tags; the tags are part of the
@@ -260,4 +261,52 @@ pub struct JointInfo {
     pub upper_rad: f64,
     /// Velocity limit, radians per second.
     pub max_velocity_rad_s: f64,
+}
+
+/// Bytes of an X25519 key (public or secret) and of a session key.
+pub const KEY_LEN: usize = 32;
+
+/// An X25519 public key as it travels in the handshake; all zero means "none" (the Hello of
+/// a master without an identity, the ephemeral key of a rejecting Welcome).
+#[derive(Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize)]
+pub struct PublicKey(pub [u8; KEY_LEN]);
+
+impl PublicKey {
+    /// No key.
+    pub const NONE: PublicKey = PublicKey([0; KEY_LEN]);
+
+    /// Whether this is [`PublicKey::NONE`].
+    pub fn is_none(&self) -> bool {
+        self.0 == [0; KEY_LEN]
+    }
+
+    /// The key in lower-case hex (64 characters), as key files and logs write it.
+    pub fn to_hex(&self) -> String {
+        hex(&self.0)
+    }
+
+    /// The first 8 bytes in hex: enough to tell keys apart in a log line.
+    pub fn fingerprint(&self) -> String {
+        if self.is_none() {
+            "none".to_owned()
+        } else {
+            hex(&self.0[..8])
+        }
+    }
+}
+
+impl core::fmt::Debug for PublicKey {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(f, "PublicKey({})", self.fingerprint())
+    }
+}
+
+impl core::fmt::Display for PublicKey {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(&self.to_hex())
+    }
+}
+
+pub(crate) fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
 }

@@ -10,7 +10,7 @@
 //! control traffic; robot and arm come from configuration (`baxter`, `left`).
 
 use crate::common::Role;
-use crate::PROTOCOL_VERSION;
+use crate::codec::PROTOCOL_VERSION;
 
 /// Why a robot or arm name cannot be part of a key expression.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]

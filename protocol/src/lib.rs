@@ -45,6 +45,7 @@ pub mod time;
 pub use auth::{MacKey, PublicKey, SessionKeys};
 pub use codec::{
     decode, decode_with_tag, encode, encode_to_vec, DecodeError, EncodeError, WireMessage,
+    PROTOCOL_VERSION,
 };
 pub use common::{
     Buttons, CommandCounters, ControlMode, FaultCode, JointInfo, Pose, Role, SessionId, SessionTag,
@@ -53,7 +54,3 @@ pub use common::{
 pub use energy::{EnergyReport, PortEnergy};
 pub use master_to_slave::{Command, Hello, Probe, Release};
 pub use slave_to_master::{ProbeReply, State, Welcome};
-
-/// The protocol version this build speaks. It is the first field of every payload and the
-/// `v<major>` segment of every key expression; peers of another version are rejected.
-pub const PROTOCOL_VERSION: u16 = 5;

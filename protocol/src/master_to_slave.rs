@@ -3,12 +3,12 @@
 //! Wire layouts (after the header, see [`crate::codec`]) are listed on each type, in field
 //! order; `PROTOCOL.md` has the byte-level details.
 
-use crate::auth::{PublicKey, KEY_LEN, TAG_LEN};
 use crate::codec::{
     check_f64, check_position, check_quaternion, check_symmetric, DecodeError, EncodeError,
     MessageKind, Reader, WireMessage, Writer, HEADER_MAX_LEN, MAX_ANGLE_RAD, MAX_NAME_LEN,
+    TAG_LEN,
 };
-use crate::common::{Buttons, ControlMode, Pose, Role, SessionId};
+use crate::common::{Buttons, ControlMode, Pose, PublicKey, Role, SessionId, KEY_LEN};
 use crate::energy::{read_energy, write_energy, EnergyFields, EnergyReport};
 
 const ENERGY_FIELDS: EnergyFields = EnergyFields {

@@ -18,7 +18,8 @@ const ENERGY_FIELDS: EnergyFields = EnergyFields {
     output: "State.energy.output_j",
     granted: "State.energy.granted_j",
 };
-use crate::auth::{PublicKey, KEY_LEN, TAG_LEN};
+use crate::codec::TAG_LEN;
+use crate::common::{PublicKey, KEY_LEN};
 use crate::master_to_slave::{read_pose, read_role, write_pose};
 use serde::{Deserialize, Serialize};
 

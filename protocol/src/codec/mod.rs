@@ -24,10 +24,15 @@
 
 pub mod wire;
 
-use crate::auth::TAG_LEN;
-use crate::PROTOCOL_VERSION;
 use serde::{Deserialize, Serialize};
 pub use wire::{Reader, Writer};
+
+/// The protocol version this build speaks. It is the first field of every payload and the
+/// `v<major>` segment of every key expression; peers of another version are rejected.
+pub const PROTOCOL_VERSION: u16 = 5;
+
+/// Bytes of the tag at the end of every sealed payload.
+pub const TAG_LEN: usize = 16;
 
 /// Which message a payload holds: the second header field.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]

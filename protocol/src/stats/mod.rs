@@ -35,7 +35,7 @@ pub mod sequence;
 
 pub use sequence::{SeqEvent, SequenceCounter, SessionSequenceFilter};
 
-use crate::{ProbeReply, State};
+use crate::slave_to_master::{ProbeReply, State};
 use hdrhistogram::Histogram;
 use serde::Serialize;
 
