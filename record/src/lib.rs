@@ -22,6 +22,7 @@
 //! validate it alike.
 #![warn(missing_docs)]
 
+mod error;
 pub mod foxglove;
 pub mod messages;
 mod reader;
@@ -29,6 +30,7 @@ pub mod schema;
 pub mod settings;
 mod writer;
 
+pub use error::RecordError;
 pub use reader::{
     read_recording, scan_recording, RawMessage, RecordedMessage, Recording, RecordingStream,
     ScanSummary,
@@ -41,40 +43,3 @@ pub use writer::{
     ChannelSpec, ChannelWriter, Derive, Derived, JsonChannelWriter, Recorder, RecorderBuilder,
     RecorderConfig, RecordingSummary,
 };
-
-/// Errors of recording and reading recordings.
-#[derive(Debug, thiserror::Error)]
-#[non_exhaustive]
-pub enum RecordError {
-    /// The file could not be created, written or read.
-    #[error("recording {path}: {source}")]
-    Io {
-        /// The file.
-        path: String,
-        /// What the OS said.
-        #[source]
-        source: std::io::Error,
-    },
-    /// The MCAP library refused an operation or the file is not MCAP.
-    #[error("recording {path}: MCAP: {message}")]
-    Mcap {
-        /// The file.
-        path: String,
-        /// What went wrong.
-        message: String,
-    },
-    /// Two channels were declared with the same topic.
-    #[error("recording: topic `{topic}` declared twice")]
-    DuplicateTopic {
-        /// The topic.
-        topic: String,
-    },
-    /// A message on a topic is not the JSON its reader expects.
-    #[error("recording: message on `{topic}` does not decode: {message}")]
-    Decode {
-        /// The topic.
-        topic: String,
-        /// What serde said.
-        message: String,
-    },
-}

@@ -1,6 +1,6 @@
 //! Reading recordings back, including ones whose writer was killed mid-way.
 
-use crate::RecordError;
+use crate::error::RecordError;
 use serde::de::DeserializeOwned;
 use std::collections::BTreeMap;
 use std::path::Path;
