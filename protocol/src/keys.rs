@@ -9,8 +9,8 @@
 //! The version segment keeps peers of different major versions from ever seeing each other's
 //! control traffic; robot and arm come from configuration (`baxter`, `left`).
 
-use crate::common::Role;
 use crate::codec::PROTOCOL_VERSION;
+use crate::common::Role;
 
 /// Why a robot or arm name cannot be part of a key expression.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]

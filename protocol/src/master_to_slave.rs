@@ -5,8 +5,7 @@
 
 use crate::codec::{
     check_f64, check_position, check_quaternion, check_symmetric, DecodeError, EncodeError,
-    MessageKind, Reader, WireMessage, Writer, HEADER_MAX_LEN, MAX_ANGLE_RAD, MAX_NAME_LEN,
-    TAG_LEN,
+    MessageKind, Reader, WireMessage, Writer, HEADER_MAX_LEN, MAX_ANGLE_RAD, MAX_NAME_LEN, TAG_LEN,
 };
 use crate::common::{Buttons, ControlMode, Pose, PublicKey, Role, SessionId, KEY_LEN};
 use crate::energy::{read_energy, write_energy, EnergyFields, EnergyReport};

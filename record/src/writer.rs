@@ -1,7 +1,7 @@
 //! The writing side: typed channel handles for the real-time threads, one writer thread.
 
-use crate::schema::Recordable;
 use crate::error::RecordError;
+use crate::schema::Recordable;
 use crossbeam_queue::ArrayQueue;
 use std::collections::BTreeMap;
 use std::fs::File;
