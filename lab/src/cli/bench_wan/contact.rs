@@ -19,6 +19,7 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
+use super::rows::ContactRow;
 use super::session::start_proxy;
 use super::slave::{fault_in_log, BenchSlave};
 
@@ -32,40 +33,6 @@ const DEADBAND_ON: &str = "[deadband]\nenabled = true\n";
 /// path 2 of the first 24 seeds found the table before the hand stopped (no hold during the
 /// descent) and felt 1.69–1.78 N; the others 0.90–0.95 N.
 const HARNESS_SEEDS: u64 = 8;
-
-/// What a contact row measured.
-#[derive(Debug, Clone, serde::Serialize)]
-pub struct ContactRow {
-    /// Both senders gated their messages with the perceptual deadband.
-    pub deadband: bool,
-    /// Mean force the master rendered while its contact model held a surface, N.
-    pub force_mean_n: f64,
-    /// Seconds of ticks with a surface held.
-    pub contact_s: f64,
-    /// The same task and path on the deterministic harness, N (same measure), with the
-    /// link's seed 1 (the delay sweep's).
-    pub harness_force_mean_n: f64,
-    /// The same on the harness with the link's seeds 1 to `HARNESS_SEEDS` (8), N. On a lossy
-    /// path the press's outcome depends on where the losses fall (a hold during the descent
-    /// or not), and the real run draws its own: this is the spread it is judged against.
-    pub harness_seed_forces_n: Vec<f64>,
-    /// The real force over the harness seed's force nearest to it.
-    pub real_over_nearest_harness: f64,
-    /// Seconds of harness ticks with a surface held.
-    pub harness_contact_s: f64,
-    /// Lowest channel energy by both programs' sums while both were engaged, J.
-    pub min_channel_energy_j: Option<f64>,
-    /// Commands the master sent per second (master to slave).
-    pub packets_per_s_m2s: f64,
-    /// States the master received per second (slave to master).
-    pub packets_per_s_s2m: f64,
-    /// Seconds the master rendered from a usable state of an engaged slave.
-    pub engaged_s: f64,
-    /// How long the master ran, s.
-    pub run_s: f64,
-    /// The fault the slave raised, if any.
-    pub slave_fault: Option<String>,
-}
 
 /// Runs one contact row over UDP through `impairment`.
 pub(super) fn contact_row(

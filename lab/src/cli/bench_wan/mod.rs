@@ -30,8 +30,7 @@ mod rows;
 mod session;
 mod slave;
 
-pub use contact::ContactRow;
-pub use rows::{scenarios, SessionRow, WanRow, WanScenario};
+pub use rows::{scenarios, ContactRow, SessionRow, WanRow, WanScenario};
 
 use crate::programs::build_siblings;
 use anyhow::Context;

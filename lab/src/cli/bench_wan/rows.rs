@@ -117,7 +117,7 @@ pub struct WanRow {
     /// The real master session through the proxy, if run.
     pub session: Option<SessionRow>,
     /// The contact task on the real programs (UDP, the scenarios that ask for it).
-    pub contact: Option<super::contact::ContactRow>,
+    pub contact: Option<ContactRow>,
 }
 
 /// What a real master session through the emulated path measured.
@@ -149,4 +149,38 @@ pub struct SessionRow {
     pub slave_fault: Option<String>,
     /// The slave's longest control period in the row (probes and session), ms.
     pub slave_tick_max_ms: Option<f64>,
+}
+
+/// What a contact row measured.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ContactRow {
+    /// Both senders gated their messages with the perceptual deadband.
+    pub deadband: bool,
+    /// Mean force the master rendered while its contact model held a surface, N.
+    pub force_mean_n: f64,
+    /// Seconds of ticks with a surface held.
+    pub contact_s: f64,
+    /// The same task and path on the deterministic harness, N (same measure), with the
+    /// link's seed 1 (the delay sweep's).
+    pub harness_force_mean_n: f64,
+    /// The same on the harness with the link's seeds 1 to `contact::HARNESS_SEEDS` (8), N. On a lossy
+    /// path the press's outcome depends on where the losses fall (a hold during the descent
+    /// or not), and the real run draws its own: this is the spread it is judged against.
+    pub harness_seed_forces_n: Vec<f64>,
+    /// The real force over the harness seed's force nearest to it.
+    pub real_over_nearest_harness: f64,
+    /// Seconds of harness ticks with a surface held.
+    pub harness_contact_s: f64,
+    /// Lowest channel energy by both programs' sums while both were engaged, J.
+    pub min_channel_energy_j: Option<f64>,
+    /// Commands the master sent per second (master to slave).
+    pub packets_per_s_m2s: f64,
+    /// States the master received per second (slave to master).
+    pub packets_per_s_s2m: f64,
+    /// Seconds the master rendered from a usable state of an engaged slave.
+    pub engaged_s: f64,
+    /// How long the master ran, s.
+    pub run_s: f64,
+    /// The fault the slave raised, if any.
+    pub slave_fault: Option<String>,
 }
