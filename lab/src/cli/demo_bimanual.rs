@@ -18,7 +18,7 @@ use anyhow::{bail, Context};
 use teleop_master::device::sim::script::Script;
 use teleop_protocol::keys::KeySpace;
 
-use super::demo::{DemoArgs, PREFIX};
+use super::demo_args::{DemoArgs, PREFIX};
 use crate::programs::{build_siblings, ensure_dir, free_tcp_port, program, ChildGuard};
 use crate::session_observer::{trace_from_file, Observer};
 

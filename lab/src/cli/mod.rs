@@ -6,6 +6,7 @@ pub mod bench;
 pub mod bench_fleet;
 pub mod bench_wan;
 pub mod demo;
+pub mod demo_args;
 pub mod demo_bimanual;
 pub mod deploy_policy;
 pub mod experiment;
