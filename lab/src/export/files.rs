@@ -28,7 +28,7 @@ use parquet::basic::Compression;
 use parquet::file::properties::WriterProperties;
 use serde_json::{json, Map, Value};
 
-use super::build::{Column, Values};
+use super::column::{Column, Values};
 use super::stats::FeatureStats;
 use super::ExportError;
 
