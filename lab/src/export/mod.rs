@@ -24,15 +24,17 @@
 //! (docs/lerobot.md has the figures).
 
 mod build;
+mod column;
 mod files;
 pub mod frames;
+mod plan;
 pub mod session;
 mod stats;
 mod stream;
 
 use std::path::{Path, PathBuf};
 
-use session::SessionPlan;
+use plan::SessionPlan;
 
 /// How a session is cut into episodes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]

@@ -29,36 +29,11 @@ use teleop_record::messages::{
 };
 use teleop_record::RecordingStream;
 
-use super::session::{
-    decode, lane_of, to_master, ArmState, Cmd, JointTargets, LaneSurvey, SessionPlan, SourceSurvey,
-    Tick, TickSurvey,
+use super::plan::{
+    decode, lane_of, to_master, ArmState, Cmd, JointTargets, Lane, LaneSurvey, SessionPlan,
+    SourceSurvey, Tick, TickSurvey, LANES,
 };
 use super::ExportError;
-
-/// The kinds of messages a recording is read into.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(crate) enum Lane {
-    /// The master's device samples (log time: the servo tick's).
-    Device = 0,
-    /// The master's forces (log time: the servo tick's).
-    Force = 1,
-    /// States (time: the slave's send time, slave clock).
-    State = 2,
-    /// Commands (time: the master's send time).
-    Command = 3,
-    /// The slave's control ticks (log time, slave clock).
-    SlaveTick = 4,
-}
-
-/// Lanes per recording.
-pub(crate) const LANES: usize = 5;
-
-impl Lane {
-    /// Whether its times are on the slave's clock.
-    fn slave_clock(self) -> bool {
-        matches!(self, Lane::State | Lane::SlaveTick)
-    }
-}
 
 /// An item in a lane's heap: ordered by time, then by the order it was read.
 #[derive(Debug)]
