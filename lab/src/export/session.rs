@@ -30,7 +30,7 @@
 //! sessions, and are refused unless each is to be an episode of its own.
 
 use std::cmp::Reverse;
-use std::collections::{BTreeMap, BinaryHeap, VecDeque};
+use std::collections::{BinaryHeap, VecDeque};
 use std::path::{Path, PathBuf};
 
 use teleop_protocol::stats::{clock_offset::ClockOffset, Exchange};
@@ -38,12 +38,10 @@ use teleop_record::messages::{
     EngagementName, EngagementRecord, TOPIC_COMMAND, TOPIC_DEVICE, TOPIC_ENGAGEMENT, TOPIC_FORCE,
     TOPIC_SLAVE_TICK, TOPIC_STATE,
 };
-use teleop_record::{RawMessage, RecordError, RecordingStream};
+use teleop_record::RecordingStream;
 
 use super::frames::{EpisodeSpan, SpanCutter, SLOT_NS};
-use super::plan::{
-    decode, lane_of, Lane, LaneSurvey, SessionPlan, SourceSurvey, TickSurvey, LANES,
-};
+use super::plan::{decode, Lane, LaneSurvey, SessionPlan, SourceSurvey, TickSurvey, LANES};
 use super::stream::SessionStreams;
 
 pub use super::plan::{ArmState, Cmd, JointTargets, Tick};
