@@ -12,7 +12,9 @@
 //! engagement, or each recording); `stream` reads them again, merged in time order on the
 //! master's clock; [`frames`] places the 1 kHz ticks on a slot grid; `build` samples every
 //! feature per frame; `files` writes the Parquet files and the metadata, `stats` the
-//! statistics. Everything is written into a temporary folder beside the output and renamed
+//! statistics. What two of these steps pass between them stands below both: `plan` (the
+//! items read out of the recordings and the session's plan, between the survey and the
+//! streams) and `column` (a feature's values, between the frames and the files). Everything is written into a temporary folder beside the output and renamed
 //! into place at the end, so a failed export leaves nothing behind, and an existing dataset
 //! is replaced only when asked (`--force`).
 //!
