@@ -74,9 +74,12 @@ impl From<&Command> for CommandRecord {
 }
 
 recorded! {
-    /// A state as recorded (read it back as [`StateRecordOwned`]).
-    #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-    pub struct StateRecord as "teleop.State" {
+    /// A state as recorded, declared once for both sides: the programs write a
+    /// [`StateRecord`] (the mode a static name, so the value is `Copy`), readers read back a
+    /// [`StateRecordOwned`] (the mode a `String`). Fields an older recording lacks read as
+    /// zero (the orientation as the identity).
+    #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+    pub struct StateRecordOf<M> as "teleop.State" {
         /// Slave sequence number.
         pub seq: u64,
         /// Sequence of the command it answers.
@@ -84,31 +87,49 @@ recorded! {
         /// That command's master send time, ns (master clock).
         pub echo_sent_ns: u64,
         /// Slave receive time of that command, ns (slave clock).
+        #[serde(default)]
         pub slave_recv_ns: u64,
         /// Slave send time, ns (slave clock).
+        #[serde(default)]
         pub slave_sent_ns: u64,
         /// Joint positions s0..w2, rad.
+        #[serde(default)]
         pub q_rad: [f64; 7],
         /// Joint velocities, rad/s.
+        #[serde(default)]
         pub qd_rad_s: [f64; 7],
         /// End-effector position, slave base frame, m.
         pub ee_position_m: [f64; 3],
         /// End-effector orientation `[w, x, y, z]`.
+        #[serde(default = "identity_wxyz")]
         pub ee_orientation_wxyz: [f64; 4],
         /// Actual minus target position, slave base frame, m.
         pub position_error_m: [f64; 3],
         /// Norm of the tracking error, m.
         pub tracking_error_m: f64,
         /// `disabled`, `holding`, `engaged` or `fault`.
-        pub mode: &'static str,
+        pub mode: M,
         /// The slave port's energy into the channel since its session began, J (protocol
         /// version 3).
+        #[serde(default)]
         pub energy_input_j: f64,
         /// The slave port's energy out of the channel, J.
+        #[serde(default)]
         pub energy_output_j: f64,
         /// Energy the slave has granted the master's port, J (protocol version 4).
+        #[serde(default)]
         pub energy_granted_j: f64,
     }
+}
+
+/// A state as the programs record it.
+pub type StateRecord = StateRecordOf<&'static str>;
+
+/// A state as read back from a recording (the mode as a string).
+pub type StateRecordOwned = StateRecordOf<String>;
+
+fn identity_wxyz() -> [f64; 4] {
+    [1.0, 0.0, 0.0, 0.0]
 }
 
 fn mode_name(m: SlaveMode) -> &'static str {
@@ -142,58 +163,7 @@ impl From<&State> for StateRecord {
     }
 }
 
-impl StateRecord {
-    /// Where the slave was asked to be: actual minus error, m.
-    pub fn target_m(&self) -> [f64; 3] {
-        std::array::from_fn(|i| self.ee_position_m[i] - self.position_error_m[i])
-    }
-}
-
-/// Owned form of [`StateRecord`] for reading back (the mode as a string).
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-pub struct StateRecordOwned {
-    /// See [`StateRecord::seq`].
-    pub seq: u64,
-    /// See [`StateRecord::echo_seq`].
-    pub echo_seq: u64,
-    /// See [`StateRecord::echo_sent_ns`].
-    pub echo_sent_ns: u64,
-    /// See [`StateRecord::slave_recv_ns`] (0 when an older recording lacks it).
-    #[serde(default)]
-    pub slave_recv_ns: u64,
-    /// See [`StateRecord::slave_sent_ns`] (0 when an older recording lacks it).
-    #[serde(default)]
-    pub slave_sent_ns: u64,
-    /// See [`StateRecord::q_rad`] (zeros when an older recording lacks it).
-    #[serde(default)]
-    pub q_rad: [f64; 7],
-    /// See [`StateRecord::ee_position_m`].
-    pub ee_position_m: [f64; 3],
-    /// See [`StateRecord::ee_orientation_wxyz`] (identity when an older recording lacks it).
-    #[serde(default = "identity_wxyz")]
-    pub ee_orientation_wxyz: [f64; 4],
-    /// See [`StateRecord::position_error_m`].
-    pub position_error_m: [f64; 3],
-    /// See [`StateRecord::tracking_error_m`].
-    pub tracking_error_m: f64,
-    /// See [`StateRecord::mode`].
-    pub mode: String,
-    /// See [`StateRecord::energy_input_j`] (0 when an older recording lacks it).
-    #[serde(default)]
-    pub energy_input_j: f64,
-    /// See [`StateRecord::energy_output_j`] (0 when an older recording lacks it).
-    #[serde(default)]
-    pub energy_output_j: f64,
-    /// See [`StateRecord::energy_granted_j`] (0 when an older recording lacks it).
-    #[serde(default)]
-    pub energy_granted_j: f64,
-}
-
-fn identity_wxyz() -> [f64; 4] {
-    [1.0, 0.0, 0.0, 0.0]
-}
-
-impl StateRecordOwned {
+impl<M> StateRecordOf<M> {
     /// Where the slave was asked to be: actual minus error, m.
     pub fn target_m(&self) -> [f64; 3] {
         std::array::from_fn(|i| self.ee_position_m[i] - self.position_error_m[i])

@@ -138,11 +138,14 @@ impl<const N: usize> FieldSchema for [f64; N] {
 /// Every field needs a doc comment (it is the schema's description); `#[serde(...)]`
 /// attributes that keep the field's name (`default`) may follow it, and the messages' tests
 /// check that each schema names exactly the fields its value serialises to. Field types
-/// implement [`FieldSchema`].
+/// implement [`FieldSchema`]. A struct may take one type parameter (`struct ThingOf<M> as
+/// "teleop.Thing"`), for a field whose Rust type differs between the writing and the reading
+/// side but not its JSON (a `&'static str` written, a `String` read back): every
+/// [`FieldSchema`] parameter gives the same schema.
 macro_rules! recorded {
     (
         $(#[$struct_attr:meta])*
-        $vis:vis struct $name:ident as $schema_name:literal {
+        $vis:vis struct $name:ident $(<$param:ident>)? as $schema_name:literal {
             $(
                 $(#[doc = $doc:literal])+
                 $(#[serde($($field_serde:tt)*)])*
@@ -151,7 +154,7 @@ macro_rules! recorded {
         }
     ) => {
         $(#[$struct_attr])*
-        $vis struct $name {
+        $vis struct $name $(<$param>)? {
             $(
                 $(#[doc = $doc])+
                 $(#[serde($($field_serde)*)])*
@@ -159,7 +162,10 @@ macro_rules! recorded {
             )*
         }
 
-        impl $crate::schema::Recordable for $name {
+        impl $(<$param>)? $crate::schema::Recordable for $name $(<$param>)?
+        $(where
+            $param: $crate::schema::FieldSchema + serde::Serialize + Copy + Send + 'static,)?
+        {
             const SCHEMA_NAME: &'static str = $schema_name;
             fn json_schema() -> serde_json::Value {
                 $crate::schema::documented_object(
