@@ -40,6 +40,7 @@ fn engaged_controller(desired: DesiredVariant) -> (Controller, u64) {
             sample: sample(Q, b),
             state: None,
             peer_ready: true,
+            peer_session: 0,
             now_ns: now,
         });
     }
@@ -77,6 +78,7 @@ fn bench(c: &mut Criterion) {
                         sample: sample(q, true),
                         state: Some((version, state_for(last_seq, now - 2_000_000))),
                         peer_ready: true,
+                        peer_session: 0,
                         now_ns: now,
                     });
                     if let Some(cmd) = out.command {

@@ -12,6 +12,7 @@ pub mod device;
 pub mod diagnosis;
 pub mod haptic_loop;
 pub mod net;
+pub mod pairing;
 pub mod recording;
 pub mod servo;
 pub mod shared;

@@ -26,6 +26,17 @@
 //! slave then needs a fresh release → press to engage). At exit the master sends a
 //! `Release`, so another master can take over at once.
 //!
+//! Targets ([`crate::pairing`], whose module docs say why each choice): the command and
+//! release publishers of every target are declared at the start; only the current target's
+//! states and slave liveliness are subscribed to (before its hello, so its first states are
+//! not missed). A switch runs on this task, in this order: the servo is told the link is not
+//! ready, the publisher pauses and acknowledges it, the old session's `Release` goes, the
+//! token is withdrawn and the old subscriptions dropped, then the hello on the new arm's
+//! keys; the accepted Welcome installs the new grant and a new `Shared::peer_session`, and
+//! the publisher resumes with the new session. Requests come from [`Requests`] (the servo's
+//! gesture counter, the lines of standard input) and are read while paired, between
+//! handshake attempts and while unpaired; nothing of it runs on the haptic loop.
+//!
 //! The master's liveliness token names its session, not its zenoh id
 //! ([`teleop_protocol::SessionKeys::presence_name`]): it is declared after each accepted
 //! handshake and withdrawn when the session ends, so that a peer that read the zenoh id (in
@@ -50,6 +61,9 @@ use teleop_protocol::time::monotonic_ns;
 use teleop_protocol::{throttled, SessionId, SessionKeys, SessionTag};
 
 use crate::diagnosis::Diagnosis;
+use crate::pairing::{
+    Decision, OnBusy, Pairing, PairingEvent, Phase, Request, Target, TimedRequest,
+};
 use crate::shared::Shared;
 use teleop_protocol::stats::atomic::AtomicHistogram;
 use teleop_protocol::stats::clock_offset::ClockOffset;
@@ -60,10 +74,10 @@ use teleop_protocol::stats::{Exchange, SequenceCounter};
 pub struct NetConfig {
     /// How to open the zenoh session.
     pub link: LinkConfig,
-    /// Robot name in the key space (`baxter`).
-    pub robot: String,
-    /// Arm (`left` or `right`).
-    pub arm: Side,
+    /// The arms the master may drive ([`crate::pairing`]); never empty.
+    pub targets: Vec<Target>,
+    /// The one it starts on.
+    pub start_target: usize,
     /// Commands per second.
     pub command_rate_hz: f64,
     /// The perceptual deadband the publisher gates the commands with.
@@ -120,6 +134,24 @@ pub struct NetStats {
     pub welcomes_ignored: AtomicU64,
     /// Handshake done and peer alive.
     pub ready: AtomicBool,
+    /// Switches to another target the operator asked for and the master began
+    /// ([`crate::pairing`]).
+    pub switches: AtomicU64,
+    /// Of those, the ones whose new session was accepted.
+    pub switches_ready: AtomicU64,
+    /// Requests refused because the operator was engaged.
+    pub switches_refused: AtomicU64,
+    /// Switches that found the new arm held by another master (the master is then unpaired).
+    pub switches_busy: AtomicU64,
+    /// Switches whose handshake failed for good (unpaired).
+    pub switches_failed: AtomicU64,
+    /// Ready time of each switch: the request to the new session's accepted Welcome, 10 µs
+    /// buckets to 1 s.
+    pub ready_time: AtomicHistogram,
+    /// The latest switch's ready time, ns.
+    pub last_ready_ns: AtomicU64,
+    /// The target driven, as an index into [`NetConfig::targets`] plus one (0: none).
+    pub paired_target: AtomicU64,
 }
 
 impl Default for NetStats {
@@ -141,6 +173,14 @@ impl Default for NetStats {
             sessions_lost: AtomicU64::new(0),
             welcomes_ignored: AtomicU64::new(0),
             ready: AtomicBool::new(false),
+            switches: AtomicU64::new(0),
+            switches_ready: AtomicU64::new(0),
+            switches_refused: AtomicU64::new(0),
+            switches_busy: AtomicU64::new(0),
+            switches_failed: AtomicU64::new(0),
+            ready_time: AtomicHistogram::new(10_000, 100_000),
+            last_ready_ns: AtomicU64::new(0),
+            paired_target: AtomicU64::new(0),
         }
     }
 }
@@ -277,27 +317,55 @@ pub struct Grant {
     pub keys: SessionKeys,
     /// Which handshake of this master it is (1, 2, ...): the state filter restarts with it.
     pub generation: u64,
+    /// Which target ([`NetConfig::targets`]) the session is with.
+    pub target: usize,
 }
 
 /// The longest one handshake call may wait for its welcome (the first waits
 /// `handshake_timeout`; each unanswered one doubles it up to this).
 const HANDSHAKE_TIMEOUT_MAX: Duration = Duration::from_secs(8);
 
-/// Handshakes until accepted (retrying while the slave does not answer or is busy with
-/// another master) or `stop`. Each unanswered call waits twice as long as the one before, up
-/// to [`HANDSHAKE_TIMEOUT_MAX`]: a LAN answers within the first, and a path of a second or
-/// more of round trip is still answered. A call in flight is abandoned as soon as `stop` is
-/// set or `deadline` passes, so neither waits for the longest call.
+/// How a handshake ended.
+#[derive(Debug)]
+pub enum Handshake {
+    /// An accepted, authentic Welcome and the session's keys.
+    Accepted(Box<Welcome>, SessionKeys),
+    /// The slave is held by another master (returned only when the caller does not wait).
+    Busy {
+        /// The holder's program.
+        software: String,
+        /// The holder's zenoh id.
+        zid: String,
+    },
+    /// The operator asked for something else meanwhile (between two attempts).
+    Interrupted(TimedRequest),
+    /// `stop` was set.
+    Stopped,
+}
+
+/// Handshakes with the arm of `keys` (`side`'s joints) until accepted (retrying while the
+/// slave does not answer, and while it is busy with another master when `on_busy` says
+/// [`OnBusy::Wait`]), a request arrives (checked between attempts, and during an attempt once
+/// one went unanswered) or `stop`. Each unanswered call waits twice as long as the one
+/// before, up to [`HANDSHAKE_TIMEOUT_MAX`]: a LAN answers within the first, and a path of a
+/// second or more of round trip is still answered. A call in flight is abandoned as soon as
+/// `stop` is set or `deadline` passes, so neither waits for the longest call. (A first call
+/// is not abandoned for a request: its answer may be a grant on its way, which the slave
+/// would keep for its grace period, refusing other masters meanwhile.)
 ///
 /// The first unanswered call logs a [`Diagnosis`] (at `info`: the slave may simply not be
 /// started yet); at `deadline` a fresh one is the error ([`NetError::NoSlave`]).
+#[allow(clippy::too_many_arguments)]
 pub async fn handshake_until_accepted(
     link: &Link,
     keys: &KeySpace,
+    side: Side,
     cfg: &NetConfig,
     stop: &AtomicBool,
     deadline: Option<tokio::time::Instant>,
-) -> Result<Option<(Welcome, SessionKeys)>, NetError> {
+    on_busy: OnBusy,
+    requests: &mut Requests,
+) -> Result<Handshake, NetError> {
     let hello = hello(keys, &link.zid());
     let robot_arm = format!("{}/{}", keys.robot(), keys.arm());
     let mut logged = false;
@@ -317,19 +385,30 @@ pub async fn handshake_until_accepted(
         })
     };
     while !stop.load(Ordering::Relaxed) {
+        if let Some(r) = requests.try_next() {
+            return Ok(Handshake::Interrupted(r));
+        }
         let until_deadline =
             deadline.map(|d| d.saturating_duration_since(tokio::time::Instant::now()));
         if until_deadline == Some(Duration::ZERO) {
             return gave_up().await;
         }
         let attempt = timeout.min(until_deadline.unwrap_or(timeout));
-        let answer = tokio::select! {
-            a = link.handshake_as(keys, &initiator, attempt) => a,
-            () = stopped(stop) => return Ok(None),
+        let answer = if logged {
+            tokio::select! {
+                a = link.handshake_as(keys, &initiator, attempt) => a,
+                () = stopped(stop) => return Ok(Handshake::Stopped),
+                r = requests.next() => return Ok(Handshake::Interrupted(r)),
+            }
+        } else {
+            tokio::select! {
+                a = link.handshake_as(keys, &initiator, attempt) => a,
+                () = stopped(stop) => return Ok(Handshake::Stopped),
+            }
         };
         match answer {
             Ok((w, session_keys)) => {
-                check_welcome(&w, cfg.arm)?;
+                check_welcome(&w, side)?;
                 cfg.auth.accepted(&w, &robot_arm)?;
                 tracing::info!(
                     robot = %w.robot,
@@ -338,7 +417,7 @@ pub async fn handshake_until_accepted(
                     robot_key = %w.identity_key.fingerprint(),
                     "handshake accepted: session keys agreed"
                 );
-                return Ok(Some((w, session_keys)));
+                return Ok(Handshake::Accepted(Box::new(w), session_keys));
             }
             Err(HandshakeError::Auth(teleop_protocol::auth::AuthError::BadWelcomeTag {
                 robot_key,
@@ -352,6 +431,9 @@ pub async fn handshake_until_accepted(
                 tokio::time::sleep(Duration::from_millis(200)).await;
             }
             Err(HandshakeError::Busy { software, zid, key }) => {
+                if on_busy == OnBusy::Unpair {
+                    return Ok(Handshake::Busy { software, zid });
+                }
                 if !busy_logged {
                     tracing::warn!(
                         holder = %software,
@@ -375,7 +457,72 @@ pub async fn handshake_until_accepted(
             Err(e) => return Err(e.into()),
         }
     }
-    Ok(None)
+    Ok(Handshake::Stopped)
+}
+
+/// Where the network side's requests come from: the operator's gesture (counted by the
+/// servo in [`Shared::next_target_asks`]) and the lines of standard input (a channel the
+/// program's reader thread sends into; a closed one is never read again).
+#[derive(Debug)]
+pub struct Requests {
+    shared: Arc<Shared>,
+    lines: Option<tokio::sync::mpsc::UnboundedReceiver<TimedRequest>>,
+    gestures_seen: u64,
+}
+
+impl Requests {
+    /// Requests from the servo's gesture and from `lines` (`None`: the gesture only).
+    pub fn new(
+        shared: Arc<Shared>,
+        lines: Option<tokio::sync::mpsc::UnboundedReceiver<TimedRequest>>,
+    ) -> Requests {
+        let gestures_seen = shared.next_target_asks.load(Ordering::Acquire);
+        Requests {
+            shared,
+            lines,
+            gestures_seen,
+        }
+    }
+
+    /// A pending request, if any (the gesture first).
+    pub fn try_next(&mut self) -> Option<TimedRequest> {
+        let asks = self.shared.next_target_asks.load(Ordering::Acquire);
+        if asks != self.gestures_seen {
+            self.gestures_seen = asks;
+            return Some(TimedRequest {
+                request: Request::Next,
+                at_ns: self.shared.next_target_at_ns.load(Ordering::Acquire),
+            });
+        }
+        let lines = self.lines.as_mut()?;
+        match lines.try_recv() {
+            Ok(r) => Some(r),
+            Err(tokio::sync::mpsc::error::TryRecvError::Empty) => None,
+            Err(tokio::sync::mpsc::error::TryRecvError::Disconnected) => {
+                self.lines = None;
+                None
+            }
+        }
+    }
+
+    /// The next request: a line at once, the gesture within [`SESSION_POLL`].
+    pub async fn next(&mut self) -> TimedRequest {
+        loop {
+            if let Some(r) = self.try_next() {
+                return r;
+            }
+            match self.lines.as_mut() {
+                Some(lines) => tokio::select! {
+                    r = lines.recv() => match r {
+                        Some(r) => return r,
+                        None => self.lines = None,
+                    },
+                    () = tokio::time::sleep(SESSION_POLL) => {}
+                },
+                None => tokio::time::sleep(SESSION_POLL).await,
+            }
+        }
+    }
 }
 
 /// Returns once `stop` is set (polled every 10 ms).
@@ -437,25 +584,34 @@ impl SessionLoss {
 /// wheel's millisecond granularity on top. It publishes only while a session is up; when the
 /// servo is not running (or runs on a device whose thread cannot wake it) it still sends
 /// the newest command every two periods.
+///
+/// It publishes on the command key of the target the grant names; [`CommandPublisher::pause`]
+/// returns only once the thread has seen the pause, so no command of a session follows its
+/// `Release` (the thread acknowledges the pause it saw with the count of pauses asked).
 struct CommandPublisher {
     enabled: Arc<AtomicBool>,
     stop: Arc<AtomicBool>,
+    pauses_asked: Arc<AtomicU64>,
+    pauses_seen: Arc<AtomicU64>,
     thread: std::thread::JoinHandle<()>,
 }
 
 impl CommandPublisher {
     fn start(
-        commands: TypedPublisher<Command>,
+        commands: Arc<Vec<TypedPublisher<Command>>>,
         shared: &Arc<Shared>,
         stats: Arc<NetStats>,
         period: Duration,
-        grant: Arc<Mailbox<Grant>>,
+        grant: Arc<Mailbox<Option<Grant>>>,
         deadband: teleop_protocol::deadband::DeadbandConfig,
     ) -> Result<CommandPublisher, NetError> {
         let enabled = Arc::new(AtomicBool::new(false));
         let stop = Arc::new(AtomicBool::new(false));
         let t_shared = Arc::clone(shared);
         let (t_enabled, t_stop) = (Arc::clone(&enabled), Arc::clone(&stop));
+        let pauses_asked = Arc::new(AtomicU64::new(0));
+        let pauses_seen = Arc::new(AtomicU64::new(0));
+        let (t_asked, t_seen) = (Arc::clone(&pauses_asked), Arc::clone(&pauses_seen));
         let period_ns = period.as_nanos() as u64;
         let thread = std::thread::Builder::new()
             .name("command-publisher".into())
@@ -467,9 +623,12 @@ impl CommandPublisher {
                 let mut last_put_ns: Option<u64> = None;
                 let mut failing = false;
                 let mut gate = teleop_protocol::deadband::Deadband::<Command>::new(deadband);
+                let mut gate_generation = 0;
                 while !t_stop.load(Ordering::Acquire) {
                     std::thread::park_timeout(2 * period);
+                    let asked = t_asked.load(Ordering::Acquire);
                     if !t_enabled.load(Ordering::Acquire) {
+                        t_seen.store(asked, Ordering::Release);
                         continue;
                     }
                     let now = monotonic_ns();
@@ -480,13 +639,21 @@ impl CommandPublisher {
                         continue;
                     };
                     sent_version = version;
-                    let Some(g) = grant.load() else { continue };
+                    let Some(g) = grant.load().flatten() else {
+                        continue;
+                    };
+                    if g.generation != gate_generation {
+                        // A new session's first command always goes (the deadband compares
+                        // with what the last session was sent).
+                        gate = teleop_protocol::deadband::Deadband::<Command>::new(deadband);
+                        gate_generation = g.generation;
+                    }
                     cmd.session = g.session;
                     if !gate.admit(&cmd, now) {
                         stats.commands_held.fetch_add(1, Ordering::Relaxed);
                         continue;
                     }
-                    match commands.put_sealed(&cmd, &g.keys.master_to_slave) {
+                    match commands[g.target].put_sealed(&cmd, &g.keys.master_to_slave) {
                         Ok(()) => {
                             let t = monotonic_ns();
                             last_put_ns = Some(t);
@@ -512,6 +679,8 @@ impl CommandPublisher {
         Ok(CommandPublisher {
             enabled,
             stop,
+            pauses_asked,
+            pauses_seen,
             thread,
         })
     }
@@ -519,6 +688,30 @@ impl CommandPublisher {
     /// Starts or stops publishing (while a session is up).
     fn enable(&self, on: bool) {
         self.enabled.store(on, Ordering::Release);
+    }
+
+    /// Stops publishing and returns once the thread has seen it (a command being put has
+    /// left; none follows). Within microseconds: the thread is woken for it; a thread that
+    /// does not answer within 100 ms (it cannot: it never blocks) is reported and not waited
+    /// for longer.
+    async fn pause(&self) {
+        self.enabled.store(false, Ordering::Release);
+        let asked = self.pauses_asked.fetch_add(1, Ordering::AcqRel) + 1;
+        self.thread.thread().unpark();
+        let since = std::time::Instant::now();
+        let mut spins = 0u32;
+        while self.pauses_seen.load(Ordering::Acquire) < asked {
+            if since.elapsed() > Duration::from_millis(100) {
+                tracing::warn!("the command publisher did not acknowledge its pause");
+                return;
+            }
+            spins += 1;
+            if spins < 1000 {
+                tokio::task::yield_now().await;
+            } else {
+                tokio::time::sleep(Duration::from_millis(1)).await;
+            }
+        }
     }
 
     /// Stops the thread and waits for it (within two command periods).
@@ -530,126 +723,385 @@ impl CommandPublisher {
     }
 }
 
-/// Runs the network side until `stop`: opens the link, handshakes, then publishes commands
-/// and receives states. `signalled` is set when the program was asked to stop (before it
-/// sets `stop`, after its goodbye): a slave lost in between left for the same reason (a
-/// terminal's Ctrl-C reaches both programs of a demo) and is no warning.
+/// How the network side hears the operator's pairing requests and reports their outcomes.
+pub struct PairingIo {
+    /// Requests (the gesture, and the lines of standard input).
+    pub requests: Requests,
+    /// Called with each outcome (the program prints it as one `pairing …` line on stdout).
+    pub report: Box<dyn Fn(&PairingEvent) + Send + Sync>,
+}
+
+impl std::fmt::Debug for PairingIo {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PairingIo")
+            .field("requests", &self.requests)
+            .finish_non_exhaustive()
+    }
+}
+
+/// The current target's subscriptions: its states and its slave's liveliness.
+struct Attached {
+    target: usize,
+    states: teleop_protocol::link::Subscription,
+    watcher: teleop_protocol::link::PeerWatcher,
+}
+
+/// Everything the session task works with.
+struct NetSide<'a> {
+    cfg: &'a NetConfig,
+    link: &'a Link,
+    keys: &'a [KeySpace],
+    shared: &'a Arc<Shared>,
+    stats: &'a Arc<NetStats>,
+    grant: &'a Arc<Mailbox<Option<Grant>>>,
+    state_filter: &'a Arc<SessionSequenceFilter>,
+    publisher: &'a CommandPublisher,
+    releases: &'a [TypedPublisher<Release>],
+    attached: Option<Attached>,
+    session_token: Option<teleop_protocol::link::AliveToken>,
+}
+
+impl NetSide<'_> {
+    fn name(&self, target: usize) -> String {
+        self.cfg.targets[target].to_string()
+    }
+
+    /// Subscribes to `target`'s states and its slave's liveliness (dropping another
+    /// target's first), before its handshake, so that its first states are not missed.
+    async fn attach(&mut self, target: usize) -> Result<(), NetError> {
+        if self.attached.as_ref().is_some_and(|a| a.target == target) {
+            return Ok(());
+        }
+        self.detach().await;
+        let keys = &self.keys[target];
+        let watcher = self.link.watch_peer(keys, Role::Slave).await?;
+        let (cb_grant, cb_shared, cb_stats) = (
+            Arc::clone(self.grant),
+            Arc::clone(self.shared),
+            Arc::clone(self.stats),
+        );
+        let state_filter = Arc::clone(self.state_filter);
+        let forged_log = LogThrottle::per_second();
+        let states = self
+            .link
+            .subscribe_raw_with::<State, _>(&keys.state(), move |r, payload| {
+                // Only our session's authentic, newer states reach the loop (and the link
+                // statistics).
+                let Some(g) = cb_grant.load().flatten().filter(|g| {
+                    g.target == target && g.tag != SessionTag::NONE && r.msg.session_tag == g.tag
+                }) else {
+                    cb_stats.states_foreign.fetch_add(1, Ordering::Relaxed);
+                    return;
+                };
+                if !g.keys.slave_to_master.verify(payload) {
+                    cb_stats
+                        .states_unauthenticated
+                        .fetch_add(1, Ordering::Relaxed);
+                    throttled!(
+                        forged_log,
+                        warn,
+                        seq = r.msg.seq,
+                        "a state of our session failed its tag (forged or altered): dropped"
+                    );
+                    return;
+                }
+                cb_stats.on_state(r, &cb_shared.clock_offset);
+                if state_filter.admit(g.generation, r.msg.seq) {
+                    cb_shared.state.store(*r);
+                    cb_stats.last_state_ns.store(r.recv_ns, Ordering::Release);
+                } else {
+                    cb_stats.states_stale.fetch_add(1, Ordering::Relaxed);
+                }
+            })
+            .await?;
+        self.attached = Some(Attached {
+            target,
+            states,
+            watcher,
+        });
+        Ok(())
+    }
+
+    /// Drops the current target's subscriptions.
+    async fn detach(&mut self) {
+        if let Some(a) = self.attached.take() {
+            // Stop the states first: closing with them still arriving races zenoh's teardown.
+            if let Err(e) = a.states.undeclare().await {
+                tracing::debug!(error = %e, "state subscriber");
+            }
+        }
+    }
+
+    /// Stops commanding (the publisher has acknowledged it when this returns), so that no
+    /// command of the session can follow what comes next.
+    async fn stop_commanding(&mut self) {
+        self.shared.peer_ready.store(false, Ordering::Release);
+        self.stats.ready.store(false, Ordering::Release);
+        self.publisher.pause().await;
+        self.session_token = None;
+    }
+
+    /// Gives the current session back: commands stop, then the `Release` (the slave holds
+    /// and grants the next hello at once), the token goes. Returns the target released.
+    fn release_session(&mut self) -> Option<usize> {
+        let g = self.grant.load().flatten()?;
+        self.grant.store(None);
+        match self.releases[g.target]
+            .put_sealed(&Release { session: g.session }, &g.keys.master_to_slave)
+        {
+            Ok(()) => tracing::info!(target = %self.name(g.target), "session released"),
+            Err(e) => tracing::warn!(error = %e, "the release was not sent"),
+        }
+        Some(g.target)
+    }
+
+    /// Installs an accepted session with `target`: its token before the first command, the
+    /// grant, then the servo is told (a new `peer_session`: a fresh press is needed).
+    async fn install(
+        &mut self,
+        target: usize,
+        welcome: &Welcome,
+        session_keys: SessionKeys,
+    ) -> Result<(), NetError> {
+        let generation = self.stats.handshakes.fetch_add(1, Ordering::Relaxed) + 1;
+        drop(self.session_token.take());
+        self.session_token = Some(
+            self.link
+                .declare_holder_alive(&self.keys[target], &welcome.session, &session_keys)
+                .await?,
+        );
+        // A new session numbers its states from 1; another slave has its own clock.
+        self.stats.states.restart();
+        self.grant.store(Some(Grant {
+            session: welcome.session,
+            tag: welcome.session_tag,
+            keys: session_keys,
+            generation,
+            target,
+        }));
+        self.stats
+            .paired_target
+            .store(target as u64 + 1, Ordering::Release);
+        self.shared
+            .peer_session
+            .store(generation, Ordering::Release);
+        self.shared.peer_ready.store(true, Ordering::Release);
+        self.stats.ready.store(true, Ordering::Release);
+        self.publisher.enable(true);
+        Ok(())
+    }
+}
+
+/// Whether the operator is engaged (or clutched) as the servo's latest tick says.
+fn operator_engaged(shared: &Shared) -> bool {
+    shared
+        .telemetry
+        .load()
+        .is_some_and(|r| r.telemetry.engagement != crate::control::Engagement::Disengaged)
+}
+
+/// Runs the network side until `stop`: opens the link, handshakes with the start target,
+/// then publishes commands and receives states, switching targets on the operator's
+/// requests ([`crate::pairing`]). `signalled` is set when the program was asked to stop
+/// (before it sets `stop`, after its goodbye): a slave lost in between left for the same
+/// reason (a terminal's Ctrl-C reaches both programs of a demo) and is no warning.
 pub async fn run(
     cfg: NetConfig,
     shared: Arc<Shared>,
     stats: Arc<NetStats>,
     stop: Arc<AtomicBool>,
     signalled: Arc<AtomicBool>,
+    io: PairingIo,
 ) -> Result<(), NetError> {
-    let keys =
-        KeySpace::new(&cfg.robot, cfg.arm.as_str()).map_err(|e| NetError::Keys(e.to_string()))?;
+    let PairingIo {
+        mut requests,
+        report,
+    } = io;
+    let keys: Vec<KeySpace> = cfg
+        .targets
+        .iter()
+        .map(|t| KeySpace::new(&t.robot, t.arm.as_str()))
+        .collect::<Result<_, _>>()
+        .map_err(|e| NetError::Keys(e.to_string()))?;
+    if keys.is_empty() || cfg.start_target >= keys.len() {
+        return Err(NetError::Keys("no target to start on".into()));
+    }
     cfg.auth.log_setup();
     let deadline = cfg.connect_timeout.map(|t| tokio::time::Instant::now() + t);
     let link = Link::open(&cfg.link).await?;
-    // The master's token names its session (declared after each handshake): a token named
-    // by the zenoh id would be anyone's to declare (and keep up after this master is gone).
-    let mut session_token: Option<teleop_protocol::link::AliveToken> = None;
-    let watcher = link.watch_peer(&keys, Role::Slave).await?;
-    let grant: Arc<Mailbox<Grant>> = Arc::new(Mailbox::new());
-    let cb_stats = Arc::clone(&stats);
-    let (cb_grant, cb_shared) = (Arc::clone(&grant), Arc::clone(&shared));
-    let state_filter = SessionSequenceFilter::default();
-    let forged_log = LogThrottle::per_second();
-    let states = link
-        .subscribe_raw_with::<State, _>(&keys.state(), move |r, payload| {
-            // Only our session's authentic, newer states reach the loop (and the link
-            // statistics).
-            let Some(g) = cb_grant
-                .load()
-                .filter(|g| g.tag != SessionTag::NONE && r.msg.session_tag == g.tag)
-            else {
-                cb_stats.states_foreign.fetch_add(1, Ordering::Relaxed);
-                return;
-            };
-            if !g.keys.slave_to_master.verify(payload) {
-                cb_stats
-                    .states_unauthenticated
-                    .fetch_add(1, Ordering::Relaxed);
-                throttled!(
-                    forged_log,
-                    warn,
-                    seq = r.msg.seq,
-                    "a state of our session failed its tag (forged or altered): dropped"
-                );
-                return;
-            }
-            cb_stats.on_state(r, &cb_shared.clock_offset);
-            if state_filter.admit(g.generation, r.msg.seq) {
-                cb_shared.state.store(*r);
-                cb_stats.last_state_ns.store(r.recv_ns, Ordering::Release);
-            } else {
-                cb_stats.states_stale.fetch_add(1, Ordering::Relaxed);
-            }
-        })
-        .await?;
-    let commands = link.publisher::<Command>(&keys.cmd()).await?;
-    let releases = link.publisher::<Release>(&keys.release()).await?;
+    let grant: Arc<Mailbox<Option<Grant>>> = Arc::new(Mailbox::new());
+    let state_filter = Arc::new(SessionSequenceFilter::default());
+    // Publishers of every target, declared once: a publisher costs nothing until it puts.
+    let mut commands = Vec::with_capacity(keys.len());
+    let mut releases = Vec::with_capacity(keys.len());
+    for k in &keys {
+        commands.push(link.publisher::<Command>(&k.cmd()).await?);
+        releases.push(link.publisher::<Release>(&k.release()).await?);
+    }
     let period = Duration::from_secs_f64(1.0 / cfg.command_rate_hz);
     stats
         .command_period_ns
         .store(period.as_nanos() as u64, Ordering::Relaxed);
     let publisher = CommandPublisher::start(
-        commands,
+        Arc::new(commands),
         &shared,
         Arc::clone(&stats),
         period,
         Arc::clone(&grant),
         cfg.deadband,
     )?;
+    let mut net = NetSide {
+        cfg: &cfg,
+        link: &link,
+        keys: &keys,
+        shared: &shared,
+        stats: &stats,
+        grant: &grant,
+        state_filter: &state_filter,
+        publisher: &publisher,
+        releases: &releases,
+        attached: None,
+        session_token: None,
+    };
+    let mut pairing = Pairing::new(keys.len(), cfg.start_target);
 
     let result = async {
-        'session: while !stop.load(Ordering::Relaxed) {
+        // A request taken by a wait below, to be decided at the top of the loop.
+        let mut pending: Option<TimedRequest> = None;
+        while !stop.load(Ordering::Relaxed) {
+            if let Some(r) = pending.take().or_else(|| requests.try_next()) {
+                decide(&mut net, &mut pairing, r, &report).await;
+                continue;
+            }
+            let target = match pairing.phase() {
+                Phase::Unpaired => {
+                    tokio::select! {
+                        r = requests.next() => pending = Some(r),
+                        () = stopped(&stop) => {}
+                    }
+                    continue;
+                }
+                Phase::Paired { .. } => unreachable!("a session loop ends in another phase"),
+                Phase::Connecting { target, .. } => target,
+            };
+            net.attach(target).await?;
             // Only the first handshake has a deadline: a slave lost later is waited for.
             let first = stats.handshakes.load(Ordering::Relaxed) == 0;
-            let Some((welcome, session_keys)) =
-                handshake_until_accepted(&link, &keys, &cfg, &stop, deadline.filter(|_| first))
-                    .await?
-            else {
-                break;
-            };
-            let generation = stats.handshakes.fetch_add(1, Ordering::Relaxed) + 1;
-            // The previous session's token goes, this one's comes before the first command.
-            drop(session_token.take());
-            session_token = Some(
-                link.declare_holder_alive(&keys, &welcome.session, &session_keys)
-                    .await?,
+            let switching = matches!(
+                pairing.phase(),
+                Phase::Connecting {
+                    requested_at_ns: Some(_),
+                    ..
+                }
             );
-            grant.store(Grant {
-                session: welcome.session,
-                tag: welcome.session_tag,
-                keys: session_keys,
-                generation,
+            let on_busy = if switching {
+                OnBusy::Unpair
+            } else {
+                OnBusy::Wait
+            };
+            let answer = handshake_until_accepted(
+                &link,
+                &keys[target],
+                cfg.targets[target].arm,
+                &cfg,
+                &stop,
+                deadline.filter(|_| first && !switching),
+                on_busy,
+                &mut requests,
+            )
+            .await;
+            let (welcome, session_keys) = match answer {
+                Ok(Handshake::Accepted(w, k)) => (w, k),
+                Ok(Handshake::Stopped) => break,
+                Ok(Handshake::Interrupted(r)) => {
+                    pending = Some(r);
+                    continue;
+                }
+                Ok(Handshake::Busy { software, zid }) => {
+                    pairing.on_busy();
+                    stats.switches_busy.fetch_add(1, Ordering::Relaxed);
+                    tracing::warn!(
+                        target = %net.name(target),
+                        holder = %software,
+                        holder_zid = %zid,
+                        "the arm asked for is held by another master: this master drives no arm now; select it again when it is free, or another one"
+                    );
+                    report(&PairingEvent::Busy {
+                        target: net.name(target),
+                        holder_zid: zid,
+                    });
+                    net.detach().await;
+                    continue;
+                }
+                // A switch that cannot succeed leaves the master unpaired; the start's (and
+                // a lost session's) end the program, as they always did.
+                Err(e) if switching && !matches!(e, NetError::Link(_)) => {
+                    pairing.on_failed();
+                    stats.switches_failed.fetch_add(1, Ordering::Relaxed);
+                    tracing::error!(target = %net.name(target), error = %e, "the switch failed: this master drives no arm now");
+                    report(&PairingEvent::Failed {
+                        target: net.name(target),
+                        reason: e.to_string(),
+                    });
+                    net.detach().await;
+                    continue;
+                }
+                Err(e) => return Err(e),
+            };
+            let now = monotonic_ns();
+            let ready_ns = pairing.on_accepted(now);
+            net.install(target, &welcome, session_keys).await?;
+            if let Some(ns) = ready_ns {
+                stats.ready_time.record(ns);
+                stats.switches_ready.fetch_add(1, Ordering::Relaxed);
+                stats.last_ready_ns.store(ns, Ordering::Relaxed);
+                tracing::info!(
+                    target = %net.name(target),
+                    ready_ms = ns as f64 * 1e-6,
+                    "paired: the new arm engages on a fresh press of the deadman"
+                );
+            } else if cfg.targets.len() > 1 {
+                tracing::info!(target = %net.name(target), "paired");
+            }
+            report(&PairingEvent::Ready {
+                target: net.name(target),
+                ready_ms: ready_ns.map(|ns| ns as f64 * 1e-6),
             });
-            let losses_at_start = watcher.losses();
+            let Some(watcher_losses) = net.attached.as_ref().map(|a| a.watcher.losses()) else {
+                continue;
+            };
             let mut lost = SessionLoss::new(&stats);
-            shared.peer_ready.store(true, Ordering::Release);
-            stats.ready.store(true, Ordering::Release);
-            publisher.enable(true);
             loop {
-                tokio::time::sleep(SESSION_POLL).await;
+                let mut moved = false;
+                tokio::select! {
+                    () = tokio::time::sleep(SESSION_POLL) => {}
+                    r = requests.next() => {
+                        let before = pairing.phase();
+                        decide(&mut net, &mut pairing, r, &report).await;
+                        moved = pairing.phase() != before;
+                    }
+                }
+                if moved {
+                    break;
+                }
                 stats
                     .welcomes_ignored
                     .store(link.extra_welcomes(), Ordering::Relaxed);
                 if stop.load(Ordering::Relaxed) {
-                    break 'session;
+                    break;
                 }
                 if lost.check(&stats, monotonic_ns()) {
                     tracing::warn!(
                         "the session ended under this master (another master took over, or the slave released it): commands stop, handshaking again; engaging needs a fresh release → press of the deadman"
                     );
                     stats.sessions_lost.fetch_add(1, Ordering::Relaxed);
-                    publisher.enable(false);
-                    session_token = None;
-                    shared.peer_ready.store(false, Ordering::Release);
-                    stats.ready.store(false, Ordering::Release);
-                    continue 'session;
+                    net.stop_commanding().await;
+                    grant.store(None);
+                    pairing.on_lost();
+                    break;
                 }
-                if watcher.losses() != losses_at_start {
+                let now_losses = net.attached.as_ref().map_or(watcher_losses, |a| a.watcher.losses());
+                if now_losses != watcher_losses {
                     if signalled.load(Ordering::Relaxed) {
                         tracing::info!("slave gone as the master stops");
                     } else {
@@ -657,31 +1109,22 @@ pub async fn run(
                             "slave lost; commands stop until it is back and answers the handshake"
                         );
                     }
-                    publisher.enable(false);
-                    session_token = None;
-                    shared.peer_ready.store(false, Ordering::Release);
-                    stats.ready.store(false, Ordering::Release);
-                    continue 'session;
+                    net.stop_commanding().await;
+                    grant.store(None);
+                    pairing.on_lost();
+                    break;
                 }
             }
         }
         Ok::<(), NetError>(())
     }
     .await;
-    publisher.stop();
-    shared.peer_ready.store(false, Ordering::Release);
-    stats.ready.store(false, Ordering::Release);
-    // Stop the slave's states first: closing with them still arriving races zenoh's teardown.
-    if let Err(e) = states.undeclare().await {
-        tracing::debug!(error = %e, "state subscriber");
-    }
+    net.stop_commanding().await;
+    net.detach().await;
     // Give the session back, so that another master need not wait for the command timeout.
-    if let Some(g) = grant.load().filter(|g| !g.session.is_none()) {
-        match releases.put_sealed(&Release { session: g.session }, &g.keys.master_to_slave) {
-            Ok(()) => tracing::info!("session released"),
-            Err(e) => tracing::warn!(error = %e, "the release was not sent"),
-        }
-    }
+    net.release_session();
+    drop(net);
+    publisher.stop();
     // Let the release leave, and the states sent before the undeclaration arrive, before the
     // session closes.
     tokio::time::sleep(Duration::from_millis(20)).await;
@@ -698,6 +1141,63 @@ pub async fn run(
         tracing::debug!(?close_within, "the zenoh session did not close in time");
     }
     result
+}
+
+/// Carries out the operator's request `r` ([`Pairing::request`]): refused while engaged;
+/// otherwise the current session is given back (commands stopped first) and the phase says
+/// what comes next.
+async fn decide(
+    net: &mut NetSide<'_>,
+    pairing: &mut Pairing,
+    r: TimedRequest,
+    report: &(dyn Fn(&PairingEvent) + Send + Sync),
+) {
+    let wanted = match r.request {
+        Request::Select(i) => net.name(i.min(net.cfg.targets.len() - 1)),
+        Request::Next => "next".into(),
+        Request::Release => "release".into(),
+    };
+    match pairing.request(r, operator_engaged(net.shared)) {
+        Decision::Stay => {
+            tracing::info!(wanted = %wanted, "already on that target (or none to release): nothing to do");
+            if let Some(t) = pairing
+                .target()
+                .filter(|_| matches!(pairing.phase(), Phase::Paired { .. }))
+            {
+                report(&PairingEvent::Ready {
+                    target: net.name(t),
+                    ready_ms: None,
+                });
+            }
+        }
+        Decision::RefusedEngaged => {
+            net.stats.switches_refused.fetch_add(1, Ordering::Relaxed);
+            tracing::warn!(
+                wanted = %wanted,
+                "switch refused: the operator is engaged; release the deadman first (the arm is not given up under a moving hand)"
+            );
+            report(&PairingEvent::RefusedEngaged { wanted });
+        }
+        Decision::Switch { to, .. } => {
+            net.stats.switches.fetch_add(1, Ordering::Relaxed);
+            net.stop_commanding().await;
+            net.release_session();
+            net.stats.paired_target.store(0, Ordering::Release);
+            tracing::info!(target = %net.name(to), "switching: handshaking with the new arm");
+        }
+        Decision::Unpair { .. } => {
+            net.stop_commanding().await;
+            let released = net.release_session();
+            net.stats.paired_target.store(0, Ordering::Release);
+            net.detach().await;
+            if let Some(t) = released {
+                tracing::info!(target = %net.name(t), "released: this master drives no arm now");
+                report(&PairingEvent::Released {
+                    target: net.name(t),
+                });
+            }
+        }
+    }
 }
 
 /// The process's monotonic clock (the one every `_ns` field is stamped with).

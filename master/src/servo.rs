@@ -121,6 +121,7 @@ impl<O: TickObserver> ServoCallback for HapticServo<O> {
             sample: *sample,
             state,
             peer_ready: self.shared.peer_ready.load(Ordering::Acquire),
+            peer_session: self.shared.peer_session.load(Ordering::Acquire),
             now_ns,
         });
         if let Some(cmd) = out.command {
@@ -128,6 +129,17 @@ impl<O: TickObserver> ServoCallback for HapticServo<O> {
             if let Some(publisher) = self.shared.command_waker.get() {
                 publisher.unpark();
             }
+        }
+        if out
+            .events
+            .contains(crate::control::ControlEvent::NextTarget)
+        {
+            // The gesture's request, for the network side (an atomic: the servo never
+            // waits for another writer).
+            self.shared
+                .next_target_at_ns
+                .store(now_ns, Ordering::Release);
+            self.shared.next_target_asks.fetch_add(1, Ordering::AcqRel);
         }
         if !out.events.is_empty() {
             self.shared

@@ -35,6 +35,14 @@ pub struct Shared {
     pub command_waker: OnceLock<Thread>,
     /// Handshake done and the slave alive (set by the network side).
     pub peer_ready: AtomicBool,
+    /// Which session the network side is in (0 before the first, then 1, 2, … per accepted
+    /// handshake): the controller wants a fresh press in each (`ControlInput::peer_session`).
+    pub peer_session: AtomicU64,
+    /// How many times the servo saw the operator ask for the next target (the clutch held
+    /// alone while disengaged, [`crate::pairing`]), and the tick of the latest, ns.
+    pub next_target_asks: AtomicU64,
+    /// See [`Shared::next_target_asks`].
+    pub next_target_at_ns: AtomicU64,
     /// Timing of the servo ticks.
     pub loop_stats: LoopStats,
     /// Telemetry of the latest tick, for status lines and recordings.
@@ -58,6 +66,9 @@ impl Shared {
             command: Mailbox::new(),
             command_waker: OnceLock::new(),
             peer_ready: AtomicBool::new(false),
+            peer_session: AtomicU64::new(0),
+            next_target_asks: AtomicU64::new(0),
+            next_target_at_ns: AtomicU64::new(0),
             loop_stats: LoopStats::new(nominal_period_ns),
             telemetry: Mailbox::new(),
             pending_events: AtomicU32::new(0),

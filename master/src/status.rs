@@ -23,6 +23,8 @@ pub struct StatusReporter {
     last_poll_ns: Option<u64>,
     drew: bool,
     stopping: bool,
+    /// The targets' names, when there is more than one to switch between.
+    targets: Vec<String>,
 }
 
 impl StatusReporter {
@@ -36,6 +38,30 @@ impl StatusReporter {
             last_poll_ns: None,
             drew: false,
             stopping: false,
+            targets: Vec::new(),
+        }
+    }
+
+    /// Names the targets (`robot/arm`, in the configuration's order): with more than one,
+    /// the line says which arm is driven and the latest switch's ready time.
+    pub fn with_targets(mut self, targets: Vec<String>) -> StatusReporter {
+        self.targets = targets;
+        self
+    }
+
+    /// `arm r0/left (ready 8.4 ms)` or `no arm`, when there are targets to switch between.
+    fn pairing(&self) -> String {
+        if self.targets.len() < 2 {
+            return String::new();
+        }
+        let paired = self.net.paired_target.load(Ordering::Acquire) as usize;
+        let ready_ns = self.net.last_ready_ns.load(Ordering::Relaxed);
+        match paired.checked_sub(1).and_then(|i| self.targets.get(i)) {
+            Some(name) if ready_ns > 0 => {
+                format!(" | arm {name} (ready {:.1} ms)", ready_ns as f64 * 1e-6)
+            }
+            Some(name) => format!(" | arm {name}"),
+            None => " | no arm".to_string(),
         }
     }
 
@@ -99,8 +125,9 @@ impl StatusReporter {
                 t.injected_damping_n_s_per_m
             )
         });
+        let pairing = self.pairing();
         format!(
-            "{engagement} (epoch {epoch}) | slave {slave} | loop {rate:.0} Hz, dev p99 {:.0} µs | rtt p50 {:.2} ms p99 {:.2} ms | loss {:.2} % | force {force:.2} N | err {err_mm:.1} mm{passivity}",
+            "{engagement} (epoch {epoch}){pairing} | slave {slave} | loop {rate:.0} Hz, dev p99 {:.0} µs | rtt p50 {:.2} ms p99 {:.2} ms | loss {:.2} % | force {force:.2} N | err {err_mm:.1} mm{passivity}",
             loop_summary.period_deviation.us().p99_us,
             rtt.us().p50_us / 1e3,
             rtt.us().p99_us / 1e3,
@@ -149,6 +176,10 @@ fn log_event(e: ControlEvent, stopping: bool) {
         ControlEvent::EchoedResumed => {
             tracing::info!("round trip back below the limit: the echoed variant renders again")
         }
+        ControlEvent::NextTarget => tracing::info!(
+            "clutch held {} s while disengaged: switching to the next target",
+            crate::pairing::CYCLE_HOLD_S
+        ),
         ControlEvent::StateReceived => {}
     }
 }

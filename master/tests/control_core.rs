@@ -41,6 +41,7 @@ impl Rig {
             sample,
             state: self.last,
             peer_ready: true,
+            peer_session: 0,
             now_ns: self.now_ns,
         })
     }
@@ -155,6 +156,7 @@ fn engagement_needs_the_link_a_calibrated_device_and_a_fresh_press() {
             sample: s,
             state: None,
             peer_ready: ready,
+            peer_session: 0,
             now_ns: now,
         })
     };

@@ -203,6 +203,7 @@ fn the_controller_recovers_the_simulated_stylus_from_raw_angles() {
                 sample: s,
                 state: None,
                 peer_ready: true,
+                peer_session: 0,
                 now_ns: now,
             });
             dev.write_force(&out.force, now).unwrap();

@@ -20,7 +20,8 @@ use teleop_master::device::sim::script::Script;
 use teleop_master::device::sim::SimDevice;
 use teleop_master::device::{DeviceError, HapticDevice};
 use teleop_master::haptic_loop;
-use teleop_master::net::{self, NetConfig, NetError, NetStats};
+use teleop_master::net::{self, NetConfig, NetError, NetStats, PairingIo, Requests};
+use teleop_master::pairing::{parse_line, PairingEvent, Target, TimedRequest};
 use teleop_master::recording::{
     MasterChannels, MasterRecording, RecordingReport, SessionInfo, TickRecorder,
 };
@@ -107,6 +108,8 @@ struct RunSummary {
     sessions_lost: u64,
     /// Handshakes accepted (1 for a session that lasted the whole run).
     handshakes: u64,
+    /// Moving the device to another arm at run time (`[[link.targets]]`).
+    pairing: PairingSummary,
     #[serde(serialize_with = "serialize_us")]
     rtt: HistogramSummary,
     #[serde(serialize_with = "serialize_us")]
@@ -122,6 +125,56 @@ struct RunSummary {
     totals: teleop_master::shared::TotalsSummary,
     final_engage_epoch: u32,
     recording: Option<RecordingReport>,
+}
+
+/// The run's switches between targets (`teleop_master::pairing`).
+#[derive(Debug, serde::Serialize)]
+struct PairingSummary {
+    /// Switches begun on the operator's request.
+    switches: u64,
+    /// Of those, accepted by the new arm.
+    ready: u64,
+    /// Requests refused because the operator was engaged.
+    refused_engaged: u64,
+    /// Switches that found the new arm busy (left unpaired).
+    busy: u64,
+    /// Switches whose handshake failed (left unpaired).
+    failed: u64,
+    /// Request → the new session's accepted Welcome.
+    #[serde(serialize_with = "serialize_us")]
+    ready_time: HistogramSummary,
+}
+
+/// Reads pairing requests from standard input on a thread of its own (`select
+/// <robot>/<arm>`, `next`, `release`, one a line), each stamped when read; a line that is
+/// not one is answered `pairing invalid` at once. The channel closes at the end of input.
+fn read_requests(targets: Vec<Target>) -> tokio::sync::mpsc::UnboundedReceiver<TimedRequest> {
+    let (tx, rx) = tokio::sync::mpsc::unbounded_channel();
+    let spawned = std::thread::Builder::new()
+        .name("stdin-requests".into())
+        .spawn(move || {
+            use std::io::BufRead;
+            for line in std::io::stdin().lock().lines() {
+                let Ok(line) = line else { break };
+                match parse_line(&line, &targets) {
+                    Ok(Some(request)) => {
+                        let at_ns = monotonic_ns();
+                        if tx.send(TimedRequest { request, at_ns }).is_err() {
+                            break;
+                        }
+                    }
+                    Ok(None) => {}
+                    Err(reason) => {
+                        tracing::warn!("standard input: {reason}");
+                        println!("{}", PairingEvent::Invalid { reason });
+                    }
+                }
+            }
+        });
+    if let Err(e) = spawned {
+        tracing::warn!(error = %e, "cannot read requests from standard input");
+    }
+    rx
 }
 
 fn parse_clutch(s: &str) -> Result<(f64, f64), Failure> {
@@ -323,8 +376,8 @@ impl Network {
         let stop = Arc::new(AtomicBool::new(false));
         let net_cfg = NetConfig {
             link: args.link.link_config(),
-            robot: cfg.robot.clone(),
-            arm: cfg.arm,
+            targets: cfg.targets.clone(),
+            start_target: cfg.start_target,
             command_rate_hz: cfg.command_rate_hz,
             deadband: cfg.deadband,
             handshake_timeout: cfg.handshake_timeout,
@@ -334,6 +387,10 @@ impl Network {
         let (t_shared, t_stats, t_stop) =
             (Arc::clone(shared), Arc::clone(&stats), Arc::clone(&stop));
         let t_signalled = Arc::clone(signalled);
+        let io = PairingIo {
+            requests: Requests::new(Arc::clone(shared), Some(read_requests(cfg.targets.clone()))),
+            report: Box::new(|e: &PairingEvent| println!("{e}")),
+        };
         let thread = std::thread::Builder::new()
             .name("network".into())
             .spawn(move || -> Result<(), NetError> {
@@ -342,7 +399,14 @@ impl Network {
                     .enable_all()
                     .build()
                     .map_err(|e| NetError::Keys(format!("cannot start tokio: {e}")))?;
-                rt.block_on(net::run(net_cfg, t_shared, t_stats, t_stop, t_signalled))
+                rt.block_on(net::run(
+                    net_cfg,
+                    t_shared,
+                    t_stats,
+                    t_stop,
+                    t_signalled,
+                    io,
+                ))
             })
             .context("cannot start the network thread")?;
         Ok(Network {
@@ -467,7 +531,8 @@ fn run_session(
     )
     .context("cannot start the haptic thread")?;
     let start_ns = monotonic_ns();
-    let mut status = StatusReporter::new(Arc::clone(shared), Arc::clone(&net.stats), args.quiet);
+    let mut status = StatusReporter::new(Arc::clone(shared), Arc::clone(&net.stats), args.quiet)
+        .with_targets(cfg.targets.iter().map(|t| t.to_string()).collect());
     loop {
         std::thread::sleep(Duration::from_millis(250));
         if stop.load(Ordering::Relaxed) {
@@ -543,6 +608,14 @@ fn summarize(
         states_stale: net_stats.states_stale.load(Ordering::Relaxed),
         sessions_lost: net_stats.sessions_lost.load(Ordering::Relaxed),
         handshakes: net_stats.handshakes.load(Ordering::Relaxed),
+        pairing: PairingSummary {
+            switches: net_stats.switches.load(Ordering::Relaxed),
+            ready: net_stats.switches_ready.load(Ordering::Relaxed),
+            refused_engaged: net_stats.switches_refused.load(Ordering::Relaxed),
+            busy: net_stats.switches_busy.load(Ordering::Relaxed),
+            failed: net_stats.switches_failed.load(Ordering::Relaxed),
+            ready_time: net_stats.ready_time.summary(),
+        },
         rtt: net_stats.rtt.summary(),
         network_rtt: net_stats.network_rtt.summary(),
         command_age: net_stats.command_age.summary(),
@@ -588,6 +661,19 @@ fn print_summary(summary: &RunSummary) {
         summary.states_stale,
         summary.sessions_lost,
     );
+    let p = &summary.pairing;
+    if p.switches + p.refused_engaged > 0 {
+        println!(
+            "pairing: {} switches, {} ready (request → accepted welcome p50 {:.1} ms max {:.1} ms), {} refused while engaged, {} busy, {} failed",
+            p.switches,
+            p.ready,
+            p.ready_time.us().p50_us / 1e3,
+            p.ready_time.us().max_us / 1e3,
+            p.refused_engaged,
+            p.busy,
+            p.failed,
+        );
+    }
     let t = &summary.totals;
     if t.contact_ticks > 0 {
         println!(

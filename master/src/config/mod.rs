@@ -29,10 +29,15 @@ pub const DEFAULT_CONFIG_TOML: &str = include_str!("../default_config.toml");
 pub struct MasterConfig {
     /// Controller.
     pub control: crate::control::ControlConfig,
-    /// Robot name in the key space.
+    /// Robot name in the key space of the target the master starts on.
     pub robot: String,
-    /// Arm.
+    /// Its arm.
     pub arm: Side,
+    /// Every arm the master may drive, in the order the operator's `next` goes through them
+    /// (`[[link.targets]]`; the start's alone without it). Never empty.
+    pub targets: Vec<crate::pairing::Target>,
+    /// Which of them the master starts on (`robot`/`arm`).
+    pub start_target: usize,
     /// Commands per second.
     pub command_rate_hz: f64,
     /// The perceptual deadband of the commands (`[deadband]`; off by default).
@@ -361,6 +366,43 @@ mod tests {
                 msg.contains(key) && msg.contains(problem),
                 "{text:?}: {msg}"
             );
+        }
+    }
+
+    #[test]
+    fn targets_list_the_arms_and_robot_and_arm_pick_the_start() {
+        let one = MasterConfig::from_toml("[link]\nrobot = \"r1\"\narm = \"right\"\n").unwrap();
+        assert_eq!(one.targets.len(), 1);
+        assert_eq!(one.targets[0].to_string(), "r1/right");
+        let list =
+            "[[link.targets]]\nrobot = \"r0\"\n[[link.targets]]\nrobot = \"r1\"\narm = \"right\"\n";
+        let c = MasterConfig::from_toml(list).unwrap();
+        let names: Vec<String> = c.targets.iter().map(|t| t.to_string()).collect();
+        assert_eq!(names, ["r0/left", "r1/right"]);
+        assert_eq!(
+            (c.start_target, c.robot.as_str(), c.arm),
+            (0, "r0", Side::Left)
+        );
+        let c =
+            MasterConfig::from_toml(&format!("[link]\nrobot = \"r1\"\narm = \"right\"\n{list}"))
+                .unwrap();
+        assert_eq!(
+            (c.start_target, c.robot.as_str(), c.arm),
+            (1, "r1", Side::Right)
+        );
+        for (text, key) in [
+            (format!("[link]\nrobot = \"r9\"\n{list}"), "link.robot"),
+            (
+                "[[link.targets]]\nrobot = \"r0\"\n[[link.targets]]\nrobot = \"r0\"\n".into(),
+                "link.targets[1]",
+            ),
+            (
+                "[[link.targets]]\nrobot = \"r 0\"\n".into(),
+                "link.targets[0].robot",
+            ),
+        ] {
+            let err = MasterConfig::from_toml(&text).unwrap_err();
+            assert_eq!(err.key(), Some(key), "{text:?}: {err}");
         }
     }
 

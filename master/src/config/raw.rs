@@ -233,21 +233,33 @@ pub(super) enum RawArm {
     Right,
 }
 
-/// `[link]`.
+/// `[link]`. `robot` and `arm` are options so that, beside `[[link.targets]]`, a file that
+/// names them picks the start among the targets.
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub(super) struct RawLink {
-    pub robot: String,
-    pub arm: RawArm,
+    pub robot: Option<String>,
+    pub arm: Option<RawArm>,
+    pub targets: Vec<RawTarget>,
     pub command_rate_hz: f64,
     pub handshake_timeout_s: f64,
+}
+
+/// One `[[link.targets]]`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(super) struct RawTarget {
+    pub robot: String,
+    #[serde(default)]
+    pub arm: RawArm,
 }
 
 impl Default for RawLink {
     fn default() -> Self {
         RawLink {
-            robot: "baxter".to_string(),
-            arm: RawArm::default(),
+            robot: None,
+            arm: None,
+            targets: Vec::new(),
             command_rate_hz: 1000.0,
             handshake_timeout_s: 1.0,
         }

@@ -11,12 +11,13 @@ use teleop_kinematics::mapping::WorkspaceMapping;
 use teleop_kinematics::omni::OmniCalibration;
 use teleop_protocol::common::ControlMode;
 
-use super::raw::{RawArm, RawAuth, RawConfig, RawMode, RawPreset};
+use super::raw::{RawArm, RawAuth, RawConfig, RawLink, RawMode, RawPreset};
 use super::{ConfigError, MasterConfig};
 use crate::control::{ControlConfig, DampingConfig, ForceConfig, PassivityConfig};
 use crate::device::sim::hand::HandParams;
 use crate::device::sim::SimConfig;
 use crate::haptic_loop::LoopConfig;
+use crate::pairing::Target;
 
 fn invalid(field: &str, value: impl ToString, reason: &str) -> ConfigError {
     ConfigError::Invalid {
@@ -42,6 +43,71 @@ fn non_negative(field: &str, v: f64) -> Result<f64, ConfigError> {
     }
 }
 
+fn side(arm: RawArm) -> Side {
+    match arm {
+        RawArm::Left => Side::Left,
+        RawArm::Right => Side::Right,
+    }
+}
+
+fn robot_name(field: &str, robot: &str) -> Result<String, ConfigError> {
+    if robot.is_empty()
+        || robot.len() > 64
+        || !robot
+            .chars()
+            .all(|ch| ch.is_ascii_alphanumeric() || ch == '_' || ch == '-')
+    {
+        return Err(invalid(
+            field,
+            robot,
+            "must be a name of 1 to 64 letters, digits, _ or -",
+        ));
+    }
+    Ok(robot.to_owned())
+}
+
+/// The targets (`[[link.targets]]`, or the one of `link.robot`/`link.arm`) and the index of
+/// the one to start on: the one `link.robot`/`link.arm` name when given, the first otherwise.
+fn targets(l: &RawLink) -> Result<(Vec<Target>, usize), ConfigError> {
+    let named = Target {
+        robot: robot_name("link.robot", l.robot.as_deref().unwrap_or("baxter"))?,
+        arm: side(l.arm.unwrap_or_default()),
+    };
+    if l.targets.is_empty() {
+        return Ok((vec![named], 0));
+    }
+    let mut targets: Vec<Target> = Vec::with_capacity(l.targets.len());
+    for (i, t) in l.targets.iter().enumerate() {
+        let target = Target {
+            robot: robot_name(&format!("link.targets[{i}].robot"), &t.robot)?,
+            arm: side(t.arm),
+        };
+        if targets.contains(&target) {
+            return Err(invalid(
+                &format!("link.targets[{i}]"),
+                &target,
+                "names a target listed before it",
+            ));
+        }
+        targets.push(target);
+    }
+    if l.robot.is_none() && l.arm.is_none() {
+        return Ok((targets, 0));
+    }
+    match targets.iter().position(|t| *t == named) {
+        Some(i) => Ok((targets, i)),
+        None => Err(invalid(
+            if l.robot.is_some() {
+                "link.robot"
+            } else {
+                "link.arm"
+            },
+            &named,
+            "with [[link.targets]], link.robot and link.arm pick the target to start on: it must be one of them",
+        )),
+    }
+}
+
 impl RawConfig {
     /// Checks the file into the typed configuration.
     pub(super) fn validate(self) -> Result<MasterConfig, ConfigError> {
@@ -49,22 +115,7 @@ impl RawConfig {
         control.validate()?;
 
         let l = &self.link;
-        if l.robot.is_empty()
-            || !l
-                .robot
-                .chars()
-                .all(|ch| ch.is_ascii_alphanumeric() || ch == '_' || ch == '-')
-        {
-            return Err(invalid(
-                "link.robot",
-                &l.robot,
-                "must be a non-empty name of letters, digits, _ or -",
-            ));
-        }
-        let arm = match l.arm {
-            RawArm::Left => Side::Left,
-            RawArm::Right => Side::Right,
-        };
+        let (targets, start) = targets(l)?;
         let command_rate_hz = positive("link.command_rate_hz", l.command_rate_hz)?;
         if command_rate_hz > 10_000.0 {
             return Err(invalid(
@@ -89,8 +140,10 @@ impl RawConfig {
             deadband,
             record,
             control,
-            robot: self.link.robot,
-            arm,
+            robot: targets[start].robot.clone(),
+            arm: targets[start].arm,
+            targets,
+            start_target: start,
             command_rate_hz,
             handshake_timeout: Duration::from_secs_f64(handshake_timeout_s),
             haptic_loop,

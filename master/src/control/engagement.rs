@@ -67,15 +67,28 @@ impl Controller {
         events: &mut ControlEvents,
     ) {
         let b = input.sample.buttons;
+        // A new session of the network side (a switch to another arm, a handshake after a
+        // loss): whatever the deadman did before belongs to another session, so a press held
+        // across it is not a press (the slave asks the same, PROTOCOL.md 6.3), and an
+        // engagement of the old one (should this tick be the first to see the change) ends.
+        let new_session = input.peer_session != self.peer_session;
+        if new_session {
+            self.peer_session = input.peer_session;
+            self.armed = false;
+        }
         if !b.button1 {
             self.armed = true;
         }
+        self.watch_next_target_gesture(input, events);
         let inputs = Inputs {
             deadman: b.button1,
             clutch: b.button2,
             pressed_now: b.button1 && !self.last_buttons.button1,
-            peer_ready: input.peer_ready,
-            can_drive: mapped.is_some() && input.sample.calibrated && input.peer_ready,
+            peer_ready: input.peer_ready && !new_session,
+            can_drive: mapped.is_some()
+                && input.sample.calibrated
+                && input.peer_ready
+                && !new_session,
             mapped,
         };
         self.last_buttons = b;
@@ -83,6 +96,24 @@ impl Controller {
             Engagement::Disengaged => self.disengaged_transitions(&inputs, events),
             Engagement::Engaged => self.engaged_transitions(&inputs, events),
             Engagement::Clutched => self.clutched_transitions(&inputs, events),
+        }
+    }
+
+    /// The clutch held alone, while disengaged, for [`crate::pairing::CYCLE_HOLD_S`] asks
+    /// once per hold for the next target ([`ControlEvent::NextTarget`]); the deadman pressed
+    /// meanwhile cancels it.
+    fn watch_next_target_gesture(&mut self, input: &ControlInput, events: &mut ControlEvents) {
+        let b = input.sample.buttons;
+        if !(b.button2 && !b.button1 && self.engagement == Engagement::Disengaged) {
+            self.clutch_alone_since_ns = None;
+            self.cycle_asked = false;
+            return;
+        }
+        let since = *self.clutch_alone_since_ns.get_or_insert(input.now_ns);
+        let hold_ns = (crate::pairing::CYCLE_HOLD_S * 1e9) as u64;
+        if !self.cycle_asked && input.now_ns.saturating_sub(since) >= hold_ns {
+            self.cycle_asked = true;
+            events.insert(ControlEvent::NextTarget);
         }
     }
 

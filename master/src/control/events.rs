@@ -45,9 +45,12 @@ pub enum ControlEvent {
     EchoedSuspended = 16,
     /// The round trip is back below the limit: the echoed variant renders again.
     EchoedResumed = 17,
+    /// The clutch was held alone for [`crate::pairing::CYCLE_HOLD_S`] while disengaged: the
+    /// operator asks for the next target ([`crate::pairing`]).
+    NextTarget = 18,
 }
 
-const ALL: [ControlEvent; 18] = [
+const ALL: [ControlEvent; 19] = [
     ControlEvent::Engaged,
     ControlEvent::Disengaged,
     ControlEvent::ClutchPressed,
@@ -66,6 +69,7 @@ const ALL: [ControlEvent; 18] = [
     ControlEvent::PressAgain,
     ControlEvent::EchoedSuspended,
     ControlEvent::EchoedResumed,
+    ControlEvent::NextTarget,
 ];
 
 /// The events of one tick.

@@ -67,6 +67,11 @@ pub struct ControlInput {
     pub state: Option<(u64, State)>,
     /// Handshake with the slave completed and the link is up.
     pub peer_ready: bool,
+    /// Which session of the network side the link is in (0 before the first): a change is
+    /// a new session (a handshake after a loss, or a switch to another arm,
+    /// [`crate::pairing`]), and a deadman held across it does not engage: a fresh press is
+    /// needed, as the slave also asks.
+    pub peer_session: u64,
     /// Time of this tick, ns (monotonic, master clock).
     pub now_ns: u64,
 }
@@ -195,6 +200,12 @@ pub struct Controller {
     /// `fade_s` instead of stopping at once (releasing the deadman still stops it at once).
     link_fade: bool,
     last_buttons: DeviceButtons,
+    /// The network side's session the last tick saw ([`ControlInput::peer_session`]).
+    peer_session: u64,
+    /// Since when the clutch is held alone while disengaged (the gesture that asks for the
+    /// next target), ns; and whether this hold already asked.
+    clutch_alone_since_ns: Option<u64>,
+    cycle_asked: bool,
 }
 
 impl Controller {
@@ -230,6 +241,9 @@ impl Controller {
             slave_was_engaged: false,
             link_fade: false,
             last_buttons: Default::default(),
+            peer_session: 0,
+            clutch_alone_since_ns: None,
+            cycle_asked: false,
             config,
         })
     }

@@ -1,0 +1,588 @@
+//! Re-pairing at run time (issue #28, item 4): operators move their devices between arms
+//! without restarting anything. Three masters (simulated operators whose deadman goes down
+//! and up every second) and three slaves (kinematic arms of three robots) over loopback
+//! zenoh, and a passive peer that records every command and state of every arm. A seeded
+//! random sequence of requests (`select <robot>/<arm>` and `release` on the masters'
+//! standard input; the seed is printed, `TELEOP_SEED` replays one) moves the masters between
+//! the arms, free ones and held ones. Checked at the arms, from what the observer saw:
+//! - no arm ever had two sessions commanding it in overlap (each session's commands are one
+//!   unbroken run in the order they reached the arm), and no slave counted a foreign or
+//!   unauthenticated command;
+//! - every session started with the master disengaged (its first command says the operator
+//!   is not present): a deadman held across the switch did not engage the new arm;
+//! - every switch to a free arm became ready, every switch to a held one was answered busy,
+//!   and the new arm saw the new session's first command within the bound after the
+//!   request; sessions long enough for a press engaged their arm.
+//!
+//! A second test drives the device gesture: the clutch held alone while disengaged moves
+//! the master to the next target, and a clutch held while engaged does not.
+
+use std::collections::HashSet;
+use std::io::{BufRead, Write};
+use std::process::{ChildStdin, Command, Stdio};
+use std::sync::mpsc::{Receiver, RecvTimeoutError};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use teleop_lab::programs::{free_tcp_port, program, ChildGuard};
+use teleop_master::device::sim::script::Script;
+use teleop_protocol::keys::KeySpace;
+use teleop_protocol::{decode, Command as Cmd, SessionId, SlaveMode, State};
+
+/// One test at a time: each runs six or three programs with 1 kHz loops on 2 cores.
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+/// What the observer saw of one arm, in arrival order.
+#[derive(Default)]
+struct ArmLog {
+    commands: Vec<(Instant, SessionId, bool)>,
+    states: Vec<(Instant, State)>,
+}
+
+type Logs = Arc<Vec<Mutex<ArmLog>>>;
+
+/// A passive peer listening on its own port (the slaves connect to it), keeping every
+/// command and state of each robot's left arm.
+struct Observer {
+    endpoint: String,
+    logs: Logs,
+    _session: zenoh::Session,
+    _subs: Vec<zenoh::pubsub::Subscriber<()>>,
+    _runtime: tokio::runtime::Runtime,
+}
+
+impl Observer {
+    fn start(robots: &[String]) -> Observer {
+        let endpoint = format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap());
+        let runtime = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(1)
+            .enable_all()
+            .build()
+            .unwrap();
+        let logs: Logs = Arc::new(robots.iter().map(|_| Mutex::default()).collect());
+        let (session, subs) = runtime.block_on(async {
+            let config = zenoh::Config::from_json5(&format!(
+                r#"{{ mode: "peer", listen: {{ endpoints: ["{endpoint}"] }},
+                     scouting: {{ multicast: {{ enabled: false }}, gossip: {{ enabled: false }} }} }}"#
+            ))
+            .unwrap();
+            let session = zenoh::open(config).await.unwrap();
+            let mut subs = Vec::new();
+            for (i, robot) in robots.iter().enumerate() {
+                let keys = KeySpace::new(robot, "left").unwrap();
+                let sink = Arc::clone(&logs);
+                subs.push(
+                    session
+                        .declare_subscriber(keys.cmd())
+                        .callback(move |s| {
+                            if let Ok(c) = decode::<Cmd>(&s.payload().to_bytes()) {
+                                sink[i].lock().unwrap().commands.push((
+                                    Instant::now(),
+                                    c.session,
+                                    c.buttons.operator_present,
+                                ));
+                            }
+                        })
+                        .await
+                        .unwrap(),
+                );
+                let sink = Arc::clone(&logs);
+                subs.push(
+                    session
+                        .declare_subscriber(keys.state())
+                        .callback(move |s| {
+                            if let Ok(st) = decode::<State>(&s.payload().to_bytes()) {
+                                sink[i].lock().unwrap().states.push((Instant::now(), st));
+                            }
+                        })
+                        .await
+                        .unwrap(),
+                );
+            }
+            (session, subs)
+        });
+        Observer {
+            endpoint,
+            logs,
+            _session: session,
+            _subs: subs,
+            _runtime: runtime,
+        }
+    }
+}
+
+/// A slave of the kinematic arm of `robot`'s left arm, listening on `endpoint` and connected
+/// to the observer, once it accepts connections.
+fn slave(dir: &std::path::Path, robot: &str, endpoint: &str, observer: &str) -> ChildGuard {
+    let config = dir.join(format!("slave-{robot}.toml"));
+    std::fs::write(&config, format!("[network]\nrobot = \"{robot}\"\n")).unwrap();
+    let mut cmd = Command::new(program("teleop-slave").unwrap());
+    cmd.args([
+        "run",
+        "--arm",
+        "kinematic",
+        "--side",
+        "left",
+        "--listen",
+        endpoint,
+    ])
+    .arg("--config")
+    .arg(&config)
+    .args(["--connect", observer, "--duration-s", "120"])
+    .env("RUST_LOG", "warn")
+    .stdin(Stdio::null())
+    .stdout(Stdio::null());
+    let child = ChildGuard::spawn_labelled("teleop-slave", robot, &mut cmd).unwrap();
+    let port: u16 = endpoint.rsplit(':').next().unwrap().parse().unwrap();
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(Instant::now() < deadline, "{robot}'s slave never listened");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child
+}
+
+/// A master: its process, its standard input, and the `pairing …` lines of its stdout.
+struct Master {
+    name: String,
+    child: ChildGuard,
+    stdin: ChildStdin,
+    events: Receiver<String>,
+}
+
+impl Master {
+    fn start(
+        dir: &std::path::Path,
+        name: &str,
+        config_text: &str,
+        buttons_csv: &str,
+        slaves: &[String],
+    ) -> Master {
+        let config = dir.join(format!("{name}.toml"));
+        std::fs::write(&config, config_text).unwrap();
+        let recording = dir.join(format!("{name}.csv"));
+        std::fs::write(&recording, buttons_csv).unwrap();
+        let mut cmd = Command::new(program("teleop-master").unwrap());
+        cmd.args(["run", "--recording"])
+            .arg(&recording)
+            .arg("--config")
+            .arg(&config)
+            .args(["--seconds", "100", "--quiet", "--connect-timeout", "40"])
+            .env("RUST_LOG", "warn")
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped());
+        for s in slaves {
+            cmd.args(["--connect", s]);
+        }
+        let mut child = ChildGuard::spawn("teleop-master", &mut cmd).unwrap();
+        let stdin = child.child_mut().stdin.take().unwrap();
+        let stdout = child.child_mut().stdout.take().unwrap();
+        let (tx, events) = std::sync::mpsc::channel();
+        let label = name.to_owned();
+        std::thread::spawn(move || {
+            for line in std::io::BufReader::new(stdout).lines() {
+                let Ok(line) = line else { break };
+                eprintln!("{label} | {line}");
+                if line.starts_with("pairing ") && tx.send(line).is_err() {
+                    break;
+                }
+            }
+        });
+        Master {
+            name: name.to_owned(),
+            child,
+            stdin,
+            events,
+        }
+    }
+
+    fn send(&mut self, line: &str) {
+        writeln!(self.stdin, "{line}").unwrap();
+        self.stdin.flush().unwrap();
+    }
+
+    /// The next `pairing …` line, within `timeout`.
+    fn event(&self, timeout: Duration) -> String {
+        match self.events.recv_timeout(timeout) {
+            Ok(line) => line,
+            Err(RecvTimeoutError::Timeout) => {
+                panic!("{}: no pairing event within {timeout:?}", self.name)
+            }
+            Err(RecvTimeoutError::Disconnected) => panic!("{}: its output ended", self.name),
+        }
+    }
+}
+
+/// The value of `key=` in an event line.
+fn field<'a>(line: &'a str, key: &str) -> Option<&'a str> {
+    line.split_whitespace()
+        .find_map(|w| w.strip_prefix(key).and_then(|v| v.strip_prefix('=')))
+}
+
+/// A pose recording that holds the stylus at the script centre for `seconds`, with the
+/// buttons given per 50 ms slot by `buttons(t) -> (deadman, clutch)`.
+fn hold_csv(seconds: f64, buttons: impl Fn(f64) -> (bool, bool)) -> String {
+    let c = Script::named("hold").unwrap().center_m;
+    let mut csv = String::from("t_s,x_m,y_m,z_m,button1,button2\n");
+    let slots = (seconds / 0.05) as usize;
+    for i in 0..=slots {
+        let t = i as f64 * 0.05;
+        let (b1, b2) = buttons(t);
+        csv.push_str(&format!(
+            "{t:.2},{},{},{},{},{}\n",
+            c.x,
+            c.y,
+            c.z,
+            u8::from(b1),
+            u8::from(b2)
+        ));
+    }
+    csv
+}
+
+/// SplitMix64: a seeded sequence with no dependency.
+struct Rng(u64);
+
+impl Rng {
+    fn next(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^ (z >> 31)
+    }
+
+    fn below(&mut self, n: u64) -> u64 {
+        self.next() % n
+    }
+
+    fn chance(&mut self, p: f64) -> bool {
+        (self.next() >> 11) as f64 / (1u64 << 53) as f64 <= p
+    }
+}
+
+fn quantile_ms(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
+}
+
+/// The sessions of one arm as the commands reached it: (session, first arrival, last
+/// arrival, its first command's operator_present), and how many times a session's commands
+/// came back after another session's had begun (two commanders in overlap).
+fn sessions(log: &ArmLog) -> (Vec<(SessionId, Instant, Instant, bool)>, usize) {
+    let mut cmds = log.commands.clone();
+    cmds.sort_by_key(|c| c.0);
+    let mut runs: Vec<(SessionId, Instant, Instant, bool)> = Vec::new();
+    let mut seen = HashSet::new();
+    let mut overlaps = 0;
+    for (t, session, present) in cmds {
+        match runs.last_mut() {
+            Some(run) if run.0 == session => run.2 = t,
+            _ => {
+                if !seen.insert(session) {
+                    overlaps += 1;
+                }
+                runs.push((session, t, t, present));
+            }
+        }
+    }
+    (runs, overlaps)
+}
+
+/// The request → first command of the new session at the arm bound, ms, for the switches
+/// to free arms: the issue's 100 ms (loopback). Measured in this test (debug build, 2
+/// cores, six programs): see the figures it prints and docs/fleet.md.
+const READY_MAX_MS: f64 = 100.0;
+
+/// The median bound, ms: about twice the median this test measured (see docs/fleet.md,
+/// "Moving a device to another arm"), far below the issue's 100 ms, so that a switch that
+/// became slow (a wait added, a timer in the path) fails here long before it reaches it.
+const READY_P50_MAX_MS: f64 = 30.0;
+
+#[test]
+fn many_random_handovers_between_three_masters_and_three_arms_never_give_one_arm_two_commanders() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let seed: u64 = std::env::var("TELEOP_SEED")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or_else(|| {
+            std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .unwrap()
+                .as_nanos() as u64
+        });
+    eprintln!("seed {seed} (TELEOP_SEED={seed} replays it)");
+    let mut rng = Rng(seed);
+    let robots: Vec<String> = (0..3).map(|i| format!("r{i}")).collect();
+    let names: Vec<String> = robots.iter().map(|r| format!("{r}/left")).collect();
+    let dir = tempfile::tempdir().unwrap();
+    let obs = Observer::start(&robots);
+    let endpoints: Vec<String> = robots
+        .iter()
+        .map(|_| format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap()))
+        .collect();
+    let mut slaves: Vec<ChildGuard> = robots
+        .iter()
+        .zip(&endpoints)
+        .map(|(r, e)| slave(dir.path(), r, e, &obs.endpoint))
+        .collect();
+    let targets: String = robots
+        .iter()
+        .map(|r| format!("[[link.targets]]\nrobot = \"{r}\"\narm = \"left\"\n"))
+        .collect();
+    let mut masters: Vec<Master> = (0..3)
+        .map(|m| {
+            // The deadman down 0.6 s of every second, each operator at its own phase: a
+            // request lands while engaged (refused) or disengaged, and after a busy arm or
+            // a release the press is often held across the next switch.
+            let phase = m as f64 * 0.31;
+            let csv = hold_csv(100.0, |t| (((t + phase) % 1.0) < 0.6, false));
+            Master::start(
+                dir.path(),
+                &format!("m{m}"),
+                &format!("[link]\nrobot = \"r{m}\"\narm = \"left\"\n{targets}"),
+                &csv,
+                &endpoints,
+            )
+        })
+        .collect();
+    // Each master starts on its own arm.
+    let mut at: Vec<Option<usize>> = vec![None; 3];
+    let mut holder: Vec<Option<usize>> = vec![None; 3];
+    for (m, master) in masters.iter().enumerate() {
+        let e = master.event(Duration::from_secs(60));
+        assert_eq!(field(&e, "target"), Some(names[m].as_str()), "{e}");
+        at[m] = Some(m);
+        holder[m] = Some(m);
+    }
+
+    // (master, arm, when asked, ready_ms the master reported)
+    let mut handovers: Vec<(usize, usize, Instant, f64)> = Vec::new();
+    let (mut refused, mut busy, mut released) = (0, 0, 0);
+    let started = Instant::now();
+    while handovers.len() < 60 && started.elapsed() < Duration::from_secs(30) {
+        let m = rng.below(3) as usize;
+        let request = match at[m] {
+            Some(_) if rng.chance(0.15) => None,
+            _ => {
+                let others: Vec<usize> = (0..3).filter(|&a| Some(a) != at[m]).collect();
+                Some(others[rng.below(others.len() as u64) as usize])
+            }
+        };
+        let line = match request {
+            Some(a) => format!("select {}", names[a]),
+            None => "release".to_string(),
+        };
+        let (asked, event) = loop {
+            let asked = Instant::now();
+            masters[m].send(&line);
+            let e = masters[m].event(Duration::from_secs(10));
+            if e.starts_with("pairing refused") {
+                assert_eq!(field(&e, "reason"), Some("engaged"), "{e}");
+                refused += 1;
+                std::thread::sleep(Duration::from_millis(60 + rng.below(200)));
+                continue;
+            }
+            break (asked, e);
+        };
+        // Whatever the outcome, the old arm was given back.
+        if let Some(old) = at[m].take() {
+            holder[old] = None;
+        }
+        let kind = event.split_whitespace().nth(1).unwrap_or_default();
+        match (request, kind) {
+            (Some(a), "ready") => {
+                assert_eq!(field(&event, "target"), Some(names[a].as_str()), "{event}");
+                assert_eq!(
+                    holder[a], None,
+                    "m{m} was paired with {} while m{:?} held it: {event}",
+                    names[a], holder[a]
+                );
+                let ms: f64 = field(&event, "ready_ms").unwrap().parse().unwrap();
+                holder[a] = Some(m);
+                at[m] = Some(a);
+                handovers.push((m, a, asked, ms));
+            }
+            (Some(a), "busy") => {
+                assert!(
+                    holder[a].is_some_and(|h| h != m),
+                    "{} is free, yet m{m} was told busy: {event}",
+                    names[a]
+                );
+                busy += 1;
+            }
+            (None, "released") => released += 1,
+            _ => panic!("m{m} asked `{line}` and got `{event}`"),
+        }
+        std::thread::sleep(Duration::from_millis(rng.below(300)));
+    }
+    // The last sessions run on a little, then everything stops.
+    std::thread::sleep(Duration::from_millis(1500));
+    for master in &mut masters {
+        let status = master.child.stop(Duration::from_secs(10)).unwrap();
+        assert!(status.success(), "{}: {status:?}", master.name);
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    for s in &mut slaves {
+        s.stop(Duration::from_secs(10)).unwrap();
+    }
+
+    eprintln!(
+        "{} handovers in {:.1} s, {refused} requests refused while engaged, {busy} busy, {released} releases",
+        handovers.len(),
+        started.elapsed().as_secs_f64()
+    );
+    assert!(handovers.len() >= 30, "only {} handovers", handovers.len());
+    assert!(busy > 0 && refused > 0, "busy {busy}, refused {refused}");
+
+    // At the arms.
+    let mut at_arm_ms = Vec::new();
+    let mut long_sessions = 0;
+    for (a, log) in obs.logs.iter().enumerate() {
+        let log = log.lock().unwrap();
+        let (runs, overlaps) = sessions(&log);
+        assert_eq!(
+            overlaps, 0,
+            "{}: a session's commands came back after another's had begun: two commanders",
+            names[a]
+        );
+        for (session, first, last, present) in &runs {
+            assert!(
+                !present,
+                "{}: session {session:?} began with the operator engaged (a press held across the switch engaged it)",
+                names[a]
+            );
+            // A session long enough for a release and a press engaged its arm.
+            if *last - *first > Duration::from_millis(2200) {
+                long_sessions += 1;
+                let engaged = log
+                    .states
+                    .iter()
+                    .any(|(t, s)| t > first && t < last && s.mode == SlaveMode::Engaged);
+                assert!(
+                    engaged,
+                    "{}: a session of {:?} never engaged",
+                    names[a],
+                    *last - *first
+                );
+            }
+        }
+        let last = log.states.last().map(|(_, s)| s.counters).unwrap();
+        assert_eq!(
+            (last.foreign, last.unauthenticated),
+            (0, 0),
+            "{}: foreign or unauthenticated commands",
+            names[a]
+        );
+        eprintln!("{}: {} sessions", names[a], runs.len());
+        for (m, arm, asked, _) in &handovers {
+            if *arm != a {
+                continue;
+            }
+            // The first command after the request of a session not seen before it.
+            let before: HashSet<SessionId> = log
+                .commands
+                .iter()
+                .filter(|c| c.0 <= *asked)
+                .map(|c| c.1)
+                .collect();
+            let first = log
+                .commands
+                .iter()
+                .filter(|c| c.0 > *asked && !before.contains(&c.1))
+                .map(|c| c.0)
+                .min()
+                .unwrap_or_else(|| panic!("m{m}'s session never reached {}", names[a]));
+            at_arm_ms.push((first - *asked).as_secs_f64() * 1e3);
+        }
+    }
+    assert!(long_sessions > 0, "no session lasted long enough to engage");
+    let mut ready_ms: Vec<f64> = handovers.iter().map(|h| h.3).collect();
+    ready_ms.sort_by(f64::total_cmp);
+    at_arm_ms.sort_by(f64::total_cmp);
+    eprintln!(
+        "ready (request → accepted welcome, the masters' figure): p50 {:.1} ms, p90 {:.1} ms, max {:.1} ms over {} handovers",
+        quantile_ms(&ready_ms, 0.5),
+        quantile_ms(&ready_ms, 0.9),
+        quantile_ms(&ready_ms, 1.0),
+        ready_ms.len()
+    );
+    eprintln!(
+        "at the arm (request written → the new session's first command at the arm): p50 {:.1} ms, p90 {:.1} ms, max {:.1} ms",
+        quantile_ms(&at_arm_ms, 0.5),
+        quantile_ms(&at_arm_ms, 0.9),
+        quantile_ms(&at_arm_ms, 1.0),
+    );
+    eprintln!("{long_sessions} sessions long enough to engage, all engaged");
+    for (what, v) in [("ready", &ready_ms), ("at the arm", &at_arm_ms)] {
+        assert!(
+            quantile_ms(v, 1.0) <= READY_MAX_MS,
+            "{what}: max {:.1} ms",
+            quantile_ms(v, 1.0)
+        );
+        assert!(
+            quantile_ms(v, 0.5) <= READY_P50_MAX_MS,
+            "{what}: p50 {:.1} ms",
+            quantile_ms(v, 0.5)
+        );
+    }
+}
+
+#[test]
+fn the_clutch_held_alone_while_disengaged_moves_the_device_to_the_next_arm() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let robots: Vec<String> = (0..2).map(|i| format!("g{i}")).collect();
+    let dir = tempfile::tempdir().unwrap();
+    let obs = Observer::start(&robots);
+    let endpoints: Vec<String> = robots
+        .iter()
+        .map(|_| format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap()))
+        .collect();
+    let mut slaves: Vec<ChildGuard> = robots
+        .iter()
+        .zip(&endpoints)
+        .map(|(r, e)| slave(dir.path(), r, e, &obs.endpoint))
+        .collect();
+    let targets: String = robots
+        .iter()
+        .map(|r| format!("[[link.targets]]\nrobot = \"{r}\"\n"))
+        .collect();
+    // Engaged on g0 from 0.5 to 1.0 s; the clutch alone from 1.5 to 2.7 s (the gesture: the
+    // next target at 2.5 s); engaged on g1 from 3.0 s, clutched from 4.0 to 5.3 s (a clutch
+    // while engaged is no gesture); released at 6 s.
+    let csv = hold_csv(7.0, |t| {
+        let deadman = (0.5..1.0).contains(&t) || (3.0..6.0).contains(&t);
+        let clutch = (1.5..2.7).contains(&t) || (4.0..5.3).contains(&t);
+        (deadman, clutch)
+    });
+    let mut master = Master::start(dir.path(), "gesture", &targets, &csv, &endpoints);
+    let start = master.event(Duration::from_secs(60));
+    assert_eq!(field(&start, "target"), Some("g0/left"), "{start}");
+    assert!(field(&start, "ready_ms").is_none(), "{start}");
+    let switched = master.event(Duration::from_secs(10));
+    assert_eq!(field(&switched, "target"), Some("g1/left"), "{switched}");
+    let ms: f64 = field(&switched, "ready_ms").unwrap().parse().unwrap();
+    eprintln!("the gesture's switch was ready in {ms:.1} ms");
+    assert!(ms <= READY_MAX_MS, "{switched}");
+    let status = master.child.wait_timeout(Duration::from_secs(20)).unwrap();
+    assert!(status.is_some_and(|s| s.success()), "{status:?}");
+    // Nothing else happened: the clutch held while engaged did not switch.
+    assert!(master.events.try_recv().is_err(), "a further pairing event");
+    std::thread::sleep(Duration::from_millis(300));
+    for s in &mut slaves {
+        s.stop(Duration::from_secs(10)).unwrap();
+    }
+    for (a, log) in obs.logs.iter().enumerate() {
+        let log = log.lock().unwrap();
+        let (runs, overlaps) = sessions(&log);
+        assert_eq!((runs.len(), overlaps), (1, 0), "{}", robots[a]);
+        let engaged = log
+            .states
+            .iter()
+            .filter(|(_, s)| s.mode == SlaveMode::Engaged)
+            .count();
+        assert!(engaged > 100, "{}: {engaged} engaged states", robots[a]);
+    }
+}
