@@ -739,11 +739,10 @@ impl std::fmt::Debug for PairingIo {
     }
 }
 
-/// The current target's subscriptions: its states and its slave's liveliness.
+/// The current target's state subscription.
 struct Attached {
     target: usize,
     states: teleop_protocol::link::Subscription,
-    watcher: teleop_protocol::link::PeerWatcher,
 }
 
 /// Everything the session task works with.
@@ -758,6 +757,9 @@ struct NetSide<'a> {
     publisher: &'a CommandPublisher,
     releases: &'a [TypedPublisher<Release>],
     attached: Option<Attached>,
+    /// The previous target's subscription, dropped once the new session is up (off the
+    /// switch's path).
+    retired: Option<Attached>,
     session_token: Option<teleop_protocol::link::AliveToken>,
 }
 
@@ -766,15 +768,17 @@ impl NetSide<'_> {
         self.cfg.targets[target].to_string()
     }
 
-    /// Subscribes to `target`'s states and its slave's liveliness (dropping another
-    /// target's first), before its handshake, so that its first states are not missed.
+    /// Subscribes to `target`'s states before its handshake, so that its first states are
+    /// not missed; another target's subscription is retired (dropped after the handshake).
     async fn attach(&mut self, target: usize) -> Result<(), NetError> {
         if self.attached.as_ref().is_some_and(|a| a.target == target) {
             return Ok(());
         }
-        self.detach().await;
+        if let Some(old) = self.attached.take() {
+            let older = self.retired.replace(old);
+            self.drop_subscription(older).await;
+        }
         let keys = &self.keys[target];
-        let watcher = self.link.watch_peer(keys, Role::Slave).await?;
         let (cb_grant, cb_shared, cb_stats) = (
             Arc::clone(self.grant),
             Arc::clone(self.shared),
@@ -814,35 +818,43 @@ impl NetSide<'_> {
                 }
             })
             .await?;
-        self.attached = Some(Attached {
-            target,
-            states,
-            watcher,
-        });
+        self.attached = Some(Attached { target, states });
         Ok(())
     }
 
-    /// Drops the current target's subscriptions.
-    async fn detach(&mut self) {
-        if let Some(a) = self.attached.take() {
-            // Stop the states first: closing with them still arriving races zenoh's teardown.
+    async fn drop_subscription(&self, a: Option<Attached>) {
+        if let Some(a) = a {
             if let Err(e) = a.states.undeclare().await {
                 tracing::debug!(error = %e, "state subscriber");
             }
         }
     }
 
+    /// Drops the current and the retired target's subscriptions, and the token of a session
+    /// given back before.
+    async fn detach(&mut self) {
+        self.session_token = None;
+        // Stop the states first: closing with them still arriving races zenoh's teardown.
+        let (current, retired) = (self.attached.take(), self.retired.take());
+        self.drop_subscription(current).await;
+        self.drop_subscription(retired).await;
+    }
+
     /// Stops commanding (the publisher has acknowledged it when this returns), so that no
-    /// command of the session can follow what comes next.
+    /// command of the session can follow what comes next. The token stays until after the
+    /// `Release` (the slave would otherwise end the session on the token's loss first, and
+    /// count the release that follows as foreign).
     async fn stop_commanding(&mut self) {
         self.shared.peer_ready.store(false, Ordering::Release);
         self.stats.ready.store(false, Ordering::Release);
         self.publisher.pause().await;
-        self.session_token = None;
     }
 
-    /// Gives the current session back: commands stop, then the `Release` (the slave holds
-    /// and grants the next hello at once), the token goes. Returns the target released.
+    /// Gives the current session back (commands stopped before): the `Release`, after which
+    /// the slave holds and grants the next hello at once. The token is withdrawn later (at
+    /// the next session, or when the master is left with none): a release and a token's loss
+    /// travel on different zenoh paths, and the release should be the one that ends it.
+    /// Returns the target released.
     fn release_session(&mut self) -> Option<usize> {
         let g = self.grant.load().flatten()?;
         self.grant.store(None);
@@ -864,6 +876,7 @@ impl NetSide<'_> {
         session_keys: SessionKeys,
     ) -> Result<(), NetError> {
         let generation = self.stats.handshakes.fetch_add(1, Ordering::Relaxed) + 1;
+        // The previous session's token goes (its release left before this hello).
         drop(self.session_token.take());
         self.session_token = Some(
             self.link
@@ -888,6 +901,8 @@ impl NetSide<'_> {
         self.shared.peer_ready.store(true, Ordering::Release);
         self.stats.ready.store(true, Ordering::Release);
         self.publisher.enable(true);
+        let retired = self.retired.take();
+        self.drop_subscription(retired).await;
         Ok(())
     }
 }
@@ -938,6 +953,12 @@ pub async fn run(
         commands.push(link.publisher::<Command>(&k.cmd()).await?);
         releases.push(link.publisher::<Release>(&k.release()).await?);
     }
+    // Every target's slave liveliness, watched from the start (token events are rare), so
+    // that a switch does not wait for a subscription with history.
+    let mut watchers = Vec::with_capacity(keys.len());
+    for k in &keys {
+        watchers.push(link.watch_peer(k, Role::Slave).await?);
+    }
     let period = Duration::from_secs_f64(1.0 / cfg.command_rate_hz);
     stats
         .command_period_ns
@@ -961,6 +982,7 @@ pub async fn run(
         publisher: &publisher,
         releases: &releases,
         attached: None,
+        retired: None,
         session_token: None,
     };
     let mut pairing = Pairing::new(keys.len(), cfg.start_target);
@@ -1067,9 +1089,7 @@ pub async fn run(
                 target: net.name(target),
                 ready_ms: ready_ns.map(|ns| ns as f64 * 1e-6),
             });
-            let Some(watcher_losses) = net.attached.as_ref().map(|a| a.watcher.losses()) else {
-                continue;
-            };
+            let watcher_losses = watchers[target].losses();
             let mut lost = SessionLoss::new(&stats);
             loop {
                 let mut moved = false;
@@ -1096,12 +1116,12 @@ pub async fn run(
                     );
                     stats.sessions_lost.fetch_add(1, Ordering::Relaxed);
                     net.stop_commanding().await;
+                    net.session_token = None;
                     grant.store(None);
                     pairing.on_lost();
                     break;
                 }
-                let now_losses = net.attached.as_ref().map_or(watcher_losses, |a| a.watcher.losses());
-                if now_losses != watcher_losses {
+                if watchers[target].losses() != watcher_losses {
                     if signalled.load(Ordering::Relaxed) {
                         tracing::info!("slave gone as the master stops");
                     } else {
@@ -1110,6 +1130,7 @@ pub async fn run(
                         );
                     }
                     net.stop_commanding().await;
+                    net.session_token = None;
                     grant.store(None);
                     pairing.on_lost();
                     break;
@@ -1120,9 +1141,12 @@ pub async fn run(
     }
     .await;
     net.stop_commanding().await;
-    net.detach().await;
     // Give the session back, so that another master need not wait for the command timeout.
-    net.release_session();
+    let released = net.release_session().is_some();
+    if released {
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    net.detach().await;
     drop(net);
     publisher.stop();
     // Let the release leave, and the states sent before the undeclaration arrive, before the
@@ -1189,6 +1213,10 @@ async fn decide(
             net.stop_commanding().await;
             let released = net.release_session();
             net.stats.paired_target.store(0, Ordering::Release);
+            if released.is_some() {
+                // Let the release end the session before the token's loss does.
+                tokio::time::sleep(Duration::from_millis(20)).await;
+            }
             net.detach().await;
             if let Some(t) = released {
                 tracing::info!(target = %net.name(t), "released: this master drives no arm now");

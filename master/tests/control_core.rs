@@ -193,6 +193,101 @@ fn engagement_needs_the_link_a_calibrated_device_and_a_fresh_press() {
     assert_eq!(out.force.force_n, Vector3::zeros());
 }
 
+/// Re-pairing (`teleop_master::pairing`): a new session of the network side wants a fresh
+/// press, even when the servo never saw the link go down in between, and a press that
+/// began before the new session was ready (during the switch) does not engage it.
+#[test]
+fn a_deadman_held_across_a_new_session_does_not_engage_it() {
+    let mut ctl = Controller::new(ControlConfig::eq10_one_port(), None).unwrap();
+    let mut now = 0;
+    let mut step = |ctl: &mut Controller, deadman: bool, clutch: bool, ready: bool, session| {
+        now += MS;
+        ctl.step(&ControlInput {
+            sample: sample(HOME_Q, deadman, clutch),
+            state: None,
+            peer_ready: ready,
+            peer_session: session,
+            now_ns: now,
+        })
+    };
+    // Session 1: released, pressed, engaged.
+    step(&mut ctl, false, false, true, 1);
+    let out = step(&mut ctl, true, false, true, 1);
+    assert!(out.events.contains(ControlEvent::Engaged));
+    // Session 2 without a tick that saw the link down: disengaged, and the held deadman
+    // does not engage it.
+    let out = step(&mut ctl, true, false, true, 2);
+    assert!(
+        out.events.contains(ControlEvent::Disengaged),
+        "{:?}",
+        out.events
+    );
+    for _ in 0..5 {
+        let out = step(&mut ctl, true, false, true, 2);
+        assert_eq!(ctl.engagement(), Engagement::Disengaged);
+        assert!(!out.command.unwrap().buttons.operator_present);
+    }
+    // Released and pressed in session 2: engaged.
+    step(&mut ctl, false, false, true, 2);
+    assert!(step(&mut ctl, true, false, true, 2)
+        .events
+        .contains(ControlEvent::Engaged));
+    // A switch: disengaged by the operator, then the link down (switching) while the
+    // operator presses, and the new session ready with the press still held.
+    step(&mut ctl, false, false, true, 2);
+    let out = step(&mut ctl, true, false, false, 2);
+    assert!(out.events.contains(ControlEvent::PeerNotReady));
+    let out = step(&mut ctl, true, false, true, 3);
+    assert_eq!(ctl.engagement(), Engagement::Disengaged, "{:?}", out.events);
+    let out = step(&mut ctl, true, false, true, 3);
+    assert!(
+        out.events.contains(ControlEvent::PressAgain),
+        "{:?}",
+        out.events
+    );
+    assert_eq!(ctl.engagement(), Engagement::Disengaged);
+    step(&mut ctl, false, false, true, 3);
+    assert!(step(&mut ctl, true, false, true, 3)
+        .events
+        .contains(ControlEvent::Engaged));
+}
+
+/// The device's request for the next target: the clutch held alone for 1 s while
+/// disengaged, once per hold; never while engaged (there the clutch is the clutch), and the
+/// deadman pressed meanwhile cancels it.
+#[test]
+fn the_clutch_held_alone_while_disengaged_asks_once_for_the_next_target() {
+    let mut ctl = Controller::new(ControlConfig::eq10_one_port(), None).unwrap();
+    let mut now = 0;
+    let mut hold = |ctl: &mut Controller, deadman: bool, clutch: bool, ticks: usize| {
+        let mut asks = 0;
+        for _ in 0..ticks {
+            now += MS;
+            let out = ctl.step(&ControlInput {
+                sample: sample(HOME_Q, deadman, clutch),
+                state: None,
+                peer_ready: true,
+                peer_session: 1,
+                now_ns: now,
+            });
+            asks += usize::from(out.events.contains(ControlEvent::NextTarget));
+        }
+        asks
+    };
+    assert_eq!(hold(&mut ctl, false, false, 10), 0);
+    assert_eq!(hold(&mut ctl, false, true, 990), 0, "not before 1 s");
+    assert_eq!(hold(&mut ctl, false, true, 2000), 1, "once per hold");
+    assert_eq!(hold(&mut ctl, false, false, 10), 0);
+    // The deadman pressed during the hold cancels it (and engages: the clutch then clutches).
+    assert_eq!(hold(&mut ctl, false, true, 500), 0);
+    assert_eq!(hold(&mut ctl, true, true, 1500), 0);
+    assert_ne!(ctl.engagement(), Engagement::Disengaged);
+    // Engaged, the clutch held long: clutching, no request.
+    hold(&mut ctl, true, false, 10);
+    assert_eq!(hold(&mut ctl, true, true, 2000), 0);
+    assert_eq!(ctl.engagement(), Engagement::Clutched);
+}
+
 #[test]
 fn force_is_zero_while_disengaged_and_drops_at_once_on_release() {
     let cfg = ControlConfig::eq10_one_port();

@@ -159,7 +159,9 @@ impl Master {
         slaves: &[String],
     ) -> Master {
         let config = dir.join(format!("{name}.toml"));
-        std::fs::write(&config, config_text).unwrap();
+        // No spinning before each tick: six programs with 1 kHz and 500 Hz loops share 2
+        // cores here, and what is measured is the switch, not the loop's jitter.
+        std::fs::write(&config, format!("[loop]\nspin_us = 0.0\n{config_text}")).unwrap();
         let recording = dir.join(format!("{name}.csv"));
         std::fs::write(&recording, buttons_csv).unwrap();
         let mut cmd = Command::new(program("teleop-master").unwrap());
@@ -171,6 +173,8 @@ impl Master {
             .env("RUST_LOG", "warn")
             .stdin(Stdio::piped())
             .stdout(Stdio::piped());
+        // Each slave, and the observer (zenoh peers do not relay: it must be a direct
+        // peer of the masters to see their commands).
         for s in slaves {
             cmd.args(["--connect", s]);
         }
@@ -332,6 +336,11 @@ fn many_random_handovers_between_three_masters_and_three_arms_never_give_one_arm
         .iter()
         .map(|r| format!("[[link.targets]]\nrobot = \"{r}\"\narm = \"left\"\n"))
         .collect();
+    let with_observer: Vec<String> = endpoints
+        .iter()
+        .cloned()
+        .chain([obs.endpoint.clone()])
+        .collect();
     let mut masters: Vec<Master> = (0..3)
         .map(|m| {
             // The deadman down 0.6 s of every second, each operator at its own phase: a
@@ -344,7 +353,7 @@ fn many_random_handovers_between_three_masters_and_three_arms_never_give_one_arm
                 &format!("m{m}"),
                 &format!("[link]\nrobot = \"r{m}\"\narm = \"left\"\n{targets}"),
                 &csv,
-                &endpoints,
+                &with_observer,
             )
         })
         .collect();
@@ -557,7 +566,12 @@ fn the_clutch_held_alone_while_disengaged_moves_the_device_to_the_next_arm() {
         let clutch = (1.5..2.7).contains(&t) || (4.0..5.3).contains(&t);
         (deadman, clutch)
     });
-    let mut master = Master::start(dir.path(), "gesture", &targets, &csv, &endpoints);
+    let with_observer: Vec<String> = endpoints
+        .iter()
+        .cloned()
+        .chain([obs.endpoint.clone()])
+        .collect();
+    let mut master = Master::start(dir.path(), "gesture", &targets, &csv, &with_observer);
     let start = master.event(Duration::from_secs(60));
     assert_eq!(field(&start, "target"), Some("g0/left"), "{start}");
     assert!(field(&start, "ready_ms").is_none(), "{start}");
