@@ -374,15 +374,22 @@ fn many_random_handovers_between_three_masters_and_three_arms_never_give_one_arm
     // Each master starts on its own arm.
     let mut at: Vec<Option<usize>> = vec![None; 3];
     let mut holder: Vec<Option<usize>> = vec![None; 3];
+    // When each master's script began (its first session, a few ms before its haptic loop
+    // and script start): the phase of its deadman is known from it, to within the time its
+    // line takes to reach here.
+    let mut t0: Vec<Instant> = vec![Instant::now(); 3];
     for (m, master) in masters.iter().enumerate() {
         let e = master.event(Duration::from_secs(60));
+        t0[m] = Instant::now();
         assert_eq!(field(&e, "target"), Some(names[m].as_str()), "{e}");
         at[m] = Some(m);
         holder[m] = Some(m);
     }
 
-    // (master, arm, when asked, ready_ms the master reported)
-    let mut handovers: Vec<(usize, usize, Instant, f64)> = Vec::new();
+    let phase_of =
+        |m: usize, t0: &[Instant]| (t0[m].elapsed().as_secs_f64() + m as f64 * 0.31) % 1.0;
+    // (master, arm, when asked, ready_ms the master reported, the deadman held across it)
+    let mut handovers: Vec<(usize, usize, Instant, f64, bool)> = Vec::new();
     let (mut refused, mut busy, mut released) = (0, 0, 0);
     let started = Instant::now();
     while handovers.len() < 60 && started.elapsed() < Duration::from_secs(30) {
@@ -398,6 +405,15 @@ fn many_random_handovers_between_three_masters_and_three_arms_never_give_one_arm
             Some(a) => format!("select {}", names[a]),
             None => "release".to_string(),
         };
+        // An unpaired master's deadman, pressed while it drove no arm, is held across the
+        // switch when the request goes 0.15-0.3 s into its 0.6 s press: the new arm must not
+        // engage on it (checked at the arm below).
+        let held = at[m].is_none() && request.is_some();
+        if held {
+            let phase = phase_of(m, &t0);
+            let wait_s = (0.2 - phase).rem_euclid(1.0);
+            std::thread::sleep(Duration::from_secs_f64(wait_s));
+        }
         let (asked, event) = loop {
             let asked = Instant::now();
             masters[m].send(&line);
@@ -426,7 +442,7 @@ fn many_random_handovers_between_three_masters_and_three_arms_never_give_one_arm
                 let ms: f64 = field(&event, "ready_ms").unwrap().parse().unwrap();
                 holder[a] = Some(m);
                 at[m] = Some(a);
-                handovers.push((m, a, asked, ms));
+                handovers.push((m, a, asked, ms, held));
             }
             (Some(a), "busy") => {
                 assert!(
@@ -463,6 +479,8 @@ fn many_random_handovers_between_three_masters_and_three_arms_never_give_one_arm
     // At the arms.
     let mut at_arm_ms = Vec::new();
     let mut long_sessions = 0;
+    let mut held_across = 0;
+    let mut soonest_engage_ms = f64::INFINITY;
     for (a, log) in obs.logs.iter().enumerate() {
         let log = log.lock().unwrap();
         let (runs, overlaps) = sessions(&log);
@@ -500,7 +518,7 @@ fn many_random_handovers_between_three_masters_and_three_arms_never_give_one_arm
             names[a]
         );
         eprintln!("{}: {} sessions", names[a], runs.len());
-        for (m, arm, asked, _) in &handovers {
+        for (m, arm, asked, _, held) in &handovers {
             if *arm != a {
                 continue;
             }
@@ -519,10 +537,42 @@ fn many_random_handovers_between_three_masters_and_three_arms_never_give_one_arm
                 .min()
                 .unwrap_or_else(|| panic!("m{m}'s session never reached {}", names[a]));
             at_arm_ms.push((first - *asked).as_secs_f64() * 1e3);
+            if *held {
+                // The new session's first command engaged: it must follow a release and a
+                // fresh press, at least the rest of the held press (0.3 s and more) later;
+                // a press held across the switch would engage within a few ticks.
+                held_across += 1;
+                let session = log
+                    .commands
+                    .iter()
+                    .find(|c| c.0 == first && !before.contains(&c.1))
+                    .map(|c| c.1)
+                    .unwrap();
+                if let Some(engaged) = log
+                    .commands
+                    .iter()
+                    .filter(|c| c.1 == session && c.2)
+                    .map(|c| c.0)
+                    .min()
+                {
+                    let ms = (engaged - first).as_secs_f64() * 1e3;
+                    soonest_engage_ms = soonest_engage_ms.min(ms);
+                    assert!(
+                        ms >= 150.0,
+                        "m{m} on {}: engaged {ms:.0} ms after its session began, with the deadman held across the switch",
+                        names[a]
+                    );
+                }
+            }
         }
     }
     assert!(long_sessions > 0, "no session lasted long enough to engage");
+    assert!(held_across > 0, "no switch with the deadman held across it");
     let mut ready_ms: Vec<f64> = handovers.iter().map(|h| h.3).collect();
+    eprintln!(
+        "{held_across} switches with the deadman held across them; the new arm engaged {:.0} ms after the session's first command at the soonest (a fresh press is at least the rest of the press away)",
+        soonest_engage_ms
+    );
     ready_ms.sort_by(f64::total_cmp);
     at_arm_ms.sort_by(f64::total_cmp);
     eprintln!(
