@@ -303,7 +303,8 @@ fn sessions(log: &ArmLog) -> (Vec<(SessionId, Instant, Instant, bool)>, usize) {
 /// runs measured, docs/fleet.md); a switch is a dozen cross-process hops (the request, the
 /// release, the hello and its answer, each a wake-up of another process's thread), and
 /// under that load single switches took up to 118 ms while the median stayed at 47-60 ms
-/// (12-50 ms for one master and two slaves).
+/// (12-50 ms for one master and two slaves). On the same machine quiet (load average 6):
+/// p50 7.8 ms, max 19 ms, so twice the quiet figure would fail whenever anything else runs.
 const READY_P50_MAX_MS: f64 = 100.0;
 
 /// Every switch, ms: twice the target, for the loaded machine above; a switch that
