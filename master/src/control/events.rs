@@ -45,15 +45,18 @@ pub enum ControlEvent {
     EchoedSuspended = 16,
     /// The round trip is back below the limit: the echoed variant renders again.
     EchoedResumed = 17,
+    /// The clutch was held alone for [`crate::pairing::CYCLE_HOLD_S`] while disengaged: the
+    /// operator asks for the next target ([`crate::pairing`]).
+    NextTarget = 18,
     /// The slave's clearance guard began refusing the arm's steps toward the other arm or
     /// the body (or toward an other arm it cannot see): the arm no longer follows the hand
     /// that way, and the stylus is pushed the way that opens the gap.
-    ClearanceHolding = 18,
+    ClearanceHolding = 19,
     /// The guard lets the arm follow again.
-    ClearanceFree = 19,
+    ClearanceFree = 20,
 }
 
-const ALL: [ControlEvent; 20] = [
+const ALL: [ControlEvent; 21] = [
     ControlEvent::Engaged,
     ControlEvent::Disengaged,
     ControlEvent::ClutchPressed,
@@ -72,6 +75,7 @@ const ALL: [ControlEvent; 20] = [
     ControlEvent::PressAgain,
     ControlEvent::EchoedSuspended,
     ControlEvent::EchoedResumed,
+    ControlEvent::NextTarget,
     ControlEvent::ClearanceHolding,
     ControlEvent::ClearanceFree,
 ];
