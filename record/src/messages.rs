@@ -5,7 +5,7 @@
 
 use crate::schema::{recorded, FieldSchema, FieldType};
 use serde::{Deserialize, Serialize};
-use teleop_protocol::{Command, ControlMode, SlaveMode, State};
+use teleop_protocol::{ClearanceCode, Command, ControlMode, SlaveMode, State};
 
 /// Topic of commands (master → slave).
 pub const TOPIC_COMMAND: &str = "/teleop/command";
@@ -119,6 +119,20 @@ recorded! {
         /// Energy the slave has granted the master's port, J (protocol version 4).
         #[serde(default)]
         pub energy_granted_j: f64,
+        /// What the clearance guard between the arms did: `off`, `free`, `slowed`, `held`,
+        /// `sibling_stale` or `sibling_unknown` (protocol version 6; empty in older
+        /// recordings).
+        #[serde(default)]
+        pub clearance: M,
+        /// The gap to the nearer of the other arm and the body, m (0: unknown).
+        #[serde(default)]
+        pub clearance_gap_m: f64,
+        /// How far into the guard's slow-down band the arm is, 0 to 1.
+        #[serde(default)]
+        pub clearance_closeness: f64,
+        /// The direction that opens the gap, slave base frame (zero: unknown).
+        #[serde(default)]
+        pub clearance_away: [f64; 3],
     }
 }
 
@@ -130,6 +144,17 @@ pub type StateRecordOwned = StateRecordOf<String>;
 
 fn identity_wxyz() -> [f64; 4] {
     [1.0, 0.0, 0.0, 0.0]
+}
+
+fn clearance_name(c: ClearanceCode) -> &'static str {
+    match c {
+        ClearanceCode::Off => "off",
+        ClearanceCode::Free => "free",
+        ClearanceCode::Slowed => "slowed",
+        ClearanceCode::Held => "held",
+        ClearanceCode::SiblingStale => "sibling_stale",
+        ClearanceCode::SiblingUnknown => "sibling_unknown",
+    }
 }
 
 fn mode_name(m: SlaveMode) -> &'static str {
@@ -159,6 +184,10 @@ impl From<&State> for StateRecord {
             energy_input_j: s.energy.input_j(),
             energy_output_j: s.energy.output_j(),
             energy_granted_j: s.energy.granted_j(),
+            clearance: clearance_name(s.clearance.code),
+            clearance_gap_m: f64::from(s.clearance.gap_m),
+            clearance_closeness: f64::from(s.clearance.closeness),
+            clearance_away: s.clearance.away_f64(),
         }
     }
 }
