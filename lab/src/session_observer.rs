@@ -11,6 +11,7 @@
 //! it serves them live as well.
 
 use crate::figures::TraceSample;
+use crate::live_view::FoxgloveSink;
 use crate::live_view::{
     self, FoxgloveServer, Publisher, RecordingSink, SessionTap, ViewModel, ViewSettings, ViewSink,
     ViewThread,
@@ -56,6 +57,21 @@ impl Observer {
             Some(addr) => Some(FoxgloveServer::start(addr, "teleop-lab demo").await?),
             None => None,
         };
+        let live = server.as_ref().map(|s| s.sink(live_view::unix_offset_ns()));
+        let mut observer = Observer::start_sharing(connect, listen, keys, path, live).await?;
+        observer.server = server;
+        Ok(observer)
+    }
+
+    /// As [`Observer::start`], the live view going to `live`, a sink of a server the caller
+    /// runs (one server for both arms of a robot: [`FoxgloveServer::start_arms`]).
+    pub async fn start_sharing(
+        connect: &str,
+        listen: &str,
+        keys: &KeySpace,
+        path: &Path,
+        live: Option<FoxgloveSink>,
+    ) -> anyhow::Result<Self> {
         let link = Link::open(&LinkConfig {
             connect: vec![connect.to_owned()],
             listen: vec![listen.to_owned()],
@@ -71,8 +87,8 @@ impl Observer {
         let commands = builder.channel::<CommandRecord>(TOPIC_COMMAND)?;
         let mut sinks: Vec<Box<dyn ViewSink>> =
             vec![Box::new(RecordingSink::declare(&mut builder)?)];
-        if let Some(s) = &server {
-            sinks.push(Box::new(s.sink(live_view::unix_offset_ns())));
+        if let Some(s) = live {
+            sinks.push(Box::new(s));
         }
         let recorder = builder.start(path)?;
         let session = link.session();
@@ -119,7 +135,7 @@ impl Observer {
             subscribers: vec![state_sub, cmd_sub],
             tap,
             view,
-            server,
+            server: None,
         })
     }
 

@@ -2,15 +2,15 @@
 
 use crate::error::RecordError;
 use crate::schema::Recordable;
-use crossbeam_queue::ArrayQueue;
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
+use teleop_protocol::queue::DropQueue;
 
 /// How a recording is written.
 #[derive(Debug, Clone)]
@@ -37,15 +37,13 @@ impl Default for RecorderConfig {
 /// The producer's handle on one channel. Cheap to clone; `record` never blocks.
 #[derive(Debug)]
 pub struct ChannelWriter<T> {
-    queue: Arc<ArrayQueue<(u64, T)>>,
-    dropped: Arc<AtomicU64>,
+    queue: Arc<DropQueue<(u64, T)>>,
 }
 
 impl<T> Clone for ChannelWriter<T> {
     fn clone(&self) -> Self {
         Self {
             queue: self.queue.clone(),
-            dropped: self.dropped.clone(),
         }
     }
 }
@@ -54,17 +52,12 @@ impl<T: Recordable> ChannelWriter<T> {
     /// Queues `value` stamped `log_time_ns`. Returns false (and counts it) when the queue is
     /// full: a recording may lose values under overload, a control loop must not stall.
     pub fn record(&self, log_time_ns: u64, value: T) -> bool {
-        if self.queue.push((log_time_ns, value)).is_ok() {
-            true
-        } else {
-            self.dropped.fetch_add(1, Ordering::Relaxed);
-            false
-        }
+        self.queue.push((log_time_ns, value))
     }
 
     /// Values dropped so far because the queue was full.
     pub fn dropped(&self) -> u64 {
-        self.dropped.load(Ordering::Relaxed)
+        self.queue.dropped()
     }
 }
 
@@ -74,25 +67,19 @@ impl<T: Recordable> ChannelWriter<T> {
 /// is for observers and viewers, not for a real-time thread.
 #[derive(Debug, Clone)]
 pub struct JsonChannelWriter {
-    queue: Arc<ArrayQueue<(u64, Vec<u8>)>>,
-    dropped: Arc<AtomicU64>,
+    queue: Arc<DropQueue<(u64, Vec<u8>)>>,
 }
 
 impl JsonChannelWriter {
     /// Queues one JSON message stamped `log_time_ns`. Returns false (and counts it) when the
     /// queue is full.
     pub fn record(&self, log_time_ns: u64, json: Vec<u8>) -> bool {
-        if self.queue.push((log_time_ns, json)).is_ok() {
-            true
-        } else {
-            self.dropped.fetch_add(1, Ordering::Relaxed);
-            false
-        }
+        self.queue.push((log_time_ns, json))
     }
 
     /// Messages dropped so far because the queue was full.
     pub fn dropped(&self) -> u64 {
-        self.dropped.load(Ordering::Relaxed)
+        self.queue.dropped()
     }
 }
 
@@ -169,8 +156,7 @@ trait Drain: Send {
 
 struct Channel<T> {
     topic: String,
-    queue: Arc<ArrayQueue<(u64, T)>>,
-    dropped: Arc<AtomicU64>,
+    queue: Arc<DropQueue<(u64, T)>>,
     derive: Option<Box<dyn Derive<T>>>,
 }
 
@@ -187,7 +173,7 @@ impl<T: Recordable> Drain for Channel<T> {
         specs
     }
     fn dropped(&self) -> u64 {
-        self.dropped.load(Ordering::Relaxed)
+        self.queue.dropped()
     }
     fn drain(
         &mut self,
@@ -223,8 +209,7 @@ impl<T: Recordable> Drain for Channel<T> {
 
 struct JsonChannel {
     spec: ChannelSpec,
-    queue: Arc<ArrayQueue<(u64, Vec<u8>)>>,
-    dropped: Arc<AtomicU64>,
+    queue: Arc<DropQueue<(u64, Vec<u8>)>>,
 }
 
 impl Drain for JsonChannel {
@@ -232,7 +217,7 @@ impl Drain for JsonChannel {
         vec![self.spec.clone()]
     }
     fn dropped(&self) -> u64 {
-        self.dropped.load(Ordering::Relaxed)
+        self.queue.dropped()
     }
     fn drain(
         &mut self,
@@ -350,15 +335,13 @@ impl RecorderBuilder {
         derive: Option<Box<dyn Derive<T>>>,
     ) -> Result<ChannelWriter<T>, RecordError> {
         self.check_free(topic)?;
-        let queue = Arc::new(ArrayQueue::new(self.config.queue_capacity.max(1)));
-        let dropped = Arc::new(AtomicU64::new(0));
+        let queue = Arc::new(DropQueue::new(self.config.queue_capacity));
         self.channels.push(Box::new(Channel::<T> {
             topic: topic.to_owned(),
             queue: queue.clone(),
-            dropped: dropped.clone(),
             derive,
         }));
-        Ok(ChannelWriter { queue, dropped })
+        Ok(ChannelWriter { queue })
     }
 
     /// Declares a channel of pre-encoded JSON messages on `topic`, with the schema `schema`
@@ -371,8 +354,7 @@ impl RecorderBuilder {
         schema: serde_json::Value,
     ) -> Result<JsonChannelWriter, RecordError> {
         self.check_free(topic)?;
-        let queue = Arc::new(ArrayQueue::new(self.config.queue_capacity.max(1)));
-        let dropped = Arc::new(AtomicU64::new(0));
+        let queue = Arc::new(DropQueue::new(self.config.queue_capacity));
         self.channels.push(Box::new(JsonChannel {
             spec: ChannelSpec {
                 topic: topic.to_owned(),
@@ -380,9 +362,8 @@ impl RecorderBuilder {
                 schema,
             },
             queue: queue.clone(),
-            dropped: dropped.clone(),
         }));
-        Ok(JsonChannelWriter { queue, dropped })
+        Ok(JsonChannelWriter { queue })
     }
 
     /// Creates the file, writes the schemas and channels, and starts the writer thread.

@@ -98,11 +98,16 @@ fn pose_of(t: &Value) -> Isometry3<f64> {
 /// The end effector in `base`, composing the transforms from `base` down to `left_ee` by
 /// their names, as a viewer does.
 fn compose_to_ee(transforms: &[Value]) -> Isometry3<f64> {
+    compose_to(transforms, "left_ee")
+}
+
+/// Frame `to` in `base`, composing the transforms from `base` down to it by their names.
+fn compose_to(transforms: &[Value], to: &str) -> Isometry3<f64> {
     let by_child: HashMap<&str, &Value> = transforms
         .iter()
         .map(|t| (t["child_frame_id"].as_str().unwrap(), t))
         .collect();
-    let mut frame = "left_ee";
+    let mut frame = to;
     let mut pose = Isometry3::identity();
     while frame != "base" {
         let t = by_child
@@ -481,4 +486,85 @@ fn issue_17_a_recording_replays_into_the_live_view_at_real_speed() {
         "{} frame sets",
         frames.len()
     );
+}
+
+/// Issue #28 item 6: `demo --bimanual --view` serves both arms' sessions in one live view:
+/// each arm's channels under its name, and both arms' frames under the one base frame, so
+/// a 3-D panel draws the two arms side by side, each where its slave reports it.
+#[test]
+fn the_bimanual_demo_serves_both_arms_in_one_live_view() {
+    let dir = tempfile::tempdir().unwrap();
+    let ws_port = free_tcp_port().unwrap();
+    let mut demo = ChildGuard::spawn(
+        "teleop-lab demo --bimanual",
+        Command::new(program("teleop-lab").unwrap())
+            .args(["demo", "--bimanual", "--view", "--seconds", "6"])
+            .args(["--foxglove", &format!("127.0.0.1:{ws_port}")])
+            .arg("--out")
+            .arg(dir.path())
+            .env("RUST_LOG", "warn")
+            .stdin(Stdio::null())
+            .stdout(Stdio::null()),
+    )
+    .unwrap();
+    wait_listening(ws_port, "the bimanual demo's view");
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    let (mut ws, subs) = rt.block_on(connect(ws_port, None));
+    let topics: std::collections::HashSet<&str> = subs
+        .values()
+        .map(|c| c["topic"].as_str().unwrap())
+        .collect();
+    for arm in ["left", "right"] {
+        for t in ["/arm/transforms", "/arm/scene", "/teleop/view/metrics"] {
+            assert!(topics.contains(format!("/{arm}{t}").as_str()), "{topics:?}");
+        }
+    }
+    assert!(
+        !topics.contains("/arm/transforms"),
+        "unprefixed: {topics:?}"
+    );
+    // The operators start once the viewer is connected; read until both arms are engaged.
+    let mut last_frames: HashMap<String, Value> = HashMap::new();
+    let mut engaged: std::collections::HashSet<String> = Default::default();
+    let deadline = Instant::now() + Duration::from_secs(90);
+    rt.block_on(async {
+        while engaged.len() < 2 && Instant::now() < deadline {
+            let Ok(Some(Ok(Message::Binary(b)))) =
+                tokio::time::timeout(Duration::from_secs(5), ws.next()).await
+            else {
+                continue;
+            };
+            let (topic, _, v) = decode(&b, &subs);
+            let arm = topic.split('/').nth(1).unwrap().to_owned();
+            if topic.ends_with("/arm/transforms") {
+                last_frames.insert(arm, v);
+            } else if topic.ends_with("/teleop/view/metrics") && v["mode"] == "engaged" {
+                engaged.insert(arm);
+            }
+        }
+    });
+    assert_eq!(engaged.len(), 2, "engaged arms seen: {engaged:?}");
+    let hand = |arm: &str| {
+        compose_to(
+            last_frames[arm]["transforms"].as_array().unwrap(),
+            &format!("{arm}_ee"),
+        )
+        .translation
+        .vector
+    };
+    let (left, right) = (hand("left"), hand("right"));
+    eprintln!("hands in the view: left {left:?}, right {right:?}");
+    // Each arm on its side of the robot (the hands start at y = ±0.83 m and the scripts
+    // move them by centimetres).
+    assert!(
+        left.y > 0.3 && right.y < -0.3,
+        "left {left:?}, right {right:?}"
+    );
+    rt.block_on(ws.close(None)).unwrap();
+    let status = demo.wait_timeout(Duration::from_secs(120)).unwrap();
+    assert!(status.is_some_and(|s| s.success()), "the demo: {status:?}");
 }

@@ -170,8 +170,8 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     };
     if args.bimanual {
         anyhow::ensure!(
-            !args.view && args.export.is_none() && args.port.is_none(),
-            "--bimanual runs without --view, --export and --port"
+            args.export.is_none() && args.port.is_none(),
+            "--bimanual runs without --export and --port"
         );
         return super::demo_bimanual::run(&args);
     }

@@ -8,7 +8,9 @@
 //! left one runs experiment A, the right one experiment A mirrored (the stylus's x reversed
 //! about the script's centre, written as a pose recording the simulated hand follows). One
 //! passive observer per arm records its session; the summary gives each arm's error and each
-//! master's loop periods, as the one-arm demo does.
+//! master's loop periods, as the one-arm demo does. With `--view`, one Foxglove server serves
+//! both observers' views (`FoxgloveServer::start_arms`): each arm's channels under `/left`
+//! and `/right`, both arms' frames under the one base frame, so one 3-D panel shows both.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -19,6 +21,7 @@ use teleop_master::device::sim::script::Script;
 use teleop_protocol::keys::KeySpace;
 
 use super::demo_args::{DemoArgs, PREFIX};
+use crate::live_view::FoxgloveServer;
 use crate::programs::{build_siblings, ensure_dir, free_tcp_port, program, ChildGuard};
 use crate::session_observer::{trace_from_file, Observer};
 
@@ -132,6 +135,20 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         out.display()
     );
 
+    // With --view: one Foxglove server for both arms, each arm's channels under its name.
+    let server = if args.view {
+        let addr = crate::live_view::server::parse_address(&args.foxglove)?;
+        let prefixes: Vec<String> = ARMS.iter().map(|a| format!("/{a}")).collect();
+        let prefixes: Vec<&str> = prefixes.iter().map(String::as_str).collect();
+        Some(runtime.block_on(FoxgloveServer::start_arms(
+            addr,
+            "teleop-lab demo --bimanual",
+            &prefixes,
+        ))?)
+    } else {
+        None
+    };
+
     // One observer per arm, a direct peer of its slave.
     let mut observers = Vec::new();
     let mut observer_endpoints = Vec::new();
@@ -139,14 +156,34 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         let listen = format!("tcp/127.0.0.1:{}", free_tcp_port()?);
         let keys = KeySpace::new("baxter", arm)?;
         let recording = out.join(format!("session-{arm}.mcap"));
-        observers.push(runtime.block_on(Observer::start(
+        let live = server
+            .as_ref()
+            .map(|s| s.sink_of(i, crate::live_view::unix_offset_ns()));
+        observers.push(runtime.block_on(Observer::start_sharing(
             &endpoints[i],
             &listen,
             &keys,
             &recording,
-            None,
+            live,
         ))?);
         observer_endpoints.push(listen);
+    }
+    if let Some(s) = &server {
+        println!(
+            "{PREFIX}live view of both arms on ws://{}: open Foxglove (or Lichtblick) on it; \
+             each arm's channels are under /left and /right, both arms' frames in one 3-D \
+             panel; the operators start when a viewer connects (at most {:.0} s)",
+            s.local_addr(),
+            args.view_wait_s
+        );
+        let until = Instant::now() + Duration::from_secs_f64(args.view_wait_s);
+        while s.client_count() == 0 && Instant::now() < until {
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        // A viewer subscribes right after it connects; give it a moment to see the start.
+        if s.client_count() > 0 {
+            std::thread::sleep(Duration::from_millis(500));
+        }
     }
 
     let mirrored = out.join("experiment-a-mirrored.csv");
@@ -203,6 +240,9 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
     for (o, arm) in observers.into_iter().zip(ARMS) {
         runtime.block_on(o.finish())?;
         summaries.push(arm_summary(&out, arm)?);
+    }
+    if let Some(s) = server {
+        runtime.block_on(s.stop());
     }
     std::fs::write(
         out.join("demo-bimanual-summary.json"),

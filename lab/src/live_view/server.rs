@@ -60,7 +60,8 @@ pub struct FoxgloveServer {
     handle: Option<WebSocketServerHandle>,
     /// The listener's task (see the module's documentation).
     negotiator: Option<tokio::task::JoinHandle<()>>,
-    channels: Vec<(Topic, Arc<RawChannel>)>,
+    /// Each channel with the index of the arm it belongs to (see [`FoxgloveServer::start_arms`]).
+    channels: Vec<(usize, Topic, Arc<RawChannel>)>,
     addr: SocketAddr,
 }
 
@@ -76,17 +77,36 @@ impl FoxgloveServer {
     /// Listens on `addr` (port 0: any free port) and advertises the view's channels; `name`
     /// is what viewers show as the server's name. Must be called inside a tokio runtime.
     pub async fn start(addr: SocketAddr, name: &str) -> anyhow::Result<Self> {
+        FoxgloveServer::start_arms(addr, name, &[""]).await
+    }
+
+    /// One server for several arms' sessions (both arms of a Baxter): arm `i`'s channels are
+    /// the view's topics under `prefixes[i]` (`/left` gives `/left/arm/transforms`, …), so
+    /// each arm's plots and log stay apart, while the arms' frames, already named by side
+    /// under one base frame, compose in one 3-D panel. [`FoxgloveServer::sink_of`] gives
+    /// each arm's sink. Prefixes must differ.
+    pub async fn start_arms(
+        addr: SocketAddr,
+        name: &str,
+        prefixes: &[&str],
+    ) -> anyhow::Result<Self> {
         let context = Context::new();
-        let mut channels = Vec::with_capacity(Topic::ALL.len());
-        for topic in Topic::ALL {
-            let schema = serde_json::to_vec(&topic.schema()).expect("a JSON value serialises");
-            let channel = context
-                .channel_builder(topic.name())
-                .message_encoding("json")
-                .schema(Schema::new(topic.schema_name(), "jsonschema", schema))
-                .build_raw()
-                .with_context(|| format!("view: channel {}", topic.name()))?;
-            channels.push((topic, channel));
+        let mut channels = Vec::with_capacity(Topic::ALL.len() * prefixes.len());
+        for (arm, prefix) in prefixes.iter().enumerate() {
+            if prefixes[..arm].contains(prefix) {
+                anyhow::bail!("view: the arm prefix {prefix:?} is given twice");
+            }
+            for topic in Topic::ALL {
+                let schema = serde_json::to_vec(&topic.schema()).expect("a JSON value serialises");
+                let name = format!("{prefix}{}", topic.name());
+                let channel = context
+                    .channel_builder(name.as_str())
+                    .message_encoding("json")
+                    .schema(Schema::new(topic.schema_name(), "jsonschema", schema))
+                    .build_raw()
+                    .with_context(|| format!("view: channel {name}"))?;
+                channels.push((arm, topic, channel));
+            }
         }
         let listener = TcpListener::bind(addr).await.map_err(|io| {
             let hint = if io.kind() == std::io::ErrorKind::AddrInUse {
@@ -131,8 +151,19 @@ impl FoxgloveServer {
     /// A sink that logs into the server's channels, stamping with the model's clock plus
     /// `stamp_offset_ns` (to Unix time: [`super::unix_offset_ns`] for a live session).
     pub fn sink(&self, stamp_offset_ns: i64) -> FoxgloveSink {
+        self.sink_of(0, stamp_offset_ns)
+    }
+
+    /// The sink of arm `arm` of a server started with [`FoxgloveServer::start_arms`] (one
+    /// with no channels for an arm it was not started with).
+    pub fn sink_of(&self, arm: usize, stamp_offset_ns: i64) -> FoxgloveSink {
         FoxgloveSink {
-            channels: self.channels.clone(),
+            channels: self
+                .channels
+                .iter()
+                .filter(|(a, _, _)| *a == arm)
+                .map(|(_, t, c)| (*t, Arc::clone(c)))
+                .collect(),
             stamp_offset_ns,
         }
     }
