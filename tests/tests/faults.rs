@@ -656,13 +656,14 @@ fn a_flood_of_stale_commands_and_garbage_does_not_take_control() {
         stale as f64 / stale_s > FLOOD_FLOOR_HZ && garbage as f64 / garbage_s > FLOOD_FLOOR_HZ,
         "the flood fell short of {FLOOD_FLOOR_HZ} msg/s"
     );
-    // Memory stayed flat: nothing queued or kept per message. Measured +4 to +12 KiB
-    // without the heap's top pad (above), on an idle machine and with two builds beside it;
-    // the bound, 32 KiB, is about twice that and 140 times under the 4.6 MiB that keeping
-    // one heap block (32 bytes, the allocator's smallest) per message of the 150,000 would
-    // take.
+    // Memory stayed flat: nothing queued or kept per message. Measured +0 to +12 KiB in 12
+    // runs without the heap's top pad (above), on an idle machine and with two builds beside
+    // it, and +64 KiB once in a full test run (one more 64 KiB block of buffers); the bound,
+    // 128 KiB, is twice that and 36 times under the 4.6 MiB that keeping one heap block (32
+    // bytes, the allocator's smallest) per message of the 150,000 would take (24 bytes kept
+    // per stale command: +3.3 MiB, tried).
     assert!(
-        rss_after <= rss_before + 32,
+        rss_after <= rss_before + 128,
         "slave RSS grew from {rss_before} to {rss_after} KiB during the flood"
     );
 
