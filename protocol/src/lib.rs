@@ -9,7 +9,9 @@
 //! - [`auth`]: the handshake's key agreement (X25519, HKDF) and the HMAC tag every later
 //!   message carries, and the key files.
 //! - [`codec`]: the one [`codec::encode`] and the one [`codec::decode`]; a version header is
-//!   read before anything else so that a peer of another version is rejected by name.
+//!   read before anything else so that a peer of another version is rejected by name. The
+//!   wire forms of the fields both directions carry (pose, role) live there too, so that
+//!   neither direction's file reads the other's.
 //! - [`keys`]: every key expression, built in one place from robot and arm names.
 //! - [`energy`]: the two-port passivity bookkeeping each end reports to the other.
 //! - [`clearance`]: what the slave's guard between the arms did, the operator's reason.

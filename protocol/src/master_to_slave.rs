@@ -3,9 +3,10 @@
 //! Wire layouts (after the header, see [`crate::codec`]) are listed on each type, in field
 //! order; `PROTOCOL.md` has the byte-level details.
 
+use crate::codec::shared::{read_pose, read_role, write_pose, write_role};
 use crate::codec::{
-    check_f64, check_position, check_quaternion, check_symmetric, DecodeError, EncodeError,
-    MessageKind, Reader, WireMessage, Writer, HEADER_MAX_LEN, MAX_ANGLE_RAD, MAX_NAME_LEN, TAG_LEN,
+    check_f64, check_symmetric, DecodeError, EncodeError, MessageKind, Reader, WireMessage, Writer,
+    HEADER_MAX_LEN, MAX_ANGLE_RAD, MAX_NAME_LEN, TAG_LEN,
 };
 use crate::common::{Buttons, ControlMode, Pose, PublicKey, Role, SessionId, KEY_LEN};
 use crate::energy::{read_energy, write_energy, EnergyFields, EnergyReport};
@@ -72,41 +73,6 @@ impl Default for Command {
             energy: EnergyReport::ZERO,
             coupling_n_per_m: 0.0,
         }
-    }
-}
-
-pub(crate) fn write_pose(
-    w: &mut Writer<'_>,
-    pose: &Pose,
-    position_field: &'static str,
-    orientation_field: &'static str,
-) -> Result<(), EncodeError> {
-    check_position(position_field, &pose.position_m)?;
-    check_quaternion(orientation_field, &pose.orientation_wxyz)?;
-    w.f64s(position_field, &pose.position_m)?;
-    w.f64s(orientation_field, &pose.orientation_wxyz)
-}
-
-pub(crate) fn read_pose(
-    r: &mut Reader<'_>,
-    position_field: &'static str,
-    orientation_field: &'static str,
-) -> Result<Pose, DecodeError> {
-    let position_m = r.f64s::<3>(position_field)?;
-    check_position(position_field, &position_m)?;
-    let orientation_wxyz = r.f64s::<4>(orientation_field)?;
-    check_quaternion(orientation_field, &orientation_wxyz)?;
-    Ok(Pose {
-        position_m,
-        orientation_wxyz,
-    })
-}
-
-pub(crate) fn read_role(r: &mut Reader<'_>, field: &'static str) -> Result<Role, DecodeError> {
-    match r.tag(field)? {
-        0 => Ok(Role::Master),
-        1 => Ok(Role::Slave),
-        tag => Err(DecodeError::UnknownTag { field, tag }),
     }
 }
 
@@ -239,7 +205,7 @@ impl WireMessage for Hello {
     const SEALED: bool = false;
 
     fn encode_body(&self, w: &mut Writer<'_>) -> Result<(), EncodeError> {
-        w.varint("Hello.role", self.role as u64)?;
+        write_role(w, "Hello.role", self.role)?;
         w.str("Hello.robot", &self.robot, MAX_NAME_LEN)?;
         w.str("Hello.arm", &self.arm, MAX_NAME_LEN)?;
         w.str(

@@ -19,9 +19,9 @@ const ENERGY_FIELDS: EnergyFields = EnergyFields {
     output: "State.energy.output_j",
     granted: "State.energy.granted_j",
 };
+use crate::codec::shared::{read_pose, read_role, write_pose, write_role};
 use crate::codec::TAG_LEN;
 use crate::common::{PublicKey, KEY_LEN};
-use crate::master_to_slave::{read_pose, read_role, write_pose};
 use serde::{Deserialize, Serialize};
 
 /// The slave's state, sent at the slave's control rate.
@@ -379,7 +379,7 @@ impl WireMessage for Welcome {
         + TAG_LEN;
 
     fn encode_body(&self, w: &mut Writer<'_>) -> Result<(), EncodeError> {
-        w.varint("Welcome.role", self.role as u64)?;
+        write_role(w, "Welcome.role", self.role)?;
         w.str("Welcome.robot", &self.robot, MAX_NAME_LEN)?;
         w.str("Welcome.arm", &self.arm, MAX_NAME_LEN)?;
         w.str(

@@ -22,6 +22,7 @@
 //! tag's bytes without judging them: only a receiver with the session's key can, and a
 //! passive observer still reads the message.
 
+pub(crate) mod shared;
 pub mod wire;
 
 use serde::{Deserialize, Serialize};
