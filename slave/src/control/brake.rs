@@ -25,7 +25,7 @@
 use nalgebra::Vector3;
 
 use super::safety::Stopper;
-use super::Controller;
+use super::{Controller, MeasuredArm};
 use crate::arm::{ArmState, JOINTS};
 
 /// Distance short of the last command at which a predicted stop already counts as reaching
@@ -58,7 +58,7 @@ impl Controller {
     /// `commanded_m`: the last command's position in the base frame.
     pub(super) fn silence_brake(
         &mut self,
-        arm: &ArmState,
+        measured: &MeasuredArm,
         silent: bool,
         commanded_m: Vector3<f64>,
         dt_s: f64,
@@ -68,8 +68,9 @@ impl Controller {
             return None;
         }
         if !self.braking {
+            let arm = &measured.state;
             let v = self.clamped_arm_velocity(arm);
-            if !self.stop_reaches(arm, &v, commanded_m) {
+            if !self.stop_reaches(measured, &v, commanded_m) {
                 return None;
             }
             self.braking = true;
@@ -91,7 +92,13 @@ impl Controller {
 
     /// Whether the controlled stop started now from the arm would end within
     /// [`BRAKE_MARGIN_M`] plus the servo's lag of the last command, along the way to it.
-    fn stop_reaches(&self, arm: &ArmState, v: &[f64; JOINTS], commanded_m: Vector3<f64>) -> bool {
+    fn stop_reaches(
+        &self,
+        measured: &MeasuredArm,
+        v: &[f64; JOINTS],
+        commanded_m: Vector3<f64>,
+    ) -> bool {
+        let arm = &measured.state;
         let decel = &self.config.stop_decel_rad_s2;
         let stop_q: [f64; JOINTS] = core::array::from_fn(|i| {
             if decel[i] > 0.0 {
@@ -100,7 +107,7 @@ impl Controller {
                 arm.q_rad[i]
             }
         });
-        let arm_m = self.fk(&arm.q_rad).translation.vector;
+        let arm_m = measured.ee_m();
         let to_cmd = commanded_m - arm_m;
         let gap_m = to_cmd.norm();
         if gap_m <= f64::EPSILON {

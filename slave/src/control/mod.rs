@@ -34,7 +34,10 @@ mod brake;
 mod config;
 pub mod events;
 mod feedforward;
+#[cfg(test)]
+mod fk_count;
 pub mod keep_clear;
+mod measured;
 mod mode;
 pub mod passivity;
 pub mod queueing;
@@ -51,6 +54,7 @@ pub use config::ControlConfig;
 pub use events::{Event, Events, Reason, RejectReason};
 pub use feedforward::FeedforwardConfig;
 use feedforward::{Feedforward, Lead};
+pub use measured::MeasuredArm;
 use mode::{Next, OperatorActions};
 pub use passivity::PassivityConfig;
 use passivity::{PortInput, SlavePort};
@@ -136,11 +140,11 @@ pub struct Stepped {
     pub basis: StateBasis,
 }
 
-/// The controller's part of one state message: the arm the step read and the reported error
-/// (the rest is the controller's own: mode, fault, counters, echo, energy).
+/// The controller's part of one state message: the arm the step measured and the reported
+/// error (the rest is the controller's own: mode, fault, counters, echo, energy).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StateBasis {
-    arm: Option<ArmState>,
+    arm: Option<MeasuredArm>,
     error_m: [f64; 3],
 }
 
@@ -424,7 +428,11 @@ impl Controller {
             .is_some_and(|c| now_ns.saturating_sub(c.recv_ns) <= self.config.cmd_timeout_ns)
     }
 
+    /// The forward kinematics of the controller's model: every call of the controller goes
+    /// through here (a test build counts them, [`fk_count`]).
     fn fk(&self, q: &[f64; JOINTS]) -> Isometry3<f64> {
+        #[cfg(test)]
+        fk_count::record(q);
         self.clik.chain().fk(q)
     }
 
@@ -559,6 +567,11 @@ impl Controller {
             };
         };
 
+        // The one forward kinematics of the arm's angles this step (see [`measured`]).
+        let arm = MeasuredArm {
+            state: arm,
+            ee_pose: self.fk(&arm.q_rad),
+        };
         if let Next::Idle = self.transitions(input, &arm, now, &mut events) {
             return Stepped {
                 targets_rad: None,
@@ -589,7 +602,7 @@ impl Controller {
     /// measured against).
     fn run_engaged(
         &mut self,
-        arm: &ArmState,
+        arm: &MeasuredArm,
         now: u64,
         dt_s: f64,
         events: &mut Events,
@@ -600,7 +613,7 @@ impl Controller {
             return None;
         };
         let desired_position;
-        let arm_m = self.fk(&arm.q_rad).translation.vector;
+        let arm_m = arm.ee_m();
         let cmd = &rc.command;
         let raw = match anchor.mode {
             ControlMode::TaskSpace => {
@@ -684,7 +697,7 @@ impl Controller {
             }
         };
         if raw.iter().any(|v| !v.is_finite()) {
-            self.raise_fault(FaultCode::IkFailure, arm, events);
+            self.raise_fault(FaultCode::IkFailure, &arm.state, events);
         } else {
             self.q_target = self.limit(raw, dt_s);
         }
@@ -736,7 +749,7 @@ impl Controller {
     fn finish(
         &mut self,
         now: u64,
-        arm: &ArmState,
+        arm: &MeasuredArm,
         previous: [f64; JOINTS],
         desired_position: Option<Vector3<f64>>,
         dt_s: f64,
@@ -745,8 +758,8 @@ impl Controller {
         if dt_s > 0.0 {
             self.target_v = core::array::from_fn(|i| (self.q_target[i] - previous[i]) / dt_s);
         }
-        let measured_pose = self.fk(&arm.q_rad);
-        let measured = measured_pose.translation.vector;
+        let measured_pose = arm.ee_pose;
+        let measured = arm.ee_m();
         let desired =
             desired_position.unwrap_or_else(|| self.fk(&self.q_target).translation.vector);
         let error = measured - desired;
@@ -765,7 +778,7 @@ impl Controller {
                 servo_orientation_error_rad,
                 &self.config.tracking,
             ) {
-                self.raise_fault(FaultCode::TrackingErrorLimit, arm, &mut events);
+                self.raise_fault(FaultCode::TrackingErrorLimit, &arm.state, &mut events);
                 self.target_v = [0.0; JOINTS];
             }
         } else {
@@ -824,9 +837,9 @@ impl Controller {
             s.clearance = k.report();
         }
         if let Some(a) = arm {
-            s.q_rad = a.q_rad.map(|v| v as f32);
-            s.qd_rad_s = a.qd_rad_s.map(|v| v as f32);
-            s.ee_pose = Pose::from_isometry(&self.fk(&a.q_rad));
+            s.q_rad = a.state.q_rad.map(|v| v as f32);
+            s.qd_rad_s = a.state.qd_rad_s.map(|v| v as f32);
+            s.ee_pose = Pose::from_isometry(&a.ee_pose);
         }
         s.set_position_error_m(error_m);
         s

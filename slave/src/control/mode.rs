@@ -24,7 +24,7 @@ use teleop_protocol::{Command, ControlMode, FaultCode, SlaveMode};
 
 use super::events::{Event, Events, Reason};
 use super::safety::Stopper;
-use super::{Anchor, Controller, StepInput};
+use super::{Anchor, Controller, MeasuredArm, StepInput};
 use crate::arm::{ArmFault, ArmState, JOINTS};
 
 /// Distance of the arm from its target beyond which a hold starts from the arm, m: more than
@@ -186,10 +186,14 @@ impl Controller {
     ///   moving toward it: pressed into a surface) holds where it is, at rest: a stop that
     ///   went on from a target inside the surface would keep pressing and slide the arm along
     ///   it (the campaign saw 50 mm of slide along the table after a loss in contact).
-    pub(super) fn enter_holding(&mut self, reason: Reason, arm: &ArmState, events: &mut Events) {
-        let gap_m = (self.fk(&arm.q_rad).translation.vector
-            - self.fk(&self.q_target).translation.vector)
-            .norm();
+    pub(super) fn enter_holding(
+        &mut self,
+        reason: Reason,
+        measured: &MeasuredArm,
+        events: &mut Events,
+    ) {
+        let arm = &measured.state;
+        let gap_m = (measured.ee_m() - self.fk(&self.q_target).translation.vector).norm();
         // Moving toward its target (a following arm that lags) or not (a held one).
         let dq: [f64; JOINTS] = core::array::from_fn(|i| self.q_target[i] - arm.q_rad[i]);
         let dq_norm = dq.iter().map(|d| d * d).sum::<f64>().sqrt();
@@ -288,13 +292,13 @@ impl Controller {
     pub(super) fn transitions(
         &mut self,
         input: &StepInput,
-        arm: &ArmState,
+        arm: &MeasuredArm,
         now: u64,
         events: &mut Events,
     ) -> Next {
         if self.hold_from_arm {
             self.hold_from_arm = false;
-            self.rest_at(arm.q_rad);
+            self.rest_at(arm.state.q_rad);
         }
 
         // Any mode → Fault on a fault the arm reports.
@@ -303,7 +307,7 @@ impl Controller {
                 ArmFault::EStop => FaultCode::EmergencyStop,
                 _ => FaultCode::ArmFault,
             };
-            self.raise_fault(code, arm, events);
+            self.raise_fault(code, &arm.state, events);
         }
 
         // Motors off → Disabled (a fault stays); no targets.
@@ -312,12 +316,12 @@ impl Controller {
                 self.anchor = None;
                 self.set_mode(SlaveMode::Disabled, Reason::ArmDisabled, events);
             }
-            self.rest_at(arm.q_rad);
+            self.rest_at(arm.state.q_rad);
             return Next::Idle;
         }
         // Disabled, motors on → Holding where the arm is.
         if self.mode == SlaveMode::Disabled {
-            self.rest_at(arm.q_rad);
+            self.rest_at(arm.state.q_rad);
             self.operator.disarm();
             self.set_mode(SlaveMode::Holding, Reason::ArmEnabled, events);
         }
@@ -345,7 +349,7 @@ impl Controller {
             }
             if self.mode != SlaveMode::Fault {
                 self.operator.disarm();
-                self.rest_at(arm.q_rad);
+                self.rest_at(arm.state.q_rad);
             }
             return Next::Idle;
         }
@@ -364,7 +368,7 @@ impl Controller {
     fn engaged_transitions(
         &mut self,
         input: &StepInput,
-        arm: &ArmState,
+        arm: &MeasuredArm,
         now: u64,
         events: &mut Events,
     ) {
@@ -397,7 +401,7 @@ impl Controller {
     fn holding_transitions(
         &mut self,
         input: &StepInput,
-        arm: &ArmState,
+        arm: &MeasuredArm,
         now: u64,
         events: &mut Events,
     ) {
@@ -415,7 +419,7 @@ impl Controller {
             } else {
                 Reason::OperatorEngaged
             };
-            self.try_engage(arm, reason, events);
+            self.try_engage(&arm.state, reason, events);
         }
     }
 }
