@@ -5,76 +5,26 @@
 //! of `teleop_kinematics::capsules`, independently of the slaves' own guard, and must never
 //! fall below the clearance minus 1 cm (issue #28).
 
+mod arms_common;
+
 use std::process::Command;
-use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
+
+use arms_common::{Keep, KinematicSlave, Observer};
 
 use teleop_kinematics::baxter::{baxter_arm, BaxterLengths, Side};
 use teleop_kinematics::capsules::{arm_capsules, closest_pair, BAXTER_LINK_RADII_M};
 use teleop_lab::programs::{free_tcp_port, program, ChildGuard};
 use teleop_master::device::sim::script::Script;
-use teleop_protocol::keys::KeySpace;
-use teleop_protocol::{decode, ClearanceCode, SlaveMode, State};
+use teleop_protocol::{ClearanceCode, SlaveMode, State};
 
 /// The clearance both slaves keep, m.
 const CLEARANCE_M: f64 = 0.05;
 
-type Seen = Arc<Mutex<Vec<(Instant, State)>>>;
-
-/// A passive peer listening on its own port (the slaves connect to it) that keeps every
-/// state of both arms.
-struct Observer {
-    endpoint: String,
-    left: Seen,
-    right: Seen,
-    _session: zenoh::Session,
-    _subs: Vec<zenoh::pubsub::Subscriber<()>>,
-    _runtime: tokio::runtime::Runtime,
-}
-
-impl Observer {
-    fn start() -> Observer {
-        let endpoint = format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap());
-        let runtime = tokio::runtime::Builder::new_multi_thread()
-            .worker_threads(1)
-            .enable_all()
-            .build()
-            .unwrap();
-        let (left, right): (Seen, Seen) = (Arc::default(), Arc::default());
-        let (session, subs) = runtime.block_on(async {
-            let config = zenoh::Config::from_json5(&format!(
-                r#"{{ mode: "peer", listen: {{ endpoints: ["{endpoint}"] }},
-                     scouting: {{ multicast: {{ enabled: false }}, gossip: {{ enabled: false }} }} }}"#
-            ))
-            .unwrap();
-            let session = zenoh::open(config).await.unwrap();
-            let mut subs = Vec::new();
-            for (arm, sink) in [("left", left.clone()), ("right", right.clone())] {
-                let key = KeySpace::new("baxter", arm).unwrap().state();
-                subs.push(
-                    session
-                        .declare_subscriber(key)
-                        .callback(move |s| {
-                            if let Ok(st) = decode::<State>(&s.payload().to_bytes()) {
-                                sink.lock().unwrap().push((Instant::now(), st));
-                            }
-                        })
-                        .await
-                        .unwrap(),
-                );
-            }
-            (session, subs)
-        });
-        Observer {
-            endpoint,
-            left,
-            right,
-            _session: session,
-            _subs: subs,
-            _runtime: runtime,
-        }
-    }
-}
+/// The observer's arms: the left is log 0, the right log 1.
+const ARMS: [(&str, &str); 2] = [("baxter", "left"), ("baxter", "right")];
+const LEFT: usize = 0;
+const RIGHT: usize = 1;
 
 /// The surface-to-surface distance of the two arms at these joints, m.
 fn arms_gap_m(q_left: &[f64; 7], q_right: &[f64; 7]) -> f64 {
@@ -94,8 +44,8 @@ fn arms_gap_m(q_left: &[f64; 7], q_right: &[f64; 7]) -> f64 {
 /// The closest the arms came: each state of either arm against the other's latest before it
 /// (arrival order at the observer), and whether both were engaged at some point.
 fn closest_approach_m(obs: &Observer) -> (f64, usize) {
-    let left = obs.left.lock().unwrap().clone();
-    let right = obs.right.lock().unwrap().clone();
+    let left = obs.states(LEFT);
+    let right = obs.states(RIGHT);
     let mut events: Vec<(Instant, bool, [f64; 7])> = left
         .iter()
         .map(|(t, s)| (*t, true, s.q_rad_f64()))
@@ -160,37 +110,16 @@ fn slave_config(dir: &std::path::Path, sibling: &str, clearance: bool) -> std::p
 /// four 1 kHz/500 Hz loops are more than two cores carry; the guard works on the joints
 /// either way.
 fn slave(endpoint: &str, side: &str, config: &std::path::Path, connect: &[&str]) -> ChildGuard {
-    let mut cmd = Command::new(program("teleop-slave").unwrap());
-    cmd.args([
-        "run",
-        "--arm",
-        "kinematic",
-        "--side",
+    KinematicSlave {
+        label: &format!("slave {side}"),
         side,
-        "--listen",
         endpoint,
-    ])
-    .arg("--config")
-    .arg(config)
-    .args(["--duration-s", "40"])
-    .env("RUST_LOG", "warn")
-    .stdin(std::process::Stdio::null())
-    .stdout(std::process::Stdio::null());
-    for c in connect {
-        cmd.args(["--connect", c]);
+        config,
+        connect,
+        duration_s: 40,
+        listen_timeout: Duration::from_secs(20),
     }
-    let child =
-        ChildGuard::spawn_labelled("teleop-slave", &format!("slave {side}"), &mut cmd).unwrap();
-    let port: u16 = endpoint.rsplit(':').next().unwrap().parse().unwrap();
-    let deadline = Instant::now() + Duration::from_secs(20);
-    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
-        assert!(
-            Instant::now() < deadline,
-            "the {side} slave never listened on {endpoint}"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    child
+    .start()
 }
 
 fn master(
@@ -220,7 +149,7 @@ fn master(
 /// the left and the right arm.
 fn drive_both_arms_at_each_other(clearance: bool) -> (f64, Vec<State>, Vec<State>) {
     let dir = tempfile::tempdir().unwrap();
-    let obs = Observer::start();
+    let obs = Observer::start(&ARMS, Keep::States);
     let el = format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap());
     let er = format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap());
     let cl = slave_config(dir.path(), "right", clearance);
@@ -252,20 +181,19 @@ fn drive_both_arms_at_each_other(clearance: bool) -> (f64, Vec<State>, Vec<State
     right.stop(Duration::from_secs(5)).unwrap();
     assert!(sl.is_some_and(|s| s.success()), "left master: {sl:?}");
     assert!(sr.is_some_and(|s| s.success()), "right master: {sr:?}");
-    let engaged = |seen: &Seen| {
-        seen.lock()
-            .unwrap()
+    let engaged = |arm: usize| {
+        obs.states(arm)
             .iter()
             .filter(|(_, s)| s.mode == SlaveMode::Engaged)
             .count()
     };
-    let (el_n, er_n) = (engaged(&obs.left), engaged(&obs.right));
+    let (el_n, er_n) = (engaged(LEFT), engaged(RIGHT));
     assert!(
         el_n > 1000 && er_n > 1000,
         "engaged states: left {el_n}, right {er_n}"
     );
-    for (arm, seen) in [("left", &obs.left), ("right", &obs.right)] {
-        let v = seen.lock().unwrap();
+    for (arm, i) in [("left", LEFT), ("right", RIGHT)] {
+        let v = obs.states(i);
         let p = |s: &State| s.ee_pose.position_m;
         eprintln!(
             "{arm}: hand from {:?} to {:?}",
@@ -275,8 +203,8 @@ fn drive_both_arms_at_each_other(clearance: bool) -> (f64, Vec<State>, Vec<State
     }
     let (gap, pairs) = closest_approach_m(&obs);
     assert!(pairs > 2000, "{pairs} state pairs");
-    let states = |seen: &Seen| seen.lock().unwrap().iter().map(|(_, s)| *s).collect();
-    (gap, states(&obs.left), states(&obs.right))
+    let states = |arm: usize| obs.states(arm).iter().map(|(_, s)| *s).collect();
+    (gap, states(LEFT), states(RIGHT))
 }
 
 /// What the slave's states told the operator: how many states were held at the clearance,

@@ -17,96 +17,64 @@
 //! A second test drives the device gesture: the clutch held alone while disengaged moves
 //! the master to the next target, and a clutch held while engaged does not.
 
+mod arms_common;
+
 use std::collections::HashSet;
 use std::io::{BufRead, Write};
 use std::process::{ChildStdin, Command, Stdio};
 use std::sync::mpsc::{Receiver, RecvTimeoutError};
-use std::sync::{Arc, Mutex};
+use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
+use arms_common::{ArmLog, Keep, KinematicSlave, Observer};
 use teleop_lab::programs::{free_tcp_port, program, ChildGuard};
 use teleop_master::device::sim::script::Script;
-use teleop_protocol::keys::KeySpace;
-use teleop_protocol::{decode, Command as Cmd, SessionId, SlaveMode, State};
+use teleop_protocol::{SessionId, SlaveMode};
 
 /// One test at a time: each runs six or three programs with 1 kHz loops on 2 cores.
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
-/// What the observer saw of one arm, in arrival order.
-#[derive(Default)]
-struct ArmLog {
-    commands: Vec<(Instant, SessionId, bool)>,
-    states: Vec<(Instant, State)>,
+/// The left arms of `robots`, each a slave of the kinematic arm listening on its own port and
+/// connected to an observer that keeps their commands and states: what both tests stand on.
+struct Arms {
+    dir: tempfile::TempDir,
+    obs: Observer,
+    slaves: Vec<ChildGuard>,
+    /// The masters' `[[link.targets]]`, one per arm.
+    targets: String,
+    /// What each master connects to: every slave, and the observer.
+    with_observer: Vec<String>,
 }
 
-type Logs = Arc<Vec<Mutex<ArmLog>>>;
-
-/// A passive peer listening on its own port (the slaves connect to it), keeping every
-/// command and state of each robot's left arm.
-struct Observer {
-    endpoint: String,
-    logs: Logs,
-    _session: zenoh::Session,
-    _subs: Vec<zenoh::pubsub::Subscriber<()>>,
-    _runtime: tokio::runtime::Runtime,
-}
-
-impl Observer {
-    fn start(robots: &[String]) -> Observer {
-        let endpoint = format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap());
-        let runtime = tokio::runtime::Builder::new_multi_thread()
-            .worker_threads(1)
-            .enable_all()
-            .build()
-            .unwrap();
-        let logs: Logs = Arc::new(robots.iter().map(|_| Mutex::default()).collect());
-        let (session, subs) = runtime.block_on(async {
-            let config = zenoh::Config::from_json5(&format!(
-                r#"{{ mode: "peer", listen: {{ endpoints: ["{endpoint}"] }},
-                     scouting: {{ multicast: {{ enabled: false }}, gossip: {{ enabled: false }} }} }}"#
-            ))
-            .unwrap();
-            let session = zenoh::open(config).await.unwrap();
-            let mut subs = Vec::new();
-            for (i, robot) in robots.iter().enumerate() {
-                let keys = KeySpace::new(robot, "left").unwrap();
-                let sink = Arc::clone(&logs);
-                subs.push(
-                    session
-                        .declare_subscriber(keys.cmd())
-                        .callback(move |s| {
-                            if let Ok(c) = decode::<Cmd>(&s.payload().to_bytes()) {
-                                sink[i].lock().unwrap().commands.push((
-                                    Instant::now(),
-                                    c.session,
-                                    c.buttons.operator_present,
-                                ));
-                            }
-                        })
-                        .await
-                        .unwrap(),
-                );
-                let sink = Arc::clone(&logs);
-                subs.push(
-                    session
-                        .declare_subscriber(keys.state())
-                        .callback(move |s| {
-                            if let Ok(st) = decode::<State>(&s.payload().to_bytes()) {
-                                sink[i].lock().unwrap().states.push((Instant::now(), st));
-                            }
-                        })
-                        .await
-                        .unwrap(),
-                );
-            }
-            (session, subs)
-        });
-        Observer {
-            endpoint,
-            logs,
-            _session: session,
-            _subs: subs,
-            _runtime: runtime,
+impl Arms {
+    fn start(robots: &[String]) -> Arms {
+        let dir = tempfile::tempdir().unwrap();
+        let arms: Vec<(&str, &str)> = robots.iter().map(|r| (r.as_str(), "left")).collect();
+        let obs = Observer::start(&arms, Keep::CommandsAndStates);
+        let endpoints: Vec<String> = robots
+            .iter()
+            .map(|_| format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap()))
+            .collect();
+        let slaves = robots
+            .iter()
+            .zip(&endpoints)
+            .map(|(r, e)| slave(dir.path(), r, e, &obs.endpoint))
+            .collect();
+        let targets = robots
+            .iter()
+            .map(|r| format!("[[link.targets]]\nrobot = \"{r}\"\narm = \"left\"\n"))
+            .collect();
+        let with_observer = endpoints
+            .iter()
+            .cloned()
+            .chain([obs.endpoint.clone()])
+            .collect();
+        Arms {
+            dir,
+            obs,
+            slaves,
+            targets,
+            with_observer,
         }
     }
 }
@@ -116,30 +84,16 @@ impl Observer {
 fn slave(dir: &std::path::Path, robot: &str, endpoint: &str, observer: &str) -> ChildGuard {
     let config = dir.join(format!("slave-{robot}.toml"));
     std::fs::write(&config, format!("[network]\nrobot = \"{robot}\"\n")).unwrap();
-    let mut cmd = Command::new(program("teleop-slave").unwrap());
-    cmd.args([
-        "run",
-        "--arm",
-        "kinematic",
-        "--side",
-        "left",
-        "--listen",
+    KinematicSlave {
+        label: robot,
+        side: "left",
         endpoint,
-    ])
-    .arg("--config")
-    .arg(&config)
-    .args(["--connect", observer, "--duration-s", "120"])
-    .env("RUST_LOG", "warn")
-    .stdin(Stdio::null())
-    .stdout(Stdio::null());
-    let child = ChildGuard::spawn_labelled("teleop-slave", robot, &mut cmd).unwrap();
-    let port: u16 = endpoint.rsplit(':').next().unwrap().parse().unwrap();
-    let deadline = Instant::now() + Duration::from_secs(30);
-    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
-        assert!(Instant::now() < deadline, "{robot}'s slave never listened");
-        std::thread::sleep(Duration::from_millis(20));
+        config: &config,
+        connect: &[observer],
+        duration_s: 120,
+        listen_timeout: Duration::from_secs(30),
     }
-    child
+    .start()
 }
 
 /// A master: its process, its standard input, and the `pairing …` lines of its stdout.
@@ -277,7 +231,11 @@ fn quantile_ms(sorted: &[f64], q: f64) -> f64 {
 /// arrival, its first command's operator_present), and how many times a session's commands
 /// came back after another session's had begun (two commanders in overlap).
 fn sessions(log: &ArmLog) -> (Vec<(SessionId, Instant, Instant, bool)>, usize) {
-    let mut cmds = log.commands.clone();
+    let mut cmds: Vec<(Instant, SessionId, bool)> = log
+        .commands
+        .iter()
+        .map(|(t, c)| (*t, c.session, c.buttons.operator_present))
+        .collect();
     cmds.sort_by_key(|c| c.0);
     let mut runs: Vec<(SessionId, Instant, Instant, bool)> = Vec::new();
     let mut seen = HashSet::new();
@@ -334,26 +292,13 @@ fn many_random_handovers_between_three_masters_and_three_arms_never_give_one_arm
     let mut rng = Rng(seed);
     let robots: Vec<String> = (0..3).map(|i| format!("r{i}")).collect();
     let names: Vec<String> = robots.iter().map(|r| format!("{r}/left")).collect();
-    let dir = tempfile::tempdir().unwrap();
-    let obs = Observer::start(&robots);
-    let endpoints: Vec<String> = robots
-        .iter()
-        .map(|_| format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap()))
-        .collect();
-    let mut slaves: Vec<ChildGuard> = robots
-        .iter()
-        .zip(&endpoints)
-        .map(|(r, e)| slave(dir.path(), r, e, &obs.endpoint))
-        .collect();
-    let targets: String = robots
-        .iter()
-        .map(|r| format!("[[link.targets]]\nrobot = \"{r}\"\narm = \"left\"\n"))
-        .collect();
-    let with_observer: Vec<String> = endpoints
-        .iter()
-        .cloned()
-        .chain([obs.endpoint.clone()])
-        .collect();
+    let Arms {
+        dir,
+        obs,
+        mut slaves,
+        targets,
+        with_observer,
+    } = Arms::start(&robots);
     let mut masters: Vec<Master> = (0..3)
         .map(|m| {
             // The deadman down 0.6 s of every second, each operator at its own phase: a
@@ -530,12 +475,12 @@ fn many_random_handovers_between_three_masters_and_three_arms_never_give_one_arm
                 .commands
                 .iter()
                 .filter(|c| c.0 <= *asked)
-                .map(|c| c.1)
+                .map(|c| c.1.session)
                 .collect();
             let first = log
                 .commands
                 .iter()
-                .filter(|c| c.0 > *asked && !before.contains(&c.1))
+                .filter(|c| c.0 > *asked && !before.contains(&c.1.session))
                 .map(|c| c.0)
                 .min()
                 .unwrap_or_else(|| panic!("m{m}'s session never reached {}", names[a]));
@@ -548,13 +493,13 @@ fn many_random_handovers_between_three_masters_and_three_arms_never_give_one_arm
                 let session = log
                     .commands
                     .iter()
-                    .find(|c| c.0 == first && !before.contains(&c.1))
-                    .map(|c| c.1)
+                    .find(|c| c.0 == first && !before.contains(&c.1.session))
+                    .map(|c| c.1.session)
                     .unwrap();
                 if let Some(engaged) = log
                     .commands
                     .iter()
-                    .filter(|c| c.1 == session && c.2)
+                    .filter(|c| c.1.session == session && c.1.buttons.operator_present)
                     .map(|c| c.0)
                     .min()
                 {
@@ -613,21 +558,13 @@ fn many_random_handovers_between_three_masters_and_three_arms_never_give_one_arm
 fn the_clutch_held_alone_while_disengaged_moves_the_device_to_the_next_arm() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     let robots: Vec<String> = (0..2).map(|i| format!("g{i}")).collect();
-    let dir = tempfile::tempdir().unwrap();
-    let obs = Observer::start(&robots);
-    let endpoints: Vec<String> = robots
-        .iter()
-        .map(|_| format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap()))
-        .collect();
-    let mut slaves: Vec<ChildGuard> = robots
-        .iter()
-        .zip(&endpoints)
-        .map(|(r, e)| slave(dir.path(), r, e, &obs.endpoint))
-        .collect();
-    let targets: String = robots
-        .iter()
-        .map(|r| format!("[[link.targets]]\nrobot = \"{r}\"\n"))
-        .collect();
+    let Arms {
+        dir,
+        obs,
+        mut slaves,
+        targets,
+        with_observer,
+    } = Arms::start(&robots);
     // Engaged on g0 from 0.5 to 1.0 s; the clutch alone from 1.5 to 2.7 s (the gesture: the
     // next target at 2.5 s); engaged on g1 from 3.0 s, clutched from 4.0 to 5.3 s (a clutch
     // while engaged is no gesture); released at 6 s.
@@ -636,11 +573,6 @@ fn the_clutch_held_alone_while_disengaged_moves_the_device_to_the_next_arm() {
         let clutch = (1.5..2.7).contains(&t) || (4.0..5.3).contains(&t);
         (deadman, clutch)
     });
-    let with_observer: Vec<String> = endpoints
-        .iter()
-        .cloned()
-        .chain([obs.endpoint.clone()])
-        .collect();
     let config = format!("[link]\ncommand_rate_hz = 250.0\n{targets}");
     let mut master = Master::start(dir.path(), "gesture", &config, &csv, &with_observer);
     let start = master.event(Duration::from_secs(60));
