@@ -1,0 +1,153 @@
+//! Control-tick time: one full `SlaveTick::tick` engaged in task space (mailbox, session
+//! check, the arm advanced and read, the controller's step, the targets to the arm, the
+//! complete `State`), 2 ms per tick as the program's default 500 Hz loop.
+//!
+//! Three arms behind the same tick, to tell the controller's cost from the simulator's:
+//! - `tick_engaged_physics`: the rapier arm, stepped inline (two 1 ms physics steps a tick),
+//!   as the program's control thread runs it;
+//! - `tick_engaged_kinematic`: the kinematic follower (two cheap integration steps);
+//! - `tick_engaged_no_arm_cost`: an arm that takes its targets at once and costs nothing,
+//!   which is what the tick would pay if the simulator ran anywhere else.
+
+use criterion::{black_box, criterion_group, criterion_main, Criterion};
+use teleop_kinematics::baxter::Side;
+use teleop_protocol::link::Received;
+use teleop_protocol::mailbox::Mailbox;
+use teleop_protocol::{Buttons, Command, ControlMode, Pose, SessionId, SessionTag, SlaveMode};
+use teleop_slave::arm::kinematic::{KinematicArm, KinematicConfig};
+use teleop_slave::arm::model::{joint_names, ArmModel, NEUTRAL_Q_RAD};
+use teleop_slave::arm::sim::{SimArm, SimConfig};
+use teleop_slave::arm::{Arm, ArmError, ArmState, ArmStatus, JOINTS};
+use teleop_slave::control::{ControlConfig, Controller};
+use teleop_slave::runtime::tick::{SlaveTick, TickInput, TickSession};
+
+const TICK_NS: u64 = 2_000_000;
+
+const HELD: TickSession = TickSession {
+    id: SessionId([7; 16]),
+    tag: SessionTag(77),
+    generation: 1,
+};
+
+/// An arm that is where it was last told to be, at once, for free.
+struct Snap {
+    q_rad: [f64; JOINTS],
+    stamp_ns: u64,
+}
+
+impl Arm for Snap {
+    fn joint_names(&self) -> [&'static str; JOINTS] {
+        joint_names(Side::Left)
+    }
+    fn advance(&mut self, now_ns: u64) {
+        self.stamp_ns = now_ns;
+    }
+    fn state(&self) -> Option<ArmState> {
+        Some(ArmState {
+            stamp_ns: self.stamp_ns,
+            q_rad: self.q_rad,
+            qd_rad_s: [0.0; JOINTS],
+            ee_pose: None,
+        })
+    }
+    fn status(&self) -> ArmStatus {
+        ArmStatus {
+            enabled: true,
+            fault: None,
+            stale: false,
+        }
+    }
+    fn command_positions(&mut self, q_target_rad: &[f64; JOINTS]) -> Result<(), ArmError> {
+        self.q_rad = *q_target_rad;
+        Ok(())
+    }
+    fn enable(&mut self) -> Result<(), ArmError> {
+        Ok(())
+    }
+    fn disable(&mut self) -> Result<(), ArmError> {
+        Ok(())
+    }
+    fn reset(&mut self) -> Result<(), ArmError> {
+        Ok(())
+    }
+}
+
+fn command(seq: u64, present: bool) -> Command {
+    Command {
+        session: HELD.id,
+        seq,
+        sent_ns: 0,
+        mode: ControlMode::TaskSpace,
+        pose: Pose::from_isometry(&nalgebra::Isometry3::translation(0.6, 0.8, 0.2)),
+        omni_angles_rad: [0.0; 6],
+        buttons: Buttons {
+            operator_present: present,
+            clutch: false,
+        },
+        engage_epoch: 1,
+        energy: teleop_protocol::EnergyReport::ZERO,
+        coupling_n_per_m: 0.0,
+    }
+}
+
+fn input(now_ns: u64) -> TickInput {
+    TickInput {
+        now_ns,
+        arm_time_ns: now_ns,
+        session: HELD,
+        peer_alive: true,
+        ..TickInput::default()
+    }
+}
+
+/// Ticks `arm` to `Engaged` (enable, release, press) and benches the engaged tick.
+fn bench_arm<A: Arm>(c: &mut Criterion, name: &str, mut arm: A) {
+    arm.enable().unwrap();
+    let mut tick = SlaveTick::new(Controller::new(ControlConfig::default()));
+    let mailbox = Mailbox::new();
+    let mut now = 0;
+    let mut seq = 0;
+    for present in [false, false, true] {
+        now += TICK_NS;
+        seq += 1;
+        mailbox.store(Received {
+            msg: command(seq, present),
+            recv_ns: now,
+        });
+        tick.tick(&input(now), &mailbox, &mut arm, || now);
+    }
+    assert_eq!(tick.controller().mode(), SlaveMode::Engaged);
+    let mut cmd = command(seq, true);
+    c.bench_function(name, |b| {
+        b.iter(|| {
+            now += TICK_NS;
+            cmd.seq += 1;
+            // A moving target, so that CLIK does real work every tick.
+            cmd.pose.position_m[0] = 0.6 + 0.05 * ((cmd.seq % 1000) as f64 * 0.00628).sin();
+            mailbox.store(Received {
+                msg: cmd,
+                recv_ns: now,
+            });
+            black_box(tick.tick(&input(now), &mailbox, &mut arm, || now))
+        })
+    });
+    assert_eq!(tick.controller().mode(), SlaveMode::Engaged, "{name}");
+}
+
+fn bench(c: &mut Criterion) {
+    let sim = SimArm::new(&ArmModel::baxter(), SimConfig::default()).unwrap();
+    bench_arm(c, "tick_engaged_physics", sim);
+    let kin = KinematicArm::new(ArmModel::baxter(), KinematicConfig::default()).unwrap();
+    bench_arm(c, "tick_engaged_kinematic", kin);
+    bench_arm(
+        c,
+        "tick_engaged_no_arm_cost",
+        Snap {
+            q_rad: NEUTRAL_Q_RAD,
+            stamp_ns: 0,
+        },
+    );
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
