@@ -72,11 +72,11 @@ impl Arm for Snap {
     }
 }
 
-fn command(seq: u64, present: bool) -> Command {
+fn command(seq: u64, present: bool, sent_ns: u64) -> Command {
     Command {
         session: HELD.id,
         seq,
-        sent_ns: 0,
+        sent_ns,
         mode: ControlMode::TaskSpace,
         pose: Pose::from_isometry(&nalgebra::Isometry3::translation(0.6, 0.8, 0.2)),
         omni_angles_rad: [0.0; 6],
@@ -111,17 +111,19 @@ fn bench_arm<A: Arm>(c: &mut Criterion, name: &str, mut arm: A) {
         now += TICK_NS;
         seq += 1;
         mailbox.store(Received {
-            msg: command(seq, present),
+            msg: command(seq, present, now),
             recv_ns: now,
         });
         tick.tick(&input(now), &mailbox, &mut arm, || now);
     }
     assert_eq!(tick.controller().mode(), SlaveMode::Engaged);
-    let mut cmd = command(seq, true);
+    let mut cmd = command(seq, true, now);
     c.bench_function(name, |b| {
         b.iter(|| {
             now += TICK_NS;
             cmd.seq += 1;
+            // Sent as it arrives: the delay floor sees no queue, the command is fresh.
+            cmd.sent_ns = now;
             // A moving target, so that CLIK does real work every tick.
             cmd.pose.position_m[0] = 0.6 + 0.05 * ((cmd.seq % 1000) as f64 * 0.00628).sin();
             mailbox.store(Received {
