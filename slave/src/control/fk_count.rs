@@ -46,10 +46,8 @@ mod tests {
         fn follow(&mut self, targets_rad: Option<[f64; JOINTS]>) {
             let target = targets_rad.unwrap_or(self.q_rad);
             let before = self.q_rad;
-            for i in 0..JOINTS {
-                self.q_rad[i] += 0.5 * (target[i] - self.q_rad[i]) + 1e-6;
-                self.qd_rad_s[i] = (self.q_rad[i] - before[i]) / TICK_S;
-            }
+            self.q_rad = core::array::from_fn(|i| before[i] + 0.5 * (target[i] - before[i]) + 1e-6);
+            self.qd_rad_s = core::array::from_fn(|i| (self.q_rad[i] - before[i]) / TICK_S);
         }
     }
 

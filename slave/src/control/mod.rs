@@ -429,7 +429,7 @@ impl Controller {
     }
 
     /// The forward kinematics of the controller's model: every call of the controller goes
-    /// through here (a test build counts them, [`fk_count`]).
+    /// through here (a test build counts them: `fk_count`).
     fn fk(&self, q: &[f64; JOINTS]) -> Isometry3<f64> {
         #[cfg(test)]
         fk_count::record(q);
