@@ -10,6 +10,7 @@ pub mod config;
 pub mod control;
 pub mod device;
 pub mod diagnosis;
+pub mod events;
 pub mod haptic_loop;
 pub mod net;
 pub mod pairing;

@@ -1,12 +1,20 @@
 //! The haptic servo: the controller wired to the mailboxes, as one [`ServoCallback`].
 //!
 //! Whichever thread runs the servo — our polled loop or a device's own scheduler — each tick
-//! reads the newest slave state from its mailbox, steps the pure controller, publishes the
-//! command into the outgoing mailbox, stores a telemetry snapshot for the status line, hands
-//! the tick's output to its [`TickObserver`] (the recorder, the force-alignment probe), and
-//! records period and compute time. Nothing here allocates, locks or logs: events are OR-ed
-//! into an atomic word that the status thread drains and logs, and whatever is only analysis
-//! is computed by the observer's consumers on other threads.
+//! reads the newest slave state from its mailbox, steps the pure controller, stores the
+//! command into the outgoing mailbox and wakes the publisher, bumps the next-target request
+//! when the operator made the gesture (the network side acts on it: control, not analysis),
+//! and hands the tick to its [`TickObserver`]s. Everything else a tick feeds is an observer's:
+//! the status observer ([`crate::status::StatusObserver`], installed by [`HapticServo::new`]
+//! and [`HapticServo::observed`], so in every program and in the lab's harness) keeps the
+//! status line's snapshot, the session totals, the state-age histogram and the event queue;
+//! the recorder and the force-alignment probe are the others. Nothing here or in an observer
+//! allocates, locks, logs or blocks.
+//!
+//! Why the period and compute time stay here: they are the servo's measurement of itself.
+//! The compute time runs from before the mailbox read to after the last observer returned,
+//! so it includes the observers; an observer could measure only the part before it, and the
+//! period is the servo's own call times.
 
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
@@ -14,9 +22,10 @@ use std::sync::Arc;
 use teleop_protocol::link::Received;
 use teleop_protocol::slave_to_master::State;
 
-use crate::control::{ControlInput, ControlOutput, Controller, Engagement};
+use crate::control::{ControlEvent, ControlInput, ControlOutput, Controller};
 use crate::device::{DeviceSample, ForceCommand, ServoCallback};
-use crate::shared::{Shared, TickReport, TickTotals};
+use crate::shared::Shared;
+use crate::status::StatusObserver;
 
 /// What one tick did, as the servo hands it to its [`TickObserver`].
 #[derive(Debug, Clone, Copy)]
@@ -66,9 +75,10 @@ impl<O: TickObserver> TickObserver for Option<O> {
     }
 }
 
-/// The controller as a servo callback, handing each tick to an observer `O`.
+/// The controller as a servo callback, handing each tick to an observer `O` (by default the
+/// programs' own, [`StatusObserver`]).
 #[derive(Debug)]
-pub struct HapticServo<O = ()> {
+pub struct HapticServo<O = StatusObserver> {
     controller: Controller,
     shared: Arc<Shared>,
     last_now_ns: Option<u64>,
@@ -77,15 +87,32 @@ pub struct HapticServo<O = ()> {
 }
 
 impl HapticServo {
-    /// A servo around `controller`. `clock` measures compute time only (the tick's own time
-    /// is the `now_ns` it is called with).
+    /// A servo around `controller` with the programs' observer, [`StatusObserver`], on
+    /// `shared`. `clock` measures compute time only (the tick's own time is the `now_ns` it
+    /// is called with).
     pub fn new(controller: Controller, shared: Arc<Shared>, clock: fn() -> u64) -> HapticServo {
-        HapticServo::with_observer(controller, shared, clock, ())
+        let status = StatusObserver::new(Arc::clone(&shared));
+        HapticServo::with_observer(controller, shared, clock, status)
+    }
+}
+
+impl<O: TickObserver> HapticServo<(StatusObserver, O)> {
+    /// A servo with the programs' observer and then `observer` (the recorder, the probe, the
+    /// harness's reader): what the programs and the lab's harness run.
+    pub fn observed(
+        controller: Controller,
+        shared: Arc<Shared>,
+        clock: fn() -> u64,
+        observer: O,
+    ) -> HapticServo<(StatusObserver, O)> {
+        let status = StatusObserver::new(Arc::clone(&shared));
+        HapticServo::with_observer(controller, shared, clock, (status, observer))
     }
 }
 
 impl<O: TickObserver> HapticServo<O> {
-    /// A servo that hands each tick to `observer`.
+    /// A servo that hands each tick to `observer` alone: without a [`StatusObserver`] the
+    /// status line, the totals, the state ages and the event log see nothing of it.
     pub fn with_observer(
         controller: Controller,
         shared: Arc<Shared>,
@@ -110,16 +137,20 @@ impl<O: TickObserver> HapticServo<O> {
     pub fn observer(&self) -> &O {
         &self.observer
     }
+
+    /// The observer, to take what it kept.
+    pub fn observer_mut(&mut self) -> &mut O {
+        &mut self.observer
+    }
 }
 
 impl<O: TickObserver> ServoCallback for HapticServo<O> {
     fn servo(&mut self, sample: &DeviceSample, now_ns: u64) -> ForceCommand {
         let t0 = (self.clock)();
         let received = self.shared.state.load_versioned();
-        let state = received.map(|(version, r)| (version, r.msg));
         let out = self.controller.step(&ControlInput {
             sample: *sample,
-            state,
+            state: received.map(|(version, r)| (version, r.msg)),
             peer_ready: self.shared.peer_ready.load(Ordering::Acquire),
             peer_session: self.shared.peer_session.load(Ordering::Acquire),
             now_ns,
@@ -130,51 +161,14 @@ impl<O: TickObserver> ServoCallback for HapticServo<O> {
                 publisher.unpark();
             }
         }
-        if out
-            .events
-            .contains(crate::control::ControlEvent::NextTarget)
-        {
+        if out.events.contains(ControlEvent::NextTarget) {
             // The gesture's request, for the network side (an atomic: the servo never
-            // waits for another writer).
+            // waits for another writer). Control, not analysis: the pairing acts on it.
             self.shared
                 .next_target_at_ns
                 .store(now_ns, Ordering::Release);
             self.shared.next_target_asks.fetch_add(1, Ordering::AcqRel);
         }
-        if !out.events.is_empty() {
-            self.shared
-                .pending_events
-                .fetch_or(out.events.bits(), Ordering::Relaxed);
-        }
-        self.shared.telemetry.store(TickReport {
-            now_ns,
-            force_n: [
-                out.force.force_n.x,
-                out.force.force_n.y,
-                out.force.force_n.z,
-            ],
-            telemetry: out.telemetry,
-            sample: *sample,
-        });
-        // Aged only once the clock offset is known (before that the slave's stamp means
-        // nothing on our clock).
-        if let (Some((_, r)), true, Some(offset_ns)) = (
-            &received,
-            out.telemetry.state_usable,
-            self.shared.clock_offset.offset_ns(),
-        ) {
-            let sent_ns = (r.msg.slave_sent_ns as i128 - offset_ns as i128).max(0) as u64;
-            self.shared.state_age.record(now_ns.saturating_sub(sent_ns));
-        }
-        let usable = state.filter(|_| out.telemetry.state_usable).map(|(_, s)| s);
-        self.shared.totals.record(&TickTotals {
-            force_n: out.force.force_n.norm(),
-            tracking_error_m: usable.map(|s| f64::from(s.tracking_error_m)),
-            in_contact: out.telemetry.in_contact && out.telemetry.engagement == Engagement::Engaged,
-            channel_energy_j: usable.map(|s| {
-                out.telemetry.port_energy.net_j() + s.energy.input_j() - s.energy.output_j()
-            }),
-        });
         self.observer.observe(&Tick {
             now_ns,
             sample,

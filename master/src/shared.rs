@@ -7,19 +7,25 @@
 //! the newest value, atomics, histograms of atomic buckets) and the block is shared as one
 //! `Arc<Shared>`, like the slave's (`teleop_slave::shared`).
 
-use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::OnceLock;
 use std::thread::Thread;
 
 use teleop_protocol::link::Received;
 use teleop_protocol::mailbox::Mailbox;
 use teleop_protocol::master_to_slave::Command;
+use teleop_protocol::queue::DropQueue;
 use teleop_protocol::slave_to_master::State;
 use teleop_protocol::stats::atomic::{AtomicHistogram, LoopStats};
 use teleop_protocol::stats::clock_offset::ClockOffset;
 
 use crate::control::Telemetry;
 use crate::device::DeviceSample;
+use crate::events::Event;
+
+/// Capacity of the event queue: a second of a condition that begins and ends on alternate
+/// ticks, four of the status thread's polls (events beyond it are dropped and counted).
+pub const EVENT_QUEUE_LEN: usize = 1024;
 
 /// What the servo shares with the network side and the status line: plain lock-free fields,
 /// shared as one `Arc<Shared>`.
@@ -43,12 +49,14 @@ pub struct Shared {
     pub next_target_asks: AtomicU64,
     /// See [`Shared::next_target_asks`].
     pub next_target_at_ns: AtomicU64,
-    /// Timing of the servo ticks.
+    /// Timing of the servo ticks (the servo's own measurement).
     pub loop_stats: LoopStats,
-    /// Telemetry of the latest tick, for status lines and recordings.
+    /// Telemetry of the latest tick, for the status line (written by the status observer,
+    /// [`crate::status::StatusObserver`], as are the next three).
     pub telemetry: Mailbox<TickReport>,
-    /// Events since the status thread last drained them (bits of `ControlEvents`).
-    pub pending_events: AtomicU32,
+    /// The servo's events with their tick times, ns, for the status thread to log ([`Event`]:
+    /// a change, or a condition's begin or end); a full queue drops and counts.
+    pub events: DropQueue<(u64, Event)>,
     /// Session totals (maxima and RMS), for the end-of-run summary.
     pub totals: SessionTotals,
     /// The slave's clock offset, estimated by the network side from each state.
@@ -71,7 +79,7 @@ impl Shared {
             next_target_at_ns: AtomicU64::new(0),
             loop_stats: LoopStats::new(nominal_period_ns),
             telemetry: Mailbox::new(),
-            pending_events: AtomicU32::new(0),
+            events: DropQueue::new(EVENT_QUEUE_LEN),
             totals: SessionTotals::default(),
             clock_offset: ClockOffset::default(),
             state_age: AtomicHistogram::new(10_000, 100_000),
@@ -79,7 +87,8 @@ impl Shared {
     }
 }
 
-/// Totals over a session, written by the servo (one writer), read by anyone.
+/// Totals over a session, written by the status observer on the servo's thread (one
+/// writer), read by anyone.
 #[derive(Debug)]
 pub struct SessionTotals {
     max_force_bits: AtomicU64,
@@ -105,7 +114,7 @@ impl Default for SessionTotals {
     }
 }
 
-/// What one servo tick adds to the [`SessionTotals`].
+/// What one servo tick adds to the [`SessionTotals`] (made by the status observer).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TickTotals {
     /// The force written, N.
@@ -157,7 +166,7 @@ pub struct TotalsSummary {
 }
 
 impl SessionTotals {
-    /// Adds one tick (one writer: the servo).
+    /// Adds one tick (one writer: the status observer, on the servo's thread).
     pub fn record(&self, tick: &TickTotals) {
         let r = Ordering::Relaxed;
         let force_n = tick.force_n;

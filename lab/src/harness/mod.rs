@@ -11,8 +11,9 @@
 //! operator and its device, the arm, the sockets); the middle is the programs' code. The
 //! master side is the master's [`HapticServo::servo`] on its shared block
 //! ([`teleop_master::shared::Shared`]): the state mailbox it reads, the command mailbox it
-//! stores into, its session totals; the harness reads each tick's controller output through
-//! a [`TickObserver`], as the recorder does. The slave side is the slave's control tick
+//! stores into, and its status observer (the session totals, state ages and events the
+//! programs keep, installed as they install it); the harness reads each tick's controller
+//! output through a [`TickObserver`] of its own after it, as the recorder does. The slave side is the slave's control tick
 //! ([`SlaveTick::tick`]) on the slave's shared block ([`teleop_slave::shared::Shared`]): each
 //! command the link delivers goes in through [`teleop_slave::shared::Shared::offer_command`]
 //! (the program's sequence filter and latest-value mailbox), and the tick builds the complete
@@ -250,7 +251,9 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
     let master_period_ns = (NS_PER_S / scenario.master_rate_hz).round() as u64;
     let master_shared = Arc::new(MasterShared::new(master_period_ns));
     master_shared.peer_ready.store(true, Ordering::Release);
-    let mut master = HapticServo::with_observer(
+    // The programs' status observer first (their totals, state ages and events), then the
+    // harness's reader.
+    let mut master = HapticServo::observed(
         master_controller,
         Arc::clone(&master_shared),
         no_compute_clock,
@@ -472,7 +475,8 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
         let force = master.servo(&device.sample(), t);
         let out = master
             .observer()
-            .0
+            .1
+             .0
             .context("the servo handed no tick to its observer")?;
         device.apply_force(&force.force_n);
         let force_norm = device.applied_force_n().norm();

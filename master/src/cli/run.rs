@@ -521,7 +521,7 @@ fn run_session(
     let haptic_stop = Arc::new(AtomicBool::new(false));
     let (mut alignment, probe) = ForceAlignment::new(cfg.control.mapping);
     let observer = (probe, channels.map(TickRecorder::new));
-    let servo = HapticServo::with_observer(controller, Arc::clone(shared), monotonic_ns, observer);
+    let servo = HapticServo::observed(controller, Arc::clone(shared), monotonic_ns, observer);
     let haptic = haptic_loop::spawn(
         device,
         servo,

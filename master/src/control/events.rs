@@ -1,5 +1,7 @@
-//! What happened during a tick, as a bit set: the tick must not allocate, and the shell
-//! turns the bits into log lines outside the loop.
+//! What happened during a tick, as a bit set: the tick must not allocate. Some bits are
+//! changes (engaged), some the two edges of a condition (stale, fresh) and some a condition
+//! raised on every tick it holds (a clamped force); the shell turns each tick's bits into
+//! one event per change, a condition's as its begin and its end (`crate::events`).
 
 /// One thing that happened in a tick.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

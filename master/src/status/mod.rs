@@ -1,15 +1,23 @@
-//! The one-line live status and the event log, outside the real-time path.
+//! The one-line live status and the event log, in two halves: the [`StatusObserver`] on the
+//! servo's thread stores each tick's snapshot, totals, state age and events into the shared
+//! block (`observer.rs`); the [`StatusReporter`], outside the real-time path, reads them.
 //!
 //! A thread (or the main thread) calls [`StatusReporter::poll`] a few times per second: it
-//! drains the events the servo OR-ed into an atomic word and logs them, and, when stderr is
-//! a terminal, redraws one status line (mode, engagement, loop rate and period deviation,
-//! RTT p50/p99, loss, force, tracking error). When stderr is not a terminal it stays quiet.
+//! drains the events the observer queued and logs them (`log.rs`: a change as one line, a
+//! condition as its begin and its end with how long it lasted), and, when stderr is a
+//! terminal, redraws one status line (mode, engagement, loop rate and period deviation, RTT
+//! p50/p99, loss, force, tracking error). When stderr is not a terminal it stays quiet.
+
+mod log;
+mod observer;
+
+pub use log::{EventLog, LogLine, LINES_PER_CONDITION};
+pub use observer::StatusObserver;
 
 use std::io::{IsTerminal, Write};
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
 
-use crate::control::{ControlEvent, ControlEvents};
 use crate::net::NetStats;
 use crate::shared::Shared;
 
@@ -22,7 +30,7 @@ pub struct StatusReporter {
     last_ticks: u64,
     last_poll_ns: Option<u64>,
     drew: bool,
-    stopping: bool,
+    log: EventLog,
     /// The targets' names, when there is more than one to switch between.
     targets: Vec<String>,
 }
@@ -37,7 +45,7 @@ impl StatusReporter {
             last_ticks: 0,
             last_poll_ns: None,
             drew: false,
-            stopping: false,
+            log: EventLog::default(),
             targets: Vec::new(),
         }
     }
@@ -69,15 +77,13 @@ impl StatusReporter {
     /// (it leaves Engaged, its states stop) follows from that and is logged at `info`, not
     /// as a warning. A terminal's Ctrl-C reaches both programs of a demo at once.
     pub fn stopping(&mut self) {
-        self.stopping = true;
+        self.log.stopping();
     }
 
     /// Logs pending events and redraws the line (call every ~250 ms).
     pub fn poll(&mut self, now_ns: u64) {
-        let bits = self.shared.pending_events.swap(0, Ordering::Relaxed);
-        let events = ControlEvents::from_bits(bits);
-        for e in events.iter() {
-            log_event(e, self.stopping);
+        for line in self.log.drain(&self.shared.events) {
+            line.emit();
         }
         if self.tty {
             let line = self.line(now_ns);
@@ -141,57 +147,5 @@ impl StatusReporter {
             eprintln!();
             self.drew = false;
         }
-    }
-}
-
-fn log_event(e: ControlEvent, stopping: bool) {
-    match e {
-        ControlEvent::StateStale | ControlEvent::SlaveNotEngaged if stopping => {
-            tracing::info!("{}, as the master stops", expected_at_stop(e))
-        }
-        ControlEvent::Engaged => tracing::info!("engaged"),
-        ControlEvent::Disengaged => tracing::info!("disengaged"),
-        ControlEvent::ClutchPressed => tracing::info!("clutch pressed: slave holds"),
-        ControlEvent::ClutchReleased => tracing::info!("clutch released: re-indexed"),
-        ControlEvent::StateStale => tracing::warn!("{}", expected_at_stop(e)),
-        ControlEvent::StateFresh => tracing::info!("slave state fresh"),
-        ControlEvent::SlaveNotEngaged => tracing::warn!("{}", expected_at_stop(e)),
-        ControlEvent::SlaveFault => tracing::error!("slave reports a fault"),
-        ControlEvent::ForceClamped => tracing::debug!("force clamped to the device maximum"),
-        ControlEvent::DampingSaturated => {
-            tracing::warn!("damping at its maximum: stiffness lowered for the measured delay")
-        }
-        ControlEvent::InvalidSample => tracing::error!("device sample not finite: no command"),
-        ControlEvent::NotCalibrated => {
-            tracing::warn!("device not calibrated: put the stylus in the inkwell")
-        }
-        ControlEvent::HistoryMiss => tracing::debug!("echoed target not in history"),
-        ControlEvent::PeerNotReady => {
-            tracing::warn!("deadman pressed but the slave is not connected")
-        }
-        ControlEvent::PressAgain => tracing::info!("release and press the deadman again to engage"),
-        ControlEvent::EchoedSuspended => tracing::warn!(
-            "round trip above force.echoed_max_rtt_ms: the echoed variant is suspended, the force renders with the current one"
-        ),
-        ControlEvent::EchoedResumed => {
-            tracing::info!("round trip back below the limit: the echoed variant renders again")
-        }
-        ControlEvent::NextTarget => tracing::info!(
-            "clutch held {} s while disengaged: switching to the next target",
-            crate::pairing::CYCLE_HOLD_S
-        ),
-        ControlEvent::ClearanceHolding => tracing::warn!(
-            "the slave holds the arm off the robot's other arm or its body (or an other arm it cannot see): push the way the stylus is pushed to free it"
-        ),
-        ControlEvent::ClearanceFree => tracing::info!("the slave's clearance guard lets the arm follow again"),
-        ControlEvent::StateReceived => {}
-    }
-}
-
-/// The text of an event the master's own stop can cause.
-fn expected_at_stop(e: ControlEvent) -> &'static str {
-    match e {
-        ControlEvent::StateStale => "slave state stale: force fading",
-        _ => "slave left Engaged: force fading",
     }
 }
