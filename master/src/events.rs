@@ -39,6 +39,8 @@ pub enum Change {
     PeerNotReady,
     /// The operator asked for the next target (the clutch held alone while disengaged).
     NextTarget,
+    /// The slave's states became fresh without having been stale: the first state.
+    StateFresh,
 }
 
 /// The controller's events that are changes, and what each is.
@@ -118,6 +120,15 @@ impl Condition {
             Condition::PressAgain => Raised::EveryTick(E::PressAgain),
             Condition::EchoedSuspended => Raised::Between(E::EchoedSuspended, E::EchoedResumed),
             Condition::ClearanceHolding => Raised::Between(E::ClearanceHolding, E::ClearanceFree),
+        }
+    }
+
+    /// The change an end bit is when the condition did not hold (the first state is
+    /// `StateFresh` without a `StateStale` before it).
+    fn unpaired_end(self) -> Option<Change> {
+        match self {
+            Condition::StateStale => Some(Change::StateFresh),
+            _ => None,
         }
     }
 
@@ -240,11 +251,15 @@ impl EventTracker {
         mut emit: impl FnMut(u64, Event),
     ) {
         let mut began = [false; CONDITIONS.len()];
+        let mut unpaired = [None; CONDITIONS.len()];
         for (i, c) in CONDITIONS.into_iter().enumerate() {
             let was = self.open[i].is_some();
             let holds = match c.raised() {
                 Raised::EveryTick(e) => events.contains(e),
                 Raised::Between(begin, end) => {
+                    if events.contains(end) && !was {
+                        unpaired[i] = c.unpaired_end();
+                    }
                     !events.contains(end) && (was || events.contains(begin))
                 }
             };
@@ -277,6 +292,9 @@ impl EventTracker {
                     s.peak = Some(a.max(b));
                 }
             }
+        }
+        for change in unpaired.into_iter().flatten() {
+            emit(now_ns, Event::Changed(change));
         }
         for (e, change) in CHANGES {
             if events.contains(e) {
@@ -356,21 +374,27 @@ mod tests {
         let stale = with(&[ControlEvent::StateStale]);
         let fresh = with(&[ControlEvent::StateFresh, ControlEvent::Engaged]);
         let none = ControlEvents::NONE;
+        let first = with(&[ControlEvent::StateFresh]);
         let events = run(&[
-            (none, 0.0),
+            (first, 0.0),
             (stale, 0.0),
             (none, 0.0),
             (none, 0.0),
             (fresh, 0.0),
         ]);
-        assert_eq!(events.len(), 3, "{events:?}");
-        assert_eq!(events[0], (2 * MS, Event::Began(Condition::StateStale)));
+        assert_eq!(events.len(), 4, "{events:?}");
+        assert_eq!(
+            events[0],
+            (MS, Event::Changed(Change::StateFresh)),
+            "the first"
+        );
+        assert_eq!(events[1], (2 * MS, Event::Began(Condition::StateStale)));
         let Event::Ended {
             condition,
             duration_ns,
             ticks,
             ..
-        } = events[1].1
+        } = events[2].1
         else {
             panic!("{events:?}")
         };
@@ -379,10 +403,18 @@ mod tests {
             (Condition::StateStale, 3 * MS, 3)
         );
         assert_eq!(
-            events[2],
+            events[3],
             (5 * MS, Event::Changed(Change::Engaged)),
             "end, then change"
         );
+    }
+
+    #[test]
+    fn conditions_are_listed_in_their_declaration_order() {
+        // The tracker and the log index their per-condition arrays by `condition as usize`.
+        for (i, c) in CONDITIONS.into_iter().enumerate() {
+            assert_eq!(c as usize, i, "{c:?}");
+        }
     }
 
     #[test]

@@ -182,3 +182,71 @@ impl<O: TickObserver> ServoCallback for HapticServo<O> {
         out.force
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::ControlConfig;
+    use crate::device::DeviceButtons;
+    use crate::events::{Change, Condition, Event};
+
+    fn sample(calibrated: bool, clutch: bool) -> DeviceSample {
+        DeviceSample {
+            joints_rad: [0.0, 0.3, 0.6],
+            gimbal_rad: [0.0; 3],
+            buttons: DeviceButtons {
+                button1: false,
+                button2: clutch,
+            },
+            calibrated,
+        }
+    }
+
+    fn servo() -> (Arc<Shared>, HapticServo) {
+        let shared = Arc::new(Shared::new(1_000_000));
+        let controller = Controller::new(ControlConfig::default(), None).unwrap();
+        (
+            Arc::clone(&shared),
+            HapticServo::new(controller, shared, || 0),
+        )
+    }
+
+    #[test]
+    fn an_uncalibrated_device_for_n_ticks_is_one_begin_and_one_end_of_n_ticks() {
+        let (shared, mut servo) = servo();
+        let n = 250u64;
+        for tick in 0..n + 10 {
+            servo.servo(&sample(tick >= n, false), 1_000_000 * (tick + 1));
+        }
+        let events: Vec<_> = std::iter::from_fn(|| shared.events.pop()).collect();
+        assert_eq!(
+            events,
+            vec![
+                (1_000_000, Event::Began(Condition::NotCalibrated)),
+                (
+                    1_000_000 * (n + 1),
+                    Event::Ended {
+                        condition: Condition::NotCalibrated,
+                        duration_ns: 1_000_000 * n,
+                        ticks: n,
+                        peak: None,
+                    }
+                ),
+            ]
+        );
+    }
+
+    #[test]
+    fn the_next_target_gesture_reaches_the_network_side_and_the_log() {
+        let (shared, mut servo) = servo();
+        let hold_ticks = (crate::pairing::CYCLE_HOLD_S * 1e3) as u64 + 5;
+        for tick in 0..hold_ticks {
+            servo.servo(&sample(true, true), 1_000_000 * (tick + 1));
+        }
+        assert_eq!(shared.next_target_asks.load(Ordering::Acquire), 1);
+        let at_ns = shared.next_target_at_ns.load(Ordering::Acquire);
+        assert!(at_ns > 0);
+        let events: Vec<_> = std::iter::from_fn(|| shared.events.pop()).collect();
+        assert_eq!(events, vec![(at_ns, Event::Changed(Change::NextTarget))]);
+    }
+}

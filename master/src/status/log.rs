@@ -241,6 +241,7 @@ fn changed(c: Change, stopping: bool) -> LogLine {
             Level::WARN,
             "deadman pressed but the slave is not connected",
         ),
+        Change::StateFresh => LogLine::new(Level::INFO, "slave state fresh"),
         Change::NextTarget => LogLine::new(
             Level::INFO,
             format!(
