@@ -6,6 +6,7 @@
 pub mod alignment;
 pub mod auth;
 pub mod bench;
+pub mod command_step;
 pub mod config;
 pub mod control;
 pub mod device;

@@ -60,6 +60,7 @@ use teleop_protocol::throttle::LogThrottle;
 use teleop_protocol::time::monotonic_ns;
 use teleop_protocol::{throttled, SessionId, SessionKeys, SessionTag};
 
+use crate::command_step::{CommandStep, Publish, SessionStamp};
 use crate::diagnosis::Diagnosis;
 use crate::pairing::{
     Decision, OnBusy, Pairing, PairingEvent, Phase, Request, Target, TimedRequest,
@@ -616,14 +617,8 @@ impl CommandPublisher {
         let thread = std::thread::Builder::new()
             .name("command-publisher".into())
             .spawn(move || {
-                let mut sent_version = 0;
-                // A tenth of a period of tolerance, so that a servo tick a little early is
-                // not skipped when the command rate equals the servo rate.
-                let spacing_ns = period_ns - period_ns / 10;
-                let mut last_put_ns: Option<u64> = None;
+                let mut step = CommandStep::new(period_ns, deadband);
                 let mut failing = false;
-                let mut gate = teleop_protocol::deadband::Deadband::<Command>::new(deadband);
-                let mut gate_generation = 0;
                 while !t_stop.load(Ordering::Acquire) {
                     std::thread::park_timeout(2 * period);
                     let asked = t_asked.load(Ordering::Acquire);
@@ -631,32 +626,24 @@ impl CommandPublisher {
                         t_seen.store(asked, Ordering::Release);
                         continue;
                     }
-                    let now = monotonic_ns();
-                    if last_put_ns.is_some_and(|t| now.saturating_sub(t) < spacing_ns) {
-                        continue;
-                    }
-                    let Some((version, mut cmd)) = t_shared.command.load_newer(sent_version) else {
-                        continue;
+                    let g = grant.load().flatten();
+                    let stamp = g.as_ref().map(|g| SessionStamp {
+                        session: g.session,
+                        generation: g.generation,
+                    });
+                    let cmd = match step.next(&t_shared.command, stamp, monotonic_ns()) {
+                        Publish::Nothing => continue,
+                        Publish::Held => {
+                            stats.commands_held.fetch_add(1, Ordering::Relaxed);
+                            continue;
+                        }
+                        Publish::Send(cmd) => cmd,
                     };
-                    sent_version = version;
-                    let Some(g) = grant.load().flatten() else {
-                        continue;
-                    };
-                    if g.generation != gate_generation {
-                        // A new session's first command always goes (the deadband compares
-                        // with what the last session was sent).
-                        gate = teleop_protocol::deadband::Deadband::<Command>::new(deadband);
-                        gate_generation = g.generation;
-                    }
-                    cmd.session = g.session;
-                    if !gate.admit(&cmd, now) {
-                        stats.commands_held.fetch_add(1, Ordering::Relaxed);
-                        continue;
-                    }
+                    let Some(g) = g else { continue };
                     match commands[g.target].put_sealed(&cmd, &g.keys.master_to_slave) {
                         Ok(()) => {
                             let t = monotonic_ns();
-                            last_put_ns = Some(t);
+                            step.sent(t);
                             stats.commands_sent.fetch_add(1, Ordering::Relaxed);
                             stats.last_publish_ns.store(t, Ordering::Relaxed);
                             failing = false;

@@ -56,6 +56,10 @@ pub use crate::common::{PublicKey, KEY_LEN};
 /// The HKDF `info` of the session keys: 64 bytes, master → slave then slave → master.
 pub const SESSION_KEYS_INFO: &[u8] = b"teleop v5 session keys";
 
+/// The HKDF `info` of the key the slaves of one robot tag their sibling states with
+/// ([`Identity::sibling_key`]).
+pub const SIBLING_KEY_INFO: &[u8] = b"teleop v6 sibling states";
+
 /// The HMAC input's prefix of the holder's liveliness token name
 /// ([`SessionKeys::presence_name`]); no message payload starts with these bytes (a payload's
 /// first byte is its version, 5).
@@ -114,6 +118,22 @@ impl Identity {
     /// The secret's 32 bytes (for writing the key file), wiped when dropped.
     pub fn secret_bytes(&self) -> Zeroizing<[u8; KEY_LEN]> {
         Zeroizing::new(self.secret.to_bytes())
+    }
+
+    /// The key that tags the states the slaves of robot `robot` tell each other
+    /// ([`crate::slave_to_slave::SiblingState`]): HKDF-SHA-256 with the robot's name as salt,
+    /// this identity's secret as input and [`SIBLING_KEY_INFO`], 32 bytes.
+    ///
+    /// Why derived from the robot's identity: both slaves of one robot already hold it (the
+    /// deployment gives the robot one key file), no master ever does, and no second secret
+    /// has to be issued, stored or rotated for the two arms to trust each other's states.
+    pub fn sibling_key(&self, robot: &str) -> MacKey {
+        let secret = self.secret_bytes();
+        let hk = hkdf::Hkdf::<Sha256>::new(Some(robot.as_bytes()), &secret[..]);
+        let mut key = MacKey([0; KEY_LEN]);
+        hk.expand(SIBLING_KEY_INFO, &mut key.0)
+            .expect("32 bytes is a valid HKDF-SHA-256 output length");
+        key
     }
 
     /// Appends `DH(self, peer)` to `ikm`; `None` for a low-order peer key (it gives an

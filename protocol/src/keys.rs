@@ -88,6 +88,12 @@ impl KeySpace {
         format!("{}/state", self.prefix)
     }
 
+    /// The arm's states for the other arm's slave, slave → slave
+    /// ([`crate::slave_to_slave::SiblingState`], tagged with the robot's sibling key).
+    pub fn sibling(&self) -> String {
+        format!("{}/sibling", self.prefix)
+    }
+
     /// The handshake queryable (the slave declares it, the master queries it).
     pub fn hello(&self) -> String {
         format!("{}/hello", self.prefix)

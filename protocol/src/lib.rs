@@ -6,6 +6,8 @@
 //!
 //! - [`master_to_slave`] and [`slave_to_master`]: one file per direction, every message a
 //!   plain `Copy` struct except the handshake pair, which owns strings.
+//! - [`slave_to_slave`]: the one message the two slaves of a robot tell each other, each
+//!   arm's state for the guard between the arms.
 //! - [`auth`]: the handshake's key agreement (X25519, HKDF) and the HMAC tag every later
 //!   message carries, and the key files.
 //! - [`codec`]: the one [`codec::encode`] and the one [`codec::decode`]; a version header is
@@ -42,6 +44,7 @@ pub mod program;
 pub mod queue;
 pub mod rt;
 pub mod slave_to_master;
+pub mod slave_to_slave;
 pub mod stats;
 pub mod throttle;
 pub mod time;
@@ -59,3 +62,4 @@ pub use common::{
 pub use energy::{EnergyReport, PortEnergy};
 pub use master_to_slave::{Command, Hello, Probe, Release};
 pub use slave_to_master::{ProbeReply, State, Welcome};
+pub use slave_to_slave::SiblingState;

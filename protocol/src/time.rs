@@ -21,6 +21,18 @@ pub fn monotonic_ns() -> u64 {
     u64::try_from(epoch().elapsed().as_nanos()).unwrap_or(u64::MAX)
 }
 
+/// Nanoseconds since the Unix epoch on the system's wall clock (0 if it reads before 1970).
+///
+/// Only for what two processes on one machine (or on machines whose clocks are kept in step,
+/// as a robot's computers are) must compare directly: the age of a sibling arm's state
+/// ([`crate::slave_to_slave`]). Everything else is stamped with [`monotonic_ns`].
+pub fn unix_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
+        .unwrap_or(0)
+}
+
 /// Sleeps until `deadline_ns` of `clock`: an OS sleep for all but the last `spin_ns`, then a
 /// spin.
 ///

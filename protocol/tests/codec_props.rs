@@ -351,11 +351,12 @@ fn message_kinds_have_distinct_tags() {
         Probe::KIND,
         ProbeReply::KIND,
         Release::KIND,
+        SiblingState::KIND,
     ]
     .map(|k| k as u32);
     for (i, t) in tags.iter().enumerate() {
         assert_eq!(MessageKind::from_tag(*t).map(|k| k as u32), Some(*t));
         assert!(!tags[..i].contains(t));
     }
-    assert_eq!(MessageKind::from_tag(7), None);
+    assert_eq!(MessageKind::from_tag(8), None);
 }

@@ -42,9 +42,9 @@ use teleop_protocol::link::{
 };
 use teleop_protocol::throttle::LogThrottle;
 use teleop_protocol::throttled;
-use teleop_protocol::time::monotonic_ns;
+use teleop_protocol::time::{monotonic_ns, unix_ns};
 use teleop_protocol::{
-    Command, JointInfo, Release, Role, SessionId, SessionTag, State, Verdict, Welcome,
+    Command, JointInfo, Release, Role, SessionId, SessionTag, SiblingState, State, Verdict, Welcome,
 };
 use teleop_record::messages::CommandRecord;
 
@@ -164,10 +164,23 @@ impl Network {
             })
             .await?;
         // The other arm's states, from its own slave on the robot's network: their joints go
-        // to the clearance stage. They are not tag-checked (the session keys are the
-        // sibling's and its master's); the arm's own slave is the only publisher of its key
-        // where access control is on (deploy/), and a state that says the sibling is near
-        // only holds this arm.
+        // to the clearance stage. Each is a `SiblingState` tagged with the robot's sibling key
+        // (both slaves derive it from the robot's identity; no master holds it) and stamped
+        // on the wall clock, so a forged one changes nothing and a replayed one is as old as
+        // it is: it is stored with its arrival time moved back to when it was sent, and the
+        // control tick ages it from there.
+        let sibling_key = match (&config.sibling_arm, &config.identity) {
+            (Some(_), Some(id)) => Some(id.sibling_key(keys.robot())),
+            (Some(arm), None) => {
+                tracing::warn!(
+                    sibling = %arm,
+                    "the other arm's states are not authenticated (no [auth] identity_key_file): \
+                     any peer on the robot's network could tell this slave where that arm is"
+                );
+                None
+            }
+            (None, _) => None,
+        };
         let sibling = match &config.sibling_arm {
             Some(arm) => {
                 let sibling_keys =
@@ -175,10 +188,27 @@ impl Network {
                         reason: format!("sibling arm {arm:?}: {e}"),
                     })?;
                 let s_shared = Arc::clone(&shared);
+                let s_key = sibling_key.clone();
                 Some(
-                    link.subscribe_raw_with::<State, _>(&sibling_keys.state(), move |r, _| {
-                        s_shared.sibling.store(*r);
-                    })
+                    link.subscribe_raw_with::<SiblingState, _>(
+                        &sibling_keys.sibling(),
+                        move |r, payload| {
+                            if s_key.as_ref().is_some_and(|k| !k.verify(payload)) {
+                                let refused =
+                                    s_shared.sibling_refused.fetch_add(1, Ordering::Relaxed) + 1;
+                                throttled!(
+                                    SIBLING_LOG,
+                                    warn,
+                                    refused,
+                                    "a sibling state's tag does not verify under the robot's \
+                                     sibling key (forged, or the other slave has another \
+                                     identity key): ignored"
+                                );
+                                return;
+                            }
+                            s_shared.offer_sibling(&r.msg, r.recv_ns, unix_ns());
+                        },
+                    )
                     .await?,
                 )
             }
@@ -186,6 +216,10 @@ impl Network {
         };
         let token = link.declare_slave_alive(keys).await?;
         let state_pub = link.publisher::<State>(&keys.state()).await?;
+        let sibling_pub = match &config.sibling_arm {
+            Some(_) => Some(link.publisher::<SiblingState>(&keys.sibling()).await?),
+            None => None,
+        };
 
         // Probes: answered from zenoh's callback (a Drop put never blocks), so a burst of
         // probes is answered probe by probe rather than collapsed into the latest one; only
@@ -272,6 +306,20 @@ impl Network {
                         };
                         if let Err(e) = sent {
                             tracing::debug!(error = %e, "state not sent");
+                        }
+                        // The same state for the other arm's slave, when it watches this one.
+                        if let Some(p) = &sibling_pub {
+                            let msg = SiblingState {
+                                sent_unix_ns: unix_ns(),
+                                state: s,
+                            };
+                            let sent = match &sibling_key {
+                                Some(key) => p.put_sealed(&msg, key),
+                                None => p.put(&msg),
+                            };
+                            if let Err(e) = sent {
+                                tracing::debug!(error = %e, "sibling state not sent");
+                            }
                         }
                     }
                     if finished {
@@ -360,6 +408,7 @@ impl Network {
 /// The rejected-command warning, at most once a second: the sender decides how many
 /// invalid commands there are (one per control tick at most reaches the controller).
 static REJECTED_LOG: LogThrottle = LogThrottle::per_second();
+static SIBLING_LOG: LogThrottle = LogThrottle::per_second();
 
 /// Logs one control event (from the network side, never from the control thread).
 pub fn log_event(t_ns: u64, e: &Event) {

@@ -13,7 +13,7 @@ use teleop_protocol::mailbox::Mailbox;
 use teleop_protocol::queue::DropQueue;
 use teleop_protocol::stats::atomic::AtomicHistogram;
 use teleop_protocol::stats::SequenceCounter;
-use teleop_protocol::{Command, State};
+use teleop_protocol::{Command, SiblingState, State};
 
 use teleop_record::messages::{CommandRecord, SlaveTickRecord, StateRecord};
 use teleop_record::ChannelWriter;
@@ -60,7 +60,11 @@ pub struct Shared {
     pub taps: OnceLock<SlaveTaps>,
     /// The newest state of the robot's other arm, from its own slave (written by the
     /// sibling subscriber when `[clearance]` names one).
+    /// Its arrival time is when it was sent, on this process's clock
+    /// ([`Shared::offer_sibling`]).
     pub sibling: Mailbox<Received<State>>,
+    /// Sibling states whose tag did not verify under the robot's sibling key (ignored).
+    pub sibling_refused: AtomicU64,
 }
 
 /// The producer handles of a slave recording (`crate::runtime::recording` starts it): the
@@ -103,6 +107,7 @@ impl Shared {
             command_filter: CommandFilter::default(),
             taps: OnceLock::new(),
             sibling: Mailbox::new(),
+            sibling_refused: AtomicU64::new(0),
         }
     }
 
@@ -116,6 +121,28 @@ impl Shared {
             self.commands.store(command);
         }
         admitted
+    }
+
+    /// Offers an authentic state of the other arm, received at `recv_ns` on this process's
+    /// clock and at `now_unix_ns` on the wall clock: stored as if it had arrived when it was
+    /// sent (the wall clocks' difference taken off), so the control tick ages it by its
+    /// true age, a replayed one included; one sent before the state already held is dropped
+    /// (it would make the guard see the arm where it was earlier). Whether it was stored.
+    pub fn offer_sibling(&self, msg: &SiblingState, recv_ns: u64, now_unix_ns: u64) -> bool {
+        let transit_ns = now_unix_ns.saturating_sub(msg.sent_unix_ns);
+        let sent_ns = recv_ns.saturating_sub(transit_ns);
+        if self
+            .sibling
+            .load()
+            .is_some_and(|held| held.recv_ns > sent_ns)
+        {
+            return false;
+        }
+        self.sibling.store(Received {
+            msg: msg.state,
+            recv_ns: sent_ns,
+        });
+        true
     }
 }
 
@@ -191,5 +218,31 @@ mod tests {
         assert_eq!(passed, 0);
         assert_eq!(f.filtered(), 40_000);
         assert_eq!(f.accepted(), 1);
+    }
+
+    #[test]
+    fn a_sibling_state_is_aged_from_when_it_was_sent_and_an_older_one_is_dropped() {
+        const MS: u64 = 1_000_000;
+        let shared = Shared::new();
+        let at = |sent_unix_ns: u64, seq: u64| {
+            let mut msg = SiblingState {
+                sent_unix_ns,
+                ..SiblingState::default()
+            };
+            msg.state.seq = seq;
+            msg
+        };
+        let wall_ns = 1_000_000 * MS;
+        // Sent 2 ms ago, received now (t = 500 ms on this process's clock).
+        assert!(shared.offer_sibling(&at(wall_ns - 2 * MS, 1), 500 * MS, wall_ns));
+        let held = shared.sibling.load().unwrap();
+        assert_eq!((held.msg.seq, held.recv_ns), (1, 498 * MS));
+        // A replay of a state sent 300 ms ago arriving now: older than what is held, dropped.
+        assert!(!shared.offer_sibling(&at(wall_ns - 300 * MS, 9), 500 * MS, wall_ns));
+        assert_eq!(shared.sibling.load().unwrap().msg.seq, 1);
+        // With nothing newer held it is stored, 300 ms old: the tick sees it stale.
+        let fresh = Shared::new();
+        assert!(fresh.offer_sibling(&at(wall_ns - 300 * MS, 9), 500 * MS, wall_ns));
+        assert_eq!(fresh.sibling.load().unwrap().recv_ns, 200 * MS);
     }
 }

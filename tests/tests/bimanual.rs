@@ -13,8 +13,11 @@ use teleop_kinematics::baxter::{baxter_arm, BaxterLengths, Side};
 use teleop_kinematics::capsules::{arm_capsules, closest_pair, BAXTER_LINK_RADII_M};
 use teleop_lab::programs::{free_tcp_port, program, ChildGuard};
 use teleop_master::device::sim::script::Script;
+use teleop_protocol::auth::Identity;
 use teleop_protocol::keys::KeySpace;
-use teleop_protocol::{decode, ClearanceCode, SlaveMode, State};
+use teleop_protocol::time::unix_ns;
+use teleop_protocol::{decode, encode, ClearanceCode, SiblingState, SlaveMode, State};
+use teleop_slave::arm::model::NEUTRAL_Q_RAD;
 
 /// The clearance both slaves keep, m.
 const CLEARANCE_M: f64 = 0.05;
@@ -27,9 +30,9 @@ struct Observer {
     endpoint: String,
     left: Seen,
     right: Seen,
-    _session: zenoh::Session,
+    session: zenoh::Session,
     _subs: Vec<zenoh::pubsub::Subscriber<()>>,
-    _runtime: tokio::runtime::Runtime,
+    runtime: tokio::runtime::Runtime,
 }
 
 impl Observer {
@@ -69,10 +72,46 @@ impl Observer {
             endpoint,
             left,
             right,
-            _session: session,
+            session,
             _subs: subs,
-            _runtime: runtime,
+            runtime,
         }
+    }
+
+    /// Floods the left slave with forged states of the right arm at 2 kHz (four times the
+    /// real arm's rate), each fresh on the wall clock and saying the right arm stands at
+    /// `q_far`, away from the left one: every other one with a zero tag, the rest tagged with
+    /// a key derived from an identity that is not the robot's. Returns how many were sent
+    /// when `stop` is set.
+    fn forge_the_right_arm_far(
+        &self,
+        q_far: [f64; 7],
+        stop: Arc<std::sync::atomic::AtomicBool>,
+    ) -> std::thread::JoinHandle<u64> {
+        let session = self.session.clone();
+        let handle = self.runtime.handle().clone();
+        std::thread::spawn(move || {
+            let key = KeySpace::new("baxter", "right").unwrap().sibling();
+            let wrong = Identity::generate().sibling_key("baxter");
+            let mut msg = SiblingState::default();
+            msg.state.mode = SlaveMode::Holding;
+            msg.state.q_rad = q_far.map(|q| q as f32);
+            let mut buf = [0u8; SiblingState::MAX_ENCODED_LEN];
+            let mut sent = 0u64;
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                msg.sent_unix_ns = unix_ns();
+                msg.state.seq = 1_000_000 + sent;
+                let len = encode(&msg, &mut buf).unwrap().len();
+                if sent % 2 == 1 {
+                    wrong.seal(&mut buf[..len]);
+                }
+                let bytes = buf[..len].to_vec();
+                handle.block_on(async { session.put(&key, bytes).await.unwrap() });
+                sent += 1;
+                std::thread::sleep(Duration::from_micros(500));
+            }
+            sent
+        })
     }
 }
 
@@ -144,15 +183,64 @@ fn toward_the_midline_csv(dx_m: f64, dz_m: f64) -> String {
     csv
 }
 
-fn slave_config(dir: &std::path::Path, sibling: &str, clearance: bool) -> std::path::PathBuf {
+/// How a run is set up.
+#[derive(Debug, Clone, Copy)]
+struct Setup {
+    /// Both slaves keep clear of each other (`[clearance]`).
+    clearance: bool,
+    /// Both slaves hold the robot's identity key (their sibling states are tagged).
+    identity: bool,
+    /// A peer floods the left slave with forged states of the right arm, far away.
+    forger: bool,
+}
+
+fn slave_config(
+    dir: &std::path::Path,
+    sibling: &str,
+    setup: Setup,
+    identity: &std::path::Path,
+) -> std::path::PathBuf {
     let path = dir.join(format!("slave-{sibling}.toml"));
-    let text = if clearance {
-        format!("[clearance]\nsibling_arm = \"{sibling}\"\nclearance_m = {CLEARANCE_M}\n")
-    } else {
-        String::new()
-    };
+    let mut text = String::new();
+    if setup.clearance {
+        text += &format!("[clearance]\nsibling_arm = \"{sibling}\"\nclearance_m = {CLEARANCE_M}\n");
+    }
+    if setup.identity {
+        text += &format!(
+            "[auth]\nidentity_key_file = {:?}\n",
+            identity.display().to_string()
+        );
+    }
     std::fs::write(&path, text).unwrap();
     path
+}
+
+/// The robot's identity key file, as `teleop-slave keygen` writes it.
+fn robot_identity(dir: &std::path::Path) -> std::path::PathBuf {
+    let path = dir.join("baxter.key");
+    let out = Command::new(program("teleop-slave").unwrap())
+        .args(["keygen", "--out"])
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "keygen: {out:?}");
+    path
+}
+
+/// Of the right arm's neutral pose with the shoulder swung fully one way or the other, the
+/// one farther from the left arm at its neutral pose.
+fn right_arm_far_q() -> [f64; 7] {
+    let swung = |s0: f64| {
+        let mut q = NEUTRAL_Q_RAD;
+        q[0] = s0;
+        q
+    };
+    let (a, b) = (swung(-1.5), swung(1.5));
+    if arms_gap_m(&NEUTRAL_Q_RAD, &a) > arms_gap_m(&NEUTRAL_Q_RAD, &b) {
+        a
+    } else {
+        b
+    }
 }
 
 /// A slave of the kinematic arm on `side`, listening on `endpoint` and connected to
@@ -218,13 +306,18 @@ fn master(
 
 /// Runs both arms driven at each other; returns the closest approach, m, and every state of
 /// the left and the right arm.
-fn drive_both_arms_at_each_other(clearance: bool) -> (f64, Vec<State>, Vec<State>) {
+fn drive_both_arms_at_each_other(setup: Setup) -> (f64, Vec<State>, Vec<State>) {
     let dir = tempfile::tempdir().unwrap();
     let obs = Observer::start();
     let el = format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap());
     let er = format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap());
-    let cl = slave_config(dir.path(), "right", clearance);
-    let cr = slave_config(dir.path(), "left", clearance);
+    let identity = if setup.identity {
+        robot_identity(dir.path())
+    } else {
+        dir.path().join("no-identity")
+    };
+    let cl = slave_config(dir.path(), "right", setup, &identity);
+    let cr = slave_config(dir.path(), "left", setup, &identity);
     // The kinematic arm: two physics worlds besides four 1 kHz/500 Hz loops are more than
     // two cores carry; the guard works on the joints either way.
     let mut left = slave(&el, "left", &cl, &[&obs.endpoint]);
@@ -244,10 +337,22 @@ fn drive_both_arms_at_each_other(clearance: bool) -> (f64, Vec<State>, Vec<State
     let rec_r = dir.path().join("right.csv");
     std::fs::write(&rec_l, toward_the_midline_csv(-0.09, -0.09)).unwrap();
     std::fs::write(&rec_r, toward_the_midline_csv(0.055, 0.055)).unwrap();
+    let stop_forging = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let forger = setup
+        .forger
+        .then(|| obs.forge_the_right_arm_far(right_arm_far_q(), Arc::clone(&stop_forging)));
     let mut ml = master(&el, "left", &rec_l, &master_config("left"));
     let mut mr = master(&er, "right", &rec_r, &master_config("right"));
     let sl = ml.wait_timeout(Duration::from_secs(60)).unwrap();
     let sr = mr.wait_timeout(Duration::from_secs(60)).unwrap();
+    stop_forging.store(true, std::sync::atomic::Ordering::Relaxed);
+    if let Some(f) = forger {
+        let forged = f.join().unwrap();
+        eprintln!("forged sibling states sent: {forged}");
+        // About 2 kHz for the masters' 12 s or more (sleep granularity on 2 busy cores
+        // makes it slower; a few thousand is plenty to win the mailbox against 500 Hz).
+        assert!(forged > 5_000, "only {forged} forged states were sent");
+    }
     left.stop(Duration::from_secs(5)).unwrap();
     right.stop(Duration::from_secs(5)).unwrap();
     assert!(sl.is_some_and(|s| s.success()), "left master: {sl:?}");
@@ -301,7 +406,11 @@ fn reasons(states: &[State], toward_left: f64) -> (usize, usize, usize) {
 
 #[test]
 fn two_arms_driven_at_each_other_keep_the_clearance() {
-    let (gap, left, right) = drive_both_arms_at_each_other(true);
+    let (gap, left, right) = drive_both_arms_at_each_other(Setup {
+        clearance: true,
+        identity: false,
+        forger: false,
+    });
     eprintln!("closest approach of the arms, guarded: {:.1} mm", gap * 1e3);
     let (lh, ln, lo) = reasons(&left, 1.0);
     let (rh, rn, ro) = reasons(&right, -1.0);
@@ -336,5 +445,57 @@ fn two_arms_driven_at_each_other_keep_the_clearance() {
         "directions toward the other arm: left {}/{ln}, right {}/{rn}",
         ln - lo,
         rn - ro
+    );
+}
+
+/// The two slaves hold the robot's identity, so their sibling states are tagged, and a peer
+/// on the robot's network floods the left slave with states of the right arm standing far
+/// away (untagged, or tagged with another identity's key). The left slave must keep clear of
+/// where the right arm really is: the arms' distance, computed from both arms' own states,
+/// stays at the clearance.
+#[test]
+fn forged_states_of_the_other_arm_do_not_move_an_arm_into_it() {
+    let (gap, left, _right) = drive_both_arms_at_each_other(Setup {
+        clearance: true,
+        identity: true,
+        forger: true,
+    });
+    eprintln!(
+        "closest approach of the arms, guarded, forger on: {:.1} mm",
+        gap * 1e3
+    );
+    // The same bound as the unforged run (measured: see docs/fleet.md). With the tag check
+    // removed, the forged far states win the left slave's mailbox and the arms come closer
+    // (measured in docs/fleet.md).
+    assert!(
+        gap >= CLEARANCE_M - 0.01,
+        "the arms came to {:.1} mm (clearance {:.0} mm): a forged sibling state moved the left arm",
+        gap * 1e3,
+        CLEARANCE_M * 1e3
+    );
+    // The tagged sibling states did reach the left slave: while engaged it saw the right
+    // arm (a slave refusing every sibling state would hold the arm blind, code
+    // SiblingUnknown, and also pass the bound above).
+    let engaged: Vec<_> = left
+        .iter()
+        .filter(|s| s.mode == SlaveMode::Engaged)
+        .collect();
+    let blind = engaged
+        .iter()
+        .filter(|s| {
+            matches!(
+                s.clearance.code,
+                ClearanceCode::SiblingUnknown | ClearanceCode::SiblingStale
+            )
+        })
+        .count();
+    eprintln!(
+        "left engaged states: {}, blind to the right arm: {blind}",
+        engaged.len()
+    );
+    assert!(
+        !engaged.is_empty() && blind * 20 < engaged.len(),
+        "the left slave was blind to the right arm in {blind} of {} engaged states",
+        engaged.len()
     );
 }

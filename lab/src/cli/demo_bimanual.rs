@@ -96,13 +96,27 @@ pub fn run(args: &DemoArgs) -> anyhow::Result<()> {
         .iter()
         .map(|_| Ok(format!("tcp/127.0.0.1:{}", free_tcp_port()?)))
         .collect::<anyhow::Result<_>>()?;
+    // One identity for the robot, held by both slaves: the states they tell each other for
+    // the guard are tagged with the key both derive from it.
+    let robot_key = out.join("robot.key");
+    if !robot_key.exists() {
+        teleop_protocol::auth::files::write_identity(
+            &robot_key,
+            &teleop_protocol::auth::Identity::generate(),
+            "the demo's robot",
+        )?;
+    }
     let mut slaves = Vec::new();
     for (i, arm) in ARMS.iter().enumerate() {
         let sibling = ARMS[1 - i];
         let config = out.join(format!("slave-{arm}.toml"));
         std::fs::write(
             &config,
-            format!("[clearance]\nsibling_arm = \"{sibling}\"\nclearance_m = 0.05\n"),
+            format!(
+                "[clearance]\nsibling_arm = \"{sibling}\"\nclearance_m = 0.05\n\
+                 [auth]\nidentity_key_file = {:?}\n",
+                robot_key.display().to_string()
+            ),
         )?;
         let mut cmd = Command::new(&slave_exe);
         cmd.args([

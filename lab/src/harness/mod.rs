@@ -16,10 +16,11 @@
 //! ([`SlaveTick::tick`]) on the slave's shared block ([`teleop_slave::shared::Shared`]): each
 //! command the link delivers goes in through [`teleop_slave::shared::Shared::offer_command`]
 //! (the program's sequence filter and latest-value mailbox), and the tick builds the complete
-//! state, session tag and network counters included, as in the program. The harness keeps
-//! the clock, the link (per direction, the shared impairment model), the publishers' rate
-//! and deadband gates (the protocol's [`Deadband`], as the programs' publisher threads use
-//! it), and the metrics. A session is granted at the start and never ends: the handshake,
+//! state, session tag and network counters included, as in the program. Commands leave
+//! through the master's own publisher step ([`CommandStep`]: rate, session stamp and
+//! deadband, as the program's publisher thread decides); states through the protocol's
+//! [`Deadband`], as the slave's publisher thread gates them. The harness keeps the clock, the
+//! link (per direction, the shared impairment model) and the metrics. A session is granted at the start and never ends: the handshake,
 //! its keys and the tags are the real-process tests' (`tests/tests/authority.rs`).
 //!
 //! What is not modelled: thread scheduling jitter and the network stack's own latency (the
@@ -42,6 +43,7 @@ use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use teleop_kinematics::baxter::baxter_arm;
 use teleop_kinematics::frames::omni_to_baxter;
+use teleop_master::command_step::{CommandStep, Publish, SessionStamp};
 use teleop_master::control::{ControlOutput, Controller as MasterController, Engagement};
 use teleop_master::device::sim::SimDevice;
 use teleop_master::device::ServoCallback;
@@ -303,14 +305,12 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
     )?;
 
     let slave_period_ns = (NS_PER_S / scenario.slave_rate_hz).round() as u64;
-    let command_every = (scenario.master_rate_hz / scenario.command_rate_hz).round() as u64;
+    let command_period_ns = (NS_PER_S / scenario.command_rate_hz).round() as u64;
     let end_ns = (scenario.duration_s * NS_PER_S).round() as u64;
     let slave_offset_ns = scenario.slave_clock_offset_ns;
 
     // The programs' own mailboxes (the latest arrival wins); in front of the slave's, its
     // sequence filter: a late older command never overwrites a newer unread one.
-    let mut command_seen = 0u64;
-    let mut master_ticks = 0u64;
     let mut next_slave_ns = 0u64;
     let mut buf = [0u8; 512];
     let mut metrics = RunMetrics::default();
@@ -335,7 +335,11 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
         .deadband
         .validate()
         .context("the scenario's deadband")?;
-    let mut command_gate: Deadband<Command> = Deadband::new(scenario.deadband);
+    let mut command_step = CommandStep::new(command_period_ns, scenario.deadband);
+    let stamp = SessionStamp {
+        session: SESSION.id,
+        generation: SESSION.generation,
+    };
     let mut state_gate: Deadband<State> = Deadband::new(scenario.deadband);
 
     let mut hold_from: Option<(Vector3<f64>, Vector3<f64>)> = None;
@@ -539,22 +543,19 @@ pub fn run(scenario: &Scenario) -> anyhow::Result<RunResult> {
             passivity_active: out.telemetry.passivity_active,
             port_energy_j,
         });
-        // The command publisher's part: the newest command from the servo's mailbox, stamped
-        // with the session, at the command rate, through the deadband.
-        if let Some((version, mut cmd)) = master_shared.command.load_newer(command_seen) {
-            command_seen = version;
-            cmd.session = SESSION.id;
-            if master_ticks.is_multiple_of(command_every) && command_gate.admit(&cmd, t) {
-                let size = teleop_protocol::encode(&cmd, &mut buf)
-                    .context("encoding a command")?
-                    .len();
-                m2s.send(t, cmd, size);
-                commands.push((t, cmd));
-                metrics.commands_sent += 1;
-            }
+        // The command publisher's step, the program's own: the newest command from the
+        // servo's mailbox, stamped with the session, at the command rate, through the
+        // deadband.
+        if let Publish::Send(cmd) = command_step.next(&master_shared.command, Some(stamp), t) {
+            let size = teleop_protocol::encode(&cmd, &mut buf)
+                .context("encoding a command")?
+                .len();
+            m2s.send(t, cmd, size);
+            command_step.sent(t);
+            commands.push((t, cmd));
+            metrics.commands_sent += 1;
         }
         metrics.final_rtt_estimate_s = out.telemetry.rtt_estimate_s;
-        master_ticks += 1;
         t += master_period_ns;
     }
 

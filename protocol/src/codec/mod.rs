@@ -52,6 +52,8 @@ pub enum MessageKind {
     ProbeReply = 5,
     /// [`crate::Release`], master → slave (tag 6).
     Release = 6,
+    /// [`crate::SiblingState`], slave → the other slave of the same robot (tag 7).
+    SiblingState = 7,
 }
 
 impl MessageKind {
@@ -65,6 +67,7 @@ impl MessageKind {
             4 => MessageKind::Probe,
             5 => MessageKind::ProbeReply,
             6 => MessageKind::Release,
+            7 => MessageKind::SiblingState,
             _ => return None,
         })
     }
@@ -85,7 +88,7 @@ pub struct Header {
     pub kind_tag: u32,
 }
 
-/// A message with a wire form. Implemented by the seven protocol messages.
+/// A message with a wire form. Implemented by the eight protocol messages.
 pub trait WireMessage: Sized {
     /// The header tag of this message.
     const KIND: MessageKind;

@@ -288,6 +288,7 @@ fn run_with(args: RunArgs, side: Side, cfg: SlaveConfig) -> Result<()> {
         period_p50_us = %format_args!("{:.0}", periods.p50_us),
         period_p99_us = %format_args!("{:.0}", periods.p99_us),
         period_max_us = %format_args!("{:.0}", periods.max_us),
+        sibling_refused = shared.sibling_refused.load(Ordering::Relaxed),
         "stopped: arm held, then disabled"
     );
     runtime
