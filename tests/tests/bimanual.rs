@@ -14,6 +14,7 @@ use teleop_kinematics::capsules::{arm_capsules, closest_pair, BAXTER_LINK_RADII_
 use teleop_lab::programs::{free_tcp_port, program, ChildGuard};
 use teleop_master::device::sim::script::Script;
 use teleop_protocol::auth::Identity;
+use teleop_protocol::codec::WireMessage;
 use teleop_protocol::keys::KeySpace;
 use teleop_protocol::time::unix_ns;
 use teleop_protocol::{decode, encode, ClearanceCode, SiblingState, SlaveMode, State};
@@ -21,6 +22,8 @@ use teleop_slave::arm::model::NEUTRAL_Q_RAD;
 
 /// The clearance both slaves keep, m.
 const CLEARANCE_M: f64 = 0.05;
+
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
 type Seen = Arc<Mutex<Vec<(Instant, State)>>>;
 
@@ -98,16 +101,23 @@ impl Observer {
             msg.state.q_rad = q_far.map(|q| q as f32);
             let mut buf = [0u8; SiblingState::MAX_ENCODED_LEN];
             let mut sent = 0u64;
+            let start = Instant::now();
             while !stop.load(std::sync::atomic::Ordering::Relaxed) {
-                msg.sent_unix_ns = unix_ns();
-                msg.state.seq = 1_000_000 + sent;
-                let len = encode(&msg, &mut buf).unwrap().len();
-                if sent % 2 == 1 {
-                    wrong.seal(&mut buf[..len]);
-                }
-                let bytes = buf[..len].to_vec();
-                handle.block_on(async { session.put(&key, bytes).await.unwrap() });
-                sent += 1;
+                // Paced by the clock, not by sleeps (which a loaded machine stretches): each
+                // wake catches up with 2 kHz since the start.
+                let due = (start.elapsed().as_secs_f64() * 2000.0) as u64;
+                handle.block_on(async {
+                    while sent < due {
+                        msg.sent_unix_ns = unix_ns();
+                        msg.state.seq = 1_000_000 + sent;
+                        let len = encode(&msg, &mut buf).unwrap().len();
+                        if sent % 2 == 1 {
+                            wrong.seal(&mut buf[..len]);
+                        }
+                        session.put(&key, buf[..len].to_vec()).await.unwrap();
+                        sent += 1;
+                    }
+                });
                 std::thread::sleep(Duration::from_micros(500));
             }
             sent
@@ -307,6 +317,9 @@ fn master(
 /// Runs both arms driven at each other; returns the closest approach, m, and every state of
 /// the left and the right arm.
 fn drive_both_arms_at_each_other(setup: Setup) -> (f64, Vec<State>, Vec<State>) {
+    // One run at a time: four 1 kHz/500 Hz programs are what two cores carry, and both runs
+    // name the same robot.
+    let _one_at_a_time = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     let dir = tempfile::tempdir().unwrap();
     let obs = Observer::start();
     let el = format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap());
@@ -464,9 +477,9 @@ fn forged_states_of_the_other_arm_do_not_move_an_arm_into_it() {
         "closest approach of the arms, guarded, forger on: {:.1} mm",
         gap * 1e3
     );
-    // The same bound as the unforged run (measured: see docs/fleet.md). With the tag check
-    // removed, the forged far states win the left slave's mailbox and the arms come closer
-    // (measured in docs/fleet.md).
+    // The same bound as the unforged run. Measured: 50.0 mm, with 25,855 forged states sent
+    // and every one refused; with the slave's tag check removed the forged far states win the
+    // left slave's mailbox and the arms overlap (−43.8 mm).
     assert!(
         gap >= CLEARANCE_M - 0.01,
         "the arms came to {:.1} mm (clearance {:.0} mm): a forged sibling state moved the left arm",
