@@ -55,9 +55,11 @@ mod tests {
     use crate::codec::{decode, encode};
 
     fn sibling_state() -> SiblingState {
-        let mut state = State::default();
-        state.seq = 7;
-        state.q_rad = [0.1, -0.2, 0.3, 0.4, -0.5, 0.6, 0.7];
+        let state = State {
+            seq: 7,
+            q_rad: [0.1, -0.2, 0.3, 0.4, -0.5, 0.6, 0.7],
+            ..State::default()
+        };
         SiblingState {
             sent_unix_ns: 1_798_000_000_123_456_789,
             state,
