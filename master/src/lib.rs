@@ -6,10 +6,12 @@
 pub mod alignment;
 pub mod auth;
 pub mod bench;
+pub mod command_step;
 pub mod config;
 pub mod control;
 pub mod device;
 pub mod diagnosis;
+pub mod events;
 pub mod haptic_loop;
 pub mod net;
 pub mod pairing;

@@ -8,6 +8,8 @@
 mod arms_common;
 
 use std::process::Command;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use arms_common::{Keep, KinematicSlave, Observer};
@@ -16,10 +18,17 @@ use teleop_kinematics::baxter::{baxter_arm, BaxterLengths, Side};
 use teleop_kinematics::capsules::{arm_capsules, closest_pair, BAXTER_LINK_RADII_M};
 use teleop_lab::programs::{free_tcp_port, program, ChildGuard};
 use teleop_master::device::sim::script::Script;
-use teleop_protocol::{ClearanceCode, SlaveMode, State};
+use teleop_protocol::auth::Identity;
+use teleop_protocol::codec::WireMessage;
+use teleop_protocol::keys::KeySpace;
+use teleop_protocol::time::unix_ns;
+use teleop_protocol::{encode, ClearanceCode, SiblingState, SlaveMode, State};
+use teleop_slave::arm::model::NEUTRAL_Q_RAD;
 
 /// The clearance both slaves keep, m.
 const CLEARANCE_M: f64 = 0.05;
+
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
 /// The observer's arms: the left is log 0, the right log 1.
 const ARMS: [(&str, &str); 2] = [("baxter", "left"), ("baxter", "right")];
@@ -94,15 +103,119 @@ fn toward_the_midline_csv(dx_m: f64, dz_m: f64) -> String {
     csv
 }
 
-fn slave_config(dir: &std::path::Path, sibling: &str, clearance: bool) -> std::path::PathBuf {
+/// How a run is set up.
+#[derive(Debug, Clone, Copy)]
+struct Setup {
+    /// Both slaves keep clear of each other (`[clearance]`).
+    clearance: bool,
+    /// Both slaves hold the robot's identity key (their sibling states are tagged).
+    identity: bool,
+    /// A peer floods the left slave with forged states of the right arm, far away.
+    forger: bool,
+}
+
+fn slave_config(
+    dir: &std::path::Path,
+    sibling: &str,
+    setup: Setup,
+    identity: &std::path::Path,
+) -> std::path::PathBuf {
     let path = dir.join(format!("slave-{sibling}.toml"));
-    let text = if clearance {
-        format!("[clearance]\nsibling_arm = \"{sibling}\"\nclearance_m = {CLEARANCE_M}\n")
-    } else {
-        String::new()
-    };
+    let mut text = String::new();
+    if setup.clearance {
+        text += &format!("[clearance]\nsibling_arm = \"{sibling}\"\nclearance_m = {CLEARANCE_M}\n");
+    }
+    if setup.identity {
+        text += &format!(
+            "[auth]\nidentity_key_file = {:?}\n",
+            identity.display().to_string()
+        );
+    }
     std::fs::write(&path, text).unwrap();
     path
+}
+
+/// The robot's identity key file, as `teleop-slave keygen` writes it.
+fn robot_identity(dir: &std::path::Path) -> std::path::PathBuf {
+    let path = dir.join("baxter.key");
+    let out = Command::new(program("teleop-slave").unwrap())
+        .args(["keygen", "--out"])
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "keygen: {out:?}");
+    path
+}
+
+/// Of the right arm's neutral pose with the shoulder swung fully one way or the other, the
+/// one farther from the left arm at its neutral pose.
+fn right_arm_far_q() -> [f64; 7] {
+    let swung = |s0: f64| {
+        let mut q = NEUTRAL_Q_RAD;
+        q[0] = s0;
+        q
+    };
+    let (a, b) = (swung(-1.5), swung(1.5));
+    if arms_gap_m(&NEUTRAL_Q_RAD, &a) > arms_gap_m(&NEUTRAL_Q_RAD, &b) {
+        a
+    } else {
+        b
+    }
+}
+
+/// Floods the slave listening on `endpoint` with forged states of the right arm at 2 kHz
+/// (four times the real arm's rate), each fresh on the wall clock and saying the right arm
+/// stands at `q_far`, away from the left one: every other one with a zero tag, the rest
+/// tagged with a key derived from an identity that is not the robot's. A peer of its own,
+/// as an intruder on the robot's network would be. Returns how many were sent once `stop`
+/// is set.
+fn forge_the_right_arm_far(
+    endpoint: &str,
+    q_far: [f64; 7],
+    stop: Arc<AtomicBool>,
+) -> std::thread::JoinHandle<u64> {
+    let endpoint = endpoint.to_owned();
+    std::thread::spawn(move || {
+        let runtime = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap();
+        let session = runtime.block_on(async {
+            let config = zenoh::Config::from_json5(&format!(
+                r#"{{ mode: "peer", connect: {{ endpoints: ["{endpoint}"] }},
+                     scouting: {{ multicast: {{ enabled: false }}, gossip: {{ enabled: false }} }} }}"#
+            ))
+            .unwrap();
+            zenoh::open(config).await.unwrap()
+        });
+        let key = KeySpace::new("baxter", "right").unwrap().sibling();
+        let wrong = Identity::generate().sibling_key("baxter");
+        let mut msg = SiblingState::default();
+        msg.state.mode = SlaveMode::Holding;
+        msg.state.q_rad = q_far.map(|q| q as f32);
+        let mut buf = [0u8; SiblingState::MAX_ENCODED_LEN];
+        let mut sent = 0u64;
+        let start = Instant::now();
+        while !stop.load(Ordering::Relaxed) {
+            // Paced by the clock, not by sleeps (which a loaded machine stretches): each
+            // wake catches up with 2 kHz since the start.
+            let due = (start.elapsed().as_secs_f64() * 2000.0) as u64;
+            runtime.block_on(async {
+                while sent < due {
+                    msg.sent_unix_ns = unix_ns();
+                    msg.state.seq = 1_000_000 + sent;
+                    let len = encode(&msg, &mut buf).unwrap().len();
+                    if sent % 2 == 1 {
+                        wrong.seal(&mut buf[..len]);
+                    }
+                    session.put(&key, buf[..len].to_vec()).await.unwrap();
+                    sent += 1;
+                }
+            });
+            std::thread::sleep(Duration::from_micros(500));
+        }
+        sent
+    })
 }
 
 /// A slave of the kinematic arm on `side`, listening on `endpoint` and connected to
@@ -147,13 +260,21 @@ fn master(
 
 /// Runs both arms driven at each other; returns the closest approach, m, and every state of
 /// the left and the right arm.
-fn drive_both_arms_at_each_other(clearance: bool) -> (f64, Vec<State>, Vec<State>) {
+fn drive_both_arms_at_each_other(setup: Setup) -> (f64, Vec<State>, Vec<State>) {
+    // One run at a time: four 1 kHz/500 Hz programs are what two cores carry, and both runs
+    // name the same robot.
+    let _one_at_a_time = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     let dir = tempfile::tempdir().unwrap();
     let obs = Observer::start(&ARMS, Keep::States);
     let el = format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap());
     let er = format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap());
-    let cl = slave_config(dir.path(), "right", clearance);
-    let cr = slave_config(dir.path(), "left", clearance);
+    let identity = if setup.identity {
+        robot_identity(dir.path())
+    } else {
+        dir.path().join("no-identity")
+    };
+    let cl = slave_config(dir.path(), "right", setup, &identity);
+    let cr = slave_config(dir.path(), "left", setup, &identity);
     // The kinematic arm: two physics worlds besides four 1 kHz/500 Hz loops are more than
     // two cores carry; the guard works on the joints either way.
     let mut left = slave(&el, "left", &cl, &[&obs.endpoint]);
@@ -173,10 +294,22 @@ fn drive_both_arms_at_each_other(clearance: bool) -> (f64, Vec<State>, Vec<State
     let rec_r = dir.path().join("right.csv");
     std::fs::write(&rec_l, toward_the_midline_csv(-0.09, -0.09)).unwrap();
     std::fs::write(&rec_r, toward_the_midline_csv(0.055, 0.055)).unwrap();
+    let stop_forging = Arc::new(AtomicBool::new(false));
+    let forger = setup
+        .forger
+        .then(|| forge_the_right_arm_far(&el, right_arm_far_q(), Arc::clone(&stop_forging)));
     let mut ml = master(&el, "left", &rec_l, &master_config("left"));
     let mut mr = master(&er, "right", &rec_r, &master_config("right"));
     let sl = ml.wait_timeout(Duration::from_secs(60)).unwrap();
     let sr = mr.wait_timeout(Duration::from_secs(60)).unwrap();
+    stop_forging.store(true, Ordering::Relaxed);
+    if let Some(f) = forger {
+        let forged = f.join().unwrap();
+        eprintln!("forged sibling states sent: {forged}");
+        // About 2 kHz for the masters' 12 s or more; a few thousand is plenty to win the
+        // mailbox against the real arm's 500 Hz.
+        assert!(forged > 5_000, "only {forged} forged states were sent");
+    }
     left.stop(Duration::from_secs(5)).unwrap();
     right.stop(Duration::from_secs(5)).unwrap();
     assert!(sl.is_some_and(|s| s.success()), "left master: {sl:?}");
@@ -229,7 +362,11 @@ fn reasons(states: &[State], toward_left: f64) -> (usize, usize, usize) {
 
 #[test]
 fn two_arms_driven_at_each_other_keep_the_clearance() {
-    let (gap, left, right) = drive_both_arms_at_each_other(true);
+    let (gap, left, right) = drive_both_arms_at_each_other(Setup {
+        clearance: true,
+        identity: false,
+        forger: false,
+    });
     eprintln!("closest approach of the arms, guarded: {:.1} mm", gap * 1e3);
     let (lh, ln, lo) = reasons(&left, 1.0);
     let (rh, rn, ro) = reasons(&right, -1.0);
@@ -264,5 +401,57 @@ fn two_arms_driven_at_each_other_keep_the_clearance() {
         "directions toward the other arm: left {}/{ln}, right {}/{rn}",
         ln - lo,
         rn - ro
+    );
+}
+
+/// The two slaves hold the robot's identity, so their sibling states are tagged, and a peer
+/// on the robot's network floods the left slave with states of the right arm standing far
+/// away (untagged, or tagged with another identity's key). The left slave must keep clear of
+/// where the right arm really is: the arms' distance, computed from both arms' own states,
+/// stays at the clearance.
+#[test]
+fn forged_states_of_the_other_arm_do_not_move_an_arm_into_it() {
+    let (gap, left, _right) = drive_both_arms_at_each_other(Setup {
+        clearance: true,
+        identity: true,
+        forger: true,
+    });
+    eprintln!(
+        "closest approach of the arms, guarded, forger on: {:.1} mm",
+        gap * 1e3
+    );
+    // The same bound as the unforged run. Measured: 50.0 mm, with 25,855 forged states sent
+    // and every one refused; with the slave's tag check removed the forged far states win the
+    // left slave's mailbox and the arms overlap (−43.8 mm).
+    assert!(
+        gap >= CLEARANCE_M - 0.01,
+        "the arms came to {:.1} mm (clearance {:.0} mm): a forged sibling state moved the left arm",
+        gap * 1e3,
+        CLEARANCE_M * 1e3
+    );
+    // The tagged sibling states did reach the left slave: while engaged it saw the right
+    // arm (a slave refusing every sibling state would hold the arm blind, code
+    // SiblingUnknown, and also pass the bound above).
+    let engaged: Vec<_> = left
+        .iter()
+        .filter(|s| s.mode == SlaveMode::Engaged)
+        .collect();
+    let blind = engaged
+        .iter()
+        .filter(|s| {
+            matches!(
+                s.clearance.code,
+                ClearanceCode::SiblingUnknown | ClearanceCode::SiblingStale
+            )
+        })
+        .count();
+    eprintln!(
+        "left engaged states: {}, blind to the right arm: {blind}",
+        engaged.len()
+    );
+    assert!(
+        !engaged.is_empty() && blind * 20 < engaged.len(),
+        "the left slave was blind to the right arm in {blind} of {} engaged states",
+        engaged.len()
     );
 }
