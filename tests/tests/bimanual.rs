@@ -176,7 +176,9 @@ fn forge_the_right_arm_far(
 ) -> std::thread::JoinHandle<u64> {
     let endpoint = endpoint.to_owned();
     std::thread::spawn(move || {
-        let runtime = tokio::runtime::Builder::new_current_thread()
+        // Zenoh refuses tokio's current-thread scheduler.
+        let runtime = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(1)
             .enable_all()
             .build()
             .unwrap();
@@ -420,9 +422,9 @@ fn forged_states_of_the_other_arm_do_not_move_an_arm_into_it() {
         "closest approach of the arms, guarded, forger on: {:.1} mm",
         gap * 1e3
     );
-    // The same bound as the unforged run. Measured: 50.0 mm, with 25,855 forged states sent
-    // and every one refused; with the slave's tag check removed the forged far states win the
-    // left slave's mailbox and the arms overlap (−43.8 mm).
+    // The same bound as the unforged run. Measured: 50.0 mm, with about 25,000 forged states
+    // sent and every one refused; with the slave's tag check removed the forged far states win
+    // the left slave's mailbox and the arms overlap (−43.8 and −13.8 mm in two runs).
     assert!(
         gap >= CLEARANCE_M - 0.01,
         "the arms came to {:.1} mm (clearance {:.0} mm): a forged sibling state moved the left arm",
