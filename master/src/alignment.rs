@@ -15,7 +15,7 @@ use nalgebra::Vector3;
 use teleop_kinematics::mapping::WorkspaceMapping;
 use teleop_protocol::queue::DropQueue;
 
-use crate::servo::{Tick, TickObserver};
+use crate::tick::{Tick, TickObserver};
 pub use crate::shared::AlignmentSummary;
 
 /// Below this spring force, N, the direction of the force means nothing.

@@ -19,3 +19,4 @@ pub mod recording;
 pub mod servo;
 pub mod shared;
 pub mod status;
+pub mod tick;

@@ -38,7 +38,7 @@ use teleop_record::{
 
 use crate::control::Engagement;
 use crate::net::NetStats;
-use crate::servo::{Tick, TickObserver};
+use crate::tick::{Tick, TickObserver};
 
 /// The producer handles the haptic thread records through.
 #[derive(Debug, Clone)]

@@ -15,7 +15,7 @@ use std::sync::Arc;
 
 use crate::control::Engagement;
 use crate::events::{EventTracker, Measures};
-use crate::servo::{Tick, TickObserver};
+use crate::tick::{Tick, TickObserver};
 use crate::shared::{Shared, TickReport, TickTotals};
 
 /// See the module docs.
