@@ -15,8 +15,8 @@ use nalgebra::Vector3;
 use teleop_kinematics::mapping::WorkspaceMapping;
 use teleop_protocol::queue::DropQueue;
 
-use crate::tick::{Tick, TickObserver};
 pub use crate::shared::AlignmentSummary;
+use crate::tick::{Tick, TickObserver};
 
 /// Below this spring force, N, the direction of the force means nothing.
 const MIN_FORCE_N: f64 = 0.05;

@@ -58,4 +58,3 @@ impl<O: TickObserver> TickObserver for Option<O> {
         }
     }
 }
-

@@ -332,8 +332,26 @@ fn many_random_handovers_between_three_masters_and_three_arms_never_give_one_arm
         holder[m] = Some(m);
     }
 
-    let phase_of =
-        |m: usize, t0: &[Instant]| (t0[m].elapsed().as_secs_f64() + m as f64 * 0.31) % 1.0;
+    // Where master m is in its deadman's cycle. Best from the arm: the first engaged command
+    // of the first session on arm m (master m's own) marks the start of a press (the first
+    // press after the handshake engages, or the first fresh one after a press held since the
+    // start). Until that arrives, from the first session's ready line, which a loaded machine
+    // delays by its handshake: a CI run put a request thought 0.2 s into a press just before
+    // the next one began, so the fresh press engaged 6 ms into the new session.
+    let phase_of = |m: usize, t0: &[Instant]| {
+        let log = obs.logs[m].lock().unwrap();
+        let first_session = log.commands.first().map(|c| c.1.session);
+        let press_start = log
+            .commands
+            .iter()
+            .take_while(|c| Some(c.1.session) == first_session)
+            .find(|c| c.1.buttons.operator_present)
+            .map(|c| c.0);
+        match press_start {
+            Some(t) => t.elapsed().as_secs_f64() % 1.0,
+            None => (t0[m].elapsed().as_secs_f64() + m as f64 * 0.31) % 1.0,
+        }
+    };
     // (master, arm, when asked, ready_ms the master reported, the deadman held across it)
     let mut handovers: Vec<(usize, usize, Instant, f64, bool)> = Vec::new();
     let (mut refused, mut busy, mut released) = (0, 0, 0);

@@ -15,8 +15,8 @@ use std::sync::Arc;
 
 use crate::control::Engagement;
 use crate::events::{EventTracker, Measures};
-use crate::tick::{Tick, TickObserver};
 use crate::shared::{Shared, TickReport, TickTotals};
+use crate::tick::{Tick, TickObserver};
 
 /// See the module docs.
 #[derive(Debug)]
