@@ -143,8 +143,18 @@ fn p99(mut v: Vec<u64>) -> u64 {
     v[(v.len() as f64 * 0.99) as usize]
 }
 
+/// One test at a time: the stalled-client test compares the slave's periods before and with
+/// the stall, and the two-arm demo's four programs starting or stopping beside it moved that
+/// ratio in a CI run (p99 30.7 ms before, 42.1 ms with: the load, not the client).
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner())
+}
+
 #[test]
 fn issue_17_a_client_sees_the_arm_follow_the_slave_and_a_stalled_one_slows_nothing() {
+    let _one = one_at_a_time();
     let dir = tempfile::tempdir().unwrap();
     let slave_rec = dir.path().join("slave.mcap");
     let slave_ep = format!("tcp/127.0.0.1:{}", free_tcp_port().unwrap());
@@ -378,6 +388,7 @@ fn issue_17_a_client_sees_the_arm_follow_the_slave_and_a_stalled_one_slows_nothi
 /// angles, and the program ends when the recording does.
 #[test]
 fn issue_17_a_recording_replays_into_the_live_view_at_real_speed() {
+    let _one = one_at_a_time();
     use teleop_protocol::{SlaveMode, State};
     use teleop_record::messages::{StateRecord, TOPIC_STATE};
     use teleop_record::{RecorderBuilder, RecorderConfig};
@@ -493,6 +504,7 @@ fn issue_17_a_recording_replays_into_the_live_view_at_real_speed() {
 /// a 3-D panel draws the two arms side by side, each where its slave reports it.
 #[test]
 fn the_bimanual_demo_serves_both_arms_in_one_live_view() {
+    let _one = one_at_a_time();
     let dir = tempfile::tempdir().unwrap();
     let ws_port = free_tcp_port().unwrap();
     let mut demo = ChildGuard::spawn(
