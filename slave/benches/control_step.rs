@@ -6,8 +6,8 @@ use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use teleop_kinematics::clik::ClikTask;
 use teleop_protocol::{Buttons, Command, ControlMode, Pose, SlaveMode};
 use teleop_slave::arm::model::NEUTRAL_Q_RAD;
-use teleop_slave::arm::{ArmState, ArmStatus, JOINTS};
-use teleop_slave::control::{ControlConfig, Controller, LinkStatus, ReceivedCommand, StepInput};
+use teleop_slave::arm::{ArmState, JOINTS};
+use teleop_slave::control::{ControlConfig, Controller, ReceivedCommand, StepInput};
 
 const TICK_NS: u64 = 2_000_000;
 
@@ -54,26 +54,11 @@ fn engaged(task: ClikTask) -> (Controller, Command, ArmState, u64) {
 }
 
 fn input(now_ns: u64, command: Option<Command>, arm: ArmState) -> StepInput {
-    StepInput {
-        now_ns,
-        command: command.map(|command| ReceivedCommand {
-            command,
-            recv_ns: now_ns,
-        }),
-        arm: Some(arm),
-        arm_status: ArmStatus {
-            enabled: true,
-            fault: None,
-            stale: false,
-        },
-        link: LinkStatus {
-            handshake_ok: true,
-            peer_alive: true,
-        },
-        reset_fault: false,
-        stop_requested: false,
-        sibling: None,
-    }
+    let command = command.map(|command| ReceivedCommand {
+        command,
+        recv_ns: now_ns,
+    });
+    StepInput::connected(now_ns, command, arm)
 }
 
 fn bench(c: &mut Criterion) {
@@ -86,11 +71,19 @@ fn bench(c: &mut Criterion) {
             b.iter(|| {
                 now += TICK_NS;
                 cmd.seq += 1;
+                // Sent as it arrives: a constant stamp would grow the delay floor's queue
+                // until the commands went stale and the arm held mid-bench.
+                cmd.sent_ns = now;
                 // A moving target, so that CLIK does real work every step.
                 cmd.pose.position_m[0] = 0.6 + 0.05 * ((cmd.seq % 1000) as f64 * 0.00628).sin();
                 black_box(ctl.step(&input(now, Some(cmd), arm)))
             })
         });
+        assert_eq!(
+            ctl.mode(),
+            SlaveMode::Engaged,
+            "{name}: the bench left Engaged"
+        );
     }
     // Baseline: holding (no CLIK), same stages and state message.
     let mut ctl = Controller::new(ControlConfig::default());

@@ -2,21 +2,29 @@
 //! check, the arm advanced and read, the controller's step, the targets to the arm, the
 //! complete `State`), 2 ms per tick as the program's default 500 Hz loop.
 //!
-//! Three arms behind the same tick, to tell the controller's cost from the simulator's:
-//! - `tick_engaged_physics`: the rapier arm, stepped inline (two 1 ms physics steps a tick),
-//!   as the program's control thread runs it;
+//! Four arms behind the same tick, to tell the controller's cost from the simulator's:
+//! - `tick_engaged_physics_inline`: the rapier arm, stepped inline (two 1 ms physics steps a
+//!   tick), as the lab's harness runs it;
+//! - `tick_engaged_physics_threaded`: the same arm on its own thread
+//!   ([`teleop_slave::arm::threaded::ThreadedArm`]), as the program runs it; ticked on the
+//!   real clock every 2 ms (the thread's physics needs real time to pass), and only the tick
+//!   is timed, not the wait for the next one;
 //! - `tick_engaged_kinematic`: the kinematic follower (two cheap integration steps);
 //! - `tick_engaged_no_arm_cost`: an arm that takes its targets at once and costs nothing,
 //!   which is what the tick would pay if the simulator ran anywhere else.
+
+use std::time::{Duration, Instant};
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use teleop_kinematics::baxter::Side;
 use teleop_protocol::link::Received;
 use teleop_protocol::mailbox::Mailbox;
+use teleop_protocol::time::{monotonic_ns, sleep_until};
 use teleop_protocol::{Buttons, Command, ControlMode, Pose, SessionId, SessionTag, SlaveMode};
 use teleop_slave::arm::kinematic::{KinematicArm, KinematicConfig};
 use teleop_slave::arm::model::{joint_names, ArmModel, NEUTRAL_Q_RAD};
 use teleop_slave::arm::sim::{SimArm, SimConfig};
+use teleop_slave::arm::threaded::ThreadedArm;
 use teleop_slave::arm::{Arm, ArmError, ArmState, ArmStatus, JOINTS};
 use teleop_slave::control::{ControlConfig, Controller};
 use teleop_slave::runtime::tick::{SlaveTick, TickInput, TickSession};
@@ -136,9 +144,55 @@ fn bench_arm<A: Arm>(c: &mut Criterion, name: &str, mut arm: A) {
     assert_eq!(tick.controller().mode(), SlaveMode::Engaged, "{name}");
 }
 
+/// Ticks `arm` on the monotonic clock every 2 ms, as the program's loop does, to `Engaged`,
+/// then benches the engaged tick alone (the sleeps between ticks are not timed).
+fn bench_arm_real_time<A: Arm>(c: &mut Criterion, name: &str, mut arm: A) {
+    arm.enable().unwrap();
+    let mut tick = SlaveTick::new(Controller::new(ControlConfig::default()));
+    let mailbox = Mailbox::new();
+    let t0 = monotonic_ns();
+    let mut next = t0;
+    let mut seq = 0;
+    let mut one = |tick: &mut SlaveTick, arm: &mut A, seq: u64, present: bool| {
+        next += TICK_NS;
+        sleep_until(next, 100_000, monotonic_ns);
+        let now = monotonic_ns() - t0;
+        let mut cmd = command(seq, present, now);
+        // A moving target, so that CLIK does real work every tick.
+        cmd.pose.position_m[0] = 0.6 + 0.05 * ((seq % 1000) as f64 * 0.00628).sin();
+        mailbox.store(Received {
+            msg: cmd,
+            recv_ns: now,
+        });
+        let started = Instant::now();
+        black_box(tick.tick(&input(now), &mailbox, arm, || monotonic_ns() - t0));
+        started.elapsed()
+    };
+    for present in [false, false, true] {
+        seq += 1;
+        one(&mut tick, &mut arm, seq, present);
+    }
+    assert_eq!(tick.controller().mode(), SlaveMode::Engaged);
+    c.bench_function(name, |b| {
+        b.iter_custom(|iters| {
+            (0..iters)
+                .map(|_| {
+                    seq += 1;
+                    one(&mut tick, &mut arm, seq, true)
+                })
+                .sum::<Duration>()
+        })
+    });
+    assert_eq!(tick.controller().mode(), SlaveMode::Engaged, "{name}");
+}
+
 fn bench(c: &mut Criterion) {
     let sim = SimArm::new(&ArmModel::baxter(), SimConfig::default()).unwrap();
-    bench_arm(c, "tick_engaged_physics", sim);
+    bench_arm(c, "tick_engaged_physics_inline", sim);
+    let sim = SimArm::new(&ArmModel::baxter(), SimConfig::default()).unwrap();
+    let step_ns = sim.dt_ns();
+    let threaded = ThreadedArm::spawn(sim, step_ns, "bench-sim").unwrap();
+    bench_arm_real_time(c, "tick_engaged_physics_threaded", threaded);
     let kin = KinematicArm::new(ArmModel::baxter(), KinematicConfig::default()).unwrap();
     bench_arm(c, "tick_engaged_kinematic", kin);
     bench_arm(

@@ -3,7 +3,9 @@
 //! The controller only ever talks to an [`Arm`]: it reads the latest joint state, sends joint
 //! position targets, and enables or disables the motors. The backends are a rapier3d physics
 //! simulation ([`sim`]), a rate-limited kinematic follower for fast tests ([`kinematic`]), and
-//! the real robot through its ROS 1 SDK ([`ros1`]). Safety wrappers ([`guard`]) implement the
+//! the real robot through its ROS 1 SDK ([`ros1`]). A simulator runs inline on the caller's
+//! clock (the lab's harness) or on a thread of its own beside the control loop, as a real
+//! robot does ([`threaded`], the program). Safety wrappers ([`guard`]) implement the
 //! same trait around any of them, so that a bad target is stopped at the last boundary before
 //! the motors even if an upstream stage has a bug. What they all share about the robot —
 //! joint names, limits, masses, the neutral pose — is the arm model ([`model`]).
@@ -14,6 +16,7 @@ pub mod kinematic;
 pub mod model;
 pub mod ros1;
 pub mod sim;
+pub mod threaded;
 mod traits;
 
 pub use traits::Arm;

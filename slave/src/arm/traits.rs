@@ -4,7 +4,8 @@
 //! own schedule (so reading returns the latest snapshot, never blocks), commands are joint
 //! positions (the robot's own PD loop tracks them), and enable/disable and faults belong to the
 //! robot. Simulators implement [`Arm::advance`] to move their virtual time to `now`; a real
-//! robot ignores it, because its time passes by itself.
+//! robot, and a simulator on a thread of its own ([`crate::arm::threaded`]), only note the
+//! caller's clock, because their time passes by itself.
 
 use super::{ArmError, ArmState, ArmStatus, JOINTS};
 

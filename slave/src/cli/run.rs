@@ -19,6 +19,7 @@ use teleop_slave::arm::kinematic::KinematicArm;
 use teleop_slave::arm::model::{joint_names, ArmModel};
 use teleop_slave::arm::ros1::{CommandMode, Ros1Node};
 use teleop_slave::arm::sim::SimArm;
+use teleop_slave::arm::threaded::ThreadedArm;
 use teleop_slave::arm::{Arm, JOINTS};
 use teleop_slave::config::{RawConfig, SlaveConfig};
 use teleop_slave::control::Controller;
@@ -149,14 +150,16 @@ fn build_arm(
         }),
     };
     Ok(match args.arm {
-        ArmKind::Sim => (
-            Box::new(TargetGuard::new(
-                SimArm::new(&model, cfg.sim.clone())
-                    .context("cannot build the physics simulation")?,
-                limits,
-            )),
-            None,
-        ),
+        ArmKind::Sim => {
+            let sim = SimArm::new(&model, cfg.sim.clone())
+                .context("cannot build the physics simulation")?;
+            // The physics runs beside the control loop, as a real arm's controllers do, so
+            // the control tick does not pay for it.
+            let step_ns = sim.dt_ns();
+            let arm = ThreadedArm::spawn(sim, step_ns, "slave-sim")
+                .context("cannot start the physics simulation")?;
+            (Box::new(TargetGuard::new(arm, limits)), None)
+        }
         ArmKind::Kinematic => (
             Box::new(TargetGuard::new(
                 KinematicArm::new(model, cfg.kinematic.clone())

@@ -27,8 +27,8 @@ fn take() -> Vec<[f64; JOINTS]> {
 mod tests {
     use super::*;
     use crate::arm::model::NEUTRAL_Q_RAD;
-    use crate::arm::{ArmState, ArmStatus};
-    use crate::control::{ControlConfig, Controller, LinkStatus, ReceivedCommand, StepInput};
+    use crate::arm::ArmState;
+    use crate::control::{ControlConfig, Controller, ReceivedCommand, StepInput};
     use teleop_protocol::{Buttons, Command, ControlMode, Pose, SlaveMode};
 
     const TICK_NS: u64 = 2_000_000;
@@ -52,31 +52,17 @@ mod tests {
     }
 
     fn input(now_ns: u64, command: Option<Command>, arm: &Follower) -> StepInput {
-        StepInput {
-            now_ns,
-            command: command.map(|command| ReceivedCommand {
-                command,
-                recv_ns: now_ns,
-            }),
-            arm: Some(ArmState {
-                stamp_ns: now_ns,
-                q_rad: arm.q_rad,
-                qd_rad_s: arm.qd_rad_s,
-                ee_pose: None,
-            }),
-            arm_status: ArmStatus {
-                enabled: true,
-                fault: None,
-                stale: false,
-            },
-            link: LinkStatus {
-                handshake_ok: true,
-                peer_alive: true,
-            },
-            reset_fault: false,
-            stop_requested: false,
-            sibling: None,
-        }
+        let command = command.map(|command| ReceivedCommand {
+            command,
+            recv_ns: now_ns,
+        });
+        let state = ArmState {
+            stamp_ns: now_ns,
+            q_rad: arm.q_rad,
+            qd_rad_s: arm.qd_rad_s,
+            ee_pose: None,
+        };
+        StepInput::connected(now_ns, command, state)
     }
 
     fn command(seq: u64, present: bool, x_m: f64) -> Command {

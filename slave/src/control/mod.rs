@@ -116,6 +116,31 @@ pub struct StepInput {
     pub sibling: Option<SiblingView>,
 }
 
+impl StepInput {
+    /// A step with everything well: a master handshaken and alive, the arm enabled without
+    /// a fault and in state `arm`, no reset, no stop, no other arm. What benches and tests
+    /// of the controller's work start from.
+    pub fn connected(now_ns: u64, command: Option<ReceivedCommand>, arm: ArmState) -> Self {
+        Self {
+            now_ns,
+            command,
+            arm: Some(arm),
+            arm_status: ArmStatus {
+                enabled: true,
+                fault: None,
+                stale: false,
+            },
+            link: LinkStatus {
+                handshake_ok: true,
+                peer_alive: true,
+            },
+            reset_fault: false,
+            stop_requested: false,
+            sibling: None,
+        }
+    }
+}
+
 /// Everything one step produces.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StepOutput {

@@ -18,15 +18,12 @@
 //! (default 1 ms), [`Arm::advance`] steps until the simulated clock reaches `now`. No wall
 //! clock, no threads, no randomness.
 //!
-//! What that costs the program: [`Arm::advance`] runs on the slave's control thread, inside
-//! the tick, so the tick pays for the physics. Measured (`cargo bench -p teleop-slave
-//! --bench tick`, one engaged task-space tick at 500 Hz, two 1 ms steps of the default
-//! table scene): about 200 µs a tick with this arm against about 3 µs with the kinematic
-//! arm or an arm that costs nothing, a tenth of the 2 ms period, nearly all of it physics;
-//! and a tick that catches up after a stall runs up to `max_catch_up_steps` steps. A real
-//! arm runs beside the controller (the ROS 1 backend: state and targets through
-//! latest-value slots), and so could this one, on a thread of its own behind the same
-//! trait, while the lab's harness keeps stepping it inline for its determinism.
+//! What the physics costs: about 200 µs of every 2 ms tick at 500 Hz (two 1 ms steps of the
+//! default table scene; `cargo bench -p teleop-slave --bench tick`) against about 3 µs for
+//! everything else the tick does. So the program does not step it on its control thread:
+//! it runs it on a thread of its own ([`crate::arm::threaded::ThreadedArm`]), beside the
+//! control loop as a real arm's controllers are, while the lab's harness steps it inline on
+//! its virtual clock for its determinism.
 
 pub mod scene;
 
