@@ -40,8 +40,17 @@ fn master_and_slave_processes_engage_and_the_force_points_toward_the_slave() {
         .env("RUST_LOG", "warn")
         .status()
         .unwrap();
+    // The physics ran beside the control loop, on a thread of its own that used the CPU
+    // (clock ticks of user and system time, from /proc), not inside the control tick.
+    let threads = threads_cpu(slave.id());
     slave.stop(Duration::from_secs(5)).unwrap();
     assert!(status.success(), "master exit {status:?}");
+    let cpu = |name: &str| threads.iter().find(|(n, _)| n == name).map(|(_, t)| *t);
+    assert!(cpu("control").is_some(), "no control thread: {threads:?}");
+    assert!(
+        cpu("slave-sim").is_some_and(|t| t > 0),
+        "no physics thread that ran: {threads:?}"
+    );
     assert!(start.elapsed() < Duration::from_secs(35));
     let s: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&summary_path).unwrap()).unwrap();
@@ -58,4 +67,23 @@ fn master_and_slave_processes_engage_and_the_force_points_toward_the_slave() {
     let angle = t["worst_force_error_angle_deg"].as_f64().unwrap();
     eprintln!("worst angle between the force and the reported error: {angle:.1}°");
     assert!(angle < 15.0, "{s}");
+}
+
+/// Each thread of process `pid`: its name and the CPU it has used (user + system clock
+/// ticks, fields 14 and 15 of /proc/PID/task/TID/stat).
+fn threads_cpu(pid: u32) -> Vec<(String, u64)> {
+    let tasks = std::fs::read_dir(format!("/proc/{pid}/task")).expect("/proc of the slave");
+    tasks
+        .filter_map(|t| {
+            let dir = t.ok()?.path();
+            let name = std::fs::read_to_string(dir.join("comm")).ok()?;
+            let stat = std::fs::read_to_string(dir.join("stat")).ok()?;
+            // The name in field 2 may hold spaces: count the fields after its ')'.
+            let after = &stat[stat.rfind(')')? + 2..];
+            let fields: Vec<&str> = after.split(' ').collect();
+            let ticks =
+                fields.get(11)?.parse::<u64>().ok()? + fields.get(12)?.parse::<u64>().ok()?;
+            Some((name.trim().to_owned(), ticks))
+        })
+        .collect()
 }

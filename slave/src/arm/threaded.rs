@@ -1,9 +1,10 @@
 //! A simulated arm on a thread of its own, beside the control loop, as a real robot is.
 //!
 //! Why: a simulator behind [`Arm`] integrates its physics inside [`Arm::advance`], and the
-//! control loop calls that inside its tick, so the tick paid for the physics: about 200 µs a
-//! tick with the physics arm where the rest of the tick costs about 3 µs (`cargo bench -p
-//! teleop-slave --bench tick`), and up to `max_catch_up_steps` steps after a stall. A real Baxter runs its joint controllers beside
+//! control loop calls that inside its tick, so the tick paid for the physics: 75 µs a tick
+//! stepped inline, 3.3 µs with the simulator on this thread, 1.1 µs against an arm that costs
+//! nothing (`cargo bench -p teleop-slave --bench tick`, one run), and up to
+//! `max_catch_up_steps` steps after a stall. A real Baxter runs its joint controllers beside
 //! ours and only exchanges targets and states with it (the ROS 1 backend's latest-value
 //! slots); [`ThreadedArm`] gives a simulator the same shape. Its thread advances the
 //! simulator on the monotonic clock every `step_ns`, applies the newest wishes of the

@@ -18,9 +18,9 @@
 //! (default 1 ms), [`Arm::advance`] steps until the simulated clock reaches `now`. No wall
 //! clock, no threads, no randomness.
 //!
-//! What the physics costs: about 200 µs of every 2 ms tick at 500 Hz (two 1 ms steps of the
-//! default table scene; `cargo bench -p teleop-slave --bench tick`) against about 3 µs for
-//! everything else the tick does. So the program does not step it on its control thread:
+//! What the physics costs: 75 µs of an engaged 2 ms tick at 500 Hz stepped inline (two 1 ms
+//! steps of the default table scene; `cargo bench -p teleop-slave --bench tick`, load 2;
+//! 200 µs at load 6) against about 1 µs for everything else the tick does. So the program does not step it on its control thread:
 //! it runs it on a thread of its own ([`crate::arm::threaded::ThreadedArm`]), beside the
 //! control loop as a real arm's controllers are, while the lab's harness steps it inline on
 //! its virtual clock for its determinism.
