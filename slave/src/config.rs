@@ -205,9 +205,13 @@ pub struct RawSim {
     pub initial_q_rad: [f64; JOINTS],
     /// Constraint solver iterations per step.
     pub solver_iterations: usize,
-    /// Most physics steps one control tick may run to catch up (the simulation falls behind
-    /// real time rather than stall the loop).
+    /// Most physics steps one advance may run to catch up (the simulation falls behind real
+    /// time rather than stall the thread that advances it).
     pub max_catch_up_steps: u32,
+    /// Run the simulator on a thread of its own beside the control loop, as a real arm's
+    /// controllers run (true), or step it inside each control tick, which then pays for the
+    /// physics (false; to compare the two).
+    pub own_thread: bool,
     /// The scene: floor and boxes.
     pub scene: Scene,
 }
@@ -223,6 +227,7 @@ impl Default for RawSim {
             initial_q_rad: NEUTRAL_Q_RAD,
             solver_iterations: c.solver_iterations,
             max_catch_up_steps: c.max_catch_up_steps,
+            own_thread: true,
             scene: c.scene,
         }
     }
@@ -393,6 +398,8 @@ pub struct SlaveConfig {
     pub control: ControlConfig,
     /// The physics simulator's settings.
     pub sim: SimConfig,
+    /// The physics simulator on a thread of its own (`sim.own_thread`).
+    pub sim_own_thread: bool,
     /// The kinematic arm's settings.
     pub kinematic: KinematicConfig,
     /// Session recording (`[record]`).
@@ -698,6 +705,7 @@ impl RawConfig {
             realtime: self.control.realtime,
             control,
             sim,
+            sim_own_thread: self.sim.own_thread,
             kinematic,
             ros1,
             robot: self.network.robot.clone(),
@@ -850,5 +858,16 @@ mod tests {
         assert_eq!(cfg.control.clik.task, ClikTask::Pose);
         assert_eq!(cfg.control.side, Side::Right);
         assert_eq!(cfg.sim.side, Side::Right);
+    }
+
+    #[test]
+    fn the_physics_runs_on_its_own_thread_unless_the_file_says_not() {
+        let default = RawConfig::from_toml("").unwrap().validate(Side::Left);
+        assert!(default.unwrap().sim_own_thread);
+        let inline = RawConfig::from_toml("[sim]\nown_thread = false\n")
+            .unwrap()
+            .validate(Side::Left)
+            .unwrap();
+        assert!(!inline.sim_own_thread);
     }
 }

@@ -153,6 +153,9 @@ fn build_arm(
         ArmKind::Sim => {
             let sim = SimArm::new(&model, cfg.sim.clone())
                 .context("cannot build the physics simulation")?;
+            if !cfg.sim_own_thread {
+                return Ok((Box::new(TargetGuard::new(sim, limits)), None));
+            }
             // The physics runs beside the control loop, as a real arm's controllers do, so
             // the control tick does not pay for it.
             let step_ns = sim.dt_ns();
