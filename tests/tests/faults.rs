@@ -720,26 +720,50 @@ fn a_flood_of_stale_commands_and_garbage_does_not_take_control() {
     );
     assert_eq!(rig.latest().mode, SlaveMode::Engaged);
 
-    // The control loop kept its period.
-    let flooded = slave_periods_us(&during);
-    let (idle_p99, flood_p99) = (p99(&idle), p99(&flooded));
-    eprintln!(
-        "slave tick period p99: idle {idle_p99:.0} us, flooded {flood_p99:.0} us ({} / {} ticks)",
-        idle.len(),
-        flooded.len()
-    );
-    // Under SCHED_FIFO the flood only adds the network thread's wake-ups to the loop's own
-    // jitter: measured p99 2.004-2.021 ms idle, 2.005-2.009 ms flooded, and 2.028 ms flooded
-    // once in CI (idle 2.004). The bound on the flooded lateness (p99 above the 2 ms period)
-    // is twice the idle lateness, or 50 µs (about 2× CI's 28 µs) where the idle one is
-    // smaller; a network side that blocked the loop would add milliseconds.
+    // The control loop kept its period. Under SCHED_FIFO the flood only adds the network
+    // thread's wake-ups to the loop's own jitter: measured p99 2.004-2.021 ms idle,
+    // 2.005-2.009 ms flooded, and 2.028 ms flooded once in CI (idle 2.004). The bound on the
+    // flooded lateness (p99 above the 2 ms period) is twice the idle lateness, or 50 µs
+    // (about 2× CI's 28 µs) where the idle one is smaller; a network side that blocked the
+    // loop would add milliseconds.
+    //
+    // A stall of the shared host can fall into one window (a CI run read idle 2.240 ms and
+    // flooded 2.636 ms, where the same build alone reads 2.004-2.011 and 2.006-2.025 ms in
+    // four runs): when the first pair of windows misses the bound, a second idle window and
+    // flood are measured and the better pair counts. A network side that blocked the loop
+    // spoils every window, so it still fails.
     let period_us = SLAVE_TICK.as_secs_f64() * 1e6;
-    let bound_us = period_us + (2.0 * (idle_p99 - period_us)).max(50.0);
-    assert!(
-        flood_p99 <= bound_us,
-        "slave loop p99 {flood_p99:.0} us under the flood (bound {bound_us:.0} us), idle \
-         {idle_p99:.0} us"
-    );
+    let judge = |idle: &[f64], flooded: &[f64]| {
+        let (idle_p99, flood_p99) = (p99(idle), p99(flooded));
+        let bound_us = period_us + (2.0 * (idle_p99 - period_us)).max(50.0);
+        let report = format!(
+            "slave loop p99 {flood_p99:.0} us under the flood (bound {bound_us:.0} us), idle \
+             {idle_p99:.0} us ({} / {} ticks)",
+            idle.len(),
+            flooded.len()
+        );
+        (flood_p99 <= bound_us, report)
+    };
+    let (mut kept, mut report) = judge(&idle, &slave_periods_us(&during));
+    eprintln!("{report}");
+    if !kept {
+        let idle_from = Instant::now();
+        std::thread::sleep(Duration::from_millis(2500));
+        let idle = slave_periods_us(&rig.states_since(idle_from));
+        let flood_from = Instant::now();
+        flood(&rig, RATE_HZ, 2.0, |_| stale_bytes.clone());
+        let flood_until = Instant::now();
+        let during: Vec<_> = rig
+            .states_since(flood_from)
+            .into_iter()
+            .filter(|(t, _)| *t <= flood_until)
+            .collect();
+        let (again, second) = judge(&idle, &slave_periods_us(&during));
+        eprintln!("second pair: {second}");
+        kept = again;
+        report = format!("{report}; a second pair: {second}");
+    }
+    assert!(kept, "{report}");
     drop(rig);
 }
 
