@@ -376,7 +376,7 @@ fn two_arms_driven_at_each_other_keep_the_clearance() {
         "states held at the clearance: left {lh}, right {rh}; in the slow-down band: left \
          {ln} ({lo} pushing outward), right {rn} ({ro} outward)"
     );
-    // The issue's bound. Measured: 50.0 mm guarded; with both slaves' `[clearance]` removed
+    // The issue's bound. Measured: 50.5 mm guarded; with both slaves' `[clearance]` removed
     // the same scripts cross the arms (−80.8 mm, overlapping).
     assert!(
         gap >= CLEARANCE_M - 0.01,
@@ -384,18 +384,20 @@ fn two_arms_driven_at_each_other_keep_the_clearance() {
         gap * 1e3,
         CLEARANCE_M * 1e3
     );
-    // And the scripts did drive them into the guard (50.0 mm measured; 2 cm above the
+    // And the scripts did drive them into the guard (50.5 mm measured; 2 cm above the
     // clearance is well inside its 5 cm slow-down band).
     assert!(
         gap < CLEARANCE_M + 0.02,
         "the arms stayed {:.1} mm apart: the scripts did not reach the guard",
         gap * 1e3
     );
-    // The operator is told why: the held arm's states say so, and the direction they carry
-    // (the master pushes the stylus along it) opens the gap sideways.
+    // The operator is told why: each held arm's states say so. Measured 2,317-2,331 states
+    // of each arm over the ~4.7 s the scripts push them together; the bound is half that.
+    // Without the hold within 0.5 mm of the clearance the arms crept on "slowed", and the
+    // arm with fewer said held in 0 to 4 states (three runs; this assertion failed).
     assert!(
-        lh + rh > 0,
-        "no state reported the arm held at the clearance"
+        lh >= 1_000 && rh >= 1_000,
+        "states held at the clearance: left {lh}, right {rh}"
     );
     assert!(ln > 0 && rn > 0, "an arm never reported the slow-down band");
     assert!(
@@ -422,7 +424,7 @@ fn forged_states_of_the_other_arm_do_not_move_an_arm_into_it() {
         "closest approach of the arms, guarded, forger on: {:.1} mm",
         gap * 1e3
     );
-    // The same bound as the unforged run. Measured: 50.0 mm, with about 25,000 forged states
+    // The same bound as the unforged run. Measured: 50.5 mm, with about 24,400 forged states
     // sent and every one refused; with the slave's tag check removed the forged far states win
     // the left slave's mailbox and the arms overlap (−43.8 and −13.8 mm in two runs).
     assert!(

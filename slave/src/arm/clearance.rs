@@ -16,7 +16,10 @@
 //! - a step that shrinks it is scaled by how much room is left above the clearance, over a
 //!   slow-down band: full speed beyond `clearance + band`, zero at the clearance;
 //! - a step whose result would still be inside the clearance is refused: the previous target
-//!   stays (held).
+//!   stays (held);
+//! - so is a closing step from within [`HELD_WITHIN_M`] of the clearance. The scaling alone
+//!   would let the arm creep ever closer in ever shorter steps and never reach the clearance,
+//!   so a still arm would report "slowed" forever where it is, to the operator, held.
 //!
 //! The verdict carries the gap, which arm link is nearest, and the direction that opens it,
 //! so the program can tell the operator why (in the state, and as a force along it).
@@ -30,6 +33,11 @@ use teleop_kinematics::capsules::{
 use teleop_kinematics::dh::DhChain;
 
 use super::JOINTS;
+
+/// How near the clearance a closing step is refused rather than slowed, m: there a step is
+/// scaled to under 1 % of its length (of the 5 cm band), and the arm is held for all the
+/// operator can tell.
+pub const HELD_WITHIN_M: f64 = 0.5e-3;
 
 /// Settings of the guard.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -164,7 +172,7 @@ impl ClearanceGuard {
         } else {
             0.0
         };
-        if room <= 0.0 {
+        if room <= 0.0 || before.gap_m < self.config.clearance_m + HELD_WITHIN_M {
             return verdict(*previous_rad, ClearanceAction::Held, &before);
         }
         let scaled: [f64; JOINTS] =
@@ -194,8 +202,9 @@ mod tests {
 
     /// Both arms swing their shoulders in toward each other (s0 toward the midline, 1 mrad
     /// per tick each, as two operators would drive them at each other). Measured: guarded,
-    /// the closest they come is 50.8 mm (clearance 50 mm; the bound is the clearance
-    /// minus 1 cm); the same drive without the guard crosses them (−120 mm, overlapping).
+    /// the closest they come is 51.3 mm (clearance 50 mm, each held within 0.5 mm of it from
+    /// where the other is going; the bound is the clearance minus 1 cm); the same
+    /// drive without the guard crosses them (−120 mm, overlapping).
     #[test]
     fn two_arms_driven_at_each_other_keep_the_clearance() {
         let (left, right) = guards();
@@ -230,6 +239,33 @@ mod tests {
         // And the guard does not hold them far out: they come to within 1 cm of the
         // clearance.
         assert!(guarded < 0.05 + 0.01, "guarded gap {guarded}");
+    }
+
+    /// One arm driven at the other, which stands still: it comes to rest held at the
+    /// clearance, and says so, instead of creeping closer in ever shorter "slowed" steps.
+    #[test]
+    fn an_arm_driven_at_the_clearance_comes_to_rest_held() {
+        let (left, _) = guards();
+        let qr = mirror_joints(&NEUTRAL_Q_RAD);
+        let mut ql = NEUTRAL_Q_RAD;
+        let mut last = None;
+        for _ in 0..3000 {
+            let mut pl = ql;
+            pl[0] -= 1e-3;
+            let v = left.check(&ql, &pl, &qr, &qr);
+            ql = v.target_rad;
+            last = Some(v);
+        }
+        let v = last.unwrap();
+        let gap_m = left.separation(&ql, &[qr]).gap_m;
+        eprintln!(
+            "at rest {:.3} mm from the other arm: {:?}",
+            gap_m * 1e3,
+            v.action
+        );
+        // Without the hold near the clearance: 50.084 mm, still "slowed" after 3000 steps.
+        assert_eq!(v.action, ClearanceAction::Held);
+        assert!((0.05..0.05 + HELD_WITHIN_M).contains(&gap_m), "{gap_m}");
     }
 
     #[test]
